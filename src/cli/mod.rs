@@ -1,0 +1,218 @@
+//! Argument definitions (clap) and dispatch. Units are in every `--help`.
+
+mod bench;
+mod demo;
+mod render;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use glam::DVec3;
+
+use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
+use lfdrr::physics::Quantity;
+
+#[derive(Parser)]
+#[command(
+    name = "lfdrr",
+    version,
+    about = "Digitally reconstructed radiographs (DRRs) from CT: exact (CPU Siddon) or GPU ray-march",
+    long_about = "Digitally reconstructed radiographs (DRRs) from CT.\n\n\
+        Frames (DESIGN §2): CT in DICOM LPS mm; beam frame IEC 61217 (origin at the isocenter, z toward \
+        the source, x = image right, y = image up); HFS at gantry 0: source anterior, patient left on \
+        the image's right, superior at the top. Millimetres and degrees everywhere.\n\n\
+        GPU: Vulkan through wgpu (WGPU_BACKEND, WGPU_ADAPTER_NAME honoured); without a GPU install \
+        Mesa lavapipe (`apt-get install mesa-vulkan-drivers`)."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    cmd: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the GPU adapter: name, driver, features and the limits lfdrr depends on.
+    Info,
+    /// Render DRRs of the built-in thorax phantom (no CT needed) with every method, and compare.
+    Demo(demo::DemoArgs),
+    /// Render DRRs of a CT (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, or a DICOM series directory).
+    Render(render::RenderArgs),
+    /// Speed against error: every method on a CT at the reference geometry; writes a table.
+    Bench(bench::BenchArgs),
+}
+
+/// Rendering method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    /// CPU f64 Siddon over piecewise-constant voxels (the reference).
+    Exact,
+    /// GPU trilinear ray-march at step `--step` voxels.
+    Raymarch,
+}
+
+/// How the ray-march samples the volume texture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SamplingArg {
+    /// Hardware trilinear when the adapter can filter the texture, else manual.
+    Auto,
+    /// Texture-unit trilinear (needs FLOAT32_FILTERABLE for r32float).
+    Hardware,
+    /// 8 texel loads blended in the shader.
+    Manual,
+}
+
+/// Texel format of the volume texture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TexelArg {
+    R32float,
+    R16float,
+}
+
+/// Imaging geometry flags shared by render, demo and bench.
+#[derive(Args, Clone, Debug)]
+pub struct GeometryArgs {
+    /// Source-to-isocenter distance (SAD), mm.
+    #[arg(long, default_value_t = geometry::SAD_DEFAULT_MM)]
+    sad: f64,
+    /// Source-to-detector distance (SID), mm.
+    #[arg(long, default_value_t = geometry::SID_DEFAULT_MM)]
+    sid: f64,
+    /// Detector pixels: COLS[,ROWS].
+    #[arg(long, default_value = "512")]
+    pixels: String,
+    /// Field covered by the detector at the isocenter plane: X[,Y] mm (ignored with --pitch).
+    #[arg(long, default_value = "200")]
+    field: String,
+    /// Pixel pitch at the detector: X[,Y] mm (overrides --field).
+    #[arg(long)]
+    pitch: Option<String>,
+    /// Principal-point offset at the detector: X,Y mm along the image right / up axes.
+    #[arg(long)]
+    principal_offset: Option<String>,
+    /// Gantry angle, degrees (IEC 61217: rotation of source and detector about the fixed Y axis).
+    #[arg(long, default_value_t = 0.0)]
+    gantry: f64,
+    /// Isocenter X,Y,Z in CT (LPS) mm [default: the volume's centre].
+    #[arg(long)]
+    isocenter: Option<String>,
+}
+
+/// Parses `A[,B]` into two numbers (B = A when absent).
+fn pair(name: &'static str, s: &str) -> Result<[f64; 2]> {
+    let v = numbers(name, s)?;
+    match v.as_slice() {
+        [a] => Ok([*a, *a]),
+        [a, b] => Ok([*a, *b]),
+        _ => anyhow::bail!("--{name} `{s}`: expected one or two numbers"),
+    }
+}
+
+fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
+    s.split(',')
+        .map(|p| {
+            let v: f64 = p
+                .trim()
+                .parse()
+                .map_err(|_| anyhow::anyhow!("--{name} `{s}`: `{p}` is not a number"))?;
+            anyhow::ensure!(v.is_finite(), "--{name} `{s}`: `{p}` is not finite");
+            Ok(v)
+        })
+        .collect()
+}
+
+impl GeometryArgs {
+    /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
+    pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
+        let px = pair("pixels", &self.pixels)?;
+        anyhow::ensure!(
+            px.iter().all(|p| *p >= 1.0 && p.fract() == 0.0 && *p <= 16384.0),
+            "--pixels `{}`: whole numbers between 1 and 16384",
+            self.pixels
+        );
+        let (cols, rows) = (px[0] as u32, px[1] as u32);
+        let mut detector = match &self.pitch {
+            Some(p) => {
+                let pitch = pair("pitch", p)?;
+                anyhow::ensure!(pitch.iter().all(|v| *v > 0.0), "--pitch must be > 0 mm");
+                Detector {
+                    cols,
+                    rows,
+                    pitch_mm: pitch,
+                    principal_offset_mm: [0.0; 2],
+                }
+            }
+            None => Detector::from_field(cols, rows, pair("field", &self.field)?, self.sad, self.sid)?,
+        };
+        if let Some(o) = &self.principal_offset {
+            let v = numbers("principal-offset", o)?;
+            anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
+            detector.principal_offset_mm = [v[0], v[1]];
+        }
+        let isocenter_mm = match &self.isocenter {
+            Some(s) => {
+                let v = numbers("isocenter", s)?;
+                anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
+                DVec3::new(v[0], v[1], v[2])
+            }
+            None => default_iso,
+        };
+        let g = BeamGeometry {
+            sad_mm: self.sad,
+            sid_mm: self.sid,
+            gantry_deg: self.gantry,
+            isocenter_mm,
+            detector,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+}
+
+/// Output quantity flags.
+#[derive(Args, Clone, Debug)]
+pub struct QuantityArgs {
+    /// What a pixel holds: line-integral (mu_water * WEPL), wepl (mm) or intensity (exp(-mu W)).
+    #[arg(long, default_value = "line-integral", value_parser = |s: &str| s.parse::<Quantity>())]
+    quantity: Quantity,
+    /// Linear attenuation of water, 1/mm.
+    #[arg(long, default_value_t = lfdrr::physics::MU_WATER_DEFAULT)]
+    mu_water: f64,
+}
+
+/// Reads `--pose` / `--poses FILE` into a list (identity when neither is given).
+pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<Pose>> {
+    match (pose, poses) {
+        (Some(_), Some(_)) => anyhow::bail!("give either --pose or --poses, not both"),
+        (Some(p), None) => Ok(vec![p
+            .parse::<Pose>()
+            .map_err(|e| anyhow::anyhow!("--pose {e}"))?]),
+        (None, Some(f)) => {
+            let text = std::fs::read_to_string(f)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            Ok(Pose::parse_list(&text, &f.display().to_string())?)
+        }
+        (None, None) => Ok(vec![Pose::IDENTITY]),
+    }
+}
+
+/// Creates the GPU context, logging the adapter.
+pub fn gpu() -> Result<lfdrr::gpu::GpuContext> {
+    let ctx = lfdrr::gpu::GpuContext::new_headless()?;
+    Ok(ctx)
+}
+
+/// Dispatches a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Command::Info => {
+            let ctx = gpu()?;
+            println!("lfdrr {}", env!("CARGO_PKG_VERSION"));
+            println!("{}", ctx.describe());
+            Ok(())
+        }
+        Command::Demo(a) => demo::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}

@@ -1,0 +1,148 @@
+//! `lfdrr render`: DRRs of a CT at one pose or a list of poses, exact or ray-marched.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+
+use super::{GeometryArgs, Method, QuantityArgs, SamplingArg, TexelArg};
+use lfdrr::geometry::{BeamGeometry, Pose};
+use lfdrr::gpu::shaders::Sampling;
+use lfdrr::render::exact::ExactRenderer;
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::volume::Volume;
+
+#[derive(Args)]
+pub struct RenderArgs {
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a directory holding one DICOM CT series.
+    #[arg(long)]
+    ct: PathBuf,
+    /// exact (CPU f64 Siddon, the reference) or raymarch (GPU trilinear).
+    #[arg(long, value_enum, default_value = "raymarch")]
+    method: Method,
+    /// Ray-march step, voxels (maximum; steps are shortened to fit the clipped line exactly).
+    #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
+    step: f32,
+    /// Patient pose rx,ry,rz,tx,ty,tz: degrees about the beam axes (x, then y, then z) and mm.
+    #[arg(long, allow_hyphen_values = true)]
+    pose: Option<String>,
+    /// File of poses, one rx,ry,rz,tx,ty,tz per line (# comments); the volume is uploaded once.
+    #[arg(long)]
+    poses: Option<PathBuf>,
+    #[command(flatten)]
+    geometry: GeometryArgs,
+    #[command(flatten)]
+    quantity: QuantityArgs,
+    /// Volume texture sampling of the ray-march.
+    #[arg(long, value_enum, default_value = "auto")]
+    sampling: SamplingArg,
+    /// Volume texel format of the ray-march.
+    #[arg(long, value_enum, default_value = "r32float")]
+    texels: TexelArg,
+    /// Output: .exr (float32 `Y`), .npy (float32 rows x cols; a stack n x rows x cols for --poses)
+    /// or .png (16-bit windowed preview). Several poses to .exr/.png write NAME_0000.EXT, ...
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Ray-march options.
+#[derive(Clone, Copy, Debug)]
+pub struct MarchOptions {
+    pub step: f32,
+    pub sampling: SamplingArg,
+    pub texels: TexelArg,
+}
+
+/// Renders `poses` of `vol` with `method`, returning WEPL images (mm) concatenated.
+pub fn render_wepl(
+    vol: &Volume,
+    geo: &BeamGeometry,
+    poses: &[Pose],
+    method: Method,
+    march: MarchOptions,
+) -> Result<Vec<f32>> {
+    let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
+    match method {
+        Method::Exact => {
+            let r = ExactRenderer::new(vol);
+            Ok(fans.iter().flat_map(|f| r.render(f)).collect())
+        }
+        Method::Raymarch => {
+            let ctx = super::gpu()?;
+            tracing::info!("adapter: {}", ctx.adapter_line());
+            let format = match march.texels {
+                TexelArg::R32float => TexelFormat::R32Float,
+                TexelArg::R16float => TexelFormat::R16Float,
+            };
+            let sampling = match march.sampling {
+                SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),
+                SamplingArg::Hardware => Sampling::Hardware,
+                SamplingArg::Manual => Sampling::Manual,
+            };
+            let rm = GpuRaymarcher::new(&ctx.device, sampling)?;
+            let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
+            let params: Vec<_> = fans
+                .iter()
+                .map(|f| FanParams::new(&gv.voxel_from_world, f))
+                .collect();
+            Ok(rm.render(
+                &ctx.device,
+                &ctx.queue,
+                &gv,
+                &params,
+                geo.detector.cols,
+                geo.detector.rows,
+                march.step,
+            )?)
+        }
+    }
+}
+
+pub fn run(a: RenderArgs) -> Result<()> {
+    // Check the output format before any work.
+    lfdrr::output::ImageFormat::from_path(&a.out)?;
+    let poses = super::poses_from(&a.pose, &a.poses)?;
+    let t = Instant::now();
+    let vol = lfdrr::volume::load(&a.ct)?;
+    tracing::info!(
+        "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
+        a.ct.display(),
+        vol.dims,
+        vol.spacing_mm,
+        t.elapsed().as_secs_f64()
+    );
+    let geo = a.geometry.build(vol.center_mm())?;
+    let t = Instant::now();
+    let mut images = render_wepl(
+        &vol,
+        &geo,
+        &poses,
+        a.method,
+        MarchOptions {
+            step: a.step,
+            sampling: a.sampling,
+            texels: a.texels,
+        },
+    )?;
+    tracing::info!(
+        "rendered {} DRR(s) ({:?}) in {:.3} s",
+        poses.len(),
+        a.method,
+        t.elapsed().as_secs_f64()
+    );
+    a.quantity
+        .quantity
+        .apply(&mut images, a.quantity.mu_water as f32);
+    let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
+    let written = if poses.len() == 1 {
+        lfdrr::output::write_image(&a.out, &images, cols, rows)?;
+        vec![a.out.clone()]
+    } else {
+        lfdrr::output::write_stack(&a.out, &images, poses.len(), cols, rows)?
+    };
+    for w in &written {
+        println!("{}", w.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,66 @@
+//! The library's error type: every failure names the file, pose or bound that was wrong.
+
+use std::path::PathBuf;
+
+/// Everything the library can refuse, with enough context to act on it.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// An I/O failure on a named file.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file that exists but cannot be understood (truncated, wrong magic, bad header...).
+    #[error("{path}: {reason}")]
+    Format { path: PathBuf, reason: String },
+    /// A volume whose geometry or values are unusable (zero spacing, NaN voxels, empty dims...).
+    #[error("invalid volume{}: {reason}", source_suffix(.path))]
+    InvalidVolume {
+        path: Option<PathBuf>,
+        reason: String,
+    },
+    /// A geometry / request parameter out of range (negative SAD, zero pixels, NaN pose...).
+    #[error("invalid parameter `{name}`: {reason}")]
+    InvalidParameter { name: &'static str, reason: String },
+    /// No usable GPU adapter, or the device refused a request.
+    #[error("GPU: {0}")]
+    Gpu(String),
+    /// A request that exceeds what the device can do (texture size, buffer size...).
+    #[error("device limit: {0}")]
+    DeviceLimit(String),
+}
+
+fn source_suffix(path: &Option<PathBuf>) -> String {
+    match path {
+        Some(p) => format!(" ({})", p.display()),
+        None => String::new(),
+    }
+}
+
+impl Error {
+    /// Shorthand for a [`Error::Format`] on `path`.
+    pub fn format(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Error::Format {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+    /// Shorthand for an [`Error::Io`] on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+    /// Shorthand for an [`Error::InvalidParameter`].
+    pub fn param(name: &'static str, reason: impl Into<String>) -> Self {
+        Error::InvalidParameter {
+            name,
+            reason: reason.into(),
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

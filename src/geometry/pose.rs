@@ -1,0 +1,182 @@
+//! Patient pose: a rigid motion about the isocenter in the beam frame, `x' = R x + t`,
+//! `R = Rz(rz) Ry(ry) Rx(rx)` (degrees about `x_b`, `y_b`, `z_b`), `t` in mm.
+
+use std::str::FromStr;
+
+use glam::{DMat3, DMat4, DVec3};
+
+use crate::error::{Error, Result};
+
+/// A rigid patient motion in the beam frame (CLI spelling `rx,ry,rz,tx,ty,tz`, degrees and mm).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    /// Rotations about `x_b`, `y_b`, `z_b`, degrees (applied x first, then y, then z).
+    pub rotation_deg: [f64; 3],
+    /// Translation in the beam frame, mm.
+    pub translation_mm: [f64; 3],
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Pose::IDENTITY
+    }
+}
+
+impl Pose {
+    /// No motion.
+    pub const IDENTITY: Pose = Pose {
+        rotation_deg: [0.0; 3],
+        translation_mm: [0.0; 3],
+    };
+
+    /// A pose from rotations (deg) and a translation (mm).
+    pub fn new(rotation_deg: [f64; 3], translation_mm: [f64; 3]) -> Self {
+        Pose {
+            rotation_deg,
+            translation_mm,
+        }
+    }
+
+    /// `R = Rz Ry Rx`.
+    pub fn rotation(&self) -> DMat3 {
+        let [rx, ry, rz] = self.rotation_deg.map(f64::to_radians);
+        DMat3::from_rotation_z(rz) * DMat3::from_rotation_y(ry) * DMat3::from_rotation_x(rx)
+    }
+
+    /// `t` as a vector.
+    pub fn translation(&self) -> DVec3 {
+        DVec3::from_array(self.translation_mm)
+    }
+
+    /// The motion as a matrix: beam-frame point of the static patient -> where it moved to.
+    pub fn beam_from_moved(&self) -> DMat4 {
+        let r = self.rotation();
+        DMat4::from_cols(
+            r.x_axis.extend(0.0),
+            r.y_axis.extend(0.0),
+            r.z_axis.extend(0.0),
+            self.translation().extend(1.0),
+        )
+    }
+
+    /// Rotation angle of `R` (degrees, about whichever axis), what the projection space bounds.
+    pub fn rotation_angle_deg(&self) -> f64 {
+        let r = self.rotation();
+        let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
+        c.acos().to_degrees()
+    }
+
+    /// Checks every component is finite.
+    pub fn validate(&self) -> Result<()> {
+        if self
+            .rotation_deg
+            .iter()
+            .chain(&self.translation_mm)
+            .all(|v| v.is_finite())
+        {
+            Ok(())
+        } else {
+            Err(Error::param(
+                "pose",
+                format!("{self}: every component must be finite"),
+            ))
+        }
+    }
+
+    /// Reads a pose file: one `rx,ry,rz,tx,ty,tz` per line (commas or whitespace); `#` comments
+    /// and blank lines are skipped. Errors name the line.
+    pub fn parse_list(text: &str, origin: &str) -> Result<Vec<Pose>> {
+        let mut out = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let pose = line.parse::<Pose>().map_err(|e| {
+                Error::param("poses", format!("{origin} line {}: {e}", n + 1))
+            })?;
+            out.push(pose);
+        }
+        if out.is_empty() {
+            return Err(Error::param("poses", format!("{origin}: no pose in file")));
+        }
+        Ok(out)
+    }
+}
+
+impl std::fmt::Display for Pose {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [rx, ry, rz] = self.rotation_deg;
+        let [tx, ty, tz] = self.translation_mm;
+        write!(f, "{rx},{ry},{rz},{tx},{ty},{tz}")
+    }
+}
+
+impl FromStr for Pose {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        let parts: Vec<&str> = s
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|p| !p.is_empty())
+            .collect();
+        if parts.len() != 6 {
+            return Err(format!(
+                "`{s}`: a pose is 6 numbers rx,ry,rz,tx,ty,tz (degrees, mm), got {}",
+                parts.len()
+            ));
+        }
+        let mut v = [0.0; 6];
+        for (slot, p) in v.iter_mut().zip(&parts) {
+            *slot = p
+                .parse::<f64>()
+                .map_err(|_| format!("`{s}`: `{p}` is not a number"))?;
+            if !slot.is_finite() {
+                return Err(format!("`{s}`: `{p}` is not finite"));
+            }
+        }
+        Ok(Pose::new([v[0], v[1], v[2]], [v[3], v[4], v[5]]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn composition_order_is_rz_ry_rx() {
+        let p = Pose::new([90.0, 90.0, 0.0], [0.0; 3]);
+        // Rx(90) takes y to z; then Ry(90) takes z to x.
+        let v = p.rotation() * DVec3::Y;
+        assert!((v - DVec3::X).length() < 1e-12, "{v}");
+        let q = Pose::new([0.0, 0.0, 90.0], [0.0; 3]);
+        assert!((q.rotation() * DVec3::X - DVec3::Y).length() < 1e-12);
+    }
+
+    #[test]
+    fn motion_applies_rotation_then_translation() {
+        let p = Pose::new([0.0, 0.0, 90.0], [1.0, 2.0, 3.0]);
+        let moved = p.beam_from_moved().transform_point3(DVec3::X);
+        assert!((moved - DVec3::new(1.0, 3.0, 3.0)).length() < 1e-12);
+    }
+
+    #[test]
+    fn angle_of_combined_rotation() {
+        assert!((Pose::new([10.0, 0.0, 0.0], [0.0; 3]).rotation_angle_deg() - 10.0).abs() < 1e-9);
+        let a = Pose::new([5.0, 5.0, 0.0], [0.0; 3]).rotation_angle_deg();
+        assert!(a > 7.0 && a < 7.1, "{a}");
+    }
+
+    #[test]
+    fn parse() {
+        let p: Pose = "1,2,3,4,5,6".parse().unwrap();
+        assert_eq!(p.rotation_deg, [1.0, 2.0, 3.0]);
+        assert_eq!(p.translation_mm, [4.0, 5.0, 6.0]);
+        assert!("1,2,3".parse::<Pose>().is_err());
+        assert!("1,2,3,4,5,x".parse::<Pose>().is_err());
+        assert!("1,2,3,4,5,NaN".parse::<Pose>().is_err());
+        let list = Pose::parse_list("# header\n0 0 0 0 0 0\n\n1,0,0,0,0,0 # c\n", "f").unwrap();
+        assert_eq!(list.len(), 2);
+        let e = Pose::parse_list("0,0,0,0,0,0\nbad\n", "poses.txt").unwrap_err();
+        assert!(e.to_string().contains("poses.txt line 2"), "{e}");
+    }
+}

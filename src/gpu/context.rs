@@ -1,0 +1,154 @@
+//! Headless wgpu device creation: Vulkan by default, `WGPU_BACKEND` / `WGPU_ADAPTER_NAME`
+//! honoured, the adapter's own limits requested (not the defaults), `FLOAT32_FILTERABLE` enabled
+//! when present, and a handler that logs every uncaptured validation error.
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+
+/// A device and its queue, with what was learnt about the adapter.
+pub struct GpuContext {
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+}
+
+impl GpuContext {
+    /// Creates a headless device. Errors clearly when no adapter exists (e.g. lavapipe missing).
+    pub fn new_headless() -> Result<Self> {
+        pollster::block_on(Self::new_headless_async())
+    }
+
+    async fn new_headless_async() -> Result<Self> {
+        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN);
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let adapters = instance.enumerate_adapters(backends).await;
+        if adapters.is_empty() {
+            return Err(Error::Gpu(format!(
+                "no GPU adapter found for backends {backends:?}. On a machine without a GPU install \
+                 Mesa's lavapipe (Debian: `apt-get install -y mesa-vulkan-drivers`)"
+            )));
+        }
+        let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
+            Ok(want) => {
+                let want_lc = want.to_lowercase();
+                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                adapters
+                    .into_iter()
+                    .find(|a| a.get_info().name.to_lowercase().contains(&want_lc))
+                    .ok_or_else(|| {
+                        Error::Gpu(format!(
+                            "WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"
+                        ))
+                    })?
+            }
+            Err(_) => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::from_env()
+                        .unwrap_or(wgpu::PowerPreference::HighPerformance),
+                    force_fallback_adapter: false,
+                    compatible_surface: None,
+                    ..Default::default()
+                })
+                .await
+                .map_err(|e| Error::Gpu(format!("no suitable adapter: {e}")))?,
+        };
+        let info = adapter.get_info();
+        let features = adapter.features() & wgpu::Features::FLOAT32_FILTERABLE;
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("lfdrr"),
+                required_features: features,
+                required_limits: adapter.limits(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::Gpu(format!("{}: request_device failed: {e}", info.name)))?;
+        device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
+            tracing::error!("wgpu uncaptured error: {e}");
+        }));
+        tracing::info!(
+            "GPU adapter: {} ({:?}, driver {} {})",
+            info.name,
+            info.backend,
+            info.driver,
+            info.driver_info
+        );
+        Ok(GpuContext {
+            adapter,
+            device,
+            queue,
+            info,
+        })
+    }
+
+    /// One line naming the adapter, for logs, tests and bench tables.
+    pub fn adapter_line(&self) -> String {
+        format!(
+            "{} ({:?}, {:?}, driver: {} {})",
+            self.info.name,
+            self.info.device_type,
+            self.info.backend,
+            self.info.driver,
+            self.info.driver_info
+        )
+    }
+
+    /// Whether hardware filtering of r32float textures is available on this device.
+    pub fn float32_filterable(&self) -> bool {
+        self.device
+            .features()
+            .contains(wgpu::Features::FLOAT32_FILTERABLE)
+    }
+
+    /// A multi-line description: adapter, driver, features and the limits lfdrr depends on.
+    pub fn describe(&self) -> String {
+        let l = self.device.limits();
+        let f = self.adapter.features();
+        let has = |x: wgpu::Features| if f.contains(x) { "yes" } else { "no" };
+        format!(
+            "adapter: {}\n  type: {:?}\n  backend: {:?}\n  driver: {} ({})\n  vendor/device: {:#06x}/{:#06x}\n\
+             features:\n  FLOAT32_FILTERABLE: {}\n  SHADER_F16: {}\n  TIMESTAMP_QUERY: {}\n\
+             limits:\n  max_texture_dimension_3d: {}\n  max_storage_buffer_binding_size: {} MiB\n  \
+             max_buffer_size: {} MiB\n  max_compute_workgroups_per_dimension: {}\n  \
+             max_compute_invocations_per_workgroup: {}\n  max_storage_buffers_per_shader_stage: {}",
+            self.info.name,
+            self.info.device_type,
+            self.info.backend,
+            self.info.driver,
+            self.info.driver_info,
+            self.info.vendor,
+            self.info.device,
+            has(wgpu::Features::FLOAT32_FILTERABLE),
+            has(wgpu::Features::SHADER_F16),
+            has(wgpu::Features::TIMESTAMP_QUERY),
+            l.max_texture_dimension_3d,
+            l.max_storage_buffer_binding_size as u64 >> 20,
+            l.max_buffer_size >> 20,
+            l.max_compute_workgroups_per_dimension,
+            l.max_compute_invocations_per_workgroup,
+            l.max_storage_buffers_per_shader_stage,
+        )
+    }
+}
+
+/// Runs `f` inside a validation error scope and turns a captured error into [`Error::Gpu`].
+pub fn with_validation<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let out = f();
+    let oom_err = pollster::block_on(oom.pop());
+    let val_err = pollster::block_on(scope.pop());
+    if let Some(e) = oom_err {
+        return Err(Error::DeviceLimit(format!("{what}: out of device memory: {e}")));
+    }
+    if let Some(e) = val_err {
+        return Err(Error::Gpu(format!("{what}: {e}")));
+    }
+    Ok(out)
+}

@@ -1,0 +1,87 @@
+//! WGSL sources, embedded at build time, and their composition: WGSL has no includes, so a line
+//! `#include "shared/NAME.wgsl"` is replaced by that file (once per module). Every composed
+//! module is validated by naga in `tests/shaders.rs`, without a GPU.
+
+use crate::error::{Error, Result};
+
+/// Every WGSL file in `shaders/`, by path relative to it.
+pub const SOURCES: &[(&str, &str)] = &[
+    ("raymarch.wgsl", include_str!("../../shaders/raymarch.wgsl")),
+    ("shared/params.wgsl", include_str!("../../shaders/shared/params.wgsl")),
+    ("shared/ray.wgsl", include_str!("../../shaders/shared/ray.wgsl")),
+    ("shared/sample_hw.wgsl", include_str!("../../shaders/shared/sample_hw.wgsl")),
+    ("shared/sample_manual.wgsl", include_str!("../../shaders/shared/sample_manual.wgsl")),
+];
+
+/// How the volume texture is sampled: hardware trilinear, or 8 `textureLoad`s blended in the
+/// shader (for adapters without filterable r32float).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Sampling {
+    Hardware,
+    Manual,
+}
+
+impl Sampling {
+    /// The shared file implementing `sample_density`.
+    pub fn include(self) -> &'static str {
+        match self {
+            Sampling::Hardware => "shared/sample_hw.wgsl",
+            Sampling::Manual => "shared/sample_manual.wgsl",
+        }
+    }
+}
+
+fn source(name: &str) -> Result<&'static str> {
+    SOURCES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, s)| *s)
+        .ok_or_else(|| Error::Gpu(format!("unknown shader source `{name}`")))
+}
+
+/// Composes `entry` (a top-level file) with its includes; `#include "SAMPLER"` picks `sampling`.
+pub fn compose(entry: &str, sampling: Sampling) -> Result<String> {
+    let mut out = String::new();
+    let mut seen = Vec::new();
+    expand(entry, sampling, &mut seen, &mut out)?;
+    Ok(out)
+}
+
+fn expand(name: &str, sampling: Sampling, seen: &mut Vec<String>, out: &mut String) -> Result<()> {
+    if seen.iter().any(|s| s == name) {
+        return Ok(());
+    }
+    seen.push(name.to_string());
+    for line in source(name)?.lines() {
+        if let Some(rest) = line.trim().strip_prefix("#include") {
+            let inc = rest.trim().trim_matches('"');
+            let inc = if inc == "SAMPLER" { sampling.include() } else { inc };
+            expand(inc, sampling, seen, out)?;
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    Ok(())
+}
+
+/// Parses and validates composed WGSL with naga; returns the module for layout checks.
+pub fn validate(name: &str, wgsl: &str) -> Result<naga::Module> {
+    let module = naga::front::wgsl::parse_str(wgsl)
+        .map_err(|e| Error::Gpu(format!("{name}: {}", e.emit_to_string(wgsl))))?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Gpu(format!("{name}: {}", e.emit_to_string(wgsl))))?;
+    Ok(module)
+}
+
+/// Creates a shader module from composed WGSL.
+pub fn create_module(device: &wgpu::Device, label: &str, wgsl: &str) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(wgsl.into()),
+    })
+}

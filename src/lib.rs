@@ -1,0 +1,16 @@
+//! lfdrr: digitally reconstructed radiographs (DRRs) for 2D/3D registration, rendered on the GPU
+//! through wgpu, exactly (CPU Siddon) or by ray-marching a CT texture.
+//!
+//! Layout (arrows point one way): `geometry`, `physics` <- `volume` <- `render` <- CLI.
+//! `gpu` is a leaf used by `render`. See `DESIGN.md` for the frames and units.
+
+pub mod error;
+pub mod geometry;
+pub mod metrics;
+pub mod gpu;
+pub mod output;
+pub mod physics;
+pub mod render;
+pub mod volume;
+
+pub use error::{Error, Result};

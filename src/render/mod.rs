@@ -1,0 +1,60 @@
+//! DRR renderers: the exact CPU reference (Siddon/Jacobs, f64) and the GPU ray-march with its
+//! CPU twin. All renderers produce water-equivalent path lengths (mm), row-major, row 0 at the
+//! top; [`crate::physics::Quantity`] converts them.
+
+pub mod exact;
+pub mod raymarch;
+
+use glam::DVec3;
+
+use crate::geometry::RayFan;
+use crate::volume::Volume;
+
+/// The water-equivalent density of every voxel, `(1 + HU/1000)+`, what every renderer integrates.
+pub fn density_of(vol: &Volume) -> Vec<f32> {
+    vol.hu.iter().map(|&h| crate::physics::water_density(h)).collect()
+}
+
+/// One ray in continuous voxel-index coordinates: `p(t) = origin + t * dir`, `t = 0` at the source
+/// and `t = 1` at the pixel centre; `mm_per_t` converts a `t` interval to mm.
+#[derive(Clone, Copy, Debug)]
+pub struct VoxelRay {
+    pub origin: DVec3,
+    pub dir: DVec3,
+    pub mm_per_t: f64,
+}
+
+/// The voxel-space ray of pixel (row, col) of `fan`.
+pub fn voxel_ray(vol_voxel_from_world: &glam::DMat4, fan: &RayFan, row: u32, col: u32) -> VoxelRay {
+    let pix = fan.pixel_mm(row as f64, col as f64);
+    let d_world = pix - fan.source_mm;
+    VoxelRay {
+        origin: vol_voxel_from_world.transform_point3(fan.source_mm),
+        dir: vol_voxel_from_world.transform_vector3(d_world),
+        mm_per_t: d_world.length(),
+    }
+}
+
+/// Clips the infinite line `origin + t dir` to the voxel box `[-0.5, n - 0.5]^3` (slab test);
+/// `None` when it misses or only touches it. Axes with `dir == 0` constrain by position alone
+/// (half-open: a line exactly on the lower face is inside, on the upper face outside).
+pub fn clip_to_box(origin: DVec3, dir: DVec3, dims: [usize; 3]) -> Option<(f64, f64)> {
+    let mut t0 = f64::NEG_INFINITY;
+    let mut t1 = f64::INFINITY;
+    for a in 0..3 {
+        let lo = -0.5;
+        let hi = dims[a] as f64 - 0.5;
+        let (o, d) = (origin[a], dir[a]);
+        if d == 0.0 {
+            if o < lo || o >= hi {
+                return None;
+            }
+        } else {
+            let ta = (lo - o) / d;
+            let tb = (hi - o) / d;
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    (t1 > t0 && t0.is_finite() && t1.is_finite()).then_some((t0, t1))
+}

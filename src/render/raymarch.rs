@@ -1,0 +1,558 @@
+//! The ray-march renderer: trilinear sampling of the CT's density texture at a step of at most
+//! `h` voxels along each pixel's line, clipped to the volume box. GPU host (`GpuRaymarcher`,
+//! `shaders/raymarch.wgsl`) and its CPU twin (`raymarch_cpu`), with the same math in f32.
+
+use bytemuck::{Pod, Zeroable};
+use glam::{DMat4, Vec3};
+use rayon::prelude::*;
+use wgpu::util::DeviceExt;
+
+use crate::error::{Error, Result};
+use crate::geometry::RayFan;
+use crate::gpu::context::with_validation;
+use crate::gpu::readback;
+use crate::gpu::shaders::{self, Sampling};
+use crate::volume::Volume;
+
+/// Default ray-march step, voxels.
+pub const STEP_DEFAULT_VOX: f32 = 0.5;
+
+/// Uniform of the ray-march. Keep in sync with `shaders/shared/params.wgsl` (`MarchParams`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct MarchParams {
+    pub dims: [u32; 4],
+    pub cols: u32,
+    pub rows: u32,
+    pub n_fans: u32,
+    pub _pad0: u32,
+    pub step_vox: f32,
+    pub _pad1: [f32; 3],
+}
+
+/// One DRR's rays in voxel coordinates (plus the mm offsets that scale the integral).
+/// Keep in sync with `shaders/shared/params.wgsl` (`FanParams`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct FanParams {
+    pub source_vox: [f32; 4],
+    pub pixel00_vox: [f32; 4],
+    pub col_step_vox: [f32; 4],
+    pub row_step_vox: [f32; 4],
+    pub pixel00_rel_mm: [f32; 4],
+    pub col_step_mm: [f32; 4],
+    pub row_step_mm: [f32; 4],
+}
+
+fn v4(v: glam::DVec3) -> [f32; 4] {
+    [v.x as f32, v.y as f32, v.z as f32, 0.0]
+}
+
+impl FanParams {
+    /// The fan in the voxel space of a volume with transform `voxel_from_world`.
+    pub fn new(voxel_from_world: &DMat4, fan: &RayFan) -> Self {
+        FanParams {
+            source_vox: v4(voxel_from_world.transform_point3(fan.source_mm)),
+            pixel00_vox: v4(voxel_from_world.transform_point3(fan.pixel00_mm)),
+            col_step_vox: v4(voxel_from_world.transform_vector3(fan.col_step_mm)),
+            row_step_vox: v4(voxel_from_world.transform_vector3(fan.row_step_mm)),
+            pixel00_rel_mm: v4(fan.pixel00_mm - fan.source_mm),
+            col_step_mm: v4(fan.col_step_mm),
+            row_step_mm: v4(fan.row_step_mm),
+        }
+    }
+}
+
+fn xyz(v: [f32; 4]) -> Vec3 {
+    Vec3::new(v[0], v[1], v[2])
+}
+
+/// CPU twin of `clip_to_box` in `shaders/shared/ray.wgsl`.
+pub fn clip_to_box_f32(origin: Vec3, dir: Vec3, dims: Vec3) -> (f32, f32) {
+    let mut t0 = -3.0e38f32;
+    let mut t1 = 3.0e38f32;
+    for a in 0..3 {
+        let (o, d, lo, hi) = (origin[a], dir[a], -0.5, dims[a] - 0.5);
+        if d == 0.0 {
+            if o < lo || o >= hi {
+                return (1.0, 0.0);
+            }
+        } else {
+            let ta = (lo - o) / d;
+            let tb = (hi - o) / d;
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    (t0, t1)
+}
+
+/// CPU twin of `sample_density` (clamp-to-edge trilinear, voxel centres at integer indices).
+pub fn sample_density(density: &[f32], dims: [usize; 3], p: Vec3) -> f32 {
+    let fl = p.floor();
+    let f = p - fl;
+    let clampi = |v: f32, n: usize| -> (usize, usize) {
+        let i0 = v as i64;
+        let hi = n as i64 - 1;
+        (i0.clamp(0, hi) as usize, (i0 + 1).clamp(0, hi) as usize)
+    };
+    let (x0, x1) = clampi(fl.x, dims[0]);
+    let (y0, y1) = clampi(fl.y, dims[1]);
+    let (z0, z1) = clampi(fl.z, dims[2]);
+    let at = |x: usize, y: usize, z: usize| density[x + dims[0] * (y + dims[1] * z)];
+    let mix = |a: f32, b: f32, t: f32| a * (1.0 - t) + b * t;
+    let x00 = mix(at(x0, y0, z0), at(x1, y0, z0), f.x);
+    let x10 = mix(at(x0, y1, z0), at(x1, y1, z0), f.x);
+    let x01 = mix(at(x0, y0, z1), at(x1, y0, z1), f.x);
+    let x11 = mix(at(x0, y1, z1), at(x1, y1, z1), f.x);
+    mix(mix(x00, x10, f.y), mix(x01, x11, f.y), f.z)
+}
+
+/// CPU twin of `integrate_line`: midpoint rule on equal sub-steps of at most `step_vox`.
+pub fn integrate_line(
+    density: &[f32],
+    dims: [usize; 3],
+    origin: Vec3,
+    dir: Vec3,
+    mm_per_t: f32,
+    step_vox: f32,
+) -> f32 {
+    let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
+    let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
+    if !(t1 > t0) {
+        return 0.0;
+    }
+    let len_vox = (t1 - t0) * dir.length();
+    let n = ((len_vox / step_vox).ceil() as u32).max(1);
+    let dt = (t1 - t0) / n as f32;
+    let p0 = origin + dir * (t0 + 0.5 * dt);
+    let dp = dir * dt;
+    let mut acc = 0.0f32;
+    for k in 0..n {
+        acc += sample_density(density, dims, p0 + dp * k as f32);
+    }
+    acc * dt * mm_per_t
+}
+
+/// CPU twin of `shaders/raymarch.wgsl` for one fan: water-equivalent mm per pixel.
+pub fn raymarch_cpu(
+    density: &[f32],
+    dims: [usize; 3],
+    fan: &FanParams,
+    cols: u32,
+    rows: u32,
+    step_vox: f32,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; cols as usize * rows as usize];
+    out.par_chunks_mut(cols as usize)
+        .enumerate()
+        .for_each(|(r, line)| {
+            let r = r as f32;
+            for (c, px) in line.iter_mut().enumerate() {
+                let c = c as f32;
+                let pixel_vox =
+                    xyz(fan.pixel00_vox) + xyz(fan.col_step_vox) * c + xyz(fan.row_step_vox) * r;
+                let rel_mm = xyz(fan.pixel00_rel_mm)
+                    + xyz(fan.col_step_mm) * c
+                    + xyz(fan.row_step_mm) * r;
+                let dir = pixel_vox - xyz(fan.source_vox);
+                *px = integrate_line(
+                    density,
+                    dims,
+                    xyz(fan.source_vox),
+                    dir,
+                    rel_mm.length(),
+                    step_vox,
+                );
+            }
+        });
+    out
+}
+
+/// How the density texture is stored on the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TexelFormat {
+    R32Float,
+    R16Float,
+}
+
+impl TexelFormat {
+    fn wgpu(self) -> wgpu::TextureFormat {
+        match self {
+            TexelFormat::R32Float => wgpu::TextureFormat::R32Float,
+            TexelFormat::R16Float => wgpu::TextureFormat::R16Float,
+        }
+    }
+    /// Name used in tables and flags.
+    pub fn name(self) -> &'static str {
+        match self {
+            TexelFormat::R32Float => "r32float",
+            TexelFormat::R16Float => "r16float",
+        }
+    }
+}
+
+/// The CT's water-equivalent density as a 3-D texture on the device, uploaded once.
+pub struct GpuVolume {
+    pub texture: wgpu::Texture,
+    pub view: wgpu::TextureView,
+    pub dims: [usize; 3],
+    pub format: TexelFormat,
+    pub voxel_from_world: DMat4,
+}
+
+impl GpuVolume {
+    /// Uploads `vol` (densities computed here), slab by slab to bound staging memory.
+    pub fn upload(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        vol: &Volume,
+        format: TexelFormat,
+    ) -> Result<Self> {
+        let max3d = device.limits().max_texture_dimension_3d as usize;
+        if vol.dims.iter().any(|&d| d > max3d) {
+            return Err(Error::DeviceLimit(format!(
+                "volume {:?} exceeds the device's 3-D texture limit {max3d}",
+                vol.dims
+            )));
+        }
+        let [nx, ny, nz] = vol.dims;
+        let size = wgpu::Extent3d {
+            width: nx as u32,
+            height: ny as u32,
+            depth_or_array_layers: nz as u32,
+        };
+        let texture = with_validation(device, "volume texture", || {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("lfdrr density"),
+                size,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D3,
+                format: format.wgpu(),
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            })
+        })?;
+        let density = super::density_of(vol);
+        let slice = nx * ny;
+        let slabs = (16usize << 20) / (slice * 4).max(1);
+        let slabs = slabs.max(1);
+        for z0 in (0..nz).step_by(slabs) {
+            let z1 = (z0 + slabs).min(nz);
+            let part = &density[z0 * slice..z1 * slice];
+            let bytes: Vec<u8> = match format {
+                TexelFormat::R32Float => bytemuck::cast_slice(part).to_vec(),
+                TexelFormat::R16Float => part
+                    .iter()
+                    .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                    .collect(),
+            };
+            let texel = if format == TexelFormat::R32Float { 4 } else { 2 };
+            queue.write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: 0,
+                        z: z0 as u32,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                &bytes,
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some((nx * texel) as u32),
+                    rows_per_image: Some(ny as u32),
+                },
+                wgpu::Extent3d {
+                    width: nx as u32,
+                    height: ny as u32,
+                    depth_or_array_layers: (z1 - z0) as u32,
+                },
+            );
+        }
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        Ok(GpuVolume {
+            texture,
+            view,
+            dims: vol.dims,
+            format,
+            voxel_from_world: vol.voxel_from_world(),
+        })
+    }
+}
+
+/// The ray-march pipeline (long-lived; per-request buffers are made per call).
+pub struct GpuRaymarcher {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    sampler: Option<wgpu::Sampler>,
+    pub sampling: Sampling,
+}
+
+/// Bind group layout of every ray-marching stage (ray-march and bakers): uniform, fans/records,
+/// output, density texture, optional sampler.
+pub fn march_layout_entries(sampling: Sampling) -> Vec<wgpu::BindGroupLayoutEntry> {
+    let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let mut entries = vec![
+        wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        },
+        storage(1, true),
+        storage(2, false),
+        wgpu::BindGroupLayoutEntry {
+            binding: 3,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Texture {
+                sample_type: wgpu::TextureSampleType::Float {
+                    filterable: sampling == Sampling::Hardware,
+                },
+                view_dimension: wgpu::TextureViewDimension::D3,
+                multisampled: false,
+            },
+            count: None,
+        },
+    ];
+    if sampling == Sampling::Hardware {
+        entries.push(wgpu::BindGroupLayoutEntry {
+            binding: 4,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+            count: None,
+        });
+    }
+    entries
+}
+
+/// The clamp-to-edge trilinear sampler of the density texture.
+pub fn volume_sampler(device: &wgpu::Device) -> wgpu::Sampler {
+    device.create_sampler(&wgpu::SamplerDescriptor {
+        label: Some("lfdrr density sampler"),
+        address_mode_u: wgpu::AddressMode::ClampToEdge,
+        address_mode_v: wgpu::AddressMode::ClampToEdge,
+        address_mode_w: wgpu::AddressMode::ClampToEdge,
+        mag_filter: wgpu::FilterMode::Linear,
+        min_filter: wgpu::FilterMode::Linear,
+        mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+        ..Default::default()
+    })
+}
+
+/// Builds a compute pipeline for a composed ray-marching shader.
+pub fn build_march_pipeline(
+    device: &wgpu::Device,
+    entry_file: &str,
+    sampling: Sampling,
+) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout)> {
+    let wgsl = shaders::compose(entry_file, sampling)?;
+    with_validation(device, entry_file, || {
+        let module = shaders::create_module(device, entry_file, &wgsl);
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(entry_file),
+            entries: &march_layout_entries(sampling),
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(entry_file),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry_file),
+            layout: Some(&pl),
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        (pipeline, layout)
+    })
+}
+
+impl GpuRaymarcher {
+    /// Builds the pipeline. `Sampling::Hardware` needs `FLOAT32_FILTERABLE` for r32float volumes.
+    pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
+        let (pipeline, layout) = build_march_pipeline(device, "raymarch.wgsl", sampling)?;
+        let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
+        Ok(GpuRaymarcher {
+            pipeline,
+            layout,
+            sampler,
+            sampling,
+        })
+    }
+
+    /// The best sampling for this device and texel format.
+    pub fn preferred_sampling(device: &wgpu::Device, format: TexelFormat) -> Sampling {
+        if format == TexelFormat::R16Float
+            || device
+                .features()
+                .contains(wgpu::Features::FLOAT32_FILTERABLE)
+        {
+            Sampling::Hardware
+        } else {
+            Sampling::Manual
+        }
+    }
+
+    /// Renders the fans (water-equivalent mm), concatenated fan after fan. Splits the work into
+    /// dispatches whose output fits `max_storage_buffer_binding_size` and the workgroup limits.
+    pub fn render(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        fans: &[FanParams],
+        cols: u32,
+        rows: u32,
+        step_vox: f32,
+    ) -> Result<Vec<f32>> {
+        if !(step_vox.is_finite() && step_vox > 0.0) {
+            return Err(Error::param("step", format!("{step_vox} voxels: must be > 0")));
+        }
+        if cols == 0 || rows == 0 {
+            return Err(Error::param("pixels", "both counts must be > 0"));
+        }
+        if self.sampling == Sampling::Hardware
+            && volume.format == TexelFormat::R32Float
+            && !device
+                .features()
+                .contains(wgpu::Features::FLOAT32_FILTERABLE)
+        {
+            return Err(Error::Gpu(
+                "hardware sampling of r32float needs FLOAT32_FILTERABLE, absent on this device"
+                    .into(),
+            ));
+        }
+        let limits = device.limits();
+        let image_bytes = cols as u64 * rows as u64 * 4;
+        let max_out = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        if image_bytes > max_out {
+            return Err(Error::DeviceLimit(format!(
+                "one {cols}x{rows} image ({image_bytes} bytes) exceeds the device's storage \
+                 binding limit ({max_out} bytes)"
+            )));
+        }
+        let wg = limits.max_compute_workgroups_per_dimension;
+        if cols.div_ceil(8) > wg || rows.div_ceil(8) > wg {
+            return Err(Error::DeviceLimit(format!(
+                "{cols}x{rows} pixels exceed {wg} workgroups per dimension"
+            )));
+        }
+        let per_dispatch = ((max_out / image_bytes) as usize).min(wg as usize).max(1);
+        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
+        for chunk in fans.chunks(per_dispatch) {
+            out.extend(self.dispatch(device, queue, volume, chunk, cols, rows, step_vox)?);
+        }
+        Ok(out)
+    }
+
+    fn dispatch(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        fans: &[FanParams],
+        cols: u32,
+        rows: u32,
+        step_vox: f32,
+    ) -> Result<Vec<f32>> {
+        let n = fans.len() as u32;
+        let params = MarchParams {
+            dims: [
+                volume.dims[0] as u32,
+                volume.dims[1] as u32,
+                volume.dims[2] as u32,
+                0,
+            ],
+            cols,
+            rows,
+            n_fans: n,
+            _pad0: 0,
+            step_vox,
+            _pad1: [0.0; 3],
+        };
+        let out_size = cols as u64 * rows as u64 * 4 * n as u64;
+        let out_buf = with_validation(device, "ray-march dispatch", || {
+            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr march params"),
+                contents: bytemuck::bytes_of(&params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+            let fan_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr fans"),
+                contents: bytemuck::cast_slice(fans),
+                usage: wgpu::BufferUsages::STORAGE,
+            });
+            let out_buf = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("lfdrr wepl out"),
+                size: out_size,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let mut entries = vec![
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: fan_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: out_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: wgpu::BindingResource::TextureView(&volume.view),
+                },
+            ];
+            if let Some(s) = &self.sampler {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: wgpu::BindingResource::Sampler(s),
+                });
+            }
+            let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("lfdrr ray-march"),
+                layout: &self.layout,
+                entries: &entries,
+            });
+            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("lfdrr ray-march"),
+            });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("lfdrr ray-march"),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(cols.div_ceil(8), rows.div_ceil(8), n);
+            }
+            queue.submit([enc.finish()]);
+            out_buf
+        })?;
+        readback::read_f32(device, queue, &out_buf, out_size)
+    }
+}

@@ -1,0 +1,63 @@
+//! Shared test helpers: the GPU context (printing the adapter, failing loudly when none exists)
+//! and small synthetic volumes.
+#![allow(dead_code)]
+
+use glam::{DMat3, DVec3};
+use lfdrr::gpu::GpuContext;
+use lfdrr::volume::Volume;
+
+/// A headless device; panics with a clear message when no adapter exists (never skips).
+pub fn gpu() -> GpuContext {
+    match GpuContext::new_headless() {
+        Ok(ctx) => {
+            eprintln!("GPU test adapter: {}", ctx.adapter_line());
+            ctx
+        }
+        Err(e) => panic!(
+            "GPU tests need a Vulkan adapter and none was found ({e}). Install Mesa lavapipe: \
+             `apt-get install -y mesa-vulkan-drivers` (.ci/run does)"
+        ),
+    }
+}
+
+/// A volume of constant HU, axis-aligned, centred at the origin.
+pub fn constant_volume(dims: [usize; 3], spacing_mm: [f64; 3], hu: f32) -> Volume {
+    let n = dims[0] * dims[1] * dims[2];
+    let origin = -DVec3::new(
+        (dims[0] as f64 - 1.0) * 0.5 * spacing_mm[0],
+        (dims[1] as f64 - 1.0) * 0.5 * spacing_mm[1],
+        (dims[2] as f64 - 1.0) * 0.5 * spacing_mm[2],
+    );
+    Volume::new(dims, spacing_mm, origin, DMat3::IDENTITY, vec![hu; n], None).unwrap()
+}
+
+/// A deterministic pseudo-random stream in [0, 1).
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+}
+
+/// A volume of random HU in [-1000, 2000] with the given geometry.
+pub fn random_volume(
+    dims: [usize; 3],
+    spacing_mm: [f64; 3],
+    origin: DVec3,
+    direction: DMat3,
+    seed: u64,
+) -> Volume {
+    let mut rng = Rng(seed);
+    let n = dims[0] * dims[1] * dims[2];
+    let hu = (0..n).map(|_| rng.range(-1000.0, 2000.0) as f32).collect();
+    Volume::new(dims, spacing_mm, origin, direction, hu, None).unwrap()
+}
