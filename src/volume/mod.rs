@@ -15,6 +15,10 @@ use glam::{DMat3, DMat4, DVec3};
 
 use crate::error::{Error, Result};
 
+/// Largest |HU| accepted: far beyond metal (~30000 on extended-scale CTs), short of f32 overflow
+/// in any line integral.
+pub const HU_LIMIT: f32 = 1.0e6;
+
 /// A CT scan: Hounsfield units on a regular grid.
 #[derive(Clone, Debug)]
 pub struct Volume {
@@ -106,6 +110,13 @@ impl Volume {
             let (i, j, k) = self.unravel(idx);
             return Err(self.invalid(format!(
                 "voxel ({i}, {j}, {k}) is {} (NaN/inf voxels are refused)",
+                self.hu[idx]
+            )));
+        }
+        if let Some(idx) = self.hu.iter().position(|v| v.abs() > HU_LIMIT) {
+            let (i, j, k) = self.unravel(idx);
+            return Err(self.invalid(format!(
+                "voxel ({i}, {j}, {k}) is {} HU, beyond the plausible range +-{HU_LIMIT}                  (is the data scaled or not in HU?)",
                 self.hu[idx]
             )));
         }
