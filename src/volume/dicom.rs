@@ -18,8 +18,7 @@ use dicom_core::value::PrimitiveValue;
 use dicom_core::{DataElement, Tag, VR};
 use dicom_dictionary_std::{tags, uids};
 use dicom_object::{
-    file::ReadPreamble, DefaultDicomObject, FileMetaTableBuilder, InMemDicomObject,
-    OpenFileOptions,
+    file::ReadPreamble, DefaultDicomObject, FileMetaTableBuilder, InMemDicomObject, OpenFileOptions,
 };
 use glam::DVec3;
 
@@ -85,7 +84,7 @@ pub fn read_series(dir: &Path) -> Result<Volume> {
         return Err(Error::format(
             dir,
             format!(
-                "no DICOM image in this directory ({} files; {})",
+                "no DICOM image in this directory ({} file(s); {})",
                 files.len(),
                 skipped.first().map_or("it is empty", |s| s.as_str())
             ),
@@ -178,8 +177,12 @@ fn opt_number(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Resu
 
 fn uint(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Result<u32> {
     let elem = obj.get(tag).ok_or_else(|| missing(path, name, tag))?;
-    elem.to_int::<u32>()
-        .map_err(|e| Error::format(path, format!("{name} {tag} is not an unsigned integer: {e}")))
+    elem.to_int::<u32>().map_err(|e| {
+        Error::format(
+            path,
+            format!("{name} {tag} is not an unsigned integer: {e}"),
+        )
+    })
 }
 
 fn text(obj: &InMemDicomObject, tag: Tag) -> Option<String> {
@@ -201,7 +204,10 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
     )?;
     if let Some(m) = text(obj, tags::MODALITY) {
         if m != "CT" {
-            tracing::warn!("{}: Modality is {m}, not CT; values are taken as HU", path.display());
+            tracing::warn!(
+                "{}: Modality is {m}, not CT; values are taken as HU",
+                path.display()
+            );
         }
     }
     if obj.get(tags::SAMPLES_PER_PIXEL).is_some() {
@@ -258,8 +264,7 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
         None => bits_allocated,
     };
     let signed = uint(path, obj, tags::PIXEL_REPRESENTATION, "PixelRepresentation")?;
-    if ![8, 16, 32].contains(&bits_allocated) || bits_stored == 0 || bits_stored > bits_allocated
-    {
+    if ![8, 16, 32].contains(&bits_allocated) || bits_stored == 0 || bits_stored > bits_allocated {
         return Err(Error::format(
             path,
             format!(
@@ -278,7 +283,9 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
         if hb + 1 != bits_stored {
             return Err(Error::format(
                 path,
-                format!("HighBit {hb} with BitsStored {bits_stored}: only HighBit = BitsStored - 1"),
+                format!(
+                    "HighBit {hb} with BitsStored {bits_stored}: only HighBit = BitsStored - 1"
+                ),
             ));
         }
     }
@@ -387,7 +394,8 @@ fn assemble(dir: &Path, mut slices: Vec<Slice>) -> Result<Volume> {
         [
             DVec3::new(f.iop[0], f.iop[1], f.iop[2]),
             DVec3::new(f.iop[3], f.iop[4], f.iop[5]),
-            DVec3::new(f.iop[0], f.iop[1], f.iop[2]).cross(DVec3::new(f.iop[3], f.iop[4], f.iop[5])),
+            DVec3::new(f.iop[0], f.iop[1], f.iop[2])
+                .cross(DVec3::new(f.iop[3], f.iop[4], f.iop[5])),
         ],
         "ImageOrientationPatient",
     )?;
@@ -572,13 +580,19 @@ pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
             let q = (v.round() as f64 - intercept) as i16;
             pixels.extend_from_slice(&q.to_le_bytes());
         }
-        let str_elem = |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
+        let str_elem =
+            |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
         let us = |tag: Tag, v: u16| DataElement::new(tag, VR::US, PrimitiveValue::from(v));
         let obj = InMemDicomObject::from_element_iter([
             DataElement::new(
                 tags::IMAGE_TYPE,
                 VR::CS,
-                PrimitiveValue::Strs(["DERIVED", "SECONDARY", "AXIAL"].map(String::from).into_iter().collect()),
+                PrimitiveValue::Strs(
+                    ["DERIVED", "SECONDARY", "AXIAL"]
+                        .map(String::from)
+                        .into_iter()
+                        .collect(),
+                ),
             ),
             str_elem(tags::SOP_CLASS_UID, VR::UI, uids::CT_IMAGE_STORAGE),
             str_elem(tags::SOP_INSTANCE_UID, VR::UI, &instance),

@@ -8,8 +8,8 @@
 //! through ITK/SimpleITK/3D Slicer.
 //!
 //! This module also holds the small helpers the other readers share: sample decoding
-//! ([`Sample`], [`decode`]), bounded reads ([`read_exact_bounded`]), direction-cosine checks
-//! ([`unit_axes`]) and atomic writes ([`write_atomic`]).
+//! (`Sample`, `decode`), bounded reads (`read_exact_bounded`), direction-cosine checks
+//! (`unit_axes`) and atomic writes (`write_atomic`).
 
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read, Seek, SeekFrom, Write};
@@ -398,9 +398,9 @@ pub fn read(path: &Path) -> Result<Volume> {
 
     let data_file = h.get(&["ElementDataFile"]).unwrap_or_default();
     let header_size = h.numbers::<i64>(&["HeaderSize"], 1)?.map(|v| v[0]);
-    let (mut data, data_path): (Box<dyn Read>, PathBuf) = if data_file.eq_ignore_ascii_case("LOCAL")
-    {
-        (Box::new(reader), path.to_path_buf())
+    // Errors name the header and, for a separate data file, that file too.
+    let (mut data, location): (Box<dyn Read>, String) = if data_file.eq_ignore_ascii_case("LOCAL") {
+        (Box::new(reader), String::new())
     } else if data_file.eq_ignore_ascii_case("LIST")
         || data_file.contains('%')
         || data_file.split_whitespace().count() != 1
@@ -415,6 +415,7 @@ pub fn read(path: &Path) -> Result<Volume> {
             .parent()
             .unwrap_or_else(|| Path::new("."))
             .join(data_file);
+        let location = format!(" in {}", raw.display());
         let mut f = File::open(&raw).map_err(|e| {
             Error::format(
                 path,
@@ -427,8 +428,10 @@ pub fn read(path: &Path) -> Result<Volume> {
                 let len = f.metadata().map_err(|e| Error::io(&raw, e))?.len();
                 let skip = len.checked_sub(nbytes as u64).ok_or_else(|| {
                     Error::format(
-                        &raw,
-                        format!("truncated: {len} bytes of voxel data, {nbytes} expected"),
+                        path,
+                        format!(
+                            "truncated: {len} bytes of voxel data{location}, {nbytes} expected"
+                        ),
                     )
                 })?;
                 f.seek(SeekFrom::Start(skip))
@@ -447,7 +450,7 @@ pub fn read(path: &Path) -> Result<Volume> {
             }
             _ => {}
         }
-        (Box::new(BufReader::new(f)), raw)
+        (Box::new(BufReader::new(f)), location)
     };
 
     let bytes = if compressed {
@@ -455,9 +458,10 @@ pub fn read(path: &Path) -> Result<Volume> {
             .numbers::<u64>(&["CompressedDataSize"], 1)?
             .map_or(u64::MAX, |v| v[0]);
         let mut z = ZlibDecoder::new(data.take(limit));
-        read_exact_bounded(&data_path, &mut z, nbytes, "zlib-compressed voxel data")?
+        let what = format!("zlib-compressed voxel data{location}");
+        read_exact_bounded(path, &mut z, nbytes, &what)?
     } else {
-        read_exact_bounded(&data_path, &mut data, nbytes, "voxel data")?
+        read_exact_bounded(path, &mut data, nbytes, &format!("voxel data{location}"))?
     };
     let hu = decode(&bytes, sample, big_endian, 1.0, 0.0);
     drop(bytes);
@@ -498,8 +502,21 @@ pub fn write_mha(path: &Path, vol: &Volume) -> Result<()> {
          DimSize = {nx} {ny} {nz}\n\
          ElementType = MET_FLOAT\n\
          ElementDataFile = LOCAL\n",
-        axes[0].x, axes[0].y, axes[0].z, axes[1].x, axes[1].y, axes[1].z, axes[2].x, axes[2].y,
-        axes[2].z, o.x, o.y, o.z, s[0], s[1], s[2],
+        axes[0].x,
+        axes[0].y,
+        axes[0].z,
+        axes[1].x,
+        axes[1].y,
+        axes[1].z,
+        axes[2].x,
+        axes[2].y,
+        axes[2].z,
+        o.x,
+        o.y,
+        o.z,
+        s[0],
+        s[1],
+        s[2],
     );
     write_atomic(path, |w| {
         w.write_all(header.as_bytes())?;

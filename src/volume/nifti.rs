@@ -59,7 +59,12 @@ pub fn read(path: &Path) -> Result<Volume> {
     // Skip the extensions between the header and vox_offset.
     let skip = layout.vox_offset - HEADER_BYTES;
     read_exact_bounded(path, &mut reader, skip, "header extensions")?;
-    let bytes = read_exact_bounded(path, &mut reader, layout.nbytes, "voxel data")?;
+    let data_what = if is_gz {
+        "voxel data (gzip)"
+    } else {
+        "voxel data"
+    };
+    let bytes = read_exact_bounded(path, &mut reader, layout.nbytes, data_what)?;
     drop(reader);
 
     let (slope, inter) = scaling(&header);
@@ -135,7 +140,7 @@ impl Layout {
         if !(3..=7).contains(&ndim) {
             return Err(Error::format(
                 path,
-                format!("dim[0] = {ndim}: a CT needs 3 dimensions (1..7 allowed, 3 or more here)"),
+                format!("dim[0] = {ndim}: a CT needs 3 (or up to 7 with extra dimensions of 1)"),
             ));
         }
         for (a, &d) in dim.iter().enumerate().take(4).skip(1) {
@@ -236,13 +241,16 @@ fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
         if !v.is_finite() || v == 0.0 {
             return Err(Error::format(
                 path,
-                format!("pixdim[{}] = {v}: voxel spacing must be finite and non-zero", a + 1),
+                format!(
+                    "pixdim[{}] = {v}: voxel spacing must be finite and non-zero",
+                    a + 1
+                ),
             ));
         }
         *p = v * unit;
     }
-    // RAS -> LPS: negate the x and y components.
-    let lps = |v: DVec3| DVec3::new(-v.x, -v.y, v.z);
+    // RAS -> LPS: negate the x and y components (`+ 0.0` turns -0.0 into 0.0 for printing).
+    let lps = |v: DVec3| DVec3::new(-v.x + 0.0, -v.y + 0.0, v.z + 0.0);
 
     if h.sform_code > 0 {
         let rows = [h.srow_x, h.srow_y, h.srow_z];
