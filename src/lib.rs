@@ -6,8 +6,9 @@
 
 pub mod error;
 pub mod geometry;
-pub mod metrics;
 pub mod gpu;
+pub mod lightfield;
+pub mod metrics;
 pub mod output;
 pub mod physics;
 pub mod render;

@@ -38,7 +38,11 @@ pub fn compare(test: &[f32], reference: &[f32]) -> Agreement {
     } else {
         0.0
     };
-    let rel_l2 = if r2 > 0.0 { (d2 / r2).sqrt() } else { d2.sqrt() };
+    let rel_l2 = if r2 > 0.0 {
+        (d2 / r2).sqrt()
+    } else {
+        d2.sqrt()
+    };
     Agreement {
         cc,
         rel_l2,

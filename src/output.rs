@@ -82,10 +82,7 @@ pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
 /// OpenEXR bytes: one float32 channel `Y`, `cols x rows`, row 0 at the top.
 pub fn exr_bytes(data: &[f32], cols: usize, rows: usize) -> Result<Vec<u8>> {
     use exr::prelude::*;
-    let channel = AnyChannel::new(
-        "Y",
-        FlatSamples::F32(data.to_vec()),
-    );
+    let channel = AnyChannel::new("Y", FlatSamples::F32(data.to_vec()));
     let layer = Layer::new(
         (cols, rows),
         LayerAttributes::named("drr"),
@@ -106,12 +103,18 @@ pub fn png_bytes(data: &[f32], cols: usize, rows: usize, window: Option<(f32, f3
     let (lo, hi) = window.unwrap_or_else(|| {
         data.iter()
             .filter(|v| v.is_finite())
-            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)))
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            })
     });
     let span = if hi > lo { hi - lo } else { 1.0 };
     let mut pixels = Vec::with_capacity(data.len() * 2);
     for v in data {
-        let x = if v.is_finite() { ((v - lo) / span).clamp(0.0, 1.0) } else { 0.0 };
+        let x = if v.is_finite() {
+            ((v - lo) / span).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         pixels.extend_from_slice(&((x * 65535.0).round() as u16).to_be_bytes());
     }
     let mut out = Vec::new();
@@ -142,13 +145,27 @@ pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Resul
 }
 
 /// Writes a stack of images (`n x rows x cols`) as one NPY, or each image to `stem_0000.ext`.
-pub fn write_stack(path: &Path, images: &[f32], n: usize, cols: usize, rows: usize) -> Result<Vec<PathBuf>> {
+pub fn write_stack(
+    path: &Path,
+    images: &[f32],
+    n: usize,
+    cols: usize,
+    rows: usize,
+) -> Result<Vec<PathBuf>> {
     if ImageFormat::from_path(path)? == ImageFormat::Npy {
         write_atomic(path, &npy_bytes(images, &[n, rows, cols]))?;
         return Ok(vec![path.to_path_buf()]);
     }
-    let stem = path.file_stem().unwrap_or_default().to_string_lossy().to_string();
-    let ext = path.extension().unwrap_or_default().to_string_lossy().to_string();
+    let stem = path
+        .file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
+    let ext = path
+        .extension()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
     let mut written = Vec::new();
     for (i, img) in images.chunks(cols * rows).enumerate() {
         let p = path.with_file_name(format!("{stem}_{i:04}.{ext}"));

@@ -58,7 +58,8 @@ fn siddon_reference(vol: &lfdrr::volume::Volume, r: &VoxelRay) -> f64 {
             continue;
         }
         let m = r.origin + r.dir * (0.5 * (w[0] + w[1]));
-        let idx = [0, 1, 2].map(|a| ((m[a] + 0.5).floor() as i64).clamp(0, dims[a] as i64 - 1) as usize);
+        let idx =
+            [0, 1, 2].map(|a| ((m[a] + 0.5).floor() as i64).clamp(0, dims[a] as i64 - 1) as usize);
         acc += len * lfdrr::physics::water_density(vol.at(idx[0], idx[1], idx[2])) as f64;
     }
     acc * r.mm_per_t
@@ -72,8 +73,17 @@ fn constant_box_chords_are_exact() {
     let half = DVec3::new(15.0, 16.0, 15.0); // box half extents: n * spacing / 2
     let mut rng = Rng(7);
     for _ in 0..2000 {
-        let a = DVec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)) * 400.0;
-        let b = DVec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)) * half * 0.9;
+        let a = DVec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ) * 400.0;
+        let b = DVec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ) * half
+            * 0.9;
         let got = r.integrate(&ray(&vol, a, b));
         // Analytic slab test in mm.
         let d = b - a;
@@ -92,18 +102,37 @@ fn constant_box_chords_are_exact() {
 fn matches_independent_siddon_on_oblique_anisotropic_volume() {
     let dir = DMat3::from_rotation_z(0.3) * DMat3::from_rotation_x(-0.2);
     let dir = DMat3::from_cols(-dir.x_axis, dir.y_axis, dir.z_axis); // a flipped axis too
-    let vol = random_volume([17, 13, 7], [0.7, 0.7, 5.0], DVec3::new(5.0, -3.0, 12.0), dir, 3);
+    let vol = random_volume(
+        [17, 13, 7],
+        [0.7, 0.7, 5.0],
+        DVec3::new(5.0, -3.0, 12.0),
+        dir,
+        3,
+    );
     let r = ExactRenderer::new(&vol);
     let c = vol.center_mm();
     let mut rng = Rng(11);
     let (mut num, mut den) = (0.0, 0.0);
     for _ in 0..5000 {
-        let a = c + DVec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)).normalize() * 300.0;
-        let b = c + DVec3::new(rng.range(-8.0, 8.0), rng.range(-8.0, 8.0), rng.range(-16.0, 16.0));
+        let a = c + DVec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        )
+        .normalize()
+            * 300.0;
+        let b = c + DVec3::new(
+            rng.range(-8.0, 8.0),
+            rng.range(-8.0, 8.0),
+            rng.range(-16.0, 16.0),
+        );
         let vr = ray(&vol, a, b);
         let got = r.integrate(&vr);
         let want = siddon_reference(&vol, &vr);
-        assert!((got - want).abs() <= 1e-9 * want.abs().max(1.0), "{got} vs {want}");
+        assert!(
+            (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+            "{got} vs {want}"
+        );
         num += (got - want).powi(2);
         den += want * want;
     }
@@ -115,7 +144,8 @@ fn phantom_drr_converges_to_analytic() {
     let p = Phantom::thorax();
     let vol = p.voxelize([160, 112, 128], [2.0; 3], 2).unwrap();
     let mut geo = BeamGeometry::reference(vol.center_mm());
-    geo.detector = lfdrr::geometry::Detector::from_field(96, 96, [300.0, 300.0], 1000.0, 1600.0).unwrap();
+    geo.detector =
+        lfdrr::geometry::Detector::from_field(96, 96, [300.0, 300.0], 1000.0, 1600.0).unwrap();
     let fan = geo.ray_fan(&Pose::new([4.0, -3.0, 2.0], [5.0, 0.0, -4.0]));
     let img = ExactRenderer::new(&vol).render(&fan);
     let truth: Vec<f32> = (0..fan.len())
@@ -136,40 +166,86 @@ fn hard_cases_are_finite_and_unbiased() {
     let r = ExactRenderer::new(&vol);
     // The box spans [-4, 4] mm on each axis.
     // Miss: exactly 0.
-    assert_eq!(r.integrate(&ray(&vol, DVec3::new(-100.0, 5.0, 0.0), DVec3::new(100.0, 5.0, 0.0))), 0.0);
+    assert_eq!(
+        r.integrate(&ray(
+            &vol,
+            DVec3::new(-100.0, 5.0, 0.0),
+            DVec3::new(100.0, 5.0, 0.0)
+        )),
+        0.0
+    );
     // Axis-parallel through the middle, and along an internal voxel face (x = 0 is a face).
     for y in [0.0, 0.5, -3.9, 1.0] {
-        let v = r.integrate(&ray(&vol, DVec3::new(-100.0, y, 0.3), DVec3::new(100.0, y, 0.3)));
+        let v = r.integrate(&ray(
+            &vol,
+            DVec3::new(-100.0, y, 0.3),
+            DVec3::new(100.0, y, 0.3),
+        ));
         assert!((v - 8.0).abs() < 1e-12, "y={y}: {v}");
     }
     // Grazing the lower face (inside by the half-open rule) and the upper face (outside).
-    let lo = r.integrate(&ray(&vol, DVec3::new(-100.0, -4.0, 0.0), DVec3::new(100.0, -4.0, 0.0)));
-    let hi = r.integrate(&ray(&vol, DVec3::new(-100.0, 4.0, 0.0), DVec3::new(100.0, 4.0, 0.0)));
+    let lo = r.integrate(&ray(
+        &vol,
+        DVec3::new(-100.0, -4.0, 0.0),
+        DVec3::new(100.0, -4.0, 0.0),
+    ));
+    let hi = r.integrate(&ray(
+        &vol,
+        DVec3::new(-100.0, 4.0, 0.0),
+        DVec3::new(100.0, 4.0, 0.0),
+    ));
     assert!((lo - 8.0).abs() < 1e-12 && hi == 0.0, "{lo} {hi}");
     // Through an edge and a corner exactly: finite, zero (touching) or the exact chord.
-    let corner = r.integrate(&ray(&vol, DVec3::new(-104.0, -104.0, -104.0), DVec3::new(4.0, 4.0, 4.0)));
+    let corner = r.integrate(&ray(
+        &vol,
+        DVec3::new(-104.0, -104.0, -104.0),
+        DVec3::new(4.0, 4.0, 4.0),
+    ));
     assert!((corner - 8.0 * 3f64.sqrt()).abs() < 1e-9, "{corner}");
-    let edge = r.integrate(&ray(&vol, DVec3::new(-4.0, -100.0, -4.0), DVec3::new(-4.0, 100.0, -4.0)));
-    assert!(edge.is_finite() && (edge == 0.0 || (edge - 8.0).abs() < 1e-12), "{edge}");
+    let edge = r.integrate(&ray(
+        &vol,
+        DVec3::new(-4.0, -100.0, -4.0),
+        DVec3::new(-4.0, 100.0, -4.0),
+    ));
+    assert!(
+        edge.is_finite() && (edge == 0.0 || (edge - 8.0).abs() < 1e-12),
+        "{edge}"
+    );
     // Diagonal through voxel corners (ties in all three axes at every crossing).
-    let diag = r.integrate(&ray(&vol, DVec3::new(-10.0, -10.0, -10.0), DVec3::new(10.0, 10.0, 10.0)));
+    let diag = r.integrate(&ray(
+        &vol,
+        DVec3::new(-10.0, -10.0, -10.0),
+        DVec3::new(10.0, 10.0, 10.0),
+    ));
     assert!((diag - 8.0 * 3f64.sqrt()).abs() < 1e-9, "{diag}");
 
     // One voxel thick.
     let thin = constant_volume([10, 10, 1], [1.0, 1.0, 5.0], 0.0);
     let rt = ExactRenderer::new(&thin);
-    let v = rt.integrate(&ray(&thin, DVec3::new(0.2, 0.1, -100.0), DVec3::new(0.2, 0.1, 100.0)));
+    let v = rt.integrate(&ray(
+        &thin,
+        DVec3::new(0.2, 0.1, -100.0),
+        DVec3::new(0.2, 0.1, 100.0),
+    ));
     assert!((v - 5.0).abs() < 1e-12, "{v}");
 
     // Metal: HU 3000 gives density 4, exactly.
     let metal = constant_volume([4, 4, 4], [1.0; 3], 3000.0);
-    let v = ExactRenderer::new(&metal).integrate(&ray(&metal, DVec3::new(-50.0, 0.1, 0.1), DVec3::new(50.0, 0.1, 0.1)));
+    let v = ExactRenderer::new(&metal).integrate(&ray(
+        &metal,
+        DVec3::new(-50.0, 0.1, 0.1),
+        DVec3::new(50.0, 0.1, 0.1),
+    ));
     assert!((v - 16.0).abs() < 1e-9, "{v}");
 
     // f32 extremes within the accepted HU range: nothing NaN or infinite.
     for hu in [1.0e6f32, -1.0e6, f32::MIN_POSITIVE, -999.999_94] {
         let v = constant_volume([4, 4, 4], [1.0; 3], hu);
-        let x = ExactRenderer::new(&v).integrate(&ray(&v, DVec3::new(-50.0, 0.3, 0.2), DVec3::new(50.0, 0.3, 0.2)));
+        let x = ExactRenderer::new(&v).integrate(&ray(
+            &v,
+            DVec3::new(-50.0, 0.3, 0.2),
+            DVec3::new(50.0, 0.3, 0.2),
+        ));
         assert!(x.is_finite() && x >= 0.0, "hu {hu}: {x}");
     }
 }
@@ -183,7 +259,8 @@ fn handedness_left_is_right_superior_is_top() {
     vol.hu[idx(16, 10, 10)] = 1000.0; // +x: left
     vol.hu[idx(10, 10, 17)] = 3000.0; // +z: superior
     let mut geo = BeamGeometry::reference(vol.center_mm());
-    geo.detector = lfdrr::geometry::Detector::from_field(41, 41, [82.0, 82.0], 1000.0, 1600.0).unwrap();
+    geo.detector =
+        lfdrr::geometry::Detector::from_field(41, 41, [82.0, 82.0], 1000.0, 1600.0).unwrap();
     let img = ExactRenderer::new(&vol).render(&geo.ray_fan(&Pose::IDENTITY));
     let argmax = |pred: &dyn Fn(f32) -> bool| {
         let i = img.iter().position(|v| pred(*v)).expect("a bright pixel");
@@ -191,6 +268,12 @@ fn handedness_left_is_right_superior_is_top() {
     };
     let (r_left, c_left) = argmax(&|v| v > 3.0 && v < 5.0);
     let (r_sup, c_sup) = argmax(&|v| v > 7.0);
-    assert!(c_left > 20 && r_left == 20, "left voxel at row {r_left} col {c_left}");
-    assert!(r_sup < 20 && c_sup == 20, "superior voxel at row {r_sup} col {c_sup}");
+    assert!(
+        c_left > 20 && r_left == 20,
+        "left voxel at row {r_left} col {c_left}"
+    );
+    assert!(
+        r_sup < 20 && c_sup == 20,
+        "superior voxel at row {r_sup} col {c_sup}"
+    );
 }

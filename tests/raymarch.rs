@@ -8,9 +8,9 @@ use glam::DVec3;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::metrics::compare;
+use lfdrr::render::density_of;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{raymarch_cpu, FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
-use lfdrr::render::density_of;
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
 
@@ -38,22 +38,30 @@ fn gpu_matches_cpu_twin() {
         .voxelize([64, 48, 56], [5.0, 4.5, 4.6], 1)
         .unwrap();
     let geo = small_geo(&vol, 48, 320.0);
-    let fans: Vec<_> = [Pose::IDENTITY, Pose::new([7.0, -4.0, 3.0], [12.0, -8.0, 15.0])]
-        .iter()
-        .map(|p| FanParams::new(&vol.voxel_from_world(), &geo.ray_fan(p)))
-        .collect();
+    let fans: Vec<_> = [
+        Pose::IDENTITY,
+        Pose::new([7.0, -4.0, 3.0], [12.0, -8.0, 15.0]),
+    ]
+    .iter()
+    .map(|p| FanParams::new(&vol.voxel_from_world(), &geo.ray_fan(p)))
+    .collect();
     let density = density_of(&vol);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     for sampling in samplings(&ctx) {
         let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
         for step in [1.0f32, 0.5, 0.25] {
-            let got = rm.render(&ctx.device, &ctx.queue, &gv, &fans, 48, 48, step).unwrap();
+            let got = rm
+                .render(&ctx.device, &ctx.queue, &gv, &fans, 48, 48, step)
+                .unwrap();
             for (i, fan) in fans.iter().enumerate() {
                 let cpu = raymarch_cpu(&density, vol.dims, fan, 48, 48, step);
                 let g = &got[i * 48 * 48..(i + 1) * 48 * 48];
                 let ag = compare(g, &cpu);
                 let peak = cpu.iter().cloned().fold(0.0f32, f32::max) as f64;
-                assert!(ag.max_abs < 2e-3 * peak, "{sampling:?} h={step} fan {i}: {ag:?}");
+                assert!(
+                    ag.max_abs < 2e-3 * peak,
+                    "{sampling:?} h={step} fan {i}: {ag:?}"
+                );
                 assert!(g.iter().all(|v| v.is_finite()));
             }
         }
@@ -73,9 +81,14 @@ fn constant_box_gives_chord_lengths() {
         let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
         // Any step: a constant (clamp-to-edge) volume integrates exactly to the chord.
         for step in [2.0f32, 0.5] {
-            let got = rm.render(&ctx.device, &ctx.queue, &gv, &[params], 32, 32, step).unwrap();
+            let got = rm
+                .render(&ctx.device, &ctx.queue, &gv, &[params], 32, 32, step)
+                .unwrap();
             for (g, e) in got.iter().zip(&exact) {
-                assert!((g - e).abs() < 2e-4 * e.max(1.0), "{sampling:?} h={step}: {g} vs {e}");
+                assert!(
+                    (g - e).abs() < 2e-4 * e.max(1.0),
+                    "{sampling:?} h={step}: {g} vs {e}"
+                );
             }
         }
     }
@@ -84,23 +97,31 @@ fn constant_box_gives_chord_lengths() {
 #[test]
 fn converges_as_step_shrinks_and_agrees_with_exact() {
     let ctx = gpu();
-    let vol = Phantom::thorax().voxelize([80, 56, 64], [4.0; 3], 2).unwrap();
+    let vol = Phantom::thorax()
+        .voxelize([80, 56, 64], [4.0; 3], 2)
+        .unwrap();
     let geo = small_geo(&vol, 64, 300.0);
     let fan = geo.ray_fan(&Pose::new([2.0, 6.0, -3.0], [-5.0, 10.0, 4.0]));
     let params = FanParams::new(&vol.voxel_from_world(), &fan);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
-    let fine = rm.render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.05).unwrap();
+    let fine = rm
+        .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.05)
+        .unwrap();
     let mut last = f64::INFINITY;
     for step in [2.0f32, 1.0, 0.5, 0.25] {
-        let img = rm.render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, step).unwrap();
+        let img = rm
+            .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, step)
+            .unwrap();
         let e = compare(&img, &fine).rel_l2;
         eprintln!("h = {step}: rel L2 vs h = 0.05: {e:.3e}");
         assert!(e < last, "error did not shrink at h={step}: {e} >= {last}");
         last = e;
     }
     let exact = ExactRenderer::new(&vol).render(&fan);
-    let half = rm.render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.5).unwrap();
+    let half = rm
+        .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.5)
+        .unwrap();
     let ag = compare(&half, &exact);
     eprintln!("h = 0.5 vs exact: {ag:?}");
     assert!(ag.cc > 0.999, "{ag:?}");
@@ -123,7 +144,9 @@ fn hard_cases_on_gpu() {
         let fan = geo.ray_fan(&Pose::IDENTITY);
         let params = FanParams::new(&vol.voxel_from_world(), &fan);
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
-        let got = rm.render(&ctx.device, &ctx.queue, &gv, &[params], 16, 16, 0.5).unwrap();
+        let got = rm
+            .render(&ctx.device, &ctx.queue, &gv, &[params], 16, 16, 0.5)
+            .unwrap();
         let exact = ExactRenderer::new(&vol).render(&fan);
         let mut misses = 0;
         for (g, e) in got.iter().zip(&exact) {
@@ -132,10 +155,16 @@ fn hard_cases_on_gpu() {
                 misses += 1;
                 assert_eq!(*g, 0.0, "{dims:?}: a missing ray must be exactly 0");
             } else {
-                assert!((g - e).abs() <= 1e-3 * e.abs(), "{dims:?} hu {hu}: {g} vs {e}");
+                assert!(
+                    (g - e).abs() <= 1e-3 * e.abs(),
+                    "{dims:?} hu {hu}: {g} vs {e}"
+                );
             }
         }
-        assert!(misses > 0, "{dims:?}: the 400 mm field should have missing rays");
+        assert!(
+            misses > 0,
+            "{dims:?}: the 400 mm field should have missing rays"
+        );
     }
     // Axis-parallel and grazing rays: a parallel-beam-like fan along x_b through a box face.
     let vol = constant_volume([8, 8, 8], [1.0; 3], 0.0);
@@ -155,7 +184,9 @@ fn hard_cases_on_gpu() {
         fans.push(FanParams::new(&v, &fan));
     }
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
-    let got = rm.render(&ctx.device, &ctx.queue, &gv, &fans, 1, 1, 0.5).unwrap();
+    let got = rm
+        .render(&ctx.device, &ctx.queue, &gv, &fans, 1, 1, 0.5)
+        .unwrap();
     for g in &got {
         assert!((g - 8.0).abs() < 1e-4, "axis-parallel/grazing: {g}");
     }
@@ -164,12 +195,16 @@ fn hard_cases_on_gpu() {
 #[test]
 fn r16float_texture_is_close() {
     let ctx = gpu();
-    let vol = Phantom::thorax().voxelize([64, 48, 56], [5.0, 4.5, 4.6], 1).unwrap();
+    let vol = Phantom::thorax()
+        .voxelize([64, 48, 56], [5.0, 4.5, 4.6], 1)
+        .unwrap();
     let geo = small_geo(&vol, 32, 300.0);
     let params = FanParams::new(&vol.voxel_from_world(), &geo.ray_fan(&Pose::IDENTITY));
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Hardware).unwrap();
     let g16 = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R16Float).unwrap();
-    let a = rm.render(&ctx.device, &ctx.queue, &g16, &[params], 32, 32, 0.5).unwrap();
+    let a = rm
+        .render(&ctx.device, &ctx.queue, &g16, &[params], 32, 32, 0.5)
+        .unwrap();
     let cpu = raymarch_cpu(&density_of(&vol), vol.dims, &params, 32, 32, 0.5);
     let ag = compare(&a, &cpu);
     eprintln!("r16float vs f32 CPU twin: {ag:?}");
@@ -184,10 +219,16 @@ fn bad_requests_are_refused() {
     let p = FanParams::new(&vol.voxel_from_world(), &geo.ray_fan(&Pose::IDENTITY));
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
-    let e = rm.render(&ctx.device, &ctx.queue, &gv, &[p], 4, 4, 0.0).unwrap_err();
+    let e = rm
+        .render(&ctx.device, &ctx.queue, &gv, &[p], 4, 4, 0.0)
+        .unwrap_err();
     assert!(e.to_string().contains("step"), "{e}");
-    let e = rm.render(&ctx.device, &ctx.queue, &gv, &[p], 0, 4, 0.5).unwrap_err();
+    let e = rm
+        .render(&ctx.device, &ctx.queue, &gv, &[p], 0, 4, 0.5)
+        .unwrap_err();
     assert!(e.to_string().contains("pixels"), "{e}");
-    let e = rm.render(&ctx.device, &ctx.queue, &gv, &[p], 100_000, 100_000, 0.5).unwrap_err();
+    let e = rm
+        .render(&ctx.device, &ctx.queue, &gv, &[p], 100_000, 100_000, 0.5)
+        .unwrap_err();
     assert!(e.to_string().contains("limit"), "{e}");
 }

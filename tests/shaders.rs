@@ -1,7 +1,7 @@
 //! Every WGSL file is composed and validated by naga (no GPU needed), and every host struct's
 //! size matches naga's layout of its WGSL twin.
 
-use lfdrr::gpu::shaders::{compose, validate, Sampling, SOURCES};
+use lfdrr::gpu::shaders::{compose_with, validate, Sampling, SOURCES, VARIANTS};
 
 /// Top-level entry files (the ones with a `@compute` entry point).
 fn entries() -> Vec<&'static str> {
@@ -13,12 +13,16 @@ fn entries() -> Vec<&'static str> {
 }
 
 #[test]
-fn every_shader_validates_with_both_samplers() {
+fn every_shader_validates_in_every_variant() {
     assert!(!entries().is_empty());
+    let (samplers, samples) = (VARIANTS[0].1, VARIANTS[1].1);
     for entry in entries() {
-        for sampling in [Sampling::Hardware, Sampling::Manual] {
-            let wgsl = compose(entry, sampling).unwrap();
-            validate(entry, &wgsl).unwrap_or_else(|e| panic!("{entry} {sampling:?}: {e}"));
+        for sampler in samplers {
+            for sample in samples {
+                let subs = [("SAMPLER", *sampler), ("SAMPLES", *sample)];
+                let wgsl = compose_with(entry, &subs).unwrap();
+                validate(entry, &wgsl).unwrap_or_else(|e| panic!("{entry} {subs:?}: {e}"));
+            }
         }
     }
 }
@@ -31,7 +35,11 @@ fn every_wgsl_file_on_disk_is_embedded() {
         for e in std::fs::read_dir(dir.join(sub)).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "wgsl") {
-                let rel = p.strip_prefix(&dir).unwrap().to_string_lossy().replace('\\', "/");
+                let rel = p
+                    .strip_prefix(&dir)
+                    .unwrap()
+                    .to_string_lossy()
+                    .replace('\\', "/");
                 on_disk.push(rel);
             }
         }
@@ -46,7 +54,14 @@ fn every_wgsl_file_on_disk_is_embedded() {
 
 /// Size of the WGSL struct `name` in `entry` according to naga's layouter.
 fn wgsl_size(entry: &str, name: &str) -> u32 {
-    let wgsl = compose(entry, Sampling::Hardware).unwrap();
+    let wgsl = compose_with(
+        entry,
+        &[
+            ("SAMPLER", Sampling::Hardware.include()),
+            ("SAMPLES", "shared/samples_f32.wgsl"),
+        ],
+    )
+    .unwrap();
     let module = validate(entry, &wgsl).unwrap();
     let mut layouter = naga::proc::Layouter::default();
     layouter.update(module.to_ctx()).unwrap();
@@ -62,8 +77,16 @@ fn wgsl_size(entry: &str, name: &str) -> u32 {
 fn host_structs_match_naga_layout() {
     use lfdrr::render::raymarch::{FanParams, MarchParams};
     let pairs: &[(&str, &str, usize)] = &[
-        ("raymarch.wgsl", "MarchParams", std::mem::size_of::<MarchParams>()),
-        ("raymarch.wgsl", "FanParams", std::mem::size_of::<FanParams>()),
+        (
+            "raymarch.wgsl",
+            "MarchParams",
+            std::mem::size_of::<MarchParams>(),
+        ),
+        (
+            "raymarch.wgsl",
+            "FanParams",
+            std::mem::size_of::<FanParams>(),
+        ),
     ];
     for (entry, name, host) in pairs {
         assert_eq!(wgsl_size(entry, name) as usize, *host, "{name} in {entry}");

@@ -99,7 +99,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
     let (cols, rows) = (geo.detector.cols, geo.detector.rows);
     let machine = machine_line();
-    eprintln!("bench: {} loaded in {load_s:.2} s; {} poses; {machine}", a.ct.display(), poses.len());
+    eprintln!(
+        "bench: {} loaded in {load_s:.2} s; {} poses; {machine}",
+        a.ct.display(),
+        poses.len()
+    );
 
     // Exact references (also the exact renderer's timing).
     let t = Instant::now();
@@ -155,12 +159,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
             let mut ags = Vec::new();
             for (p, r) in params.iter().zip(&refs) {
                 let t = Instant::now();
-                let img = rm.render(&ctx.device, &ctx.queue, &gv, std::slice::from_ref(p), cols, rows, step)?;
+                let img = rm.render(
+                    &ctx.device,
+                    &ctx.queue,
+                    &gv,
+                    std::slice::from_ref(p),
+                    cols,
+                    rows,
+                    step,
+                )?;
                 ms.push(t.elapsed().as_secs_f64() * 1e3);
                 ags.push(compare(&img, r));
             }
             let row = Row {
-                method: format!("ray-march ({}, {:?} trilinear)", format.name(), sampling).to_lowercase(),
+                method: format!("ray-march ({}, {:?} trilinear)", format.name(), sampling)
+                    .to_lowercase(),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
                 ms: median(&ms),
@@ -172,7 +185,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 mean_rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len() as f64,
                 max_abs: ags.iter().map(|a| a.max_abs).fold(0.0, f64::max),
             };
-            eprintln!("  {} {}: {:.1} ms, CC {:.6}", row.method, row.params, row.ms, row.worst_cc);
+            eprintln!(
+                "  {} {}: {:.1} ms, CC {:.6}",
+                row.method, row.params, row.ms, row.worst_cc
+            );
             rows_out.push(row);
         }
     }
@@ -189,7 +205,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
     writeln!(
         md,
         "- geometry: SAD {} mm, SID {} mm, {}x{} pixels, {} poses within +-10 deg / +-20 mm",
-        geo.sad_mm, geo.sid_mm, cols, rows, poses.len()
+        geo.sad_mm,
+        geo.sid_mm,
+        cols,
+        rows,
+        poses.len()
     )?;
     writeln!(md, "- machine: {machine}")?;
     writeln!(md, "- GPU adapter: {adapter}")?;

@@ -126,7 +126,8 @@ impl GeometryArgs {
     pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
         let px = pair("pixels", &self.pixels)?;
         anyhow::ensure!(
-            px.iter().all(|p| *p >= 1.0 && p.fract() == 0.0 && *p <= 16384.0),
+            px.iter()
+                .all(|p| *p >= 1.0 && p.fract() == 0.0 && *p <= 16384.0),
             "--pixels `{}`: whole numbers between 1 and 16384",
             self.pixels
         );
@@ -142,7 +143,9 @@ impl GeometryArgs {
                     principal_offset_mm: [0.0; 2],
                 }
             }
-            None => Detector::from_field(cols, rows, pair("field", &self.field)?, self.sad, self.sid)?,
+            None => {
+                Detector::from_field(cols, rows, pair("field", &self.field)?, self.sad, self.sid)?
+            }
         };
         if let Some(o) = &self.principal_offset {
             let v = numbers("principal-offset", o)?;
@@ -188,8 +191,8 @@ pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<
             .parse::<Pose>()
             .map_err(|e| anyhow::anyhow!("--pose {e}"))?]),
         (None, Some(f)) => {
-            let text = std::fs::read_to_string(f)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            let text =
+                std::fs::read_to_string(f).map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
             Ok(Pose::parse_list(&text, &f.display().to_string())?)
         }
         (None, None) => Ok(vec![Pose::IDENTITY]),

@@ -203,10 +203,18 @@ impl BeamGeometry {
 
     /// Source and pixel grid, in CT (LPS) mm, of the static CT seen by a patient moved by `pose`.
     pub fn ray_fan(&self, pose: &Pose) -> RayFan {
+        self.fan_in(self.ct_from_beam(), pose)
+    }
+
+    /// The same fan in the (static) beam frame: the light-field frame.
+    pub fn ray_fan_beam(&self, pose: &Pose) -> RayFan {
+        self.fan_in(DMat4::IDENTITY, pose)
+    }
+
+    fn fan_in(&self, target_from_beam: DMat4, pose: &Pose) -> RayFan {
         // Moved patient x' = R x + t: the static CT sees source/detector at R^T (p - t).
-        let ct_from_beam = self.ct_from_beam();
         let static_from_moved = pose.beam_from_moved().inverse();
-        let m = ct_from_beam * static_from_moved;
+        let m = target_from_beam * static_from_moved;
         let (p00, cs, rs) = self.detector_grid_in_beam();
         RayFan {
             source_mm: m.transform_point3(self.source_in_beam()),
@@ -265,7 +273,10 @@ mod tests {
         let fan = g.ray_fan(&Pose::IDENTITY);
         let rel = fan.source_mm - g.isocenter_mm;
         // Anterior is -y in LPS.
-        assert!((rel - DVec3::new(0.0, -1000.0, 0.0)).length() < 1e-9, "{rel}");
+        assert!(
+            (rel - DVec3::new(0.0, -1000.0, 0.0)).length() < 1e-9,
+            "{rel}"
+        );
         // Image right (increasing column) is patient left (+x), up is superior (+z).
         assert!(fan.col_step_mm.x > 0.0 && fan.col_step_mm.y.abs() < 1e-12);
         assert!(fan.row_step_mm.z < 0.0);
@@ -277,7 +288,10 @@ mod tests {
         g.gantry_deg = 90.0;
         let fan = g.ray_fan(&Pose::IDENTITY);
         let rel = fan.source_mm - g.isocenter_mm;
-        assert!((rel - DVec3::new(1000.0, 0.0, 0.0)).length() < 1e-9, "{rel}");
+        assert!(
+            (rel - DVec3::new(1000.0, 0.0, 0.0)).length() < 1e-9,
+            "{rel}"
+        );
     }
 
     #[test]

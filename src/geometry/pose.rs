@@ -92,9 +92,9 @@ impl Pose {
             if line.is_empty() {
                 continue;
             }
-            let pose = line.parse::<Pose>().map_err(|e| {
-                Error::param("poses", format!("{origin} line {}: {e}", n + 1))
-            })?;
+            let pose = line
+                .parse::<Pose>()
+                .map_err(|e| Error::param("poses", format!("{origin} line {}: {e}", n + 1)))?;
             out.push(pose);
         }
         if out.is_empty() {

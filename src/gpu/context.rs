@@ -145,7 +145,9 @@ pub fn with_validation<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() ->
     let oom_err = pollster::block_on(oom.pop());
     let val_err = pollster::block_on(scope.pop());
     if let Some(e) = oom_err {
-        return Err(Error::DeviceLimit(format!("{what}: out of device memory: {e}")));
+        return Err(Error::DeviceLimit(format!(
+            "{what}: out of device memory: {e}"
+        )));
     }
     if let Some(e) = val_err {
         return Err(Error::Gpu(format!("{what}: {e}")));

@@ -7,10 +7,43 @@ use crate::error::{Error, Result};
 /// Every WGSL file in `shaders/`, by path relative to it.
 pub const SOURCES: &[(&str, &str)] = &[
     ("raymarch.wgsl", include_str!("../../shaders/raymarch.wgsl")),
-    ("shared/params.wgsl", include_str!("../../shaders/shared/params.wgsl")),
-    ("shared/ray.wgsl", include_str!("../../shaders/shared/ray.wgsl")),
-    ("shared/sample_hw.wgsl", include_str!("../../shaders/shared/sample_hw.wgsl")),
-    ("shared/sample_manual.wgsl", include_str!("../../shaders/shared/sample_manual.wgsl")),
+    ("bake_2pp.wgsl", include_str!("../../shaders/bake_2pp.wgsl")),
+    (
+        "render_2pp.wgsl",
+        include_str!("../../shaders/render_2pp.wgsl"),
+    ),
+    (
+        "shared/params.wgsl",
+        include_str!("../../shaders/shared/params.wgsl"),
+    ),
+    (
+        "shared/ray.wgsl",
+        include_str!("../../shaders/shared/ray.wgsl"),
+    ),
+    (
+        "shared/sample_hw.wgsl",
+        include_str!("../../shaders/shared/sample_hw.wgsl"),
+    ),
+    (
+        "shared/sample_manual.wgsl",
+        include_str!("../../shaders/shared/sample_manual.wgsl"),
+    ),
+    (
+        "shared/slab_2pp.wgsl",
+        include_str!("../../shaders/shared/slab_2pp.wgsl"),
+    ),
+    (
+        "shared/samples_f32.wgsl",
+        include_str!("../../shaders/shared/samples_f32.wgsl"),
+    ),
+    (
+        "shared/samples_f16.wgsl",
+        include_str!("../../shaders/shared/samples_f16.wgsl"),
+    ),
+    (
+        "shared/samples_u16.wgsl",
+        include_str!("../../shaders/shared/samples_u16.wgsl"),
+    ),
 ];
 
 /// How the volume texture is sampled: hardware trilinear, or 8 `textureLoad`s blended in the
@@ -41,13 +74,23 @@ fn source(name: &str) -> Result<&'static str> {
 
 /// Composes `entry` (a top-level file) with its includes; `#include "SAMPLER"` picks `sampling`.
 pub fn compose(entry: &str, sampling: Sampling) -> Result<String> {
+    compose_with(entry, &[("SAMPLER", sampling.include())])
+}
+
+/// Composes `entry`, replacing `#include "KEY"` by the file that `subs` maps KEY to.
+pub fn compose_with(entry: &str, subs: &[(&str, &str)]) -> Result<String> {
     let mut out = String::new();
     let mut seen = Vec::new();
-    expand(entry, sampling, &mut seen, &mut out)?;
+    expand(entry, subs, &mut seen, &mut out)?;
     Ok(out)
 }
 
-fn expand(name: &str, sampling: Sampling, seen: &mut Vec<String>, out: &mut String) -> Result<()> {
+fn expand(
+    name: &str,
+    subs: &[(&str, &str)],
+    seen: &mut Vec<String>,
+    out: &mut String,
+) -> Result<()> {
     if seen.iter().any(|s| s == name) {
         return Ok(());
     }
@@ -55,8 +98,12 @@ fn expand(name: &str, sampling: Sampling, seen: &mut Vec<String>, out: &mut Stri
     for line in source(name)?.lines() {
         if let Some(rest) = line.trim().strip_prefix("#include") {
             let inc = rest.trim().trim_matches('"');
-            let inc = if inc == "SAMPLER" { sampling.include() } else { inc };
-            expand(inc, sampling, seen, out)?;
+            let inc = subs
+                .iter()
+                .find(|(k, _)| *k == inc)
+                .map(|(_, v)| *v)
+                .unwrap_or(inc);
+            expand(inc, subs, seen, out)?;
         } else {
             out.push_str(line);
             out.push('\n');
@@ -64,6 +111,22 @@ fn expand(name: &str, sampling: Sampling, seen: &mut Vec<String>, out: &mut Stri
     }
     Ok(())
 }
+
+/// Every substitution a top-level shader may use, for validating all variants.
+pub const VARIANTS: &[(&str, &[&str])] = &[
+    (
+        "SAMPLER",
+        &["shared/sample_hw.wgsl", "shared/sample_manual.wgsl"],
+    ),
+    (
+        "SAMPLES",
+        &[
+            "shared/samples_f32.wgsl",
+            "shared/samples_f16.wgsl",
+            "shared/samples_u16.wgsl",
+        ],
+    ),
+];
 
 /// Parses and validates composed WGSL with naga; returns the module for layout checks.
 pub fn validate(name: &str, wgsl: &str) -> Result<naga::Module> {

@@ -33,12 +33,14 @@ impl ExactRenderer {
     pub fn render(&self, fan: &RayFan) -> Vec<f32> {
         let cols = fan.cols as usize;
         let mut out = vec![0.0f32; fan.len()];
-        out.par_chunks_mut(cols).enumerate().for_each(|(row, line)| {
-            for (col, px) in line.iter_mut().enumerate() {
-                let ray = voxel_ray(&self.voxel_from_world, fan, row as u32, col as u32);
-                *px = self.integrate(&ray) as f32;
-            }
-        });
+        out.par_chunks_mut(cols)
+            .enumerate()
+            .for_each(|(row, line)| {
+                for (col, px) in line.iter_mut().enumerate() {
+                    let ray = voxel_ray(&self.voxel_from_world, fan, row as u32, col as u32);
+                    *px = self.integrate(&ray) as f32;
+                }
+            });
         out
     }
 

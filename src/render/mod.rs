@@ -12,7 +12,10 @@ use crate::volume::Volume;
 
 /// The water-equivalent density of every voxel, `(1 + HU/1000)+`, what every renderer integrates.
 pub fn density_of(vol: &Volume) -> Vec<f32> {
-    vol.hu.iter().map(|&h| crate::physics::water_density(h)).collect()
+    vol.hu
+        .iter()
+        .map(|&h| crate::physics::water_density(h))
+        .collect()
 }
 
 /// One ray in continuous voxel-index coordinates: `p(t) = origin + t * dir`, `t = 0` at the source

@@ -152,9 +152,8 @@ pub fn raymarch_cpu(
                 let c = c as f32;
                 let pixel_vox =
                     xyz(fan.pixel00_vox) + xyz(fan.col_step_vox) * c + xyz(fan.row_step_vox) * r;
-                let rel_mm = xyz(fan.pixel00_rel_mm)
-                    + xyz(fan.col_step_mm) * c
-                    + xyz(fan.row_step_mm) * r;
+                let rel_mm =
+                    xyz(fan.pixel00_rel_mm) + xyz(fan.col_step_mm) * c + xyz(fan.row_step_mm) * r;
                 let dir = pixel_vox - xyz(fan.source_vox);
                 *px = integrate_line(
                     density,
@@ -248,7 +247,11 @@ impl GpuVolume {
                     .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
                     .collect(),
             };
-            let texel = if format == TexelFormat::R32Float { 4 } else { 2 };
+            let texel = if format == TexelFormat::R32Float {
+                4
+            } else {
+                2
+            };
             queue.write_texture(
                 wgpu::TexelCopyTextureInfo {
                     texture: &texture,
@@ -425,7 +428,10 @@ impl GpuRaymarcher {
         step_vox: f32,
     ) -> Result<Vec<f32>> {
         if !(step_vox.is_finite() && step_vox > 0.0) {
-            return Err(Error::param("step", format!("{step_vox} voxels: must be > 0")));
+            return Err(Error::param(
+                "step",
+                format!("{step_vox} voxels: must be > 0"),
+            ));
         }
         if cols == 0 || rows == 0 {
             return Err(Error::param("pixels", "both counts must be > 0"));

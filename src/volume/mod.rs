@@ -155,9 +155,21 @@ impl Volume {
         let mut out = [DVec3::ZERO; 8];
         for (n, c) in out.iter_mut().enumerate() {
             let p = DVec3::new(
-                if n & 1 == 0 { -0.5 } else { self.dims[0] as f64 - 0.5 },
-                if n & 2 == 0 { -0.5 } else { self.dims[1] as f64 - 0.5 },
-                if n & 4 == 0 { -0.5 } else { self.dims[2] as f64 - 0.5 },
+                if n & 1 == 0 {
+                    -0.5
+                } else {
+                    self.dims[0] as f64 - 0.5
+                },
+                if n & 2 == 0 {
+                    -0.5
+                } else {
+                    self.dims[1] as f64 - 0.5
+                },
+                if n & 4 == 0 {
+                    -0.5
+                } else {
+                    self.dims[2] as f64 - 0.5
+                },
             );
             *c = self.world_from_voxel.transform_point3(p);
         }

@@ -62,12 +62,12 @@ impl Phantom {
             ellipsoids: vec![
                 e([0.0, 0.0, 0.0], [150.0, 100.0, 120.0], 1.0), // body (water)
                 e([-60.0, -5.0, 10.0], [50.0, 65.0, 90.0], -0.75), // right lung (patient right = -x)
-                e([60.0, -5.0, 10.0], [50.0, 65.0, 90.0], -0.75), // left lung
+                e([60.0, -5.0, 10.0], [50.0, 65.0, 90.0], -0.75),  // left lung
                 e([15.0, -40.0, -20.0], [40.0, 35.0, 45.0], 0.05), // heart (soft tissue)
-                e([0.0, 70.0, 0.0], [18.0, 18.0, 115.0], 0.8),  // spine (bone)
-                e([0.0, 70.0, 0.0], [8.0, 8.0, 110.0], -0.6),   // spinal canal
-                e([0.0, -95.0, 30.0], [12.0, 5.0, 70.0], 0.9),  // sternum
-                e([40.0, 20.0, 60.0], [4.0, 4.0, 4.0], 1.5),    // calcification (superior, left)
+                e([0.0, 70.0, 0.0], [18.0, 18.0, 115.0], 0.8),     // spine (bone)
+                e([0.0, 70.0, 0.0], [8.0, 8.0, 110.0], -0.6),      // spinal canal
+                e([0.0, -95.0, 30.0], [12.0, 5.0, 70.0], 0.9),     // sternum
+                e([40.0, 20.0, 60.0], [4.0, 4.0, 4.0], 1.5),       // calcification (superior, left)
             ],
         }
     }
@@ -113,24 +113,27 @@ impl Phantom {
         ) * sp;
         let slice = dims[0] * dims[1];
         let mut hu = vec![0.0f32; slice * dims[2]];
-        hu.par_chunks_mut(dims[0]).enumerate().for_each(|(row, line)| {
-            let j = row % dims[1];
-            let k = row / dims[1];
-            for (i, v) in line.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for a in 0..ss {
-                    for b in 0..ss {
-                        for c in 0..ss {
-                            let f = |n: usize| (n as f64 + 0.5) / ss as f64 - 0.5;
-                            let idx = DVec3::new(i as f64 + f(a), j as f64 + f(b), k as f64 + f(c));
-                            acc += self.density_at(origin + idx * sp);
+        hu.par_chunks_mut(dims[0])
+            .enumerate()
+            .for_each(|(row, line)| {
+                let j = row % dims[1];
+                let k = row / dims[1];
+                for (i, v) in line.iter_mut().enumerate() {
+                    let mut acc = 0.0;
+                    for a in 0..ss {
+                        for b in 0..ss {
+                            for c in 0..ss {
+                                let f = |n: usize| (n as f64 + 0.5) / ss as f64 - 0.5;
+                                let idx =
+                                    DVec3::new(i as f64 + f(a), j as f64 + f(b), k as f64 + f(c));
+                                acc += self.density_at(origin + idx * sp);
+                            }
                         }
                     }
+                    let density = acc / (ss * ss * ss) as f64;
+                    *v = ((density - 1.0) * 1000.0) as f32;
                 }
-                let density = acc / (ss * ss * ss) as f64;
-                *v = ((density - 1.0) * 1000.0) as f32;
-            }
-        });
+            });
         Volume::new(dims, spacing_mm, origin, DMat3::IDENTITY, hu, None)
     }
 }

@@ -1,0 +1,332 @@
+//! Baking a 2PP light field: every stored (s,t,u,v) line is ray-marched through the CT's
+//! density texture with the ray-march's own kernel, block by block (whole st rows), each block
+//! written to the store as soon as it is baked so that an interrupted bake resumes.
+//! GPU host (`GpuBaker2pp`, `shaders/bake_2pp.wgsl`) and CPU twin (`bake_sample_cpu`).
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::{DMat4, Mat4, Vec3};
+use wgpu::util::DeviceExt;
+
+use super::field::{CtMeta, FieldMeta, Frame};
+use super::gpu_types::{BakeParams, SlabParams, WindowGpu};
+use super::layout_2pp::Slab2ppLayout;
+use super::render_2pp::SampleData;
+use super::store::{SampleType, StoreLayout, StoreWriter};
+use crate::error::{Error, Result};
+use crate::gpu::context::with_validation;
+use crate::gpu::readback;
+use crate::gpu::shaders::Sampling;
+use crate::render::raymarch::{build_march_pipeline, integrate_line, volume_sampler, GpuVolume};
+use crate::volume::Volume;
+
+/// A block of whole st rows and the flat sample range it fills.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Block {
+    pub st_begin: usize,
+    pub st_end: usize,
+    pub sample_begin: u64,
+    pub sample_end: u64,
+}
+
+/// Splits a layout into blocks of whole st rows of at most ~`target_samples` (a single larger
+/// row is a block of its own). Blocks are contiguous and cover `0..total_samples`.
+pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
+    let row = layout.st_count[0] as usize;
+    let rows = layout.st_count[1] as usize;
+    let row_end = |r: usize| -> u64 {
+        // End of the last window of row r (windows are in increasing offset order).
+        let w = &layout.windows[(r + 1) * row - 1];
+        w.offset + w.len()
+    };
+    let mut blocks = Vec::new();
+    let mut start_row = 0;
+    let mut start_sample = 0u64;
+    for r in 0..rows {
+        let end = if r + 1 == rows { layout.total_samples } else { row_end(r) };
+        let next_end = if r + 1 < rows { row_end(r + 1) } else { u64::MAX };
+        if r + 1 == rows || next_end - start_sample > target_samples {
+            blocks.push(Block {
+                st_begin: start_row * row,
+                st_end: (r + 1) * row,
+                sample_begin: start_sample,
+                sample_end: end,
+            });
+            start_row = r + 1;
+            start_sample = end;
+        }
+    }
+    blocks
+}
+
+/// `voxel_from_beam` of a CT in a light-field frame, as the f32 matrix the shader uses.
+pub fn voxel_from_beam_f32(vol: &Volume, ct_from_beam: &DMat4) -> Mat4 {
+    (vol.voxel_from_world() * *ct_from_beam).as_mat4()
+}
+
+/// CPU twin of `bake_2pp.wgsl` for one stored sample (st sample `st`, window-local index `local`).
+pub fn bake_sample_cpu(
+    density: &[f32],
+    dims: [usize; 3],
+    slab: &SlabParams,
+    window: &WindowGpu,
+    st: u32,
+    local: u32,
+    voxel_from_beam: &Mat4,
+    step_vox: f32,
+) -> f32 {
+    let i = st % slab.st_count[0];
+    let j = st / slab.st_count[0];
+    let k = window.u0 + (local % window.nu) as i32;
+    let l = window.v0 + (local / window.nu) as i32;
+    let p = Vec3::new(
+        (slab.st_first[0] + i as i32) as f32 * slab.st_step_mm,
+        (slab.st_first[1] + j as i32) as f32 * slab.st_step_mm,
+        slab.z_st_mm,
+    );
+    let q = Vec3::new(k as f32 * slab.uv_step_mm, l as f32 * slab.uv_step_mm, slab.z_uv_mm);
+    let origin = (*voxel_from_beam * p.extend(1.0)).truncate();
+    let dir = (*voxel_from_beam * (q - p).extend(0.0)).truncate();
+    integrate_line(density, dims, origin, dir, (q - p).length(), step_vox)
+}
+
+/// The bake pipeline (long-lived).
+pub struct GpuBaker2pp {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    sampler: Option<wgpu::Sampler>,
+    pub sampling: Sampling,
+}
+
+impl GpuBaker2pp {
+    /// Builds the pipeline with the ray-march's bindings.
+    pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
+        let (pipeline, layout) = build_march_pipeline(device, "bake_2pp.wgsl", sampling)?;
+        let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
+        Ok(GpuBaker2pp { pipeline, layout, sampler, sampling })
+    }
+
+    /// Bakes one block: the f32 WEPL (mm) of every sample in `block.sample_begin..sample_end`
+    /// (page padding stays 0).
+    pub fn bake_block(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        layout: &Slab2ppLayout,
+        voxel_from_beam: &Mat4,
+        block: &Block,
+        step_vox: f32,
+    ) -> Result<Vec<f32>> {
+        let n_samples = block.sample_end - block.sample_begin;
+        let limits = device.limits();
+        let max_out = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        if n_samples * 4 > max_out {
+            return Err(Error::DeviceLimit(format!(
+                "a bake block of {n_samples} samples exceeds the storage binding limit ({max_out} bytes)"
+            )));
+        }
+        if n_samples == 0 {
+            return Ok(Vec::new());
+        }
+        let windows: Vec<WindowGpu> = layout.windows[block.st_begin..block.st_end]
+            .iter()
+            .map(WindowGpu::from)
+            .collect();
+        let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
+        let n_st = windows.len() as u32;
+        let params = BakeParams {
+            voxel_from_beam: voxel_from_beam.to_cols_array_2d(),
+            dims: [volume.dims[0] as u32, volume.dims[1] as u32, volume.dims[2] as u32, 0],
+            slab: SlabParams::from(layout),
+            st_begin: block.st_begin as u32,
+            n_st,
+            block_start: block.sample_begin as u32,
+            step_vox,
+        };
+        let wg = limits.max_compute_workgroups_per_dimension;
+        let gx = max_len.div_ceil(64);
+        let gy = n_st.min(65535);
+        let gz = n_st.div_ceil(65535);
+        if gx > wg || gy > wg || gz > wg {
+            return Err(Error::DeviceLimit(format!("bake block needs {gx}x{gy}x{gz} workgroups")));
+        }
+        let size = n_samples * 4;
+        let out = with_validation(device, "2PP bake", || {
+            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr bake params"),
+                contents: bytemuck::bytes_of(&params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+            let win = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr bake windows"),
+                contents: bytemuck::cast_slice(&windows),
+                usage: wgpu::BufferUsages::STORAGE,
+            });
+            let out = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("lfdrr bake out"),
+                size,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let mut entries = vec![
+                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: win.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: out.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: wgpu::BindingResource::TextureView(&volume.view),
+                },
+            ];
+            if let Some(s) = &self.sampler {
+                entries.push(wgpu::BindGroupEntry { binding: 4, resource: wgpu::BindingResource::Sampler(s) });
+            }
+            let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("lfdrr bake"),
+                layout: &self.layout,
+                entries: &entries,
+            });
+            let mut enc = device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(gx.max(1), gy, gz);
+            }
+            queue.submit([enc.finish()]);
+            out
+        })?;
+        readback::read_f32(device, queue, &out, size)
+    }
+}
+
+/// How to bake.
+#[derive(Clone, Debug)]
+pub struct BakeOptions {
+    pub sample_type: SampleType,
+    pub step_vox: f32,
+    /// Target samples per block (one store chunk, one GPU dispatch).
+    pub block_samples: u64,
+    /// Replace an existing finished field.
+    pub overwrite: bool,
+    /// Stop (as if killed) after this many blocks were written: for resume tests.
+    pub stop_after_blocks: Option<usize>,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+impl Default for BakeOptions {
+    fn default() -> Self {
+        BakeOptions {
+            sample_type: SampleType::F32,
+            step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
+            block_samples: 1 << 22,
+            overwrite: false,
+            stop_after_blocks: None,
+            progress: false,
+        }
+    }
+}
+
+/// What a bake did.
+#[derive(Clone, Debug)]
+pub struct BakeReport {
+    pub blocks_total: usize,
+    pub blocks_baked: usize,
+    pub samples: u64,
+    pub seconds: f64,
+    /// u16 samples clipped at 65535 steps (0 for the float types).
+    pub saturated: usize,
+    /// Finished (false when stopped by `stop_after_blocks`).
+    pub finished: bool,
+}
+
+/// Conservative upper bound of any line integral through `vol` (mm): the largest density times
+/// the box diagonal. Fixes the u16 scale before baking, so that resumed bakes agree.
+pub fn wepl_upper_bound(vol: &Volume) -> f64 {
+    let dmax = vol.hu.iter().map(|h| crate::physics::water_density(*h)).fold(0.0f32, f32::max);
+    let c = vol.box_corners_mm();
+    (c[7] - c[0]).length() * dmax as f64
+}
+
+/// Bakes `layout` of `vol` (in `frame`) into a Zarr store at `path`, resuming a partial bake.
+pub fn bake_2pp(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    baker: &GpuBaker2pp,
+    gpu_volume: &GpuVolume,
+    vol: &Volume,
+    layout: &Slab2ppLayout,
+    frame: &Frame,
+    path: &Path,
+    opts: &BakeOptions,
+) -> Result<BakeReport> {
+    let blocks = plan_blocks(layout, opts.block_samples);
+    let scale = match opts.sample_type {
+        SampleType::U16 => (wepl_upper_bound(vol) / 65535.0).max(1e-9) as f32,
+        _ => 1.0,
+    };
+    let meta = FieldMeta::for_2pp(layout, frame, CtMeta::of(vol), opts.sample_type, scale, opts.step_vox, baker.sampling, gpu_volume.format);
+    let store_layout = StoreLayout {
+        sample_type: opts.sample_type,
+        windows: layout
+            .windows
+            .iter()
+            .map(|w| [w.offset as i64, w.u0 as i64, w.v0 as i64, w.nu as i64, w.nv as i64])
+            .collect(),
+        blocks: blocks.iter().map(|b| (b.sample_begin, b.sample_end)).collect(),
+        attributes: serde_json::to_value(&meta).expect("meta serializes"),
+    };
+    let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, opts.overwrite)?;
+    if todo.len() < blocks.len() {
+        tracing::info!("resuming {}: {} of {} blocks left", path.display(), todo.len(), blocks.len());
+    }
+    let voxel_from_beam = voxel_from_beam_f32(vol, &frame.ct_from_beam());
+    let todo_samples: u64 = todo.iter().map(|&b| blocks[b].sample_end - blocks[b].sample_begin).sum();
+    let bar = if opts.progress {
+        let bar = indicatif::ProgressBar::new(todo_samples);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} baking [{bar:40}] {percent}% {human_pos}/{human_len} rays  {per_sec}  ETA {eta}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        bar
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let t = Instant::now();
+    let mut report = BakeReport {
+        blocks_total: blocks.len(),
+        blocks_baked: 0,
+        samples: layout.total_samples,
+        seconds: 0.0,
+        saturated: 0,
+        finished: false,
+    };
+    for &b in &todo {
+        if opts.stop_after_blocks == Some(report.blocks_baked) {
+            bar.abandon();
+            report.seconds = t.elapsed().as_secs_f64();
+            return Ok(report);
+        }
+        let block = &blocks[b];
+        let values = baker.bake_block(device, queue, gpu_volume, layout, &voxel_from_beam, block, opts.step_vox)?;
+        let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
+        report.saturated += sat;
+        writer.write_block(b, &data.to_le_bytes())?;
+        report.blocks_baked += 1;
+        bar.inc(block.sample_end - block.sample_begin);
+        tracing::debug!("block {b} written ({} samples)", block.sample_end - block.sample_begin);
+    }
+    bar.finish_and_clear();
+    writer.finish()?;
+    report.seconds = t.elapsed().as_secs_f64();
+    report.finished = true;
+    if report.saturated > 0 {
+        tracing::warn!("{} u16 samples saturated at {} mm", report.saturated, scale * 65535.0);
+    }
+    Ok(report)
+}

@@ -1,0 +1,214 @@
+//! A baked light field as a whole: the metadata pinned in its store (parameterization, space,
+//! frame, lattice, sample type, the CT it was baked from, how it was baked) and loading it back
+//! with every check that keeps a wrong field from being rendered silently.
+
+use std::path::Path;
+
+use glam::{DMat4, DVec3};
+use serde::{Deserialize, Serialize};
+
+use super::layout_2pp::{Slab2ppConfig, Slab2ppLayout, Window};
+use super::render_2pp::SampleData;
+use super::space::ProjectionSpace;
+use super::store::{self, SampleType};
+use crate::error::{Error, Result};
+use crate::geometry::BeamGeometry;
+use crate::gpu::shaders::Sampling;
+use crate::render::raymarch::TexelFormat;
+use crate::volume::Volume;
+
+/// The light-field frame (= the beam frame it was baked in) relative to the CT.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Gantry angle, degrees (IEC 61217).
+    pub gantry_deg: f64,
+    /// Isocenter in CT (LPS) mm.
+    pub isocenter_mm: [f64; 3],
+}
+
+impl Frame {
+    /// The frame of a beam geometry.
+    pub fn of(geo: &BeamGeometry) -> Self {
+        Frame {
+            gantry_deg: geo.gantry_deg,
+            isocenter_mm: geo.isocenter_mm.to_array(),
+        }
+    }
+
+    /// Beam frame -> CT (LPS) mm.
+    pub fn ct_from_beam(&self) -> DMat4 {
+        let mut g = BeamGeometry::reference(DVec3::from_array(self.isocenter_mm));
+        g.gantry_deg = self.gantry_deg;
+        g.ct_from_beam()
+    }
+
+    /// Whether a render geometry uses this frame (same gantry and isocenter within 1e-6).
+    pub fn matches(&self, geo: &BeamGeometry) -> bool {
+        (self.gantry_deg - geo.gantry_deg).abs() < 1e-6
+            && (DVec3::from_array(self.isocenter_mm) - geo.isocenter_mm).length() < 1e-6
+    }
+}
+
+/// What identifies the CT a field was baked from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CtMeta {
+    pub content_hash: String,
+    pub dims: [usize; 3],
+    pub spacing_mm: [f64; 3],
+    /// Column-major 4x4.
+    pub world_from_voxel: [f64; 16],
+}
+
+impl CtMeta {
+    /// Of a volume.
+    pub fn of(vol: &Volume) -> Self {
+        CtMeta {
+            content_hash: vol.content_hash(),
+            dims: vol.dims,
+            spacing_mm: vol.spacing_mm,
+            world_from_voxel: vol.world_from_voxel.to_cols_array(),
+        }
+    }
+}
+
+/// How the samples were made.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BakeMeta {
+    pub step_vox: f32,
+    pub sampling: String,
+    pub texels: String,
+}
+
+/// Everything a field depends on, stored as the Zarr group's attributes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldMeta {
+    /// `"2pp"`.
+    pub parameterization: String,
+    pub space: ProjectionSpace,
+    pub frame: Frame,
+    pub config: Slab2ppConfig,
+    pub st_first: [i64; 2],
+    pub st_count: [u32; 2],
+    pub total_samples: u64,
+    pub sample_type: String,
+    /// mm per u16 step (1 for float types).
+    pub scale: f32,
+    pub ct: CtMeta,
+    pub bake: BakeMeta,
+}
+
+impl FieldMeta {
+    /// Metadata of a 2PP bake.
+    pub fn for_2pp(
+        layout: &Slab2ppLayout,
+        frame: &Frame,
+        ct: CtMeta,
+        sample_type: SampleType,
+        scale: f32,
+        step_vox: f32,
+        sampling: Sampling,
+        texels: TexelFormat,
+    ) -> Self {
+        FieldMeta {
+            parameterization: "2pp".into(),
+            space: layout.space,
+            frame: *frame,
+            config: layout.config,
+            st_first: layout.st_first,
+            st_count: layout.st_count,
+            total_samples: layout.total_samples,
+            sample_type: sample_type.name().into(),
+            scale,
+            ct,
+            bake: BakeMeta {
+                step_vox,
+                sampling: format!("{sampling:?}").to_lowercase(),
+                texels: texels.name().into(),
+            },
+        }
+    }
+}
+
+/// A loaded 2PP field: metadata, layout and samples, ready to upload or render on the CPU.
+pub struct LightField2pp {
+    pub meta: FieldMeta,
+    pub layout: Slab2ppLayout,
+    pub samples: SampleData,
+    pub bytes_on_disk: u64,
+}
+
+/// Reads only the metadata of a field (fast).
+pub fn read_meta(path: &Path) -> Result<FieldMeta> {
+    let attrs = store::read_attributes(path)?;
+    serde_json::from_value(attrs)
+        .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))
+}
+
+impl LightField2pp {
+    /// Opens a field; with `ct`, refuses it unless it was baked from that exact CT.
+    pub fn open(path: &Path, ct: Option<&Volume>) -> Result<Self> {
+        let meta = read_meta(path)?;
+        if meta.parameterization != "2pp" {
+            return Err(Error::format(
+                path,
+                format!("parameterization `{}` is not a 2PP light field", meta.parameterization),
+            ));
+        }
+        if let Some(vol) = ct {
+            let hash = vol.content_hash();
+            if hash != meta.ct.content_hash {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "baked from a CT with content hash {}, but the CT given hashes to {hash}: \
+                         re-bake the field for this CT",
+                        meta.ct.content_hash
+                    ),
+                ));
+            }
+        }
+        let stored = store::open(path)?;
+        if stored.sample_type.name() != meta.sample_type {
+            return Err(Error::format(path, "sample type differs between attributes and array"));
+        }
+        if stored.windows.len() != meta.st_count[0] as usize * meta.st_count[1] as usize {
+            return Err(Error::format(
+                path,
+                format!("{} windows for {:?} st samples", stored.windows.len(), meta.st_count),
+            ));
+        }
+        let mut windows = Vec::with_capacity(stored.windows.len());
+        let mut prev_end = 0u64;
+        for (n, w) in stored.windows.iter().enumerate() {
+            let [offset, u0, v0, nu, nv] = *w;
+            let ok = offset >= 0 && nu >= 0 && nv >= 0 && (offset as u64) >= prev_end
+                && (offset + nu * nv) as u64 <= meta.total_samples
+                && i32::try_from(u0).is_ok() && i32::try_from(v0).is_ok();
+            if !ok {
+                return Err(Error::format(path, format!("window {n} is malformed: {w:?}")));
+            }
+            let win = Window { offset: offset as u64, u0: u0 as i32, v0: v0 as i32, nu: nu as u32, nv: nv as u32 };
+            prev_end = win.offset + win.len();
+            windows.push(win);
+        }
+        let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, meta.scale);
+        if samples.len() as u64 != meta.total_samples {
+            return Err(Error::format(
+                path,
+                format!("{} samples stored, {} expected", samples.len(), meta.total_samples),
+            ));
+        }
+        let layout = Slab2ppLayout {
+            space: meta.space,
+            config: meta.config,
+            st_first: meta.st_first,
+            st_count: meta.st_count,
+            windows,
+            total_samples: meta.total_samples,
+            source_box: meta.space.source_box(),
+            field_box: meta.space.field_box(),
+            sigma: meta.space.sigma(),
+        };
+        Ok(LightField2pp { meta, layout, samples, bytes_on_disk: stored.bytes_on_disk })
+    }
+}

@@ -1,0 +1,408 @@
+//! The bounded two-plane light slab (2PP) layout (DESIGN §5, thesis §5.1): which (s,t,u,v) rays
+//! are stored for a projection space, and where each lives in one flat sample array.
+//!
+//! The st-plane `z = z_st` and the uv-plane `z = z_uv` are perpendicular to `z_b`. st samples sit
+//! on the lattice `s_i = (i0 + i) * st_step`; uv samples on the global lattice
+//! `u_k = k * uv_step`. Each st sample owns a rectangular uv window (ragged storage): the
+//! intersection of three boxes on the uv-plane (field box projected from the st cell, source box
+//! projected through it, the sigma cone), computed over the whole st cell that reads the sample
+//! (quadrilinear interpolation reads the four st neighbours at the same (u,v)) and dilated by the
+//! bilinear footprint. Windows never straddle a page of `PAGE_SAMPLES`, so the GPU can bind the
+//! samples as fixed-size storage pages.
+
+use serde::{Deserialize, Serialize};
+
+use super::space::{Aabb, Line, ProjectionSpace};
+use crate::error::{Error, Result};
+
+/// Samples per storage page (2^25: 128 MiB of f32, 64 MiB of f16/u16), fixed so that a layout
+/// does not depend on the device; devices with a smaller storage binding limit are refused.
+pub const PAGE_SAMPLES: u64 = 1 << 25;
+
+/// Where the planes sit and how finely they are sampled.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Slab2ppConfig {
+    /// st-plane position along z_b, mm (beam frame; the isocenter is 0, the source at +d_si).
+    pub z_st_mm: f64,
+    /// uv-plane position along z_b, mm.
+    pub z_uv_mm: f64,
+    /// st lattice step, mm.
+    pub st_step_mm: f64,
+    /// uv lattice step, mm.
+    pub uv_step_mm: f64,
+}
+
+/// One st sample's uv window: samples `offset .. offset + nu * nv`, row-major in v.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Window {
+    pub offset: u64,
+    pub u0: i32,
+    pub v0: i32,
+    pub nu: u32,
+    pub nv: u32,
+}
+
+impl Window {
+    /// Number of samples.
+    pub fn len(&self) -> u64 {
+        self.nu as u64 * self.nv as u64
+    }
+    /// Whether it stores nothing.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Whether the 2x2 bilinear footprint at lattice index (k, l) lies inside.
+    #[inline]
+    pub fn holds_footprint(&self, k: i64, l: i64) -> bool {
+        k >= self.u0 as i64
+            && l >= self.v0 as i64
+            && k + 1 < self.u0 as i64 + self.nu as i64
+            && l + 1 < self.v0 as i64 + self.nv as i64
+    }
+}
+
+/// A complete 2PP layout.
+#[derive(Clone, Debug)]
+pub struct Slab2ppLayout {
+    pub space: ProjectionSpace,
+    pub config: Slab2ppConfig,
+    /// First st lattice index along s and t (`s_i = (i0 + i) * st_step`).
+    pub st_first: [i64; 2],
+    /// st samples along s and t.
+    pub st_count: [u32; 2],
+    /// One window per st sample, index `j * st_count[0] + i`.
+    pub windows: Vec<Window>,
+    /// Length of the flat sample array (windows plus page padding).
+    pub total_samples: u64,
+    /// The boxes and angles the windows were computed from.
+    pub source_box: Aabb,
+    pub field_box: Aabb,
+    pub sigma: [f64; 2],
+}
+
+/// Where a ray falls in a layout: fractional st and uv lattice coordinates.
+#[derive(Clone, Copy, Debug)]
+pub struct SlabCoords {
+    /// Fractional st index relative to the layout's first sample.
+    pub st: [f64; 2],
+    /// Fractional global uv lattice index.
+    pub uv: [f64; 2],
+}
+
+fn interval_of(values: impl Iterator<Item = f64>) -> [f64; 2] {
+    values.fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+        [lo.min(v), hi.max(v)]
+    })
+}
+
+fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0].max(b[0]), a[1].min(b[1])]
+}
+
+impl Slab2ppLayout {
+    /// Computes the layout of `space` for `config`.
+    pub fn new(space: &ProjectionSpace, config: Slab2ppConfig) -> Result<Self> {
+        space.validate()?;
+        let c = config;
+        for (name, v) in [("st_step_mm", c.st_step_mm), ("uv_step_mm", c.uv_step_mm)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::param(name, format!("{v} mm: must be > 0")));
+            }
+        }
+        if !(c.z_st_mm.is_finite() && c.z_uv_mm.is_finite()) || (c.z_st_mm - c.z_uv_mm).abs() < 1.0
+        {
+            return Err(Error::param(
+                "z_st_mm/z_uv_mm",
+                format!(
+                    "planes at {} and {} mm: must be finite and >= 1 mm apart",
+                    c.z_st_mm, c.z_uv_mm
+                ),
+            ));
+        }
+        let sb = space.source_box();
+        let fb = space.field_box();
+        for z in [c.z_st_mm, c.z_uv_mm] {
+            if z >= sb.lo[2] {
+                return Err(Error::param(
+                    "z_st_mm/z_uv_mm",
+                    format!(
+                        "plane at {z} mm reaches the source box (z >= {:.1} mm)",
+                        sb.lo[2]
+                    ),
+                ));
+            }
+        }
+        let sigma = space.sigma();
+        let tan_sig = [sigma[0].tan(), sigma[1].tan()];
+
+        // st range per axis: corner lines (source box -> field box) crossing z_st, intersected
+        // with the sigma cones from both boxes. All three are supersets of the valid crossings.
+        let mut st_first = [0i64; 2];
+        let mut st_count = [0u32; 2];
+        for a in 0..2 {
+            let lines = interval_of(sb.corners().into_iter().flat_map(|p| {
+                fb.corners().into_iter().map(move |q| {
+                    Line {
+                        origin: p,
+                        dir: q - p,
+                    }
+                    .at_z(c.z_st_mm)[a]
+                })
+            }));
+            let cone = |b: &Aabb| {
+                let dz = (b.lo[2] - c.z_st_mm).abs().max((b.hi[2] - c.z_st_mm).abs());
+                [b.lo[a] - tan_sig[a] * dz, b.hi[a] + tan_sig[a] * dz]
+            };
+            let r = intersect(intersect(lines, cone(&sb)), cone(&fb));
+            let lo = (r[0] / c.st_step_mm).floor() as i64;
+            let hi = (r[1] / c.st_step_mm).floor() as i64 + 1;
+            st_first[a] = lo;
+            st_count[a] = (hi - lo + 1) as u32;
+        }
+        let n_st = st_count[0] as usize * st_count[1] as usize;
+        if n_st > 50_000_000 {
+            return Err(Error::param(
+                "st_step_mm",
+                format!("{n_st} st samples: far too many"),
+            ));
+        }
+
+        let mut windows = Vec::with_capacity(n_st);
+        let mut offset = 0u64;
+        let dz = c.z_uv_mm - c.z_st_mm;
+        for j in 0..st_count[1] {
+            for i in 0..st_count[0] {
+                let centre = [
+                    (st_first[0] + i as i64) as f64 * c.st_step_mm,
+                    (st_first[1] + j as i64) as f64 * c.st_step_mm,
+                ];
+                let mut w = Window::default();
+                let mut idx = [[0i64; 2]; 2];
+                let mut empty = false;
+                for a in 0..2 {
+                    // The st cell that reads this sample.
+                    let cell = [centre[a] - c.st_step_mm, centre[a] + c.st_step_mm];
+                    // Source box projected through the cell.
+                    let src = interval_of(cell.iter().flat_map(|&s| {
+                        [sb.lo[a], sb.hi[a]].into_iter().flat_map(move |px| {
+                            [sb.lo[2], sb.hi[2]]
+                                .into_iter()
+                                .map(move |pz| s + (s - px) * dz / (c.z_st_mm - pz))
+                        })
+                    }));
+                    // Sigma cone.
+                    let cone = [
+                        cell[0] - tan_sig[a] * dz.abs(),
+                        cell[1] + tan_sig[a] * dz.abs(),
+                    ];
+                    let mut r = intersect(src, cone);
+                    // Field box projected from the cell, when the st-plane lies outside its z-range.
+                    if c.z_st_mm < fb.lo[2] || c.z_st_mm > fb.hi[2] {
+                        let fld = interval_of(cell.iter().flat_map(|&s| {
+                            [fb.lo[a], fb.hi[a]].into_iter().flat_map(move |qx| {
+                                [fb.lo[2], fb.hi[2]]
+                                    .into_iter()
+                                    .map(move |qz| s + (qx - s) * dz / (qz - c.z_st_mm))
+                            })
+                        }));
+                        r = intersect(r, fld);
+                    }
+                    if r[0] > r[1] {
+                        empty = true;
+                        break;
+                    }
+                    let lo = (r[0] / c.uv_step_mm).floor() as i64;
+                    let hi = (r[1] / c.uv_step_mm).floor() as i64 + 1;
+                    idx[a] = [lo, hi];
+                }
+                if !empty {
+                    w.u0 = idx[0][0] as i32;
+                    w.v0 = idx[1][0] as i32;
+                    w.nu = (idx[0][1] - idx[0][0] + 1) as u32;
+                    w.nv = (idx[1][1] - idx[1][0] + 1) as u32;
+                    if w.len() > PAGE_SAMPLES {
+                        return Err(Error::param(
+                            "uv_step_mm",
+                            format!("one uv window holds {} samples, more than a page", w.len()),
+                        ));
+                    }
+                    // Never straddle a page boundary.
+                    if offset / PAGE_SAMPLES != (offset + w.len() - 1) / PAGE_SAMPLES {
+                        offset = (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES;
+                    }
+                    w.offset = offset;
+                    offset += w.len();
+                } else {
+                    w.offset = offset;
+                }
+                windows.push(w);
+            }
+        }
+        Ok(Slab2ppLayout {
+            space: *space,
+            config,
+            st_first,
+            st_count,
+            windows,
+            total_samples: offset,
+            source_box: sb,
+            field_box: fb,
+            sigma,
+        })
+    }
+
+    /// Samples a classic (unbounded-window) slab of the same resolutions would store: every st
+    /// sample holding the union of all uv windows.
+    pub fn classic_samples(&self) -> u64 {
+        let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+        for w in self.windows.iter().filter(|w| !w.is_empty()) {
+            u_lo = u_lo.min(w.u0 as i64);
+            v_lo = v_lo.min(w.v0 as i64);
+            u_hi = u_hi.max(w.u0 as i64 + w.nu as i64);
+            v_hi = v_hi.max(w.v0 as i64 + w.nv as i64);
+        }
+        let n_st = self.windows.len() as u64;
+        n_st * (u_hi - u_lo).max(0) as u64 * (v_hi - v_lo).max(0) as u64
+    }
+
+    /// Samples actually stored (without page padding).
+    pub fn stored_samples(&self) -> u64 {
+        self.windows.iter().map(|w| w.len()).sum()
+    }
+
+    /// st lattice coordinate (mm) of st sample (i, j).
+    pub fn st_mm(&self, i: u32, j: u32) -> [f64; 2] {
+        [
+            (self.st_first[0] + i as i64) as f64 * self.config.st_step_mm,
+            (self.st_first[1] + j as i64) as f64 * self.config.st_step_mm,
+        ]
+    }
+
+    /// The beam-frame line of stored sample (st sample i, j; uv lattice k, l).
+    pub fn sample_line(&self, i: u32, j: u32, k: i64, l: i64) -> Line {
+        let st = self.st_mm(i, j);
+        let uv = [
+            k as f64 * self.config.uv_step_mm,
+            l as f64 * self.config.uv_step_mm,
+        ];
+        let p = glam::DVec3::new(st[0], st[1], self.config.z_st_mm);
+        let q = glam::DVec3::new(uv[0], uv[1], self.config.z_uv_mm);
+        Line {
+            origin: p,
+            dir: q - p,
+        }
+    }
+
+    /// Fractional lattice coordinates of a beam-frame line.
+    pub fn coords(&self, line: &Line) -> SlabCoords {
+        let st = line.at_z(self.config.z_st_mm);
+        let uv = line.at_z(self.config.z_uv_mm);
+        let c = &self.config;
+        SlabCoords {
+            st: [
+                st[0] / c.st_step_mm - self.st_first[0] as f64,
+                st[1] / c.st_step_mm - self.st_first[1] as f64,
+            ],
+            uv: [uv[0] / c.uv_step_mm, uv[1] / c.uv_step_mm],
+        }
+    }
+
+    /// Whether every one of the 16 taps of a ray lies in a stored window.
+    pub fn covers(&self, sc: &SlabCoords) -> bool {
+        let i0 = sc.st[0].floor();
+        let j0 = sc.st[1].floor();
+        if !(i0 >= 0.0 && j0 >= 0.0)
+            || i0 + 1.0 >= self.st_count[0] as f64
+            || j0 + 1.0 >= self.st_count[1] as f64
+        {
+            return false;
+        }
+        let (k, l) = (sc.uv[0].floor() as i64, sc.uv[1].floor() as i64);
+        for dj in 0..2 {
+            for di in 0..2 {
+                let w = &self.windows
+                    [(j0 as usize + dj) * self.st_count[0] as usize + i0 as usize + di];
+                if !w.holds_footprint(k, l) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Number of storage pages the samples occupy.
+    pub fn pages(&self) -> u64 {
+        self.total_samples.div_ceil(PAGE_SAMPLES).max(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lightfield::space::SplitMix;
+
+    fn layout() -> Slab2ppLayout {
+        Slab2ppLayout::new(
+            &ProjectionSpace::REFERENCE,
+            Slab2ppConfig {
+                z_st_mm: 0.0,
+                z_uv_mm: 250.0,
+                st_step_mm: 4.0,
+                uv_step_mm: 4.0,
+            },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn random_valid_rays_are_covered() {
+        let l = layout();
+        let mut rng = SplitMix(42);
+        for _ in 0..100_000 {
+            let (pose, f, line) = l.space.sample_ray(&mut rng);
+            assert!(l.covers(&l.coords(&line)), "pose {pose} field {f:?}");
+        }
+    }
+
+    #[test]
+    fn bounded_slab_saves_storage() {
+        let l = layout();
+        let saved = 1.0 - l.stored_samples() as f64 / l.classic_samples() as f64;
+        assert!(saved > 0.5, "saved only {saved}");
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let sp = ProjectionSpace::REFERENCE;
+        let base = Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 250.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        };
+        assert!(Slab2ppLayout::new(
+            &sp,
+            Slab2ppConfig {
+                st_step_mm: 0.0,
+                ..base
+            }
+        )
+        .is_err());
+        assert!(Slab2ppLayout::new(
+            &sp,
+            Slab2ppConfig {
+                z_uv_mm: 0.0,
+                ..base
+            }
+        )
+        .is_err());
+        assert!(Slab2ppLayout::new(
+            &sp,
+            Slab2ppConfig {
+                z_uv_mm: 990.0,
+                ..base
+            }
+        )
+        .is_err());
+    }
+}

@@ -1,0 +1,157 @@
+//! The 2PP light field end to end on a small phantom: bake on the GPU vs its CPU twin, render on
+//! the GPU vs its CPU twin, agreement with the ray-march that baked it, the store round trip,
+//! an interrupted bake resuming to an identical field, and refused fields.
+
+mod common;
+
+use common::gpu;
+use lfdrr::geometry::{BeamGeometry, Detector, Pose};
+use lfdrr::gpu::shaders::Sampling;
+use lfdrr::lightfield::bake::{bake_2pp, bake_sample_cpu, plan_blocks, voxel_from_beam_f32, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::field::{Frame, LightField2pp};
+use lfdrr::lightfield::gpu_types::{FanBeam, SlabParams, WindowGpu};
+use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::render_2pp::{render_2pp_cpu, GpuSlab2pp, Slab2ppRenderer};
+use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::metrics::compare;
+use lfdrr::render::density_of;
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::volume::phantom::Phantom;
+use lfdrr::volume::Volume;
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("lfdrr-test-2pp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+struct Scene {
+    vol: Volume,
+    geo: BeamGeometry,
+    space: ProjectionSpace,
+    layout: Slab2ppLayout,
+}
+
+fn scene() -> Scene {
+    let vol = Phantom::thorax().voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1).unwrap();
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(48, 48, [160.0, 160.0], 1000.0, 1600.0).unwrap();
+    let space = ProjectionSpace {
+        field_mm: [160.0, 160.0],
+        d_si_mm: 1000.0,
+        pd_max_mm: [10.0, 10.0, 10.0],
+        tau_deg: 5.0,
+    };
+    let layout = Slab2ppLayout::new(
+        &space,
+        Slab2ppConfig { z_st_mm: 0.0, z_uv_mm: 150.0, st_step_mm: 4.0, uv_step_mm: 4.0 },
+    )
+    .unwrap();
+    Scene { vol, geo, space, layout }
+}
+
+#[test]
+fn bake_render_and_store_round_trip() {
+    let ctx = gpu();
+    let s = scene();
+    eprintln!("layout: st {:?}, {} samples", s.layout.st_count, s.layout.total_samples);
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let dir = tmp("roundtrip");
+    let path = dir.join("field.zarr");
+    let opts = BakeOptions { block_samples: 50_000, ..Default::default() };
+    let rep = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &path, &opts).unwrap();
+    assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
+    let field = LightField2pp::open(&path, Some(&s.vol)).unwrap();
+    assert_eq!(field.layout.windows, s.layout.windows);
+
+    // Baked samples vs the CPU twin, on a spread of samples.
+    let density = density_of(&s.vol);
+    let slab = SlabParams::from(&s.layout);
+    let vfb = voxel_from_beam_f32(&s.vol, &frame.ct_from_beam());
+    let mut rng = SplitMix(9);
+    let mut checked = 0;
+    while checked < 2000 {
+        let st = (rng.next_f64() * s.layout.windows.len() as f64) as usize;
+        let w = s.layout.windows[st];
+        if w.is_empty() {
+            continue;
+        }
+        let local = (rng.next_f64() * w.len() as f64) as u32;
+        let cpu = bake_sample_cpu(&density, s.vol.dims, &slab, &WindowGpu::from(&w), st as u32, local, &vfb, 0.5);
+        let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
+        assert!((cpu - gpu_v).abs() <= 1e-3 * cpu.abs().max(1.0), "st {st} local {local}: {cpu} vs {gpu_v}");
+        checked += 1;
+    }
+
+    // Render: GPU vs CPU twin vs the ray-march that baked it.
+    let gfield = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+    let renderer = Slab2ppRenderer::new(&ctx.device).unwrap();
+    let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
+    let poses = [Pose::IDENTITY, Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]), Pose::new([0.0, 0.0, 5.0], [-10.0, 10.0, -10.0])];
+    for pose in poses {
+        assert!(s.space.check_pose(&pose).is_ok());
+        let fan = FanBeam::from(&s.geo.ray_fan_beam(&pose));
+        let lf = renderer.render(&ctx.device, &ctx.queue, &gfield, &[fan], 48, 48).unwrap();
+        assert!(lf.iter().all(|v| v.is_finite()), "coverage failure at pose {pose}");
+        let cpu = render_2pp_cpu(&field.layout, &field.samples, &fan, 48, 48);
+        let ag = compare(&lf, &cpu);
+        assert!(ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64, "{pose}: {ag:?}");
+        let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
+        let truth = rm.render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5).unwrap();
+        let ag = compare(&lf, &truth);
+        eprintln!("pose {pose}: 2PP vs ray-march {ag:?}");
+        assert!(ag.cc > 0.99, "{pose}: {ag:?}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn interrupted_bake_resumes_to_identical_field() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let dir = tmp("resume");
+    let opts = BakeOptions { block_samples: 50_000, sample_type: SampleType::U16, ..Default::default() };
+    let whole = dir.join("whole.zarr");
+    bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &whole, &opts).unwrap();
+    let part = dir.join("part.zarr");
+    let stop = BakeOptions { stop_after_blocks: Some(2), ..opts.clone() };
+    let r = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &part, &stop).unwrap();
+    assert!(!r.finished && r.blocks_baked == 2);
+    assert!(!part.exists(), "an unfinished bake must not look finished");
+    assert!(LightField2pp::open(&part, None).is_err());
+    let r = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &part, &opts).unwrap();
+    assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
+    let a = LightField2pp::open(&whole, None).unwrap();
+    let b = LightField2pp::open(&part, None).unwrap();
+    assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
+    assert_eq!(plan_blocks(&s.layout, 50_000).len(), r.blocks_total);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn field_of_another_ct_is_refused() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let dir = tmp("refuse");
+    let path = dir.join("f.zarr");
+    let small = Slab2ppLayout::new(&s.space, Slab2ppConfig { z_st_mm: 0.0, z_uv_mm: 150.0, st_step_mm: 12.0, uv_step_mm: 12.0 }).unwrap();
+    bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &small, &frame, &path, &BakeOptions::default()).unwrap();
+    let mut other = s.vol.clone();
+    other.hu[100] += 1.0;
+    let e = LightField2pp::open(&path, Some(&other)).err().expect("refused");
+    assert!(e.to_string().contains("re-bake"), "{e}");
+    // Baking again onto a finished field without overwrite is refused.
+    let e = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &small, &frame, &path, &BakeOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("exists"), "{e}");
+    let _ = std::fs::remove_dir_all(dir);
+}
