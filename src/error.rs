@@ -24,6 +24,12 @@ pub enum Error {
     /// A geometry / request parameter out of range (negative SAD, zero pixels, NaN pose...).
     #[error("invalid parameter `{name}`: {reason}")]
     InvalidParameter { name: &'static str, reason: String },
+    /// A pose or detector a light field cannot serve (names the violated bound).
+    #[error("outside the light field's projection space: {0}")]
+    OutsideSpace(String),
+    /// Rendering read outside the stored light field (a coverage bug; never expected).
+    #[error("coverage failure: {0}")]
+    Coverage(String),
     /// No usable GPU adapter, or the device refused a request.
     #[error("GPU: {0}")]
     Gpu(String),

@@ -7,7 +7,9 @@ mod common;
 use common::gpu;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::lightfield::bake::{bake_2pp, bake_sample_cpu, plan_blocks, voxel_from_beam_f32, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::bake::{
+    bake_2pp, bake_sample_cpu, plan_blocks, voxel_from_beam_f32, BakeOptions, GpuBaker2pp,
+};
 use lfdrr::lightfield::field::{Frame, LightField2pp};
 use lfdrr::lightfield::gpu_types::{FanBeam, SlabParams, WindowGpu};
 use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
@@ -35,7 +37,9 @@ struct Scene {
 }
 
 fn scene() -> Scene {
-    let vol = Phantom::thorax().voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1).unwrap();
+    let vol = Phantom::thorax()
+        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
+        .unwrap();
     let mut geo = BeamGeometry::reference(vol.center_mm());
     geo.detector = Detector::from_field(48, 48, [160.0, 160.0], 1000.0, 1600.0).unwrap();
     let space = ProjectionSpace {
@@ -46,24 +50,51 @@ fn scene() -> Scene {
     };
     let layout = Slab2ppLayout::new(
         &space,
-        Slab2ppConfig { z_st_mm: 0.0, z_uv_mm: 150.0, st_step_mm: 4.0, uv_step_mm: 4.0 },
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        },
     )
     .unwrap();
-    Scene { vol, geo, space, layout }
+    Scene {
+        vol,
+        geo,
+        space,
+        layout,
+    }
 }
 
 #[test]
 fn bake_render_and_store_round_trip() {
     let ctx = gpu();
     let s = scene();
-    eprintln!("layout: st {:?}, {} samples", s.layout.st_count, s.layout.total_samples);
+    eprintln!(
+        "layout: st {:?}, {} samples",
+        s.layout.st_count, s.layout.total_samples
+    );
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
     let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("roundtrip");
     let path = dir.join("field.zarr");
-    let opts = BakeOptions { block_samples: 50_000, ..Default::default() };
-    let rep = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &path, &opts).unwrap();
+    let opts = BakeOptions {
+        block_samples: 50_000,
+        ..Default::default()
+    };
+    let rep = bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &s.layout,
+        &frame,
+        &path,
+        &opts,
+    )
+    .unwrap();
     assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
     let field = LightField2pp::open(&path, Some(&s.vol)).unwrap();
     assert_eq!(field.layout.windows, s.layout.windows);
@@ -81,27 +112,54 @@ fn bake_render_and_store_round_trip() {
             continue;
         }
         let local = (rng.next_f64() * w.len() as f64) as u32;
-        let cpu = bake_sample_cpu(&density, s.vol.dims, &slab, &WindowGpu::from(&w), st as u32, local, &vfb, 0.5);
+        let cpu = bake_sample_cpu(
+            &density,
+            s.vol.dims,
+            &slab,
+            &WindowGpu::from(&w),
+            st as u32,
+            local,
+            &vfb,
+            0.5,
+        );
         let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
-        assert!((cpu - gpu_v).abs() <= 1e-3 * cpu.abs().max(1.0), "st {st} local {local}: {cpu} vs {gpu_v}");
+        assert!(
+            (cpu - gpu_v).abs() <= 1e-3 * cpu.abs().max(1.0),
+            "st {st} local {local}: {cpu} vs {gpu_v}"
+        );
         checked += 1;
     }
 
     // Render: GPU vs CPU twin vs the ray-march that baked it.
-    let gfield = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+    let gfield =
+        GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
     let renderer = Slab2ppRenderer::new(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
-    let poses = [Pose::IDENTITY, Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]), Pose::new([0.0, 0.0, 5.0], [-10.0, 10.0, -10.0])];
+    let poses = [
+        Pose::IDENTITY,
+        Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]),
+        Pose::new([0.0, 0.0, 5.0], [-10.0, 10.0, -10.0]),
+    ];
     for pose in poses {
         assert!(s.space.check_pose(&pose).is_ok());
         let fan = FanBeam::from(&s.geo.ray_fan_beam(&pose));
-        let lf = renderer.render(&ctx.device, &ctx.queue, &gfield, &[fan], 48, 48).unwrap();
-        assert!(lf.iter().all(|v| v.is_finite()), "coverage failure at pose {pose}");
+        let lf = renderer
+            .render(&ctx.device, &ctx.queue, &gfield, &[fan], 48, 48)
+            .unwrap();
+        assert!(
+            lf.iter().all(|v| v.is_finite()),
+            "coverage failure at pose {pose}"
+        );
         let cpu = render_2pp_cpu(&field.layout, &field.samples, &fan, 48, 48);
         let ag = compare(&lf, &cpu);
-        assert!(ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64, "{pose}: {ag:?}");
+        assert!(
+            ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64,
+            "{pose}: {ag:?}"
+        );
         let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
-        let truth = rm.render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5).unwrap();
+        let truth = rm
+            .render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5)
+            .unwrap();
         let ag = compare(&lf, &truth);
         eprintln!("pose {pose}: 2PP vs ray-march {ag:?}");
         assert!(ag.cc > 0.99, "{pose}: {ag:?}");
@@ -117,16 +175,56 @@ fn interrupted_bake_resumes_to_identical_field() {
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
     let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("resume");
-    let opts = BakeOptions { block_samples: 50_000, sample_type: SampleType::U16, ..Default::default() };
+    let opts = BakeOptions {
+        block_samples: 50_000,
+        sample_type: SampleType::U16,
+        ..Default::default()
+    };
     let whole = dir.join("whole.zarr");
-    bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &whole, &opts).unwrap();
+    bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &s.layout,
+        &frame,
+        &whole,
+        &opts,
+    )
+    .unwrap();
     let part = dir.join("part.zarr");
-    let stop = BakeOptions { stop_after_blocks: Some(2), ..opts.clone() };
-    let r = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &part, &stop).unwrap();
+    let stop = BakeOptions {
+        stop_after_blocks: Some(2),
+        ..opts.clone()
+    };
+    let r = bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &s.layout,
+        &frame,
+        &part,
+        &stop,
+    )
+    .unwrap();
     assert!(!r.finished && r.blocks_baked == 2);
     assert!(!part.exists(), "an unfinished bake must not look finished");
     assert!(LightField2pp::open(&part, None).is_err());
-    let r = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &s.layout, &frame, &part, &opts).unwrap();
+    let r = bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &s.layout,
+        &frame,
+        &part,
+        &opts,
+    )
+    .unwrap();
     assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
     let a = LightField2pp::open(&whole, None).unwrap();
     let b = LightField2pp::open(&part, None).unwrap();
@@ -144,14 +242,47 @@ fn field_of_another_ct_is_refused() {
     let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("refuse");
     let path = dir.join("f.zarr");
-    let small = Slab2ppLayout::new(&s.space, Slab2ppConfig { z_st_mm: 0.0, z_uv_mm: 150.0, st_step_mm: 12.0, uv_step_mm: 12.0 }).unwrap();
-    bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &small, &frame, &path, &BakeOptions::default()).unwrap();
+    let small = Slab2ppLayout::new(
+        &s.space,
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 12.0,
+            uv_step_mm: 12.0,
+        },
+    )
+    .unwrap();
+    bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &small,
+        &frame,
+        &path,
+        &BakeOptions::default(),
+    )
+    .unwrap();
     let mut other = s.vol.clone();
     other.hu[100] += 1.0;
-    let e = LightField2pp::open(&path, Some(&other)).err().expect("refused");
+    let e = LightField2pp::open(&path, Some(&other))
+        .err()
+        .expect("refused");
     assert!(e.to_string().contains("re-bake"), "{e}");
     // Baking again onto a finished field without overwrite is refused.
-    let e = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &s.vol, &small, &frame, &path, &BakeOptions::default()).unwrap_err();
+    let e = bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &s.vol,
+        &small,
+        &frame,
+        &path,
+        &BakeOptions::default(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("exists"), "{e}");
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -2,6 +2,7 @@
 
 mod bench;
 mod demo;
+mod field;
 mod render;
 
 use std::path::PathBuf;
@@ -40,6 +41,10 @@ enum Command {
     Render(render::RenderArgs),
     /// Speed against error: every method on a CT at the reference geometry; writes a table.
     Bench(bench::BenchArgs),
+    /// Describe a projection space (built-in `reference`, `quality-test`, or a TOML file).
+    Space(field::SpaceArgs),
+    /// Bake a bounded two-plane light slab (2PP) of a CT for a projection space into a Zarr store.
+    Bake(field::BakeArgs),
 }
 
 /// Rendering method.
@@ -72,9 +77,9 @@ pub enum TexelArg {
 /// Imaging geometry flags shared by render, demo and bench.
 #[derive(Args, Clone, Debug)]
 pub struct GeometryArgs {
-    /// Source-to-isocenter distance (SAD), mm.
-    #[arg(long, default_value_t = geometry::SAD_DEFAULT_MM)]
-    sad: f64,
+    /// Source-to-isocenter distance (SAD), mm [default: 1000, or the light field's d_si].
+    #[arg(long)]
+    sad: Option<f64>,
     /// Source-to-detector distance (SID), mm.
     #[arg(long, default_value_t = geometry::SID_DEFAULT_MM)]
     sid: f64,
@@ -90,9 +95,10 @@ pub struct GeometryArgs {
     /// Principal-point offset at the detector: X,Y mm along the image right / up axes.
     #[arg(long)]
     principal_offset: Option<String>,
-    /// Gantry angle, degrees (IEC 61217: rotation of source and detector about the fixed Y axis).
-    #[arg(long, default_value_t = 0.0)]
-    gantry: f64,
+    /// Gantry angle, degrees (IEC 61217: rotation of source and detector about the fixed Y axis)
+    /// [default: 0, or the light field's].
+    #[arg(long, allow_hyphen_values = true)]
+    gantry: Option<f64>,
     /// Isocenter X,Y,Z in CT (LPS) mm [default: the volume's centre].
     #[arg(long)]
     isocenter: Option<String>,
@@ -124,6 +130,17 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
 impl GeometryArgs {
     /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
     pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
+        self.build_with(default_iso, 0.0, geometry::SAD_DEFAULT_MM)
+    }
+
+    /// As `build`, with the defaults a light field implies for gantry and SAD.
+    pub fn build_with(
+        &self,
+        default_iso: DVec3,
+        default_gantry: f64,
+        default_sad: f64,
+    ) -> Result<BeamGeometry> {
+        let sad = self.sad.unwrap_or(default_sad);
         let px = pair("pixels", &self.pixels)?;
         anyhow::ensure!(
             px.iter()
@@ -143,9 +160,7 @@ impl GeometryArgs {
                     principal_offset_mm: [0.0; 2],
                 }
             }
-            None => {
-                Detector::from_field(cols, rows, pair("field", &self.field)?, self.sad, self.sid)?
-            }
+            None => Detector::from_field(cols, rows, pair("field", &self.field)?, sad, self.sid)?,
         };
         if let Some(o) = &self.principal_offset {
             let v = numbers("principal-offset", o)?;
@@ -161,9 +176,9 @@ impl GeometryArgs {
             None => default_iso,
         };
         let g = BeamGeometry {
-            sad_mm: self.sad,
+            sad_mm: sad,
             sid_mm: self.sid,
-            gantry_deg: self.gantry,
+            gantry_deg: self.gantry.unwrap_or(default_gantry),
             isocenter_mm,
             detector,
         };
@@ -217,5 +232,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Render(a) => render::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Space(a) => field::space(a),
+        Command::Bake(a) => field::bake(a),
     }
 }

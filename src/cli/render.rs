@@ -15,9 +15,17 @@ use lfdrr::volume::Volume;
 
 #[derive(Args)]
 pub struct RenderArgs {
-    /// CT: .nii, .nii.gz, .mha, .mhd, or a directory holding one DICOM CT series.
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a directory holding one DICOM CT series. With --field,
+    /// optional: the field is then checked against it and it serves --fallback raymarch.
     #[arg(long)]
-    ct: PathBuf,
+    ct: Option<PathBuf>,
+    /// A baked light field (Zarr store from `lfdrr bake`): render from it (16 taps per pixel).
+    #[arg(long)]
+    field: Option<PathBuf>,
+    /// With --field: what to do with a pose outside the field's projection space: `none` (an
+    /// error naming the violated bound) or `raymarch` (ray-march it through --ct).
+    #[arg(long, default_value = "none", value_parser = ["none", "raymarch"])]
+    fallback: String,
     /// exact (CPU f64 Siddon, the reference) or raymarch (GPU trilinear).
     #[arg(long, value_enum, default_value = "raymarch")]
     method: Method,
@@ -103,32 +111,56 @@ pub fn run(a: RenderArgs) -> Result<()> {
     // Check the output format before any work.
     lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
+    let vol = match &a.ct {
+        Some(ct) => {
+            let t = Instant::now();
+            let vol = lfdrr::volume::load(ct)?;
+            tracing::info!(
+                "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
+                ct.display(),
+                vol.dims,
+                vol.spacing_mm,
+                t.elapsed().as_secs_f64()
+            );
+            Some(vol)
+        }
+        None => None,
+    };
     let t = Instant::now();
-    let vol = lfdrr::volume::load(&a.ct)?;
+    let (mut images, geo, what) = match &a.field {
+        Some(field) => {
+            let (images, geo) = super::field::render_field(
+                field,
+                vol.as_ref(),
+                &a.geometry,
+                &poses,
+                a.fallback == "raymarch",
+                a.step,
+            )?;
+            (images, geo, "light field".to_string())
+        }
+        None => {
+            let Some(vol) = vol.as_ref() else {
+                anyhow::bail!("give --ct (a CT to render) or --field (a baked light field)");
+            };
+            let geo = a.geometry.build(vol.center_mm())?;
+            let images = render_wepl(
+                vol,
+                &geo,
+                &poses,
+                a.method,
+                MarchOptions {
+                    step: a.step,
+                    sampling: a.sampling,
+                    texels: a.texels,
+                },
+            )?;
+            (images, geo, format!("{:?}", a.method).to_lowercase())
+        }
+    };
     tracing::info!(
-        "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
-        a.ct.display(),
-        vol.dims,
-        vol.spacing_mm,
-        t.elapsed().as_secs_f64()
-    );
-    let geo = a.geometry.build(vol.center_mm())?;
-    let t = Instant::now();
-    let mut images = render_wepl(
-        &vol,
-        &geo,
-        &poses,
-        a.method,
-        MarchOptions {
-            step: a.step,
-            sampling: a.sampling,
-            texels: a.texels,
-        },
-    )?;
-    tracing::info!(
-        "rendered {} DRR(s) ({:?}) in {:.3} s",
+        "rendered {} DRR(s) ({what}) in {:.3} s",
         poses.len(),
-        a.method,
         t.elapsed().as_secs_f64()
     );
     a.quantity

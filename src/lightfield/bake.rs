@@ -44,8 +44,16 @@ pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
     let mut start_row = 0;
     let mut start_sample = 0u64;
     for r in 0..rows {
-        let end = if r + 1 == rows { layout.total_samples } else { row_end(r) };
-        let next_end = if r + 1 < rows { row_end(r + 1) } else { u64::MAX };
+        let end = if r + 1 == rows {
+            layout.total_samples
+        } else {
+            row_end(r)
+        };
+        let next_end = if r + 1 < rows {
+            row_end(r + 1)
+        } else {
+            u64::MAX
+        };
         if r + 1 == rows || next_end - start_sample > target_samples {
             blocks.push(Block {
                 st_begin: start_row * row,
@@ -85,7 +93,11 @@ pub fn bake_sample_cpu(
         (slab.st_first[1] + j as i32) as f32 * slab.st_step_mm,
         slab.z_st_mm,
     );
-    let q = Vec3::new(k as f32 * slab.uv_step_mm, l as f32 * slab.uv_step_mm, slab.z_uv_mm);
+    let q = Vec3::new(
+        k as f32 * slab.uv_step_mm,
+        l as f32 * slab.uv_step_mm,
+        slab.z_uv_mm,
+    );
     let origin = (*voxel_from_beam * p.extend(1.0)).truncate();
     let dir = (*voxel_from_beam * (q - p).extend(0.0)).truncate();
     integrate_line(density, dims, origin, dir, (q - p).length(), step_vox)
@@ -104,7 +116,12 @@ impl GpuBaker2pp {
     pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
         let (pipeline, layout) = build_march_pipeline(device, "bake_2pp.wgsl", sampling)?;
         let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
-        Ok(GpuBaker2pp { pipeline, layout, sampler, sampling })
+        Ok(GpuBaker2pp {
+            pipeline,
+            layout,
+            sampler,
+            sampling,
+        })
     }
 
     /// Bakes one block: the f32 WEPL (mm) of every sample in `block.sample_begin..sample_end`
@@ -138,7 +155,12 @@ impl GpuBaker2pp {
         let n_st = windows.len() as u32;
         let params = BakeParams {
             voxel_from_beam: voxel_from_beam.to_cols_array_2d(),
-            dims: [volume.dims[0] as u32, volume.dims[1] as u32, volume.dims[2] as u32, 0],
+            dims: [
+                volume.dims[0] as u32,
+                volume.dims[1] as u32,
+                volume.dims[2] as u32,
+                0,
+            ],
             slab: SlabParams::from(layout),
             st_begin: block.st_begin as u32,
             n_st,
@@ -150,7 +172,9 @@ impl GpuBaker2pp {
         let gy = n_st.min(65535);
         let gz = n_st.div_ceil(65535);
         if gx > wg || gy > wg || gz > wg {
-            return Err(Error::DeviceLimit(format!("bake block needs {gx}x{gy}x{gz} workgroups")));
+            return Err(Error::DeviceLimit(format!(
+                "bake block needs {gx}x{gy}x{gz} workgroups"
+            )));
         }
         let size = n_samples * 4;
         let out = with_validation(device, "2PP bake", || {
@@ -171,16 +195,28 @@ impl GpuBaker2pp {
                 mapped_at_creation: false,
             });
             let mut entries = vec![
-                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: win.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: out.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: win.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: out.as_entire_binding(),
+                },
                 wgpu::BindGroupEntry {
                     binding: 3,
                     resource: wgpu::BindingResource::TextureView(&volume.view),
                 },
             ];
             if let Some(s) = &self.sampler {
-                entries.push(wgpu::BindGroupEntry { binding: 4, resource: wgpu::BindingResource::Sampler(s) });
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: wgpu::BindingResource::Sampler(s),
+                });
             }
             let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("lfdrr bake"),
@@ -245,7 +281,11 @@ pub struct BakeReport {
 /// Conservative upper bound of any line integral through `vol` (mm): the largest density times
 /// the box diagonal. Fixes the u16 scale before baking, so that resumed bakes agree.
 pub fn wepl_upper_bound(vol: &Volume) -> f64 {
-    let dmax = vol.hu.iter().map(|h| crate::physics::water_density(*h)).fold(0.0f32, f32::max);
+    let dmax = vol
+        .hu
+        .iter()
+        .map(|h| crate::physics::water_density(*h))
+        .fold(0.0f32, f32::max);
     let c = vol.box_corners_mm();
     (c[7] - c[0]).length() * dmax as f64
 }
@@ -267,23 +307,51 @@ pub fn bake_2pp(
         SampleType::U16 => (wepl_upper_bound(vol) / 65535.0).max(1e-9) as f32,
         _ => 1.0,
     };
-    let meta = FieldMeta::for_2pp(layout, frame, CtMeta::of(vol), opts.sample_type, scale, opts.step_vox, baker.sampling, gpu_volume.format);
+    let meta = FieldMeta::for_2pp(
+        layout,
+        frame,
+        CtMeta::of(vol),
+        opts.sample_type,
+        scale,
+        opts.step_vox,
+        baker.sampling,
+        gpu_volume.format,
+    );
     let store_layout = StoreLayout {
         sample_type: opts.sample_type,
         windows: layout
             .windows
             .iter()
-            .map(|w| [w.offset as i64, w.u0 as i64, w.v0 as i64, w.nu as i64, w.nv as i64])
+            .map(|w| {
+                [
+                    w.offset as i64,
+                    w.u0 as i64,
+                    w.v0 as i64,
+                    w.nu as i64,
+                    w.nv as i64,
+                ]
+            })
             .collect(),
-        blocks: blocks.iter().map(|b| (b.sample_begin, b.sample_end)).collect(),
+        blocks: blocks
+            .iter()
+            .map(|b| (b.sample_begin, b.sample_end))
+            .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
     let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, opts.overwrite)?;
     if todo.len() < blocks.len() {
-        tracing::info!("resuming {}: {} of {} blocks left", path.display(), todo.len(), blocks.len());
+        tracing::info!(
+            "resuming {}: {} of {} blocks left",
+            path.display(),
+            todo.len(),
+            blocks.len()
+        );
     }
     let voxel_from_beam = voxel_from_beam_f32(vol, &frame.ct_from_beam());
-    let todo_samples: u64 = todo.iter().map(|&b| blocks[b].sample_end - blocks[b].sample_begin).sum();
+    let todo_samples: u64 = todo
+        .iter()
+        .map(|&b| blocks[b].sample_end - blocks[b].sample_begin)
+        .sum();
     let bar = if opts.progress {
         let bar = indicatif::ProgressBar::new(todo_samples);
         bar.set_style(
@@ -313,20 +381,35 @@ pub fn bake_2pp(
             return Ok(report);
         }
         let block = &blocks[b];
-        let values = baker.bake_block(device, queue, gpu_volume, layout, &voxel_from_beam, block, opts.step_vox)?;
+        let values = baker.bake_block(
+            device,
+            queue,
+            gpu_volume,
+            layout,
+            &voxel_from_beam,
+            block,
+            opts.step_vox,
+        )?;
         let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
         report.saturated += sat;
         writer.write_block(b, &data.to_le_bytes())?;
         report.blocks_baked += 1;
         bar.inc(block.sample_end - block.sample_begin);
-        tracing::debug!("block {b} written ({} samples)", block.sample_end - block.sample_begin);
+        tracing::debug!(
+            "block {b} written ({} samples)",
+            block.sample_end - block.sample_begin
+        );
     }
     bar.finish_and_clear();
     writer.finish()?;
     report.seconds = t.elapsed().as_secs_f64();
     report.finished = true;
     if report.saturated > 0 {
-        tracing::warn!("{} u16 samples saturated at {} mm", report.saturated, scale * 65535.0);
+        tracing::warn!(
+            "{} u16 samples saturated at {} mm",
+            report.saturated,
+            scale * 65535.0
+        );
     }
     Ok(report)
 }

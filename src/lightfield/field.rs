@@ -129,6 +129,54 @@ impl FieldMeta {
     }
 }
 
+/// Checks that a render request fits a field: the same frame and source distance, a detector
+/// whose pixel rays stay inside the field `fd`, a pose inside the space. Errors name the bound.
+pub fn check_request(
+    meta: &FieldMeta,
+    geo: &BeamGeometry,
+    pose: &crate::geometry::Pose,
+) -> Result<()> {
+    let sp = &meta.space;
+    if (geo.sad_mm - sp.d_si_mm).abs() > 1e-6 {
+        return Err(Error::OutsideSpace(format!(
+            "SAD {} mm differs from the field's d_si {} mm",
+            geo.sad_mm, sp.d_si_mm
+        )));
+    }
+    if !meta.frame.matches(geo) {
+        return Err(Error::OutsideSpace(format!(
+            "gantry {} deg / isocenter {:?} mm differ from the field's frame (gantry {} deg, isocenter {:?} mm)",
+            geo.gantry_deg,
+            geo.isocenter_mm.to_array(),
+            meta.frame.gantry_deg,
+            meta.frame.isocenter_mm
+        )));
+    }
+    // Pixel centres projected to the isocenter plane must lie in the field rectangle.
+    let (p00, cs, rs) = geo.detector_grid_in_beam();
+    let mag = geo.sad_mm / geo.sid_mm;
+    let d = &geo.detector;
+    for (r, c) in [
+        (0.0, 0.0),
+        (0.0, d.cols as f64 - 1.0),
+        (d.rows as f64 - 1.0, 0.0),
+        (d.rows as f64 - 1.0, d.cols as f64 - 1.0),
+    ] {
+        let p = (p00 + cs * c + rs * r) * mag;
+        for a in 0..2 {
+            let half = sp.field_mm[a] * 0.5;
+            if p[a].abs() > half + 1e-9 {
+                return Err(Error::OutsideSpace(format!(
+                    "detector pixel ({r}, {c}) looks through {:.3} mm at the isocenter along {}, beyond the field's +-{half} mm",
+                    p[a],
+                    ["x", "y"][a]
+                )));
+            }
+        }
+    }
+    sp.check_pose(pose).map_err(|v| Error::OutsideSpace(v.0))
+}
+
 /// A loaded 2PP field: metadata, layout and samples, ready to upload or render on the CPU.
 pub struct LightField2pp {
     pub meta: FieldMeta,
@@ -151,7 +199,10 @@ impl LightField2pp {
         if meta.parameterization != "2pp" {
             return Err(Error::format(
                 path,
-                format!("parameterization `{}` is not a 2PP light field", meta.parameterization),
+                format!(
+                    "parameterization `{}` is not a 2PP light field",
+                    meta.parameterization
+                ),
             ));
         }
         if let Some(vol) = ct {
@@ -169,25 +220,45 @@ impl LightField2pp {
         }
         let stored = store::open(path)?;
         if stored.sample_type.name() != meta.sample_type {
-            return Err(Error::format(path, "sample type differs between attributes and array"));
+            return Err(Error::format(
+                path,
+                "sample type differs between attributes and array",
+            ));
         }
         if stored.windows.len() != meta.st_count[0] as usize * meta.st_count[1] as usize {
             return Err(Error::format(
                 path,
-                format!("{} windows for {:?} st samples", stored.windows.len(), meta.st_count),
+                format!(
+                    "{} windows for {:?} st samples",
+                    stored.windows.len(),
+                    meta.st_count
+                ),
             ));
         }
         let mut windows = Vec::with_capacity(stored.windows.len());
         let mut prev_end = 0u64;
         for (n, w) in stored.windows.iter().enumerate() {
             let [offset, u0, v0, nu, nv] = *w;
-            let ok = offset >= 0 && nu >= 0 && nv >= 0 && (offset as u64) >= prev_end
+            let ok = offset >= 0
+                && nu >= 0
+                && nv >= 0
+                && (offset as u64) >= prev_end
                 && (offset + nu * nv) as u64 <= meta.total_samples
-                && i32::try_from(u0).is_ok() && i32::try_from(v0).is_ok();
+                && i32::try_from(u0).is_ok()
+                && i32::try_from(v0).is_ok();
             if !ok {
-                return Err(Error::format(path, format!("window {n} is malformed: {w:?}")));
+                return Err(Error::format(
+                    path,
+                    format!("window {n} is malformed: {w:?}"),
+                ));
             }
-            let win = Window { offset: offset as u64, u0: u0 as i32, v0: v0 as i32, nu: nu as u32, nv: nv as u32 };
+            let win = Window {
+                offset: offset as u64,
+                u0: u0 as i32,
+                v0: v0 as i32,
+                nu: nu as u32,
+                nv: nv as u32,
+            };
             prev_end = win.offset + win.len();
             windows.push(win);
         }
@@ -195,7 +266,11 @@ impl LightField2pp {
         if samples.len() as u64 != meta.total_samples {
             return Err(Error::format(
                 path,
-                format!("{} samples stored, {} expected", samples.len(), meta.total_samples),
+                format!(
+                    "{} samples stored, {} expected",
+                    samples.len(),
+                    meta.total_samples
+                ),
             ));
         }
         let layout = Slab2ppLayout {
@@ -209,6 +284,11 @@ impl LightField2pp {
             field_box: meta.space.field_box(),
             sigma: meta.space.sigma(),
         };
-        Ok(LightField2pp { meta, layout, samples, bytes_on_disk: stored.bytes_on_disk })
+        Ok(LightField2pp {
+            meta,
+            layout,
+            samples,
+            bytes_on_disk: stored.bytes_on_disk,
+        })
     }
 }

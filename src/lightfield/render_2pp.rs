@@ -129,52 +129,75 @@ impl SampleData {
 
 /// CPU twin of `render_2pp.wgsl` for one fan (beam frame): WEPL in mm, NaN where a tap falls
 /// outside the stored windows.
-pub fn render_2pp_cpu(layout: &Slab2ppLayout, samples: &SampleData, fan: &FanBeam, cols: u32, rows: u32) -> Vec<f32> {
+pub fn render_2pp_cpu(
+    layout: &Slab2ppLayout,
+    samples: &SampleData,
+    fan: &FanBeam,
+    cols: u32,
+    rows: u32,
+) -> Vec<f32> {
     use rayon::prelude::*;
     let p = SlabParams::from(layout);
     let windows: Vec<WindowGpu> = layout.windows.iter().map(WindowGpu::from).collect();
     let v3 = |a: [f32; 4]| glam::Vec3::new(a[0], a[1], a[2]);
-    let (src, p00, cs, rs) = (v3(fan.source), v3(fan.pixel00), v3(fan.col_step), v3(fan.row_step));
+    let (src, p00, cs, rs) = (
+        v3(fan.source),
+        v3(fan.pixel00),
+        v3(fan.col_step),
+        v3(fan.row_step),
+    );
     let mut out = vec![0.0f32; cols as usize * rows as usize];
     let mix = |a: f32, b: f32, t: f32| a * (1.0 - t) + b * t;
-    out.par_chunks_mut(cols as usize).enumerate().for_each(|(y, line)| {
-        for (x, px) in line.iter_mut().enumerate() {
-            let pix = p00 + cs * x as f32 + rs * y as f32;
-            let d = pix - src;
-            let st_x = (src.x + d.x * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm - p.st_first[0] as f32;
-            let st_y = (src.y + d.y * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm - p.st_first[1] as f32;
-            let uv_x = (src.x + d.x * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
-            let uv_y = (src.y + d.y * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
-            let (s0, t0, u0, v0) = (st_x.floor(), st_y.floor(), uv_x.floor(), uv_y.floor());
-            let (fs, ft, fu, fv) = (st_x - s0, st_y - t0, uv_x - u0, uv_y - v0);
-            if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= p.st_count[0] as f32 || t0 + 1.0 >= p.st_count[1] as f32 {
-                *px = f32::NAN;
-                continue;
-            }
-            let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
-            let row = p.st_count[0];
-            let mut ok = true;
-            let mut bilinear = |st: u32| -> f32 {
-                let w = windows[st as usize];
-                let (du, dv) = (k - w.u0, l - w.v0);
-                if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
-                    ok = false;
-                    return 0.0;
+    out.par_chunks_mut(cols as usize)
+        .enumerate()
+        .for_each(|(y, line)| {
+            for (x, px) in line.iter_mut().enumerate() {
+                let pix = p00 + cs * x as f32 + rs * y as f32;
+                let d = pix - src;
+                let st_x = (src.x + d.x * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm
+                    - p.st_first[0] as f32;
+                let st_y = (src.y + d.y * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm
+                    - p.st_first[1] as f32;
+                let uv_x = (src.x + d.x * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
+                let uv_y = (src.y + d.y * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
+                let (s0, t0, u0, v0) = (st_x.floor(), st_y.floor(), uv_x.floor(), uv_y.floor());
+                let (fs, ft, fu, fv) = (st_x - s0, st_y - t0, uv_x - u0, uv_y - v0);
+                if s0 < 0.0
+                    || t0 < 0.0
+                    || s0 + 1.0 >= p.st_count[0] as f32
+                    || t0 + 1.0 >= p.st_count[1] as f32
+                {
+                    *px = f32::NAN;
+                    continue;
                 }
-                let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
-                let a = samples.fetch(base);
-                let b = samples.fetch(base + 1);
-                let c = samples.fetch(base + w.nu as usize);
-                let d = samples.fetch(base + w.nu as usize + 1);
-                mix(mix(a, b, fu), mix(c, d, fu), fv)
-            };
-            let v00 = bilinear(j * row + i);
-            let v10 = bilinear(j * row + i + 1);
-            let v01 = bilinear((j + 1) * row + i);
-            let v11 = bilinear((j + 1) * row + i + 1);
-            *px = if ok { mix(mix(v00, v10, fs), mix(v01, v11, fs), ft) } else { f32::NAN };
-        }
-    });
+                let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
+                let row = p.st_count[0];
+                let mut ok = true;
+                let mut bilinear = |st: u32| -> f32 {
+                    let w = windows[st as usize];
+                    let (du, dv) = (k - w.u0, l - w.v0);
+                    if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
+                        ok = false;
+                        return 0.0;
+                    }
+                    let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
+                    let a = samples.fetch(base);
+                    let b = samples.fetch(base + 1);
+                    let c = samples.fetch(base + w.nu as usize);
+                    let d = samples.fetch(base + w.nu as usize + 1);
+                    mix(mix(a, b, fu), mix(c, d, fu), fv)
+                };
+                let v00 = bilinear(j * row + i);
+                let v10 = bilinear(j * row + i + 1);
+                let v01 = bilinear((j + 1) * row + i);
+                let v11 = bilinear((j + 1) * row + i + 1);
+                *px = if ok {
+                    mix(mix(v00, v10, fs), mix(v01, v11, fs), ft)
+                } else {
+                    f32::NAN
+                };
+            }
+        });
     out
 }
 
@@ -192,11 +215,20 @@ pub struct GpuSlab2pp {
 impl GpuSlab2pp {
     /// Uploads a layout's windows and its samples, split into storage pages; refuses a field
     /// whose pages do not fit the device's storage binding or buffer limits.
-    pub fn upload(device: &wgpu::Device, queue: &wgpu::Queue, layout: &Slab2ppLayout, samples: &SampleData) -> Result<Self> {
+    pub fn upload(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        layout: &Slab2ppLayout,
+        samples: &SampleData,
+    ) -> Result<Self> {
         if samples.len() as u64 != layout.total_samples {
             return Err(Error::param(
                 "samples",
-                format!("{} samples for a layout of {}", samples.len(), layout.total_samples),
+                format!(
+                    "{} samples for a layout of {}",
+                    samples.len(),
+                    layout.total_samples
+                ),
             ));
         }
         let bytes_per = samples.sample_type().bytes() as u64;
@@ -252,7 +284,8 @@ impl GpuSlab2pp {
             params: SlabParams::from(layout),
             sample_type: samples.sample_type(),
             scale: samples.scale(),
-            device_bytes: (windows.len() * std::mem::size_of::<WindowGpu>()) as u64 + bytes.len() as u64,
+            device_bytes: (windows.len() * std::mem::size_of::<WindowGpu>()) as u64
+                + bytes.len() as u64,
             windows: windows_buf,
             pages,
         })
@@ -309,8 +342,9 @@ impl Slab2ppRenderer {
             });
             let mut pipelines = Vec::new();
             for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
-                let wgsl = shaders::compose_with("render_2pp.wgsl", &[("SAMPLES", samples_include(t))])
-                    .expect("embedded shader composes");
+                let wgsl =
+                    shaders::compose_with("render_2pp.wgsl", &[("SAMPLES", samples_include(t))])
+                        .expect("embedded shader composes");
                 let module = shaders::create_module(device, "render_2pp.wgsl", &wgsl);
                 let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                     label: Some("lfdrr 2pp render"),
@@ -328,7 +362,11 @@ impl Slab2ppRenderer {
                 usage: wgpu::BufferUsages::STORAGE,
                 mapped_at_creation: false,
             });
-            Slab2ppRenderer { pipelines, layout, dummy }
+            Slab2ppRenderer {
+                pipelines,
+                layout,
+                dummy,
+            }
         })
     }
 
@@ -356,7 +394,9 @@ impl Slab2ppRenderer {
         }
         let wg = limits.max_compute_workgroups_per_dimension;
         if cols.div_ceil(8) > wg || rows.div_ceil(8) > wg {
-            return Err(Error::DeviceLimit(format!("{cols}x{rows} pixels exceed {wg} workgroups")));
+            return Err(Error::DeviceLimit(format!(
+                "{cols}x{rows} pixels exceed {wg} workgroups"
+            )));
         }
         let per = ((max_out / image_bytes) as usize).min(wg as usize).max(1);
         let pipeline = &self
@@ -394,10 +434,22 @@ impl Slab2ppRenderer {
                     mapped_at_creation: false,
                 });
                 let mut entries = vec![
-                    wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: fan_buf.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 2, resource: out_buf.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 3, resource: field.windows.as_entire_binding() },
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: uniform.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: fan_buf.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: out_buf.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: field.windows.as_entire_binding(),
+                    },
                 ];
                 for p in 0..MAX_PAGES as usize {
                     let buf = field.pages.get(p).unwrap_or(&self.dummy);

@@ -337,13 +337,13 @@ pub fn open(path: &Path) -> Result<StoredField> {
     let store = AtomicFsStore::open(path)?;
 
     let blocks_i = read_table::<2>(&store, path, "blocks")?;
-    let blocks: Vec<(u64, u64)> = blocks_i
-        .iter()
-        .map(|&[s, e]| (s.max(0) as u64, e.max(0) as u64))
-        .collect();
     if blocks_i.iter().any(|r| r[0] < 0 || r[1] < 0) {
         return Err(Error::format(path.join("blocks"), "negative block bound"));
     }
+    let blocks: Vec<(u64, u64)> = blocks_i
+        .iter()
+        .map(|&[s, e]| (s as u64, e as u64))
+        .collect();
     let max_len = validate_blocks(&blocks).map_err(|r| Error::format(path.join("blocks"), r))?;
     let windows = read_table::<5>(&store, path, "windows")?;
 
