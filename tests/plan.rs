@@ -228,3 +228,20 @@ fn thesis_finding_on_reference_space() {
     assert!(best.bytes <= budget);
     assert!(best.eps1.mean_dev_mm < 1.0, "{best:?}");
 }
+
+#[test]
+#[ignore]
+fn zz_timing() {
+    let sp = ProjectionSpace::REFERENCE;
+    for (zs, zu, h, r) in [(0.0, 250.0, 1.3, 1.0), (180.0, -20.0, 1.75, 0.5), (-180.0, 320.0, 1.0, 2.0), (0.0, 250.0, 32.0, 1.0), (0.0, 250.0, 8.0, 1.0)] {
+        let c = Slab2ppConfig { z_st_mm: zs, z_uv_mm: zu, st_step_mm: h, uv_step_mm: h * r };
+        let t = Instant::now();
+        let l = Slab2ppLayout::new(&sp, c).unwrap();
+        eprintln!("{c:?}: {:?} st, {} windows, {} samples, {:?}", l.st_count, l.windows.len(), l.total_samples, t.elapsed());
+    }
+    let c = config();
+    let lines: Vec<Line> = { let mut rng = SplitMix(1); (0..20000).map(|_| sp.sample_ray(&mut rng).2).collect() };
+    let t = Instant::now();
+    let s: f64 = lines.iter().map(|l| eps1_lattice(&c, l, CHEST_Z_RANGE)).sum();
+    eprintln!("20000 eps1: {:?} ({s})", t.elapsed());
+}

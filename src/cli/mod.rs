@@ -128,6 +128,17 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
 }
 
 impl GeometryArgs {
+    /// Whether `--field` holds a path (a light field) rather than a size in mm.
+    pub fn field_is_path(&self) -> bool {
+        numbers("field", &self.field).is_err()
+            && (self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists())
+    }
+
+    /// Takes a path given as `--field`, restoring the default detector field.
+    pub fn take_field_path(&mut self) -> String {
+        std::mem::replace(&mut self.field, geometry::FIELD_DEFAULT_MM.to_string())
+    }
+
     /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
     pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
         self.build_with(default_iso, 0.0, geometry::SAD_DEFAULT_MM)

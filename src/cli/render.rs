@@ -20,8 +20,10 @@ pub struct RenderArgs {
     #[arg(long)]
     ct: Option<PathBuf>,
     /// A baked light field (Zarr store from `lfdrr bake`): render from it (16 taps per pixel).
-    #[arg(long)]
-    field: Option<PathBuf>,
+    /// `--field FIELD.zarr` is accepted too: a --field value that is not a size in mm is taken
+    /// as a light field.
+    #[arg(long = "light-field", visible_alias = "lf")]
+    light_field: Option<PathBuf>,
     /// With --field: what to do with a pose outside the field's projection space: `none` (an
     /// error naming the violated bound) or `raymarch` (ray-march it through --ct).
     #[arg(long, default_value = "none", value_parser = ["none", "raymarch"])]
@@ -107,7 +109,10 @@ pub fn render_wepl(
     }
 }
 
-pub fn run(a: RenderArgs) -> Result<()> {
+pub fn run(mut a: RenderArgs) -> Result<()> {
+    if a.light_field.is_none() && a.geometry.field_is_path() {
+        a.light_field = Some(PathBuf::from(a.geometry.take_field_path()));
+    }
     // Check the output format before any work.
     lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
@@ -127,7 +132,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
         None => None,
     };
     let t = Instant::now();
-    let (mut images, geo, what) = match &a.field {
+    let (mut images, geo, what) = match &a.light_field {
         Some(field) => {
             let (images, geo) = super::field::render_field(
                 field,

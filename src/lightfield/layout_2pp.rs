@@ -99,156 +99,189 @@ fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
     [a[0].max(b[0]), a[1].min(b[1])]
 }
 
+/// What every layout of one space is computed from: its source box, field box and sigma
+/// (computing sigma costs about a millisecond; the planner computes them once for many layouts).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpaceBounds {
+    pub source_box: Aabb,
+    pub field_box: Aabb,
+    pub sigma: [f64; 2],
+}
+
+impl SpaceBounds {
+    /// The bounds of `space` (validated).
+    pub fn of(space: &ProjectionSpace) -> Result<Self> {
+        space.validate()?;
+        Ok(SpaceBounds {
+            source_box: space.source_box(),
+            field_box: space.field_box(),
+            sigma: space.sigma(),
+        })
+    }
+}
+
+/// One axis (s/u or t/v) of a layout. Every window is separable: its u interval depends on the
+/// st sample's s index only, its v interval on the t index only, so each axis is computed once.
+struct AxisPlan {
+    /// First st lattice index and st sample count.
+    first: i64,
+    count: u32,
+    /// Per st index: the inclusive uv lattice range `[lo, hi]`, or `None` when empty.
+    uv: Vec<Option<[i64; 2]>>,
+}
+
+fn check_config(c: &Slab2ppConfig, sb: &Aabb) -> Result<()> {
+    for (name, v) in [("st_step_mm", c.st_step_mm), ("uv_step_mm", c.uv_step_mm)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::param(name, format!("{v} mm: must be > 0")));
+        }
+    }
+    if !(c.z_st_mm.is_finite() && c.z_uv_mm.is_finite()) || (c.z_st_mm - c.z_uv_mm).abs() < 1.0 {
+        return Err(Error::param(
+            "z_st_mm/z_uv_mm",
+            format!("planes at {} and {} mm: must be finite and >= 1 mm apart", c.z_st_mm, c.z_uv_mm),
+        ));
+    }
+    for z in [c.z_st_mm, c.z_uv_mm] {
+        if z >= sb.lo[2] {
+            return Err(Error::param(
+                "z_st_mm/z_uv_mm",
+                format!("plane at {z} mm reaches the source box (z >= {:.1} mm)", sb.lo[2]),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The st range and the uv intervals of axis `a`.
+fn axis_plan(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> AxisPlan {
+    let (sb, fb) = (&b.source_box, &b.field_box);
+    let tan_sig = b.sigma[a].tan();
+
+    // st range: corner lines (source box -> field box) crossing z_st, intersected with the sigma
+    // cones from both boxes. All three are supersets of the valid crossings.
+    let lines = interval_of(sb.corners().into_iter().flat_map(|p| {
+        fb.corners().into_iter().map(move |q| {
+            Line {
+                origin: p,
+                dir: q - p,
+            }
+            .at_z(c.z_st_mm)[a]
+        })
+    }));
+    let cone = |b: &Aabb| {
+        let dz = (b.lo[2] - c.z_st_mm).abs().max((b.hi[2] - c.z_st_mm).abs());
+        [b.lo[a] - tan_sig * dz, b.hi[a] + tan_sig * dz]
+    };
+    let r = intersect(intersect(lines, cone(sb)), cone(fb));
+    let first = (r[0] / c.st_step_mm).floor() as i64;
+    let last = (r[1] / c.st_step_mm).floor() as i64 + 1;
+    let count = (last - first + 1) as u32;
+
+    let dz = c.z_uv_mm - c.z_st_mm;
+    let uv = (0..count)
+        .map(|i| {
+            let centre = (first + i as i64) as f64 * c.st_step_mm;
+            // The st cell that reads this sample.
+            let cell = [centre - c.st_step_mm, centre + c.st_step_mm];
+            // Source box projected through the cell.
+            let src = interval_of(cell.iter().flat_map(|&s| {
+                [sb.lo[a], sb.hi[a]].into_iter().flat_map(move |px| {
+                    [sb.lo[2], sb.hi[2]]
+                        .into_iter()
+                        .map(move |pz| s + (s - px) * dz / (c.z_st_mm - pz))
+                })
+            }));
+            // Sigma cone.
+            let cone = [cell[0] - tan_sig * dz.abs(), cell[1] + tan_sig * dz.abs()];
+            let mut r = intersect(src, cone);
+            // Field box projected from the cell, when the st-plane lies outside its z-range.
+            if c.z_st_mm < fb.lo[2] || c.z_st_mm > fb.hi[2] {
+                let fld = interval_of(cell.iter().flat_map(|&s| {
+                    [fb.lo[a], fb.hi[a]].into_iter().flat_map(move |qx| {
+                        [fb.lo[2], fb.hi[2]]
+                            .into_iter()
+                            .map(move |qz| s + (qx - s) * dz / (qz - c.z_st_mm))
+                    })
+                }));
+                r = intersect(r, fld);
+            }
+            (r[0] <= r[1]).then(|| {
+                [(r[0] / c.uv_step_mm).floor() as i64, (r[1] / c.uv_step_mm).floor() as i64 + 1]
+            })
+        })
+        .collect();
+    AxisPlan { first, count, uv }
+}
+
+/// The st axes of `config`, refusing far too many st samples.
+fn axis_plans(c: &Slab2ppConfig, b: &SpaceBounds) -> Result<[AxisPlan; 2]> {
+    check_config(c, &b.source_box)?;
+    let axes = [axis_plan(c, b, 0), axis_plan(c, b, 1)];
+    let n_st = axes[0].count as usize * axes[1].count as usize;
+    if n_st > 50_000_000 {
+        return Err(Error::param("st_step_mm", format!("{n_st} st samples: far too many")));
+    }
+    Ok(axes)
+}
+
+/// Places the windows in st order (index `j * count_s + i`), never straddling a page; hands each
+/// to `emit` and returns the total (padded) sample count.
+fn place_windows(axes: &[AxisPlan; 2], mut emit: impl FnMut(Window)) -> Result<u64> {
+    let mut offset = 0u64;
+    for vj in &axes[1].uv {
+        for ui in &axes[0].uv {
+            let mut w = Window::default();
+            if let (Some(u), Some(v)) = (ui, vj) {
+                w.u0 = u[0] as i32;
+                w.v0 = v[0] as i32;
+                w.nu = (u[1] - u[0] + 1) as u32;
+                w.nv = (v[1] - v[0] + 1) as u32;
+                if w.len() > PAGE_SAMPLES {
+                    return Err(Error::param(
+                        "uv_step_mm",
+                        format!("one uv window holds {} samples, more than a page", w.len()),
+                    ));
+                }
+                // Never straddle a page boundary.
+                if offset / PAGE_SAMPLES != (offset + w.len() - 1) / PAGE_SAMPLES {
+                    offset = (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES;
+                }
+                w.offset = offset;
+                offset += w.len();
+            } else {
+                w.offset = offset;
+            }
+            emit(w);
+        }
+    }
+    Ok(offset)
+}
+
 impl Slab2ppLayout {
     /// Computes the layout of `space` for `config`.
     pub fn new(space: &ProjectionSpace, config: Slab2ppConfig) -> Result<Self> {
-        space.validate()?;
-        let c = config;
-        for (name, v) in [("st_step_mm", c.st_step_mm), ("uv_step_mm", c.uv_step_mm)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::param(name, format!("{v} mm: must be > 0")));
-            }
-        }
-        if !(c.z_st_mm.is_finite() && c.z_uv_mm.is_finite()) || (c.z_st_mm - c.z_uv_mm).abs() < 1.0
-        {
-            return Err(Error::param(
-                "z_st_mm/z_uv_mm",
-                format!(
-                    "planes at {} and {} mm: must be finite and >= 1 mm apart",
-                    c.z_st_mm, c.z_uv_mm
-                ),
-            ));
-        }
-        let sb = space.source_box();
-        let fb = space.field_box();
-        for z in [c.z_st_mm, c.z_uv_mm] {
-            if z >= sb.lo[2] {
-                return Err(Error::param(
-                    "z_st_mm/z_uv_mm",
-                    format!(
-                        "plane at {z} mm reaches the source box (z >= {:.1} mm)",
-                        sb.lo[2]
-                    ),
-                ));
-            }
-        }
-        let sigma = space.sigma();
-        let tan_sig = [sigma[0].tan(), sigma[1].tan()];
-
-        // st range per axis: corner lines (source box -> field box) crossing z_st, intersected
-        // with the sigma cones from both boxes. All three are supersets of the valid crossings.
-        let mut st_first = [0i64; 2];
-        let mut st_count = [0u32; 2];
-        for a in 0..2 {
-            let lines = interval_of(sb.corners().into_iter().flat_map(|p| {
-                fb.corners().into_iter().map(move |q| {
-                    Line {
-                        origin: p,
-                        dir: q - p,
-                    }
-                    .at_z(c.z_st_mm)[a]
-                })
-            }));
-            let cone = |b: &Aabb| {
-                let dz = (b.lo[2] - c.z_st_mm).abs().max((b.hi[2] - c.z_st_mm).abs());
-                [b.lo[a] - tan_sig[a] * dz, b.hi[a] + tan_sig[a] * dz]
-            };
-            let r = intersect(intersect(lines, cone(&sb)), cone(&fb));
-            let lo = (r[0] / c.st_step_mm).floor() as i64;
-            let hi = (r[1] / c.st_step_mm).floor() as i64 + 1;
-            st_first[a] = lo;
-            st_count[a] = (hi - lo + 1) as u32;
-        }
-        let n_st = st_count[0] as usize * st_count[1] as usize;
-        if n_st > 50_000_000 {
-            return Err(Error::param(
-                "st_step_mm",
-                format!("{n_st} st samples: far too many"),
-            ));
-        }
-
-        let mut windows = Vec::with_capacity(n_st);
-        let mut offset = 0u64;
-        let dz = c.z_uv_mm - c.z_st_mm;
-        for j in 0..st_count[1] {
-            for i in 0..st_count[0] {
-                let centre = [
-                    (st_first[0] + i as i64) as f64 * c.st_step_mm,
-                    (st_first[1] + j as i64) as f64 * c.st_step_mm,
-                ];
-                let mut w = Window::default();
-                let mut idx = [[0i64; 2]; 2];
-                let mut empty = false;
-                for a in 0..2 {
-                    // The st cell that reads this sample.
-                    let cell = [centre[a] - c.st_step_mm, centre[a] + c.st_step_mm];
-                    // Source box projected through the cell.
-                    let src = interval_of(cell.iter().flat_map(|&s| {
-                        [sb.lo[a], sb.hi[a]].into_iter().flat_map(move |px| {
-                            [sb.lo[2], sb.hi[2]]
-                                .into_iter()
-                                .map(move |pz| s + (s - px) * dz / (c.z_st_mm - pz))
-                        })
-                    }));
-                    // Sigma cone.
-                    let cone = [
-                        cell[0] - tan_sig[a] * dz.abs(),
-                        cell[1] + tan_sig[a] * dz.abs(),
-                    ];
-                    let mut r = intersect(src, cone);
-                    // Field box projected from the cell, when the st-plane lies outside its z-range.
-                    if c.z_st_mm < fb.lo[2] || c.z_st_mm > fb.hi[2] {
-                        let fld = interval_of(cell.iter().flat_map(|&s| {
-                            [fb.lo[a], fb.hi[a]].into_iter().flat_map(move |qx| {
-                                [fb.lo[2], fb.hi[2]]
-                                    .into_iter()
-                                    .map(move |qz| s + (qx - s) * dz / (qz - c.z_st_mm))
-                            })
-                        }));
-                        r = intersect(r, fld);
-                    }
-                    if r[0] > r[1] {
-                        empty = true;
-                        break;
-                    }
-                    let lo = (r[0] / c.uv_step_mm).floor() as i64;
-                    let hi = (r[1] / c.uv_step_mm).floor() as i64 + 1;
-                    idx[a] = [lo, hi];
-                }
-                if !empty {
-                    w.u0 = idx[0][0] as i32;
-                    w.v0 = idx[1][0] as i32;
-                    w.nu = (idx[0][1] - idx[0][0] + 1) as u32;
-                    w.nv = (idx[1][1] - idx[1][0] + 1) as u32;
-                    if w.len() > PAGE_SAMPLES {
-                        return Err(Error::param(
-                            "uv_step_mm",
-                            format!("one uv window holds {} samples, more than a page", w.len()),
-                        ));
-                    }
-                    // Never straddle a page boundary.
-                    if offset / PAGE_SAMPLES != (offset + w.len() - 1) / PAGE_SAMPLES {
-                        offset = (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES;
-                    }
-                    w.offset = offset;
-                    offset += w.len();
-                } else {
-                    w.offset = offset;
-                }
-                windows.push(w);
-            }
-        }
+        let bounds = SpaceBounds::of(space)?;
+        let axes = axis_plans(&config, &bounds)?;
+        let mut windows = Vec::with_capacity(axes[0].count as usize * axes[1].count as usize);
+        let total_samples = place_windows(&axes, |w| windows.push(w))?;
         Ok(Slab2ppLayout {
             space: *space,
             config,
-            st_first,
-            st_count,
+            st_first: [axes[0].first, axes[1].first],
+            st_count: [axes[0].count, axes[1].count],
             windows,
-            total_samples: offset,
-            source_box: sb,
-            field_box: fb,
-            sigma,
+            total_samples,
+            source_box: bounds.source_box,
+            field_box: bounds.field_box,
+            sigma: bounds.sigma,
         })
+    }
+
+    /// The `total_samples` of `Slab2ppLayout::new(space, config)` (the same errors too), without
+    /// building the windows: for searching many configurations of one space.
+    pub fn count_samples(bounds: &SpaceBounds, config: &Slab2ppConfig) -> Result<u64> {
+        place_windows(&axis_plans(config, bounds)?, |_| {})
     }
 
     /// Samples a classic (unbounded-window) slab of the same resolutions would store: every st
