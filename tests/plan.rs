@@ -209,7 +209,7 @@ fn planner_respects_the_budget_and_sorts() {
         .to_string();
     assert!(e.contains("budget"), "{e}");
     let table = format_candidates(&cands, CHEST_Z_RANGE, 5);
-    assert!(table.lines().count() == 3 + 5 + 1, "{table}");
+    assert!(table.lines().count() == 3 + 5 + 2, "{table}");
 }
 
 #[test]
@@ -224,24 +224,26 @@ fn thesis_finding_on_reference_space() {
         t.elapsed()
     );
     eprintln!("{}", format_candidates(&cands, CHEST_Z_RANGE, 25));
+    // The thesis's configuration (one plane at the CT centre, the other 250 mm in front, 1:1).
+    for (rank, c) in cands.iter().enumerate() {
+        let cf = &c.config;
+        let planes = [cf.z_st_mm, cf.z_uv_mm];
+        if (planes == [0.0, 250.0] || planes == [250.0, 0.0]) && (c.ratio() - 1.0).abs() < 1e-9 {
+            eprintln!(
+                "thesis config st {:+} uv {:+} 1:1: rank {} of {}, eps1 {:.2} ± {:.2} mm², \
+                 mean deviation {:.4} mm ({:+.1}% vs the best)",
+                cf.z_st_mm,
+                cf.z_uv_mm,
+                rank + 1,
+                cands.len(),
+                c.eps1.mean_mm2,
+                c.eps1.sem_mm2,
+                c.eps1.mean_dev_mm,
+                100.0 * (c.eps1.mean_mm2 / cands[0].eps1.mean_mm2 - 1.0)
+            );
+        }
+    }
     let best = &cands[0];
     assert!(best.bytes <= budget);
     assert!(best.eps1.mean_dev_mm < 1.0, "{best:?}");
-}
-
-#[test]
-#[ignore]
-fn zz_timing() {
-    let sp = ProjectionSpace::REFERENCE;
-    for (zs, zu, h, r) in [(0.0, 250.0, 1.3, 1.0), (180.0, -20.0, 1.75, 0.5), (-180.0, 320.0, 1.0, 2.0), (0.0, 250.0, 32.0, 1.0), (0.0, 250.0, 8.0, 1.0)] {
-        let c = Slab2ppConfig { z_st_mm: zs, z_uv_mm: zu, st_step_mm: h, uv_step_mm: h * r };
-        let t = Instant::now();
-        let l = Slab2ppLayout::new(&sp, c).unwrap();
-        eprintln!("{c:?}: {:?} st, {} windows, {} samples, {:?}", l.st_count, l.windows.len(), l.total_samples, t.elapsed());
-    }
-    let c = config();
-    let lines: Vec<Line> = { let mut rng = SplitMix(1); (0..20000).map(|_| sp.sample_ray(&mut rng).2).collect() };
-    let t = Instant::now();
-    let s: f64 = lines.iter().map(|l| eps1_lattice(&c, l, CHEST_Z_RANGE)).sum();
-    eprintln!("20000 eps1: {:?} ({s})", t.elapsed());
 }

@@ -1,6 +1,8 @@
-//! `lfdrr bench`: speed against error. Every method on one CT at the reference geometry over a
-//! fixed set of poses; median ms per DRR after a warm-up render, one-time costs, and error vs the
-//! exact renderer, written as a Markdown table naming the machine and adapter.
+//! `lfdrr bench`: speed against error. Every method on one CT at the reference geometry:
+//! the exact renderer, the GPU ray-march (texel formats, samplings, steps) and 2PP light fields
+//! (planner-chosen for each budget, f32/f16/u16), over the thesis's pose protocol scaled into the
+//! projection space plus random valid poses. Writes a Markdown table (machine and adapter named)
+//! and a CSV for `tools/plot_bench.py`.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -12,7 +14,14 @@ use clap::Args;
 use super::GeometryArgs;
 use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::metrics::{compare, median};
+use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::field::{Frame, LightField2pp};
+use lfdrr::lightfield::gpu_types::FanBeam;
+use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
+use lfdrr::lightfield::render_2pp::{GpuSlab2pp, SampleData, Slab2ppRenderer};
+use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::metrics::{compare, median, Agreement};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
 
@@ -21,39 +30,34 @@ pub struct BenchArgs {
     /// CT to benchmark on (e.g. ../shared/data/chest_ct.nii.gz).
     #[arg(long)]
     ct: PathBuf,
-    /// Number of poses (deterministic, inside +-10 deg / +-20 mm).
-    #[arg(long, default_value_t = 5)]
-    poses: usize,
+    /// Projection space of the light fields and the poses (see `lfdrr space`).
+    #[arg(long, default_value = "reference")]
+    space: String,
+    /// Random valid poses (besides the protocol); the ray-march variants are timed on these.
+    #[arg(long, default_value_t = 10)]
+    random_poses: usize,
+    /// Run the thesis protocol (Table 6.3) scaled into the space: 40 rotations about x and about
+    /// y over [-tau, tau], 30 translations along the beam axis over [-pd_z, pd_z].
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    protocol: bool,
     /// Ray-march steps to measure, voxels, comma separated.
     #[arg(long, default_value = "1,0.5,0.25")]
     steps: String,
+    /// Light-field sample budgets (planner input, per f16/u16 sample), comma separated; empty
+    /// to skip the light fields.
+    #[arg(long, default_value = "32MiB,128MiB,512MiB")]
+    lf_budgets: String,
+    /// Where baked fields are kept (reused on a rerun when they match the CT and config).
+    #[arg(long, default_value = "target/bench-fields")]
+    lf_dir: PathBuf,
     /// Markdown file the table is written to.
     #[arg(long, default_value = "docs/bench.md")]
     out: PathBuf,
+    /// CSV of the same rows (for tools/plot_bench.py).
+    #[arg(long, default_value = "docs/bench.csv")]
+    csv: PathBuf,
     #[command(flatten)]
     geometry: GeometryArgs,
-}
-
-/// Deterministic poses (SplitMix64), rotations within +-tau/sqrt(3) per axis, translations +-20 mm.
-pub fn bench_poses(n: usize, tau_deg: f64, pd_mm: f64) -> Vec<Pose> {
-    let mut state = 0x5eed_1234_u64;
-    let mut next = move || {
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
-    let r = tau_deg / 3f64.sqrt();
-    let mut out = vec![Pose::IDENTITY];
-    while out.len() < n {
-        out.push(Pose::new(
-            [next() * r, next() * r, next() * r],
-            [next() * pd_mm, next() * pd_mm, next() * pd_mm],
-        ));
-    }
-    out.truncate(n.max(1));
-    out
 }
 
 /// The machine, for the table's header.
@@ -66,10 +70,20 @@ pub fn machine_line() -> String {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     format!("{cpu}, {cores} cores")
+}
+
+/// The thesis protocol scaled into `space`, with a group name per pose.
+pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
+    let lin = |n: usize, lo: f64, hi: f64| (0..n).map(move |i| lo + (hi - lo) * i as f64 / (n - 1) as f64);
+    let tau = space.tau_deg;
+    let mut out = Vec::new();
+    out.extend(lin(40, -tau, tau).map(|a| ("rot-x", Pose::new([a, 0.0, 0.0], [0.0; 3]))));
+    out.extend(lin(40, -tau, tau).map(|a| ("rot-y", Pose::new([0.0, a, 0.0], [0.0; 3]))));
+    let pz = space.pd_max_mm[2];
+    out.extend(lin(30, -pz, pz).map(|t| ("trans-z", Pose::new([0.0; 3], [0.0, 0.0, t]))));
+    out
 }
 
 struct Row {
@@ -77,10 +91,20 @@ struct Row {
     params: String,
     device: String,
     ms: f64,
+    batch_ms: Option<f64>,
     once: String,
-    worst_cc: f64,
-    mean_rel_l2: f64,
-    max_abs: f64,
+    vs_rm: Option<Agreement>,
+    vs_exact: Agreement,
+    worst_group: String,
+}
+
+/// Worst CC, mean rel L2, max abs over a list.
+fn summarize(ags: &[Agreement]) -> Agreement {
+    Agreement {
+        cc: ags.iter().map(|a| a.cc).fold(1.0, f64::min),
+        rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len().max(1) as f64,
+        max_abs: ags.iter().map(|a| a.max_abs).fold(0.0, f64::max),
+    }
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
@@ -91,48 +115,80 @@ pub fn run(a: BenchArgs) -> Result<()> {
         .collect::<Result<_, _>>()
         .map_err(|_| anyhow::anyhow!("--steps `{}`: comma-separated numbers", a.steps))?;
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
+    let budgets: Vec<u64> = a
+        .lf_budgets
+        .split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(super::field::parse_bytes)
+        .collect::<Result<_>>()?;
+    let space = ProjectionSpace::load(&a.space)?;
     let t = Instant::now();
     let vol = lfdrr::volume::load(&a.ct)?;
     let load_s = t.elapsed().as_secs_f64();
-    let geo = a.geometry.build(vol.center_mm())?;
-    let poses = bench_poses(a.poses, 10.0, 20.0);
-    let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
+    let geo = a.geometry.build_with(vol.center_mm(), 0.0, space.d_si_mm)?;
+    let frame = Frame::of(&geo);
     let (cols, rows) = (geo.detector.cols, geo.detector.rows);
     let machine = machine_line();
-    eprintln!(
-        "bench: {} loaded in {load_s:.2} s; {} poses; {machine}",
-        a.ct.display(),
-        poses.len()
-    );
 
-    // Exact references (also the exact renderer's timing).
+    // Poses: the random ones first (the ray-march variants use those), then the protocol.
+    let mut rng = SplitMix(0x5eed_1234);
+    let mut poses: Vec<(&str, Pose)> = (0..a.random_poses).map(|_| ("random", space.sample_pose(&mut rng))).collect();
+    if a.protocol {
+        poses.extend(protocol_poses(&space));
+    }
+    anyhow::ensure!(!poses.is_empty(), "no poses: give --random-poses or --protocol true");
+    let n_random = a.random_poses.min(poses.len()).max(1);
+    eprintln!("bench: {} ({:?}) loaded in {load_s:.2} s; {} poses; {machine}", a.ct.display(), vol.dims, poses.len());
+
+    // Exact references.
     let t = Instant::now();
     let exact = ExactRenderer::new(&vol);
     let exact_prep = t.elapsed().as_secs_f64();
-    let mut refs = Vec::new();
+    let mut exact_refs = Vec::new();
     let mut exact_ms = Vec::new();
-    for f in &fans {
+    for (i, (_, p)) in poses.iter().enumerate() {
         let t = Instant::now();
-        refs.push(exact.render(f));
+        exact_refs.push(exact.render(&geo.ray_fan(p)));
         exact_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        eprintln!("  exact: {:.0} ms", exact_ms.last().unwrap());
+        if i % 20 == 0 {
+            eprintln!("  exact {}/{}: {:.0} ms", i + 1, poses.len(), exact_ms[i]);
+        }
     }
-    let mut rows_out = vec![Row {
+    let mut table = vec![Row {
         method: "exact (CPU f64 Siddon)".into(),
         params: "-".into(),
-        device: format!("CPU, {} rayon threads", rayon::current_num_threads()),
+        device: format!("CPU, {} threads", rayon::current_num_threads()),
         ms: median(&exact_ms),
-        once: format!("density {:.0} ms", exact_prep * 1e3),
-        worst_cc: 1.0,
-        mean_rel_l2: 0.0,
-        max_abs: 0.0,
+        batch_ms: None,
+        once: format!("load {load_s:.1} s, density {:.0} ms", exact_prep * 1e3),
+        vs_rm: None,
+        vs_exact: Agreement { cc: 1.0, rel_l2: 0.0, max_abs: 0.0 },
+        worst_group: "-".into(),
     }];
 
     let t = Instant::now();
     let ctx = super::gpu()?;
-    let device_s = t.elapsed().as_secs_f64();
+    let device_ms = t.elapsed().as_secs_f64() * 1e3;
     let adapter = ctx.adapter_line();
     eprintln!("  adapter: {adapter}");
+    let (dev, q) = (&ctx.device, &ctx.queue);
+
+    // The baker's ray-march (r32float, preferred sampling, h = 0.5) on every pose: the reference
+    // the light fields are judged against.
+    let ref_sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
+    let ref_step = lfdrr::render::raymarch::STEP_DEFAULT_VOX;
+    let rm_ref = GpuRaymarcher::new(dev, ref_sampling)?;
+    let gv32 = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
+    let all_params: Vec<_> = poses.iter().map(|(_, p)| FanParams::new(&gv32.voxel_from_world, &geo.ray_fan(p))).collect();
+    let mut rm_refs = Vec::new();
+    for (i, p) in all_params.iter().enumerate() {
+        rm_refs.push(rm_ref.render(dev, q, &gv32, std::slice::from_ref(p), cols, rows, ref_step)?);
+        if i % 20 == 0 {
+            eprintln!("  ray-march reference {}/{}", i + 1, poses.len());
+        }
+    }
+
+    // Ray-march variants, timed on the random poses.
     let mut configs = vec![(TexelFormat::R32Float, Sampling::Manual)];
     if ctx.float32_filterable() {
         configs.push((TexelFormat::R32Float, Sampling::Hardware));
@@ -140,113 +196,210 @@ pub fn run(a: BenchArgs) -> Result<()> {
     configs.push((TexelFormat::R16Float, Sampling::Hardware));
     for (format, sampling) in configs {
         let t = Instant::now();
-        let rm = GpuRaymarcher::new(&ctx.device, sampling)?;
+        let rm = GpuRaymarcher::new(dev, sampling)?;
         let pipe_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
-        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, format)?;
-        ctx.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+        let gv = GpuVolume::upload(dev, q, &vol, format)?;
+        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
-        let params: Vec<_> = fans
-            .iter()
-            .map(|f| FanParams::new(&gv.voxel_from_world, f))
-            .collect();
         for &step in &steps {
-            // Warm-up.
-            rm.render(&ctx.device, &ctx.queue, &gv, &params[..1], cols, rows, step)?;
-            let mut ms = Vec::new();
-            let mut ags = Vec::new();
-            for (p, r) in params.iter().zip(&refs) {
+            rm.render(dev, q, &gv, &all_params[..1], cols, rows, step)?;
+            let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
+            for i in 0..n_random {
                 let t = Instant::now();
-                let img = rm.render(
-                    &ctx.device,
-                    &ctx.queue,
-                    &gv,
-                    std::slice::from_ref(p),
-                    cols,
-                    rows,
-                    step,
-                )?;
+                let img = rm.render(dev, q, &gv, &all_params[i..i + 1], cols, rows, step)?;
                 ms.push(t.elapsed().as_secs_f64() * 1e3);
-                ags.push(compare(&img, r));
+                vs_ex.push(compare(&img, &exact_refs[i]));
+                vs_rm.push(compare(&img, &rm_refs[i]));
             }
             let row = Row {
-                method: format!("ray-march ({}, {:?} trilinear)", format.name(), sampling)
-                    .to_lowercase(),
+                method: format!("ray-march ({}, {} trilinear)", format.name(), format!("{sampling:?}").to_lowercase()),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
                 ms: median(&ms),
-                once: format!(
-                    "device {:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms",
-                    device_s * 1e3
-                ),
-                worst_cc: ags.iter().map(|a| a.cc).fold(1.0, f64::min),
-                mean_rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len() as f64,
-                max_abs: ags.iter().map(|a| a.max_abs).fold(0.0, f64::max),
+                batch_ms: None,
+                once: format!("device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms"),
+                vs_rm: Some(summarize(&vs_rm)),
+                vs_exact: summarize(&vs_ex),
+                worst_group: "random".into(),
             };
-            eprintln!(
-                "  {} {}: {:.1} ms, CC {:.6}",
-                row.method, row.params, row.ms, row.worst_cc
-            );
-            rows_out.push(row);
+            eprintln!("  {} {}: {:.1} ms, CC vs exact {:.6}", row.method, row.params, row.ms, row.vs_exact.cc);
+            table.push(row);
         }
     }
 
+    // Light fields.
+    if !budgets.is_empty() {
+        for (_, p) in &poses {
+            if let Err(v) = space.check_pose(p) {
+                anyhow::bail!("bench pose outside the space: {v}");
+            }
+        }
+        let baker = GpuBaker2pp::new(dev, ref_sampling)?;
+        let renderer = Slab2ppRenderer::new(dev)?;
+        let fans: Vec<FanBeam> = poses.iter().map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p))).collect();
+        std::fs::create_dir_all(&a.lf_dir)?;
+        for &budget in &budgets {
+            let t = Instant::now();
+            let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
+            let plan_s = t.elapsed().as_secs_f64();
+            let layout = Slab2ppLayout::new(&space, config)?;
+            let path = a.lf_dir.join(format!("chest-{}MiB-f32.zarr", budget >> 20));
+            let reuse = LightField2pp::open(&path, Some(&vol)).ok().filter(|f| f.layout.windows == layout.windows);
+            let (bake_s, field32) = match reuse {
+                Some(f) => {
+                    eprintln!("  reusing {}", path.display());
+                    (f64::NAN, f)
+                }
+                None => {
+                    let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
+                    let rep = bake_2pp(dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts)?;
+                    (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
+                }
+            };
+            let SampleData::F32(values) = &field32.samples else { anyhow::bail!("expected f32 samples") };
+            let scale = (lfdrr::lightfield::bake::wepl_upper_bound(&vol) / 65535.0) as f32;
+            for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
+                let (data, sat) = SampleData::quantize(values, t, scale);
+                let disk = if t == SampleType::F32 {
+                    field32.bytes_on_disk
+                } else {
+                    // Same samples as a direct bake of this type would write (it quantizes the same f32 values).
+                    let p = a.lf_dir.join(format!("chest-{}MiB-{}.zarr", budget >> 20, t.name()));
+                    lfdrr::lightfield::bake::write_field(&p, &field32, &data)?;
+                    LightField2pp::open(&p, None)?.bytes_on_disk
+                };
+                let tu = Instant::now();
+                let gf = GpuSlab2pp::upload(dev, q, &layout, &data)?;
+                dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+                let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
+                renderer.render(dev, q, &gf, &fans[..1], cols, rows)?;
+                let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
+                let mut worst = (2.0f64, "");
+                for (i, fan) in fans.iter().enumerate() {
+                    let tr = Instant::now();
+                    let img = renderer.render(dev, q, &gf, std::slice::from_ref(fan), cols, rows)?;
+                    ms.push(tr.elapsed().as_secs_f64() * 1e3);
+                    anyhow::ensure!(img.iter().all(|v| v.is_finite()), "coverage failure at pose {}", poses[i].1);
+                    let ag = compare(&img, &rm_refs[i]);
+                    if ag.cc < worst.0 {
+                        worst = (ag.cc, poses[i].0);
+                    }
+                    vs_rm.push(ag);
+                    vs_ex.push(compare(&img, &exact_refs[i]));
+                }
+                let tb = Instant::now();
+                let batch = renderer.render(dev, q, &gf, &fans, cols, rows)?;
+                let batch_ms = tb.elapsed().as_secs_f64() * 1e3 / fans.len() as f64;
+                drop(batch);
+                let c = &config;
+                let row = Row {
+                    method: format!("2PP light field ({})", t.name()),
+                    params: format!(
+                        "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+                        budget >> 20,
+                        c.z_st_mm,
+                        c.z_uv_mm,
+                        c.st_step_mm,
+                        c.uv_step_mm
+                    ),
+                    device: ctx.info.name.clone(),
+                    ms: median(&ms),
+                    batch_ms: Some(batch_ms),
+                    once: format!(
+                        "plan {plan_s:.0} s, bake {} s, disk {:.0} MiB, device {:.0} MiB ({:.0}% of a classic slab), upload {upload_ms:.0} ms{}",
+                        if bake_s.is_nan() { "(reused)".to_string() } else { format!("{bake_s:.0}") },
+                        disk as f64 / 1048576.0,
+                        gf.device_bytes as f64 / 1048576.0,
+                        100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64,
+                        if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
+                    ),
+                    vs_rm: Some(summarize(&vs_rm)),
+                    vs_exact: summarize(&vs_ex),
+                    worst_group: worst.1.to_string(),
+                };
+                eprintln!(
+                    "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
+                    row.method, row.params, row.ms, row.vs_rm.unwrap().cc, row.worst_group
+                );
+                table.push(row);
+            }
+        }
+    }
+
+    // Report.
     let mut md = String::new();
     writeln!(md, "# lfdrr bench: speed against error\n")?;
+    writeln!(md, "- CT: `{}` ({:?} voxels, {:?} mm), loaded in {load_s:.2} s", a.ct.display(), vol.dims, vol.spacing_mm)?;
     writeln!(
         md,
-        "- CT: `{}` ({:?} voxels, {:?} mm), loaded in {load_s:.2} s",
-        a.ct.display(),
-        vol.dims,
-        vol.spacing_mm
+        "- geometry: SAD {} mm, SID {} mm, {}x{} pixels; projection space `{}` (fd {:?} mm, pd {:?} mm, tau {} deg)",
+        geo.sad_mm, geo.sid_mm, cols, rows, a.space, space.field_mm, space.pd_max_mm, space.tau_deg
     )?;
     writeln!(
         md,
-        "- geometry: SAD {} mm, SID {} mm, {}x{} pixels, {} poses within +-10 deg / +-20 mm",
-        geo.sad_mm,
-        geo.sid_mm,
-        cols,
-        rows,
-        poses.len()
+        "- poses: {} random valid poses{}",
+        a.random_poses,
+        if a.protocol {
+            " + the thesis protocol (Table 6.3) scaled into the space: 40 rotations about x and 40 about y over [-tau, tau], 30 translations along z_b over [-pd_z, pd_z]"
+        } else {
+            ""
+        }
     )?;
     writeln!(md, "- machine: {machine}")?;
     writeln!(md, "- GPU adapter: {adapter}")?;
     writeln!(
         md,
-        "- ms: median wall time per DRR (submit to readback) after one warm-up render; errors are \
-         vs the exact renderer, water-equivalent path length in mm, over all poses (worst CC, \
-         mean rel L2, max |d|)\n"
+        "- ms: median wall time per {cols}x{rows} DRR, one pose per submission, submit to readback, after one warm-up \
+         render; batch: all poses in one submission, per DRR. Ray-march variants run on the random poses, \
+         light fields and exact on all. Errors in water-equivalent mm: CC (worst pose), rel L2 (mean), \
+         max |d| (worst pixel), vs the exact renderer and vs the ray-march that bakes the light fields \
+         (r32float, {ref_sampling:?} trilinear, h = {ref_step})\n"
     )?;
     writeln!(
         md,
-        "| method | parameters | device | ms / DRR | speed-up vs exact | one-time costs | CC (worst) | rel L2 (mean) | max abs (mm) |"
+        "| method | parameters | device | ms / DRR | batch ms / DRR | speed-up vs exact | one-time costs | CC vs ray-march | CC vs exact | rel L2 vs exact | max abs vs exact (mm) | worst pose group |"
     )?;
-    writeln!(md, "|---|---|---|---:|---:|---|---:|---:|---:|")?;
-    let exact_med = rows_out[0].ms;
-    for r in &rows_out {
+    writeln!(md, "|---|---|---|---:|---:|---:|---|---:|---:|---:|---:|---|")?;
+    let exact_med = table[0].ms;
+    let mut csv = String::from("method,params,device,ms,cc_vs_exact,rel_l2_vs_exact,cc_vs_raymarch\n");
+    for r in &table {
         writeln!(
             md,
-            "| {} | {} | {} | {:.1} | {:.2}x | {} | {:.6} | {:.2e} | {:.3} |",
+            "| {} | {} | {} | {:.2} | {} | {:.1}x | {} | {} | {:.6} | {:.2e} | {:.3} | {} |",
             r.method,
             r.params,
             r.device,
             r.ms,
+            r.batch_ms.map(|b| format!("{b:.2}")).unwrap_or_else(|| "-".into()),
             exact_med / r.ms,
             r.once,
-            r.worst_cc,
-            r.mean_rel_l2,
-            r.max_abs
+            r.vs_rm.map(|v| format!("{:.6}", v.cc)).unwrap_or_else(|| "-".into()),
+            r.vs_exact.cc,
+            r.vs_exact.rel_l2,
+            r.vs_exact.max_abs,
+            r.worst_group
+        )?;
+        writeln!(
+            csv,
+            "\"{}\",\"{}\",\"{}\",{},{},{},{}",
+            r.method,
+            r.params,
+            r.device,
+            r.ms,
+            r.vs_exact.cc,
+            r.vs_exact.rel_l2,
+            r.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
         )?;
     }
-    if let Some(dir) = a.out.parent() {
-        if !dir.as_os_str().is_empty() {
+    for p in [&a.out, &a.csv] {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }
     }
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
+    lfdrr::output::write_atomic(&a.csv, csv.as_bytes())?;
     print!("{md}");
-    eprintln!("wrote {}", a.out.display());
+    eprintln!("wrote {} and {}", a.out.display(), a.csv.display());
     Ok(())
 }

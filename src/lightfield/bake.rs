@@ -413,3 +413,34 @@ pub fn bake_2pp(
     }
     Ok(report)
 }
+
+/// Writes `field`'s layout and metadata with other `samples` (e.g. a f32 bake quantized to f16)
+/// as a finished store at `path`, replacing one that exists.
+pub fn write_field(path: &Path, field: &super::field::LightField2pp, samples: &SampleData) -> Result<()> {
+    if samples.len() as u64 != field.layout.total_samples {
+        return Err(Error::param("samples", "sample count differs from the layout"));
+    }
+    let blocks = plan_blocks(&field.layout, BakeOptions::default().block_samples);
+    let mut meta = field.meta.clone();
+    meta.sample_type = samples.sample_type().name().into();
+    meta.scale = samples.scale();
+    let store_layout = StoreLayout {
+        sample_type: samples.sample_type(),
+        windows: field
+            .layout
+            .windows
+            .iter()
+            .map(|w| [w.offset as i64, w.u0 as i64, w.v0 as i64, w.nu as i64, w.nv as i64])
+            .collect(),
+        blocks: blocks.iter().map(|b| (b.sample_begin, b.sample_end)).collect(),
+        attributes: serde_json::to_value(&meta).expect("meta serializes"),
+    };
+    let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, true)?;
+    let bytes = samples.to_le_bytes();
+    let per = samples.sample_type().bytes();
+    for b in todo {
+        let blk = &blocks[b];
+        writer.write_block(b, &bytes[blk.sample_begin as usize * per..blk.sample_end as usize * per])?;
+    }
+    writer.finish()
+}

@@ -139,14 +139,20 @@ fn check_config(c: &Slab2ppConfig, sb: &Aabb) -> Result<()> {
     if !(c.z_st_mm.is_finite() && c.z_uv_mm.is_finite()) || (c.z_st_mm - c.z_uv_mm).abs() < 1.0 {
         return Err(Error::param(
             "z_st_mm/z_uv_mm",
-            format!("planes at {} and {} mm: must be finite and >= 1 mm apart", c.z_st_mm, c.z_uv_mm),
+            format!(
+                "planes at {} and {} mm: must be finite and >= 1 mm apart",
+                c.z_st_mm, c.z_uv_mm
+            ),
         ));
     }
     for z in [c.z_st_mm, c.z_uv_mm] {
         if z >= sb.lo[2] {
             return Err(Error::param(
                 "z_st_mm/z_uv_mm",
-                format!("plane at {z} mm reaches the source box (z >= {:.1} mm)", sb.lo[2]),
+                format!(
+                    "plane at {z} mm reaches the source box (z >= {:.1} mm)",
+                    sb.lo[2]
+                ),
             ));
         }
     }
@@ -207,7 +213,10 @@ fn axis_plan(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> AxisPlan {
                 r = intersect(r, fld);
             }
             (r[0] <= r[1]).then(|| {
-                [(r[0] / c.uv_step_mm).floor() as i64, (r[1] / c.uv_step_mm).floor() as i64 + 1]
+                [
+                    (r[0] / c.uv_step_mm).floor() as i64,
+                    (r[1] / c.uv_step_mm).floor() as i64 + 1,
+                ]
             })
         })
         .collect();
@@ -220,7 +229,10 @@ fn axis_plans(c: &Slab2ppConfig, b: &SpaceBounds) -> Result<[AxisPlan; 2]> {
     let axes = [axis_plan(c, b, 0), axis_plan(c, b, 1)];
     let n_st = axes[0].count as usize * axes[1].count as usize;
     if n_st > 50_000_000 {
-        return Err(Error::param("st_step_mm", format!("{n_st} st samples: far too many")));
+        return Err(Error::param(
+            "st_step_mm",
+            format!("{n_st} st samples: far too many"),
+        ));
     }
     Ok(axes)
 }

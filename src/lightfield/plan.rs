@@ -14,7 +14,7 @@
 use glam::{DMat4, DVec3};
 use rayon::prelude::*;
 
-use super::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use super::layout_2pp::{Slab2ppConfig, Slab2ppLayout, SpaceBounds};
 use super::space::{Line, ProjectionSpace, SplitMix};
 use crate::error::{Error, Result};
 use crate::volume::Volume;
@@ -132,6 +132,9 @@ pub struct Eps1Stats {
     pub p99_mm2: f64,
     pub mean_dev_mm: f64,
     pub p99_dev_mm: f64,
+    /// Standard error of `mean_mm2` (the sampling noise of the estimate; differences between
+    /// candidates smaller than a few of these are not significant).
+    pub sem_mm2: f64,
     /// Rays measured.
     pub n: usize,
 }
@@ -148,10 +151,12 @@ fn stats_of(config: &Slab2ppConfig, lines: &[Line], z_range: [f64; 2]) -> Eps1St
             p99_mm2: 0.0,
             mean_dev_mm: 0.0,
             p99_dev_mm: 0.0,
+            sem_mm2: 0.0,
             n,
         };
     }
     let mean = e.iter().sum::<f64>() / n as f64;
+    let var = e.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n.max(2) - 1) as f64;
     let idx = ((0.99 * n as f64).ceil() as usize).clamp(1, n) - 1;
     let (_, p99, _) = e.select_nth_unstable_by(idx, f64::total_cmp);
     let p99 = *p99;
@@ -161,6 +166,7 @@ fn stats_of(config: &Slab2ppConfig, lines: &[Line], z_range: [f64; 2]) -> Eps1St
         p99_mm2: p99,
         mean_dev_mm: mean / extent,
         p99_dev_mm: p99 / extent,
+        sem_mm2: (var / n as f64).sqrt(),
         n,
     }
 }
@@ -202,8 +208,10 @@ impl Candidate {
 /// What the planner searches.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlanOptions {
-    /// Random valid rays per eps1 estimate (the same rays for every candidate, so that their
-    /// ranking is not noise).
+    /// Random valid rays per eps1 estimate, the same rays for every candidate. The estimate's
+    /// noise is [`Eps1Stats::sem_mm2`], ~0.3% of the mean at 20000 rays: the best candidates of
+    /// the reference space lie closer together than that, so their order among themselves is
+    /// noise (the landscape is flat near the optimum).
     pub n_rays: usize,
     pub seed: u64,
     /// `uv_step / st_step` ratios tried.
@@ -223,7 +231,7 @@ pub struct PlanOptions {
 impl Default for PlanOptions {
     fn default() -> Self {
         PlanOptions {
-            n_rays: 4000,
+            n_rays: 20_000,
             seed: 0x5eed_2000,
             ratios: vec![0.5, 0.75, 1.0, 1.5, 2.0],
             separations_mm: (1..=10).map(|i| 50.0 * i as f64).collect(),
@@ -261,12 +269,12 @@ fn plane_pairs(z_range: [f64; 2], opts: &PlanOptions) -> Vec<(f64, f64)> {
 /// sample count; `None` when even `max_step` does not fit or the planes are refused.
 ///
 /// Samples grow roughly as `step^-4`, so the search runs on `ln samples` against `ln step`:
-/// regula falsi (Illinois) on that nearly straight line, inside a bracket that always holds a
-/// fitting step (`hi`) and a too-fine one (`lo`). A refused layout (too many st samples, a window
-/// over a page) counts as too fine. Page padding makes samples a step function, not a strictly
-/// monotone one; the result fits in any case.
+/// power-law steps from the coarse side until a too-fine step is seen, then regula falsi
+/// (Illinois) on that nearly straight line inside the bracket. A refused layout (too many st
+/// samples, a window over a page) counts as too fine. Page padding makes samples a step
+/// function, not a strictly monotone one; the result fits in any case.
 fn finest_fitting_step(
-    space: &ProjectionSpace,
+    bounds: &SpaceBounds,
     z_st: f64,
     z_uv: f64,
     ratio: f64,
@@ -279,87 +287,76 @@ fn finest_fitting_step(
         st_step_mm: h,
         uv_step_mm: ratio * h,
     };
-    let samples = |h: f64| {
-        Slab2ppLayout::new(space, config(h))
-            .ok()
-            .map(|l| l.total_samples)
-    };
+    let samples = |h: f64| Slab2ppLayout::count_samples(bounds, &config(h)).ok();
     let target = (max_samples as f64).ln();
     let g = |n: Option<u64>| match n {
         Some(n) => (n.max(1) as f64).ln() - target,
         None => f64::INFINITY,
     };
+    let tol = 1.0 + opts.step_rel_tol.max(1e-6);
 
-    let mut hi = opts.max_step_mm;
-    let n_hi = samples(hi)?;
-    if n_hi > max_samples {
-        return None;
-    }
-    let mut best = (hi, n_hi);
-    let mut g_hi = g(Some(n_hi));
-    // First guess from the step^-4 law, then widen until the bracket holds a too-fine step.
-    let guess = |h: f64, n: u64| h * (n.max(1) as f64 / max_samples as f64).powf(0.25).min(0.9);
-    let mut lo = guess(hi, n_hi);
-    let mut g_lo;
-    loop {
-        let n = samples(lo);
-        g_lo = g(n);
-        match n {
-            Some(n) if n <= max_samples => {
-                best = (lo, n);
-                hi = lo;
-                g_hi = g_lo;
-                lo = guess(lo, n);
-                if lo < 1e-3 {
-                    return Some((config(best.0), best.1));
-                }
-            }
-            _ => break,
+    // A fitting start: 8 mm (cheap to count), coarser if needed, up to max_step.
+    let mut hi = opts.max_step_mm.min(8.0);
+    let mut n_hi = samples(hi)?;
+    while n_hi > max_samples {
+        if hi >= opts.max_step_mm {
+            return None;
         }
+        hi = (2.0 * hi).min(opts.max_step_mm);
+        n_hi = samples(hi)?;
     }
-    let (mut side, tol) = (0i32, 1.0 + opts.step_rel_tol.max(1e-6));
+    let mut g_hi = g(Some(n_hi));
+    // The too-fine end, once one is seen (its g is infinite when the layout was refused).
+    let mut lo: Option<(f64, f64)> = None;
+    let mut side = 0i32;
     for _ in 0..60 {
-        if hi / lo <= tol {
+        // Within a fraction of the budget: the step is as fine as it usefully gets.
+        if n_hi as f64 >= 0.999 * max_samples as f64 {
             break;
         }
-        let (x_lo, x_hi) = (lo.ln(), hi.ln());
-        let mut x = if g_lo.is_finite() {
-            // Regula falsi on (ln h, g); Illinois halves the stale end's g.
-            x_hi - g_hi * (x_hi - x_lo) / (g_hi - g_lo)
-        } else {
-            0.5 * (x_lo + x_hi)
+        let h = match lo {
+            Some((l, _)) if hi / l <= tol => break,
+            // From the coarse side, the step^-4 law: samples grow more slowly than that at
+            // coarse steps (the window margins), so the guess lands on the fitting side, where
+            // counting is cheaper; it always moves by at least the tolerance.
+            None => {
+                hi * (n_hi.max(1) as f64 / max_samples as f64)
+                    .powf(0.25)
+                    .min(1.0 / tol)
+            }
+            Some((l, g_lo)) => {
+                let (x_lo, x_hi) = (l.ln(), hi.ln());
+                let x = if g_lo.is_finite() {
+                    x_hi - g_hi * (x_hi - x_lo) / (g_hi - g_lo)
+                } else {
+                    0.5 * (x_lo + x_hi)
+                };
+                // Strictly inside, away from the ends, so the bracket always shrinks.
+                let margin = 0.02 * (x_hi - x_lo);
+                x.clamp(x_lo + margin, x_hi - margin).exp()
+            }
         };
-        // Stay strictly inside, a little away from the ends, so the bracket always shrinks.
-        let margin = 0.02 * (x_hi - x_lo);
-        x = x.clamp(x_lo + margin, x_hi - margin);
-        let h = x.exp();
         let n = samples(h);
         let gx = g(n);
         match n {
             Some(n) if n <= max_samples => {
-                best = (h, n);
-                hi = h;
-                g_hi = gx;
-                if side == 1 {
-                    g_lo *= 0.5;
+                (hi, n_hi, g_hi) = (h, n, gx);
+                // Illinois: the same end moved twice, so halve the other end's g.
+                if let (1, Some((_, g_lo))) = (side, lo.as_mut()) {
+                    *g_lo *= 0.5;
                 }
                 side = 1;
-                // Within a fraction of the budget: the step is as fine as it usefully gets.
-                if gx > -1e-3 {
-                    break;
-                }
             }
             _ => {
-                lo = h;
-                g_lo = gx;
                 if side == -1 {
                     g_hi *= 0.5;
                 }
+                lo = Some((h, gx));
                 side = -1;
             }
         }
     }
-    Some((config(best.0), best.1))
+    Some((config(hi), n_hi))
 }
 
 /// Searches plane positions and step ratios for `space` and a CT spanning `z_range` (beam frame,
@@ -383,10 +380,14 @@ pub fn plan_2pp(
     if sample_bytes == 0 {
         return Err(Error::param("sample_bytes", "must be > 0"));
     }
-    if opts.n_rays == 0 || opts.ratios.is_empty() || opts.separations_mm.is_empty() {
+    if opts.n_rays == 0
+        || opts.ratios.is_empty()
+        || opts.separations_mm.is_empty()
+        || opts.anchors.is_empty()
+    {
         return Err(Error::param(
             "plan options",
-            "need rays, ratios and separations to search",
+            "need rays, ratios, separations and anchors to search",
         ));
     }
     if let Some(r) = opts.ratios.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
@@ -399,9 +400,10 @@ pub fn plan_2pp(
         ));
     }
     let max_samples = budget_bytes / sample_bytes;
+    let bounds = SpaceBounds::of(space)?;
     let lines = sample_lines(space, opts.n_rays, opts.seed);
     // Planes must stay below the source box, and >= 1 mm apart (Slab2ppLayout refuses otherwise).
-    let z_top = space.source_box().lo[2];
+    let z_top = bounds.source_box.lo[2];
     let jobs: Vec<(f64, f64, f64)> = plane_pairs(z_range, opts)
         .into_iter()
         .filter(|(a, b)| *a < z_top && *b < z_top && (a - b).abs() >= 1.0)
@@ -412,7 +414,7 @@ pub fn plan_2pp(
         .into_par_iter()
         .filter_map(|(z_st, z_uv, ratio)| {
             let (config, samples) =
-                finest_fitting_step(space, z_st, z_uv, ratio, max_samples, opts)?;
+                finest_fitting_step(&bounds, z_st, z_uv, ratio, max_samples, opts)?;
             Some(Candidate {
                 config,
                 samples,
@@ -490,6 +492,12 @@ pub fn format_candidates(candidates: &[Candidate], z_range: [f64; 2], max_rows: 
             c.eps1.p99_mm2,
             c.eps1.mean_dev_mm,
             c.eps1.p99_dev_mm
+        ));
+    }
+    if let Some(c) = candidates.first() {
+        s.push_str(&format!(
+            "eps1 sampling noise (standard error of the mean): ±{:.2} mm² over {} rays\n",
+            c.eps1.sem_mm2, c.eps1.n
         ));
     }
     if candidates.len() > max_rows {
