@@ -8,13 +8,11 @@ use clap::Args;
 
 use super::{GeometryArgs, TexelArg};
 use lfdrr::geometry::{BeamGeometry, Pose};
-use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::field::{check_request, Frame, LightField2pp};
-use lfdrr::lightfield::gpu_types::FanBeam;
+use lfdrr::lightfield::field::Frame;
+use lfdrr::lightfield::session::{FieldSession, RenderedBy};
 use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, PlanOptions};
-use lfdrr::lightfield::render_2pp::{GpuSlab2pp, Slab2ppRenderer};
 use lfdrr::lightfield::space::ProjectionSpace;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
@@ -258,93 +256,38 @@ pub fn render_field(
     fallback: bool,
     step: f32,
 ) -> Result<(Vec<f32>, BeamGeometry)> {
-    let t = Instant::now();
-    let field = LightField2pp::open(path, ct)?;
-    tracing::info!(
-        "opened {} ({} samples, {:.1} MiB on disk) in {:.2} s",
-        path.display(),
-        field.layout.total_samples,
-        field.bytes_on_disk as f64 / 1048576.0,
-        t.elapsed().as_secs_f64()
-    );
-    let meta = &field.meta;
+    let meta = lfdrr::lightfield::field::read_meta(path)?;
     let geo = geometry.build_with(
         glam::DVec3::from_array(meta.frame.isocenter_mm),
         meta.frame.gantry_deg,
         meta.space.d_si_mm,
     )?;
-    let mut outside = Vec::new();
-    for (i, p) in poses.iter().enumerate() {
-        if let Err(e) = check_request(meta, &geo, p) {
-            if fallback && ct.is_some() {
-                tracing::warn!("pose {i} ({p}): {e}; falling back to the ray-march");
-                outside.push(i);
-            } else if fallback {
-                anyhow::bail!("{e} (--fallback raymarch needs --ct)");
-            } else {
-                anyhow::bail!("{e} (use --fallback raymarch with --ct to ray-march such poses)");
-            }
-        }
+    if fallback && ct.is_none() {
+        anyhow::bail!("--fallback raymarch needs --ct");
     }
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
-    let gfield = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples)?;
-    let renderer = Slab2ppRenderer::new(&ctx.device)?;
-    let n_px = geo.detector.len();
-    let fans: Vec<FanBeam> = poses
-        .iter()
-        .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
-        .collect();
-    let mut images = renderer.render(
-        &ctx.device,
-        &ctx.queue,
-        &gfield,
-        &fans,
-        geo.detector.cols,
-        geo.detector.rows,
-    )?;
-    if !outside.is_empty() {
-        let vol = ct.expect("checked above");
-        let format = TexelFormat::R32Float;
-        let rm = GpuRaymarcher::new(
-            &ctx.device,
-            GpuRaymarcher::preferred_sampling(&ctx.device, format),
-        )?;
-        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
-        let fan_params: Vec<_> = outside
-            .iter()
-            .map(|&i| {
-                lfdrr::render::raymarch::FanParams::new(
-                    &gv.voxel_from_world,
-                    &geo.ray_fan(&poses[i]),
-                )
-            })
-            .collect();
-        let rendered = rm.render(
-            &ctx.device,
-            &ctx.queue,
-            &gv,
-            &fan_params,
-            geo.detector.cols,
-            geo.detector.rows,
-            step,
-        )?;
-        for (n, &i) in outside.iter().enumerate() {
-            images[i * n_px..(i + 1) * n_px].copy_from_slice(&rendered[n * n_px..(n + 1) * n_px]);
-        }
-    }
-    for (i, img) in images.chunks(n_px).enumerate() {
-        if !outside.contains(&i) {
-            let bad = img.iter().filter(|v| !v.is_finite()).count();
-            if bad > 0 {
-                return Err(lfdrr::Error::Coverage(format!(
-                    "pose {i} ({}): {bad} pixels read outside the stored light field",
-                    poses[i]
-                ))
-                .into());
+    let t = Instant::now();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, ct)?;
+    tracing::info!(
+        "opened {} ({} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
+        path.display(),
+        session.total_samples,
+        session.bytes_on_disk as f64 / 1048576.0,
+        t.elapsed().as_secs_f64()
+    );
+    let (images, how) = session
+        .render(&ctx.device, &ctx.queue, &geo, poses, fallback, step)
+        .map_err(|e| match e {
+            lfdrr::Error::OutsideSpace(_) if !fallback => {
+                anyhow::anyhow!("{e} (use --fallback raymarch with --ct to ray-march such poses)")
             }
+            e => e.into(),
+        })?;
+    for (i, h) in how.iter().enumerate() {
+        if *h == RenderedBy::RaymarchFallback {
+            tracing::warn!("pose {i} ({}) is outside the projection space: ray-marched", poses[i]);
         }
     }
-    let _ = Sampling::Hardware;
     Ok((images, geo))
 }

@@ -7,5 +7,6 @@ pub mod gpu_types;
 pub mod layout_2pp;
 pub mod plan;
 pub mod render_2pp;
+pub mod session;
 pub mod space;
 pub mod store;
