@@ -116,6 +116,55 @@ pub struct BakeArgs {
     out: PathBuf,
 }
 
+#[derive(Args)]
+pub struct PlanArgs {
+    /// CT whose extent along the beam axis the planes are placed against.
+    #[arg(long)]
+    ct: PathBuf,
+    /// Projection space: `reference`, `quality-test` or a TOML file.
+    #[arg(long, default_value = "reference")]
+    space: String,
+    /// Memory budget for the samples (e.g. 512MiB).
+    #[arg(long, default_value = "512MiB")]
+    budget: String,
+    /// Sample type the budget is counted in (f32: 4 bytes, f16/u16: 2 bytes).
+    #[arg(long, default_value = "f16")]
+    sample: String,
+    /// Candidates to print.
+    #[arg(long, default_value_t = 25)]
+    show: usize,
+    /// Random valid rays per eps1 estimate.
+    #[arg(long, default_value_t = 20_000)]
+    rays: usize,
+    /// Gantry angle of the light-field frame, degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    gantry: f64,
+}
+
+/// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
+pub fn plan(a: PlanArgs) -> Result<()> {
+    let space = ProjectionSpace::load(&a.space)?;
+    let sample_type: SampleType = a.sample.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let budget = parse_bytes(&a.budget).context("--budget")?;
+    let vol = lfdrr::volume::load(&a.ct)?;
+    let frame = Frame { gantry_deg: a.gantry, isocenter_mm: vol.center_mm().to_array() };
+    let z_range = ct_z_range_beam(&vol, &frame.ct_from_beam());
+    let opts = PlanOptions { n_rays: a.rays, ..PlanOptions::default() };
+    let t = Instant::now();
+    let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
+    println!("{}", lfdrr::lightfield::plan::format_candidates(&cands, z_range, a.show));
+    println!(
+        "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter),          st {:.3} mm, uv {:.3} mm",
+        cands.len(),
+        t.elapsed().as_secs_f64(),
+        cands[0].config.z_st_mm,
+        cands[0].config.z_uv_mm,
+        cands[0].config.st_step_mm,
+        cands[0].config.uv_step_mm
+    );
+    Ok(())
+}
+
 /// The planner's best configuration for `space` and `vol`, printing what it tried.
 pub fn plan_config(
     space: &ProjectionSpace,

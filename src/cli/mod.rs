@@ -43,6 +43,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Describe a projection space (built-in `reference`, `quality-test`, or a TOML file).
     Space(field::SpaceArgs),
+    /// Plan a 2PP light field: plane positions and steps minimising eps1 under a memory budget.
+    Plan(field::PlanArgs),
     /// Bake a bounded two-plane light slab (2PP) of a CT for a projection space into a Zarr store.
     Bake(field::BakeArgs),
 }
@@ -245,5 +247,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Space(a) => field::space(a),
         Command::Bake(a) => field::bake(a),
+        Command::Plan(a) => field::plan(a),
     }
 }
