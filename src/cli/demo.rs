@@ -1,6 +1,7 @@
 //! `lfdrr demo`: the main job on data lfdrr makes itself. Voxelizes the built-in thorax phantom,
 //! renders DRRs exactly and by GPU ray-march, compares both with the phantom's analytic line
-//! integrals, and writes the images (EXR + PNG) and the phantom (MetaImage) to a folder.
+//! integrals, then plans, bakes and renders a 2PP light field of it and compares that with the
+//! ray-march; writes the images (EXR + PNG), the phantom (MetaImage) and the field (Zarr).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -11,6 +12,13 @@ use clap::Args;
 use super::render::{render_wepl, MarchOptions};
 use super::{GeometryArgs, Method, SamplingArg, TexelArg};
 use lfdrr::geometry::Pose;
+use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::field::Frame;
+use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
+use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::space::ProjectionSpace;
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::metrics::compare;
 use lfdrr::volume::phantom::Phantom;
 
@@ -25,7 +33,11 @@ pub struct DemoArgs {
     /// Ray-march step, voxels.
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
-    /// Patient pose rx,ry,rz,tx,ty,tz (degrees, mm) of the second DRR pair.
+    /// Sample budget of the demo's light field (f16 samples).
+    #[arg(long, default_value = "16MiB")]
+    budget: String,
+    /// Patient pose rx,ry,rz,tx,ty,tz (degrees, mm) of the second DRR pair (inside the
+    /// reference projection space: |t| <= 20 mm, rotation <= 10 deg).
     #[arg(long, default_value = "5,-3,2,10,-5,8", allow_hyphen_values = true)]
     pose: String,
     #[command(flatten)]
@@ -120,6 +132,59 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "\nraymarch (h = {}) vs exact: CC {:.6}, rel L2 {:.2e}, max |d| {:.3} mm (WEPL)",
         a.step, ag.cc, ag.rel_l2, ag.max_abs
     );
+
+    // The light field: plan, bake, render the same poses from it.
+    let space = ProjectionSpace::REFERENCE;
+    let frame = Frame::of(&geo);
+    let budget = super::field::parse_bytes(&a.budget)?;
+    let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
+    let layout = Slab2ppLayout::new(&space, config)?;
+    let ctx = super::gpu()?;
+    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float)?;
+    let baker = GpuBaker2pp::new(&ctx.device, sampling)?;
+    let field_path = a.out_dir.join("phantom-2pp.zarr");
+    let opts = BakeOptions {
+        sample_type: SampleType::F16,
+        step_vox: a.step,
+        overwrite: true,
+        progress: true,
+        ..Default::default()
+    };
+    let rep = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &vol, &layout, &frame, &field_path, &opts)?;
+    println!(
+        "\nbaked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
+        budget >> 20,
+        rep.samples,
+        rep.seconds,
+        field_path.display()
+    );
+    let session = FieldSession::open(&ctx.device, &ctx.queue, &field_path, Some(&vol))?;
+    session.render(&ctx.device, &ctx.queue, &geo, &poses[..1], false, a.step)?; // warm-up
+    let t = Instant::now();
+    let (lf, _) = session.render(&ctx.device, &ctx.queue, &geo, &poses, false, a.step)?;
+    let lf_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
+    let rm = GpuRaymarcher::new(&ctx.device, sampling)?;
+    let params: Vec<_> = poses
+        .iter()
+        .map(|p| lfdrr::render::raymarch::FanParams::new(&gv.voxel_from_world, &geo.ray_fan(p)))
+        .collect();
+    rm.render(&ctx.device, &ctx.queue, &gv, &params[..1], geo.detector.cols, geo.detector.rows, a.step)?;
+    let t = Instant::now();
+    let marched = rm.render(&ctx.device, &ctx.queue, &gv, &params, geo.detector.cols, geo.detector.rows, a.step)?;
+    let rm_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
+    for (i, (img, truth)) in lf.chunks(cols * rows).zip(marched.chunks(cols * rows)).enumerate() {
+        let ag = compare(img, truth);
+        println!(
+            "2PP pose {i}: {lf_ms:.1} ms/DRR vs ray-march {rm_ms:.1} ms/DRR ({:.0}x); vs ray-march CC {:.6}, rel L2 {:.2e}",
+            rm_ms / lf_ms,
+            ag.cc,
+            ag.rel_l2
+        );
+        for ext in ["exr", "png"] {
+            lfdrr::output::write_image(&a.out_dir.join(format!("drr_lightfield_{i}.{ext}")), img, cols, rows)?;
+        }
+    }
     println!(
         "(ms include device creation and volume upload for the ray-march; `lfdrr bench` times \
          steady-state renders)\nimages (WEPL, mm): {}/drr_*.exr and 16-bit previews drr_*.png",
