@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod output;
 pub mod physics;
 pub mod render;
+pub mod service;
 pub mod volume;
 
 pub use error::{Error, Result};

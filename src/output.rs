@@ -191,7 +191,6 @@ mod tests {
 
     #[test]
     fn exr_round_trips() {
-        use exr::prelude::*;
         let data: Vec<f32> = (0..12).map(|v| v as f32 * 0.5).collect();
         let bytes = exr_bytes(&data, 4, 3).unwrap();
         let img = read_first_flat_layer_from_file_bytes(&bytes);

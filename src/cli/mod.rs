@@ -4,6 +4,7 @@ mod bench;
 mod demo;
 mod field;
 mod render;
+mod serve;
 
 use std::path::PathBuf;
 
@@ -47,6 +48,8 @@ enum Command {
     Plan(field::PlanArgs),
     /// Bake a bounded two-plane light slab (2PP) of a CT for a projection space into a Zarr store.
     Bake(field::BakeArgs),
+    /// Serve DRRs from baked light fields over HTTP (loopback by default).
+    Serve(serve::ServeArgs),
 }
 
 /// Rendering method.
@@ -247,6 +250,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Space(a) => field::space(a),
         Command::Bake(a) => field::bake(a),
+        Command::Serve(a) => serve::run(a),
         Command::Plan(a) => field::plan(a),
     }
 }

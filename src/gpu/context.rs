@@ -128,7 +128,7 @@ impl GpuContext {
             has(wgpu::Features::SHADER_F16),
             has(wgpu::Features::TIMESTAMP_QUERY),
             l.max_texture_dimension_3d,
-            l.max_storage_buffer_binding_size as u64 >> 20,
+            l.max_storage_buffer_binding_size >> 20,
             l.max_buffer_size >> 20,
             l.max_compute_workgroups_per_dimension,
             l.max_compute_invocations_per_workgroup,

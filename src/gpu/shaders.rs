@@ -44,6 +44,15 @@ pub const SOURCES: &[(&str, &str)] = &[
         "shared/samples_u16.wgsl",
         include_str!("../../shaders/shared/samples_u16.wgsl"),
     ),
+    ("bake_dpp.wgsl", include_str!("../../shaders/bake_dpp.wgsl")),
+    (
+        "render_dpp.wgsl",
+        include_str!("../../shaders/render_dpp.wgsl"),
+    ),
+    (
+        "shared/dpp.wgsl",
+        include_str!("../../shaders/shared/dpp.wgsl"),
+    ),
 ];
 
 /// How the volume texture is sampled: hardware trilinear, or 8 `textureLoad`s blended in the

@@ -2,6 +2,9 @@
 //! density texture with the ray-march's own kernel, block by block (whole st rows), each block
 //! written to the store as soon as it is baked so that an interrupted bake resumes.
 //! GPU host (`GpuBaker2pp`, `shaders/bake_2pp.wgsl`) and CPU twin (`bake_sample_cpu`).
+//! The pieces every parameterization shares (the DPP's baker in `bake_dpp.rs` too): blocks of
+//! window rows (`plan_row_blocks`), the block dispatch (`BlockBaker`) and the resumable block
+//! loop (`bake_blocks`).
 
 use std::path::Path;
 use std::time::Instant;
@@ -11,7 +14,7 @@ use wgpu::util::DeviceExt;
 
 use super::field::{CtMeta, FieldMeta, Frame};
 use super::gpu_types::{BakeParams, SlabParams, WindowGpu};
-use super::layout_2pp::Slab2ppLayout;
+use super::layout_2pp::{Slab2ppLayout, Window};
 use super::render_2pp::SampleData;
 use super::store::{SampleType, StoreLayout, StoreWriter};
 use crate::error::{Error, Result};
@@ -21,7 +24,8 @@ use crate::gpu::shaders::Sampling;
 use crate::render::raymarch::{build_march_pipeline, integrate_line, volume_sampler, GpuVolume};
 use crate::volume::Volume;
 
-/// A block of whole st rows and the flat sample range it fills.
+/// A block of whole rows of windows (2PP st rows, DPP direction rows) and the flat sample range
+/// it fills; `st_begin..st_end` are window indices.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Block {
     pub st_begin: usize,
@@ -33,11 +37,28 @@ pub struct Block {
 /// Splits a layout into blocks of whole st rows of at most ~`target_samples` (a single larger
 /// row is a block of its own). Blocks are contiguous and cover `0..total_samples`.
 pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
-    let row = layout.st_count[0] as usize;
-    let rows = layout.st_count[1] as usize;
+    plan_row_blocks(
+        &layout.windows,
+        layout.st_count[0] as usize,
+        layout.total_samples,
+        target_samples,
+    )
+}
+
+/// Splits windows stored in rows of `row_len` (2PP st rows, DPP direction rows) into blocks of
+/// whole rows of at most ~`target_samples` (a single larger row is a block of its own). Blocks
+/// are contiguous and cover `0..total_samples`; `st_begin..st_end` are window indices.
+pub fn plan_row_blocks(
+    windows: &[Window],
+    row_len: usize,
+    total_samples: u64,
+    target_samples: u64,
+) -> Vec<Block> {
+    let row = row_len;
+    let rows = windows.len() / row.max(1);
     let row_end = |r: usize| -> u64 {
         // End of the last window of row r (windows are in increasing offset order).
-        let w = &layout.windows[(r + 1) * row - 1];
+        let w = &windows[(r + 1) * row - 1];
         w.offset + w.len()
     };
     let mut blocks = Vec::new();
@@ -45,7 +66,7 @@ pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
     let mut start_sample = 0u64;
     for r in 0..rows {
         let end = if r + 1 == rows {
-            layout.total_samples
+            total_samples
         } else {
             row_end(r)
         };
@@ -66,6 +87,22 @@ pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
         }
     }
     blocks
+}
+
+/// The store's `[offset, u0, v0, nu, nv]` records of windows.
+pub fn store_windows(windows: &[Window]) -> Vec<[i64; 5]> {
+    windows
+        .iter()
+        .map(|w| {
+            [
+                w.offset as i64,
+                w.u0 as i64,
+                w.v0 as i64,
+                w.nu as i64,
+                w.nv as i64,
+            ]
+        })
+        .collect()
 }
 
 /// `voxel_from_beam` of a CT in a light-field frame, as the f32 matrix the shader uses.
@@ -103,20 +140,23 @@ pub fn bake_sample_cpu(
     integrate_line(density, dims, origin, dir, (q - p).length(), step_vox)
 }
 
-/// The bake pipeline (long-lived).
-pub struct GpuBaker2pp {
+/// A baker's compute pipeline with the ray-march's bindings (uniform, the block's window
+/// records, output, density texture, optional sampler), dispatched once per block: x over a
+/// window's samples (64 per workgroup), y and z over the block's windows. Shared by the 2PP and
+/// DPP bakers, which differ only in their shader and uniform.
+pub struct BlockBaker {
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
     sampler: Option<wgpu::Sampler>,
     pub sampling: Sampling,
 }
 
-impl GpuBaker2pp {
-    /// Builds the pipeline with the ray-march's bindings.
-    pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
-        let (pipeline, layout) = build_march_pipeline(device, "bake_2pp.wgsl", sampling)?;
+impl BlockBaker {
+    /// Builds the pipeline of `shader` (a top-level file composed with `sampling`).
+    pub fn new(device: &wgpu::Device, shader: &str, sampling: Sampling) -> Result<Self> {
+        let (pipeline, layout) = build_march_pipeline(device, shader, sampling)?;
         let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
-        Ok(GpuBaker2pp {
+        Ok(BlockBaker {
             pipeline,
             layout,
             sampler,
@@ -124,21 +164,20 @@ impl GpuBaker2pp {
         })
     }
 
-    /// Bakes one block: the f32 WEPL (mm) of every sample in `block.sample_begin..sample_end`
-    /// (page padding stays 0).
-    pub fn bake_block(
+    /// Bakes one block: `params` is the shader's uniform, `windows` the block's records and
+    /// `n_samples` its flat length. Returns the f32 WEPL (mm) of every sample (page padding 0).
+    pub fn bake(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        layout: &Slab2ppLayout,
-        voxel_from_beam: &Mat4,
-        block: &Block,
-        step_vox: f32,
+        params: &[u8],
+        windows: &[WindowGpu],
+        n_samples: u64,
+        what: &str,
     ) -> Result<Vec<f32>> {
-        let n_samples = block.sample_end - block.sample_begin;
         let limits = device.limits();
-        let max_out = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let max_out = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         if n_samples * 4 > max_out {
             return Err(Error::DeviceLimit(format!(
                 "a bake block of {n_samples} samples exceeds the storage binding limit ({max_out} bytes)"
@@ -147,45 +186,27 @@ impl GpuBaker2pp {
         if n_samples == 0 {
             return Ok(Vec::new());
         }
-        let windows: Vec<WindowGpu> = layout.windows[block.st_begin..block.st_end]
-            .iter()
-            .map(WindowGpu::from)
-            .collect();
         let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
-        let n_st = windows.len() as u32;
-        let params = BakeParams {
-            voxel_from_beam: voxel_from_beam.to_cols_array_2d(),
-            dims: [
-                volume.dims[0] as u32,
-                volume.dims[1] as u32,
-                volume.dims[2] as u32,
-                0,
-            ],
-            slab: SlabParams::from(layout),
-            st_begin: block.st_begin as u32,
-            n_st,
-            block_start: block.sample_begin as u32,
-            step_vox,
-        };
+        let n_win = windows.len() as u32;
         let wg = limits.max_compute_workgroups_per_dimension;
         let gx = max_len.div_ceil(64);
-        let gy = n_st.min(65535);
-        let gz = n_st.div_ceil(65535);
+        let gy = n_win.min(65535);
+        let gz = n_win.div_ceil(65535);
         if gx > wg || gy > wg || gz > wg {
             return Err(Error::DeviceLimit(format!(
                 "bake block needs {gx}x{gy}x{gz} workgroups"
             )));
         }
         let size = n_samples * 4;
-        let out = with_validation(device, "2PP bake", || {
+        let out = with_validation(device, what, || {
             let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("lfdrr bake params"),
-                contents: bytemuck::bytes_of(&params),
+                contents: params,
                 usage: wgpu::BufferUsages::UNIFORM,
             });
             let win = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("lfdrr bake windows"),
-                contents: bytemuck::cast_slice(&windows),
+                contents: bytemuck::cast_slice(windows),
                 usage: wgpu::BufferUsages::STORAGE,
             });
             let out = device.create_buffer(&wgpu::BufferDescriptor {
@@ -235,6 +256,68 @@ impl GpuBaker2pp {
         })?;
         readback::read_f32(device, queue, &out, size)
     }
+}
+
+/// The 2PP bake pipeline (long-lived).
+pub struct GpuBaker2pp {
+    inner: BlockBaker,
+    pub sampling: Sampling,
+}
+
+impl GpuBaker2pp {
+    /// Builds the pipeline with the ray-march's bindings.
+    pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
+        Ok(GpuBaker2pp {
+            inner: BlockBaker::new(device, "bake_2pp.wgsl", sampling)?,
+            sampling,
+        })
+    }
+
+    /// Bakes one block: the f32 WEPL (mm) of every sample in `block.sample_begin..sample_end`
+    /// (page padding stays 0).
+    pub fn bake_block(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        layout: &Slab2ppLayout,
+        voxel_from_beam: &Mat4,
+        block: &Block,
+        step_vox: f32,
+    ) -> Result<Vec<f32>> {
+        let windows: Vec<WindowGpu> = layout.windows[block.st_begin..block.st_end]
+            .iter()
+            .map(WindowGpu::from)
+            .collect();
+        let params = BakeParams {
+            voxel_from_beam: voxel_from_beam.to_cols_array_2d(),
+            dims: volume_dims(volume),
+            slab: SlabParams::from(layout),
+            st_begin: block.st_begin as u32,
+            n_st: windows.len() as u32,
+            block_start: block.sample_begin as u32,
+            step_vox,
+        };
+        self.inner.bake(
+            device,
+            queue,
+            volume,
+            bytemuck::bytes_of(&params),
+            &windows,
+            block.sample_end - block.sample_begin,
+            "2PP bake",
+        )
+    }
+}
+
+/// The volume's dimensions as the bake uniforms hold them.
+pub fn volume_dims(volume: &GpuVolume) -> [u32; 4] {
+    [
+        volume.dims[0] as u32,
+        volume.dims[1] as u32,
+        volume.dims[2] as u32,
+        0,
+    ]
 }
 
 /// How to bake.
@@ -290,6 +373,15 @@ pub fn wepl_upper_bound(vol: &Volume) -> f64 {
     (c[7] - c[0]).length() * dmax as f64
 }
 
+/// The u16 scale (mm per step) of a bake of `vol`, fixed before baking so that resumed bakes
+/// agree; 1 for the float types.
+pub fn sample_scale(vol: &Volume, sample_type: SampleType) -> f32 {
+    match sample_type {
+        SampleType::U16 => (wepl_upper_bound(vol) / 65535.0).max(1e-9) as f32,
+        _ => 1.0,
+    }
+}
+
 /// Bakes `layout` of `vol` (in `frame`) into a Zarr store at `path`, resuming a partial bake.
 pub fn bake_2pp(
     device: &wgpu::Device,
@@ -303,10 +395,7 @@ pub fn bake_2pp(
     opts: &BakeOptions,
 ) -> Result<BakeReport> {
     let blocks = plan_blocks(layout, opts.block_samples);
-    let scale = match opts.sample_type {
-        SampleType::U16 => (wepl_upper_bound(vol) / 65535.0).max(1e-9) as f32,
-        _ => 1.0,
-    };
+    let scale = sample_scale(vol, opts.sample_type);
     let meta = FieldMeta::for_2pp(
         layout,
         frame,
@@ -319,26 +408,39 @@ pub fn bake_2pp(
     );
     let store_layout = StoreLayout {
         sample_type: opts.sample_type,
-        windows: layout
-            .windows
-            .iter()
-            .map(|w| {
-                [
-                    w.offset as i64,
-                    w.u0 as i64,
-                    w.v0 as i64,
-                    w.nu as i64,
-                    w.nv as i64,
-                ]
-            })
-            .collect(),
+        windows: store_windows(&layout.windows),
         blocks: blocks
             .iter()
             .map(|b| (b.sample_begin, b.sample_end))
             .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
-    let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, opts.overwrite)?;
+    let voxel_from_beam = voxel_from_beam_f32(vol, &frame.ct_from_beam());
+    bake_blocks(path, &store_layout, &blocks, opts, scale, |block| {
+        baker.bake_block(
+            device,
+            queue,
+            gpu_volume,
+            layout,
+            &voxel_from_beam,
+            block,
+            opts.step_vox,
+        )
+    })
+}
+
+/// The block loop every bake shares: creates or resumes the store of `store_layout` at `path`,
+/// bakes each missing block with `bake_block` (f32 mm), quantizes it to the sample type with
+/// `scale` and writes it as soon as it is baked, then finishes the store.
+pub fn bake_blocks(
+    path: &Path,
+    store_layout: &StoreLayout,
+    blocks: &[Block],
+    opts: &BakeOptions,
+    scale: f32,
+    mut bake_block: impl FnMut(&Block) -> Result<Vec<f32>>,
+) -> Result<BakeReport> {
+    let (writer, todo) = StoreWriter::create_or_resume(path, store_layout, opts.overwrite)?;
     if todo.len() < blocks.len() {
         tracing::info!(
             "resuming {}: {} of {} blocks left",
@@ -347,7 +449,6 @@ pub fn bake_2pp(
             blocks.len()
         );
     }
-    let voxel_from_beam = voxel_from_beam_f32(vol, &frame.ct_from_beam());
     let todo_samples: u64 = todo
         .iter()
         .map(|&b| blocks[b].sample_end - blocks[b].sample_begin)
@@ -369,7 +470,7 @@ pub fn bake_2pp(
     let mut report = BakeReport {
         blocks_total: blocks.len(),
         blocks_baked: 0,
-        samples: layout.total_samples,
+        samples: blocks.last().map_or(0, |b| b.sample_end),
         seconds: 0.0,
         saturated: 0,
         finished: false,
@@ -381,15 +482,7 @@ pub fn bake_2pp(
             return Ok(report);
         }
         let block = &blocks[b];
-        let values = baker.bake_block(
-            device,
-            queue,
-            gpu_volume,
-            layout,
-            &voxel_from_beam,
-            block,
-            opts.step_vox,
-        )?;
+        let values = bake_block(block)?;
         let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
         report.saturated += sat;
         writer.write_block(b, &data.to_le_bytes())?;
@@ -416,31 +509,64 @@ pub fn bake_2pp(
 
 /// Writes `field`'s layout and metadata with other `samples` (e.g. a f32 bake quantized to f16)
 /// as a finished store at `path`, replacing one that exists.
-pub fn write_field(path: &Path, field: &super::field::LightField2pp, samples: &SampleData) -> Result<()> {
-    if samples.len() as u64 != field.layout.total_samples {
-        return Err(Error::param("samples", "sample count differs from the layout"));
-    }
-    let blocks = plan_blocks(&field.layout, BakeOptions::default().block_samples);
+pub fn write_field(
+    path: &Path,
+    field: &super::field::LightField2pp,
+    samples: &SampleData,
+) -> Result<()> {
     let mut meta = field.meta.clone();
     meta.sample_type = samples.sample_type().name().into();
     meta.scale = samples.scale();
+    write_samples(
+        path,
+        &field.layout.windows,
+        field.layout.st_count[0] as usize,
+        field.layout.total_samples,
+        serde_json::to_value(&meta).expect("meta serializes"),
+        samples,
+    )
+}
+
+/// Writes `samples` as a finished store of `windows` (in rows of `row_len`) with `attributes`,
+/// replacing one that exists at `path`.
+pub fn write_samples(
+    path: &Path,
+    windows: &[Window],
+    row_len: usize,
+    total_samples: u64,
+    attributes: serde_json::Value,
+    samples: &SampleData,
+) -> Result<()> {
+    if samples.len() as u64 != total_samples {
+        return Err(Error::param(
+            "samples",
+            "sample count differs from the layout",
+        ));
+    }
+    let blocks = plan_row_blocks(
+        windows,
+        row_len,
+        total_samples,
+        BakeOptions::default().block_samples,
+    );
     let store_layout = StoreLayout {
         sample_type: samples.sample_type(),
-        windows: field
-            .layout
-            .windows
+        windows: store_windows(windows),
+        blocks: blocks
             .iter()
-            .map(|w| [w.offset as i64, w.u0 as i64, w.v0 as i64, w.nu as i64, w.nv as i64])
+            .map(|b| (b.sample_begin, b.sample_end))
             .collect(),
-        blocks: blocks.iter().map(|b| (b.sample_begin, b.sample_end)).collect(),
-        attributes: serde_json::to_value(&meta).expect("meta serializes"),
+        attributes,
     };
     let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, true)?;
     let bytes = samples.to_le_bytes();
     let per = samples.sample_type().bytes();
     for b in todo {
         let blk = &blocks[b];
-        writer.write_block(b, &bytes[blk.sample_begin as usize * per..blk.sample_end as usize * per])?;
+        writer.write_block(
+            b,
+            &bytes[blk.sample_begin as usize * per..blk.sample_end as usize * per],
+        )?;
     }
     writer.finish()
 }

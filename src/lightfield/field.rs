@@ -136,20 +136,29 @@ pub fn check_request(
     geo: &BeamGeometry,
     pose: &crate::geometry::Pose,
 ) -> Result<()> {
-    let sp = &meta.space;
+    check_request_in(&meta.space, &meta.frame, geo, pose)
+}
+
+/// [`check_request`] for a field of any parameterization: only its space and frame matter.
+pub fn check_request_in(
+    sp: &ProjectionSpace,
+    frame: &Frame,
+    geo: &BeamGeometry,
+    pose: &crate::geometry::Pose,
+) -> Result<()> {
     if (geo.sad_mm - sp.d_si_mm).abs() > 1e-6 {
         return Err(Error::OutsideSpace(format!(
             "SAD {} mm differs from the field's d_si {} mm",
             geo.sad_mm, sp.d_si_mm
         )));
     }
-    if !meta.frame.matches(geo) {
+    if !frame.matches(geo) {
         return Err(Error::OutsideSpace(format!(
             "gantry {} deg / isocenter {:?} mm differ from the field's frame (gantry {} deg, isocenter {:?} mm)",
             geo.gantry_deg,
             geo.isocenter_mm.to_array(),
-            meta.frame.gantry_deg,
-            meta.frame.isocenter_mm
+            frame.gantry_deg,
+            frame.isocenter_mm
         )));
     }
     // Pixel centres projected to the isocenter plane must lie in the field rectangle.
@@ -192,6 +201,94 @@ pub fn read_meta(path: &Path) -> Result<FieldMeta> {
         .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))
 }
 
+/// Refuses a field baked from another CT than `ct` (when given).
+pub fn check_ct(path: &Path, baked_hash: &str, ct: Option<&Volume>) -> Result<()> {
+    if let Some(vol) = ct {
+        let hash = vol.content_hash();
+        if hash != baked_hash {
+            return Err(Error::format(
+                path,
+                format!(
+                    "baked from a CT with content hash {baked_hash}, but the CT given hashes to {hash}: \
+                     re-bake the field for this CT"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The windows of a stored field, checked: `n_windows` of them, in increasing offset order,
+/// inside `total_samples`, with lattice origins that fit the GPU's i32.
+pub fn decode_windows(
+    path: &Path,
+    stored: &store::StoredField,
+    n_windows: usize,
+    total_samples: u64,
+) -> Result<Vec<Window>> {
+    if stored.windows.len() != n_windows {
+        return Err(Error::format(
+            path,
+            format!(
+                "{} windows stored, {n_windows} expected from the attributes",
+                stored.windows.len()
+            ),
+        ));
+    }
+    let mut windows = Vec::with_capacity(stored.windows.len());
+    let mut prev_end = 0u64;
+    for (n, w) in stored.windows.iter().enumerate() {
+        let [offset, u0, v0, nu, nv] = *w;
+        let ok = offset >= 0
+            && nu >= 0
+            && nv >= 0
+            && (offset as u64) >= prev_end
+            && (offset + nu * nv) as u64 <= total_samples
+            && i32::try_from(u0).is_ok()
+            && i32::try_from(v0).is_ok();
+        if !ok {
+            return Err(Error::format(
+                path,
+                format!("window {n} is malformed: {w:?}"),
+            ));
+        }
+        let win = Window {
+            offset: offset as u64,
+            u0: u0 as i32,
+            v0: v0 as i32,
+            nu: nu as u32,
+            nv: nv as u32,
+        };
+        prev_end = win.offset + win.len();
+        windows.push(win);
+    }
+    Ok(windows)
+}
+
+/// The samples of a stored field, checked against the attributes' sample type and count.
+pub fn decode_samples(
+    path: &Path,
+    stored: &store::StoredField,
+    sample_type: &str,
+    scale: f32,
+    total_samples: u64,
+) -> Result<SampleData> {
+    if stored.sample_type.name() != sample_type {
+        return Err(Error::format(
+            path,
+            "sample type differs between attributes and array",
+        ));
+    }
+    let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, scale);
+    if samples.len() as u64 != total_samples {
+        return Err(Error::format(
+            path,
+            format!("{} samples stored, {total_samples} expected", samples.len()),
+        ));
+    }
+    Ok(samples)
+}
+
 impl LightField2pp {
     /// Opens a field; with `ct`, refuses it unless it was baked from that exact CT.
     pub fn open(path: &Path, ct: Option<&Volume>) -> Result<Self> {
@@ -205,74 +302,17 @@ impl LightField2pp {
                 ),
             ));
         }
-        if let Some(vol) = ct {
-            let hash = vol.content_hash();
-            if hash != meta.ct.content_hash {
-                return Err(Error::format(
-                    path,
-                    format!(
-                        "baked from a CT with content hash {}, but the CT given hashes to {hash}: \
-                         re-bake the field for this CT",
-                        meta.ct.content_hash
-                    ),
-                ));
-            }
-        }
+        check_ct(path, &meta.ct.content_hash, ct)?;
         let stored = store::open(path)?;
-        if stored.sample_type.name() != meta.sample_type {
-            return Err(Error::format(
-                path,
-                "sample type differs between attributes and array",
-            ));
-        }
-        if stored.windows.len() != meta.st_count[0] as usize * meta.st_count[1] as usize {
-            return Err(Error::format(
-                path,
-                format!(
-                    "{} windows for {:?} st samples",
-                    stored.windows.len(),
-                    meta.st_count
-                ),
-            ));
-        }
-        let mut windows = Vec::with_capacity(stored.windows.len());
-        let mut prev_end = 0u64;
-        for (n, w) in stored.windows.iter().enumerate() {
-            let [offset, u0, v0, nu, nv] = *w;
-            let ok = offset >= 0
-                && nu >= 0
-                && nv >= 0
-                && (offset as u64) >= prev_end
-                && (offset + nu * nv) as u64 <= meta.total_samples
-                && i32::try_from(u0).is_ok()
-                && i32::try_from(v0).is_ok();
-            if !ok {
-                return Err(Error::format(
-                    path,
-                    format!("window {n} is malformed: {w:?}"),
-                ));
-            }
-            let win = Window {
-                offset: offset as u64,
-                u0: u0 as i32,
-                v0: v0 as i32,
-                nu: nu as u32,
-                nv: nv as u32,
-            };
-            prev_end = win.offset + win.len();
-            windows.push(win);
-        }
-        let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, meta.scale);
-        if samples.len() as u64 != meta.total_samples {
-            return Err(Error::format(
-                path,
-                format!(
-                    "{} samples stored, {} expected",
-                    samples.len(),
-                    meta.total_samples
-                ),
-            ));
-        }
+        let n_windows = meta.st_count[0] as usize * meta.st_count[1] as usize;
+        let windows = decode_windows(path, &stored, n_windows, meta.total_samples)?;
+        let samples = decode_samples(
+            path,
+            &stored,
+            &meta.sample_type,
+            meta.scale,
+            meta.total_samples,
+        )?;
         let layout = Slab2ppLayout {
             space: meta.space,
             config: meta.config,

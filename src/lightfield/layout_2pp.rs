@@ -237,6 +237,17 @@ fn axis_plans(c: &Slab2ppConfig, b: &SpaceBounds) -> Result<[AxisPlan; 2]> {
     Ok(axes)
 }
 
+/// Where a window of `len` samples goes when the next free sample is `offset`: there, or at the
+/// next page boundary when it would straddle one (the GPU binds whole pages). Every layout that
+/// shares the sample pages (2PP, DPP) places its windows with this rule.
+pub fn place_in_page(offset: u64, len: u64) -> u64 {
+    if len > 0 && offset / PAGE_SAMPLES != (offset + len - 1) / PAGE_SAMPLES {
+        (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES
+    } else {
+        offset
+    }
+}
+
 /// Places the windows in st order (index `j * count_s + i`), never straddling a page; hands each
 /// to `emit` and returns the total (padded) sample count.
 fn place_windows(axes: &[AxisPlan; 2], mut emit: impl FnMut(Window)) -> Result<u64> {
@@ -255,10 +266,7 @@ fn place_windows(axes: &[AxisPlan; 2], mut emit: impl FnMut(Window)) -> Result<u
                         format!("one uv window holds {} samples, more than a page", w.len()),
                     ));
                 }
-                // Never straddle a page boundary.
-                if offset / PAGE_SAMPLES != (offset + w.len() - 1) / PAGE_SAMPLES {
-                    offset = (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES;
-                }
+                offset = place_in_page(offset, w.len());
                 w.offset = offset;
                 offset += w.len();
             } else {

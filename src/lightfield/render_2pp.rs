@@ -1,11 +1,13 @@
 //! Rendering from a baked 2PP light field: the per-pixel plane crossings (a homography of the
 //! pixel grid) and quadrilinear interpolation of 16 samples. GPU host (`GpuSlab2pp`,
 //! `Slab2ppRenderer`, `shaders/render_2pp.wgsl`) and its CPU twin (`render_2pp_cpu`).
+//! The sample types (`SampleData`), the paged upload (`SamplePages`) and the render dispatch
+//! (`PagedRenderer`) are shared with the DPP (`render_dpp.rs`).
 
 use wgpu::util::DeviceExt;
 
 use super::gpu_types::{FanBeam, RenderParams, SlabParams, WindowGpu};
-use super::layout_2pp::{Slab2ppLayout, PAGE_SAMPLES};
+use super::layout_2pp::{Slab2ppLayout, Window, PAGE_SAMPLES};
 use super::store::SampleType;
 use crate::error::{Error, Result};
 use crate::gpu::context::with_validation;
@@ -201,13 +203,96 @@ pub fn render_2pp_cpu(
     out
 }
 
+/// A layout's window table and samples on the device, split into storage pages of
+/// `PAGE_SAMPLES` (every parameterization shares the paging).
+pub struct SamplePages {
+    windows: wgpu::Buffer,
+    pages: Vec<wgpu::Buffer>,
+    /// Bytes uploaded (windows + samples).
+    pub device_bytes: u64,
+}
+
+impl SamplePages {
+    /// Uploads `windows` and `samples` (`total_samples` long); refuses a field whose pages do
+    /// not fit the device's storage binding or buffer limits. `what` names the field kind.
+    pub fn upload(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        windows: &[Window],
+        total_samples: u64,
+        samples: &SampleData,
+        what: &str,
+    ) -> Result<Self> {
+        if samples.len() as u64 != total_samples {
+            return Err(Error::param(
+                "samples",
+                format!("{} samples for a layout of {total_samples}", samples.len()),
+            ));
+        }
+        let bytes_per = samples.sample_type().bytes() as u64;
+        let n_pages = total_samples.div_ceil(PAGE_SAMPLES).max(1);
+        if n_pages > MAX_PAGES {
+            return Err(Error::DeviceLimit(format!(
+                "{n_pages} pages of {PAGE_SAMPLES} samples: the renderer binds at most {MAX_PAGES}"
+            )));
+        }
+        let limits = device.limits();
+        let page_bytes = (PAGE_SAMPLES * bytes_per).min(total_samples.max(1) * bytes_per);
+        let limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        if page_bytes > limit {
+            return Err(Error::DeviceLimit(format!(
+                "a light-field page of {} MiB exceeds this device's storage binding limit of {} MiB",
+                page_bytes >> 20,
+                limit >> 20
+            )));
+        }
+        if limits.max_storage_buffers_per_shader_stage < 3 + MAX_PAGES as u32 {
+            return Err(Error::DeviceLimit(format!(
+                "the {what} renderer needs {} storage buffers per stage, the device allows {}",
+                3 + MAX_PAGES,
+                limits.max_storage_buffers_per_shader_stage
+            )));
+        }
+        let bytes = samples.to_le_bytes();
+        let page_len = (PAGE_SAMPLES * bytes_per) as usize;
+        let windows: Vec<WindowGpu> = windows.iter().map(WindowGpu::from).collect();
+        let (windows_buf, pages) = with_validation(device, "light-field upload", || {
+            let windows_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr light-field windows"),
+                contents: bytemuck::cast_slice(&windows),
+                usage: wgpu::BufferUsages::STORAGE,
+            });
+            let mut pages = Vec::new();
+            for chunk in bytes.chunks(page_len) {
+                // Pad to whole u32 words (16-bit samples are read two per word).
+                let mut padded = chunk.to_vec();
+                padded.resize(chunk.len().div_ceil(4).max(1) * 4, 0);
+                let buf = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("lfdrr light-field page"),
+                    size: padded.len() as u64,
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                queue.write_buffer(&buf, 0, &padded);
+                pages.push(buf);
+            }
+            (windows_buf, pages)
+        })?;
+        Ok(SamplePages {
+            device_bytes: (windows.len() * std::mem::size_of::<WindowGpu>()) as u64
+                + bytes.len() as u64,
+            windows: windows_buf,
+            pages,
+        })
+    }
+}
+
 /// A light field on the device: window table and sample pages, uploaded once.
 pub struct GpuSlab2pp {
     pub params: SlabParams,
     pub sample_type: SampleType,
     pub scale: f32,
-    windows: wgpu::Buffer,
-    pages: Vec<wgpu::Buffer>,
+    pages: SamplePages,
     /// Bytes uploaded (windows + samples).
     pub device_bytes: u64,
 }
@@ -221,82 +306,37 @@ impl GpuSlab2pp {
         layout: &Slab2ppLayout,
         samples: &SampleData,
     ) -> Result<Self> {
-        if samples.len() as u64 != layout.total_samples {
-            return Err(Error::param(
-                "samples",
-                format!(
-                    "{} samples for a layout of {}",
-                    samples.len(),
-                    layout.total_samples
-                ),
-            ));
-        }
-        let bytes_per = samples.sample_type().bytes() as u64;
-        let n_pages = layout.pages();
-        if n_pages > MAX_PAGES {
-            return Err(Error::DeviceLimit(format!(
-                "{n_pages} pages of {PAGE_SAMPLES} samples: the renderer binds at most {MAX_PAGES}"
-            )));
-        }
-        let limits = device.limits();
-        let page_bytes = (PAGE_SAMPLES * bytes_per).min(layout.total_samples.max(1) * bytes_per);
-        let limit = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
-        if page_bytes > limit {
-            return Err(Error::DeviceLimit(format!(
-                "a light-field page of {} MiB exceeds this device's storage binding limit of {} MiB",
-                page_bytes >> 20,
-                limit >> 20
-            )));
-        }
-        if limits.max_storage_buffers_per_shader_stage < 3 + MAX_PAGES as u32 {
-            return Err(Error::DeviceLimit(format!(
-                "the 2PP renderer needs {} storage buffers per stage, the device allows {}",
-                3 + MAX_PAGES,
-                limits.max_storage_buffers_per_shader_stage
-            )));
-        }
-        let bytes = samples.to_le_bytes();
-        let page_len = (PAGE_SAMPLES * bytes_per) as usize;
-        let windows: Vec<WindowGpu> = layout.windows.iter().map(WindowGpu::from).collect();
-        let (windows_buf, pages) = with_validation(device, "light-field upload", || {
-            let windows_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("lfdrr 2pp windows"),
-                contents: bytemuck::cast_slice(&windows),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-            let mut pages = Vec::new();
-            for chunk in bytes.chunks(page_len) {
-                // Pad to whole u32 words (16-bit samples are read two per word).
-                let mut padded = chunk.to_vec();
-                padded.resize(chunk.len().div_ceil(4).max(1) * 4, 0);
-                let buf = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("lfdrr 2pp page"),
-                    size: padded.len() as u64,
-                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                queue.write_buffer(&buf, 0, &padded);
-                pages.push(buf);
-            }
-            (windows_buf, pages)
-        })?;
+        let pages = SamplePages::upload(
+            device,
+            queue,
+            &layout.windows,
+            layout.total_samples,
+            samples,
+            "2PP",
+        )?;
         Ok(GpuSlab2pp {
             params: SlabParams::from(layout),
             sample_type: samples.sample_type(),
             scale: samples.scale(),
-            device_bytes: (windows.len() * std::mem::size_of::<WindowGpu>()) as u64
-                + bytes.len() as u64,
-            windows: windows_buf,
+            device_bytes: pages.device_bytes,
             pages,
         })
     }
 }
 
-/// The 2PP render pipelines, one per sample type (built once).
-pub struct Slab2ppRenderer {
+/// The render pipelines of a paged light-field shader, one per sample type (built once), with
+/// the bindings every such shader has: uniform, fans, output, windows, `MAX_PAGES` pages.
+/// Shared by the 2PP and DPP renderers, which differ only in their shader and uniform.
+pub struct PagedRenderer {
     pipelines: Vec<(SampleType, wgpu::ComputePipeline)>,
     layout: wgpu::BindGroupLayout,
     dummy: wgpu::Buffer,
+    what: &'static str,
+}
+
+/// The 2PP render pipelines, one per sample type (built once).
+pub struct Slab2ppRenderer {
+    inner: PagedRenderer,
 }
 
 fn samples_include(t: SampleType) -> &'static str {
@@ -307,9 +347,10 @@ fn samples_include(t: SampleType) -> &'static str {
     }
 }
 
-impl Slab2ppRenderer {
-    /// Builds the pipelines for every sample type.
-    pub fn new(device: &wgpu::Device) -> Result<Self> {
+impl PagedRenderer {
+    /// Builds the pipelines of `shader` for every sample type; `what` names the field kind in
+    /// labels and errors.
+    pub fn new(device: &wgpu::Device, shader: &str, what: &'static str) -> Result<Self> {
         let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
@@ -330,31 +371,35 @@ impl Slab2ppRenderer {
         for p in 0..MAX_PAGES as u32 {
             entries.push(entry(4 + p, ro));
         }
-        with_validation(device, "2PP render pipelines", || {
+        let mut wgsl = Vec::new();
+        for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
+            wgsl.push((
+                t,
+                shaders::compose_with(shader, &[("SAMPLES", samples_include(t))])?,
+            ));
+        }
+        with_validation(device, &format!("{what} render pipelines"), || {
             let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some("lfdrr 2pp render"),
+                label: Some(shader),
                 entries: &entries,
             });
             let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some("lfdrr 2pp render"),
+                label: Some(shader),
                 bind_group_layouts: &[Some(&layout)],
                 immediate_size: 0,
             });
             let mut pipelines = Vec::new();
-            for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
-                let wgsl =
-                    shaders::compose_with("render_2pp.wgsl", &[("SAMPLES", samples_include(t))])
-                        .expect("embedded shader composes");
-                let module = shaders::create_module(device, "render_2pp.wgsl", &wgsl);
+            for (t, source) in &wgsl {
+                let module = shaders::create_module(device, shader, source);
                 let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some("lfdrr 2pp render"),
+                    label: Some(shader),
                     layout: Some(&pl),
                     module: &module,
                     entry_point: Some("main"),
                     compilation_options: Default::default(),
                     cache: None,
                 });
-                pipelines.push((t, pipeline));
+                pipelines.push((*t, pipeline));
             }
             let dummy = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("lfdrr unused page"),
@@ -362,21 +407,25 @@ impl Slab2ppRenderer {
                 usage: wgpu::BufferUsages::STORAGE,
                 mapped_at_creation: false,
             });
-            Slab2ppRenderer {
+            PagedRenderer {
                 pipelines,
                 layout,
                 dummy,
+                what,
             }
         })
     }
 
-    /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. Output chunked to
-    /// the storage binding limit. A NaN pixel means a tap fell outside the stored windows.
-    pub fn render(
+    /// Renders the fans (beam frame) from `field`'s pages: WEPL in mm, fan after fan. `params`
+    /// gives the shader's uniform for a dispatch of `n` fans. Output chunked to the storage
+    /// binding limit. A NaN pixel means a tap fell outside the stored windows.
+    pub fn render<P: bytemuck::Pod>(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
-        field: &GpuSlab2pp,
+        field: &SamplePages,
+        sample_type: SampleType,
+        params: impl Fn(u32) -> P,
         fans: &[FanBeam],
         cols: u32,
         rows: u32,
@@ -386,7 +435,7 @@ impl Slab2ppRenderer {
         }
         let limits = device.limits();
         let image_bytes = cols as u64 * rows as u64 * 4;
-        let max_out = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let max_out = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         if image_bytes > max_out {
             return Err(Error::DeviceLimit(format!(
                 "one {cols}x{rows} image exceeds the device's storage binding limit ({max_out} bytes)"
@@ -402,33 +451,27 @@ impl Slab2ppRenderer {
         let pipeline = &self
             .pipelines
             .iter()
-            .find(|(t, _)| *t == field.sample_type)
+            .find(|(t, _)| *t == sample_type)
             .expect("a pipeline per sample type")
             .1;
         let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
         for chunk in fans.chunks(per) {
             let n = chunk.len() as u32;
-            let params = RenderParams {
-                slab: field.params,
-                cols,
-                rows,
-                n_fans: n,
-                scale: field.scale,
-            };
+            let uniform_data = params(n);
             let size = image_bytes * n as u64;
-            let out_buf = with_validation(device, "2PP render", || {
+            let out_buf = with_validation(device, &format!("{} render", self.what), || {
                 let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("lfdrr 2pp params"),
-                    contents: bytemuck::bytes_of(&params),
+                    label: Some("lfdrr light-field render params"),
+                    contents: bytemuck::bytes_of(&uniform_data),
                     usage: wgpu::BufferUsages::UNIFORM,
                 });
                 let fan_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("lfdrr 2pp fans"),
+                    label: Some("lfdrr light-field fans"),
                     contents: bytemuck::cast_slice(chunk),
                     usage: wgpu::BufferUsages::STORAGE,
                 });
                 let out_buf = device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("lfdrr 2pp out"),
+                    label: Some("lfdrr light-field out"),
                     size,
                     usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
                     mapped_at_creation: false,
@@ -459,7 +502,7 @@ impl Slab2ppRenderer {
                     });
                 }
                 let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("lfdrr 2pp render"),
+                    label: Some("lfdrr light-field render"),
                     layout: &self.layout,
                     entries: &entries,
                 });
@@ -476,5 +519,43 @@ impl Slab2ppRenderer {
             out.extend(readback::read_f32(device, queue, &out_buf, size)?);
         }
         Ok(out)
+    }
+}
+
+impl Slab2ppRenderer {
+    /// Builds the pipelines for every sample type.
+    pub fn new(device: &wgpu::Device) -> Result<Self> {
+        Ok(Slab2ppRenderer {
+            inner: PagedRenderer::new(device, "render_2pp.wgsl", "2PP")?,
+        })
+    }
+
+    /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. Output chunked to
+    /// the storage binding limit. A NaN pixel means a tap fell outside the stored windows.
+    pub fn render(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: &GpuSlab2pp,
+        fans: &[FanBeam],
+        cols: u32,
+        rows: u32,
+    ) -> Result<Vec<f32>> {
+        self.inner.render(
+            device,
+            queue,
+            &field.pages,
+            field.sample_type,
+            |n| RenderParams {
+                slab: field.params,
+                cols,
+                rows,
+                n_fans: n,
+                scale: field.scale,
+            },
+            fans,
+            cols,
+            rows,
+        )
     }
 }

@@ -119,6 +119,8 @@ pub fn integrate_line(
 ) -> f32 {
     let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
     let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
+    // Written as the shader's `!(span.y > span.x)`: a NaN span is a miss too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(t1 > t0) {
         return 0.0;
     }
