@@ -87,6 +87,31 @@ fn host_structs_match_naga_layout() {
             "FanParams",
             std::mem::size_of::<FanParams>(),
         ),
+        (
+            "bake_dpp.wgsl",
+            "DppParams",
+            std::mem::size_of::<lfdrr::lightfield::gpu_types::DppParams>(),
+        ),
+        (
+            "bake_dpp.wgsl",
+            "WindowGpu",
+            std::mem::size_of::<lfdrr::lightfield::gpu_types::WindowGpu>(),
+        ),
+        (
+            "bake_dpp.wgsl",
+            "BakeParamsDpp",
+            std::mem::size_of::<lfdrr::lightfield::gpu_types::BakeParamsDpp>(),
+        ),
+        (
+            "render_dpp.wgsl",
+            "RenderParamsDpp",
+            std::mem::size_of::<lfdrr::lightfield::gpu_types::RenderParamsDpp>(),
+        ),
+        (
+            "render_dpp.wgsl",
+            "FanBeam",
+            std::mem::size_of::<lfdrr::lightfield::gpu_types::FanBeam>(),
+        ),
     ];
     for (entry, name, host) in pairs {
         assert_eq!(wgsl_size(entry, name) as usize, *host, "{name} in {entry}");
