@@ -15,26 +15,49 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def short(method: str, params: str) -> str:
+    """A compact label: `2PP f16 512MiB`, `RM r32 hw h=0.5`, `exact`."""
+    if method.startswith("exact"):
+        return "exact"
+    if method.startswith("ray-march"):
+        tex = "r16" if "r16" in method else "r32"
+        samp = "hw" if "hardware" in method else "manual"
+        return f"RM {tex} {samp} {params.replace(' vox', '').replace(' ', '')}"
+    kind = method.split()[0]
+    typ = method[method.find("(") + 1 : method.find(")")]
+    budget = params.split(":")[0].replace("budget ", "").replace(" ", "")
+    return f"{kind} {typ} {budget}"
+
+
 def main(src: str, dst: str) -> None:
     rows = list(csv.DictReader(open(src)))
-    fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5.5), dpi=110)
     styles = {"exact": ("k", "*"), "ray-march": ("tab:blue", "o"), "2PP": ("tab:red", "s"), "DPP": ("tab:green", "^")}
-    device = rows[0]["device"] if rows else ""
+    device = next((r["device"] for r in rows if not r["method"].startswith("exact")), "")
     for r in rows:
         ms = float(r["ms"])
-        err = float(r["rel_l2_vs_exact"]) or 1e-6
         kind = next((k for k in styles if r["method"].startswith(k)), "ray-march")
         color, marker = styles[kind]
-        ax.scatter(ms, err, c=color, marker=marker, s=50)
-        label = f'{r["method"]}\n{r["params"]}'
-        ax.annotate(label, (ms, err), fontsize=5.5, xytext=(4, 2), textcoords="offset points")
-        device = r["device"] if kind != "exact" else device
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("ms per DRR (median, log)")
-    ax.set_ylabel("relative L2 error vs exact renderer (log; exact plotted at 1e-6)")
-    ax.set_title(f"lfdrr: speed against error on the chest CT ({device})", fontsize=9)
-    ax.grid(True, which="both", alpha=0.3)
+        label = short(r["method"], r["params"])
+        err = float(r["rel_l2_vs_exact"])
+        ax1.scatter(ms, err, c=color, marker=marker, s=40)
+        ax1.annotate(label, (ms, err), fontsize=6, rotation=30, xytext=(3, 3), textcoords="offset points")
+        if r["cc_vs_raymarch"] and kind != "ray-march":
+            one_minus_cc = max(1.0 - float(r["cc_vs_raymarch"]), 1e-8)
+            ax2.scatter(ms, one_minus_cc, c=color, marker=marker, s=40)
+            ax2.annotate(label, (ms, one_minus_cc), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax1.set_xscale("log")
+    ax1.set_xlabel("ms per 512x512 DRR (median, log)")
+    ax1.set_ylabel("relative L2 vs the exact renderer")
+    ax1.set_title("against the exact (piecewise-constant) renderer", fontsize=9)
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("ms per 512x512 DRR (median, log)")
+    ax2.set_ylabel("1 - CC (worst pose) vs the ray-march that baked the field")
+    ax2.set_title("light fields against their own interpolation model", fontsize=9)
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(f"lfdrr speed against error, chest CT, {device}", fontsize=10)
     fig.tight_layout()
     fig.savefig(dst)
 
