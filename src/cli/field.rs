@@ -8,11 +8,14 @@ use clap::Args;
 
 use super::{GeometryArgs, TexelArg};
 use lfdrr::geometry::{BeamGeometry, Pose};
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, BakeReport, GpuBaker2pp};
+use lfdrr::lightfield::bake_dpp::{bake_dpp, GpuBakerDpp};
 use lfdrr::lightfield::field::Frame;
-use lfdrr::lightfield::session::{FieldSession, RenderedBy};
 use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::layout_dpp::{DirGrid, DppConfig, DppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, PlanOptions};
+use lfdrr::lightfield::plan_dpp::{format_dpp_candidates, plan_dpp, DppPlanOptions};
+use lfdrr::lightfield::session::{AnySession, RenderedBy};
 use lfdrr::lightfield::space::ProjectionSpace;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
@@ -65,8 +68,36 @@ pub fn parse_bytes(s: &str) -> Result<u64> {
     Ok((v * mult) as u64)
 }
 
+/// A light-field parameterization.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ParamArg {
+    /// Bounded two-plane light slab (st- and uv-planes ⟂ the beam axis).
+    #[value(name = "2pp")]
+    TwoPlane,
+    /// Direction-and-point: spherical directions (pole ⟂ the beam axis), one plane P.
+    #[value(name = "dpp")]
+    Dpp,
+    /// Direction-and-point with equal-area directions (s = cos θ uniform).
+    #[value(name = "dpp-equal-area")]
+    DppEqualArea,
+}
+
+impl ParamArg {
+    /// The DPP's direction grid (`None` for the 2PP).
+    pub fn grid(self) -> Option<DirGrid> {
+        match self {
+            ParamArg::TwoPlane => None,
+            ParamArg::Dpp => Some(DirGrid::Spherical),
+            ParamArg::DppEqualArea => Some(DirGrid::EqualArea),
+        }
+    }
+}
+
 #[derive(Args)]
 pub struct BakeArgs {
+    /// Parameterization: 2pp (two planes), dpp (directions and one plane) or dpp-equal-area.
+    #[arg(long, value_enum, default_value = "2pp")]
+    param: ParamArg,
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
     #[arg(long)]
     ct: PathBuf,
@@ -89,6 +120,12 @@ pub struct BakeArgs {
     /// uv lattice step, mm.
     #[arg(long)]
     uv_step: Option<f64>,
+    /// DPP directional step, degrees (with --pos-step, skips the planner).
+    #[arg(long)]
+    dir_step: Option<f64>,
+    /// DPP positional step on the plane orthogonal to each direction, mm.
+    #[arg(long)]
+    pos_step: Option<f64>,
     /// Sample type: f32, f16 (half the bytes) or u16 (half the bytes, fixed-point with a per-field scale).
     #[arg(long, default_value = "f16")]
     sample: String,
@@ -118,6 +155,10 @@ pub struct BakeArgs {
 
 #[derive(Args)]
 pub struct PlanArgs {
+    /// Parameterization to plan: 2pp (plane positions and steps) or dpp / dpp-equal-area
+    /// (directional against positional step).
+    #[arg(long, value_enum, default_value = "2pp")]
+    param: ParamArg,
     /// CT whose extent along the beam axis the planes are placed against.
     #[arg(long)]
     ct: PathBuf,
@@ -144,15 +185,55 @@ pub struct PlanArgs {
 /// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
 pub fn plan(a: PlanArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a.sample.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type: SampleType = a
+        .sample
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let vol = lfdrr::volume::load(&a.ct)?;
-    let frame = Frame { gantry_deg: a.gantry, isocenter_mm: vol.center_mm().to_array() };
+    let frame = Frame {
+        gantry_deg: a.gantry,
+        isocenter_mm: vol.center_mm().to_array(),
+    };
     let z_range = ct_z_range_beam(&vol, &frame.ct_from_beam());
-    let opts = PlanOptions { n_rays: a.rays, ..PlanOptions::default() };
+    if let Some(grid) = a.param.grid() {
+        let opts = DppPlanOptions {
+            n_rays: a.rays,
+            ..DppPlanOptions::default()
+        };
+        let t = Instant::now();
+        let cands = plan_dpp(
+            &space,
+            grid,
+            z_range,
+            budget,
+            sample_type.bytes() as u64,
+            &opts,
+        )?;
+        println!(
+            "CT z-range [{:.1}, {:.1}] mm (beam frame, from the isocenter; the plane P is at 0)",
+            z_range[0], z_range[1]
+        );
+        println!("{}", format_dpp_candidates(&cands, a.show));
+        println!(
+            "{} candidates in {:.1} s; best: directional step {:.4} deg, positional step {:.4} mm",
+            cands.len(),
+            t.elapsed().as_secs_f64(),
+            cands[0].config.dir_step_deg,
+            cands[0].config.pos_step_mm
+        );
+        return Ok(());
+    }
+    let opts = PlanOptions {
+        n_rays: a.rays,
+        ..PlanOptions::default()
+    };
     let t = Instant::now();
     let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
-    println!("{}", lfdrr::lightfield::plan::format_candidates(&cands, z_range, a.show));
+    println!(
+        "{}",
+        lfdrr::lightfield::plan::format_candidates(&cands, z_range, a.show)
+    );
     println!(
         "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter),          st {:.3} mm, uv {:.3} mm",
         cands.len(),
@@ -194,6 +275,34 @@ pub fn plan_config(
     Ok(cands[0].config)
 }
 
+/// The DPP planner's best configuration of `grid` for `space` and `vol`, printing what it tried.
+pub fn plan_config_dpp(
+    space: &ProjectionSpace,
+    vol: &lfdrr::volume::Volume,
+    frame: &Frame,
+    grid: DirGrid,
+    budget: u64,
+    sample_bytes: u64,
+) -> Result<DppConfig> {
+    let z_range = ct_z_range_beam(vol, &frame.ct_from_beam());
+    let t = Instant::now();
+    let cands = plan_dpp(
+        space,
+        grid,
+        z_range,
+        budget,
+        sample_bytes,
+        &DppPlanOptions::default(),
+    )?;
+    eprintln!("{}", format_dpp_candidates(&cands, 8));
+    tracing::info!(
+        "planned {} DPP candidates in {:.1} s",
+        cands.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(cands[0].config)
+}
+
 pub fn bake(a: BakeArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
     let sample_type: SampleType = a
@@ -220,36 +329,91 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         gantry_deg: a.gantry,
         isocenter_mm: iso.to_array(),
     };
-    let config = match (a.z_st, a.z_uv, a.st_step, a.uv_step) {
-        (Some(z_st_mm), Some(z_uv_mm), Some(st_step_mm), Some(uv_step_mm)) => Slab2ppConfig {
-            z_st_mm,
-            z_uv_mm,
-            st_step_mm,
-            uv_step_mm,
-        },
-        (None, None, None, None) => {
-            plan_config(&space, &vol, &frame, budget, sample_type.bytes() as u64)?
+    let planes_given = [a.z_st, a.z_uv, a.st_step, a.uv_step]
+        .iter()
+        .any(Option::is_some);
+    let dpp_given = [a.dir_step, a.pos_step].iter().any(Option::is_some);
+    // Planned and described before the GPU is touched.
+    let layout = match a.param.grid() {
+        None => {
+            anyhow::ensure!(
+                !dpp_given,
+                "--dir-step/--pos-step are DPP steps: give --param dpp or dpp-equal-area"
+            );
+            let config = match (a.z_st, a.z_uv, a.st_step, a.uv_step) {
+                (Some(z_st_mm), Some(z_uv_mm), Some(st_step_mm), Some(uv_step_mm)) => {
+                    Slab2ppConfig {
+                        z_st_mm,
+                        z_uv_mm,
+                        st_step_mm,
+                        uv_step_mm,
+                    }
+                }
+                (None, None, None, None) => {
+                    plan_config(&space, &vol, &frame, budget, sample_type.bytes() as u64)?
+                }
+                _ => anyhow::bail!(
+                    "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
+                ),
+            };
+            let layout = Slab2ppLayout::new(&space, config)?;
+            let bytes = layout.total_samples * sample_type.bytes() as u64;
+            println!(
+                "2PP layout: planes z_st {:.1} mm, z_uv {:.1} mm; steps st {:.3} mm, uv {:.3} mm; {}x{} st samples; \
+                 {} samples ({:.1} MiB as {}), {:.1}% of a classic slab",
+                config.z_st_mm,
+                config.z_uv_mm,
+                config.st_step_mm,
+                config.uv_step_mm,
+                layout.st_count[0],
+                layout.st_count[1],
+                layout.total_samples,
+                bytes as f64 / 1048576.0,
+                sample_type.name(),
+                100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
+            );
+            Planned::TwoPlane(layout)
         }
-        _ => anyhow::bail!(
-            "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
-        ),
+        Some(grid) => {
+            anyhow::ensure!(
+                !planes_given,
+                "--z-st/--z-uv/--st-step/--uv-step are 2PP planes: give --param 2pp"
+            );
+            let config = match (a.dir_step, a.pos_step) {
+                (Some(dir_step_deg), Some(pos_step_mm)) => DppConfig {
+                    grid,
+                    dir_step_deg,
+                    pos_step_mm,
+                },
+                (None, None) => plan_config_dpp(
+                    &space,
+                    &vol,
+                    &frame,
+                    grid,
+                    budget,
+                    sample_type.bytes() as u64,
+                )?,
+                _ => anyhow::bail!(
+                    "give both --dir-step and --pos-step, or neither (the planner chooses)"
+                ),
+            };
+            let layout = DppLayout::new(&space, config)?;
+            println!(
+                "{} layout: directional step {:.4} deg, positional step {:.4} mm; {}x{} directions \
+                 (patch-area ratio 1 : {:.4}); plane P at the isocenter; {} samples ({:.1} MiB as {})",
+                grid.parameterization(),
+                config.dir_step_deg,
+                config.pos_step_mm,
+                layout.dir_count[0],
+                layout.dir_count[1],
+                layout.patch_area_ratio(),
+                layout.total_samples,
+                (layout.total_samples * sample_type.bytes() as u64) as f64 / 1048576.0,
+                sample_type.name()
+            );
+            Planned::Dpp(layout)
+        }
     };
-    let layout = Slab2ppLayout::new(&space, config)?;
-    let bytes = layout.total_samples * sample_type.bytes() as u64;
-    println!(
-        "2PP layout: planes z_st {:.1} mm, z_uv {:.1} mm; steps st {:.3} mm, uv {:.3} mm; {}x{} st samples; \
-         {} samples ({:.1} MiB as {}), {:.1}% of a classic slab",
-        config.z_st_mm,
-        config.z_uv_mm,
-        config.st_step_mm,
-        config.uv_step_mm,
-        layout.st_count[0],
-        layout.st_count[1],
-        layout.total_samples,
-        bytes as f64 / 1048576.0,
-        sample_type.name(),
-        100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
-    );
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let format = match a.texels {
@@ -257,7 +421,6 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         TexelArg::R16float => TexelFormat::R16Float,
     };
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
-    let baker = GpuBaker2pp::new(&ctx.device, sampling)?;
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, format)?;
     let opts = BakeOptions {
         sample_type,
@@ -267,17 +430,28 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         stop_after_blocks: None,
         progress: true,
     };
-    let rep = bake_2pp(
-        &ctx.device,
-        &ctx.queue,
-        &baker,
-        &gv,
-        &vol,
-        &layout,
-        &frame,
-        &a.out,
-        &opts,
-    )?;
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let rep = match &layout {
+        Planned::TwoPlane(l) => {
+            let baker = GpuBaker2pp::new(dev, sampling)?;
+            bake_2pp(dev, q, &baker, &gv, &vol, l, &frame, &a.out, &opts)?
+        }
+        Planned::Dpp(l) => {
+            let baker = GpuBakerDpp::new(dev, sampling)?;
+            bake_dpp(dev, q, &baker, &gv, &vol, l, &frame, &a.out, &opts)?
+        }
+    };
+    print_bake_report(&rep, &a.out);
+    Ok(())
+}
+
+/// A layout of either parameterization, planned before the bake.
+enum Planned {
+    TwoPlane(Slab2ppLayout),
+    Dpp(DppLayout),
+}
+
+fn print_bake_report(rep: &BakeReport, out: &Path) {
     println!(
         "baked {} of {} blocks ({} samples) in {:.1} s ({:.2} M rays/s){}; wrote {}",
         rep.blocks_baked,
@@ -290,9 +464,8 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         } else {
             String::new()
         },
-        a.out.display()
+        out.display()
     );
-    Ok(())
 }
 
 /// Renders `poses` from a light field (WEPL mm, concatenated). Poses outside the space are an
@@ -305,7 +478,7 @@ pub fn render_field(
     fallback: bool,
     step: f32,
 ) -> Result<(Vec<f32>, BeamGeometry)> {
-    let meta = lfdrr::lightfield::field::read_meta(path)?;
+    let meta = lfdrr::lightfield::any::read_common_meta(path)?;
     let geo = geometry.build_with(
         glam::DVec3::from_array(meta.frame.isocenter_mm),
         meta.frame.gantry_deg,
@@ -317,10 +490,11 @@ pub fn render_field(
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let t = Instant::now();
-    let session = FieldSession::open(&ctx.device, &ctx.queue, path, ct)?;
+    let session = AnySession::open(&ctx.device, &ctx.queue, path, ct)?;
     tracing::info!(
-        "opened {} ({} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
+        "opened {} ({}, {} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
         path.display(),
+        session.meta.parameterization,
         session.total_samples,
         session.bytes_on_disk as f64 / 1048576.0,
         t.elapsed().as_secs_f64()
@@ -335,7 +509,10 @@ pub fn render_field(
         })?;
     for (i, h) in how.iter().enumerate() {
         if *h == RenderedBy::RaymarchFallback {
-            tracing::warn!("pose {i} ({}) is outside the projection space: ray-marched", poses[i]);
+            tracing::warn!(
+                "pose {i} ({}) is outside the projection space: ray-marched",
+                poses[i]
+            );
         }
     }
     Ok((images, geo))

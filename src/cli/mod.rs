@@ -2,6 +2,7 @@
 
 mod bench;
 mod demo;
+mod experiment;
 mod field;
 mod render;
 mod serve;
@@ -48,6 +49,8 @@ enum Command {
     Plan(field::PlanArgs),
     /// Bake a bounded two-plane light slab (2PP) of a CT for a projection space into a Zarr store.
     Bake(field::BakeArgs),
+    /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames).
+    Experiment(experiment::ExperimentArgs),
     /// Serve DRRs from baked light fields over HTTP (loopback by default).
     Serve(serve::ServeArgs),
 }
@@ -250,6 +253,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Space(a) => field::space(a),
         Command::Bake(a) => field::bake(a),
+        Command::Experiment(a) => experiment::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Plan(a) => field::plan(a),
     }

@@ -197,6 +197,19 @@ pub struct LightField2pp {
 /// Reads only the metadata of a field (fast).
 pub fn read_meta(path: &Path) -> Result<FieldMeta> {
     let attrs = store::read_attributes(path)?;
+    // Another parameterization's attributes would fail below on a missing 2PP field: name it.
+    match attrs.get("parameterization").and_then(|v| v.as_str()) {
+        Some("2pp") => {}
+        p => {
+            return Err(Error::format(
+                path,
+                format!(
+                    "parameterization `{}` is not a 2PP light field",
+                    p.unwrap_or("(none)")
+                ),
+            ))
+        }
+    }
     serde_json::from_value(attrs)
         .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))
 }

@@ -140,10 +140,17 @@ pub struct Eps1Stats {
 }
 
 fn stats_of(config: &Slab2ppConfig, lines: &[Line], z_range: [f64; 2]) -> Eps1Stats {
-    let mut e: Vec<f64> = lines
-        .iter()
-        .map(|l| eps1_lattice(config, l, z_range))
-        .collect();
+    summarize_eps1(
+        lines
+            .iter()
+            .map(|l| eps1_lattice(config, l, z_range))
+            .collect(),
+        z_range,
+    )
+}
+
+/// The statistics of eps1 values (mm²) measured within `z_range` (any parameterization).
+pub fn summarize_eps1(mut e: Vec<f64>, z_range: [f64; 2]) -> Eps1Stats {
     let n = e.len();
     if n == 0 {
         return Eps1Stats {
@@ -171,7 +178,8 @@ fn stats_of(config: &Slab2ppConfig, lines: &[Line], z_range: [f64; 2]) -> Eps1St
     }
 }
 
-fn sample_lines(space: &ProjectionSpace, n_rays: usize, seed: u64) -> Vec<Line> {
+/// `n_rays` random valid rays of `space`, reproducible by `seed`.
+pub fn sample_lines(space: &ProjectionSpace, n_rays: usize, seed: u64) -> Vec<Line> {
     let mut rng = SplitMix(seed);
     (0..n_rays).map(|_| space.sample_ray(&mut rng).2).collect()
 }

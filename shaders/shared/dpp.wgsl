@@ -1,0 +1,54 @@
+// The DPP layout as the GPU sees it: the direction lattice and each direction's grid on the
+// plane P (z_b = 0). Window records (`WindowGpu`) and sample pages are the 2PP's.
+// Keep in sync with src/lightfield/gpu_types.rs (`DppParams`). CPU twins (same names, f32):
+// src/lightfield/bake_dpp.rs (`dpp_theta_trig`, `dpp_direction`, `dpp_steps`) and
+// src/lightfield/render_dpp.rs (`dpp_dir_coords`); the f64 layout math is `DppConfig` in
+// src/lightfield/layout_dpp.rs.
+#include "shared/slab_2pp.wgsl"
+
+struct DppParams {
+    // First global lattice index along φ and w, and the direction counts.
+    dir_first: vec2<i32>,
+    dir_count: vec2<u32>,
+    // Directional step: radians of φ and of the elevation e = 90° - θ (spherical), or units of
+    // s = cos θ (equal-area).
+    dir_step: f32,
+    // Positional step h on the plane orthogonal to each direction, mm.
+    pos_step_mm: f32,
+    equal_area: u32,
+    _pad: u32,
+};
+
+// (cos θ, sin θ) at global axis-1 lattice index n.
+fn dpp_theta_trig(p: DppParams, n: i32) -> vec2<f32> {
+    let w = f32(n) * p.dir_step;
+    if p.equal_area != 0u {
+        return vec2<f32>(w, sqrt(max(1.0 - w * w, 0.0)));
+    }
+    return vec2<f32>(sin(w), cos(w));
+}
+
+// Unit direction (toward the source) of global lattice indices (n_phi, n_w):
+// d = (sin θ sin φ, cos θ, sin θ cos φ).
+fn dpp_direction(p: DppParams, n_phi: i32, n_w: i32) -> vec3<f32> {
+    let phi = f32(n_phi) * p.dir_step;
+    let t = dpp_theta_trig(p, n_w);
+    return vec3<f32>(t.y * sin(phi), t.x, t.y * cos(phi));
+}
+
+// Grid steps on P of direction (n_phi, n_w), mm: h / cos φ along x_b, h / sin θ along y_b, so
+// that the cells reprojected onto the plane orthogonal to the direction are h x h.
+fn dpp_steps(p: DppParams, n_phi: i32, n_w: i32) -> vec2<f32> {
+    let phi = f32(n_phi) * p.dir_step;
+    return vec2<f32>(p.pos_step_mm / cos(phi), p.pos_step_mm / dpp_theta_trig(p, n_w).y);
+}
+
+// Fractional direction index (φ, w), relative to the first direction, of a unit direction d
+// (d.z > 0).
+fn dpp_dir_coords(p: DppParams, d: vec3<f32>) -> vec2<f32> {
+    var w = d.y;
+    if p.equal_area == 0u {
+        w = atan2(d.y, length(d.xz));
+    }
+    return vec2<f32>(atan2(d.x, d.z), w) / p.dir_step - vec2<f32>(p.dir_first);
+}

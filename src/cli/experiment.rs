@@ -1,0 +1,695 @@
+//! `lfdrr experiment view-dependence` (thesis §6.3, left open there): how much a light field's
+//! DRR of one patient pose depends on where the light-field frame sits relative to the patient.
+//!
+//! Several light fields of the same CT are baked, each in its own frame (the isocenter shifted
+//! by a few mm, the gantry rotated by a few degrees), for the 2PP, the DPP and the equal-area
+//! DPP at the same byte budget (each planned once, in the first frame, and used unchanged in
+//! every frame). One patient pose is rendered from each: in frame k the render pose is the
+//! patient pose expressed in that frame, so every field is asked for the very same rays in the
+//! CT (checked to 1e-6 mm). Any difference between the DRRs is view dependence of the
+//! parameterization. Reported per parameterization, against the ray-march that baked the
+//! fields: the spread (per-pixel standard deviation across frames, RMS over pixels), the bias
+//! (the frames' mean minus the ray-march) and each frame's error.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use glam::{DMat4, DVec3, EulerRot};
+
+use super::field::{parse_bytes, plan_config, plan_config_dpp};
+use lfdrr::geometry::{BeamGeometry, Detector, Pose};
+use lfdrr::lightfield::any::AnyField;
+use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::bake_dpp::{bake_dpp, GpuBakerDpp};
+use lfdrr::lightfield::field::Frame;
+use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
+use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
+use lfdrr::lightfield::plan::{ct_z_range_beam, eps1_stats};
+use lfdrr::lightfield::plan_dpp::eps1_stats_dpp;
+use lfdrr::lightfield::session::AnySession;
+use lfdrr::lightfield::space::ProjectionSpace;
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::metrics::{compare, Agreement};
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::volume::Volume;
+
+#[derive(Args)]
+pub struct ExperimentArgs {
+    #[command(subcommand)]
+    which: Experiment,
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// Spread of one pose's DRR across light fields baked in different frames (2PP, DPP,
+    /// DPP-equal-area at the same byte budget); writes a Markdown table and a CSV.
+    ViewDependence(ViewDependenceArgs),
+}
+
+#[derive(Args)]
+pub struct ViewDependenceArgs {
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
+    #[arg(long)]
+    ct: PathBuf,
+    /// Average the CT's water-equivalent density over N x N voxel blocks in-plane first (1: the
+    /// CT as it is); keeps the bakes short on a small machine.
+    #[arg(long, default_value_t = 4)]
+    downsample: usize,
+    /// Projection space of every field (see `lfdrr space`).
+    #[arg(long, default_value = "reference")]
+    space: String,
+    /// Sample budgets, comma separated: every parameterization is baked at each (the planners
+    /// fill it).
+    #[arg(long, default_value = "4MiB,16MiB")]
+    budgets: String,
+    /// Sample type (f32, f16, u16); the budget counts its bytes.
+    #[arg(long, default_value = "f32")]
+    sample: String,
+    /// Detector pixels (square), covering the space's field at the isocenter.
+    #[arg(long, default_value_t = 128)]
+    pixels: u32,
+    /// The patient pose rx,ry,rz,tx,ty,tz (deg, mm) in the first frame.
+    #[arg(long, default_value = "1,-1,0.5,4,-3,5", allow_hyphen_values = true)]
+    pose: String,
+    /// Isocenter shift of the other frames, mm (both ways along each LPS axis, and diagonally).
+    #[arg(long, default_value_t = 3.0)]
+    shift_mm: f64,
+    /// Gantry rotation of the other frames, degrees (once and twice, both senses).
+    #[arg(long, default_value_t = 3.0)]
+    rotate_deg: f64,
+    /// Ray-march step of the bakes and of the reference, voxels.
+    #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
+    step: f32,
+    /// Where the fields are baked (kept and reused on a rerun with the same arguments).
+    #[arg(long, default_value = "target/view-dependence")]
+    work_dir: PathBuf,
+    /// Markdown report.
+    #[arg(long, default_value = "docs/view-dependence.md")]
+    out: PathBuf,
+    /// CSV of the same numbers (for tools/plot_view_dependence.py).
+    #[arg(long, default_value = "docs/view-dependence.csv")]
+    csv: PathBuf,
+}
+
+pub fn run(a: ExperimentArgs) -> Result<()> {
+    match a.which {
+        Experiment::ViewDependence(v) => view_dependence(v),
+    }
+}
+
+/// `vol` with its water-equivalent density averaged over `n x n` in-plane voxel blocks (the HU
+/// written back so that `water_density` returns the average); the block centres keep the
+/// geometry exact.
+fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
+    if n <= 1 {
+        return Ok(vol.clone());
+    }
+    let [nx, ny, nz] = vol.dims;
+    let dims = [nx / n, ny / n, nz];
+    anyhow::ensure!(
+        dims[0] > 0 && dims[1] > 0,
+        "--downsample {n}: the CT has only {nx}x{ny} voxels in-plane"
+    );
+    let mut hu = vec![0.0f32; dims[0] * dims[1] * nz];
+    for k in 0..nz {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let mut acc = 0.0f64;
+                for dj in 0..n {
+                    for di in 0..n {
+                        acc +=
+                            lfdrr::physics::water_density(vol.at(i * n + di, j * n + dj, k)) as f64;
+                    }
+                }
+                let d = acc / (n * n) as f64;
+                hu[i + dims[0] * (j + dims[1] * k)] = ((d - 1.0) * 1000.0) as f32;
+            }
+        }
+    }
+    let half = (n as f64 - 1.0) * 0.5;
+    let m = vol.world_from_voxel;
+    let world_from_voxel = DMat4::from_cols(
+        m.x_axis * n as f64,
+        m.y_axis * n as f64,
+        m.z_axis,
+        m.transform_point3(DVec3::new(half, half, 0.0)).extend(1.0),
+    );
+    let out = Volume {
+        dims,
+        spacing_mm: [
+            vol.spacing_mm[0] * n as f64,
+            vol.spacing_mm[1] * n as f64,
+            vol.spacing_mm[2],
+        ],
+        world_from_voxel,
+        hu,
+        source: vol.source.clone(),
+    };
+    out.validate()?;
+    Ok(out)
+}
+
+/// One light-field frame: offsets from the first.
+#[derive(Clone, Copy, Debug)]
+struct FrameOffset {
+    iso_mm: DVec3,
+    gantry_deg: f64,
+}
+
+/// The frames: the first; the isocenter shifted by `shift` both ways along each LPS axis; the
+/// gantry rotated by `rot` and `2 rot` both ways; two combinations of both.
+fn frame_offsets(shift: f64, rot: f64) -> Vec<FrameOffset> {
+    let f = |x: f64, y: f64, z: f64, g: f64| FrameOffset {
+        iso_mm: DVec3::new(x, y, z),
+        gantry_deg: g,
+    };
+    let d = shift / 3f64.sqrt();
+    let mut out = vec![f(0.0, 0.0, 0.0, 0.0)];
+    for s in [shift, -shift] {
+        out.extend([
+            f(s, 0.0, 0.0, 0.0),
+            f(0.0, s, 0.0, 0.0),
+            f(0.0, 0.0, s, 0.0),
+        ]);
+    }
+    for g in [rot, -rot, 2.0 * rot, -2.0 * rot] {
+        out.push(f(0.0, 0.0, 0.0, g));
+    }
+    out.push(f(d, -d, d, 0.5 * rot));
+    out.push(f(-d, d, d, -1.5 * rot));
+    out
+}
+
+/// A pose with its components rounded to 1e-3 (deg, mm) for tables.
+fn pose_text(p: &Pose) -> String {
+    p.rotation_deg
+        .iter()
+        .chain(&p.translation_mm)
+        .map(|v| format!("{:.3}", v + 0.0))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// The pose that, at geometry `geo_k`, renders the same rays in the CT as `pose0` at `geo0`:
+/// `M(p_k) = M(p_0) beam0_from_ct ct_from_beam_k`.
+fn pose_in_frame(geo0: &BeamGeometry, pose0: &Pose, geo_k: &BeamGeometry) -> Pose {
+    let m = pose0.beam_from_moved() * geo0.ct_from_beam().inverse() * geo_k.ct_from_beam();
+    let r = glam::DMat3::from_mat4(m);
+    let (z, y, x) = glam::DQuat::from_mat3(&r).to_euler(EulerRot::ZYX);
+    Pose::new(
+        [x.to_degrees(), y.to_degrees(), z.to_degrees()],
+        m.w_axis.truncate().to_array(),
+    )
+}
+
+/// The largest distance (mm) between the rays of two fans (source, pixel grid).
+fn fan_distance(a: &lfdrr::geometry::RayFan, b: &lfdrr::geometry::RayFan) -> f64 {
+    [
+        (a.source_mm - b.source_mm).length(),
+        (a.pixel00_mm - b.pixel00_mm).length(),
+        (a.col_step_mm - b.col_step_mm).length() * a.cols as f64,
+        (a.row_step_mm - b.row_step_mm).length() * a.rows as f64,
+    ]
+    .into_iter()
+    .fold(0.0, f64::max)
+}
+
+/// What one parameterization's fields gave.
+struct Outcome {
+    name: &'static str,
+    budget: u64,
+    config: String,
+    samples: u64,
+    bytes: u64,
+    eps1_dev_mm: f64,
+    per_frame: Vec<Agreement>,
+    spread_mm: f64,
+    spread_rel: f64,
+    max_std_mm: f64,
+    bias_rel: f64,
+    bake_s: f64,
+    /// Per-pixel standard deviation across frames, mm.
+    std_map: Vec<f32>,
+}
+
+impl Outcome {
+    fn worst_cc(&self) -> f64 {
+        self.per_frame.iter().map(|g| g.cc).fold(1.0, f64::min)
+    }
+    fn mean_rel_l2(&self) -> f64 {
+        self.per_frame.iter().map(|g| g.rel_l2).sum::<f64>() / self.per_frame.len() as f64
+    }
+    /// How much the error level itself changes with the frame: the standard deviation of the
+    /// frames' rel L2 over their mean (orientation bias shows here).
+    fn level_variation(&self) -> f64 {
+        let m = self.mean_rel_l2();
+        let var = self
+            .per_frame
+            .iter()
+            .map(|g| (g.rel_l2 - m).powi(2))
+            .sum::<f64>()
+            / self.per_frame.len() as f64;
+        var.sqrt() / m
+    }
+}
+
+/// Spread across frames and bias of the frames' mean, both RMS over pixels (mm), the largest
+/// per-pixel standard deviation, and the map of it.
+fn spread_of(images: &[Vec<f32>], truth: &[f32]) -> (f64, f64, f64, Vec<f32>) {
+    let n = images.len() as f64;
+    let (mut var_sum, mut bias_sum, mut max_std) = (0.0f64, 0.0f64, 0.0f64);
+    let mut map = Vec::with_capacity(truth.len());
+    for (p, &t) in truth.iter().enumerate() {
+        let mean = images.iter().map(|im| im[p] as f64).sum::<f64>() / n;
+        let var = images
+            .iter()
+            .map(|im| (im[p] as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n;
+        var_sum += var;
+        bias_sum += (mean - t as f64).powi(2);
+        max_std = max_std.max(var.sqrt());
+        map.push(var.sqrt() as f32);
+    }
+    let px = truth.len() as f64;
+    ((var_sum / px).sqrt(), (bias_sum / px).sqrt(), max_std, map)
+}
+
+fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
+    let space = ProjectionSpace::load(&a.space)?;
+    let sample_type: SampleType = a
+        .sample
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let budgets: Vec<u64> = a
+        .budgets
+        .split(',')
+        .map(parse_bytes)
+        .collect::<Result<_>>()
+        .context("--budgets")?;
+    let pose0: Pose = a.pose.parse().map_err(|e| anyhow::anyhow!("--pose {e}"))?;
+    space
+        .check_pose(&pose0)
+        .map_err(|v| anyhow::anyhow!("--pose: {v}"))?;
+    let t_all = Instant::now();
+    let full = lfdrr::volume::load(&a.ct)?;
+    let vol = downsample(&full, a.downsample)?;
+    drop(full);
+    eprintln!(
+        "view dependence: {} at {:?} voxels of {:?} mm",
+        a.ct.display(),
+        vol.dims,
+        vol.spacing_mm
+    );
+
+    // The first frame's geometry and the offsets of the others.
+    let mut geo0 = BeamGeometry::reference(vol.center_mm());
+    geo0.sad_mm = space.d_si_mm;
+    geo0.detector =
+        Detector::from_field(a.pixels, a.pixels, space.field_mm, geo0.sad_mm, geo0.sid_mm)?;
+    let offsets = frame_offsets(a.shift_mm, a.rotate_deg);
+    let mut frames = Vec::new();
+    for off in &offsets {
+        let mut geo = geo0;
+        geo.isocenter_mm += off.iso_mm;
+        geo.gantry_deg += off.gantry_deg;
+        let pose = pose_in_frame(&geo0, &pose0, &geo);
+        let d = fan_distance(&geo.ray_fan(&pose), &geo0.ray_fan(&pose0));
+        anyhow::ensure!(
+            d < 1e-6,
+            "frame {off:?}: the render pose {pose} misses the rays by {d} mm"
+        );
+        space.check_pose(&pose).map_err(|v| {
+            anyhow::anyhow!("frame {off:?}: render pose outside the space ({v}): smaller offsets")
+        })?;
+        frames.push((geo, pose));
+    }
+
+    let ctx = super::gpu()?;
+    let adapter = ctx.adapter_line();
+    eprintln!("  adapter: {adapter}");
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
+    let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
+    let rm = GpuRaymarcher::new(dev, sampling)?;
+    let (cols, rows) = (geo0.detector.cols, geo0.detector.rows);
+    let truth = rm.render(
+        dev,
+        q,
+        &gv,
+        &[FanParams::new(&gv.voxel_from_world, &geo0.ray_fan(&pose0))],
+        cols,
+        rows,
+        a.step,
+    )?;
+    let baker2 = GpuBaker2pp::new(dev, sampling)?;
+    let baker_dpp = GpuBakerDpp::new(dev, sampling)?;
+    std::fs::create_dir_all(&a.work_dir)
+        .with_context(|| format!("creating {}", a.work_dir.display()))?;
+    let frame0 = Frame::of(&geo0);
+    let z_range = ct_z_range_beam(&vol, &frame0.ct_from_beam());
+    let sample_bytes = sample_type.bytes() as u64;
+    let opts = BakeOptions {
+        sample_type,
+        step_vox: a.step,
+        overwrite: true,
+        progress: true,
+        ..Default::default()
+    };
+
+    let mut outcomes = Vec::new();
+    let kinds = [
+        ("2PP", None),
+        ("DPP", Some(DirGrid::Spherical)),
+        ("DPP-equal-area", Some(DirGrid::EqualArea)),
+    ];
+    for (budget, (name, grid)) in budgets
+        .iter()
+        .flat_map(|b| kinds.iter().map(move |k| (*b, *k)))
+    {
+        // Planned once, in the first frame; the same layout serves every frame.
+        enum Layout {
+            TwoPlane(Slab2ppLayout),
+            Dpp(DppLayout),
+        }
+        let (layout, config, eps1_dev_mm) = match grid {
+            None => {
+                let c = plan_config(&space, &vol, &frame0, budget, sample_bytes)?;
+                let e = eps1_stats(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                (
+                    Layout::TwoPlane(Slab2ppLayout::new(&space, c)?),
+                    format!(
+                        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+                        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
+                    ),
+                    e,
+                )
+            }
+            Some(g) => {
+                let c = plan_config_dpp(&space, &vol, &frame0, g, budget, sample_bytes)?;
+                let e = eps1_stats_dpp(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                (
+                    Layout::Dpp(DppLayout::new(&space, c)?),
+                    format!(
+                        "directions {:.3} deg, positions {:.3} mm",
+                        c.dir_step_deg, c.pos_step_mm
+                    ),
+                    e,
+                )
+            }
+        };
+        let samples = match &layout {
+            Layout::TwoPlane(l) => l.total_samples,
+            Layout::Dpp(l) => l.total_samples,
+        };
+        eprintln!(
+            "  {name} at {} MiB: {config}; {samples} samples",
+            budget as f64 / 1048576.0
+        );
+        let mut images = Vec::new();
+        let mut per_frame = Vec::new();
+        let mut bake_s = 0.0;
+        for (k, (geo, pose)) in frames.iter().enumerate() {
+            let frame = Frame::of(geo);
+            let path = a.work_dir.join(format!(
+                "{}-{}KiB-{k}.zarr",
+                name.to_lowercase(),
+                budget >> 10
+            ));
+            if !field_matches(&path, &vol, &frame, samples) {
+                let rep = match &layout {
+                    Layout::TwoPlane(l) => {
+                        bake_2pp(dev, q, &baker2, &gv, &vol, l, &frame, &path, &opts)?
+                    }
+                    Layout::Dpp(l) => {
+                        bake_dpp(dev, q, &baker_dpp, &gv, &vol, l, &frame, &path, &opts)?
+                    }
+                };
+                bake_s += rep.seconds;
+            }
+            let session = AnySession::open(dev, q, &path, Some(&vol))?;
+            let (img, _) =
+                session.render(dev, q, geo, std::slice::from_ref(pose), false, a.step)?;
+            let ag = compare(&img, &truth);
+            eprintln!(
+                "    frame {k} (render pose {}): CC {:.6}, rel L2 {:.3e}",
+                pose_text(pose),
+                ag.cc,
+                ag.rel_l2
+            );
+            per_frame.push(ag);
+            images.push(img);
+        }
+        let (spread_mm, bias_mm, max_std_mm, std_map) = spread_of(&images, &truth);
+        let truth_rms =
+            (truth.iter().map(|t| (*t as f64).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+        outcomes.push(Outcome {
+            name,
+            budget,
+            config,
+            samples,
+            bytes: samples * sample_bytes,
+            eps1_dev_mm,
+            per_frame,
+            spread_mm,
+            spread_rel: spread_mm / truth_rms,
+            max_std_mm,
+            bias_rel: bias_mm / truth_rms,
+            bake_s,
+            std_map,
+        });
+    }
+    // The reference and each parameterization's per-pixel spread, for the plot.
+    let mut maps = truth.clone();
+    for o in &outcomes {
+        maps.extend(&o.std_map);
+    }
+    let npy = a.work_dir.join("std-maps.npy");
+    lfdrr::output::write_atomic(
+        &npy,
+        &lfdrr::output::npy_bytes(&maps, &[1 + outcomes.len(), rows as usize, cols as usize]),
+    )?;
+    eprintln!(
+        "  {}: the reference DRR, then the per-pixel spread (mm) of 2PP, DPP, DPP-equal-area at \
+         each budget",
+        npy.display()
+    );
+    write_report(
+        &a, &vol, &space, &geo0, &pose0, &offsets, &frames, &outcomes, &adapter,
+    )?;
+    eprintln!(
+        "wrote {} and {} in {:.0} s",
+        a.out.display(),
+        a.csv.display(),
+        t_all.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Whether `path` holds a finished field of `vol`, baked in `frame`, of `samples` samples (a
+/// rerun reuses it).
+fn field_matches(path: &Path, vol: &Volume, frame: &Frame, samples: u64) -> bool {
+    match AnyField::open(path, Some(vol)) {
+        Ok(f) => {
+            let m = f.meta().common();
+            m.frame == *frame && m.total_samples == samples
+        }
+        Err(_) => false,
+    }
+}
+
+fn write_report(
+    a: &ViewDependenceArgs,
+    vol: &Volume,
+    space: &ProjectionSpace,
+    geo0: &BeamGeometry,
+    pose0: &Pose,
+    offsets: &[FrameOffset],
+    frames: &[(BeamGeometry, Pose)],
+    outcomes: &[Outcome],
+    adapter: &str,
+) -> Result<()> {
+    let mut md = String::new();
+    writeln!(md, "# View dependence of light-field DRRs (thesis §6.3)\n")?;
+    writeln!(
+        md,
+        "Generated by `lfdrr experiment view-dependence --ct {} --downsample {} --space {} --budgets {} \
+         --sample {} --pixels {} --pose {} --shift-mm {} --rotate-deg {}`.\n",
+        a.ct.display(),
+        a.downsample,
+        a.space,
+        a.budgets,
+        a.sample,
+        a.pixels,
+        a.pose,
+        a.shift_mm,
+        a.rotate_deg
+    )?;
+    writeln!(
+        md,
+        "- CT: `{}`, water-equivalent density averaged over {d}x{d} in-plane blocks: {:?} voxels of {:?} mm",
+        a.ct.display(),
+        vol.dims,
+        vol.spacing_mm,
+        d = a.downsample
+    )?;
+    writeln!(
+        md,
+        "- projection space `{}` (fd {:?} mm, d_si {} mm, pd {:?} mm, tau {} deg); detector {}x{} px \
+         over the field, SID {} mm",
+        a.space,
+        space.field_mm,
+        space.d_si_mm,
+        space.pd_max_mm,
+        space.tau_deg,
+        geo0.detector.cols,
+        geo0.detector.rows,
+        geo0.sid_mm
+    )?;
+    writeln!(
+        md,
+        "- patient pose `{}` in the first frame (gantry {} deg, isocenter {:?} mm LPS). Each \
+         other frame moves the light-field frame; its render pose is the same patient pose seen \
+         from that frame, so every field is asked for the same rays in the CT (checked to 1e-6 mm)",
+        pose_text(pose0),
+        geo0.gantry_deg,
+        geo0.isocenter_mm
+            .to_array()
+            .map(|v| (v * 100.0).round() / 100.0)
+    )?;
+    writeln!(
+        md,
+        "- every field: a budget of {} (each) as {}, planned once in the first frame (2PP: plane positions and \
+         steps; DPP: directional against positional step, each minimising eps1), baked with the \
+         ray-march (r32float, h = {} vox); the reference is that ray-march at the first frame",
+        a.budgets, a.sample, a.step
+    )?;
+    writeln!(
+        md,
+        "- machine: {}; GPU adapter: {adapter}\n",
+        super::bench::machine_line()
+    )?;
+    writeln!(
+        md,
+        "error-level variation = standard deviation of the frames' rel L2 over their mean (how \
+         much the error itself depends on the frame: orientation bias). spread = per-pixel \
+         standard deviation across the {} frames, RMS over pixels; relative = over the RMS of \
+         the reference DRR (so comparable with rel L2). bias = the frames' mean DRR minus the \
+         reference, RMS, relative. spread / error = the view-dependent share of the error.\n",
+        frames.len()
+    )?;
+    writeln!(
+        md,
+        "| parameterization | budget | configuration | samples | MiB | eps1 mean dev (mm) | CC vs ray-march (worst frame) | rel L2 vs ray-march (mean) | error-level variation | spread (mm) | spread (relative) | max per-pixel std (mm) | bias (relative) | spread / error | bake s |"
+    )?;
+    writeln!(
+        md,
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )?;
+    let mut csv = String::from(
+        "parameterization,budget_bytes,frame,iso_offset_x_mm,iso_offset_y_mm,iso_offset_z_mm,gantry_offset_deg,\
+         render_pose,cc_vs_raymarch,rel_l2_vs_raymarch,level_variation,spread_mm,spread_rel,bias_rel,samples\n",
+    );
+    for o in outcomes {
+        writeln!(
+            md,
+            "| {} | {} MiB | {} | {} | {:.1} | {:.4} | {:.6} | {:.3e} | {:.2}% | {:.4} | {:.3e} | {:.3} | {:.3e} | {:.2} | {:.0} |",
+            o.name,
+            o.budget as f64 / 1048576.0,
+            o.config,
+            o.samples,
+            o.bytes as f64 / 1048576.0,
+            o.eps1_dev_mm,
+            o.worst_cc(),
+            o.mean_rel_l2(),
+            100.0 * o.level_variation(),
+            o.spread_mm,
+            o.spread_rel,
+            o.max_std_mm,
+            o.bias_rel,
+            o.spread_rel / o.mean_rel_l2(),
+            o.bake_s
+        )?;
+        for (k, (g, off)) in o.per_frame.iter().zip(offsets).enumerate() {
+            writeln!(
+                csv,
+                "{},{},{k},{},{},{},{},\"{}\",{},{},,,,,{}",
+                o.name,
+                o.budget,
+                off.iso_mm.x,
+                off.iso_mm.y,
+                off.iso_mm.z,
+                off.gantry_deg,
+                pose_text(&frames[k].1),
+                g.cc,
+                g.rel_l2,
+                o.samples
+            )?;
+        }
+        writeln!(
+            csv,
+            "{},{},all,,,,,,{},{},{},{},{},{},{}",
+            o.name,
+            o.budget,
+            o.worst_cc(),
+            o.mean_rel_l2(),
+            o.level_variation(),
+            o.spread_mm,
+            o.spread_rel,
+            o.bias_rel,
+            o.samples
+        )?;
+    }
+    writeln!(md, "\nPer frame (rel L2 vs the ray-march):\n")?;
+    write!(
+        md,
+        "| frame | isocenter offset (mm, LPS) | gantry offset (deg) | render pose |"
+    )?;
+    for o in outcomes {
+        write!(md, " {} {} MiB |", o.name, o.budget as f64 / 1048576.0)?;
+    }
+    writeln!(md)?;
+    writeln!(md, "|---:|---|---:|---|{}", "---:|".repeat(outcomes.len()))?;
+    for (k, off) in offsets.iter().enumerate() {
+        write!(
+            md,
+            "| {k} | {:?} | {} | `{}` |",
+            off.iso_mm.to_array().map(|v| (v * 1000.0).round() / 1000.0),
+            off.gantry_deg,
+            pose_text(&frames[k].1)
+        )?;
+        for o in outcomes {
+            write!(md, " {:.3e} |", o.per_frame[k].rel_l2)?;
+        }
+        writeln!(md)?;
+    }
+    writeln!(md)?;
+    for two in outcomes.iter().filter(|o| o.name == "2PP") {
+        for o in outcomes
+            .iter()
+            .filter(|o| o.budget == two.budget && o.name != "2PP")
+        {
+            writeln!(
+                md,
+                "- {} MiB, {} / 2PP: spread {:.2}, error-level variation {:.2}, mean error {:.2}",
+                o.budget as f64 / 1048576.0,
+                o.name,
+                o.spread_mm / two.spread_mm,
+                o.level_variation() / two.level_variation(),
+                o.mean_rel_l2() / two.mean_rel_l2()
+            )?;
+        }
+    }
+    for p in [&a.out, &a.csv] {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+    }
+    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
+    lfdrr::output::write_atomic(&a.csv, csv.as_bytes())?;
+    print!("{md}");
+    Ok(())
+}

@@ -1,0 +1,197 @@
+//! `lfdrr serve`: load the fields (and CTs) onto one GPU device, then serve DRRs over HTTP until
+//! SIGTERM or Ctrl-C, finishing in-flight and queued requests before exiting 0.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use lfdrr::service::{self, Limits, ServiceConfig, ServiceState};
+use lfdrr::volume::Volume;
+
+#[derive(Args)]
+pub struct ServeArgs {
+    /// A baked light field to serve: PATH (named by its file stem, `chest.zarr` -> `chest`) or
+    /// NAME=PATH. Repeat for several fields; all are uploaded at start.
+    #[arg(long = "field", required = true, value_name = "[NAME=]PATH")]
+    fields: Vec<String>,
+    /// A CT the fields were baked from (repeatable): each field is checked against the CT whose
+    /// content hash it pins (refused when none matches) and can then ray-march poses outside
+    /// its space for requests that ask `"fallback": "raymarch"`.
+    #[arg(long)]
+    ct: Vec<PathBuf>,
+    /// Address to listen on. Loopback by default: the service has no authentication.
+    #[arg(long, default_value = "127.0.0.1:8765")]
+    listen: SocketAddr,
+    /// Most pixels (cols x rows) of one DRR; larger requests get 422.
+    #[arg(long, default_value_t = Limits::default().max_pixels)]
+    max_pixels: u64,
+    /// Most poses of one batch request; more get 413.
+    #[arg(long, default_value_t = Limits::default().max_batch)]
+    max_batch: usize,
+    /// Largest request body (e.g. 1MiB); larger get 413.
+    #[arg(long, default_value = "1MiB")]
+    max_body: String,
+    /// Render jobs the GPU queue holds; when it is full requests get 503 with Retry-After.
+    #[arg(long, default_value_t = ServiceConfig::default().queue_capacity)]
+    queue: usize,
+    /// Most poses the GPU worker renders in one submission when it batches queued requests.
+    #[arg(long, default_value_t = ServiceConfig::default().max_submission_poses)]
+    submission_poses: usize,
+    /// Ray-march step of the fallback, voxels (the same default as `lfdrr render`).
+    #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
+    step: f32,
+}
+
+/// `NAME=PATH` or `PATH` (named by its stem).
+fn field_spec(s: &str) -> (String, PathBuf) {
+    match s.split_once('=') {
+        Some((n, p)) if !n.is_empty() && !n.contains('/') => (n.to_string(), PathBuf::from(p)),
+        _ => {
+            let p = PathBuf::from(s);
+            (service::name_from_path(&p), p)
+        }
+    }
+}
+
+pub fn run(a: ServeArgs) -> Result<()> {
+    let max_body = super::field::parse_bytes(&a.max_body).context("--max-body")?;
+    anyhow::ensure!(a.queue >= 1, "--queue must be at least 1");
+    anyhow::ensure!(a.max_batch >= 1, "--max-batch must be at least 1");
+    anyhow::ensure!(
+        a.step.is_finite() && a.step > 0.0,
+        "--step must be > 0 voxels"
+    );
+    let config = ServiceConfig {
+        limits: Limits {
+            max_pixels: a.max_pixels,
+            max_batch: a.max_batch,
+            max_body_bytes: usize::try_from(max_body).context("--max-body")?,
+        },
+        queue_capacity: a.queue,
+        max_submission_poses: a.submission_poses.max(1),
+        step_vox: a.step,
+    };
+    let specs: Vec<(String, PathBuf)> = a.fields.iter().map(|s| field_spec(s)).collect();
+    for (name, _) in &specs {
+        service::check_name(name)?;
+    }
+    if !a.listen.ip().is_loopback() {
+        tracing::warn!(
+            "listening on {} (not loopback): the service has no authentication",
+            a.listen
+        );
+    }
+
+    let cts: Vec<(PathBuf, Volume)> =
+        a.ct.iter()
+            .map(|p| {
+                let t = Instant::now();
+                let v = lfdrr::volume::load(p)?;
+                tracing::info!(
+                    "CT {} ({:?} voxels) loaded in {:.2} s",
+                    p.display(),
+                    v.dims,
+                    t.elapsed().as_secs_f64()
+                );
+                Ok((p.clone(), v))
+            })
+            .collect::<Result<_>>()?;
+    let hashes: Vec<String> = cts.iter().map(|(_, v)| v.content_hash()).collect();
+
+    let ctx = super::gpu()?;
+    let adapter = ctx.adapter_line();
+    tracing::info!("adapter: {adapter}");
+    let mut loaded = Vec::new();
+    for (i, (name, path)) in specs.iter().enumerate() {
+        tracing::info!(
+            "loading field {}/{}: `{name}` from {}",
+            i + 1,
+            specs.len(),
+            path.display()
+        );
+        let ct = if cts.is_empty() {
+            None
+        } else {
+            let meta = lfdrr::lightfield::field::read_meta(path)
+                .with_context(|| format!("field `{name}`"))?;
+            match hashes.iter().position(|h| *h == meta.ct.content_hash) {
+                Some(k) => Some(&cts[k].1),
+                None => anyhow::bail!(
+                    "field `{name}` ({}) was baked from a CT with content hash {}, but none of the CTs given \
+                     matches ({}): give its CT, or re-bake the field",
+                    path.display(),
+                    meta.ct.content_hash,
+                    cts.iter()
+                        .zip(&hashes)
+                        .map(|((p, _), h)| format!("{} -> {h}", p.display()))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            }
+        };
+        loaded.push(service::load_field(
+            &ctx.device,
+            &ctx.queue,
+            name,
+            path,
+            ct,
+        )?);
+    }
+    drop(cts);
+    let state = ServiceState::start(
+        ctx.device.clone(),
+        ctx.queue.clone(),
+        adapter,
+        loaded,
+        config,
+    )?;
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("lfdrr-http")
+        .build()
+        .context("tokio runtime")?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(a.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", a.listen))?;
+        tracing::info!(
+            "serving {} field(s) on http://{} (POST /v1/drr, /v1/drr/batch; GET /v1/fields, /healthz, /metrics, /openapi.json)",
+            state.fields.len(),
+            listener.local_addr()?
+        );
+        service::serve(listener, state, shutdown_signal()).await?;
+        anyhow::Ok(())
+    })
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!("cannot listen for Ctrl-C: {e}");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!("cannot listen for SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => tracing::info!("Ctrl-C"),
+        _ = term => tracing::info!("SIGTERM"),
+    }
+}

@@ -1,0 +1,417 @@
+//! The wire types of the HTTP API (`docs/openapi.json` is their contract) and the checks that
+//! turn a request body into a render job or a precise refusal. Unknown keys are refused
+//! (`deny_unknown_fields`), every number is checked to be finite, and each refusal carries the
+//! HTTP status it maps to and a message naming the offending value.
+
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{self, BeamGeometry, Detector, Pose};
+use crate::lightfield::field::FieldMeta;
+use crate::physics::{Quantity, MU_WATER_DEFAULT};
+
+/// `quantity`: what a pixel holds (DESIGN §1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QuantityName {
+    #[default]
+    LineIntegral,
+    Wepl,
+    Intensity,
+}
+
+impl From<QuantityName> for Quantity {
+    fn from(q: QuantityName) -> Self {
+        match q {
+            QuantityName::LineIntegral => Quantity::LineIntegral,
+            QuantityName::Wepl => Quantity::Wepl,
+            QuantityName::Intensity => Quantity::Intensity,
+        }
+    }
+}
+
+/// `format` of a single DRR.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageFormatName {
+    /// Raw little-endian float32, row-major, row 0 at the top.
+    F32,
+    /// OpenEXR, one float32 channel `Y`.
+    Exr,
+    /// 16-bit grey PNG, windowed to the image's min/max (a preview, not the values).
+    Png,
+    /// NumPy `.npy`, float32, shape `[rows, cols]`.
+    Npy,
+}
+
+/// `format` of a batch: one contiguous float32 array.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BatchFormatName {
+    /// NumPy `.npy`, float32, shape `[n, rows, cols]`.
+    #[default]
+    Npy,
+    /// Raw little-endian float32, `n` images back to back.
+    F32,
+}
+
+/// `fallback`: what to do with a pose outside the field's projection space.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FallbackName {
+    /// Refuse it (422, naming the violated bound).
+    #[default]
+    None,
+    /// Ray-march it through the CT (needs `--ct` at start); `X-Method` says so.
+    Raymarch,
+}
+
+/// `detector`: a flat detector perpendicular to the beam axis (DESIGN §2).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorSpec {
+    /// `[cols, rows]`.
+    pub pixels: [u32; 2],
+    /// Field covered at the isocenter plane, `[x, y]` mm.
+    pub field_mm: [f64; 2],
+    /// Source-to-detector distance, mm (default 1600).
+    #[serde(default)]
+    pub sid_mm: Option<f64>,
+}
+
+impl Default for DetectorSpec {
+    /// The reference detector: 512x512 pixels covering 200x200 mm at SID 1600 mm (the CLI's).
+    fn default() -> Self {
+        DetectorSpec {
+            pixels: [geometry::PIXELS_DEFAULT; 2],
+            field_mm: [geometry::FIELD_DEFAULT_MM; 2],
+            sid_mm: None,
+        }
+    }
+}
+
+/// `POST /v1/drr`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DrrRequest {
+    /// A loaded field's name (`GET /v1/fields`).
+    pub field: String,
+    /// `[rx, ry, rz, tx, ty, tz]`: degrees about the beam axes (x, then y, then z) and mm.
+    pub pose: [f64; 6],
+    #[serde(default)]
+    pub quantity: Option<QuantityName>,
+    /// Linear attenuation of water, 1/mm (default 0.02).
+    #[serde(default)]
+    pub mu_water: Option<f64>,
+    #[serde(default)]
+    pub detector: Option<DetectorSpec>,
+    pub format: ImageFormatName,
+    #[serde(default)]
+    pub fallback: Option<FallbackName>,
+}
+
+/// `POST /v1/drr/batch`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatchRequest {
+    pub field: String,
+    /// Poses, each `[rx, ry, rz, tx, ty, tz]`.
+    pub poses: Vec<[f64; 6]>,
+    #[serde(default)]
+    pub quantity: Option<QuantityName>,
+    #[serde(default)]
+    pub mu_water: Option<f64>,
+    #[serde(default)]
+    pub detector: Option<DetectorSpec>,
+    #[serde(default)]
+    pub format: Option<BatchFormatName>,
+    #[serde(default)]
+    pub fallback: Option<FallbackName>,
+}
+
+/// The JSON body of every refusal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    pub status: u16,
+    pub error: String,
+}
+
+/// A refusal: an HTTP status and a message for the client.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{status}: {message}")]
+pub struct ApiError {
+    pub status: StatusCode,
+    pub message: String,
+    /// `Retry-After` seconds (503 only).
+    pub retry_after_s: Option<u32>,
+}
+
+impl ApiError {
+    pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        ApiError {
+            status,
+            message: message.into(),
+            retry_after_s: None,
+        }
+    }
+    pub fn bad_request(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
+    pub fn unprocessable(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::UNPROCESSABLE_ENTITY, message)
+    }
+    pub fn too_large(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::PAYLOAD_TOO_LARGE, message)
+    }
+    pub fn unavailable(message: impl Into<String>, retry_after_s: u32) -> Self {
+        ApiError {
+            retry_after_s: Some(retry_after_s),
+            ..Self::new(StatusCode::SERVICE_UNAVAILABLE, message)
+        }
+    }
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, message)
+    }
+
+    /// The status a library error maps to: a request the field cannot serve is the client's
+    /// (422); anything else is ours (500).
+    pub fn from_lib(e: &crate::Error) -> Self {
+        use crate::Error as E;
+        match e {
+            E::OutsideSpace(_) | E::InvalidParameter { .. } | E::DeviceLimit(_) => {
+                Self::unprocessable(e.to_string())
+            }
+            _ => Self::internal(e.to_string()),
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let body = ErrorBody {
+            status: self.status.as_u16(),
+            error: self.message,
+        };
+        let mut r = (self.status, axum::Json(body)).into_response();
+        if let Some(s) = self.retry_after_s {
+            r.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, s.into());
+        }
+        r
+    }
+}
+
+/// What the service allows one request to ask for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Pixels of one image (`cols * rows`).
+    pub max_pixels: u64,
+    /// Poses of one batch request.
+    pub max_batch: usize,
+    /// Bytes of a request body.
+    pub max_body_bytes: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_pixels: 2048 * 2048,
+            max_batch: 64,
+            max_body_bytes: 1 << 20,
+        }
+    }
+}
+
+/// The checked, typed form of a request: geometry, poses and how to present the result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checked {
+    pub geo: BeamGeometry,
+    pub poses: Vec<Pose>,
+    pub quantity: Quantity,
+    pub mu_water: f64,
+    pub fallback: bool,
+}
+
+fn finite(what: &str, v: f64) -> Result<f64, ApiError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(ApiError::bad_request(format!(
+            "{what} = {v} is not a finite number"
+        )))
+    }
+}
+
+/// Parses a JSON body into `T`; malformed JSON, wrong types and unknown keys are 400.
+pub fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    serde_json::from_slice(body)
+        .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
+}
+
+/// A pose from its JSON array, every component finite.
+pub fn pose_of(what: &str, p: &[f64; 6]) -> Result<Pose, ApiError> {
+    const NAMES: [&str; 6] = ["rx", "ry", "rz", "tx", "ty", "tz"];
+    for (v, n) in p.iter().zip(NAMES) {
+        finite(&format!("{what}.{n}"), *v)?;
+    }
+    Ok(Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]))
+}
+
+/// The request's beam geometry in `meta`'s frame, built exactly as `lfdrr render --field` builds
+/// it (same defaults, same arithmetic), so that both render the same rays.
+pub fn geometry_for(
+    meta: &FieldMeta,
+    det: &DetectorSpec,
+    limits: &Limits,
+) -> Result<BeamGeometry, ApiError> {
+    let [cols, rows] = det.pixels;
+    let px = cols as u64 * rows as u64;
+    if cols == 0 || rows == 0 {
+        return Err(ApiError::unprocessable(format!(
+            "detector.pixels [{cols}, {rows}]: both must be > 0"
+        )));
+    }
+    if px > limits.max_pixels {
+        return Err(ApiError::unprocessable(format!(
+            "detector.pixels [{cols}, {rows}] = {px} pixels exceeds this service's limit of {} pixels per image",
+            limits.max_pixels
+        )));
+    }
+    let fx = finite("detector.field_mm[0]", det.field_mm[0])?;
+    let fy = finite("detector.field_mm[1]", det.field_mm[1])?;
+    let sid = finite(
+        "detector.sid_mm",
+        det.sid_mm.unwrap_or(geometry::SID_DEFAULT_MM),
+    )?;
+    let sad = meta.space.d_si_mm;
+    let detector = Detector::from_field(cols, rows, [fx, fy], sad, sid)
+        .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+    let geo = BeamGeometry {
+        sad_mm: sad,
+        sid_mm: sid,
+        gantry_deg: meta.frame.gantry_deg,
+        isocenter_mm: glam::DVec3::from_array(meta.frame.isocenter_mm),
+        detector,
+    };
+    geo.validate()
+        .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+    Ok(geo)
+}
+
+fn mu_water_of(v: Option<f64>) -> Result<f64, ApiError> {
+    let mu = finite("mu_water", v.unwrap_or(MU_WATER_DEFAULT))?;
+    if mu <= 0.0 {
+        return Err(ApiError::unprocessable(format!(
+            "mu_water = {mu} /mm: must be > 0"
+        )));
+    }
+    Ok(mu)
+}
+
+impl DrrRequest {
+    /// Checks everything but the pose against the space (the session's planner does that).
+    pub fn check(&self, meta: &FieldMeta, limits: &Limits) -> Result<Checked, ApiError> {
+        let pose = pose_of("pose", &self.pose)?;
+        let mu_water = mu_water_of(self.mu_water)?;
+        let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
+        Ok(Checked {
+            geo,
+            poses: vec![pose],
+            quantity: self.quantity.unwrap_or_default().into(),
+            mu_water,
+            fallback: self.fallback.unwrap_or_default() == FallbackName::Raymarch,
+        })
+    }
+}
+
+impl BatchRequest {
+    /// As [`DrrRequest::check`], plus the batch-size limit (413) and a non-empty batch.
+    pub fn check(&self, meta: &FieldMeta, limits: &Limits) -> Result<Checked, ApiError> {
+        if self.poses.is_empty() {
+            return Err(ApiError::unprocessable("poses: the batch is empty"));
+        }
+        if self.poses.len() > limits.max_batch {
+            return Err(ApiError::too_large(format!(
+                "poses: {} poses exceed this service's limit of {} per batch",
+                self.poses.len(),
+                limits.max_batch
+            )));
+        }
+        let poses = self
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| pose_of(&format!("poses[{i}]"), p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mu_water = mu_water_of(self.mu_water)?;
+        let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
+        Ok(Checked {
+            geo,
+            poses,
+            quantity: self.quantity.unwrap_or_default().into(),
+            mu_water,
+            fallback: self.fallback.unwrap_or_default() == FallbackName::Raymarch,
+        })
+    }
+}
+
+/// What `GET /v1/fields` says about one field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldInfo {
+    pub name: String,
+    pub path: String,
+    pub parameterization: String,
+    pub space: crate::lightfield::space::ProjectionSpace,
+    pub frame: crate::lightfield::field::Frame,
+    pub planes: crate::lightfield::layout_2pp::Slab2ppConfig,
+    pub samples: u64,
+    pub sample_type: String,
+    pub bytes_on_disk: u64,
+    pub bytes_on_device: u64,
+    pub ct_hash: String,
+    pub has_ct: bool,
+    /// What `X-Error-Estimate` says for light-field renders of this field.
+    pub error_estimate: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_and_bad_enums_are_400() {
+        let e = parse_body::<DrrRequest>(
+            br#"{"field":"a","pose":[0,0,0,0,0,0],"format":"f32","colour":1}"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.status, StatusCode::BAD_REQUEST);
+        assert!(
+            e.message.contains("unknown field `colour`"),
+            "{}",
+            e.message
+        );
+        let e = parse_body::<DrrRequest>(br#"{"field":"a","pose":[0,0,0,0,0,0],"format":"jpeg"}"#)
+            .unwrap_err();
+        assert!(e.message.contains("jpeg"), "{}", e.message);
+        let e = parse_body::<DrrRequest>(br#"{"field":"a","pose":[0,0,0,0,0],"format":"f32"}"#)
+            .unwrap_err();
+        assert_eq!(e.status, StatusCode::BAD_REQUEST);
+        let ok: DrrRequest =
+            parse_body(br#"{"field":"a","pose":[0,0,0,0,0,0],"format":"npy","quantity":"wepl"}"#)
+                .unwrap();
+        assert_eq!(ok.quantity, Some(QuantityName::Wepl));
+    }
+
+    #[test]
+    fn non_finite_components_are_named() {
+        let e = pose_of("pose", &[0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0]).unwrap_err();
+        assert_eq!(e.status, StatusCode::BAD_REQUEST);
+        assert!(e.message.contains("pose.tx"), "{}", e.message);
+        assert!(mu_water_of(Some(f64::NAN)).is_err());
+        assert_eq!(
+            mu_water_of(Some(-1.0)).unwrap_err().status,
+            StatusCode::UNPROCESSABLE_ENTITY
+        );
+    }
+}

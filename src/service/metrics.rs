@@ -1,0 +1,249 @@
+//! The service's own counters, written out by hand in the Prometheus text exposition format
+//! (version 0.0.4): request counts by endpoint and status, request latency histograms, GPU
+//! submission time, and the queue / in-flight gauges. No metrics crate: a few mutexes suffice
+//! at the request rates one GPU serves.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// Upper bounds (seconds) of the latency histogram buckets (`+Inf` is implied).
+pub const LATENCY_BUCKETS_S: [f64; 14] = [
+    0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0,
+];
+
+/// The endpoints that get their own label; anything else is counted as `other`, so that
+/// scanning random paths cannot grow the label set.
+pub const ENDPOINTS: [&str; 6] = [
+    "/v1/drr",
+    "/v1/drr/batch",
+    "/v1/fields",
+    "/healthz",
+    "/metrics",
+    "/openapi.json",
+];
+
+/// The label for a request path.
+pub fn endpoint_label(path: &str) -> &'static str {
+    ENDPOINTS
+        .iter()
+        .find(|e| **e == path)
+        .copied()
+        .unwrap_or("other")
+}
+
+#[derive(Clone, Debug, Default)]
+struct Histogram {
+    /// Cumulative-at-write-time is computed on output; these are per-bucket counts.
+    buckets: [u64; LATENCY_BUCKETS_S.len()],
+    sum: f64,
+    count: u64,
+}
+
+impl Histogram {
+    fn observe(&mut self, v: f64) {
+        if let Some(i) = LATENCY_BUCKETS_S.iter().position(|b| v <= *b) {
+            self.buckets[i] += 1;
+        }
+        self.sum += v;
+        self.count += 1;
+    }
+}
+
+/// Everything `/metrics` reports.
+#[derive(Debug, Default)]
+pub struct Metrics {
+    requests: Mutex<BTreeMap<(&'static str, u16), u64>>,
+    latency: Mutex<BTreeMap<&'static str, Histogram>>,
+    gpu: Mutex<Histogram>,
+    gpu_poses: AtomicU64,
+    gpu_requests: AtomicU64,
+    /// Jobs waiting in the worker's queue.
+    pub queue_depth: AtomicUsize,
+    /// HTTP requests being handled now.
+    pub in_flight: AtomicUsize,
+    /// 1 while the worker is inside a GPU submission.
+    pub worker_busy: AtomicUsize,
+}
+
+impl Metrics {
+    /// Counts one finished HTTP request.
+    pub fn record_request(&self, endpoint: &'static str, status: u16, seconds: f64) {
+        if let Ok(mut m) = self.requests.lock() {
+            *m.entry((endpoint, status)).or_default() += 1;
+        }
+        if let Ok(mut m) = self.latency.lock() {
+            m.entry(endpoint).or_default().observe(seconds);
+        }
+    }
+
+    /// Counts one GPU submission of `poses` poses answering `requests` requests.
+    pub fn record_gpu(&self, seconds: f64, poses: usize, requests: usize) {
+        if let Ok(mut h) = self.gpu.lock() {
+            h.observe(seconds);
+        }
+        self.gpu_poses.fetch_add(poses as u64, Ordering::Relaxed);
+        self.gpu_requests
+            .fetch_add(requests as u64, Ordering::Relaxed);
+    }
+
+    /// Requests counted so far for `endpoint` with `status` (for tests and logs).
+    pub fn request_count(&self, endpoint: &str, status: u16) -> u64 {
+        self.requests
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter(|((e, s), _)| *e == endpoint && *s == status)
+                    .map(|(_, n)| *n)
+                    .sum()
+            })
+            .unwrap_or(0)
+    }
+
+    /// The Prometheus text exposition of every metric.
+    pub fn render(&self, queue_capacity: usize) -> String {
+        let mut out = String::new();
+        out.push_str(
+            "# HELP lfdrr_http_requests_total HTTP requests answered, by endpoint and status.\n",
+        );
+        out.push_str("# TYPE lfdrr_http_requests_total counter\n");
+        if let Ok(m) = self.requests.lock() {
+            for ((e, s), n) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "lfdrr_http_requests_total{{endpoint=\"{e}\",status=\"{s}\"}} {n}"
+                );
+            }
+        }
+        out.push_str("# HELP lfdrr_http_request_duration_seconds Time from request to response, by endpoint.\n");
+        out.push_str("# TYPE lfdrr_http_request_duration_seconds histogram\n");
+        if let Ok(m) = self.latency.lock() {
+            for (e, h) in m.iter() {
+                write_histogram(
+                    &mut out,
+                    "lfdrr_http_request_duration_seconds",
+                    &format!("endpoint=\"{e}\""),
+                    h,
+                );
+            }
+        }
+        out.push_str("# HELP lfdrr_gpu_submission_seconds Wall time of one batched GPU render (submit to readback).\n");
+        out.push_str("# TYPE lfdrr_gpu_submission_seconds histogram\n");
+        if let Ok(h) = self.gpu.lock() {
+            write_histogram(&mut out, "lfdrr_gpu_submission_seconds", "", &h);
+        }
+        let counter = |out: &mut String, name: &str, help: &str, v: u64| {
+            let _ = write!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}\n"
+            );
+        };
+        let gauge = |out: &mut String, name: &str, help: &str, v: usize| {
+            let _ = write!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}\n"
+            );
+        };
+        counter(
+            &mut out,
+            "lfdrr_gpu_poses_total",
+            "DRRs rendered on the GPU.",
+            self.gpu_poses.load(Ordering::Relaxed),
+        );
+        counter(
+            &mut out,
+            "lfdrr_gpu_requests_total",
+            "Requests answered by GPU submissions (several per submission when batched).",
+            self.gpu_requests.load(Ordering::Relaxed),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_queue_depth",
+            "Render jobs waiting for the GPU worker.",
+            self.queue_depth.load(Ordering::Relaxed),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_queue_capacity",
+            "Render jobs the queue holds before answering 503.",
+            queue_capacity,
+        );
+        gauge(
+            &mut out,
+            "lfdrr_requests_in_flight",
+            "HTTP requests being handled.",
+            self.in_flight.load(Ordering::Relaxed),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_worker_busy",
+            "1 while the GPU worker is rendering.",
+            self.worker_busy.load(Ordering::Relaxed),
+        );
+        out
+    }
+}
+
+fn write_histogram(out: &mut String, name: &str, labels: &str, h: &Histogram) {
+    let sep = if labels.is_empty() { "" } else { "," };
+    let mut cum = 0;
+    for (b, n) in LATENCY_BUCKETS_S.iter().zip(h.buckets) {
+        cum += n;
+        let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{b}\"}} {cum}");
+    }
+    let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", h.count);
+    let braces = |s: &str| {
+        if s.is_empty() {
+            String::new()
+        } else {
+            format!("{{{s}}}")
+        }
+    };
+    let _ = writeln!(out, "{name}_sum{} {}", braces(labels), h.sum);
+    let _ = writeln!(out, "{name}_count{} {}", braces(labels), h.count);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_is_cumulative_and_labelled() {
+        let m = Metrics::default();
+        m.record_request("/v1/drr", 200, 0.004);
+        m.record_request("/v1/drr", 200, 0.3);
+        m.record_request("/v1/drr", 422, 0.0001);
+        let t = m.render(8);
+        assert!(
+            t.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"200\"} 2"),
+            "{t}"
+        );
+        assert!(
+            t.contains(
+                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"0.001\"} 1"
+            ),
+            "{t}"
+        );
+        assert!(
+            t.contains(
+                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"0.005\"} 2"
+            ),
+            "{t}"
+        );
+        assert!(
+            t.contains(
+                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"+Inf\"} 3"
+            ),
+            "{t}"
+        );
+        assert!(
+            t.contains("lfdrr_http_request_duration_seconds_count{endpoint=\"/v1/drr\"} 3"),
+            "{t}"
+        );
+        assert!(t.contains("lfdrr_gpu_submission_seconds_count 0"), "{t}");
+        assert!(t.contains("lfdrr_queue_capacity 8"), "{t}");
+        assert_eq!(endpoint_label("/v1/drr/batch"), "/v1/drr/batch");
+        assert_eq!(endpoint_label("/etc/passwd"), "other");
+    }
+}

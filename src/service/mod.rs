@@ -1,0 +1,332 @@
+//! The headless DRR service: baked light fields resident on one GPU device, answering DRR
+//! requests over HTTP/1.1 (axum on tokio). `docs/service.md` is the user's guide and
+//! `docs/openapi.json` the contract.
+//!
+//! - [`load_field`] opens and uploads a field (checking it against its CT when given one).
+//! - [`ServiceState::start`] moves the device and the sessions into the GPU worker thread
+//!   ([`worker`]) and keeps what the handlers need: field descriptions, limits, metrics.
+//! - [`router`] is the axum app; [`serve`] runs it on a listener until `shutdown` resolves,
+//!   then lets in-flight and queued requests finish before it returns.
+//!
+//! The library creates no device: the CLI (`lfdrr serve`) and the tests do.
+
+pub mod api;
+pub mod metrics;
+pub mod routes;
+pub mod worker;
+
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use glam::{DMat4, DVec3};
+
+use crate::lightfield::field::CtMeta;
+use crate::lightfield::plan::eps1_stats;
+use crate::lightfield::session::FieldSession;
+use crate::volume::Volume;
+pub use api::{FieldInfo, Limits};
+pub use metrics::Metrics;
+pub use routes::router;
+use worker::{WorkerHandle, WorkerParts};
+
+/// Why the service could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// A field could not be opened or uploaded (bad store, CT mismatch, too big for the device).
+    #[error("field `{name}` ({}): {source}", path.display())]
+    Field {
+        name: String,
+        path: PathBuf,
+        #[source]
+        source: crate::Error,
+    },
+    /// A `--field` name that is empty, has odd characters or is used twice.
+    #[error("field name `{0}`: {1}")]
+    Name(String, String),
+    /// Nothing to serve.
+    #[error("no field to serve: give at least one")]
+    NoFields,
+    /// The worker thread could not be started.
+    #[error("cannot start the GPU worker thread: {0}")]
+    Thread(#[source] std::io::Error),
+}
+
+/// Knobs of a running service.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ServiceConfig {
+    pub limits: Limits,
+    /// Jobs the queue holds before requests are answered 503.
+    pub queue_capacity: usize,
+    /// Most poses the worker renders in one submission when it batches requests.
+    pub max_submission_poses: usize,
+    /// Ray-march step (voxels) of the fallback: the CLI's default, so both agree.
+    pub step_vox: f32,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        ServiceConfig {
+            limits: Limits::default(),
+            queue_capacity: 64,
+            max_submission_poses: 256,
+            step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
+        }
+    }
+}
+
+/// The name a field gets from its path: the file stem (`chest.zarr` -> `chest`).
+pub fn name_from_path(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Checks a field name: 1-64 characters of `A-Z a-z 0-9 . _ -`.
+pub fn check_name(name: &str) -> Result<(), ServiceError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(ServiceError::Name(
+            name.into(),
+            "use 1-64 characters of A-Z, a-z, 0-9, '.', '_', '-' (or NAME=PATH)".into(),
+        ))
+    }
+}
+
+/// A field opened and uploaded, with what `GET /v1/fields` says about it.
+pub struct LoadedField {
+    pub info: FieldInfo,
+    pub session: FieldSession,
+}
+
+impl std::fmt::Debug for LoadedField {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedField")
+            .field("info", &self.info)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The attribute a field may carry with its own error estimate (a string, or any JSON value,
+/// sent compactly); when absent the service estimates eps1 itself (see [`eps1_estimate`]).
+pub const ERROR_ESTIMATE_ATTRIBUTE: &str = "error_estimate";
+
+/// Rays the service samples for its eps1 estimate (tens of milliseconds).
+pub const EPS1_RAYS: usize = 20_000;
+
+/// The z_b extent (beam frame, mm) of the CT's voxel box, from the metadata the field pins, so
+/// that the estimate needs no CT.
+fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
+    let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
+    let beam_from_ct = ct_from_beam.inverse();
+    let mut z = [f64::INFINITY, f64::NEG_INFINITY];
+    for n in 0..8 {
+        let corner = |a: usize| {
+            if n >> a & 1 == 0 {
+                -0.5
+            } else {
+                ct.dims[a] as f64 - 0.5
+            }
+        };
+        let p = DVec3::new(corner(0), corner(1), corner(2));
+        let zb = beam_from_ct.transform_point3(wfv.transform_point3(p)).z;
+        z = [z[0].min(zb), z[1].max(zb)];
+    }
+    z
+}
+
+/// The service's own estimate of a field's ray-approximation error: eps1 (DESIGN §5) over
+/// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm,
+/// e.g. `eps1-mean-dev-mm=0.123; eps1-p99-dev-mm=0.310; rays=20000`. It measures how far the
+/// stored rays lie from the asked ones, not the image error.
+pub fn eps1_estimate(meta: &crate::lightfield::field::FieldMeta) -> String {
+    let z = ct_z_range(&meta.ct, &meta.frame.ct_from_beam());
+    let s = eps1_stats(&meta.config, &meta.space, z, EPS1_RAYS, 0x5e21_1ce5);
+    format!(
+        "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
+        s.mean_dev_mm, s.p99_dev_mm, s.n
+    )
+}
+
+/// Makes a string usable as an HTTP header value (visible ASCII and spaces).
+fn header_safe(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c == ' ' || c.is_ascii_graphic() {
+                c
+            } else {
+                '?'
+            }
+        })
+        .collect()
+}
+
+/// The field's error estimate: its own attribute when present, else [`eps1_estimate`].
+fn error_estimate(path: &Path, meta: &crate::lightfield::field::FieldMeta) -> String {
+    let own = crate::lightfield::store::read_attributes(path)
+        .ok()
+        .and_then(|a| a.get(ERROR_ESTIMATE_ATTRIBUTE).cloned());
+    match own {
+        Some(serde_json::Value::String(s)) => header_safe(&s),
+        Some(v) => header_safe(&v.to_string()),
+        None => eps1_estimate(meta),
+    }
+}
+
+/// Opens `path` as field `name` and uploads it; with `ct`, refuses a field not baked from it and
+/// keeps the CT on the device for the ray-march fallback.
+pub fn load_field(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    name: &str,
+    path: &Path,
+    ct: Option<&Volume>,
+) -> Result<LoadedField, ServiceError> {
+    check_name(name)?;
+    let wrap = |source| ServiceError::Field {
+        name: name.into(),
+        path: path.into(),
+        source,
+    };
+    let t = Instant::now();
+    let session = FieldSession::open(device, queue, path, ct).map_err(wrap)?;
+    let meta = &session.meta;
+    let info = FieldInfo {
+        name: name.into(),
+        path: path.display().to_string(),
+        parameterization: meta.parameterization.clone(),
+        space: meta.space,
+        frame: meta.frame,
+        planes: meta.config,
+        samples: session.total_samples,
+        sample_type: meta.sample_type.clone(),
+        bytes_on_disk: session.bytes_on_disk,
+        bytes_on_device: session.device_bytes(),
+        ct_hash: meta.ct.content_hash.clone(),
+        has_ct: session.has_ct(),
+        error_estimate: error_estimate(path, meta),
+    };
+    tracing::info!(
+        "field `{name}`: {} ({} samples {}, {:.1} MiB on disk, {:.1} MiB on the device{}) in {:.2} s",
+        path.display(),
+        info.samples,
+        info.sample_type,
+        info.bytes_on_disk as f64 / 1048576.0,
+        info.bytes_on_device as f64 / 1048576.0,
+        if info.has_ct { ", CT for the fallback" } else { "" },
+        t.elapsed().as_secs_f64()
+    );
+    Ok(LoadedField { info, session })
+}
+
+/// What the handlers share: field descriptions and planners, limits, metrics, the worker.
+pub struct Inner {
+    pub fields: BTreeMap<String, (usize, FieldInfo, Arc<FieldSession>)>,
+    pub config: ServiceConfig,
+    pub metrics: Arc<Metrics>,
+    pub adapter: String,
+    pub started: Instant,
+    worker: WorkerHandle,
+}
+
+/// The service's shared state (cheap to clone).
+#[derive(Clone)]
+pub struct ServiceState(pub Arc<Inner>);
+
+impl std::ops::Deref for ServiceState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl ServiceState {
+    /// Moves `device`, `queue` and the fields' sessions into the GPU worker and returns the
+    /// state the router serves. `adapter` names the device for `/healthz` and logs.
+    pub fn start(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        adapter: String,
+        fields: Vec<LoadedField>,
+        config: ServiceConfig,
+    ) -> Result<Self, ServiceError> {
+        if fields.is_empty() {
+            return Err(ServiceError::NoFields);
+        }
+        let mut map = BTreeMap::new();
+        let mut sessions = Vec::new();
+        for (i, f) in fields.into_iter().enumerate() {
+            let s = Arc::new(f.session);
+            if map.contains_key(&f.info.name) {
+                return Err(ServiceError::Name(f.info.name, "given twice".into()));
+            }
+            sessions.push(s.clone());
+            map.insert(f.info.name.clone(), (i, f.info, s));
+        }
+        let metrics = Arc::new(Metrics::default());
+        let parts = WorkerParts {
+            device,
+            queue,
+            sessions,
+            step_vox: config.step_vox,
+            max_submission_poses: config.max_submission_poses.max(1),
+        };
+        let worker = WorkerHandle::spawn(parts, config.queue_capacity, metrics.clone())
+            .map_err(ServiceError::Thread)?;
+        Ok(ServiceState(Arc::new(Inner {
+            fields: map,
+            config,
+            metrics,
+            adapter,
+            started: Instant::now(),
+            worker,
+        })))
+    }
+
+    /// The queue's capacity (jobs).
+    pub fn queue_capacity(&self) -> usize {
+        self.worker.capacity
+    }
+
+    /// The GPU worker's queue.
+    pub fn worker(&self) -> &WorkerHandle {
+        &self.worker
+    }
+
+    /// Closes the queue and waits for the worker to finish what is queued (blocking).
+    pub fn shutdown_worker(&self) {
+        self.worker.shutdown();
+    }
+}
+
+/// Serves `state` on `listener` until `shutdown` resolves; then stops accepting, lets every
+/// in-flight request (and so every queued job) finish, stops the GPU worker and returns.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: ServiceState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let app = router(state.clone());
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            tracing::info!("shutting down: no new connections; finishing in-flight requests");
+        })
+        .await?;
+    // Every connection is closed, so every job has been answered; joining blocks, hence off
+    // the runtime.
+    let s = state.clone();
+    tokio::task::spawn_blocking(move || s.shutdown_worker())
+        .await
+        .map_err(std::io::Error::other)?;
+    tracing::info!("service stopped");
+    Ok(())
+}

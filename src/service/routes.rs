@@ -1,0 +1,298 @@
+//! The HTTP surface: routes, the handlers, the request-metrics layer and the JSON fallbacks for
+//! unknown paths and methods. Handlers check a request completely (parse, limits, field, pose
+//! against the space) before it takes a queue slot, so a bad request never waits for the GPU.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use tokio::sync::oneshot;
+
+use super::api::{
+    parse_body, ApiError, BatchFormatName, BatchRequest, Checked, DrrRequest, ImageFormatName,
+};
+use super::metrics::endpoint_label;
+use super::worker::{Job, Rendered};
+use super::ServiceState;
+use crate::lightfield::session::{FieldSession, RenderedBy};
+
+/// The OpenAPI 3 description of this API.
+pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
+
+/// The axum app over `state`.
+pub fn router(state: ServiceState) -> Router {
+    let body_limit = state.config.limits.max_body_bytes;
+    Router::new()
+        .route("/v1/drr", post(drr))
+        .route("/v1/drr/batch", post(drr_batch))
+        .route("/v1/fields", get(fields))
+        .route("/healthz", get(healthz))
+        .route("/metrics", get(metrics))
+        .route("/openapi.json", get(openapi))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn_with_state(state.clone(), track))
+        .with_state(state)
+}
+
+/// Decrements the in-flight gauge however the request ends (a dropped connection included).
+struct InFlight(Arc<super::Metrics>);
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        self.0.in_flight.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Counts every request by endpoint and status and observes its latency.
+async fn track(State(st): State<ServiceState>, req: Request, next: Next) -> Response {
+    let endpoint = endpoint_label(req.uri().path());
+    st.metrics.in_flight.fetch_add(1, Ordering::SeqCst);
+    let _guard = InFlight(st.metrics.clone());
+    let t = Instant::now();
+    let resp = next.run(req).await;
+    let secs = t.elapsed().as_secs_f64();
+    st.metrics
+        .record_request(endpoint, resp.status().as_u16(), secs);
+    tracing::debug!("{endpoint} -> {} in {:.2} ms", resp.status(), secs * 1e3);
+    resp
+}
+
+async fn not_found(req: Request) -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        format!("no such endpoint: {}", req.uri().path()),
+    )
+}
+
+async fn method_not_allowed(req: Request) -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        format!("{} is not allowed on {}", req.method(), req.uri().path()),
+    )
+}
+
+/// The body, or 413 past the body limit.
+fn body_bytes(st: &ServiceState, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
+    body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::too_large(format!(
+                "request body exceeds this service's limit of {} bytes",
+                st.config.limits.max_body_bytes
+            ))
+        } else {
+            ApiError::bad_request(format!("cannot read the request body: {e}"))
+        }
+    })
+}
+
+/// A loaded field by name, or 404 listing what is loaded.
+fn lookup<'a>(
+    st: &'a ServiceState,
+    name: &str,
+) -> Result<(usize, &'a Arc<FieldSession>, &'a str), ApiError> {
+    st.fields
+        .get(name)
+        .map(|(i, info, s)| (*i, s, info.error_estimate.as_str()))
+        .ok_or_else(|| {
+            let names: Vec<&str> = st.fields.keys().map(String::as_str).collect();
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("unknown field `{name}`; loaded: {}", names.join(", ")),
+            )
+        })
+}
+
+/// Plans the poses (422 naming the bound when one lies outside the space and cannot fall back),
+/// queues the job (503 when full) and waits for the worker's answer.
+async fn render(
+    st: &ServiceState,
+    field: usize,
+    session: &FieldSession,
+    c: &Checked,
+) -> Result<Rendered, ApiError> {
+    session.plan(&c.geo, &c.poses, c.fallback).map_err(|e| {
+        let mut a = ApiError::from_lib(&e);
+        if matches!(e, crate::Error::OutsideSpace(_)) && !c.fallback {
+            a.message.push_str(" (send \"fallback\": \"raymarch\" to ray-march such poses; the service needs --ct)");
+        }
+        a
+    })?;
+    let (tx, rx) = oneshot::channel();
+    st.worker().submit(Job {
+        field,
+        geo: c.geo,
+        poses: c.poses.clone(),
+        fallback: c.fallback,
+        reply: tx,
+    })?;
+    rx.await
+        .map_err(|_| ApiError::internal("the GPU worker dropped the request"))?
+}
+
+fn hv(s: &str) -> HeaderValue {
+    HeaderValue::from_str(s).unwrap_or_else(|_| HeaderValue::from_static("invalid"))
+}
+
+/// Headers every image response has.
+fn image_headers(
+    c: &Checked,
+    r: &Rendered,
+    estimate: &str,
+    dtype: &str,
+    content_type: &'static str,
+) -> HeaderMap {
+    let mut h = HeaderMap::new();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    h.insert("x-width", c.geo.detector.cols.into());
+    h.insert("x-height", c.geo.detector.rows.into());
+    h.insert("x-dtype", hv(dtype));
+    h.insert("x-quantity", hv(c.quantity.name()));
+    let methods: Vec<&str> = r.how.iter().map(|m| m.name()).collect();
+    h.insert("x-method", hv(&methods.join(",")));
+    let est = if r.how.contains(&RenderedBy::LightField) {
+        estimate
+    } else {
+        "unknown"
+    };
+    h.insert("x-error-estimate", hv(est));
+    h.insert("x-gpu-ms", hv(&format!("{:.3}", r.gpu_seconds * 1e3)));
+    h.insert("x-batched-with", (r.batched_with as u64).into());
+    h
+}
+
+/// Encoded image bytes, and the PNG window when the format is PNG.
+type Encoded = (Vec<u8>, Option<(f32, f32)>);
+
+/// `POST /v1/drr`: one DRR.
+async fn drr(
+    State(st): State<ServiceState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let body = body_bytes(&st, body)?;
+    let req: DrrRequest = parse_body(&body)?;
+    let (field, session, estimate) = lookup(&st, &req.field)?;
+    let c = req.check(&session.meta, &st.config.limits)?;
+    let mut r = render(&st, field, session, &c).await?;
+    let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
+    let format = req.format;
+    let mut images = std::mem::take(&mut r.images);
+    // What `lfdrr render` does before writing: the quantity from WEPL, in f32.
+    c.quantity.apply(&mut images, c.mu_water as f32);
+    let encoded = tokio::task::spawn_blocking(move || -> Result<Encoded, ApiError> {
+        Ok(match format {
+            ImageFormatName::F32 => (bytemuck::cast_slice::<f32, u8>(&images).to_vec(), None),
+            ImageFormatName::Npy => (crate::output::npy_bytes(&images, &[rows, cols]), None),
+            ImageFormatName::Exr => (
+                crate::output::exr_bytes(&images, cols, rows)
+                    .map_err(|e| ApiError::internal(e.to_string()))?,
+                None,
+            ),
+            ImageFormatName::Png => {
+                let w = min_max(&images);
+                (crate::output::png_bytes(&images, cols, rows, None), Some(w))
+            }
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("encoding failed: {e}")))??;
+    let (bytes, window) = encoded;
+    let (dtype, ctype) = match format {
+        ImageFormatName::F32 => ("float32", "application/octet-stream"),
+        ImageFormatName::Npy => ("float32", "application/x-npy"),
+        ImageFormatName::Exr => ("float32", "image/x-exr"),
+        ImageFormatName::Png => ("uint16", "image/png"),
+    };
+    let mut h = image_headers(&c, &r, estimate, dtype, ctype);
+    if let Some((lo, hi)) = window {
+        h.insert("x-window", hv(&format!("{lo},{hi}")));
+    }
+    Ok((StatusCode::OK, h, bytes).into_response())
+}
+
+/// The window `png_bytes` applies when given none: min and max of the finite values.
+fn min_max(data: &[f32]) -> (f32, f32) {
+    data.iter()
+        .filter(|v| v.is_finite())
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        })
+}
+
+/// `POST /v1/drr/batch`: many poses, one submission, one contiguous float32 array.
+async fn drr_batch(
+    State(st): State<ServiceState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let body = body_bytes(&st, body)?;
+    let req: BatchRequest = parse_body(&body)?;
+    let (field, session, estimate) = lookup(&st, &req.field)?;
+    let c = req.check(&session.meta, &st.config.limits)?;
+    let mut r = render(&st, field, session, &c).await?;
+    let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
+    let n = c.poses.len();
+    let mut images = std::mem::take(&mut r.images);
+    c.quantity.apply(&mut images, c.mu_water as f32);
+    let format = req.format.unwrap_or_default();
+    let bytes = match format {
+        BatchFormatName::Npy => crate::output::npy_bytes(&images, &[n, rows, cols]),
+        BatchFormatName::F32 => bytemuck::cast_slice::<f32, u8>(&images).to_vec(),
+    };
+    let ctype = match format {
+        BatchFormatName::Npy => "application/x-npy",
+        BatchFormatName::F32 => "application/octet-stream",
+    };
+    let mut h = image_headers(&c, &r, estimate, "float32", ctype);
+    h.insert("x-count", (n as u64).into());
+    Ok((StatusCode::OK, h, bytes).into_response())
+}
+
+/// `GET /v1/fields`.
+async fn fields(State(st): State<ServiceState>) -> Response {
+    let list: Vec<_> = st
+        .fields
+        .values()
+        .map(|(_, info, _)| info.clone())
+        .collect();
+    Json(serde_json::json!({ "fields": list })).into_response()
+}
+
+/// `GET /healthz`: up, and what it serves with.
+async fn healthz(State(st): State<ServiceState>) -> Response {
+    Json(serde_json::json!({
+        "status": "ok",
+        "adapter": st.adapter,
+        "fields": st.fields.keys().collect::<Vec<_>>(),
+        "queue_depth": st.metrics.queue_depth.load(Ordering::Relaxed),
+        "queue_capacity": st.queue_capacity(),
+        "uptime_s": st.started.elapsed().as_secs_f64(),
+        "version": env!("CARGO_PKG_VERSION"),
+    }))
+    .into_response()
+}
+
+/// `GET /metrics`: Prometheus text.
+async fn metrics(State(st): State<ServiceState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        st.metrics.render(st.queue_capacity()),
+    )
+        .into_response()
+}
+
+/// `GET /openapi.json`.
+async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON).into_response()
+}

@@ -1,0 +1,262 @@
+//! The one thread that talks to the GPU. wgpu calls block (submit, map, poll), so they stay off
+//! the async runtime: handlers put jobs on a bounded queue (`try_send`; full means 503) and await
+//! a oneshot answer. The worker takes whatever is queued, groups the jobs that ask the same field
+//! with the same geometry, and renders each group in one `FieldSession::render` call (one GPU
+//! submission), so that many concurrent single-pose requests cost about one batched render.
+//! Images are per-pixel independent, so batching does not change a single bit of any answer.
+
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use tokio::sync::oneshot;
+
+use super::api::ApiError;
+use super::metrics::Metrics;
+use crate::geometry::{BeamGeometry, Pose};
+use crate::lightfield::session::{FieldSession, RenderedBy};
+
+/// A render the worker answers.
+pub struct Job {
+    /// Index into the worker's sessions.
+    pub field: usize,
+    pub geo: BeamGeometry,
+    pub poses: Vec<Pose>,
+    pub fallback: bool,
+    pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
+}
+
+/// A job's answer: WEPL images (mm), concatenated, and how each pose was rendered.
+#[derive(Debug)]
+pub struct Rendered {
+    pub images: Vec<f32>,
+    pub how: Vec<RenderedBy>,
+    /// Wall time of the GPU submission that rendered it (shared with its batch-mates).
+    pub gpu_seconds: f64,
+    /// Requests in that submission.
+    pub batched_with: usize,
+}
+
+/// The device, the sessions and the ray-march step, moved into the worker thread.
+pub struct WorkerParts {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub sessions: Vec<Arc<FieldSession>>,
+    /// Ray-march step (voxels) of the fallback.
+    pub step_vox: f32,
+    /// Most poses the worker puts into one submission.
+    pub max_submission_poses: usize,
+}
+
+/// The handlers' side of the worker: the queue's sender and the thread to join at shutdown.
+pub struct WorkerHandle {
+    sender: Mutex<Option<SyncSender<Job>>>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+    metrics: Arc<Metrics>,
+    pub capacity: usize,
+}
+
+impl WorkerHandle {
+    /// Starts the worker thread with a queue of `capacity` jobs (at least 1).
+    pub fn spawn(
+        parts: WorkerParts,
+        capacity: usize,
+        metrics: Arc<Metrics>,
+    ) -> std::io::Result<Self> {
+        let capacity = capacity.max(1);
+        let (tx, rx) = std::sync::mpsc::sync_channel(capacity);
+        let m = metrics.clone();
+        let thread = std::thread::Builder::new()
+            .name("lfdrr-gpu".into())
+            .spawn(move || run(parts, rx, &m))?;
+        Ok(WorkerHandle {
+            sender: Mutex::new(Some(tx)),
+            thread: Mutex::new(Some(thread)),
+            metrics,
+            capacity,
+        })
+    }
+
+    /// Queues a job without waiting: a full queue or a stopped worker is a 503.
+    pub fn submit(&self, job: Job) -> Result<(), ApiError> {
+        let guard = self
+            .sender
+            .lock()
+            .map_err(|_| ApiError::internal("worker queue lock poisoned"))?;
+        let Some(tx) = guard.as_ref() else {
+            return Err(ApiError::unavailable("the service is shutting down", 1));
+        };
+        // Count before sending so that the worker's decrement never runs first.
+        self.metrics.queue_depth.fetch_add(1, Ordering::SeqCst);
+        match tx.try_send(job) {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                self.metrics.queue_depth.fetch_sub(1, Ordering::SeqCst);
+                Err(match e {
+                    TrySendError::Full(_) => ApiError::unavailable(
+                        format!(
+                            "the GPU queue is full ({} jobs waiting): retry shortly",
+                            self.capacity
+                        ),
+                        1,
+                    ),
+                    TrySendError::Disconnected(_) => {
+                        ApiError::unavailable("the GPU worker has stopped", 1)
+                    }
+                })
+            }
+        }
+    }
+
+    /// Closes the queue and waits for the worker to finish every job already queued.
+    pub fn shutdown(&self) {
+        if let Ok(mut s) = self.sender.lock() {
+            s.take();
+        }
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(t) = thread {
+            if t.join().is_err() {
+                tracing::error!("the GPU worker thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for WorkerHandle {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// The worker loop: block for one job, take whatever else is queued, render by group.
+fn run(parts: WorkerParts, rx: Receiver<Job>, metrics: &Metrics) {
+    // `recv` fails only once every sender is gone and the queue is empty: queued work is done.
+    while let Ok(first) = rx.recv() {
+        let mut jobs = vec![first];
+        let mut poses = jobs[0].poses.len();
+        // Drain what is queued, up to a submission's worth of poses (the rest waits its turn).
+        while poses < parts.max_submission_poses {
+            match rx.try_recv() {
+                Ok(j) => {
+                    poses += j.poses.len();
+                    jobs.push(j);
+                }
+                Err(_) => break,
+            }
+        }
+        metrics.queue_depth.fetch_sub(jobs.len(), Ordering::SeqCst);
+        // A client that gave up (dropped its connection) needs no render.
+        jobs.retain(|j| !j.reply.is_closed());
+        for group in group_jobs(jobs, parts.max_submission_poses) {
+            metrics.worker_busy.store(1, Ordering::SeqCst);
+            render_group(&parts, group, metrics);
+            metrics.worker_busy.store(0, Ordering::SeqCst);
+        }
+    }
+    tracing::info!("GPU worker: queue closed and drained");
+}
+
+/// Groups jobs by (field, geometry), in arrival order, each group at most `max_poses` poses
+/// (a single job larger than that is a group of its own).
+fn group_jobs(jobs: Vec<Job>, max_poses: usize) -> Vec<Vec<Job>> {
+    let mut groups: Vec<Vec<Job>> = Vec::new();
+    for j in jobs {
+        let slot = groups.iter_mut().find(|g| {
+            g[0].field == j.field
+                && g[0].geo == j.geo
+                && g.iter().map(|x| x.poses.len()).sum::<usize>() + j.poses.len() <= max_poses
+        });
+        match slot {
+            Some(g) => g.push(j),
+            None => groups.push(vec![j]),
+        }
+    }
+    groups
+}
+
+/// One submission for a group; if it fails, each job is retried alone so that one bad job
+/// cannot fail its batch-mates.
+fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
+    if group.len() > 1 {
+        let poses: Vec<Pose> = group.iter().flat_map(|j| j.poses.iter().copied()).collect();
+        // Every job was planned before it was queued: poses that need the ray-march belong to
+        // jobs that asked for it, so enabling the fallback for the group changes no plan.
+        let fallback = group.iter().any(|j| j.fallback);
+        match render_once(parts, group[0].field, &group[0].geo, &poses, fallback) {
+            Ok((images, how, secs)) => {
+                metrics.record_gpu(secs, poses.len(), group.len());
+                let n_px = group[0].geo.detector.len();
+                let mut at = 0;
+                let batched_with = group.len();
+                for j in group {
+                    let n = j.poses.len();
+                    let r = Rendered {
+                        images: images[at * n_px..(at + n) * n_px].to_vec(),
+                        how: how[at..at + n].to_vec(),
+                        gpu_seconds: secs,
+                        batched_with,
+                    };
+                    at += n;
+                    let _ = j.reply.send(Ok(r));
+                }
+                return;
+            }
+            Err(e) => tracing::warn!(
+                "batched render of {} jobs failed ({}); retrying each alone",
+                group.len(),
+                e.message
+            ),
+        }
+    }
+    for j in group {
+        let res =
+            render_once(parts, j.field, &j.geo, &j.poses, j.fallback).map(|(images, how, secs)| {
+                metrics.record_gpu(secs, j.poses.len(), 1);
+                Rendered {
+                    images,
+                    how,
+                    gpu_seconds: secs,
+                    batched_with: 1,
+                }
+            });
+        let _ = j.reply.send(res);
+    }
+}
+
+type RenderOut = (Vec<f32>, Vec<RenderedBy>, f64);
+
+fn render_once(
+    parts: &WorkerParts,
+    field: usize,
+    geo: &BeamGeometry,
+    poses: &[Pose],
+    fallback: bool,
+) -> Result<RenderOut, ApiError> {
+    let Some(session) = parts.sessions.get(field) else {
+        return Err(ApiError::internal(format!("no session {field}")));
+    };
+    let t = Instant::now();
+    // A panic inside a render (a driver or library bug) answers these jobs with 500 and leaves
+    // the worker serving the next ones.
+    let out = std::panic::catch_unwind(AssertUnwindSafe(|| {
+        session.render(
+            &parts.device,
+            &parts.queue,
+            geo,
+            poses,
+            fallback,
+            parts.step_vox,
+        )
+    }));
+    let secs = t.elapsed().as_secs_f64();
+    match out {
+        Ok(Ok((images, how))) => Ok((images, how, secs)),
+        Ok(Err(e)) => Err(ApiError::from_lib(&e)),
+        Err(_) => Err(ApiError::internal(
+            "the GPU render panicked; see the service log",
+        )),
+    }
+}

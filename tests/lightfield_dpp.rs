@@ -1,0 +1,665 @@
+//! The DPP light field (DESIGN §6) end to end: the direction grids' patch areas, the
+//! equal-area positional scaling, coverage of 10^6 random valid rays, eps1 against brute force
+//! and the planner; on a small phantom, the GPU bake vs its CPU twin, the GPU render vs its CPU
+//! twin, agreement with the ray-march that baked it, the store round trip, resume, and refused
+//! fields.
+
+mod common;
+
+use common::gpu;
+use glam::DVec3;
+use lfdrr::geometry::{BeamGeometry, Detector, Pose};
+use lfdrr::gpu::shaders::Sampling;
+use lfdrr::lightfield::any::{read_common_meta, AnyField};
+use lfdrr::lightfield::bake::{bake_2pp, voxel_from_beam_f32, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::bake_dpp::{bake_dpp, bake_sample_dpp_cpu, plan_blocks_dpp, GpuBakerDpp};
+use lfdrr::lightfield::field::{Frame, LightField2pp};
+use lfdrr::lightfield::field_dpp::LightFieldDpp;
+use lfdrr::lightfield::gpu_types::{DppParams, FanBeam, WindowGpu};
+use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::layout_dpp::{patch_area_ratio, DirGrid, DppConfig, DppLayout};
+use lfdrr::lightfield::plan::summarize_eps1;
+use lfdrr::lightfield::plan_dpp::{eps1_dpp, format_dpp_candidates, plan_dpp, DppPlanOptions};
+use lfdrr::lightfield::render_dpp::{render_dpp_cpu, DppRenderer, GpuDpp};
+use lfdrr::lightfield::session::{AnySession, FieldSession, RenderedBy};
+use lfdrr::lightfield::space::{Line, ProjectionSpace, SplitMix};
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::metrics::compare;
+use lfdrr::render::density_of;
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::volume::phantom::Phantom;
+use lfdrr::volume::Volume;
+use rayon::prelude::*;
+
+const GRIDS: [DirGrid; 2] = [DirGrid::Spherical, DirGrid::EqualArea];
+
+fn config(grid: DirGrid, dir_step_deg: f64, pos_step_mm: f64) -> DppConfig {
+    DppConfig {
+        grid,
+        dir_step_deg,
+        pos_step_mm,
+    }
+}
+
+#[test]
+fn patch_area_ratios() {
+    for (name, sp) in [
+        ("reference", ProjectionSpace::REFERENCE),
+        ("quality-test", ProjectionSpace::QUALITY_TEST),
+    ] {
+        for grid in GRIDS {
+            let l = DppLayout::new(&sp, config(grid, 1.0, 4.0)).unwrap();
+            let r = l.patch_area_ratio();
+            // The cap's outermost axis-1 cell, in elevation.
+            let e_out = (l.dir_first[1]
+                .abs()
+                .max(l.dir_first[1] + l.dir_count[1] as i64 - 1) as f64)
+                .to_radians();
+            eprintln!(
+                "{name} (sigma_y {:.2} deg), {grid:?} at 1 deg: {} directions across, \
+                 patch-area ratio 1 : {r:.4} (line-density fluctuation {:.1}%)",
+                l.sigma[1].to_degrees(),
+                l.dir_count[1],
+                100.0 * (1.0 - r)
+            );
+            match grid {
+                DirGrid::Spherical => {
+                    // Cells [e, e + Δ] have solid angle ∝ sin(e + Δ) - sin(e) = 2 cos(e + Δ/2)
+                    // sin(Δ/2): the ratio is cos of the outermost cell's middle over cos(Δ/2).
+                    let half = 0.5f64.to_radians();
+                    let closed = (e_out - half).cos() / half.cos();
+                    assert!((r - closed).abs() < 1e-9, "{r} vs {closed}");
+                }
+                DirGrid::EqualArea => assert!((r - 1.0).abs() < 1e-9, "{r}"),
+            }
+        }
+    }
+    // The reference space's cap reaches 18 deg: 1 : 0.954 (the thesis's 1 : 0.935 is a cap of
+    // about 21 deg); the equal-area grid's cells are equal.
+    let r = patch_area_ratio(DirGrid::Spherical, 1.0, -18, 37);
+    assert!((0.95..0.96).contains(&r), "{r}");
+    let r21 = patch_area_ratio(DirGrid::Spherical, 1.0, -21, 43);
+    assert!((r21 - 0.935).abs() < 0.002, "{r21}");
+    assert!((patch_area_ratio(DirGrid::EqualArea, 1.0, -18, 37) - 1.0).abs() < 1e-12);
+}
+
+/// Reprojected along each direction onto the plane orthogonal to it, every grid cell on P is
+/// an h x h cell (sheared): area h², side h along e_φ, height h along e_θ.
+#[test]
+fn reprojected_cells_have_equal_area() {
+    let h = 2.5;
+    for grid in GRIDS {
+        let l = DppLayout::new(&ProjectionSpace::QUALITY_TEST, config(grid, 1.5, h)).unwrap();
+        let mut worst = 0.0f64;
+        for i in 0..l.dir_count[1] {
+            for j in 0..l.dir_count[0] {
+                let (n_phi, n_w) = l.global(i, j);
+                let d = l.config.direction(n_phi, n_w);
+                let [us, vs] = l.config.steps(n_phi, n_w);
+                // Cell edges on P, projected along d onto the plane orthogonal to d.
+                let proj = |v: DVec3| v - d * v.dot(d);
+                let a = proj(DVec3::new(us, 0.0, 0.0));
+                let b = proj(DVec3::new(0.0, vs, 0.0));
+                let area = a.cross(b).length();
+                let phi = n_phi as f64 * l.config.dir_step();
+                let e_phi = DVec3::new(phi.cos(), 0.0, -phi.sin());
+                let e_theta = d.cross(e_phi);
+                for rel in [
+                    (area - h * h) / (h * h),
+                    (a.dot(e_phi) - h) / h,
+                    (b.dot(e_theta).abs() - h) / h,
+                ] {
+                    worst = worst.max(rel.abs());
+                }
+            }
+        }
+        eprintln!(
+            "{grid:?}: {} directions, worst relative deviation from h x h: {worst:.2e}",
+            l.directions()
+        );
+        assert!(worst < 1e-6, "{grid:?}: {worst}");
+    }
+}
+
+/// Misses among `n` random valid rays of `layout` (parallel, reproducible).
+fn misses(layout: &DppLayout, n: usize) -> usize {
+    let chunks = 16;
+    (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut rng = SplitMix(0xc0ffee + c as u64);
+            (0..n / chunks)
+                .filter(|_| {
+                    let (_, _, line) = layout.space.sample_ray(&mut rng);
+                    !layout.covers(&layout.coords(&line))
+                })
+                .count()
+        })
+        .sum()
+}
+
+#[test]
+fn a_million_random_valid_rays_are_covered() {
+    for (name, sp) in [
+        ("reference", ProjectionSpace::REFERENCE),
+        ("quality-test", ProjectionSpace::QUALITY_TEST),
+    ] {
+        for grid in GRIDS {
+            let l = DppLayout::new(&sp, config(grid, 1.0, 2.0)).unwrap();
+            let t = std::time::Instant::now();
+            let n = 1_000_000;
+            let m = misses(&l, n);
+            eprintln!(
+                "{name} {grid:?} (1 deg, 2 mm): {} directions, {:.1} M samples; {m} of {n} rays \
+                 missed in {:.2} s",
+                l.directions(),
+                l.total_samples as f64 / 1e6,
+                t.elapsed().as_secs_f64()
+            );
+            assert_eq!(m, 0, "{name} {grid:?}");
+        }
+    }
+}
+
+#[test]
+fn eps1_matches_brute_force_against_the_nearest_stored_ray() {
+    let sp = ProjectionSpace::REFERENCE;
+    let z_range = [-160.0, 140.0];
+    for grid in GRIDS {
+        let l = DppLayout::new(&sp, config(grid, 1.0, 2.0)).unwrap();
+        let mut rng = SplitMix(5);
+        for _ in 0..200 {
+            let (_, _, line) = sp.sample_ray(&mut rng);
+            // The nearest stored ray, through the layout's own indices.
+            let c = l.coords(&line);
+            let (i, j) = (c.dir[1].round() as u32, c.dir[0].round() as u32);
+            let (n_phi, n_w) = l.global(i, j);
+            let [us, vs] = l.config.steps(n_phi, n_w);
+            let (k, ll) = (
+                (c.pos[0] / us).round() as i64,
+                (c.pos[1] / vs).round() as i64,
+            );
+            let stored = l.sample_line(i, j, k, ll);
+            let at = |line: &Line, z: f64| glam::DVec2::from(line.at_z(z));
+            let n = 20_000;
+            let dz = (z_range[1] - z_range[0]) / n as f64;
+            let brute: f64 = (0..n)
+                .map(|s| {
+                    let z = z_range[0] + (s as f64 + 0.5) * dz;
+                    (at(&line, z) - at(&stored, z)).length() * dz
+                })
+                .sum();
+            let e = eps1_dpp(&l.config, &line, z_range);
+            assert!(
+                (e - brute).abs() <= 1e-5 * brute.max(1e-6),
+                "{grid:?}: {e} vs {brute}"
+            );
+        }
+    }
+}
+
+#[test]
+fn planner_trades_directions_against_positions_under_a_budget() {
+    let sp = ProjectionSpace::REFERENCE;
+    let z_range = [-180.0, 180.0];
+    let opts = DppPlanOptions {
+        n_rays: 4000,
+        ..Default::default()
+    };
+    for grid in GRIDS {
+        let mut best = Vec::new();
+        for budget in [64u64 << 20, 256 << 20] {
+            let c = plan_dpp(&sp, grid, z_range, budget, 2, &opts).unwrap();
+            eprintln!(
+                "{grid:?}, {} MiB:\n{}",
+                budget >> 20,
+                format_dpp_candidates(&c, 4)
+            );
+            assert!(c.iter().all(|c| c.bytes <= budget));
+            assert!(c
+                .windows(2)
+                .all(|w| w[0].eps1.mean_mm2 <= w[1].eps1.mean_mm2));
+            // The finest fitting steps use the budget.
+            assert!(c[0].bytes as f64 > 0.9 * budget as f64, "{:?}", c[0]);
+            // The optimum is a balance, not an end of the ratio grid.
+            let r = c[0].ratio();
+            assert!(r > opts.ratios_mm_per_deg[0] && r < *opts.ratios_mm_per_deg.last().unwrap());
+            let l = DppLayout::new(&sp, c[0].config).unwrap();
+            assert_eq!(l.total_samples, c[0].samples);
+            best.push(c[0].eps1.mean_mm2);
+        }
+        assert!(best[1] < best[0], "{best:?}");
+    }
+    assert!(plan_dpp(&sp, DirGrid::Spherical, z_range, 1 << 10, 2, &opts).is_err());
+    let _ = summarize_eps1(vec![1.0], z_range);
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("lfdrr-test-dpp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+struct Scene {
+    vol: Volume,
+    geo: BeamGeometry,
+    space: ProjectionSpace,
+}
+
+fn scene() -> Scene {
+    let vol = Phantom::thorax()
+        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
+        .unwrap();
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(48, 48, [160.0, 160.0], 1000.0, 1600.0).unwrap();
+    let space = ProjectionSpace {
+        field_mm: [160.0, 160.0],
+        d_si_mm: 1000.0,
+        pd_max_mm: [10.0, 10.0, 10.0],
+        tau_deg: 5.0,
+    };
+    Scene { vol, geo, space }
+}
+
+fn small_opts() -> BakeOptions {
+    BakeOptions {
+        block_samples: 40_000,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn bake_render_and_store_round_trip() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
+    let renderer = DppRenderer::new(&ctx.device).unwrap();
+    let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
+    let density = density_of(&s.vol);
+    let vfb = voxel_from_beam_f32(&s.vol, &frame.ct_from_beam());
+    let dir = tmp("roundtrip");
+    for grid in GRIDS {
+        let layout = DppLayout::new(&s.space, config(grid, 2.0, 4.0)).unwrap();
+        eprintln!(
+            "{grid:?}: {:?} directions, {} samples, patch-area ratio {:.4}",
+            layout.dir_count,
+            layout.total_samples,
+            layout.patch_area_ratio()
+        );
+        let path = dir.join(format!("{}.zarr", grid.parameterization()));
+        let rep = bake_dpp(
+            &ctx.device,
+            &ctx.queue,
+            &baker,
+            &gv,
+            &s.vol,
+            &layout,
+            &frame,
+            &path,
+            &small_opts(),
+        )
+        .unwrap();
+        assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
+        let field = LightFieldDpp::open(&path, Some(&s.vol)).unwrap();
+        assert_eq!(field.layout.windows, layout.windows);
+        assert_eq!(field.meta.parameterization, grid.parameterization());
+        assert_eq!(
+            read_common_meta(&path).unwrap().parameterization,
+            grid.parameterization()
+        );
+
+        // Baked samples vs the CPU twin, on a spread of samples.
+        let params = DppParams::from(&layout);
+        let mut rng = SplitMix(9);
+        let mut checked = 0;
+        while checked < 2000 {
+            let d = (rng.next_f64() * layout.windows.len() as f64) as usize;
+            let w = layout.windows[d];
+            if w.is_empty() {
+                continue;
+            }
+            let local = (rng.next_f64() * w.len() as f64) as u32;
+            let cpu = bake_sample_dpp_cpu(
+                &density,
+                s.vol.dims,
+                &params,
+                &WindowGpu::from(&w),
+                d as u32,
+                local,
+                &vfb,
+                0.5,
+            );
+            let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
+            assert!(
+                (cpu - gpu_v).abs() <= 1e-3 * cpu.abs().max(1.0),
+                "{grid:?} direction {d} local {local}: {cpu} vs {gpu_v}"
+            );
+            checked += 1;
+        }
+
+        // Render: GPU vs CPU twin vs the ray-march that baked it.
+        let gfield =
+            GpuDpp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+        for pose in [
+            Pose::IDENTITY,
+            Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]),
+            Pose::new([0.0, 0.0, 5.0], [-10.0, 10.0, -10.0]),
+        ] {
+            assert!(s.space.check_pose(&pose).is_ok());
+            let fan = FanBeam::from(&s.geo.ray_fan_beam(&pose));
+            let lf = renderer
+                .render(&ctx.device, &ctx.queue, &gfield, &[fan], 48, 48)
+                .unwrap();
+            assert!(
+                lf.iter().all(|v| v.is_finite()),
+                "{grid:?}: coverage failure at pose {pose}"
+            );
+            let cpu = render_dpp_cpu(&field.layout, &field.samples, &fan, 48, 48);
+            let ag = compare(&lf, &cpu);
+            assert!(
+                ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64,
+                "{grid:?} {pose}: {ag:?}"
+            );
+            let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
+            let truth = rm
+                .render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5)
+                .unwrap();
+            let ag = compare(&lf, &truth);
+            eprintln!("{grid:?} pose {pose}: DPP vs ray-march {ag:?}");
+            assert!(ag.cc > 0.99, "{grid:?} {pose}: {ag:?}");
+        }
+
+        // The session serves it too, with the same pixels.
+        let session = AnySession::open(&ctx.device, &ctx.queue, &path, Some(&s.vol)).unwrap();
+        assert_eq!(
+            session.method_name(RenderedBy::LightField),
+            format!("lightfield-{}", grid.parameterization())
+        );
+        let pose = Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]);
+        let (img, how) = session
+            .render(&ctx.device, &ctx.queue, &s.geo, &[pose], false, 0.5)
+            .unwrap();
+        assert_eq!(how, vec![RenderedBy::LightField]);
+        let direct = renderer
+            .render(
+                &ctx.device,
+                &ctx.queue,
+                &gfield,
+                &[FanBeam::from(&s.geo.ray_fan_beam(&pose))],
+                48,
+                48,
+            )
+            .unwrap();
+        assert_eq!(img, direct);
+        let outside = Pose::new([0.0; 3], [0.0, 0.0, 30.0]);
+        let e = session
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], false, 0.5)
+            .unwrap_err();
+        assert!(matches!(e, lfdrr::Error::OutsideSpace(_)), "{e}");
+        let (_, how) = session
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], true, 0.5)
+            .unwrap();
+        assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn interrupted_bake_resumes_to_identical_field() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
+    let layout = DppLayout::new(&s.space, config(DirGrid::EqualArea, 2.0, 5.0)).unwrap();
+    assert!(plan_blocks_dpp(&layout, 40_000).len() > 3);
+    let dir = tmp("resume");
+    let opts = BakeOptions {
+        sample_type: SampleType::U16,
+        ..small_opts()
+    };
+    let bake = |path: &std::path::Path, o: &BakeOptions| {
+        bake_dpp(
+            &ctx.device,
+            &ctx.queue,
+            &baker,
+            &gv,
+            &s.vol,
+            &layout,
+            &frame,
+            path,
+            o,
+        )
+        .unwrap()
+    };
+    let whole = dir.join("whole.zarr");
+    bake(&whole, &opts);
+    let part = dir.join("part.zarr");
+    let stop = BakeOptions {
+        stop_after_blocks: Some(2),
+        ..opts.clone()
+    };
+    let r = bake(&part, &stop);
+    assert!(!r.finished && r.blocks_baked == 2);
+    assert!(!part.exists(), "an unfinished bake must not look finished");
+    assert!(LightFieldDpp::open(&part, None).is_err());
+    let r = bake(&part, &opts);
+    assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
+    let a = LightFieldDpp::open(&whole, None).unwrap();
+    let b = LightFieldDpp::open(&part, None).unwrap();
+    assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
+    assert_eq!(plan_blocks_dpp(&layout, 40_000).len(), r.blocks_total);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn wrong_fields_are_refused() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let dir = tmp("refuse");
+    let dpp = dir.join("dpp.zarr");
+    let layout = DppLayout::new(&s.space, config(DirGrid::Spherical, 4.0, 12.0)).unwrap();
+    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
+    let bake = |o: &BakeOptions| {
+        bake_dpp(
+            &ctx.device,
+            &ctx.queue,
+            &baker,
+            &gv,
+            &s.vol,
+            &layout,
+            &frame,
+            &dpp,
+            o,
+        )
+    };
+    bake(&BakeOptions::default()).unwrap();
+    // Another CT.
+    let mut other = s.vol.clone();
+    other.hu[100] += 1.0;
+    let e = LightFieldDpp::open(&dpp, Some(&other))
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("re-bake"), "{e}");
+    // Baking again onto a finished field without overwrite.
+    let e = bake(&BakeOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("exists"), "{e}");
+    // A 2PP is not a DPP, and the other way round; either opens as AnyField.
+    let p2 = dir.join("2pp.zarr");
+    let small = Slab2ppLayout::new(
+        &s.space,
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 12.0,
+            uv_step_mm: 12.0,
+        },
+    )
+    .unwrap();
+    let baker2 = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker2,
+        &gv,
+        &s.vol,
+        &small,
+        &frame,
+        &p2,
+        &BakeOptions::default(),
+    )
+    .unwrap();
+    let e = LightFieldDpp::open(&p2, None).err().expect("refused");
+    assert!(e.to_string().contains("not a DPP"), "{e}");
+    let e = LightField2pp::open(&dpp, None).err().expect("refused");
+    assert!(e.to_string().contains("not a 2PP"), "{e}");
+    assert!(matches!(
+        AnyField::open(&p2, None).unwrap(),
+        AnyField::TwoPlane(_)
+    ));
+    assert!(matches!(
+        AnyField::open(&dpp, None).unwrap(),
+        AnyField::Dpp(_)
+    ));
+    // The 2PP-typed session serves 2PP fields only, and says so.
+    assert!(FieldSession::open(&ctx.device, &ctx.queue, &p2, None).is_ok());
+    let e = FieldSession::open(&ctx.device, &ctx.queue, &dpp, None)
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("AnySession"), "{e}");
+    // Attributes edited after the bake: a lattice that no longer matches, a moved plane.
+    let attrs_path = dpp.join("zarr.json");
+    let original = std::fs::read_to_string(&attrs_path).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["attributes"]["config"]["dir_step_deg"] = serde_json::json!(3.0);
+    std::fs::write(&attrs_path, json.to_string()).unwrap();
+    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    eprintln!("edited lattice: {e}");
+    assert!(
+        e.to_string().contains("windows") || e.to_string().contains("lattice"),
+        "{e}"
+    );
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["attributes"]["plane_z_mm"] = serde_json::json!(5.0);
+    std::fs::write(&attrs_path, json.to_string()).unwrap();
+    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    assert!(e.to_string().contains("plane P"), "{e}");
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["attributes"]["parameterization"] = serde_json::json!("dpp-equal-area");
+    std::fs::write(&attrs_path, json.to_string()).unwrap();
+    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    assert!(e.to_string().contains("disagrees"), "{e}");
+    std::fs::write(&attrs_path, &original).unwrap();
+    assert!(LightFieldDpp::open(&dpp, Some(&s.vol)).is_ok());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// `lfdrr bake --param dpp*` (explicit steps or the planner), `lfdrr plan --param dpp` and
+/// `lfdrr render --field` from a DPP, through the binary.
+#[test]
+fn cli_bakes_plans_and_renders_dpp_fields() {
+    use std::process::Command;
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+            .args(args)
+            .output()
+            .expect("lfdrr runs");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
+    };
+    let d = tmp("cli");
+    let vol = Phantom::thorax()
+        .voxelize([40, 28, 32], [8.0; 3], 1)
+        .unwrap();
+    let ct = d.join("ct.mha");
+    lfdrr::volume::metaimage::write_mha(&ct, &vol).unwrap();
+    let ct_s = ct.display().to_string();
+    let field = d.join("ea.zarr").display().to_string();
+    let (ok, out) = run(&[
+        "bake",
+        "--ct",
+        &ct_s,
+        "--param",
+        "dpp-equal-area",
+        "--dir-step",
+        "3",
+        "--pos-step",
+        "10",
+        "--sample",
+        "f16",
+        "--out",
+        &field,
+    ]);
+    assert!(ok && out.contains("dpp-equal-area layout"), "{out}");
+    let stored = LightFieldDpp::open(std::path::Path::new(&field), Some(&vol)).unwrap();
+    assert_eq!(stored.meta.config.grid, DirGrid::EqualArea);
+    assert_eq!(stored.meta.sample_type, "f16");
+    let drr = d.join("drr.npy");
+    let (ok, out) = run(&[
+        "render",
+        "--field",
+        &field,
+        "--pose",
+        "2,-1,1,5,-5,5",
+        "--pixels",
+        "32",
+        "--out",
+        &drr.display().to_string(),
+    ]);
+    assert!(ok, "{out}");
+    assert!(std::fs::read(&drr).unwrap().len() > 32 * 32 * 4);
+    // The planner chooses the steps under the budget.
+    let planned = d.join("planned.zarr").display().to_string();
+    let (ok, out) = run(&[
+        "bake", "--ct", &ct_s, "--param", "dpp", "--budget", "1MiB", "--out", &planned,
+    ]);
+    assert!(ok && out.contains("DPP candidates"), "{out}");
+    let f = LightFieldDpp::open(std::path::Path::new(&planned), None).unwrap();
+    assert!(
+        f.layout.total_samples * 2 <= 1 << 20,
+        "{}",
+        f.layout.total_samples
+    );
+    let (ok, out) = run(&[
+        "plan", "--ct", &ct_s, "--param", "dpp", "--budget", "4MiB", "--rays", "2000",
+    ]);
+    assert!(ok && out.contains("best: directional step"), "{out}");
+    // Steps of the other parameterization are refused, by name.
+    let (ok, out) = run(&[
+        "bake",
+        "--ct",
+        &ct_s,
+        "--dir-step",
+        "2",
+        "--pos-step",
+        "4",
+        "--out",
+        &field,
+    ]);
+    assert!(!ok && out.contains("DPP steps"), "{out}");
+    let (ok, out) = run(&[
+        "bake", "--ct", &ct_s, "--param", "dpp", "--z-st", "0", "--out", &field,
+    ]);
+    assert!(!ok && out.contains("2PP planes"), "{out}");
+    let (ok, out) = run(&[
+        "bake",
+        "--ct",
+        &ct_s,
+        "--param",
+        "dpp",
+        "--dir-step",
+        "2",
+        "--out",
+        &field,
+    ]);
+    assert!(!ok && out.contains("--pos-step"), "{out}");
+    let _ = std::fs::remove_dir_all(d);
+}

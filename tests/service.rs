@@ -1,0 +1,1206 @@
+//! The DRR service end to end on a small phantom field baked here: every endpoint, the
+//! bad-request matrix (each status and message), bitwise identity with a direct
+//! `FieldSession::render` and with `lfdrr render --field`, the ray-march fallback, concurrent
+//! clients, the 503 path of a full queue, graceful shutdown (in-flight requests complete), the
+//! start-up refusals, and `lfdrr serve` exiting 0 on SIGTERM. Servers bind 127.0.0.1:0.
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use common::gpu;
+use lfdrr::geometry::{BeamGeometry, Detector, Pose};
+use lfdrr::gpu::shaders::Sampling;
+use lfdrr::gpu::GpuContext;
+use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::field::Frame;
+use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::physics::Quantity;
+use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
+use lfdrr::service::{self, Limits, ServiceConfig, ServiceError, ServiceState};
+use lfdrr::volume::phantom::Phantom;
+use lfdrr::volume::Volume;
+
+/// Test detector: 64x64 pixels over the space's 200x200 mm field.
+const PX: u32 = 64;
+const DET: &str = r#"{"pixels":[64,64],"field_mm":[200,200]}"#;
+
+fn space() -> ProjectionSpace {
+    ProjectionSpace {
+        field_mm: [200.0, 200.0],
+        d_si_mm: 1000.0,
+        pd_max_mm: [10.0, 10.0, 10.0],
+        tau_deg: 5.0,
+    }
+}
+
+fn phantom() -> Volume {
+    Phantom::thorax()
+        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
+        .unwrap()
+}
+
+/// The field (baked once per test process) and the phantom it was baked from.
+fn field() -> &'static (PathBuf, Volume) {
+    static FIELD: OnceLock<(PathBuf, Volume)> = OnceLock::new();
+    FIELD.get_or_init(|| {
+        let ctx = gpu();
+        let vol = phantom();
+        let geo = BeamGeometry::reference(vol.center_mm());
+        let layout = Slab2ppLayout::new(
+            &space(),
+            Slab2ppConfig {
+                z_st_mm: 0.0,
+                z_uv_mm: 150.0,
+                st_step_mm: 8.0,
+                uv_step_mm: 6.0,
+            },
+        )
+        .unwrap();
+        let dir = std::env::temp_dir().join(format!("lfdrr-test-service-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("thorax.zarr");
+        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
+        let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+        let t = Instant::now();
+        bake_2pp(
+            &ctx.device,
+            &ctx.queue,
+            &baker,
+            &gv,
+            &vol,
+            &layout,
+            &Frame::of(&geo),
+            &path,
+            &BakeOptions::default(),
+        )
+        .unwrap();
+        eprintln!(
+            "baked {} samples into {} in {:.1} s",
+            layout.total_samples,
+            path.display(),
+            t.elapsed().as_secs_f64()
+        );
+        (path, vol)
+    })
+}
+
+/// A server running on its own tokio runtime thread, stopped on drop.
+struct Server {
+    base: String,
+    state: ServiceState,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    done: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+impl Server {
+    fn start(ctx: &GpuContext, with_ct: bool, config: ServiceConfig) -> Server {
+        let (path, vol) = field();
+        let f = service::load_field(
+            &ctx.device,
+            &ctx.queue,
+            "thorax",
+            path,
+            with_ct.then_some(vol),
+        )
+        .unwrap();
+        let state = ServiceState::start(
+            ctx.device.clone(),
+            ctx.queue.clone(),
+            ctx.adapter_line(),
+            vec![f],
+            config,
+        )
+        .unwrap();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+        let st = state.clone();
+        let done = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            rt.block_on(async move {
+                let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+                addr_tx.send(l.local_addr()?).unwrap();
+                service::serve(l, st, async {
+                    let _ = stop_rx.await;
+                })
+                .await
+            })
+        });
+        let addr = addr_rx.recv_timeout(Duration::from_secs(30)).unwrap();
+        Server {
+            base: format!("http://{addr}"),
+            state,
+            stop: Some(stop_tx),
+            done: Some(done),
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    fn begin_stop(&mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+    }
+
+    /// Stops the server and returns what `serve` returned.
+    fn stop(mut self) -> std::io::Result<()> {
+        self.begin_stop();
+        self.done.take().unwrap().join().unwrap()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.begin_stop();
+        if let Some(d) = self.done.take() {
+            let _ = d.join();
+        }
+    }
+}
+
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(300)))
+        .build()
+        .into()
+}
+
+struct Reply {
+    status: u16,
+    headers: HashMap<String, String>,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn header(&self, k: &str) -> &str {
+        self.headers
+            .get(k)
+            .map(String::as_str)
+            .unwrap_or_else(|| panic!("no header {k} in {:?}", self.headers))
+    }
+    fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+    /// The refusal's message, checking the JSON error body matches the status.
+    fn error(&self) -> String {
+        let j = self.json();
+        assert_eq!(j["status"].as_u64(), Some(self.status as u64), "{j}");
+        j["error"].as_str().unwrap().to_string()
+    }
+    fn f32s(&self) -> Vec<f32> {
+        bytemuck::pod_collect_to_vec(&self.body)
+    }
+}
+
+fn read(resp: Result<ureq::http::Response<ureq::Body>, ureq::Error>) -> Reply {
+    let mut resp = resp.expect("HTTP exchange");
+    let headers = resp
+        .headers()
+        .iter()
+        .map(|(k, v)| (k.as_str().to_string(), v.to_str().unwrap_or("").to_string()))
+        .collect();
+    let status = resp.status().as_u16();
+    let body = resp
+        .body_mut()
+        .with_config()
+        .limit(1 << 30)
+        .read_to_vec()
+        .unwrap();
+    Reply {
+        status,
+        headers,
+        body,
+    }
+}
+
+fn post(a: &ureq::Agent, url: &str, body: &str) -> Reply {
+    read(
+        a.post(url)
+            .header("content-type", "application/json")
+            .send(body),
+    )
+}
+
+fn get(a: &ureq::Agent, url: &str) -> Reply {
+    read(a.get(url).call())
+}
+
+fn pose_json(p: &Pose) -> String {
+    let [rx, ry, rz] = p.rotation_deg;
+    let [tx, ty, tz] = p.translation_mm;
+    serde_json::to_string(&[rx, ry, rz, tx, ty, tz]).unwrap()
+}
+
+fn drr_body(p: &Pose, extra: &str) -> String {
+    format!(
+        r#"{{"field":"thorax","pose":{},"detector":{DET}{extra}}}"#,
+        pose_json(p)
+    )
+}
+
+/// The geometry the service builds for the test detector.
+fn geo_64() -> BeamGeometry {
+    let (path, _) = field();
+    let meta = lfdrr::lightfield::field::read_meta(path).unwrap();
+    let mut g = BeamGeometry::reference(glam::DVec3::from_array(meta.frame.isocenter_mm));
+    g.detector = Detector::from_field(PX, PX, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    g
+}
+
+/// The images a direct `FieldSession::render` gives, with the quantity applied as the CLI does.
+fn direct(
+    session: &FieldSession,
+    ctx: &GpuContext,
+    geo: &BeamGeometry,
+    poses: &[Pose],
+    fallback: bool,
+    q: Quantity,
+    mu: f64,
+) -> (Vec<f32>, Vec<RenderedBy>) {
+    let (mut img, how) = session
+        .render(&ctx.device, &ctx.queue, geo, poses, fallback, 0.5)
+        .unwrap();
+    q.apply(&mut img, mu as f32);
+    (img, how)
+}
+
+fn random_poses(n: usize, seed: u64) -> Vec<Pose> {
+    let mut rng = SplitMix(seed);
+    (0..n).map(|_| space().sample_pose(&mut rng)).collect()
+}
+
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+#[test]
+fn every_endpoint_answers_and_images_match_a_direct_render() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let (path, _) = field();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
+    let geo = geo_64();
+
+    let h = get(&a, &srv.url("/healthz"));
+    assert_eq!(h.status, 200);
+    let hj = h.json();
+    assert_eq!(hj["status"], "ok");
+    assert_eq!(hj["fields"][0], "thorax");
+    assert!(hj["adapter"].as_str().unwrap().len() > 3, "{hj}");
+
+    let f = get(&a, &srv.url("/v1/fields"));
+    assert_eq!(f.status, 200);
+    let fj = f.json();
+    let info = &fj["fields"][0];
+    assert_eq!(info["name"], "thorax");
+    assert_eq!(info["parameterization"], "2pp");
+    assert_eq!(info["space"]["tau_deg"], 5.0);
+    assert_eq!(info["samples"].as_u64(), Some(session.total_samples));
+    assert_eq!(
+        info["bytes_on_device"].as_u64(),
+        Some(session.device_bytes())
+    );
+    assert!(info["bytes_on_disk"].as_u64().unwrap() > 0);
+    assert_eq!(info["ct_hash"], session.meta.ct.content_hash.as_str());
+    assert_eq!(info["has_ct"], false);
+    let estimate = info["error_estimate"].as_str().unwrap().to_string();
+    assert!(estimate.starts_with("eps1-mean-dev-mm="), "{estimate}");
+
+    let o = get(&a, &srv.url("/openapi.json"));
+    assert_eq!(o.status, 200);
+    let oj = o.json();
+    assert!(oj["openapi"].as_str().unwrap().starts_with("3."));
+    for p in [
+        "/v1/drr",
+        "/v1/drr/batch",
+        "/v1/fields",
+        "/healthz",
+        "/metrics",
+        "/openapi.json",
+    ] {
+        assert!(oj["paths"].get(p).is_some(), "openapi lacks {p}");
+    }
+
+    // One pose in every format and quantity: the same bytes as the direct render.
+    let pose = Pose::new([2.0, -1.5, 3.0], [4.0, -7.5, 6.0]);
+    for (q, qname, mu) in [
+        (Quantity::LineIntegral, None, 0.02),
+        (Quantity::Wepl, Some("wepl"), 0.02),
+        (Quantity::Intensity, Some("intensity"), 0.031),
+    ] {
+        let (want, how) = direct(&session, &ctx, &geo, &[pose], false, q, mu);
+        assert_eq!(how, vec![RenderedBy::LightField]);
+        let extra = |fmt: &str| {
+            let mut s = format!(r#","format":"{fmt}""#);
+            if let Some(n) = qname {
+                s += &format!(r#","quantity":"{n}","mu_water":{mu}"#);
+            }
+            s
+        };
+        let r = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, &extra("f32")));
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.header("x-width"), "64");
+        assert_eq!(r.header("x-height"), "64");
+        assert_eq!(r.header("x-dtype"), "float32");
+        assert_eq!(r.header("x-method"), "lightfield-2pp");
+        assert_eq!(r.header("x-quantity"), q.name());
+        assert_eq!(r.header("x-error-estimate"), estimate);
+        assert_eq!(r.header("content-type"), "application/octet-stream");
+        assert!(
+            same_bits(&r.f32s(), &want),
+            "{qname:?}: f32 differs from the direct render"
+        );
+        let r = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, &extra("npy")));
+        assert_eq!(r.status, 200);
+        assert_eq!(r.body, lfdrr::output::npy_bytes(&want, &[64, 64]));
+        let r = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, &extra("exr")));
+        assert_eq!(r.status, 200);
+        assert_eq!(r.header("content-type"), "image/x-exr");
+        assert_eq!(r.body, lfdrr::output::exr_bytes(&want, 64, 64).unwrap());
+        let r = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, &extra("png")));
+        assert_eq!(r.status, 200);
+        assert_eq!(r.header("x-dtype"), "uint16");
+        assert_eq!(r.header("content-type"), "image/png");
+        assert!(r.header("x-window").contains(','));
+        assert_eq!(r.body, lfdrr::output::png_bytes(&want, 64, 64, None));
+    }
+
+    // The default detector is the reference one: 512x512 over 200x200 mm at SID 1600.
+    let r = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &format!(
+            r#"{{"field":"thorax","pose":{},"format":"f32"}}"#,
+            pose_json(&pose)
+        ),
+    );
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!((r.header("x-width"), r.header("x-height")), ("512", "512"));
+    let mut g512 = geo;
+    g512.detector = Detector::from_field(512, 512, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let (want, _) = direct(
+        &session,
+        &ctx,
+        &g512,
+        &[pose],
+        false,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    assert!(same_bits(&r.f32s(), &want));
+
+    // A batch: one contiguous array, npy [n, rows, cols] or raw f32.
+    let poses = random_poses(7, 11);
+    let list = serde_json::to_string(
+        &poses
+            .iter()
+            .map(|p| serde_json::from_str::<serde_json::Value>(&pose_json(p)).unwrap())
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let (want, _) = direct(&session, &ctx, &geo, &poses, false, Quantity::Wepl, 0.02);
+    let r = post(
+        &a,
+        &srv.url("/v1/drr/batch"),
+        &format!(r#"{{"field":"thorax","poses":{list},"quantity":"wepl","detector":{DET}}}"#),
+    );
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.header("x-count"), "7");
+    assert_eq!(r.header("content-type"), "application/x-npy");
+    assert_eq!(r.header("x-method"), ["lightfield-2pp"; 7].join(","));
+    assert_eq!(r.body, lfdrr::output::npy_bytes(&want, &[7, 64, 64]));
+    let r = post(
+        &a,
+        &srv.url("/v1/drr/batch"),
+        &format!(
+            r#"{{"field":"thorax","poses":{list},"quantity":"wepl","detector":{DET},"format":"f32"}}"#
+        ),
+    );
+    assert_eq!(r.status, 200);
+    assert!(same_bits(&r.f32s(), &want));
+
+    // Metrics: Prometheus text with what was just served.
+    let m = get(&a, &srv.url("/metrics"));
+    assert_eq!(m.status, 200);
+    assert!(m.header("content-type").starts_with("text/plain"));
+    let text = String::from_utf8(m.body).unwrap();
+    assert!(
+        text.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"200\"} 13"),
+        "{text}"
+    );
+    assert!(
+        text.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr/batch\",status=\"200\"} 2"),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"+Inf\"} 13"
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("lfdrr_gpu_submission_seconds_count"),
+        "{text}"
+    );
+    assert!(text.contains("lfdrr_gpu_poses_total 27"), "{text}");
+    assert!(text.contains("lfdrr_queue_depth 0"), "{text}");
+    assert!(text.contains("lfdrr_queue_capacity 64"), "{text}");
+    srv.stop().unwrap();
+}
+
+#[test]
+fn service_bytes_equal_the_cli_render_bitwise() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let (path, _) = field();
+    let dir = path.parent().unwrap().join("cli");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cli = |args: &[&str], out: &Path| {
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+            .arg("render")
+            .arg("--light-field")
+            .arg(path)
+            .args(["--pixels", "64", "--field", "200"])
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        std::fs::read(out).unwrap()
+    };
+    let pose = Pose::new([-3.0, 2.25, 1.0], [-8.0, 5.5, -9.0]);
+    for (q, mu) in [
+        ("line-integral", "0.02"),
+        ("intensity", "0.027"),
+        ("wepl", "0.02"),
+    ] {
+        let out = dir.join(format!("{q}.npy"));
+        let want = cli(
+            &[
+                "--pose",
+                &pose.to_string(),
+                "--quantity",
+                q,
+                "--mu-water",
+                mu,
+            ],
+            &out,
+        );
+        let r = post(
+            &a,
+            &srv.url("/v1/drr"),
+            &drr_body(
+                &pose,
+                &format!(r#","format":"npy","quantity":"{q}","mu_water":{mu}"#),
+            ),
+        );
+        assert_eq!(r.status, 200);
+        assert_eq!(
+            r.body, want,
+            "{q}: service npy differs from `lfdrr render --field`"
+        );
+        eprintln!("{q}: {} bytes identical to the CLI's", want.len());
+    }
+    // A batch against `--poses FILE` (an npy stack).
+    let poses = random_poses(5, 77);
+    let list_file = dir.join("poses.txt");
+    std::fs::write(
+        &list_file,
+        poses.iter().map(|p| format!("{p}\n")).collect::<String>(),
+    )
+    .unwrap();
+    let want = cli(
+        &["--poses", list_file.to_str().unwrap()],
+        &dir.join("stack.npy"),
+    );
+    let list: Vec<String> = poses.iter().map(pose_json).collect();
+    let r = post(
+        &a,
+        &srv.url("/v1/drr/batch"),
+        &format!(
+            r#"{{"field":"thorax","poses":[{}],"detector":{DET}}}"#,
+            list.join(",")
+        ),
+    );
+    assert_eq!(r.status, 200);
+    assert_eq!(
+        r.body, want,
+        "batch npy differs from `lfdrr render --field --poses`"
+    );
+    srv.stop().unwrap();
+}
+
+#[test]
+fn bad_requests_get_their_status_and_a_message() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        limits: Limits {
+            max_pixels: 128 * 128,
+            max_batch: 4,
+            max_body_bytes: 4096,
+        },
+        ..Default::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let a = agent();
+    let drr = srv.url("/v1/drr");
+    let batch = srv.url("/v1/drr/batch");
+    let ok_pose = "[0,0,0,0,0,0]";
+    let cases: Vec<(&str, String, String, u16, &str)> = vec![
+        (
+            "malformed JSON",
+            drr.clone(),
+            r#"{"field":"thorax","pose":[0,0,0,0,0,0]"#.into(),
+            400,
+            "invalid request body",
+        ),
+        (
+            "not JSON at all",
+            drr.clone(),
+            "pose=1".into(),
+            400,
+            "invalid request body",
+        ),
+        (
+            "unknown key",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","colour":"red"}}"#),
+            400,
+            "unknown field `colour`",
+        ),
+        (
+            "unknown detector key",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[8,8],"field_mm":[100,100],"pitch":1}}}}"#
+            ),
+            400,
+            "unknown field `pitch`",
+        ),
+        (
+            "missing format",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":{ok_pose}}}"#),
+            400,
+            "missing field `format`",
+        ),
+        (
+            "unknown format",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":{ok_pose},"format":"jpeg"}}"#),
+            400,
+            "unknown variant `jpeg`",
+        ),
+        (
+            "unknown quantity",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","quantity":"dose"}}"#),
+            400,
+            "unknown variant `dose`",
+        ),
+        (
+            "five pose numbers",
+            drr.clone(),
+            r#"{"field":"thorax","pose":[0,0,0,0,0],"format":"f32"}"#.into(),
+            400,
+            "invalid request body",
+        ),
+        (
+            "pose as a string",
+            drr.clone(),
+            r#"{"field":"thorax","pose":"0,0,0,0,0,0","format":"f32"}"#.into(),
+            400,
+            "invalid type",
+        ),
+        (
+            "NaN literal",
+            drr.clone(),
+            r#"{"field":"thorax","pose":[NaN,0,0,0,0,0],"format":"f32"}"#.into(),
+            400,
+            "invalid request body",
+        ),
+        (
+            "overflowing number",
+            drr.clone(),
+            r#"{"field":"thorax","pose":[0,0,0,1e999,0,0],"format":"f32"}"#.into(),
+            400,
+            "invalid request body",
+        ),
+        (
+            "unknown field name",
+            drr.clone(),
+            format!(r#"{{"field":"abdomen","pose":{ok_pose},"format":"f32"}}"#),
+            404,
+            "unknown field `abdomen`; loaded: thorax",
+        ),
+        (
+            "translation outside the space",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":[0,0,0,0,12.5,0],"format":"f32","detector":{DET}}}"#
+            ),
+            422,
+            "|ty| = 12.5000 mm exceeds pd_max 10 mm",
+        ),
+        (
+            "rotation outside the space",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":[0,0,6,0,0,0],"format":"f32","detector":{DET}}}"#),
+            422,
+            "rotation angle 6.0000 deg exceeds tau 5 deg",
+        ),
+        (
+            "fallback without a CT",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":[0,0,6,0,0,0],"format":"f32","detector":{DET},"fallback":"raymarch"}}"#
+            ),
+            422,
+            "the fallback needs the CT, none is loaded",
+        ),
+        (
+            "detector beyond the field",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[64,64],"field_mm":[260,200]}}}}"#
+            ),
+            422,
+            "beyond the field's +-100 mm",
+        ),
+        (
+            "too many pixels",
+            drr.clone(),
+            format!(r#"{{"field":"thorax","pose":{ok_pose},"format":"f32"}}"#),
+            422,
+            "262144 pixels exceeds this service's limit of 16384",
+        ),
+        (
+            "zero pixels",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[0,64],"field_mm":[100,100]}}}}"#
+            ),
+            422,
+            "both must be > 0",
+        ),
+        (
+            "mu_water not positive",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{DET},"mu_water":0}}"#
+            ),
+            422,
+            "mu_water = 0 /mm: must be > 0",
+        ),
+        (
+            "negative pixel count",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[-1,64],"field_mm":[100,100]}}}}"#
+            ),
+            400,
+            "invalid request body",
+        ),
+        (
+            "body too large",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","pad":"{}"}}"#,
+                "x".repeat(5000)
+            ),
+            413,
+            "request body exceeds this service's limit of 4096 bytes",
+        ),
+        (
+            "batch too large",
+            batch.clone(),
+            format!(
+                r#"{{"field":"thorax","poses":[{ok_pose},{ok_pose},{ok_pose},{ok_pose},{ok_pose}],"detector":{DET}}}"#
+            ),
+            413,
+            "5 poses exceed this service's limit of 4 per batch",
+        ),
+        (
+            "empty batch",
+            batch.clone(),
+            format!(r#"{{"field":"thorax","poses":[],"detector":{DET}}}"#),
+            422,
+            "the batch is empty",
+        ),
+        (
+            "one batch pose outside",
+            batch.clone(),
+            format!(r#"{{"field":"thorax","poses":[{ok_pose},[0,0,0,0,0,-11]],"detector":{DET}}}"#),
+            422,
+            "|tz| = 11.0000 mm exceeds pd_max 10 mm",
+        ),
+        (
+            "batch format png",
+            batch.clone(),
+            format!(r#"{{"field":"thorax","poses":[{ok_pose}],"format":"png"}}"#),
+            400,
+            "unknown variant `png`",
+        ),
+    ];
+    for (what, url, body, status, msg) in &cases {
+        let r = post(&a, url, body);
+        assert_eq!(
+            r.status,
+            *status,
+            "{what}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert_eq!(r.header("content-type"), "application/json", "{what}");
+        let e = r.error();
+        assert!(e.contains(msg), "{what}: `{e}` lacks `{msg}`");
+        eprintln!("{what}: {status} {e}");
+    }
+    // The outside-space refusal says how to get the pose rendered anyway.
+    let r = post(
+        &a,
+        &drr,
+        &format!(r#"{{"field":"thorax","pose":[0,0,0,0,12.5,0],"format":"f32","detector":{DET}}}"#),
+    );
+    assert!(r
+        .error()
+        .contains("outside the light field's projection space"));
+    assert!(r.error().contains("\"fallback\": \"raymarch\""));
+    // Unknown paths and methods get JSON too.
+    let r = get(&a, &srv.url("/v2/drr"));
+    assert_eq!(r.status, 404);
+    assert!(r.error().contains("no such endpoint"));
+    let r = get(&a, &drr);
+    assert_eq!(r.status, 405);
+    assert!(r.error().contains("GET is not allowed on /v1/drr"));
+    // Nothing reached the GPU, and the service still answers.
+    assert_eq!(srv.state.metrics.request_count("/v1/drr", 200), 0);
+    let r = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"f32""#));
+    assert_eq!(r.status, 200);
+    let text = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+    assert!(
+        text.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"400\"} 12"),
+        "{text}"
+    );
+    assert!(
+        text.contains("lfdrr_http_requests_total{endpoint=\"other\",status=\"404\"} 1"),
+        "{text}"
+    );
+    assert!(text.contains("lfdrr_gpu_poses_total 1\n"), "{text}");
+    srv.stop().unwrap();
+}
+
+#[test]
+fn fallback_raymarches_outside_poses_when_the_ct_is_loaded() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, true, ServiceConfig::default());
+    let a = agent();
+    let (path, vol) = field();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, Some(vol)).unwrap();
+    let geo = geo_64();
+    let fj = get(&a, &srv.url("/v1/fields")).json();
+    assert_eq!(fj["fields"][0]["has_ct"], true);
+    let outside = Pose::new([0.0, 0.0, 7.0], [0.0, 0.0, 0.0]);
+    // Without asking: still refused, naming the bound.
+    let r = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&outside, r#","format":"f32""#),
+    );
+    assert_eq!(r.status, 422);
+    assert!(r.error().contains("exceeds tau 5 deg"));
+    // Asking: ray-marched, and the response says so.
+    let r = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&outside, r#","format":"f32","fallback":"raymarch""#),
+    );
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.header("x-method"), "raymarch-fallback");
+    assert_eq!(r.header("x-error-estimate"), "unknown");
+    let (want, how) = direct(
+        &session,
+        &ctx,
+        &geo,
+        &[outside],
+        true,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
+    assert!(same_bits(&r.f32s(), &want));
+    // A batch mixing both: per-pose methods, and the same bits as one direct render.
+    let inside = Pose::new([1.0, 1.0, 1.0], [2.0, 3.0, 4.0]);
+    let r = post(
+        &a,
+        &srv.url("/v1/drr/batch"),
+        &format!(
+            r#"{{"field":"thorax","poses":[{},{}],"detector":{DET},"fallback":"raymarch","format":"f32"}}"#,
+            pose_json(&inside),
+            pose_json(&outside)
+        ),
+    );
+    assert_eq!(r.status, 200);
+    assert_eq!(r.header("x-method"), "lightfield-2pp,raymarch-fallback");
+    assert!(r.header("x-error-estimate").starts_with("eps1-"));
+    let (want, _) = direct(
+        &session,
+        &ctx,
+        &geo,
+        &[inside, outside],
+        true,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    assert!(same_bits(&r.f32s(), &want));
+    srv.stop().unwrap();
+}
+
+#[test]
+fn concurrent_clients_get_the_direct_render_bits() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let (path, _) = field();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
+    let geo = geo_64();
+    const CLIENTS: usize = 6;
+    const PER: usize = 8;
+    let poses = random_poses(CLIENTS * PER, 4242);
+    let (want, _) = direct(
+        &session,
+        &ctx,
+        &geo,
+        &poses,
+        false,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    let n_px = (PX * PX) as usize;
+    let url = srv.url("/v1/drr");
+    let t = Instant::now();
+    let results: Vec<Vec<(usize, Reply)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..CLIENTS)
+            .map(|c| {
+                let (url, poses) = (&url, &poses);
+                s.spawn(move || {
+                    let a = agent();
+                    (0..PER)
+                        .map(|k| {
+                            let i = c * PER + k;
+                            (i, post(&a, url, &drr_body(&poses[i], r#","format":"f32""#)))
+                        })
+                        .collect()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let mut max_batched = 0;
+    for (i, r) in results.into_iter().flatten() {
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert!(
+            same_bits(&r.f32s(), &want[i * n_px..(i + 1) * n_px]),
+            "pose {i}: differs from the direct render"
+        );
+        max_batched = max_batched.max(r.header("x-batched-with").parse::<usize>().unwrap());
+    }
+    eprintln!(
+        "{} requests from {CLIENTS} clients in {:.2} s; up to {max_batched} requests per GPU submission",
+        CLIENTS * PER,
+        t.elapsed().as_secs_f64()
+    );
+    assert_eq!(
+        srv.state.metrics.request_count("/v1/drr", 200),
+        (CLIENTS * PER) as u64
+    );
+    srv.stop().unwrap();
+}
+
+#[test]
+fn a_full_queue_answers_503_with_retry_after() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        queue_capacity: 1,
+        ..Default::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let (path, _) = field();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
+    let geo = geo_64();
+    let pose = Pose::new([1.0, 0.0, -1.0], [3.0, 2.0, 1.0]);
+    let (want, _) = direct(
+        &session,
+        &ctx,
+        &geo,
+        &[pose],
+        false,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    // Keep the worker busy with a large batch of 512x512 DRRs, then burst.
+    let big: Vec<String> = random_poses(64, 5).iter().map(pose_json).collect();
+    let big_body = format!(
+        r#"{{"field":"thorax","poses":[{}],"format":"f32"}}"#,
+        big.join(",")
+    );
+    let replies = std::thread::scope(|s| {
+        let busy = s.spawn(|| post(&agent(), &srv.url("/v1/drr/batch"), &big_body));
+        let t = Instant::now();
+        while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "the worker never started"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let burst: Vec<_> = (0..8)
+            .map(|_| {
+                s.spawn(|| {
+                    post(
+                        &agent(),
+                        &srv.url("/v1/drr"),
+                        &drr_body(&pose, r#","format":"f32""#),
+                    )
+                })
+            })
+            .collect();
+        let mut out: Vec<Reply> = burst.into_iter().map(|h| h.join().unwrap()).collect();
+        let b = busy.join().unwrap();
+        assert_eq!(b.status, 200);
+        assert_eq!(b.body.len(), 64 * 512 * 512 * 4);
+        out.push(post(
+            &agent(),
+            &srv.url("/v1/drr"),
+            &drr_body(&pose, r#","format":"f32""#),
+        ));
+        out
+    });
+    let (mut ok, mut busy) = (0, 0);
+    for r in &replies {
+        match r.status {
+            200 => {
+                assert!(same_bits(&r.f32s(), &want));
+                ok += 1;
+            }
+            503 => {
+                assert_eq!(r.header("retry-after"), "1");
+                assert!(r.error().contains("the GPU queue is full"), "{}", r.error());
+                busy += 1;
+            }
+            s => panic!("status {s}: {}", String::from_utf8_lossy(&r.body)),
+        }
+    }
+    eprintln!(
+        "burst of 8 on a queue of 1: {ok} answered (incl. one after), {busy} refused with 503"
+    );
+    assert!(busy >= 1, "no 503 from a queue of one under a burst of 8");
+    assert!(
+        ok >= 2,
+        "the queued request and the one after the burst must be answered"
+    );
+    assert_eq!(
+        replies.last().unwrap().status,
+        200,
+        "the service recovers after the burst"
+    );
+    srv.stop().unwrap();
+}
+
+#[test]
+fn shutdown_finishes_in_flight_requests() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let (path, _) = field();
+    let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
+    let poses = random_poses(16, 99);
+    let mut geo = geo_64();
+    geo.detector = Detector::from_field(256, 256, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let (want, _) = direct(
+        &session,
+        &ctx,
+        &geo,
+        &poses,
+        false,
+        Quantity::LineIntegral,
+        0.02,
+    );
+    let list: Vec<String> = poses.iter().map(pose_json).collect();
+    let body = format!(
+        r#"{{"field":"thorax","poses":[{}],"format":"f32","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}"#,
+        list.join(",")
+    );
+    let url = srv.url("/v1/drr/batch");
+    let mut srv = srv;
+    let replies = std::thread::scope(|s| {
+        let clients: Vec<_> = (0..4)
+            .map(|_| s.spawn(|| post(&agent(), &url, &body)))
+            .collect();
+        let t = Instant::now();
+        while srv.state.metrics.in_flight.load(Ordering::SeqCst) < 4 {
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "clients never arrived"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        srv.begin_stop();
+        clients
+            .into_iter()
+            .map(|h| h.join().unwrap())
+            .collect::<Vec<_>>()
+    });
+    for r in &replies {
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert!(
+            same_bits(&r.f32s(), &want),
+            "an in-flight request was answered wrongly"
+        );
+    }
+    let state = srv.state.clone();
+    srv.stop()
+        .expect("serve returns Ok after a graceful shutdown");
+    assert_eq!(state.metrics.queue_depth.load(Ordering::SeqCst), 0);
+    assert_eq!(state.metrics.request_count("/v1/drr/batch", 200), 4);
+    // The worker is gone: a job now is refused, not lost.
+    let (tx, _rx) = tokio::sync::oneshot::channel();
+    let e = state
+        .worker()
+        .submit(lfdrr::service::worker::Job {
+            field: 0,
+            geo,
+            poses: vec![Pose::IDENTITY],
+            fallback: false,
+            reply: tx,
+        })
+        .expect_err("the queue is closed");
+    assert_eq!(e.status.as_u16(), 503);
+    assert!(e.message.contains("shutting down"), "{}", e.message);
+}
+
+#[test]
+fn startup_refuses_bad_fields_with_a_clear_message() {
+    let ctx = gpu();
+    let (path, _) = field();
+    let wrong_ct = common::constant_volume([8, 8, 8], [2.0; 3], 0.0);
+    let e =
+        service::load_field(&ctx.device, &ctx.queue, "thorax", path, Some(&wrong_ct)).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("field `thorax`") && msg.contains("re-bake the field for this CT"),
+        "{msg}"
+    );
+    let e = service::load_field(
+        &ctx.device,
+        &ctx.queue,
+        "nope",
+        Path::new("/nonexistent/nope.zarr"),
+        None,
+    )
+    .unwrap_err();
+    assert!(matches!(e, ServiceError::Field { .. }), "{e}");
+    assert!(e.to_string().contains("/nonexistent/nope.zarr"), "{e}");
+    let e = service::load_field(&ctx.device, &ctx.queue, "bad name!", path, None).unwrap_err();
+    assert!(matches!(e, ServiceError::Name(..)), "{e}");
+    let a = service::load_field(&ctx.device, &ctx.queue, "x", path, None).unwrap();
+    let b = service::load_field(&ctx.device, &ctx.queue, "x", path, None).unwrap();
+    let e = ServiceState::start(
+        ctx.device.clone(),
+        ctx.queue.clone(),
+        String::new(),
+        vec![a, b],
+        ServiceConfig::default(),
+    )
+    .err()
+    .expect("duplicate names are refused");
+    assert!(e.to_string().contains("given twice"), "{e}");
+    assert_eq!(
+        service::name_from_path(Path::new("/data/chest.zarr")),
+        "chest"
+    );
+}
+
+#[cfg(unix)]
+#[test]
+fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
+    use std::io::{BufRead, BufReader};
+    let (path, _) = field();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+        .arg("serve")
+        .arg("--field")
+        .arg(format!("lung={}", path.display()))
+        .args(["--listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "lfdrr=info")
+        .env("NO_COLOR", "1")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let mut log = String::new();
+    let base = loop {
+        let line = lines
+            .next()
+            .expect("serve exited before listening")
+            .unwrap();
+        log += &line;
+        log.push('\n');
+        if let Some(i) = line.find("http://") {
+            let rest = &line[i..];
+            break rest[..rest.find(' ').unwrap_or(rest.len())].to_string();
+        }
+    };
+    assert!(log.contains("field `lung`"), "{log}");
+    eprint!(
+        "{}",
+        log.lines()
+            .filter(|l| l.contains("adapter"))
+            .map(|l| format!("lfdrr serve {l}\n"))
+            .collect::<String>()
+    );
+    let a = agent();
+    let r = post(
+        &a,
+        &format!("{base}/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#).replace("thorax", "lung"),
+    );
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.body.len(), 64 * 64 * 4);
+    let kill = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    // Drain the log so the child never blocks on a full pipe.
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let status = child.wait().unwrap();
+    assert!(
+        status.success(),
+        "exit {status:?}; log:\n{log}{}",
+        rest.join("\n")
+    );
+    assert!(
+        rest.iter().any(|l| l.contains("SIGTERM")),
+        "{}",
+        rest.join("\n")
+    );
+}
