@@ -71,6 +71,14 @@ fn machine_line() -> String {
     format!("{cpu}, {cores} cores")
 }
 
+/// The 1, 5 and 15 minute load averages: a software adapter (llvmpipe) renders on the CPU
+/// cores that the clients and any other job share, so the table says how busy they were.
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
 fn agent() -> ureq::Agent {
     ureq::Agent::config_builder()
         .http_status_as_error(false)
@@ -249,6 +257,7 @@ fn main() -> Result<()> {
         a.pixels, a.pixels, health["adapter"]
     );
 
+    let load_before = loadavg();
     let mut rows = Vec::new();
     for (mode, per_req) in [("single", 1usize), ("batch", a.batch)] {
         for &nc in &clients {
@@ -360,9 +369,15 @@ fn main() -> Result<()> {
     md.push_str(&format!(
         "`cargo run --release --example load_bench` over loopback (HTTP/1.1, one connection per client, \
          keep-alive). Every 200 answer was compared bit for bit with the same pose rendered alone first.\n\n\
-         - machine: {}\n- adapter: {}\n- field: `{name}` ({}, {} samples {}, {:.1} MiB on the device)\n\
+         - server: {}\n- machine: {}\n- adapter: {}\n- field: `{name}` ({}, {} samples {}, {:.1} MiB on the device)\n\
          - DRR: {}x{} float32 (`format: f32`), line integral, poses drawn from the field's space\n\
-         - bounds: at most {} single / {} batch requests or {} s per row\n\n",
+         - bounds: at most {} single / {} batch requests or {} s per row\n\
+         - load average (1, 5, 15 min) before / after the run: {load_before} / {}\n\n",
+        if a.field.is_some() {
+            format!("in-process on {url}")
+        } else {
+            format!("`lfdrr serve` at {url}")
+        },
         machine_line(),
         health["adapter"].as_str().unwrap_or("?"),
         info["parameterization"].as_str().unwrap_or("?"),
@@ -373,7 +388,8 @@ fn main() -> Result<()> {
         a.pixels,
         a.requests,
         a.batch_requests,
-        a.seconds
+        a.seconds,
+        loadavg()
     ));
     md.push_str(
         "| requests | clients | answered | DRRs | wall s | req/s | DRR/s | p50 ms | p99 ms | requests per GPU submission | 503 | wrong |\n\
@@ -401,6 +417,17 @@ fn main() -> Result<()> {
          \"Requests per GPU submission\" is how many requests the worker merged into one render \
          (from `/metrics`).\n",
     );
+    if health["adapter"]
+        .as_str()
+        .is_some_and(|s| s.contains("Cpu"))
+    {
+        md.push_str(
+            "\nThe adapter is a software one (it renders on the CPU cores the clients and any other \
+             job share): throughput is bounded by those cores, so merging requests into one \
+             submission cannot raise it here, and latency grows with the number of clients waiting \
+             their turn. On a hardware adapter the same run measures the device.\n",
+        );
+    }
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     println!("{md}");
     eprintln!("wrote {}", a.out.display());

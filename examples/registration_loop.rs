@@ -29,7 +29,11 @@ struct Args {
     #[arg(long, default_value_t = 256)]
     pixels: u32,
     /// Hidden target pose rx,ry,rz,tx,ty,tz (deg, mm).
-    #[arg(long, default_value = "2.3,-1.7,0.9,4.4,-3.1,5.6", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        default_value = "2.3,-1.7,0.9,4.4,-3.1,5.6",
+        allow_hyphen_values = true
+    )]
     target: String,
 }
 
@@ -50,19 +54,33 @@ impl Client {
             "format": "f32",
             "detector": {"pixels": [self.pixels, self.pixels], "field_mm": [200.0, 200.0]},
         });
-        let t = Instant::now();
-        let mut resp = self
-            .agent
-            .post(format!("{}/v1/drr", self.url))
-            .header("content-type", "application/json")
-            .send(body.to_string())?;
-        let bytes = resp.body_mut().with_config().limit(1 << 28).read_to_vec()?;
-        self.latencies_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        match resp.status().as_u16() {
-            200 => Ok(Some(bytemuck::pod_collect_to_vec(&bytes))),
-            422 => Ok(None),
-            s => anyhow::bail!("status {s}: {}", String::from_utf8_lossy(&bytes)),
+        // A busy service answers 503 with Retry-After: wait and retry (a few times).
+        for _ in 0..5 {
+            let t = Instant::now();
+            let mut resp = self
+                .agent
+                .post(format!("{}/v1/drr", self.url))
+                .header("content-type", "application/json")
+                .send(body.to_string())?;
+            let bytes = resp.body_mut().with_config().limit(1 << 28).read_to_vec()?;
+            let status = resp.status().as_u16();
+            if status == 503 {
+                let wait = resp
+                    .headers()
+                    .get("retry-after")
+                    .and_then(|v| v.to_str().ok()?.parse().ok())
+                    .unwrap_or(1);
+                std::thread::sleep(Duration::from_secs(wait));
+                continue;
+            }
+            self.latencies_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            return match status {
+                200 => Ok(Some(bytemuck::pod_collect_to_vec(&bytes))),
+                422 => Ok(None),
+                s => anyhow::bail!("status {s}: {}", String::from_utf8_lossy(&bytes)),
+            };
         }
+        anyhow::bail!("the service stayed busy (503) through 5 tries")
     }
 }
 

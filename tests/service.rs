@@ -559,6 +559,7 @@ fn bad_requests_get_their_status_and_a_message() {
         limits: Limits {
             max_pixels: 128 * 128,
             max_batch: 4,
+            max_batch_pixels: 3 * 64 * 64,
             max_body_bytes: 4096,
         },
         ..Default::default()
@@ -964,65 +965,68 @@ fn a_full_queue_answers_503_with_retry_after() {
         r#"{{"field":"thorax","poses":[{}],"format":"f32"}}"#,
         big.join(",")
     );
-    let replies = std::thread::scope(|s| {
-        let busy = s.spawn(|| post(&agent(), &srv.url("/v1/drr/batch"), &big_body));
-        let t = Instant::now();
-        while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
-            assert!(
-                t.elapsed() < Duration::from_secs(60),
-                "the worker never started"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        let burst: Vec<_> = (0..8)
-            .map(|_| {
-                s.spawn(|| {
-                    post(
-                        &agent(),
-                        &srv.url("/v1/drr"),
-                        &drr_body(&pose, r#","format":"f32""#),
-                    )
+    // A fast device may finish the batch before the burst lands: try a few rounds.
+    let (mut ok, mut busy, mut rounds) = (0, 0, 0);
+    while busy == 0 && rounds < 5 {
+        rounds += 1;
+        let replies = std::thread::scope(|s| {
+            let big_reply = s.spawn(|| post(&agent(), &srv.url("/v1/drr/batch"), &big_body));
+            let t = Instant::now();
+            while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
+                assert!(
+                    t.elapsed() < Duration::from_secs(60),
+                    "the worker never started"
+                );
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let burst: Vec<_> = (0..8)
+                .map(|_| {
+                    s.spawn(|| {
+                        post(
+                            &agent(),
+                            &srv.url("/v1/drr"),
+                            &drr_body(&pose, r#","format":"f32""#),
+                        )
+                    })
                 })
-            })
-            .collect();
-        let mut out: Vec<Reply> = burst.into_iter().map(|h| h.join().unwrap()).collect();
-        let b = busy.join().unwrap();
-        assert_eq!(b.status, 200);
-        assert_eq!(b.body.len(), 64 * 512 * 512 * 4);
-        out.push(post(
-            &agent(),
-            &srv.url("/v1/drr"),
-            &drr_body(&pose, r#","format":"f32""#),
-        ));
-        out
-    });
-    let (mut ok, mut busy) = (0, 0);
-    for r in &replies {
-        match r.status {
-            200 => {
-                assert!(same_bits(&r.f32s(), &want));
-                ok += 1;
+                .collect();
+            let mut out: Vec<Reply> = burst.into_iter().map(|h| h.join().unwrap()).collect();
+            let b = big_reply.join().unwrap();
+            assert_eq!(b.status, 200);
+            assert_eq!(b.body.len(), 64 * 512 * 512 * 4);
+            // After the burst the service answers again.
+            let after = post(
+                &agent(),
+                &srv.url("/v1/drr"),
+                &drr_body(&pose, r#","format":"f32""#),
+            );
+            assert_eq!(after.status, 200, "the service recovers after the burst");
+            out.push(after);
+            out
+        });
+        for r in &replies {
+            match r.status {
+                200 => {
+                    assert!(same_bits(&r.f32s(), &want));
+                    ok += 1;
+                }
+                503 => {
+                    assert_eq!(r.header("retry-after"), "1");
+                    assert!(r.error().contains("the GPU queue is full"), "{}", r.error());
+                    busy += 1;
+                }
+                s => panic!("status {s}: {}", String::from_utf8_lossy(&r.body)),
             }
-            503 => {
-                assert_eq!(r.header("retry-after"), "1");
-                assert!(r.error().contains("the GPU queue is full"), "{}", r.error());
-                busy += 1;
-            }
-            s => panic!("status {s}: {}", String::from_utf8_lossy(&r.body)),
         }
     }
-    eprintln!(
-        "burst of 8 on a queue of 1: {ok} answered (incl. one after), {busy} refused with 503"
-    );
-    assert!(busy >= 1, "no 503 from a queue of one under a burst of 8");
+    eprintln!("{rounds} burst(s) of 8 on a queue of 1: {ok} answered (incl. one after each), {busy} refused with 503");
     assert!(
-        ok >= 2,
-        "the queued request and the one after the burst must be answered"
+        busy >= 1,
+        "no 503 from a queue of one under {rounds} bursts of 8"
     );
-    assert_eq!(
-        replies.last().unwrap().status,
-        200,
-        "the service recovers after the burst"
+    assert!(
+        ok >= 2 * rounds,
+        "the queued request and the one after each burst must be answered"
     );
     srv.stop().unwrap();
 }

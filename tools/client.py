@@ -25,8 +25,12 @@ def render(session, url, field, pose, pixels, latencies):
         "format": "f32",
         "detector": {"pixels": [pixels, pixels], "field_mm": [200.0, 200.0]},
     }
-    t = time.perf_counter()
-    r = session.post(f"{url}/v1/drr", json=body, timeout=60)
+    for _ in range(5):  # a busy service answers 503 with Retry-After: wait and retry
+        t = time.perf_counter()
+        r = session.post(f"{url}/v1/drr", json=body, timeout=60)
+        if r.status_code != 503:
+            break
+        time.sleep(float(r.headers.get("Retry-After", 1)))
     latencies.append((time.perf_counter() - t) * 1e3)
     if r.status_code == 422:
         return None

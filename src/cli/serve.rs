@@ -31,6 +31,9 @@ pub struct ServeArgs {
     /// Most poses of one batch request; more get 413.
     #[arg(long, default_value_t = Limits::default().max_batch)]
     max_batch: usize,
+    /// Most pixels of one batch request in all (poses x cols x rows); more get 413.
+    #[arg(long, default_value_t = Limits::default().max_batch_pixels)]
+    max_batch_pixels: u64,
     /// Largest request body (e.g. 1MiB); larger get 413.
     #[arg(long, default_value = "1MiB")]
     max_body: String,
@@ -68,6 +71,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         limits: Limits {
             max_pixels: a.max_pixels,
             max_batch: a.max_batch,
+            max_batch_pixels: a.max_batch_pixels,
             max_body_bytes: usize::try_from(max_body).context("--max-body")?,
         },
         queue_capacity: a.queue,

@@ -209,6 +209,8 @@ pub struct Limits {
     pub max_pixels: u64,
     /// Poses of one batch request.
     pub max_batch: usize,
+    /// Pixels of one batch request in all (`poses * cols * rows`): bounds its memory.
+    pub max_batch_pixels: u64,
     /// Bytes of a request body.
     pub max_body_bytes: usize,
 }
@@ -218,6 +220,7 @@ impl Default for Limits {
         Limits {
             max_pixels: 2048 * 2048,
             max_batch: 64,
+            max_batch_pixels: 64 * 512 * 512,
             max_body_bytes: 1 << 20,
         }
     }
@@ -346,6 +349,16 @@ impl BatchRequest {
             .collect::<Result<Vec<_>, _>>()?;
         let mu_water = mu_water_of(self.mu_water)?;
         let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
+        let total = geo.detector.len() as u64 * poses.len() as u64;
+        if total > limits.max_batch_pixels {
+            return Err(ApiError::too_large(format!(
+                "{} poses of {}x{} pixels = {total} pixels in all exceed this service's limit of {} pixels per batch",
+                poses.len(),
+                geo.detector.cols,
+                geo.detector.rows,
+                limits.max_batch_pixels
+            )));
+        }
         Ok(Checked {
             geo,
             poses,
