@@ -32,7 +32,7 @@ pub fn compare(test: &[f32], reference: &[f32]) -> Agreement {
         mx = mx.max((a - b).abs());
     }
     let cc = if stt > 0.0 && srr > 0.0 {
-        str_ / (stt.sqrt() * srr.sqrt())
+        (str_ / (stt * srr).sqrt()).clamp(-1.0, 1.0)
     } else if d2 == 0.0 {
         1.0
     } else {
@@ -73,7 +73,7 @@ mod tests {
     fn identical_and_scaled() {
         let a = [1.0, 2.0, 3.0, 4.0];
         let s = compare(&a, &a);
-        assert_eq!((s.cc, s.rel_l2, s.max_abs), (1.0, 0.0, 0.0));
+        assert!((s.cc - 1.0).abs() < 1e-15 && s.rel_l2 == 0.0 && s.max_abs == 0.0, "{s:?}");
         let b = [2.0, 4.0, 6.0, 8.0];
         let s = compare(&b, &a);
         assert!((s.cc - 1.0).abs() < 1e-12);

@@ -28,9 +28,9 @@ fn siddon_reference(vol: &lfdrr::volume::Volume, r: &VoxelRay) -> f64 {
     let dims = vol.dims;
     let mut ts = Vec::new();
     let (mut tmin, mut tmax) = (f64::NEG_INFINITY, f64::INFINITY);
-    for a in 0..3 {
+    for (a, &n) in dims.iter().enumerate() {
         let lo = -0.5;
-        let hi = dims[a] as f64 - 0.5;
+        let hi = n as f64 - 0.5;
         if r.dir[a] == 0.0 {
             if r.origin[a] < lo || r.origin[a] >= hi {
                 return 0.0;
@@ -40,7 +40,7 @@ fn siddon_reference(vol: &lfdrr::volume::Volume, r: &VoxelRay) -> f64 {
         let (t0, t1) = ((lo - r.origin[a]) / r.dir[a], (hi - r.origin[a]) / r.dir[a]);
         tmin = tmin.max(t0.min(t1));
         tmax = tmax.min(t0.max(t1));
-        for k in 0..=dims[a] {
+        for k in 0..=n {
             ts.push((k as f64 - 0.5 - r.origin[a]) / r.dir[a]);
         }
     }
