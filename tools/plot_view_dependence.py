@@ -71,7 +71,7 @@ def main():
     ax.set_ylabel("relative to the reference DRR (RMS)")
     ax.set_title("view dependence vs budget")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6.5, loc="upper right", framealpha=0.85)
 
     if maps is not None:
         # maps[0] is the reference; then 3 maps per budget, in KINDS order.

@@ -177,7 +177,9 @@ impl BlockBaker {
         what: &str,
     ) -> Result<Vec<f32>> {
         let limits = device.limits();
-        let max_out = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let max_out = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         if n_samples * 4 > max_out {
             return Err(Error::DeviceLimit(format!(
                 "a bake block of {n_samples} samples exceeds the storage binding limit ({max_out} bytes)"

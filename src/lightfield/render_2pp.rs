@@ -238,7 +238,9 @@ impl SamplePages {
         }
         let limits = device.limits();
         let page_bytes = (PAGE_SAMPLES * bytes_per).min(total_samples.max(1) * bytes_per);
-        let limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let limit = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         if page_bytes > limit {
             return Err(Error::DeviceLimit(format!(
                 "a light-field page of {} MiB exceeds this device's storage binding limit of {} MiB",
@@ -435,7 +437,9 @@ impl PagedRenderer {
         }
         let limits = device.limits();
         let image_bytes = cols as u64 * rows as u64 * 4;
-        let max_out = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let max_out = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         if image_bytes > max_out {
             return Err(Error::DeviceLimit(format!(
                 "one {cols}x{rows} image exceeds the device's storage binding limit ({max_out} bytes)"
