@@ -73,7 +73,10 @@ mod tests {
     fn identical_and_scaled() {
         let a = [1.0, 2.0, 3.0, 4.0];
         let s = compare(&a, &a);
-        assert!((s.cc - 1.0).abs() < 1e-15 && s.rel_l2 == 0.0 && s.max_abs == 0.0, "{s:?}");
+        assert!(
+            (s.cc - 1.0).abs() < 1e-15 && s.rel_l2 == 0.0 && s.max_abs == 0.0,
+            "{s:?}"
+        );
         let b = [2.0, 4.0, 6.0, 8.0];
         let s = compare(&b, &a);
         assert!((s.cc - 1.0).abs() < 1e-12);

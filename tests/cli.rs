@@ -18,12 +18,17 @@ fn tmp(name: &str) -> PathBuf {
 /// Runs and returns (success, stderr).
 fn run(cmd: &mut Command) -> (bool, String) {
     let out = cmd.output().expect("lfdrr runs");
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 /// A small phantom CT written as MetaImage by the library.
 fn small_ct(dir: &std::path::Path) -> PathBuf {
-    let vol = lfdrr::volume::phantom::Phantom::thorax().voxelize([40, 28, 32], [8.0; 3], 1).unwrap();
+    let vol = lfdrr::volume::phantom::Phantom::thorax()
+        .voxelize([40, 28, 32], [8.0; 3], 1)
+        .unwrap();
     let p = dir.join("ct.mha");
     lfdrr::volume::metaimage::write_mha(&p, &vol).unwrap();
     p
@@ -35,40 +40,149 @@ fn bad_inputs_are_named() {
     let ct = small_ct(&d);
     let out = d.join("x.exr");
     let cases: Vec<(Vec<String>, &str)> = vec![
-        (vec!["render".into(), "--ct".into(), d.join("missing.nii").display().to_string(), "--out".into(), out.display().to_string()], "missing.nii"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--out".into(), d.join("x.jpg").display().to_string()], "unknown image format"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--pose".into(), "1,2,3".into(), "--out".into(), out.display().to_string()], "6 numbers"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--pose".into(), "0,0,0,0,0,nan".into(), "--out".into(), out.display().to_string()], "not finite"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--sid".into(), "500".into(), "--out".into(), out.display().to_string()], "sid"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--pixels".into(), "0".into(), "--out".into(), out.display().to_string()], "--pixels"),
-        (vec!["render".into(), "--ct".into(), ct.display().to_string(), "--step".into(), "0".into(), "--out".into(), out.display().to_string()], "step"),
-        (vec!["space".into(), "--space".into(), d.join("nope.toml").display().to_string()], "nope.toml"),
-        (vec!["bake".into(), "--ct".into(), ct.display().to_string(), "--budget".into(), "12 parsecs".into(), "--out".into(), d.join("f.zarr").display().to_string()], "budget"),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                d.join("missing.nii").display().to_string(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "missing.nii",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--out".into(),
+                d.join("x.jpg").display().to_string(),
+            ],
+            "unknown image format",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--pose".into(),
+                "1,2,3".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "6 numbers",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--pose".into(),
+                "0,0,0,0,0,nan".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "not finite",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--sid".into(),
+                "500".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "sid",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--pixels".into(),
+                "0".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "--pixels",
+        ),
+        (
+            vec![
+                "render".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--step".into(),
+                "0".into(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            "step",
+        ),
+        (
+            vec![
+                "space".into(),
+                "--space".into(),
+                d.join("nope.toml").display().to_string(),
+            ],
+            "nope.toml",
+        ),
+        (
+            vec![
+                "bake".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--budget".into(),
+                "12 parsecs".into(),
+                "--out".into(),
+                d.join("f.zarr").display().to_string(),
+            ],
+            "budget",
+        ),
     ];
     for (args, want) in cases {
         let (ok, err) = run(lfdrr().args(&args));
         assert!(!ok, "{args:?} should fail");
-        assert!(err.contains(want), "{args:?}: stderr lacks `{want}`:\n{err}");
+        assert!(
+            err.contains(want),
+            "{args:?}: stderr lacks `{want}`:\n{err}"
+        );
         assert!(!out.exists(), "{args:?} left an output behind");
     }
     // A malformed CT file.
     let bad = d.join("bad.nii");
     std::fs::write(&bad, b"not a nifti file at all").unwrap();
-    let (ok, err) = run(lfdrr().args(["render", "--ct"]).arg(&bad).arg("--out").arg(&out));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--ct"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(&out));
     assert!(!ok && err.contains("bad.nii"), "{err}");
     // A poses file with a bad line names the line.
     let poses = d.join("poses.txt");
     std::fs::write(&poses, "0,0,0,0,0,0\n1,2,x,0,0,0\n").unwrap();
-    let (ok, err) = run(lfdrr().args(["render", "--ct"]).arg(&ct).arg("--poses").arg(&poses).arg("--out").arg(&out));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--ct"])
+        .arg(&ct)
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--out")
+        .arg(&out));
     assert!(!ok && err.contains("line 2"), "{err}");
     let _ = std::fs::remove_dir_all(d);
 }
 
 #[test]
 fn no_matching_adapter_is_a_clear_error() {
-    let (ok, err) = run(lfdrr().arg("info").env("WGPU_ADAPTER_NAME", "no-such-gpu-anywhere"));
+    let (ok, err) = run(lfdrr()
+        .arg("info")
+        .env("WGPU_ADAPTER_NAME", "no-such-gpu-anywhere"));
     assert!(!ok);
-    assert!(err.contains("WGPU_ADAPTER_NAME=no-such-gpu-anywhere matches none"), "{err}");
+    assert!(
+        err.contains("WGPU_ADAPTER_NAME=no-such-gpu-anywhere matches none"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -76,42 +190,95 @@ fn render_bake_and_render_from_the_field() {
     let d = tmp("flow");
     let ct = small_ct(&d);
     let drr = d.join("drr.npy");
-    let (ok, err) = run(lfdrr().args(["render", "--ct"]).arg(&ct).args(["--pixels", "32", "--out"]).arg(&drr));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--ct"])
+        .arg(&ct)
+        .args(["--pixels", "32", "--out"])
+        .arg(&drr));
     assert!(ok, "{err}");
-    assert!(err.contains("llvmpipe") || err.contains("adapter"), "the adapter is logged: {err}");
+    assert!(
+        err.contains("llvmpipe") || err.contains("adapter"),
+        "the adapter is logged: {err}"
+    );
     let bytes = std::fs::read(&drr).unwrap();
     assert!(bytes.starts_with(b"\x93NUMPY") && bytes.len() > 32 * 32 * 4);
     let field = d.join("f.zarr");
-    let (ok, err) = run(
-        lfdrr()
-            .args(["bake", "--ct"])
-            .arg(&ct)
-            .args(["--z-st", "-60", "--z-uv", "60", "--st-step", "12", "--uv-step", "12", "--sample", "u16", "--out"])
-            .arg(&field),
-    );
+    let (ok, err) = run(lfdrr()
+        .args(["bake", "--ct"])
+        .arg(&ct)
+        .args([
+            "--z-st",
+            "-60",
+            "--z-uv",
+            "60",
+            "--st-step",
+            "12",
+            "--uv-step",
+            "12",
+            "--sample",
+            "u16",
+            "--out",
+        ])
+        .arg(&field));
     assert!(ok, "{err}");
     let poses = d.join("poses.txt");
-    std::fs::write(&poses, "# rx ry rz tx ty tz\n0 0 0 0 0 0\n5,-5,2,10,-10,20\n").unwrap();
+    std::fs::write(
+        &poses,
+        "# rx ry rz tx ty tz\n0 0 0 0 0 0\n5,-5,2,10,-10,20\n",
+    )
+    .unwrap();
     let stack = d.join("lf.npy");
-    let (ok, err) = run(lfdrr().args(["render", "--field"]).arg(&field).arg("--poses").arg(&poses).args(["--pixels", "32", "--out"]).arg(&stack));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--field"])
+        .arg(&field)
+        .arg("--poses")
+        .arg(&poses)
+        .args(["--pixels", "32", "--out"])
+        .arg(&stack));
     assert!(ok, "{err}");
     assert!(std::fs::read(&stack).unwrap().len() > 2 * 32 * 32 * 4);
     // Outside the space: named, and no output.
     let outside = d.join("outside.exr");
-    let (ok, err) = run(lfdrr().args(["render", "--field"]).arg(&field).args(["--pose", "0,0,0,25,0,0", "--out"]).arg(&outside));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--field"])
+        .arg(&field)
+        .args(["--pose", "0,0,0,25,0,0", "--out"])
+        .arg(&outside));
     assert!(!ok && err.contains("tx") && err.contains("pd_max"), "{err}");
     assert!(!outside.exists());
     // ...unless the fallback is asked, with the CT.
-    let (ok, err) = run(lfdrr().args(["render", "--field"]).arg(&field).arg("--ct").arg(&ct).args(["--fallback", "raymarch", "--pixels", "32", "--pose", "0,0,0,25,0,0", "--out"]).arg(&outside));
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--field"])
+        .arg(&field)
+        .arg("--ct")
+        .arg(&ct)
+        .args([
+            "--fallback",
+            "raymarch",
+            "--pixels",
+            "32",
+            "--pose",
+            "0,0,0,25,0,0",
+            "--out",
+        ])
+        .arg(&outside));
     assert!(ok && err.contains("ray-march"), "{err}");
     // Baking onto an existing field is refused without --overwrite.
-    let (ok, err) = run(
-        lfdrr()
-            .args(["bake", "--ct"])
-            .arg(&ct)
-            .args(["--z-st", "-60", "--z-uv", "60", "--st-step", "12", "--uv-step", "12", "--out"])
-            .arg(&field),
-    );
+    let (ok, err) = run(lfdrr()
+        .args(["bake", "--ct"])
+        .arg(&ct)
+        .args([
+            "--z-st",
+            "-60",
+            "--z-uv",
+            "60",
+            "--st-step",
+            "12",
+            "--uv-step",
+            "12",
+            "--out",
+        ])
+        .arg(&field));
     assert!(!ok && err.contains("exists"), "{err}");
     let _ = std::fs::remove_dir_all(d);
 }

@@ -23,7 +23,12 @@ use lfdrr::volume::phantom::Phantom;
 fn reference_layout(step: f64) -> Slab2ppLayout {
     Slab2ppLayout::new(
         &ProjectionSpace::REFERENCE,
-        Slab2ppConfig { z_st_mm: -90.0, z_uv_mm: 110.0, st_step_mm: step, uv_step_mm: step },
+        Slab2ppConfig {
+            z_st_mm: -90.0,
+            z_uv_mm: 110.0,
+            st_step_mm: step,
+            uv_step_mm: step,
+        },
     )
     .unwrap()
 }
@@ -33,7 +38,9 @@ fn million_random_valid_rays_are_covered() {
     let l = reference_layout(2.0);
     let mut rng = SplitMix(2024);
     let n = 1_000_000;
-    let covered = (0..n).filter(|_| l.covers(&l.coords(&l.space.sample_ray(&mut rng).2))).count();
+    let covered = (0..n)
+        .filter(|_| l.covers(&l.coords(&l.space.sample_ray(&mut rng).2)))
+        .count();
     assert_eq!(covered, n, "{} of {n} rays not covered", n - covered);
 }
 
@@ -60,12 +67,25 @@ fn rays_at_the_bounds_and_at_sigma_are_covered() {
                 ];
                 let pose = Pose::new([x.to_degrees(), yy.to_degrees(), z.to_degrees()], t);
                 assert!(sp.check_pose(&pose).is_ok(), "{pose}");
-                for f in [[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.0, 0.0]] {
+                for f in [
+                    [-1.0, -1.0],
+                    [1.0, -1.0],
+                    [-1.0, 1.0],
+                    [1.0, 1.0],
+                    [0.0, 1.0],
+                    [1.0, 0.0],
+                    [0.0, 0.0],
+                ] {
                     let fp = [f[0] * sp.field_mm[0] * 0.5, f[1] * sp.field_mm[1] * 0.5];
                     let line = sp.ray(&pose, fp);
                     let d = line.dir;
-                    assert!(d.x.abs().atan2(-d.z) <= l.sigma[0] && d.y.abs().atan2(-d.z) <= l.sigma[1]);
-                    assert!(l.covers(&l.coords(&line)), "step {step}: pose {pose}, field point {fp:?}");
+                    assert!(
+                        d.x.abs().atan2(-d.z) <= l.sigma[0] && d.y.abs().atan2(-d.z) <= l.sigma[1]
+                    );
+                    assert!(
+                        l.covers(&l.coords(&line)),
+                        "step {step}: pose {pose}, field point {fp:?}"
+                    );
                     n += 1;
                 }
             }
@@ -77,34 +97,65 @@ fn rays_at_the_bounds_and_at_sigma_are_covered() {
 #[test]
 fn out_of_space_rays_are_reported_and_never_read() {
     let ctx = gpu();
-    let vol = Phantom::thorax().voxelize([40, 30, 40], [8.0; 3], 1).unwrap();
+    let vol = Phantom::thorax()
+        .voxelize([40, 30, 40], [8.0; 3], 1)
+        .unwrap();
     let mut geo = BeamGeometry::reference(vol.center_mm());
     geo.detector = Detector::from_field(32, 32, [200.0, 200.0], 1000.0, 1600.0).unwrap();
-    let space = ProjectionSpace { pd_max_mm: [5.0; 3], tau_deg: 3.0, ..ProjectionSpace::REFERENCE };
-    let layout = Slab2ppLayout::new(&space, Slab2ppConfig { z_st_mm: -50.0, z_uv_mm: 100.0, st_step_mm: 8.0, uv_step_mm: 8.0 }).unwrap();
+    let space = ProjectionSpace {
+        pd_max_mm: [5.0; 3],
+        tau_deg: 3.0,
+        ..ProjectionSpace::REFERENCE
+    };
+    let layout = Slab2ppLayout::new(
+        &space,
+        Slab2ppConfig {
+            z_st_mm: -50.0,
+            z_uv_mm: 100.0,
+            st_step_mm: 8.0,
+            uv_step_mm: 8.0,
+        },
+    )
+    .unwrap();
     let samples = SampleData::F32(vec![1.0; layout.total_samples as usize]);
     let gf = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &layout, &samples).unwrap();
     let r = Slab2ppRenderer::new(&ctx.device).unwrap();
     // Far outside: 25 deg and 60 mm. The request check names the bound...
     let pose = Pose::new([25.0, 0.0, 0.0], [60.0, 0.0, 0.0]);
     let meta_err = space.check_pose(&pose).unwrap_err();
-    assert!(meta_err.0.contains("tx") || meta_err.0.contains("tau"), "{meta_err}");
+    assert!(
+        meta_err.0.contains("tx") || meta_err.0.contains("tau"),
+        "{meta_err}"
+    );
     // ...and rendering it anyway reads nothing out of bounds: uncovered pixels come back NaN.
     let fan = FanBeam::from(&geo.ray_fan_beam(&pose));
-    let img = r.render(&ctx.device, &ctx.queue, &gf, &[fan], 32, 32).unwrap();
+    let img = r
+        .render(&ctx.device, &ctx.queue, &gf, &[fan], 32, 32)
+        .unwrap();
     let nan = img.iter().filter(|v| v.is_nan()).count();
     assert!(nan > 0, "an out-of-space fan must hit uncovered taps");
     assert!(img.iter().all(|v| v.is_nan() || (*v - 1.0).abs() < 1e-5));
     let cpu = render_2pp_cpu(&layout, &samples, &fan, 32, 32);
-    assert_eq!(cpu.iter().filter(|v| v.is_nan()).count(), nan, "CPU twin flags the same pixels");
+    assert_eq!(
+        cpu.iter().filter(|v| v.is_nan()).count(),
+        nan,
+        "CPU twin flags the same pixels"
+    );
     // A valid pose is fully covered.
     let ok = FanBeam::from(&geo.ray_fan_beam(&Pose::new([3.0, 0.0, 0.0], [5.0, -5.0, 5.0])));
-    let img = r.render(&ctx.device, &ctx.queue, &gf, &[ok], 32, 32).unwrap();
+    let img = r
+        .render(&ctx.device, &ctx.queue, &gf, &[ok], 32, 32)
+        .unwrap();
     assert!(img.iter().all(|v| (*v - 1.0).abs() < 1e-5));
 }
 
 /// Bakes `vol` with `config` and compares renders against the baking ray-march at a few poses.
-fn bake_and_compare(vol: &lfdrr::volume::Volume, space: &ProjectionSpace, config: Slab2ppConfig, name: &str) -> f64 {
+fn bake_and_compare(
+    vol: &lfdrr::volume::Volume,
+    space: &ProjectionSpace,
+    config: Slab2ppConfig,
+    name: &str,
+) -> f64 {
     let ctx = gpu();
     let mut geo = BeamGeometry::reference(vol.center_mm());
     geo.detector = Detector::from_field(40, 40, space.field_mm, 1000.0, 1600.0).unwrap();
@@ -115,23 +166,59 @@ fn bake_and_compare(vol: &lfdrr::volume::Volume, space: &ProjectionSpace, config
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("f.zarr");
-    bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, vol, &layout, &Frame::of(&geo), &path, &BakeOptions::default()).unwrap();
+    bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        vol,
+        &layout,
+        &Frame::of(&geo),
+        &path,
+        &BakeOptions::default(),
+    )
+    .unwrap();
     let field = LightField2pp::open(&path, Some(vol)).unwrap();
     let gf = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
     let r = Slab2ppRenderer::new(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let mut worst = 1.0f64;
-    for pose in [Pose::IDENTITY, Pose::new([1.5, -2.0, 1.0], [5.0, 5.0, -5.0])] {
+    for pose in [
+        Pose::IDENTITY,
+        Pose::new([1.5, -2.0, 1.0], [5.0, 5.0, -5.0]),
+    ] {
         check_request(&field.meta, &geo, &pose).unwrap();
-        let lf = r.render(&ctx.device, &ctx.queue, &gf, &[FanBeam::from(&geo.ray_fan_beam(&pose))], 40, 40).unwrap();
+        let lf = r
+            .render(
+                &ctx.device,
+                &ctx.queue,
+                &gf,
+                &[FanBeam::from(&geo.ray_fan_beam(&pose))],
+                40,
+                40,
+            )
+            .unwrap();
         assert!(lf.iter().all(|v| v.is_finite()), "{name}: coverage");
-        let truth = rm.render(&ctx.device, &ctx.queue, &gv, &[FanParams::new(&gv.voxel_from_world, &geo.ray_fan(&pose))], 40, 40, 0.5).unwrap();
+        let truth = rm
+            .render(
+                &ctx.device,
+                &ctx.queue,
+                &gv,
+                &[FanParams::new(&gv.voxel_from_world, &geo.ray_fan(&pose))],
+                40,
+                40,
+                0.5,
+            )
+            .unwrap();
         // Pixels whose rays miss the CT stay near 0 (interpolation blends in at most a fraction of
         // a neighbouring stored ray that grazes the silhouette).
         let peak = truth.iter().cloned().fold(0.0f32, f32::max);
         for (a, b) in lf.iter().zip(&truth) {
             if *b == 0.0 {
-                assert!(a.abs() < 0.02 * peak, "{name}: a ray missing the CT rendered {a} (peak {peak})");
+                assert!(
+                    a.abs() < 0.02 * peak,
+                    "{name}: a ray missing the CT rendered {a} (peak {peak})"
+                );
             }
         }
         worst = worst.min(compare(&lf, &truth).cc);
@@ -144,20 +231,65 @@ fn bake_and_compare(vol: &lfdrr::volume::Volume, space: &ProjectionSpace, config
 #[test]
 fn ct_much_smaller_than_the_field() {
     // A 40 mm phantom-like blob in a 200 mm field: most rays miss it.
-    let vol = Phantom::thorax().voxelize([20, 20, 20], [2.0; 3], 1).unwrap();
-    let space = ProjectionSpace { pd_max_mm: [5.0; 3], tau_deg: 3.0, ..ProjectionSpace::REFERENCE };
-    let cc = bake_and_compare(&vol, &space, Slab2ppConfig { z_st_mm: -20.0, z_uv_mm: 60.0, st_step_mm: 2.0, uv_step_mm: 2.0 }, "small-ct");
+    let vol = Phantom::thorax()
+        .voxelize([20, 20, 20], [2.0; 3], 1)
+        .unwrap();
+    let space = ProjectionSpace {
+        pd_max_mm: [5.0; 3],
+        tau_deg: 3.0,
+        ..ProjectionSpace::REFERENCE
+    };
+    let cc = bake_and_compare(
+        &vol,
+        &space,
+        Slab2ppConfig {
+            z_st_mm: -20.0,
+            z_uv_mm: 60.0,
+            st_step_mm: 2.0,
+            uv_step_mm: 2.0,
+        },
+        "small-ct",
+    );
     assert!(cc > 0.95, "{cc}");
 }
 
 #[test]
 fn planes_inside_and_outside_the_ct() {
-    let vol = Phantom::thorax().voxelize([40, 30, 40], [8.0, 8.0, 7.0], 1).unwrap();
-    let space = ProjectionSpace { pd_max_mm: [5.0; 3], tau_deg: 3.0, ..ProjectionSpace::REFERENCE };
+    let vol = Phantom::thorax()
+        .voxelize([40, 30, 40], [8.0, 8.0, 7.0], 1)
+        .unwrap();
+    let space = ProjectionSpace {
+        pd_max_mm: [5.0; 3],
+        tau_deg: 3.0,
+        ..ProjectionSpace::REFERENCE
+    };
     // The CT spans z_b in [-120, 120] mm.
-    let inside = bake_and_compare(&vol, &space, Slab2ppConfig { z_st_mm: -60.0, z_uv_mm: 60.0, st_step_mm: 4.0, uv_step_mm: 4.0 }, "inside");
-    let outside = bake_and_compare(&vol, &space, Slab2ppConfig { z_st_mm: 200.0, z_uv_mm: 400.0, st_step_mm: 4.0, uv_step_mm: 4.0 }, "outside");
-    assert!(inside > 0.99 && outside > 0.98, "inside {inside}, outside {outside}");
+    let inside = bake_and_compare(
+        &vol,
+        &space,
+        Slab2ppConfig {
+            z_st_mm: -60.0,
+            z_uv_mm: 60.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        },
+        "inside",
+    );
+    let outside = bake_and_compare(
+        &vol,
+        &space,
+        Slab2ppConfig {
+            z_st_mm: 200.0,
+            z_uv_mm: 400.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        },
+        "outside",
+    );
+    assert!(
+        inside > 0.99 && outside > 0.98,
+        "inside {inside}, outside {outside}"
+    );
     // Straddling the CT approximates rays better than planes far in front of it (the planner's
     // eps1 says the same).
     assert!(inside > outside, "inside {inside} <= outside {outside}");
@@ -170,13 +302,19 @@ fn u16_saturates_and_the_bake_scale_never_does() {
     assert_eq!(data.fetch(2), 65535.0);
     assert_eq!(data.fetch(3), 0.0, "negative values clamp to 0");
     // The bake's scale comes from a conservative bound: metal along the box diagonal.
-    let vol = Phantom::thorax().with_metal(DVec3::ZERO, 30.0).voxelize([24, 24, 24], [10.0; 3], 1).unwrap();
+    let vol = Phantom::thorax()
+        .with_metal(DVec3::ZERO, 30.0)
+        .voxelize([24, 24, 24], [10.0; 3], 1)
+        .unwrap();
     let bound = wepl_upper_bound(&vol);
     let exact = lfdrr::render::exact::ExactRenderer::new(&vol);
     let geo = BeamGeometry::reference(vol.center_mm());
     let mut g = geo;
     g.detector = Detector::from_field(16, 16, [200.0, 200.0], 1000.0, 1600.0).unwrap();
-    let max = exact.render(&g.ray_fan(&Pose::IDENTITY)).into_iter().fold(0.0f32, f32::max);
+    let max = exact
+        .render(&g.ray_fan(&Pose::IDENTITY))
+        .into_iter()
+        .fold(0.0f32, f32::max);
     assert!((max as f64) < bound, "{max} >= {bound}");
 }
 

@@ -70,13 +70,17 @@ pub fn machine_line() -> String {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     format!("{cpu}, {cores} cores")
 }
 
 /// The thesis protocol scaled into `space`, with a group name per pose.
 pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
-    let lin = |n: usize, lo: f64, hi: f64| (0..n).map(move |i| lo + (hi - lo) * i as f64 / (n - 1) as f64);
+    let lin = |n: usize, lo: f64, hi: f64| {
+        (0..n).map(move |i| lo + (hi - lo) * i as f64 / (n - 1) as f64)
+    };
     let tau = space.tau_deg;
     let mut out = Vec::new();
     out.extend(lin(40, -tau, tau).map(|a| ("rot-x", Pose::new([a, 0.0, 0.0], [0.0; 3]))));
@@ -132,13 +136,23 @@ pub fn run(a: BenchArgs) -> Result<()> {
 
     // Poses: the random ones first (the ray-march variants use those), then the protocol.
     let mut rng = SplitMix(0x5eed_1234);
-    let mut poses: Vec<(&str, Pose)> = (0..a.random_poses).map(|_| ("random", space.sample_pose(&mut rng))).collect();
+    let mut poses: Vec<(&str, Pose)> = (0..a.random_poses)
+        .map(|_| ("random", space.sample_pose(&mut rng)))
+        .collect();
     if a.protocol {
         poses.extend(protocol_poses(&space));
     }
-    anyhow::ensure!(!poses.is_empty(), "no poses: give --random-poses or --protocol true");
+    anyhow::ensure!(
+        !poses.is_empty(),
+        "no poses: give --random-poses or --protocol true"
+    );
     let n_random = a.random_poses.min(poses.len()).max(1);
-    eprintln!("bench: {} ({:?}) loaded in {load_s:.2} s; {} poses; {machine}", a.ct.display(), vol.dims, poses.len());
+    eprintln!(
+        "bench: {} ({:?}) loaded in {load_s:.2} s; {} poses; {machine}",
+        a.ct.display(),
+        vol.dims,
+        poses.len()
+    );
 
     // Exact references.
     let t = Instant::now();
@@ -162,7 +176,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
         batch_ms: None,
         once: format!("load {load_s:.1} s, density {:.0} ms", exact_prep * 1e3),
         vs_rm: None,
-        vs_exact: Agreement { cc: 1.0, rel_l2: 0.0, max_abs: 0.0 },
+        vs_exact: Agreement {
+            cc: 1.0,
+            rel_l2: 0.0,
+            max_abs: 0.0,
+        },
         worst_group: "-".into(),
     }];
 
@@ -179,10 +197,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let ref_step = lfdrr::render::raymarch::STEP_DEFAULT_VOX;
     let rm_ref = GpuRaymarcher::new(dev, ref_sampling)?;
     let gv32 = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
-    let all_params: Vec<_> = poses.iter().map(|(_, p)| FanParams::new(&gv32.voxel_from_world, &geo.ray_fan(p))).collect();
+    let all_params: Vec<_> = poses
+        .iter()
+        .map(|(_, p)| FanParams::new(&gv32.voxel_from_world, &geo.ray_fan(p)))
+        .collect();
     let mut rm_refs = Vec::new();
     for (i, p) in all_params.iter().enumerate() {
-        rm_refs.push(rm_ref.render(dev, q, &gv32, std::slice::from_ref(p), cols, rows, ref_step)?);
+        rm_refs.push(rm_ref.render(
+            dev,
+            q,
+            &gv32,
+            std::slice::from_ref(p),
+            cols,
+            rows,
+            ref_step,
+        )?);
         if i % 20 == 0 {
             eprintln!("  ray-march reference {}/{}", i + 1, poses.len());
         }
@@ -200,7 +229,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let pipe_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let gv = GpuVolume::upload(dev, q, &vol, format)?;
-        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+        dev.poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
         for &step in &steps {
             rm.render(dev, q, &gv, &all_params[..1], cols, rows, step)?;
@@ -213,17 +243,26 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 vs_rm.push(compare(&img, &rm_refs[i]));
             }
             let row = Row {
-                method: format!("ray-march ({}, {} trilinear)", format.name(), format!("{sampling:?}").to_lowercase()),
+                method: format!(
+                    "ray-march ({}, {} trilinear)",
+                    format.name(),
+                    format!("{sampling:?}").to_lowercase()
+                ),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
                 ms: median(&ms),
                 batch_ms: None,
-                once: format!("device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms"),
+                once: format!(
+                    "device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms"
+                ),
                 vs_rm: Some(summarize(&vs_rm)),
                 vs_exact: summarize(&vs_ex),
                 worst_group: "random".into(),
             };
-            eprintln!("  {} {}: {:.1} ms, CC vs exact {:.6}", row.method, row.params, row.ms, row.vs_exact.cc);
+            eprintln!(
+                "  {} {}: {:.1} ms, CC vs exact {:.6}",
+                row.method, row.params, row.ms, row.vs_exact.cc
+            );
             table.push(row);
         }
     }
@@ -237,7 +276,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         let baker = GpuBaker2pp::new(dev, ref_sampling)?;
         let renderer = Slab2ppRenderer::new(dev)?;
-        let fans: Vec<FanBeam> = poses.iter().map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p))).collect();
+        let fans: Vec<FanBeam> = poses
+            .iter()
+            .map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p)))
+            .collect();
         std::fs::create_dir_all(&a.lf_dir)?;
         for &budget in &budgets {
             let t = Instant::now();
@@ -245,19 +287,27 @@ pub fn run(a: BenchArgs) -> Result<()> {
             let plan_s = t.elapsed().as_secs_f64();
             let layout = Slab2ppLayout::new(&space, config)?;
             let path = a.lf_dir.join(format!("chest-{}MiB-f32.zarr", budget >> 20));
-            let reuse = LightField2pp::open(&path, Some(&vol)).ok().filter(|f| f.layout.windows == layout.windows);
+            let reuse = LightField2pp::open(&path, Some(&vol))
+                .ok()
+                .filter(|f| f.layout.windows == layout.windows);
             let (bake_s, field32) = match reuse {
                 Some(f) => {
                     eprintln!("  reusing {}", path.display());
                     (f64::NAN, f)
                 }
                 None => {
-                    let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
+                    let opts = BakeOptions {
+                        progress: true,
+                        overwrite: true,
+                        ..Default::default()
+                    };
                     let rep = bake_2pp(dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts)?;
                     (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
                 }
             };
-            let SampleData::F32(values) = &field32.samples else { anyhow::bail!("expected f32 samples") };
+            let SampleData::F32(values) = &field32.samples else {
+                anyhow::bail!("expected f32 samples")
+            };
             let scale = (lfdrr::lightfield::bake::wepl_upper_bound(&vol) / 65535.0) as f32;
             for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
                 let (data, sat) = SampleData::quantize(values, t, scale);
@@ -265,22 +315,30 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     field32.bytes_on_disk
                 } else {
                     // Same samples as a direct bake of this type would write (it quantizes the same f32 values).
-                    let p = a.lf_dir.join(format!("chest-{}MiB-{}.zarr", budget >> 20, t.name()));
+                    let p = a
+                        .lf_dir
+                        .join(format!("chest-{}MiB-{}.zarr", budget >> 20, t.name()));
                     lfdrr::lightfield::bake::write_field(&p, &field32, &data)?;
                     LightField2pp::open(&p, None)?.bytes_on_disk
                 };
                 let tu = Instant::now();
                 let gf = GpuSlab2pp::upload(dev, q, &layout, &data)?;
-                dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+                dev.poll(wgpu::PollType::wait_indefinitely())
+                    .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                 let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
                 renderer.render(dev, q, &gf, &fans[..1], cols, rows)?;
                 let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
                 let mut worst = (2.0f64, "");
                 for (i, fan) in fans.iter().enumerate() {
                     let tr = Instant::now();
-                    let img = renderer.render(dev, q, &gf, std::slice::from_ref(fan), cols, rows)?;
+                    let img =
+                        renderer.render(dev, q, &gf, std::slice::from_ref(fan), cols, rows)?;
                     ms.push(tr.elapsed().as_secs_f64() * 1e3);
-                    anyhow::ensure!(img.iter().all(|v| v.is_finite()), "coverage failure at pose {}", poses[i].1);
+                    anyhow::ensure!(
+                        img.iter().all(|v| v.is_finite()),
+                        "coverage failure at pose {}",
+                        poses[i].1
+                    );
                     let ag = compare(&img, &rm_refs[i]);
                     if ag.cc < worst.0 {
                         worst = (ag.cc, poses[i].0);
@@ -320,7 +378,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 };
                 eprintln!(
                     "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
-                    row.method, row.params, row.ms, row.vs_rm.unwrap().cc, row.worst_group
+                    row.method,
+                    row.params,
+                    row.ms,
+                    row.vs_rm.unwrap().cc,
+                    row.worst_group
                 );
                 table.push(row);
             }
@@ -330,7 +392,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
     // Report.
     let mut md = String::new();
     writeln!(md, "# lfdrr bench: speed against error\n")?;
-    writeln!(md, "- CT: `{}` ({:?} voxels, {:?} mm), loaded in {load_s:.2} s", a.ct.display(), vol.dims, vol.spacing_mm)?;
+    writeln!(
+        md,
+        "- CT: `{}` ({:?} voxels, {:?} mm), loaded in {load_s:.2} s",
+        a.ct.display(),
+        vol.dims,
+        vol.spacing_mm
+    )?;
     writeln!(
         md,
         "- geometry: SAD {} mm, SID {} mm, {}x{} pixels; projection space `{}` (fd {:?} mm, pd {:?} mm, tau {} deg)",
@@ -360,9 +428,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
         md,
         "| method | parameters | device | ms / DRR | batch ms / DRR | speed-up vs exact | one-time costs | CC vs ray-march | CC vs exact | rel L2 vs exact | max abs vs exact (mm) | worst pose group |"
     )?;
-    writeln!(md, "|---|---|---|---:|---:|---:|---|---:|---:|---:|---:|---|")?;
+    writeln!(
+        md,
+        "|---|---|---|---:|---:|---:|---|---:|---:|---:|---:|---|"
+    )?;
     let exact_med = table[0].ms;
-    let mut csv = String::from("method,params,device,ms,cc_vs_exact,rel_l2_vs_exact,cc_vs_raymarch\n");
+    let mut csv =
+        String::from("method,params,device,ms,cc_vs_exact,rel_l2_vs_exact,cc_vs_raymarch\n");
     for r in &table {
         writeln!(
             md,
@@ -371,10 +443,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
             r.params,
             r.device,
             r.ms,
-            r.batch_ms.map(|b| format!("{b:.2}")).unwrap_or_else(|| "-".into()),
+            r.batch_ms
+                .map(|b| format!("{b:.2}"))
+                .unwrap_or_else(|| "-".into()),
             exact_med / r.ms,
             r.once,
-            r.vs_rm.map(|v| format!("{:.6}", v.cc)).unwrap_or_else(|| "-".into()),
+            r.vs_rm
+                .map(|v| format!("{:.6}", v.cc))
+                .unwrap_or_else(|| "-".into()),
             r.vs_exact.cc,
             r.vs_exact.rel_l2,
             r.vs_exact.max_abs,

@@ -18,8 +18,8 @@ use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
 use lfdrr::lightfield::session::FieldSession;
 use lfdrr::lightfield::space::ProjectionSpace;
 use lfdrr::lightfield::store::SampleType;
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::metrics::compare;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
 
 #[derive(Args)]
@@ -151,7 +151,17 @@ pub fn run(a: DemoArgs) -> Result<()> {
         progress: true,
         ..Default::default()
     };
-    let rep = bake_2pp(&ctx.device, &ctx.queue, &baker, &gv, &vol, &layout, &frame, &field_path, &opts)?;
+    let rep = bake_2pp(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &gv,
+        &vol,
+        &layout,
+        &frame,
+        &field_path,
+        &opts,
+    )?;
     println!(
         "\nbaked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
         budget >> 20,
@@ -169,11 +179,31 @@ pub fn run(a: DemoArgs) -> Result<()> {
         .iter()
         .map(|p| lfdrr::render::raymarch::FanParams::new(&gv.voxel_from_world, &geo.ray_fan(p)))
         .collect();
-    rm.render(&ctx.device, &ctx.queue, &gv, &params[..1], geo.detector.cols, geo.detector.rows, a.step)?;
+    rm.render(
+        &ctx.device,
+        &ctx.queue,
+        &gv,
+        &params[..1],
+        geo.detector.cols,
+        geo.detector.rows,
+        a.step,
+    )?;
     let t = Instant::now();
-    let marched = rm.render(&ctx.device, &ctx.queue, &gv, &params, geo.detector.cols, geo.detector.rows, a.step)?;
+    let marched = rm.render(
+        &ctx.device,
+        &ctx.queue,
+        &gv,
+        &params,
+        geo.detector.cols,
+        geo.detector.rows,
+        a.step,
+    )?;
     let rm_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
-    for (i, (img, truth)) in lf.chunks(cols * rows).zip(marched.chunks(cols * rows)).enumerate() {
+    for (i, (img, truth)) in lf
+        .chunks(cols * rows)
+        .zip(marched.chunks(cols * rows))
+        .enumerate()
+    {
         let ag = compare(img, truth);
         println!(
             "2PP pose {i}: {lf_ms:.1} ms/DRR vs ray-march {rm_ms:.1} ms/DRR ({:.0}x); vs ray-march CC {:.6}, rel L2 {:.2e}",
@@ -182,7 +212,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
             ag.rel_l2
         );
         for ext in ["exr", "png"] {
-            lfdrr::output::write_image(&a.out_dir.join(format!("drr_lightfield_{i}.{ext}")), img, cols, rows)?;
+            lfdrr::output::write_image(
+                &a.out_dir.join(format!("drr_lightfield_{i}.{ext}")),
+                img,
+                cols,
+                rows,
+            )?;
         }
     }
     println!(
