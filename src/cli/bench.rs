@@ -15,6 +15,10 @@ use super::GeometryArgs;
 use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
+use lfdrr::lightfield::bake_dpp::{bake_dpp, write_field_dpp, GpuBakerDpp};
+use lfdrr::lightfield::field_dpp::LightFieldDpp;
+use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
+use lfdrr::lightfield::render_dpp::{DppRenderer, GpuDpp};
 use lfdrr::lightfield::field::{Frame, LightField2pp};
 use lfdrr::lightfield::gpu_types::FanBeam;
 use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
@@ -47,6 +51,9 @@ pub struct BenchArgs {
     /// to skip the light fields.
     #[arg(long, default_value = "32MiB,128MiB,512MiB")]
     lf_budgets: String,
+    /// DPP budgets (spherical and equal-area directions), comma separated; empty to skip.
+    #[arg(long, default_value = "32MiB,128MiB")]
+    dpp_budgets: String,
     /// Where baked fields are kept (reused on a rerun when they match the CT and config).
     #[arg(long, default_value = "target/bench-fields")]
     lf_dir: PathBuf,
@@ -90,6 +97,18 @@ pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
     out
 }
 
+/// A field of either kind, for the rows.
+enum AnyBenchField {
+    P(LightField2pp),
+    D(LightFieldDpp),
+}
+
+/// Its device copy.
+enum GpuAny {
+    P(GpuSlab2pp),
+    D(GpuDpp),
+}
+
 struct Row {
     method: String,
     params: String,
@@ -121,6 +140,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
     let budgets: Vec<u64> = a
         .lf_budgets
+        .split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(super::field::parse_bytes)
+        .collect::<Result<_>>()?;
+    let dpp_budgets: Vec<u64> = a
+        .dpp_budgets
         .split(',')
         .filter(|s| !s.trim().is_empty())
         .map(super::field::parse_bytes)
@@ -267,72 +292,139 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
     }
 
-    // Light fields.
-    if !budgets.is_empty() {
+    // Light fields: for each parameterization and budget, plan, bake in f32 (reused on a rerun),
+    // quantize to f16/u16, upload, render every pose.
+    if !budgets.is_empty() || !dpp_budgets.is_empty() {
         for (_, p) in &poses {
             if let Err(v) = space.check_pose(p) {
                 anyhow::bail!("bench pose outside the space: {v}");
             }
         }
         let baker = GpuBaker2pp::new(dev, ref_sampling)?;
+        let baker_dpp = GpuBakerDpp::new(dev, ref_sampling)?;
         let renderer = Slab2ppRenderer::new(dev)?;
+        let renderer_dpp = DppRenderer::new(dev)?;
         let fans: Vec<FanBeam> = poses
             .iter()
             .map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p)))
             .collect();
         std::fs::create_dir_all(&a.lf_dir)?;
-        for &budget in &budgets {
+        let stem = a
+            .ct
+            .file_name()
+            .map(|n| n.to_string_lossy().split('.').next().unwrap_or("ct").to_string())
+            .unwrap_or_else(|| "ct".into());
+        let mut jobs: Vec<(Option<DirGrid>, u64)> = budgets.iter().map(|b| (None, *b)).collect();
+        for &b in &dpp_budgets {
+            jobs.push((Some(DirGrid::Spherical), b));
+            jobs.push((Some(DirGrid::EqualArea), b));
+        }
+        for (grid, budget) in jobs {
+            let kind = match grid {
+                None => "2pp",
+                Some(g) => g.parameterization(),
+            };
+            let path = a.lf_dir.join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
             let t = Instant::now();
-            let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
-            let plan_s = t.elapsed().as_secs_f64();
-            let layout = Slab2ppLayout::new(&space, config)?;
-            let path = a.lf_dir.join(format!("chest-{}MiB-f32.zarr", budget >> 20));
-            let reuse = LightField2pp::open(&path, Some(&vol))
-                .ok()
-                .filter(|f| f.layout.windows == layout.windows);
-            let (bake_s, field32) = match reuse {
-                Some(f) => {
-                    eprintln!("  reusing {}", path.display());
-                    (f64::NAN, f)
-                }
+            // One of the two kinds, as the rows need it: f32 samples, layout summary, and how
+            // to write other sample types, upload and render.
+            let (values, params, stored_frac, bake_s, disk32, field) = match grid {
                 None => {
-                    let opts = BakeOptions {
-                        progress: true,
-                        overwrite: true,
-                        ..Default::default()
+                    let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
+                    let layout = Slab2ppLayout::new(&space, config)?;
+                    let reuse = LightField2pp::open(&path, Some(&vol))
+                        .ok()
+                        .filter(|f| f.layout.windows == layout.windows);
+                    let (bake_s, f) = match reuse {
+                        Some(f) => (f64::NAN, f),
+                        None => {
+                            let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
+                            let rep = bake_2pp(dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts)?;
+                            (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
+                        }
                     };
-                    let rep = bake_2pp(dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts)?;
-                    (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
+                    let c = config;
+                    let params = format!(
+                        "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+                        budget >> 20,
+                        c.z_st_mm,
+                        c.z_uv_mm,
+                        c.st_step_mm,
+                        c.uv_step_mm
+                    );
+                    let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
+                    let SampleData::F32(v) = &f.samples else { anyhow::bail!("expected f32 samples") };
+                    (v.clone(), params, Some(frac), bake_s, f.bytes_on_disk, AnyBenchField::P(f))
+                }
+                Some(g) => {
+                    let config = super::field::plan_config_dpp(&space, &vol, &frame, g, budget, 2)?;
+                    let layout = DppLayout::new(&space, config)?;
+                    let reuse = LightFieldDpp::open(&path, Some(&vol))
+                        .ok()
+                        .filter(|f| f.layout.windows == layout.windows);
+                    let (bake_s, f) = match reuse {
+                        Some(f) => (f64::NAN, f),
+                        None => {
+                            let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
+                            let rep = bake_dpp(dev, q, &baker_dpp, &gv32, &vol, &layout, &frame, &path, &opts)?;
+                            (rep.seconds, LightFieldDpp::open(&path, Some(&vol))?)
+                        }
+                    };
+                    let params = format!(
+                        "budget {} MiB: dir {:.3} deg, pos {:.2} mm, patch ratio {:.3}",
+                        budget >> 20,
+                        config.dir_step_deg,
+                        config.pos_step_mm,
+                        layout.patch_area_ratio()
+                    );
+                    let SampleData::F32(v) = &f.samples else { anyhow::bail!("expected f32 samples") };
+                    (v.clone(), params, None, bake_s, f.bytes_on_disk, AnyBenchField::D(f))
                 }
             };
-            let SampleData::F32(values) = &field32.samples else {
-                anyhow::bail!("expected f32 samples")
-            };
+            let plan_bake_s = t.elapsed().as_secs_f64();
             let scale = (lfdrr::lightfield::bake::wepl_upper_bound(&vol) / 65535.0) as f32;
             for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
-                let (data, sat) = SampleData::quantize(values, t, scale);
+                let (data, sat) = SampleData::quantize(&values, t, scale);
                 let disk = if t == SampleType::F32 {
-                    field32.bytes_on_disk
+                    disk32
                 } else {
-                    // Same samples as a direct bake of this type would write (it quantizes the same f32 values).
-                    let p = a
-                        .lf_dir
-                        .join(format!("chest-{}MiB-{}.zarr", budget >> 20, t.name()));
-                    lfdrr::lightfield::bake::write_field(&p, &field32, &data)?;
-                    LightField2pp::open(&p, None)?.bytes_on_disk
+                    // The samples a direct bake of this type writes (it quantizes the same f32 values).
+                    let p = a.lf_dir.join(format!("{stem}-{kind}-{}MiB-{}.zarr", budget >> 20, t.name()));
+                    match &field {
+                        AnyBenchField::P(f) => {
+                            lfdrr::lightfield::bake::write_field(&p, f, &data)?;
+                            LightField2pp::open(&p, None)?.bytes_on_disk
+                        }
+                        AnyBenchField::D(f) => {
+                            write_field_dpp(&p, f, &data)?;
+                            LightFieldDpp::open(&p, None)?.bytes_on_disk
+                        }
+                    }
                 };
                 let tu = Instant::now();
-                let gf = GpuSlab2pp::upload(dev, q, &layout, &data)?;
+                let gpu_field = match &field {
+                    AnyBenchField::P(f) => GpuAny::P(GpuSlab2pp::upload(dev, q, &f.layout, &data)?),
+                    AnyBenchField::D(f) => GpuAny::D(GpuDpp::upload(dev, q, &f.layout, &data)?),
+                };
                 dev.poll(wgpu::PollType::wait_indefinitely())
                     .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                 let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
-                renderer.render(dev, q, &gf, &fans[..1], cols, rows)?;
+                let render = |fans: &[FanBeam]| -> Result<Vec<f32>> {
+                    Ok(match &gpu_field {
+                        GpuAny::P(g) => renderer.render(dev, q, g, fans, cols, rows)?,
+                        GpuAny::D(g) => renderer_dpp.render(dev, q, g, fans, cols, rows)?,
+                    })
+                };
+                let device_bytes = match &gpu_field {
+                    GpuAny::P(g) => g.device_bytes,
+                    GpuAny::D(g) => g.device_bytes,
+                };
+                render(&fans[..1])?;
                 let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
                 let mut worst = (2.0f64, "");
                 for (i, fan) in fans.iter().enumerate() {
                     let tr = Instant::now();
-                    let img =
-                        renderer.render(dev, q, &gf, std::slice::from_ref(fan), cols, rows)?;
+                    let img = render(std::slice::from_ref(fan))?;
                     ms.push(tr.elapsed().as_secs_f64() * 1e3);
                     anyhow::ensure!(
                         img.iter().all(|v| v.is_finite()),
@@ -347,29 +439,31 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     vs_ex.push(compare(&img, &exact_refs[i]));
                 }
                 let tb = Instant::now();
-                let batch = renderer.render(dev, q, &gf, &fans, cols, rows)?;
+                render(&fans)?;
                 let batch_ms = tb.elapsed().as_secs_f64() * 1e3 / fans.len() as f64;
-                drop(batch);
-                let c = &config;
+                let method = match grid {
+                    None => format!("2PP light field ({})", t.name()),
+                    Some(DirGrid::Spherical) => format!("DPP light field ({})", t.name()),
+                    Some(DirGrid::EqualArea) => format!("DPP equal-area light field ({})", t.name()),
+                };
                 let row = Row {
-                    method: format!("2PP light field ({})", t.name()),
-                    params: format!(
-                        "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-                        budget >> 20,
-                        c.z_st_mm,
-                        c.z_uv_mm,
-                        c.st_step_mm,
-                        c.uv_step_mm
-                    ),
+                    method,
+                    params: params.clone(),
                     device: ctx.info.name.clone(),
                     ms: median(&ms),
                     batch_ms: Some(batch_ms),
                     once: format!(
-                        "plan {plan_s:.0} s, bake {} s, disk {:.0} MiB, device {:.0} MiB ({:.0}% of a classic slab), upload {upload_ms:.0} ms{}",
-                        if bake_s.is_nan() { "(reused)".to_string() } else { format!("{bake_s:.0}") },
+                        "plan+bake {} s, disk {:.0} MiB, device {:.0} MiB{}, upload {upload_ms:.0} ms{}",
+                        if bake_s.is_nan() {
+                            format!("(reused; planned in {plan_bake_s:.0})")
+                        } else {
+                            format!("{bake_s:.0}")
+                        },
                         disk as f64 / 1048576.0,
-                        gf.device_bytes as f64 / 1048576.0,
-                        100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64,
+                        device_bytes as f64 / 1048576.0,
+                        stored_frac
+                            .map(|f| format!(" ({:.0}% of a classic slab)", 100.0 * f))
+                            .unwrap_or_default(),
                         if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
                     ),
                     vs_rm: Some(summarize(&vs_rm)),
@@ -381,7 +475,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     row.method,
                     row.params,
                     row.ms,
-                    row.vs_rm.unwrap().cc,
+                    row.vs_rm.map(|v| v.cc).unwrap_or(0.0),
                     row.worst_group
                 );
                 table.push(row);
