@@ -16,13 +16,13 @@ use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
 use lfdrr::lightfield::bake_dpp::{bake_dpp, write_field_dpp, GpuBakerDpp};
-use lfdrr::lightfield::field_dpp::LightFieldDpp;
-use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
-use lfdrr::lightfield::render_dpp::{DppRenderer, GpuDpp};
 use lfdrr::lightfield::field::{Frame, LightField2pp};
+use lfdrr::lightfield::field_dpp::LightFieldDpp;
 use lfdrr::lightfield::gpu_types::FanBeam;
 use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
+use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
 use lfdrr::lightfield::render_2pp::{GpuSlab2pp, SampleData, Slab2ppRenderer};
+use lfdrr::lightfield::render_dpp::{DppRenderer, GpuDpp};
 use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, median, Agreement};
@@ -309,11 +309,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
             .map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p)))
             .collect();
         std::fs::create_dir_all(&a.lf_dir)?;
-        let stem = a
-            .ct
-            .file_name()
-            .map(|n| n.to_string_lossy().split('.').next().unwrap_or("ct").to_string())
-            .unwrap_or_else(|| "ct".into());
+        let stem =
+            a.ct.file_name()
+                .map(|n| {
+                    n.to_string_lossy()
+                        .split('.')
+                        .next()
+                        .unwrap_or("ct")
+                        .to_string()
+                })
+                .unwrap_or_else(|| "ct".into());
         let mut jobs: Vec<(Option<DirGrid>, u64)> = budgets.iter().map(|b| (None, *b)).collect();
         for &b in &dpp_budgets {
             jobs.push((Some(DirGrid::Spherical), b));
@@ -324,7 +329,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 None => "2pp",
                 Some(g) => g.parameterization(),
             };
-            let path = a.lf_dir.join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
+            let path = a
+                .lf_dir
+                .join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
             let t = Instant::now();
             // One of the two kinds, as the rows need it: f32 samples, layout summary, and how
             // to write other sample types, upload and render.
@@ -338,8 +345,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     let (bake_s, f) = match reuse {
                         Some(f) => (f64::NAN, f),
                         None => {
-                            let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
-                            let rep = bake_2pp(dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts)?;
+                            let opts = BakeOptions {
+                                progress: true,
+                                overwrite: true,
+                                ..Default::default()
+                            };
+                            let rep = bake_2pp(
+                                dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts,
+                            )?;
                             (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
                         }
                     };
@@ -353,8 +366,17 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         c.uv_step_mm
                     );
                     let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
-                    let SampleData::F32(v) = &f.samples else { anyhow::bail!("expected f32 samples") };
-                    (v.clone(), params, Some(frac), bake_s, f.bytes_on_disk, AnyBenchField::P(f))
+                    let SampleData::F32(v) = &f.samples else {
+                        anyhow::bail!("expected f32 samples")
+                    };
+                    (
+                        v.clone(),
+                        params,
+                        Some(frac),
+                        bake_s,
+                        f.bytes_on_disk,
+                        AnyBenchField::P(f),
+                    )
                 }
                 Some(g) => {
                     let config = super::field::plan_config_dpp(&space, &vol, &frame, g, budget, 2)?;
@@ -365,8 +387,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     let (bake_s, f) = match reuse {
                         Some(f) => (f64::NAN, f),
                         None => {
-                            let opts = BakeOptions { progress: true, overwrite: true, ..Default::default() };
-                            let rep = bake_dpp(dev, q, &baker_dpp, &gv32, &vol, &layout, &frame, &path, &opts)?;
+                            let opts = BakeOptions {
+                                progress: true,
+                                overwrite: true,
+                                ..Default::default()
+                            };
+                            let rep = bake_dpp(
+                                dev, q, &baker_dpp, &gv32, &vol, &layout, &frame, &path, &opts,
+                            )?;
                             (rep.seconds, LightFieldDpp::open(&path, Some(&vol))?)
                         }
                     };
@@ -377,8 +405,17 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         config.pos_step_mm,
                         layout.patch_area_ratio()
                     );
-                    let SampleData::F32(v) = &f.samples else { anyhow::bail!("expected f32 samples") };
-                    (v.clone(), params, None, bake_s, f.bytes_on_disk, AnyBenchField::D(f))
+                    let SampleData::F32(v) = &f.samples else {
+                        anyhow::bail!("expected f32 samples")
+                    };
+                    (
+                        v.clone(),
+                        params,
+                        None,
+                        bake_s,
+                        f.bytes_on_disk,
+                        AnyBenchField::D(f),
+                    )
                 }
             };
             let plan_bake_s = t.elapsed().as_secs_f64();
@@ -389,7 +426,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     disk32
                 } else {
                     // The samples a direct bake of this type writes (it quantizes the same f32 values).
-                    let p = a.lf_dir.join(format!("{stem}-{kind}-{}MiB-{}.zarr", budget >> 20, t.name()));
+                    let p = a.lf_dir.join(format!(
+                        "{stem}-{kind}-{}MiB-{}.zarr",
+                        budget >> 20,
+                        t.name()
+                    ));
                     match &field {
                         AnyBenchField::P(f) => {
                             lfdrr::lightfield::bake::write_field(&p, f, &data)?;
@@ -444,7 +485,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 let method = match grid {
                     None => format!("2PP light field ({})", t.name()),
                     Some(DirGrid::Spherical) => format!("DPP light field ({})", t.name()),
-                    Some(DirGrid::EqualArea) => format!("DPP equal-area light field ({})", t.name()),
+                    Some(DirGrid::EqualArea) => {
+                        format!("DPP equal-area light field ({})", t.name())
+                    }
                 };
                 let row = Row {
                     method,
