@@ -419,7 +419,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 }
             };
             let plan_bake_s = t.elapsed().as_secs_f64();
-            let scale = (lfdrr::lightfield::bake::wepl_upper_bound(&vol) / 65535.0) as f32;
+            // The scale a direct u16 bake would use.
+            let scale = lfdrr::lightfield::bake::sample_scale(&vol, SampleType::U16);
             for t in [SampleType::F32, SampleType::F16, SampleType::U16] {
                 let (data, sat) = SampleData::quantize(&values, t, scale);
                 let disk = if t == SampleType::F32 {

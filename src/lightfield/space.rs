@@ -410,14 +410,13 @@ mod tests {
         let mut rng = SplitMix(1);
         let mut seen = [0.0f64; 2];
         for _ in 0..200_000 {
-            let (pose, f, line) = sp.sample_ray(&mut rng);
+            let (pose, _, line) = sp.sample_ray(&mut rng);
             assert!(sp.check_pose(&pose).is_ok(), "{pose}");
             assert!(sb.contains(line.origin, 1e-9), "{:?}", line.origin);
             assert!(fb.contains(line.origin + line.dir, 1e-9));
             let d = line.dir;
             seen[0] = seen[0].max(d.x.abs().atan2(-d.z));
             seen[1] = seen[1].max(d.y.abs().atan2(-d.z));
-            let _ = f;
         }
         assert!(seen[0] <= sig[0] && seen[1] <= sig[1], "{seen:?} > {sig:?}");
         // Random poses rarely reach the extremes; the bound must still be near what they reach.
