@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 
 #[derive(Parser)]
 struct Args {

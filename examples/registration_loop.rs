@@ -3,7 +3,7 @@
 //! step, 200 DRRs in all, and report the request latency p50/p99 and the pose found.
 //!
 //! ```text
-//! lfdrr serve --field chest.zarr &
+//! lfdrr serve --lf chest.zarr &
 //! cargo run --release --example registration_loop -- --url http://127.0.0.1:8765 --field chest
 //! ```
 //!

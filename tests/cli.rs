@@ -229,7 +229,7 @@ fn render_bake_and_render_from_the_field() {
     .unwrap();
     let stack = d.join("lf.npy");
     let (ok, err) = run(lfdrr()
-        .args(["render", "--field"])
+        .args(["render", "--lf"])
         .arg(&field)
         .arg("--poses")
         .arg(&poses)
@@ -240,7 +240,7 @@ fn render_bake_and_render_from_the_field() {
     // Outside the space: named, and no output.
     let outside = d.join("outside.exr");
     let (ok, err) = run(lfdrr()
-        .args(["render", "--field"])
+        .args(["render", "--lf"])
         .arg(&field)
         .args(["--pose", "0,0,0,25,0,0", "--out"])
         .arg(&outside));
@@ -248,7 +248,7 @@ fn render_bake_and_render_from_the_field() {
     assert!(!outside.exists());
     // ...unless the fallback is asked, with the CT.
     let (ok, err) = run(lfdrr()
-        .args(["render", "--field"])
+        .args(["render", "--lf"])
         .arg(&field)
         .arg("--ct")
         .arg(&ct)

@@ -5,16 +5,19 @@
 mod common;
 
 use common::gpu;
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{
-    bake_2pp, bake_sample_cpu, plan_blocks, voxel_from_beam_f32, BakeOptions, GpuBaker2pp,
+    bake, plan_blocks, voxel_from_beam_f32, BakeCt, BakeOptions, GpuBaker,
 };
-use lfdrr::lightfield::field::{Frame, LightField2pp};
-use lfdrr::lightfield::gpu_types::{FanBeam, SlabParams, WindowGpu};
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::render_2pp::{render_2pp_cpu, GpuSlab2pp, Slab2ppRenderer};
-use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::lightfield::field::Field2pp;
+use lfdrr::lightfield::layout::{
+    bake_sample_cpu, render_cpu, CpuBakeCt, FanBeam, Layout, WindowGpu,
+};
+use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::render::{FieldRenderer, GpuField};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::density_of;
@@ -76,32 +79,30 @@ fn bake_render_and_store_round_trip() {
     );
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("roundtrip");
     let path = dir.join("field.zarr");
     let opts = BakeOptions {
         block_samples: 50_000,
         ..Default::default()
     };
-    let rep = bake_2pp(
+    let rep = bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &s.layout,
-        &frame,
         &path,
         &opts,
     )
     .unwrap();
     assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
-    let field = LightField2pp::open(&path, Some(&s.vol)).unwrap();
+    let field = Field2pp::open(&path, Some(&s.vol)).unwrap();
     assert_eq!(field.layout.windows, s.layout.windows);
 
     // Baked samples vs the CPU twin, on a spread of samples.
     let density = density_of(&s.vol);
-    let slab = SlabParams::from(&s.layout);
+    let slab = s.layout.params();
     let vfb = voxel_from_beam_f32(&s.vol, &frame.ct_from_beam());
     let mut rng = SplitMix(9);
     let mut checked = 0;
@@ -112,15 +113,17 @@ fn bake_render_and_store_round_trip() {
             continue;
         }
         let local = (rng.next_f64() * w.len() as f64) as u32;
-        let cpu = bake_sample_cpu(
-            &density,
-            s.vol.dims,
+        let cpu = bake_sample_cpu::<Slab2ppLayout>(
+            &CpuBakeCt {
+                density: &density,
+                dims: s.vol.dims,
+                voxel_from_beam: vfb,
+                step_vox: 0.5,
+            },
             &slab,
             &WindowGpu::from(&w),
             st as u32,
             local,
-            &vfb,
-            0.5,
         );
         let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
         assert!(
@@ -131,9 +134,8 @@ fn bake_render_and_store_round_trip() {
     }
 
     // Render: GPU vs CPU twin vs the ray-march that baked it.
-    let gfield =
-        GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
-    let renderer = Slab2ppRenderer::new(&ctx.device).unwrap();
+    let gfield = GpuField::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+    let renderer = FieldRenderer::new::<Slab2ppLayout>(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let poses = [
         Pose::IDENTITY,
@@ -150,7 +152,7 @@ fn bake_render_and_store_round_trip() {
             lf.iter().all(|v| v.is_finite()),
             "coverage failure at pose {pose}"
         );
-        let cpu = render_2pp_cpu(&field.layout, &field.samples, &fan, 48, 48);
+        let cpu = render_cpu(&field.layout, &field.samples, &fan, 48, 48);
         let ag = compare(&lf, &cpu);
         assert!(
             ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64,
@@ -173,7 +175,7 @@ fn interrupted_bake_resumes_to_identical_field() {
     let s = scene();
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("resume");
     let opts = BakeOptions {
         block_samples: 50_000,
@@ -181,14 +183,12 @@ fn interrupted_bake_resumes_to_identical_field() {
         ..Default::default()
     };
     let whole = dir.join("whole.zarr");
-    bake_2pp(
+    bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &s.layout,
-        &frame,
         &whole,
         &opts,
     )
@@ -198,36 +198,32 @@ fn interrupted_bake_resumes_to_identical_field() {
         stop_after_blocks: Some(2),
         ..opts.clone()
     };
-    let r = bake_2pp(
+    let r = bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &s.layout,
-        &frame,
         &part,
         &stop,
     )
     .unwrap();
     assert!(!r.finished && r.blocks_baked == 2);
     assert!(!part.exists(), "an unfinished bake must not look finished");
-    assert!(LightField2pp::open(&part, None).is_err());
-    let r = bake_2pp(
+    assert!(Field2pp::open(&part, None).is_err());
+    let r = bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &s.layout,
-        &frame,
         &part,
         &opts,
     )
     .unwrap();
     assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
-    let a = LightField2pp::open(&whole, None).unwrap();
-    let b = LightField2pp::open(&part, None).unwrap();
+    let a = Field2pp::open(&whole, None).unwrap();
+    let b = Field2pp::open(&part, None).unwrap();
     assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
     assert_eq!(plan_blocks(&s.layout, 50_000).len(), r.blocks_total);
     let _ = std::fs::remove_dir_all(dir);
@@ -239,7 +235,7 @@ fn field_of_another_ct_is_refused() {
     let s = scene();
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = tmp("refuse");
     let path = dir.join("f.zarr");
     let small = Slab2ppLayout::new(
@@ -252,33 +248,27 @@ fn field_of_another_ct_is_refused() {
         },
     )
     .unwrap();
-    bake_2pp(
+    bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &small,
-        &frame,
         &path,
         &BakeOptions::default(),
     )
     .unwrap();
     let mut other = s.vol.clone();
     other.hu[100] += 1.0;
-    let e = LightField2pp::open(&path, Some(&other))
-        .err()
-        .expect("refused");
+    let e = Field2pp::open(&path, Some(&other)).err().expect("refused");
     assert!(e.to_string().contains("re-bake"), "{e}");
     // Baking again onto a finished field without overwrite is refused.
-    let e = bake_2pp(
+    let e = bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &small,
-        &frame,
         &path,
         &BakeOptions::default(),
     )

@@ -7,14 +7,16 @@ mod common;
 
 use common::gpu;
 use glam::DVec3;
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::lightfield::bake::{bake_2pp, wepl_upper_bound, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::field::{check_request, Frame, LightField2pp};
-use lfdrr::lightfield::gpu_types::FanBeam;
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::render_2pp::{render_2pp_cpu, GpuSlab2pp, SampleData, Slab2ppRenderer};
-use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::lightfield::bake::{bake, wepl_upper_bound, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::field::{check_request, Field2pp};
+use lfdrr::lightfield::layout::{render_cpu, FanBeam};
+use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::render::{FieldRenderer, GpuField};
+use lfdrr::lightfield::samples::SampleData;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
@@ -118,8 +120,8 @@ fn out_of_space_rays_are_reported_and_never_read() {
     )
     .unwrap();
     let samples = SampleData::F32(vec![1.0; layout.total_samples as usize]);
-    let gf = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &layout, &samples).unwrap();
-    let r = Slab2ppRenderer::new(&ctx.device).unwrap();
+    let gf = GpuField::upload(&ctx.device, &ctx.queue, &layout, &samples).unwrap();
+    let r = FieldRenderer::new::<Slab2ppLayout>(&ctx.device).unwrap();
     // Far outside: 25 deg and 60 mm. The request check names the bound...
     let pose = Pose::new([25.0, 0.0, 0.0], [60.0, 0.0, 0.0]);
     let meta_err = space.check_pose(&pose).unwrap_err();
@@ -135,7 +137,7 @@ fn out_of_space_rays_are_reported_and_never_read() {
     let nan = img.iter().filter(|v| v.is_nan()).count();
     assert!(nan > 0, "an out-of-space fan must hit uncovered taps");
     assert!(img.iter().all(|v| v.is_nan() || (*v - 1.0).abs() < 1e-5));
-    let cpu = render_2pp_cpu(&layout, &samples, &fan, 32, 32);
+    let cpu = render_cpu(&layout, &samples, &fan, 32, 32);
     assert_eq!(
         cpu.iter().filter(|v| v.is_nan()).count(),
         nan,
@@ -161,33 +163,31 @@ fn bake_and_compare(
     geo.detector = Detector::from_field(40, 40, space.field_mm, 1000.0, 1600.0).unwrap();
     let layout = Slab2ppLayout::new(space, config).unwrap();
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let dir = std::env::temp_dir().join(format!("lfdrr-hard-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("f.zarr");
-    bake_2pp(
+    bake(
         &ctx.device,
         &ctx.queue,
         &baker,
-        &gv,
-        vol,
+        &BakeCt::new(vol, &gv, &Frame::of(&geo)),
         &layout,
-        &Frame::of(&geo),
         &path,
         &BakeOptions::default(),
     )
     .unwrap();
-    let field = LightField2pp::open(&path, Some(vol)).unwrap();
-    let gf = GpuSlab2pp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
-    let r = Slab2ppRenderer::new(&ctx.device).unwrap();
+    let field = Field2pp::open(&path, Some(vol)).unwrap();
+    let gf = GpuField::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+    let r = FieldRenderer::new::<Slab2ppLayout>(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let mut worst = 1.0f64;
     for pose in [
         Pose::IDENTITY,
         Pose::new([1.5, -2.0, 1.0], [5.0, 5.0, -5.0]),
     ] {
-        check_request(&field.meta, &geo, &pose).unwrap();
+        check_request(&field.meta.common, &geo, &pose).unwrap();
         let lf = r
             .render(
                 &ctx.device,

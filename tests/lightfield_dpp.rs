@@ -8,21 +8,25 @@ mod common;
 
 use common::gpu;
 use glam::DVec3;
+use lfdrr::geometry::space::{Line, ProjectionSpace, SplitMix};
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::lightfield::any::{read_common_meta, AnyField};
-use lfdrr::lightfield::bake::{bake_2pp, voxel_from_beam_f32, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::bake_dpp::{bake_dpp, bake_sample_dpp_cpu, plan_blocks_dpp, GpuBakerDpp};
-use lfdrr::lightfield::field::{Frame, LightField2pp};
-use lfdrr::lightfield::field_dpp::LightFieldDpp;
-use lfdrr::lightfield::gpu_types::{DppParams, FanBeam, WindowGpu};
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::layout_dpp::{patch_area_ratio, DirGrid, DppConfig, DppLayout};
+use lfdrr::lightfield::bake::{
+    bake, plan_blocks, voxel_from_beam_f32, BakeCt, BakeOptions, GpuBaker,
+};
+use lfdrr::lightfield::field::Field2pp;
+use lfdrr::lightfield::field::{read_common_meta, AnyField, FieldDpp};
+use lfdrr::lightfield::layout::dpp::patch_area_ratio;
+use lfdrr::lightfield::layout::{
+    bake_sample_cpu, render_cpu, CpuBakeCt, FanBeam, Layout, WindowGpu,
+};
+use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout};
+use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::plan::summarize_eps1;
-use lfdrr::lightfield::plan_dpp::{eps1_dpp, format_dpp_candidates, plan_dpp, DppPlanOptions};
-use lfdrr::lightfield::render_dpp::{render_dpp_cpu, DppRenderer, GpuDpp};
-use lfdrr::lightfield::session::{AnySession, FieldSession, RenderedBy};
-use lfdrr::lightfield::space::{Line, ProjectionSpace, SplitMix};
+use lfdrr::lightfield::plan::{eps1_dpp, format_dpp_candidates, plan_dpp, DppPlanOptions};
+use lfdrr::lightfield::render::{FieldRenderer, GpuField};
+use lfdrr::lightfield::session::{FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::density_of;
@@ -275,8 +279,8 @@ fn bake_render_and_store_round_trip() {
     let s = scene();
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
-    let renderer = DppRenderer::new(&ctx.device).unwrap();
+    let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
+    let renderer = FieldRenderer::new::<DppLayout>(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let density = density_of(&s.vol);
     let vfb = voxel_from_beam_f32(&s.vol, &frame.ct_from_beam());
@@ -290,29 +294,27 @@ fn bake_render_and_store_round_trip() {
             layout.patch_area_ratio()
         );
         let path = dir.join(format!("{}.zarr", grid.parameterization()));
-        let rep = bake_dpp(
+        let rep = bake(
             &ctx.device,
             &ctx.queue,
             &baker,
-            &gv,
-            &s.vol,
+            &BakeCt::new(&s.vol, &gv, &frame),
             &layout,
-            &frame,
             &path,
             &small_opts(),
         )
         .unwrap();
         assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
-        let field = LightFieldDpp::open(&path, Some(&s.vol)).unwrap();
+        let field = FieldDpp::open(&path, Some(&s.vol)).unwrap();
         assert_eq!(field.layout.windows, layout.windows);
-        assert_eq!(field.meta.parameterization, grid.parameterization());
+        assert_eq!(field.meta.common.parameterization, grid.parameterization());
         assert_eq!(
             read_common_meta(&path).unwrap().parameterization,
             grid.parameterization()
         );
 
         // Baked samples vs the CPU twin, on a spread of samples.
-        let params = DppParams::from(&layout);
+        let params = layout.params();
         let mut rng = SplitMix(9);
         let mut checked = 0;
         while checked < 2000 {
@@ -322,15 +324,17 @@ fn bake_render_and_store_round_trip() {
                 continue;
             }
             let local = (rng.next_f64() * w.len() as f64) as u32;
-            let cpu = bake_sample_dpp_cpu(
-                &density,
-                s.vol.dims,
+            let cpu = bake_sample_cpu::<DppLayout>(
+                &CpuBakeCt {
+                    density: &density,
+                    dims: s.vol.dims,
+                    voxel_from_beam: vfb,
+                    step_vox: 0.5,
+                },
                 &params,
                 &WindowGpu::from(&w),
                 d as u32,
                 local,
-                &vfb,
-                0.5,
             );
             let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
             assert!(
@@ -342,7 +346,7 @@ fn bake_render_and_store_round_trip() {
 
         // Render: GPU vs CPU twin vs the ray-march that baked it.
         let gfield =
-            GpuDpp::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
+            GpuField::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
         for pose in [
             Pose::IDENTITY,
             Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]),
@@ -357,7 +361,7 @@ fn bake_render_and_store_round_trip() {
                 lf.iter().all(|v| v.is_finite()),
                 "{grid:?}: coverage failure at pose {pose}"
             );
-            let cpu = render_dpp_cpu(&field.layout, &field.samples, &fan, 48, 48);
+            let cpu = render_cpu(&field.layout, &field.samples, &fan, 48, 48);
             let ag = compare(&lf, &cpu);
             assert!(
                 ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64,
@@ -373,14 +377,14 @@ fn bake_render_and_store_round_trip() {
         }
 
         // The session serves it too, with the same pixels.
-        let session = AnySession::open(&ctx.device, &ctx.queue, &path, Some(&s.vol)).unwrap();
+        let session = FieldSession::open(&ctx.device, &ctx.queue, &path, Some(&s.vol)).unwrap();
         assert_eq!(
             session.method_name(RenderedBy::LightField),
             format!("lightfield-{}", grid.parameterization())
         );
         let pose = Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]);
         let (img, how) = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[pose], false, 0.5)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[pose], false)
             .unwrap();
         assert_eq!(how, vec![RenderedBy::LightField]);
         let direct = renderer
@@ -396,11 +400,11 @@ fn bake_render_and_store_round_trip() {
         assert_eq!(img, direct);
         let outside = Pose::new([0.0; 3], [0.0, 0.0, 30.0]);
         let e = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], false, 0.5)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], false)
             .unwrap_err();
         assert!(matches!(e, lfdrr::Error::OutsideSpace(_)), "{e}");
         let (_, how) = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], true, 0.5)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], true)
             .unwrap();
         assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
     }
@@ -413,23 +417,21 @@ fn interrupted_bake_resumes_to_identical_field() {
     let s = scene();
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
+    let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let layout = DppLayout::new(&s.space, config(DirGrid::EqualArea, 2.0, 5.0)).unwrap();
-    assert!(plan_blocks_dpp(&layout, 40_000).len() > 3);
+    assert!(plan_blocks(&layout, 40_000).len() > 3);
     let dir = tmp("resume");
     let opts = BakeOptions {
         sample_type: SampleType::U16,
         ..small_opts()
     };
     let bake = |path: &std::path::Path, o: &BakeOptions| {
-        bake_dpp(
+        bake(
             &ctx.device,
             &ctx.queue,
             &baker,
-            &gv,
-            &s.vol,
+            &BakeCt::new(&s.vol, &gv, &frame),
             &layout,
-            &frame,
             path,
             o,
         )
@@ -445,13 +447,13 @@ fn interrupted_bake_resumes_to_identical_field() {
     let r = bake(&part, &stop);
     assert!(!r.finished && r.blocks_baked == 2);
     assert!(!part.exists(), "an unfinished bake must not look finished");
-    assert!(LightFieldDpp::open(&part, None).is_err());
+    assert!(FieldDpp::open(&part, None).is_err());
     let r = bake(&part, &opts);
     assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
-    let a = LightFieldDpp::open(&whole, None).unwrap();
-    let b = LightFieldDpp::open(&part, None).unwrap();
+    let a = FieldDpp::open(&whole, None).unwrap();
+    let b = FieldDpp::open(&part, None).unwrap();
     assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
-    assert_eq!(plan_blocks_dpp(&layout, 40_000).len(), r.blocks_total);
+    assert_eq!(plan_blocks(&layout, 40_000).len(), r.blocks_total);
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -464,30 +466,26 @@ fn wrong_fields_are_refused() {
     let dir = tmp("refuse");
     let dpp = dir.join("dpp.zarr");
     let layout = DppLayout::new(&s.space, config(DirGrid::Spherical, 4.0, 12.0)).unwrap();
-    let baker = GpuBakerDpp::new(&ctx.device, Sampling::Manual).unwrap();
-    let bake = |o: &BakeOptions| {
-        bake_dpp(
+    let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
+    let bake_dpp = |o: &BakeOptions| {
+        bake(
             &ctx.device,
             &ctx.queue,
             &baker,
-            &gv,
-            &s.vol,
+            &BakeCt::new(&s.vol, &gv, &frame),
             &layout,
-            &frame,
             &dpp,
             o,
         )
     };
-    bake(&BakeOptions::default()).unwrap();
+    bake_dpp(&BakeOptions::default()).unwrap();
     // Another CT.
     let mut other = s.vol.clone();
     other.hu[100] += 1.0;
-    let e = LightFieldDpp::open(&dpp, Some(&other))
-        .err()
-        .expect("refused");
+    let e = FieldDpp::open(&dpp, Some(&other)).err().expect("refused");
     assert!(e.to_string().contains("re-bake"), "{e}");
     // Baking again onto a finished field without overwrite.
-    let e = bake(&BakeOptions::default()).unwrap_err();
+    let e = bake_dpp(&BakeOptions::default()).unwrap_err();
     assert!(e.to_string().contains("exists"), "{e}");
     // A 2PP is not a DPP, and the other way round; either opens as AnyField.
     let p2 = dir.join("2pp.zarr");
@@ -501,22 +499,20 @@ fn wrong_fields_are_refused() {
         },
     )
     .unwrap();
-    let baker2 = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
-    bake_2pp(
+    let baker2 = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
+    bake(
         &ctx.device,
         &ctx.queue,
         &baker2,
-        &gv,
-        &s.vol,
+        &BakeCt::new(&s.vol, &gv, &frame),
         &small,
-        &frame,
         &p2,
         &BakeOptions::default(),
     )
     .unwrap();
-    let e = LightFieldDpp::open(&p2, None).err().expect("refused");
+    let e = FieldDpp::open(&p2, None).err().expect("refused");
     assert!(e.to_string().contains("not a DPP"), "{e}");
-    let e = LightField2pp::open(&dpp, None).err().expect("refused");
+    let e = Field2pp::open(&dpp, None).err().expect("refused");
     assert!(e.to_string().contains("not a 2PP"), "{e}");
     assert!(matches!(
         AnyField::open(&p2, None).unwrap(),
@@ -526,19 +522,16 @@ fn wrong_fields_are_refused() {
         AnyField::open(&dpp, None).unwrap(),
         AnyField::Dpp(_)
     ));
-    // The 2PP-typed session serves 2PP fields only, and says so.
+    // One session serves every parameterization.
     assert!(FieldSession::open(&ctx.device, &ctx.queue, &p2, None).is_ok());
-    let e = FieldSession::open(&ctx.device, &ctx.queue, &dpp, None)
-        .err()
-        .expect("refused");
-    assert!(e.to_string().contains("AnySession"), "{e}");
+    assert!(FieldSession::open(&ctx.device, &ctx.queue, &dpp, None).is_ok());
     // Attributes edited after the bake: a lattice that no longer matches, a moved plane.
     let attrs_path = dpp.join("zarr.json");
     let original = std::fs::read_to_string(&attrs_path).unwrap();
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["config"]["dir_step_deg"] = serde_json::json!(3.0);
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).err().expect("refused");
     eprintln!("edited lattice: {e}");
     assert!(
         e.to_string().contains("windows") || e.to_string().contains("lattice"),
@@ -547,20 +540,20 @@ fn wrong_fields_are_refused() {
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["plane_z_mm"] = serde_json::json!(5.0);
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).err().expect("refused");
     assert!(e.to_string().contains("plane P"), "{e}");
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["parameterization"] = serde_json::json!("dpp-equal-area");
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = LightFieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).err().expect("refused");
     assert!(e.to_string().contains("disagrees"), "{e}");
     std::fs::write(&attrs_path, &original).unwrap();
-    assert!(LightFieldDpp::open(&dpp, Some(&s.vol)).is_ok());
+    assert!(FieldDpp::open(&dpp, Some(&s.vol)).is_ok());
     let _ = std::fs::remove_dir_all(dir);
 }
 
 /// `lfdrr bake --param dpp*` (explicit steps or the planner), `lfdrr plan --param dpp` and
-/// `lfdrr render --field` from a DPP, through the binary.
+/// `lfdrr render --lf` from a DPP, through the binary.
 #[test]
 fn cli_bakes_plans_and_renders_dpp_fields() {
     use std::process::Command;
@@ -599,13 +592,13 @@ fn cli_bakes_plans_and_renders_dpp_fields() {
         &field,
     ]);
     assert!(ok && out.contains("dpp-equal-area layout"), "{out}");
-    let stored = LightFieldDpp::open(std::path::Path::new(&field), Some(&vol)).unwrap();
-    assert_eq!(stored.meta.config.grid, DirGrid::EqualArea);
-    assert_eq!(stored.meta.sample_type, "f16");
+    let stored = FieldDpp::open(std::path::Path::new(&field), Some(&vol)).unwrap();
+    assert_eq!(stored.meta.layout.config.grid, DirGrid::EqualArea);
+    assert_eq!(stored.meta.common.sample_type, "f16");
     let drr = d.join("drr.npy");
     let (ok, out) = run(&[
         "render",
-        "--field",
+        "--lf",
         &field,
         "--pose",
         "2,-1,1,5,-5,5",
@@ -622,7 +615,7 @@ fn cli_bakes_plans_and_renders_dpp_fields() {
         "bake", "--ct", &ct_s, "--param", "dpp", "--budget", "1MiB", "--out", &planned,
     ]);
     assert!(ok && out.contains("DPP candidates"), "{out}");
-    let f = LightFieldDpp::open(std::path::Path::new(&planned), None).unwrap();
+    let f = FieldDpp::open(std::path::Path::new(&planned), None).unwrap();
     assert!(
         f.layout.total_samples * 2 <= 1 << 20,
         "{}",

@@ -4,13 +4,13 @@
 use std::time::Instant;
 
 use glam::{DMat3, DVec3};
+use lfdrr::geometry::space::{Line, ProjectionSpace, SplitMix};
 use lfdrr::geometry::BeamGeometry;
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::plan::{
     ct_z_range_beam, eps1_2pp, eps1_lattice, eps1_stats, format_candidates, lattice_line, plan_2pp,
     PlanOptions,
 };
-use lfdrr::lightfield::space::{Line, ProjectionSpace, SplitMix};
 use lfdrr::volume::Volume;
 
 const MIB: u64 = 1024 * 1024;
@@ -153,7 +153,7 @@ fn eps1_shrinks_with_the_steps() {
             uv_step_mm: c.uv_step_mm * scale,
             ..c
         };
-        let s = eps1_stats(&cs, &sp, CHEST_Z_RANGE, 4000, 3);
+        let s = eps1_stats::<Slab2ppLayout>(&cs, &sp, CHEST_Z_RANGE, 4000, 3);
         assert_eq!(s.n, 4000);
         assert!(s.p99_mm2 >= s.mean_mm2);
         assert!((s.mean_dev_mm * 360.0 - s.mean_mm2).abs() < 1e-9 * s.mean_mm2);

@@ -173,7 +173,7 @@ fn hard_cases_on_gpu() {
     let v = vol.voxel_from_world();
     for y in [-4.0, -3.5, 0.0, 2.0, 3.999] {
         let source = DVec3::new(-500.0, y, rng.range(-3.0, 3.0));
-        let fan = lfdrr::geometry::RayFan {
+        let fan = lfdrr::geometry::RayFanCt {
             source_mm: source,
             pixel00_mm: source + DVec3::new(1000.0, 0.0, 0.0),
             col_step_mm: DVec3::ZERO,

@@ -1,6 +1,6 @@
 //! The DRR service end to end on a small phantom field baked here: every endpoint, the
 //! bad-request matrix (each status and message), bitwise identity with a direct
-//! `FieldSession::render` and with `lfdrr render --field`, the ray-march fallback, concurrent
+//! `FieldSession::render` and with `lfdrr render --lf`, the ray-march fallback, concurrent
 //! clients, the 503 path of a full queue, graceful shutdown (in-flight requests complete), the
 //! start-up refusals, and `lfdrr serve` exiting 0 on SIGTERM. Servers bind 127.0.0.1:0.
 
@@ -13,14 +13,14 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use common::gpu;
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::gpu::GpuContext;
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::field::Frame;
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout, Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::session::{FieldSession, RenderedBy};
-use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
 use lfdrr::physics::Quantity;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
 use lfdrr::service::{self, Limits, ServiceConfig, ServiceError, ServiceState};
@@ -68,16 +68,14 @@ fn field() -> &'static (PathBuf, Volume) {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("thorax.zarr");
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
-        let baker = GpuBaker2pp::new(&ctx.device, Sampling::Manual).unwrap();
+        let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
         let t = Instant::now();
-        bake_2pp(
+        bake(
             &ctx.device,
             &ctx.queue,
             &baker,
-            &gv,
-            &vol,
+            &BakeCt::new(&vol, &gv, &Frame::of(&geo)),
             &layout,
-            &Frame::of(&geo),
             &path,
             &BakeOptions::default(),
         )
@@ -256,7 +254,7 @@ fn drr_body(p: &Pose, extra: &str) -> String {
 /// The geometry the service builds for the test detector.
 fn geo_64() -> BeamGeometry {
     let (path, _) = field();
-    let meta = lfdrr::lightfield::field::read_meta(path).unwrap();
+    let meta = lfdrr::lightfield::field::read_common_meta(path).unwrap();
     let mut g = BeamGeometry::reference(glam::DVec3::from_array(meta.frame.isocenter_mm));
     g.detector = Detector::from_field(PX, PX, [200.0, 200.0], 1000.0, 1600.0).unwrap();
     g
@@ -273,7 +271,7 @@ fn direct(
     mu: f64,
 ) -> (Vec<f32>, Vec<RenderedBy>) {
     let (mut img, how) = session
-        .render(&ctx.device, &ctx.queue, geo, poses, fallback, 0.5)
+        .render(&ctx.device, &ctx.queue, geo, poses, fallback)
         .unwrap();
     q.apply(&mut img, mu as f32);
     (img, how)
@@ -519,7 +517,7 @@ fn service_bytes_equal_the_cli_render_bitwise() {
         assert_eq!(r.status, 200);
         assert_eq!(
             r.body, want,
-            "{q}: service npy differs from `lfdrr render --field`"
+            "{q}: service npy differs from `lfdrr render --lf`"
         );
         eprintln!("{q}: {} bytes identical to the CLI's", want.len());
     }
@@ -547,7 +545,7 @@ fn service_bytes_equal_the_cli_render_bitwise() {
     assert_eq!(r.status, 200);
     assert_eq!(
         r.body, want,
-        "batch npy differs from `lfdrr render --field --poses`"
+        "batch npy differs from `lfdrr render --lf --poses`"
     );
     srv.stop().unwrap();
 }
@@ -1151,7 +1149,7 @@ fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
     let (path, _) = field();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
         .arg("serve")
-        .arg("--field")
+        .arg("--lf")
         .arg(format!("lung={}", path.display()))
         .args(["--listen", "127.0.0.1:0"])
         .env("RUST_LOG", "lfdrr=info")
@@ -1207,4 +1205,162 @@ fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
         "{}",
         rest.join("\n")
     );
+}
+
+/// A DPP field of each direction grid of the phantom (baked once per test process).
+fn dpp_fields() -> &'static Vec<(String, PathBuf)> {
+    static FIELDS: OnceLock<Vec<(String, PathBuf)>> = OnceLock::new();
+    FIELDS.get_or_init(|| {
+        let ctx = gpu();
+        let (path2, vol) = field();
+        let geo = BeamGeometry::reference(vol.center_mm());
+        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, TexelFormat::R32Float).unwrap();
+        let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
+        let frame = Frame::of(&geo);
+        let mut out = Vec::new();
+        for grid in [DirGrid::Spherical, DirGrid::EqualArea] {
+            let layout = DppLayout::new(
+                &space(),
+                DppConfig {
+                    grid,
+                    dir_step_deg: 2.0,
+                    pos_step_mm: 6.0,
+                },
+            )
+            .unwrap();
+            let name = grid.parameterization().to_string();
+            let path = path2.parent().unwrap().join(format!("{name}.zarr"));
+            bake(
+                &ctx.device,
+                &ctx.queue,
+                &baker,
+                &BakeCt::new(vol, &gv, &frame),
+                &layout,
+                &path,
+                &BakeOptions::default(),
+            )
+            .unwrap();
+            out.push((name, path));
+        }
+        out
+    })
+}
+
+#[test]
+fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
+    let ctx = gpu();
+    let fields: Vec<_> = dpp_fields()
+        .iter()
+        .map(|(name, path)| service::load_field(&ctx.device, &ctx.queue, name, path, None).unwrap())
+        .collect();
+    let srv = {
+        // The shared server helper serves the 2PP field; this one serves the DPP fields.
+        let state = ServiceState::start(
+            ctx.device.clone(),
+            ctx.queue.clone(),
+            ctx.adapter_line(),
+            fields,
+            ServiceConfig::default(),
+        )
+        .unwrap();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+        let st = state.clone();
+        let done = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            rt.block_on(async move {
+                let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+                addr_tx.send(l.local_addr()?).unwrap();
+                service::serve(l, st, async {
+                    let _ = stop_rx.await;
+                })
+                .await
+            })
+        });
+        let addr = addr_rx.recv_timeout(Duration::from_secs(30)).unwrap();
+        Server {
+            base: format!("http://{addr}"),
+            state,
+            stop: Some(stop_tx),
+            done: Some(done),
+        }
+    };
+    let a = agent();
+    let fj = get(&a, &srv.url("/v1/fields")).json();
+    let pose = Pose::new([2.0, -1.5, 1.0], [6.0, -4.0, 3.0]);
+    for (name, path) in dpp_fields() {
+        let info = fj["fields"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|f| f["name"] == name.as_str())
+            .unwrap_or_else(|| panic!("{name} not in {fj}"));
+        assert_eq!(info["parameterization"], name.as_str());
+        // The layout is described, and the error estimate comes from the DPP's own eps1.
+        assert_eq!(info["layout"]["config"]["dir_step_deg"], 2.0, "{info}");
+        assert!(
+            info["layout"]["dir_count"][0].as_u64().unwrap() > 2,
+            "{info}"
+        );
+        let est = info["error_estimate"].as_str().unwrap();
+        assert!(est.starts_with("eps1-mean-dev-mm="), "{est}");
+        let mean: f64 = est["eps1-mean-dev-mm=".len()..]
+            .split(';')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(mean > 0.0 && mean < 10.0, "{est}");
+
+        // `lfdrr render --lf` of the same pose, through the binary.
+        let out = path.with_extension("npy");
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+            .arg("render")
+            .arg("--lf")
+            .arg(path)
+            .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
+            .args(["--pose", &pose.to_string(), "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let want = std::fs::read(&out).unwrap();
+        let body = format!(
+            r#"{{"field":"{name}","pose":{},"detector":{DET},"format":"npy","quantity":"wepl"}}"#,
+            pose_json(&pose)
+        );
+        let r = post(&a, &srv.url("/v1/drr"), &body);
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.header("x-method"), format!("lightfield-{name}"));
+        assert_eq!(
+            r.body, want,
+            "{name}: service npy differs from `lfdrr render --lf`"
+        );
+        // And both equal the session's own render, with finite, positive path lengths.
+        let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
+        let (img, _) = direct(
+            &session,
+            &ctx,
+            &geo_64(),
+            &[pose],
+            false,
+            Quantity::Wepl,
+            0.02,
+        );
+        let npy = lfdrr::output::npy_bytes(&img, &[PX as usize, PX as usize]);
+        assert_eq!(npy, want, "{name}: the CLI differs from the session");
+        assert!(img.iter().all(|v| v.is_finite()) && img.iter().sum::<f32>() > 0.0);
+        eprintln!(
+            "{name}: {} bytes identical (service, CLI, session)",
+            want.len()
+        );
+    }
+    srv.stop().unwrap();
 }

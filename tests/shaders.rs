@@ -52,8 +52,8 @@ fn every_wgsl_file_on_disk_is_embedded() {
     }
 }
 
-/// Size of the WGSL struct `name` in `entry` according to naga's layouter.
-fn wgsl_size(entry: &str, name: &str) -> u32 {
+/// Size and member offsets (by name) of the WGSL struct `name` in `entry`, from naga's layouter.
+fn wgsl_layout(entry: &str, name: &str) -> (u32, Vec<(String, u32)>) {
     let wgsl = compose_with(
         entry,
         &[
@@ -65,55 +65,154 @@ fn wgsl_size(entry: &str, name: &str) -> u32 {
     let module = validate(entry, &wgsl).unwrap();
     let mut layouter = naga::proc::Layouter::default();
     layouter.update(module.to_ctx()).unwrap();
-    let (handle, _) = module
+    let (handle, ty) = module
         .types
         .iter()
         .find(|(_, t)| t.name.as_deref() == Some(name))
         .unwrap_or_else(|| panic!("{name} not in {entry}"));
-    layouter[handle].size
+    let naga::TypeInner::Struct { members, .. } = &ty.inner else {
+        panic!("{name} is not a struct");
+    };
+    let offsets = members
+        .iter()
+        .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+        .collect();
+    (layouter[handle].size, offsets)
+}
+
+/// Asserts that a host mirror has the WGSL struct's size and, member by member, its offsets.
+macro_rules! check_mirror {
+    ($entry:expr, $wgsl:expr, $host:ty, [$($field:ident),* $(,)?]) => {{
+        let (size, offsets) = wgsl_layout($entry, $wgsl);
+        assert_eq!(size as usize, std::mem::size_of::<$host>(), "size of {} in {}", $wgsl, $entry);
+        let host: Vec<(String, u32)> = vec![
+            $((stringify!($field).to_string(), std::mem::offset_of!($host, $field) as u32)),*
+        ];
+        assert_eq!(offsets, host, "member offsets of {} in {}", $wgsl, $entry);
+    }};
 }
 
 #[test]
-fn host_structs_match_naga_layout() {
+fn every_host_mirror_matches_naga_layout() {
+    use lfdrr::lightfield::layout::dpp::DppParams;
+    use lfdrr::lightfield::layout::two_plane::SlabParams;
+    use lfdrr::lightfield::layout::{BakeHeader, FanBeam, RenderHeader, WindowGpu};
     use lfdrr::render::raymarch::{FanParams, MarchParams};
-    let pairs: &[(&str, &str, usize)] = &[
-        (
-            "raymarch.wgsl",
-            "MarchParams",
-            std::mem::size_of::<MarchParams>(),
-        ),
-        (
-            "raymarch.wgsl",
-            "FanParams",
-            std::mem::size_of::<FanParams>(),
-        ),
-        (
-            "bake_dpp.wgsl",
+    check_mirror!(
+        "raymarch.wgsl",
+        "MarchParams",
+        MarchParams,
+        [dims, cols, rows, n_fans, _pad0, step_vox, _pad1, _pad2, _pad3]
+    );
+    check_mirror!(
+        "raymarch.wgsl",
+        "FanParams",
+        FanParams,
+        [
+            source_vox,
+            pixel00_vox,
+            col_step_vox,
+            row_step_vox,
+            pixel00_rel_mm,
+            col_step_mm,
+            row_step_mm
+        ]
+    );
+    for entry in ["bake_2pp.wgsl", "render_2pp.wgsl"] {
+        check_mirror!(
+            entry,
+            "SlabParams",
+            SlabParams,
+            [st_first, st_count, st_step_mm, uv_step_mm, z_st_mm, z_uv_mm]
+        );
+    }
+    for entry in ["bake_dpp.wgsl", "render_dpp.wgsl"] {
+        check_mirror!(
+            entry,
             "DppParams",
-            std::mem::size_of::<lfdrr::lightfield::gpu_types::DppParams>(),
-        ),
-        (
-            "bake_dpp.wgsl",
-            "WindowGpu",
-            std::mem::size_of::<lfdrr::lightfield::gpu_types::WindowGpu>(),
-        ),
-        (
-            "bake_dpp.wgsl",
-            "BakeParamsDpp",
-            std::mem::size_of::<lfdrr::lightfield::gpu_types::BakeParamsDpp>(),
-        ),
-        (
-            "render_dpp.wgsl",
-            "RenderParamsDpp",
-            std::mem::size_of::<lfdrr::lightfield::gpu_types::RenderParamsDpp>(),
-        ),
-        (
-            "render_dpp.wgsl",
+            DppParams,
+            [
+                dir_first,
+                dir_count,
+                dir_step,
+                pos_step_mm,
+                equal_area,
+                _pad
+            ]
+        );
+    }
+    for entry in ["bake_2pp.wgsl", "render_dpp.wgsl"] {
+        check_mirror!(entry, "WindowGpu", WindowGpu, [offset, u0, v0, nu, nv]);
+    }
+    for entry in ["render_2pp.wgsl", "render_dpp.wgsl"] {
+        check_mirror!(
+            entry,
             "FanBeam",
-            std::mem::size_of::<lfdrr::lightfield::gpu_types::FanBeam>(),
-        ),
-    ];
-    for (entry, name, host) in pairs {
-        assert_eq!(wgsl_size(entry, name) as usize, *host, "{name} in {entry}");
+            FanBeam,
+            [source, pixel00, col_step, row_step]
+        );
+    }
+    // The stage uniforms are the layout's lattice followed by the stage's header.
+    for (entry, lattice) in [
+        ("render_2pp.wgsl", std::mem::size_of::<SlabParams>()),
+        ("render_dpp.wgsl", std::mem::size_of::<DppParams>()),
+    ] {
+        let (size, m) = wgsl_layout(entry, "RenderParams");
+        assert_eq!(size as usize, lattice + std::mem::size_of::<RenderHeader>());
+        let expect: Vec<(String, u32)> = [
+            ("lattice", 0),
+            ("cols", std::mem::offset_of!(RenderHeader, cols)),
+            ("rows", std::mem::offset_of!(RenderHeader, rows)),
+            ("n_fans", std::mem::offset_of!(RenderHeader, n_fans)),
+            ("scale", std::mem::offset_of!(RenderHeader, scale)),
+        ]
+        .iter()
+        .map(|(n, o)| {
+            (
+                n.to_string(),
+                if *n == "lattice" {
+                    0
+                } else {
+                    (lattice + o) as u32
+                },
+            )
+        })
+        .collect();
+        assert_eq!(m, expect, "RenderParams in {entry}");
+    }
+    for (entry, lattice) in [
+        ("bake_2pp.wgsl", std::mem::size_of::<SlabParams>()),
+        ("bake_dpp.wgsl", std::mem::size_of::<DppParams>()),
+    ] {
+        let (size, m) = wgsl_layout(entry, "BakeParams");
+        assert_eq!(size as usize, lattice + std::mem::size_of::<BakeHeader>());
+        let expect: Vec<(String, u32)> = [
+            ("lattice", 0),
+            (
+                "voxel_from_beam",
+                std::mem::offset_of!(BakeHeader, voxel_from_beam),
+            ),
+            ("dims", std::mem::offset_of!(BakeHeader, dims)),
+            (
+                "first_window",
+                std::mem::offset_of!(BakeHeader, first_window),
+            ),
+            ("n_windows", std::mem::offset_of!(BakeHeader, n_windows)),
+            ("block_start", std::mem::offset_of!(BakeHeader, block_start)),
+            ("step_vox", std::mem::offset_of!(BakeHeader, step_vox)),
+        ]
+        .iter()
+        .map(|(n, o)| {
+            (
+                n.to_string(),
+                if *n == "lattice" {
+                    0
+                } else {
+                    (lattice + o) as u32
+                },
+            )
+        })
+        .collect();
+        assert_eq!(m, expect, "BakeParams in {entry}");
     }
 }

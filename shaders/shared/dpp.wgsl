@@ -1,10 +1,7 @@
 // The DPP layout as the GPU sees it: the direction lattice and each direction's grid on the
-// plane P (z_b = 0). Window records (`WindowGpu`) and sample pages are the 2PP's.
-// Keep in sync with src/lightfield/gpu_types.rs (`DppParams`). CPU twins (same names, f32):
-// src/lightfield/bake_dpp.rs (`dpp_theta_trig`, `dpp_direction`, `dpp_steps`) and
-// src/lightfield/render_dpp.rs (`dpp_dir_coords`); the f64 layout math is `DppConfig` in
-// src/lightfield/layout_dpp.rs.
-#include "shared/slab_2pp.wgsl"
+// plane P (z_b = 0). Keep in sync with src/lightfield/layout/dpp.rs (`DppParams`). CPU twins
+// (same names, f32) are there too (`dpp_theta_trig`, `dpp_direction`, `dpp_steps`,
+// `dpp_dir_coords`); the f64 layout math is `DppConfig`.
 
 struct DppParams {
     // First global lattice index along φ and w, and the direction counts.
@@ -18,6 +15,8 @@ struct DppParams {
     equal_area: u32,
     _pad: u32,
 };
+
+alias LatticeParams = DppParams;
 
 // (cos θ, sin θ) at global axis-1 lattice index n.
 fn dpp_theta_trig(p: DppParams, n: i32) -> vec2<f32> {

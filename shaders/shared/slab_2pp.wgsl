@@ -1,13 +1,5 @@
-// The 2PP layout as the GPU sees it: window records and the storage pages of samples.
-// Keep in sync with src/lightfield/gpu_2pp.rs (`WindowGpu`, `SlabParams`).
-
-struct WindowGpu {
-    offset: u32,
-    u0: i32,
-    v0: i32,
-    nu: u32,
-    nv: u32,
-};
+// The 2PP lattice as the GPU sees it. Keep in sync with src/lightfield/layout/two_plane.rs
+// (`SlabParams`); the f64 layout math is `Slab2ppLayout` there.
 
 struct SlabParams {
     // First st lattice index (s, t) and the st sample counts.
@@ -20,3 +12,5 @@ struct SlabParams {
     z_st_mm: f32,
     z_uv_mm: f32,
 };
+
+alias LatticeParams = SlabParams;

@@ -12,18 +12,15 @@ use anyhow::Result;
 use clap::Args;
 
 use super::GeometryArgs;
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::bake_dpp::{bake_dpp, write_field_dpp, GpuBakerDpp};
-use lfdrr::lightfield::field::{Frame, LightField2pp};
-use lfdrr::lightfield::field_dpp::LightFieldDpp;
-use lfdrr::lightfield::gpu_types::FanBeam;
-use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
-use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
-use lfdrr::lightfield::render_2pp::{GpuSlab2pp, SampleData, Slab2ppRenderer};
-use lfdrr::lightfield::render_dpp::{DppRenderer, GpuDpp};
-use lfdrr::lightfield::space::{ProjectionSpace, SplitMix};
+use lfdrr::lightfield::bake::{bake, write_field, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::field::{AnyField, Field};
+use lfdrr::lightfield::layout::{DirGrid, DppLayout, FanBeam, Layout, Slab2ppLayout};
+use lfdrr::lightfield::render::{GpuField, Renderers};
+use lfdrr::lightfield::samples::SampleData;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, median, Agreement};
 use lfdrr::render::exact::ExactRenderer;
@@ -97,16 +94,32 @@ pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
     out
 }
 
-/// A field of either kind, for the rows.
-enum AnyBenchField {
-    P(LightField2pp),
-    D(LightFieldDpp),
-}
-
-/// Its device copy.
-enum GpuAny {
-    P(GpuSlab2pp),
-    D(GpuDpp),
+/// The f32 field of `layout` at `path`: reused when it holds that layout of `vol`, baked
+/// otherwise; with the bake's seconds (NaN when reused).
+fn bake_or_reuse<L: Layout>(
+    dev: &wgpu::Device,
+    q: &wgpu::Queue,
+    baker: &GpuBaker<L>,
+    ct: &BakeCt,
+    layout: &L,
+    path: &std::path::Path,
+) -> Result<(f64, Field<L>)> {
+    let vol = ct.volume;
+    let reuse = Field::<L>::open(path, Some(vol))
+        .ok()
+        .filter(|f| f.layout.windows() == layout.windows());
+    Ok(match reuse {
+        Some(f) => (f64::NAN, f),
+        None => {
+            let opts = BakeOptions {
+                progress: true,
+                overwrite: true,
+                ..Default::default()
+            };
+            let rep = bake(dev, q, baker, ct, layout, path, &opts)?;
+            (rep.seconds, Field::open(path, Some(vol))?)
+        }
+    })
 }
 
 struct Row {
@@ -300,10 +313,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 anyhow::bail!("bench pose outside the space: {v}");
             }
         }
-        let baker = GpuBaker2pp::new(dev, ref_sampling)?;
-        let baker_dpp = GpuBakerDpp::new(dev, ref_sampling)?;
-        let renderer = Slab2ppRenderer::new(dev)?;
-        let renderer_dpp = DppRenderer::new(dev)?;
+        let baker = GpuBaker::<Slab2ppLayout>::new(dev, ref_sampling)?;
+        let baker_dpp = GpuBaker::<DppLayout>::new(dev, ref_sampling)?;
+        let renderers = Renderers::default();
+        let ct32 = BakeCt::new(&vol, &gv32, &frame);
         let fans: Vec<FanBeam> = poses
             .iter()
             .map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p)))
@@ -339,23 +352,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 None => {
                     let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
                     let layout = Slab2ppLayout::new(&space, config)?;
-                    let reuse = LightField2pp::open(&path, Some(&vol))
-                        .ok()
-                        .filter(|f| f.layout.windows == layout.windows);
-                    let (bake_s, f) = match reuse {
-                        Some(f) => (f64::NAN, f),
-                        None => {
-                            let opts = BakeOptions {
-                                progress: true,
-                                overwrite: true,
-                                ..Default::default()
-                            };
-                            let rep = bake_2pp(
-                                dev, q, &baker, &gv32, &vol, &layout, &frame, &path, &opts,
-                            )?;
-                            (rep.seconds, LightField2pp::open(&path, Some(&vol))?)
-                        }
-                    };
+                    let (bake_s, f) = bake_or_reuse(dev, q, &baker, &ct32, &layout, &path)?;
                     let c = config;
                     let params = format!(
                         "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
@@ -375,29 +372,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         Some(frac),
                         bake_s,
                         f.bytes_on_disk,
-                        AnyBenchField::P(f),
+                        AnyField::from(f),
                     )
                 }
                 Some(g) => {
                     let config = super::field::plan_config_dpp(&space, &vol, &frame, g, budget, 2)?;
                     let layout = DppLayout::new(&space, config)?;
-                    let reuse = LightFieldDpp::open(&path, Some(&vol))
-                        .ok()
-                        .filter(|f| f.layout.windows == layout.windows);
-                    let (bake_s, f) = match reuse {
-                        Some(f) => (f64::NAN, f),
-                        None => {
-                            let opts = BakeOptions {
-                                progress: true,
-                                overwrite: true,
-                                ..Default::default()
-                            };
-                            let rep = bake_dpp(
-                                dev, q, &baker_dpp, &gv32, &vol, &layout, &frame, &path, &opts,
-                            )?;
-                            (rep.seconds, LightFieldDpp::open(&path, Some(&vol))?)
-                        }
-                    };
+                    let (bake_s, f) = bake_or_reuse(dev, q, &baker_dpp, &ct32, &layout, &path)?;
                     let params = format!(
                         "budget {} MiB: dir {:.3} deg, pos {:.2} mm, patch ratio {:.3}",
                         budget >> 20,
@@ -414,7 +395,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         None,
                         bake_s,
                         f.bytes_on_disk,
-                        AnyBenchField::D(f),
+                        AnyField::from(f),
                     )
                 }
             };
@@ -432,35 +413,20 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         budget >> 20,
                         t.name()
                     ));
-                    match &field {
-                        AnyBenchField::P(f) => {
-                            lfdrr::lightfield::bake::write_field(&p, f, &data)?;
-                            LightField2pp::open(&p, None)?.bytes_on_disk
-                        }
-                        AnyBenchField::D(f) => {
-                            write_field_dpp(&p, f, &data)?;
-                            LightFieldDpp::open(&p, None)?.bytes_on_disk
-                        }
-                    }
+                    lfdrr::with_field!(&field, f => write_field(&p, f, &data))?;
+                    AnyField::open(&p, None)?.bytes_on_disk()
                 };
                 let tu = Instant::now();
-                let gpu_field = match &field {
-                    AnyBenchField::P(f) => GpuAny::P(GpuSlab2pp::upload(dev, q, &f.layout, &data)?),
-                    AnyBenchField::D(f) => GpuAny::D(GpuDpp::upload(dev, q, &f.layout, &data)?),
-                };
+                let gpu_field =
+                    lfdrr::with_field!(&field, f => GpuField::upload(dev, q, &f.layout, &data))?;
+                let renderer = renderers.for_field(dev, &gpu_field)?;
                 dev.poll(wgpu::PollType::wait_indefinitely())
                     .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                 let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
                 let render = |fans: &[FanBeam]| -> Result<Vec<f32>> {
-                    Ok(match &gpu_field {
-                        GpuAny::P(g) => renderer.render(dev, q, g, fans, cols, rows)?,
-                        GpuAny::D(g) => renderer_dpp.render(dev, q, g, fans, cols, rows)?,
-                    })
+                    Ok(renderer.render(dev, q, &gpu_field, fans, cols, rows)?)
                 };
-                let device_bytes = match &gpu_field {
-                    GpuAny::P(g) => g.device_bytes,
-                    GpuAny::D(g) => g.device_bytes,
-                };
+                let device_bytes = gpu_field.device_bytes;
                 render(&fans[..1])?;
                 let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
                 let mut worst = (2.0f64, "");

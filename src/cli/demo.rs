@@ -1,7 +1,8 @@
 //! `lfdrr demo`: the main job on data lfdrr makes itself. Voxelizes the built-in thorax phantom,
-//! renders DRRs exactly and by GPU ray-march, compares both with the phantom's analytic line
-//! integrals, then plans, bakes and renders a 2PP light field of it and compares that with the
-//! ray-march; writes the images (EXR + PNG), the phantom (MetaImage) and the field (Zarr).
+//! plans and bakes a 2PP light field of it, renders the same DRRs with every projector (exact
+//! CPU Siddon, GPU ray-march, the light field), compares each with the phantom's analytic line
+//! integrals and the light field with the ray-march that baked it; writes the images (EXR +
+//! PNG), the phantom (MetaImage) and the field (Zarr).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -9,16 +10,17 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use super::render::{render_wepl, MarchOptions};
-use super::{GeometryArgs, Method, SamplingArg, TexelArg};
+use super::GeometryArgs;
+use lfdrr::geometry::space::ProjectionSpace;
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::Pose;
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::field::Frame;
-use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::layout::Slab2ppLayout;
 use lfdrr::lightfield::session::FieldSession;
-use lfdrr::lightfield::space::ProjectionSpace;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
+use lfdrr::render::exact::ExactRenderer;
+use lfdrr::render::projector::{Projector, Raymarch};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
 
@@ -90,59 +92,18 @@ pub fn run(a: DemoArgs) -> Result<()> {
         })
         .collect();
 
-    let march = MarchOptions {
-        step: a.step,
-        sampling: SamplingArg::Auto,
-        texels: TexelArg::R32float,
-    };
-    println!(
-        "\n{:<10} {:>8} {:>10} {:>12} {:>12} {:>10}",
-        "method", "pose", "ms", "CC", "rel L2", "max |d| mm"
-    );
-    let mut results = Vec::new();
-    for method in [Method::Exact, Method::Raymarch] {
-        let t = Instant::now();
-        let images = render_wepl(&vol, &geo, &poses, method, march)?;
-        let ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
-        for (i, (img, truth)) in images
-            .chunks(cols * rows)
-            .zip(analytic.chunks(cols * rows))
-            .enumerate()
-        {
-            let ag = compare(img, truth);
-            println!(
-                "{:<10} {:>8} {:>10.1} {:>12.6} {:>12.2e} {:>10.3}",
-                format!("{method:?}").to_lowercase(),
-                i,
-                ms,
-                ag.cc,
-                ag.rel_l2,
-                ag.max_abs
-            );
-            let name = format!("drr_{}_{i}", format!("{method:?}").to_lowercase());
-            for ext in ["exr", "png"] {
-                let p = a.out_dir.join(format!("{name}.{ext}"));
-                lfdrr::output::write_image(&p, img, cols, rows)?;
-            }
-        }
-        results.push(images);
-    }
-    let ag = compare(&results[1], &results[0]);
-    println!(
-        "\nraymarch (h = {}) vs exact: CC {:.6}, rel L2 {:.2e}, max |d| {:.3} mm (WEPL)",
-        a.step, ag.cc, ag.rel_l2, ag.max_abs
-    );
-
-    // The light field: plan, bake, render the same poses from it.
+    // The light field: plan and bake it on the GPU.
+    let ctx = super::gpu()?;
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    println!("adapter: {}", ctx.adapter_line());
     let space = ProjectionSpace::REFERENCE;
     let frame = Frame::of(&geo);
     let budget = super::field::parse_bytes(&a.budget)?;
     let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
     let layout = Slab2ppLayout::new(&space, config)?;
-    let ctx = super::gpu()?;
-    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
-    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float)?;
-    let baker = GpuBaker2pp::new(&ctx.device, sampling)?;
+    let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
+    let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
+    let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
     let field_path = a.out_dir.join("phantom-2pp.zarr");
     let opts = BakeOptions {
         sample_type: SampleType::F16,
@@ -151,78 +112,89 @@ pub fn run(a: DemoArgs) -> Result<()> {
         progress: true,
         ..Default::default()
     };
-    let rep = bake_2pp(
-        &ctx.device,
-        &ctx.queue,
+    let rep = bake(
+        dev,
+        q,
         &baker,
-        &gv,
-        &vol,
+        &BakeCt::new(&vol, &gv, &frame),
         &layout,
-        &frame,
         &field_path,
         &opts,
     )?;
     println!(
-        "\nbaked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
+        "baked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
         budget >> 20,
         rep.samples,
         rep.seconds,
         field_path.display()
     );
-    let session = FieldSession::open(&ctx.device, &ctx.queue, &field_path, Some(&vol))?;
-    session.render(&ctx.device, &ctx.queue, &geo, &poses[..1], false, a.step)?; // warm-up
-    let t = Instant::now();
-    let (lf, _) = session.render(&ctx.device, &ctx.queue, &geo, &poses, false, a.step)?;
-    let lf_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
-    let rm = GpuRaymarcher::new(&ctx.device, sampling)?;
-    let params: Vec<_> = poses
-        .iter()
-        .map(|p| lfdrr::render::raymarch::FanParams::new(&gv.voxel_from_world, &geo.ray_fan(p)))
-        .collect();
-    rm.render(
-        &ctx.device,
-        &ctx.queue,
-        &gv,
-        &params[..1],
-        geo.detector.cols,
-        geo.detector.rows,
-        a.step,
-    )?;
-    let t = Instant::now();
-    let marched = rm.render(
-        &ctx.device,
-        &ctx.queue,
-        &gv,
-        &params,
-        geo.detector.cols,
-        geo.detector.rows,
-        a.step,
-    )?;
-    let rm_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
-    for (i, (img, truth)) in lf
-        .chunks(cols * rows)
-        .zip(marched.chunks(cols * rows))
-        .enumerate()
-    {
-        let ag = compare(img, truth);
-        println!(
-            "2PP pose {i}: {lf_ms:.1} ms/DRR vs ray-march {rm_ms:.1} ms/DRR ({:.0}x); vs ray-march CC {:.6}, rel L2 {:.2e}",
-            rm_ms / lf_ms,
-            ag.cc,
-            ag.rel_l2
-        );
-        for ext in ["exr", "png"] {
-            lfdrr::output::write_image(
-                &a.out_dir.join(format!("drr_lightfield_{i}.{ext}")),
-                img,
-                cols,
-                rows,
-            )?;
-        }
-    }
+
+    // Every projector renders the same poses (after one warm-up render), judged against the
+    // phantom's analytic line integrals.
+    let exact = ExactRenderer::new(&vol);
+    let march = GpuRaymarcher::new(dev, sampling)?;
+    let raymarch = Raymarch {
+        device: dev,
+        queue: q,
+        march: &march,
+        volume: &gv,
+        step_vox: a.step,
+    };
+    let session = FieldSession::open(dev, q, &field_path, Some(&vol))?;
+    let lightfield = session.projector(dev, q);
+    let projectors: [(&str, &dyn Projector); 3] = [
+        ("exact", &exact),
+        ("raymarch", &raymarch),
+        ("lightfield", &lightfield),
+    ];
     println!(
-        "(ms include device creation and volume upload for the ray-march; `lfdrr bench` times \
-         steady-state renders)\nimages (WEPL, mm): {}/drr_*.exr and 16-bit previews drr_*.png",
+        "\n{:<10} {:>4} {:>10} {:>12} {:>12} {:>10}   (vs the analytic line integrals)",
+        "method", "pose", "ms/DRR", "CC", "rel L2", "max |d| mm"
+    );
+    let mut results = Vec::new();
+    for (tag, p) in projectors {
+        p.project(&geo, &poses[..1])?;
+        let t = Instant::now();
+        let images = p.project(&geo, &poses)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
+        for (i, (img, truth)) in images
+            .chunks(cols * rows)
+            .zip(analytic.chunks(cols * rows))
+            .enumerate()
+        {
+            let ag = compare(img, truth);
+            println!(
+                "{tag:<10} {i:>4} {ms:>10.1} {:>12.6} {:>12.2e} {:>10.3}",
+                ag.cc, ag.rel_l2, ag.max_abs
+            );
+            for ext in ["exr", "png"] {
+                let path = a.out_dir.join(format!("drr_{tag}_{i}.{ext}"));
+                lfdrr::output::write_image(&path, img, cols, rows)?;
+            }
+        }
+        results.push((p.name(), ms, images));
+    }
+    let [(_, _, ex), (rm_name, rm_ms, rm), (lf_name, lf_ms, lf)] = &results[..] else {
+        unreachable!("three projectors")
+    };
+    let ag = compare(rm, ex);
+    println!(
+        "\n{rm_name} vs exact: CC {:.6}, rel L2 {:.2e}, max |d| {:.3} mm (WEPL)",
+        ag.cc, ag.rel_l2, ag.max_abs
+    );
+    let ag = compare(lf, rm);
+    println!(
+        "{lf_name} vs the ray-march that baked it: CC {:.6}, rel L2 {:.2e}, max |d| {:.3} mm; \
+         {lf_ms:.1} ms/DRR vs {rm_ms:.1} ms/DRR ({:.0}x)",
+        ag.cc,
+        ag.rel_l2,
+        ag.max_abs,
+        rm_ms / lf_ms
+    );
+    println!(
+        "(steady-state renders of {} poses; `lfdrr bench` times many poses)\nimages (WEPL, mm): \
+         {}/drr_*.exr and 16-bit previews drr_*.png",
+        poses.len(),
         a.out_dir.display()
     );
     Ok(())

@@ -20,17 +20,15 @@ use clap::{Args, Subcommand};
 use glam::{DMat4, DVec3, EulerRot};
 
 use super::field::{parse_bytes, plan_config, plan_config_dpp};
+use lfdrr::geometry::space::ProjectionSpace;
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
-use lfdrr::lightfield::any::AnyField;
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, GpuBaker2pp};
-use lfdrr::lightfield::bake_dpp::{bake_dpp, GpuBakerDpp};
-use lfdrr::lightfield::field::Frame;
-use lfdrr::lightfield::layout_2pp::Slab2ppLayout;
-use lfdrr::lightfield::layout_dpp::{DirGrid, DppLayout};
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, eps1_stats};
-use lfdrr::lightfield::plan_dpp::eps1_stats_dpp;
-use lfdrr::lightfield::session::AnySession;
-use lfdrr::lightfield::space::ProjectionSpace;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::FieldSession;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, Agreement};
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
@@ -206,7 +204,7 @@ fn pose_in_frame(geo0: &BeamGeometry, pose0: &Pose, geo_k: &BeamGeometry) -> Pos
 }
 
 /// The largest distance (mm) between the rays of two fans (source, pixel grid).
-fn fan_distance(a: &lfdrr::geometry::RayFan, b: &lfdrr::geometry::RayFan) -> f64 {
+fn fan_distance(a: &lfdrr::geometry::RayFanCt, b: &lfdrr::geometry::RayFanCt) -> f64 {
     [
         (a.source_mm - b.source_mm).length(),
         (a.pixel00_mm - b.pixel00_mm).length(),
@@ -345,8 +343,9 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         rows,
         a.step,
     )?;
-    let baker2 = GpuBaker2pp::new(dev, sampling)?;
-    let baker_dpp = GpuBakerDpp::new(dev, sampling)?;
+    let baker2 = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
+    let baker_dpp = GpuBaker::<DppLayout>::new(dev, sampling)?;
+    let renderers = Renderers::default();
     std::fs::create_dir_all(&a.work_dir)
         .with_context(|| format!("creating {}", a.work_dir.display()))?;
     let frame0 = Frame::of(&geo0);
@@ -370,79 +369,49 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         .iter()
         .flat_map(|b| kinds.iter().map(move |k| (*b, *k)))
     {
+        let run = FrameRun {
+            dev,
+            q,
+            gv: &gv,
+            vol: &vol,
+            opts: &opts,
+            frames: &frames,
+            truth: &truth,
+            renderers: &renderers,
+            work_dir: &a.work_dir,
+            stem: format!("{}-{}KiB", name.to_lowercase(), budget >> 10),
+        };
         // Planned once, in the first frame; the same layout serves every frame.
-        enum Layout {
-            TwoPlane(Slab2ppLayout),
-            Dpp(DppLayout),
-        }
-        let (layout, config, eps1_dev_mm) = match grid {
+        let (config, samples, eps1_dev_mm, (images, per_frame, bake_s)) = match grid {
             None => {
                 let c = plan_config(&space, &vol, &frame0, budget, sample_bytes)?;
-                let e = eps1_stats(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                let e = eps1_stats::<Slab2ppLayout>(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                let layout = Slab2ppLayout::new(&space, c)?;
                 (
-                    Layout::TwoPlane(Slab2ppLayout::new(&space, c)?),
                     format!(
                         "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
                         c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
                     ),
+                    layout.total_samples,
                     e,
+                    run.render_in_frames(&baker2, &layout, budget)?,
                 )
             }
             Some(g) => {
                 let c = plan_config_dpp(&space, &vol, &frame0, g, budget, sample_bytes)?;
-                let e = eps1_stats_dpp(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                let e = eps1_stats::<DppLayout>(&c, &space, z_range, 20_000, 1).mean_dev_mm;
+                let layout = DppLayout::new(&space, c)?;
                 (
-                    Layout::Dpp(DppLayout::new(&space, c)?),
                     format!(
                         "directions {:.3} deg, positions {:.3} mm",
                         c.dir_step_deg, c.pos_step_mm
                     ),
+                    layout.total_samples,
                     e,
+                    run.render_in_frames(&baker_dpp, &layout, budget)?,
                 )
             }
         };
-        let samples = match &layout {
-            Layout::TwoPlane(l) => l.total_samples,
-            Layout::Dpp(l) => l.total_samples,
-        };
-        eprintln!(
-            "  {name} at {} MiB: {config}; {samples} samples",
-            budget as f64 / 1048576.0
-        );
-        let mut images = Vec::new();
-        let mut per_frame = Vec::new();
-        let mut bake_s = 0.0;
-        for (k, (geo, pose)) in frames.iter().enumerate() {
-            let frame = Frame::of(geo);
-            let path = a.work_dir.join(format!(
-                "{}-{}KiB-{k}.zarr",
-                name.to_lowercase(),
-                budget >> 10
-            ));
-            if !field_matches(&path, &vol, &frame, samples) {
-                let rep = match &layout {
-                    Layout::TwoPlane(l) => {
-                        bake_2pp(dev, q, &baker2, &gv, &vol, l, &frame, &path, &opts)?
-                    }
-                    Layout::Dpp(l) => {
-                        bake_dpp(dev, q, &baker_dpp, &gv, &vol, l, &frame, &path, &opts)?
-                    }
-                };
-                bake_s += rep.seconds;
-            }
-            let session = AnySession::open(dev, q, &path, Some(&vol))?;
-            let (img, _) =
-                session.render(dev, q, geo, std::slice::from_ref(pose), false, a.step)?;
-            let ag = compare(&img, &truth);
-            eprintln!(
-                "    frame {k} (render pose {}): CC {:.6}, rel L2 {:.3e}",
-                pose_text(pose),
-                ag.cc,
-                ag.rel_l2
-            );
-            per_frame.push(ag);
-            images.push(img);
-        }
         let (spread_mm, bias_mm, max_std_mm, std_map) = spread_of(&images, &truth);
         let truth_rms =
             (truth.iter().map(|t| (*t as f64).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
@@ -489,12 +458,79 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     Ok(())
 }
 
+/// What rendering one layout in every frame needs.
+struct FrameRun<'a> {
+    dev: &'a wgpu::Device,
+    q: &'a wgpu::Queue,
+    gv: &'a GpuVolume,
+    vol: &'a Volume,
+    opts: &'a BakeOptions,
+    frames: &'a [(BeamGeometry, Pose)],
+    truth: &'a [f32],
+    renderers: &'a Renderers,
+    work_dir: &'a Path,
+    /// File stem of this layout's fields (`{stem}-{frame}.zarr`).
+    stem: String,
+}
+
+impl FrameRun<'_> {
+    /// Bakes `layout` in every frame (reusing a finished field of it), renders the patient pose
+    /// from each; returns the images, their agreement with the truth, and the bake seconds.
+    fn render_in_frames<L: Layout>(
+        &self,
+        baker: &GpuBaker<L>,
+        layout: &L,
+        budget: u64,
+    ) -> Result<(Vec<Vec<f32>>, Vec<Agreement>, f64)> {
+        let (dev, q) = (self.dev, self.q);
+        let samples = layout.total_samples();
+        eprintln!(
+            "  {} at {} MiB: {samples} samples",
+            self.stem,
+            budget as f64 / 1048576.0
+        );
+        let mut images = Vec::new();
+        let mut per_frame = Vec::new();
+        let mut bake_s = 0.0;
+        for (k, (geo, pose)) in self.frames.iter().enumerate() {
+            let frame = Frame::of(geo);
+            let path = self.work_dir.join(format!("{}-{k}.zarr", self.stem));
+            if !field_matches(&path, self.vol, &frame, samples) {
+                let rep = bake(
+                    dev,
+                    q,
+                    baker,
+                    &BakeCt::new(self.vol, self.gv, &frame),
+                    layout,
+                    &path,
+                    self.opts,
+                )?;
+                bake_s += rep.seconds;
+            }
+            let mut session =
+                FieldSession::open_with(dev, q, &path, Some(self.vol), self.renderers)?;
+            session.fallback_step_vox = self.opts.step_vox;
+            let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), false)?;
+            let ag = compare(&img, self.truth);
+            eprintln!(
+                "    frame {k} (render pose {}): CC {:.6}, rel L2 {:.3e}",
+                pose_text(pose),
+                ag.cc,
+                ag.rel_l2
+            );
+            per_frame.push(ag);
+            images.push(img);
+        }
+        Ok((images, per_frame, bake_s))
+    }
+}
+
 /// Whether `path` holds a finished field of `vol`, baked in `frame`, of `samples` samples (a
 /// rerun reuses it).
 fn field_matches(path: &Path, vol: &Volume, frame: &Frame, samples: u64) -> bool {
     match AnyField::open(path, Some(vol)) {
         Ok(f) => {
-            let m = f.meta().common();
+            let m = f.common();
             m.frame == *frame && m.total_samples == samples
         }
         Err(_) => false,

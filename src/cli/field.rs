@@ -7,16 +7,20 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use super::{GeometryArgs, TexelArg};
+use lfdrr::geometry::space::ProjectionSpace;
+use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Pose};
-use lfdrr::lightfield::bake::{bake_2pp, BakeOptions, BakeReport, GpuBaker2pp};
-use lfdrr::lightfield::bake_dpp::{bake_dpp, GpuBakerDpp};
-use lfdrr::lightfield::field::Frame;
-use lfdrr::lightfield::layout_2pp::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::layout_dpp::{DirGrid, DppConfig, DppLayout};
-use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, PlanOptions};
-use lfdrr::lightfield::plan_dpp::{format_dpp_candidates, plan_dpp, DppPlanOptions};
-use lfdrr::lightfield::session::{AnySession, RenderedBy};
-use lfdrr::lightfield::space::ProjectionSpace;
+use lfdrr::lightfield::bake::{self, BakeCt, BakeOptions, BakeReport, GpuBaker};
+use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::layout::{
+    DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
+};
+use lfdrr::lightfield::plan::{
+    ct_z_range_beam, format_candidates, format_dpp_candidates, plan_2pp, plan_dpp, DppPlanOptions,
+    PlanOptions,
+};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
@@ -230,10 +234,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
     };
     let t = Instant::now();
     let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
-    println!(
-        "{}",
-        lfdrr::lightfield::plan::format_candidates(&cands, z_range, a.show)
-    );
+    println!("{}", format_candidates(&cands, z_range, a.show));
     println!(
         "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter),          st {:.3} mm, uv {:.3} mm",
         cands.len(),
@@ -263,10 +264,7 @@ pub fn plan_config(
         sample_bytes,
         &PlanOptions::default(),
     )?;
-    eprintln!(
-        "{}",
-        lfdrr::lightfield::plan::format_candidates(&cands, z_range, 8)
-    );
+    eprintln!("{}", format_candidates(&cands, z_range, 8));
     tracing::info!(
         "planned {} candidates in {:.1} s",
         cands.len(),
@@ -334,7 +332,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         .any(Option::is_some);
     let dpp_given = [a.dir_step, a.pos_step].iter().any(Option::is_some);
     // Planned and described before the GPU is touched.
-    let layout = match a.param.grid() {
+    match a.param.grid() {
         None => {
             anyhow::ensure!(
                 !dpp_given,
@@ -372,7 +370,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 sample_type.name(),
                 100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
             );
-            Planned::TwoPlane(layout)
+            bake_layout(&a, &vol, &frame, &layout, sample_type)
         }
         Some(grid) => {
             anyhow::ensure!(
@@ -411,9 +409,19 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 (layout.total_samples * sample_type.bytes() as u64) as f64 / 1048576.0,
                 sample_type.name()
             );
-            Planned::Dpp(layout)
+            bake_layout(&a, &vol, &frame, &layout, sample_type)
         }
-    };
+    }
+}
+
+/// Bakes a planned layout of any parameterization.
+fn bake_layout<L: Layout>(
+    a: &BakeArgs,
+    vol: &lfdrr::volume::Volume,
+    frame: &Frame,
+    layout: &L,
+    sample_type: SampleType,
+) -> Result<()> {
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let format = match a.texels {
@@ -421,7 +429,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         TexelArg::R16float => TexelFormat::R16Float,
     };
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
-    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, format)?;
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
     let opts = BakeOptions {
         sample_type,
         step_vox: a.step,
@@ -431,24 +439,18 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         progress: true,
     };
     let (dev, q) = (&ctx.device, &ctx.queue);
-    let rep = match &layout {
-        Planned::TwoPlane(l) => {
-            let baker = GpuBaker2pp::new(dev, sampling)?;
-            bake_2pp(dev, q, &baker, &gv, &vol, l, &frame, &a.out, &opts)?
-        }
-        Planned::Dpp(l) => {
-            let baker = GpuBakerDpp::new(dev, sampling)?;
-            bake_dpp(dev, q, &baker, &gv, &vol, l, &frame, &a.out, &opts)?
-        }
-    };
+    let baker = GpuBaker::<L>::new(dev, sampling)?;
+    let rep = bake::bake(
+        dev,
+        q,
+        &baker,
+        &BakeCt::new(vol, &gv, frame),
+        layout,
+        &a.out,
+        &opts,
+    )?;
     print_bake_report(&rep, &a.out);
     Ok(())
-}
-
-/// A layout of either parameterization, planned before the bake.
-enum Planned {
-    TwoPlane(Slab2ppLayout),
-    Dpp(DppLayout),
 }
 
 fn print_bake_report(rep: &BakeReport, out: &Path) {
@@ -478,29 +480,29 @@ pub fn render_field(
     fallback: bool,
     step: f32,
 ) -> Result<(Vec<f32>, BeamGeometry)> {
-    let meta = lfdrr::lightfield::any::read_common_meta(path)?;
-    let geo = geometry.build_with(
-        glam::DVec3::from_array(meta.frame.isocenter_mm),
-        meta.frame.gantry_deg,
-        meta.space.d_si_mm,
-    )?;
     if fallback && ct.is_none() {
         anyhow::bail!("--fallback raymarch needs --ct");
     }
+    let t = Instant::now();
+    let field = AnyField::open(path, ct)?;
+    let geo = geometry.for_field(field.common())?;
+    tracing::info!(
+        "opened {} ({}, {} samples, {:.1} MiB on disk) in {:.2} s",
+        path.display(),
+        field.common().parameterization,
+        field.total_samples(),
+        field.bytes_on_disk() as f64 / 1048576.0,
+        t.elapsed().as_secs_f64()
+    );
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let t = Instant::now();
-    let session = AnySession::open(&ctx.device, &ctx.queue, path, ct)?;
-    tracing::info!(
-        "opened {} ({}, {} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
-        path.display(),
-        session.meta.parameterization,
-        session.total_samples,
-        session.bytes_on_disk as f64 / 1048576.0,
-        t.elapsed().as_secs_f64()
-    );
+    let mut session =
+        FieldSession::of_field(&ctx.device, &ctx.queue, field, ct, &Renderers::default())?;
+    session.fallback_step_vox = step;
+    tracing::info!("uploaded in {:.2} s", t.elapsed().as_secs_f64());
     let (images, how) = session
-        .render(&ctx.device, &ctx.queue, &geo, poses, fallback, step)
+        .render(&ctx.device, &ctx.queue, &geo, poses, fallback)
         .map_err(|e| match e {
             lfdrr::Error::OutsideSpace(_) if !fallback => {
                 anyhow::anyhow!("{e} (use --fallback raymarch with --ct to ray-march such poses)")

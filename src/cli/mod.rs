@@ -136,30 +136,13 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
 }
 
 impl GeometryArgs {
-    /// Whether `--field` holds a path (a light field) rather than a size in mm.
-    pub fn field_is_path(&self) -> bool {
-        numbers("field", &self.field).is_err()
-            && (self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists())
-    }
-
-    /// Takes a path given as `--field`, restoring the default detector field.
-    pub fn take_field_path(&mut self) -> String {
-        std::mem::replace(&mut self.field, geometry::FIELD_DEFAULT_MM.to_string())
-    }
-
     /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
     pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
         self.build_with(default_iso, 0.0, geometry::SAD_DEFAULT_MM)
     }
 
-    /// As `build`, with the defaults a light field implies for gantry and SAD.
-    pub fn build_with(
-        &self,
-        default_iso: DVec3,
-        default_gantry: f64,
-        default_sad: f64,
-    ) -> Result<BeamGeometry> {
-        let sad = self.sad.unwrap_or(default_sad);
+    /// The detector of these flags for a source at `sad` mm.
+    pub fn detector(&self, sad: f64) -> Result<Detector> {
         let px = pair("pixels", &self.pixels)?;
         anyhow::ensure!(
             px.iter()
@@ -179,21 +162,37 @@ impl GeometryArgs {
                     principal_offset_mm: [0.0; 2],
                 }
             }
-            None => Detector::from_field(cols, rows, pair("field", &self.field)?, sad, self.sid)?,
+            None => {
+                let field = pair("field", &self.field).map_err(|e| {
+                    if self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists() {
+                        anyhow::anyhow!(
+                            "{e}: --field is the detector field in mm; a light field is --lf PATH"
+                        )
+                    } else {
+                        e
+                    }
+                })?;
+                Detector::from_field(cols, rows, field, sad, self.sid)?
+            }
         };
         if let Some(o) = &self.principal_offset {
             let v = numbers("principal-offset", o)?;
             anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
             detector.principal_offset_mm = [v[0], v[1]];
         }
-        let isocenter_mm = match &self.isocenter {
-            Some(s) => {
-                let v = numbers("isocenter", s)?;
-                anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-                DVec3::new(v[0], v[1], v[2])
-            }
-            None => default_iso,
-        };
+        Ok(detector)
+    }
+
+    /// As `build`, with `default_gantry` and `default_sad` where the flags are silent.
+    pub fn build_with(
+        &self,
+        default_iso: DVec3,
+        default_gantry: f64,
+        default_sad: f64,
+    ) -> Result<BeamGeometry> {
+        let sad = self.sad.unwrap_or(default_sad);
+        let detector = self.detector(sad)?;
+        let isocenter_mm = self.isocenter_or(default_iso)?;
         let g = BeamGeometry {
             sad_mm: sad,
             sid_mm: self.sid,
@@ -203,6 +202,32 @@ impl GeometryArgs {
         };
         g.validate()?;
         Ok(g)
+    }
+
+    fn isocenter_or(&self, default_iso: DVec3) -> Result<DVec3> {
+        Ok(match &self.isocenter {
+            Some(s) => {
+                let v = numbers("isocenter", s)?;
+                anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
+                DVec3::new(v[0], v[1], v[2])
+            }
+            None => default_iso,
+        })
+    }
+
+    /// The geometry of a render of a light field with `meta`: the field's frame and source
+    /// distance (the one constructor the service uses too). `--gantry`, `--isocenter` or `--sad`
+    /// ask for another geometry: it is built as given, and a pose the field cannot serve there
+    /// is refused by name (or ray-marched with `--fallback raymarch`).
+    pub fn for_field(&self, meta: &lfdrr::lightfield::field::CommonMeta) -> Result<BeamGeometry> {
+        if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
+            return self.build_with(
+                DVec3::from_array(meta.frame.isocenter_mm),
+                meta.frame.gantry_deg,
+                meta.space.d_si_mm,
+            );
+        }
+        Ok(meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid)?)
     }
 }
 

@@ -15,16 +15,14 @@ use lfdrr::volume::Volume;
 
 #[derive(Args)]
 pub struct RenderArgs {
-    /// CT: .nii, .nii.gz, .mha, .mhd, or a directory holding one DICOM CT series. With --field,
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a directory holding one DICOM CT series. With --lf,
     /// optional: the field is then checked against it and it serves --fallback raymarch.
     #[arg(long)]
     ct: Option<PathBuf>,
     /// A baked light field (Zarr store from `lfdrr bake`): render from it (16 taps per pixel).
-    /// `--field FIELD.zarr` is accepted too: a --field value that is not a size in mm is taken
-    /// as a light field.
     #[arg(long = "light-field", visible_alias = "lf")]
     light_field: Option<PathBuf>,
-    /// With --field: what to do with a pose outside the field's projection space: `none` (an
+    /// With --lf: what to do with a pose outside the field's projection space: `none` (an
     /// error naming the violated bound) or `raymarch` (ray-march it through --ct).
     #[arg(long, default_value = "none", value_parser = ["none", "raymarch"])]
     fallback: String,
@@ -109,10 +107,7 @@ pub fn render_wepl(
     }
 }
 
-pub fn run(mut a: RenderArgs) -> Result<()> {
-    if a.light_field.is_none() && a.geometry.field_is_path() {
-        a.light_field = Some(PathBuf::from(a.geometry.take_field_path()));
-    }
+pub fn run(a: RenderArgs) -> Result<()> {
     // Check the output format before any work.
     lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
@@ -146,7 +141,7 @@ pub fn run(mut a: RenderArgs) -> Result<()> {
         }
         None => {
             let Some(vol) = vol.as_ref() else {
-                anyhow::bail!("give --ct (a CT to render) or --field (a baked light field)");
+                anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
             };
             let geo = a.geometry.build(vol.center_mm())?;
             let images = render_wepl(

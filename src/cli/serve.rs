@@ -15,7 +15,12 @@ use lfdrr::volume::Volume;
 pub struct ServeArgs {
     /// A baked light field to serve: PATH (named by its file stem, `chest.zarr` -> `chest`) or
     /// NAME=PATH. Repeat for several fields; all are uploaded at start.
-    #[arg(long = "field", required = true, value_name = "[NAME=]PATH")]
+    #[arg(
+        long = "light-field",
+        visible_alias = "lf",
+        required = true,
+        value_name = "[NAME=]PATH"
+    )]
     fields: Vec<String>,
     /// A CT the fields were baked from (repeatable): each field is checked against the CT whose
     /// content hash it pins (refused when none matches) and can then ray-march poses outside
@@ -119,7 +124,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         let ct = if cts.is_empty() {
             None
         } else {
-            let meta = lfdrr::lightfield::field::read_meta(path)
+            let meta = lfdrr::lightfield::field::read_common_meta(path)
                 .with_context(|| format!("field `{name}`"))?;
             match hashes.iter().position(|h| *h == meta.ct.content_hash) {
                 Some(k) => Some(&cts[k].1),

@@ -3,9 +3,12 @@
 //! The beam frame follows IEC 61217's beam-limiting-device system: origin at the isocenter, `z_b`
 //! from the isocenter toward the source, `x_b` the detector column direction (image right), `y_b`
 //! detector "up". A DRR of a moved patient is rendered as the static CT seen from a source and
-//! detector moved by the inverse motion; [`RayFan`] is that source and pixel grid in CT (LPS) mm.
+//! detector moved by the inverse motion; [`RayFanCt`] is that source and pixel grid in CT (LPS)
+//! mm, [`RayFanBeam`] the same in the beam frame. A light field's [`Frame`] (the beam frame it
+//! was baked in) and its projection space with the valid-ray sampler (`space.rs`) live here too.
 
 mod pose;
+pub mod space;
 
 pub use pose::Pose;
 
@@ -202,21 +205,29 @@ impl BeamGeometry {
     }
 
     /// Source and pixel grid, in CT (LPS) mm, of the static CT seen by a patient moved by `pose`.
-    pub fn ray_fan(&self, pose: &Pose) -> RayFan {
+    pub fn ray_fan(&self, pose: &Pose) -> RayFanCt {
         self.fan_in(self.ct_from_beam(), pose)
     }
 
     /// The same fan in the (static) beam frame: the light-field frame.
-    pub fn ray_fan_beam(&self, pose: &Pose) -> RayFan {
-        self.fan_in(DMat4::IDENTITY, pose)
+    pub fn ray_fan_beam(&self, pose: &Pose) -> RayFanBeam {
+        let f = self.fan_in(DMat4::IDENTITY, pose);
+        RayFanBeam {
+            source_mm: f.source_mm,
+            pixel00_mm: f.pixel00_mm,
+            col_step_mm: f.col_step_mm,
+            row_step_mm: f.row_step_mm,
+            cols: f.cols,
+            rows: f.rows,
+        }
     }
 
-    fn fan_in(&self, target_from_beam: DMat4, pose: &Pose) -> RayFan {
+    fn fan_in(&self, target_from_beam: DMat4, pose: &Pose) -> RayFanCt {
         // Moved patient x' = R x + t: the static CT sees source/detector at R^T (p - t).
         let static_from_moved = pose.beam_from_moved().inverse();
         let m = target_from_beam * static_from_moved;
         let (p00, cs, rs) = self.detector_grid_in_beam();
-        RayFan {
+        RayFanCt {
             source_mm: m.transform_point3(self.source_in_beam()),
             pixel00_mm: m.transform_point3(p00),
             col_step_mm: m.transform_vector3(cs),
@@ -227,37 +238,86 @@ impl BeamGeometry {
     }
 }
 
-/// One DRR's rays in CT (LPS) mm: from `source_mm` through every pixel centre.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RayFan {
-    pub source_mm: DVec3,
-    /// Centre of pixel (row 0, col 0).
-    pub pixel00_mm: DVec3,
-    /// From one column to the next.
-    pub col_step_mm: DVec3,
-    /// From one row to the next (row 0 at the top).
-    pub row_step_mm: DVec3,
-    pub cols: u32,
-    pub rows: u32,
+/// The light-field frame (= the beam frame it was baked in) relative to the CT.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Frame {
+    /// Gantry angle, degrees (IEC 61217).
+    pub gantry_deg: f64,
+    /// Isocenter in CT (LPS) mm.
+    pub isocenter_mm: [f64; 3],
 }
 
-impl RayFan {
-    /// Centre of pixel (row, col) in CT mm (fractional indices allowed).
-    #[inline]
-    pub fn pixel_mm(&self, row: f64, col: f64) -> DVec3 {
-        self.pixel00_mm + self.col_step_mm * col + self.row_step_mm * row
+impl Frame {
+    /// The frame of a beam geometry.
+    pub fn of(geo: &BeamGeometry) -> Self {
+        Frame {
+            gantry_deg: geo.gantry_deg,
+            isocenter_mm: geo.isocenter_mm.to_array(),
+        }
     }
 
-    /// Number of pixels.
-    pub fn len(&self) -> usize {
-        self.cols as usize * self.rows as usize
+    /// Beam frame -> CT (LPS) mm.
+    pub fn ct_from_beam(&self) -> DMat4 {
+        let mut g = BeamGeometry::reference(DVec3::from_array(self.isocenter_mm));
+        g.gantry_deg = self.gantry_deg;
+        g.ct_from_beam()
     }
 
-    /// True when the fan has no pixel.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
+    /// Whether a render geometry uses this frame (same gantry and isocenter within 1e-6).
+    pub fn matches(&self, geo: &BeamGeometry) -> bool {
+        (self.gantry_deg - geo.gantry_deg).abs() < 1e-6
+            && (DVec3::from_array(self.isocenter_mm) - geo.isocenter_mm).length() < 1e-6
     }
 }
+
+/// Declares a fan type: one DRR's rays from `source_mm` through every pixel centre, all in
+/// the frame the type names.
+macro_rules! ray_fan {
+    ($(#[$doc:meta])* $name:ident, $frame:literal) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        pub struct $name {
+            pub source_mm: DVec3,
+            /// Centre of pixel (row 0, col 0).
+            pub pixel00_mm: DVec3,
+            /// From one column to the next.
+            pub col_step_mm: DVec3,
+            /// From one row to the next (row 0 at the top).
+            pub row_step_mm: DVec3,
+            pub cols: u32,
+            pub rows: u32,
+        }
+
+        impl $name {
+            #[doc = concat!("Centre of pixel (row, col) in ", $frame, " mm (fractional indices allowed).")]
+            #[inline]
+            pub fn pixel_mm(&self, row: f64, col: f64) -> DVec3 {
+                self.pixel00_mm + self.col_step_mm * col + self.row_step_mm * row
+            }
+
+            /// Number of pixels.
+            pub fn len(&self) -> usize {
+                self.cols as usize * self.rows as usize
+            }
+
+            /// True when the fan has no pixel.
+            pub fn is_empty(&self) -> bool {
+                self.len() == 0
+            }
+        }
+    };
+}
+
+ray_fan!(
+    /// One DRR's rays in CT (LPS) mm: what the exact renderer and the ray-march trace.
+    RayFanCt,
+    "CT (LPS)"
+);
+ray_fan!(
+    /// One DRR's rays in the beam (light-field) frame, mm: what a light field is read with.
+    RayFanBeam,
+    "beam-frame"
+);
 
 #[cfg(test)]
 mod tests {

@@ -3,6 +3,7 @@
 //! `&wgpu::Queue` and never creates devices itself.
 
 pub mod context;
+pub mod kernel;
 pub mod readback;
 pub mod shaders;
 

@@ -53,6 +53,22 @@ pub const SOURCES: &[(&str, &str)] = &[
         "shared/dpp.wgsl",
         include_str!("../../shaders/shared/dpp.wgsl"),
     ),
+    (
+        "shared/window.wgsl",
+        include_str!("../../shaders/shared/window.wgsl"),
+    ),
+    (
+        "shared/pages.wgsl",
+        include_str!("../../shaders/shared/pages.wgsl"),
+    ),
+    (
+        "shared/render_lf.wgsl",
+        include_str!("../../shaders/shared/render_lf.wgsl"),
+    ),
+    (
+        "shared/bake_lf.wgsl",
+        include_str!("../../shaders/shared/bake_lf.wgsl"),
+    ),
 ];
 
 /// How the volume texture is sampled: hardware trilinear, or 8 `textureLoad`s blended in the

@@ -1,27 +1,23 @@
-//! Baking a 2PP light field: every stored (s,t,u,v) line is ray-marched through the CT's
-//! density texture with the ray-march's own kernel, block by block (whole st rows), each block
-//! written to the store as soon as it is baked so that an interrupted bake resumes.
-//! GPU host (`GpuBaker2pp`, `shaders/bake_2pp.wgsl`) and CPU twin (`bake_sample_cpu`).
-//! The pieces every parameterization shares (the DPP's baker in `bake_dpp.rs` too): blocks of
-//! window rows (`plan_row_blocks`), the block dispatch (`BlockBaker`) and the resumable block
-//! loop (`bake_blocks`).
+//! Baking a light field of any layout: every stored line is ray-marched through the CT's
+//! density texture with the ray-march's own kernel, block by block (whole rows of windows: 2PP
+//! st rows, DPP direction rows), each block written to the store as soon as it is baked so that
+//! an interrupted bake resumes. GPU host [`GpuBaker`] (the layout's `BAKE_SHADER` on
+//! `shaders/shared/bake_lf.wgsl`); its CPU twin is `layout::bake_sample_cpu`.
 
+use std::marker::PhantomData;
 use std::path::Path;
 use std::time::Instant;
 
-use glam::{DMat4, Mat4, Vec3};
-use wgpu::util::DeviceExt;
+use glam::{DMat4, Mat4};
 
-use super::field::{CtMeta, FieldMeta, Frame};
-use super::gpu_types::{BakeParams, SlabParams, WindowGpu};
-use super::layout_2pp::{Slab2ppLayout, Window};
-use super::render_2pp::SampleData;
+use super::field::{BakeMeta, CtMeta, Field, FieldMeta};
+use super::layout::{uniform_bytes, BakeHeader, Layout, Window, WindowGpu};
+use super::samples::SampleData;
 use super::store::{SampleType, StoreLayout, StoreWriter};
 use crate::error::{Error, Result};
-use crate::gpu::context::with_validation;
-use crate::gpu::readback;
+use crate::geometry::Frame;
 use crate::gpu::shaders::Sampling;
-use crate::render::raymarch::{build_march_pipeline, integrate_line, volume_sampler, GpuVolume};
+use crate::render::raymarch::{GpuVolume, MarchKernel};
 use crate::volume::Volume;
 
 /// A block of whole rows of windows (2PP st rows, DPP direction rows) and the flat sample range
@@ -34,13 +30,13 @@ pub struct Block {
     pub sample_end: u64,
 }
 
-/// Splits a layout into blocks of whole st rows of at most ~`target_samples` (a single larger
-/// row is a block of its own). Blocks are contiguous and cover `0..total_samples`.
-pub fn plan_blocks(layout: &Slab2ppLayout, target_samples: u64) -> Vec<Block> {
+/// Splits a layout into blocks of whole rows of windows of at most ~`target_samples` (a single
+/// larger row is a block of its own). Blocks are contiguous and cover `0..total_samples`.
+pub fn plan_blocks<L: Layout>(layout: &L, target_samples: u64) -> Vec<Block> {
     plan_row_blocks(
-        &layout.windows,
-        layout.st_count[0] as usize,
-        layout.total_samples,
+        layout.windows(),
+        layout.row_len(),
+        layout.total_samples(),
         target_samples,
     )
 }
@@ -110,168 +106,22 @@ pub fn voxel_from_beam_f32(vol: &Volume, ct_from_beam: &DMat4) -> Mat4 {
     (vol.voxel_from_world() * *ct_from_beam).as_mat4()
 }
 
-/// CPU twin of `bake_2pp.wgsl` for one stored sample (st sample `st`, window-local index `local`).
-pub fn bake_sample_cpu(
-    density: &[f32],
-    dims: [usize; 3],
-    slab: &SlabParams,
-    window: &WindowGpu,
-    st: u32,
-    local: u32,
-    voxel_from_beam: &Mat4,
-    step_vox: f32,
-) -> f32 {
-    let i = st % slab.st_count[0];
-    let j = st / slab.st_count[0];
-    let k = window.u0 + (local % window.nu) as i32;
-    let l = window.v0 + (local / window.nu) as i32;
-    let p = Vec3::new(
-        (slab.st_first[0] + i as i32) as f32 * slab.st_step_mm,
-        (slab.st_first[1] + j as i32) as f32 * slab.st_step_mm,
-        slab.z_st_mm,
-    );
-    let q = Vec3::new(
-        k as f32 * slab.uv_step_mm,
-        l as f32 * slab.uv_step_mm,
-        slab.z_uv_mm,
-    );
-    let origin = (*voxel_from_beam * p.extend(1.0)).truncate();
-    let dir = (*voxel_from_beam * (q - p).extend(0.0)).truncate();
-    integrate_line(density, dims, origin, dir, (q - p).length(), step_vox)
-}
-
-/// A baker's compute pipeline with the ray-march's bindings (uniform, the block's window
-/// records, output, density texture, optional sampler), dispatched once per block: x over a
-/// window's samples (64 per workgroup), y and z over the block's windows. Shared by the 2PP and
-/// DPP bakers, which differ only in their shader and uniform.
-pub struct BlockBaker {
-    pipeline: wgpu::ComputePipeline,
-    layout: wgpu::BindGroupLayout,
-    sampler: Option<wgpu::Sampler>,
+/// The bake pipeline of layout `L` (long-lived): a ray-marching kernel of `L::BAKE_SHADER`,
+/// dispatched once per block: x over a window's samples (64 per workgroup), y and z over the
+/// block's windows.
+pub struct GpuBaker<L: Layout> {
+    kernel: MarchKernel,
     pub sampling: Sampling,
+    _layout: PhantomData<fn() -> L>,
 }
 
-impl BlockBaker {
-    /// Builds the pipeline of `shader` (a top-level file composed with `sampling`).
-    pub fn new(device: &wgpu::Device, shader: &str, sampling: Sampling) -> Result<Self> {
-        let (pipeline, layout) = build_march_pipeline(device, shader, sampling)?;
-        let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
-        Ok(BlockBaker {
-            pipeline,
-            layout,
-            sampler,
-            sampling,
-        })
-    }
-
-    /// Bakes one block: `params` is the shader's uniform, `windows` the block's records and
-    /// `n_samples` its flat length. Returns the f32 WEPL (mm) of every sample (page padding 0).
-    pub fn bake(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        volume: &GpuVolume,
-        params: &[u8],
-        windows: &[WindowGpu],
-        n_samples: u64,
-        what: &str,
-    ) -> Result<Vec<f32>> {
-        let limits = device.limits();
-        let max_out = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
-        if n_samples * 4 > max_out {
-            return Err(Error::DeviceLimit(format!(
-                "a bake block of {n_samples} samples exceeds the storage binding limit ({max_out} bytes)"
-            )));
-        }
-        if n_samples == 0 {
-            return Ok(Vec::new());
-        }
-        let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
-        let n_win = windows.len() as u32;
-        let wg = limits.max_compute_workgroups_per_dimension;
-        let gx = max_len.div_ceil(64);
-        let gy = n_win.min(65535);
-        let gz = n_win.div_ceil(65535);
-        if gx > wg || gy > wg || gz > wg {
-            return Err(Error::DeviceLimit(format!(
-                "bake block needs {gx}x{gy}x{gz} workgroups"
-            )));
-        }
-        let size = n_samples * 4;
-        let out = with_validation(device, what, || {
-            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("lfdrr bake params"),
-                contents: params,
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-            let win = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("lfdrr bake windows"),
-                contents: bytemuck::cast_slice(windows),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-            let out = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("lfdrr bake out"),
-                size,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let mut entries = vec![
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: uniform.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: win.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: out.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 3,
-                    resource: wgpu::BindingResource::TextureView(&volume.view),
-                },
-            ];
-            if let Some(s) = &self.sampler {
-                entries.push(wgpu::BindGroupEntry {
-                    binding: 4,
-                    resource: wgpu::BindingResource::Sampler(s),
-                });
-            }
-            let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("lfdrr bake"),
-                layout: &self.layout,
-                entries: &entries,
-            });
-            let mut enc = device.create_command_encoder(&Default::default());
-            {
-                let mut pass = enc.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(gx.max(1), gy, gz);
-            }
-            queue.submit([enc.finish()]);
-            out
-        })?;
-        readback::read_f32(device, queue, &out, size)
-    }
-}
-
-/// The 2PP bake pipeline (long-lived).
-pub struct GpuBaker2pp {
-    inner: BlockBaker,
-    pub sampling: Sampling,
-}
-
-impl GpuBaker2pp {
+impl<L: Layout> GpuBaker<L> {
     /// Builds the pipeline with the ray-march's bindings.
     pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
-        Ok(GpuBaker2pp {
-            inner: BlockBaker::new(device, "bake_2pp.wgsl", sampling)?,
+        Ok(GpuBaker {
+            kernel: MarchKernel::new(device, L::BAKE_SHADER, sampling)?,
             sampling,
+            _layout: PhantomData,
         })
     }
 
@@ -282,44 +132,64 @@ impl GpuBaker2pp {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        layout: &Slab2ppLayout,
-        voxel_from_beam: &Mat4,
+        job: &BakeJob<L>,
         block: &Block,
-        step_vox: f32,
     ) -> Result<Vec<f32>> {
-        let windows: Vec<WindowGpu> = layout.windows[block.st_begin..block.st_end]
+        let windows: Vec<WindowGpu> = job.layout.windows()[block.st_begin..block.st_end]
             .iter()
             .map(WindowGpu::from)
             .collect();
-        let params = BakeParams {
-            voxel_from_beam: voxel_from_beam.to_cols_array_2d(),
-            dims: volume_dims(volume),
-            slab: SlabParams::from(layout),
-            st_begin: block.st_begin as u32,
-            n_st: windows.len() as u32,
+        let header = BakeHeader {
+            voxel_from_beam: job.voxel_from_beam.to_cols_array_2d(),
+            dims: [
+                volume.dims[0] as u32,
+                volume.dims[1] as u32,
+                volume.dims[2] as u32,
+                0,
+            ],
+            first_window: block.st_begin as u32,
+            n_windows: windows.len() as u32,
             block_start: block.sample_begin as u32,
-            step_vox,
+            step_vox: job.step_vox,
         };
-        self.inner.bake(
+        let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
+        let n_win = windows.len() as u32;
+        self.kernel.run(
             device,
             queue,
             volume,
-            bytemuck::bytes_of(&params),
-            &windows,
-            block.sample_end - block.sample_begin,
-            "2PP bake",
+            (
+                &uniform_bytes(&job.layout.params(), &header),
+                bytemuck::cast_slice(&windows),
+            ),
+            (block.sample_end - block.sample_begin) * 4,
+            [
+                max_len.div_ceil(64),
+                n_win.min(65535),
+                n_win.div_ceil(65535),
+            ],
         )
     }
 }
 
-/// The volume's dimensions as the bake uniforms hold them.
-pub fn volume_dims(volume: &GpuVolume) -> [u32; 4] {
-    [
-        volume.dims[0] as u32,
-        volume.dims[1] as u32,
-        volume.dims[2] as u32,
-        0,
-    ]
+/// What one bake of a layout needs besides the device: the layout, where the CT sits in its
+/// frame, and the ray-march step.
+pub struct BakeJob<'a, L: Layout> {
+    pub layout: &'a L,
+    /// Beam frame (mm) -> continuous voxel index of the CT, f32 as the shader uses it.
+    pub voxel_from_beam: Mat4,
+    pub step_vox: f32,
+}
+
+impl<'a, L: Layout> BakeJob<'a, L> {
+    /// The job of baking `layout` of `vol` in `frame` at `step_vox`.
+    pub fn new(layout: &'a L, vol: &Volume, frame: &Frame, step_vox: f32) -> Self {
+        BakeJob {
+            layout,
+            voxel_from_beam: voxel_from_beam_f32(vol, &frame.ct_from_beam()),
+            step_vox,
+        }
+    }
 }
 
 /// How to bake.
@@ -384,50 +254,55 @@ pub fn sample_scale(vol: &Volume, sample_type: SampleType) -> f32 {
     }
 }
 
-/// Bakes `layout` of `vol` (in `frame`) into a Zarr store at `path`, resuming a partial bake.
-pub fn bake_2pp(
+/// The CT a bake ray-marches, as the field will know it: on the host (its content hash,
+/// geometry and u16 scale), on the device, and the light-field frame it is baked in.
+#[derive(Clone, Copy)]
+pub struct BakeCt<'a> {
+    pub volume: &'a Volume,
+    pub gpu: &'a GpuVolume,
+    pub frame: &'a Frame,
+}
+
+impl<'a> BakeCt<'a> {
+    /// `volume` (uploaded as `gpu`) in `frame`.
+    pub fn new(volume: &'a Volume, gpu: &'a GpuVolume, frame: &'a Frame) -> Self {
+        BakeCt { volume, gpu, frame }
+    }
+}
+
+/// Bakes `layout` of `ct` into a Zarr store at `path`, resuming a partial bake.
+pub fn bake<L: Layout>(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
-    baker: &GpuBaker2pp,
-    gpu_volume: &GpuVolume,
-    vol: &Volume,
-    layout: &Slab2ppLayout,
-    frame: &Frame,
+    baker: &GpuBaker<L>,
+    ct: &BakeCt,
+    layout: &L,
     path: &Path,
     opts: &BakeOptions,
 ) -> Result<BakeReport> {
+    let (vol, gpu_volume, frame) = (ct.volume, ct.gpu, ct.frame);
     let blocks = plan_blocks(layout, opts.block_samples);
     let scale = sample_scale(vol, opts.sample_type);
-    let meta = FieldMeta::for_2pp(
+    let meta = FieldMeta::of(
         layout,
         frame,
         CtMeta::of(vol),
+        BakeMeta::new(opts.step_vox, baker.sampling, gpu_volume.format),
         opts.sample_type,
         scale,
-        opts.step_vox,
-        baker.sampling,
-        gpu_volume.format,
     );
     let store_layout = StoreLayout {
         sample_type: opts.sample_type,
-        windows: store_windows(&layout.windows),
+        windows: store_windows(layout.windows()),
         blocks: blocks
             .iter()
             .map(|b| (b.sample_begin, b.sample_end))
             .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
-    let voxel_from_beam = voxel_from_beam_f32(vol, &frame.ct_from_beam());
+    let job = BakeJob::new(layout, vol, frame, opts.step_vox);
     bake_blocks(path, &store_layout, &blocks, opts, scale, |block| {
-        baker.bake_block(
-            device,
-            queue,
-            gpu_volume,
-            layout,
-            &voxel_from_beam,
-            block,
-            opts.step_vox,
-        )
+        baker.bake_block(device, queue, gpu_volume, &job, block)
     })
 }
 
@@ -511,20 +386,14 @@ pub fn bake_blocks(
 
 /// Writes `field`'s layout and metadata with other `samples` (e.g. a f32 bake quantized to f16)
 /// as a finished store at `path`, replacing one that exists.
-pub fn write_field(
-    path: &Path,
-    field: &super::field::LightField2pp,
-    samples: &SampleData,
-) -> Result<()> {
-    let mut meta = field.meta.clone();
-    meta.sample_type = samples.sample_type().name().into();
-    meta.scale = samples.scale();
+pub fn write_field<L: Layout>(path: &Path, field: &Field<L>, samples: &SampleData) -> Result<()> {
+    let f = field.with_samples(samples.clone())?;
     write_samples(
         path,
-        &field.layout.windows,
-        field.layout.st_count[0] as usize,
-        field.layout.total_samples,
-        serde_json::to_value(&meta).expect("meta serializes"),
+        f.layout.windows(),
+        f.layout.row_len(),
+        f.layout.total_samples(),
+        serde_json::to_value(&f.meta).expect("meta serializes"),
         samples,
     )
 }

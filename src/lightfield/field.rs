@@ -1,53 +1,23 @@
-//! A baked light field as a whole: the metadata pinned in its store (parameterization, space,
-//! frame, lattice, sample type, the CT it was baked from, how it was baked) and loading it back
-//! with every check that keeps a wrong field from being rendered silently.
+//! A baked light field as a whole, for every parameterization: the metadata pinned in its store
+//! (the shared [`CommonMeta`]: parameterization, space, frame, sample type, the CT it was baked
+//! from, how it was baked; and the layout's own attributes: its config and lattice), loading it
+//! back with every check that keeps a wrong field from being rendered silently ([`Field`]), and
+//! a field of any parameterization ([`AnyField`], the one place that lists them).
 
 use std::path::Path;
 
-use glam::{DMat4, DVec3};
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::layout_2pp::{Slab2ppConfig, Slab2ppLayout, Window};
-use super::render_2pp::SampleData;
-use super::space::ProjectionSpace;
+use super::layout::{render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
+use super::samples::SampleData;
 use super::store::{self, SampleType};
 use crate::error::{Error, Result};
-use crate::geometry::BeamGeometry;
+use crate::geometry::space::{Line, ProjectionSpace};
+use crate::geometry::{BeamGeometry, Detector, Frame};
 use crate::gpu::shaders::Sampling;
 use crate::render::raymarch::TexelFormat;
 use crate::volume::Volume;
-
-/// The light-field frame (= the beam frame it was baked in) relative to the CT.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Frame {
-    /// Gantry angle, degrees (IEC 61217).
-    pub gantry_deg: f64,
-    /// Isocenter in CT (LPS) mm.
-    pub isocenter_mm: [f64; 3],
-}
-
-impl Frame {
-    /// The frame of a beam geometry.
-    pub fn of(geo: &BeamGeometry) -> Self {
-        Frame {
-            gantry_deg: geo.gantry_deg,
-            isocenter_mm: geo.isocenter_mm.to_array(),
-        }
-    }
-
-    /// Beam frame -> CT (LPS) mm.
-    pub fn ct_from_beam(&self) -> DMat4 {
-        let mut g = BeamGeometry::reference(DVec3::from_array(self.isocenter_mm));
-        g.gantry_deg = self.gantry_deg;
-        g.ct_from_beam()
-    }
-
-    /// Whether a render geometry uses this frame (same gantry and isocenter within 1e-6).
-    pub fn matches(&self, geo: &BeamGeometry) -> bool {
-        (self.gantry_deg - geo.gantry_deg).abs() < 1e-6
-            && (DVec3::from_array(self.isocenter_mm) - geo.isocenter_mm).length() < 1e-6
-    }
-}
 
 /// What identifies the CT a field was baked from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,16 +49,13 @@ pub struct BakeMeta {
     pub texels: String,
 }
 
-/// Everything a field depends on, stored as the Zarr group's attributes.
+/// The attributes every light field has, whatever its parameterization.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FieldMeta {
-    /// `"2pp"`.
+pub struct CommonMeta {
+    /// `"2pp"`, `"dpp"` or `"dpp-equal-area"`.
     pub parameterization: String,
     pub space: ProjectionSpace,
     pub frame: Frame,
-    pub config: Slab2ppConfig,
-    pub st_first: [i64; 2],
-    pub st_count: [u32; 2],
     pub total_samples: u64,
     pub sample_type: String,
     /// mm per u16 step (1 for float types).
@@ -97,42 +64,120 @@ pub struct FieldMeta {
     pub bake: BakeMeta,
 }
 
-impl FieldMeta {
-    /// Metadata of a 2PP bake.
-    pub fn for_2pp(
-        layout: &Slab2ppLayout,
-        frame: &Frame,
-        ct: CtMeta,
-        sample_type: SampleType,
-        scale: f32,
-        step_vox: f32,
-        sampling: Sampling,
-        texels: TexelFormat,
-    ) -> Self {
-        FieldMeta {
-            parameterization: "2pp".into(),
-            space: layout.space,
-            frame: *frame,
-            config: layout.config,
-            st_first: layout.st_first,
-            st_count: layout.st_count,
-            total_samples: layout.total_samples,
-            sample_type: sample_type.name().into(),
-            scale,
-            ct,
-            bake: BakeMeta {
-                step_vox,
-                sampling: format!("{sampling:?}").to_lowercase(),
-                texels: texels.name().into(),
-            },
+/// Everything a field depends on, stored as the Zarr group's attributes: the shared part and
+/// the layout's own (`S` = [`Layout::Stored`]), flattened into one JSON object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldMeta<S> {
+    #[serde(flatten)]
+    pub common: CommonMeta,
+    #[serde(flatten)]
+    pub layout: S,
+}
+
+impl CommonMeta {
+    /// The beam geometry of a render of this field: the field's frame (gantry, isocenter) and
+    /// source distance, `detector` at `sid_mm` from the source. The CLI's `render --lf` and the
+    /// service both build their geometry here, so that both render the same rays.
+    pub fn render_geometry(&self, detector: Detector, sid_mm: f64) -> Result<BeamGeometry> {
+        let geo = BeamGeometry {
+            sad_mm: self.space.d_si_mm,
+            sid_mm,
+            gantry_deg: self.frame.gantry_deg,
+            isocenter_mm: DVec3::from_array(self.frame.isocenter_mm),
+            detector,
+        };
+        geo.validate()?;
+        Ok(geo)
+    }
+}
+
+impl BakeMeta {
+    /// How a bake samples the CT.
+    pub fn new(step_vox: f32, sampling: Sampling, texels: TexelFormat) -> Self {
+        BakeMeta {
+            step_vox,
+            sampling: format!("{sampling:?}").to_lowercase(),
+            texels: texels.name().into(),
         }
     }
+}
+
+impl<S> FieldMeta<S> {
+    /// The metadata of a bake of `layout`.
+    pub fn of<L: Layout<Stored = S>>(
+        layout: &L,
+        frame: &Frame,
+        ct: CtMeta,
+        bake: BakeMeta,
+        sample_type: SampleType,
+        scale: f32,
+    ) -> Self {
+        FieldMeta {
+            common: CommonMeta {
+                parameterization: L::parameterization_of(layout.config()).into(),
+                space: *layout.space(),
+                frame: *frame,
+                total_samples: layout.total_samples(),
+                sample_type: sample_type.name().into(),
+                scale,
+                ct,
+                bake,
+            },
+            layout: layout.stored(),
+        }
+    }
+}
+
+/// The parameterizations this code renders.
+pub const PARAMETERIZATIONS: [&str; 3] = ["2pp", "dpp", "dpp-equal-area"];
+
+/// Reads the shared attributes of a field of any kind (fast); refuses an unknown
+/// parameterization.
+pub fn read_common_meta(path: &Path) -> Result<CommonMeta> {
+    common_of(path, store::read_attributes(path)?)
+}
+
+fn common_of(path: &Path, attrs: serde_json::Value) -> Result<CommonMeta> {
+    let meta: CommonMeta = serde_json::from_value(attrs)
+        .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))?;
+    if !PARAMETERIZATIONS.contains(&meta.parameterization.as_str()) {
+        return Err(Error::format(
+            path,
+            format!(
+                "parameterization `{}` is not one of {PARAMETERIZATIONS:?}",
+                meta.parameterization
+            ),
+        ));
+    }
+    Ok(meta)
+}
+
+/// Reads only the metadata of a field of layout `L` (fast); another parameterization is refused
+/// by name.
+pub fn read_meta<L: Layout>(path: &Path) -> Result<FieldMeta<L::Stored>> {
+    meta_of::<L>(path, store::read_attributes(path)?)
+}
+
+fn meta_of<L: Layout>(path: &Path, attrs: serde_json::Value) -> Result<FieldMeta<L::Stored>> {
+    let p = attrs
+        .get("parameterization")
+        .and_then(|v| v.as_str())
+        .unwrap_or("(none)");
+    if !L::accepts(p) {
+        return Err(Error::format(
+            path,
+            format!("parameterization `{p}` is not a {} light field", L::KIND),
+        ));
+    }
+    let meta: FieldMeta<L::Stored> = serde_json::from_value(attrs)
+        .map_err(|e| Error::format(path, format!("{} light-field attributes: {e}", L::KIND)))?;
+    Ok(meta)
 }
 
 /// Checks that a render request fits a field: the same frame and source distance, a detector
 /// whose pixel rays stay inside the field `fd`, a pose inside the space. Errors name the bound.
 pub fn check_request(
-    meta: &FieldMeta,
+    meta: &CommonMeta,
     geo: &BeamGeometry,
     pose: &crate::geometry::Pose,
 ) -> Result<()> {
@@ -186,34 +231,6 @@ pub fn check_request_in(
     sp.check_pose(pose).map_err(|v| Error::OutsideSpace(v.0))
 }
 
-/// A loaded 2PP field: metadata, layout and samples, ready to upload or render on the CPU.
-pub struct LightField2pp {
-    pub meta: FieldMeta,
-    pub layout: Slab2ppLayout,
-    pub samples: SampleData,
-    pub bytes_on_disk: u64,
-}
-
-/// Reads only the metadata of a field (fast).
-pub fn read_meta(path: &Path) -> Result<FieldMeta> {
-    let attrs = store::read_attributes(path)?;
-    // Another parameterization's attributes would fail below on a missing 2PP field: name it.
-    match attrs.get("parameterization").and_then(|v| v.as_str()) {
-        Some("2pp") => {}
-        p => {
-            return Err(Error::format(
-                path,
-                format!(
-                    "parameterization `{}` is not a 2PP light field",
-                    p.unwrap_or("(none)")
-                ),
-            ))
-        }
-    }
-    serde_json::from_value(attrs)
-        .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))
-}
-
 /// Refuses a field baked from another CT than `ct` (when given).
 pub fn check_ct(path: &Path, baked_hash: &str, ct: Option<&Volume>) -> Result<()> {
     if let Some(vol) = ct {
@@ -231,23 +248,14 @@ pub fn check_ct(path: &Path, baked_hash: &str, ct: Option<&Volume>) -> Result<()
     Ok(())
 }
 
-/// The windows of a stored field, checked: `n_windows` of them, in increasing offset order,
-/// inside `total_samples`, with lattice origins that fit the GPU's i32.
+/// The windows of a stored field, checked: in increasing offset order, inside
+/// `total_samples`, with lattice origins that fit the GPU's i32 (their number is checked
+/// against the lattice by [`Layout::from_stored`]).
 pub fn decode_windows(
     path: &Path,
     stored: &store::StoredField,
-    n_windows: usize,
     total_samples: u64,
 ) -> Result<Vec<Window>> {
-    if stored.windows.len() != n_windows {
-        return Err(Error::format(
-            path,
-            format!(
-                "{} windows stored, {n_windows} expected from the attributes",
-                stored.windows.len()
-            ),
-        ));
-    }
     let mut windows = Vec::with_capacity(stored.windows.len());
     let mut prev_end = 0u64;
     for (n, w) in stored.windows.iter().enumerate() {
@@ -302,46 +310,175 @@ pub fn decode_samples(
     Ok(samples)
 }
 
-impl LightField2pp {
-    /// Opens a field; with `ct`, refuses it unless it was baked from that exact CT.
+/// A loaded field of layout `L`: metadata, layout and samples, ready to upload or render on
+/// the CPU.
+#[derive(Clone, Debug)]
+pub struct Field<L: Layout> {
+    pub meta: FieldMeta<L::Stored>,
+    pub layout: L,
+    pub samples: SampleData,
+    pub bytes_on_disk: u64,
+}
+
+/// A loaded 2PP field.
+pub type Field2pp = Field<Slab2ppLayout>;
+/// A loaded DPP field (either direction grid).
+pub type FieldDpp = Field<DppLayout>;
+
+impl<L: Layout> Field<L> {
+    /// Opens a field; with `ct`, refuses it unless it was baked from that exact CT. The layout's
+    /// lattice is recomputed from the stored space and config and must match the stored one.
     pub fn open(path: &Path, ct: Option<&Volume>) -> Result<Self> {
-        let meta = read_meta(path)?;
-        if meta.parameterization != "2pp" {
-            return Err(Error::format(
-                path,
-                format!(
-                    "parameterization `{}` is not a 2PP light field",
-                    meta.parameterization
-                ),
-            ));
-        }
-        check_ct(path, &meta.ct.content_hash, ct)?;
+        Self::open_with(path, store::read_attributes(path)?, ct)
+    }
+
+    fn open_with(path: &Path, attrs: serde_json::Value, ct: Option<&Volume>) -> Result<Self> {
+        let meta = meta_of::<L>(path, attrs)?;
+        check_ct(path, &meta.common.ct.content_hash, ct)?;
         let stored = store::open(path)?;
-        let n_windows = meta.st_count[0] as usize * meta.st_count[1] as usize;
-        let windows = decode_windows(path, &stored, n_windows, meta.total_samples)?;
+        let total = meta.common.total_samples;
+        let windows = decode_windows(path, &stored, total)?;
         let samples = decode_samples(
             path,
             &stored,
-            &meta.sample_type,
-            meta.scale,
-            meta.total_samples,
+            &meta.common.sample_type,
+            meta.common.scale,
+            total,
         )?;
-        let layout = Slab2ppLayout {
-            space: meta.space,
-            config: meta.config,
-            st_first: meta.st_first,
-            st_count: meta.st_count,
-            windows,
-            total_samples: meta.total_samples,
-            source_box: meta.space.source_box(),
-            field_box: meta.space.field_box(),
-            sigma: meta.space.sigma(),
-        };
-        Ok(LightField2pp {
+        let layout =
+            L::from_stored(&meta.common.space, &meta.layout, windows, total).map_err(|e| {
+                Error::format(path, format!("{} layout of the attributes: {e}", L::KIND))
+            })?;
+        let p = L::parameterization_of(layout.config());
+        if meta.common.parameterization != p {
+            return Err(Error::format(
+                path,
+                format!(
+                    "parameterization `{}` disagrees with its config (`{p}`)",
+                    meta.common.parameterization
+                ),
+            ));
+        }
+        Ok(Field {
             meta,
             layout,
             samples,
             bytes_on_disk: stored.bytes_on_disk,
         })
+    }
+
+    /// The same field with other samples (e.g. a f32 bake quantized to f16).
+    pub fn with_samples(&self, samples: SampleData) -> Result<Self> {
+        if samples.len() as u64 != self.layout.total_samples() {
+            return Err(Error::param(
+                "samples",
+                format!(
+                    "{} samples for a layout of {}",
+                    samples.len(),
+                    self.layout.total_samples()
+                ),
+            ));
+        }
+        let mut meta = self.meta.clone();
+        meta.common.sample_type = samples.sample_type().name().into();
+        meta.common.scale = samples.scale();
+        Ok(Field {
+            meta,
+            layout: self.layout.clone(),
+            samples,
+            bytes_on_disk: self.bytes_on_disk,
+        })
+    }
+}
+
+/// A loaded field of any parameterization: the one place that lists them.
+#[derive(Clone, Debug)]
+pub enum AnyField {
+    TwoPlane(Field2pp),
+    Dpp(FieldDpp),
+}
+
+/// Runs `$body` with `$f` bound to the typed field inside an [`AnyField`].
+#[macro_export]
+macro_rules! with_field {
+    ($any:expr, $f:ident => $body:expr) => {
+        match $any {
+            $crate::lightfield::field::AnyField::TwoPlane($f) => $body,
+            $crate::lightfield::field::AnyField::Dpp($f) => $body,
+        }
+    };
+}
+
+impl AnyField {
+    /// Opens the field at `path` as the kind its `parameterization` attribute names; with `ct`,
+    /// refuses it unless it was baked from that exact CT.
+    pub fn open(path: &Path, ct: Option<&Volume>) -> Result<Self> {
+        let attrs = store::read_attributes(path)?;
+        let common = common_of(path, attrs.clone())?;
+        if DppLayout::accepts(&common.parameterization) {
+            Ok(AnyField::Dpp(Field::open_with(path, attrs, ct)?))
+        } else {
+            Ok(AnyField::TwoPlane(Field::open_with(path, attrs, ct)?))
+        }
+    }
+
+    /// The attributes every parameterization shares.
+    pub fn common(&self) -> &CommonMeta {
+        with_field!(self, f => &f.meta.common)
+    }
+
+    /// The layout's own attributes, as stored (JSON).
+    pub fn layout_attributes(&self) -> serde_json::Value {
+        with_field!(self, f => serde_json::to_value(&f.meta.layout).expect("serializes"))
+    }
+
+    /// The flat sample array.
+    pub fn samples(&self) -> &SampleData {
+        with_field!(self, f => &f.samples)
+    }
+
+    /// Length of the flat sample array (page padding included).
+    pub fn total_samples(&self) -> u64 {
+        with_field!(self, f => f.layout.total_samples())
+    }
+
+    /// Samples stored (without page padding).
+    pub fn stored_samples(&self) -> u64 {
+        with_field!(self, f => f.layout.stored_samples())
+    }
+
+    /// Size of the store's files.
+    pub fn bytes_on_disk(&self) -> u64 {
+        with_field!(self, f => f.bytes_on_disk)
+    }
+
+    /// The layout's eps1 (mm²) of a beam-frame line inside `z_range`.
+    pub fn eps1(&self, line: &Line, z_range: [f64; 2]) -> f64 {
+        match self {
+            AnyField::TwoPlane(f) => Slab2ppLayout::eps1(f.layout.config(), line, z_range),
+            AnyField::Dpp(f) => DppLayout::eps1(f.layout.config(), line, z_range),
+        }
+    }
+
+    /// Whether every tap of a beam-frame line is stored.
+    pub fn covers_line(&self, line: &Line) -> bool {
+        with_field!(self, f => f.layout.covers_line(line))
+    }
+
+    /// CPU twin of the GPU render of one fan (beam frame): WEPL mm, NaN outside the windows.
+    pub fn render_cpu(&self, fan: &FanBeam, cols: u32, rows: u32) -> Vec<f32> {
+        with_field!(self, f => render_cpu(&f.layout, &f.samples, fan, cols, rows))
+    }
+}
+
+impl From<Field2pp> for AnyField {
+    fn from(f: Field2pp) -> Self {
+        AnyField::TwoPlane(f)
+    }
+}
+
+impl From<FieldDpp> for AnyField {
+    fn from(f: FieldDpp) -> Self {
+        AnyField::Dpp(f)
     }
 }

@@ -1,18 +1,21 @@
-//! Light fields: the projection space, the bounded two-plane slab (2PP) and the
-//! direction-and-point light field (DPP), their bakers, store and renderers (DESIGN §4-§7).
+//! Light fields (DESIGN §4-§7): the layouts (the bounded two-plane slab,
+//! 2PP, and the direction-and-point light field, DPP, behind one [`layout::Layout`] trait), and,
+//! written once over it, the field and its metadata, the store, the baker, the renderer, the
+//! planners and the resident session.
+//!
+//! - `layout/`: what each parameterization owns (its math, lattice uniform, CPU twins).
+//! - `samples.rs`: the sample types and the flat sample array.
+//! - `field.rs`: a field's metadata and loading ([`field::Field`], [`field::AnyField`]).
+//! - `bake.rs`, `render.rs`: the GPU baker and renderer of any layout.
+//! - `plan/`: the eps1 planners (shared search in `plan/mod.rs`).
+//! - `session.rs`: a field resident on a device, with the ray-march fallback.
+//! - `store.rs`: the Zarr store. The projection space is `geometry::space`.
 
-pub mod any;
 pub mod bake;
-pub mod bake_dpp;
 pub mod field;
-pub mod field_dpp;
-pub mod gpu_types;
-pub mod layout_2pp;
-pub mod layout_dpp;
+pub mod layout;
 pub mod plan;
-pub mod plan_dpp;
-pub mod render_2pp;
-pub mod render_dpp;
+pub mod render;
+pub mod samples;
 pub mod session;
-pub mod space;
 pub mod store;

@@ -1,21 +1,21 @@
-//! A light field resident on a device, ready to answer render requests: the CLI's
-//! `render --field` and the DRR service share it. Holds the long-lived pipelines apart from
-//! the per-request data, and optionally the CT (on the device) for the ray-march fallback.
-//!
-//! [`AnySession`] holds a field of either parameterization (2PP or DPP, chosen by the store's
-//! `parameterization` attribute). [`FieldSession`] is the same session typed for 2PP fields
-//! (its `meta` is the 2PP's [`FieldMeta`]), kept for callers written against it.
+//! A light field of any parameterization resident on a device, ready to answer render
+//! requests: the CLI's `render --lf`, the bench and the DRR service share it. Holds the
+//! per-field data (the uploaded [`GpuField`]) apart from the long-lived pipelines (a
+//! [`FieldRenderer`] shared by every field of its kind through [`Renderers`]), and optionally
+//! the CT (on the device) for the ray-march fallback. The light field alone is a
+//! [`Projector`] ([`LightFieldProjector`]); with the fallback it is a [`WithFallback`] of it and
+//! the ray-march.
 
 use std::path::Path;
+use std::sync::Arc;
 
-use super::any::{read_common_meta, AnyField, AnyMeta, CommonMeta};
-use super::field::{check_request_in, FieldMeta};
-use super::gpu_types::FanBeam;
-use super::render_2pp::{GpuSlab2pp, Slab2ppRenderer};
-use super::render_dpp::{DppRenderer, GpuDpp};
+use super::field::{check_request_in, AnyField, CommonMeta};
+use super::layout::FanBeam;
+use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
-use crate::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use crate::render::projector::{Projector, Raymarch, WithFallback};
+use crate::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat, STEP_DEFAULT_VOX};
 use crate::volume::Volume;
 
 /// How a pose was rendered.
@@ -26,55 +26,89 @@ pub enum RenderedBy {
     RaymarchFallback,
 }
 
-impl RenderedBy {
-    /// For headers and logs (a 2PP field's name; [`AnySession::method_name`] names every kind).
-    pub fn name(self) -> &'static str {
-        match self {
-            RenderedBy::LightField => "lightfield-2pp",
-            RenderedBy::RaymarchFallback => "raymarch-fallback",
-        }
+/// For headers and logs: how a pose of a field of `parameterization` was rendered
+/// (`lightfield-2pp`, `lightfield-dpp`, `lightfield-dpp-equal-area`, `raymarch-fallback`).
+pub fn method_name(how: RenderedBy, parameterization: &str) -> String {
+    match how {
+        RenderedBy::RaymarchFallback => "raymarch-fallback".into(),
+        RenderedBy::LightField => format!("lightfield-{parameterization}"),
     }
 }
 
-/// The field's samples and renderer on the device.
-enum GpuField {
-    TwoPlane(GpuSlab2pp, Slab2ppRenderer),
-    Dpp(GpuDpp, DppRenderer),
-}
-
-/// A loaded field of either parameterization on a device.
-pub struct AnySession {
+/// A loaded field on a device.
+pub struct FieldSession {
     /// The attributes every parameterization shares (space, frame, parameterization, CT...).
     pub meta: CommonMeta,
-    /// The field's full metadata.
-    pub field_meta: AnyMeta,
+    /// The field as loaded (metadata, layout, samples on the host).
+    pub field: AnyField,
     pub bytes_on_disk: u64,
     pub total_samples: u64,
+    /// Ray-march step of the fallback, voxels.
+    pub fallback_step_vox: f32,
     gpu: GpuField,
+    renderer: Arc<FieldRenderer>,
     fallback: Option<(GpuRaymarcher, GpuVolume)>,
 }
 
-impl AnySession {
-    /// Opens `path` (2PP or DPP) and uploads it; with `ct`, checks the field was baked from it
-    /// and keeps the CT on the device for the ray-march fallback.
+impl FieldSession {
+    /// Opens `path` (any parameterization) and uploads it; with `ct`, checks the field was baked
+    /// from it and keeps the CT on the device for the ray-march fallback.
     pub fn open(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         path: &Path,
         ct: Option<&Volume>,
     ) -> Result<Self> {
+        Self::open_with(device, queue, path, ct, &Renderers::default())
+    }
+
+    /// [`FieldSession::open`] with the pipelines of `renderers` (shared between sessions).
+    pub fn open_with(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        path: &Path,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+    ) -> Result<Self> {
+        // `AnyField::open` has checked the field against `ct`.
         let field = AnyField::open(path, ct)?;
-        let field_meta = field.meta();
-        let gpu = match &field {
-            AnyField::TwoPlane(f) => GpuField::TwoPlane(
-                GpuSlab2pp::upload(device, queue, &f.layout, &f.samples)?,
-                Slab2ppRenderer::new(device)?,
-            ),
-            AnyField::Dpp(f) => GpuField::Dpp(
-                GpuDpp::upload(device, queue, &f.layout, &f.samples)?,
-                DppRenderer::new(device)?,
-            ),
-        };
+        Self::build(device, queue, field, ct, renderers)
+    }
+
+    /// A session of a field already loaded (with `ct`: the CT it was baked from, for the
+    /// fallback; checked against the field's content hash).
+    pub fn of_field(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: AnyField,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+    ) -> Result<Self> {
+        if let Some(vol) = ct {
+            let hash = vol.content_hash();
+            if hash != field.common().ct.content_hash {
+                return Err(Error::param(
+                    "ct",
+                    format!(
+                        "the field was baked from a CT with content hash {}, this CT hashes to \
+                         {hash}: re-bake the field for this CT",
+                        field.common().ct.content_hash
+                    ),
+                ));
+            }
+        }
+        Self::build(device, queue, field, ct, renderers)
+    }
+
+    fn build(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: AnyField,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+    ) -> Result<Self> {
+        let gpu = GpuField::upload_any(device, queue, &field)?;
+        let renderer = renderers.for_field(device, &gpu)?;
         let fallback = match ct {
             Some(vol) => {
                 let format = TexelFormat::R32Float;
@@ -84,22 +118,21 @@ impl AnySession {
             }
             None => None,
         };
-        Ok(AnySession {
-            meta: field_meta.common(),
-            field_meta,
+        Ok(FieldSession {
+            meta: field.common().clone(),
             bytes_on_disk: field.bytes_on_disk(),
             total_samples: field.total_samples(),
+            fallback_step_vox: STEP_DEFAULT_VOX,
+            field,
             gpu,
+            renderer,
             fallback,
         })
     }
 
     /// Bytes resident on the device for the field (windows + samples).
     pub fn device_bytes(&self) -> u64 {
-        match &self.gpu {
-            GpuField::TwoPlane(f, _) => f.device_bytes,
-            GpuField::Dpp(f, _) => f.device_bytes,
-        }
+        self.gpu.device_bytes
     }
 
     /// Whether a CT is loaded for the fallback.
@@ -109,15 +142,8 @@ impl AnySession {
 
     /// For headers and logs: `lightfield-2pp`, `lightfield-dpp`, `lightfield-dpp-equal-area`
     /// or `raymarch-fallback`.
-    pub fn method_name(&self, how: RenderedBy) -> &'static str {
-        match (how, &self.field_meta) {
-            (RenderedBy::RaymarchFallback, _) => RenderedBy::RaymarchFallback.name(),
-            (RenderedBy::LightField, AnyMeta::TwoPlane(_)) => "lightfield-2pp",
-            (RenderedBy::LightField, AnyMeta::Dpp(m)) => match m.config.grid {
-                super::layout_dpp::DirGrid::Spherical => "lightfield-dpp",
-                super::layout_dpp::DirGrid::EqualArea => "lightfield-dpp-equal-area",
-            },
-        }
+    pub fn method_name(&self, how: RenderedBy) -> String {
+        method_name(how, &self.meta.parameterization)
     }
 
     /// Checks every pose; returns, per pose, how it will be rendered. Errors name the bound.
@@ -146,7 +172,22 @@ impl AnySession {
             .collect()
     }
 
-    /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage.
+    /// The light field alone as a [`Projector`] (no fallback).
+    pub fn projector<'a>(
+        &'a self,
+        device: &'a wgpu::Device,
+        queue: &'a wgpu::Queue,
+    ) -> LightFieldProjector<'a> {
+        LightFieldProjector {
+            device,
+            queue,
+            session: self,
+        }
+    }
+
+    /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage;
+    /// with `fallback`, poses outside the space are ray-marched through the CT (which must be
+    /// loaded). Returns per pose how it was rendered.
     pub fn render(
         &self,
         device: &wgpu::Device,
@@ -154,124 +195,72 @@ impl AnySession {
         geo: &BeamGeometry,
         poses: &[Pose],
         fallback: bool,
-        step_vox: f32,
     ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
         let how = self.plan(geo, poses, fallback)?;
-        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let n_px = geo.detector.len();
-        let lf: Vec<usize> = (0..poses.len())
-            .filter(|&i| how[i] == RenderedBy::LightField)
-            .collect();
-        let rm: Vec<usize> = (0..poses.len())
-            .filter(|&i| how[i] == RenderedBy::RaymarchFallback)
-            .collect();
-        let mut images = vec![0.0f32; n_px * poses.len()];
-        if !lf.is_empty() {
-            let fans: Vec<FanBeam> = lf
-                .iter()
-                .map(|&i| FanBeam::from(&geo.ray_fan_beam(&poses[i])))
-                .collect();
-            let out = match &self.gpu {
-                GpuField::TwoPlane(f, r) => r.render(device, queue, f, &fans, cols, rows)?,
-                GpuField::Dpp(f, r) => r.render(device, queue, f, &fans, cols, rows)?,
-            };
-            for (n, &i) in lf.iter().enumerate() {
-                let img = &out[n * n_px..(n + 1) * n_px];
-                let bad = img.iter().filter(|v| !v.is_finite()).count();
-                if bad > 0 {
-                    return Err(Error::Coverage(format!(
-                        "pose {i} ({}): {bad} pixels read outside the stored light field",
-                        poses[i]
-                    )));
-                }
-                images[i * n_px..(i + 1) * n_px].copy_from_slice(img);
-            }
-        }
-        if !rm.is_empty() {
-            let (march, vol) = self.fallback.as_ref().expect("planned only with a CT");
-            let params: Vec<_> = rm
-                .iter()
-                .map(|&i| FanParams::new(&vol.voxel_from_world, &geo.ray_fan(&poses[i])))
-                .collect();
-            let out = march.render(device, queue, vol, &params, cols, rows, step_vox)?;
-            for (n, &i) in rm.iter().enumerate() {
-                images[i * n_px..(i + 1) * n_px].copy_from_slice(&out[n * n_px..(n + 1) * n_px]);
-            }
-        }
+        let lf = self.projector(device, queue);
+        let Some((march, volume)) = self.fallback.as_ref().filter(|_| fallback) else {
+            return Ok((lf.project(geo, poses)?, how));
+        };
+        let both = WithFallback {
+            primary: lf,
+            fallback: Raymarch {
+                device,
+                queue,
+                march,
+                volume,
+                step_vox: self.fallback_step_vox,
+            },
+        };
+        let (images, _) = both.project_marked(geo, poses)?;
         Ok((images, how))
     }
 }
 
-/// A loaded 2PP field on a device: an [`AnySession`] whose `meta` is the 2PP's [`FieldMeta`].
-pub struct FieldSession {
-    pub meta: FieldMeta,
-    pub bytes_on_disk: u64,
-    pub total_samples: u64,
-    inner: AnySession,
+/// A resident light field as a [`Projector`]: every pose must lie in its projection space.
+pub struct LightFieldProjector<'a> {
+    device: &'a wgpu::Device,
+    queue: &'a wgpu::Queue,
+    session: &'a FieldSession,
 }
 
-impl FieldSession {
-    /// Opens the 2PP field at `path` and uploads it; with `ct`, checks the field was baked from
-    /// it and keeps the CT on the device for the ray-march fallback. A DPP field is refused
-    /// before anything is uploaded (open it with [`AnySession`]).
-    pub fn open(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        path: &Path,
-        ct: Option<&Volume>,
-    ) -> Result<Self> {
-        let p = read_common_meta(path)?.parameterization;
-        if p != "2pp" {
-            return Err(Error::format(
-                path,
-                format!(
-                    "a `{p}` light field: this session serves 2PP fields (AnySession serves every kind)"
-                ),
-            ));
+impl Projector for LightFieldProjector<'_> {
+    fn name(&self) -> String {
+        format!(
+            "{} light field ({})",
+            self.session.meta.parameterization, self.session.meta.sample_type
+        )
+    }
+
+    fn check(&self, geo: &BeamGeometry, pose: &Pose) -> Result<()> {
+        let m = &self.session.meta;
+        check_request_in(&m.space, &m.frame, geo, pose)
+    }
+
+    fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
+        for p in poses {
+            self.check(geo, p)?;
         }
-        let inner = AnySession::open(device, queue, path, ct)?;
-        let AnyMeta::TwoPlane(meta) = inner.field_meta.clone() else {
-            return Err(Error::format(path, "changed kind while it was opened"));
-        };
-        Ok(FieldSession {
-            meta,
-            bytes_on_disk: inner.bytes_on_disk,
-            total_samples: inner.total_samples,
-            inner,
-        })
-    }
-
-    /// Bytes resident on the device for the field (windows + samples).
-    pub fn device_bytes(&self) -> u64 {
-        self.inner.device_bytes()
-    }
-
-    /// Whether a CT is loaded for the fallback.
-    pub fn has_ct(&self) -> bool {
-        self.inner.has_ct()
-    }
-
-    /// Checks every pose; returns, per pose, how it will be rendered. Errors name the bound.
-    pub fn plan(
-        &self,
-        geo: &BeamGeometry,
-        poses: &[Pose],
-        fallback: bool,
-    ) -> Result<Vec<RenderedBy>> {
-        self.inner.plan(geo, poses, fallback)
-    }
-
-    /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage.
-    pub fn render(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        geo: &BeamGeometry,
-        poses: &[Pose],
-        fallback: bool,
-        step_vox: f32,
-    ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
-        self.inner
-            .render(device, queue, geo, poses, fallback, step_vox)
+        let s = self.session;
+        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+        let fans: Vec<FanBeam> = poses
+            .iter()
+            .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
+            .collect();
+        let out = s
+            .renderer
+            .render(self.device, self.queue, &s.gpu, &fans, cols, rows)?;
+        let n_px = geo.detector.len();
+        for (i, p) in poses.iter().enumerate() {
+            let bad = out[i * n_px..(i + 1) * n_px]
+                .iter()
+                .filter(|v| !v.is_finite())
+                .count();
+            if bad > 0 {
+                return Err(Error::Coverage(format!(
+                    "pose {p}: {bad} pixels read outside the stored light field"
+                )));
+            }
+        }
+        Ok(out)
     }
 }

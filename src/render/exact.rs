@@ -9,7 +9,7 @@ use glam::DMat4;
 use rayon::prelude::*;
 
 use super::{clip_to_box, density_of, voxel_ray, VoxelRay};
-use crate::geometry::RayFan;
+use crate::geometry::RayFanCt;
 use crate::volume::Volume;
 
 /// Exact renderer of one volume: holds the densities and the voxel transform across poses.
@@ -30,7 +30,7 @@ impl ExactRenderer {
     }
 
     /// Water-equivalent path length (mm) of every pixel of `fan`, row-major.
-    pub fn render(&self, fan: &RayFan) -> Vec<f32> {
+    pub fn render(&self, fan: &RayFanCt) -> Vec<f32> {
         let cols = fan.cols as usize;
         let mut out = vec![0.0f32; fan.len()];
         out.par_chunks_mut(cols)

@@ -1,13 +1,15 @@
 //! DRR renderers: the exact CPU reference (Siddon/Jacobs, f64) and the GPU ray-march with its
-//! CPU twin. All renderers produce water-equivalent path lengths (mm), row-major, row 0 at the
-//! top; [`crate::physics::Quantity`] converts them.
+//! CPU twin, behind one [`projector::Projector`] interface that the light fields implement too.
+//! All renderers produce water-equivalent path lengths (mm), row-major, row 0 at the top;
+//! [`crate::physics::Quantity`] converts them.
 
 pub mod exact;
+pub mod projector;
 pub mod raymarch;
 
 use glam::DVec3;
 
-use crate::geometry::RayFan;
+use crate::geometry::RayFanCt;
 use crate::volume::Volume;
 
 /// The water-equivalent density of every voxel, `(1 + HU/1000)+`, what every renderer integrates.
@@ -28,7 +30,12 @@ pub struct VoxelRay {
 }
 
 /// The voxel-space ray of pixel (row, col) of `fan`.
-pub fn voxel_ray(vol_voxel_from_world: &glam::DMat4, fan: &RayFan, row: u32, col: u32) -> VoxelRay {
+pub fn voxel_ray(
+    vol_voxel_from_world: &glam::DMat4,
+    fan: &RayFanCt,
+    row: u32,
+    col: u32,
+) -> VoxelRay {
     let pix = fan.pixel_mm(row as f64, col as f64);
     let d_world = pix - fan.source_mm;
     VoxelRay {

@@ -5,12 +5,11 @@
 use bytemuck::{Pod, Zeroable};
 use glam::{DMat4, Vec3};
 use rayon::prelude::*;
-use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
-use crate::geometry::RayFan;
+use crate::geometry::RayFanCt;
 use crate::gpu::context::with_validation;
-use crate::gpu::readback;
+use crate::gpu::kernel::{images_per_dispatch, Dispatch, Kernel, Res, Slot};
 use crate::gpu::shaders::{self, Sampling};
 use crate::volume::Volume;
 
@@ -27,7 +26,9 @@ pub struct MarchParams {
     pub n_fans: u32,
     pub _pad0: u32,
     pub step_vox: f32,
-    pub _pad1: [f32; 3],
+    pub _pad1: f32,
+    pub _pad2: f32,
+    pub _pad3: f32,
 }
 
 /// One DRR's rays in voxel coordinates (plus the mm offsets that scale the integral).
@@ -50,7 +51,7 @@ fn v4(v: glam::DVec3) -> [f32; 4] {
 
 impl FanParams {
     /// The fan in the voxel space of a volume with transform `voxel_from_world`.
-    pub fn new(voxel_from_world: &DMat4, fan: &RayFan) -> Self {
+    pub fn new(voxel_from_world: &DMat4, fan: &RayFanCt) -> Self {
         FanParams {
             source_vox: v4(voxel_from_world.transform_point3(fan.source_mm)),
             pixel00_vox: v4(voxel_from_world.transform_point3(fan.pixel00_mm)),
@@ -289,62 +290,26 @@ impl GpuVolume {
     }
 }
 
-/// The ray-march pipeline (long-lived; per-request buffers are made per call).
+/// The ray-march pipeline (long-lived; per-request buffers are pooled by its kernel).
 pub struct GpuRaymarcher {
-    pipeline: wgpu::ComputePipeline,
-    layout: wgpu::BindGroupLayout,
-    sampler: Option<wgpu::Sampler>,
+    inner: MarchKernel,
     pub sampling: Sampling,
 }
 
-/// Bind group layout of every ray-marching stage (ray-march and bakers): uniform, fans/records,
-/// output, density texture, optional sampler.
-pub fn march_layout_entries(sampling: Sampling) -> Vec<wgpu::BindGroupLayoutEntry> {
-    let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    };
-    let mut entries = vec![
-        wgpu::BindGroupLayoutEntry {
-            binding: 0,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        },
-        storage(1, true),
-        storage(2, false),
-        wgpu::BindGroupLayoutEntry {
-            binding: 3,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Texture {
-                sample_type: wgpu::TextureSampleType::Float {
-                    filterable: sampling == Sampling::Hardware,
-                },
-                view_dimension: wgpu::TextureViewDimension::D3,
-                multisampled: false,
-            },
-            count: None,
-        },
+/// The bindings of every ray-marching stage (ray-march and bakers): uniform, fans/records,
+/// output, density texture, and the sampler when the texture unit filters.
+pub fn march_slots(sampling: Sampling) -> Vec<Slot> {
+    let hw = sampling == Sampling::Hardware;
+    let mut slots = vec![
+        Slot::Uniform,
+        Slot::Storage,
+        Slot::StorageRw,
+        Slot::Texture3d { filterable: hw },
     ];
-    if sampling == Sampling::Hardware {
-        entries.push(wgpu::BindGroupLayoutEntry {
-            binding: 4,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
-            count: None,
-        });
+    if hw {
+        slots.push(Slot::Sampler);
     }
-    entries
+    slots
 }
 
 /// The clamp-to-edge trilinear sampler of the density texture.
@@ -361,45 +326,71 @@ pub fn volume_sampler(device: &wgpu::Device) -> wgpu::Sampler {
     })
 }
 
-/// Builds a compute pipeline for a composed ray-marching shader.
-pub fn build_march_pipeline(
-    device: &wgpu::Device,
-    entry_file: &str,
-    sampling: Sampling,
-) -> Result<(wgpu::ComputePipeline, wgpu::BindGroupLayout)> {
-    let wgsl = shaders::compose(entry_file, sampling)?;
-    with_validation(device, entry_file, || {
-        let module = shaders::create_module(device, entry_file, &wgsl);
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some(entry_file),
-            entries: &march_layout_entries(sampling),
-        });
-        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some(entry_file),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(entry_file),
-            layout: Some(&pl),
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
-        (pipeline, layout)
-    })
+/// A ray-marching stage: the kernel of `entry_file` composed with `sampling`, and the sampler
+/// it binds (hardware sampling only). The ray-march and every baker are one of these.
+pub struct MarchKernel {
+    kernel: Kernel,
+    sampler: Option<wgpu::Sampler>,
+    pub sampling: Sampling,
+}
+
+impl MarchKernel {
+    /// Builds the pipeline of `entry_file`.
+    pub fn new(device: &wgpu::Device, entry_file: &str, sampling: Sampling) -> Result<Self> {
+        let wgsl = shaders::compose(entry_file, sampling)?;
+        Ok(MarchKernel {
+            kernel: Kernel::new(device, entry_file, &march_slots(sampling), &[wgsl])?,
+            sampler: (sampling == Sampling::Hardware).then(|| volume_sampler(device)),
+            sampling,
+        })
+    }
+
+    /// One dispatch over `volume` (uniform, records, output bytes, workgroups: see
+    /// [`Dispatch`]; the volume's texture and sampler are bound here).
+    pub fn run(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        (uniform, records): (&[u8], &[u8]),
+        out_bytes: u64,
+        groups: [u32; 3],
+    ) -> Result<Vec<f32>> {
+        if self.sampling == Sampling::Hardware
+            && volume.format == TexelFormat::R32Float
+            && !device
+                .features()
+                .contains(wgpu::Features::FLOAT32_FILTERABLE)
+        {
+            return Err(Error::Gpu(
+                "hardware sampling of r32float needs FLOAT32_FILTERABLE, absent on this device"
+                    .into(),
+            ));
+        }
+        let mut resident = vec![Res::Texture(&volume.view)];
+        if let Some(s) = &self.sampler {
+            resident.push(Res::Sampler(s));
+        }
+        self.kernel.run(
+            device,
+            queue,
+            &Dispatch {
+                variant: 0,
+                uniform,
+                records,
+                out_bytes,
+                resident: &resident,
+                groups,
+            },
+        )
+    }
 }
 
 impl GpuRaymarcher {
     /// Builds the pipeline. `Sampling::Hardware` needs `FLOAT32_FILTERABLE` for r32float volumes.
     pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
-        let (pipeline, layout) = build_march_pipeline(device, "raymarch.wgsl", sampling)?;
-        let sampler = (sampling == Sampling::Hardware).then(|| volume_sampler(device));
         Ok(GpuRaymarcher {
-            pipeline,
-            layout,
-            sampler,
+            inner: MarchKernel::new(device, "raymarch.wgsl", sampling)?,
             sampling,
         })
     }
@@ -435,132 +426,35 @@ impl GpuRaymarcher {
                 format!("{step_vox} voxels: must be > 0"),
             ));
         }
-        if cols == 0 || rows == 0 {
-            return Err(Error::param("pixels", "both counts must be > 0"));
-        }
-        if self.sampling == Sampling::Hardware
-            && volume.format == TexelFormat::R32Float
-            && !device
-                .features()
-                .contains(wgpu::Features::FLOAT32_FILTERABLE)
-        {
-            return Err(Error::Gpu(
-                "hardware sampling of r32float needs FLOAT32_FILTERABLE, absent on this device"
-                    .into(),
-            ));
-        }
-        let limits = device.limits();
-        let image_bytes = cols as u64 * rows as u64 * 4;
-        let max_out = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
-        if image_bytes > max_out {
-            return Err(Error::DeviceLimit(format!(
-                "one {cols}x{rows} image ({image_bytes} bytes) exceeds the device's storage \
-                 binding limit ({max_out} bytes)"
-            )));
-        }
-        let wg = limits.max_compute_workgroups_per_dimension;
-        if cols.div_ceil(8) > wg || rows.div_ceil(8) > wg {
-            return Err(Error::DeviceLimit(format!(
-                "{cols}x{rows} pixels exceed {wg} workgroups per dimension"
-            )));
-        }
-        let per_dispatch = ((max_out / image_bytes) as usize).min(wg as usize).max(1);
+        let per_dispatch = images_per_dispatch(device, cols, rows, "the ray-march")?;
         let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
         for chunk in fans.chunks(per_dispatch) {
-            out.extend(self.dispatch(device, queue, volume, chunk, cols, rows, step_vox)?);
+            let n = chunk.len() as u32;
+            let params = MarchParams {
+                dims: [
+                    volume.dims[0] as u32,
+                    volume.dims[1] as u32,
+                    volume.dims[2] as u32,
+                    0,
+                ],
+                cols,
+                rows,
+                n_fans: n,
+                _pad0: 0,
+                step_vox,
+                _pad1: 0.0,
+                _pad2: 0.0,
+                _pad3: 0.0,
+            };
+            out.extend(self.inner.run(
+                device,
+                queue,
+                volume,
+                (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk)),
+                cols as u64 * rows as u64 * 4 * n as u64,
+                [cols.div_ceil(8), rows.div_ceil(8), n],
+            )?);
         }
         Ok(out)
-    }
-
-    fn dispatch(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        volume: &GpuVolume,
-        fans: &[FanParams],
-        cols: u32,
-        rows: u32,
-        step_vox: f32,
-    ) -> Result<Vec<f32>> {
-        let n = fans.len() as u32;
-        let params = MarchParams {
-            dims: [
-                volume.dims[0] as u32,
-                volume.dims[1] as u32,
-                volume.dims[2] as u32,
-                0,
-            ],
-            cols,
-            rows,
-            n_fans: n,
-            _pad0: 0,
-            step_vox,
-            _pad1: [0.0; 3],
-        };
-        let out_size = cols as u64 * rows as u64 * 4 * n as u64;
-        let out_buf = with_validation(device, "ray-march dispatch", || {
-            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("lfdrr march params"),
-                contents: bytemuck::bytes_of(&params),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-            let fan_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("lfdrr fans"),
-                contents: bytemuck::cast_slice(fans),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-            let out_buf = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("lfdrr wepl out"),
-                size: out_size,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let mut entries = vec![
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: uniform.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: fan_buf.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: out_buf.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 3,
-                    resource: wgpu::BindingResource::TextureView(&volume.view),
-                },
-            ];
-            if let Some(s) = &self.sampler {
-                entries.push(wgpu::BindGroupEntry {
-                    binding: 4,
-                    resource: wgpu::BindingResource::Sampler(s),
-                });
-            }
-            let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("lfdrr ray-march"),
-                layout: &self.layout,
-                entries: &entries,
-            });
-            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("lfdrr ray-march"),
-            });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("lfdrr ray-march"),
-                    timestamp_writes: None,
-                });
-                pass.set_pipeline(&self.pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(cols.div_ceil(8), rows.div_ceil(8), n);
-            }
-            queue.submit([enc.finish()]);
-            out_buf
-        })?;
-        readback::read_f32(device, queue, &out_buf, out_size)
     }
 }

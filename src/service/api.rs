@@ -8,7 +8,7 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{self, BeamGeometry, Detector, Pose};
-use crate::lightfield::field::FieldMeta;
+use crate::lightfield::field::CommonMeta;
 use crate::physics::{Quantity, MU_WATER_DEFAULT};
 
 /// `quantity`: what a pixel holds (DESIGN §1).
@@ -261,10 +261,10 @@ pub fn pose_of(what: &str, p: &[f64; 6]) -> Result<Pose, ApiError> {
     Ok(Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]))
 }
 
-/// The request's beam geometry in `meta`'s frame, built exactly as `lfdrr render --field` builds
-/// it (same defaults, same arithmetic), so that both render the same rays.
+/// The request's beam geometry in `meta`'s frame, built by the same constructor as `lfdrr render
+/// --lf` ([`CommonMeta::render_geometry`]), so that both render the same rays.
 pub fn geometry_for(
-    meta: &FieldMeta,
+    meta: &CommonMeta,
     det: &DetectorSpec,
     limits: &Limits,
 ) -> Result<BeamGeometry, ApiError> {
@@ -287,19 +287,10 @@ pub fn geometry_for(
         "detector.sid_mm",
         det.sid_mm.unwrap_or(geometry::SID_DEFAULT_MM),
     )?;
-    let sad = meta.space.d_si_mm;
-    let detector = Detector::from_field(cols, rows, [fx, fy], sad, sid)
+    let detector = Detector::from_field(cols, rows, [fx, fy], meta.space.d_si_mm, sid)
         .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-    let geo = BeamGeometry {
-        sad_mm: sad,
-        sid_mm: sid,
-        gantry_deg: meta.frame.gantry_deg,
-        isocenter_mm: glam::DVec3::from_array(meta.frame.isocenter_mm),
-        detector,
-    };
-    geo.validate()
-        .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-    Ok(geo)
+    meta.render_geometry(detector, sid)
+        .map_err(|e| ApiError::unprocessable(e.to_string()))
 }
 
 fn mu_water_of(v: Option<f64>) -> Result<f64, ApiError> {
@@ -314,7 +305,7 @@ fn mu_water_of(v: Option<f64>) -> Result<f64, ApiError> {
 
 impl DrrRequest {
     /// Checks everything but the pose against the space (the session's planner does that).
-    pub fn check(&self, meta: &FieldMeta, limits: &Limits) -> Result<Checked, ApiError> {
+    pub fn check(&self, meta: &CommonMeta, limits: &Limits) -> Result<Checked, ApiError> {
         let pose = pose_of("pose", &self.pose)?;
         let mu_water = mu_water_of(self.mu_water)?;
         let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
@@ -330,7 +321,7 @@ impl DrrRequest {
 
 impl BatchRequest {
     /// As [`DrrRequest::check`], plus the batch-size limit (413) and a non-empty batch.
-    pub fn check(&self, meta: &FieldMeta, limits: &Limits) -> Result<Checked, ApiError> {
+    pub fn check(&self, meta: &CommonMeta, limits: &Limits) -> Result<Checked, ApiError> {
         if self.poses.is_empty() {
             return Err(ApiError::unprocessable("poses: the batch is empty"));
         }
@@ -375,9 +366,12 @@ pub struct FieldInfo {
     pub name: String,
     pub path: String,
     pub parameterization: String,
-    pub space: crate::lightfield::space::ProjectionSpace,
-    pub frame: crate::lightfield::field::Frame,
-    pub planes: crate::lightfield::layout_2pp::Slab2ppConfig,
+    pub space: crate::geometry::space::ProjectionSpace,
+    pub frame: crate::geometry::Frame,
+    /// The layout's own attributes as its store holds them (2PP: `config` with the planes and
+    /// steps, `st_first`, `st_count`; DPP: `config` with the grid and steps, `plane_z_mm`,
+    /// `dir_first`, `dir_count`).
+    pub layout: serde_json::Value,
     pub samples: u64,
     pub sample_type: String,
     pub bytes_on_disk: u64,

@@ -23,8 +23,9 @@ use std::time::Instant;
 
 use glam::{DMat4, DVec3};
 
+use crate::lightfield::field::AnyField;
 use crate::lightfield::field::CtMeta;
-use crate::lightfield::plan::eps1_stats;
+use crate::lightfield::plan::{sample_lines, summarize_eps1};
 use crate::lightfield::session::FieldSession;
 use crate::volume::Volume;
 pub use api::{FieldInfo, Limits};
@@ -146,10 +147,13 @@ fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
 /// The service's own estimate of a field's ray-approximation error: eps1 (DESIGN §5) over
 /// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm,
 /// e.g. `eps1-mean-dev-mm=0.123; eps1-p99-dev-mm=0.310; rays=20000`. It measures how far the
-/// stored rays lie from the asked ones, not the image error.
-pub fn eps1_estimate(meta: &crate::lightfield::field::FieldMeta) -> String {
+/// stored rays lie from the asked ones, not the image error. Every parameterization answers it
+/// through its layout's eps1.
+pub fn eps1_estimate(field: &AnyField) -> String {
+    let meta = field.common();
     let z = ct_z_range(&meta.ct, &meta.frame.ct_from_beam());
-    let s = eps1_stats(&meta.config, &meta.space, z, EPS1_RAYS, 0x5e21_1ce5);
+    let lines = sample_lines(&meta.space, EPS1_RAYS, 0x5e21_1ce5);
+    let s = summarize_eps1(lines.iter().map(|l| field.eps1(l, z)).collect(), z);
     format!(
         "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
         s.mean_dev_mm, s.p99_dev_mm, s.n
@@ -170,14 +174,14 @@ fn header_safe(s: &str) -> String {
 }
 
 /// The field's error estimate: its own attribute when present, else [`eps1_estimate`].
-fn error_estimate(path: &Path, meta: &crate::lightfield::field::FieldMeta) -> String {
+fn error_estimate(path: &Path, field: &AnyField) -> String {
     let own = crate::lightfield::store::read_attributes(path)
         .ok()
         .and_then(|a| a.get(ERROR_ESTIMATE_ATTRIBUTE).cloned());
     match own {
         Some(serde_json::Value::String(s)) => header_safe(&s),
         Some(v) => header_safe(&v.to_string()),
-        None => eps1_estimate(meta),
+        None => eps1_estimate(field),
     }
 }
 
@@ -205,14 +209,14 @@ pub fn load_field(
         parameterization: meta.parameterization.clone(),
         space: meta.space,
         frame: meta.frame,
-        planes: meta.config,
+        layout: session.field.layout_attributes(),
         samples: session.total_samples,
         sample_type: meta.sample_type.clone(),
         bytes_on_disk: session.bytes_on_disk,
         bytes_on_device: session.device_bytes(),
         ct_hash: meta.ct.content_hash.clone(),
         has_ct: session.has_ct(),
-        error_estimate: error_estimate(path, meta),
+        error_estimate: error_estimate(path, &session.field),
     };
     tracing::info!(
         "field `{name}`: {} ({} samples {}, {:.1} MiB on disk, {:.1} MiB on the device{}) in {:.2} s",
@@ -263,7 +267,8 @@ impl ServiceState {
         }
         let mut map = BTreeMap::new();
         let mut sessions = Vec::new();
-        for (i, f) in fields.into_iter().enumerate() {
+        for (i, mut f) in fields.into_iter().enumerate() {
+            f.session.fallback_step_vox = config.step_vox;
             let s = Arc::new(f.session);
             if map.contains_key(&f.info.name) {
                 return Err(ServiceError::Name(f.info.name, "given twice".into()));
@@ -276,7 +281,6 @@ impl ServiceState {
             device,
             queue,
             sessions,
-            step_vox: config.step_vox,
             max_submission_poses: config.max_submission_poses.max(1),
         };
         let worker = WorkerHandle::spawn(parts, config.queue_capacity, metrics.clone())

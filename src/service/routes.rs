@@ -22,7 +22,7 @@ use super::api::{
 use super::metrics::endpoint_label;
 use super::worker::{Job, Rendered};
 use super::ServiceState;
-use crate::lightfield::session::{FieldSession, RenderedBy};
+use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
 
 /// The OpenAPI 3 description of this API.
 pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
@@ -145,6 +145,7 @@ fn hv(s: &str) -> HeaderValue {
 
 /// Headers every image response has.
 fn image_headers(
+    parameterization: &str,
     c: &Checked,
     r: &Rendered,
     estimate: &str,
@@ -157,7 +158,11 @@ fn image_headers(
     h.insert("x-height", c.geo.detector.rows.into());
     h.insert("x-dtype", hv(dtype));
     h.insert("x-quantity", hv(c.quantity.name()));
-    let methods: Vec<&str> = r.how.iter().map(|m| m.name()).collect();
+    let methods: Vec<String> = r
+        .how
+        .iter()
+        .map(|m| method_name(*m, parameterization))
+        .collect();
     h.insert("x-method", hv(&methods.join(",")));
     let est = if r.how.contains(&RenderedBy::LightField) {
         estimate
@@ -212,7 +217,14 @@ async fn drr(
         ImageFormatName::Exr => ("float32", "image/x-exr"),
         ImageFormatName::Png => ("uint16", "image/png"),
     };
-    let mut h = image_headers(&c, &r, estimate, dtype, ctype);
+    let mut h = image_headers(
+        &session.meta.parameterization,
+        &c,
+        &r,
+        estimate,
+        dtype,
+        ctype,
+    );
     if let Some((lo, hi)) = window {
         h.insert("x-window", hv(&format!("{lo},{hi}")));
     }
@@ -251,7 +263,14 @@ async fn drr_batch(
         BatchFormatName::Npy => "application/x-npy",
         BatchFormatName::F32 => "application/octet-stream",
     };
-    let mut h = image_headers(&c, &r, estimate, "float32", ctype);
+    let mut h = image_headers(
+        &session.meta.parameterization,
+        &c,
+        &r,
+        estimate,
+        "float32",
+        ctype,
+    );
     h.insert("x-count", (n as u64).into());
     Ok((StatusCode::OK, h, bytes).into_response())
 }

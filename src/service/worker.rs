@@ -40,13 +40,12 @@ pub struct Rendered {
     pub batched_with: usize,
 }
 
-/// The device, the sessions and the ray-march step, moved into the worker thread.
+/// The device and the sessions (each with its fallback's ray-march step), moved into the worker
+/// thread.
 pub struct WorkerParts {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
     pub sessions: Vec<Arc<FieldSession>>,
-    /// Ray-march step (voxels) of the fallback.
-    pub step_vox: f32,
     /// Most poses the worker puts into one submission.
     pub max_submission_poses: usize,
 }
@@ -242,14 +241,7 @@ fn render_once(
     // A panic inside a render (a driver or library bug) answers these jobs with 500 and leaves
     // the worker serving the next ones.
     let out = std::panic::catch_unwind(AssertUnwindSafe(|| {
-        session.render(
-            &parts.device,
-            &parts.queue,
-            geo,
-            poses,
-            fallback,
-            parts.step_vox,
-        )
+        session.render(&parts.device, &parts.queue, geo, poses, fallback)
     }));
     let secs = t.elapsed().as_secs_f64();
     match out {

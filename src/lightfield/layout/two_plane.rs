@@ -8,16 +8,20 @@
 //! projected through it, the sigma cone), computed over the whole st cell that reads the sample
 //! (quadrilinear interpolation reads the four st neighbours at the same (u,v)) and dilated by the
 //! bilinear footprint. Windows never straddle a page of `PAGE_SAMPLES`, so the GPU can bind the
-//! samples as fixed-size storage pages.
+//! samples as fixed-size storage pages. Also the lattice uniform (`SlabParams`) and the f32 CPU
+//! twins of `shaders/bake_2pp.wgsl` and `shaders/render_2pp.wgsl` (`impl Layout`).
 
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use super::space::{Aabb, Line, ProjectionSpace};
+use super::{
+    blend4, check_stored_lattice, place_in_page, window_bilinear, Layout, SpaceBounds, Window,
+    WindowGpu, PAGE_SAMPLES,
+};
 use crate::error::{Error, Result};
-
-/// Samples per storage page (2^25: 128 MiB of f32, 64 MiB of f16/u16), fixed so that a layout
-/// does not depend on the device; devices with a smaller storage binding limit are refused.
-pub const PAGE_SAMPLES: u64 = 1 << 25;
+use crate::geometry::space::{Aabb, Line, ProjectionSpace};
+use crate::lightfield::samples::SampleData;
 
 /// Where the planes sit and how finely they are sampled.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -30,35 +34,6 @@ pub struct Slab2ppConfig {
     pub st_step_mm: f64,
     /// uv lattice step, mm.
     pub uv_step_mm: f64,
-}
-
-/// One st sample's uv window: samples `offset .. offset + nu * nv`, row-major in v.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub struct Window {
-    pub offset: u64,
-    pub u0: i32,
-    pub v0: i32,
-    pub nu: u32,
-    pub nv: u32,
-}
-
-impl Window {
-    /// Number of samples.
-    pub fn len(&self) -> u64 {
-        self.nu as u64 * self.nv as u64
-    }
-    /// Whether it stores nothing.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// Whether the 2x2 bilinear footprint at lattice index (k, l) lies inside.
-    #[inline]
-    pub fn holds_footprint(&self, k: i64, l: i64) -> bool {
-        k >= self.u0 as i64
-            && l >= self.v0 as i64
-            && k + 1 < self.u0 as i64 + self.nu as i64
-            && l + 1 < self.v0 as i64 + self.nv as i64
-    }
 }
 
 /// A complete 2PP layout.
@@ -97,27 +72,6 @@ fn interval_of(values: impl Iterator<Item = f64>) -> [f64; 2] {
 
 fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
     [a[0].max(b[0]), a[1].min(b[1])]
-}
-
-/// What every layout of one space is computed from: its source box, field box and sigma
-/// (computing sigma costs about a millisecond; the planner computes them once for many layouts).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SpaceBounds {
-    pub source_box: Aabb,
-    pub field_box: Aabb,
-    pub sigma: [f64; 2],
-}
-
-impl SpaceBounds {
-    /// The bounds of `space` (validated).
-    pub fn of(space: &ProjectionSpace) -> Result<Self> {
-        space.validate()?;
-        Ok(SpaceBounds {
-            source_box: space.source_box(),
-            field_box: space.field_box(),
-            sigma: space.sigma(),
-        })
-    }
 }
 
 /// One axis (s/u or t/v) of a layout. Every window is separable: its u interval depends on the
@@ -237,17 +191,6 @@ fn axis_plans(c: &Slab2ppConfig, b: &SpaceBounds) -> Result<[AxisPlan; 2]> {
     Ok(axes)
 }
 
-/// Where a window of `len` samples goes when the next free sample is `offset`: there, or at the
-/// next page boundary when it would straddle one (the GPU binds whole pages). Every layout that
-/// shares the sample pages (2PP, DPP) places its windows with this rule.
-pub fn place_in_page(offset: u64, len: u64) -> u64 {
-    if len > 0 && offset / PAGE_SAMPLES != (offset + len - 1) / PAGE_SAMPLES {
-        (offset / PAGE_SAMPLES + 1) * PAGE_SAMPLES
-    } else {
-        offset
-    }
-}
-
 /// Places the windows in st order (index `j * count_s + i`), never straddling a page; hands each
 /// to `emit` and returns the total (padded) sample count.
 fn place_windows(axes: &[AxisPlan; 2], mut emit: impl FnMut(Window)) -> Result<u64> {
@@ -318,11 +261,6 @@ impl Slab2ppLayout {
         n_st * (u_hi - u_lo).max(0) as u64 * (v_hi - v_lo).max(0) as u64
     }
 
-    /// Samples actually stored (without page padding).
-    pub fn stored_samples(&self) -> u64 {
-        self.windows.iter().map(|w| w.len()).sum()
-    }
-
     /// st lattice coordinate (mm) of st sample (i, j).
     pub fn st_mm(&self, i: u32, j: u32) -> [f64; 2] {
         [
@@ -382,17 +320,175 @@ impl Slab2ppLayout {
         }
         true
     }
+}
 
-    /// Number of storage pages the samples occupy.
-    pub fn pages(&self) -> u64 {
-        self.total_samples.div_ceil(PAGE_SAMPLES).max(1)
+/// `SlabParams` of `shaders/shared/slab_2pp.wgsl`: the lattice of a 2PP layout. Keep in sync.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct SlabParams {
+    pub st_first: [i32; 2],
+    pub st_count: [u32; 2],
+    pub st_step_mm: f32,
+    pub uv_step_mm: f32,
+    pub z_st_mm: f32,
+    pub z_uv_mm: f32,
+}
+
+/// A 2PP field's own attributes in its store (beside the shared ones).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Slab2ppStored {
+    pub config: Slab2ppConfig,
+    pub st_first: [i64; 2],
+    pub st_count: [u32; 2],
+}
+
+impl Layout for Slab2ppLayout {
+    type Config = Slab2ppConfig;
+    type Stored = Slab2ppStored;
+    type Params = SlabParams;
+    const KIND: &'static str = "2PP";
+    const BAKE_SHADER: &'static str = "bake_2pp.wgsl";
+    const RENDER_SHADER: &'static str = "render_2pp.wgsl";
+
+    fn parameterization_of(_: &Slab2ppConfig) -> &'static str {
+        "2pp"
+    }
+    fn accepts(parameterization: &str) -> bool {
+        parameterization == "2pp"
+    }
+    fn new(space: &ProjectionSpace, config: Slab2ppConfig) -> Result<Self> {
+        Slab2ppLayout::new(space, config)
+    }
+    fn count_samples(bounds: &SpaceBounds, config: &Slab2ppConfig) -> Result<u64> {
+        Slab2ppLayout::count_samples(bounds, config)
+    }
+    fn from_stored(
+        space: &ProjectionSpace,
+        stored: &Slab2ppStored,
+        windows: Vec<Window>,
+        total_samples: u64,
+    ) -> Result<Self> {
+        let bounds = SpaceBounds::of(space)?;
+        let axes = axis_plans(&stored.config, &bounds)?;
+        let (first, count) = (
+            [axes[0].first, axes[1].first],
+            [axes[0].count, axes[1].count],
+        );
+        check_stored_lattice(
+            "st lattice",
+            (stored.st_first, stored.st_count),
+            (first, count),
+            windows.len(),
+        )?;
+        Ok(Slab2ppLayout {
+            space: *space,
+            config: stored.config,
+            st_first: first,
+            st_count: count,
+            windows,
+            total_samples,
+            source_box: bounds.source_box,
+            field_box: bounds.field_box,
+            sigma: bounds.sigma,
+        })
+    }
+    fn stored(&self) -> Slab2ppStored {
+        Slab2ppStored {
+            config: self.config,
+            st_first: self.st_first,
+            st_count: self.st_count,
+        }
+    }
+    fn space(&self) -> &ProjectionSpace {
+        &self.space
+    }
+    fn config(&self) -> &Slab2ppConfig {
+        &self.config
+    }
+    fn windows(&self) -> &[Window] {
+        &self.windows
+    }
+    fn row_len(&self) -> usize {
+        self.st_count[0] as usize
+    }
+    fn total_samples(&self) -> u64 {
+        self.total_samples
+    }
+    fn params(&self) -> SlabParams {
+        SlabParams {
+            st_first: [self.st_first[0] as i32, self.st_first[1] as i32],
+            st_count: self.st_count,
+            st_step_mm: self.config.st_step_mm as f32,
+            uv_step_mm: self.config.uv_step_mm as f32,
+            z_st_mm: self.config.z_st_mm as f32,
+            z_uv_mm: self.config.z_uv_mm as f32,
+        }
+    }
+    fn covers_line(&self, line: &Line) -> bool {
+        self.covers(&self.coords(line))
+    }
+    fn eps1(config: &Slab2ppConfig, line: &Line, z_range: [f64; 2]) -> f64 {
+        crate::lightfield::plan::two_plane::eps1_lattice(config, line, z_range)
+    }
+
+    fn bake_line(slab: &SlabParams, win: u32, w: &WindowGpu, local: u32) -> (Vec3, Vec3) {
+        let i = win % slab.st_count[0];
+        let j = win / slab.st_count[0];
+        let k = w.u0 + (local % w.nu) as i32;
+        let l = w.v0 + (local / w.nu) as i32;
+        let p = Vec3::new(
+            (slab.st_first[0] + i as i32) as f32 * slab.st_step_mm,
+            (slab.st_first[1] + j as i32) as f32 * slab.st_step_mm,
+            slab.z_st_mm,
+        );
+        let q = Vec3::new(
+            k as f32 * slab.uv_step_mm,
+            l as f32 * slab.uv_step_mm,
+            slab.z_uv_mm,
+        );
+        (p, q - p)
+    }
+
+    fn render_ray(
+        p: &SlabParams,
+        windows: &[WindowGpu],
+        samples: &SampleData,
+        src: Vec3,
+        d: Vec3,
+    ) -> Option<f32> {
+        let st_x =
+            (src.x + d.x * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm - p.st_first[0] as f32;
+        let st_y =
+            (src.y + d.y * ((p.z_st_mm - src.z) / d.z)) / p.st_step_mm - p.st_first[1] as f32;
+        let uv_x = (src.x + d.x * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
+        let uv_y = (src.y + d.y * ((p.z_uv_mm - src.z) / d.z)) / p.uv_step_mm;
+        let (s0, t0, u0, v0) = (st_x.floor(), st_y.floor(), uv_x.floor(), uv_y.floor());
+        let (fs, ft, fu, fv) = (st_x - s0, st_y - t0, uv_x - u0, uv_y - v0);
+        if s0 < 0.0
+            || t0 < 0.0
+            || s0 + 1.0 >= p.st_count[0] as f32
+            || t0 + 1.0 >= p.st_count[1] as f32
+        {
+            return None;
+        }
+        let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
+        let row = p.st_count[0];
+        let tap = |st: u32| window_bilinear(windows, samples, st, k, l, fu, fv);
+        Some(blend4(
+            tap(j * row + i)?,
+            tap(j * row + i + 1)?,
+            tap((j + 1) * row + i)?,
+            tap((j + 1) * row + i + 1)?,
+            fs,
+            ft,
+        ))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lightfield::space::SplitMix;
+    use crate::geometry::space::SplitMix;
 
     fn layout() -> Slab2ppLayout {
         Slab2ppLayout::new(

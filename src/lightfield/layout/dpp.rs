@@ -31,13 +31,21 @@
 //! gap), made exact over the neighbourhood, and tightened by the source box. The lattice range
 //! is then dilated for the bilinear footprint. Storage is ragged and paged exactly as the 2PP's
 //! ([`Window`], [`PAGE_SAMPLES`], [`place_in_page`]), window index `i * count[0] + j`.
+//!
+//! Also the lattice uniform (`DppParams`) and the f32 CPU twins of `shaders/shared/dpp.wgsl`,
+//! `shaders/bake_dpp.wgsl` and `shaders/render_dpp.wgsl` (`impl Layout`).
 
-use glam::DVec3;
+use bytemuck::{Pod, Zeroable};
+use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
-use super::layout_2pp::{place_in_page, SpaceBounds, Window, PAGE_SAMPLES};
-use super::space::{Aabb, Line, ProjectionSpace};
+use super::{
+    blend4, check_stored_lattice, place_in_page, window_bilinear, Layout, SpaceBounds, Window,
+    WindowGpu, PAGE_SAMPLES,
+};
 use crate::error::{Error, Result};
+use crate::geometry::space::{Aabb, Line, ProjectionSpace};
+use crate::lightfield::samples::SampleData;
 
 /// The plane P's position along z_b, mm: through the isocenter.
 pub const PLANE_Z_MM: f64 = 0.0;
@@ -354,42 +362,25 @@ impl DppLayout {
         let axes = direction_lattice(&config, bounds.sigma)?;
         let mut windows = Vec::with_capacity(axes[0].1 as usize * axes[1].1 as usize);
         let total_samples = place_windows(&config, &bounds, &axes, |w| windows.push(w))?;
-        Ok(DppLayout {
-            space: *space,
+        Ok(Self::assemble(
+            space,
             config,
-            dir_first: [axes[0].0, axes[1].0],
-            dir_count: [axes[0].1, axes[1].1],
+            &bounds,
+            &axes,
             windows,
             total_samples,
-            source_box: bounds.source_box,
-            field_box: bounds.field_box,
-            sigma: bounds.sigma,
-        })
+        ))
     }
 
-    /// The layout of `space` and `config` with windows read back from a store: the direction
-    /// lattice is recomputed (it must have one window per direction), the windows are kept.
-    pub fn with_windows(
+    fn assemble(
         space: &ProjectionSpace,
         config: DppConfig,
+        bounds: &SpaceBounds,
+        axes: &[(i64, u32); 2],
         windows: Vec<Window>,
         total_samples: u64,
-    ) -> Result<Self> {
-        let bounds = SpaceBounds::of(space)?;
-        let axes = direction_lattice(&config, bounds.sigma)?;
-        let n = axes[0].1 as usize * axes[1].1 as usize;
-        if windows.len() != n {
-            return Err(Error::param(
-                "windows",
-                format!(
-                    "{} windows for a lattice of {}x{} directions",
-                    windows.len(),
-                    axes[0].1,
-                    axes[1].1
-                ),
-            ));
-        }
-        Ok(DppLayout {
+    ) -> Self {
+        DppLayout {
             space: *space,
             config,
             dir_first: [axes[0].0, axes[1].0],
@@ -399,7 +390,7 @@ impl DppLayout {
             source_box: bounds.source_box,
             field_box: bounds.field_box,
             sigma: bounds.sigma,
-        })
+        }
     }
 
     /// The `total_samples` of `DppLayout::new(space, config)` (the same errors too) without
@@ -412,16 +403,6 @@ impl DppLayout {
     /// Number of directions.
     pub fn directions(&self) -> usize {
         self.windows.len()
-    }
-
-    /// Samples actually stored (without page padding).
-    pub fn stored_samples(&self) -> u64 {
-        self.windows.iter().map(|w| w.len()).sum()
-    }
-
-    /// Number of storage pages the samples occupy.
-    pub fn pages(&self) -> u64 {
-        self.total_samples.div_ceil(PAGE_SAMPLES).max(1)
     }
 
     /// Global lattice indices `(n_phi, n_w)` of direction `(i, j)` (i along w, j along φ).
@@ -512,6 +493,221 @@ pub fn patch_area_ratio(grid: DirGrid, dir_step_deg: f64, first: i64, count: u32
         lo / hi
     } else {
         1.0
+    }
+}
+
+/// `DppParams` of `shaders/shared/dpp.wgsl`: the lattices of a DPP layout. Keep in sync.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable, PartialEq)]
+pub struct DppParams {
+    /// First global lattice index along φ and w.
+    pub dir_first: [i32; 2],
+    pub dir_count: [u32; 2],
+    /// Directional step in lattice units (radians of φ and e, or units of s = cos θ).
+    pub dir_step: f32,
+    /// Positional step h on the plane orthogonal to each direction, mm.
+    pub pos_step_mm: f32,
+    /// 1 for the equal-area grid, 0 for the spherical one.
+    pub equal_area: u32,
+    pub _pad: u32,
+}
+
+/// CPU twin of `dpp_theta_trig` (shaders/shared/dpp.wgsl): `(cos θ, sin θ)` at global axis-1
+/// lattice index `n`, in f32.
+pub fn dpp_theta_trig(p: &DppParams, n: i32) -> Vec2 {
+    let w = n as f32 * p.dir_step;
+    if p.equal_area != 0 {
+        return Vec2::new(w, (1.0 - w * w).max(0.0).sqrt());
+    }
+    Vec2::new(w.sin(), w.cos())
+}
+
+/// CPU twin of `dpp_direction`: the unit direction (toward the source) of `(n_phi, n_w)`.
+pub fn dpp_direction(p: &DppParams, n_phi: i32, n_w: i32) -> Vec3 {
+    let phi = n_phi as f32 * p.dir_step;
+    let t = dpp_theta_trig(p, n_w);
+    Vec3::new(t.y * phi.sin(), t.x, t.y * phi.cos())
+}
+
+/// CPU twin of `dpp_steps`: grid steps on P of direction `(n_phi, n_w)`, mm.
+pub fn dpp_steps(p: &DppParams, n_phi: i32, n_w: i32) -> Vec2 {
+    let phi = n_phi as f32 * p.dir_step;
+    Vec2::new(
+        p.pos_step_mm / phi.cos(),
+        p.pos_step_mm / dpp_theta_trig(p, n_w).y,
+    )
+}
+
+/// CPU twin of `dpp_dir_coords`: fractional direction index (φ, w) relative to the first
+/// direction of a unit direction `d` (d.z > 0).
+pub fn dpp_dir_coords(p: &DppParams, d: Vec3) -> Vec2 {
+    let w = if p.equal_area == 0 {
+        d.y.atan2(Vec2::new(d.x, d.z).length())
+    } else {
+        d.y
+    };
+    Vec2::new(d.x.atan2(d.z), w) / p.dir_step
+        - Vec2::new(p.dir_first[0] as f32, p.dir_first[1] as f32)
+}
+
+/// A DPP field's own attributes in its store (beside the shared ones).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DppStored {
+    /// Direction grid, directional step, positional step.
+    pub config: DppConfig,
+    /// The plane P along z_b, mm (the isocenter: 0).
+    pub plane_z_mm: f64,
+    /// First global direction lattice index along φ and w, and the direction counts.
+    pub dir_first: [i64; 2],
+    pub dir_count: [u32; 2],
+}
+
+impl Layout for DppLayout {
+    type Config = DppConfig;
+    type Stored = DppStored;
+    type Params = DppParams;
+    const KIND: &'static str = "DPP";
+    const BAKE_SHADER: &'static str = "bake_dpp.wgsl";
+    const RENDER_SHADER: &'static str = "render_dpp.wgsl";
+
+    fn parameterization_of(config: &DppConfig) -> &'static str {
+        config.grid.parameterization()
+    }
+    fn accepts(parameterization: &str) -> bool {
+        DirGrid::from_parameterization(parameterization).is_some()
+    }
+    fn new(space: &ProjectionSpace, config: DppConfig) -> Result<Self> {
+        DppLayout::new(space, config)
+    }
+    fn count_samples(bounds: &SpaceBounds, config: &DppConfig) -> Result<u64> {
+        DppLayout::count_samples(bounds, config)
+    }
+    fn from_stored(
+        space: &ProjectionSpace,
+        stored: &DppStored,
+        windows: Vec<Window>,
+        total_samples: u64,
+    ) -> Result<Self> {
+        if stored.plane_z_mm != PLANE_Z_MM {
+            return Err(Error::param(
+                "plane_z_mm",
+                format!(
+                    "plane P at z = {} mm; this code places it at {PLANE_Z_MM} mm",
+                    stored.plane_z_mm
+                ),
+            ));
+        }
+        let bounds = SpaceBounds::of(space)?;
+        let axes = direction_lattice(&stored.config, bounds.sigma)?;
+        check_stored_lattice(
+            "direction lattice",
+            (stored.dir_first, stored.dir_count),
+            ([axes[0].0, axes[1].0], [axes[0].1, axes[1].1]),
+            windows.len(),
+        )?;
+        Ok(Self::assemble(
+            space,
+            stored.config,
+            &bounds,
+            &axes,
+            windows,
+            total_samples,
+        ))
+    }
+    fn stored(&self) -> DppStored {
+        DppStored {
+            config: self.config,
+            plane_z_mm: PLANE_Z_MM,
+            dir_first: self.dir_first,
+            dir_count: self.dir_count,
+        }
+    }
+    fn space(&self) -> &ProjectionSpace {
+        &self.space
+    }
+    fn config(&self) -> &DppConfig {
+        &self.config
+    }
+    fn windows(&self) -> &[Window] {
+        &self.windows
+    }
+    fn row_len(&self) -> usize {
+        self.dir_count[0] as usize
+    }
+    fn total_samples(&self) -> u64 {
+        self.total_samples
+    }
+    fn params(&self) -> DppParams {
+        DppParams {
+            dir_first: [self.dir_first[0] as i32, self.dir_first[1] as i32],
+            dir_count: self.dir_count,
+            dir_step: self.config.dir_step() as f32,
+            pos_step_mm: self.config.pos_step_mm as f32,
+            equal_area: (self.config.grid == DirGrid::EqualArea) as u32,
+            _pad: 0,
+        }
+    }
+    fn covers_line(&self, line: &Line) -> bool {
+        self.covers(&self.coords(line))
+    }
+    fn eps1(config: &DppConfig, line: &Line, z_range: [f64; 2]) -> f64 {
+        crate::lightfield::plan::dpp::eps1_dpp(config, line, z_range)
+    }
+
+    fn bake_line(p: &DppParams, win: u32, w: &WindowGpu, local: u32) -> (Vec3, Vec3) {
+        let n_phi = p.dir_first[0] + (win % p.dir_count[0]) as i32;
+        let n_w = p.dir_first[1] + (win / p.dir_count[0]) as i32;
+        let d = dpp_direction(p, n_phi, n_w);
+        let steps = dpp_steps(p, n_phi, n_w);
+        let k = w.u0 + (local % w.nu) as i32;
+        let l = w.v0 + (local / w.nu) as i32;
+        (Vec3::new(k as f32 * steps.x, l as f32 * steps.y, 0.0), d)
+    }
+
+    fn render_ray(
+        p: &DppParams,
+        windows: &[WindowGpu],
+        samples: &SampleData,
+        src: Vec3,
+        ray: Vec3,
+    ) -> Option<f32> {
+        let fd = dpp_dir_coords(p, if ray.z < 0.0 { -ray } else { ray }.normalize());
+        let fd0 = fd.floor();
+        let f = fd - fd0;
+        if fd0.x < 0.0
+            || fd0.y < 0.0
+            || fd0.x + 1.0 >= p.dir_count[0] as f32
+            || fd0.y + 1.0 >= p.dir_count[1] as f32
+        {
+            return None;
+        }
+        let pos = Vec2::new(src.x, src.y) + Vec2::new(ray.x, ray.y) * ((0.0 - src.z) / ray.z);
+        let (j, i) = (fd0.x as u32, fd0.y as u32);
+        let n_phi = p.dir_first[0] + j as i32;
+        let n_w = p.dir_first[1] + i as i32;
+        let row = p.dir_count[0];
+        let tap = |dir: u32, steps: Vec2| {
+            let uv = pos / steps;
+            let uv0 = uv.floor();
+            let fuv = uv - uv0;
+            window_bilinear(
+                windows,
+                samples,
+                dir,
+                uv0.x as i32,
+                uv0.y as i32,
+                fuv.x,
+                fuv.y,
+            )
+        };
+        Some(blend4(
+            tap(i * row + j, dpp_steps(p, n_phi, n_w))?,
+            tap(i * row + j + 1, dpp_steps(p, n_phi + 1, n_w))?,
+            tap((i + 1) * row + j, dpp_steps(p, n_phi, n_w + 1))?,
+            tap((i + 1) * row + j + 1, dpp_steps(p, n_phi + 1, n_w + 1))?,
+            f.x,
+            f.y,
+        ))
     }
 }
 

@@ -1,0 +1,352 @@
+//! The GPU kernel layer every compute stage (ray-march, bakers, light-field renderers) is built
+//! on: its bindings declared once ([`Slot`]) and turned into both the bind-group layout and the
+//! bind group, its pipelines (one per shader variant, built once), one dispatch helper that
+//! checks the device's limits and workgroup counts, pooled output and staging buffers, and the
+//! readback (which times out with an error instead of waiting forever: `gpu/readback.rs`).
+//!
+//! Every stage has the same three leading bindings: 0 a uniform, 1 a read-only record array
+//! (fans, window records), 2 the f32 output; bindings from 3 on are the stage's resident
+//! resources (the density texture and its sampler, a light field's windows and pages).
+
+use std::sync::Mutex;
+
+use wgpu::util::DeviceExt;
+
+use super::context::with_validation;
+use super::readback;
+use super::shaders;
+use crate::error::{Error, Result};
+
+/// One binding of a stage, in binding order (binding `i` is slot `i`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Slot {
+    Uniform,
+    /// Read-only storage buffer.
+    Storage,
+    /// Read-write storage buffer.
+    StorageRw,
+    /// A 3-D float texture, filterable when sampled by the texture unit.
+    Texture3d {
+        filterable: bool,
+    },
+    /// A filtering sampler.
+    Sampler,
+}
+
+impl Slot {
+    fn entry(self, binding: u32) -> wgpu::BindGroupLayoutEntry {
+        let buffer = |ty| wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        };
+        let ty = match self {
+            Slot::Uniform => buffer(wgpu::BufferBindingType::Uniform),
+            Slot::Storage => buffer(wgpu::BufferBindingType::Storage { read_only: true }),
+            Slot::StorageRw => buffer(wgpu::BufferBindingType::Storage { read_only: false }),
+            Slot::Texture3d { filterable } => wgpu::BindingType::Texture {
+                sample_type: wgpu::TextureSampleType::Float { filterable },
+                view_dimension: wgpu::TextureViewDimension::D3,
+                multisampled: false,
+            },
+            Slot::Sampler => wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+        };
+        wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty,
+            count: None,
+        }
+    }
+}
+
+/// A resource bound to a [`Slot`].
+#[derive(Clone, Copy)]
+pub enum Res<'a> {
+    Buffer(&'a wgpu::Buffer),
+    Texture(&'a wgpu::TextureView),
+    Sampler(&'a wgpu::Sampler),
+}
+
+impl<'a> Res<'a> {
+    fn resource(self) -> wgpu::BindingResource<'a> {
+        match self {
+            Res::Buffer(b) => b.as_entire_binding(),
+            Res::Texture(v) => wgpu::BindingResource::TextureView(v),
+            Res::Sampler(s) => wgpu::BindingResource::Sampler(s),
+        }
+    }
+}
+
+/// The largest buffer a shader may bind as storage on `device`, bytes.
+pub fn max_storage_bytes(device: &wgpu::Device) -> u64 {
+    let l = device.limits();
+    l.max_storage_buffer_binding_size.min(l.max_buffer_size)
+}
+
+/// Refuses a dispatch of `groups` workgroups that the device does not allow.
+pub fn check_workgroups(device: &wgpu::Device, groups: [u32; 3], what: &str) -> Result<()> {
+    let wg = device.limits().max_compute_workgroups_per_dimension;
+    if groups.iter().any(|&g| g > wg) {
+        return Err(Error::DeviceLimit(format!(
+            "{what} needs {}x{}x{} workgroups; this device allows {wg} per dimension",
+            groups[0], groups[1], groups[2]
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses a storage buffer of `bytes` that the device cannot bind.
+pub fn check_storage(device: &wgpu::Device, bytes: u64, what: &str) -> Result<()> {
+    let max = max_storage_bytes(device);
+    if bytes > max {
+        return Err(Error::DeviceLimit(format!(
+            "{what} ({bytes} bytes) exceeds this device's storage binding limit ({max} bytes)"
+        )));
+    }
+    Ok(())
+}
+
+/// A read-only storage buffer holding `bytes` (padded to one word when empty: wgpu binds no
+/// zero-sized buffer).
+pub fn storage_init(device: &wgpu::Device, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+    let padded;
+    let contents = if bytes.len() < 4 {
+        padded = [bytes, &[0u8; 4][bytes.len()..]].concat();
+        &padded[..]
+    } else {
+        bytes
+    };
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+    })
+}
+
+/// Output and staging buffers kept between dispatches of one kernel (grown when too small).
+#[derive(Default)]
+struct Pool {
+    out: Option<wgpu::Buffer>,
+    staging: Option<wgpu::Buffer>,
+}
+
+fn pooled(
+    device: &wgpu::Device,
+    slot: &mut Option<wgpu::Buffer>,
+    size: u64,
+    label: &str,
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    if let Some(b) = slot.as_ref().filter(|b| b.size() >= size) {
+        return b.clone();
+    }
+    let b = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size,
+        usage,
+        mapped_at_creation: false,
+    });
+    *slot = Some(b.clone());
+    b
+}
+
+/// One dispatch of a [`Kernel`]: pipeline variant `variant`, `uniform` at binding 0, `records`
+/// (a read-only array) at 1, an f32 output of `out_bytes` at 2 (pooled), `resident` from 3 on,
+/// `groups` workgroups.
+#[derive(Clone, Copy)]
+pub struct Dispatch<'a> {
+    pub variant: usize,
+    pub uniform: &'a [u8],
+    pub records: &'a [u8],
+    pub out_bytes: u64,
+    pub resident: &'a [Res<'a>],
+    pub groups: [u32; 3],
+}
+
+/// One compute stage: its bind-group layout (from its slots), one pipeline per shader variant,
+/// and a pool of output/staging buffers.
+pub struct Kernel {
+    label: String,
+    slots: Vec<Slot>,
+    layout: wgpu::BindGroupLayout,
+    pipelines: Vec<wgpu::ComputePipeline>,
+    pool: Mutex<Pool>,
+}
+
+impl Kernel {
+    /// Builds one pipeline (entry point `main`) per composed WGSL source in `variants`; slot
+    /// `i` is binding `i` of group 0.
+    pub fn new(
+        device: &wgpu::Device,
+        label: &str,
+        slots: &[Slot],
+        variants: &[String],
+    ) -> Result<Self> {
+        let storage = slots
+            .iter()
+            .filter(|s| matches!(s, Slot::Storage | Slot::StorageRw))
+            .count() as u32;
+        let allowed = device.limits().max_storage_buffers_per_shader_stage;
+        if storage > allowed {
+            return Err(Error::DeviceLimit(format!(
+                "{label} needs {storage} storage buffers per stage, the device allows {allowed}"
+            )));
+        }
+        let entries: Vec<_> = slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.entry(i as u32))
+            .collect();
+        with_validation(device, label, || {
+            let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &entries,
+            });
+            let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(label),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+            let pipelines = variants
+                .iter()
+                .map(|wgsl| {
+                    let module = shaders::create_module(device, label, wgsl);
+                    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                        label: Some(label),
+                        layout: Some(&pl),
+                        module: &module,
+                        entry_point: Some("main"),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
+                })
+                .collect();
+            Kernel {
+                label: label.to_string(),
+                slots: slots.to_vec(),
+                layout,
+                pipelines,
+                pool: Mutex::new(Pool::default()),
+            }
+        })
+    }
+
+    /// The stage's name (its shader file).
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// Runs one [`Dispatch`] and reads its output back. Checks the output and records against
+    /// the storage limit and the workgroup counts against the device's before anything is
+    /// submitted.
+    pub fn run(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        d: &Dispatch,
+    ) -> Result<Vec<f32>> {
+        let Dispatch {
+            variant,
+            uniform,
+            records,
+            out_bytes,
+            resident,
+            groups,
+        } = *d;
+        if out_bytes == 0 {
+            return Ok(Vec::new());
+        }
+        check_storage(device, out_bytes, &format!("{} output", self.label))?;
+        check_storage(
+            device,
+            records.len() as u64,
+            &format!("{} records", self.label),
+        )?;
+        check_workgroups(device, groups, &self.label)?;
+        assert_eq!(
+            3 + resident.len(),
+            self.slots.len(),
+            "{}: resources do not match the declared slots",
+            self.label
+        );
+        let pipeline = &self.pipelines[variant];
+        let mut pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
+        let staging = with_validation(device, &self.label, || {
+            let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("lfdrr uniform"),
+                contents: uniform,
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+            let records = storage_init(device, "lfdrr records", records);
+            let out = pooled(
+                device,
+                &mut pool.out,
+                out_bytes,
+                "lfdrr output",
+                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            );
+            let staging = pooled(
+                device,
+                &mut pool.staging,
+                out_bytes,
+                "lfdrr readback",
+                wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            );
+            let mut all = vec![
+                Res::Buffer(&uniform),
+                Res::Buffer(&records),
+                Res::Buffer(&out),
+            ];
+            all.extend_from_slice(resident);
+            let entries: Vec<_> = all
+                .into_iter()
+                .enumerate()
+                .map(|(i, r)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: r.resource(),
+                })
+                .collect();
+            let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(&self.label),
+                layout: &self.layout,
+                entries: &entries,
+            });
+            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some(&self.label),
+            });
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(groups[0].max(1), groups[1].max(1), groups[2].max(1));
+            }
+            enc.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes);
+            queue.submit([enc.finish()]);
+            staging
+        })?;
+        readback::map_and_read(device, &staging, out_bytes)
+    }
+}
+
+/// How many images of `cols x rows` f32 one dispatch may write (the storage limit and the
+/// workgroup limit of the z dimension), refusing an image that alone exceeds either.
+pub fn images_per_dispatch(
+    device: &wgpu::Device,
+    cols: u32,
+    rows: u32,
+    what: &str,
+) -> Result<usize> {
+    if cols == 0 || rows == 0 {
+        return Err(Error::param("pixels", "both counts must be > 0"));
+    }
+    let image_bytes = cols as u64 * rows as u64 * 4;
+    check_storage(
+        device,
+        image_bytes,
+        &format!("one {cols}x{rows} image of {what}"),
+    )?;
+    check_workgroups(device, [cols.div_ceil(8), rows.div_ceil(8), 1], what)?;
+    let wg = device.limits().max_compute_workgroups_per_dimension as u64;
+    Ok((max_storage_bytes(device) / image_bytes).min(wg).max(1) as usize)
+}

@@ -1,0 +1,230 @@
+//! Rendering from a baked light field of any layout: the field's window table and samples on
+//! the device in storage pages of `PAGE_SAMPLES` ([`GpuField`], uploaded once), and the render
+//! pipelines of a layout, one per sample type, built once and shared by every field of that
+//! kind ([`FieldRenderer`], cached per kind by [`Renderers`]). The layout's `RENDER_SHADER`
+//! (on `shaders/shared/render_lf.wgsl`) maps a pixel's ray to its 16 taps; its CPU twin is
+//! `layout::render_cpu`.
+
+use std::sync::{Arc, Mutex};
+
+use super::field::AnyField;
+use super::layout::{FanBeam, Layout, RenderHeader, WindowGpu, PAGE_SAMPLES};
+use super::samples::SampleData;
+use super::store::SampleType;
+use crate::error::{Error, Result};
+use crate::gpu::context::with_validation;
+use crate::gpu::kernel::{
+    check_storage, images_per_dispatch, storage_init, Dispatch, Kernel, Res, Slot,
+};
+use crate::gpu::shaders;
+
+/// Storage pages the render shaders bind.
+pub const MAX_PAGES: u64 = 8;
+
+/// Sample types in the order of a renderer's pipeline variants.
+const SAMPLE_TYPES: [SampleType; 3] = [SampleType::F32, SampleType::F16, SampleType::U16];
+
+fn samples_include(t: SampleType) -> &'static str {
+    match t {
+        SampleType::F32 => "shared/samples_f32.wgsl",
+        SampleType::F16 => "shared/samples_f16.wgsl",
+        SampleType::U16 => "shared/samples_u16.wgsl",
+    }
+}
+
+/// A light field on the device: its lattice uniform, window table and sample pages.
+pub struct GpuField {
+    /// The render shader of its layout.
+    pub shader: &'static str,
+    pub sample_type: SampleType,
+    pub scale: f32,
+    lattice: Vec<u8>,
+    windows: wgpu::Buffer,
+    pages: Vec<wgpu::Buffer>,
+    /// Bytes uploaded (windows + samples).
+    pub device_bytes: u64,
+}
+
+impl GpuField {
+    /// Uploads a layout's windows and its samples, split into storage pages; refuses a field
+    /// whose pages do not fit the device's storage binding or buffer limits.
+    pub fn upload<L: Layout>(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        layout: &L,
+        samples: &SampleData,
+    ) -> Result<Self> {
+        let total_samples = layout.total_samples();
+        if samples.len() as u64 != total_samples {
+            return Err(Error::param(
+                "samples",
+                format!("{} samples for a layout of {total_samples}", samples.len()),
+            ));
+        }
+        let bytes_per = samples.sample_type().bytes() as u64;
+        let n_pages = total_samples.div_ceil(PAGE_SAMPLES).max(1);
+        if n_pages > MAX_PAGES {
+            return Err(Error::DeviceLimit(format!(
+                "{n_pages} pages of {PAGE_SAMPLES} samples: the renderer binds at most {MAX_PAGES}"
+            )));
+        }
+        let page_bytes = (PAGE_SAMPLES * bytes_per).min(total_samples.max(1) * bytes_per);
+        check_storage(
+            device,
+            page_bytes,
+            &format!("a {} light-field page", L::KIND),
+        )?;
+        let bytes = samples.to_le_bytes();
+        let page_len = (PAGE_SAMPLES * bytes_per) as usize;
+        let windows: Vec<WindowGpu> = layout.windows().iter().map(WindowGpu::from).collect();
+        let (windows_buf, pages) = with_validation(device, "light-field upload", || {
+            let windows_buf = storage_init(
+                device,
+                "lfdrr light-field windows",
+                bytemuck::cast_slice(&windows),
+            );
+            let mut pages = Vec::new();
+            for chunk in bytes.chunks(page_len) {
+                // Pad to whole u32 words (16-bit samples are read two per word).
+                let mut padded = chunk.to_vec();
+                padded.resize(chunk.len().div_ceil(4).max(1) * 4, 0);
+                let buf = device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("lfdrr light-field page"),
+                    size: padded.len() as u64,
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                queue.write_buffer(&buf, 0, &padded);
+                pages.push(buf);
+            }
+            (windows_buf, pages)
+        })?;
+        Ok(GpuField {
+            shader: L::RENDER_SHADER,
+            sample_type: samples.sample_type(),
+            scale: samples.scale(),
+            lattice: bytemuck::bytes_of(&layout.params()).to_vec(),
+            device_bytes: (windows.len() * std::mem::size_of::<WindowGpu>()) as u64
+                + bytes.len() as u64,
+            windows: windows_buf,
+            pages,
+        })
+    }
+
+    /// Uploads a field of any parameterization.
+    pub fn upload_any(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: &AnyField,
+    ) -> Result<Self> {
+        crate::with_field!(field, f => GpuField::upload(device, queue, &f.layout, &f.samples))
+    }
+}
+
+/// The render pipelines of one layout, one per sample type (built once), with the bindings
+/// every light-field renderer has: uniform, fans, output, windows, `MAX_PAGES` pages.
+pub struct FieldRenderer {
+    shader: &'static str,
+    kernel: Kernel,
+    dummy: wgpu::Buffer,
+}
+
+impl FieldRenderer {
+    /// Builds the pipelines of layout `L` for every sample type.
+    pub fn new<L: Layout>(device: &wgpu::Device) -> Result<Self> {
+        Self::for_shader(device, L::RENDER_SHADER)
+    }
+
+    /// Builds the pipelines of the render shader `shader` for every sample type.
+    pub fn for_shader(device: &wgpu::Device, shader: &'static str) -> Result<Self> {
+        let mut slots = vec![Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
+        slots.extend((0..MAX_PAGES).map(|_| Slot::Storage));
+        let variants = SAMPLE_TYPES
+            .iter()
+            .map(|t| shaders::compose_with(shader, &[("SAMPLES", samples_include(*t))]))
+            .collect::<Result<Vec<_>>>()?;
+        let kernel = Kernel::new(device, shader, &slots, &variants)?;
+        let dummy = storage_init(device, "lfdrr unused page", &[0u8; 16]);
+        Ok(FieldRenderer {
+            shader,
+            kernel,
+            dummy,
+        })
+    }
+
+    /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. Output chunked to
+    /// the storage binding limit. A NaN pixel means a tap fell outside the stored windows.
+    pub fn render(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: &GpuField,
+        fans: &[FanBeam],
+        cols: u32,
+        rows: u32,
+    ) -> Result<Vec<f32>> {
+        if field.shader != self.shader {
+            return Err(Error::param(
+                "field",
+                format!(
+                    "a field for {} given to the renderer of {}",
+                    field.shader, self.shader
+                ),
+            ));
+        }
+        let per = images_per_dispatch(device, cols, rows, self.shader)?;
+        let variant = SAMPLE_TYPES
+            .iter()
+            .position(|t| *t == field.sample_type)
+            .expect("a pipeline per sample type");
+        let mut resident = vec![Res::Buffer(&field.windows)];
+        for p in 0..MAX_PAGES as usize {
+            resident.push(Res::Buffer(field.pages.get(p).unwrap_or(&self.dummy)));
+        }
+        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
+        for chunk in fans.chunks(per) {
+            let n = chunk.len() as u32;
+            let header = RenderHeader {
+                cols,
+                rows,
+                n_fans: n,
+                scale: field.scale,
+            };
+            let uniform = [&field.lattice[..], bytemuck::bytes_of(&header)].concat();
+            debug_assert_eq!(uniform.len(), field.lattice.len() + 16);
+            out.extend(self.kernel.run(
+                device,
+                queue,
+                &Dispatch {
+                    variant,
+                    uniform: &uniform,
+                    records: bytemuck::cast_slice(chunk),
+                    out_bytes: cols as u64 * rows as u64 * 4 * n as u64,
+                    resident: &resident,
+                    groups: [cols.div_ceil(8), rows.div_ceil(8), n],
+                },
+            )?);
+        }
+        Ok(out)
+    }
+}
+
+/// The render pipelines of every layout, built on first use and shared by every field of a
+/// kind (a service holding many fields compiles each kind once).
+#[derive(Default)]
+pub struct Renderers {
+    built: Mutex<Vec<Arc<FieldRenderer>>>,
+}
+
+impl Renderers {
+    /// The renderer of `field`'s layout.
+    pub fn for_field(&self, device: &wgpu::Device, field: &GpuField) -> Result<Arc<FieldRenderer>> {
+        let mut built = self.built.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(r) = built.iter().find(|r| r.shader == field.shader) {
+            return Ok(r.clone());
+        }
+        let r = Arc::new(FieldRenderer::for_shader(device, field.shader)?);
+        built.push(r.clone());
+        Ok(r)
+    }
+}
