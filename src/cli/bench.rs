@@ -18,13 +18,15 @@ use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, write_field, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::{AnyField, Field};
-use lfdrr::lightfield::layout::{DirGrid, DppLayout, FanBeam, Layout, Slab2ppLayout};
-use lfdrr::lightfield::render::{GpuField, Renderers};
+use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::FieldSession;
 use lfdrr::lightfield::samples::SampleData;
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, median, Agreement};
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -134,6 +136,65 @@ struct Row {
     worst_group: String,
 }
 
+/// The references every row is judged against, per pose: the exact renderer's and the
+/// ray-march's that bakes the light fields.
+struct Refs {
+    exact: Vec<Vec<f32>>,
+    raymarch: Vec<Vec<f32>>,
+}
+
+/// A projector timed over poses.
+struct Measured {
+    /// Median ms per DRR, one pose per call (after one warm-up call).
+    ms: f64,
+    /// ms per DRR of all poses in one call, when asked.
+    batch_ms: Option<f64>,
+    vs_rm: Agreement,
+    vs_exact: Agreement,
+    /// The pose group of the worst CC against the ray-march.
+    worst_group: String,
+}
+
+/// Times `p` pose by pose over `poses` (the first poses of the references), compares every
+/// image with the references, and with `batch` times all poses in one call too.
+fn measure(
+    p: &dyn Projector,
+    geo: &lfdrr::geometry::BeamGeometry,
+    poses: &[(&str, Pose)],
+    refs: &Refs,
+    batch: bool,
+) -> Result<Measured> {
+    let just: Vec<Pose> = poses.iter().map(|(_, p)| *p).collect();
+    p.project(geo, &just[..1])?;
+    let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
+    let mut worst = (2.0f64, "");
+    for (i, pose) in just.iter().enumerate() {
+        let t = Instant::now();
+        let img = p.project(geo, std::slice::from_ref(pose))?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let ag = compare(&img, &refs.raymarch[i]);
+        if ag.cc < worst.0 {
+            worst = (ag.cc, poses[i].0);
+        }
+        vs_rm.push(ag);
+        vs_ex.push(compare(&img, &refs.exact[i]));
+    }
+    let batch_ms = if batch {
+        let t = Instant::now();
+        p.project(geo, &just)?;
+        Some(t.elapsed().as_secs_f64() * 1e3 / just.len() as f64)
+    } else {
+        None
+    };
+    Ok(Measured {
+        ms: median(&ms),
+        batch_ms,
+        vs_rm: summarize(&vs_rm),
+        vs_exact: summarize(&vs_ex),
+        worst_group: worst.1.to_string(),
+    })
+}
+
 /// Worst CC, mean rel L2, max abs over a list.
 fn summarize(ags: &[Agreement]) -> Agreement {
     Agreement {
@@ -196,18 +257,17 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let t = Instant::now();
     let exact = ExactRenderer::new(&vol);
     let exact_prep = t.elapsed().as_secs_f64();
-    let mut exact_refs = Vec::new();
-    let mut exact_ms = Vec::new();
+    let (mut exact_refs, mut exact_ms) = (Vec::new(), Vec::new());
     for (i, (_, p)) in poses.iter().enumerate() {
         let t = Instant::now();
-        exact_refs.push(exact.render(&geo.ray_fan(p)));
+        exact_refs.push(exact.project(&geo, std::slice::from_ref(p))?);
         exact_ms.push(t.elapsed().as_secs_f64() * 1e3);
         if i % 20 == 0 {
             eprintln!("  exact {}/{}: {:.0} ms", i + 1, poses.len(), exact_ms[i]);
         }
     }
     let mut table = vec![Row {
-        method: "exact (CPU f64 Siddon)".into(),
+        method: exact.name(),
         params: "-".into(),
         device: format!("CPU, {} threads", rayon::current_num_threads()),
         ms: median(&exact_ms),
@@ -235,25 +295,24 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let ref_step = lfdrr::render::raymarch::STEP_DEFAULT_VOX;
     let rm_ref = GpuRaymarcher::new(dev, ref_sampling)?;
     let gv32 = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
-    let all_params: Vec<_> = poses
-        .iter()
-        .map(|(_, p)| FanParams::new(&gv32.voxel_from_world, &geo.ray_fan(p)))
-        .collect();
+    let reference = Raymarch {
+        device: dev,
+        queue: q,
+        march: &rm_ref,
+        volume: &gv32,
+        step_vox: ref_step,
+    };
     let mut rm_refs = Vec::new();
-    for (i, p) in all_params.iter().enumerate() {
-        rm_refs.push(rm_ref.render(
-            dev,
-            q,
-            &gv32,
-            std::slice::from_ref(p),
-            cols,
-            rows,
-            ref_step,
-        )?);
+    for (i, (_, p)) in poses.iter().enumerate() {
+        rm_refs.push(reference.project(&geo, std::slice::from_ref(p))?);
         if i % 20 == 0 {
             eprintln!("  ray-march reference {}/{}", i + 1, poses.len());
         }
     }
+    let refs = Refs {
+        exact: exact_refs,
+        raymarch: rm_refs,
+    };
 
     // Ray-march variants, timed on the random poses.
     let mut configs = vec![(TexelFormat::R32Float, Sampling::Manual)];
@@ -271,15 +330,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
         for &step in &steps {
-            rm.render(dev, q, &gv, &all_params[..1], cols, rows, step)?;
-            let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
-            for i in 0..n_random {
-                let t = Instant::now();
-                let img = rm.render(dev, q, &gv, &all_params[i..i + 1], cols, rows, step)?;
-                ms.push(t.elapsed().as_secs_f64() * 1e3);
-                vs_ex.push(compare(&img, &exact_refs[i]));
-                vs_rm.push(compare(&img, &rm_refs[i]));
-            }
+            let projector = Raymarch {
+                device: dev,
+                queue: q,
+                march: &rm,
+                volume: &gv,
+                step_vox: step,
+            };
+            let m = measure(&projector, &geo, &poses[..n_random], &refs, false)?;
             let row = Row {
                 method: format!(
                     "ray-march ({}, {} trilinear)",
@@ -288,14 +346,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 ),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
-                ms: median(&ms),
+                ms: m.ms,
                 batch_ms: None,
                 once: format!(
                     "device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms"
                 ),
-                vs_rm: Some(summarize(&vs_rm)),
-                vs_exact: summarize(&vs_ex),
-                worst_group: "random".into(),
+                vs_rm: Some(m.vs_rm),
+                vs_exact: m.vs_exact,
+                worst_group: m.worst_group,
             };
             eprintln!(
                 "  {} {}: {:.1} ms, CC vs exact {:.6}",
@@ -317,10 +375,6 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let baker_dpp = GpuBaker::<DppLayout>::new(dev, ref_sampling)?;
         let renderers = Renderers::default();
         let ct32 = BakeCt::new(&vol, &gv32, &frame);
-        let fans: Vec<FanBeam> = poses
-            .iter()
-            .map(|(_, p)| FanBeam::from(&geo.ray_fan_beam(p)))
-            .collect();
         std::fs::create_dir_all(&a.lf_dir)?;
         let stem =
             a.ct.file_name()
@@ -417,38 +471,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     AnyField::open(&p, None)?.bytes_on_disk()
                 };
                 let tu = Instant::now();
-                let gpu_field =
-                    lfdrr::with_field!(&field, f => GpuField::upload(dev, q, &f.layout, &data))?;
-                let renderer = renderers.for_field(dev, &gpu_field)?;
+                let quantized =
+                    lfdrr::with_field!(&field, f => AnyField::from(f.with_samples(data)?));
+                let session = FieldSession::of_field(dev, q, quantized, None, &renderers)?;
                 dev.poll(wgpu::PollType::wait_indefinitely())
                     .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                 let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
-                let render = |fans: &[FanBeam]| -> Result<Vec<f32>> {
-                    Ok(renderer.render(dev, q, &gpu_field, fans, cols, rows)?)
-                };
-                let device_bytes = gpu_field.device_bytes;
-                render(&fans[..1])?;
-                let (mut ms, mut vs_ex, mut vs_rm) = (Vec::new(), Vec::new(), Vec::new());
-                let mut worst = (2.0f64, "");
-                for (i, fan) in fans.iter().enumerate() {
-                    let tr = Instant::now();
-                    let img = render(std::slice::from_ref(fan))?;
-                    ms.push(tr.elapsed().as_secs_f64() * 1e3);
-                    anyhow::ensure!(
-                        img.iter().all(|v| v.is_finite()),
-                        "coverage failure at pose {}",
-                        poses[i].1
-                    );
-                    let ag = compare(&img, &rm_refs[i]);
-                    if ag.cc < worst.0 {
-                        worst = (ag.cc, poses[i].0);
-                    }
-                    vs_rm.push(ag);
-                    vs_ex.push(compare(&img, &exact_refs[i]));
-                }
-                let tb = Instant::now();
-                render(&fans)?;
-                let batch_ms = tb.elapsed().as_secs_f64() * 1e3 / fans.len() as f64;
+                let device_bytes = session.device_bytes();
+                let m = measure(&session.projector(dev, q), &geo, &poses, &refs, true)?;
                 let method = match grid {
                     None => format!("2PP light field ({})", t.name()),
                     Some(DirGrid::Spherical) => format!("DPP light field ({})", t.name()),
@@ -460,8 +490,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     method,
                     params: params.clone(),
                     device: ctx.info.name.clone(),
-                    ms: median(&ms),
-                    batch_ms: Some(batch_ms),
+                    ms: m.ms,
+                    batch_ms: m.batch_ms,
                     once: format!(
                         "plan+bake {} s, disk {:.0} MiB, device {:.0} MiB{}, upload {upload_ms:.0} ms{}",
                         if bake_s.is_nan() {
@@ -476,9 +506,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
                             .unwrap_or_default(),
                         if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
                     ),
-                    vs_rm: Some(summarize(&vs_rm)),
-                    vs_exact: summarize(&vs_ex),
-                    worst_group: worst.1.to_string(),
+                    vs_rm: Some(m.vs_rm),
+                    vs_exact: m.vs_exact,
+                    worst_group: m.worst_group,
                 };
                 eprintln!(
                     "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
