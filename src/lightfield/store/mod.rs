@@ -1,0 +1,156 @@
+//! Light-field storage: a Zarr v3 store (DESIGN.md §7) holding a ragged 4-D ray database.
+//!
+//! A field is a table of windows (one `[offset, u0, v0, nu, nv]` record per st sample, `offset`
+//! indexing one flat sample array) and that flat array of samples (f32, f16, or u16 with a
+//! per-field scale kept in the attributes). Samples are baked in blocks, block `b` covering the
+//! flat range `[start_b, end_b)`; each block is one chunk, so a bake can be killed and resumed.
+//!
+//! On disk (readable by zarr-python 3):
+//! ```text
+//! PATH/zarr.json          group; attributes = everything the field depends on, plus
+//!                         "format", "lfdrr_version", "sample_type"
+//! PATH/samples            [n_blocks, max_block_len] float32|float16|uint16, chunk [1, max_block_len]
+//!                         (block b in row b, zero-padded beyond its length)
+//! PATH/windows            [n_windows, 5] int64, chunks of 65536 rows
+//! PATH/blocks             [n_blocks, 2] int64 ([start, end) per block), chunks of 65536 rows
+//! ```
+//! Every array uses the codecs bytes(little) + zstd + crc32c, so a damaged chunk is detected.
+//!
+//! A bake writes into `PATH.partial/`, every file by temp + rename (a kill -9 never leaves a torn
+//! file), and [`StoreWriter::finish`] renames it to `PATH` once every block is present.
+//!
+//! This module owns the public types shared by both directions ([`SampleType`], [`StoreLayout`])
+//! and the on-disk constants; the work is split by direction:
+//! - `atomic`: the filesystem store whose every write is temp + fsync + rename, and the other
+//!   file-level helpers (temp sweeping, folder sync, path suffixes);
+//! - `writer`: [`StoreWriter`] (create, resume, write blocks, finish) and the array/table writers;
+//! - `reader`: [`open`], [`read_attributes`], [`StoredField`], and the decoding and verification
+//!   of arrays, tables and chunks (also used by a resume to check what is already on disk).
+
+mod atomic;
+mod reader;
+mod writer;
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use serde_json::Value;
+use zarrs::array::{data_type, DataType};
+
+use crate::error::{Error, Result};
+
+pub use reader::{open, read_attributes, StoredField};
+pub use writer::StoreWriter;
+
+/// The `"format"` attribute of every light-field store this code writes.
+pub const FORMAT: &str = "lfdrr-lightfield-1";
+/// The code version pinned in (and required of) every store.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// Rows per chunk of the `windows` and `blocks` tables.
+const TABLE_CHUNK_ROWS: u64 = 65536;
+/// zstd level: fast, and close to the best ratio on smooth float samples.
+const ZSTD_LEVEL: i32 = 3;
+
+/// How one sample is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SampleType {
+    F32,
+    F16,
+    /// Quantized; the per-field scale lives in the attributes.
+    U16,
+}
+
+impl SampleType {
+    /// `"f32"`, `"f16"` or `"u16"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SampleType::F32 => "f32",
+            SampleType::F16 => "f16",
+            SampleType::U16 => "u16",
+        }
+    }
+
+    /// Bytes per sample.
+    pub fn bytes(self) -> usize {
+        match self {
+            SampleType::F32 => 4,
+            SampleType::F16 | SampleType::U16 => 2,
+        }
+    }
+
+    fn data_type(self) -> DataType {
+        match self {
+            SampleType::F32 => data_type::float32(),
+            SampleType::F16 => data_type::float16(),
+            SampleType::U16 => data_type::uint16(),
+        }
+    }
+}
+
+impl std::fmt::Display for SampleType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for SampleType {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "f32" => Ok(SampleType::F32),
+            "f16" => Ok(SampleType::F16),
+            "u16" => Ok(SampleType::U16),
+            _ => Err(Error::param(
+                "sample_type",
+                format!("`{s}` is not one of f32, f16, u16"),
+            )),
+        }
+    }
+}
+
+/// Everything a store is created from; a resume must present the identical layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoreLayout {
+    pub sample_type: SampleType,
+    /// `[offset, u0, v0, nu, nv]` per window.
+    pub windows: Vec<[i64; 5]>,
+    /// Flat sample ranges `[start, end)`, contiguous from 0.
+    pub blocks: Vec<(u64, u64)>,
+    /// Everything the field depends on (a JSON object). `"format"`, `"lfdrr_version"` and
+    /// `"sample_type"` are added by the store.
+    pub attributes: Value,
+}
+
+/// Checks the blocks are contiguous from 0 and returns the chunk length (the longest, >= 1).
+fn validate_blocks(blocks: &[(u64, u64)]) -> Result<u64, String> {
+    let mut expect = 0u64;
+    let mut max_len = 1u64;
+    for (b, &(s, e)) in blocks.iter().enumerate() {
+        if s != expect || e < s {
+            return Err(format!(
+                "block {b} is [{s}, {e}), expected a range starting at {expect}"
+            ));
+        }
+        max_len = max_len.max(e - s);
+        expect = e;
+    }
+    Ok(max_len)
+}
+
+/// The file of chunk `[i, j]` of array `name` (default chunk key encoding, `/` separator).
+fn chunk_path(root: &Path, name: &str, i: u64, j: u64) -> PathBuf {
+    root.join(name)
+        .join("c")
+        .join(i.to_string())
+        .join(j.to_string())
+}
+
+/// Little-endian <-> native byte order, in place (a no-op on little-endian machines).
+fn swap_le_ne(bytes: &mut [u8], elem: usize) {
+    if cfg!(target_endian = "big") {
+        for e in bytes.chunks_exact_mut(elem) {
+            e.reverse();
+        }
+    }
+}

@@ -1,0 +1,321 @@
+//! Reading a finished store: [`open`] (everything, decoded and verified), [`read_attributes`]
+//! (only the group attributes, checked for format and code version) and [`StoredField`]; plus the
+//! decoding and verification shared with a resume ([`open_array`], [`check_array`],
+//! [`decode_block`], [`read_table`], [`read_group_attributes`]): every damaged, missing or
+//! unexpected array, table or chunk is an error naming its file.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde_json::{Map, Value};
+use zarrs::array::{data_type, Array, ArrayBytes, CodecOptions, DataType};
+
+use super::atomic::AtomicFsStore;
+use super::{
+    chunk_path, swap_le_ne, validate_blocks, SampleType, FORMAT, TABLE_CHUNK_ROWS, VERSION,
+};
+use crate::error::{Error, Result};
+
+/// A finished store, fully decoded.
+#[derive(Clone, Debug)]
+pub struct StoredField {
+    /// The group's attributes, including `"format"`, `"lfdrr_version"` and `"sample_type"`.
+    pub attributes: Value,
+    pub sample_type: SampleType,
+    pub windows: Vec<[i64; 5]>,
+    pub blocks: Vec<(u64, u64)>,
+    /// Flat little-endian samples, no padding: `total * sample_type.bytes()` bytes.
+    pub samples: Vec<u8>,
+    /// Size of all files under the store.
+    pub bytes_on_disk: u64,
+}
+
+/// Opens a finished store: checks its format and code version, decodes every chunk (a damaged
+/// one is an error naming its file) and returns everything.
+pub fn open(path: &Path) -> Result<StoredField> {
+    let attributes = read_attributes(path)?;
+    let map = attributes
+        .as_object()
+        .expect("read_attributes returns an object");
+    let sample_type: SampleType = match map.get("sample_type").and_then(Value::as_str) {
+        Some(s) => s.parse().map_err(|_| {
+            Error::format(path.join("zarr.json"), format!("unknown sample_type `{s}`"))
+        })?,
+        None => {
+            return Err(Error::format(
+                path.join("zarr.json"),
+                "attribute `sample_type` missing",
+            ))
+        }
+    };
+    let store = AtomicFsStore::open(path)?;
+
+    let blocks_i = read_table::<2>(&store, path, "blocks")?;
+    if blocks_i.iter().any(|r| r[0] < 0 || r[1] < 0) {
+        return Err(Error::format(path.join("blocks"), "negative block bound"));
+    }
+    let blocks: Vec<(u64, u64)> = blocks_i
+        .iter()
+        .map(|&[s, e]| (s as u64, e as u64))
+        .collect();
+    let max_len = validate_blocks(&blocks).map_err(|r| Error::format(path.join("blocks"), r))?;
+    let windows = read_table::<5>(&store, path, "windows")?;
+
+    let samples = open_array(&store, path, "samples")?;
+    check_array(
+        &samples,
+        path,
+        "samples",
+        &sample_type.data_type(),
+        &[blocks.len() as u64, max_len],
+        &[1, max_len],
+    )?;
+    let total = blocks.last().map_or(0, |b| b.1);
+    let elem = sample_type.bytes();
+    let too_big = || Error::format(path.join("blocks"), format!("{total} samples do not fit"));
+    let n_bytes = usize::try_from(total)
+        .ok()
+        .and_then(|t| t.checked_mul(elem))
+        .ok_or_else(too_big)?;
+    let mut out = Vec::new();
+    out.try_reserve_exact(n_bytes).map_err(|_| too_big())?;
+    out.resize(n_bytes, 0u8);
+
+    // One disjoint output slice per block, filled in parallel.
+    let mut slices = Vec::with_capacity(blocks.len());
+    let mut rest = out.as_mut_slice();
+    for &(s, e) in &blocks {
+        let (head, tail) = rest.split_at_mut((e - s) as usize * elem);
+        slices.push(head);
+        rest = tail;
+    }
+    slices
+        .into_par_iter()
+        .enumerate()
+        .try_for_each(|(b, dst)| -> Result<()> {
+            match decode_block(&samples, path, sample_type, &blocks, b)? {
+                Some(bytes) => {
+                    dst.copy_from_slice(&bytes);
+                    Ok(())
+                }
+                None => Err(Error::format(
+                    chunk_path(path, "samples", b as u64, 0),
+                    format!("chunk of block {b} is missing"),
+                )),
+            }
+        })?;
+
+    Ok(StoredField {
+        attributes,
+        sample_type,
+        windows,
+        blocks,
+        samples: out,
+        bytes_on_disk: dir_size(path),
+    })
+}
+
+/// Reads only the group attributes of a finished store (checking format and version), e.g. to
+/// compare the CT hash before loading any samples.
+pub fn read_attributes(path: &Path) -> Result<Value> {
+    if !path.is_dir() {
+        return Err(Error::format(
+            path,
+            "no light-field store here (not a directory)",
+        ));
+    }
+    let attributes = read_group_attributes(path)?;
+    let meta = path.join("zarr.json");
+    let map = attributes.as_object().expect("an object");
+    match map.get("format").and_then(Value::as_str) {
+        Some(FORMAT) => {}
+        Some(other) => {
+            return Err(Error::format(
+                &meta,
+                format!("format `{other}` is not `{FORMAT}`: not an lfdrr light field"),
+            ))
+        }
+        None => {
+            return Err(Error::format(
+                &meta,
+                "no `format` attribute: not an lfdrr light field",
+            ))
+        }
+    }
+    match map.get("lfdrr_version").and_then(Value::as_str) {
+        Some(VERSION) => Ok(attributes),
+        Some(other) => Err(Error::format(
+            &meta,
+            format!("baked by lfdrr {other}, this is {VERSION}: re-bake"),
+        )),
+        None => Err(Error::format(
+            &meta,
+            format!("no `lfdrr_version` attribute; this is {VERSION}: re-bake"),
+        )),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Arrays, tables and chunks (also used by a resume)
+
+pub(super) fn open_array(
+    store: &AtomicFsStore,
+    root: &Path,
+    name: &str,
+) -> Result<Array<AtomicFsStore>> {
+    Array::open(Arc::new(store.clone()), &format!("/{name}")).map_err(|e| {
+        Error::format(
+            root.join(name).join("zarr.json"),
+            format!("cannot open array `{name}`: {e}"),
+        )
+    })
+}
+
+/// Refuses an array whose type, shape or chunking is not what this code writes (which also
+/// bounds the memory a chunk can take).
+pub(super) fn check_array(
+    array: &Array<AtomicFsStore>,
+    root: &Path,
+    name: &str,
+    dtype: &DataType,
+    shape: &[u64],
+    chunk: &[u64],
+) -> Result<()> {
+    let found_chunk: Option<Vec<u64>> = array
+        .chunk_grid()
+        .chunk_shape(&vec![0; shape.len()])
+        .ok()
+        .flatten()
+        .map(|c| c.iter().map(|d| d.get()).collect());
+    if array.data_type() != dtype || array.shape() != shape || found_chunk.as_deref() != Some(chunk)
+    {
+        return Err(Error::format(
+            root.join(name).join("zarr.json"),
+            format!(
+                "array `{name}` is {} {:?} in chunks {:?}, expected {} {shape:?} in chunks {chunk:?}",
+                array.data_type(),
+                array.shape(),
+                found_chunk,
+                dtype
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Decodes one chunk to native-endian bytes: `None` if absent, an error naming the file if it
+/// fails crc32c / zstd / size.
+fn retrieve_chunk(
+    array: &Array<AtomicFsStore>,
+    indices: &[u64],
+    root: &Path,
+    name: &str,
+) -> Result<Option<Vec<u8>>> {
+    let path = || chunk_path(root, name, indices[0], indices[1]);
+    let bytes = array
+        .retrieve_chunk_if_exists_opt::<ArrayBytes<'static>>(indices, &CodecOptions::default())
+        .map_err(|e| Error::format(path(), format!("damaged chunk: {e}")))?;
+    match bytes {
+        None => Ok(None),
+        Some(b) => b
+            .into_fixed()
+            .map(|b| Some(b.into_owned()))
+            .map_err(|e| Error::format(path(), e.to_string())),
+    }
+}
+
+/// Block `b` as little-endian bytes without its padding (checked to be zero).
+pub(super) fn decode_block(
+    samples: &Array<AtomicFsStore>,
+    root: &Path,
+    sample_type: SampleType,
+    blocks: &[(u64, u64)],
+    b: usize,
+) -> Result<Option<Vec<u8>>> {
+    let Some(mut bytes) = retrieve_chunk(samples, &[b as u64, 0], root, "samples")? else {
+        return Ok(None);
+    };
+    let (s, e) = blocks[b];
+    let len = (e - s) as usize * sample_type.bytes();
+    if bytes.len() < len || bytes[len..].iter().any(|&x| x != 0) {
+        return Err(Error::format(
+            chunk_path(root, "samples", b as u64, 0),
+            format!("chunk does not match block {b} [{s}, {e})"),
+        ));
+    }
+    bytes.truncate(len);
+    swap_le_ne(&mut bytes, sample_type.bytes());
+    Ok(Some(bytes))
+}
+
+/// Reads an `[n, W]` int64 table written by the writer's `write_table`.
+pub(super) fn read_table<const W: usize>(
+    store: &AtomicFsStore,
+    root: &Path,
+    name: &str,
+) -> Result<Vec<[i64; W]>> {
+    let array = open_array(store, root, name)?;
+    let rows = array.shape().first().copied().unwrap_or(0);
+    check_array(
+        &array,
+        root,
+        name,
+        &data_type::int64(),
+        &[rows, W as u64],
+        &[TABLE_CHUNK_ROWS, W as u64],
+    )?;
+    let mut out = Vec::new();
+    out.try_reserve_exact(rows as usize).map_err(|_| {
+        Error::format(
+            root.join(name).join("zarr.json"),
+            format!("{rows} rows do not fit"),
+        )
+    })?;
+    for c in 0..rows.div_ceil(TABLE_CHUNK_ROWS) {
+        let bytes = retrieve_chunk(&array, &[c, 0], root, name)?
+            .ok_or_else(|| Error::format(chunk_path(root, name, c, 0), "chunk is missing"))?;
+        let keep = (rows - c * TABLE_CHUNK_ROWS).min(TABLE_CHUNK_ROWS) as usize;
+        for row in bytes.chunks_exact(8 * W).take(keep) {
+            let mut r = [0i64; W];
+            for (v, b) in r.iter_mut().zip(row.chunks_exact(8)) {
+                *v = i64::from_ne_bytes(b.try_into().expect("8 bytes"));
+            }
+            out.push(r);
+        }
+    }
+    Ok(out)
+}
+
+/// The group attributes from `root/zarr.json`, parsed here for errors that name the file.
+pub(super) fn read_group_attributes(root: &Path) -> Result<Value> {
+    let meta = root.join("zarr.json");
+    let text = std::fs::read(&meta).map_err(|e| Error::io(&meta, e))?;
+    let json: Value = serde_json::from_slice(&text)
+        .map_err(|e| Error::format(&meta, format!("malformed zarr.json: {e}")))?;
+    if json.get("zarr_format").and_then(Value::as_u64) != Some(3)
+        || json.get("node_type").and_then(Value::as_str) != Some("group")
+    {
+        return Err(Error::format(&meta, "not a Zarr v3 group"));
+    }
+    match json.get("attributes") {
+        Some(Value::Object(m)) => Ok(Value::Object(m.clone())),
+        None => Ok(Value::Object(Map::new())),
+        Some(_) => Err(Error::format(&meta, "`attributes` is not an object")),
+    }
+}
+
+/// Size of all files under `dir` (0 for what cannot be read).
+fn dir_size(dir: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .flatten()
+        .map(|e| match e.file_type() {
+            Ok(t) if t.is_dir() => dir_size(&e.path()),
+            Ok(_) => e.metadata().map_or(0, |m| m.len()),
+            Err(_) => 0,
+        })
+        .sum()
+}

@@ -1,0 +1,434 @@
+//! Writing a store: [`StoreWriter`] creates `PATH.partial/` (fully initialized or not at all),
+//! resumes an interrupted bake of the identical layout (re-verifying every chunk already there),
+//! writes blocks from any thread and [`finish`](StoreWriter::finish)es by renaming to `PATH`; plus
+//! the array and table writers it uses (codecs, chunking, metadata).
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
+use serde_json::{Map, Value};
+use zarrs::array::codec::{BytesCodec, Crc32cCodec, ZstdCodec};
+use zarrs::array::{data_type, Array, ArrayBuilder, ArrayBytes, CodecOptions, DataType, FillValue};
+use zarrs::group::GroupBuilder;
+
+use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
+use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
+use super::{
+    chunk_path, swap_le_ne, validate_blocks, SampleType, StoreLayout, FORMAT, TABLE_CHUNK_ROWS,
+    VERSION, ZSTD_LEVEL,
+};
+use crate::error::{Error, Result};
+
+/// Writes a store block by block into `PATH.partial/`; see [`StoreWriter::create_or_resume`].
+/// `Send + Sync`: blocks may be written from any thread, concurrently.
+pub struct StoreWriter {
+    path: PathBuf,
+    partial: PathBuf,
+    overwrite: bool,
+    sample_type: SampleType,
+    blocks: Vec<(u64, u64)>,
+    max_len: u64,
+    samples: Array<AtomicFsStore>,
+    done: Mutex<Vec<bool>>,
+}
+
+impl std::fmt::Debug for StoreWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StoreWriter")
+            .field("partial", &self.partial)
+            .field("sample_type", &self.sample_type)
+            .field("n_blocks", &self.blocks.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl StoreWriter {
+    /// Creates `PATH.partial/`, or resumes it if it holds a bake of the identical layout and
+    /// attributes (a different one is refused: delete it). Returns the writer and the blocks
+    /// still to write: all for a new store; for a resume, those whose chunk is absent or does
+    /// not decode and verify (a corrupt chunk is rewritten). Refuses if `PATH` exists, unless
+    /// `overwrite` (then [`finish`](Self::finish) replaces it).
+    pub fn create_or_resume(
+        path: &Path,
+        layout: &StoreLayout,
+        overwrite: bool,
+    ) -> Result<(StoreWriter, Vec<usize>)> {
+        if path.exists() && !overwrite {
+            return Err(Error::format(
+                path,
+                "already exists; remove it or pass overwrite to replace it",
+            ));
+        }
+        let attributes = full_attributes(layout)?;
+        let max_len = validate_blocks(&layout.blocks).map_err(|r| Error::param("blocks", r))?;
+        let partial = with_suffix(path, ".partial");
+
+        let resumed = partial.exists();
+        if !resumed {
+            create_partial(path, &partial, layout, &attributes, max_len)?;
+        }
+        let store = AtomicFsStore::open(&partial)?;
+        if resumed {
+            check_resume(&partial, &store, layout, &attributes)?;
+        }
+        let samples = open_array(&store, &partial, "samples")?;
+        check_array(
+            &samples,
+            &partial,
+            "samples",
+            &layout.sample_type.data_type(),
+            &[layout.blocks.len() as u64, max_len],
+            &[1, max_len],
+        )?;
+
+        let n = layout.blocks.len();
+        let done: Vec<bool> = if resumed {
+            (0..n)
+                .into_par_iter()
+                .map(|b| {
+                    match decode_block(&samples, &partial, layout.sample_type, &layout.blocks, b) {
+                        Ok(found) => found.is_some(),
+                        Err(e) => {
+                            tracing::warn!("{e}; block {b} will be rewritten");
+                            false
+                        }
+                    }
+                })
+                .collect()
+        } else {
+            vec![false; n]
+        };
+        let todo: Vec<usize> = (0..n).filter(|&b| !done[b]).collect();
+        if resumed {
+            tracing::info!(
+                "{}: resuming, {} of {n} blocks already written",
+                partial.display(),
+                n - todo.len()
+            );
+        }
+        let writer = StoreWriter {
+            path: path.to_path_buf(),
+            partial,
+            overwrite,
+            sample_type: layout.sample_type,
+            blocks: layout.blocks.clone(),
+            max_len,
+            samples,
+            done: Mutex::new(done),
+        };
+        Ok((writer, todo))
+    }
+
+    /// The number of blocks in the layout.
+    pub fn n_blocks(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// Writes block `block`'s samples, little-endian raw bytes of the sample type
+    /// (`(end - start) * bytes` long). The chunk lands atomically (temp + rename); writing a
+    /// block twice replaces it.
+    pub fn write_block(&self, block: usize, bytes: &[u8]) -> Result<()> {
+        let &(start, end) = self.blocks.get(block).ok_or_else(|| {
+            Error::param(
+                "block",
+                format!("{block} is out of range ({} blocks)", self.blocks.len()),
+            )
+        })?;
+        let elem = self.sample_type.bytes();
+        let len = (end - start) as usize * elem;
+        if bytes.len() != len {
+            return Err(Error::param(
+                "block",
+                format!(
+                    "block {block} needs {} {} samples ({len} bytes), got {} bytes",
+                    end - start,
+                    self.sample_type,
+                    bytes.len()
+                ),
+            ));
+        }
+        let mut chunk = vec![0u8; self.max_len as usize * elem];
+        chunk[..len].copy_from_slice(bytes);
+        swap_le_ne(&mut chunk, elem);
+        store_chunk(
+            &self.samples,
+            &[block as u64, 0],
+            chunk,
+            &self.partial,
+            "samples",
+        )?;
+        self.done.lock().unwrap_or_else(|e| e.into_inner())[block] = true;
+        Ok(())
+    }
+
+    /// Checks every block is present, then renames `PATH.partial` to `PATH` (replacing an old
+    /// `PATH` only if `overwrite` was set).
+    pub fn finish(self) -> Result<()> {
+        let done = self.done.into_inner().unwrap_or_else(|e| e.into_inner());
+        let missing: Vec<usize> = (0..done.len())
+            .filter(|&b| !done[b] || !chunk_path(&self.partial, "samples", b as u64, 0).is_file())
+            .collect();
+        if !missing.is_empty() {
+            return Err(Error::format(
+                &self.partial,
+                format!(
+                    "cannot finish: {} of {} blocks not written (first: {:?})",
+                    missing.len(),
+                    done.len(),
+                    &missing[..missing.len().min(8)]
+                ),
+            ));
+        }
+        sweep_tmp(&self.partial);
+        if self.path.exists() {
+            if !self.overwrite {
+                return Err(Error::format(
+                    &self.path,
+                    "appeared during the bake; not replaced (remove it or pass overwrite)",
+                ));
+            }
+            // Move the old store aside first, so that a failure never loses both.
+            let old = with_suffix(&self.path, &format!(".old-{}", std::process::id()));
+            std::fs::rename(&self.path, &old).map_err(|e| Error::io(&self.path, e))?;
+            std::fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.partial, e))?;
+            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        } else {
+            std::fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.partial, e))?;
+        }
+        sync_parent(&self.path);
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Creation and resume
+
+/// The caller's attributes plus the store's own keys.
+fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
+    let mut map = match &layout.attributes {
+        Value::Object(m) => m.clone(),
+        Value::Null => Map::new(),
+        _ => return Err(Error::param("attributes", "must be a JSON object")),
+    };
+    if let Some(st) = map.get("sample_type") {
+        if st.as_str() != Some(layout.sample_type.name()) {
+            return Err(Error::param(
+                "attributes",
+                format!(
+                    "sample_type {st} contradicts the layout's {}",
+                    layout.sample_type
+                ),
+            ));
+        }
+    }
+    map.insert("format".into(), FORMAT.into());
+    map.insert("lfdrr_version".into(), VERSION.into());
+    map.insert("sample_type".into(), layout.sample_type.name().into());
+    Ok(map)
+}
+
+/// Writes a complete, empty store into a scratch folder and renames it to `partial`, so that
+/// `partial` only ever exists fully initialized.
+fn create_partial(
+    path: &Path,
+    partial: &Path,
+    layout: &StoreLayout,
+    attributes: &Map<String, Value>,
+    max_len: u64,
+) -> Result<()> {
+    remove_stale_init_dirs(partial);
+    let init = with_suffix(partial, &format!(".init-{}", std::process::id()));
+    if init.exists() {
+        std::fs::remove_dir_all(&init).map_err(|e| Error::io(&init, e))?;
+    }
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    std::fs::create_dir(&init).map_err(|e| Error::io(&init, e))?;
+    let store = AtomicFsStore::open(&init)?;
+    let n_blocks = layout.blocks.len() as u64;
+
+    let samples = build_array(
+        &store,
+        &init,
+        "samples",
+        vec![n_blocks, max_len],
+        vec![1, max_len],
+        layout.sample_type.data_type(),
+        layout.sample_type.bytes(),
+        ["block", "sample"],
+    )?;
+    samples
+        .store_metadata()
+        .map_err(|e| Error::format(init.join("samples/zarr.json"), e.to_string()))?;
+
+    let windows: Vec<i64> = layout.windows.iter().flatten().copied().collect();
+    write_table::<5>(&store, &init, "windows", &windows, ["window", "field"])?;
+    let blocks: Vec<i64> = layout
+        .blocks
+        .iter()
+        .flat_map(|&(s, e)| [s as i64, e as i64])
+        .collect();
+    write_table::<2>(&store, &init, "blocks", &blocks, ["block", "range"])?;
+
+    // The group's zarr.json last: the mark of a complete initialization.
+    GroupBuilder::new()
+        .attributes(attributes.clone())
+        .build(Arc::new(store), "/")
+        .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?
+        .store_metadata()
+        .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?;
+    std::fs::rename(&init, partial).map_err(|e| Error::io(partial, e))?;
+    sync_parent(partial);
+    Ok(())
+}
+
+/// A resume must find the identical attributes, windows and blocks.
+fn check_resume(
+    partial: &Path,
+    store: &AtomicFsStore,
+    layout: &StoreLayout,
+    attributes: &Map<String, Value>,
+) -> Result<()> {
+    let refuse = |what: String| {
+        Error::format(
+            partial,
+            format!(
+                "an interrupted bake with different {what} is here; delete it to start over \
+                 (rm -r '{}')",
+                partial.display()
+            ),
+        )
+    };
+    let found = read_group_attributes(partial)
+        .map_err(|e| refuse(format!("or unreadable metadata ({e})")))?;
+    let found = found.as_object().expect("an object");
+    if found != attributes {
+        let mut keys: Vec<&String> = attributes
+            .keys()
+            .chain(found.keys())
+            .filter(|k| attributes.get(*k) != found.get(*k))
+            .collect();
+        keys.sort();
+        keys.dedup();
+        return Err(refuse(format!("settings (attributes {keys:?})")));
+    }
+    let windows = read_table::<5>(store, partial, "windows")
+        .map_err(|e| refuse(format!("or unreadable windows ({e})")))?;
+    if windows != layout.windows {
+        return Err(refuse("windows".into()));
+    }
+    let blocks = read_table::<2>(store, partial, "blocks")
+        .map_err(|e| refuse(format!("or unreadable blocks ({e})")))?;
+    let same_blocks = blocks.len() == layout.blocks.len()
+        && blocks
+            .iter()
+            .zip(&layout.blocks)
+            .all(|(a, b)| a[0] == b.0 as i64 && a[1] == b.1 as i64);
+    if !same_blocks {
+        return Err(refuse("blocks".into()));
+    }
+    Ok(())
+}
+
+/// Leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a real store.
+fn remove_stale_init_dirs(partial: &Path) {
+    let (Some(dir), Some(name)) = (partial.parent(), partial.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!("{}.init-", name.to_string_lossy());
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Arrays
+
+fn codec_options() -> CodecOptions {
+    // Every chunk is written, even all-zero ones: presence marks a block as done.
+    CodecOptions::default().with_store_empty_chunks(true)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn build_array(
+    store: &AtomicFsStore,
+    root: &Path,
+    name: &str,
+    shape: Vec<u64>,
+    chunk: Vec<u64>,
+    dtype: DataType,
+    elem: usize,
+    dims: [&str; 2],
+) -> Result<Array<AtomicFsStore>> {
+    ArrayBuilder::new(shape, chunk, dtype, FillValue::new(vec![0u8; elem]))
+        .array_to_bytes_codec(Arc::new(BytesCodec::little()))
+        .bytes_to_bytes_codecs(vec![
+            Arc::new(ZstdCodec::new(ZSTD_LEVEL, false)),
+            Arc::new(Crc32cCodec::new()),
+        ])
+        .dimension_names(Some(dims))
+        .build(Arc::new(store.clone()), &format!("/{name}"))
+        .map_err(|e| Error::format(root.join(name), e.to_string()))
+}
+
+fn store_chunk(
+    array: &Array<AtomicFsStore>,
+    indices: &[u64],
+    ne_bytes: Vec<u8>,
+    root: &Path,
+    name: &str,
+) -> Result<()> {
+    array
+        .store_chunk_opt(indices, ArrayBytes::new_flen(ne_bytes), &codec_options())
+        .map_err(|e| {
+            Error::format(
+                chunk_path(root, name, indices[0], indices[1]),
+                format!("cannot write chunk: {e}"),
+            )
+        })
+}
+
+/// Writes an `[n, W]` int64 table in chunks of [`TABLE_CHUNK_ROWS`] rows.
+fn write_table<const W: usize>(
+    store: &AtomicFsStore,
+    root: &Path,
+    name: &str,
+    flat: &[i64],
+    dims: [&str; 2],
+) -> Result<()> {
+    let rows = (flat.len() / W) as u64;
+    let array = build_array(
+        store,
+        root,
+        name,
+        vec![rows, W as u64],
+        vec![TABLE_CHUNK_ROWS, W as u64],
+        data_type::int64(),
+        8,
+        dims,
+    )?;
+    array
+        .store_metadata()
+        .map_err(|e| Error::format(root.join(name).join("zarr.json"), e.to_string()))?;
+    let per_chunk = TABLE_CHUNK_ROWS as usize * W;
+    for (c, rows) in flat.chunks(per_chunk).enumerate() {
+        let mut ne = Vec::with_capacity(per_chunk * 8);
+        for v in rows {
+            ne.extend_from_slice(&v.to_ne_bytes());
+        }
+        ne.resize(per_chunk * 8, 0);
+        store_chunk(&array, &[c as u64, 0], ne, root, name)?;
+    }
+    Ok(())
+}
