@@ -323,7 +323,49 @@ pub fn read(path: &Path) -> Result<Volume> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut reader = BufReader::new(file);
     let h = Header::parse(path, &mut reader)?;
+    // The order of these steps is the order in which header problems are reported.
+    let format = voxel_format(&h)?;
+    let geometry = geometry(&h)?;
+    let nbytes = format.byte_len(path)?;
+    let (data, location) = open_data(&h, reader, format.compressed, nbytes)?;
+    let bytes = read_voxels(&h, data, format.compressed, nbytes, &location)?;
+    let hu = decode(&bytes, format.sample, format.big_endian, 1.0, 0.0);
+    drop(bytes);
+    Volume::new(
+        format.dims,
+        geometry.spacing,
+        geometry.origin,
+        geometry.direction,
+        hu,
+        Some(path.to_path_buf()),
+    )
+}
 
+/// What the header says about the voxel array itself (its shape and encoding, not where it is).
+struct VoxelFormat {
+    dims: [usize; 3],
+    sample: Sample,
+    big_endian: bool,
+    compressed: bool,
+}
+
+impl VoxelFormat {
+    /// Bytes of decompressed voxel data: `dims` × sample size, refused if it overflows.
+    fn byte_len(&self, path: &Path) -> Result<usize> {
+        let dims = self.dims;
+        dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]))
+            .and_then(|v| v.checked_mul(self.sample.size()))
+            .ok_or_else(|| Error::format(path, format!("DimSize {dims:?} overflows")))
+    }
+}
+
+/// Checks the header describes one scalar 3-D binary image and returns its shape and encoding
+/// (`ObjectType`, `NDims`, `DimSize`, `ElementNumberOfChannels`, `ElementType`, `BinaryData`,
+/// byte order, `CompressedData`).
+fn voxel_format(h: &Header) -> Result<VoxelFormat> {
+    let path = h.path.as_path();
     if let Some(t) = h.get(&["ObjectType"]) {
         if !t.eq_ignore_ascii_case("Image") {
             return Err(h.bad("ObjectType", t, "only Image is supported"));
@@ -354,7 +396,7 @@ pub fn read(path: &Path) -> Result<Volume> {
             ));
         }
     }
-    let sample = element_type(&h)?;
+    let sample = element_type(h)?;
     if h.flag(&["BinaryData"])? == Some(false) {
         return Err(Error::format(
             path,
@@ -365,8 +407,26 @@ pub fn read(path: &Path) -> Result<Volume> {
         .flag(&["BinaryDataByteOrderMSB", "ElementByteOrderMSB"])?
         .unwrap_or(false);
     let compressed = h.flag(&["CompressedData"])?.unwrap_or(false);
+    Ok(VoxelFormat {
+        dims,
+        sample,
+        big_endian,
+        compressed,
+    })
+}
 
-    // Absent geometry keys take ITK's defaults: unit spacing, zero offset, identity directions.
+/// Where the voxel grid sits: LPS millimetres, unit axis directions.
+struct Geometry {
+    spacing: [f64; 3],
+    /// Centre of voxel (0,0,0).
+    origin: DVec3,
+    direction: DMat3,
+}
+
+/// `ElementSpacing`, `Offset` and `TransformMatrix` (or their ITK aliases); absent keys take ITK's
+/// defaults: unit spacing, zero offset, identity directions.
+fn geometry(h: &Header) -> Result<Geometry> {
+    let path = h.path.as_path();
     let spacing = h
         .numbers::<f64>(&["ElementSpacing", "ElementSize"], 3)?
         .unwrap_or(vec![1.0; 3]);
@@ -389,19 +449,30 @@ pub fn read(path: &Path) -> Result<Volume> {
         // Informational only: ITK ignores it too, TransformMatrix is the geometry.
         tracing::debug!("{}: AnatomicalOrientation = {o}", path.display());
     }
+    Ok(Geometry {
+        spacing: [spacing[0], spacing[1], spacing[2]],
+        origin: DVec3::new(origin[0], origin[1], origin[2]),
+        direction,
+    })
+}
 
-    let nbytes = dims[0]
-        .checked_mul(dims[1])
-        .and_then(|v| v.checked_mul(dims[2]))
-        .and_then(|v| v.checked_mul(sample.size()))
-        .ok_or_else(|| Error::format(path, format!("DimSize {dims:?} overflows")))?;
-
+/// The stream the voxel bytes come from: the rest of the header's own file (`LOCAL`, `local` being
+/// positioned just after the header), or the `ElementDataFile` next to it, past its `HeaderSize`
+/// bytes. Also returns the location to add to messages about the data: empty for `LOCAL`,
+/// `" in FILE"` for a separate data file (errors name the header and that file).
+fn open_data(
+    h: &Header,
+    local: BufReader<File>,
+    compressed: bool,
+    nbytes: usize,
+) -> Result<(Box<dyn Read>, String)> {
+    let path = h.path.as_path();
     let data_file = h.get(&["ElementDataFile"]).unwrap_or_default();
     let header_size = h.numbers::<i64>(&["HeaderSize"], 1)?.map(|v| v[0]);
-    // Errors name the header and, for a separate data file, that file too.
-    let (mut data, location): (Box<dyn Read>, String) = if data_file.eq_ignore_ascii_case("LOCAL") {
-        (Box::new(reader), String::new())
-    } else if data_file.eq_ignore_ascii_case("LIST")
+    if data_file.eq_ignore_ascii_case("LOCAL") {
+        return Ok((Box::new(local), String::new()));
+    }
+    if data_file.eq_ignore_ascii_case("LIST")
         || data_file.contains('%')
         || data_file.split_whitespace().count() != 1
     {
@@ -410,69 +481,82 @@ pub fn read(path: &Path) -> Result<Volume> {
             data_file,
             "slice lists and file patterns are not supported (one data file or LOCAL)",
         ));
-    } else {
-        let raw = path
-            .parent()
-            .unwrap_or_else(|| Path::new("."))
-            .join(data_file);
-        let location = format!(" in {}", raw.display());
-        let mut f = File::open(&raw).map_err(|e| {
-            Error::format(
-                path,
-                format!("ElementDataFile {} cannot be opened: {e}", raw.display()),
-            )
-        })?;
-        match header_size {
-            Some(-1) if !compressed => {
-                // ITK's convention: the voxels are the last bytes of the file.
-                let len = f.metadata().map_err(|e| Error::io(&raw, e))?.len();
-                let skip = len.checked_sub(nbytes as u64).ok_or_else(|| {
-                    Error::format(
-                        path,
-                        format!(
-                            "truncated: {len} bytes of voxel data{location}, {nbytes} expected"
-                        ),
-                    )
-                })?;
-                f.seek(SeekFrom::Start(skip))
-                    .map_err(|e| Error::io(&raw, e))?;
-            }
-            Some(n) if n > 0 => {
-                f.seek(SeekFrom::Start(n as u64))
-                    .map_err(|e| Error::io(&raw, e))?;
-            }
-            Some(n) if n < 0 => {
-                return Err(h.bad(
-                    "HeaderSize",
-                    &n.to_string(),
-                    "must be >= 0, or -1 for uncompressed data",
-                ))
-            }
-            _ => {}
-        }
-        (Box::new(BufReader::new(f)), location)
-    };
+    }
+    let raw = path
+        .parent()
+        .unwrap_or_else(|| Path::new("."))
+        .join(data_file);
+    let location = format!(" in {}", raw.display());
+    let mut f = File::open(&raw).map_err(|e| {
+        Error::format(
+            path,
+            format!("ElementDataFile {} cannot be opened: {e}", raw.display()),
+        )
+    })?;
+    skip_data_header(h, &mut f, &raw, header_size, compressed, nbytes, &location)?;
+    Ok((Box::new(BufReader::new(f)), location))
+}
 
-    let bytes = if compressed {
+/// Positions the separate data file `f` (at `raw`) on its first voxel byte, per `HeaderSize`:
+/// absent or 0, the start; `n > 0`, byte `n`; -1 (uncompressed only), the last `nbytes` bytes.
+fn skip_data_header(
+    h: &Header,
+    f: &mut File,
+    raw: &Path,
+    header_size: Option<i64>,
+    compressed: bool,
+    nbytes: usize,
+    location: &str,
+) -> Result<()> {
+    match header_size {
+        Some(-1) if !compressed => {
+            // ITK's convention: the voxels are the last bytes of the file.
+            let len = f.metadata().map_err(|e| Error::io(raw, e))?.len();
+            let skip = len.checked_sub(nbytes as u64).ok_or_else(|| {
+                Error::format(
+                    &h.path,
+                    format!("truncated: {len} bytes of voxel data{location}, {nbytes} expected"),
+                )
+            })?;
+            f.seek(SeekFrom::Start(skip))
+                .map_err(|e| Error::io(raw, e))?;
+        }
+        Some(n) if n > 0 => {
+            f.seek(SeekFrom::Start(n as u64))
+                .map_err(|e| Error::io(raw, e))?;
+        }
+        Some(n) if n < 0 => {
+            return Err(h.bad(
+                "HeaderSize",
+                &n.to_string(),
+                "must be >= 0, or -1 for uncompressed data",
+            ))
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Reads exactly `nbytes` of voxel data from `data`, inflating it first if `compressed` (reading
+/// at most `CompressedDataSize` compressed bytes when the header gives it).
+fn read_voxels(
+    h: &Header,
+    mut data: Box<dyn Read>,
+    compressed: bool,
+    nbytes: usize,
+    location: &str,
+) -> Result<Vec<u8>> {
+    let path = h.path.as_path();
+    if compressed {
         let limit = h
             .numbers::<u64>(&["CompressedDataSize"], 1)?
             .map_or(u64::MAX, |v| v[0]);
         let mut z = ZlibDecoder::new(data.take(limit));
         let what = format!("zlib-compressed voxel data{location}");
-        read_exact_bounded(path, &mut z, nbytes, &what)?
+        read_exact_bounded(path, &mut z, nbytes, &what)
     } else {
-        read_exact_bounded(path, &mut data, nbytes, &format!("voxel data{location}"))?
-    };
-    let hu = decode(&bytes, sample, big_endian, 1.0, 0.0);
-    drop(bytes);
-    Volume::new(
-        dims,
-        [spacing[0], spacing[1], spacing[2]],
-        DVec3::new(origin[0], origin[1], origin[2]),
-        direction,
-        hu,
-        Some(path.to_path_buf()),
-    )
+        read_exact_bounded(path, &mut data, nbytes, &format!("voxel data{location}"))
+    }
 }
 
 /// Writes `vol` as a single-file MetaImage (`.mha`): float32 little-endian HU, uncompressed,
