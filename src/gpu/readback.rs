@@ -1,15 +1,115 @@
-//! Copying storage buffers back to the host.
+//! Copying storage buffers back to the host, with a bounded wait.
+//!
+//! Every readback waits for the GPU at most [`timeout`]: [`DEFAULT_TIMEOUT`] (60 s), or the number
+//! of seconds in the environment variable [`TIMEOUT_ENV`] (`LFDRR_GPU_TIMEOUT_S`, e.g. `300` or
+//! `2.5`). The variable is read once per process, at the first readback; set but empty means the
+//! default. A value that is not a positive, finite number of seconds is an error naming the
+//! variable (returned by every readback), not silently replaced: a typo should not quietly
+//! restore the default. A wait that
+//! runs out returns an [`Error::Gpu`] naming the timeout and the variable, instead of hanging.
+
+use std::sync::mpsc::RecvTimeoutError;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
 
 use crate::error::{Error, Result};
 
+/// The environment variable that sets the readback timeout, in seconds.
+pub const TIMEOUT_ENV: &str = "LFDRR_GPU_TIMEOUT_S";
+
+/// The readback timeout when [`TIMEOUT_ENV`] is not set.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// How long a readback waits for the GPU: [`TIMEOUT_ENV`] if set (parsed once per process), else
+/// [`DEFAULT_TIMEOUT`]. A bad value is an [`Error::InvalidParameter`] naming the variable.
+pub fn timeout() -> Result<Duration> {
+    static TIMEOUT: OnceLock<Result<Duration, String>> = OnceLock::new();
+    TIMEOUT
+        .get_or_init(|| match std::env::var(TIMEOUT_ENV) {
+            Ok(s) => parse_timeout(&s),
+            Err(std::env::VarError::NotPresent) => Ok(DEFAULT_TIMEOUT),
+            Err(std::env::VarError::NotUnicode(s)) => Err(format!("{s:?} is not a number")),
+        })
+        .clone()
+        .map_err(|reason| Error::param(TIMEOUT_ENV, reason))
+}
+
+/// Seconds (decimals allowed), positive and finite; empty or blank means the default.
+fn parse_timeout(s: &str) -> Result<Duration, String> {
+    let t = s.trim();
+    if t.is_empty() {
+        return Ok(DEFAULT_TIMEOUT);
+    }
+    let secs: f64 = t.parse().map_err(|_| {
+        format!("`{s}` is not a number of seconds (e.g. 60 or 2.5; unset for the default 60 s)")
+    })?;
+    if secs.is_nan() || secs <= 0.0 {
+        return Err(format!(
+            "`{s}`: the timeout must be a positive number of seconds"
+        ));
+    }
+    Duration::try_from_secs_f64(secs).map_err(|_| format!("`{s}` seconds is out of range"))
+}
+
 /// Copies `size` bytes from `src` (which needs `COPY_SRC`) into a fresh `Vec<f32>`, waiting for
-/// the GPU. One staging buffer per call; batch renders keep calls few.
+/// the GPU at most [`timeout`]. One staging buffer per call; batch renders keep calls few.
+/// `size` must be a multiple of 4.
 pub fn read_f32(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
     src: &wgpu::Buffer,
     size: u64,
 ) -> Result<Vec<f32>> {
+    copy_and_read(device, queue, src, size, |b| {
+        bytemuck::cast_slice(b).to_vec()
+    })
+}
+
+/// Copies `size` bytes from `src` (which needs `COPY_SRC`) into a fresh `Vec<u8>`, as
+/// [`read_f32`] does. `size` must be a multiple of 4 ([`wgpu::COPY_BUFFER_ALIGNMENT`]).
+pub fn read_bytes(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    src: &wgpu::Buffer,
+    size: u64,
+) -> Result<Vec<u8>> {
+    copy_and_read(device, queue, src, size, <[u8]>::to_vec)
+}
+
+/// Maps an already-filled `MAP_READ` buffer and copies its first `size` bytes out as f32, waiting
+/// for the most recent submission at most [`timeout`].
+pub fn map_and_read(device: &wgpu::Device, staging: &wgpu::Buffer, size: u64) -> Result<Vec<f32>> {
+    map_with(device, staging, size, None, |b| {
+        bytemuck::cast_slice(b).to_vec()
+    })
+}
+
+/// [`map_and_read`], returning the bytes.
+pub fn map_and_read_bytes(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    size: u64,
+) -> Result<Vec<u8>> {
+    map_with(device, staging, size, None, <[u8]>::to_vec)
+}
+
+/// Copies `src` into a fresh staging buffer, then maps it and hands the bytes to `take`.
+fn copy_and_read<T>(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    src: &wgpu::Buffer,
+    size: u64,
+    take: impl FnOnce(&[u8]) -> T,
+) -> Result<T> {
+    if size % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
+        return Err(Error::param(
+            "size",
+            format!(
+                "readback of {size} bytes: must be a multiple of {}",
+                wgpu::COPY_BUFFER_ALIGNMENT
+            ),
+        ));
+    }
     let staging = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("lfdrr readback"),
         size,
@@ -20,28 +120,74 @@ pub fn read_f32(
         label: Some("lfdrr readback"),
     });
     enc.copy_buffer_to_buffer(src, 0, &staging, 0, size);
-    queue.submit([enc.finish()]);
-    map_and_read(device, &staging, size)
+    let submission = queue.submit([enc.finish()]);
+    map_with(device, &staging, size, Some(submission), take)
 }
 
-/// Maps an already-filled `MAP_READ` buffer and copies it out.
-pub fn map_and_read(device: &wgpu::Device, staging: &wgpu::Buffer, size: u64) -> Result<Vec<f32>> {
+/// Maps `staging` for reading, waits (at most [`timeout`]) for `submission` (or the most recent
+/// one), hands the mapped bytes to `take` and unmaps. On a timeout the pending map is cancelled,
+/// so the buffer can be reused or dropped.
+fn map_with<T>(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    size: u64,
+    submission: Option<wgpu::SubmissionIndex>,
+    take: impl FnOnce(&[u8]) -> T,
+) -> Result<T> {
+    let limit = timeout()?;
+    let deadline = Instant::now() + limit;
+    let timed_out = || {
+        // Cancels the pending map (its callback then reports an abort, which nobody reads).
+        staging.unmap();
+        Error::Gpu(format!(
+            "readback of {size} bytes timed out after {} s waiting for the GPU \
+             (a hung or very slow device; set {TIMEOUT_ENV} to wait longer)",
+            limit.as_secs_f64()
+        ))
+    };
+
     let slice = staging.slice(..size);
     let (tx, rx) = std::sync::mpsc::channel();
     slice.map_async(wgpu::MapMode::Read, move |r| {
         let _ = tx.send(r);
     });
-    device
-        .poll(wgpu::PollType::wait_indefinitely())
-        .map_err(|e| Error::Gpu(format!("poll failed: {e}")))?;
-    rx.recv()
-        .map_err(|_| Error::Gpu("map callback dropped".into()))?
-        .map_err(|e| Error::Gpu(format!("buffer map failed: {e}")))?;
+    match device.poll(wgpu::PollType::Wait {
+        submission_index: submission,
+        timeout: Some(limit),
+    }) {
+        Ok(_) => {}
+        Err(wgpu::PollError::Timeout) => return Err(timed_out()),
+        Err(e) => return Err(Error::Gpu(format!("poll failed: {e}"))),
+    }
+    // The poll has normally run the callback already; if another thread's poll collected it,
+    // that thread delivers it shortly. Either way the wait stays within the deadline.
+    match rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+        Ok(r) => r.map_err(|e| Error::Gpu(format!("buffer map failed: {e}")))?,
+        Err(RecvTimeoutError::Timeout) => return Err(timed_out()),
+        Err(RecvTimeoutError::Disconnected) => {
+            return Err(Error::Gpu("map callback dropped".into()))
+        }
+    }
     let data = slice
         .get_mapped_range()
         .map_err(|e| Error::Gpu(format!("mapped range: {e}")))?;
-    let out: Vec<f32> = bytemuck::cast_slice(&data).to_vec();
+    let out = take(&data);
     drop(data);
     staging.unmap();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timeout_values() {
+        assert_eq!(parse_timeout("60"), Ok(Duration::from_secs(60)));
+        assert_eq!(parse_timeout(" 2.5 "), Ok(Duration::from_millis(2500)));
+        assert_eq!(parse_timeout(" "), Ok(DEFAULT_TIMEOUT));
+        for bad in ["abc", "60s", "0", "-1", "NaN", "inf", "1e30"] {
+            assert!(parse_timeout(bad).is_err(), "{bad:?} accepted");
+        }
+    }
 }
