@@ -1,8 +1,20 @@
 //! lfdrr: digitally reconstructed radiographs (DRRs) for 2D/3D registration, rendered on the GPU
-//! through wgpu, exactly (CPU Siddon) or by ray-marching a CT texture.
+//! through wgpu: exactly (CPU Siddon), by ray-marching a CT texture, or from a baked light field
+//! (two-plane 2PP or direction-and-point DPP, stored as Zarr).
 //!
-//! Layout (arrows point one way): `geometry`, `physics` <- `volume` <- `render` <- CLI.
-//! `gpu` is a leaf used by `render`. See `DESIGN.md` for the frames and units.
+//! Layout (arrows point one way): `geometry`, `physics` <- `volume` <- `render` <- `lightfield`
+//! <- `service` <- CLI (`src/cli`, in the binary).
+//! - `geometry`: beam frame, poses, detectors, projection spaces (pure f64 math);
+//!   `physics`: HU to attenuation, output quantities.
+//! - `volume`: the CT volume and its readers (NIfTI, MetaImage, DICOM) and phantoms.
+//! - `render`: the exact CPU reference and the GPU ray-march.
+//! - `lightfield`: layouts, planners, bakers, the Zarr store and the light-field renderers.
+//! - `service`: the HTTP DRR service (baked light fields, ray-march fallback).
+//! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
+//!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
+//!   leaves used by `service` and the CLI; `error` is shared by all.
+//!
+//! See `docs/DESIGN.md` for the frames and units.
 
 pub mod error;
 pub mod geometry;
