@@ -160,7 +160,7 @@ fn bake_render_and_store_round_trip() {
         );
         let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
         let truth = rm
-            .render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5)
+            .render(&ctx.device, &ctx.queue, &gv, &[p], [48, 48], 0.5)
             .unwrap();
         let ag = compare(&lf, &truth);
         eprintln!("pose {pose}: 2PP vs ray-march {ag:?}");
@@ -260,7 +260,7 @@ fn field_of_another_ct_is_refused() {
     .unwrap();
     let mut other = s.vol.clone();
     other.hu[100] += 1.0;
-    let e = Field2pp::open(&path, Some(&other)).err().expect("refused");
+    let e = Field2pp::open(&path, Some(&other)).expect_err("refused");
     assert!(e.to_string().contains("re-bake"), "{e}");
     // Baking again onto a finished field without overwrite is refused.
     let e = bake(

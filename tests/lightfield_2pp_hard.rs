@@ -205,8 +205,7 @@ fn bake_and_compare(
                 &ctx.queue,
                 &gv,
                 &[FanParams::new(&gv.voxel_from_world, &geo.ray_fan(&pose))],
-                40,
-                40,
+                [40, 40],
                 0.5,
             )
             .unwrap();

@@ -369,7 +369,7 @@ fn bake_render_and_store_round_trip() {
             );
             let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
             let truth = rm
-                .render(&ctx.device, &ctx.queue, &gv, &[p], 48, 48, 0.5)
+                .render(&ctx.device, &ctx.queue, &gv, &[p], [48, 48], 0.5)
                 .unwrap();
             let ag = compare(&lf, &truth);
             eprintln!("{grid:?} pose {pose}: DPP vs ray-march {ag:?}");
@@ -482,7 +482,7 @@ fn wrong_fields_are_refused() {
     // Another CT.
     let mut other = s.vol.clone();
     other.hu[100] += 1.0;
-    let e = FieldDpp::open(&dpp, Some(&other)).err().expect("refused");
+    let e = FieldDpp::open(&dpp, Some(&other)).expect_err("refused");
     assert!(e.to_string().contains("re-bake"), "{e}");
     // Baking again onto a finished field without overwrite.
     let e = bake_dpp(&BakeOptions::default()).unwrap_err();
@@ -510,9 +510,9 @@ fn wrong_fields_are_refused() {
         &BakeOptions::default(),
     )
     .unwrap();
-    let e = FieldDpp::open(&p2, None).err().expect("refused");
+    let e = FieldDpp::open(&p2, None).expect_err("refused");
     assert!(e.to_string().contains("not a DPP"), "{e}");
-    let e = Field2pp::open(&dpp, None).err().expect("refused");
+    let e = Field2pp::open(&dpp, None).expect_err("refused");
     assert!(e.to_string().contains("not a 2PP"), "{e}");
     assert!(matches!(
         AnyField::open(&p2, None).unwrap(),
@@ -531,7 +531,7 @@ fn wrong_fields_are_refused() {
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["config"]["dir_step_deg"] = serde_json::json!(3.0);
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).expect_err("refused");
     eprintln!("edited lattice: {e}");
     assert!(
         e.to_string().contains("windows") || e.to_string().contains("lattice"),
@@ -540,12 +540,12 @@ fn wrong_fields_are_refused() {
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["plane_z_mm"] = serde_json::json!(5.0);
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).expect_err("refused");
     assert!(e.to_string().contains("plane P"), "{e}");
     let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
     json["attributes"]["parameterization"] = serde_json::json!("dpp-equal-area");
     std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).err().expect("refused");
+    let e = FieldDpp::open(&dpp, None).expect_err("refused");
     assert!(e.to_string().contains("disagrees"), "{e}");
     std::fs::write(&attrs_path, &original).unwrap();
     assert!(FieldDpp::open(&dpp, Some(&s.vol)).is_ok());

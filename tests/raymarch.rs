@@ -51,7 +51,7 @@ fn gpu_matches_cpu_twin() {
         let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
         for step in [1.0f32, 0.5, 0.25] {
             let got = rm
-                .render(&ctx.device, &ctx.queue, &gv, &fans, 48, 48, step)
+                .render(&ctx.device, &ctx.queue, &gv, &fans, [48, 48], step)
                 .unwrap();
             for (i, fan) in fans.iter().enumerate() {
                 let cpu = raymarch_cpu(&density, vol.dims, fan, 48, 48, step);
@@ -82,7 +82,7 @@ fn constant_box_gives_chord_lengths() {
         // Any step: a constant (clamp-to-edge) volume integrates exactly to the chord.
         for step in [2.0f32, 0.5] {
             let got = rm
-                .render(&ctx.device, &ctx.queue, &gv, &[params], 32, 32, step)
+                .render(&ctx.device, &ctx.queue, &gv, &[params], [32, 32], step)
                 .unwrap();
             for (g, e) in got.iter().zip(&exact) {
                 assert!(
@@ -106,12 +106,12 @@ fn converges_as_step_shrinks_and_agrees_with_exact() {
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let fine = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.05)
+        .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.05)
         .unwrap();
     let mut last = f64::INFINITY;
     for step in [2.0f32, 1.0, 0.5, 0.25] {
         let img = rm
-            .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, step)
+            .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], step)
             .unwrap();
         let e = compare(&img, &fine).rel_l2;
         eprintln!("h = {step}: rel L2 vs h = 0.05: {e:.3e}");
@@ -120,7 +120,7 @@ fn converges_as_step_shrinks_and_agrees_with_exact() {
     }
     let exact = ExactRenderer::new(&vol).render(&fan);
     let half = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[params], 64, 64, 0.5)
+        .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.5)
         .unwrap();
     let ag = compare(&half, &exact);
     eprintln!("h = 0.5 vs exact: {ag:?}");
@@ -145,7 +145,7 @@ fn hard_cases_on_gpu() {
         let params = FanParams::new(&vol.voxel_from_world(), &fan);
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
         let got = rm
-            .render(&ctx.device, &ctx.queue, &gv, &[params], 16, 16, 0.5)
+            .render(&ctx.device, &ctx.queue, &gv, &[params], [16, 16], 0.5)
             .unwrap();
         let exact = ExactRenderer::new(&vol).render(&fan);
         let mut misses = 0;
@@ -185,7 +185,7 @@ fn hard_cases_on_gpu() {
     }
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let got = rm
-        .render(&ctx.device, &ctx.queue, &gv, &fans, 1, 1, 0.5)
+        .render(&ctx.device, &ctx.queue, &gv, &fans, [1, 1], 0.5)
         .unwrap();
     for g in &got {
         assert!((g - 8.0).abs() < 1e-4, "axis-parallel/grazing: {g}");
@@ -203,7 +203,7 @@ fn r16float_texture_is_close() {
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Hardware).unwrap();
     let g16 = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R16Float).unwrap();
     let a = rm
-        .render(&ctx.device, &ctx.queue, &g16, &[params], 32, 32, 0.5)
+        .render(&ctx.device, &ctx.queue, &g16, &[params], [32, 32], 0.5)
         .unwrap();
     let cpu = raymarch_cpu(&density_of(&vol), vol.dims, &params, 32, 32, 0.5);
     let ag = compare(&a, &cpu);
@@ -220,15 +220,15 @@ fn bad_requests_are_refused() {
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], 4, 4, 0.0)
+        .render(&ctx.device, &ctx.queue, &gv, &[p], [4, 4], 0.0)
         .unwrap_err();
     assert!(e.to_string().contains("step"), "{e}");
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], 0, 4, 0.5)
+        .render(&ctx.device, &ctx.queue, &gv, &[p], [0, 4], 0.5)
         .unwrap_err();
     assert!(e.to_string().contains("pixels"), "{e}");
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], 100_000, 100_000, 0.5)
+        .render(&ctx.device, &ctx.queue, &gv, &[p], [100_000, 100_000], 0.5)
         .unwrap_err();
     assert!(e.to_string().contains("limit"), "{e}");
 }

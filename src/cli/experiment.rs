@@ -339,8 +339,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         q,
         &gv,
         &[FanParams::new(&gv.voxel_from_world, &geo0.ray_fan(&pose0))],
-        cols,
-        rows,
+        [cols, rows],
         a.step,
     )?;
     let baker2 = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
@@ -446,9 +445,17 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
          each budget",
         npy.display()
     );
-    write_report(
-        &a, &vol, &space, &geo0, &pose0, &offsets, &frames, &outcomes, &adapter,
-    )?;
+    write_report(&Report {
+        a: &a,
+        vol: &vol,
+        space: &space,
+        geo0: &geo0,
+        pose0: &pose0,
+        offsets: &offsets,
+        frames: &frames,
+        outcomes: &outcomes,
+        adapter: &adapter,
+    })?;
     eprintln!(
         "wrote {} and {} in {:.0} s",
         a.out.display(),
@@ -537,17 +544,32 @@ fn field_matches(path: &Path, vol: &Volume, frame: &Frame, samples: u64) -> bool
     }
 }
 
-fn write_report(
-    a: &ViewDependenceArgs,
-    vol: &Volume,
-    space: &ProjectionSpace,
-    geo0: &BeamGeometry,
-    pose0: &Pose,
-    offsets: &[FrameOffset],
-    frames: &[(BeamGeometry, Pose)],
-    outcomes: &[Outcome],
-    adapter: &str,
-) -> Result<()> {
+/// Everything the report describes.
+#[derive(Clone, Copy)]
+struct Report<'a> {
+    a: &'a ViewDependenceArgs,
+    vol: &'a Volume,
+    space: &'a ProjectionSpace,
+    geo0: &'a BeamGeometry,
+    pose0: &'a Pose,
+    offsets: &'a [FrameOffset],
+    frames: &'a [(BeamGeometry, Pose)],
+    outcomes: &'a [Outcome],
+    adapter: &'a str,
+}
+
+fn write_report(r: &Report) -> Result<()> {
+    let Report {
+        a,
+        vol,
+        space,
+        geo0,
+        pose0,
+        offsets,
+        frames,
+        outcomes,
+        adapter,
+    } = *r;
     let mut md = String::new();
     writeln!(md, "# View dependence of light-field DRRs (thesis §6.3)\n")?;
     writeln!(

@@ -99,8 +99,7 @@ pub fn render_wepl(
                 &ctx.queue,
                 &gv,
                 &params,
-                geo.detector.cols,
-                geo.detector.rows,
+                [geo.detector.cols, geo.detector.rows],
                 march.step,
             )?)
         }

@@ -429,7 +429,7 @@ impl AnyField {
 
     /// The layout's own attributes, as stored (JSON).
     pub fn layout_attributes(&self) -> serde_json::Value {
-        with_field!(self, f => serde_json::to_value(&f.meta.layout).expect("serializes"))
+        with_field!(self, f => serde_json::to_value(f.meta.layout).expect("serializes"))
     }
 
     /// The flat sample array.

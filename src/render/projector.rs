@@ -70,8 +70,7 @@ impl Projector for Raymarch<'_> {
             self.queue,
             self.volume,
             &fans,
-            geo.detector.cols,
-            geo.detector.rows,
+            [geo.detector.cols, geo.detector.rows],
             self.step_vox,
         )
     }

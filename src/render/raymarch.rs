@@ -416,8 +416,7 @@ impl GpuRaymarcher {
         queue: &wgpu::Queue,
         volume: &GpuVolume,
         fans: &[FanParams],
-        cols: u32,
-        rows: u32,
+        [cols, rows]: [u32; 2],
         step_vox: f32,
     ) -> Result<Vec<f32>> {
         if !(step_vox.is_finite() && step_vox > 0.0) {
