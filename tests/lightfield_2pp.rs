@@ -276,3 +276,64 @@ fn field_of_another_ct_is_refused() {
     assert!(e.to_string().contains("exists"), "{e}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Attributes edited after the bake (a step, the space) are refused when the field is opened,
+/// naming the mismatch, because the stored windows are recomputed from them. Before this check
+/// such a field opened and rendered the wrong samples (its lattice counts did not change).
+#[test]
+fn edited_layout_attributes_are_refused() {
+    let ctx = gpu();
+    let s = scene();
+    let frame = Frame::of(&s.geo);
+    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
+    let dir = tmp("edited");
+    let path = dir.join("f.zarr");
+    let small = Slab2ppLayout::new(
+        &s.space,
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 12.0,
+            uv_step_mm: 12.0,
+        },
+    )
+    .unwrap();
+    bake(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &BakeCt::new(&s.vol, &gv, &frame),
+        &small,
+        &path,
+        &BakeOptions::default(),
+    )
+    .unwrap();
+    let attrs = path.join("zarr.json");
+    let original = std::fs::read_to_string(&attrs).unwrap();
+    assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());
+    // Edits that change the windows. (One that leaves them as they are, e.g. the uv-plane moved
+    // by 1 mm, is not caught by this check: it needs the attributes bound to the samples.)
+    let edits: [(&str, &str, f64); 3] = [
+        ("config", "uv_step_mm", 12.05),
+        ("config", "st_step_mm", 12.02),
+        ("space", "tau_deg", 7.0),
+    ];
+    for (group, key, value) in edits {
+        let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+        json["attributes"][group][key] = serde_json::json!(value);
+        std::fs::write(&attrs, json.to_string()).unwrap();
+        let Err(e) = Field2pp::open(&path, None) else {
+            panic!("{group}.{key} = {value}: the edited layout was accepted");
+        };
+        let msg = e.to_string();
+        eprintln!("{group}.{key} = {value}: {msg}");
+        assert!(
+            msg.contains("re-bake") || msg.contains("lattice"),
+            "{group}.{key}: {msg}"
+        );
+    }
+    std::fs::write(&attrs, &original).unwrap();
+    assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -359,6 +359,7 @@ impl<L: Layout> Field<L> {
                 ),
             ));
         }
+        check_windows_recomputed(path, &layout)?;
         Ok(Field {
             meta,
             layout,
@@ -389,6 +390,44 @@ impl<L: Layout> Field<L> {
             bytes_on_disk: self.bytes_on_disk,
         })
     }
+}
+
+/// Refuses a stored layout whose windows are not the ones its own space and config give: an
+/// attribute edited after the bake (a step, a plane, the space) would otherwise render wrong
+/// samples silently, or fail later as a coverage error.
+fn check_windows_recomputed<L: Layout>(path: &Path, stored: &L) -> Result<()> {
+    let mismatch = |what: String| {
+        Error::format(
+            path,
+            format!(
+                "{what}: the stored windows are not the layout of the stored `space` and \
+                 `config` attributes ({} {:?}); were they edited? re-bake the field",
+                L::KIND,
+                stored.config()
+            ),
+        )
+    };
+    let computed = L::new(stored.space(), *stored.config())
+        .map_err(|e| mismatch(format!("its config does not give a layout ({e})")))?;
+    if computed.total_samples() != stored.total_samples() {
+        return Err(mismatch(format!(
+            "{} samples stored, {} computed",
+            stored.total_samples(),
+            computed.total_samples()
+        )));
+    }
+    if let Some((n, (a, b))) = stored
+        .windows()
+        .iter()
+        .zip(computed.windows())
+        .enumerate()
+        .find(|(_, (a, b))| a != b)
+    {
+        return Err(mismatch(format!(
+            "window {n} stored as {a:?}, computed as {b:?}"
+        )));
+    }
+    Ok(())
 }
 
 /// A loaded field of any parameterization: the one place that lists them.
