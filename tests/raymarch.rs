@@ -25,6 +25,15 @@ fn samplings(ctx: &lfdrr::gpu::GpuContext) -> Vec<Sampling> {
     if ctx.float32_filterable() {
         s.push(Sampling::Hardware);
     } else {
+        // Skipped only where the adapter cannot: a device created without a feature its adapter
+        // has would skip the hardware path silently.
+        assert!(
+            !ctx.adapter
+                .features()
+                .contains(wgpu::Features::FLOAT32_FILTERABLE),
+            "the adapter offers FLOAT32_FILTERABLE but the device lacks it: the hardware \
+             r32float path would go untested"
+        );
         eprintln!("adapter lacks FLOAT32_FILTERABLE: hardware r32float path not testable here");
     }
     s
