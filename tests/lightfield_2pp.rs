@@ -230,7 +230,7 @@ fn interrupted_bake_resumes_to_identical_field() {
 }
 
 #[test]
-fn field_of_another_ct_is_refused() {
+fn field_of_another_ct_or_with_edited_attributes_is_refused() {
     let ctx = gpu();
     let s = scene();
     let frame = Frame::of(&s.geo);
@@ -274,41 +274,10 @@ fn field_of_another_ct_is_refused() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("exists"), "{e}");
-    let _ = std::fs::remove_dir_all(dir);
-}
-
-/// Attributes edited after the bake (a step, the space) are refused when the field is opened,
-/// naming the mismatch, because the stored windows are recomputed from them. Before this check
-/// such a field opened and rendered the wrong samples (its lattice counts did not change).
-#[test]
-fn edited_layout_attributes_are_refused() {
-    let ctx = gpu();
-    let s = scene();
-    let frame = Frame::of(&s.geo);
-    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
-    let dir = tmp("edited");
-    let path = dir.join("f.zarr");
-    let small = Slab2ppLayout::new(
-        &s.space,
-        Slab2ppConfig {
-            z_st_mm: 0.0,
-            z_uv_mm: 150.0,
-            st_step_mm: 12.0,
-            uv_step_mm: 12.0,
-        },
-    )
-    .unwrap();
-    bake(
-        &ctx.device,
-        &ctx.queue,
-        &baker,
-        &BakeCt::new(&s.vol, &gv, &frame),
-        &small,
-        &path,
-        &BakeOptions::default(),
-    )
-    .unwrap();
+    // Attributes edited after the bake (a step, the space) are refused when the field is
+    // opened, naming the mismatch, because the stored windows are recomputed from them. Before
+    // this check such a field opened and rendered the wrong samples (its lattice counts did not
+    // change).
     let attrs = path.join("zarr.json");
     let original = std::fs::read_to_string(&attrs).unwrap();
     assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());

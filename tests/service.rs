@@ -109,11 +109,20 @@ impl Server {
             with_ct.then_some(vol),
         )
         .unwrap();
+        Server::start_with(ctx, vec![f], config)
+    }
+
+    /// A server of `fields`.
+    fn start_with(
+        ctx: &GpuContext,
+        fields: Vec<service::LoadedField>,
+        config: ServiceConfig,
+    ) -> Server {
         let state = ServiceState::start(
             ctx.device.clone(),
             ctx.queue.clone(),
             ctx.adapter_line(),
-            vec![f],
+            fields,
             config,
         )
         .unwrap();
@@ -1253,41 +1262,7 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
         .iter()
         .map(|(name, path)| service::load_field(&ctx.device, &ctx.queue, name, path, None).unwrap())
         .collect();
-    let srv = {
-        // The shared server helper serves the 2PP field; this one serves the DPP fields.
-        let state = ServiceState::start(
-            ctx.device.clone(),
-            ctx.queue.clone(),
-            ctx.adapter_line(),
-            fields,
-            ServiceConfig::default(),
-        )
-        .unwrap();
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-        let st = state.clone();
-        let done = std::thread::spawn(move || {
-            let rt = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(2)
-                .enable_all()
-                .build()?;
-            rt.block_on(async move {
-                let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-                addr_tx.send(l.local_addr()?).unwrap();
-                service::serve(l, st, async {
-                    let _ = stop_rx.await;
-                })
-                .await
-            })
-        });
-        let addr = addr_rx.recv_timeout(Duration::from_secs(30)).unwrap();
-        Server {
-            base: format!("http://{addr}"),
-            state,
-            stop: Some(stop_tx),
-            done: Some(done),
-        }
-    };
+    let srv = Server::start_with(&ctx, fields, ServiceConfig::default());
     let a = agent();
     let fj = get(&a, &srv.url("/v1/fields")).json();
     let pose = Pose::new([2.0, -1.5, 1.0], [6.0, -4.0, 3.0]);
