@@ -15,9 +15,7 @@ use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::AnyField;
-use lfdrr::lightfield::layout::{
-    DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
-};
+use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout, Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::FieldSession;
 use lfdrr::render::projector::{Projector, Raymarch};
