@@ -40,8 +40,8 @@ use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    blend4, check_stored_lattice, place_in_page, window_bilinear, Layout, SpaceBounds, Window,
-    WindowGpu, PAGE_SAMPLES,
+    blend4, check_stored_lattice, lattice_span, place_in_page, window_bilinear, Layout,
+    SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
@@ -244,11 +244,12 @@ fn check_config(c: &DppConfig, sigma: [f64; 2]) -> Result<()> {
 }
 
 /// First global lattice index and count covering `[lo, hi]` so that `floor(x)` and
-/// `floor(x) + 1` exist for every `x` in it (the bilinear interpolation in direction).
-fn lattice_range(lo: f64, hi: f64, step: f64) -> (i64, u32) {
-    let first = (lo / step).floor() as i64;
-    let last = (hi / step).floor() as i64 + 1;
-    (first, (last - first + 1) as u32)
+/// `floor(x) + 1` exist for every `x` in it (the bilinear interpolation), when the count is at
+/// most `max` (checked before any cast).
+fn lattice_range(lo: f64, hi: f64, step: f64, max: u64) -> Option<(i64, u32)> {
+    lattice_span(lo, hi, step)
+        .filter(|(_, n)| *n as u64 <= max)
+        .map(|(first, n)| (first, n as u32))
 }
 
 /// The direction lattice of `config` for `sigma`: `(first, count)` along φ and w.
@@ -256,23 +257,37 @@ fn direction_lattice(c: &DppConfig, sigma: [f64; 2]) -> Result<[(i64, u32); 2]> 
     check_config(c, sigma)?;
     let step = c.dir_step();
     let w = c.grid.axis1_of_elevation(sigma[1]);
-    let axes = [
-        lattice_range(-sigma[0], sigma[0], step),
-        lattice_range(-w, w, step),
-    ];
-    let n = axes[0].1 as u64 * axes[1].1 as u64;
-    if n > 4_000_000 {
-        return Err(Error::param(
+    const MAX_DIRECTIONS: u64 = 4_000_000;
+    let too_many = |n: String| {
+        Error::param(
             "dir_step_deg",
-            format!("{n} directions: far too many"),
-        ));
+            format!("{} deg: {n} directions, far too many", c.dir_step_deg),
+        )
+    };
+    let (Some(a0), Some(a1)) = (
+        lattice_range(-sigma[0], sigma[0], step, MAX_DIRECTIONS),
+        lattice_range(-w, w, step, MAX_DIRECTIONS),
+    ) else {
+        return Err(too_many(format!(
+            "{:.3e}",
+            (2.0 * sigma[0] / step) * (2.0 * w / step)
+        )));
+    };
+    let n = a0.1 as u64 * a1.1 as u64;
+    if n > MAX_DIRECTIONS {
+        return Err(too_many(n.to_string()));
     }
-    Ok(axes)
+    Ok([a0, a1])
 }
 
 /// The lattice window of direction `(n_phi, n_w)` (global indices): `[k0, l0, nu, nv]`, or
-/// `None` when no valid ray near that direction exists.
-fn direction_window(c: &DppConfig, b: &SpaceBounds, n_phi: i64, n_w: i64) -> Option<[i64; 4]> {
+/// `None` when no valid ray near that direction exists; an error when it holds more than a page.
+fn direction_window(
+    c: &DppConfig,
+    b: &SpaceBounds,
+    n_phi: i64,
+    n_w: i64,
+) -> Result<Option<[i64; 4]>> {
     let step = c.dir_step();
     // The direction neighbourhood: the four cells around the sample.
     let phi = [(n_phi - 1) as f64 * step, (n_phi + 1) as f64 * step];
@@ -307,12 +322,25 @@ fn direction_window(c: &DppConfig, b: &SpaceBounds, n_phi: i64, n_w: i64) -> Opt
         projected(&b.source_box, 1, my),
     );
     if x[0] > x[1] || y[0] > y[1] {
-        return None;
+        return Ok(None);
     }
     let [us, vs] = c.steps(n_phi, n_w);
-    let (k0, nu) = lattice_range(x[0], x[1], us);
-    let (l0, nv) = lattice_range(y[0], y[1], vs);
-    Some([k0, l0, nu as i64, nv as i64])
+    match (
+        lattice_range(x[0], x[1], us, PAGE_SAMPLES),
+        lattice_range(y[0], y[1], vs, PAGE_SAMPLES),
+    ) {
+        (Some((k0, nu)), Some((l0, nv))) if nu as u64 * nv as u64 <= PAGE_SAMPLES => {
+            Ok(Some([k0, l0, nu as i64, nv as i64]))
+        }
+        _ => Err(Error::param(
+            "pos_step_mm",
+            format!(
+                "{} mm: one direction's window holds {:.3e} samples, more than a page",
+                c.pos_step_mm,
+                ((x[1] - x[0]) / us + 2.0) * ((y[1] - y[0]) / vs + 2.0)
+            ),
+        )),
+    }
 }
 
 fn intersect(a: Interval, b: Interval) -> Interval {
@@ -331,16 +359,7 @@ fn place_windows(
     for i in 0..axes[1].1 as i64 {
         for j in 0..axes[0].1 as i64 {
             let mut w = Window::default();
-            if let Some([k0, l0, nu, nv]) = direction_window(c, b, axes[0].0 + j, axes[1].0 + i) {
-                if i32::try_from(k0).is_err()
-                    || i32::try_from(l0).is_err()
-                    || (nu * nv) as u64 > PAGE_SAMPLES
-                {
-                    return Err(Error::param(
-                        "pos_step_mm",
-                        format!("one direction's window holds {nu}x{nv} samples, more than a page"),
-                    ));
-                }
+            if let Some([k0, l0, nu, nv]) = direction_window(c, b, axes[0].0 + j, axes[1].0 + i)? {
                 w.u0 = k0 as i32;
                 w.v0 = l0 as i32;
                 w.nu = nu as u32;

@@ -76,6 +76,17 @@ pub fn place_in_page(offset: u64, len: u64) -> u64 {
     }
 }
 
+/// The first lattice index and the count of lattice points at multiples of `step` that cover
+/// `[lo, hi]` so that `floor(x)` and `floor(x) + 1` exist for every `x` in it; `None` when they
+/// do not fit the GPU's i32 indices (a step far too fine). Checked in f64 before anything is
+/// cast or allocated.
+pub fn lattice_span(lo: f64, hi: f64, step: f64) -> Option<(i64, i64)> {
+    let first = (lo / step).floor();
+    let last = (hi / step).floor() + 1.0;
+    let fits = |v: f64| v.is_finite() && v >= i32::MIN as f64 && v <= i32::MAX as f64;
+    (fits(first) && fits(last) && last >= first).then(|| (first as i64, (last - first) as i64 + 1))
+}
+
 /// What every layout of one space is computed from: its source box, field box and sigma
 /// (computing sigma costs about a millisecond; the planner computes them once for many layouts).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -16,8 +16,8 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    blend4, check_stored_lattice, place_in_page, window_bilinear, Layout, SpaceBounds, Window,
-    WindowGpu, PAGE_SAMPLES,
+    blend4, check_stored_lattice, lattice_span, place_in_page, window_bilinear, Layout,
+    SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
@@ -113,8 +113,8 @@ fn check_config(c: &Slab2ppConfig, sb: &Aabb) -> Result<()> {
     Ok(())
 }
 
-/// The st range and the uv intervals of axis `a`.
-fn axis_plan(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> AxisPlan {
+/// The st range of axis `a`: first lattice index and count (`None`: a step far too fine).
+fn st_span(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> Option<(i64, i64)> {
     let (sb, fb) = (&b.source_box, &b.field_box);
     let tan_sig = b.sigma[a].tan();
 
@@ -134,10 +134,19 @@ fn axis_plan(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> AxisPlan {
         [b.lo[a] - tan_sig * dz, b.hi[a] + tan_sig * dz]
     };
     let r = intersect(intersect(lines, cone(sb)), cone(fb));
-    let first = (r[0] / c.st_step_mm).floor() as i64;
-    let last = (r[1] / c.st_step_mm).floor() as i64 + 1;
-    let count = (last - first + 1) as u32;
+    lattice_span(r[0], r[1], c.st_step_mm)
+}
 
+/// The uv intervals of axis `a` for its `count` st samples from `first` (`None`: an empty
+/// window); an error when a window's lattice does not fit the GPU's indices.
+fn axis_plan(
+    c: &Slab2ppConfig,
+    b: &SpaceBounds,
+    a: usize,
+    (first, count): (i64, u32),
+) -> Result<AxisPlan> {
+    let (sb, fb) = (&b.source_box, &b.field_box);
+    let tan_sig = b.sigma[a].tan();
     let dz = c.z_uv_mm - c.z_st_mm;
     let uv = (0..count)
         .map(|i| {
@@ -166,29 +175,47 @@ fn axis_plan(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> AxisPlan {
                 }));
                 r = intersect(r, fld);
             }
-            (r[0] <= r[1]).then(|| {
-                [
-                    (r[0] / c.uv_step_mm).floor() as i64,
-                    (r[1] / c.uv_step_mm).floor() as i64 + 1,
-                ]
-            })
+            if r[0] > r[1] {
+                return Ok(None);
+            }
+            match lattice_span(r[0], r[1], c.uv_step_mm) {
+                Some((lo, n)) if n as u64 <= PAGE_SAMPLES => Ok(Some([lo, lo + n - 1])),
+                _ => Err(Error::param(
+                    "uv_step_mm",
+                    format!(
+                        "{} mm: a uv window of {:.3e} samples along one axis, more than a page",
+                        c.uv_step_mm,
+                        (r[1] - r[0]) / c.uv_step_mm
+                    ),
+                )),
+            }
         })
-        .collect();
-    AxisPlan { first, count, uv }
+        .collect::<Result<_>>()?;
+    Ok(AxisPlan { first, count, uv })
 }
 
 /// The st axes of `config`, refusing far too many st samples.
 fn axis_plans(c: &Slab2ppConfig, b: &SpaceBounds) -> Result<[AxisPlan; 2]> {
     check_config(c, &b.source_box)?;
-    let axes = [axis_plan(c, b, 0), axis_plan(c, b, 1)];
-    let n_st = axes[0].count as usize * axes[1].count as usize;
-    if n_st > 50_000_000 {
-        return Err(Error::param(
+    // The st counts first, in f64: a far too fine step is refused before anything is allocated.
+    let too_many = |n: f64| {
+        Error::param(
             "st_step_mm",
-            format!("{n_st} st samples: far too many"),
-        ));
+            format!("{} mm: {n:.3e} st samples, far too many", c.st_step_mm),
+        )
+    };
+    let spans = [st_span(c, b, 0), st_span(c, b, 1)];
+    let [Some(s0), Some(s1)] = spans else {
+        return Err(too_many(f64::INFINITY));
+    };
+    let n_st = s0.1 as f64 * s1.1 as f64;
+    if n_st > 50_000_000.0 {
+        return Err(too_many(n_st));
     }
-    Ok(axes)
+    Ok([
+        axis_plan(c, b, 0, (s0.0, s0.1 as u32))?,
+        axis_plan(c, b, 1, (s1.0, s1.1 as u32))?,
+    ])
 }
 
 /// Places the windows in st order (index `j * count_s + i`), never straddling a page; hands each
