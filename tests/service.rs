@@ -723,6 +723,24 @@ fn bad_requests_get_their_status_and_a_message() {
             "mu_water = 0 /mm: must be > 0",
         ),
         (
+            "a source distance no f32 holds",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[64,64],"field_mm":[200,200],"sid_mm":1e300}}}}"#
+            ),
+            422,
+            "detector.sid_mm = 1e300",
+        ),
+        (
+            "a mu_water no f32 holds",
+            drr.clone(),
+            format!(
+                r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{DET},"mu_water":1e39}}"#
+            ),
+            422,
+            "mu_water = 1e39",
+        ),
+        (
             "negative pixel count",
             drr.clone(),
             format!(

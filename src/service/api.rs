@@ -236,15 +236,25 @@ pub struct Checked {
     pub fallback: bool,
 }
 
+/// `v`, when finite (else 400) and within what the GPU's 32-bit floats hold (else 422: a
+/// larger value would become infinite there and fail later as a coverage error).
 fn finite(what: &str, v: f64) -> Result<f64, ApiError> {
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(ApiError::bad_request(format!(
+    if !v.is_finite() {
+        return Err(ApiError::bad_request(format!(
             "{what} = {v} is not a finite number"
-        )))
+        )));
     }
+    if v.abs() > F32_SAFE {
+        return Err(ApiError::unprocessable(format!(
+            "{what} = {v:e} is beyond what the GPU's 32-bit floats hold (|v| <= {F32_SAFE:e})"
+        )));
+    }
+    Ok(v)
 }
+
+/// The largest magnitude a request number may have: products of two such numbers and a
+/// detector's pixel count still fit an f32 (f32::MAX is about 3.4e38).
+const F32_SAFE: f64 = 1e15;
 
 /// Parses a JSON body into `T`; malformed JSON, wrong types and unknown keys are 400.
 pub fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
