@@ -225,6 +225,7 @@ fn thesis_finding_on_reference_space() {
     );
     eprintln!("{}", format_candidates(&cands, CHEST_Z_RANGE, 25));
     // The thesis's configuration (one plane at the CT centre, the other 250 mm in front, 1:1).
+    let mut thesis_vs_best = None;
     for (rank, c) in cands.iter().enumerate() {
         let cf = &c.config;
         let planes = [cf.z_st_mm, cf.z_uv_mm];
@@ -241,9 +242,40 @@ fn thesis_finding_on_reference_space() {
                 c.eps1.mean_dev_mm,
                 100.0 * (c.eps1.mean_mm2 / cands[0].eps1.mean_mm2 - 1.0)
             );
+            thesis_vs_best = Some(c.eps1.mean_mm2 / cands[0].eps1.mean_mm2);
         }
     }
     let best = &cands[0];
     assert!(best.bytes <= budget);
     assert!(best.eps1.mean_dev_mm < 1.0, "{best:?}");
+    // The recorded finding (docs/DESIGN.md §10): the best planes straddle the CT centre about
+    // 200 mm apart at a 1:1 ratio, mean deviation about 0.47 mm, and the thesis layout is about
+    // 25% worse in eps1.
+    let centre = 0.5 * (CHEST_Z_RANGE[0] + CHEST_Z_RANGE[1]);
+    let (a, b) = (best.config.z_st_mm - centre, best.config.z_uv_mm - centre);
+    assert!(
+        a * b < 0.0,
+        "the best planes do not straddle the centre: {best:?}"
+    );
+    let sep = (a - b).abs();
+    assert!(
+        (150.0..=250.0).contains(&sep),
+        "separation {sep} mm: {best:?}"
+    );
+    assert!(
+        (0.75..=1.5).contains(&best.ratio()),
+        "ratio {}: {best:?}",
+        best.ratio()
+    );
+    assert!(
+        (0.40..=0.55).contains(&best.eps1.mean_dev_mm),
+        "mean deviation {} mm: {best:?}",
+        best.eps1.mean_dev_mm
+    );
+    let worse = thesis_vs_best.expect("the thesis configuration is among the candidates");
+    assert!(
+        (1.10..=1.45).contains(&worse),
+        "the thesis layout is {:.0}% worse than the best, recorded ~25%",
+        100.0 * (worse - 1.0)
+    );
 }
