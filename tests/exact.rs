@@ -142,20 +142,36 @@ fn matches_independent_siddon_on_oblique_anisotropic_volume() {
 #[test]
 fn phantom_drr_converges_to_analytic() {
     let p = Phantom::thorax();
-    let vol = p.voxelize([160, 112, 128], [2.0; 3], 2).unwrap();
-    let mut geo = BeamGeometry::reference(vol.center_mm());
-    geo.detector =
-        lfdrr::geometry::Detector::from_field(96, 96, [300.0, 300.0], 1000.0, 1600.0).unwrap();
-    let fan = geo.ray_fan(&Pose::new([4.0, -3.0, 2.0], [5.0, 0.0, -4.0]));
-    let img = ExactRenderer::new(&vol).render(&fan);
-    let truth: Vec<f32> = (0..fan.len())
-        .map(|i| {
-            let pix = fan.pixel_mm((i / 96) as f64, (i % 96) as f64);
-            p.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32
-        })
-        .collect();
-    let ag = lfdrr::metrics::compare(&img, &truth);
-    eprintln!("exact vs analytic phantom: {ag:?}");
+    let drr_error = |voxel_mm: f64| {
+        let n = |extent: f64| (extent / voxel_mm).round() as usize;
+        let vol = p
+            .voxelize([n(320.0), n(224.0), n(256.0)], [voxel_mm; 3], 2)
+            .unwrap();
+        let mut geo = BeamGeometry::reference(vol.center_mm());
+        geo.detector =
+            lfdrr::geometry::Detector::from_field(96, 96, [300.0, 300.0], 1000.0, 1600.0).unwrap();
+        let fan = geo.ray_fan(&Pose::new([4.0, -3.0, 2.0], [5.0, 0.0, -4.0]));
+        let img = ExactRenderer::new(&vol).render(&fan);
+        let truth: Vec<f32> = (0..fan.len())
+            .map(|i| {
+                let pix = fan.pixel_mm((i / 96) as f64, (i % 96) as f64);
+                p.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32
+            })
+            .collect();
+        let ag = lfdrr::metrics::compare(&img, &truth);
+        eprintln!("exact vs analytic phantom at {voxel_mm} mm voxels: {ag:?}");
+        ag
+    };
+    // The voxelized phantom converges to the analytic one: the error shrinks with the voxel
+    // (partial-volume edges: about linearly; measured 5.3e-2, 2.7e-2, 1.35e-2 rel L2).
+    let errors: Vec<_> = [8.0, 4.0, 2.0].into_iter().map(drr_error).collect();
+    for w in errors.windows(2) {
+        assert!(
+            w[1].rel_l2 < 0.6 * w[0].rel_l2 && w[1].max_abs < w[0].max_abs,
+            "no convergence: {w:?}"
+        );
+    }
+    let ag = errors[2];
     assert!(ag.cc > 0.999, "{ag:?}");
     assert!(ag.rel_l2 < 0.02, "{ag:?}");
 }
