@@ -153,66 +153,56 @@ fn every_host_mirror_matches_naga_layout() {
         );
     }
     // The stage uniforms are the layout's lattice followed by the stage's header.
-    for (entry, lattice) in [
-        ("render_2pp.wgsl", std::mem::size_of::<SlabParams>()),
-        ("render_dpp.wgsl", std::mem::size_of::<DppParams>()),
+    let lattices = [
+        ("2pp", std::mem::size_of::<SlabParams>()),
+        ("dpp", std::mem::size_of::<DppParams>()),
+    ];
+    let render_header = [
+        ("cols", std::mem::offset_of!(RenderHeader, cols)),
+        ("rows", std::mem::offset_of!(RenderHeader, rows)),
+        ("n_fans", std::mem::offset_of!(RenderHeader, n_fans)),
+        ("scale", std::mem::offset_of!(RenderHeader, scale)),
+    ];
+    let bake_header = [
+        (
+            "voxel_from_beam",
+            std::mem::offset_of!(BakeHeader, voxel_from_beam),
+        ),
+        ("dims", std::mem::offset_of!(BakeHeader, dims)),
+        (
+            "first_window",
+            std::mem::offset_of!(BakeHeader, first_window),
+        ),
+        ("n_windows", std::mem::offset_of!(BakeHeader, n_windows)),
+        ("block_start", std::mem::offset_of!(BakeHeader, block_start)),
+        ("step_vox", std::mem::offset_of!(BakeHeader, step_vox)),
+    ];
+    for (stage, name, header, header_size) in [
+        (
+            "render",
+            "RenderParams",
+            &render_header[..],
+            std::mem::size_of::<RenderHeader>(),
+        ),
+        (
+            "bake",
+            "BakeParams",
+            &bake_header[..],
+            std::mem::size_of::<BakeHeader>(),
+        ),
     ] {
-        let (size, m) = wgsl_layout(entry, "RenderParams");
-        assert_eq!(size as usize, lattice + std::mem::size_of::<RenderHeader>());
-        let expect: Vec<(String, u32)> = [
-            ("lattice", 0),
-            ("cols", std::mem::offset_of!(RenderHeader, cols)),
-            ("rows", std::mem::offset_of!(RenderHeader, rows)),
-            ("n_fans", std::mem::offset_of!(RenderHeader, n_fans)),
-            ("scale", std::mem::offset_of!(RenderHeader, scale)),
-        ]
-        .iter()
-        .map(|(n, o)| {
-            (
-                n.to_string(),
-                if *n == "lattice" {
-                    0
-                } else {
-                    (lattice + o) as u32
-                },
-            )
-        })
-        .collect();
-        assert_eq!(m, expect, "RenderParams in {entry}");
-    }
-    for (entry, lattice) in [
-        ("bake_2pp.wgsl", std::mem::size_of::<SlabParams>()),
-        ("bake_dpp.wgsl", std::mem::size_of::<DppParams>()),
-    ] {
-        let (size, m) = wgsl_layout(entry, "BakeParams");
-        assert_eq!(size as usize, lattice + std::mem::size_of::<BakeHeader>());
-        let expect: Vec<(String, u32)> = [
-            ("lattice", 0),
-            (
-                "voxel_from_beam",
-                std::mem::offset_of!(BakeHeader, voxel_from_beam),
-            ),
-            ("dims", std::mem::offset_of!(BakeHeader, dims)),
-            (
-                "first_window",
-                std::mem::offset_of!(BakeHeader, first_window),
-            ),
-            ("n_windows", std::mem::offset_of!(BakeHeader, n_windows)),
-            ("block_start", std::mem::offset_of!(BakeHeader, block_start)),
-            ("step_vox", std::mem::offset_of!(BakeHeader, step_vox)),
-        ]
-        .iter()
-        .map(|(n, o)| {
-            (
-                n.to_string(),
-                if *n == "lattice" {
-                    0
-                } else {
-                    (lattice + o) as u32
-                },
-            )
-        })
-        .collect();
-        assert_eq!(m, expect, "BakeParams in {entry}");
+        for (kind, lattice) in lattices {
+            let entry = format!("{stage}_{kind}.wgsl");
+            let (size, m) = wgsl_layout(&entry, name);
+            assert_eq!(size as usize, lattice + header_size, "{name} in {entry}");
+            let expect: Vec<(String, u32)> = std::iter::once(("lattice".to_string(), 0))
+                .chain(
+                    header
+                        .iter()
+                        .map(|(n, o)| (n.to_string(), (lattice + o) as u32)),
+                )
+                .collect();
+            assert_eq!(m, expect, "{name} in {entry}");
+        }
     }
 }

@@ -140,7 +140,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         volume: &gv,
         step_vox: a.step,
     };
-    let session = FieldSession::open(dev, q, &field_path, Some(&vol))?;
+    // No fallback here: the CT is already on the device for the ray-march row.
+    let session = FieldSession::open(dev, q, &field_path, None)?;
     let lightfield = session.projector(dev, q);
     let projectors: [(&str, &dyn Projector); 3] = [
         ("exact", &exact),

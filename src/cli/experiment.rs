@@ -514,9 +514,8 @@ impl FrameRun<'_> {
                 )?;
                 bake_s += rep.seconds;
             }
-            let mut session =
-                FieldSession::open_with(dev, q, &path, Some(self.vol), self.renderers)?;
-            session.fallback_step_vox = self.opts.step_vox;
+            // `field_matches` or the bake has tied the field to this CT; no fallback is used.
+            let session = FieldSession::open_with(dev, q, &path, None, self.renderers)?;
             let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), false)?;
             let ag = compare(&img, self.truth);
             eprintln!(

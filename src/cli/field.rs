@@ -11,7 +11,6 @@ use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::lightfield::bake::{self, BakeCt, BakeOptions, BakeReport, GpuBaker};
-use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::layout::{
     DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
 };
@@ -19,7 +18,6 @@ use lfdrr::lightfield::plan::{
     ct_z_range_beam, format_candidates, format_dpp_candidates, plan_2pp, plan_dpp, DppPlanOptions,
     PlanOptions,
 };
-use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
@@ -483,24 +481,22 @@ pub fn render_field(
     if fallback && ct.is_none() {
         anyhow::bail!("--fallback raymarch needs --ct");
     }
-    let t = Instant::now();
-    let field = AnyField::open(path, ct)?;
-    let geo = geometry.for_field(field.common())?;
-    tracing::info!(
-        "opened {} ({}, {} samples, {:.1} MiB on disk) in {:.2} s",
-        path.display(),
-        field.common().parameterization,
-        field.total_samples(),
-        field.bytes_on_disk() as f64 / 1048576.0,
-        t.elapsed().as_secs_f64()
-    );
+    let meta = lfdrr::lightfield::field::read_common_meta(path)?;
+    let geo = geometry.for_field(&meta)?;
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let t = Instant::now();
-    let mut session =
-        FieldSession::of_field(&ctx.device, &ctx.queue, field, ct, &Renderers::default())?;
+    // Opened (and checked against the CT) once, then uploaded.
+    let mut session = FieldSession::open(&ctx.device, &ctx.queue, path, ct)?;
     session.fallback_step_vox = step;
-    tracing::info!("uploaded in {:.2} s", t.elapsed().as_secs_f64());
+    tracing::info!(
+        "opened {} ({}, {} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
+        path.display(),
+        session.meta.parameterization,
+        session.total_samples,
+        session.bytes_on_disk as f64 / 1048576.0,
+        t.elapsed().as_secs_f64()
+    );
     let (images, how) = session
         .render(&ctx.device, &ctx.queue, &geo, poses, fallback)
         .map_err(|e| match e {

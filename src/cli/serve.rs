@@ -113,6 +113,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
     let ctx = super::gpu()?;
     let adapter = ctx.adapter_line();
     tracing::info!("adapter: {adapter}");
+    let renderers = lfdrr::lightfield::render::Renderers::default();
     let mut loaded = Vec::new();
     for (i, (name, path)) in specs.iter().enumerate() {
         tracing::info!(
@@ -141,12 +142,13 @@ pub fn run(a: ServeArgs) -> Result<()> {
                 ),
             }
         };
-        loaded.push(service::load_field(
+        loaded.push(service::load_field_with(
             &ctx.device,
             &ctx.queue,
             name,
             path,
             ct,
+            &renderers,
         )?);
     }
     drop(cts);

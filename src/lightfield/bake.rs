@@ -387,13 +387,16 @@ pub fn bake_blocks(
 /// Writes `field`'s layout and metadata with other `samples` (e.g. a f32 bake quantized to f16)
 /// as a finished store at `path`, replacing one that exists.
 pub fn write_field<L: Layout>(path: &Path, field: &Field<L>, samples: &SampleData) -> Result<()> {
-    let f = field.with_samples(samples.clone())?;
+    let mut meta = field.meta.clone();
+    meta.common.sample_type = samples.sample_type().name().into();
+    meta.common.scale = samples.scale();
+    // `write_samples` refuses samples of another length than the layout's.
     write_samples(
         path,
-        f.layout.windows(),
-        f.layout.row_len(),
-        f.layout.total_samples(),
-        serde_json::to_value(&f.meta).expect("meta serializes"),
+        field.layout.windows(),
+        field.layout.row_len(),
+        field.layout.total_samples(),
+        serde_json::to_value(&meta).expect("meta serializes"),
         samples,
     )
 }

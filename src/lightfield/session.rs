@@ -39,8 +39,9 @@ pub fn method_name(how: RenderedBy, parameterization: &str) -> String {
 pub struct FieldSession {
     /// The attributes every parameterization shares (space, frame, parameterization, CT...).
     pub meta: CommonMeta,
-    /// The field as loaded (metadata, layout, samples on the host).
-    pub field: AnyField,
+    /// The layout's own attributes as its store holds them (the samples themselves live on the
+    /// device only: the host copy is dropped after the upload).
+    pub layout_attributes: serde_json::Value,
     pub bytes_on_disk: u64,
     pub total_samples: u64,
     /// Ray-march step of the fallback, voxels.
@@ -72,7 +73,7 @@ impl FieldSession {
     ) -> Result<Self> {
         // `AnyField::open` has checked the field against `ct`.
         let field = AnyField::open(path, ct)?;
-        Self::build(device, queue, field, ct, renderers)
+        Self::of_checked_field(device, queue, field, ct, renderers)
     }
 
     /// A session of a field already loaded (with `ct`: the CT it was baked from, for the
@@ -97,10 +98,12 @@ impl FieldSession {
                 ));
             }
         }
-        Self::build(device, queue, field, ct, renderers)
+        Self::of_checked_field(device, queue, field, ct, renderers)
     }
 
-    fn build(
+    /// [`FieldSession::of_field`] for a field already checked against `ct` (by
+    /// [`AnyField::open`]): the CT is not hashed again.
+    pub(crate) fn of_checked_field(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         field: AnyField,
@@ -123,7 +126,7 @@ impl FieldSession {
             bytes_on_disk: field.bytes_on_disk(),
             total_samples: field.total_samples(),
             fallback_step_vox: STEP_DEFAULT_VOX,
-            field,
+            layout_attributes: field.layout_attributes(),
             gpu,
             renderer,
             fallback,

@@ -26,6 +26,7 @@ use glam::{DMat4, DVec3};
 use crate::lightfield::field::AnyField;
 use crate::lightfield::field::CtMeta;
 use crate::lightfield::plan::{sample_lines, summarize_eps1};
+use crate::lightfield::render::Renderers;
 use crate::lightfield::session::FieldSession;
 use crate::volume::Volume;
 pub use api::{FieldInfo, Limits};
@@ -194,6 +195,18 @@ pub fn load_field(
     path: &Path,
     ct: Option<&Volume>,
 ) -> Result<LoadedField, ServiceError> {
+    load_field_with(device, queue, name, path, ct, &Renderers::default())
+}
+
+/// [`load_field`] with the render pipelines of `renderers`, shared by every field of a kind.
+pub fn load_field_with(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    name: &str,
+    path: &Path,
+    ct: Option<&Volume>,
+    renderers: &Renderers,
+) -> Result<LoadedField, ServiceError> {
     check_name(name)?;
     let wrap = |source| ServiceError::Field {
         name: name.into(),
@@ -201,7 +214,11 @@ pub fn load_field(
         source,
     };
     let t = Instant::now();
-    let session = FieldSession::open(device, queue, path, ct).map_err(wrap)?;
+    // Opened once: the error estimate needs the layout, the session only the device copy.
+    let field = AnyField::open(path, ct).map_err(wrap)?;
+    let error_estimate = error_estimate(path, &field);
+    let session =
+        FieldSession::of_checked_field(device, queue, field, ct, renderers).map_err(wrap)?;
     let meta = &session.meta;
     let info = FieldInfo {
         name: name.into(),
@@ -209,14 +226,14 @@ pub fn load_field(
         parameterization: meta.parameterization.clone(),
         space: meta.space,
         frame: meta.frame,
-        layout: session.field.layout_attributes(),
+        layout: session.layout_attributes.clone(),
         samples: session.total_samples,
         sample_type: meta.sample_type.clone(),
         bytes_on_disk: session.bytes_on_disk,
         bytes_on_device: session.device_bytes(),
         ct_hash: meta.ct.content_hash.clone(),
         has_ct: session.has_ct(),
-        error_estimate: error_estimate(path, &session.field),
+        error_estimate,
     };
     tracing::info!(
         "field `{name}`: {} ({} samples {}, {:.1} MiB on disk, {:.1} MiB on the device{}) in {:.2} s",

@@ -31,22 +31,8 @@ pub fn constant_volume(dims: [usize; 3], spacing_mm: [f64; 3], hu: f32) -> Volum
     Volume::new(dims, spacing_mm, origin, DMat3::IDENTITY, vec![hu; n], None).unwrap()
 }
 
-/// A deterministic pseudo-random stream in [0, 1).
-pub struct Rng(pub u64);
-
-impl Rng {
-    pub fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-}
+/// A deterministic pseudo-random stream in [0, 1): the library's SplitMix64.
+pub use lfdrr::geometry::space::SplitMix as Rng;
 
 /// A volume of random HU in [-1000, 2000] with the given geometry.
 pub fn random_volume(
