@@ -9,6 +9,8 @@
 //! - `volume`: the CT volume and its readers (NIfTI, MetaImage, DICOM) and phantoms.
 //! - `render`: the exact CPU reference and the GPU ray-march.
 //! - `lightfield`: layouts, planners, bakers, the Zarr store and the light-field renderers.
+//! - `register`: 2D/3D registration of X-rays on DRRs of any projector (similarity measures on
+//!   the GPU and their CPU twins, Nelder-Mead coarse to fine).
 //! - `service`: the HTTP DRR service (baked light fields, ray-march fallback).
 //! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
 //!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
@@ -23,6 +25,7 @@ pub mod lightfield;
 pub mod metrics;
 pub mod output;
 pub mod physics;
+pub mod register;
 pub mod render;
 pub mod service;
 pub mod volume;

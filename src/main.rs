@@ -7,6 +7,8 @@ mod cli;
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
+    // Before any thread starts: keeps Mesa's XDG_RUNTIME_DIR complaint out of the output.
+    lfdrr::gpu::context::quiet_headless_runtime_dir();
     let args = cli::Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new("lfdrr=info,wgpu_core=warn,wgpu_hal=error")

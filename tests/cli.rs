@@ -282,3 +282,25 @@ fn render_bake_and_render_from_the_field() {
     assert!(!ok && err.contains("exists"), "{err}");
     let _ = std::fs::remove_dir_all(d);
 }
+
+#[test]
+fn mesa_runtime_dir_noise_stays_out_of_the_output() {
+    // Mesa prints `error: XDG_RUNTIME_DIR is invalid or not set` when the variable is unset;
+    // lfdrr points it at a private directory first, so a new user sees no false error.
+    let out = lfdrr()
+        .arg("info")
+        .env_remove("XDG_RUNTIME_DIR")
+        .output()
+        .expect("lfdrr runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("XDG_RUNTIME_DIR"), "Mesa noise in: {err}");
+    // A value the user set is left alone (and a valid one is quiet too).
+    let d = tmp("xdg");
+    let out = lfdrr()
+        .arg("info")
+        .env("XDG_RUNTIME_DIR", &d)
+        .output()
+        .expect("lfdrr runs");
+    assert!(out.status.success());
+}

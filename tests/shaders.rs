@@ -97,7 +97,23 @@ fn every_host_mirror_matches_naga_layout() {
     use lfdrr::lightfield::layout::dpp::DppParams;
     use lfdrr::lightfield::layout::two_plane::SlabParams;
     use lfdrr::lightfield::layout::{BakeHeader, FanBeam, RenderHeader, WindowGpu};
+    use lfdrr::register::similarity::SimParams;
     use lfdrr::render::raymarch::{FanParams, MarchParams};
+    check_mirror!(
+        "similarity.wgsl",
+        "SimParams",
+        SimParams,
+        [
+            cols,
+            rows,
+            n_images,
+            measure,
+            groups_per_image,
+            _pad0,
+            _pad1,
+            _pad2
+        ]
+    );
     check_mirror!(
         "raymarch.wgsl",
         "MarchParams",

@@ -45,6 +45,9 @@ enum Experiment {
     /// Spread of one pose's DRR across light fields baked in different frames (2PP, DPP,
     /// DPP-equal-area at the same byte budget); writes a Markdown table and a CSV.
     ViewDependence(ViewDependenceArgs),
+    /// Registration with light-field DRRs against the ray-march: success rates, mTRE, time per
+    /// registration, similarity landscapes; writes a Markdown report and CSVs.
+    Registration(super::experiment_registration::RegistrationArgs),
 }
 
 #[derive(Args)]
@@ -95,13 +98,14 @@ pub struct ViewDependenceArgs {
 pub fn run(a: ExperimentArgs) -> Result<()> {
     match a.which {
         Experiment::ViewDependence(v) => view_dependence(v),
+        Experiment::Registration(r) => super::experiment_registration::run(r),
     }
 }
 
 /// `vol` with its water-equivalent density averaged over `n x n` in-plane voxel blocks (the HU
 /// written back so that `water_density` returns the average); the block centres keep the
 /// geometry exact.
-fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
+pub(super) fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
     if n <= 1 {
         return Ok(vol.clone());
     }

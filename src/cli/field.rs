@@ -46,28 +46,9 @@ pub fn space(a: SpaceArgs) -> Result<()> {
     Ok(())
 }
 
-/// Parses `512MiB`, `1GiB`, `300MB`, `1000000` into bytes.
+/// Parses `512MiB`, `1GiB`, `300MB`, `1000000` into bytes (the library's parser).
 pub fn parse_bytes(s: &str) -> Result<u64> {
-    let t = s.trim();
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(t.len());
-    let (num, unit) = t.split_at(split);
-    let v: f64 = num
-        .parse()
-        .map_err(|_| anyhow::anyhow!("`{s}`: not a size (e.g. 512MiB)"))?;
-    let mult = match unit.trim().to_ascii_lowercase().as_str() {
-        "" | "b" => 1.0,
-        "kib" => 1024.0,
-        "mib" => 1024.0 * 1024.0,
-        "gib" => 1024.0 * 1024.0 * 1024.0,
-        "kb" => 1e3,
-        "mb" => 1e6,
-        "gb" => 1e9,
-        u => anyhow::bail!("`{s}`: unknown unit `{u}` (B, KiB, MiB, GiB, kB, MB, GB)"),
-    };
-    anyhow::ensure!(v > 0.0, "`{s}`: must be > 0");
-    Ok((v * mult) as u64)
+    Ok(lfdrr::lightfield::plan::parse_bytes(s)?)
 }
 
 /// A light-field parameterization.

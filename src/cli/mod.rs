@@ -3,7 +3,9 @@
 mod bench;
 mod demo;
 mod experiment;
+mod experiment_registration;
 mod field;
+mod register;
 mod render;
 mod serve;
 
@@ -41,6 +43,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Render DRRs of a CT (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, or a DICOM series directory).
     Render(render::RenderArgs),
+    /// Register one or two X-rays: the patient pose at which DRRs match them.
+    Register(register::RegisterArgs),
     /// Speed against error: every method on a CT at the reference geometry; writes a table.
     Bench(bench::BenchArgs),
     /// Describe a projection space (built-in `reference`, `quality-test`, or a TOML file).
@@ -275,6 +279,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Demo(a) => demo::run(a),
         Command::Render(a) => render::run(a),
+        Command::Register(a) => register::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Space(a) => field::space(a),
         Command::Bake(a) => field::bake(a),

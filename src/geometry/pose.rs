@@ -59,6 +59,31 @@ impl Pose {
         )
     }
 
+    /// The pose of a rigid motion matrix (inverse of [`Pose::beam_from_moved`]): the angles of
+    /// `R = Rz Ry Rx` (ry in [-90, 90] degrees) and the translation.
+    pub fn from_beam_from_moved(m: &DMat4) -> Self {
+        let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
+        // Column 0 of Rz(c) Ry(b) Rx(a) is (cb cc, cb sc, -sb); row 2 is (-sb, cb sa, cb ca).
+        let ry = (-x.z).clamp(-1.0, 1.0).asin();
+        let rx = y.z.atan2(z.z);
+        let rz = x.y.atan2(x.x);
+        Pose::new(
+            [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()],
+            m.w_axis.truncate().to_array(),
+        )
+    }
+
+    /// Mean target registration error (mm) of `self` against `truth` over `points` (beam
+    /// frame, mm): the mean distance between where each motion takes each point.
+    pub fn mtre_mm(&self, truth: &Pose, points: &[DVec3]) -> f64 {
+        let (a, b) = (self.beam_from_moved(), truth.beam_from_moved());
+        points
+            .iter()
+            .map(|p| (a.transform_point3(*p) - b.transform_point3(*p)).length())
+            .sum::<f64>()
+            / points.len().max(1) as f64
+    }
+
     /// Rotation angle of `R` (degrees, about whichever axis), what the projection space bounds.
     pub fn rotation_angle_deg(&self) -> f64 {
         let r = self.rotation();
@@ -157,6 +182,27 @@ mod tests {
         let p = Pose::new([0.0, 0.0, 90.0], [1.0, 2.0, 3.0]);
         let moved = p.beam_from_moved().transform_point3(DVec3::X);
         assert!((moved - DVec3::new(1.0, 3.0, 3.0)).length() < 1e-12);
+    }
+
+    #[test]
+    fn matrix_round_trips_to_the_pose() {
+        for p in [
+            Pose::new([3.0, -4.0, 5.0], [1.0, -2.0, 3.0]),
+            Pose::new([-60.0, 80.0, 170.0], [0.0; 3]),
+            Pose::IDENTITY,
+        ] {
+            let q = Pose::from_beam_from_moved(&p.beam_from_moved());
+            for i in 0..3 {
+                assert!(
+                    (q.rotation_deg[i] - p.rotation_deg[i]).abs() < 1e-9,
+                    "{p} -> {q}"
+                );
+                assert!((q.translation_mm[i] - p.translation_mm[i]).abs() < 1e-12);
+            }
+        }
+        let p = Pose::new([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]);
+        let pts = [DVec3::ZERO];
+        assert!((p.mtre_mm(&Pose::IDENTITY, &pts) - 2.0).abs() < 1e-12);
     }
 
     #[test]

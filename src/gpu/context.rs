@@ -14,6 +14,31 @@ pub struct GpuContext {
     pub info: wgpu::AdapterInfo,
 }
 
+/// Mesa's window-system probing prints `error: XDG_RUNTIME_DIR is invalid or not set in the
+/// environment.` at every adapter enumeration when the variable is unset (headless machines,
+/// containers, CI): not an error for lfdrr, which never opens a window, but it reads like one.
+/// When the variable is unset (and only then), this points it at a private directory
+/// (`$TMPDIR/lfdrr-runtime-$USER`, mode 0700); a value the user set is never touched. Call it
+/// before other threads read the environment (the CLI's `main`, a test's first device).
+pub fn quiet_headless_runtime_dir() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+    let dir = std::env::temp_dir().join(format!("lfdrr-runtime-{user}"));
+    if std::fs::create_dir_all(&dir).is_err() {
+        return;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_err() {
+            return;
+        }
+    }
+    std::env::set_var("XDG_RUNTIME_DIR", &dir);
+}
+
 impl GpuContext {
     /// Creates a headless device. Errors clearly when no adapter exists (e.g. lavapipe missing).
     pub fn new_headless() -> Result<Self> {

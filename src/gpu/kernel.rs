@@ -246,6 +246,38 @@ impl Kernel {
         queue: &wgpu::Queue,
         d: &Dispatch,
     ) -> Result<Vec<f32>> {
+        if d.out_bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let (_, staging) = self.submit(device, queue, d, true)?;
+        let staging = staging.expect("a staging buffer when reading back");
+        readback::map_and_read(device, &staging, d.out_bytes)
+    }
+
+    /// Runs one [`Dispatch`] and leaves its output on the device: the returned buffer (pooled,
+    /// `STORAGE | COPY_SRC`, at least `out_bytes` long) holds it until this kernel's next
+    /// dispatch, and later submissions on `queue` see it (a reduction reads it in place, e.g.
+    /// the registration's similarity, so that only scores come back).
+    pub fn run_on_device(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        d: &Dispatch,
+    ) -> Result<wgpu::Buffer> {
+        if d.out_bytes == 0 {
+            return Err(Error::param("pixels", "an empty output"));
+        }
+        Ok(self.submit(device, queue, d, false)?.0)
+    }
+
+    /// Checks, binds, dispatches and (with `readback`) copies the output to a staging buffer.
+    fn submit(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        d: &Dispatch,
+        readback: bool,
+    ) -> Result<(wgpu::Buffer, Option<wgpu::Buffer>)> {
         let Dispatch {
             variant,
             uniform,
@@ -254,9 +286,6 @@ impl Kernel {
             resident,
             groups,
         } = *d;
-        if out_bytes == 0 {
-            return Ok(Vec::new());
-        }
         check_storage(device, out_bytes, &format!("{} output", self.label))?;
         check_storage(
             device,
@@ -272,7 +301,7 @@ impl Kernel {
         );
         let pipeline = &self.pipelines[variant];
         let mut pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
-        let staging = with_validation(device, &self.label, || {
+        with_validation(device, &self.label, || {
             let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("lfdrr uniform"),
                 contents: uniform,
@@ -286,13 +315,15 @@ impl Kernel {
                 "lfdrr output",
                 wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             );
-            let staging = pooled(
-                device,
-                &mut pool.staging,
-                out_bytes,
-                "lfdrr readback",
-                wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
-            );
+            let staging = readback.then(|| {
+                pooled(
+                    device,
+                    &mut pool.staging,
+                    out_bytes,
+                    "lfdrr readback",
+                    wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+                )
+            });
             let mut all = vec![
                 Res::Buffer(&uniform),
                 Res::Buffer(&records),
@@ -321,11 +352,12 @@ impl Kernel {
                 pass.set_bind_group(0, &bind, &[]);
                 pass.dispatch_workgroups(groups[0].max(1), groups[1].max(1), groups[2].max(1));
             }
-            enc.copy_buffer_to_buffer(&out, 0, &staging, 0, out_bytes);
+            if let Some(staging) = &staging {
+                enc.copy_buffer_to_buffer(&out, 0, staging, 0, out_bytes);
+            }
             queue.submit([enc.finish()]);
-            staging
-        })?;
-        readback::map_and_read(device, &staging, out_bytes)
+            (out, staging)
+        })
     }
 }
 

@@ -13,6 +13,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/render_2pp.wgsl"),
     ),
     (
+        "similarity.wgsl",
+        include_str!("../../shaders/similarity.wgsl"),
+    ),
+    (
         "shared/params.wgsl",
         include_str!("../../shaders/shared/params.wgsl"),
     ),

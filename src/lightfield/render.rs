@@ -163,6 +163,46 @@ impl FieldRenderer {
         cols: u32,
         rows: u32,
     ) -> Result<Vec<f32>> {
+        let per = self.check(device, field, cols, rows)?;
+        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
+        for chunk in fans.chunks(per) {
+            out.extend(
+                self.with_dispatch(field, chunk, cols, rows, |k, d| k.run(device, queue, d))?,
+            );
+        }
+        Ok(out)
+    }
+
+    /// [`FieldRenderer::render`] left on the device, in one dispatch: the buffer holding the
+    /// images one after the other (valid until this renderer's next render), or `None` when
+    /// they need more than one dispatch.
+    pub fn render_on_device(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: &GpuField,
+        fans: &[FanBeam],
+        cols: u32,
+        rows: u32,
+    ) -> Result<Option<wgpu::Buffer>> {
+        let per = self.check(device, field, cols, rows)?;
+        if fans.is_empty() || fans.len() > per {
+            return Ok(None);
+        }
+        self.with_dispatch(field, fans, cols, rows, |k, d| {
+            k.run_on_device(device, queue, d)
+        })
+        .map(Some)
+    }
+
+    /// Checks the field is of this renderer's kind; the number of images one dispatch may hold.
+    fn check(
+        &self,
+        device: &wgpu::Device,
+        field: &GpuField,
+        cols: u32,
+        rows: u32,
+    ) -> Result<usize> {
         if field.shader != self.shader {
             return Err(Error::param(
                 "field",
@@ -172,7 +212,18 @@ impl FieldRenderer {
                 ),
             ));
         }
-        let per = images_per_dispatch(device, cols, rows, self.shader)?;
+        images_per_dispatch(device, cols, rows, self.shader)
+    }
+
+    /// One dispatch of `fans` (at most what [`FieldRenderer::check`] allows).
+    fn with_dispatch<R>(
+        &self,
+        field: &GpuField,
+        fans: &[FanBeam],
+        cols: u32,
+        rows: u32,
+        then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
+    ) -> Result<R> {
         let variant = SAMPLE_TYPES
             .iter()
             .position(|t| *t == field.sample_type)
@@ -181,31 +232,26 @@ impl FieldRenderer {
         for p in 0..MAX_PAGES as usize {
             resident.push(Res::Buffer(field.pages.get(p).unwrap_or(&self.dummy)));
         }
-        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
-        for chunk in fans.chunks(per) {
-            let n = chunk.len() as u32;
-            let header = RenderHeader {
-                cols,
-                rows,
-                n_fans: n,
-                scale: field.scale,
-            };
-            let uniform = [&field.lattice[..], bytemuck::bytes_of(&header)].concat();
-            debug_assert_eq!(uniform.len(), field.lattice.len() + 16);
-            out.extend(self.kernel.run(
-                device,
-                queue,
-                &Dispatch {
-                    variant,
-                    uniform: &uniform,
-                    records: bytemuck::cast_slice(chunk),
-                    out_bytes: cols as u64 * rows as u64 * 4 * n as u64,
-                    resident: &resident,
-                    groups: [cols.div_ceil(8), rows.div_ceil(8), n],
-                },
-            )?);
-        }
-        Ok(out)
+        let n = fans.len() as u32;
+        let header = RenderHeader {
+            cols,
+            rows,
+            n_fans: n,
+            scale: field.scale,
+        };
+        let uniform = [&field.lattice[..], bytemuck::bytes_of(&header)].concat();
+        debug_assert_eq!(uniform.len(), field.lattice.len() + 16);
+        then(
+            &self.kernel,
+            &Dispatch {
+                variant,
+                uniform: &uniform,
+                records: bytemuck::cast_slice(fans),
+                out_bytes: cols as u64 * rows as u64 * 4 * n as u64,
+                resident: &resident,
+                groups: [cols.div_ceil(8), rows.div_ceil(8), n],
+            },
+        )
     }
 }
 

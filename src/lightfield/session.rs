@@ -188,6 +188,31 @@ impl FieldSession {
         }
     }
 
+    /// The light field with the ray-march of the loaded CT as its fallback, as one
+    /// [`Projector`]; refused when no CT is loaded.
+    pub fn projector_with_fallback<'a>(
+        &'a self,
+        device: &'a wgpu::Device,
+        queue: &'a wgpu::Queue,
+    ) -> Result<WithFallback<LightFieldProjector<'a>, Raymarch<'a>>> {
+        let Some((march, volume)) = self.fallback.as_ref() else {
+            return Err(Error::param(
+                "fallback",
+                "the ray-march fallback needs the CT the field was baked from; none is loaded",
+            ));
+        };
+        Ok(WithFallback {
+            primary: self.projector(device, queue),
+            fallback: Raymarch {
+                device,
+                queue,
+                march,
+                volume,
+                step_vox: self.fallback_step_vox,
+            },
+        })
+    }
+
     /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage;
     /// with `fallback`, poses outside the space are ray-marched through the CT (which must be
     /// loaded). Returns per pose how it was rendered.
@@ -219,6 +244,14 @@ impl FieldSession {
     }
 }
 
+/// The fans of `poses` in the beam (light-field) frame.
+fn fans_beam(geo: &BeamGeometry, poses: &[Pose]) -> Vec<FanBeam> {
+    poses
+        .iter()
+        .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
+        .collect()
+}
+
 /// A resident light field as a [`Projector`]: every pose must lie in its projection space.
 pub struct LightFieldProjector<'a> {
     device: &'a wgpu::Device,
@@ -245,10 +278,7 @@ impl Projector for LightFieldProjector<'_> {
         }
         let s = self.session;
         let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let fans: Vec<FanBeam> = poses
-            .iter()
-            .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
-            .collect();
+        let fans = fans_beam(geo, poses);
         let out = s
             .renderer
             .render(self.device, self.queue, &s.gpu, &fans, cols, rows)?;
@@ -265,5 +295,25 @@ impl Projector for LightFieldProjector<'_> {
             }
         }
         Ok(out)
+    }
+
+    fn project_on_device(
+        &self,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+    ) -> Result<Option<wgpu::Buffer>> {
+        for p in poses {
+            self.check(geo, p)?;
+        }
+        let s = self.session;
+        let fans = fans_beam(geo, poses);
+        s.renderer.render_on_device(
+            self.device,
+            self.queue,
+            &s.gpu,
+            &fans,
+            geo.detector.cols,
+            geo.detector.rows,
+        )
     }
 }

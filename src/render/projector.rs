@@ -25,6 +25,19 @@ pub trait Projector {
     /// The WEPL (mm) images of `poses` under `geo`, concatenated, each row-major with row 0 at
     /// the top; in as few submissions as the device allows.
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>>;
+
+    /// The same images left on the GPU, in one submission: a buffer holding them one after the
+    /// other (valid until this projector's next render), for a reduction that reads them in place
+    /// (the registration's similarity). `None` where this projector renders on the host, or
+    /// where the images need more than one dispatch: call [`Projector::project`] then. Pixels
+    /// are not checked for NaN here; the consumer must (the similarity counts them).
+    fn project_on_device(
+        &self,
+        _geo: &BeamGeometry,
+        _poses: &[Pose],
+    ) -> Result<Option<wgpu::Buffer>> {
+        Ok(None)
+    }
 }
 
 impl Projector for ExactRenderer {
@@ -50,6 +63,16 @@ pub struct Raymarch<'a> {
     pub step_vox: f32,
 }
 
+impl Raymarch<'_> {
+    /// The fans of `poses` in the volume's voxel frame.
+    fn fans(&self, geo: &BeamGeometry, poses: &[Pose]) -> Vec<FanParams> {
+        poses
+            .iter()
+            .map(|p| FanParams::new(&self.volume.voxel_from_world, &geo.ray_fan(p)))
+            .collect()
+    }
+}
+
 impl Projector for Raymarch<'_> {
     fn name(&self) -> String {
         format!(
@@ -60,11 +83,24 @@ impl Projector for Raymarch<'_> {
         )
     }
 
+    fn project_on_device(
+        &self,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+    ) -> Result<Option<wgpu::Buffer>> {
+        let fans = self.fans(geo, poses);
+        self.march.render_on_device(
+            self.device,
+            self.queue,
+            self.volume,
+            &fans,
+            [geo.detector.cols, geo.detector.rows],
+            self.step_vox,
+        )
+    }
+
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
-        let fans: Vec<FanParams> = poses
-            .iter()
-            .map(|p| FanParams::new(&self.volume.voxel_from_world, &geo.ray_fan(p)))
-            .collect();
+        let fans = self.fans(geo, poses);
         self.march.render(
             self.device,
             self.queue,
@@ -139,5 +175,28 @@ impl<P: Projector, F: Projector> Projector for WithFallback<P, F> {
 
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
         Ok(self.project_marked(geo, poses)?.0)
+    }
+
+    /// On the device when one projector serves every pose; `None` for a mixed batch.
+    fn project_on_device(
+        &self,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+    ) -> Result<Option<wgpu::Buffer>> {
+        let mut primary = 0;
+        for p in poses {
+            match self.primary.check(geo, p) {
+                Ok(()) => primary += 1,
+                Err(crate::Error::OutsideSpace(_)) => self.fallback.check(geo, p)?,
+                Err(e) => return Err(e),
+            }
+        }
+        if primary == poses.len() {
+            self.primary.project_on_device(geo, poses)
+        } else if primary == 0 {
+            self.fallback.project_on_device(geo, poses)
+        } else {
+            Ok(None)
+        }
     }
 }

@@ -346,7 +346,7 @@ impl MarchKernel {
     }
 
     /// One dispatch over `volume` (uniform, records, output bytes, workgroups: see
-    /// [`Dispatch`]; the volume's texture and sampler are bound here).
+    /// [`Dispatch`]; the volume's texture and sampler are bound here), read back.
     pub fn run(
         &self,
         device: &wgpu::Device,
@@ -356,6 +356,45 @@ impl MarchKernel {
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<Vec<f32>> {
+        self.with_dispatch(
+            device,
+            volume,
+            (uniform, records),
+            out_bytes,
+            groups,
+            |k, d| k.run(device, queue, d),
+        )
+    }
+
+    /// [`MarchKernel::run`] with the output left on the device ([`Kernel::run_on_device`]).
+    pub fn run_on_device(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        (uniform, records): (&[u8], &[u8]),
+        out_bytes: u64,
+        groups: [u32; 3],
+    ) -> Result<wgpu::Buffer> {
+        self.with_dispatch(
+            device,
+            volume,
+            (uniform, records),
+            out_bytes,
+            groups,
+            |k, d| k.run_on_device(device, queue, d),
+        )
+    }
+
+    fn with_dispatch<R>(
+        &self,
+        device: &wgpu::Device,
+        volume: &GpuVolume,
+        (uniform, records): (&[u8], &[u8]),
+        out_bytes: u64,
+        groups: [u32; 3],
+        then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
+    ) -> Result<R> {
         if self.sampling == Sampling::Hardware
             && volume.format == TexelFormat::R32Float
             && !device
@@ -371,9 +410,8 @@ impl MarchKernel {
         if let Some(s) = &self.sampler {
             resident.push(Res::Sampler(s));
         }
-        self.kernel.run(
-            device,
-            queue,
+        then(
+            &self.kernel,
             &Dispatch {
                 variant: 0,
                 uniform,
@@ -419,41 +457,90 @@ impl GpuRaymarcher {
         [cols, rows]: [u32; 2],
         step_vox: f32,
     ) -> Result<Vec<f32>> {
+        let per_dispatch = self.check(device, [cols, rows], step_vox)?;
+        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
+        for chunk in fans.chunks(per_dispatch) {
+            let (params, bytes, groups) = Self::dispatch_of(volume, chunk, [cols, rows], step_vox);
+            out.extend(self.inner.run(
+                device,
+                queue,
+                volume,
+                (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk)),
+                bytes,
+                groups,
+            )?);
+        }
+        Ok(out)
+    }
+
+    /// [`GpuRaymarcher::render`] left on the device, in one dispatch: the buffer holding the
+    /// images one after the other (valid until this ray-marcher's next render), or `None` when
+    /// they need more than one dispatch.
+    pub fn render_on_device(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        volume: &GpuVolume,
+        fans: &[FanParams],
+        [cols, rows]: [u32; 2],
+        step_vox: f32,
+    ) -> Result<Option<wgpu::Buffer>> {
+        let per_dispatch = self.check(device, [cols, rows], step_vox)?;
+        if fans.is_empty() || fans.len() > per_dispatch {
+            return Ok(None);
+        }
+        let (params, bytes, groups) = Self::dispatch_of(volume, fans, [cols, rows], step_vox);
+        self.inner
+            .run_on_device(
+                device,
+                queue,
+                volume,
+                (bytemuck::bytes_of(&params), bytemuck::cast_slice(fans)),
+                bytes,
+                groups,
+            )
+            .map(Some)
+    }
+
+    /// Checks the step; the number of images one dispatch may hold.
+    fn check(&self, device: &wgpu::Device, [cols, rows]: [u32; 2], step_vox: f32) -> Result<usize> {
         if !(step_vox.is_finite() && step_vox > 0.0) {
             return Err(Error::param(
                 "step",
                 format!("{step_vox} voxels: must be > 0"),
             ));
         }
-        let per_dispatch = images_per_dispatch(device, cols, rows, "the ray-march")?;
-        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
-        for chunk in fans.chunks(per_dispatch) {
-            let n = chunk.len() as u32;
-            let params = MarchParams {
-                dims: [
-                    volume.dims[0] as u32,
-                    volume.dims[1] as u32,
-                    volume.dims[2] as u32,
-                    0,
-                ],
-                cols,
-                rows,
-                n_fans: n,
-                _pad0: 0,
-                step_vox,
-                _pad1: 0.0,
-                _pad2: 0.0,
-                _pad3: 0.0,
-            };
-            out.extend(self.inner.run(
-                device,
-                queue,
-                volume,
-                (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk)),
-                cols as u64 * rows as u64 * 4 * n as u64,
-                [cols.div_ceil(8), rows.div_ceil(8), n],
-            )?);
-        }
-        Ok(out)
+        images_per_dispatch(device, cols, rows, "the ray-march")
+    }
+
+    /// The uniform, output bytes and workgroups of one dispatch of `fans`.
+    fn dispatch_of(
+        volume: &GpuVolume,
+        fans: &[FanParams],
+        [cols, rows]: [u32; 2],
+        step_vox: f32,
+    ) -> (MarchParams, u64, [u32; 3]) {
+        let n = fans.len() as u32;
+        let params = MarchParams {
+            dims: [
+                volume.dims[0] as u32,
+                volume.dims[1] as u32,
+                volume.dims[2] as u32,
+                0,
+            ],
+            cols,
+            rows,
+            n_fans: n,
+            _pad0: 0,
+            step_vox,
+            _pad1: 0.0,
+            _pad2: 0.0,
+            _pad3: 0.0,
+        };
+        (
+            params,
+            cols as u64 * rows as u64 * 4 * n as u64,
+            [cols.div_ceil(8), rows.div_ceil(8), n],
+        )
     }
 }

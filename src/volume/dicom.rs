@@ -111,7 +111,7 @@ pub fn read_series(dir: &Path) -> Result<Volume> {
 }
 
 /// The transfer syntaxes whose pixel data we can read as is.
-fn check_transfer_syntax(path: &Path, uid: &str) -> Result<()> {
+pub(crate) fn check_transfer_syntax(path: &Path, uid: &str) -> Result<()> {
     if uid == uids::IMPLICIT_VR_LITTLE_ENDIAN || uid == uids::EXPLICIT_VR_LITTLE_ENDIAN {
         return Ok(());
     }
@@ -141,12 +141,12 @@ fn check_transfer_syntax(path: &Path, uid: &str) -> Result<()> {
     ))
 }
 
-fn missing(path: &Path, name: &str, tag: Tag) -> Error {
+pub(crate) fn missing(path: &Path, name: &str, tag: Tag) -> Error {
     Error::format(path, format!("missing {name} {tag}"))
 }
 
 /// `n` numbers of a (multi-valued) numeric attribute.
-fn numbers(
+pub(crate) fn numbers(
     path: &Path,
     obj: &InMemDicomObject,
     tag: Tag,
@@ -166,7 +166,12 @@ fn numbers(
     Ok(v)
 }
 
-fn opt_number(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Result<Option<f64>> {
+pub(crate) fn opt_number(
+    path: &Path,
+    obj: &InMemDicomObject,
+    tag: Tag,
+    name: &str,
+) -> Result<Option<f64>> {
     match obj.get(tag) {
         None => Ok(None),
         // Type 2 attributes may be present but empty.
@@ -175,7 +180,7 @@ fn opt_number(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Resu
     }
 }
 
-fn uint(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Result<u32> {
+pub(crate) fn uint(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Result<u32> {
     let elem = obj.get(tag).ok_or_else(|| missing(path, name, tag))?;
     elem.to_int::<u32>().map_err(|e| {
         Error::format(
@@ -185,7 +190,7 @@ fn uint(path: &Path, obj: &InMemDicomObject, tag: Tag, name: &str) -> Result<u32
     })
 }
 
-fn text(obj: &InMemDicomObject, tag: Tag) -> Option<String> {
+pub(crate) fn text(obj: &InMemDicomObject, tag: Tag) -> Option<String> {
     obj.get(tag)
         .and_then(|e| e.to_str().ok())
         .map(|s| s.trim_end_matches(['\0', ' ']).trim().to_string())
@@ -194,10 +199,10 @@ fn text(obj: &InMemDicomObject, tag: Tag) -> Option<String> {
 /// Decodes one slice; `None` when the object has no pixel data (not an image).
 fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
     let obj: &InMemDicomObject = file;
-    let Some(pixel_data) = obj.get(tags::PIXEL_DATA) else {
+    if obj.get(tags::PIXEL_DATA).is_none() {
         tracing::debug!("{}: skipped, no pixel data", path.display());
         return Ok(None);
-    };
+    }
     check_transfer_syntax(
         path,
         file.meta().transfer_syntax().trim_end_matches(['\0', ' ']),
@@ -245,6 +250,32 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
         3,
     )?;
     let ps = numbers(path, obj, tags::PIXEL_SPACING, "PixelSpacing", 2)?;
+    let thickness = opt_number(path, obj, tags::SLICE_THICKNESS, "SliceThickness")?;
+    let (rows, cols, hu) = monochrome_pixels(path, obj)?;
+
+    Ok(Some(Slice {
+        path: path.to_path_buf(),
+        series_uid,
+        iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
+        ipp: DVec3::new(ipp[0], ipp[1], ipp[2]),
+        pixel_spacing: [ps[0], ps[1]],
+        rows,
+        cols,
+        thickness,
+        hu,
+    }))
+}
+
+/// The pixels of a single-frame monochrome image (`obj` read from `path`): Rows x Columns
+/// values, row-major, with RescaleSlope / RescaleIntercept applied (BitsStored masked, signed
+/// samples sign-extended). Uncompressed pixel data only; everything else is refused by name.
+pub(crate) fn monochrome_pixels(
+    path: &Path,
+    obj: &InMemDicomObject,
+) -> Result<(usize, usize, Vec<f32>)> {
+    let pixel_data = obj
+        .get(tags::PIXEL_DATA)
+        .ok_or_else(|| missing(path, "PixelData", tags::PIXEL_DATA))?;
     let rows = uint(path, obj, tags::ROWS, "Rows")? as usize;
     let cols = uint(path, obj, tags::COLUMNS, "Columns")? as usize;
     if rows == 0 || cols == 0 {
@@ -253,7 +284,6 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
             format!("Rows x Columns = {rows} x {cols}: empty image"),
         ));
     }
-    let thickness = opt_number(path, obj, tags::SLICE_THICKNESS, "SliceThickness")?;
     let slope = opt_number(path, obj, tags::RESCALE_SLOPE, "RescaleSlope")?.unwrap_or(1.0);
     let intercept =
         opt_number(path, obj, tags::RESCALE_INTERCEPT, "RescaleIntercept")?.unwrap_or(0.0);
@@ -325,17 +355,7 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
         })
         .collect();
 
-    Ok(Some(Slice {
-        path: path.to_path_buf(),
-        series_uid,
-        iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
-        ipp: DVec3::new(ipp[0], ipp[1], ipp[2]),
-        pixel_spacing: [ps[0], ps[1]],
-        rows,
-        cols,
-        thickness,
-        hu,
-    }))
+    Ok((rows, cols, hu))
 }
 
 /// Every slice must share the first one's orientation, pixel spacing and size.

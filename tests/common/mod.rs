@@ -8,6 +8,8 @@ use lfdrr::volume::Volume;
 
 /// A headless device; panics with a clear message when no adapter exists (never skips).
 pub fn gpu() -> GpuContext {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(lfdrr::gpu::context::quiet_headless_runtime_dir);
     match GpuContext::new_headless() {
         Ok(ctx) => {
             eprintln!("GPU test adapter: {}", ctx.adapter_line());

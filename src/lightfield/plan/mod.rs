@@ -27,6 +27,37 @@ pub use two_plane::{
     eps1_2pp, eps1_lattice, format_candidates, lattice_line, plan_2pp, Candidate2pp, PlanOptions,
 };
 
+/// Parses `512MiB`, `1GiB`, `300MB`, `1000000` into bytes.
+pub fn parse_bytes(s: &str) -> Result<u64> {
+    let t = s.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let v: f64 = num
+        .parse()
+        .map_err(|_| Error::param("size", format!("`{s}`: not a size (e.g. 512MiB)")))?;
+    let mult = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kib" => 1024.0,
+        "mib" => 1024.0 * 1024.0,
+        "gib" => 1024.0 * 1024.0 * 1024.0,
+        "kb" => 1e3,
+        "mb" => 1e6,
+        "gb" => 1e9,
+        u => {
+            return Err(Error::param(
+                "size",
+                format!("`{s}`: unknown unit `{u}` (B, KiB, MiB, GiB, kB, MB, GB)"),
+            ))
+        }
+    };
+    if !(v > 0.0 && v.is_finite()) {
+        return Err(Error::param("size", format!("`{s}`: must be > 0")));
+    }
+    Ok((v * mult) as u64)
+}
+
 /// The z_b extent `[z0, z1]` (mm, beam frame) of the CT's voxel box.
 pub fn ct_z_range_beam(vol: &Volume, ct_from_beam: &DMat4) -> [f64; 2] {
     let beam_from_ct = ct_from_beam.inverse();

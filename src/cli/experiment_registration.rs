@@ -1,0 +1,882 @@
+//! `lfdrr experiment registration`: does a light field register as well as the ray-march it
+//! replaces (thesis ch. 1: "the similarity function of a registration performed with a set of
+//! DRRs rendered using the light field technique should not be significantly different")?
+//!
+//! Targets are random poses inside the projection space; their X-rays come from the **exact**
+//! renderer on the full-resolution CT (piecewise-constant Siddon: another model than the
+//! trilinear ray-march that bakes the fields, which run on the in-plane downsampled CT), as
+//! intensity images with Poisson noise, a detector gain and an offset, converted back with the
+//! flat-field I0. Each method registers each target from random starts at a given distance
+//! (degrees and mm, inside the space), one view (gantry 0) and two (gantry 0 and 90). Reported
+//! per method: success rates (mTRE < 1 / 2 mm over a 9-point 100 mm cube about the isocenter),
+//! mTRE mean / median / p95, rotation and translation errors, DRRs and wall time per
+//! registration; and 1-D similarity landscapes along each degree of freedom through a true pose,
+//! with their local optima and RMS difference to the ray-march's.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use super::field::{parse_bytes, plan_config, plan_config_dpp};
+use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
+use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::layout::{DirGrid, DppLayout, Slab2ppLayout};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
+use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
+use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
+use lfdrr::render::exact::ExactRenderer;
+use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::volume::Volume;
+
+#[derive(Args)]
+pub struct RegistrationArgs {
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
+    #[arg(long)]
+    ct: PathBuf,
+    /// In-plane averaging of the CT for the ray-march and the bakes (the X-rays use the CT as
+    /// it is).
+    #[arg(long, default_value_t = 2)]
+    downsample: usize,
+    /// Projection space of the fields, of the targets and of the starts.
+    #[arg(long, default_value = "reference")]
+    space: String,
+    /// Methods, comma separated: `raymarch`, `2pp:BUDGET`, `dpp:BUDGET`,
+    /// `dpp-equal-area:BUDGET`.
+    #[arg(
+        long,
+        default_value = "raymarch,2pp:32MiB,2pp:128MiB,dpp-equal-area:32MiB,dpp-equal-area:128MiB"
+    )]
+    methods: String,
+    /// Sample type of the fields.
+    #[arg(long, default_value = "f16")]
+    sample: String,
+    /// Detector pixels (square) over the space's field; levels 4, 2, 1.
+    #[arg(long, default_value_t = 256)]
+    pixels: u32,
+    /// Random target poses.
+    #[arg(long, default_value_t = 20)]
+    targets: usize,
+    /// Targets the ray-march registers (the first ones; it is slow on a software adapter).
+    #[arg(long, default_value_t = 5)]
+    raymarch_targets: usize,
+    /// Start distances, comma separated: each D puts the start D degrees and D mm from the
+    /// truth (random directions, inside the space).
+    #[arg(long, default_value = "5,10")]
+    starts: String,
+    /// View counts, comma separated (1: gantry 0; 2: gantry 0 and 90).
+    #[arg(long, default_value = "1,2")]
+    views: String,
+    /// Similarity of the registrations (the landscapes show both).
+    #[arg(long, default_value = "ncc")]
+    similarity: String,
+    /// Photons per unattenuated pixel of the X-rays (Poisson noise).
+    #[arg(long, default_value_t = 1e4)]
+    photons: f64,
+    /// Detector gain and offset of the X-rays (intensity = gain * counts + offset).
+    #[arg(long, default_value_t = 0.8)]
+    gain: f64,
+    #[arg(long, default_value_t = 40.0)]
+    offset: f64,
+    /// Steps of each landscape profile over +-10 mm / +-10 deg (0: no landscapes).
+    #[arg(long, default_value_t = 81)]
+    landscape_steps: usize,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Ray-march step of the bakes and of the ray-march method, voxels.
+    #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
+    step: f32,
+    /// Where the fields are baked (kept and reused by a rerun).
+    #[arg(long, default_value = "target/registration")]
+    work_dir: PathBuf,
+    /// Markdown report.
+    #[arg(long, default_value = "docs/registration.md")]
+    out: PathBuf,
+    /// One row per registration.
+    #[arg(long, default_value = "docs/registration.csv")]
+    csv: PathBuf,
+    /// The landscape profiles (for tools/plot_registration.py).
+    #[arg(long, default_value = "docs/registration-landscapes.csv")]
+    landscapes_csv: PathBuf,
+}
+
+/// One method of the experiment.
+#[derive(Clone, Debug)]
+enum Method {
+    Raymarch,
+    Field { param: String, budget: u64 },
+}
+
+impl Method {
+    fn parse(s: &str) -> Result<Self> {
+        if s == "raymarch" {
+            return Ok(Method::Raymarch);
+        }
+        let (param, budget) = s
+            .split_once(':')
+            .with_context(|| format!("--methods `{s}`: raymarch or PARAM:BUDGET"))?;
+        anyhow::ensure!(
+            ["2pp", "dpp", "dpp-equal-area"].contains(&param),
+            "--methods `{s}`: the parameterization is 2pp, dpp or dpp-equal-area"
+        );
+        Ok(Method::Field {
+            param: param.to_string(),
+            budget: parse_bytes(budget).with_context(|| format!("--methods `{s}`"))?,
+        })
+    }
+
+    fn label(&self) -> String {
+        match self {
+            Method::Raymarch => "ray-march".into(),
+            Method::Field { param, budget } => {
+                format!("{} {} MiB", param.to_uppercase(), budget >> 20)
+            }
+        }
+    }
+}
+
+/// One registration's outcome.
+struct Row {
+    method: String,
+    views: usize,
+    start: f64,
+    target: usize,
+    mtre_start: f64,
+    mtre: f64,
+    rot_err_deg: f64,
+    trans_err_mm: f64,
+    drrs: u64,
+    seconds: f64,
+    converged: bool,
+}
+
+fn rotation_error_deg(a: &Pose, b: &Pose) -> f64 {
+    let r = a.rotation() * b.rotation().transpose();
+    let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
+    c.acos().to_degrees()
+}
+
+/// A Poisson draw of mean `lambda` (Knuth below 30, a rounded normal above), at least 1: a
+/// detector reading 0 would make the line integral infinite.
+fn poisson(lambda: f64, rng: &mut SplitMix) -> f64 {
+    let k = if lambda < 30.0 {
+        let l = (-lambda).exp();
+        let (mut k, mut p) = (0.0, 1.0);
+        loop {
+            p *= rng.next_f64();
+            if p <= l {
+                break k;
+            }
+            k += 1.0;
+        }
+    } else {
+        let (u1, u2) = (rng.next_f64().max(1e-300), rng.next_f64());
+        let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+        (lambda + lambda.sqrt() * z).round()
+    };
+    k.max(1.0)
+}
+
+/// A random direction scaled to `len`.
+fn direction(len: f64, rng: &mut SplitMix) -> [f64; 3] {
+    loop {
+        let v: [f64; 3] = std::array::from_fn(|_| rng.range(-1.0, 1.0));
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if n > 1e-3 && n <= 1.0 {
+            return v.map(|c| c / n * len);
+        }
+    }
+}
+
+fn offset_pose(p: &Pose, r: [f64; 3], t: [f64; 3]) -> Pose {
+    Pose::new(
+        std::array::from_fn(|i| p.rotation_deg[i] + r[i]),
+        std::array::from_fn(|i| p.translation_mm[i] + t[i]),
+    )
+}
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let i = ((s.len() as f64 - 1.0) * q).round() as usize;
+    s[i]
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// A machine line for the report: CPU model and cores.
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores")
+}
+
+/// Local maxima of `profile` (interior points above both neighbours) within `|x| <= 5`.
+fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
+    (1..profile.len().saturating_sub(1))
+        .filter(|&i| {
+            xs[i].abs() <= 5.0 + 1e-9
+                && profile[i].is_finite()
+                && profile[i] > profile[i - 1]
+                && profile[i] > profile[i + 1]
+        })
+        .map(|i| xs[i])
+        .collect()
+}
+
+pub fn run(a: RegistrationArgs) -> Result<()> {
+    let t_all = Instant::now();
+    let space = ProjectionSpace::load(&a.space)?;
+    let sample_type: SampleType = a
+        .sample
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let methods: Vec<Method> = a
+        .methods
+        .split(',')
+        .map(|s| Method::parse(s.trim()))
+        .collect::<Result<_>>()?;
+    let starts: Vec<f64> = a
+        .starts
+        .split(',')
+        .map(|s| s.trim().parse::<f64>().context("--starts"))
+        .collect::<Result<_>>()?;
+    let view_counts: Vec<usize> = a
+        .views
+        .split(',')
+        .map(|s| s.trim().parse::<usize>().context("--views"))
+        .collect::<Result<_>>()?;
+    anyhow::ensure!(
+        view_counts.iter().all(|&v| v == 1 || v == 2),
+        "--views: 1 or 2"
+    );
+    let measure: Measure = a.similarity.parse()?;
+    let full = lfdrr::volume::load(&a.ct)?;
+    let vol = super::experiment::downsample(&full, a.downsample)?;
+    eprintln!(
+        "registration: {} ({:?} voxels; ray-march and bakes at {:?} voxels of {:?} mm)",
+        a.ct.display(),
+        full.dims,
+        vol.dims,
+        vol.spacing_mm
+    );
+    let max_views = *view_counts.iter().max().unwrap_or(&1);
+    let mut geos = Vec::new();
+    for g in [0.0, 90.0].iter().take(max_views) {
+        let mut geo = BeamGeometry::reference(vol.center_mm());
+        geo.sad_mm = space.d_si_mm;
+        geo.gantry_deg = *g;
+        geo.detector =
+            Detector::from_field(a.pixels, a.pixels, space.field_mm, geo.sad_mm, geo.sid_mm)?;
+        geos.push(geo);
+    }
+    let ctx = super::gpu()?;
+    let adapter = ctx.adapter_line();
+    eprintln!("  adapter: {adapter}");
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
+    let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
+    let march = GpuRaymarcher::new(dev, sampling)?;
+    let sim = GpuSimilarity::new(dev)?;
+    let gpu = Gpu {
+        device: dev,
+        queue: q,
+        similarity: &sim,
+    };
+
+    // Fields: one per method and view frame, baked once (reused by a rerun).
+    std::fs::create_dir_all(&a.work_dir)
+        .with_context(|| format!("creating {}", a.work_dir.display()))?;
+    let renderers = Renderers::default();
+    let opts = BakeOptions {
+        sample_type,
+        step_vox: a.step,
+        progress: true,
+        ..Default::default()
+    };
+    let mut sessions: Vec<Vec<FieldSession>> = Vec::new();
+    let mut bake_notes = Vec::new();
+    for m in &methods {
+        let mut per_view = Vec::new();
+        if let Method::Field { param, budget } = m {
+            for geo in &geos {
+                let frame = Frame::of(geo);
+                let path = a.work_dir.join(format!(
+                    "{param}-{}MiB-g{:.0}.zarr",
+                    budget >> 20,
+                    geo.gantry_deg
+                ));
+                let t = Instant::now();
+                let reused = AnyField::open(&path, Some(&vol))
+                    .map(|f| {
+                        f.common().frame == frame && f.common().sample_type == sample_type.name()
+                    })
+                    .unwrap_or(false);
+                let ct = BakeCt::new(&vol, &gv, &frame);
+                let sb = sample_type.bytes() as u64;
+                let config = if reused {
+                    "reused".to_string()
+                } else if param == "2pp" {
+                    let c = plan_config(&space, &vol, &frame, *budget, sb)?;
+                    let layout = Slab2ppLayout::new(&space, c)?;
+                    let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
+                    bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
+                    format!(
+                        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+                        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
+                    )
+                } else {
+                    let grid = if param == "dpp" {
+                        DirGrid::Spherical
+                    } else {
+                        DirGrid::EqualArea
+                    };
+                    let c = plan_config_dpp(&space, &vol, &frame, grid, *budget, sb)?;
+                    let layout = DppLayout::new(&space, c)?;
+                    let baker = GpuBaker::<DppLayout>::new(dev, sampling)?;
+                    bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
+                    format!(
+                        "directions {:.3} deg, positions {:.3} mm",
+                        c.dir_step_deg, c.pos_step_mm
+                    )
+                };
+                let s = FieldSession::open_with(dev, q, &path, Some(&vol), &renderers)?;
+                let config = if reused {
+                    format!("reused, config {}", s.layout_attributes["config"])
+                } else {
+                    config
+                };
+                let note = format!(
+                    "{} gantry {:.0}: {} samples, {config}, {:.0} s",
+                    m.label(),
+                    geo.gantry_deg,
+                    s.total_samples,
+                    t.elapsed().as_secs_f64()
+                );
+                eprintln!("  {note}");
+                bake_notes.push(note);
+                per_view.push(s);
+            }
+        }
+        sessions.push(per_view);
+    }
+
+    // Targets and their X-rays (exact renderer, full-resolution CT, noisy intensities).
+    let exact = ExactRenderer::new(&full);
+    let mut rng = SplitMix(a.seed);
+    let mu = lfdrr::physics::MU_WATER_DEFAULT;
+    let i0 = a.gain * a.photons + a.offset;
+    let xray_of = |pose: &Pose, rng: &mut SplitMix| -> Result<Vec<Image>> {
+        geos.iter()
+            .map(|g| {
+                let p = pose_in_view(pose, &(g.ct_from_beam().inverse() * geos[0].ct_from_beam()));
+                let wepl = exact.render(&g.ray_fan(&p));
+                let mut img = Image {
+                    cols: g.detector.cols,
+                    rows: g.detector.rows,
+                    pixels: wepl
+                        .iter()
+                        .map(|&w| {
+                            let counts = poisson(a.photons * (-(mu * w as f64)).exp(), rng);
+                            (a.gain * counts + a.offset) as f32
+                        })
+                        .collect(),
+                };
+                to_line_integral(&mut img, XrayQuantity::Intensity { i0: Some(i0) }, "xray")?;
+                Ok(img)
+            })
+            .collect()
+    };
+    let t = Instant::now();
+    let mut targets = Vec::new();
+    while targets.len() < a.targets {
+        let pose = Pose::new(direction(rng.range(0.0, 3.0), &mut rng), {
+            let v: [f64; 3] = std::array::from_fn(|i| rng.range(-0.4, 0.4) * space.pd_max_mm[i]);
+            v
+        });
+        if space.check_pose(&pose).is_err() {
+            continue;
+        }
+        let xrays = xray_of(&pose, &mut rng)?;
+        targets.push((pose, xrays));
+    }
+    eprintln!(
+        "  {} targets and their X-rays in {:.1} s",
+        targets.len(),
+        t.elapsed().as_secs_f64()
+    );
+    // Starts per target and distance, inside the space.
+    let mut start_of = Vec::new();
+    for (truth, _) in &targets {
+        let mut per = Vec::new();
+        for &d in &starts {
+            let mut tries = 0;
+            let s = loop {
+                tries += 1;
+                anyhow::ensure!(
+                    tries < 100_000,
+                    "no start {d} deg / mm from {truth} inside the space"
+                );
+                let s = offset_pose(truth, direction(d, &mut rng), direction(d, &mut rng));
+                if space.check_pose(&s).is_ok() {
+                    break s;
+                }
+            };
+            per.push(s);
+        }
+        start_of.push(per);
+    }
+
+    let points = mtre_points(100.0);
+    let mut rows: Vec<Row> = Vec::new();
+    let raymarchers: Vec<Raymarch> = geos
+        .iter()
+        .map(|_| Raymarch {
+            device: dev,
+            queue: q,
+            march: &march,
+            volume: &gv,
+            step_vox: a.step,
+        })
+        .collect();
+    for (mi, m) in methods.iter().enumerate() {
+        let projectors: Vec<Box<dyn Projector + '_>> = match m {
+            Method::Raymarch => raymarchers
+                .iter()
+                .map(|r| Box::new(Raymarch { ..*r }) as Box<dyn Projector>)
+                .collect(),
+            Method::Field { .. } => sessions[mi]
+                .iter()
+                .map(|s| Box::new(s.projector(dev, q)) as Box<dyn Projector>)
+                .collect(),
+        };
+        let n_targets = match m {
+            Method::Raymarch => a.raymarch_targets.min(targets.len()),
+            _ => targets.len(),
+        };
+        for &nv in &view_counts {
+            for (si, &d) in starts.iter().enumerate() {
+                for (ti, (truth, xrays)) in targets.iter().enumerate().take(n_targets) {
+                    let views: Vec<View> = (0..nv)
+                        .map(|v| {
+                            View::new(
+                                format!("view {v}"),
+                                projectors[v].as_ref(),
+                                geos[v],
+                                xrays[v].clone(),
+                                None,
+                                &geos[0],
+                            )
+                        })
+                        .collect::<lfdrr::Result<_>>()?;
+                    let init = start_of[ti][si];
+                    let options = Options::for_detector(measure, a.pixels, a.pixels);
+                    let out = reg::register(Some(gpu), &views, init, &options, &mut |_| {})?;
+                    let got = Pose::new(
+                        [out.pose[0], out.pose[1], out.pose[2]],
+                        [out.pose[3], out.pose[4], out.pose[5]],
+                    );
+                    let row = Row {
+                        method: m.label(),
+                        views: nv,
+                        start: d,
+                        target: ti,
+                        mtre_start: init.mtre_mm(truth, &points),
+                        mtre: got.mtre_mm(truth, &points),
+                        rot_err_deg: rotation_error_deg(&got, truth),
+                        trans_err_mm: (got.translation() - truth.translation()).length(),
+                        drrs: out.drrs,
+                        seconds: out.seconds,
+                        converged: out.converged,
+                    };
+                    eprintln!(
+                        "  {} {nv} view(s), start {d}: target {ti} mTRE {:.2} -> {:.3} mm, {} DRRs, {:.1} s",
+                        row.method, row.mtre_start, row.mtre, row.drrs, row.seconds
+                    );
+                    rows.push(row);
+                    // Kept on disk as it grows: a run cut short still leaves its rows.
+                    write_rows(&a.csv, &rows)?;
+                }
+            }
+        }
+    }
+
+    // Landscapes: one view, through the identity pose (every profile stays inside the space).
+    let mut landscapes: Vec<Landscape> = Vec::new();
+    if a.landscape_steps >= 3 {
+        let truth = Pose::IDENTITY;
+        let xray = xray_of(&truth, &mut rng)?.remove(0);
+        let xs: Vec<f64> = (0..a.landscape_steps)
+            .map(|i| -10.0 + 20.0 * i as f64 / (a.landscape_steps - 1) as f64)
+            .collect();
+        let d = geos[0].detector;
+        let targets: Vec<(Measure, Target)> = [Measure::Ncc, Measure::Gc]
+            .into_iter()
+            .map(|ms| Ok((ms, Target::new(&xray.pixels, None, d.cols, d.rows, ms)?)))
+            .collect::<lfdrr::Result<_>>()?;
+        for (mi, m) in methods.iter().enumerate() {
+            let p: Box<dyn Projector> = match m {
+                Method::Raymarch => Box::new(Raymarch { ..raymarchers[0] }),
+                Method::Field { .. } => Box::new(sessions[mi][0].projector(dev, q)),
+            };
+            let t = Instant::now();
+            for dof in 0..6 {
+                let poses: Vec<Pose> = xs
+                    .iter()
+                    .map(|&x| {
+                        let mut v = [0.0; 6];
+                        v[dof] = x;
+                        Pose::new([v[0], v[1], v[2]], [v[3], v[4], v[5]])
+                    })
+                    .collect();
+                let inside: Vec<usize> = (0..poses.len())
+                    .filter(|&i| p.check(&geos[0], &poses[i]).is_ok())
+                    .collect();
+                let sel: Vec<Pose> = inside.iter().map(|&i| poses[i]).collect();
+                let mut images = Vec::new();
+                for chunk in sel.chunks(16) {
+                    images.extend(p.project(&geos[0], chunk)?);
+                }
+                for (ms, target) in &targets {
+                    let scores = score_cpu(target, &images)?;
+                    let mut profile = vec![f64::NAN; xs.len()];
+                    for (k, &i) in inside.iter().enumerate() {
+                        profile[i] = scores[k];
+                    }
+                    landscapes.push(Landscape {
+                        method: m.label(),
+                        measure: *ms,
+                        dof,
+                        xs: xs.clone(),
+                        profile,
+                    });
+                }
+            }
+            eprintln!(
+                "  landscapes of {} in {:.1} s",
+                m.label(),
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+
+    write_outputs(
+        &a,
+        &Context2 {
+            vol: &vol,
+            full: &full,
+            space: &space,
+            adapter: &adapter,
+            methods: &methods,
+            rows: &rows,
+            landscapes: &landscapes,
+            bake_notes: &bake_notes,
+            measure,
+            seconds: t_all.elapsed().as_secs_f64(),
+        },
+    )?;
+    eprintln!(
+        "wrote {}, {} and {} in {:.0} s",
+        a.out.display(),
+        a.csv.display(),
+        a.landscapes_csv.display(),
+        t_all.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// One similarity profile through the true pose.
+struct Landscape {
+    method: String,
+    measure: Measure,
+    dof: usize,
+    xs: Vec<f64>,
+    profile: Vec<f64>,
+}
+
+/// Everything the report needs.
+struct Context2<'a> {
+    vol: &'a Volume,
+    full: &'a Volume,
+    space: &'a ProjectionSpace,
+    adapter: &'a str,
+    methods: &'a [Method],
+    rows: &'a [Row],
+    landscapes: &'a [Landscape],
+    bake_notes: &'a [String],
+    measure: Measure,
+    seconds: f64,
+}
+
+const DOF: [&str; 6] = ["rx", "ry", "rz", "tx", "ty", "tz"];
+
+/// The per-registration CSV.
+fn write_rows(path: &std::path::Path, rows: &[Row]) -> Result<()> {
+    let mut csv = String::from(
+        "method,views,start,target,mtre_start_mm,mtre_mm,rot_err_deg,trans_err_mm,drrs,seconds,converged\n",
+    );
+    for r in rows {
+        writeln!(
+            csv,
+            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{},{:.3},{}",
+            r.method,
+            r.views,
+            r.start,
+            r.target,
+            r.mtre_start,
+            r.mtre,
+            r.rot_err_deg,
+            r.trans_err_mm,
+            r.drrs,
+            r.seconds,
+            r.converged
+        )?;
+    }
+    lfdrr::output::write_atomic(path, csv.as_bytes())?;
+    Ok(())
+}
+
+fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
+    write_rows(&a.csv, c.rows)?;
+    let mut lcsv = String::from("method,measure,dof,offset,similarity\n");
+    for l in c.landscapes {
+        for (x, s) in l.xs.iter().zip(&l.profile) {
+            writeln!(
+                lcsv,
+                "{},{},{},{x:.3},{s:.8}",
+                l.method,
+                l.measure.name(),
+                DOF[l.dof]
+            )?;
+        }
+    }
+    lfdrr::output::write_atomic(&a.landscapes_csv, lcsv.as_bytes())?;
+
+    let mut md = String::new();
+    writeln!(md, "# Registration on light-field DRRs\n")?;
+    writeln!(
+        md,
+        "Written by `lfdrr experiment registration` (src/cli/experiment_registration.rs) in {:.0} s. \
+         Everything below was measured side by side in that one run.\n",
+        c.seconds
+    )?;
+    writeln!(md, "- Machine: {}; adapter: {}", machine(), c.adapter)?;
+    writeln!(
+        md,
+        "- Command: `lfdrr experiment registration --ct {} --downsample {} --space {} --methods {} --sample {} --pixels {} --targets {} --raymarch-targets {} --starts {} --views {} --similarity {} --photons {} --gain {} --offset {} --landscape-steps {} --seed {}`",
+        a.ct.display(),
+        a.downsample,
+        a.space,
+        a.methods,
+        a.sample,
+        a.pixels,
+        a.targets,
+        a.raymarch_targets,
+        a.starts,
+        a.views,
+        a.similarity,
+        a.photons,
+        a.gain,
+        a.offset,
+        a.landscape_steps,
+        a.seed
+    )?;
+    writeln!(
+        md,
+        "- CT: {:?} voxels of {:?} mm for the X-rays (exact renderer, piecewise-constant voxels); \
+         {:?} voxels of {:?} mm (in-plane average) for the ray-march (h = {} voxel) and the bakes.",
+        c.full.dims, c.full.spacing_mm, c.vol.dims, c.vol.spacing_mm, a.step
+    )?;
+    writeln!(
+        md,
+        "- Space `{}`: pd_max {:?} mm, tau {} deg. Detector {}² over {:?} mm at the isocenter, \
+         SAD {} mm, SID 1600 mm; levels 4, 2, 1 ({}², {}², {}²). Views: gantry 0 (and 90 for \
+         two views), one pose.",
+        a.space,
+        c.space.pd_max_mm,
+        c.space.tau_deg,
+        a.pixels,
+        c.space.field_mm,
+        c.space.d_si_mm,
+        a.pixels / 4,
+        a.pixels / 2,
+        a.pixels
+    )?;
+    writeln!(
+        md,
+        "- X-rays: intensity = {} x Poisson({} exp(-mu W)) + {}, converted by -ln(I / I0) with \
+         the flat field I0 = {}; targets: random rotations up to 3 deg (angle) and translations \
+         up to 40% of pd_max; starts: D deg and D mm away in random directions, inside the space.",
+        a.gain,
+        a.photons,
+        a.offset,
+        a.gain * a.photons + a.offset
+    )?;
+    writeln!(
+        md,
+        "- Registration: {} (Nelder-Mead, argmin), mTRE over a 9-point 100 mm cube about the \
+         isocenter. Success: mTRE < 1 mm (and < 2 mm).",
+        c.measure.name().to_uppercase()
+    )?;
+    for n in c.bake_notes {
+        writeln!(md, "- Field: {n}")?;
+    }
+    writeln!(md, "\n## Registration\n")?;
+    writeln!(
+        md,
+        "| method | views | start | n | < 1 mm | < 2 mm | mTRE mean | median | p95 | rot err (deg) | trans err (mm) | DRRs / reg | s / reg | converged |"
+    )?;
+    writeln!(
+        md,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )?;
+    let mut groups: Vec<(String, usize, f64)> = Vec::new();
+    for r in c.rows {
+        let k = (r.method.clone(), r.views, r.start);
+        if !groups.contains(&k) {
+            groups.push(k);
+        }
+    }
+    for (m, v, s) in &groups {
+        let g: Vec<&Row> = c
+            .rows
+            .iter()
+            .filter(|r| &r.method == m && r.views == *v && r.start == *s)
+            .collect();
+        let mtre: Vec<f64> = g.iter().map(|r| r.mtre).collect();
+        let n = g.len();
+        let ok1 = g.iter().filter(|r| r.mtre < 1.0).count();
+        let ok2 = g.iter().filter(|r| r.mtre < 2.0).count();
+        let secs = mean(&g.iter().map(|r| r.seconds).collect::<Vec<_>>());
+        writeln!(
+            md,
+            "| {m} | {v} | {s} | {n} | {ok1}/{n} | {ok2}/{n} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.1} | {}/{n} |",
+            mean(&mtre),
+            percentile(&mtre, 0.5),
+            percentile(&mtre, 0.95),
+            mean(&g.iter().map(|r| r.rot_err_deg).collect::<Vec<_>>()),
+            mean(&g.iter().map(|r| r.trans_err_mm).collect::<Vec<_>>()),
+            mean(&g.iter().map(|r| r.drrs as f64).collect::<Vec<_>>()),
+            secs,
+            g.iter().filter(|r| r.converged).count()
+        )?;
+    }
+    // Against the ray-march on the same targets.
+    writeln!(
+        md,
+        "\n## Against the ray-march (the same targets and starts)\n"
+    )?;
+    writeln!(
+        md,
+        "| method | views | start | targets | median mTRE | ray-march median | difference | wall time ratio (ray-march / method) |"
+    )?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|")?;
+    let rm_label = Method::Raymarch.label();
+    for (m, v, s) in &groups {
+        if *m == rm_label {
+            continue;
+        }
+        let rm: Vec<&Row> = c
+            .rows
+            .iter()
+            .filter(|r| r.method == rm_label && r.views == *v && r.start == *s)
+            .collect();
+        if rm.is_empty() {
+            continue;
+        }
+        let ids: Vec<usize> = rm.iter().map(|r| r.target).collect();
+        let me: Vec<&Row> = c
+            .rows
+            .iter()
+            .filter(|r| &r.method == m && r.views == *v && r.start == *s && ids.contains(&r.target))
+            .collect();
+        let (a_med, b_med) = (
+            percentile(&me.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),
+            percentile(&rm.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),
+        );
+        let ratio = mean(&rm.iter().map(|r| r.seconds).collect::<Vec<_>>())
+            / mean(&me.iter().map(|r| r.seconds).collect::<Vec<_>>());
+        writeln!(
+            md,
+            "| {m} | {v} | {s} | {} | {a_med:.3} | {b_med:.3} | {:+.3} | {ratio:.1}x |",
+            ids.len(),
+            a_med - b_med
+        )?;
+    }
+    if !c.landscapes.is_empty() {
+        writeln!(md, "\n## Similarity landscapes\n")?;
+        writeln!(
+            md,
+            "One view, through the identity pose, each degree of freedom over +-10 (mm or deg), \
+             {} steps; poses a field cannot serve are left out. Local maxima: interior points above \
+             both neighbours within +-5; RMS: difference to the ray-march's profile where both \
+             exist. Plot: `tools/plot_registration.py` -> docs/registration.png.\n",
+            a.landscape_steps
+        )?;
+        writeln!(md, "| method | measure | local maxima within +-5 (rx ry rz tx ty tz) | extra maxima vs ray-march | RMS difference to ray-march |")?;
+        writeln!(md, "|---|---|---|---|---|")?;
+        for m in c.methods {
+            for ms in [Measure::Ncc, Measure::Gc] {
+                let mut counts = Vec::new();
+                let (mut extra, mut d2, mut n) = (0usize, 0.0, 0usize);
+                for dof in 0..6 {
+                    let find = |label: &str| {
+                        c.landscapes
+                            .iter()
+                            .find(|l| l.method == label && l.measure == ms && l.dof == dof)
+                    };
+                    let Some(l) = find(&m.label()) else { continue };
+                    let maxima = local_maxima(&l.xs, &l.profile);
+                    counts.push(maxima.len().to_string());
+                    if let Some(rm) = find(&rm_label) {
+                        let rm_max = local_maxima(&rm.xs, &rm.profile);
+                        extra += maxima
+                            .iter()
+                            .filter(|x| !rm_max.iter().any(|y| (*x - y).abs() <= 0.5 + 1e-9))
+                            .count();
+                        for (a, b) in l.profile.iter().zip(&rm.profile) {
+                            if a.is_finite() && b.is_finite() {
+                                d2 += (a - b) * (a - b);
+                                n += 1;
+                            }
+                        }
+                    }
+                }
+                writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {:.2e} |",
+                    m.label(),
+                    ms.name(),
+                    counts.join(" "),
+                    extra,
+                    (d2 / n.max(1) as f64).sqrt()
+                )?;
+            }
+        }
+    }
+    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
+    Ok(())
+}
