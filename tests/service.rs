@@ -568,6 +568,7 @@ fn bad_requests_get_their_status_and_a_message() {
             max_batch: 4,
             max_batch_pixels: 3 * 64 * 64,
             max_body_bytes: 4096,
+            max_register_body_bytes: 4096,
         },
         ..Default::default()
     };
@@ -1356,4 +1357,158 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
         );
     }
     srv.stop().unwrap();
+}
+
+#[test]
+fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
+    use base64::Engine;
+    let ctx = gpu();
+    let (path, vol) = field();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let url = srv.url("/v1/register");
+    // The X-ray: the exact renderer at a known pose, in the field's frame and the test detector.
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(PX, PX, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
+    let xray = lfdrr::render::exact::ExactRenderer::new(vol).render(&geo.ray_fan(&truth));
+    let npy = lfdrr::output::npy_bytes(&xray, &[PX as usize, PX as usize]);
+    let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
+    let init = "[0,0,0,0,0,0]";
+    let body = |xray: &str, extra: &str| {
+        format!(
+            r#"{{"views":[{{"field":"thorax","xray":"{xray}","detector":{DET}}}],"init":{init}{extra}}}"#
+        )
+    };
+    let r = post(&a, &url, &body(&b64(&npy), ""));
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    for key in [
+        "pose",
+        "similarity",
+        "converged",
+        "iterations",
+        "drrs",
+        "seconds",
+        "views",
+    ] {
+        assert!(j.get(key).is_some(), "no {key} in {j}");
+    }
+    let served: Vec<f64> = j["pose"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    // The CLI on the same field and X-ray.
+    let dir = std::env::temp_dir().join(format!("lfdrr-test-service-reg-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let xray_path = dir.join("xray.npy");
+    std::fs::write(&xray_path, &npy).unwrap();
+    let out = dir.join("result.json");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+        .args(["register", "--lf"])
+        .arg(path)
+        .arg("--xray")
+        .arg(&xray_path)
+        .args([
+            "--pixels",
+            "64",
+            "--field",
+            "200",
+            "--init",
+            "0,0,0,0,0,0",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let cli: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let cli_pose: Vec<f64> = cli["pose"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    println!("service {served:?}\ncli     {cli_pose:?}");
+    assert_eq!(
+        served, cli_pose,
+        "the service and the CLI answer the same pose"
+    );
+    assert_eq!(j["drrs"], cli["drrs"]);
+    // Raw float32 pixels are the same request.
+    let raw = post(
+        &a,
+        &url,
+        &body(&b64(bytemuck::cast_slice(&xray)), "")
+            .replace(r#""xray":"#, r#""xray_encoding":"f32","xray":"#),
+    );
+    assert_eq!(raw.status, 200, "{}", String::from_utf8_lossy(&raw.body));
+    assert_eq!(raw.json()["pose"], j["pose"]);
+
+    let mut nan = xray.clone();
+    nan[10] = f32::NAN;
+    let small = lfdrr::output::npy_bytes(&xray[..32 * 32], &[32, 32]);
+    let cases: Vec<(String, u16, &str)> = vec![
+        (r#"{"views":[]}"#.into(), 422, "one or two views"),
+        (
+            body(&b64(&npy), "").replace("thorax", "lung"),
+            404,
+            "unknown field `lung`",
+        ),
+        (body("%%%", ""), 400, "not base64"),
+        (
+            body(&b64(&small), ""),
+            422,
+            "the image is 32x32 pixels, its detector 64x64",
+        ),
+        (
+            body(&b64(&lfdrr::output::npy_bytes(&nan, &[64, 64])), ""),
+            422,
+            "pixel (row 0, col 10) is NaN",
+        ),
+        (
+            body(&b64(&npy), "").replace(init, "[0,0,0,25,0,0]"),
+            422,
+            "pd_max",
+        ),
+        (
+            body(&b64(&npy), r#","max_iters":1000000"#),
+            422,
+            "max_iters",
+        ),
+        (
+            body(&b64(&npy), r#","similarity":"mi""#),
+            422,
+            "expected ncc or gc",
+        ),
+        (
+            body(&b64(&npy), r#","levels":[3]"#),
+            422,
+            "cannot be downsampled by 3",
+        ),
+        (
+            body(&b64(&npy), r#","xray_quantity":"intensity""#),
+            422,
+            "an intensity image must be > 0",
+        ),
+    ];
+    for (b, status, needle) in cases {
+        let r = post(&a, &url, &b);
+        assert_eq!(
+            r.status,
+            status,
+            "{needle}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        let e = r.error();
+        assert!(e.contains(needle), "wanted `{needle}` in {e}");
+    }
 }

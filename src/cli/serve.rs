@@ -42,6 +42,9 @@ pub struct ServeArgs {
     /// Largest request body (e.g. 1MiB); larger get 413.
     #[arg(long, default_value = "1MiB")]
     max_body: String,
+    /// Largest `POST /v1/register` body (it carries the X-rays, base64); larger get 413.
+    #[arg(long, default_value = "64MiB")]
+    max_register_body: String,
     /// Render jobs the GPU queue holds; when it is full requests get 503 with Retry-After.
     #[arg(long, default_value_t = ServiceConfig::default().queue_capacity)]
     queue: usize,
@@ -78,6 +81,10 @@ pub fn run(a: ServeArgs) -> Result<()> {
             max_batch: a.max_batch,
             max_batch_pixels: a.max_batch_pixels,
             max_body_bytes: usize::try_from(max_body).context("--max-body")?,
+            max_register_body_bytes: usize::try_from(
+                super::field::parse_bytes(&a.max_register_body).context("--max-register-body")?,
+            )
+            .context("--max-register-body")?,
         },
         queue_capacity: a.queue,
         max_submission_poses: a.submission_poses.max(1),

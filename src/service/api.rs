@@ -213,6 +213,8 @@ pub struct Limits {
     pub max_batch_pixels: u64,
     /// Bytes of a request body.
     pub max_body_bytes: usize,
+    /// Bytes of a `POST /v1/register` body (it carries images, base64).
+    pub max_register_body_bytes: usize,
 }
 
 impl Default for Limits {
@@ -222,6 +224,7 @@ impl Default for Limits {
             max_batch: 64,
             max_batch_pixels: 64 * 512 * 512,
             max_body_bytes: 1 << 20,
+            max_register_body_bytes: 64 << 20,
         }
     }
 }
@@ -431,4 +434,106 @@ mod tests {
             StatusCode::UNPROCESSABLE_ENTITY
         );
     }
+}
+
+/// One view of `POST /v1/register`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegisterView {
+    /// A loaded field's name; the view's geometry is its frame (as `lfdrr register --lf`).
+    pub field: String,
+    /// The X-ray, base64 of an NPY file (2-D, float or integer) or of raw little-endian
+    /// float32 pixels (`"xray_encoding": "f32"`, row-major, row 0 at the top).
+    pub xray: String,
+    #[serde(default)]
+    pub xray_encoding: Option<XrayEncoding>,
+    /// The X-ray's detector (default: the reference detector, 512x512 over 200x200 mm).
+    #[serde(default)]
+    pub detector: Option<DetectorSpec>,
+    /// Region of interest, encoded as `xray` (nonzero = used).
+    #[serde(default)]
+    pub mask: Option<String>,
+}
+
+/// How a view's image is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum XrayEncoding {
+    #[default]
+    Npy,
+    F32,
+}
+
+/// `POST /v1/register`: the options of `lfdrr register`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegisterRequest {
+    /// One or two views (e.g. an orthogonal pair); the pose is in the first view's beam frame.
+    pub views: Vec<RegisterView>,
+    /// Start `[rx, ry, rz, tx, ty, tz]` (default 0).
+    #[serde(default)]
+    pub init: Option<[f64; 6]>,
+    /// `ncc` (default) or `gc`.
+    #[serde(default)]
+    pub similarity: Option<String>,
+    /// `line-integral` (default) or `intensity` (converted by -ln(I / I0)).
+    #[serde(default)]
+    pub xray_quantity: Option<String>,
+    #[serde(default)]
+    pub i0: Option<f64>,
+    #[serde(default)]
+    pub levels: Option<Vec<u32>>,
+    #[serde(default)]
+    pub max_iters: Option<u64>,
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+    /// `[deg, mm]` of the initial simplex at the coarsest level.
+    #[serde(default)]
+    pub initial_step: Option<[f64; 2]>,
+    /// `none` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
+    #[serde(default)]
+    pub fallback: Option<FallbackName>,
+}
+
+/// Decodes a base64 image of `encoding` into an image of `cols x rows` (422 when it does not
+/// fit its detector; 400 when it does not decode).
+pub fn decode_view_image(
+    what: &str,
+    b64: &str,
+    encoding: XrayEncoding,
+    cols: u32,
+    rows: u32,
+) -> Result<crate::register::xray::Image, ApiError> {
+    use base64::Engine;
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(b64.trim())
+        .map_err(|e| ApiError::bad_request(format!("{what}: not base64: {e}")))?;
+    let img = match encoding {
+        XrayEncoding::Npy => crate::register::xray::read_npy(std::path::Path::new(what), &bytes)
+            .map_err(|e| ApiError::bad_request(e.to_string()))?,
+        XrayEncoding::F32 => {
+            if bytes.len() != cols as usize * rows as usize * 4 {
+                return Err(ApiError::unprocessable(format!(
+                    "{what}: {} bytes of float32 for a {cols}x{rows} detector ({} expected)",
+                    bytes.len(),
+                    cols as usize * rows as usize * 4
+                )));
+            }
+            crate::register::xray::Image {
+                cols,
+                rows,
+                pixels: bytes
+                    .chunks(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+            }
+        }
+    };
+    if (img.cols, img.rows) != (cols, rows) {
+        return Err(ApiError::unprocessable(format!(
+            "{what}: the image is {}x{} pixels, its detector {cols}x{rows} (give `detector`)",
+            img.cols, img.rows
+        )));
+    }
+    Ok(img)
 }

@@ -15,9 +15,10 @@ pub const LATENCY_BUCKETS_S: [f64; 14] = [
 
 /// The endpoints that get their own label; anything else is counted as `other`, so that
 /// scanning random paths cannot grow the label set.
-pub const ENDPOINTS: [&str; 6] = [
+pub const ENDPOINTS: [&str; 7] = [
     "/v1/drr",
     "/v1/drr/batch",
+    "/v1/register",
     "/v1/fields",
     "/healthz",
     "/metrics",

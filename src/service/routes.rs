@@ -17,10 +17,11 @@ use axum::{Json, Router};
 use tokio::sync::oneshot;
 
 use super::api::{
-    parse_body, ApiError, BatchFormatName, BatchRequest, Checked, DrrRequest, ImageFormatName,
+    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest, Checked,
+    DrrRequest, FallbackName, ImageFormatName, RegisterRequest,
 };
 use super::metrics::endpoint_label;
-use super::worker::{Job, Rendered};
+use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
 use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
 
@@ -33,6 +34,12 @@ pub fn router(state: ServiceState) -> Router {
     Router::new()
         .route("/v1/drr", post(drr))
         .route("/v1/drr/batch", post(drr_batch))
+        .route(
+            "/v1/register",
+            post(register).layer(DefaultBodyLimit::max(
+                state.config.limits.max_register_body_bytes,
+            )),
+        )
         .route("/v1/fields", get(fields))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
@@ -83,11 +90,15 @@ async fn method_not_allowed(req: Request) -> ApiError {
 
 /// The body, or 413 past the body limit.
 fn body_bytes(st: &ServiceState, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
+    body_within(st.config.limits.max_body_bytes, body)
+}
+
+/// The body, or 413 past `limit` bytes.
+fn body_within(limit: usize, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
     body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::too_large(format!(
-                "request body exceeds this service's limit of {} bytes",
-                st.config.limits.max_body_bytes
+                "request body exceeds this service's limit of {limit} bytes"
             ))
         } else {
             ApiError::bad_request(format!("cannot read the request body: {e}"))
@@ -314,4 +325,131 @@ async fn metrics(State(st): State<ServiceState>) -> Response {
 /// `GET /openapi.json`.
 async fn openapi() -> Response {
     ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON).into_response()
+}
+
+/// Most Nelder-Mead iterations per level a registration request may ask for.
+const MAX_REGISTER_ITERS: u64 = 5000;
+
+/// `POST /v1/register`: `lfdrr register` on loaded fields; answers `result.json`'s content
+/// (200 also when it did not converge: `"converged": false` says so).
+async fn register(
+    State(st): State<ServiceState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    use crate::register::similarity::Measure;
+    use crate::register::xray::{mask_of, to_line_integral, XrayQuantity};
+    use crate::register::{pose_in_view, Options};
+    let body = body_within(st.config.limits.max_register_body_bytes, body)?;
+    let req: RegisterRequest = parse_body(&body)?;
+    if req.views.is_empty() || req.views.len() > 2 {
+        return Err(ApiError::unprocessable(format!(
+            "views: {} given; one or two views",
+            req.views.len()
+        )));
+    }
+    let quantity = match req.xray_quantity.as_deref() {
+        None | Some("line-integral") => {
+            if req.i0.is_some() {
+                return Err(ApiError::unprocessable(
+                    "i0 needs \"xray_quantity\": \"intensity\"",
+                ));
+            }
+            XrayQuantity::LineIntegral
+        }
+        Some("intensity") => XrayQuantity::Intensity { i0: req.i0 },
+        Some(o) => {
+            return Err(ApiError::unprocessable(format!(
+                "xray_quantity `{o}`: expected line-integral or intensity"
+            )))
+        }
+    };
+    let measure: Measure = req
+        .similarity
+        .as_deref()
+        .unwrap_or("ncc")
+        .parse()
+        .map_err(|e: crate::Error| ApiError::unprocessable(e.to_string()))?;
+    let init = pose_of("init", &req.init.unwrap_or([0.0; 6]))?;
+    let fallback = req.fallback.unwrap_or_default() == FallbackName::Raymarch;
+    let mut views = Vec::new();
+    for (i, v) in req.views.iter().enumerate() {
+        let (field, session, _) = lookup(&st, &v.field)?;
+        let geo = super::api::geometry_for(
+            &session.meta,
+            &v.detector.unwrap_or_default(),
+            &st.config.limits,
+        )?;
+        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+        let enc = v.xray_encoding.unwrap_or_default();
+        let what = format!("views[{i}].xray");
+        let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
+        to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
+        let mask = match &v.mask {
+            Some(m) => Some(mask_of(&decode_view_image(
+                &format!("views[{i}].mask"),
+                m,
+                enc,
+                cols,
+                rows,
+            )?)),
+            None => None,
+        };
+        views.push((field, geo, img, mask, session));
+    }
+    let d0 = views[0].1.detector;
+    let mut options = Options::for_detector(measure, d0.cols, d0.rows);
+    if let Some(l) = &req.levels {
+        options.levels = l.clone();
+    }
+    if let Some(n) = req.max_iters {
+        if n > MAX_REGISTER_ITERS {
+            return Err(ApiError::unprocessable(format!(
+                "max_iters = {n} exceeds this service's limit of {MAX_REGISTER_ITERS}"
+            )));
+        }
+        options.max_iters = n;
+    }
+    if let Some(t) = req.tolerance {
+        options.sd_tolerance = t;
+    }
+    if let Some(s) = req.initial_step {
+        options.initial_step = s;
+    }
+    let names: Vec<String> = (0..views.len()).map(|i| format!("views[{i}]")).collect();
+    options
+        .check(
+            names
+                .iter()
+                .map(String::as_str)
+                .zip(views.iter().map(|v| &v.1.detector)),
+        )
+        .map_err(|e| ApiError::from_lib(&e))?;
+    // The start must be one every view serves (422 naming the bound), as a render's pose.
+    let reference = views[0].1;
+    for (i, (_, geo, _, _, session)) in views.iter().enumerate() {
+        let p = pose_in_view(
+            &init,
+            &(geo.ct_from_beam().inverse() * reference.ct_from_beam()),
+        );
+        session.plan(geo, &[p], fallback).map_err(|e| {
+            let mut a = ApiError::from_lib(&e);
+            a.message = format!("init, views[{i}]: {}", a.message);
+            a
+        })?;
+    }
+    let (tx, rx) = oneshot::channel();
+    st.worker().submit_register(RegisterJob {
+        views: views
+            .into_iter()
+            .map(|(f, g, img, m, _)| (f, g, img, m))
+            .collect(),
+        init,
+        options,
+        fallback,
+        reply: tx,
+    })?;
+    let outcome = rx
+        .await
+        .map_err(|_| ApiError::internal("the GPU worker dropped the request"))??;
+    Ok(Json(outcome).into_response())
 }

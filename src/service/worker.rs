@@ -18,6 +18,10 @@ use super::api::ApiError;
 use super::metrics::Metrics;
 use crate::geometry::{BeamGeometry, Pose};
 use crate::lightfield::session::{FieldSession, RenderedBy};
+use crate::register::similarity::GpuSimilarity;
+use crate::register::xray::Image;
+use crate::register::{self as reg, Gpu, Options, Outcome, View};
+use crate::render::projector::Projector;
 
 /// A render the worker answers.
 pub struct Job {
@@ -27,6 +31,31 @@ pub struct Job {
     pub poses: Vec<Pose>,
     pub fallback: bool,
     pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
+}
+
+/// A registration the worker runs (between render groups; it holds the GPU for its duration).
+pub struct RegisterJob {
+    /// Per view: the session index, its geometry, the X-ray (line integral) and the mask.
+    pub views: Vec<(usize, BeamGeometry, Image, Option<Vec<bool>>)>,
+    pub init: Pose,
+    pub options: Options,
+    pub fallback: bool,
+    pub reply: oneshot::Sender<Result<Outcome, ApiError>>,
+}
+
+/// What the worker's queue holds.
+pub enum Work {
+    Render(Job),
+    Register(RegisterJob),
+}
+
+impl Work {
+    fn poses(&self) -> usize {
+        match self {
+            Work::Render(j) => j.poses.len(),
+            Work::Register(_) => 1,
+        }
+    }
 }
 
 /// A job's answer: WEPL images (mm), concatenated, and how each pose was rendered.
@@ -52,7 +81,7 @@ pub struct WorkerParts {
 
 /// The handlers' side of the worker: the queue's sender and the thread to join at shutdown.
 pub struct WorkerHandle {
-    sender: Mutex<Option<SyncSender<Job>>>,
+    sender: Mutex<Option<SyncSender<Work>>>,
     thread: Mutex<Option<JoinHandle<()>>>,
     metrics: Arc<Metrics>,
     pub capacity: usize,
@@ -81,6 +110,15 @@ impl WorkerHandle {
 
     /// Queues a job without waiting: a full queue or a stopped worker is a 503.
     pub fn submit(&self, job: Job) -> Result<(), ApiError> {
+        self.submit_work(Work::Render(job))
+    }
+
+    /// Queues a registration without waiting (503 as [`WorkerHandle::submit`]).
+    pub fn submit_register(&self, job: RegisterJob) -> Result<(), ApiError> {
+        self.submit_work(Work::Register(job))
+    }
+
+    fn submit_work(&self, job: Work) -> Result<(), ApiError> {
         let guard = self
             .sender
             .lock()
@@ -131,28 +169,46 @@ impl Drop for WorkerHandle {
 }
 
 /// The worker loop: block for one job, take whatever else is queued, render by group.
-fn run(parts: WorkerParts, rx: Receiver<Job>, metrics: &Metrics) {
+fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
+    // The similarity pipeline, built at the first registration.
+    let mut similarity: Option<GpuSimilarity> = None;
     // `recv` fails only once every sender is gone and the queue is empty: queued work is done.
     while let Ok(first) = rx.recv() {
-        let mut jobs = vec![first];
-        let mut poses = jobs[0].poses.len();
+        let mut work = vec![first];
+        let mut poses = work[0].poses();
         // Drain what is queued, up to a submission's worth of poses (the rest waits its turn).
         while poses < parts.max_submission_poses {
             match rx.try_recv() {
                 Ok(j) => {
-                    poses += j.poses.len();
-                    jobs.push(j);
+                    poses += j.poses();
+                    work.push(j);
                 }
                 Err(_) => break,
             }
         }
-        metrics.queue_depth.fetch_sub(jobs.len(), Ordering::SeqCst);
+        metrics.queue_depth.fetch_sub(work.len(), Ordering::SeqCst);
+        let (mut jobs, mut registrations) = (Vec::new(), Vec::new());
+        for w in work {
+            match w {
+                Work::Render(j) => jobs.push(j),
+                Work::Register(r) => registrations.push(r),
+            }
+        }
         // A client that gave up (dropped its connection) needs no render.
         jobs.retain(|j| !j.reply.is_closed());
         for group in group_jobs(jobs, parts.max_submission_poses) {
             metrics.worker_busy.store(1, Ordering::SeqCst);
             render_group(&parts, group, metrics);
             metrics.worker_busy.store(0, Ordering::SeqCst);
+        }
+        for r in registrations {
+            if r.reply.is_closed() {
+                continue;
+            }
+            metrics.worker_busy.store(1, Ordering::SeqCst);
+            let res = register_once(&parts, &mut similarity, &r);
+            metrics.worker_busy.store(0, Ordering::SeqCst);
+            let _ = r.reply.send(res);
         }
     }
     tracing::info!("GPU worker: queue closed and drained");
@@ -249,6 +305,63 @@ fn render_once(
         Ok(Err(e)) => Err(ApiError::from_lib(&e)),
         Err(_) => Err(ApiError::internal(
             "the GPU render panicked; see the service log",
+        )),
+    }
+}
+
+/// Runs one registration on the worker's device (a panic answers 500 and spares the worker).
+fn register_once(
+    parts: &WorkerParts,
+    similarity: &mut Option<GpuSimilarity>,
+    r: &RegisterJob,
+) -> Result<Outcome, ApiError> {
+    let (device, queue) = (&parts.device, &parts.queue);
+    if similarity.is_none() {
+        *similarity = Some(GpuSimilarity::new(device).map_err(|e| ApiError::from_lib(&e))?);
+    }
+    let sim = similarity.as_ref().expect("built above");
+    let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> crate::Result<Outcome> {
+        let mut projectors: Vec<Box<dyn Projector + '_>> = Vec::new();
+        for (field, ..) in &r.views {
+            let session = parts
+                .sessions
+                .get(*field)
+                .ok_or_else(|| crate::Error::param("field", format!("no session {field}")))?;
+            projectors.push(if r.fallback {
+                Box::new(session.projector_with_fallback(device, queue)?)
+            } else {
+                Box::new(session.projector(device, queue))
+            });
+        }
+        let reference = r.views[0].1;
+        let views = r
+            .views
+            .iter()
+            .zip(&projectors)
+            .enumerate()
+            .map(|(i, ((_, geo, img, mask), p))| {
+                View::new(
+                    format!("views[{i}]"),
+                    p.as_ref(),
+                    *geo,
+                    img.clone(),
+                    mask.clone(),
+                    &reference,
+                )
+            })
+            .collect::<crate::Result<Vec<_>>>()?;
+        let gpu = Gpu {
+            device,
+            queue,
+            similarity: sim,
+        };
+        reg::register(Some(gpu), &views, r.init, &r.options, &mut |_| {})
+    }));
+    match out {
+        Ok(Ok(o)) => Ok(o),
+        Ok(Err(e)) => Err(ApiError::from_lib(&e)),
+        Err(_) => Err(ApiError::internal(
+            "the registration panicked; see the service log",
         )),
     }
 }
