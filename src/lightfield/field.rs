@@ -6,10 +6,11 @@
 
 use std::path::Path;
 
-use glam::DVec3;
+use glam::{DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 
 use super::layout::{render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
+use super::plan::{sample_lines, summarize_eps1};
 use super::samples::SampleData;
 use super::store::{self, SampleType};
 use crate::error::{Error, Result};
@@ -520,4 +521,45 @@ impl From<FieldDpp> for AnyField {
     fn from(f: FieldDpp) -> Self {
         AnyField::Dpp(f)
     }
+}
+
+/// Rays of the eps1 estimate of a field (tens of milliseconds).
+pub const EPS1_RAYS: usize = 20_000;
+
+/// The z_b extent (beam frame, mm) of the CT's voxel box, from the metadata the field pins, so
+/// that the estimate needs no CT.
+fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
+    let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
+    let beam_from_ct = ct_from_beam.inverse();
+    let mut z = [f64::INFINITY, f64::NEG_INFINITY];
+    for n in 0..8 {
+        let corner = |a: usize| {
+            if n >> a & 1 == 0 {
+                -0.5
+            } else {
+                ct.dims[a] as f64 - 0.5
+            }
+        };
+        let p = DVec3::new(corner(0), corner(1), corner(2));
+        let zb = beam_from_ct.transform_point3(wfv.transform_point3(p)).z;
+        z = [z[0].min(zb), z[1].max(zb)];
+    }
+    z
+}
+
+/// A field's own estimate of its ray-approximation error (the service's
+/// `X-Error-Estimate` header, the Python `LightField.info["error_estimate"]`): eps1 (DESIGN §5) over
+/// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm,
+/// e.g. `eps1-mean-dev-mm=0.123; eps1-p99-dev-mm=0.310; rays=20000`. It measures how far the
+/// stored rays lie from the asked ones, not the image error. Every parameterization answers it
+/// through its layout's eps1.
+pub fn eps1_estimate(field: &AnyField) -> String {
+    let meta = field.common();
+    let z = ct_z_range(&meta.ct, &meta.frame.ct_from_beam());
+    let lines = sample_lines(&meta.space, EPS1_RAYS, 0x5e21_1ce5);
+    let s = summarize_eps1(lines.iter().map(|l| field.eps1(l, z)).collect(), z);
+    format!(
+        "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
+        s.mean_dev_mm, s.p99_dev_mm, s.n
+    )
 }

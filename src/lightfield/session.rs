@@ -102,8 +102,8 @@ impl FieldSession {
     }
 
     /// [`FieldSession::of_field`] for a field already checked against `ct` (by
-    /// [`AnyField::open`]): the CT is not hashed again.
-    pub(crate) fn of_checked_field(
+    /// [`AnyField::open`] with the same `ct`): the CT is not hashed again.
+    pub fn of_checked_field(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         field: AnyField,

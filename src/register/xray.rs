@@ -593,7 +593,6 @@ pub fn apply_tags(
     Ok(())
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -21,11 +21,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use glam::{DMat4, DVec3};
-
 use crate::lightfield::field::AnyField;
-use crate::lightfield::field::CtMeta;
-use crate::lightfield::plan::{sample_lines, summarize_eps1};
 use crate::lightfield::render::Renderers;
 use crate::lightfield::session::FieldSession;
 use crate::volume::Volume;
@@ -121,45 +117,7 @@ impl std::fmt::Debug for LoadedField {
 /// sent compactly); when absent the service estimates eps1 itself (see [`eps1_estimate`]).
 pub const ERROR_ESTIMATE_ATTRIBUTE: &str = "error_estimate";
 
-/// Rays the service samples for its eps1 estimate (tens of milliseconds).
-pub const EPS1_RAYS: usize = 20_000;
-
-/// The z_b extent (beam frame, mm) of the CT's voxel box, from the metadata the field pins, so
-/// that the estimate needs no CT.
-fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
-    let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
-    let beam_from_ct = ct_from_beam.inverse();
-    let mut z = [f64::INFINITY, f64::NEG_INFINITY];
-    for n in 0..8 {
-        let corner = |a: usize| {
-            if n >> a & 1 == 0 {
-                -0.5
-            } else {
-                ct.dims[a] as f64 - 0.5
-            }
-        };
-        let p = DVec3::new(corner(0), corner(1), corner(2));
-        let zb = beam_from_ct.transform_point3(wfv.transform_point3(p)).z;
-        z = [z[0].min(zb), z[1].max(zb)];
-    }
-    z
-}
-
-/// The service's own estimate of a field's ray-approximation error: eps1 (DESIGN §5) over
-/// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm,
-/// e.g. `eps1-mean-dev-mm=0.123; eps1-p99-dev-mm=0.310; rays=20000`. It measures how far the
-/// stored rays lie from the asked ones, not the image error. Every parameterization answers it
-/// through its layout's eps1.
-pub fn eps1_estimate(field: &AnyField) -> String {
-    let meta = field.common();
-    let z = ct_z_range(&meta.ct, &meta.frame.ct_from_beam());
-    let lines = sample_lines(&meta.space, EPS1_RAYS, 0x5e21_1ce5);
-    let s = summarize_eps1(lines.iter().map(|l| field.eps1(l, z)).collect(), z);
-    format!(
-        "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
-        s.mean_dev_mm, s.p99_dev_mm, s.n
-    )
-}
+pub use crate::lightfield::field::{eps1_estimate, EPS1_RAYS};
 
 /// Makes a string usable as an HTTP header value (visible ASCII and spaces).
 fn header_safe(s: &str) -> String {

@@ -1,0 +1,209 @@
+"""Type stubs of lfdrr's extension module (frames and units: see ``lfdrr.__doc__``)."""
+
+import os
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+PathLike = Union[str, "os.PathLike[str]"]
+# One pose (rx, ry, rz deg, tx, ty, tz mm) or n of them: [6] or [n, 6], any real dtype.
+Poses = npt.ArrayLike
+Pair = Union[float, Tuple[float, float]]
+
+class OutOfSpaceError(ValueError):
+    """A pose or detector outside a light field's projection space; the message names the bound."""
+
+class FormatError(ValueError):
+    """A file that exists but cannot be read as what it claims to be (truncated, bad header...)."""
+
+class GpuError(RuntimeError):
+    """No usable GPU adapter (install Mesa lavapipe), or the device refused a request."""
+
+def adapter() -> str:
+    """The GPU adapter of this process (name, type, backend, driver); creates the device."""
+
+class Volume:
+    """A CT: Hounsfield units on a regular grid placed in DICOM LPS millimetres."""
+
+    @staticmethod
+    def from_numpy(
+        hu: npt.ArrayLike,
+        spacing_mm: Tuple[float, float, float],
+        origin_mm: Tuple[float, float, float] = (0.0, 0.0, 0.0),
+        direction: Optional[npt.ArrayLike] = None,
+        order: str = "zyx",
+    ) -> "Volume":
+        """A volume of ``hu`` (3-D, any integer or float dtype, converted to float32).
+
+        ``order="zyx"``: ``hu[k, j, i]`` (SimpleITK's ``GetArrayFromImage``); ``"xyz"``:
+        ``hu[i, j, k]`` (nibabel). ``spacing_mm``: along i, j, k. ``origin_mm``: LPS mm of the
+        centre of voxel (0, 0, 0). ``direction``: 3x3, its columns the LPS unit vectors of the
+        axes i, j, k (ITK: ``np.array(img.GetDirection()).reshape(3, 3)``); identity if None.
+        Raises ``ValueError`` naming a bad shape, dtype, order, NaN or non-orthonormal direction.
+        """
+    @staticmethod
+    def phantom(voxel_mm: float = 4.0) -> "Volume":
+        """The built-in thorax phantom of ``lfdrr demo`` (320 x 224 x 256 mm about the origin)."""
+    def to_numpy(self, order: str = "zyx") -> npt.NDArray[np.float32]:
+        """A float32 copy of the HU: ``[nz, ny, nx]`` for "zyx", ``[nx, ny, nz]`` for "xyz"."""
+    @property
+    def shape(self) -> Tuple[int, int, int]:
+        """Voxels along i, j, k: ``(nx, ny, nz)`` (ITK's ``GetSize``)."""
+    @property
+    def spacing_mm(self) -> Tuple[float, float, float]:
+        """Voxel spacing along i, j, k, mm."""
+    @property
+    def origin_mm(self) -> Tuple[float, float, float]:
+        """LPS mm of the centre of voxel (0, 0, 0)."""
+    @property
+    def direction(self) -> npt.NDArray[np.float64]:
+        """3x3: columns are the LPS unit vectors of the voxel axes i, j, k."""
+    @property
+    def center_mm(self) -> Tuple[float, float, float]:
+        """LPS mm of the centre of the voxel box (the default isocenter)."""
+    @property
+    def source(self) -> Optional[str]:
+        """The file it was read from, if any."""
+    def content_hash(self) -> str:
+        """The content hash a light field baked from this CT records."""
+
+def read_ct(path: PathLike) -> Volume:
+    """Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory.
+
+    Raises ``FileNotFoundError``, or ``FormatError`` naming the file and the problem.
+    """
+
+class Geometry:
+    """The imaging geometry, as the CLI's flags (IEC 61217 beam frame, mm and degrees).
+
+    ``None`` means the default: for a CT, SAD 1000 mm, gantry 0 deg and the volume's centre; for
+    a light field, the field's own source distance, gantry and isocenter (giving any of the
+    three asks for another geometry, whose poses the field must still cover).
+    ``pixels``: ``(cols, rows)`` or one number; ``field_mm``: the detector's field at the
+    isocenter plane ``(x, y)`` (default 200 mm), ignored when ``pitch_mm`` (pixel pitch at the
+    detector) is given; ``principal_offset_mm``: the principal point off the detector centre,
+    along the image's right and up axes. Checked as the CLI checks its flags (``ValueError``).
+    """
+
+    def __init__(
+        self,
+        sad_mm: Optional[float] = None,
+        sid_mm: float = 1600.0,
+        pixels: Optional[Union[int, Tuple[int, int]]] = None,
+        field_mm: Optional[Pair] = None,
+        pitch_mm: Optional[Pair] = None,
+        principal_offset_mm: Tuple[float, float] = (0.0, 0.0),
+        gantry_deg: Optional[float] = None,
+        isocenter_mm: Optional[Tuple[float, float, float]] = None,
+    ) -> None: ...
+    sad_mm: Optional[float]
+    sid_mm: float
+    pixels: Tuple[int, int]
+    field_mm: Tuple[float, float]
+    pitch_mm: Optional[Tuple[float, float]]
+    principal_offset_mm: Tuple[float, float]
+    gantry_deg: Optional[float]
+    isocenter_mm: Optional[Tuple[float, float, float]]
+
+def render(
+    volume: Union[Volume, PathLike],
+    poses: Poses,
+    geometry: Optional[Geometry] = None,
+    method: str = "raymarch",
+    step_vox: float = 0.5,
+    quantity: str = "line-integral",
+    mu_water: float = 0.02,
+) -> npt.NDArray[np.float32]:
+    """DRRs of a CT at ``poses``: float32 ``[n, rows, cols]``, row 0 at the top.
+
+    ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
+    reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
+    (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
+    """
+
+class LightField:
+    """A baked light field (the Zarr store of ``lfdrr bake``), resident on the device."""
+
+    @staticmethod
+    def open(path: PathLike, ct: Optional[Union[Volume, PathLike]] = None) -> "LightField":
+        """Opens and uploads a field; with ``ct``, checks it was baked from that CT (by content
+        hash) and keeps the CT for ``fallback="raymarch"``."""
+    def render(
+        self,
+        poses: Poses,
+        geometry: Optional[Geometry] = None,
+        quantity: str = "line-integral",
+        mu_water: float = 0.02,
+        fallback: str = "none",
+    ) -> npt.NDArray[np.float32]:
+        """DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
+        raises ``OutOfSpaceError`` naming the bound, or with ``fallback="raymarch"`` (opened
+        with ``ct=``) is ray-marched through the CT."""
+    def contains(self, pose: Poses, geometry: Optional[Geometry] = None) -> bool:
+        """Whether the field covers ``pose`` ([6]) with ``geometry`` (the field's by default)."""
+    @property
+    def info(self) -> Dict[str, Any]:
+        """What the store records (parameterization, space, frame, CT, bake, the layout's planes
+        or steps, sample type), with ``bytes_on_disk``, ``device_bytes``, ``total_samples``,
+        ``has_ct`` and ``error_estimate`` (eps1 over random valid rays, mm)."""
+    @property
+    def path(self) -> str: ...
+    @property
+    def last_render_seconds(self) -> float:
+        """Seconds the last ``render`` spent in the library (GPU work and readback)."""
+
+def bake(
+    ct: Union[Volume, PathLike],
+    out: PathLike,
+    space: str = "reference",
+    budget: Optional[Union[int, str]] = None,
+    param: str = "2pp",
+    sample: str = "f16",
+    gantry_deg: float = 0.0,
+    isocenter_mm: Optional[Tuple[float, float, float]] = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    step_vox: float = 0.5,
+) -> LightField:
+    """Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
+    a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
+    "reference", "quality-test" or a TOML file; ``param``: "2pp", "dpp" or "dpp-equal-area";
+    ``sample``: "f32", "f16" or "u16". An interrupted bake resumes; an existing field is
+    replaced only with ``overwrite=True``. A progress bar is drawn on a terminal only. Returns
+    the field opened with ``ct``."""
+
+def register(
+    xrays: Union[npt.ArrayLike, PathLike, Sequence[Union[npt.ArrayLike, PathLike]]],
+    fields: Optional[Union[LightField, Sequence[LightField]]] = None,
+    ct: Optional[Union[Volume, PathLike]] = None,
+    method: Optional[str] = None,
+    init: Optional[Poses] = None,
+    similarity: str = "ncc",
+    masks: Optional[Union[npt.ArrayLike, Sequence[npt.ArrayLike]]] = None,
+    geometry: Optional[Union[Geometry, Sequence[Geometry]]] = None,
+    levels: Optional[List[int]] = None,
+    max_iters: int = 400,
+    tolerance: float = 1e-7,
+    initial_step: Tuple[float, float] = (2.0, 2.0),
+    fallback: str = "clamp",
+    xray_quantity: str = "line-integral",
+    i0: Optional[float] = None,
+    gantry2: Optional[float] = None,
+    step_vox: float = 0.5,
+) -> Dict[str, Any]:
+    """Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
+    ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
+    ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``).
+
+    ``xrays``: 2-D arrays ``[rows, cols]`` or files (.npy, .exr, .png, DICOM RT Image / DX / CR,
+    whose tags give the detector geometry). ``fields``: one ``LightField`` per X-ray (then
+    ``method`` defaults to "lightfield"); else ``ct`` with ``method`` "raymarch" or "exact" and,
+    for two X-rays, the second view's ``gantry2``. ``geometry``: one for all views or one per
+    view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
+    "gc". ``fallback``: "clamp" (poses leaving the space are clamped onto it) or "raymarch"
+    (fields opened with ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0``
+    given or estimated from the background.
+    """

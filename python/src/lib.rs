@@ -1,0 +1,1020 @@
+//! `lfdrr._lfdrr`: the Python extension of lfdrr (PyO3 + numpy), re-exported by the package
+//! `lfdrr` (`python/lfdrr/__init__.py`). It owns the Python-facing conventions only; every
+//! computation is the library's, so that a DRR from Python is bitwise the DRR of `lfdrr render`
+//! for the same inputs.
+//!
+//! - One GPU device per process ([`gpu`]), created on first use and shared by every object;
+//!   pipelines are built once per process, a volume is uploaded once per [`Volume`], a light
+//!   field stays resident in its [`LightField`].
+//! - Every render, bake and registration runs with the GIL released (`Python::detach`).
+//! - Library errors become Python exceptions carrying the library's message ([`to_py`]):
+//!   `OutOfSpaceError` and `FormatError` (both `ValueError`s), `GpuError` (`RuntimeError`),
+//!   `FileNotFoundError` / `OSError`, `ValueError` for bad arguments.
+//!
+//! Units and frames are the CLI's (DESIGN §2): CT in DICOM LPS mm, poses `rx, ry, rz` (deg,
+//! about the beam axes, x first) and `tx, ty, tz` (mm, beam frame), images row 0 at the top.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Instant;
+
+use glam::{DMat3, DVec3};
+use numpy::ndarray::{Array2, Array3, ShapeBuilder};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use lfdrr::geometry::space::ProjectionSpace;
+use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
+use lfdrr::gpu::GpuContext;
+use lfdrr::lightfield::bake::{self as lfbake, BakeCt, BakeOptions, BakeReport, GpuBaker};
+use lfdrr::lightfield::field::{check_request_in, AnyField, CommonMeta};
+use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, plan_dpp, DppPlanOptions, PlanOptions};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::physics::Quantity;
+use lfdrr::render::exact::ExactRenderer;
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+
+create_exception!(
+    lfdrr,
+    OutOfSpaceError,
+    PyValueError,
+    "A pose or detector outside a light field's projection space; the message names the bound."
+);
+create_exception!(
+    lfdrr,
+    FormatError,
+    PyValueError,
+    "A file that exists but cannot be read as what it claims to be (truncated, bad header...)."
+);
+create_exception!(
+    lfdrr,
+    GpuError,
+    PyRuntimeError,
+    "No usable GPU adapter (install Mesa lavapipe), or the device refused a request."
+);
+
+/// The library's error as the Python exception its kind calls for, with its message.
+fn to_py(e: lfdrr::Error) -> PyErr {
+    use lfdrr::Error as E;
+    let msg = e.to_string();
+    match &e {
+        E::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(msg)
+        }
+        E::Io { .. } => PyOSError::new_err(msg),
+        E::Format { .. } | E::InvalidVolume { path: Some(_), .. } => FormatError::new_err(msg),
+        E::InvalidVolume { .. } | E::InvalidParameter { .. } => PyValueError::new_err(msg),
+        E::OutsideSpace(_) => OutOfSpaceError::new_err(msg),
+        E::Coverage(_) => PyRuntimeError::new_err(msg),
+        E::Gpu(_) | E::DeviceLimit(_) => GpuError::new_err(msg),
+    }
+}
+
+fn value_err(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+// ---------------------------------------------------------------------------------------------
+// The process's device and pipelines.
+
+static GPU: OnceLock<GpuContext> = OnceLock::new();
+static GPU_INIT: Mutex<()> = Mutex::new(());
+static MARCH: OnceLock<GpuRaymarcher> = OnceLock::new();
+static RENDERERS: OnceLock<Renderers> = OnceLock::new();
+
+/// The light-field render pipelines of the process, built once per parameterization.
+fn renderers() -> &'static Renderers {
+    RENDERERS.get_or_init(Renderers::default)
+}
+
+/// The process's one device, created on first use (a failure is not cached: a later call tries
+/// again, e.g. after lavapipe was installed).
+fn gpu() -> lfdrr::Result<&'static GpuContext> {
+    if let Some(c) = GPU.get() {
+        return Ok(c);
+    }
+    let _guard = GPU_INIT.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(c) = GPU.get() {
+        return Ok(c);
+    }
+    lfdrr::gpu::context::quiet_headless_runtime_dir();
+    let ctx = GpuContext::new_headless()?;
+    Ok(GPU.get_or_init(|| ctx))
+}
+
+/// The ray-march pipelines of the CLI (r32float texels, the adapter's preferred sampling).
+fn raymarcher(ctx: &GpuContext) -> lfdrr::Result<&'static GpuRaymarcher> {
+    if let Some(m) = MARCH.get() {
+        return Ok(m);
+    }
+    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
+    let m = GpuRaymarcher::new(&ctx.device, sampling)?;
+    Ok(MARCH.get_or_init(|| m))
+}
+
+/// The GPU adapter this process renders on (name, type, driver); creates the device.
+#[pyfunction]
+fn adapter(py: Python<'_>) -> PyResult<String> {
+    py.detach(|| gpu().map(|c| c.adapter_line())).map_err(to_py)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Argument conversion.
+
+/// `obj` as a C-ordered numpy array of `dtype` through `numpy.asarray` (no copy when it already
+/// is one), refusing dtypes that are not real numbers by name.
+fn as_array<'py>(obj: &Bound<'py, PyAny>, what: &str, dtype: &str) -> PyResult<Bound<'py, PyAny>> {
+    let np = obj.py().import("numpy")?;
+    let raw = np.call_method1("asarray", (obj,))?;
+    let kind: String = raw.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "i" | "u" | "f") {
+        let name: String = raw.getattr("dtype")?.str()?.extract()?;
+        return Err(value_err(format!(
+            "{what}: dtype {name} is not a real number type (give integers or floats)"
+        )));
+    }
+    let kwargs = PyDict::new(obj.py());
+    kwargs.set_item("dtype", dtype)?;
+    np.call_method("ascontiguousarray", (raw,), Some(&kwargs))
+}
+
+fn shape_of(a: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
+    a.getattr("shape")?.extract()
+}
+
+/// `[6]` or `[n, 6]` numbers (rx, ry, rz deg, tx, ty, tz mm) as poses; refuses other shapes,
+/// no poses, and non-finite values naming the pose.
+fn poses_of(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Pose>> {
+    let a = as_array(obj, "poses", "float64")?;
+    let shape = shape_of(&a)?;
+    let n = match shape.as_slice() {
+        [6] => 1,
+        [n, 6] => *n,
+        s => {
+            return Err(value_err(format!(
+                "poses: expected shape [6] or [n, 6] (rx, ry, rz deg, tx, ty, tz mm), got {s:?}"
+            )))
+        }
+    };
+    if n == 0 {
+        return Err(value_err("poses: no poses (shape [0, 6])"));
+    }
+    let flat: Vec<f64> = a.call_method0("ravel")?.call_method0("tolist")?.extract()?;
+    flat.chunks(6)
+        .enumerate()
+        .map(|(i, p)| {
+            if let Some(v) = p.iter().find(|v| !v.is_finite()) {
+                return Err(value_err(format!("poses[{i}]: {v} is not finite")));
+            }
+            Ok(Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]))
+        })
+        .collect()
+}
+
+/// One number or a pair (`A` means `A, A`).
+fn pair_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<[f64; 2]> {
+    if let Ok(v) = obj.extract::<f64>() {
+        return Ok([v, v]);
+    }
+    let v: Vec<f64> = obj.extract().map_err(|_| {
+        PyTypeError::new_err(format!("{what}: expected a number or a pair of numbers"))
+    })?;
+    match v.as_slice() {
+        [a, b] => Ok([*a, *b]),
+        _ => Err(value_err(format!(
+            "{what}: expected a number or a pair, got {} numbers",
+            v.len()
+        ))),
+    }
+}
+
+fn finite3(v: [f64; 3], what: &str) -> PyResult<DVec3> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(DVec3::from_array(v))
+    } else {
+        Err(value_err(format!("{what}: {v:?} is not finite")))
+    }
+}
+
+fn quantity_of(quantity: &str, mu_water: f64) -> PyResult<Quantity> {
+    if !(mu_water.is_finite() && mu_water > 0.0) {
+        return Err(value_err(format!(
+            "mu_water: {mu_water} /mm must be finite and > 0"
+        )));
+    }
+    quantity
+        .parse::<Quantity>()
+        .map_err(|e| value_err(format!("quantity: {e}")))
+}
+
+/// WEPL images (mm) as the `[n, rows, cols]` float32 array of `quantity`, without a copy.
+fn images_array<'py>(
+    py: Python<'py>,
+    mut images: Vec<f32>,
+    n: usize,
+    detector: &Detector,
+    quantity: Quantity,
+    mu_water: f64,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    quantity.apply(&mut images, mu_water as f32);
+    let shape = (n, detector.rows as usize, detector.cols as usize);
+    let a = Array3::from_shape_vec(shape, images)
+        .map_err(|e| PyRuntimeError::new_err(format!("image stack shape: {e}")))?;
+    Ok(a.into_pyarray(py))
+}
+
+fn path_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<PathBuf> {
+    obj.extract::<PathBuf>()
+        .map_err(|_| PyTypeError::new_err(format!("{what}: expected a path (str or os.PathLike)")))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Volume.
+
+/// A CT: Hounsfield units on a regular grid placed in DICOM LPS millimetres.
+#[pyclass(frozen, module = "lfdrr")]
+struct Volume {
+    inner: Arc<lfdrr::volume::Volume>,
+    /// Uploaded on the first ray-march, then reused.
+    on_device: Mutex<Option<Arc<GpuVolume>>>,
+}
+
+impl Volume {
+    fn of(v: lfdrr::volume::Volume) -> Self {
+        Volume {
+            inner: Arc::new(v),
+            on_device: Mutex::new(None),
+        }
+    }
+
+    fn uploaded(&self, ctx: &GpuContext) -> lfdrr::Result<Arc<GpuVolume>> {
+        let mut slot = self.on_device.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(g) = slot.as_ref() {
+            return Ok(g.clone());
+        }
+        let g = Arc::new(GpuVolume::upload(
+            &ctx.device,
+            &ctx.queue,
+            &self.inner,
+            TexelFormat::R32Float,
+        )?);
+        *slot = Some(g.clone());
+        Ok(g)
+    }
+}
+
+/// A `Volume` argument, or a path read as the CLI reads `--ct`.
+fn volume_arg(py: Python<'_>, obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Py<Volume>> {
+    if let Ok(v) = obj.cast::<Volume>() {
+        return Ok(v.clone().unbind());
+    }
+    let path = path_of(obj, what).map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{what}: expected an lfdrr.Volume or a path to a CT"
+        ))
+    })?;
+    let v = py.detach(|| lfdrr::volume::load(&path)).map_err(to_py)?;
+    Py::new(py, Volume::of(v))
+}
+
+#[pymethods]
+impl Volume {
+    /// Builds a volume from a 3-D array of Hounsfield units. `order="zyx"`: `hu[k, j, i]`
+    /// (SimpleITK's `GetArrayFromImage`); `"xyz"`: `hu[i, j, k]` (nibabel's `get_fdata`).
+    /// `origin_mm`: LPS mm of the centre of voxel (0, 0, 0); `direction`: 3x3, its columns the
+    /// LPS unit vectors of the voxel axes i, j, k (ITK's `GetDirection` reshaped 3x3).
+    #[staticmethod]
+    #[pyo3(signature = (hu, spacing_mm, origin_mm=(0.0, 0.0, 0.0), direction=None, order="zyx"))]
+    fn from_numpy(
+        py: Python<'_>,
+        hu: &Bound<'_, PyAny>,
+        spacing_mm: [f64; 3],
+        origin_mm: (f64, f64, f64),
+        direction: Option<&Bound<'_, PyAny>>,
+        order: &str,
+    ) -> PyResult<Self> {
+        let a = as_array(hu, "hu", "float32")?;
+        let shape = shape_of(&a)?;
+        let [s0, s1, s2] = shape.as_slice() else {
+            return Err(value_err(format!(
+                "hu: expected a 3-D array, got shape {shape:?}"
+            )));
+        };
+        let a: PyReadonlyArray3<f32> = a.extract()?;
+        let view = a.as_array();
+        let (dims, values): ([usize; 3], Vec<f32>) = match order {
+            // hu[k, j, i]: the logical order is already i fastest.
+            "zyx" => ([*s2, *s1, *s0], view.iter().copied().collect()),
+            // hu[i, j, k]: reversed axes give [k, j, i].
+            "xyz" => (
+                [*s0, *s1, *s2],
+                view.reversed_axes().iter().copied().collect(),
+            ),
+            o => {
+                return Err(value_err(format!(
+                    "order: `{o}` is not \"zyx\" (hu[k, j, i]) or \"xyz\" (hu[i, j, k])"
+                )))
+            }
+        };
+        let origin = finite3([origin_mm.0, origin_mm.1, origin_mm.2], "origin_mm")?;
+        let direction = match direction {
+            None => DMat3::IDENTITY,
+            Some(d) => {
+                let d = as_array(d, "direction", "float64")?;
+                let s = shape_of(&d)?;
+                if s != [3, 3] {
+                    return Err(value_err(format!(
+                        "direction: expected a 3x3 matrix (columns = the i, j, k axes in LPS), \
+                         got shape {s:?}"
+                    )));
+                }
+                let m: PyReadonlyArray2<f64> = d.extract()?;
+                let m = m.as_array();
+                if m.iter().any(|v| !v.is_finite()) {
+                    return Err(value_err("direction: not finite"));
+                }
+                let col = |c: usize| DVec3::new(m[[0, c]], m[[1, c]], m[[2, c]]);
+                let dm = DMat3::from_cols(col(0), col(1), col(2));
+                let orthonormal = (dm.transpose() * dm - DMat3::IDENTITY)
+                    .to_cols_array()
+                    .iter()
+                    .all(|v| v.abs() < 1e-4);
+                if !orthonormal {
+                    return Err(value_err(
+                        "direction: the columns must be orthonormal (unit axes at right angles)",
+                    ));
+                }
+                dm
+            }
+        };
+        let v = py
+            .detach(|| {
+                lfdrr::volume::Volume::new(dims, spacing_mm, origin, direction, values, None)
+            })
+            .map_err(to_py)?;
+        Ok(Volume::of(v))
+    }
+
+    /// The built-in thorax phantom (the one `lfdrr demo` renders), voxelized at `voxel_mm`
+    /// (320 x 224 x 256 mm, centred on the LPS origin).
+    #[staticmethod]
+    #[pyo3(signature = (voxel_mm=4.0))]
+    fn phantom(py: Python<'_>, voxel_mm: f64) -> PyResult<Self> {
+        if !(voxel_mm.is_finite() && voxel_mm >= 0.5) {
+            return Err(value_err(format!("voxel_mm: {voxel_mm} must be >= 0.5")));
+        }
+        let dims = [
+            (320.0 / voxel_mm).round() as usize,
+            (224.0 / voxel_mm).round() as usize,
+            (256.0 / voxel_mm).round() as usize,
+        ];
+        let v = py
+            .detach(|| lfdrr::volume::phantom::Phantom::thorax().voxelize(dims, [voxel_mm; 3], 2))
+            .map_err(to_py)?;
+        Ok(Volume::of(v))
+    }
+
+    /// The Hounsfield units as a float32 array, `order` as in `from_numpy` (a copy).
+    #[pyo3(signature = (order="zyx"))]
+    fn to_numpy<'py>(&self, py: Python<'py>, order: &str) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        let [nx, ny, nz] = self.inner.dims;
+        let values = self.inner.hu.clone();
+        let a = match order {
+            "zyx" => Array3::from_shape_vec((nz, ny, nx), values),
+            "xyz" => Array3::from_shape_vec((nx, ny, nz).f(), values),
+            o => return Err(value_err(format!("order: `{o}` is not \"zyx\" or \"xyz\""))),
+        }
+        .map_err(|e| PyRuntimeError::new_err(format!("volume shape: {e}")))?;
+        Ok(a.into_pyarray(py))
+    }
+
+    /// Voxels along i, j, k: `(nx, ny, nz)` (ITK's `GetSize`; `to_numpy()` is `[nz, ny, nx]`).
+    #[getter]
+    fn shape(&self) -> (usize, usize, usize) {
+        let d = self.inner.dims;
+        (d[0], d[1], d[2])
+    }
+
+    /// Voxel spacing along i, j, k, mm.
+    #[getter]
+    fn spacing_mm(&self) -> (f64, f64, f64) {
+        let s = self.inner.spacing_mm;
+        (s[0], s[1], s[2])
+    }
+
+    /// LPS mm of the centre of voxel (0, 0, 0).
+    #[getter]
+    fn origin_mm(&self) -> (f64, f64, f64) {
+        let o = self.inner.world_from_voxel.w_axis;
+        (o.x, o.y, o.z)
+    }
+
+    /// 3x3 float64: its columns are the LPS unit vectors of the voxel axes i, j, k.
+    #[getter]
+    fn direction<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let m = self.inner.world_from_voxel;
+        let s = self.inner.spacing_mm;
+        let cols = [m.x_axis / s[0], m.y_axis / s[1], m.z_axis / s[2]];
+        Array2::from_shape_fn((3, 3), |(r, c)| cols[c][r]).into_pyarray(py)
+    }
+
+    /// LPS mm of the centre of the voxel box (the default isocenter).
+    #[getter]
+    fn center_mm(&self) -> (f64, f64, f64) {
+        let c = self.inner.center_mm();
+        (c.x, c.y, c.z)
+    }
+
+    /// The file it was read from, if any.
+    #[getter]
+    fn source(&self) -> Option<PathBuf> {
+        self.inner.source.clone()
+    }
+
+    /// The content hash a light field baked from this CT records.
+    fn content_hash(&self, py: Python<'_>) -> String {
+        let v = self.inner.clone();
+        py.detach(move || v.content_hash())
+    }
+
+    fn __repr__(&self) -> String {
+        let v = &self.inner;
+        format!(
+            "lfdrr.Volume(shape={:?}, spacing_mm={:?}, origin_mm={:?}{})",
+            v.dims,
+            v.spacing_mm,
+            self.origin_mm(),
+            v.source
+                .as_ref()
+                .map(|p| format!(", source={:?}", p.display().to_string()))
+                .unwrap_or_default()
+        )
+    }
+}
+
+/// Reads a CT: NIfTI (`.nii`, `.nii.gz`), MetaImage (`.mha`, `.mhd`) or a DICOM series directory.
+#[pyfunction]
+fn read_ct(py: Python<'_>, path: PathBuf) -> PyResult<Volume> {
+    let v = py.detach(|| lfdrr::volume::load(&path)).map_err(to_py)?;
+    Ok(Volume::of(v))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry.
+
+/// The imaging geometry, as the CLI's flags: `None` means "the default": for a CT, SAD 1000 mm,
+/// gantry 0 deg and the volume's centre; for a light field, the field's own d_si, gantry and
+/// isocenter (giving any of the three asks for another geometry, whose poses the field must
+/// still cover).
+#[pyclass(frozen, module = "lfdrr")]
+#[derive(Clone, Debug)]
+struct Geometry {
+    #[pyo3(get)]
+    sad_mm: Option<f64>,
+    #[pyo3(get)]
+    sid_mm: f64,
+    /// (cols, rows).
+    #[pyo3(get)]
+    pixels: (u32, u32),
+    #[pyo3(get)]
+    field_mm: (f64, f64),
+    #[pyo3(get)]
+    pitch_mm: Option<(f64, f64)>,
+    #[pyo3(get)]
+    principal_offset_mm: (f64, f64),
+    #[pyo3(get)]
+    gantry_deg: Option<f64>,
+    #[pyo3(get)]
+    isocenter_mm: Option<(f64, f64, f64)>,
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        Geometry {
+            sad_mm: None,
+            sid_mm: lfdrr::geometry::SID_DEFAULT_MM,
+            pixels: (512, 512),
+            field_mm: (200.0, 200.0),
+            pitch_mm: None,
+            principal_offset_mm: (0.0, 0.0),
+            gantry_deg: None,
+            isocenter_mm: None,
+        }
+    }
+}
+
+impl Geometry {
+    /// The detector for a source at `sad` mm (as `GeometryArgs::detector`).
+    fn detector(&self, sad: f64) -> lfdrr::Result<Detector> {
+        let (cols, rows) = self.pixels;
+        let mut d = match self.pitch_mm {
+            Some((px, py)) => {
+                if !(px.is_finite() && py.is_finite() && px > 0.0 && py > 0.0) {
+                    return Err(lfdrr::Error::param(
+                        "pitch_mm",
+                        format!("({px}, {py}): must be finite and > 0 mm"),
+                    ));
+                }
+                Detector {
+                    cols,
+                    rows,
+                    pitch_mm: [px, py],
+                    principal_offset_mm: [0.0; 2],
+                }
+            }
+            None => Detector::from_field(
+                cols,
+                rows,
+                [self.field_mm.0, self.field_mm.1],
+                sad,
+                self.sid_mm,
+            )?,
+        };
+        d.principal_offset_mm = [self.principal_offset_mm.0, self.principal_offset_mm.1];
+        Ok(d)
+    }
+
+    fn build(&self, iso: DVec3, gantry: f64, sad: f64) -> lfdrr::Result<BeamGeometry> {
+        let sad = self.sad_mm.unwrap_or(sad);
+        let g = BeamGeometry {
+            sad_mm: sad,
+            sid_mm: self.sid_mm,
+            gantry_deg: self.gantry_deg.unwrap_or(gantry),
+            isocenter_mm: self
+                .isocenter_mm
+                .map(|(x, y, z)| DVec3::new(x, y, z))
+                .unwrap_or(iso),
+            detector: self.detector(sad)?,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+
+    /// The geometry of a render of a CT.
+    fn for_volume(&self, vol: &lfdrr::volume::Volume) -> lfdrr::Result<BeamGeometry> {
+        self.build(vol.center_mm(), 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
+    }
+
+    /// The geometry of a render of a light field (as `GeometryArgs::for_field`).
+    fn for_field(&self, meta: &CommonMeta) -> lfdrr::Result<BeamGeometry> {
+        if self.gantry_deg.is_some() || self.isocenter_mm.is_some() || self.sad_mm.is_some() {
+            return self.build(
+                DVec3::from_array(meta.frame.isocenter_mm),
+                meta.frame.gantry_deg,
+                meta.space.d_si_mm,
+            );
+        }
+        meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid_mm)
+    }
+}
+
+#[pymethods]
+impl Geometry {
+    #[new]
+    #[pyo3(signature = (sad_mm=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM, pixels=None,
+        field_mm=None, pitch_mm=None, principal_offset_mm=(0.0, 0.0), gantry_deg=None,
+        isocenter_mm=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        sad_mm: Option<f64>,
+        sid_mm: f64,
+        pixels: Option<&Bound<'_, PyAny>>,
+        field_mm: Option<&Bound<'_, PyAny>>,
+        pitch_mm: Option<&Bound<'_, PyAny>>,
+        principal_offset_mm: (f64, f64),
+        gantry_deg: Option<f64>,
+        isocenter_mm: Option<(f64, f64, f64)>,
+    ) -> PyResult<Self> {
+        let mut g = Geometry {
+            sad_mm,
+            sid_mm,
+            principal_offset_mm,
+            gantry_deg,
+            isocenter_mm,
+            ..Geometry::default()
+        };
+        if let Some(p) = pixels {
+            let [c, r] = pair_of(p, "pixels")?;
+            if ![c, r]
+                .iter()
+                .all(|v| *v >= 1.0 && v.fract() == 0.0 && *v <= 16384.0)
+            {
+                return Err(value_err(format!(
+                    "pixels: ({c}, {r}): whole numbers between 1 and 16384 (cols, rows)"
+                )));
+            }
+            g.pixels = (c as u32, r as u32);
+        }
+        if let Some(f) = field_mm {
+            let [x, y] = pair_of(f, "field_mm")?;
+            g.field_mm = (x, y);
+        }
+        if let Some(p) = pitch_mm {
+            let [x, y] = pair_of(p, "pitch_mm")?;
+            g.pitch_mm = Some((x, y));
+        }
+        for (name, v) in [("sad_mm", sad_mm), ("gantry_deg", gantry_deg)] {
+            if v.is_some_and(|v| !v.is_finite()) {
+                return Err(value_err(format!("{name}: {} is not finite", v.unwrap())));
+            }
+        }
+        if let Some((x, y, z)) = isocenter_mm {
+            finite3([x, y, z], "isocenter_mm")?;
+        }
+        // Everything the geometry can check without a volume or a field, now.
+        g.build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
+            .map_err(to_py)?;
+        Ok(g)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "lfdrr.Geometry(sad_mm={:?}, sid_mm={}, pixels={:?}, field_mm={:?}, pitch_mm={:?}, \
+             principal_offset_mm={:?}, gantry_deg={:?}, isocenter_mm={:?})",
+            self.sad_mm,
+            self.sid_mm,
+            self.pixels,
+            self.field_mm,
+            self.pitch_mm,
+            self.principal_offset_mm,
+            self.gantry_deg,
+            self.isocenter_mm
+        )
+    }
+}
+
+fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> Geometry {
+    g.map(|g| g.get().clone()).unwrap_or_default()
+}
+
+// ---------------------------------------------------------------------------------------------
+// CT renders.
+
+/// DRRs of `volume` at `poses`: `[n, rows, cols]` float32.
+#[pyfunction]
+#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT))]
+#[allow(clippy::too_many_arguments)]
+fn render<'py>(
+    py: Python<'py>,
+    volume: &Bound<'py, PyAny>,
+    poses: &Bound<'py, PyAny>,
+    geometry: Option<&Bound<'py, Geometry>>,
+    method: &str,
+    step_vox: f32,
+    quantity: &str,
+    mu_water: f64,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    let quantity = quantity_of(quantity, mu_water)?;
+    let poses = poses_of(poses)?;
+    if !matches!(method, "raymarch" | "exact") {
+        return Err(value_err(format!(
+            "method: `{method}` is not \"raymarch\" (GPU) or \"exact\" (CPU Siddon)"
+        )));
+    }
+    let vol = volume_arg(py, volume, "volume")?;
+    let vol = vol.get();
+    let geo = geometry_arg(geometry)
+        .for_volume(&vol.inner)
+        .map_err(to_py)?;
+    let images = py
+        .detach(|| -> lfdrr::Result<Vec<f32>> {
+            let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
+            if method == "exact" {
+                let r = ExactRenderer::new(&vol.inner);
+                return Ok(fans.iter().flat_map(|f| r.render(f)).collect());
+            }
+            let ctx = gpu()?;
+            let march = raymarcher(ctx)?;
+            let gv = vol.uploaded(ctx)?;
+            let params: Vec<_> = fans
+                .iter()
+                .map(|f| FanParams::new(&gv.voxel_from_world, f))
+                .collect();
+            march.render(
+                &ctx.device,
+                &ctx.queue,
+                &gv,
+                &params,
+                [geo.detector.cols, geo.detector.rows],
+                step_vox,
+            )
+        })
+        .map_err(to_py)?;
+    images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Light fields.
+
+/// A baked light field (a Zarr store of `lfdrr bake`) resident on the device.
+#[pyclass(frozen, module = "lfdrr")]
+struct LightField {
+    session: FieldSession,
+    path: PathBuf,
+    /// eps1 over random valid rays of its space (the service's `X-Error-Estimate` header).
+    error_estimate: String,
+    /// Seconds of the last render inside the library (for the overhead bench).
+    last_render_seconds: AtomicU64,
+}
+
+#[pymethods]
+impl LightField {
+    /// Opens a light field and uploads it. With `ct` (a `Volume` or a path), checks the field was
+    /// baked from that CT and keeps it for `fallback="raymarch"`.
+    #[staticmethod]
+    #[pyo3(signature = (path, ct=None))]
+    fn open(py: Python<'_>, path: PathBuf, ct: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        let ct = ct.map(|c| volume_arg(py, c, "ct")).transpose()?;
+        let (session, error_estimate) = py
+            .detach(|| {
+                let ctx = gpu()?;
+                let vol = ct.as_ref().map(|c| c.get().inner.as_ref());
+                // Checked against the CT here, so the session does not hash it again.
+                let field = AnyField::open(&path, vol)?;
+                let estimate = lfdrr::lightfield::field::eps1_estimate(&field);
+                let session = FieldSession::of_checked_field(
+                    &ctx.device,
+                    &ctx.queue,
+                    field,
+                    vol,
+                    renderers(),
+                )?;
+                Ok((session, estimate))
+            })
+            .map_err(to_py)?;
+        Ok(LightField {
+            session,
+            path,
+            error_estimate,
+            last_render_seconds: AtomicU64::new(0),
+        })
+    }
+
+    /// DRRs at `poses` (`[6]` or `[n, 6]`): `[n, rows, cols]` float32. A pose outside the
+    /// projection space raises `OutOfSpaceError` naming the bound, or with
+    /// `fallback="raymarch"` (the field opened with `ct=`) is ray-marched.
+    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT, fallback="none"))]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        poses: &Bound<'py, PyAny>,
+        geometry: Option<&Bound<'py, Geometry>>,
+        quantity: &str,
+        mu_water: f64,
+        fallback: &str,
+    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        let quantity = quantity_of(quantity, mu_water)?;
+        let poses = poses_of(poses)?;
+        let fallback = match fallback {
+            "none" => false,
+            "raymarch" if self.session.has_ct() => true,
+            "raymarch" => {
+                return Err(value_err(
+                    "fallback=\"raymarch\" needs the CT: LightField.open(path, ct=...)",
+                ))
+            }
+            f => {
+                return Err(value_err(format!(
+                    "fallback: `{f}` is not \"none\" or \"raymarch\""
+                )))
+            }
+        };
+        let geo = geometry_arg(geometry)
+            .for_field(&self.session.meta)
+            .map_err(to_py)?;
+        let (images, seconds) = py
+            .detach(|| {
+                let ctx = gpu()?;
+                let t = Instant::now();
+                let (images, _) =
+                    self.session
+                        .render(&ctx.device, &ctx.queue, &geo, &poses, fallback)?;
+                Ok((images, t.elapsed().as_secs_f64()))
+            })
+            .map_err(to_py)?;
+        self.last_render_seconds
+            .store(seconds.to_bits(), Ordering::Relaxed);
+        images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
+    }
+
+    /// Whether the field covers `pose` (`[6]`) with `geometry` (the field's by default).
+    #[pyo3(signature = (pose, geometry=None))]
+    fn contains(
+        &self,
+        pose: &Bound<'_, PyAny>,
+        geometry: Option<&Bound<'_, Geometry>>,
+    ) -> PyResult<bool> {
+        let poses = poses_of(pose)?;
+        if poses.len() != 1 {
+            return Err(value_err("pose: one pose ([6]) at a time"));
+        }
+        let m = &self.session.meta;
+        let geo = geometry_arg(geometry).for_field(m).map_err(to_py)?;
+        match check_request_in(&m.space, &m.frame, &geo, &poses[0]) {
+            Ok(()) => Ok(true),
+            Err(lfdrr::Error::OutsideSpace(_)) => Ok(false),
+            Err(e) => Err(to_py(e)),
+        }
+    }
+
+    /// What the store records: parameterization, projection space, frame, CT, bake, the
+    /// layout's planes or steps and its eps1 estimate, sample type; plus bytes and samples.
+    #[getter]
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let s = &self.session;
+        let mut v = serde_json::to_value(&s.meta)
+            .map_err(|e| PyRuntimeError::new_err(format!("field metadata: {e}")))?;
+        if let (Some(obj), Some(layout)) = (v.as_object_mut(), s.layout_attributes.as_object()) {
+            for (k, val) in layout {
+                obj.entry(k.clone()).or_insert(val.clone());
+            }
+            obj.insert("path".into(), self.path.display().to_string().into());
+            obj.insert("bytes_on_disk".into(), s.bytes_on_disk.into());
+            obj.insert("device_bytes".into(), s.device_bytes().into());
+            obj.insert("total_samples".into(), s.total_samples.into());
+            obj.insert("has_ct".into(), s.has_ct().into());
+            obj.insert("error_estimate".into(), self.error_estimate.clone().into());
+        }
+        py.import("json")?.call_method1("loads", (v.to_string(),))
+    }
+
+    /// The path it was opened from.
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.path.clone()
+    }
+
+    /// Seconds the last `render` spent in the library (GPU work and readback), for comparing
+    /// with the wall time of the Python call.
+    #[getter]
+    fn last_render_seconds(&self) -> f64 {
+        f64::from_bits(self.last_render_seconds.load(Ordering::Relaxed))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "lfdrr.LightField({:?}, parameterization={:?}, samples={})",
+            self.path.display().to_string(),
+            self.session.meta.parameterization,
+            self.session.total_samples
+        )
+    }
+}
+
+/// `budget`: bytes as a number or a size such as `"128MiB"`.
+fn budget_of(obj: &Bound<'_, PyAny>) -> PyResult<u64> {
+    if let Ok(n) = obj.extract::<u64>() {
+        if n == 0 {
+            return Err(value_err("budget: must be > 0 bytes"));
+        }
+        return Ok(n);
+    }
+    let s: String = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err("budget: bytes (int) or a size such as \"128MiB\""))?;
+    lfdrr::lightfield::plan::parse_bytes(&s).map_err(to_py)
+}
+
+/// Plans and bakes `layout`'s parameterization (the CLI's `bake` without explicit planes).
+fn bake_layout<L: Layout>(
+    ctx: &GpuContext,
+    vol: &lfdrr::volume::Volume,
+    gpu_volume: &GpuVolume,
+    frame: &Frame,
+    layout: &L,
+    out: &Path,
+    opts: &BakeOptions,
+) -> lfdrr::Result<BakeReport> {
+    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
+    let baker = GpuBaker::<L>::new(&ctx.device, sampling)?;
+    lfbake::bake(
+        &ctx.device,
+        &ctx.queue,
+        &baker,
+        &BakeCt::new(vol, gpu_volume, frame),
+        layout,
+        out,
+        opts,
+    )
+}
+
+/// Plans (eps1 under `budget`) and bakes a light field of `ct` into a Zarr store at `out`, as
+/// `lfdrr bake`; an interrupted bake resumes. Returns the field, opened with `ct`.
+#[pyfunction]
+#[pyo3(signature = (ct, out, space="reference", budget=None, param="2pp", sample="f16",
+    gantry_deg=0.0, isocenter_mm=None, progress=true, overwrite=false,
+    step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX))]
+#[allow(clippy::too_many_arguments)]
+fn bake(
+    py: Python<'_>,
+    ct: &Bound<'_, PyAny>,
+    out: PathBuf,
+    space: &str,
+    budget: Option<&Bound<'_, PyAny>>,
+    param: &str,
+    sample: &str,
+    gantry_deg: f64,
+    isocenter_mm: Option<(f64, f64, f64)>,
+    progress: bool,
+    overwrite: bool,
+    step_vox: f32,
+) -> PyResult<LightField> {
+    let budget = match budget {
+        Some(b) => budget_of(b)?,
+        None => 128 << 20,
+    };
+    let sample_type: SampleType = sample.parse().map_err(to_py)?;
+    let grid = match param {
+        "2pp" => None,
+        "dpp" => Some(DirGrid::Spherical),
+        "dpp-equal-area" => Some(DirGrid::EqualArea),
+        p => {
+            return Err(value_err(format!(
+                "param: `{p}` is not \"2pp\", \"dpp\" or \"dpp-equal-area\""
+            )))
+        }
+    };
+    if !gantry_deg.is_finite() {
+        return Err(value_err(format!("gantry_deg: {gantry_deg} is not finite")));
+    }
+    let space = ProjectionSpace::load(space).map_err(to_py)?;
+    let vol_obj = volume_arg(py, ct, "ct")?;
+    let vol = vol_obj.get();
+    let iso = match isocenter_mm {
+        Some((x, y, z)) => finite3([x, y, z], "isocenter_mm")?,
+        None => vol.inner.center_mm(),
+    };
+    let frame = Frame {
+        gantry_deg,
+        isocenter_mm: iso.to_array(),
+    };
+    let opts = BakeOptions {
+        sample_type,
+        step_vox,
+        overwrite,
+        progress: progress && std::io::stderr().is_terminal(),
+        ..BakeOptions::default()
+    };
+    py.detach(|| -> lfdrr::Result<()> {
+        let v = &vol.inner;
+        let z_range = ct_z_range_beam(v, &frame.ct_from_beam());
+        let bytes = sample_type.bytes() as u64;
+        let ctx = gpu()?;
+        let gv = vol.uploaded(ctx)?;
+        match grid {
+            None => {
+                let c = plan_2pp(&space, z_range, budget, bytes, &PlanOptions::default())?;
+                let layout = Slab2ppLayout::new(&space, c[0].config)?;
+                bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
+            }
+            Some(grid) => {
+                let c = plan_dpp(
+                    &space,
+                    grid,
+                    z_range,
+                    budget,
+                    bytes,
+                    &DppPlanOptions::default(),
+                )?;
+                let layout = DppLayout::new(&space, c[0].config)?;
+                bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
+            }
+        }
+        Ok(())
+    })
+    .map_err(to_py)?;
+    let ct_any = vol_obj.into_bound(py).into_any();
+    LightField::open(py, out, Some(&ct_any))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Registration.
+
+mod register;
+
+/// The module `lfdrr._lfdrr`.
+#[pymodule]
+fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("OutOfSpaceError", py.get_type::<OutOfSpaceError>())?;
+    m.add("FormatError", py.get_type::<FormatError>())?;
+    m.add("GpuError", py.get_type::<GpuError>())?;
+    m.add_class::<Volume>()?;
+    m.add_class::<Geometry>()?;
+    m.add_class::<LightField>()?;
+    m.add_function(wrap_pyfunction!(adapter, m)?)?;
+    m.add_function(wrap_pyfunction!(read_ct, m)?)?;
+    m.add_function(wrap_pyfunction!(render, m)?)?;
+    m.add_function(wrap_pyfunction!(bake, m)?)?;
+    m.add_function(wrap_pyfunction!(register::register, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
