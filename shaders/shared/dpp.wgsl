@@ -18,13 +18,16 @@ struct DppParams {
 
 alias LatticeParams = DppParams;
 
+// The grid is chosen by `select`, never by an `if` on `equal_area`: a branch whose condition
+// is a uniform alone lets lavapipe (Mesa 22.3) inline that uniform and JIT-compile a new shader
+// variant at every dispatch, never freed (+0.75 MiB and ~10 ms per DRR; see
+// tests/sample_paths.rs `dpp_renders_do_not_grow_the_process`). Both formulas are cheap.
+
 // (cos θ, sin θ) at global axis-1 lattice index n.
 fn dpp_theta_trig(p: DppParams, n: i32) -> vec2<f32> {
     let w = f32(n) * p.dir_step;
-    if p.equal_area != 0u {
-        return vec2<f32>(w, sqrt(max(1.0 - w * w, 0.0)));
-    }
-    return vec2<f32>(sin(w), cos(w));
+    let equal_area = vec2<f32>(w, sqrt(max(1.0 - w * w, 0.0)));
+    return select(vec2<f32>(sin(w), cos(w)), equal_area, p.equal_area != 0u);
 }
 
 // Unit direction (toward the source) of global lattice indices (n_phi, n_w):
@@ -45,9 +48,6 @@ fn dpp_steps(p: DppParams, n_phi: i32, n_w: i32) -> vec2<f32> {
 // Fractional direction index (φ, w), relative to the first direction, of a unit direction d
 // (d.z > 0).
 fn dpp_dir_coords(p: DppParams, d: vec3<f32>) -> vec2<f32> {
-    var w = d.y;
-    if p.equal_area == 0u {
-        w = atan2(d.y, length(d.xz));
-    }
+    let w = select(atan2(d.y, length(d.xz)), d.y, p.equal_area != 0u);
     return vec2<f32>(atan2(d.x, d.z), w) / p.dir_step - vec2<f32>(p.dir_first);
 }
