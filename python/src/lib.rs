@@ -179,21 +179,31 @@ fn poses_of(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Pose>> {
         .collect()
 }
 
+/// A fixed count of numbers from any sequence or array (a tuple, a list, a numpy array).
+fn numbers_of<const N: usize>(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<[f64; N]> {
+    let a = as_array(obj, what, "float64")?;
+    let v: Vec<f64> = a.call_method0("ravel")?.call_method0("tolist")?.extract()?;
+    let shape = shape_of(&a)?;
+    <[f64; N]>::try_from(v).map_err(|v| {
+        value_err(format!(
+            "{what}: expected {N} numbers, got {} (shape {shape:?})",
+            v.len()
+        ))
+    })
+}
+
 /// One number or a pair (`A` means `A, A`).
 fn pair_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<[f64; 2]> {
     if let Ok(v) = obj.extract::<f64>() {
         return Ok([v, v]);
     }
-    let v: Vec<f64> = obj.extract().map_err(|_| {
-        PyTypeError::new_err(format!("{what}: expected a number or a pair of numbers"))
-    })?;
-    match v.as_slice() {
-        [a, b] => Ok([*a, *b]),
-        _ => Err(value_err(format!(
-            "{what}: expected a number or a pair, got {} numbers",
-            v.len()
-        ))),
-    }
+    numbers_of::<2>(obj, what)
+}
+
+/// An optional point or vector of 3 finite numbers.
+fn point_of(obj: Option<&Bound<'_, PyAny>>, what: &str) -> PyResult<Option<DVec3>> {
+    obj.map(|o| finite3(numbers_of::<3>(o, what)?, what))
+        .transpose()
 }
 
 fn finite3(v: [f64; 3], what: &str) -> PyResult<DVec3> {
@@ -292,12 +302,12 @@ impl Volume {
     /// `origin_mm`: LPS mm of the centre of voxel (0, 0, 0); `direction`: 3x3, its columns the
     /// LPS unit vectors of the voxel axes i, j, k (ITK's `GetDirection` reshaped 3x3).
     #[staticmethod]
-    #[pyo3(signature = (hu, spacing_mm, origin_mm=(0.0, 0.0, 0.0), direction=None, order="zyx"))]
+    #[pyo3(signature = (hu, spacing_mm, origin_mm=None, direction=None, order="zyx"))]
     fn from_numpy(
         py: Python<'_>,
         hu: &Bound<'_, PyAny>,
-        spacing_mm: [f64; 3],
-        origin_mm: (f64, f64, f64),
+        spacing_mm: &Bound<'_, PyAny>,
+        origin_mm: Option<&Bound<'_, PyAny>>,
         direction: Option<&Bound<'_, PyAny>>,
         order: &str,
     ) -> PyResult<Self> {
@@ -324,7 +334,8 @@ impl Volume {
                 )))
             }
         };
-        let origin = finite3([origin_mm.0, origin_mm.1, origin_mm.2], "origin_mm")?;
+        let spacing_mm = numbers_of::<3>(spacing_mm, "spacing_mm")?;
+        let origin = point_of(origin_mm, "origin_mm")?.unwrap_or(DVec3::ZERO);
         let direction = match direction {
             None => DMat3::IDENTITY,
             Some(d) => {
@@ -449,8 +460,8 @@ impl Volume {
         let v = &self.inner;
         format!(
             "lfdrr.Volume(shape={:?}, spacing_mm={:?}, origin_mm={:?}{})",
-            v.dims,
-            v.spacing_mm,
+            self.shape(),
+            self.spacing_mm(),
             self.origin_mm(),
             v.source
                 .as_ref()
@@ -580,7 +591,7 @@ impl Geometry {
 impl Geometry {
     #[new]
     #[pyo3(signature = (sad_mm=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM, pixels=None,
-        field_mm=None, pitch_mm=None, principal_offset_mm=(0.0, 0.0), gantry_deg=None,
+        field_mm=None, pitch_mm=None, principal_offset_mm=None, gantry_deg=None,
         isocenter_mm=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -589,16 +600,20 @@ impl Geometry {
         pixels: Option<&Bound<'_, PyAny>>,
         field_mm: Option<&Bound<'_, PyAny>>,
         pitch_mm: Option<&Bound<'_, PyAny>>,
-        principal_offset_mm: (f64, f64),
+        principal_offset_mm: Option<&Bound<'_, PyAny>>,
         gantry_deg: Option<f64>,
-        isocenter_mm: Option<(f64, f64, f64)>,
+        isocenter_mm: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let offset = match principal_offset_mm {
+            Some(o) => numbers_of::<2>(o, "principal_offset_mm")?,
+            None => [0.0; 2],
+        };
         let mut g = Geometry {
             sad_mm,
             sid_mm,
-            principal_offset_mm,
+            principal_offset_mm: (offset[0], offset[1]),
             gantry_deg,
-            isocenter_mm,
+            isocenter_mm: point_of(isocenter_mm, "isocenter_mm")?.map(|p| (p.x, p.y, p.z)),
             ..Geometry::default()
         };
         if let Some(p) = pixels {
@@ -625,9 +640,6 @@ impl Geometry {
             if v.is_some_and(|v| !v.is_finite()) {
                 return Err(value_err(format!("{name}: {} is not finite", v.unwrap())));
             }
-        }
-        if let Some((x, y, z)) = isocenter_mm {
-            finite3([x, y, z], "isocenter_mm")?;
         }
         // Everything the geometry can check without a volume or a field, now.
         g.build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
@@ -732,6 +744,12 @@ impl LightField {
     #[staticmethod]
     #[pyo3(signature = (path, ct=None))]
     fn open(py: Python<'_>, path: PathBuf, ct: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        if !path.exists() {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "{}: no such light field (bake one with lfdrr.bake)",
+                path.display()
+            )));
+        }
         let ct = ct.map(|c| volume_arg(py, c, "ct")).transpose()?;
         let (session, error_estimate) = py
             .detach(|| {
@@ -922,7 +940,7 @@ fn bake(
     param: &str,
     sample: &str,
     gantry_deg: f64,
-    isocenter_mm: Option<(f64, f64, f64)>,
+    isocenter_mm: Option<&Bound<'_, PyAny>>,
     progress: bool,
     overwrite: bool,
     step_vox: f32,
@@ -948,10 +966,7 @@ fn bake(
     let space = ProjectionSpace::load(space).map_err(to_py)?;
     let vol_obj = volume_arg(py, ct, "ct")?;
     let vol = vol_obj.get();
-    let iso = match isocenter_mm {
-        Some((x, y, z)) => finite3([x, y, z], "isocenter_mm")?,
-        None => vol.inner.center_mm(),
-    };
+    let iso = point_of(isocenter_mm, "isocenter_mm")?.unwrap_or(vol.inner.center_mm());
     let frame = Frame {
         gantry_deg,
         isocenter_mm: iso.to_array(),

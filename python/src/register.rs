@@ -12,8 +12,8 @@ use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
 
 use super::{
-    as_array, geometry_arg, gpu, path_of, poses_of, raymarcher, shape_of, to_py, value_err,
-    volume_arg, Geometry, LightField,
+    as_array, geometry_arg, gpu, numbers_of, path_of, poses_of, raymarcher, shape_of, to_py,
+    value_err, volume_arg, Geometry, LightField,
 };
 
 /// One X-ray argument: its line integral, its DICOM tags (files only), its I0 (intensities).
@@ -68,7 +68,7 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
 #[pyfunction]
 #[pyo3(signature = (xrays, fields=None, ct=None, method=None, init=None, similarity="ncc",
     masks=None, geometry=None, levels=None, max_iters=400, tolerance=1e-7,
-    initial_step=(2.0, 2.0), fallback="clamp", xray_quantity="line-integral", i0=None,
+    initial_step=None, fallback="clamp", xray_quantity="line-integral", i0=None,
     gantry2=None, step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX))]
 #[allow(clippy::too_many_arguments)]
 pub fn register<'py>(
@@ -84,7 +84,7 @@ pub fn register<'py>(
     levels: Option<Vec<u32>>,
     max_iters: u64,
     tolerance: f64,
-    initial_step: (f64, f64),
+    initial_step: Option<&Bound<'py, PyAny>>,
     fallback: &str,
     xray_quantity: &str,
     i0: Option<f64>,
@@ -268,7 +268,9 @@ pub fn register<'py>(
     }
     opts.max_iters = max_iters;
     opts.sd_tolerance = tolerance;
-    opts.initial_step = [initial_step.0, initial_step.1];
+    if let Some(s) = initial_step {
+        opts.initial_step = numbers_of::<2>(s, "initial_step")?;
+    }
 
     let sessions: Vec<&LightField> = fields.iter().map(|f| f.get()).collect();
     let ct_ref = ct.as_ref().map(|c| c.get());

@@ -157,6 +157,14 @@ def test_outside_the_space(phantom_field):
 def test_errors_name_the_problem(tmp_path, ct_files):
     with pytest.raises(FileNotFoundError, match="nope.nii"):
         lfdrr.read_ct(tmp_path / "nope.nii")
+    with pytest.raises(FileNotFoundError, match="nope.zarr"):
+        lfdrr.LightField.open(tmp_path / "nope.zarr")
+    (tmp_path / "empty.zarr").mkdir()  # a directory, but no store: its zarr.json is named
+    with pytest.raises(FileNotFoundError, match="empty.zarr/zarr.json"):
+        lfdrr.LightField.open(tmp_path / "empty.zarr")
+    (tmp_path / "empty.zarr" / "zarr.json").write_text("{not json")
+    with pytest.raises(lfdrr.FormatError, match="zarr.json"):
+        lfdrr.LightField.open(tmp_path / "empty.zarr")
     bad = tmp_path / "truncated.mha"
     raw = ct_files["plain"][0].read_bytes()
     bad.write_bytes(raw[: len(raw) // 2])

@@ -1,6 +1,7 @@
 """Type stubs of lfdrr's extension module (frames and units: see ``lfdrr.__doc__``)."""
 
 import os
+import pathlib
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -65,7 +66,7 @@ class Volume:
     def center_mm(self) -> Tuple[float, float, float]:
         """LPS mm of the centre of the voxel box (the default isocenter)."""
     @property
-    def source(self) -> Optional[str]:
+    def source(self) -> Optional[pathlib.Path]:
         """The file it was read from, if any."""
     def content_hash(self) -> str:
         """The content hash a light field baked from this CT records."""
@@ -150,7 +151,8 @@ class LightField:
         or steps, sample type), with ``bytes_on_disk``, ``device_bytes``, ``total_samples``,
         ``has_ct`` and ``error_estimate`` (eps1 over random valid rays, mm)."""
     @property
-    def path(self) -> str: ...
+    def path(self) -> pathlib.Path:
+        """The store it was opened from."""
     @property
     def last_render_seconds(self) -> float:
         """Seconds the last ``render`` spent in the library (GPU work and readback)."""
