@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The Python package's tests: builds the extension into a venv (target/py-venv) with maturin
+# (dev profile: the same settings as cargo's test profile, so that it reuses what `cargo test`
+# compiled; `--profile test` would build a test harness, not a module), then runs pytest, which
+# compares with the `lfdrr` CLI binary `cargo test` built (target/debug/lfdrr). Non-interactive;
+# installs python3-venv with apt when the interpreter cannot make a venv (Debian).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root="$PWD"
+venv="$root/target/py-venv"
+if [ ! -x "$venv/bin/python" ]; then
+  if ! python3 -m venv "$venv" >/dev/null 2>&1; then
+    echo "== installing python3-venv (apt)"
+    rm -rf "$venv"
+    DEBIAN_FRONTEND=noninteractive apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >/dev/null
+    python3 -m venv "$venv"
+  fi
+fi
+"$venv/bin/pip" install -q "maturin>=1.9.4,<2" "numpy>=1.21" "pytest>=7"
+cargo build --bin lfdrr -q  # a no-op after `cargo test`
+(cd python && VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH" maturin develop -q)
+LFDRR_BIN="${LFDRR_BIN:-$root/target/debug/lfdrr}" "$venv/bin/python" -m pytest python/tests -q "$@"
