@@ -274,21 +274,21 @@ fn field_of_another_ct_or_with_edited_attributes_is_refused() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("exists"), "{e}");
-    // Attributes edited after the bake (a step, the space) are refused when the field is
-    // opened, naming the mismatch, because the stored windows are recomputed from them. Before
-    // this check such a field opened and rendered the wrong samples (its lattice counts did not
-    // change).
+    // Attributes edited after the bake (a step, the space, a plane) are refused when the field
+    // is opened: by the attributes' digest first (an edit that leaves the windows as they are,
+    // e.g. the uv-plane moved by 1 mm, opened and rendered wrong before it), and, were the
+    // digest forged too, by the windows recomputed from them (before that check such a field
+    // opened and rendered the wrong samples).
     let attrs = path.join("zarr.json");
     let original = std::fs::read_to_string(&attrs).unwrap();
     assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());
-    // Edits that change the windows. (One that leaves them as they are, e.g. the uv-plane moved
-    // by 1 mm, is not caught by this check: it needs the attributes bound to the samples.)
-    let edits: [(&str, &str, f64); 3] = [
-        ("config", "uv_step_mm", 12.05),
-        ("config", "st_step_mm", 12.02),
-        ("space", "tau_deg", 7.0),
+    let edits: [(&str, &str, f64, bool); 4] = [
+        ("config", "uv_step_mm", 12.05, true),
+        ("config", "st_step_mm", 12.02, true),
+        ("space", "tau_deg", 7.0, true),
+        ("config", "z_uv_mm", small.config().z_uv_mm + 1.0, false),
     ];
-    for (group, key, value) in edits {
+    for (group, key, value, changes_windows) in edits {
         let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
         json["attributes"][group][key] = serde_json::json!(value);
         std::fs::write(&attrs, json.to_string()).unwrap();
@@ -298,9 +298,18 @@ fn field_of_another_ct_or_with_edited_attributes_is_refused() {
         let msg = e.to_string();
         eprintln!("{group}.{key} = {value}: {msg}");
         assert!(
-            msg.contains("re-bake") || msg.contains("lattice"),
+            msg.contains("edited after the bake") && msg.contains("re-bake"),
             "{group}.{key}: {msg}"
         );
+        if changes_windows {
+            common::write_attributes_with_digest(&attrs, &mut json);
+            let msg = Field2pp::open(&path, None).expect_err("forged").to_string();
+            eprintln!("{group}.{key} = {value}, digest forged: {msg}");
+            assert!(
+                msg.contains("lattice") || msg.contains("windows"),
+                "{group}.{key}: {msg}"
+            );
+        }
     }
     std::fs::write(&attrs, &original).unwrap();
     assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());

@@ -525,28 +525,46 @@ fn wrong_fields_are_refused() {
     // One session serves every parameterization.
     assert!(FieldSession::open(&ctx.device, &ctx.queue, &p2, None).is_ok());
     assert!(FieldSession::open(&ctx.device, &ctx.queue, &dpp, None).is_ok());
-    // Attributes edited after the bake: a lattice that no longer matches, a moved plane.
+    // Attributes edited after the bake: a lattice that no longer matches, a moved plane, another
+    // grid, another layout math. Each is refused by the attributes' digest, and, the digest
+    // forged too, by its own check.
     let attrs_path = dpp.join("zarr.json");
     let original = std::fs::read_to_string(&attrs_path).unwrap();
-    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
-    json["attributes"]["config"]["dir_step_deg"] = serde_json::json!(3.0);
-    std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).expect_err("refused");
-    eprintln!("edited lattice: {e}");
-    assert!(
-        e.to_string().contains("windows") || e.to_string().contains("lattice"),
-        "{e}"
-    );
-    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
-    json["attributes"]["plane_z_mm"] = serde_json::json!(5.0);
-    std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).expect_err("refused");
-    assert!(e.to_string().contains("plane P"), "{e}");
-    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
-    json["attributes"]["parameterization"] = serde_json::json!("dpp-equal-area");
-    std::fs::write(&attrs_path, json.to_string()).unwrap();
-    let e = FieldDpp::open(&dpp, None).expect_err("refused");
-    assert!(e.to_string().contains("disagrees"), "{e}");
+    let edits: [(&str, Option<&str>, serde_json::Value, &str); 4] = [
+        (
+            "config",
+            Some("dir_step_deg"),
+            serde_json::json!(3.0),
+            "lattice|windows",
+        ),
+        ("plane_z_mm", None, serde_json::json!(5.0), "plane P"),
+        (
+            "parameterization",
+            None,
+            serde_json::json!("dpp-equal-area"),
+            "disagrees",
+        ),
+        (
+            "layout_math_version",
+            None,
+            serde_json::json!(0),
+            "math is version 1",
+        ),
+    ];
+    for (key, sub, value, deeper) in edits {
+        let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+        match sub {
+            Some(k) => json["attributes"][key][k] = value.clone(),
+            None => json["attributes"][key] = value.clone(),
+        }
+        std::fs::write(&attrs_path, json.to_string()).unwrap();
+        let e = FieldDpp::open(&dpp, None).expect_err("refused").to_string();
+        assert!(e.contains("edited after the bake"), "{key}: {e}");
+        common::write_attributes_with_digest(&attrs_path, &mut json);
+        let e = FieldDpp::open(&dpp, None).expect_err("refused").to_string();
+        eprintln!("{key} = {value}, digest forged: {e}");
+        assert!(deeper.split('|').any(|d| e.contains(d)), "{key}: {e}");
+    }
     std::fs::write(&attrs_path, &original).unwrap();
     assert!(FieldDpp::open(&dpp, Some(&s.vol)).is_ok());
     let _ = std::fs::remove_dir_all(dir);

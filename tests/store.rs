@@ -123,7 +123,7 @@ fn round_trip_each_sample_type() {
         assert!(f.bytes_on_disk > 0);
         assert_eq!(f.attributes["scale"], json!(0.5));
         assert_eq!(f.attributes["planes"], json!([1.0, -2.5]));
-        assert_eq!(f.attributes["format"], json!("lfdrr-lightfield-1"));
+        assert_eq!(f.attributes["format"], json!("lfdrr-lightfield-2"));
         assert_eq!(
             f.attributes["lfdrr_version"],
             json!(env!("CARGO_PKG_VERSION"))
@@ -347,27 +347,105 @@ fn corrupted_chunk_is_refused_naming_it() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Writes `json` as the store's `zarr.json` with its `attributes_digest` recomputed: what a
+/// consistent forgery (or a writer bug) would leave, so that the checks behind the digest are
+/// exercised too.
+fn write_with_digest(meta: &Path, json: &mut serde_json::Value) {
+    let d = store::attributes_digest(json["attributes"].as_object().unwrap());
+    json["attributes"]["attributes_digest"] = json!(d);
+    std::fs::write(meta, serde_json::to_vec_pretty(json).unwrap()).unwrap();
+}
+
 #[test]
-fn version_mismatch_asks_for_rebake() {
+fn edited_attributes_and_old_formats_ask_for_rebake() {
     let dir = scratch("version");
     let path = dir.join("lf.zarr");
     bake(&path, &layout(SampleType::F16));
     let meta = path.join("zarr.json");
-    let mut json: serde_json::Value =
+    let original: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
-    json["attributes"]["lfdrr_version"] = json!("0.0.0-old");
-    std::fs::write(&meta, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
-    for e in [
-        err_text(store::open(&path)),
-        err_text(store::read_attributes(&path)),
+    // Any attribute edited by hand is refused (here one the samples do not even depend on);
+    // before the digest an edited plane or step that left the windows alone opened silently.
+    for (key, value) in [
+        ("lfdrr_version", json!("0.0.0-old")),
+        ("scale", json!(0.25)),
+        ("planes", json!([1.0, -2.0])),
     ] {
-        assert!(e.contains("re-bake") && e.contains("0.0.0-old"), "{e}");
+        let mut json = original.clone();
+        json["attributes"][key] = value.clone();
+        std::fs::write(&meta, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
+        for e in [
+            err_text(store::open(&path)),
+            err_text(store::read_attributes(&path)),
+        ] {
+            assert!(
+                e.contains("edited after the bake") && e.contains("re-bake"),
+                "{key}: {e}"
+            );
+        }
     }
-
-    json["attributes"]["format"] = json!("something-else");
+    // `error_estimate` may be added by hand.
+    let mut json = original.clone();
+    json["attributes"]["error_estimate"] = json!("measured: 0.3 mm");
     std::fs::write(&meta, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
+    assert!(store::open(&path).is_ok());
+    // Another crate version is a record, not a gate (the format and digests decide).
+    let mut json = original.clone();
+    json["attributes"]["lfdrr_version"] = json!("0.0.9");
+    write_with_digest(&meta, &mut json);
+    assert!(store::open(&path).is_ok());
+    // The format before digests is refused by name.
+    let mut json = original.clone();
+    json["attributes"]["format"] = json!("lfdrr-lightfield-1");
+    write_with_digest(&meta, &mut json);
+    let e = err_text(store::open(&path));
+    assert!(e.contains("lfdrr-lightfield-1") && e.contains("digest") && e.contains("re-bake"));
+    let mut json = original.clone();
+    json["attributes"]["format"] = json!("something-else");
+    write_with_digest(&meta, &mut json);
     let e = err_text(store::open(&path));
     assert!(e.contains("something-else"), "{e}");
+    let mut json = original.clone();
+    json["attributes"]
+        .as_object_mut()
+        .unwrap()
+        .remove("attributes_digest");
+    std::fs::write(&meta, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
+    assert!(err_text(store::open(&path)).contains("attributes_digest"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A valid chunk copied over another block's passes its own crc32c; the per-block digest binds
+/// it to its place. This test failed before the digests (the copy opened, with block 2's
+/// samples served as block 1's).
+#[test]
+fn a_chunk_copied_over_another_block_is_refused() {
+    let dir = scratch("swap");
+    let path = dir.join("lf.zarr");
+    let l = StoreLayout {
+        blocks: vec![(0, 4), (4, 8), (8, 12)],
+        windows: vec![[0, 0, 0, 3, 4]],
+        ..layout(SampleType::F32)
+    };
+    bake(&path, &l);
+    assert_eq!(
+        store::open(&path).unwrap().samples,
+        all_bytes(SampleType::F32, &l)
+    );
+    std::fs::copy(chunk(&path, 2), chunk(&path, 1)).unwrap();
+    let e = err_text(store::open(&path));
+    assert!(
+        e.contains(&chunk(&path, 1).display().to_string())
+            && e.contains("block 1")
+            && e.contains("digest"),
+        "{e}"
+    );
+    // A damaged digests table is refused naming it.
+    bake(&dir.join("d.zarr"), &l);
+    let c = dir.join("d.zarr/digests/c/0/0");
+    flip_byte(&c, 5);
+    let e = err_text(store::open(&dir.join("d.zarr")));
+    assert!(e.contains("digests"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -544,7 +622,8 @@ for b, (s0, e) in enumerate(blocks):
 assert g["windows"][:].tolist() == exp["windows"]
 assert g["windows"].dtype == np.int64
 assert g.attrs["scale"] == 0.5 and g.attrs["ct_hash"] == "abc123"
-assert g.attrs["sample_type"] == t and g.attrs["format"] == "lfdrr-lightfield-1"
+assert g.attrs["sample_type"] == t and g.attrs["format"] == "lfdrr-lightfield-2"
+assert g["digests"].shape == (5, 1) and g["digests"].dtype == np.int64
 print("ok", t)
 "#;
     for t in [SampleType::F32, SampleType::F16, SampleType::U16] {

@@ -63,6 +63,8 @@ pub struct CommonMeta {
     pub scale: f32,
     pub ct: CtMeta,
     pub bake: BakeMeta,
+    /// [`Layout::MATH_VERSION`] of the layout that baked it (checked on open).
+    pub layout_math_version: u32,
 }
 
 /// Everything a field depends on, stored as the Zarr group's attributes: the shared part and
@@ -123,6 +125,7 @@ impl<S> FieldMeta<S> {
                 scale,
                 ct,
                 bake,
+                layout_math_version: L::MATH_VERSION,
             },
             layout: layout.stored(),
         }
@@ -335,6 +338,18 @@ impl<L: Layout> Field<L> {
 
     fn open_with(path: &Path, attrs: serde_json::Value, ct: Option<&Volume>) -> Result<Self> {
         let meta = meta_of::<L>(path, attrs)?;
+        if meta.common.layout_math_version != L::MATH_VERSION {
+            return Err(Error::format(
+                path.join("zarr.json"),
+                format!(
+                    "layout_math_version {}: this lfdrr's {} math is version {}; re-bake the \
+                     field with this lfdrr",
+                    meta.common.layout_math_version,
+                    L::KIND,
+                    L::MATH_VERSION
+                ),
+            ));
+        }
         check_ct(path, &meta.common.ct.content_hash, ct)?;
         let stored = store::open(path)?;
         let total = meta.common.total_samples;

@@ -49,3 +49,12 @@ pub fn random_volume(
     let hu = (0..n).map(|_| rng.range(-1000.0, 2000.0) as f32).collect();
     Volume::new(dims, spacing_mm, origin, direction, hu, None).unwrap()
 }
+
+/// Writes a store's `zarr.json` (the parsed `json`) with its `attributes_digest` recomputed, as
+/// a consistent forgery (or a writer bug) would leave it: the checks behind the digest (the
+/// windows recomputed from the config, the plane, the parameterization) then get their turn.
+pub fn write_attributes_with_digest(meta: &std::path::Path, json: &mut serde_json::Value) {
+    let d = lfdrr::lightfield::store::attributes_digest(json["attributes"].as_object().unwrap());
+    json["attributes"]["attributes_digest"] = serde_json::json!(d);
+    std::fs::write(meta, json.to_string()).unwrap();
+}

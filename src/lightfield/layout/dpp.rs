@@ -586,6 +586,7 @@ impl Layout for DppLayout {
     type Stored = DppStored;
     type Params = DppParams;
     const KIND: &'static str = "DPP";
+    const MATH_VERSION: u32 = 1;
     const BAKE_SHADER: &'static str = "bake_dpp.wgsl";
     const RENDER_SHADER: &'static str = "render_dpp.wgsl";
 

@@ -236,6 +236,10 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
 
     /// For messages: `"2PP"`, `"DPP"`.
     const KIND: &'static str;
+    /// The version of this layout's math (lattice, windows, where a sample's ray lies), stored
+    /// with every field as `layout_math_version` and required on open: bump it whenever that
+    /// math changes, so that a field baked by other math is refused instead of read wrong.
+    const MATH_VERSION: u32;
     /// Its bake shader (defines `lf_bake_line`).
     const BAKE_SHADER: &'static str;
     /// Its render shader (defines `lf_sample`).

@@ -374,6 +374,7 @@ impl Layout for Slab2ppLayout {
     type Stored = Slab2ppStored;
     type Params = SlabParams;
     const KIND: &'static str = "2PP";
+    const MATH_VERSION: u32 = 1;
     const BAKE_SHADER: &'static str = "bake_2pp.wgsl";
     const RENDER_SHADER: &'static str = "render_2pp.wgsl";
 

@@ -8,13 +8,16 @@
 //! On disk (readable by zarr-python 3):
 //! ```text
 //! PATH/zarr.json          group; attributes = everything the field depends on, plus
-//!                         "format", "lfdrr_version", "sample_type"
+//!                         "format", "lfdrr_version", "sample_type", "attributes_digest"
 //! PATH/samples            [n_blocks, max_block_len] float32|float16|uint16, chunk [1, max_block_len]
 //!                         (block b in row b, zero-padded beyond its length)
 //! PATH/windows            [n_windows, 5] int64, chunks of 65536 rows
 //! PATH/blocks             [n_blocks, 2] int64 ([start, end) per block), chunks of 65536 rows
+//! PATH/digests            [n_blocks, 1] int64: block_digest(b, samples of b), as u64 bits
 //! ```
-//! Every array uses the codecs bytes(little) + zstd + crc32c, so a damaged chunk is detected.
+//! Every array uses the codecs bytes(little) + zstd + crc32c, so a damaged chunk is detected;
+//! the per-block digests, written by [`StoreWriter::finish`] and checked by [`open`], bind each
+//! chunk to its block, so that a valid chunk copied over another one is refused too.
 //!
 //! A bake writes into `PATH.partial/`, every file by temp + rename (a kill -9 never leaves a torn
 //! file), and [`StoreWriter::finish`] renames it to `PATH` once every block is present.
@@ -42,8 +45,74 @@ use crate::error::{Error, Result};
 pub use reader::{open, read_attributes, StoredField};
 pub use writer::StoreWriter;
 
+/// Formats this lfdrr knows but no longer reads, and why.
+pub const RETIRED_FORMATS: [(&str, &str); 1] = [(
+    "lfdrr-lightfield-1",
+    "written before stores recorded a digest per block and the layout's math version",
+)];
+
+/// Attributes a user may add or change by hand (the service's own error estimate); every other
+/// attribute is bound to the samples by `attributes_digest`.
+pub const UNBOUND_ATTRIBUTES: [&str; 2] = ["attributes_digest", "error_estimate"];
+
+/// The digest of the attributes a field's samples were baked for (all but
+/// [`UNBOUND_ATTRIBUTES`]): xxh3-64 of their canonical JSON (keys sorted at every level), as 16
+/// hex digits. Written at bake time as `attributes_digest`, checked by [`read_attributes`]: an
+/// attribute edited after the bake (a plane moved, a step, the space, the CT hash) is refused,
+/// even one that leaves the stored windows as they are.
+pub fn attributes_digest(attributes: &serde_json::Map<String, Value>) -> String {
+    fn canonical(v: &Value, out: &mut String) {
+        match v {
+            Value::Object(m) => {
+                let mut keys: Vec<&String> = m.keys().collect();
+                keys.sort();
+                out.push('{');
+                for (i, k) in keys.into_iter().enumerate() {
+                    if i > 0 {
+                        out.push(',');
+                    }
+                    out.push_str(&Value::String(k.clone()).to_string());
+                    out.push(':');
+                    canonical(&m[k], out);
+                }
+                out.push('}');
+            }
+            Value::Array(a) => {
+                out.push('[');
+                for (i, x) in a.iter().enumerate() {
+                    if i > 0 {
+                        out.push(',');
+                    }
+                    canonical(x, out);
+                }
+                out.push(']');
+            }
+            other => out.push_str(&other.to_string()),
+        }
+    }
+    let bound: serde_json::Map<String, Value> = attributes
+        .iter()
+        .filter(|(k, _)| !UNBOUND_ATTRIBUTES.contains(&k.as_str()))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let mut text = String::new();
+    canonical(&Value::Object(bound), &mut text);
+    format!("{:016x}", xxhash_rust::xxh3::xxh3_64(text.as_bytes()))
+}
+
+/// The digest that binds a block's samples to its place in the store: xxh3-64 of the block's
+/// index (u64, little-endian) followed by its samples (little-endian bytes, no padding).
+/// Recorded at bake time in the `digests` table, checked on open: a chunk copied over another
+/// block's, or edited, is refused (the chunk's crc32c only catches damage within a chunk).
+pub fn block_digest(block: usize, samples_le: &[u8]) -> u64 {
+    let mut h = xxhash_rust::xxh3::Xxh3::new();
+    h.update(&(block as u64).to_le_bytes());
+    h.update(samples_le);
+    h.digest()
+}
+
 /// The `"format"` attribute of every light-field store this code writes.
-pub const FORMAT: &str = "lfdrr-lightfield-1";
+pub const FORMAT: &str = "lfdrr-lightfield-2";
 /// The code version pinned in (and required of) every store.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 

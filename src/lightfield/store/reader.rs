@@ -13,7 +13,8 @@ use zarrs::array::{data_type, Array, ArrayBytes, CodecOptions, DataType};
 
 use super::atomic::AtomicFsStore;
 use super::{
-    chunk_path, swap_le_ne, validate_blocks, SampleType, FORMAT, TABLE_CHUNK_ROWS, VERSION,
+    attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType, FORMAT,
+    RETIRED_FORMATS, TABLE_CHUNK_ROWS, VERSION,
 };
 use crate::error::{Error, Result};
 
@@ -61,6 +62,13 @@ pub fn open(path: &Path) -> Result<StoredField> {
         .collect();
     let max_len = validate_blocks(&blocks).map_err(|r| Error::format(path.join("blocks"), r))?;
     let windows = read_table::<5>(&store, path, "windows")?;
+    let digests = read_table::<1>(&store, path, "digests")?;
+    if digests.len() != blocks.len() {
+        return Err(Error::format(
+            path.join("digests"),
+            format!("{} digests for {} blocks", digests.len(), blocks.len()),
+        ));
+    }
 
     let samples = open_array(&store, path, "samples")?;
     check_array(
@@ -96,6 +104,17 @@ pub fn open(path: &Path) -> Result<StoredField> {
         .try_for_each(|(b, dst)| -> Result<()> {
             match decode_block(&samples, path, sample_type, &blocks, b)? {
                 Some(bytes) => {
+                    let recorded = u64::from_ne_bytes(digests[b][0].to_ne_bytes());
+                    if block_digest(b, &bytes) != recorded {
+                        return Err(Error::format(
+                            chunk_path(path, "samples", b as u64, 0),
+                            format!(
+                                "block {b}: its samples do not match the digest recorded when \
+                                 it was baked (a chunk copied from another block, or edited); \
+                                 re-bake the field"
+                            ),
+                        ));
+                    }
                     dst.copy_from_slice(&bytes);
                     Ok(())
                 }
@@ -130,6 +149,19 @@ pub fn read_attributes(path: &Path) -> Result<Value> {
     let map = attributes.as_object().expect("an object");
     match map.get("format").and_then(Value::as_str) {
         Some(FORMAT) => {}
+        Some(old) if RETIRED_FORMATS.iter().any(|(f, _)| *f == old) => {
+            let why = RETIRED_FORMATS
+                .iter()
+                .find(|(f, _)| *f == old)
+                .map_or("", |(_, w)| *w);
+            return Err(Error::format(
+                &meta,
+                format!(
+                    "format `{old}` ({why}) is not read by this lfdrr (`{FORMAT}`): re-bake the \
+                     field"
+                ),
+            ));
+        }
         Some(other) => {
             return Err(Error::format(
                 &meta,
@@ -143,15 +175,28 @@ pub fn read_attributes(path: &Path) -> Result<Value> {
             ))
         }
     }
-    match map.get("lfdrr_version").and_then(Value::as_str) {
-        Some(VERSION) => Ok(attributes),
-        Some(other) => Err(Error::format(
+    // The crate version is a record, not a gate: the format, the layout's math version and
+    // the digests decide what this code can read.
+    if map.get("lfdrr_version").and_then(Value::as_str).is_none() {
+        return Err(Error::format(
             &meta,
-            format!("baked by lfdrr {other}, this is {VERSION}: re-bake"),
+            format!("no `lfdrr_version` attribute; this is {VERSION}: re-bake"),
+        ));
+    }
+    let computed = attributes_digest(map);
+    match map.get("attributes_digest").and_then(Value::as_str) {
+        Some(d) if d == computed => Ok(attributes),
+        Some(d) => Err(Error::format(
+            &meta,
+            format!(
+                "the attributes were edited after the bake (they digest to {computed}, the \
+                 bake recorded {d}): the samples were baked for the recorded ones; re-bake the \
+                 field (only `error_estimate` may be added by hand)"
+            ),
         )),
         None => Err(Error::format(
             &meta,
-            format!("no `lfdrr_version` attribute; this is {VERSION}: re-bake"),
+            "no `attributes_digest` attribute: re-bake the field",
         )),
     }
 }

@@ -15,8 +15,8 @@ use zarrs::group::GroupBuilder;
 use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
 use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
 use super::{
-    chunk_path, swap_le_ne, validate_blocks, SampleType, StoreLayout, FORMAT, TABLE_CHUNK_ROWS,
-    VERSION, ZSTD_LEVEL,
+    attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType,
+    StoreLayout, FORMAT, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
 };
 use crate::error::{Error, Result};
 
@@ -30,7 +30,8 @@ pub struct StoreWriter {
     blocks: Vec<(u64, u64)>,
     max_len: u64,
     samples: Array<AtomicFsStore>,
-    done: Mutex<Vec<bool>>,
+    /// Per block: its digest once written (or verified on resume).
+    digests: Mutex<Vec<Option<u64>>>,
 }
 
 impl std::fmt::Debug for StoreWriter {
@@ -83,23 +84,23 @@ impl StoreWriter {
         )?;
 
         let n = layout.blocks.len();
-        let done: Vec<bool> = if resumed {
+        let digests: Vec<Option<u64>> = if resumed {
             (0..n)
                 .into_par_iter()
                 .map(|b| {
                     match decode_block(&samples, &partial, layout.sample_type, &layout.blocks, b) {
-                        Ok(found) => found.is_some(),
+                        Ok(found) => found.map(|bytes| block_digest(b, &bytes)),
                         Err(e) => {
                             tracing::warn!("{e}; block {b} will be rewritten");
-                            false
+                            None
                         }
                     }
                 })
                 .collect()
         } else {
-            vec![false; n]
+            vec![None; n]
         };
-        let todo: Vec<usize> = (0..n).filter(|&b| !done[b]).collect();
+        let todo: Vec<usize> = (0..n).filter(|&b| digests[b].is_none()).collect();
         if resumed {
             tracing::info!(
                 "{}: resuming, {} of {n} blocks already written",
@@ -115,7 +116,7 @@ impl StoreWriter {
             blocks: layout.blocks.clone(),
             max_len,
             samples,
-            done: Mutex::new(done),
+            digests: Mutex::new(digests),
         };
         Ok((writer, todo))
     }
@@ -148,6 +149,7 @@ impl StoreWriter {
                 ),
             ));
         }
+        let digest = block_digest(block, bytes);
         let mut chunk = vec![0u8; self.max_len as usize * elem];
         chunk[..len].copy_from_slice(bytes);
         swap_le_ne(&mut chunk, elem);
@@ -158,16 +160,19 @@ impl StoreWriter {
             &self.partial,
             "samples",
         )?;
-        self.done.lock().unwrap_or_else(|e| e.into_inner())[block] = true;
+        self.digests.lock().unwrap_or_else(|e| e.into_inner())[block] = Some(digest);
         Ok(())
     }
 
-    /// Checks every block is present, then renames `PATH.partial` to `PATH` (replacing an old
-    /// `PATH` only if `overwrite` was set).
+    /// Checks every block is present, writes the per-block digests, then renames
+    /// `PATH.partial` to `PATH` (replacing an old `PATH` only if `overwrite` was set).
     pub fn finish(self) -> Result<()> {
-        let done = self.done.into_inner().unwrap_or_else(|e| e.into_inner());
-        let missing: Vec<usize> = (0..done.len())
-            .filter(|&b| !done[b] || !chunk_path(&self.partial, "samples", b as u64, 0).is_file())
+        let digests = self.digests.into_inner().unwrap_or_else(|e| e.into_inner());
+        let done = digests.len();
+        let missing: Vec<usize> = (0..done)
+            .filter(|&b| {
+                digests[b].is_none() || !chunk_path(&self.partial, "samples", b as u64, 0).is_file()
+            })
             .collect();
         if !missing.is_empty() {
             return Err(Error::format(
@@ -175,11 +180,23 @@ impl StoreWriter {
                 format!(
                     "cannot finish: {} of {} blocks not written (first: {:?})",
                     missing.len(),
-                    done.len(),
+                    done,
                     &missing[..missing.len().min(8)]
                 ),
             ));
         }
+        let table: Vec<i64> = digests
+            .iter()
+            .map(|d| i64::from_ne_bytes(d.expect("checked above").to_ne_bytes()))
+            .collect();
+        let store = AtomicFsStore::open(&self.partial)?;
+        write_table::<1>(
+            &store,
+            &self.partial,
+            "digests",
+            &table,
+            ["block", "digest"],
+        )?;
         sweep_tmp(&self.partial);
         if self.path.exists() {
             if !self.overwrite {
@@ -225,6 +242,8 @@ fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
     map.insert("format".into(), FORMAT.into());
     map.insert("lfdrr_version".into(), VERSION.into());
     map.insert("sample_type".into(), layout.sample_type.name().into());
+    let digest = attributes_digest(&map);
+    map.insert("attributes_digest".into(), digest.into());
     Ok(map)
 }
 
