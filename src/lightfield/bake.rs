@@ -300,6 +300,24 @@ pub fn bake<L: Layout>(
             .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
+    // Refused before the store is created: a field the renderers could not bind, and a block
+    // (one row of windows) larger than one dispatch of the baker may write.
+    super::render::check_renderable(device, layout.total_samples(), opts.sample_type, L::KIND)?;
+    if let Some((i, b)) = blocks
+        .iter()
+        .enumerate()
+        .max_by_key(|(_, b)| b.sample_end - b.sample_begin)
+    {
+        let n = b.sample_end - b.sample_begin;
+        crate::gpu::kernel::check_storage(
+            device,
+            n * 4,
+            &format!(
+                "block {i} of this {} layout ({n} samples in one row of windows, baked as f32)",
+                L::KIND
+            ),
+        )?;
+    }
     let job = BakeJob::new(layout, vol, frame, opts.step_vox);
     bake_blocks(path, &store_layout, &blocks, opts, scale, |block| {
         baker.bake_block(device, queue, gpu_volume, &job, block)
@@ -361,6 +379,19 @@ pub fn bake_blocks(
         let block = &blocks[b];
         let values = bake_block(block)?;
         let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
+        if sat > 0 && opts.sample_type == SampleType::F16 {
+            bar.abandon();
+            let largest = values.iter().copied().fold(0.0f32, f32::max);
+            return Err(Error::param(
+                "sample",
+                format!(
+                    "block {b}: {sat} line integrals exceed f16's largest value (65504 mm; the \
+                     largest is {largest:.0} mm): bake with --sample f32 or u16 (and remove \
+                     {}.partial)",
+                    path.display()
+                ),
+            ));
+        }
         report.saturated += sat;
         writer.write_block(b, &data.to_le_bytes())?;
         report.blocks_baked += 1;

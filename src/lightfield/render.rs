@@ -32,6 +32,30 @@ fn samples_include(t: SampleType) -> &'static str {
     }
 }
 
+/// Refuses a field of `total_samples` of `sample_type` that the renderers could not bind on
+/// `device`: more than [`MAX_PAGES`] pages, or a page beyond the storage binding limit. The bake
+/// asks it before baking anything, the upload again.
+pub fn check_renderable(
+    device: &wgpu::Device,
+    total_samples: u64,
+    sample_type: SampleType,
+    kind: &str,
+) -> Result<()> {
+    let bytes_per = sample_type.bytes() as u64;
+    let n_pages = total_samples.div_ceil(PAGE_SAMPLES).max(1);
+    if n_pages > MAX_PAGES {
+        return Err(Error::DeviceLimit(format!(
+            "a {kind} field of {total_samples} samples ({:.1} GiB as {sample_type}) needs \
+             {n_pages} pages of {PAGE_SAMPLES} samples: the renderer binds at most {MAX_PAGES} \
+             ({:.1} GiB); coarser steps or a smaller budget",
+            (total_samples * bytes_per) as f64 / (1u64 << 30) as f64,
+            (MAX_PAGES * PAGE_SAMPLES * bytes_per) as f64 / (1u64 << 30) as f64,
+        )));
+    }
+    let page_bytes = (PAGE_SAMPLES * bytes_per).min(total_samples.max(1) * bytes_per);
+    check_storage(device, page_bytes, &format!("a {kind} light-field page"))
+}
+
 /// A light field on the device: its lattice uniform, window table and sample pages.
 pub struct GpuField {
     /// The render shader of its layout.
@@ -61,19 +85,8 @@ impl GpuField {
                 format!("{} samples for a layout of {total_samples}", samples.len()),
             ));
         }
+        check_renderable(device, total_samples, samples.sample_type(), L::KIND)?;
         let bytes_per = samples.sample_type().bytes() as u64;
-        let n_pages = total_samples.div_ceil(PAGE_SAMPLES).max(1);
-        if n_pages > MAX_PAGES {
-            return Err(Error::DeviceLimit(format!(
-                "{n_pages} pages of {PAGE_SAMPLES} samples: the renderer binds at most {MAX_PAGES}"
-            )));
-        }
-        let page_bytes = (PAGE_SAMPLES * bytes_per).min(total_samples.max(1) * bytes_per);
-        check_storage(
-            device,
-            page_bytes,
-            &format!("a {} light-field page", L::KIND),
-        )?;
         let bytes = samples.to_le_bytes();
         let page_len = (PAGE_SAMPLES * bytes_per) as usize;
         let windows: Vec<WindowGpu> = layout.windows().iter().map(WindowGpu::from).collect();
