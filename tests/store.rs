@@ -293,6 +293,47 @@ fn existing_path_needs_overwrite() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// An overwrite killed between its steps (old store moved aside, new one renamed in, old one
+/// removed) leaves `PATH.old-PID` beside the store, or in place of it. The next bake finishes
+/// the job: it removes the orphan, or puts the old store back when no store is in place (before,
+/// the orphan stayed for ever and, killed between the renames, the field was gone). Opening the
+/// missing field says where it is.
+#[test]
+fn an_interrupted_overwrite_leaves_no_orphan_and_loses_nothing() {
+    let dir = scratch("old");
+    let path = dir.join("lf.zarr");
+    let l = layout(SampleType::F16);
+    let old = dir.join("lf.zarr.old-424242");
+
+    // Killed after the new store was renamed in: the old one is an orphan.
+    bake(&path, &l);
+    bake(&dir.join("other.zarr"), &l);
+    std::fs::rename(dir.join("other.zarr"), &old).unwrap();
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, false));
+    assert!(e.contains("exists"), "{e}");
+    assert!(!old.exists(), "the orphan was removed");
+    assert!(store::open(&path).is_ok());
+
+    // Killed between the renames: no store in place, the old one aside.
+    std::fs::rename(&path, &old).unwrap();
+    let e = err_text(store::open(&path));
+    assert!(
+        e.contains("interrupted overwrite") && e.contains("lf.zarr.old-424242"),
+        "{e}"
+    );
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, false));
+    assert!(e.contains("exists"), "{e}");
+    assert!(!old.exists());
+    let f = store::open(&path).expect("the old store is back");
+    assert_eq!(f.samples, all_bytes(SampleType::F16, &l));
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        1,
+        "nothing beside it"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn bad_writes_are_refused() {
     let dir = scratch("badwrite");

@@ -139,9 +139,18 @@ pub fn open(path: &Path) -> Result<StoredField> {
 /// compare the CT hash before loading any samples.
 pub fn read_attributes(path: &Path) -> Result<Value> {
     if !path.is_dir() {
+        let olds = super::writer::old_stores(path);
         return Err(Error::format(
             path,
-            "no light-field store here (not a directory)",
+            match olds.last() {
+                Some(old) => format!(
+                    "no light-field store here, but an interrupted overwrite left {}: bake \
+                     again (it is put back first) or rename it to {}",
+                    old.display(),
+                    path.display()
+                ),
+                None => "no light-field store here (not a directory)".to_string(),
+            },
         ));
     }
     let attributes = read_group_attributes(path)?;

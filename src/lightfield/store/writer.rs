@@ -55,6 +55,7 @@ impl StoreWriter {
         layout: &StoreLayout,
         overwrite: bool,
     ) -> Result<(StoreWriter, Vec<usize>)> {
+        recover_interrupted_overwrite(path)?;
         if path.exists() && !overwrite {
             return Err(Error::format(
                 path,
@@ -352,6 +353,63 @@ fn check_resume(
 }
 
 /// Leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a real store.
+/// The `PATH.old-*` that an overwrite interrupted between its steps left beside `path`
+/// ([`StoreWriter::finish`] moves the old store aside, renames the new one in, then removes the
+/// old one).
+pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return Vec::new();
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!("{}.old-", name.to_string_lossy());
+    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default();
+    found.sort();
+    found
+}
+
+/// Finishes what an interrupted overwrite left: with the new store in place, the old one it
+/// was removing is removed; with none in place (killed between the renames), the old store is
+/// put back, so that nothing is lost and nothing is orphaned.
+fn recover_interrupted_overwrite(path: &Path) -> Result<()> {
+    let mut olds = old_stores(path);
+    if olds.is_empty() {
+        return Ok(());
+    }
+    if !path.exists() {
+        // The newest by modification time is the one moved aside last.
+        olds.sort_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
+        let newest = olds.pop().expect("not empty");
+        tracing::warn!(
+            "{}: an interrupted overwrite left the previous store at {}: putting it back",
+            path.display(),
+            newest.display()
+        );
+        std::fs::rename(&newest, path).map_err(|e| Error::io(&newest, e))?;
+        sync_parent(path);
+    }
+    for old in olds {
+        tracing::warn!(
+            "{}: removing {}, left by an interrupted overwrite",
+            path.display(),
+            old.display()
+        );
+        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+    }
+    Ok(())
+}
+
 fn remove_stale_init_dirs(partial: &Path) {
     let (Some(dir), Some(name)) = (partial.parent(), partial.file_name()) else {
         return;
