@@ -328,6 +328,8 @@ fn every_endpoint_answers_and_images_match_a_direct_render() {
     assert_eq!(info["has_ct"], false);
     let estimate = info["error_estimate"].as_str().unwrap().to_string();
     assert!(estimate.starts_with("eps1-mean-dev-mm="), "{estimate}");
+    // The server's paths are not shown unless asked for (`--expose-paths`).
+    assert!(info.get("path").is_none(), "{info}");
 
     let o = get(&a, &srv.url("/openapi.json"));
     assert_eq!(o.status, 200);
@@ -969,10 +971,17 @@ fn a_full_queue_answers_503_with_retry_after() {
     let ctx = gpu();
     let config = ServiceConfig {
         queue_capacity: 1,
+        expose_paths: true,
         ..Default::default()
     };
     let srv = Server::start(&ctx, false, config);
     let (path, _) = field();
+    let fj = get(&agent(), &srv.url("/v1/fields")).json();
+    assert_eq!(
+        fj["fields"][0]["path"].as_str(),
+        Some(path.display().to_string().as_str()),
+        "--expose-paths shows them"
+    );
     let session = FieldSession::open(&ctx.device, &ctx.queue, path, None).unwrap();
     let geo = geo_64();
     let pose = Pose::new([1.0, 0.0, -1.0], [3.0, 2.0, 1.0]);

@@ -54,6 +54,9 @@ pub struct ServeArgs {
     /// Ray-march step of the fallback, voxels (the same default as `lfdrr render`).
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
+    /// Show each field's path on this machine in `GET /v1/fields` (hidden by default).
+    #[arg(long)]
+    expose_paths: bool,
 }
 
 /// `NAME=PATH` or `PATH` (named by its stem).
@@ -89,6 +92,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         queue_capacity: a.queue,
         max_submission_poses: a.submission_poses.max(1),
         step_vox: a.step,
+        expose_paths: a.expose_paths,
     };
     let specs: Vec<(String, PathBuf)> = a.fields.iter().map(|s| field_spec(s)).collect();
     for (name, _) in &specs {

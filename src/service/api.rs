@@ -135,7 +135,13 @@ pub struct BatchRequest {
 pub struct ErrorBody {
     pub status: u16,
     pub error: String,
+    /// For a 500: the id under which the service's log holds the cause.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub request_id: Option<String>,
 }
+
+/// Ids of 500 answers, `PID-N`: the log line with the cause carries the same id.
+static INTERNAL_ERRORS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// A refusal: an HTTP status and a message for the client.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -189,9 +195,23 @@ impl ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let body = ErrorBody {
-            status: self.status.as_u16(),
-            error: self.message,
+        // A 500's cause is ours (a file, a device, a bug): it goes to the log, under an id the
+        // client gets instead of the internal text.
+        let body = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
+            let n = INTERNAL_ERRORS.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            let id = format!("{:x}-{n}", std::process::id());
+            tracing::error!("request {id}: 500: {}", self.message);
+            ErrorBody {
+                status: 500,
+                error: format!("internal error (request {id}): the service's log has the cause"),
+                request_id: Some(id),
+            }
+        } else {
+            ErrorBody {
+                status: self.status.as_u16(),
+                error: self.message,
+                request_id: None,
+            }
         };
         let mut r = (self.status, axum::Json(body)).into_response();
         if let Some(s) = self.retry_after_s {
@@ -377,7 +397,9 @@ impl BatchRequest {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldInfo {
     pub name: String,
-    pub path: String,
+    /// The store's path on the server: shown by `GET /v1/fields` only with `--expose-paths`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
     pub parameterization: String,
     pub space: crate::geometry::space::ProjectionSpace,
     pub frame: crate::geometry::Frame,
@@ -398,6 +420,28 @@ pub struct FieldInfo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_500_body_carries_an_id_not_the_internal_text() {
+        let r = ApiError::internal("/srv/fields/chest.zarr/samples/c/3/0: checksum mismatch")
+            .into_response();
+        assert_eq!(r.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        let body = pollster::block_on(axum::body::to_bytes(r.into_body(), 1 << 16)).unwrap();
+        let j: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        let text = j.to_string();
+        assert!(
+            !text.contains("chest.zarr") && !text.contains("checksum"),
+            "{text}"
+        );
+        let id = j["request_id"].as_str().expect("an id");
+        assert!(j["error"].as_str().unwrap().contains(id), "{text}");
+        // Other statuses keep their message.
+        let r = ApiError::unprocessable("pose 1: |tx| = 30 mm exceeds pd_max").into_response();
+        let body = pollster::block_on(axum::body::to_bytes(r.into_body(), 1 << 16)).unwrap();
+        let j: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        assert!(j["error"].as_str().unwrap().contains("exceeds pd_max"));
+        assert!(j.get("request_id").is_none());
+    }
 
     #[test]
     fn unknown_keys_and_bad_enums_are_400() {

@@ -62,6 +62,9 @@ pub struct ServiceConfig {
     pub max_submission_poses: usize,
     /// Ray-march step (voxels) of the fallback: the CLI's default, so both agree.
     pub step_vox: f32,
+    /// Whether `GET /v1/fields` shows each field's path on the server (`--expose-paths`); by
+    /// default it does not: a client needs the names only.
+    pub expose_paths: bool,
 }
 
 impl Default for ServiceConfig {
@@ -71,6 +74,7 @@ impl Default for ServiceConfig {
             queue_capacity: 64,
             max_submission_poses: 256,
             step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
+            expose_paths: false,
         }
     }
 }
@@ -180,7 +184,7 @@ pub fn load_field_with(
     let meta = &session.meta;
     let info = FieldInfo {
         name: name.into(),
-        path: path.display().to_string(),
+        path: Some(path.display().to_string()),
         parameterization: meta.parameterization.clone(),
         space: meta.space,
         frame: meta.frame,

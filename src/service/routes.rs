@@ -291,7 +291,13 @@ async fn fields(State(st): State<ServiceState>) -> Response {
     let list: Vec<_> = st
         .fields
         .values()
-        .map(|(_, info, _)| info.clone())
+        .map(|(_, info, _)| {
+            let mut info = info.clone();
+            if !st.config.expose_paths {
+                info.path = None;
+            }
+            info
+        })
         .collect();
     Json(serde_json::json!({ "fields": list })).into_response()
 }
