@@ -625,6 +625,72 @@ fn kill_9_mid_bake_resumes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A blocks table (and samples shape) crafted to claim 2^33 samples is refused before anything
+/// is allocated for them; before the bound, `open` reserved and zero-filled the claimed bytes
+/// (16 GiB as f16 here) before reading a chunk. The table is rewritten with zarr-python, so
+/// that its chunk is a valid one.
+#[test]
+fn a_crafted_blocks_table_is_refused_before_allocating() {
+    let have_zarr = Command::new("python3")
+        .args(["-c", "import zarr"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        have_zarr || std::env::var("LFDRR_SKIP_PYTHON").is_ok_and(|v| v == "1"),
+        "python3 cannot `import zarr`: run `pip install zarr` (or set LFDRR_SKIP_PYTHON=1)"
+    );
+    if !have_zarr {
+        return;
+    }
+    let dir = scratch("crafted");
+    let path = dir.join("lf.zarr");
+    let l = layout(SampleType::F16);
+    bake(&path, &l);
+    let script = r#"
+import json, sys
+import zarr
+path = sys.argv[1]
+g = zarr.open_group(path, mode="r+")
+b = g["blocks"][:]
+b[-1, 1] = 2**33
+g["blocks"][:] = b
+meta = json.load(open(path + "/samples/zarr.json"))
+meta["shape"][1] = int(2**33 - b[-1, 0])
+meta["chunk_grid"]["configuration"]["chunk_shape"][1] = meta["shape"][1]
+json.dump(meta, open(path + "/samples/zarr.json", "w"))
+print("crafted")
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, &path.display().to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t = std::time::Instant::now();
+    let e = err_text(store::open(&path));
+    assert!(
+        e.contains("blocks") && e.contains("8589934592") && e.contains("at most"),
+        "{e}"
+    );
+    assert!(t.elapsed().as_secs_f64() < 5.0, "refused at once");
+    // A writer refuses such a layout too.
+    let huge = StoreLayout {
+        blocks: vec![(0, store::MAX_SAMPLES + 1)],
+        ..layout(SampleType::F16)
+    };
+    let e = err_text(StoreWriter::create_or_resume(
+        &dir.join("h.zarr"),
+        &huge,
+        false,
+    ));
+    assert!(e.contains("at most"), "{e}");
+    assert!(!dir.join("h.zarr.partial").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn zarr_python_reads_store() {
     let skip = std::env::var("LFDRR_SKIP_PYTHON").is_ok_and(|v| v == "1");

@@ -51,6 +51,13 @@ pub const RETIRED_FORMATS: [(&str, &str); 1] = [(
     "written before stores recorded a digest per block and the layout's math version",
 )];
 
+/// The most samples (and table rows) a store may hold: what the renderers bind
+/// ([`MAX_PAGES`](crate::lightfield::render::MAX_PAGES) pages of
+/// [`PAGE_SAMPLES`](crate::lightfield::layout::PAGE_SAMPLES)). A table that claims more is refused
+/// before anything is allocated for it; a bake of more is refused before it starts.
+pub const MAX_SAMPLES: u64 =
+    crate::lightfield::render::MAX_PAGES * crate::lightfield::layout::PAGE_SAMPLES;
+
 /// Attributes a user may add or change by hand (the service's own error estimate); every other
 /// attribute is bound to the samples by `attributes_digest`.
 pub const UNBOUND_ATTRIBUTES: [&str; 2] = ["attributes_digest", "error_estimate"];

@@ -14,7 +14,7 @@ use zarrs::array::{data_type, Array, ArrayBytes, CodecOptions, DataType};
 use super::atomic::AtomicFsStore;
 use super::{
     attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType, FORMAT,
-    RETIRED_FORMATS, TABLE_CHUNK_ROWS, VERSION,
+    MAX_SAMPLES, RETIRED_FORMATS, TABLE_CHUNK_ROWS, VERSION,
 };
 use crate::error::{Error, Result};
 
@@ -61,6 +61,16 @@ pub fn open(path: &Path) -> Result<StoredField> {
         .map(|&[s, e]| (s as u64, e as u64))
         .collect();
     let max_len = validate_blocks(&blocks).map_err(|r| Error::format(path.join("blocks"), r))?;
+    let claimed = blocks.last().map_or(0, |b| b.1);
+    if claimed > MAX_SAMPLES {
+        return Err(Error::format(
+            path.join("blocks"),
+            format!(
+                "the blocks claim {claimed} samples; a light field holds at most {MAX_SAMPLES} \
+                 (what the renderers bind): refused before allocating them"
+            ),
+        ));
+    }
     let windows = read_table::<5>(&store, path, "windows")?;
     let digests = read_table::<1>(&store, path, "digests")?;
     if digests.len() != blocks.len() {
@@ -311,6 +321,12 @@ pub(super) fn read_table<const W: usize>(
 ) -> Result<Vec<[i64; W]>> {
     let array = open_array(store, root, name)?;
     let rows = array.shape().first().copied().unwrap_or(0);
+    if rows > MAX_SAMPLES {
+        return Err(Error::format(
+            root.join(name).join("zarr.json"),
+            format!("{rows} rows: more than a light field can have ({MAX_SAMPLES})"),
+        ));
+    }
     check_array(
         &array,
         root,

@@ -16,7 +16,7 @@ use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
 use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
 use super::{
     attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType,
-    StoreLayout, FORMAT, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
+    StoreLayout, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
 };
 use crate::error::{Error, Result};
 
@@ -64,6 +64,13 @@ impl StoreWriter {
         }
         let attributes = full_attributes(layout)?;
         let max_len = validate_blocks(&layout.blocks).map_err(|r| Error::param("blocks", r))?;
+        let total = layout.blocks.last().map_or(0, |b| b.1);
+        if total > MAX_SAMPLES {
+            return Err(Error::param(
+                "blocks",
+                format!("{total} samples: a light field holds at most {MAX_SAMPLES}"),
+            ));
+        }
         let partial = with_suffix(path, ".partial");
 
         let resumed = partial.exists();
