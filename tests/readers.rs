@@ -938,8 +938,16 @@ fn dicom_unsigned_12_bit_reads_the_same() {
 fn chest_ct_nifti_reads() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/chest_ct.nii.gz");
     if !path.exists() {
+        // A fresh checkout has no ../shared: there the test says so and passes. CI sets
+        // LFDRR_REQUIRE_SHARED_DATA=1 (.ci/run), where an absent file is a failure.
+        assert!(
+            std::env::var("LFDRR_REQUIRE_SHARED_DATA").map_or(true, |v| v != "1"),
+            "{} is absent and LFDRR_REQUIRE_SHARED_DATA=1: the chest-CT test cannot run",
+            path.display()
+        );
         eprintln!(
-            "\n\n*** SKIPPED chest_ct_nifti_reads: {} is absent ***\n\n",
+            "\n\n*** SKIPPED chest_ct_nifti_reads: {} is absent (set \
+             LFDRR_REQUIRE_SHARED_DATA=1 to make that a failure) ***\n\n",
             path.display()
         );
         return;
