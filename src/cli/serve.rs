@@ -51,6 +51,10 @@ pub struct ServeArgs {
     /// Most poses the GPU worker renders in one submission when it batches queued requests.
     #[arg(long, default_value_t = ServiceConfig::default().max_submission_poses)]
     submission_poses: usize,
+    /// Most output pixels the worker renders in one submission when it batches requests (4
+    /// bytes each on the device, in the staging copy and on the host).
+    #[arg(long, default_value_t = ServiceConfig::default().max_submission_pixels)]
+    submission_pixels: u64,
     /// Ray-march step of the fallback, voxels (the same default as `lfdrr render`).
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
@@ -91,6 +95,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         },
         queue_capacity: a.queue,
         max_submission_poses: a.submission_poses.max(1),
+        max_submission_pixels: a.submission_pixels.max(1),
         step_vox: a.step,
         expose_paths: a.expose_paths,
     };

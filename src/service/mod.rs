@@ -60,6 +60,10 @@ pub struct ServiceConfig {
     pub queue_capacity: usize,
     /// Most poses the worker renders in one submission when it batches requests.
     pub max_submission_poses: usize,
+    /// Most output pixels the worker renders in one submission (4 bytes each on the device,
+    /// in the staging copy and on the host): 256 queued 2048² requests are 16 submissions of
+    /// 256 MiB by default, not one of 4 GiB.
+    pub max_submission_pixels: u64,
     /// Ray-march step (voxels) of the fallback: the CLI's default, so both agree.
     pub step_vox: f32,
     /// Whether `GET /v1/fields` shows each field's path on the server (`--expose-paths`); by
@@ -73,6 +77,7 @@ impl Default for ServiceConfig {
             limits: Limits::default(),
             queue_capacity: 64,
             max_submission_poses: 256,
+            max_submission_pixels: 64 << 20,
             step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
             expose_paths: false,
         }
@@ -261,6 +266,7 @@ impl ServiceState {
             queue,
             sessions,
             max_submission_poses: config.max_submission_poses.max(1),
+            max_submission_pixels: config.max_submission_pixels.max(1),
         };
         let worker = WorkerHandle::spawn(parts, config.queue_capacity, metrics.clone())
             .map_err(ServiceError::Thread)?;

@@ -56,6 +56,21 @@ impl Work {
             Work::Register(_) => 1,
         }
     }
+
+    /// Output pixels (f32 on the device and on the host) the work asks for.
+    fn pixels(&self) -> u64 {
+        match self {
+            Work::Render(j) => j.pixels(),
+            Work::Register(_) => 0,
+        }
+    }
+}
+
+impl Job {
+    /// Output pixels of the job: poses times the detector's pixels.
+    fn pixels(&self) -> u64 {
+        self.poses.len() as u64 * self.geo.detector.len() as u64
+    }
 }
 
 /// A job's answer: WEPL images (mm), concatenated, and how each pose was rendered.
@@ -77,6 +92,10 @@ pub struct WorkerParts {
     pub sessions: Vec<Arc<FieldSession>>,
     /// Most poses the worker puts into one submission.
     pub max_submission_poses: usize,
+    /// Most output pixels the worker puts into one submission (its device output, staging
+    /// copy and host copy are 4 bytes per pixel each): a job larger than that alone is a
+    /// submission of its own (each is bounded by the request limits).
+    pub max_submission_pixels: u64,
 }
 
 /// The handlers' side of the worker: the queue's sender and the thread to join at shutdown.
@@ -176,11 +195,14 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
     while let Ok(first) = rx.recv() {
         let mut work = vec![first];
         let mut poses = work[0].poses();
-        // Drain what is queued, up to a submission's worth of poses (the rest waits its turn).
-        while poses < parts.max_submission_poses {
+        let mut pixels = work[0].pixels();
+        // Drain what is queued, up to a submission's worth of poses and pixels (the rest waits
+        // its turn): queued 2048² requests cannot pile into one giant submission.
+        while poses < parts.max_submission_poses && pixels < parts.max_submission_pixels {
             match rx.try_recv() {
                 Ok(j) => {
                     poses += j.poses();
+                    pixels += j.pixels();
                     work.push(j);
                 }
                 Err(_) => break,
@@ -196,7 +218,11 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
         }
         // A client that gave up (dropped its connection) needs no render.
         jobs.retain(|j| !j.reply.is_closed());
-        for group in group_jobs(jobs, parts.max_submission_poses) {
+        for group in group_jobs(
+            jobs,
+            parts.max_submission_poses,
+            parts.max_submission_pixels,
+        ) {
             metrics.worker_busy.store(1, Ordering::SeqCst);
             render_group(&parts, group, metrics);
             metrics.worker_busy.store(0, Ordering::SeqCst);
@@ -214,15 +240,16 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
     tracing::info!("GPU worker: queue closed and drained");
 }
 
-/// Groups jobs by (field, geometry), in arrival order, each group at most `max_poses` poses
-/// (a single job larger than that is a group of its own).
-fn group_jobs(jobs: Vec<Job>, max_poses: usize) -> Vec<Vec<Job>> {
+/// Groups jobs by (field, geometry), in arrival order, each group at most `max_poses` poses and
+/// `max_pixels` output pixels (a single job larger than that is a group of its own).
+fn group_jobs(jobs: Vec<Job>, max_poses: usize, max_pixels: u64) -> Vec<Vec<Job>> {
     let mut groups: Vec<Vec<Job>> = Vec::new();
     for j in jobs {
         let slot = groups.iter_mut().find(|g| {
             g[0].field == j.field
                 && g[0].geo == j.geo
                 && g.iter().map(|x| x.poses.len()).sum::<usize>() + j.poses.len() <= max_poses
+                && g.iter().map(Job::pixels).sum::<u64>() + j.pixels() <= max_pixels
         });
         match slot {
             Some(g) => g.push(j),
@@ -363,5 +390,43 @@ fn register_once(
         Err(_) => Err(ApiError::internal(
             "the registration panicked; see the service log",
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Detector;
+
+    fn job(side: u32, poses: usize) -> Job {
+        let mut geo = BeamGeometry::reference(glam::DVec3::ZERO);
+        geo.detector = Detector::from_field(side, side, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+        Job {
+            field: 0,
+            geo,
+            poses: vec![Pose::IDENTITY; poses],
+            fallback: false,
+            reply: oneshot::channel().0,
+        }
+    }
+
+    #[test]
+    fn a_submission_is_bounded_by_pixels_as_well_as_poses() {
+        // 256 queued 2048² requests of one pose: by poses alone one submission of 4 GiB.
+        let jobs: Vec<Job> = (0..256).map(|_| job(2048, 1)).collect();
+        let per = 2048u64 * 2048;
+        let groups = group_jobs(jobs, 256, 16 * per);
+        assert_eq!(groups.len(), 16);
+        assert!(groups.iter().all(|g| g.len() == 16));
+        // Small requests still batch by poses.
+        let jobs: Vec<Job> = (0..10).map(|_| job(64, 4)).collect();
+        let groups = group_jobs(jobs, 16, 16 * per);
+        assert_eq!(
+            groups.iter().map(Vec::len).collect::<Vec<_>>(),
+            vec![4, 4, 2]
+        );
+        // A job larger than the bound alone is a group of its own.
+        let groups = group_jobs(vec![job(2048, 20), job(2048, 1)], 256, 16 * per);
+        assert_eq!(groups.len(), 2);
     }
 }
