@@ -526,31 +526,14 @@ impl Geometry {
     /// The detector for a source at `sad` mm (as `GeometryArgs::detector`).
     fn detector(&self, sad: f64) -> lfdrr::Result<Detector> {
         let (cols, rows) = self.pixels;
-        let mut d = match self.pitch_mm {
-            Some((px, py)) => {
-                if !(px.is_finite() && py.is_finite() && px > 0.0 && py > 0.0) {
-                    return Err(lfdrr::Error::param(
-                        "pitch_mm",
-                        format!("({px}, {py}): must be finite and > 0 mm"),
-                    ));
-                }
-                Detector {
-                    cols,
-                    rows,
-                    pitch_mm: [px, py],
-                    principal_offset_mm: [0.0; 2],
-                }
-            }
-            None => Detector::from_field(
-                cols,
-                rows,
-                [self.field_mm.0, self.field_mm.1],
-                sad,
-                self.sid_mm,
-            )?,
-        };
-        d.principal_offset_mm = [self.principal_offset_mm.0, self.principal_offset_mm.1];
-        Ok(d)
+        Detector::of_pitch_or_field(
+            cols,
+            rows,
+            self.pitch_mm.map(|(x, y)| [x, y]),
+            [self.field_mm.0, self.field_mm.1],
+            (sad, self.sid_mm),
+            [self.principal_offset_mm.0, self.principal_offset_mm.1],
+        )
     }
 
     fn build(&self, iso: DVec3, gantry: f64, sad: f64) -> lfdrr::Result<BeamGeometry> {

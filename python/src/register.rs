@@ -347,14 +347,7 @@ pub fn register<'py>(
     let file = reg::ResultFile {
         outcome: &outcome,
         method: method.to_string(),
-        init: [
-            init.rotation_deg[0],
-            init.rotation_deg[1],
-            init.rotation_deg[2],
-            init.translation_mm[0],
-            init.translation_mm[1],
-            init.translation_mm[2],
-        ],
+        init: init.to_array(),
         adapter,
         i0: i0s,
     };

@@ -393,14 +393,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     let file = reg::ResultFile {
         outcome: &outcome,
         method: format!("{:?}", a.method).to_lowercase(),
-        init: [
-            init.rotation_deg[0],
-            init.rotation_deg[1],
-            init.rotation_deg[2],
-            init.translation_mm[0],
-            init.translation_mm[1],
-            init.translation_mm[2],
-        ],
+        init: init.to_array(),
         adapter: ctx.as_ref().map(|c| c.adapter_line()),
         i0: i0s,
     };

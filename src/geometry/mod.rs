@@ -74,6 +74,39 @@ impl Detector {
         })
     }
 
+    /// The detector of the CLI's flags (and the Python `Geometry`): pixels of `pitch_mm` at the
+    /// detector when given, else covering `field_mm` at the isocenter plane (a source `sad_mm`
+    /// from the isocenter, the detector `sid_mm` from the source); the principal point
+    /// `principal_offset_mm` off the centre.
+    pub fn of_pitch_or_field(
+        cols: u32,
+        rows: u32,
+        pitch_mm: Option<[f64; 2]>,
+        field_mm: [f64; 2],
+        (sad_mm, sid_mm): (f64, f64),
+        principal_offset_mm: [f64; 2],
+    ) -> Result<Self> {
+        let mut d = match pitch_mm {
+            Some(p) => {
+                if !p.iter().all(|v| v.is_finite() && *v > 0.0) {
+                    return Err(Error::param(
+                        "pitch",
+                        format!("{p:?} mm: must be finite and > 0"),
+                    ));
+                }
+                Detector {
+                    cols,
+                    rows,
+                    pitch_mm: p,
+                    principal_offset_mm: [0.0; 2],
+                }
+            }
+            None => Detector::from_field(cols, rows, field_mm, sad_mm, sid_mm)?,
+        };
+        d.principal_offset_mm = principal_offset_mm;
+        Ok(d)
+    }
+
     /// Number of pixels.
     pub fn len(&self) -> usize {
         self.cols as usize * self.rows as usize

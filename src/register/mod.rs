@@ -258,20 +258,11 @@ pub struct ResultFile<'a> {
 
 /// Pose as the solver's parameter vector.
 fn to_x(p: &Pose) -> Vec<f64> {
-    p.rotation_deg
-        .iter()
-        .chain(&p.translation_mm)
-        .copied()
-        .collect()
+    p.to_array().to_vec()
 }
 
 fn to_pose(x: &[f64]) -> Pose {
     Pose::new([x[0], x[1], x[2]], [x[3], x[4], x[5]])
-}
-
-fn pose_array(p: &Pose) -> [f64; 6] {
-    let x = to_x(p);
-    [x[0], x[1], x[2], x[3], x[4], x[5]]
 }
 
 /// The geometry of a level: `f` times fewer pixels of `f` times the pitch (same coverage and
@@ -585,7 +576,7 @@ pub fn register(
             stopped: stopped.text().to_string(),
             clamped: level.clamped,
             seconds: t.elapsed().as_secs_f64(),
-            pose: pose_array(&best),
+            pose: best.to_array(),
         };
         iterations += iters;
         drrs += level.drrs;
@@ -603,11 +594,11 @@ pub fn register(
             name: v.name.clone(),
             projector: v.projector.name(),
             similarity: s,
-            pose_in_view: pose_array(&pose_in_view(&best, &v.view_from_reference)),
+            pose_in_view: pose_in_view(&best, &v.view_from_reference).to_array(),
         })
         .collect();
     Ok(Outcome {
-        pose: pose_array(&best),
+        pose: best.to_array(),
         similarity: joint(&per_view),
         measure: opts.measure,
         converged: reports.last().is_some_and(|r| r.converged),
