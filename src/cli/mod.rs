@@ -155,36 +155,36 @@ impl GeometryArgs {
             self.pixels
         );
         let (cols, rows) = (px[0] as u32, px[1] as u32);
-        let mut detector = match &self.pitch {
-            Some(p) => {
-                let pitch = pair("pitch", p)?;
-                anyhow::ensure!(pitch.iter().all(|v| *v > 0.0), "--pitch must be > 0 mm");
-                Detector {
-                    cols,
-                    rows,
-                    pitch_mm: pitch,
-                    principal_offset_mm: [0.0; 2],
+        let pitch = self.pitch.as_ref().map(|p| pair("pitch", p)).transpose()?;
+        // The field matters (and is parsed) only without a pitch.
+        let field = match pitch {
+            Some(_) => [1.0; 2],
+            None => pair("field", &self.field).map_err(|e| {
+                if self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists() {
+                    anyhow::anyhow!(
+                        "{e}: --field is the detector field in mm; a light field is --lf PATH"
+                    )
+                } else {
+                    e
                 }
-            }
-            None => {
-                let field = pair("field", &self.field).map_err(|e| {
-                    if self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists() {
-                        anyhow::anyhow!(
-                            "{e}: --field is the detector field in mm; a light field is --lf PATH"
-                        )
-                    } else {
-                        e
-                    }
-                })?;
-                Detector::from_field(cols, rows, field, sad, self.sid)?
-            }
+            })?,
         };
-        if let Some(o) = &self.principal_offset {
-            let v = numbers("principal-offset", o)?;
-            anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
-            detector.principal_offset_mm = [v[0], v[1]];
-        }
-        Ok(detector)
+        let offset = match &self.principal_offset {
+            Some(o) => {
+                let v = numbers("principal-offset", o)?;
+                anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
+                [v[0], v[1]]
+            }
+            None => [0.0; 2],
+        };
+        Ok(Detector::of_pitch_or_field(
+            cols,
+            rows,
+            pitch,
+            field,
+            (sad, self.sid),
+            offset,
+        )?)
     }
 
     /// As `build`, with `default_gantry` and `default_sad` where the flags are silent.
