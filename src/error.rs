@@ -33,6 +33,10 @@ pub enum Error {
     /// No usable GPU adapter, or the device refused a request.
     #[error("GPU: {0}")]
     Gpu(String),
+    /// The GPU did not finish within the readback timeout (a hung or very slow device): the
+    /// DRR service counts these apart and reports itself unhealthy until the device answers.
+    #[error("GPU timeout: {0}")]
+    GpuTimeout(String),
     /// A request that exceeds what the device can do (texture size, buffer size...).
     #[error("device limit: {0}")]
     DeviceLimit(String),

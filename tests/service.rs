@@ -1180,8 +1180,11 @@ fn startup_refuses_bad_fields_with_a_clear_message() {
 }
 
 #[cfg(unix)]
-#[test]
-fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
+type LogLines = std::io::Lines<std::io::BufReader<std::process::ChildStderr>>;
+
+/// `lfdrr serve --lf lung=FIELD --listen 127.0.0.1:0` with `env`: the child, its base URL, its
+/// log so far and the rest of its log.
+fn spawn_serve(env: &[(&str, &str)]) -> (std::process::Child, String, String, LogLines) {
     use std::io::{BufRead, BufReader};
     let (path, _) = field();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
@@ -1191,6 +1194,7 @@ fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
         .args(["--listen", "127.0.0.1:0"])
         .env("RUST_LOG", "lfdrr=info")
         .env("NO_COLOR", "1")
+        .envs(env.iter().copied())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -1208,6 +1212,12 @@ fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
             break rest[..rest.find(' ').unwrap_or(rest.len())].to_string();
         }
     };
+    (child, base, log, lines)
+}
+
+#[test]
+fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
+    let (mut child, base, log, lines) = spawn_serve(&[]);
     assert!(log.contains("field `lung`"), "{log}");
     eprint!(
         "{}",
@@ -1520,4 +1530,233 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
         let e = r.error();
         assert!(e.contains(needle), "wanted `{needle}` in {e}");
     }
+}
+
+/// Polls `/healthz` until it answers `status` (at most 30 s) and returns that reply.
+fn healthz_until(srv: &Server, status: u16) -> Reply {
+    let a = agent();
+    let t = Instant::now();
+    loop {
+        let r = get(&a, &srv.url("/healthz"));
+        if r.status == status || t.elapsed() > Duration::from_secs(30) {
+            return r;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The value of an unlabelled (or fully labelled) sample line `name` in Prometheus text.
+fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
+}
+
+#[test]
+fn a_lost_device_makes_healthz_unhealthy_and_renders_answer_503() {
+    // Its own device: destroying it must not disturb the other tests.
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let r = get(&a, &srv.url("/healthz"));
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["status"], "ok");
+    assert_eq!(r.json()["worker_running"], true);
+    let drr = srv.url("/v1/drr");
+    let ok = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"f32""#));
+    assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
+
+    // What a driver reset looks like to wgpu: the device is lost; its callback fires on a poll.
+    ctx.device.destroy();
+    let _ = ctx.device.poll(wgpu::PollType::Poll);
+    let h = healthz_until(&srv, 503);
+    assert_eq!(h.status, 503, "{}", String::from_utf8_lossy(&h.body));
+    let j = h.json();
+    assert_eq!(j["status"], "unhealthy", "{j}");
+    assert_eq!(j["device_lost"], true, "{j}");
+    assert!(
+        j["problems"][0]
+            .as_str()
+            .unwrap()
+            .contains("device was lost"),
+        "{j}"
+    );
+
+    // A render is refused at once, naming the cause; nothing touches the lost device.
+    let r = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"f32""#));
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["cause"], "device-lost", "{}", r.json());
+    assert!(r.error().contains("device was lost"), "{}", r.error());
+    assert!(r.headers.contains_key("retry-after"));
+
+    let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+    assert_eq!(metric(&m, "lfdrr_device_lost"), 1.0);
+    assert_eq!(metric(&m, "lfdrr_healthy"), 0.0);
+    assert!(metric(&m, "lfdrr_gpu_failures_total{cause=\"device_lost\"}") >= 1.0);
+    assert_eq!(srv.state.metrics.request_count("/v1/drr", 503), 1);
+}
+
+#[test]
+fn healthz_reports_a_stopped_worker_and_host_copies_are_counted() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let drr = srv.url("/v1/drr");
+    // Host copies: the readback, plus one for an encoding (f32 bodies are the images' memory).
+    let f32s = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"f32""#));
+    assert_eq!(f32s.status, 200);
+    assert_eq!(f32s.header("x-host-copies"), "1");
+    let npy = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"npy""#));
+    assert_eq!(npy.status, 200);
+    assert_eq!(npy.header("x-host-copies"), "2");
+    let px_bytes = (PX * PX * 4) as u64;
+    assert_eq!(srv.state.metrics.host_copies(), (3, 3 * px_bytes));
+    let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+    assert_eq!(metric(&m, "lfdrr_host_copies_total"), 3.0);
+    assert_eq!(metric(&m, "lfdrr_worker_running"), 1.0);
+
+    // The worker stops (as at the end of a shutdown, or when its thread ends): unhealthy.
+    srv.state.shutdown_worker();
+    let h = get(&a, &srv.url("/healthz"));
+    assert_eq!(h.status, 503, "{}", String::from_utf8_lossy(&h.body));
+    let j = h.json();
+    assert_eq!(j["status"], "unhealthy", "{j}");
+    assert_eq!(j["worker_running"], false, "{j}");
+    assert!(
+        j["problems"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|p| p.as_str().unwrap().contains("GPU worker has stopped")),
+        "{j}"
+    );
+    let r = post(&a, &drr, &drr_body(&Pose::IDENTITY, r#","format":"f32""#));
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+    assert_eq!(metric(&m, "lfdrr_worker_running"), 0.0);
+    assert_eq!(metric(&m, "lfdrr_healthy"), 0.0);
+}
+
+/// Opens a connection and sends a `/v1/drr` request whose body never completes (a stuck
+/// client): the request stays in flight.
+fn stuck_request(srv: &Server) -> std::net::TcpStream {
+    use std::io::Write;
+    let addr = srv.base.trim_start_matches("http://");
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "POST /v1/drr HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\n\
+         Content-Length: 1000\r\n\r\n{{\"field\":"
+    )
+    .unwrap();
+    s.flush().unwrap();
+    s
+}
+
+#[test]
+fn a_request_past_the_request_timeout_is_answered_503() {
+    use std::io::Read;
+    let ctx = gpu();
+    let config = ServiceConfig {
+        request_timeout: Duration::from_secs(1),
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let t = Instant::now();
+    let mut s = stuck_request(&srv);
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut buf = vec![0u8; 4096];
+    let n = s.read(&mut buf).expect("an answer, not a hang");
+    let text = String::from_utf8_lossy(&buf[..n]).to_string();
+    assert!(text.starts_with("HTTP/1.1 503"), "{text}");
+    assert!(text.contains("request-timeout"), "{text}");
+    assert!(text.contains("request timeout of 1.0 s"), "{text}");
+    assert!(t.elapsed() < Duration::from_secs(15), "{:?}", t.elapsed());
+    assert_eq!(srv.state.metrics.request_count("/v1/drr", 503), 1);
+    let m = String::from_utf8(get(&agent(), &srv.url("/metrics")).body).unwrap();
+    assert_eq!(metric(&m, "lfdrr_request_timeouts_total"), 1.0);
+}
+
+#[test]
+fn the_drain_timeout_bounds_a_shutdown_that_a_stuck_request_holds() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        drain_timeout: Duration::from_secs(1),
+        ..ServiceConfig::default()
+    };
+    let mut srv = Server::start(&ctx, false, config);
+    let _held = stuck_request(&srv);
+    let t = Instant::now();
+    while srv.state.metrics.in_flight.load(Ordering::SeqCst) < 1 {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "the request never arrived"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let state = srv.state.clone();
+    let done = srv.done.take().unwrap();
+    let t = Instant::now();
+    srv.begin_stop();
+    // Without a deadline the graceful shutdown waits for the stuck client for ever (until the
+    // 300-s request timeout).
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(done.join().unwrap()));
+    let served = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("serve returned within the drain timeout");
+    served.expect("serve returns Ok after the drain deadline");
+    let took = t.elapsed();
+    assert!(took >= Duration::from_millis(900), "{took:?}");
+    assert!(took < Duration::from_secs(10), "{took:?}");
+    let h = state.health_report();
+    assert!(h.draining && !h.healthy(), "{h:?}");
+}
+
+#[test]
+fn a_gpu_wait_past_its_timeout_is_a_500_naming_it_and_healthz_says_stalled() {
+    // A GPU timeout of 1 us: every readback times out, as on a hung device.
+    let (mut child, base, log, lines) = spawn_serve(&[("LFDRR_GPU_TIMEOUT_S", "0.000001")]);
+    let a = agent();
+    let r = post(
+        &a,
+        &format!("{base}/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#).replace("thorax", "lung"),
+    );
+    assert_eq!(r.status, 500, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    assert_eq!(j["cause"], "gpu-timeout", "{j}");
+    // The body carries no internal text: the log has it under the request id.
+    let id = j["request_id"].as_str().unwrap().to_string();
+    assert!(!r.error().contains("LFDRR_GPU_TIMEOUT_S"), "{j}");
+    let h = get(&a, &format!("{base}/healthz"));
+    assert_eq!(h.status, 503, "{}", String::from_utf8_lossy(&h.body));
+    assert!(
+        h.json()["problems"][0]
+            .as_str()
+            .unwrap()
+            .contains("timed out"),
+        "{}",
+        h.json()
+    );
+    let m = String::from_utf8(get(&a, &format!("{base}/metrics")).body).unwrap();
+    assert_eq!(
+        metric(&m, "lfdrr_gpu_failures_total{cause=\"timeout\"}"),
+        1.0
+    );
+    assert_eq!(metric(&m, "lfdrr_gpu_stalled"), 1.0);
+    let kill = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let status = child.wait().unwrap();
+    let log = format!("{log}{}", rest.join("\n"));
+    assert!(status.success(), "exit {status:?}; log:\n{log}");
+    assert!(
+        log.lines()
+            .any(|l| l.contains(&id) && l.contains("timed out")),
+        "the log names the cause under {id}:\n{log}"
+    );
 }

@@ -74,7 +74,7 @@ fn to_py(e: lfdrr::Error) -> PyErr {
         E::InvalidVolume { .. } | E::InvalidParameter { .. } => PyValueError::new_err(msg),
         E::OutsideSpace(_) => OutOfSpaceError::new_err(msg),
         E::Coverage(_) => PyRuntimeError::new_err(msg),
-        E::Gpu(_) | E::DeviceLimit(_) => GpuError::new_err(msg),
+        E::Gpu(_) | E::GpuTimeout(_) | E::DeviceLimit(_) => GpuError::new_err(msg),
     }
 }
 

@@ -1,9 +1,10 @@
 //! `lfdrr serve`: load the fields (and CTs) onto one GPU device, then serve DRRs over HTTP until
-//! SIGTERM or Ctrl-C, finishing in-flight and queued requests before exiting 0.
+//! SIGTERM or Ctrl-C, finishing in-flight and queued requests (for at most `--drain-timeout`)
+//! before exiting 0.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -61,6 +62,21 @@ pub struct ServeArgs {
     /// Show each field's path on this machine in `GET /v1/fields` (hidden by default).
     #[arg(long)]
     expose_paths: bool,
+    /// Seconds a request may take before it is answered 503 (`cause: request-timeout`).
+    #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().request_timeout.as_secs_f64())]
+    request_timeout: f64,
+    /// Seconds a shutdown (SIGTERM, Ctrl-C) waits for in-flight requests and queued jobs
+    /// before exiting anyway.
+    #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().drain_timeout.as_secs_f64())]
+    drain_timeout: f64,
+}
+
+/// A positive number of seconds from flag `name`.
+fn seconds(name: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("{name} {s}: must be a positive number of seconds"))
 }
 
 /// `NAME=PATH` or `PATH` (named by its stem).
@@ -98,6 +114,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
         max_submission_pixels: a.submission_pixels.max(1),
         step_vox: a.step,
         expose_paths: a.expose_paths,
+        request_timeout: seconds("--request-timeout", a.request_timeout)?,
+        drain_timeout: seconds("--drain-timeout", a.drain_timeout)?,
     };
     let specs: Vec<(String, PathBuf)> = a.fields.iter().map(|s| field_spec(s)).collect();
     for (name, _) in &specs {
@@ -181,7 +199,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         .thread_name("lfdrr-http")
         .build()
         .context("tokio runtime")?;
-    rt.block_on(async move {
+    let served = rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(a.listen)
             .await
             .with_context(|| format!("cannot listen on {}", a.listen))?;
@@ -192,7 +210,11 @@ pub fn run(a: ServeArgs) -> Result<()> {
         );
         service::serve(listener, state, shutdown_signal()).await?;
         anyhow::Ok(())
-    })
+    });
+    // Past the drain deadline, connections or encodings still running are abandoned: the
+    // runtime does not wait for them.
+    rt.shutdown_timeout(Duration::from_millis(500));
+    served
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -6,7 +6,7 @@
 //! default. A value that is not a positive, finite number of seconds is an error naming the
 //! variable (returned by every readback), not silently replaced: a typo should not quietly
 //! restore the default. A wait that
-//! runs out returns an [`Error::Gpu`] naming the timeout and the variable, instead of hanging.
+//! runs out returns an [`Error::GpuTimeout`] naming the timeout and the variable, instead of hanging.
 
 use std::sync::mpsc::RecvTimeoutError;
 use std::sync::OnceLock;
@@ -139,7 +139,7 @@ fn map_with<T>(
     let timed_out = || {
         // Cancels the pending map (its callback then reports an abort, which nobody reads).
         staging.unmap();
-        Error::Gpu(format!(
+        Error::GpuTimeout(format!(
             "readback of {size} bytes timed out after {} s waiting for the GPU \
              (a hung or very slow device; set {TIMEOUT_ENV} to wait longer)",
             limit.as_secs_f64()

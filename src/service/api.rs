@@ -138,6 +138,10 @@ pub struct ErrorBody {
     /// For a 500: the id under which the service's log holds the cause.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub request_id: Option<String>,
+    /// What failed, as one of a fixed set of words (no internal text): `gpu-timeout`,
+    /// `device-lost`, `gpu-panic`, `worker-stopped`, `request-timeout`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
 }
 
 /// Ids of 500 answers, `PID-N`: the log line with the cause carries the same id.
@@ -151,6 +155,8 @@ pub struct ApiError {
     pub message: String,
     /// `Retry-After` seconds (503 only).
     pub retry_after_s: Option<u32>,
+    /// The failure's kind for the body's `cause` (see [`ErrorBody::cause`]).
+    pub cause: Option<&'static str>,
 }
 
 impl ApiError {
@@ -159,7 +165,13 @@ impl ApiError {
             status,
             message: message.into(),
             retry_after_s: None,
+            cause: None,
         }
+    }
+    /// The same refusal with `cause` in its body.
+    pub fn with_cause(mut self, cause: &'static str) -> Self {
+        self.cause = Some(cause);
+        self
     }
     pub fn bad_request(message: impl Into<String>) -> Self {
         Self::new(StatusCode::BAD_REQUEST, message)
@@ -205,12 +217,14 @@ impl IntoResponse for ApiError {
                 status: 500,
                 error: format!("internal error (request {id}): the service's log has the cause"),
                 request_id: Some(id),
+                cause: self.cause.map(str::to_string),
             }
         } else {
             ErrorBody {
                 status: self.status.as_u16(),
                 error: self.message,
                 request_id: None,
+                cause: self.cause.map(str::to_string),
             }
         };
         let mut r = (self.status, axum::Json(body)).into_response();

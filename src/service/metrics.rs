@@ -1,6 +1,7 @@
 //! The service's own counters, written out by hand in the Prometheus text exposition format
 //! (version 0.0.4): request counts by endpoint and status, request latency histograms, GPU
-//! submission time, and the queue / in-flight gauges. No metrics crate: a few mutexes suffice
+//! submission time, GPU failures by cause, request timeouts, host copies of image data, and the
+//! queue / in-flight / health gauges. No metrics crate: a few mutexes suffice
 //! at the request rates one GPU serves.
 
 use std::collections::BTreeMap;
@@ -66,7 +67,18 @@ pub struct Metrics {
     pub in_flight: AtomicUsize,
     /// 1 while the worker is inside a GPU submission.
     pub worker_busy: AtomicUsize,
+    /// Failed GPU submissions by cause (`timeout`, `device_lost`, `panic`, `other`).
+    gpu_failures: Mutex<BTreeMap<&'static str, u64>>,
+    /// Requests answered 503 because they ran past the request timeout.
+    request_timeouts: AtomicU64,
+    /// Host-side copies of image data made to answer requests (readback, batch split,
+    /// encoding), and their bytes.
+    host_copies: AtomicU64,
+    host_copy_bytes: AtomicU64,
 }
+
+/// The causes [`Metrics::record_gpu_failure`] counts (each is written out, 0 included).
+pub const GPU_FAILURE_CAUSES: [&str; 4] = ["timeout", "device_lost", "panic", "other"];
 
 impl Metrics {
     /// Counts one finished HTTP request.
@@ -89,6 +101,43 @@ impl Metrics {
             .fetch_add(requests as u64, Ordering::Relaxed);
     }
 
+    /// Counts one failed GPU submission (`cause` one of [`GPU_FAILURE_CAUSES`]).
+    pub fn record_gpu_failure(&self, cause: &'static str) {
+        debug_assert!(GPU_FAILURE_CAUSES.contains(&cause), "{cause}");
+        if let Ok(mut m) = self.gpu_failures.lock() {
+            *m.entry(cause).or_default() += 1;
+        }
+    }
+
+    /// Failed GPU submissions counted so far with `cause`.
+    pub fn gpu_failures(&self, cause: &str) -> u64 {
+        self.gpu_failures
+            .lock()
+            .map(|m| m.get(cause).copied().unwrap_or(0))
+            .unwrap_or(0)
+    }
+
+    /// Counts one request that ran past the request timeout.
+    pub fn record_request_timeout(&self) {
+        self.request_timeouts.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts `copies` host copies of image data of `bytes` bytes each.
+    pub fn record_host_copies(&self, copies: u32, bytes: u64) {
+        self.host_copies
+            .fetch_add(u64::from(copies), Ordering::Relaxed);
+        self.host_copy_bytes
+            .fetch_add(u64::from(copies) * bytes, Ordering::Relaxed);
+    }
+
+    /// Host copies counted so far and their bytes.
+    pub fn host_copies(&self) -> (u64, u64) {
+        (
+            self.host_copies.load(Ordering::Relaxed),
+            self.host_copy_bytes.load(Ordering::Relaxed),
+        )
+    }
+
     /// Requests counted so far for `endpoint` with `status` (for tests and logs).
     pub fn request_count(&self, endpoint: &str, status: u16) -> u64 {
         self.requests
@@ -102,8 +151,8 @@ impl Metrics {
             .unwrap_or(0)
     }
 
-    /// The Prometheus text exposition of every metric.
-    pub fn render(&self, queue_capacity: usize) -> String {
+    /// The Prometheus text exposition of every metric; `health` adds the health gauges.
+    pub fn render(&self, queue_capacity: usize, health: &super::health::HealthReport) -> String {
         let mut out = String::new();
         out.push_str(
             "# HELP lfdrr_http_requests_total HTTP requests answered, by endpoint and status.\n",
@@ -182,6 +231,60 @@ impl Metrics {
             "1 while the GPU worker is rendering.",
             self.worker_busy.load(Ordering::Relaxed),
         );
+        out.push_str(
+            "# HELP lfdrr_gpu_failures_total Failed GPU submissions, by cause (timeout: a GPU \
+             wait ran past LFDRR_GPU_TIMEOUT_S).\n",
+        );
+        out.push_str("# TYPE lfdrr_gpu_failures_total counter\n");
+        if let Ok(m) = self.gpu_failures.lock() {
+            for c in GPU_FAILURE_CAUSES {
+                let n = m.get(c).copied().unwrap_or(0);
+                let _ = writeln!(out, "lfdrr_gpu_failures_total{{cause=\"{c}\"}} {n}");
+            }
+        }
+        counter(
+            &mut out,
+            "lfdrr_request_timeouts_total",
+            "Requests answered 503 after running past the request timeout.",
+            self.request_timeouts.load(Ordering::Relaxed),
+        );
+        let (copies, bytes) = self.host_copies();
+        counter(
+            &mut out,
+            "lfdrr_host_copies_total",
+            "Host copies of image data made to answer requests (readback, batch split, encoding).",
+            copies,
+        );
+        counter(
+            &mut out,
+            "lfdrr_host_copy_bytes_total",
+            "Bytes of those host copies.",
+            bytes,
+        );
+        gauge(
+            &mut out,
+            "lfdrr_healthy",
+            "1 when /healthz answers 200.",
+            usize::from(health.healthy()),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_device_lost",
+            "1 once the GPU device has been lost.",
+            usize::from(health.device_lost.is_some()),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_gpu_stalled",
+            "1 while the latest GPU wait has timed out.",
+            usize::from(health.stalled),
+        );
+        gauge(
+            &mut out,
+            "lfdrr_worker_running",
+            "1 while the GPU worker thread runs.",
+            usize::from(health.worker_running),
+        );
         out
     }
 }
@@ -215,7 +318,21 @@ mod tests {
         m.record_request("/v1/drr", 200, 0.004);
         m.record_request("/v1/drr", 200, 0.3);
         m.record_request("/v1/drr", 422, 0.0001);
-        let t = m.render(8);
+        m.record_gpu_failure("timeout");
+        m.record_host_copies(2, 1024);
+        let health = super::super::health::Health::default().report(true);
+        let t = m.render(8, &health);
+        assert!(
+            t.contains("lfdrr_gpu_failures_total{cause=\"timeout\"} 1"),
+            "{t}"
+        );
+        assert!(
+            t.contains("lfdrr_gpu_failures_total{cause=\"device_lost\"} 0"),
+            "{t}"
+        );
+        assert!(t.contains("lfdrr_host_copies_total 2\n"), "{t}");
+        assert!(t.contains("lfdrr_host_copy_bytes_total 2048\n"), "{t}");
+        assert!(t.contains("lfdrr_healthy 1\n"), "{t}");
         assert!(
             t.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"200\"} 2"),
             "{t}"

@@ -6,11 +6,14 @@
 //! - [`ServiceState::start`] moves the device and the sessions into the GPU worker thread
 //!   ([`worker`]) and keeps what the handlers need: field descriptions, limits, metrics.
 //! - [`router`] is the axum app; [`serve`] runs it on a listener until `shutdown` resolves,
-//!   then lets in-flight and queued requests finish before it returns.
+//!   then lets in-flight and queued requests finish, for at most the drain timeout, before it
+//!   returns.
+//! - [`health`] is what `/healthz` reports: a lost device, a stalled GPU wait, a stopped worker.
 //!
 //! The library creates no device: the CLI (`lfdrr serve`) and the tests do.
 
 pub mod api;
+pub mod health;
 pub mod metrics;
 pub mod routes;
 pub mod worker;
@@ -19,7 +22,7 @@ use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use crate::lightfield::field::AnyField;
 use crate::lightfield::render::Renderers;
@@ -69,6 +72,12 @@ pub struct ServiceConfig {
     /// Whether `GET /v1/fields` shows each field's path on the server (`--expose-paths`); by
     /// default it does not: a client needs the names only.
     pub expose_paths: bool,
+    /// A request not answered within this is answered 503 (`cause: request-timeout`); its
+    /// queued job is then skipped (`--request-timeout`).
+    pub request_timeout: Duration,
+    /// How long a shutdown waits for in-flight requests and queued jobs before it returns
+    /// anyway (`--drain-timeout`).
+    pub drain_timeout: Duration,
 }
 
 impl Default for ServiceConfig {
@@ -80,6 +89,8 @@ impl Default for ServiceConfig {
             max_submission_pixels: 64 << 20,
             step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
             expose_paths: false,
+            request_timeout: Duration::from_secs(300),
+            drain_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -222,6 +233,8 @@ pub struct Inner {
     pub metrics: Arc<Metrics>,
     pub adapter: String,
     pub started: Instant,
+    /// The device's and the shutdown's state, for `/healthz`.
+    pub health: Arc<health::Health>,
     worker: WorkerHandle,
 }
 
@@ -261,12 +274,15 @@ impl ServiceState {
             map.insert(f.info.name.clone(), (i, f.info, s));
         }
         let metrics = Arc::new(Metrics::default());
+        let health = Arc::new(health::Health::default());
+        health.watch_device(&device);
         let parts = WorkerParts {
             device,
             queue,
             sessions,
             max_submission_poses: config.max_submission_poses.max(1),
             max_submission_pixels: config.max_submission_pixels.max(1),
+            health: health.clone(),
         };
         let worker = WorkerHandle::spawn(parts, config.queue_capacity, metrics.clone())
             .map_err(ServiceError::Thread)?;
@@ -276,6 +292,7 @@ impl ServiceState {
             metrics,
             adapter,
             started: Instant::now(),
+            health,
             worker,
         })))
     }
@@ -294,28 +311,77 @@ impl ServiceState {
     pub fn shutdown_worker(&self) {
         self.worker.shutdown();
     }
+
+    /// The health of the device, the worker and the shutdown, now.
+    pub fn health_report(&self) -> health::HealthReport {
+        self.health.report(self.worker.is_running())
+    }
 }
 
 /// Serves `state` on `listener` until `shutdown` resolves; then stops accepting, lets every
-/// in-flight request (and so every queued job) finish, stops the GPU worker and returns.
+/// in-flight request (and so every queued job) finish, stops the GPU worker and returns. The
+/// whole drain takes at most the configured drain timeout: past it, requests still in flight
+/// are abandoned (their connections close when the runtime stops), the worker is left to end
+/// with the process, and `serve` returns.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     state: ServiceState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    use std::future::IntoFuture;
     let app = router(state.clone());
-    axum::serve(listener, app)
+    let drain = state.config.drain_timeout;
+    let (began_tx, began_rx) = tokio::sync::oneshot::channel::<Instant>();
+    let began = Arc::new(std::sync::OnceLock::<Instant>::new());
+    let (st, b) = (state.clone(), began.clone());
+    let server = axum::serve(listener, app)
         .with_graceful_shutdown(async move {
             shutdown.await;
-            tracing::info!("shutting down: no new connections; finishing in-flight requests");
+            st.health.begin_drain();
+            tracing::info!(
+                "shutting down: no new connections; finishing in-flight requests (at most {:.1} s)",
+                drain.as_secs_f64()
+            );
+            let now = *b.get_or_init(Instant::now);
+            let _ = began_tx.send(now);
         })
-        .await?;
-    // Every connection is closed, so every job has been answered; joining blocks, hence off
-    // the runtime.
+        .into_future();
+    // Resolves `drain` after the shutdown began (never, if it never does).
+    let deadline = async move {
+        match began_rx.await {
+            Ok(t) => tokio::time::sleep_until((t + drain).into()).await,
+            Err(_) => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        // Every connection is closed, so every job has been answered.
+        r = server => r?,
+        () = deadline => {
+            tracing::warn!(
+                "drain timeout ({:.1} s) passed with {} request(s) still in flight: abandoning them",
+                drain.as_secs_f64(),
+                state.metrics.in_flight.load(std::sync::atomic::Ordering::SeqCst)
+            );
+        }
+    }
+    // Waiting for the worker blocks, hence off the runtime; bounded by what is left of the
+    // drain (all of it when `serve` ended without a shutdown signal).
+    let left = match began.get() {
+        // (An idle worker ends within microseconds of its queue closing: a floor lets it.)
+        Some(t) => (*t + drain)
+            .saturating_duration_since(Instant::now())
+            .max(Duration::from_millis(100)),
+        None => drain,
+    };
     let s = state.clone();
-    tokio::task::spawn_blocking(move || s.shutdown_worker())
+    let stopped = tokio::task::spawn_blocking(move || s.worker().shutdown_within(left))
         .await
         .map_err(std::io::Error::other)?;
+    if !stopped {
+        tracing::warn!(
+            "the GPU worker was still busy at the drain deadline: left to end with the process"
+        );
+    }
     tracing::info!("service stopped");
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! The HTTP surface: routes, the handlers, the request-metrics layer and the JSON fallbacks for
 //! unknown paths and methods. Handlers check a request completely (parse, limits, field, pose
 //! against the space) before it takes a queue slot, so a bad request never waits for the GPU.
+//! Every request is bounded by the request timeout (503, `cause: request-timeout`).
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -60,13 +61,36 @@ impl Drop for InFlight {
     }
 }
 
-/// Counts every request by endpoint and status and observes its latency.
+/// The `cause` of a 503 for a request past the request timeout.
+pub const REQUEST_TIMEOUT: &str = "request-timeout";
+/// The `cause` of a 503 when the GPU worker is gone.
+pub const WORKER_STOPPED: &str = "worker-stopped";
+
+/// Counts every request by endpoint and status and observes its latency; answers 503 for one
+/// that runs past the request timeout (dropping it drops its queued job's reply, so the worker
+/// skips the job).
 async fn track(State(st): State<ServiceState>, req: Request, next: Next) -> Response {
     let endpoint = endpoint_label(req.uri().path());
     st.metrics.in_flight.fetch_add(1, Ordering::SeqCst);
     let _guard = InFlight(st.metrics.clone());
     let t = Instant::now();
-    let resp = next.run(req).await;
+    let limit = st.config.request_timeout;
+    let resp = match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => {
+            st.metrics.record_request_timeout();
+            ApiError::unavailable(
+                format!(
+                    "the request was not answered within this service's request timeout of \
+                     {:.1} s",
+                    limit.as_secs_f64()
+                ),
+                1,
+            )
+            .with_cause(REQUEST_TIMEOUT)
+            .into_response()
+        }
+    };
     let secs = t.elapsed().as_secs_f64();
     st.metrics
         .record_request(endpoint, resp.status().as_u16(), secs);
@@ -146,8 +170,25 @@ async fn render(
         fallback: c.fallback,
         reply: tx,
     })?;
-    rx.await
-        .map_err(|_| ApiError::internal("the GPU worker dropped the request"))?
+    rx.await.map_err(|_| {
+        ApiError::unavailable("the GPU worker stopped before answering", 1)
+            .with_cause(WORKER_STOPPED)
+    })?
+}
+
+/// A response body of f32 values without copying them (the bytes are the vector's own).
+struct F32Body(Vec<f32>);
+
+impl AsRef<[u8]> for F32Body {
+    fn as_ref(&self) -> &[u8] {
+        bytemuck::cast_slice(&self.0)
+    }
+}
+
+/// Counts a request's host copies of its images (`bytes` each) and says how many in a header.
+fn count_copies(st: &ServiceState, h: &mut HeaderMap, copies: u32, bytes: u64) {
+    st.metrics.record_host_copies(copies, bytes);
+    h.insert("x-host-copies", copies.into());
 }
 
 fn hv(s: &str) -> HeaderValue {
@@ -186,8 +227,9 @@ fn image_headers(
     h
 }
 
-/// Encoded image bytes, and the PNG window when the format is PNG.
-type Encoded = (Vec<u8>, Option<(f32, f32)>);
+/// Encoded image bytes, the PNG window when the format is PNG, and the host copies encoding
+/// made (0 for f32: the body is the images' own memory).
+type Encoded = (Bytes, Option<(f32, f32)>, u32);
 
 /// `POST /v1/drr`: one DRR.
 async fn drr(
@@ -204,24 +246,32 @@ async fn drr(
     let mut images = std::mem::take(&mut r.images);
     // What `lfdrr render` does before writing: the quantity from WEPL, in f32.
     c.quantity.apply(&mut images, c.mu_water as f32);
+    let image_bytes = images.len() as u64 * 4;
     let encoded = tokio::task::spawn_blocking(move || -> Result<Encoded, ApiError> {
         Ok(match format {
-            ImageFormatName::F32 => (bytemuck::cast_slice::<f32, u8>(&images).to_vec(), None),
-            ImageFormatName::Npy => (crate::output::npy_bytes(&images, &[rows, cols]), None),
+            ImageFormatName::F32 => (Bytes::from_owner(F32Body(images)), None, 0),
+            ImageFormatName::Npy => (
+                crate::output::npy_bytes(&images, &[rows, cols]).into(),
+                None,
+                1,
+            ),
             ImageFormatName::Exr => (
                 crate::output::exr_bytes(&images, cols, rows)
-                    .map_err(|e| ApiError::internal(e.to_string()))?,
+                    .map_err(|e| ApiError::internal(e.to_string()))?
+                    .into(),
                 None,
+                1,
             ),
             ImageFormatName::Png => {
                 let w = min_max(&images);
-                (crate::output::png_bytes(&images, cols, rows, None), Some(w))
+                let png = crate::output::png_bytes(&images, cols, rows, None);
+                (png.into(), Some(w), 1)
             }
         })
     })
     .await
     .map_err(|e| ApiError::internal(format!("encoding failed: {e}")))??;
-    let (bytes, window) = encoded;
+    let (bytes, window, encode_copies) = encoded;
     let (dtype, ctype) = match format {
         ImageFormatName::F32 => ("float32", "application/octet-stream"),
         ImageFormatName::Npy => ("float32", "application/x-npy"),
@@ -239,6 +289,7 @@ async fn drr(
     if let Some((lo, hi)) = window {
         h.insert("x-window", hv(&format!("{lo},{hi}")));
     }
+    count_copies(&st, &mut h, r.host_copies + encode_copies, image_bytes);
     Ok((StatusCode::OK, h, bytes).into_response())
 }
 
@@ -266,9 +317,13 @@ async fn drr_batch(
     let mut images = std::mem::take(&mut r.images);
     c.quantity.apply(&mut images, c.mu_water as f32);
     let format = req.format.unwrap_or_default();
-    let bytes = match format {
-        BatchFormatName::Npy => crate::output::npy_bytes(&images, &[n, rows, cols]),
-        BatchFormatName::F32 => bytemuck::cast_slice::<f32, u8>(&images).to_vec(),
+    let image_bytes = images.len() as u64 * 4;
+    let (bytes, encode_copies) = match format {
+        BatchFormatName::Npy => (
+            crate::output::npy_bytes(&images, &[n, rows, cols]).into(),
+            1,
+        ),
+        BatchFormatName::F32 => (Bytes::from_owner(F32Body(images)), 0),
     };
     let ctype = match format {
         BatchFormatName::Npy => "application/x-npy",
@@ -283,6 +338,7 @@ async fn drr_batch(
         ctype,
     );
     h.insert("x-count", (n as u64).into());
+    count_copies(&st, &mut h, r.host_copies + encode_copies, image_bytes);
     Ok((StatusCode::OK, h, bytes).into_response())
 }
 
@@ -302,18 +358,28 @@ async fn fields(State(st): State<ServiceState>) -> Response {
     Json(serde_json::json!({ "fields": list })).into_response()
 }
 
-/// `GET /healthz`: up, and what it serves with.
+/// `GET /healthz`: 200 `ok` and what it serves with; 503 `unhealthy` (device lost, a GPU wait
+/// timed out, worker stopped) or `draining` (shutting down), with the problems in words.
 async fn healthz(State(st): State<ServiceState>) -> Response {
-    Json(serde_json::json!({
-        "status": "ok",
+    let report = st.health_report();
+    let status = if report.healthy() {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    let body = Json(serde_json::json!({
+        "status": report.status(),
+        "problems": report.problems(),
+        "device_lost": report.device_lost.is_some(),
+        "worker_running": report.worker_running,
         "adapter": st.adapter,
         "fields": st.fields.keys().collect::<Vec<_>>(),
         "queue_depth": st.metrics.queue_depth.load(Ordering::Relaxed),
         "queue_capacity": st.queue_capacity(),
         "uptime_s": st.started.elapsed().as_secs_f64(),
         "version": env!("CARGO_PKG_VERSION"),
-    }))
-    .into_response()
+    }));
+    (status, body).into_response()
 }
 
 /// `GET /metrics`: Prometheus text.
@@ -323,7 +389,7 @@ async fn metrics(State(st): State<ServiceState>) -> Response {
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        st.metrics.render(st.queue_capacity()),
+        st.metrics.render(st.queue_capacity(), &st.health_report()),
     )
         .into_response()
 }
@@ -454,8 +520,9 @@ async fn register(
         fallback,
         reply: tx,
     })?;
-    let outcome = rx
-        .await
-        .map_err(|_| ApiError::internal("the GPU worker dropped the request"))??;
+    let outcome = rx.await.map_err(|_| {
+        ApiError::unavailable("the GPU worker stopped before answering", 1)
+            .with_cause(WORKER_STOPPED)
+    })??;
     Ok(Json(outcome).into_response())
 }

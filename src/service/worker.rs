@@ -4,17 +4,24 @@
 //! with the same geometry, and renders each group in one `FieldSession::render` call (one GPU
 //! submission), so that many concurrent single-pose requests cost about one batched render.
 //! Images are per-pixel independent, so batching does not change a single bit of any answer.
+//!
+//! Failures are classified here (see [`super::health`]): a GPU wait that timed out is a 500
+//! with `cause: gpu-timeout` and stalls the device's health until a submission completes; a lost
+//! device answers every later job 503 `device-lost` without touching it; each is counted in
+//! `/metrics` (`lfdrr_gpu_failures_total{cause}`), and a batch that failed so is not retried job
+//! by job (each retry would wait out the timeout again).
 
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tokio::sync::oneshot;
 
 use super::api::ApiError;
+use super::health::Health;
 use super::metrics::Metrics;
 use crate::geometry::{BeamGeometry, Pose};
 use crate::lightfield::session::{FieldSession, RenderedBy};
@@ -82,6 +89,8 @@ pub struct Rendered {
     pub gpu_seconds: f64,
     /// Requests in that submission.
     pub batched_with: usize,
+    /// Host copies of the images made so far (the readback; a batch's split adds one).
+    pub host_copies: u32,
 }
 
 /// The device and the sessions (each with its fallback's ray-march step), moved into the worker
@@ -96,6 +105,8 @@ pub struct WorkerParts {
     /// copy and host copy are 4 bytes per pixel each): a job larger than that alone is a
     /// submission of its own (each is bounded by the request limits).
     pub max_submission_pixels: u64,
+    /// Written on GPU timeouts (stalled) and read before each render (device lost).
+    pub health: Arc<Health>,
 }
 
 /// The handlers' side of the worker: the queue's sender and the thread to join at shutdown.
@@ -161,9 +172,46 @@ impl WorkerHandle {
                     ),
                     TrySendError::Disconnected(_) => {
                         ApiError::unavailable("the GPU worker has stopped", 1)
+                            .with_cause(super::routes::WORKER_STOPPED)
                     }
                 })
             }
+        }
+    }
+
+    /// Whether the worker thread is running (not shut down, not ended).
+    pub fn is_running(&self) -> bool {
+        self.thread
+            .lock()
+            .map(|t| t.as_ref().is_some_and(|h| !h.is_finished()))
+            .unwrap_or(false)
+    }
+
+    /// Closes the queue and waits at most `limit` for the worker to finish what is queued: true
+    /// when it did; false when it was still busy (the thread is then left to end with the
+    /// process, and dropping the handle no longer waits for it).
+    pub fn shutdown_within(&self, limit: Duration) -> bool {
+        if let Ok(mut s) = self.sender.lock() {
+            s.take();
+        }
+        let deadline = Instant::now() + limit;
+        loop {
+            let finished = self
+                .thread
+                .lock()
+                .map(|t| t.as_ref().is_none_or(|h| h.is_finished()))
+                .unwrap_or(true);
+            if finished {
+                self.shutdown();
+                return true;
+            }
+            if Instant::now() >= deadline {
+                if let Ok(mut t) = self.thread.lock() {
+                    t.take();
+                }
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 
@@ -232,7 +280,7 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
                 continue;
             }
             metrics.worker_busy.store(1, Ordering::SeqCst);
-            let res = register_once(&parts, &mut similarity, &r);
+            let res = register_once(&parts, metrics, &mut similarity, &r);
             metrics.worker_busy.store(0, Ordering::SeqCst);
             let _ = r.reply.send(res);
         }
@@ -267,7 +315,14 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
         // Every job was planned before it was queued: poses that need the ray-march belong to
         // jobs that asked for it, so enabling the fallback for the group changes no plan.
         let fallback = group.iter().any(|j| j.fallback);
-        match render_once(parts, group[0].field, &group[0].geo, &poses, fallback) {
+        match render_once(
+            parts,
+            metrics,
+            group[0].field,
+            &group[0].geo,
+            &poses,
+            fallback,
+        ) {
             Ok((images, how, secs)) => {
                 metrics.record_gpu(secs, poses.len(), group.len());
                 let n_px = group[0].geo.detector.len();
@@ -280,9 +335,23 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
                         how: how[at..at + n].to_vec(),
                         gpu_seconds: secs,
                         batched_with,
+                        host_copies: 2,
                     };
                     at += n;
                     let _ = j.reply.send(Ok(r));
+                }
+                return;
+            }
+            // The device, not a job, failed: every job gets the answer (a retry would wait out
+            // the timeout again, or touch a lost device).
+            Err(e) if matches!(e.cause, Some(DEVICE_LOST | GPU_TIMEOUT)) => {
+                tracing::warn!(
+                    "batched render of {} jobs failed: {}",
+                    group.len(),
+                    e.message
+                );
+                for j in group {
+                    let _ = j.reply.send(Err(e.clone()));
                 }
                 return;
             }
@@ -294,17 +363,63 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
         }
     }
     for j in group {
-        let res =
-            render_once(parts, j.field, &j.geo, &j.poses, j.fallback).map(|(images, how, secs)| {
+        let res = render_once(parts, metrics, j.field, &j.geo, &j.poses, j.fallback).map(
+            |(images, how, secs)| {
                 metrics.record_gpu(secs, j.poses.len(), 1);
                 Rendered {
                     images,
                     how,
                     gpu_seconds: secs,
                     batched_with: 1,
+                    host_copies: 1,
                 }
-            });
+            },
+        );
         let _ = j.reply.send(res);
+    }
+}
+
+/// The `cause` of a 503 for a lost device.
+pub const DEVICE_LOST: &str = "device-lost";
+/// The `cause` of a 500 for a GPU wait that timed out.
+pub const GPU_TIMEOUT: &str = "gpu-timeout";
+/// The `cause` of a 500 for a panic inside a GPU render or registration.
+pub const GPU_PANIC: &str = "gpu-panic";
+
+/// The answer to every job once the device is lost.
+fn device_lost(why: &str) -> ApiError {
+    ApiError::unavailable(
+        format!("the GPU device was lost ({why}): this service cannot render until restarted"),
+        30,
+    )
+    .with_cause(DEVICE_LOST)
+}
+
+/// The answer to a failed render or registration, counted by cause; a timeout stalls the
+/// device's health. `e` is `None` for a panic.
+fn failure(parts: &WorkerParts, metrics: &Metrics, e: Option<&crate::Error>) -> ApiError {
+    // A lost device reports itself through its callback, which a poll runs.
+    let _ = parts.device.poll(wgpu::PollType::Poll);
+    if let Some(why) = parts.health.device_lost() {
+        metrics.record_gpu_failure("device_lost");
+        return device_lost(&why);
+    }
+    match e {
+        None => {
+            metrics.record_gpu_failure("panic");
+            ApiError::internal("a GPU render or registration panicked; see the service log")
+                .with_cause(GPU_PANIC)
+        }
+        Some(e @ crate::Error::GpuTimeout(_)) => {
+            parts.health.set_stalled(true);
+            metrics.record_gpu_failure("timeout");
+            ApiError::internal(e.to_string()).with_cause(GPU_TIMEOUT)
+        }
+        Some(e @ crate::Error::Gpu(_)) => {
+            metrics.record_gpu_failure("other");
+            ApiError::from_lib(e)
+        }
+        Some(e) => ApiError::from_lib(e),
     }
 }
 
@@ -312,6 +427,7 @@ type RenderOut = (Vec<f32>, Vec<RenderedBy>, f64);
 
 fn render_once(
     parts: &WorkerParts,
+    metrics: &Metrics,
     field: usize,
     geo: &BeamGeometry,
     poses: &[Pose],
@@ -320,6 +436,10 @@ fn render_once(
     let Some(session) = parts.sessions.get(field) else {
         return Err(ApiError::internal(format!("no session {field}")));
     };
+    if let Some(why) = parts.health.device_lost() {
+        metrics.record_gpu_failure("device_lost");
+        return Err(device_lost(&why));
+    }
     let t = Instant::now();
     // A panic inside a render (a driver or library bug) answers these jobs with 500 and leaves
     // the worker serving the next ones.
@@ -328,23 +448,30 @@ fn render_once(
     }));
     let secs = t.elapsed().as_secs_f64();
     match out {
-        Ok(Ok((images, how))) => Ok((images, how, secs)),
-        Ok(Err(e)) => Err(ApiError::from_lib(&e)),
-        Err(_) => Err(ApiError::internal(
-            "the GPU render panicked; see the service log",
-        )),
+        Ok(Ok((images, how))) => {
+            parts.health.set_stalled(false);
+            Ok((images, how, secs))
+        }
+        Ok(Err(e)) => Err(failure(parts, metrics, Some(&e))),
+        Err(_) => Err(failure(parts, metrics, None)),
     }
 }
 
 /// Runs one registration on the worker's device (a panic answers 500 and spares the worker).
 fn register_once(
     parts: &WorkerParts,
+    metrics: &Metrics,
     similarity: &mut Option<GpuSimilarity>,
     r: &RegisterJob,
 ) -> Result<Outcome, ApiError> {
     let (device, queue) = (&parts.device, &parts.queue);
+    if let Some(why) = parts.health.device_lost() {
+        metrics.record_gpu_failure("device_lost");
+        return Err(device_lost(&why));
+    }
     if similarity.is_none() {
-        *similarity = Some(GpuSimilarity::new(device).map_err(|e| ApiError::from_lib(&e))?);
+        *similarity =
+            Some(GpuSimilarity::new(device).map_err(|e| failure(parts, metrics, Some(&e)))?);
     }
     let sim = similarity.as_ref().expect("built above");
     let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> crate::Result<Outcome> {
@@ -385,11 +512,12 @@ fn register_once(
         reg::register(Some(gpu), &views, r.init, &r.options, &mut |_| {})
     }));
     match out {
-        Ok(Ok(o)) => Ok(o),
-        Ok(Err(e)) => Err(ApiError::from_lib(&e)),
-        Err(_) => Err(ApiError::internal(
-            "the registration panicked; see the service log",
-        )),
+        Ok(Ok(o)) => {
+            parts.health.set_stalled(false);
+            Ok(o)
+        }
+        Ok(Err(e)) => Err(failure(parts, metrics, Some(&e))),
+        Err(_) => Err(failure(parts, metrics, None)),
     }
 }
 
