@@ -18,7 +18,8 @@ use lfdrr::lightfield::plan::{
     ct_z_range_beam, format_candidates, format_dpp_candidates, plan_2pp, plan_dpp, DppPlanOptions,
     PlanOptions,
 };
-use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
@@ -458,6 +459,7 @@ pub fn render_field(
     poses: &[Pose],
     fallback: bool,
     step: f32,
+    device: DeviceChoice,
 ) -> Result<(Vec<f32>, BeamGeometry)> {
     if fallback && ct.is_none() {
         anyhow::bail!("--fallback raymarch needs --ct");
@@ -467,16 +469,24 @@ pub fn render_field(
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let t = Instant::now();
-    // Opened (and checked against the CT) once, then uploaded.
-    let mut session = FieldSession::open(&ctx.device, &ctx.queue, path, ct)?;
+    // Opened (and checked against the CT) once, then uploaded (GPU) or kept (CPU renderer).
+    let mut session = FieldSession::open_on(
+        &ctx.device,
+        &ctx.queue,
+        path,
+        ct,
+        &Renderers::default(),
+        device,
+    )?;
     session.fallback_step_vox = step;
     tracing::info!(
-        "opened {} ({}, {} samples, {:.1} MiB on disk) and uploaded in {:.2} s",
+        "opened {} ({}, {} samples, {:.1} MiB on disk) in {:.2} s; --device {device}: {}",
         path.display(),
         session.meta.parameterization,
         session.total_samples,
         session.bytes_on_disk as f64 / 1048576.0,
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        session.render_device().describe()
     );
     let (images, how) = session
         .render(&ctx.device, &ctx.queue, &geo, poses, fallback)

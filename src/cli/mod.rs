@@ -275,6 +275,15 @@ pub fn run(cli: Cli) -> Result<()> {
             let ctx = gpu()?;
             println!("lfdrr {}", env!("CARGO_PKG_VERSION"));
             println!("{}", ctx.describe());
+            let auto = lfdrr::lightfield::session::DeviceChoice::Auto.resolve(ctx.info.device_type);
+            println!(
+                "light-field renderer:\n  --device auto picks: {} ({}; adapter type {:?})\n  \
+                 --device gpu: the WGSL renderer on this adapter; --device cpu: the native CPU \
+                 renderer",
+                auto.name(),
+                auto.describe(),
+                ctx.info.device_type
+            );
             Ok(())
         }
         Command::Demo(a) => demo::run(a),

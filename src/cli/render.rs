@@ -9,6 +9,7 @@ use clap::Args;
 use super::{GeometryArgs, Method, QuantityArgs, SamplingArg, TexelArg};
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::gpu::shaders::Sampling;
+use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
@@ -26,6 +27,12 @@ pub struct RenderArgs {
     /// error naming the violated bound) or `raymarch` (ray-march it through --ct).
     #[arg(long, default_value = "none", value_parser = ["none", "raymarch"])]
     fallback: String,
+    /// With --lf: where the light field is rendered: `auto` (the CPU renderer when the GPU
+    /// adapter is itself a CPU, e.g. lavapipe; the GPU otherwise; `lfdrr info` says which),
+    /// `gpu` (the WGSL renderer on the adapter) or `cpu` (the native CPU renderer, bitwise the
+    /// GPU renderer's CPU twin). The ray-march fallback always runs on the adapter.
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    device: DeviceChoice,
     /// exact (CPU f64 Siddon, the reference) or raymarch (GPU trilinear).
     #[arg(long, value_enum, default_value = "raymarch")]
     method: Method,
@@ -110,6 +117,9 @@ pub fn run(a: RenderArgs) -> Result<()> {
     // Check the output format before any work.
     lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
+    if a.light_field.is_none() && a.device != DeviceChoice::Auto {
+        anyhow::bail!("--device chooses the light-field renderer: it needs --lf");
+    }
     let vol = match &a.ct {
         Some(ct) => {
             let t = Instant::now();
@@ -135,6 +145,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
                 &poses,
                 a.fallback == "raymarch",
                 a.step,
+                a.device,
             )?;
             (images, geo, "light field".to_string())
         }

@@ -5,10 +5,18 @@
 //! the CT (on the device) for the ray-march fallback. The light field alone is a
 //! [`Projector`] ([`LightFieldProjector`]); with the fallback it is a [`WithFallback`] of it and
 //! the ray-march.
+//!
+//! The light field is rendered where a [`DeviceChoice`] says: by the WGSL renderer on the wgpu
+//! device, or by the native CPU renderer ([`CpuField`], bitwise the renderer's CPU twin) from
+//! host memory; `auto` takes the CPU renderer when the adapter is itself a CPU (lavapipe),
+//! where it is the faster. The ray-march fallback always runs on the wgpu device.
 
+use std::fmt;
 use std::path::Path;
+use std::str::FromStr;
 use std::sync::Arc;
 
+use super::cpu_render::CpuField;
 use super::field::{check_request_in, AnyField, CommonMeta};
 use super::layout::FanBeam;
 use super::render::{FieldRenderer, GpuField, Renderers};
@@ -35,25 +43,121 @@ pub fn method_name(how: RenderedBy, parameterization: &str) -> String {
     }
 }
 
+/// Where a light field is to be rendered (`--device auto|gpu|cpu`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DeviceChoice {
+    /// The CPU renderer when the wgpu adapter is of type `Cpu` (a software driver such as
+    /// lavapipe), the GPU renderer otherwise.
+    #[default]
+    Auto,
+    /// The WGSL renderer on the wgpu device.
+    Gpu,
+    /// The native CPU renderer, from host memory.
+    Cpu,
+}
+
+/// Where a light field is rendered: a [`DeviceChoice`] resolved for an adapter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RenderDevice {
+    Gpu,
+    Cpu,
+}
+
+impl DeviceChoice {
+    /// Resolves the choice for an adapter of type `adapter`: `auto` is the CPU renderer
+    /// exactly when the adapter is a CPU (every parameterization has a CPU renderer).
+    pub fn resolve(self, adapter: wgpu::DeviceType) -> RenderDevice {
+        match self {
+            DeviceChoice::Gpu => RenderDevice::Gpu,
+            DeviceChoice::Cpu => RenderDevice::Cpu,
+            DeviceChoice::Auto if adapter == wgpu::DeviceType::Cpu => RenderDevice::Cpu,
+            DeviceChoice::Auto => RenderDevice::Gpu,
+        }
+    }
+
+    /// [`DeviceChoice::resolve`] for the adapter of `device`.
+    pub fn resolve_for(self, device: &wgpu::Device) -> RenderDevice {
+        self.resolve(device.adapter_info().device_type)
+    }
+}
+
+impl FromStr for DeviceChoice {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(DeviceChoice::Auto),
+            "gpu" => Ok(DeviceChoice::Gpu),
+            "cpu" => Ok(DeviceChoice::Cpu),
+            _ => Err(Error::param(
+                "device",
+                format!("`{s}`: one of auto, gpu, cpu"),
+            )),
+        }
+    }
+}
+
+impl fmt::Display for DeviceChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DeviceChoice::Auto => "auto",
+            DeviceChoice::Gpu => "gpu",
+            DeviceChoice::Cpu => "cpu",
+        })
+    }
+}
+
+impl RenderDevice {
+    /// `"gpu"` or `"cpu"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RenderDevice::Gpu => "gpu",
+            RenderDevice::Cpu => "cpu",
+        }
+    }
+
+    /// For logs and tables: `GPU renderer (wgpu)` or `CPU renderer (native, N threads)`.
+    pub fn describe(self) -> String {
+        match self {
+            RenderDevice::Gpu => "GPU renderer (WGSL on the wgpu device)".into(),
+            RenderDevice::Cpu => format!(
+                "CPU renderer (native, rayon over {} threads)",
+                rayon::current_num_threads()
+            ),
+        }
+    }
+}
+
+/// The light field itself, where it is rendered.
+enum Backend {
+    /// Uploaded, with the pipelines of its layout.
+    Gpu {
+        field: GpuField,
+        renderer: Arc<FieldRenderer>,
+    },
+    /// In host memory, for the CPU renderer.
+    Cpu(CpuField),
+}
+
 /// A loaded field on a device.
 pub struct FieldSession {
     /// The attributes every parameterization shares (space, frame, parameterization, CT...).
     pub meta: CommonMeta,
     /// The layout's own attributes as its store holds them (the samples themselves live on the
-    /// device only: the host copy is dropped after the upload).
+    /// device only, the host copy dropped after the upload; or, for the CPU renderer, in host
+    /// memory only).
     pub layout_attributes: serde_json::Value,
     pub bytes_on_disk: u64,
     pub total_samples: u64,
     /// Ray-march step of the fallback, voxels.
     pub fallback_step_vox: f32,
-    gpu: GpuField,
-    renderer: Arc<FieldRenderer>,
+    backend: Backend,
     fallback: Option<(GpuRaymarcher, GpuVolume)>,
 }
 
 impl FieldSession {
-    /// Opens `path` (any parameterization) and uploads it; with `ct`, checks the field was baked
-    /// from it and keeps the CT on the device for the ray-march fallback.
+    /// Opens `path` (any parameterization) and uploads it for the GPU renderer; with `ct`,
+    /// checks the field was baked from it and keeps the CT on the device for the ray-march
+    /// fallback.
     pub fn open(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
@@ -71,9 +175,22 @@ impl FieldSession {
         ct: Option<&Volume>,
         renderers: &Renderers,
     ) -> Result<Self> {
+        Self::open_on(device, queue, path, ct, renderers, DeviceChoice::Gpu)
+    }
+
+    /// [`FieldSession::open_with`] rendered where `choice` says (resolved for `device`'s
+    /// adapter).
+    pub fn open_on(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        path: &Path,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+        choice: DeviceChoice,
+    ) -> Result<Self> {
         // `AnyField::open` has checked the field against `ct`.
         let field = AnyField::open(path, ct)?;
-        Self::of_checked_field(device, queue, field, ct, renderers)
+        Self::of_checked_field_on(device, queue, field, ct, renderers, choice)
     }
 
     /// A session of a field already loaded (with `ct`: the CT it was baked from, for the
@@ -102,7 +219,7 @@ impl FieldSession {
     }
 
     /// [`FieldSession::of_field`] for a field already checked against `ct` (by
-    /// [`AnyField::open`] with the same `ct`): the CT is not hashed again.
+    /// [`AnyField::open`] with the same `ct`): the CT is not hashed again. The GPU renderer.
     pub fn of_checked_field(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
@@ -110,8 +227,35 @@ impl FieldSession {
         ct: Option<&Volume>,
         renderers: &Renderers,
     ) -> Result<Self> {
-        let gpu = GpuField::upload_any(device, queue, &field)?;
-        let renderer = renderers.for_field(device, &gpu)?;
+        Self::of_checked_field_on(device, queue, field, ct, renderers, DeviceChoice::Gpu)
+    }
+
+    /// [`FieldSession::of_checked_field`] rendered where `choice` says (resolved for
+    /// `device`'s adapter): uploaded for the GPU renderer, or kept in host memory for the CPU
+    /// renderer (nothing of the field is uploaded then; the fallback's CT still is).
+    pub fn of_checked_field_on(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        field: AnyField,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+        choice: DeviceChoice,
+    ) -> Result<Self> {
+        let meta = field.common().clone();
+        let bytes_on_disk = field.bytes_on_disk();
+        let total_samples = field.total_samples();
+        let layout_attributes = field.layout_attributes();
+        let backend = match choice.resolve_for(device) {
+            RenderDevice::Gpu => {
+                let gpu = GpuField::upload_any(device, queue, &field)?;
+                let renderer = renderers.for_field(device, &gpu)?;
+                Backend::Gpu {
+                    field: gpu,
+                    renderer,
+                }
+            }
+            RenderDevice::Cpu => Backend::Cpu(CpuField::of_field(field)?),
+        };
         let fallback = match ct {
             Some(vol) => {
                 let format = TexelFormat::R32Float;
@@ -122,20 +266,38 @@ impl FieldSession {
             None => None,
         };
         Ok(FieldSession {
-            meta: field.common().clone(),
-            bytes_on_disk: field.bytes_on_disk(),
-            total_samples: field.total_samples(),
+            meta,
+            bytes_on_disk,
+            total_samples,
             fallback_step_vox: STEP_DEFAULT_VOX,
-            layout_attributes: field.layout_attributes(),
-            gpu,
-            renderer,
+            layout_attributes,
+            backend,
             fallback,
         })
     }
 
-    /// Bytes resident on the device for the field (windows + samples).
+    /// Bytes resident on the device for the field (windows + samples); 0 for the CPU renderer.
     pub fn device_bytes(&self) -> u64 {
-        self.gpu.device_bytes
+        match &self.backend {
+            Backend::Gpu { field, .. } => field.device_bytes,
+            Backend::Cpu(_) => 0,
+        }
+    }
+
+    /// Bytes of the field in host memory (windows + samples): the CPU renderer's; 0 for the GPU.
+    pub fn host_bytes(&self) -> u64 {
+        match &self.backend {
+            Backend::Gpu { .. } => 0,
+            Backend::Cpu(f) => f.host_bytes(),
+        }
+    }
+
+    /// Where the light field is rendered.
+    pub fn render_device(&self) -> RenderDevice {
+        match &self.backend {
+            Backend::Gpu { .. } => RenderDevice::Gpu,
+            Backend::Cpu(_) => RenderDevice::Cpu,
+        }
     }
 
     /// Whether a CT is loaded for the fallback.
@@ -261,10 +423,14 @@ pub struct LightFieldProjector<'a> {
 
 impl Projector for LightFieldProjector<'_> {
     fn name(&self) -> String {
-        format!(
-            "{} light field ({})",
-            self.session.meta.parameterization, self.session.meta.sample_type
-        )
+        let m = &self.session.meta;
+        match self.session.render_device() {
+            RenderDevice::Gpu => format!("{} light field ({})", m.parameterization, m.sample_type),
+            RenderDevice::Cpu => format!(
+                "{} light field ({}, CPU renderer)",
+                m.parameterization, m.sample_type
+            ),
+        }
     }
 
     fn check(&self, geo: &BeamGeometry, pose: &Pose) -> Result<()> {
@@ -279,9 +445,12 @@ impl Projector for LightFieldProjector<'_> {
         let s = self.session;
         let (cols, rows) = (geo.detector.cols, geo.detector.rows);
         let fans = fans_beam(geo, poses);
-        let out = s
-            .renderer
-            .render(self.device, self.queue, &s.gpu, &fans, cols, rows)?;
+        let out = match &s.backend {
+            Backend::Gpu { field, renderer } => {
+                renderer.render(self.device, self.queue, field, &fans, cols, rows)?
+            }
+            Backend::Cpu(field) => field.render(&fans, cols, rows),
+        };
         let n_px = geo.detector.len();
         for (i, p) in poses.iter().enumerate() {
             let bad = out[i * n_px..(i + 1) * n_px]
@@ -305,12 +474,15 @@ impl Projector for LightFieldProjector<'_> {
         for p in poses {
             self.check(geo, p)?;
         }
-        let s = self.session;
+        let Backend::Gpu { field, renderer } = &self.session.backend else {
+            // Rendered on the host: the caller projects instead.
+            return Ok(None);
+        };
         let fans = fans_beam(geo, poses);
-        s.renderer.render_on_device(
+        renderer.render_on_device(
             self.device,
             self.queue,
-            &s.gpu,
+            field,
             &fans,
             geo.detector.cols,
             geo.detector.rows,

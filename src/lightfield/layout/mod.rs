@@ -306,8 +306,9 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
     }
 }
 
+/// `mix(a, b, t)` of WGSL as the CPU twins compute it: `a * (1 - t) + b * t`, in that order.
 #[inline]
-fn mix(a: f32, b: f32, t: f32) -> f32 {
+pub(crate) fn mix(a: f32, b: f32, t: f32) -> f32 {
     a * (1.0 - t) + b * t
 }
 

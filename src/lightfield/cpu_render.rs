@@ -1,0 +1,352 @@
+//! The native CPU light-field renderer: a field held in host memory rendered by rayon over
+//! image rows, for machines whose only adapter is a CPU (Mesa's lavapipe), where it is much
+//! faster than the WGSL renderer run by the software driver (docs/performance.md).
+//!
+//! **Bit-compatible with the twin.** Every pixel is computed by the same f32 operations, in the
+//! same order, as the CPU twin of the WGSL renderer (`layout::render_cpu`: each layout's
+//! `render_ray`, `window_bilinear`, `blend4`, `SampleData::fetch`), so the images are equal to
+//! the twin's bit for bit (tests/cpu_render.rs), NaN exactly where the twin's is. The speed
+//! comes from work the twin repeats and this renderer does once, never from reordered floats:
+//! - the sample type is resolved once per render (a monomorphised fetch per type, no `match`
+//!   per tap); f16 is widened inline ([`f16_to_f32`], equal to `half`'s conversion for all 65536
+//!   patterns, tested);
+//! - per fan and per row: the plane offsets `z - src.z`, `row_step * y`;
+//! - per pixel: the 2PP's two plane parameters `(z - src.z) / d.z` once each (the twin
+//!   computes each twice, the same value);
+//! - per direction (DPP): the grid steps `dpp_steps` in a table built once per field;
+//! - the four windows (and DPP steps) of the last lattice cell, reused while neighbouring
+//!   pixels stay in it (they mostly do: a cell spans several pixels);
+//! - no `Option` or `Vec` per tap; rayon over the rows of every fan of a call.
+
+use bytemuck::Zeroable;
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+
+use super::field::AnyField;
+use super::layout::dpp::{dpp_dir_coords, dpp_steps, DppParams};
+use super::layout::two_plane::SlabParams;
+use super::layout::{blend4, mix, DppLayout, FanBeam, Layout, Slab2ppLayout, WindowGpu};
+use super::samples::SampleData;
+use crate::error::{Error, Result};
+
+/// f16 to f32, bit for bit what `half::f16::to_f32` gives (tested over every pattern): normal
+/// numbers and zeros are widened inline (exact: rebias the exponent, shift the mantissa), the
+/// rare subnormals, infinities and NaNs go through `half`.
+#[inline(always)]
+pub fn f16_to_f32(h: half::f16) -> f32 {
+    let b = h.to_bits() as u32;
+    let mag = b & 0x7fff;
+    let sign = (b & 0x8000) << 16;
+    if mag.wrapping_sub(0x0400) < 0x7800 {
+        // Exponent 1..=30: f32 exponent = f16 exponent + 112 (0x1c000 = 112 << 10).
+        f32::from_bits(sign | ((mag + 0x1_c000) << 13))
+    } else if mag == 0 {
+        f32::from_bits(sign)
+    } else {
+        h.to_f32()
+    }
+}
+
+/// A sample array of one stored type: `at(i)` is `SampleData::fetch(i)` bit for bit.
+trait Fetch: Copy + Send + Sync {
+    fn at(self, i: usize) -> f32;
+}
+
+#[derive(Clone, Copy)]
+struct F32s<'a>(&'a [f32]);
+impl Fetch for F32s<'_> {
+    #[inline(always)]
+    fn at(self, i: usize) -> f32 {
+        self.0[i]
+    }
+}
+
+#[derive(Clone, Copy)]
+struct F16s<'a>(&'a [half::f16]);
+impl Fetch for F16s<'_> {
+    #[inline(always)]
+    fn at(self, i: usize) -> f32 {
+        f16_to_f32(self.0[i])
+    }
+}
+
+#[derive(Clone, Copy)]
+struct U16s<'a>(&'a [u16], f32);
+impl Fetch for U16s<'_> {
+    #[inline(always)]
+    fn at(self, i: usize) -> f32 {
+        self.0[i] as f32 * self.1
+    }
+}
+
+/// `window_bilinear` of the twin for a window already looked up: NaN instead of `None`.
+#[inline(always)]
+fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> Option<f32> {
+    let (du, dv) = (k - w.u0, l - w.v0);
+    if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
+        return None;
+    }
+    let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
+    let nu = w.nu as usize;
+    let a = s.at(base);
+    let b = s.at(base + 1);
+    let c = s.at(base + nu);
+    let d = s.at(base + nu + 1);
+    Some(mix(mix(a, b, fu), mix(c, d, fu), fv))
+}
+
+/// One fan's rays, beam frame, mm (`FanBeam` as vectors).
+#[derive(Clone, Copy)]
+struct Fan {
+    src: Vec3,
+    p00: Vec3,
+    cs: Vec3,
+    rs: Vec3,
+}
+
+impl From<&FanBeam> for Fan {
+    fn from(f: &FanBeam) -> Self {
+        let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        Fan {
+            src: v3(f.source),
+            p00: v3(f.pixel00),
+            cs: v3(f.col_step),
+            rs: v3(f.row_step),
+        }
+    }
+}
+
+/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel).
+fn row_2pp<S: Fetch>(
+    p: &SlabParams,
+    windows: &[WindowGpu],
+    s: S,
+    fan: &Fan,
+    y: usize,
+    out: &mut [f32],
+) {
+    let src = fan.src;
+    let rs_y = fan.rs * y as f32;
+    let (dz_st, dz_uv) = (p.z_st_mm - src.z, p.z_uv_mm - src.z);
+    let (first_s, first_t) = (p.st_first[0] as f32, p.st_first[1] as f32);
+    let (count_s, count_t) = (p.st_count[0] as f32, p.st_count[1] as f32);
+    let row = p.st_count[0];
+    // The windows of the last st cell (index of its first st sample).
+    let mut cell = u32::MAX;
+    let mut w = [WindowGpu::zeroed(); 4];
+    for (x, px) in out.iter_mut().enumerate() {
+        let d = (fan.p00 + fan.cs * x as f32 + rs_y) - src;
+        let (a_st, a_uv) = (dz_st / d.z, dz_uv / d.z);
+        let st_x = (src.x + d.x * a_st) / p.st_step_mm - first_s;
+        let st_y = (src.y + d.y * a_st) / p.st_step_mm - first_t;
+        let uv_x = (src.x + d.x * a_uv) / p.uv_step_mm;
+        let uv_y = (src.y + d.y * a_uv) / p.uv_step_mm;
+        let (s0, t0, u0, v0) = (st_x.floor(), st_y.floor(), uv_x.floor(), uv_y.floor());
+        let (fs, ft, fu, fv) = (st_x - s0, st_y - t0, uv_x - u0, uv_y - v0);
+        if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
+            *px = f32::NAN;
+            continue;
+        }
+        let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
+        let c = j * row + i;
+        if c != cell {
+            cell = c;
+            w = [
+                windows[c as usize],
+                windows[c as usize + 1],
+                windows[(c + row) as usize],
+                windows[(c + row) as usize + 1],
+            ];
+        }
+        let tap = |n: usize| bilinear(&w[n], s, k, l, fu, fv);
+        *px = match (tap(0), tap(1), tap(2), tap(3)) {
+            (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, fs, ft),
+            _ => f32::NAN,
+        };
+    }
+}
+
+/// Row `y` of a fan through a DPP field (`DppLayout::render_ray` per pixel); `steps` holds
+/// `dpp_steps` of every direction, in window order.
+fn row_dpp<S: Fetch>(
+    p: &DppParams,
+    windows: &[WindowGpu],
+    steps: &[Vec2],
+    s: S,
+    fan: &Fan,
+    y: usize,
+    out: &mut [f32],
+) {
+    let src = fan.src;
+    let rs_y = fan.rs * y as f32;
+    let src_xy = Vec2::new(src.x, src.y);
+    let dz = 0.0 - src.z;
+    let (count_phi, count_w) = (p.dir_count[0] as f32, p.dir_count[1] as f32);
+    let row = p.dir_count[0];
+    let mut cell = u32::MAX;
+    let mut w = [WindowGpu::zeroed(); 4];
+    let mut st = [Vec2::ZERO; 4];
+    for (x, px) in out.iter_mut().enumerate() {
+        let ray = (fan.p00 + fan.cs * x as f32 + rs_y) - src;
+        let fd = dpp_dir_coords(p, if ray.z < 0.0 { -ray } else { ray }.normalize());
+        let fd0 = fd.floor();
+        let f = fd - fd0;
+        if fd0.x < 0.0 || fd0.y < 0.0 || fd0.x + 1.0 >= count_phi || fd0.y + 1.0 >= count_w {
+            *px = f32::NAN;
+            continue;
+        }
+        let pos = src_xy + Vec2::new(ray.x, ray.y) * (dz / ray.z);
+        let (j, i) = (fd0.x as u32, fd0.y as u32);
+        let c = i * row + j;
+        if c != cell {
+            cell = c;
+            let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
+            w = n.map(|n| windows[n]);
+            st = n.map(|n| steps[n]);
+        }
+        let tap = |n: usize| {
+            let uv = pos / st[n];
+            let uv0 = uv.floor();
+            let fuv = uv - uv0;
+            bilinear(&w[n], s, uv0.x as i32, uv0.y as i32, fuv.x, fuv.y)
+        };
+        *px = match (tap(0), tap(1), tap(2), tap(3)) {
+            (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, f.x, f.y),
+            _ => f32::NAN,
+        };
+    }
+}
+
+/// What a layout keeps for the CPU renderer.
+#[derive(Clone, Debug)]
+enum Lattice {
+    TwoPlane(SlabParams),
+    /// The lattice uniform and `dpp_steps` of every direction (window order).
+    Dpp(DppParams, Vec<Vec2>),
+}
+
+/// A layout the CPU renderer can render: every layout has one (the `match` in
+/// [`CpuField::of_field`] makes a new parameterization add its own).
+pub trait CpuLayout: Layout {
+    #[doc(hidden)]
+    fn cpu_lattice(&self) -> CpuLattice;
+}
+
+/// What a layout hands the CPU renderer (opaque).
+#[derive(Clone, Debug)]
+pub struct CpuLattice(Lattice);
+
+impl CpuLayout for Slab2ppLayout {
+    fn cpu_lattice(&self) -> CpuLattice {
+        CpuLattice(Lattice::TwoPlane(self.params()))
+    }
+}
+
+impl CpuLayout for DppLayout {
+    fn cpu_lattice(&self) -> CpuLattice {
+        let p = self.params();
+        let steps = (0..p.dir_count[1])
+            .flat_map(|i| {
+                (0..p.dir_count[0]).map(move |j| {
+                    dpp_steps(&p, p.dir_first[0] + j as i32, p.dir_first[1] + i as i32)
+                })
+            })
+            .collect();
+        CpuLattice(Lattice::Dpp(p, steps))
+    }
+}
+
+/// A light field in host memory, ready for the CPU renderer: its lattice, window table and
+/// samples (in their stored type: f16 fields stay half the size of f32).
+pub struct CpuField {
+    /// `"2PP"`, `"DPP"` (for names).
+    pub kind: &'static str,
+    lattice: Lattice,
+    windows: Vec<WindowGpu>,
+    samples: SampleData,
+}
+
+impl CpuField {
+    /// The field of `layout` with `samples`; refused when the samples do not fill the layout
+    /// or a window lies outside them.
+    pub fn new<L: CpuLayout>(layout: &L, samples: SampleData) -> Result<Self> {
+        if samples.len() as u64 != layout.total_samples() {
+            return Err(Error::param(
+                "samples",
+                format!(
+                    "{} samples for a {} layout of {}",
+                    samples.len(),
+                    L::KIND,
+                    layout.total_samples()
+                ),
+            ));
+        }
+        if let Some((n, w)) =
+            layout.windows().iter().enumerate().find(|(_, w)| {
+                w.offset + w.len() > samples.len() as u64 || w.offset > u32::MAX as u64
+            })
+        {
+            return Err(Error::param(
+                "windows",
+                format!(
+                    "window {n} ({w:?}) lies outside the {} samples",
+                    samples.len()
+                ),
+            ));
+        }
+        Ok(CpuField {
+            kind: L::KIND,
+            lattice: layout.cpu_lattice().0,
+            windows: layout.windows().iter().map(WindowGpu::from).collect(),
+            samples,
+        })
+    }
+
+    /// A loaded field of any parameterization, its samples moved in (not copied).
+    pub fn of_field(field: AnyField) -> Result<Self> {
+        match field {
+            AnyField::TwoPlane(f) => Self::new(&f.layout, f.samples),
+            AnyField::Dpp(f) => Self::new(&f.layout, f.samples),
+        }
+    }
+
+    /// Host bytes held (window table and samples).
+    pub fn host_bytes(&self) -> u64 {
+        let per = self.samples.sample_type().bytes() as u64;
+        (self.windows.len() * std::mem::size_of::<WindowGpu>()) as u64
+            + self.samples.len() as u64 * per
+    }
+
+    /// The WEPL (mm) images of `fans` (beam frame), `cols x rows` each, fan after fan, row 0 at
+    /// the top: bit for bit `layout::render_cpu` of every fan (NaN where a tap falls outside the
+    /// stored windows). Rayon over all rows of all fans.
+    pub fn render(&self, fans: &[FanBeam], cols: u32, rows: u32) -> Vec<f32> {
+        let (cols, rows) = (cols as usize, rows as usize);
+        let mut out = vec![0.0f32; fans.len() * cols * rows];
+        if cols == 0 || rows == 0 {
+            return out;
+        }
+        let fans: Vec<Fan> = fans.iter().map(Fan::from).collect();
+        match &self.samples {
+            SampleData::F32(v) => self.render_with(F32s(v), &fans, rows, cols, &mut out),
+            SampleData::F16(v) => self.render_with(F16s(v), &fans, rows, cols, &mut out),
+            SampleData::U16(v, scale) => {
+                self.render_with(U16s(v, *scale), &fans, rows, cols, &mut out)
+            }
+        }
+        out
+    }
+
+    fn render_with<S: Fetch>(&self, s: S, fans: &[Fan], rows: usize, cols: usize, out: &mut [f32]) {
+        let w = &self.windows[..];
+        let rows_of = out.par_chunks_mut(cols).enumerate();
+        match &self.lattice {
+            Lattice::TwoPlane(p) => rows_of.for_each(|(n, line)| {
+                row_2pp(p, w, s, &fans[n / rows], n % rows, line);
+            }),
+            Lattice::Dpp(p, steps) => rows_of.for_each(|(n, line)| {
+                row_dpp(p, w, steps, s, &fans[n / rows], n % rows, line);
+            }),
+        }
+    }
+}
