@@ -34,6 +34,25 @@ fn f16_widening_is_halfs_for_every_pattern() {
     }
 }
 
+#[test]
+fn the_inline_floor_is_floor_for_every_f32() {
+    use lfdrr::lightfield::cpu_render::floor_f32;
+    use rayon::prelude::*;
+    let bad = (0..=u16::MAX as u32)
+        .into_par_iter()
+        .map(|hi| {
+            (0..=u16::MAX as u32)
+                .filter(|lo| {
+                    let x = f32::from_bits(hi << 16 | lo);
+                    let (a, b) = (floor_f32(x), x.floor());
+                    !(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()))
+                })
+                .count()
+        })
+        .sum::<usize>();
+    assert_eq!(bad, 0, "patterns where floor_f32 differs from f32::floor");
+}
+
 /// Samples of every type: pseudo-random WEPL-like values (0..600 mm) with zeros, so that every
 /// tap and weight shows; the f16 ones include subnormals.
 fn samples_of(n: usize, seed: u64) -> [SampleData; 3] {
@@ -199,7 +218,14 @@ fn timing_512() {
         .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
         .collect();
     fn time<L: CpuLayout>(layout: &L, fans: &[FanBeam]) {
-        for samples in samples_of(layout.total_samples() as usize, 3) {
+        // Smooth WEPL-like values with runs of zeros (air), no subnormals: what a bake holds.
+        let v: Vec<f32> = (0..layout.total_samples() as usize)
+            .map(|i| ((i % 1000) as f32 - 100.0).max(0.0) * 0.5)
+            .collect();
+        let scale = 600.0 / 65535.0;
+        use lfdrr::lightfield::store::SampleType as T;
+        for t in [T::F32, T::F16, T::U16] {
+            let samples = SampleData::quantize(&v, t, scale).0;
             let cpu = CpuField::new(layout, samples.clone()).unwrap();
             let best = |f: &dyn Fn()| {
                 f();

@@ -21,7 +21,7 @@ use lfdrr::lightfield::field::{AnyField, Field};
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::samples::SampleData;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, median, Agreement};
 use lfdrr::render::exact::ExactRenderer;
@@ -53,6 +53,11 @@ pub struct BenchArgs {
     /// DPP budgets (spherical and equal-area directions), comma separated; empty to skip.
     #[arg(long, default_value = "32MiB,128MiB")]
     dpp_budgets: String,
+    /// Light-field renderers to measure, comma separated: `gpu` (WGSL on the adapter), `cpu`
+    /// (the native CPU renderer); each field, sample type and pose set is rendered by both, side
+    /// by side.
+    #[arg(long, default_value = "gpu,cpu")]
+    lf_devices: String,
     /// Where baked fields are kept (reused on a rerun when they match the CT and config).
     #[arg(long, default_value = "target/bench-fields")]
     lf_dir: PathBuf,
@@ -223,6 +228,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
         .split(',')
         .filter(|s| !s.trim().is_empty())
         .map(super::field::parse_bytes)
+        .collect::<Result<_>>()?;
+    let lf_devices: Vec<RenderDevice> = a
+        .lf_devices
+        .split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| match s.trim() {
+            "gpu" => Ok(RenderDevice::Gpu),
+            "cpu" => Ok(RenderDevice::Cpu),
+            other => Err(anyhow::anyhow!("--lf-devices `{other}`: gpu or cpu")),
+        })
         .collect::<Result<_>>()?;
     let space = ProjectionSpace::load(&a.space)?;
     let t = Instant::now();
@@ -470,55 +485,89 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     lfdrr::with_field!(&field, f => write_field(&p, f, &data))?;
                     AnyField::open(&p, None)?.bytes_on_disk()
                 };
-                let tu = Instant::now();
-                let quantized =
-                    lfdrr::with_field!(&field, f => AnyField::from(f.with_samples(data)?));
-                let session = FieldSession::of_field(dev, q, quantized, None, &renderers)?;
-                dev.poll(wgpu::PollType::wait_indefinitely())
-                    .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
-                let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
-                let device_bytes = session.device_bytes();
-                let m = measure(&session.projector(dev, q), &geo, &poses, &refs, true)?;
-                let method = match grid {
-                    None => format!("2PP light field ({})", t.name()),
-                    Some(DirGrid::Spherical) => format!("DPP light field ({})", t.name()),
-                    Some(DirGrid::EqualArea) => {
-                        format!("DPP equal-area light field ({})", t.name())
+                let mut quantized =
+                    Some(lfdrr::with_field!(&field, f => AnyField::from(f.with_samples(data)?)));
+                // The same field, poses and references through each renderer, one after the
+                // other.
+                for (n, &on) in lf_devices.iter().enumerate() {
+                    let tu = Instant::now();
+                    let choice = match on {
+                        RenderDevice::Gpu => DeviceChoice::Gpu,
+                        RenderDevice::Cpu => DeviceChoice::Cpu,
+                    };
+                    // Moved into the last session, cloned for the others.
+                    let this = if n + 1 == lf_devices.len() {
+                        quantized.take()
+                    } else {
+                        quantized.clone()
                     }
-                };
-                let row = Row {
+                    .expect("the quantized field until the last renderer");
+                    let session =
+                        FieldSession::of_checked_field_on(dev, q, this, None, &renderers, choice)?;
+                    dev.poll(wgpu::PollType::wait_indefinitely())
+                        .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+                    let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
+                    let (resident, resident_bytes) = match on {
+                        RenderDevice::Gpu => ("device", session.device_bytes()),
+                        RenderDevice::Cpu => ("host", session.host_bytes()),
+                    };
+                    let m = measure(&session.projector(dev, q), &geo, &poses, &refs, true)?;
+                    let renderer = match on {
+                        RenderDevice::Gpu => "",
+                        RenderDevice::Cpu => ", CPU renderer",
+                    };
+                    let method = match grid {
+                        None => format!("2PP light field ({}{renderer})", t.name()),
+                        Some(DirGrid::Spherical) => {
+                            format!("DPP light field ({}{renderer})", t.name())
+                        }
+                        Some(DirGrid::EqualArea) => {
+                            format!("DPP equal-area light field ({}{renderer})", t.name())
+                        }
+                    };
+                    let row = Row {
                     method,
                     params: params.clone(),
-                    device: ctx.info.name.clone(),
+                    device: match on {
+                        RenderDevice::Gpu => ctx.info.name.clone(),
+                        RenderDevice::Cpu => {
+                            format!("CPU, {} threads", rayon::current_num_threads())
+                        }
+                    },
                     ms: m.ms,
                     batch_ms: m.batch_ms,
                     once: format!(
-                        "plan+bake {} s, disk {:.0} MiB, device {:.0} MiB{}, upload {upload_ms:.0} ms{}",
+                        "plan+bake {} s, disk {:.0} MiB, {resident} {:.0} MiB{}, {} {upload_ms:.0} ms{}",
                         if bake_s.is_nan() {
                             format!("(reused; planned in {plan_bake_s:.0})")
                         } else {
                             format!("{bake_s:.0}")
                         },
                         disk as f64 / 1048576.0,
-                        device_bytes as f64 / 1048576.0,
+                        resident_bytes as f64 / 1048576.0,
                         stored_frac
                             .map(|f| format!(" ({:.0}% of a classic slab)", 100.0 * f))
                             .unwrap_or_default(),
+                        match on {
+                            RenderDevice::Gpu => "upload",
+                            RenderDevice::Cpu => "setup",
+                        },
                         if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
                     ),
                     vs_rm: Some(m.vs_rm),
                     vs_exact: m.vs_exact,
                     worst_group: m.worst_group,
                 };
-                eprintln!(
-                    "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
-                    row.method,
-                    row.params,
-                    row.ms,
-                    row.vs_rm.map(|v| v.cc).unwrap_or(0.0),
-                    row.worst_group
-                );
-                table.push(row);
+                    eprintln!(
+                        "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
+                        row.method,
+                        row.params,
+                        row.ms,
+                        row.vs_rm.map(|v| v.cc).unwrap_or(0.0),
+                        row.worst_group
+                    );
+                    table.push(row);
+                }
             }
         }
     }
@@ -550,6 +599,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
     )?;
     writeln!(md, "- machine: {machine}")?;
     writeln!(md, "- GPU adapter: {adapter}")?;
+    writeln!(
+        md,
+        "- light-field renderers: the WGSL renderer on that adapter (device column: the adapter) and the \
+         native CPU renderer (`CPU renderer` rows: rayon over rows, bitwise the WGSL renderer's CPU twin), \
+         the same field and poses side by side; `lfdrr render --lf --device auto` picks the {} renderer here",
+        DeviceChoice::Auto.resolve(ctx.info.device_type).name()
+    )?;
     writeln!(
         md,
         "- ms: median wall time per {cols}x{rows} DRR, one pose per submission, submit to readback, after one warm-up \

@@ -47,6 +47,31 @@ pub fn f16_to_f32(h: half::f16) -> f32 {
     }
 }
 
+/// `x.floor()` bit for bit for every non-NaN `x` (NaN stays NaN; tested over all 2^32
+/// patterns), inline and branch-free so that it vectorises: on the baseline x86-64 target
+/// `f32::floor` is a call into libm, four to ten of them per pixel. Below 2^23 in magnitude,
+/// adding and subtracting 2^23 (with the sign of `x`) rounds to the nearest integer exactly;
+/// step down where that rounded up; the sign is copied so that `-0.0` stays `-0.0`. From 2^23
+/// on (and for infinities) every f32 is an integer already.
+#[inline(always)]
+pub fn floor_f32(x: f32) -> f32 {
+    const TWO_23: f32 = 8_388_608.0;
+    let c = TWO_23.copysign(x);
+    let r = (x + c) - c;
+    let r = if r > x { r - 1.0 } else { r };
+    if x.abs() < TWO_23 {
+        r.copysign(x)
+    } else {
+        x
+    }
+}
+
+/// `Vec2::floor` bit for bit ([`floor_f32`] per component).
+#[inline(always)]
+fn floor2(v: Vec2) -> Vec2 {
+    Vec2::new(floor_f32(v.x), floor_f32(v.y))
+}
+
 /// A sample array of one stored type: `at(i)` is `SampleData::fetch(i)` bit for bit.
 trait Fetch: Copy + Send + Sync {
     fn at(self, i: usize) -> f32;
@@ -95,6 +120,16 @@ fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> 
     Some(mix(mix(a, b, fu), mix(c, d, fu), fv))
 }
 
+/// One of the DPP's four taps: the bilinear interpolation at `pos` in a direction's grid of
+/// `steps` (the twin's `tap` closure).
+#[inline(always)]
+fn dpp_tap<S: Fetch>(w: &WindowGpu, s: S, pos: Vec2, steps: Vec2) -> Option<f32> {
+    let uv = pos / steps;
+    let uv0 = floor2(uv);
+    let fuv = uv - uv0;
+    bilinear(w, s, uv0.x as i32, uv0.y as i32, fuv.x, fuv.y)
+}
+
 /// One fan's rays, beam frame, mm (`FanBeam` as vectors).
 #[derive(Clone, Copy)]
 struct Fan {
@@ -116,7 +151,13 @@ impl From<&FanBeam> for Fan {
     }
 }
 
-/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel).
+/// Pixels per chunk of a row whose plane crossings are computed together (a loop the compiler
+/// vectorises: the divisions and floors of 16 pixels in SIMD lanes, each lane the twin's
+/// scalar operations).
+const CHUNK: usize = 16;
+
+/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel): per chunk
+/// of pixels, first the lattice coordinates of every ray (vectorised), then the taps.
 fn row_2pp<S: Fetch>(
     p: &SlabParams,
     windows: &[WindowGpu],
@@ -134,35 +175,56 @@ fn row_2pp<S: Fetch>(
     // The windows of the last st cell (index of its first st sample).
     let mut cell = u32::MAX;
     let mut w = [WindowGpu::zeroed(); 4];
-    for (x, px) in out.iter_mut().enumerate() {
-        let d = (fan.p00 + fan.cs * x as f32 + rs_y) - src;
-        let (a_st, a_uv) = (dz_st / d.z, dz_uv / d.z);
-        let st_x = (src.x + d.x * a_st) / p.st_step_mm - first_s;
-        let st_y = (src.y + d.y * a_st) / p.st_step_mm - first_t;
-        let uv_x = (src.x + d.x * a_uv) / p.uv_step_mm;
-        let uv_y = (src.y + d.y * a_uv) / p.uv_step_mm;
-        let (s0, t0, u0, v0) = (st_x.floor(), st_y.floor(), uv_x.floor(), uv_y.floor());
-        let (fs, ft, fu, fv) = (st_x - s0, st_y - t0, uv_x - u0, uv_y - v0);
-        if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
-            *px = f32::NAN;
-            continue;
-        }
-        let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
-        let c = j * row + i;
-        if c != cell {
-            cell = c;
-            w = [
-                windows[c as usize],
-                windows[c as usize + 1],
-                windows[(c + row) as usize],
-                windows[(c + row) as usize + 1],
+    for (n, chunk) in out.chunks_mut(CHUNK).enumerate() {
+        // Lattice coordinates (floored) and fractions: s, t, u, v.
+        let mut lo = [[0.0f32; CHUNK]; 4];
+        let mut fr = [[0.0f32; CHUNK]; 4];
+        for m in 0..CHUNK {
+            let x = (n * CHUNK + m) as f32;
+            // `(p00 + cs * x + rs * y) - src` of glam, component by component.
+            let dx = (fan.p00.x + fan.cs.x * x + rs_y.x) - src.x;
+            let dy = (fan.p00.y + fan.cs.y * x + rs_y.y) - src.y;
+            let dz = (fan.p00.z + fan.cs.z * x + rs_y.z) - src.z;
+            let (a_st, a_uv) = (dz_st / dz, dz_uv / dz);
+            let c = [
+                (src.x + dx * a_st) / p.st_step_mm - first_s,
+                (src.y + dy * a_st) / p.st_step_mm - first_t,
+                (src.x + dx * a_uv) / p.uv_step_mm,
+                (src.y + dy * a_uv) / p.uv_step_mm,
             ];
+            for a in 0..4 {
+                lo[a][m] = floor_f32(c[a]);
+                fr[a][m] = c[a] - lo[a][m];
+            }
         }
-        let tap = |n: usize| bilinear(&w[n], s, k, l, fu, fv);
-        *px = match (tap(0), tap(1), tap(2), tap(3)) {
-            (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, fs, ft),
-            _ => f32::NAN,
-        };
+        for (m, px) in chunk.iter_mut().enumerate() {
+            let (s0, t0, u0, v0) = (lo[0][m], lo[1][m], lo[2][m], lo[3][m]);
+            let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
+            if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
+                *px = f32::NAN;
+                continue;
+            }
+            let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
+            let c = j * row + i;
+            if c != cell {
+                cell = c;
+                w = [
+                    windows[c as usize],
+                    windows[c as usize + 1],
+                    windows[(c + row) as usize],
+                    windows[(c + row) as usize + 1],
+                ];
+            }
+            *px = match (
+                bilinear(&w[0], s, k, l, fu, fv),
+                bilinear(&w[1], s, k, l, fu, fv),
+                bilinear(&w[2], s, k, l, fu, fv),
+                bilinear(&w[3], s, k, l, fu, fv),
+            ) {
+                (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, fs, ft),
+                _ => f32::NAN,
+            };
+        }
     }
 }
 
@@ -189,7 +251,7 @@ fn row_dpp<S: Fetch>(
     for (x, px) in out.iter_mut().enumerate() {
         let ray = (fan.p00 + fan.cs * x as f32 + rs_y) - src;
         let fd = dpp_dir_coords(p, if ray.z < 0.0 { -ray } else { ray }.normalize());
-        let fd0 = fd.floor();
+        let fd0 = floor2(fd);
         let f = fd - fd0;
         if fd0.x < 0.0 || fd0.y < 0.0 || fd0.x + 1.0 >= count_phi || fd0.y + 1.0 >= count_w {
             *px = f32::NAN;
@@ -204,13 +266,12 @@ fn row_dpp<S: Fetch>(
             w = n.map(|n| windows[n]);
             st = n.map(|n| steps[n]);
         }
-        let tap = |n: usize| {
-            let uv = pos / st[n];
-            let uv0 = uv.floor();
-            let fuv = uv - uv0;
-            bilinear(&w[n], s, uv0.x as i32, uv0.y as i32, fuv.x, fuv.y)
-        };
-        *px = match (tap(0), tap(1), tap(2), tap(3)) {
+        *px = match (
+            dpp_tap(&w[0], s, pos, st[0]),
+            dpp_tap(&w[1], s, pos, st[1]),
+            dpp_tap(&w[2], s, pos, st[2]),
+            dpp_tap(&w[3], s, pos, st[3]),
+        ) {
             (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, f.x, f.y),
             _ => f32::NAN,
         };
