@@ -989,3 +989,80 @@ fn chest_ct_nifti_reads() {
     }
     eprintln!("chest CT read in {secs:.2} s; HU [{lo}, {hi}]; world_from_voxel = {m:?}");
 }
+
+/// The offset of the first occurrence of `pattern` in `bytes`.
+fn find_bytes(bytes: &[u8], pattern: &[u8]) -> usize {
+    bytes
+        .windows(pattern.len())
+        .position(|w| w == pattern)
+        .unwrap_or_else(|| panic!("{pattern:?} not found"))
+}
+
+/// Found by lfdrr-fuzz: an element claiming more bytes than its file holds (here the last
+/// slice's PixelData claims 4 GiB) is refused naming the file and the element, before the DICOM
+/// parser allocates the claimed length; before, the parser allocated it (a 2 KiB file, 4 GiB),
+/// failed to read it, and the slice was skipped as "not DICOM": a series one slice short.
+#[test]
+fn dicom_element_longer_than_its_file_is_refused_before_allocating() {
+    let v = fixture(oblique());
+    let dir = series("hugelen", &v);
+    let last = slice_path(&dir, v.dims[2] - 1);
+    let mut b = std::fs::read(&last).unwrap();
+    // (7FE0,0010) OW, 2 reserved bytes, then the 32-bit length.
+    let at = find_bytes(&b, &[0xE0, 0x7F, 0x10, 0x00, b'O', b'W']) + 8;
+    b[at..at + 4].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+    write(&last, &b);
+    err_text(
+        volume::load(&dir),
+        &[
+            "slice_0003.dcm",
+            "(7FE0,0010)",
+            "4294967280 bytes",
+            "corrupt DICOM",
+        ],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Found by lfdrr-fuzz: a numeric element whose length is not a whole number of values (an
+/// InstanceNumber re-labelled FD, 2 bytes long) is refused by name; before, the parser read no
+/// value from it but counted its 2 bytes as read, so it took the next header 2 bytes off and
+/// allocated the "length" it found there (825 MB), then skipped the slice as "not DICOM".
+#[test]
+fn dicom_numeric_element_of_a_partial_value_is_refused() {
+    let v = fixture(oblique());
+    let dir = series("fdlen", &v);
+    let last = slice_path(&dir, v.dims[2] - 1);
+    let mut b = std::fs::read(&last).unwrap();
+    // (0020,0013) IS "4 " -> FD
+    let at = find_bytes(&b, &[0x20, 0x00, 0x13, 0x00, b'I', b'S']) + 4;
+    b[at..at + 2].copy_from_slice(b"FD");
+    write(&last, &b);
+    err_text(
+        volume::load(&dir),
+        &[
+            "slice_0003.dcm",
+            "(0020,0013)",
+            "FD",
+            "not a whole number of 8-byte values",
+        ],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Found by lfdrr-fuzz: an `ElementDataFile` that is not a regular file (`/dev/zero`) is refused
+/// by name; before, the voxels were read from it for as long as DimSize claimed (800 MB of
+/// zeros here, returned as a volume; a larger DimSize grows the buffer until memory runs out).
+#[test]
+fn metaimage_data_file_must_be_a_regular_file() {
+    let dir = scratch("devzero");
+    let h = "ObjectType = Image\nNDims = 3\nDimSize = 1000 1000 100\nElementType = MET_DOUBLE\n\
+             ElementDataFile = /dev/zero\n";
+    let t = std::time::Instant::now();
+    err_text(
+        metaimage::read(&write(&dir.join("zero.mhd"), h.as_bytes())),
+        &["ElementDataFile", "/dev/zero", "not a regular file"],
+    );
+    assert!(t.elapsed().as_secs_f64() < 5.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -64,6 +64,9 @@ pub fn read_series(dir: &Path) -> Result<Volume> {
     let mut slices = Vec::new();
     let mut skipped: Vec<String> = Vec::new();
     for path in &files {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        check_element_lengths(path, &bytes)?;
+        drop(bytes);
         let obj = match OpenFileOptions::new()
             .read_preamble(ReadPreamble::Auto)
             .open_file(path)
@@ -108,6 +111,188 @@ pub fn read_series(dir: &Path) -> Result<Volume> {
     }
     check_consistent(&slices)?;
     assemble(dir, slices)
+}
+
+/// How the dataset after the file meta group is encoded (the meta group itself is always
+/// explicit VR little endian).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Encoding {
+    ImplicitLe,
+    ExplicitLe,
+    ExplicitBe,
+}
+
+/// Refuses a DICOM file (one with the `DICM` magic) in which an element claims more bytes than
+/// the file holds, or a numeric element's length is not a whole number of values, before the
+/// DICOM parser sees it: the parser allocates every value from its length field (a 2 KiB file
+/// claiming a 4 GiB value made it allocate 4 GiB), and reads a numeric value's whole values
+/// only, so that a length of 2 for an 8-byte `FD` left it reading the next header 2 bytes off
+/// (whose "length" it then allocated). Both found by `lfdrr-fuzz`. Walks the file meta group
+/// as the parser does (up to its group length) and then every element header of the dataset,
+/// into sequences and items; files the parser refuses anyway are left to it (skipped as not
+/// DICOM).
+pub(crate) fn check_element_lengths(path: &Path, b: &[u8]) -> Result<()> {
+    use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
+    let start = if b.len() >= 132 && &b[128..132] == b"DICM" {
+        132
+    } else if b.starts_with(b"DICM") {
+        4
+    } else {
+        return Ok(());
+    };
+    let n = b.len();
+    let corrupt = |at: usize, what: String| {
+        Error::format(
+            path,
+            format!("{what} (at byte {at} of {n}): truncated or corrupt DICOM"),
+        )
+    };
+    let u16_at = |i: usize, be: bool| {
+        let v = [b[i], b[i + 1]];
+        if be {
+            u16::from_be_bytes(v)
+        } else {
+            u16::from_le_bytes(v)
+        }
+    };
+    let u32_at = |i: usize, be: bool| {
+        let v = [b[i], b[i + 1], b[i + 2], b[i + 3]];
+        if be {
+            u32::from_be_bytes(v)
+        } else {
+            u32::from_le_bytes(v)
+        }
+    };
+    // One header at `i`: (tag, VR bytes if explicit, length, value offset), as dicom-encoding
+    // reads it: a 32-bit length for the long-form VRs and any VR it does not know (read as UN).
+    let header =
+        |i: usize, explicit: bool, be: bool| -> Result<(Tag, Option<[u8; 2]>, u32, usize)> {
+            if n - i < 8 {
+                return Err(corrupt(i, "an element header is cut".into()));
+            }
+            let tag = Tag(u16_at(i, be), u16_at(i + 2, be));
+            if tag.0 == 0xFFFE || !explicit {
+                return Ok((tag, None, u32_at(i + 4, be), i + 8));
+            }
+            let vr = [b[i + 4], b[i + 5]];
+            let short = matches!(
+                &vr,
+                b"AE"
+                    | b"AS"
+                    | b"AT"
+                    | b"CS"
+                    | b"DA"
+                    | b"DS"
+                    | b"DT"
+                    | b"FL"
+                    | b"FD"
+                    | b"IS"
+                    | b"LO"
+                    | b"LT"
+                    | b"OV"
+                    | b"PN"
+                    | b"SH"
+                    | b"SL"
+                    | b"SS"
+                    | b"ST"
+                    | b"SV"
+                    | b"TM"
+                    | b"UI"
+                    | b"UL"
+                    | b"US"
+                    | b"UV"
+            );
+            if short {
+                return Ok((tag, Some(vr), u16_at(i + 6, be) as u32, i + 8));
+            }
+            if n - i < 12 {
+                return Err(corrupt(i, format!("element {tag}'s header is cut")));
+            }
+            Ok((tag, Some(vr), u32_at(i + 8, be), i + 12))
+        };
+    let value_end = |i: usize, tag: Tag, len: u32, value_at: usize| {
+        value_at
+            .checked_add(len as usize)
+            .filter(|&e| e <= n)
+            .ok_or_else(|| corrupt(i, format!("element {tag} claims {len} bytes")))
+    };
+
+    // The file meta group: explicit VR little endian, as long as its group length says.
+    let (tag, _, len, at) = header(start, true, false)?;
+    if tag != Tag(0x0002, 0x0000) || len != 4 || n < at + 4 {
+        return Ok(());
+    }
+    let group_length = u32_at(at, false);
+    let mut i = at + 4;
+    let mut consumed = 0u32;
+    let mut enc = Encoding::ExplicitLe;
+    while consumed < group_length {
+        let (tag, _, len, value_at) = header(i, true, false)?;
+        if len == u32::MAX {
+            return Ok(());
+        }
+        let end = value_end(i, tag, len, value_at)?;
+        if tag == tags::TRANSFER_SYNTAX_UID {
+            let uid = String::from_utf8_lossy(&b[value_at..end]);
+            let uid = uid.trim_end_matches(['\0', ' ']);
+            enc = match uid {
+                uids::IMPLICIT_VR_LITTLE_ENDIAN => Encoding::ImplicitLe,
+                "1.2.840.10008.1.2.2" => Encoding::ExplicitBe,
+                // deflated: the dataset cannot be walked without inflating it; refused by name
+                "1.2.840.10008.1.2.1.99" => return check_transfer_syntax(path, uid),
+                _ => Encoding::ExplicitLe,
+            };
+        }
+        consumed = consumed
+            .saturating_add((value_at - i) as u32)
+            .saturating_add(len);
+        i = end;
+    }
+
+    // The dataset.
+    let (explicit, be) = (enc != Encoding::ImplicitLe, enc == Encoding::ExplicitBe);
+    let mut in_fragments = false;
+    while i < n {
+        let (tag, vr, len, value_at) = header(i, explicit, be)?;
+        let vr: Option<[u8; 2]> = vr.or_else(|| match dicom_dictionary_std::StandardDataDictionary
+            .by_tag(tag)
+            .map(|e| e.vr())
+        {
+            Some(VirtualVr::Exact(v)) if tag.0 != 0xFFFE => {
+                let s = v.to_string();
+                let s = s.as_bytes();
+                Some([s[0], s[1]])
+            }
+            _ => None,
+        });
+        if len == u32::MAX {
+            // undefined length: its items (or, for pixel data, its fragments) follow
+            in_fragments = tag == tags::PIXEL_DATA;
+            i = value_at;
+            continue;
+        }
+        let end = value_end(i, tag, len, value_at)?;
+        let width = match vr.as_ref().map(|v| &v[..]) {
+            Some(b"US" | b"SS" | b"OW") => 2,
+            Some(b"AT" | b"FL" | b"OF" | b"SL" | b"UL" | b"OL") => 4,
+            Some(b"FD" | b"OD" | b"SV" | b"UV" | b"OV") => 8,
+            _ => 1,
+        };
+        if len % width != 0 {
+            let vr = String::from_utf8_lossy(&vr.unwrap_or_default()).into_owned();
+            return Err(corrupt(
+                i,
+                format!("element {tag} ({vr}) is {len} bytes long, not a whole number of {width}-byte values"),
+            ));
+        }
+        if tag == Tag(0xFFFE, 0xE0DD) {
+            in_fragments = false;
+        }
+        // A sequence's items, and an item's elements (not a pixel fragment's bytes), are walked.
+        let descend = vr == Some(*b"SQ") || (tag == Tag(0xFFFE, 0xE000) && !in_fragments);
+        i = if descend { value_at } else { end };
+    }
+    Ok(())
 }
 
 /// The transfer syntaxes whose pixel data we can read as is.

@@ -493,6 +493,14 @@ fn open_data(
             format!("ElementDataFile {} cannot be opened: {e}", raw.display()),
         )
     })?;
+    // A device or pipe (`/dev/zero`) never ends: its reads would grow to whatever DimSize claims.
+    if !f.metadata().is_ok_and(|m| m.is_file()) {
+        return Err(h.bad(
+            "ElementDataFile",
+            data_file,
+            &format!("{} is not a regular file", raw.display()),
+        ));
+    }
     skip_data_header(h, &mut f, &raw, header_size, compressed, nbytes, &location)?;
     Ok((Box::new(BufReader::new(f)), location))
 }
