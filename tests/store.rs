@@ -772,3 +772,39 @@ print("ok", t)
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The process's peak virtual memory (VmPeak), bytes; None where /proc is absent.
+fn vm_peak_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmPeak:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Found by lfdrr-fuzz: a table whose `zarr.json` claims more rows than its chunks hold (the
+/// blocks table's shape edited from 5 rows to 2^28) is refused at its first missing chunk
+/// without reserving the claimed rows; before, `read_table` reserved them first (4 GiB for
+/// 2^28 rows of two int64; the fuzzer's 7.7 M rows took 123 MiB), visible here as VmPeak.
+#[test]
+fn a_table_shape_claiming_more_rows_than_its_chunks_is_refused_before_allocating() {
+    let dir = scratch("tallshape");
+    let path = dir.join("lf.zarr");
+    let l = layout(SampleType::F32);
+    bake(&path, &l);
+    let meta = path.join("blocks/zarr.json");
+    let mut json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
+    json["shape"][0] = json!(store::MAX_SAMPLES);
+    std::fs::write(&meta, json.to_string()).unwrap();
+    let before = vm_peak_bytes();
+    let e = err_text(store::open(&path));
+    assert!(e.contains("blocks/c/1/0") && e.contains("missing"), "{e}");
+    if let (Some(a), Some(b)) = (before, vm_peak_bytes()) {
+        assert!(
+            b.saturating_sub(a) < 1 << 30,
+            "VmPeak grew by {} MiB opening a 5-row table that claims 2^28 rows",
+            (b - a) >> 20
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -335,17 +335,20 @@ pub(super) fn read_table<const W: usize>(
         &[rows, W as u64],
         &[TABLE_CHUNK_ROWS, W as u64],
     )?;
+    // Room is made chunk by chunk, as decoded chunks arrive: reserving the rows the metadata
+    // claims first let an edited `shape` (7.7 M rows of a 225-row table, found by lfdrr-fuzz)
+    // allocate 123 MiB, up to 4 GiB, before the first missing chunk was noticed.
     let mut out = Vec::new();
-    out.try_reserve_exact(rows as usize).map_err(|_| {
-        Error::format(
-            root.join(name).join("zarr.json"),
-            format!("{rows} rows do not fit"),
-        )
-    })?;
     for c in 0..rows.div_ceil(TABLE_CHUNK_ROWS) {
         let bytes = retrieve_chunk(&array, &[c, 0], root, name)?
             .ok_or_else(|| Error::format(chunk_path(root, name, c, 0), "chunk is missing"))?;
         let keep = (rows - c * TABLE_CHUNK_ROWS).min(TABLE_CHUNK_ROWS) as usize;
+        out.try_reserve(keep).map_err(|_| {
+            Error::format(
+                root.join(name).join("zarr.json"),
+                format!("{rows} rows do not fit"),
+            )
+        })?;
         for row in bytes.chunks_exact(8 * W).take(keep) {
             let mut r = [0i64; W];
             for (v, b) in r.iter_mut().zip(row.chunks_exact(8)) {
