@@ -330,13 +330,17 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
             ))
         }
     };
-    if data.len() != n * size {
+    // Checked: a shape of 2^62 float32 pixels overflowed here (found by lfdrr-fuzz through
+    // `POST /v1/register`; a panic in debug builds, a wrapped byte count in release).
+    let expected = n
+        .checked_mul(size)
+        .ok_or_else(|| format_err(path, format!("NPY shape {shape_txt} of {descr} overflows")))?;
+    if data.len() != expected {
         return Err(format_err(
             path,
             format!(
-                "{} data bytes for shape {shape_txt} of {descr} ({} expected)",
+                "{} data bytes for shape {shape_txt} of {descr} ({expected} expected)",
                 data.len(),
-                n * size
             ),
         ));
     }
@@ -609,6 +613,22 @@ mod tests {
         let two = crate::output::npy_bytes(&data, &[2, 2, 3]);
         let e = read_npy(Path::new("x.npy"), &two).unwrap_err().to_string();
         assert!(e.contains("expected one image"), "{e}");
+    }
+
+    /// Found by lfdrr-fuzz: a shape whose pixel count fits usize but whose byte count does not
+    /// (2^62 float32 pixels) is refused; it used to overflow (`attempt to multiply with
+    /// overflow` in debug builds).
+    #[test]
+    fn npy_shape_whose_bytes_overflow_is_refused() {
+        let header =
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (4611686018427387904, 1), }";
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        bytes.extend_from_slice(header.as_bytes());
+        let e = read_npy(Path::new("x.npy"), &bytes)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("overflows"), "{e}");
     }
 
     #[test]
