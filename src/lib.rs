@@ -12,12 +12,15 @@
 //! - `register`: 2D/3D registration of X-rays on DRRs of any projector (similarity measures on
 //!   the GPU and their CPU twins, Nelder-Mead coarse to fine).
 //! - `service`: the HTTP DRR service (baked light fields, ray-march fallback).
+//! - `clinical`: radiotherapy DICOM: beams from an RT Plan, DRRs as RT Images (on `geometry`,
+//!   `volume::dicom` and `output`).
 //! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
 //!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
 //!   leaves used by `service` and the CLI; `error` is shared by all.
 //!
 //! See `docs/DESIGN.md` for the frames and units.
 
+pub mod clinical;
 pub mod error;
 pub mod geometry;
 pub mod gpu;

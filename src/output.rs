@@ -1,5 +1,6 @@
 //! DRR image writers; the extension picks the format: `.exr` (one float32 channel `Y`, row 0 at
-//! the top), `.npy` (float32, shape rows x cols), `.png` (16-bit grey, windowed preview).
+//! the top), `.npy` (float32, shape rows x cols), `.png` (16-bit grey, windowed preview); `.dcm`
+//! (a DICOM RT Image) needs the geometry too and is written by [`crate::clinical::rtimage`].
 //! Every write goes to a temporary file renamed into place, so nothing is left half-written.
 
 use std::io::Write;
@@ -13,6 +14,8 @@ pub enum ImageFormat {
     Exr,
     Npy,
     Png,
+    /// A DICOM RT Image ([`crate::clinical::rtimage`]).
+    Dicom,
 }
 
 impl ImageFormat {
@@ -26,9 +29,11 @@ impl ImageFormat {
             Some("exr") => Ok(ImageFormat::Exr),
             Some("npy") => Ok(ImageFormat::Npy),
             Some("png") => Ok(ImageFormat::Png),
+            Some("dcm") => Ok(ImageFormat::Dicom),
             _ => Err(Error::format(
                 path,
-                "unknown image format: use .exr (float32), .npy (float32) or .png (16-bit preview)",
+                "unknown image format: use .exr (float32), .npy (float32), .png (16-bit preview) \
+                 or .dcm (DICOM RT Image)",
             )),
         }
     }
@@ -140,8 +145,30 @@ pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Resul
         ImageFormat::Exr => exr_bytes(data, cols, rows)?,
         ImageFormat::Npy => npy_bytes(data, &[rows, cols]),
         ImageFormat::Png => png_bytes(data, cols, rows, None),
+        ImageFormat::Dicom => return Err(Error::format(
+            path,
+            "a DICOM RT Image needs its geometry: write it with clinical::rtimage::write_rt_image",
+        )),
     };
     write_atomic(path, &bytes)
+}
+
+/// The files a stack of `n` images goes to when its format holds one image per file:
+/// `stem_0000.ext`, `stem_0001.ext`, ... beside `path`.
+pub fn stack_paths(path: &Path, n: usize) -> Vec<PathBuf> {
+    let stem = path
+        .file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
+    let ext = path
+        .extension()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .to_string();
+    (0..n)
+        .map(|i| path.with_file_name(format!("{stem}_{i:04}.{ext}")))
+        .collect()
 }
 
 /// Writes a stack of images (`n x rows x cols`) as one NPY, or each image to `stem_0000.ext`.
@@ -156,21 +183,9 @@ pub fn write_stack(
         write_atomic(path, &npy_bytes(images, &[n, rows, cols]))?;
         return Ok(vec![path.to_path_buf()]);
     }
-    let stem = path
-        .file_stem()
-        .unwrap_or_default()
-        .to_string_lossy()
-        .to_string();
-    let ext = path
-        .extension()
-        .unwrap_or_default()
-        .to_string_lossy()
-        .to_string();
-    let mut written = Vec::new();
-    for (i, img) in images.chunks(cols * rows).enumerate() {
-        let p = path.with_file_name(format!("{stem}_{i:04}.{ext}"));
-        write_image(&p, img, cols, rows)?;
-        written.push(p);
+    let written = stack_paths(path, n);
+    for (p, img) in written.iter().zip(images.chunks(cols * rows)) {
+        write_image(p, img, cols, rows)?;
     }
     Ok(written)
 }

@@ -119,12 +119,19 @@ pub struct BakeArgs {
     /// Texel format of the CT texture the baker samples.
     #[arg(long, value_enum, default_value = "r32float")]
     texels: TexelArg,
-    /// Gantry angle of the light-field frame, degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    gantry: f64,
+    /// Gantry angle of the light-field frame, degrees [default: 0].
+    #[arg(long, allow_hyphen_values = true)]
+    gantry: Option<f64>,
     /// Isocenter X,Y,Z in CT (LPS) mm [default: the volume's centre].
     #[arg(long)]
     isocenter: Option<String>,
+    /// A DICOM RT Plan: the field's frame (gantry, isocenter) and its source distance d_si come
+    /// from `--beam` (a DICOM CT must share the plan's FrameOfReferenceUID).
+    #[arg(long, requires = "beam", value_name = "RTPLAN.dcm")]
+    plan: Option<PathBuf>,
+    /// The plan's beam: its BeamNumber or its BeamName.
+    #[arg(long, requires = "plan", value_name = "NUMBER|NAME")]
+    beam: Option<String>,
     /// Replace an existing field at --out.
     #[arg(long)]
     overwrite: bool,
@@ -216,7 +223,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
     let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
     println!("{}", format_candidates(&cands, z_range, a.show));
     println!(
-        "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter),          st {:.3} mm, uv {:.3} mm",
+        "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter), st {:.3} mm, uv {:.3} mm",
         cands.len(),
         t.elapsed().as_secs_f64(),
         cands[0].config.z_st_mm,
@@ -282,12 +289,34 @@ pub fn plan_config_dpp(
 }
 
 pub fn bake(a: BakeArgs) -> Result<()> {
-    let space = ProjectionSpace::load(&a.space)?;
+    let mut space = ProjectionSpace::load(&a.space)?;
     let sample_type: SampleType = a
         .sample
         .parse()
         .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
     let budget = parse_bytes(&a.budget).context("--budget")?;
+    let beam = match (&a.plan, &a.beam) {
+        (Some(plan), Some(beam)) => {
+            anyhow::ensure!(
+                a.gantry.is_none() && a.isocenter.is_none(),
+                "--gantry and --isocenter conflict with --plan: the frame comes from the beam"
+            );
+            let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
+            b.check_ct(lfdrr::clinical::ct_refs(&a.ct)?.as_ref())?;
+            if (space.d_si_mm - b.sad_mm).abs() > 1e-9 {
+                tracing::info!(
+                    "{}: SAD {} mm replaces the space's d_si {} mm",
+                    b.label(),
+                    b.sad_mm,
+                    space.d_si_mm
+                );
+                space.d_si_mm = b.sad_mm;
+                space.validate()?;
+            }
+            Some(b)
+        }
+        _ => None,
+    };
     let t = Instant::now();
     let vol = lfdrr::volume::load(&a.ct)?;
     tracing::info!(
@@ -295,16 +324,19 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         a.ct.display(),
         t.elapsed().as_secs_f64()
     );
-    let iso = match &a.isocenter {
-        Some(s) => {
+    let iso = match (&a.isocenter, &beam) {
+        (_, Some(b)) => b.isocenter_mm,
+        (Some(s), None) => {
             let v = super::numbers("isocenter", s)?;
             anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
             glam::DVec3::new(v[0], v[1], v[2])
         }
-        None => vol.center_mm(),
+        (None, None) => vol.center_mm(),
     };
     let frame = Frame {
-        gantry_deg: a.gantry,
+        gantry_deg: beam
+            .as_ref()
+            .map_or(a.gantry.unwrap_or(0.0), |b| b.gantry_deg),
         isocenter_mm: iso.to_array(),
     };
     let planes_given = [a.z_st, a.z_uv, a.st_step, a.uv_step]

@@ -9,12 +9,13 @@ mod register;
 mod render;
 mod serve;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use glam::DVec3;
 
+use lfdrr::clinical::plan::PlanBeam;
 use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
 use lfdrr::physics::Quantity;
 
@@ -114,6 +115,13 @@ pub struct GeometryArgs {
     /// Isocenter X,Y,Z in CT (LPS) mm [default: the volume's centre].
     #[arg(long)]
     isocenter: Option<String>,
+    /// A DICOM RT Plan: the gantry angle, isocenter and SAD of `--beam` come from it (instead
+    /// of --gantry, --isocenter, --sad); a DICOM CT must share its FrameOfReferenceUID.
+    #[arg(long, requires = "beam", value_name = "RTPLAN.dcm")]
+    plan: Option<PathBuf>,
+    /// The plan's beam: its BeamNumber or its BeamName.
+    #[arg(long, requires = "plan", value_name = "NUMBER|NAME")]
+    beam: Option<String>,
 }
 
 /// Parses `A[,B]` into two numbers (B = A when absent).
@@ -187,6 +195,47 @@ impl GeometryArgs {
         )?)
     }
 
+    /// The beam `--plan` / `--beam` name, read from the plan (`None` without `--plan`).
+    pub fn plan_beam(&self) -> Result<Option<PlanBeam>> {
+        let (Some(plan), Some(beam)) = (&self.plan, &self.beam) else {
+            return Ok(None);
+        };
+        for (given, flag) in [
+            (self.gantry.is_some(), "--gantry"),
+            (self.isocenter.is_some(), "--isocenter"),
+            (self.sad.is_some(), "--sad"),
+        ] {
+            anyhow::ensure!(
+                !given,
+                "{flag} conflicts with --plan: the beam's geometry comes from the plan"
+            );
+        }
+        let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
+        tracing::info!(
+            "{} {}: gantry {} deg, collimator {} deg, isocenter {:?} mm (LPS), SAD {} mm",
+            plan.display(),
+            b.label(),
+            b.gantry_deg,
+            b.collimator_deg,
+            b.isocenter_mm.to_array(),
+            b.sad_mm
+        );
+        Ok(Some(b))
+    }
+
+    /// Refuses a plan made on another CT than `ct` (its FrameOfReferenceUID), or for a patient
+    /// position lfdrr does not model; nothing to check without `--plan`.
+    pub fn check_plan_ct(&self, beam: Option<&PlanBeam>, ct: Option<&Path>) -> Result<()> {
+        if let Some(b) = beam {
+            let refs = match ct {
+                Some(p) => lfdrr::clinical::ct_refs(p)?,
+                None => None,
+            };
+            b.check_ct(refs.as_ref())?;
+        }
+        Ok(())
+    }
+
     /// As `build`, with `default_gantry` and `default_sad` where the flags are silent.
     pub fn build_with(
         &self,
@@ -194,6 +243,17 @@ impl GeometryArgs {
         default_gantry: f64,
         default_sad: f64,
     ) -> Result<BeamGeometry> {
+        if let Some(b) = self.plan_beam()? {
+            let mut g = BeamGeometry {
+                sad_mm: b.sad_mm,
+                sid_mm: self.sid,
+                gantry_deg: b.gantry_deg,
+                isocenter_mm: b.isocenter_mm,
+                detector: self.detector(b.sad_mm)?,
+            };
+            b.apply(&mut g)?;
+            return Ok(g);
+        }
         let sad = self.sad.unwrap_or(default_sad);
         let detector = self.detector(sad)?;
         let isocenter_mm = self.isocenter_or(default_iso)?;
@@ -224,6 +284,27 @@ impl GeometryArgs {
     /// ask for another geometry: it is built as given, and a pose the field cannot serve there
     /// is refused by name (or ray-marched with `--fallback raymarch`).
     pub fn for_field(&self, meta: &lfdrr::lightfield::field::CommonMeta) -> Result<BeamGeometry> {
+        if let Some(b) = self.plan_beam()? {
+            // A field is baked in one frame: the beam must be it.
+            let iso = DVec3::from_array(meta.frame.isocenter_mm);
+            let dg = (b.gantry_deg - meta.frame.gantry_deg).rem_euclid(360.0);
+            anyhow::ensure!(
+                dg.min(360.0 - dg) <= 0.5
+                    && (b.isocenter_mm - iso).length() <= 0.5
+                    && (b.sad_mm - meta.space.d_si_mm).abs() <= 0.5,
+                "{}: gantry {} deg, isocenter {:?} mm, SAD {} mm, but the light field was baked \
+                 at gantry {} deg, isocenter {:?} mm, d_si {} mm: bake one for this beam \
+                 (lfdrr bake --plan ... --beam ...)",
+                b.label(),
+                b.gantry_deg,
+                b.isocenter_mm.to_array(),
+                b.sad_mm,
+                meta.frame.gantry_deg,
+                meta.frame.isocenter_mm,
+                meta.space.d_si_mm
+            );
+            return Ok(meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid)?);
+        }
         if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
             return self.build_with(
                 DVec3::from_array(meta.frame.isocenter_mm),

@@ -148,6 +148,9 @@ fn checkerboard(drr: &[f32], xray: &[f32], cols: usize, rows: usize) -> Vec<f32>
 
 pub fn run(a: RegisterArgs) -> Result<()> {
     let t0 = Instant::now();
+    // A plan's beam (its geometry is read where the geometry is built) must be of this CT.
+    let beam = a.geometry.plan_beam()?;
+    a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
     anyhow::ensure!(
         a.out.extension().is_some_and(|e| e == "json"),
         "--out {}: the result is JSON (.json)",

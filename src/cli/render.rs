@@ -55,8 +55,10 @@ pub struct RenderArgs {
     /// Volume texel format of the ray-march.
     #[arg(long, value_enum, default_value = "r32float")]
     texels: TexelArg,
-    /// Output: .exr (float32 `Y`), .npy (float32 rows x cols; a stack n x rows x cols for --poses)
-    /// or .png (16-bit windowed preview). Several poses to .exr/.png write NAME_0000.EXT, ...
+    /// Output: .exr (float32 `Y`), .npy (float32 rows x cols; a stack n x rows x cols for --poses),
+    /// .png (16-bit windowed preview) or .dcm (DICOM RT Image, with the beam's geometry and, from
+    /// a DICOM CT, its study and frame of reference). Several poses to .exr/.png/.dcm write
+    /// NAME_0000.EXT, ...
     #[arg(long)]
     out: PathBuf,
 }
@@ -114,9 +116,11 @@ pub fn render_wepl(
 }
 
 pub fn run(a: RenderArgs) -> Result<()> {
-    // Check the output format before any work.
-    lfdrr::output::ImageFormat::from_path(&a.out)?;
+    // Check the output format, the plan and its CT before any work.
+    let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
+    let beam = a.geometry.plan_beam()?;
+    a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
     if a.light_field.is_none() && a.device != DeviceChoice::Auto {
         anyhow::bail!("--device chooses the light-field renderer: it needs --lf");
     }
@@ -177,7 +181,30 @@ pub fn run(a: RenderArgs) -> Result<()> {
         .quantity
         .apply(&mut images, a.quantity.mu_water as f32);
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
-    let written = if poses.len() == 1 {
+    let written = if format == lfdrr::output::ImageFormat::Dicom {
+        let ct_refs = match &a.ct {
+            Some(p) => lfdrr::clinical::ct_refs(p)?,
+            None => None,
+        };
+        let paths = if poses.len() == 1 {
+            vec![a.out.clone()]
+        } else {
+            lfdrr::output::stack_paths(&a.out, poses.len())
+        };
+        let quantity = a.quantity.quantity.name();
+        for ((p, img), pose) in paths.iter().zip(images.chunks(cols * rows)).zip(&poses) {
+            let info = lfdrr::clinical::rtimage::RtImageInfo {
+                geo: &geo,
+                pose: *pose,
+                quantity,
+                beam: beam.as_ref(),
+                ct: ct_refs.as_ref(),
+                method: &what,
+            };
+            lfdrr::clinical::rtimage::write_rt_image(p, img, &info)?;
+        }
+        paths
+    } else if poses.len() == 1 {
         lfdrr::output::write_image(&a.out, &images, cols, rows)?;
         vec![a.out.clone()]
     } else {

@@ -680,7 +680,7 @@ fn assemble(dir: &Path, mut slices: Vec<Slice>) -> Result<Volume> {
 }
 
 /// A DICOM decimal string (at most 16 characters) as close to `v` as fits.
-fn ds(v: f64) -> String {
+pub(crate) fn ds(v: f64) -> String {
     for prec in (0..=12).rev() {
         let s = format!("{v:.prec$}");
         let s = if s.contains('.') {
@@ -700,12 +700,12 @@ fn ds(v: f64) -> String {
         .unwrap_or_else(|| format!("{v:.0e}"))
 }
 
-fn ds_multi(values: &[f64]) -> PrimitiveValue {
+pub(crate) fn ds_multi(values: &[f64]) -> PrimitiveValue {
     PrimitiveValue::Strs(values.iter().map(|v| ds(*v)).collect())
 }
 
 /// A fresh `2.25.<128-bit number>` root (UUID-derived UIDs, PS3.5 B.2), unique per call.
-fn uid_root() -> String {
+pub(crate) fn uid_root() -> String {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
