@@ -808,3 +808,34 @@ fn a_table_shape_claiming_more_rows_than_its_chunks_is_refused_before_allocating
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Found by lfdrr-fuzz: a windows table (valid checksum) whose `nu * nv` overflows i64, or
+/// whose `nu` does not fit u32 beside `nv = 0`, is "malformed", not a panic (`attempt to
+/// multiply with overflow` in `decode_windows`, debug builds) or a truncated window.
+#[test]
+fn windows_whose_size_overflows_are_malformed() {
+    use lfdrr::lightfield::field::decode_windows;
+    let stored = |windows: Vec<[i64; 5]>| store::StoredField {
+        attributes: json!({}),
+        sample_type: SampleType::F32,
+        windows,
+        blocks: vec![(0, 8)],
+        samples: vec![0; 32],
+        bytes_on_disk: 0,
+    };
+    let p = Path::new("crafted.zarr");
+    for w in [
+        [0, 0, 0, i64::MAX, 2],
+        [0, 0, 0, 1 << 40, 0],
+        [i64::MAX, 0, 0, 1, 1],
+    ] {
+        let e = err_text(decode_windows(p, &stored(vec![[0, 0, 0, 2, 2], w]), 8));
+        assert!(e.contains("window 1 is malformed"), "{e}");
+    }
+    assert_eq!(
+        decode_windows(p, &stored(vec![[0, 1, 2, 2, 4]]), 8)
+            .unwrap()
+            .len(),
+        1
+    );
+}

@@ -264,11 +264,13 @@ pub fn decode_windows(
     let mut prev_end = 0u64;
     for (n, w) in stored.windows.iter().enumerate() {
         let [offset, u0, v0, nu, nv] = *w;
+        // Checked: a crafted table's `nu * nv` overflowed here (found by lfdrr-fuzz).
+        let end = nu.checked_mul(nv).and_then(|n| offset.checked_add(n));
         let ok = offset >= 0
-            && nu >= 0
-            && nv >= 0
             && (offset as u64) >= prev_end
-            && (offset + nu * nv) as u64 <= total_samples
+            && end.is_some_and(|e| e as u64 <= total_samples)
+            && u32::try_from(nu).is_ok()
+            && u32::try_from(nv).is_ok()
             && i32::try_from(u0).is_ok()
             && i32::try_from(v0).is_ok();
         if !ok {
