@@ -30,21 +30,24 @@ use super::samples::SampleData;
 use crate::error::{Error, Result};
 
 /// f16 to f32, bit for bit what `half::f16::to_f32` gives (tested over every pattern): normal
-/// numbers and zeros are widened inline (exact: rebias the exponent, shift the mantissa), the
-/// rare subnormals, infinities and NaNs go through `half`.
+/// numbers and zeros are widened inline, branch-free (exact: rebias the exponent by 112, shift
+/// the mantissa), the rare subnormals, infinities and NaNs go through `half` out of line.
 #[inline(always)]
 pub fn f16_to_f32(h: half::f16) -> f32 {
     let b = h.to_bits() as u32;
     let mag = b & 0x7fff;
-    let sign = (b & 0x8000) << 16;
-    if mag.wrapping_sub(0x0400) < 0x7800 {
-        // Exponent 1..=30: f32 exponent = f16 exponent + 112 (0x1c000 = 112 << 10).
-        f32::from_bits(sign | ((mag + 0x1_c000) << 13))
-    } else if mag == 0 {
-        f32::from_bits(sign)
-    } else {
-        h.to_f32()
+    if mag.wrapping_sub(1) < 0x3ff || mag >= 0x7c00 {
+        return f16_to_f32_rare(h);
     }
+    // 0x1c000 = 112 << 10; a zero stays a zero of its sign.
+    let wide = if mag == 0 { 0 } else { (mag + 0x1_c000) << 13 };
+    f32::from_bits((b & 0x8000) << 16 | wide)
+}
+
+#[cold]
+#[inline(never)]
+fn f16_to_f32_rare(h: half::f16) -> f32 {
+    h.to_f32()
 }
 
 /// `x.floor()` bit for bit for every non-NaN `x` (NaN stays NaN; tested over all 2^32
