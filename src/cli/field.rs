@@ -132,6 +132,12 @@ pub struct BakeArgs {
     /// The plan's beam: its BeamNumber or its BeamName.
     #[arg(long, requires = "plan", value_name = "NUMBER|NAME")]
     beam: Option<String>,
+    #[command(flatten)]
+    labels: super::LabelArgs,
+    /// With --labels: bake the labels' indicator (0 HU inside, air outside), whose rendered WEPL
+    /// is their path length in mm, instead of their density.
+    #[arg(long, requires = "labels")]
+    path_length: bool,
     /// Replace an existing field at --out.
     #[arg(long)]
     overwrite: bool,
@@ -318,7 +324,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         _ => None,
     };
     let t = Instant::now();
-    let vol = lfdrr::volume::load(&a.ct)?;
+    let vol = a.labels.apply(lfdrr::volume::load(&a.ct)?, a.path_length)?;
     tracing::info!(
         "loaded {} in {:.2} s",
         a.ct.display(),

@@ -18,6 +18,7 @@ use glam::DVec3;
 use lfdrr::clinical::plan::PlanBeam;
 use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
 use lfdrr::physics::Quantity;
+use lfdrr::volume::Volume;
 
 #[derive(Parser)]
 #[command(
@@ -316,15 +317,109 @@ impl GeometryArgs {
     }
 }
 
+/// What a rendered pixel holds: a physical quantity of the WEPL, or the path length (mm) of the
+/// chosen labels (the WEPL of their indicator volume).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputQuantity {
+    Physics(Quantity),
+    PathLength,
+}
+
+impl OutputQuantity {
+    fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "path-length" => Ok(OutputQuantity::PathLength),
+            _ => s
+                .parse::<Quantity>()
+                .map(OutputQuantity::Physics)
+                .map_err(|e| {
+                    format!("{e}, or path-length (mm of the --label structures along each ray)")
+                }),
+        }
+    }
+
+    /// The CLI spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            OutputQuantity::Physics(q) => q.name(),
+            OutputQuantity::PathLength => "path-length",
+        }
+    }
+
+    /// Turns WEPL images into this quantity (path length: the WEPL of the indicator, as is).
+    pub fn apply(self, images: &mut [f32], mu_water: f64) {
+        if let OutputQuantity::Physics(q) = self {
+            q.apply(images, mu_water as f32);
+        }
+    }
+}
+
 /// Output quantity flags.
 #[derive(Args, Clone, Debug)]
 pub struct QuantityArgs {
-    /// What a pixel holds: line-integral (mu_water * WEPL), wepl (mm) or intensity (exp(-mu W)).
-    #[arg(long, default_value = "line-integral", value_parser = |s: &str| s.parse::<Quantity>())]
-    quantity: Quantity,
+    /// What a pixel holds: line-integral (mu_water * WEPL), wepl (mm), intensity (exp(-mu W)),
+    /// or path-length (mm of the --label structures along each ray; needs --labels).
+    #[arg(long, default_value = "line-integral", value_parser = OutputQuantity::parse)]
+    quantity: OutputQuantity,
     /// Linear attenuation of water, 1/mm.
     #[arg(long, default_value_t = lfdrr::physics::MU_WATER_DEFAULT)]
     mu_water: f64,
+}
+
+/// Label-map flags: DRRs of chosen structures only.
+#[derive(Args, Clone, Debug)]
+pub struct LabelArgs {
+    /// A label map on the CT's grid (integer structure ids; any CT format): with --label, only
+    /// those structures are rendered (every other voxel is air).
+    #[arg(long, requires = "label", value_name = "LABELS")]
+    labels: Option<PathBuf>,
+    /// The structures to keep: ids `5`, `5,7`, ranges `10-20`, or a mix.
+    #[arg(long, requires = "labels", value_name = "IDS")]
+    label: Option<String>,
+}
+
+impl LabelArgs {
+    /// Whether no label map was given.
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_none()
+    }
+
+    /// `ct` restricted to the chosen labels: their density (`path_length` false) or their
+    /// indicator (0 HU inside, air outside: its WEPL is the path length). Unchanged without
+    /// --labels; `path_length` without --labels is an error.
+    pub fn apply(&self, ct: Volume, path_length: bool) -> Result<Volume> {
+        let (Some(path), Some(ids)) = (&self.labels, &self.label) else {
+            anyhow::ensure!(
+                !path_length,
+                "path length needs the structures: give --labels LABELS --label IDS"
+            );
+            return Ok(ct);
+        };
+        let ids = lfdrr::volume::labels::parse_ids(ids)?;
+        let labels = lfdrr::volume::load(path)?;
+        lfdrr::volume::labels::check_same_grid(&ct, &labels)?;
+        let out = if path_length {
+            lfdrr::volume::labels::indicator(&labels, &ids)?
+        } else {
+            lfdrr::volume::labels::keep_labels(&ct, &labels, &ids)?
+        };
+        let kept = out
+            .hu
+            .iter()
+            .filter(|v| **v != lfdrr::volume::labels::AIR_HU)
+            .count();
+        tracing::info!(
+            "labels {ids:?} of {}: {kept} voxels kept ({:.2}% of the CT){}",
+            path.display(),
+            100.0 * kept as f64 / out.hu.len().max(1) as f64,
+            if path_length {
+                ", as their indicator (path length)"
+            } else {
+                ""
+            }
+        );
+        Ok(out)
+    }
 }
 
 /// Reads `--pose` / `--poses FILE` into a list (identity when neither is given).

@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
-use super::{GeometryArgs, Method, QuantityArgs, SamplingArg, TexelArg};
+use super::{GeometryArgs, LabelArgs, Method, OutputQuantity, QuantityArgs, SamplingArg, TexelArg};
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::session::DeviceChoice;
@@ -49,6 +49,8 @@ pub struct RenderArgs {
     geometry: GeometryArgs,
     #[command(flatten)]
     quantity: QuantityArgs,
+    #[command(flatten)]
+    labels: LabelArgs,
     /// Volume texture sampling of the ray-march.
     #[arg(long, value_enum, default_value = "auto")]
     sampling: SamplingArg,
@@ -124,10 +126,16 @@ pub fn run(a: RenderArgs) -> Result<()> {
     if a.light_field.is_none() && a.device != DeviceChoice::Auto {
         anyhow::bail!("--device chooses the light-field renderer: it needs --lf");
     }
+    let path_length = a.quantity.quantity == OutputQuantity::PathLength;
+    anyhow::ensure!(
+        a.ct.is_some() || (!path_length && a.labels.is_empty()),
+        "--labels and --quantity path-length restrict the CT: give --ct (a light field of labels \
+         is baked with lfdrr bake --labels ... [--path-length], then rendered as any field)"
+    );
     let vol = match &a.ct {
         Some(ct) => {
             let t = Instant::now();
-            let vol = lfdrr::volume::load(ct)?;
+            let vol = a.labels.apply(lfdrr::volume::load(ct)?, path_length)?;
             tracing::info!(
                 "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
                 ct.display(),
@@ -177,9 +185,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
         poses.len(),
         t.elapsed().as_secs_f64()
     );
-    a.quantity
-        .quantity
-        .apply(&mut images, a.quantity.mu_water as f32);
+    a.quantity.quantity.apply(&mut images, a.quantity.mu_water);
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
     let written = if format == lfdrr::output::ImageFormat::Dicom {
         let ct_refs = match &a.ct {

@@ -5,6 +5,7 @@
 //! (LPS: +x left, +y posterior, +z superior), millimetres.
 
 pub mod dicom;
+pub mod labels;
 pub mod metaimage;
 pub mod nifti;
 pub mod phantom;
