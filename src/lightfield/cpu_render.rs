@@ -10,6 +10,10 @@
 //! - the sample type is resolved once per render (a monomorphised fetch per type, no `match`
 //!   per tap); f16 is widened inline ([`f16_to_f32`], equal to `half`'s conversion for all 65536
 //!   patterns, tested);
+//! - `floor` inline and branch-free ([`floor_f32`], equal to `f32::floor` for all 2^32
+//!   patterns, tested; `f32::floor` is a libm call on the baseline x86-64 target);
+//! - the 2PP's plane crossings and floors for 16 pixels of a row at a time, in a loop the
+//!   compiler vectorises (each lane the twin's scalar operations), then the taps;
 //! - per fan and per row: the plane offsets `z - src.z`, `row_step * y`;
 //! - per pixel: the 2PP's two plane parameters `(z - src.z) / d.z` once each (the twin
 //!   computes each twice, the same value);
