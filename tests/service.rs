@@ -1760,3 +1760,35 @@ fn a_gpu_wait_past_its_timeout_is_a_500_naming_it_and_healthz_says_stalled() {
         "the log names the cause under {id}:\n{log}"
     );
 }
+
+#[test]
+fn the_service_answers_an_rt_image_of_the_drr() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let p = random_poses(1, 5)[0];
+    let f32s = post(&a, &srv.url("/v1/drr"), &drr_body(&p, r#","format":"f32""#));
+    let dcm = post(&a, &srv.url("/v1/drr"), &drr_body(&p, r#","format":"dcm""#));
+    assert_eq!(dcm.status, 200, "{}", String::from_utf8_lossy(&dcm.body));
+    assert_eq!(dcm.header("content-type"), "application/dicom");
+    let path = std::env::temp_dir().join(format!("lfdrr-service-{}.dcm", std::process::id()));
+    std::fs::write(&path, &dcm.body).unwrap();
+    let x = lfdrr::register::xray::read_xray(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let want = f32s.f32s();
+    let (slope, _) = lfdrr::clinical::rtimage::rescale_of(&want).unwrap();
+    let max_d = x
+        .image
+        .pixels
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs() as f64)
+        .fold(0.0, f64::max);
+    assert!(
+        max_d <= slope / 2.0 + 1e-6,
+        "max |d| {max_d}, slope {slope}"
+    );
+    assert_eq!((x.image.cols, x.image.rows), (PX, PX));
+    assert_eq!(x.tags.sid_mm, Some(1600.0));
+    assert_eq!(x.tags.gantry_deg, Some(0.0));
+}

@@ -630,6 +630,53 @@ impl Geometry {
         Ok(g)
     }
 
+    /// The geometry of beam `beam` (its BeamNumber or BeamName) of the DICOM RT Plan at `plan`:
+    /// its SAD, gantry angle and isocenter (first control point), with the detector given here.
+    /// With `ct` (a DICOM CT series directory) the plan's FrameOfReferenceUID must be the CT's;
+    /// couch or table-top rotations and patient positions other than HFS are refused
+    /// (`ValueError` naming the attribute), as `lfdrr render --plan --beam` does.
+    #[staticmethod]
+    #[pyo3(signature = (plan, beam, ct=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM,
+        pixels=None, field_mm=None, pitch_mm=None, principal_offset_mm=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_plan(
+        plan: std::path::PathBuf,
+        beam: &Bound<'_, PyAny>,
+        ct: Option<std::path::PathBuf>,
+        sid_mm: f64,
+        pixels: Option<&Bound<'_, PyAny>>,
+        field_mm: Option<&Bound<'_, PyAny>>,
+        pitch_mm: Option<&Bound<'_, PyAny>>,
+        principal_offset_mm: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let beam: String = match beam.extract::<i64>() {
+            Ok(n) => n.to_string(),
+            Err(_) => beam
+                .extract::<String>()
+                .map_err(|_| value_err("beam: a BeamNumber (int) or a BeamName (str)"))?,
+        };
+        let b = lfdrr::clinical::plan::read_plan_beam(&plan, &beam).map_err(to_py)?;
+        let refs = match &ct {
+            Some(p) => lfdrr::clinical::ct_refs(p).map_err(to_py)?,
+            None => None,
+        };
+        b.check_ct(refs.as_ref()).map_err(to_py)?;
+        let g = Self::new(
+            Some(b.sad_mm),
+            sid_mm,
+            pixels,
+            field_mm,
+            pitch_mm,
+            principal_offset_mm,
+            Some(b.gantry_deg),
+            None,
+        )?;
+        Ok(Geometry {
+            isocenter_mm: Some((b.isocenter_mm.x, b.isocenter_mm.y, b.isocenter_mm.z)),
+            ..g
+        })
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "lfdrr.Geometry(sad_mm={:?}, sid_mm={}, pixels={:?}, field_mm={:?}, pitch_mm={:?}, \

@@ -43,6 +43,8 @@ pub enum ImageFormatName {
     Png,
     /// NumPy `.npy`, float32, shape `[rows, cols]`.
     Npy,
+    /// A DICOM RT Image (16-bit with rescale; the field's beam geometry).
+    Dcm,
 }
 
 /// `format` of a batch: one contiguous float32 array.

@@ -247,6 +247,8 @@ async fn drr(
     // What `lfdrr render` does before writing: the quantity from WEPL, in f32.
     c.quantity.apply(&mut images, c.mu_water as f32);
     let image_bytes = images.len() as u64 * 4;
+    let (geo, pose, quantity) = (c.geo, c.poses[0], c.quantity.name());
+    let method = method_name(r.how[0], &session.meta.parameterization);
     let encoded = tokio::task::spawn_blocking(move || -> Result<Encoded, ApiError> {
         Ok(match format {
             ImageFormatName::F32 => (Bytes::from_owner(F32Body(images)), None, 0),
@@ -267,6 +269,19 @@ async fn drr(
                 let png = crate::output::png_bytes(&images, cols, rows, None);
                 (png.into(), Some(w), 1)
             }
+            ImageFormatName::Dcm => {
+                let info = crate::clinical::rtimage::RtImageInfo {
+                    geo: &geo,
+                    pose,
+                    quantity,
+                    beam: None,
+                    ct: None,
+                    method: &method,
+                };
+                let dcm = crate::clinical::rtimage::rt_image_bytes(&images, &info)
+                    .map_err(|e| ApiError::from_lib(&e))?;
+                (dcm.into(), None, 1)
+            }
         })
     })
     .await
@@ -277,6 +292,7 @@ async fn drr(
         ImageFormatName::Npy => ("float32", "application/x-npy"),
         ImageFormatName::Exr => ("float32", "image/x-exr"),
         ImageFormatName::Png => ("uint16", "image/png"),
+        ImageFormatName::Dcm => ("uint16", "application/dicom"),
     };
     let mut h = image_headers(
         &session.meta.parameterization,

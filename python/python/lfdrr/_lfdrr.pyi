@@ -100,6 +100,23 @@ class Geometry:
         gantry_deg: Optional[float] = None,
         isocenter_mm: Optional[Tuple[float, float, float]] = None,
     ) -> None: ...
+    @staticmethod
+    def from_plan(
+        plan: PathLike,
+        beam: Union[int, str],
+        ct: Optional[PathLike] = None,
+        sid_mm: float = 1600.0,
+        pixels: Optional[Union[int, Tuple[int, int]]] = None,
+        field_mm: Optional[Pair] = None,
+        pitch_mm: Optional[Pair] = None,
+        principal_offset_mm: Tuple[float, float] = (0.0, 0.0),
+    ) -> "Geometry":
+        """The geometry of ``beam`` (BeamNumber or BeamName) of the DICOM RT Plan ``plan``: its
+        SAD, gantry angle and isocenter (first control point), with the detector given here.
+        With ``ct`` (a DICOM series directory) the plan's FrameOfReferenceUID must be the CT's;
+        couch / table-top rotations and patient positions other than HFS raise ``ValueError``
+        naming the attribute (as ``lfdrr render --plan --beam``)."""
+        ...
     sad_mm: Optional[float]
     sid_mm: float
     pixels: Tuple[int, int]
