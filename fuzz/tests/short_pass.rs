@@ -146,4 +146,9 @@ fn run_bytes_reads_seed_bytes() {
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
+    for kind in Kind::ALL {
+        let laid_out = runner::default_scratch().join(format!("bytes-{}", kind.name()));
+        let _ = std::fs::remove_dir_all(laid_out);
+    }
+    let _ = std::fs::remove_dir(runner::default_scratch());
 }
