@@ -1328,12 +1328,15 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
             .unwrap();
         assert!(mean > 0.0 && mean < 10.0, "{est}");
 
-        // `lfdrr render --lf` of the same pose, through the binary.
+        // `lfdrr render --lf` of the same pose, through the binary, on the GPU device as the
+        // service renders (`--device auto` picks the CPU renderer on lavapipe, whose DPP trig
+        // is the CPU twin's, not the adapter's).
         let out = path.with_extension("npy");
         let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
             .arg("render")
             .arg("--lf")
             .arg(path)
+            .args(["--device", "gpu"])
             .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
             .args(["--pose", &pose.to_string(), "--out"])
             .arg(&out)
