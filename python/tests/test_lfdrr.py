@@ -130,8 +130,10 @@ def test_bake_open_render_against_the_ray_march(phantom_field, cli, tmp_path):
     assert np.array_equal(again.render(poses, g), a)
     assert not again.info["has_ct"]
     out = tmp_path / "lf.npy"
+    # The CLI's --device auto would take the CPU renderer on a CPU adapter; Python renders on
+    # the GPU (bitwise the same 2PP images on lavapipe, but compare like with like).
     run_cli(cli, "render", "--lf", path, "--pose", pose_arg(poses[1]), "--pixels", "64",
-            "--out", out)
+            "--device", "gpu", "--out", out)
     assert np.array_equal(np.load(out), a[1])
     assert lf.last_render_seconds > 0
 
