@@ -246,12 +246,23 @@ impl Kernel {
         queue: &wgpu::Queue,
         d: &Dispatch,
     ) -> Result<Vec<f32>> {
+        self.run_within(device, queue, d, readback::timeout()?)
+    }
+
+    /// [`Kernel::run`], waiting at most `limit` for the readback.
+    pub fn run_within(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        d: &Dispatch,
+        limit: std::time::Duration,
+    ) -> Result<Vec<f32>> {
         if d.out_bytes == 0 {
             return Ok(Vec::new());
         }
         let (_, staging) = self.submit(device, queue, d, true)?;
         let staging = staging.expect("a staging buffer when reading back");
-        readback::map_and_read(device, &staging, d.out_bytes)
+        readback::map_and_read_within(device, &staging, d.out_bytes, limit)
     }
 
     /// Runs one [`Dispatch`] and leaves its output on the device: the returned buffer (pooled,

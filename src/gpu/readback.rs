@@ -7,6 +7,8 @@
 //! variable (returned by every readback), not silently replaced: a typo should not quietly
 //! restore the default. A wait that
 //! runs out returns an [`Error::GpuTimeout`] naming the timeout and the variable, instead of hanging.
+//! An offline bake block legitimately takes minutes on a loaded CPU adapter: bakes wait
+//! [`bake_timeout`] (the variable when set, else [`DEFAULT_BAKE_TIMEOUT`], 30 min).
 
 use std::sync::mpsc::RecvTimeoutError;
 use std::sync::OnceLock;
@@ -19,6 +21,19 @@ pub const TIMEOUT_ENV: &str = "LFDRR_GPU_TIMEOUT_S";
 
 /// The readback timeout when [`TIMEOUT_ENV`] is not set.
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// How long a bake's readback waits when [`TIMEOUT_ENV`] is not set: a block of millions of
+/// rays on lavapipe, sharing two cores, was seen to take over 60 s.
+pub const DEFAULT_BAKE_TIMEOUT: Duration = Duration::from_secs(1800);
+
+/// How long a bake block's readback waits: [`TIMEOUT_ENV`] if set, else
+/// [`DEFAULT_BAKE_TIMEOUT`].
+pub fn bake_timeout() -> Result<Duration> {
+    match std::env::var_os(TIMEOUT_ENV) {
+        Some(_) => timeout(),
+        None => Ok(DEFAULT_BAKE_TIMEOUT),
+    }
+}
 
 /// How long a readback waits for the GPU: [`TIMEOUT_ENV`] if set (parsed once per process), else
 /// [`DEFAULT_TIMEOUT`]. A bad value is an [`Error::InvalidParameter`] naming the variable.
@@ -79,7 +94,17 @@ pub fn read_bytes(
 /// Maps an already-filled `MAP_READ` buffer and copies its first `size` bytes out as f32, waiting
 /// for the most recent submission at most [`timeout`].
 pub fn map_and_read(device: &wgpu::Device, staging: &wgpu::Buffer, size: u64) -> Result<Vec<f32>> {
-    map_with(device, staging, size, None, |b| {
+    map_and_read_within(device, staging, size, timeout()?)
+}
+
+/// [`map_and_read`], waiting at most `limit`.
+pub fn map_and_read_within(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    size: u64,
+    limit: Duration,
+) -> Result<Vec<f32>> {
+    map_with_limit(device, staging, size, None, limit, |b| {
         bytemuck::cast_slice(b).to_vec()
     })
 }
@@ -134,7 +159,18 @@ fn map_with<T>(
     submission: Option<wgpu::SubmissionIndex>,
     take: impl FnOnce(&[u8]) -> T,
 ) -> Result<T> {
-    let limit = timeout()?;
+    map_with_limit(device, staging, size, submission, timeout()?, take)
+}
+
+/// [`map_with`], waiting at most `limit`.
+fn map_with_limit<T>(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    size: u64,
+    submission: Option<wgpu::SubmissionIndex>,
+    limit: Duration,
+    take: impl FnOnce(&[u8]) -> T,
+) -> Result<T> {
     let deadline = Instant::now() + limit;
     let timed_out = || {
         // Cancels the pending map (its callback then reports an abort, which nobody reads).

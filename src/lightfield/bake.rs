@@ -119,7 +119,8 @@ impl<L: Layout> GpuBaker<L> {
     /// Builds the pipeline with the ray-march's bindings.
     pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
         Ok(GpuBaker {
-            kernel: MarchKernel::new(device, L::BAKE_SHADER, sampling)?,
+            kernel: MarchKernel::new(device, L::BAKE_SHADER, sampling)?
+                .with_readback_limit(crate::gpu::readback::bake_timeout()?),
             sampling,
             _layout: PhantomData,
         })

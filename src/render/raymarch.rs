@@ -332,6 +332,8 @@ pub struct MarchKernel {
     kernel: Kernel,
     sampler: Option<wgpu::Sampler>,
     pub sampling: Sampling,
+    /// The readback wait, when not [`crate::gpu::readback::timeout`].
+    readback_limit: Option<std::time::Duration>,
 }
 
 impl MarchKernel {
@@ -342,7 +344,16 @@ impl MarchKernel {
             kernel: Kernel::new(device, entry_file, &march_slots(sampling), &[wgsl])?,
             sampler: (sampling == Sampling::Hardware).then(|| volume_sampler(device)),
             sampling,
+            readback_limit: None,
         })
+    }
+
+    /// This kernel with its readbacks waiting at most `limit` (instead of
+    /// [`crate::gpu::readback::timeout`]): a bake block's longer
+    /// [`crate::gpu::readback::bake_timeout`].
+    pub fn with_readback_limit(mut self, limit: std::time::Duration) -> Self {
+        self.readback_limit = Some(limit);
+        self
     }
 
     /// One dispatch over `volume` (uniform, records, output bytes, workgroups: see
@@ -356,13 +367,17 @@ impl MarchKernel {
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<Vec<f32>> {
+        let limit = match self.readback_limit {
+            Some(l) => l,
+            None => crate::gpu::readback::timeout()?,
+        };
         self.with_dispatch(
             device,
             volume,
             (uniform, records),
             out_bytes,
             groups,
-            |k, d| k.run(device, queue, d),
+            |k, d| k.run_within(device, queue, d, limit),
         )
     }
 
