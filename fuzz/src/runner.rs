@@ -26,6 +26,8 @@ pub const DEFAULT_BOUND_BYTES: usize = 256 << 20;
 #[derive(Clone, Debug)]
 pub struct Config {
     pub inputs: u64,
+    /// The index of the first input (a run can continue another: inputs `first..first+inputs`).
+    pub first: u64,
     pub seed: u64,
     /// An input still running after this long is a hang.
     pub time_limit: Duration,
@@ -47,6 +49,7 @@ impl Config {
     pub fn new(inputs: u64, seed: u64) -> Self {
         Config {
             inputs,
+            first: 0,
             seed,
             time_limit: Duration::from_secs(10),
             bound_bytes: DEFAULT_BOUND_BYTES,
@@ -257,12 +260,12 @@ fn run_locked(target: &Arc<Target>, kind: Kind, config: &Config) -> Result<Repor
     // LFDRR_FUZZ_TRACE=1 names every input before it runs (to find one that aborts).
     let trace = std::env::var("LFDRR_FUZZ_TRACE").is_ok_and(|v| v == "1");
     let t0 = Instant::now();
-    for index in 0..config.inputs {
+    for index in config.first..config.first + config.inputs {
         if config.max_duration.is_some_and(|d| t0.elapsed() > d) {
             eprintln!(
                 "{}: stopping after {} inputs (time budget)",
                 kind.name(),
-                index
+                index - config.first
             );
             break;
         }

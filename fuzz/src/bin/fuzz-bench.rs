@@ -17,6 +17,7 @@ use lfdrr_fuzz::targets::{Kind, Target};
 
 struct Args {
     inputs: u64,
+    first: u64,
     targets: Vec<Kind>,
     seed: u64,
     out: Option<PathBuf>,
@@ -28,7 +29,7 @@ struct Args {
 }
 
 fn usage() -> &'static str {
-    "fuzz-bench [--inputs N] [--target all|nifti,metaimage,dicom,store,api] [--seed S] \
+    "fuzz-bench [--inputs N] [--first INDEX] [--target all|nifti,metaimage,dicom,store,api] [--seed S] \
      [--out FILE.md] [--time-limit-s T] [--bound-mib M] [--findings DIR] [--max-minutes M per \
      target] [--replay INDEX]"
 }
@@ -36,6 +37,7 @@ fn usage() -> &'static str {
 fn parse_args() -> Result<Args> {
     let mut a = Args {
         inputs: 10_000,
+        first: 0,
         targets: Kind::ALL.to_vec(),
         seed: 0x1fd_f022,
         out: None,
@@ -63,6 +65,7 @@ fn parse_args() -> Result<Args> {
                         .collect::<Result<_>>()?
                 };
             }
+            "--first" => a.first = value()?.replace('_', "").parse()?,
             "--seed" => a.seed = value()?.parse()?,
             "--out" => a.out = Some(value()?.into()),
             "--time-limit-s" => a.time_limit_s = value()?.parse()?,
@@ -89,6 +92,7 @@ fn main() -> Result<()> {
     config.scratch = scratch.clone();
     config.findings_dir = Some(a.findings.clone());
     config.progress_every = (a.inputs / 20).max(1000);
+    config.first = a.first;
     config.max_duration = a.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0));
 
     if let Some(index) = a.replay {
