@@ -1,27 +1,14 @@
 //! The `lfdrr` binary end to end: bad input gets a clear error naming the problem and leaves
 //! nothing half-written; good input writes the files it says.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
 
-fn lfdrr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-}
+use std::path::PathBuf;
+
+use common::{lfdrr, run_status as run};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// Runs and returns (success, stderr).
-fn run(cmd: &mut Command) -> (bool, String) {
-    let out = cmd.output().expect("lfdrr runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::scratch("cli", name)
 }
 
 /// A small phantom CT written as MetaImage by the library.

@@ -5,6 +5,8 @@
 //! `LFDRR_REQUIRE_DCIODVFY=1`, so there it must run), and every plan lfdrr cannot model refused
 //! by name. The ray-march needs the GPU (lavapipe).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -14,24 +16,10 @@ use dicom_dictionary_std::{tags, uids};
 use dicom_object::{FileMetaTableBuilder, InMemDicomObject};
 use lfdrr::register::xray::read_xray;
 
-fn lfdrr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-}
+use common::{lfdrr, run_status as run};
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-clinical-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// Runs; (success, stderr).
-fn run(cmd: &mut Command) -> (bool, String) {
-    let out = cmd.output().expect("lfdrr runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::scratch("clinical", name)
 }
 
 /// A small thorax phantom as a DICOM CT series in `dir/ct`; its FrameOfReferenceUID.

@@ -281,15 +281,10 @@ fn timing_512() {
 
 // ---- the CLI ----
 
-fn lfdrr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-}
+use common::lfdrr;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-cpu-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::scratch("cpu", name)
 }
 
 /// Runs; panics with stderr on failure; returns stderr.

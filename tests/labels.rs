@@ -4,6 +4,8 @@
 //! over the detector are the structure's volume), and on the shared chest CT's own label map
 //! with its light-field twin. The ray-march and the bake need the GPU (lavapipe).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -12,24 +14,16 @@ use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::volume::{metaimage, Volume};
 
-fn lfdrr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-}
+use common::lfdrr;
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-labels-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::scratch("labels", name)
 }
 
+/// Runs; panics with its stderr when it fails.
 fn run(cmd: &mut Command) {
-    let out = cmd.output().expect("lfdrr runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (ok, err) = common::run_status(cmd);
+    assert!(ok, "{err}");
 }
 
 fn npy(path: &Path) -> Vec<f32> {

@@ -123,6 +123,9 @@ pub struct GeometryArgs {
     /// The plan's beam: its BeamNumber or its BeamName.
     #[arg(long, requires = "plan", value_name = "NUMBER|NAME")]
     beam: Option<String>,
+    /// The beam read from --plan (read once per command).
+    #[arg(skip)]
+    plan_read: std::sync::OnceLock<PlanBeam>,
 }
 
 /// Parses `A[,B]` into two numbers (B = A when absent).
@@ -201,6 +204,9 @@ impl GeometryArgs {
         let (Some(plan), Some(beam)) = (&self.plan, &self.beam) else {
             return Ok(None);
         };
+        if let Some(b) = self.plan_read.get() {
+            return Ok(Some(b.clone()));
+        }
         for (given, flag) in [
             (self.gantry.is_some(), "--gantry"),
             (self.isocenter.is_some(), "--isocenter"),
@@ -221,20 +227,25 @@ impl GeometryArgs {
             b.isocenter_mm.to_array(),
             b.sad_mm
         );
-        Ok(Some(b))
+        Ok(Some(self.plan_read.get_or_init(|| b).clone()))
     }
 
     /// Refuses a plan made on another CT than `ct` (its FrameOfReferenceUID), or for a patient
-    /// position lfdrr does not model; nothing to check without `--plan`.
-    pub fn check_plan_ct(&self, beam: Option<&PlanBeam>, ct: Option<&Path>) -> Result<()> {
+    /// position lfdrr does not model; nothing to check without `--plan`. Returns the CT's DICOM
+    /// identity (`None` for a NIfTI / MetaImage CT or none), for an RT Image to reference.
+    pub fn check_plan_ct(
+        &self,
+        beam: Option<&PlanBeam>,
+        ct: Option<&Path>,
+    ) -> Result<Option<lfdrr::clinical::CtRefs>> {
+        let refs = match ct {
+            Some(p) => lfdrr::clinical::ct_refs(p)?,
+            None => None,
+        };
         if let Some(b) = beam {
-            let refs = match ct {
-                Some(p) => lfdrr::clinical::ct_refs(p)?,
-                None => None,
-            };
             b.check_ct(refs.as_ref())?;
         }
-        Ok(())
+        Ok(refs)
     }
 
     /// As `build`, with `default_gantry` and `default_sad` where the flags are silent.

@@ -122,7 +122,12 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
     let beam = a.geometry.plan_beam()?;
-    a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
+    // The CT's DICOM identity: for the plan's checks and an RT Image's references.
+    let ct_refs = if beam.is_some() || format == lfdrr::output::ImageFormat::Dicom {
+        a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?
+    } else {
+        None
+    };
     if a.light_field.is_none() && a.device != DeviceChoice::Auto {
         anyhow::bail!("--device chooses the light-field renderer: it needs --lf");
     }
@@ -188,10 +193,6 @@ pub fn run(a: RenderArgs) -> Result<()> {
     a.quantity.quantity.apply(&mut images, a.quantity.mu_water);
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
     let written = if format == lfdrr::output::ImageFormat::Dicom {
-        let ct_refs = match &a.ct {
-            Some(p) => lfdrr::clinical::ct_refs(p)?,
-            None => None,
-        };
         let paths = if poses.len() == 1 {
             vec![a.out.clone()]
         } else {

@@ -143,7 +143,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         .or_else(|| beam.and_then(|b| b.frame_of_reference_uid.clone()))
         .unwrap_or_else(|| format!("{root}.3"));
     let (series, instance) = (format!("{root}.2"), format!("{root}.4"));
-    let now = chrono_like_now();
+    let now = now_da_tm();
     let label = match beam {
         Some(b) => format!("DRR {}", b.label()),
         None => format!("DRR G{}", ds(geo.gantry_deg)),
@@ -347,25 +347,11 @@ pub fn write_rt_image(path: &Path, data: &[f32], info: &RtImageInfo) -> Result<(
 }
 
 /// Today's date and time (UTC) as DICOM DA and TM strings.
-fn chrono_like_now() -> (String, String) {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs()) as i64;
-    let (days, rem) = (secs.div_euclid(86400), secs.rem_euclid(86400));
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days + 719468;
-    let era = z.div_euclid(146097);
-    let doe = z - era * 146097;
-    let yoe = (doe - doe / 1460 + doe / 36524 - doe / 146096) / 365;
-    let y = yoe + era * 400;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = if month <= 2 { y + 1 } else { y };
+fn now_da_tm() -> (String, String) {
+    let now = chrono::Utc::now();
     (
-        format!("{year:04}{month:02}{day:02}"),
-        format!("{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60),
+        now.format("%Y%m%d").to_string(),
+        now.format("%H%M%S").to_string(),
     )
 }
 
@@ -403,7 +389,7 @@ mod tests {
 
     #[test]
     fn civil_date_is_plausible() {
-        let (d, t) = chrono_like_now();
+        let (d, t) = now_da_tm();
         assert_eq!(d.len(), 8);
         assert!(d.as_str() >= "20250101", "{d}");
         assert_eq!(t.len(), 6);

@@ -58,3 +58,25 @@ pub fn write_attributes_with_digest(meta: &std::path::Path, json: &mut serde_jso
     json["attributes"]["attributes_digest"] = serde_json::json!(d);
     std::fs::write(meta, json.to_string()).unwrap();
 }
+
+/// The `lfdrr` binary of this build.
+pub fn lfdrr() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+}
+
+/// A fresh, empty scratch directory `lfdrr-SUITE-PID-NAME` under the temp dir.
+pub fn scratch(suite: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("lfdrr-{suite}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `cmd`: (success, stderr).
+pub fn run_status(cmd: &mut std::process::Command) -> (bool, String) {
+    let out = cmd.output().expect("lfdrr runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
