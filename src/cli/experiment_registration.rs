@@ -27,7 +27,7 @@ use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
 use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
@@ -94,6 +94,11 @@ pub struct RegistrationArgs {
     /// Ray-march step of the bakes and of the ray-march method, voxels.
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
+    /// Where the light fields are rendered (and their DRRs scored): `auto` (the native CPU
+    /// renderer when the adapter is a CPU, e.g. lavapipe), `gpu` or `cpu`. The ray-march method
+    /// always runs on the adapter.
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    lf_device: DeviceChoice,
     /// Where the fields are baked (kept and reused by a rerun).
     #[arg(long, default_value = "target/registration")]
     work_dir: PathBuf,
@@ -363,7 +368,8 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                         c.dir_step_deg, c.pos_step_mm
                     )
                 };
-                let s = FieldSession::open_with(dev, q, &path, Some(&vol), &renderers)?;
+                let s =
+                    FieldSession::open_on(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
                 let config = if reused {
                     format!("reused, config {}", s.layout_attributes["config"])
                 } else {
@@ -590,6 +596,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             full: &full,
             space: &space,
             adapter: &adapter,
+            lf_renderer: a.lf_device.resolve_for(dev).describe(),
             methods: &methods,
             rows: &rows,
             landscapes: &landscapes,
@@ -623,6 +630,7 @@ struct Context2<'a> {
     full: &'a Volume,
     space: &'a ProjectionSpace,
     adapter: &'a str,
+    lf_renderer: String,
     methods: &'a [Method],
     rows: &'a [Row],
     landscapes: &'a [Landscape],
@@ -686,7 +694,13 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     writeln!(md, "- Machine: {}; adapter: {}", machine(), c.adapter)?;
     writeln!(
         md,
-        "- Command: `lfdrr experiment registration --ct {} --downsample {} --space {} --methods {} --sample {} --pixels {} --targets {} --raymarch-targets {} --starts {} --views {} --similarity {} --photons {} --gain {} --offset {} --landscape-steps {} --seed {}`",
+        "- Light fields rendered by the {} (`--lf-device {}`), their DRRs scored where they are \
+         rendered; the ray-march on the adapter, scored there (GPU reduction).",
+        c.lf_renderer, a.lf_device
+    )?;
+    writeln!(
+        md,
+        "- Command: `lfdrr experiment registration --ct {} --downsample {} --space {} --methods {} --sample {} --pixels {} --targets {} --raymarch-targets {} --starts {} --views {} --similarity {} --photons {} --gain {} --offset {} --landscape-steps {} --seed {} --lf-device {}`",
         a.ct.display(),
         a.downsample,
         a.space,
@@ -702,7 +716,8 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         a.gain,
         a.offset,
         a.landscape_steps,
-        a.seed
+        a.seed,
+        a.lf_device
     )?;
     writeln!(
         md,

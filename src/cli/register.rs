@@ -11,7 +11,8 @@ use clap::{Args, ValueEnum};
 use super::GeometryArgs;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::gpu::GpuContext;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
@@ -62,6 +63,12 @@ pub struct RegisterArgs {
     fallback: String,
     #[arg(long, value_enum, default_value = "lightfield")]
     method: RegisterMethod,
+    /// With --lf: where the light fields are rendered and scored: `auto` (the native CPU
+    /// renderer and the CPU similarity when the GPU adapter is itself a CPU, e.g. lavapipe; the
+    /// GPU renderer and the GPU similarity otherwise; `lfdrr info` says which), `gpu` or
+    /// `cpu`. The ray-march fallback always runs on the adapter.
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    device: DeviceChoice,
     /// Ray-march step, voxels (--method raymarch and the fallback).
     #[arg(long, default_value_t = STEP_DEFAULT_VOX)]
     step: f32,
@@ -173,6 +180,10 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         "--mask given {} times for {} X-rays: none, or one per --xray",
         a.mask.len(),
         a.xray.len()
+    );
+    anyhow::ensure!(
+        a.method == RegisterMethod::Lightfield || a.device == DeviceChoice::Auto,
+        "--device chooses the light-field renderer: it needs --method lightfield"
     );
     let measure: Measure = a.similarity.parse()?;
     let init: Pose = a.init.parse().map_err(|e| anyhow::anyhow!("--init {e}"))?;
@@ -292,7 +303,19 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             .light_field
             .iter()
             .map(|f| {
-                let mut s = FieldSession::open(&c.device, &c.queue, f, ct.as_ref())?;
+                let mut s = FieldSession::open_on(
+                    &c.device,
+                    &c.queue,
+                    f,
+                    ct.as_ref(),
+                    &Renderers::default(),
+                    a.device,
+                )?;
+                tracing::info!(
+                    "{}: rendered by the {}",
+                    f.display(),
+                    s.render_device().describe()
+                );
                 s.fallback_step_vox = a.step;
                 Ok(s)
             })
