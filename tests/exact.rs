@@ -293,3 +293,120 @@ fn handedness_left_is_right_superior_is_top() {
         "superior voxel at row {r_sup} col {c_sup}"
     );
 }
+
+/// The traversal as it was before its plane crossings were computed ahead (one division per
+/// step, as the walk goes): the renderer must give the same sums, bit for bit.
+fn siddon_dividing_as_it_goes(density: &[f32], dims: [usize; 3], ray: &VoxelRay) -> f64 {
+    let Some((t_enter, t_exit)) = lfdrr::render::clip_to_box(ray.origin, ray.dir, dims) else {
+        return 0.0;
+    };
+    let (o, d) = (ray.origin, ray.dir);
+    let p = o + d * t_enter;
+    let mut idx = [0i64; 3];
+    let mut step = [0i64; 3];
+    let mut t_next = [f64::INFINITY; 3];
+    for a in 0..3 {
+        let n = dims[a] as i64;
+        let i = if d[a] < 0.0 {
+            (p[a] + 0.5).ceil() as i64 - 1
+        } else {
+            (p[a] + 0.5).floor() as i64
+        };
+        idx[a] = i.clamp(0, n - 1);
+        if d[a] > 0.0 {
+            step[a] = 1;
+            t_next[a] = (idx[a] as f64 + 0.5 - o[a]) / d[a];
+        } else if d[a] < 0.0 {
+            step[a] = -1;
+            t_next[a] = (idx[a] as f64 - 0.5 - o[a]) / d[a];
+        }
+    }
+    let [nx, ny, _] = dims;
+    let (mut t, mut acc) = (t_enter, 0.0f64);
+    loop {
+        let a = if t_next[0] <= t_next[1] && t_next[0] <= t_next[2] {
+            0
+        } else if t_next[1] <= t_next[2] {
+            1
+        } else {
+            2
+        };
+        let t_end = t_next[a].min(t_exit).max(t);
+        let v = density[idx[0] as usize + nx * (idx[1] as usize + ny * idx[2] as usize)];
+        acc += (t_end - t) * v as f64;
+        t = t_end;
+        if t >= t_exit {
+            break;
+        }
+        idx[a] += step[a];
+        if idx[a] < 0 || idx[a] >= dims[a] as i64 {
+            break;
+        }
+        t_next[a] = if step[a] > 0 {
+            (idx[a] as f64 + 0.5 - o[a]) / d[a]
+        } else {
+            (idx[a] as f64 - 0.5 - o[a]) / d[a]
+        };
+    }
+    acc * ray.mm_per_t
+}
+
+#[test]
+fn planes_computed_ahead_give_the_walks_sums_bit_for_bit() {
+    let dir = DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.25);
+    let vol = random_volume(
+        [23, 17, 11],
+        [1.3, 0.7, 2.9],
+        DVec3::new(-4.0, 7.0, 2.0),
+        DMat3::from_cols(dir.x_axis, -dir.y_axis, dir.z_axis),
+        5,
+    );
+    let density = lfdrr::render::density_of(&vol);
+    let mut planes = lfdrr::render::exact::Planes::default();
+    let mut rng = Rng(99);
+    let c = vol.box_corners_mm();
+    let lo = c.iter().fold(DVec3::INFINITY, |m, p| m.min(*p));
+    let hi = c.iter().fold(DVec3::NEG_INFINITY, |m, p| m.max(*p));
+    let point = |rng: &mut Rng, pad: f64| {
+        DVec3::new(
+            rng.range(lo.x - pad, hi.x + pad),
+            rng.range(lo.y - pad, hi.y + pad),
+            rng.range(lo.z - pad, hi.z + pad),
+        )
+    };
+    let (mut n, mut hit) = (0, 0);
+    for i in 0..20000 {
+        let a = point(&mut rng, 3.0);
+        let mut b = point(&mut rng, 3.0);
+        // Axis-parallel, in-plane and face-grazing lines too.
+        match i % 8 {
+            0 => b = DVec3::new(b.x, a.y, a.z),
+            1 => b = DVec3::new(a.x, b.y, b.z),
+            2 => {
+                let v = vol.voxel_from_world();
+                let mut pa = v.transform_point3(a);
+                let mut pb = v.transform_point3(b);
+                pa.y = 3.5;
+                pb.y = 3.5;
+                let w = v.inverse();
+                let r = VoxelRay {
+                    origin: pa,
+                    dir: pb - pa,
+                    mm_per_t: (w.transform_point3(pb) - w.transform_point3(pa)).length(),
+                };
+                let want = siddon_dividing_as_it_goes(&density, vol.dims, &r);
+                let got = lfdrr::render::exact::siddon_with(&density, vol.dims, &r, &mut planes);
+                assert_eq!(got.to_bits(), want.to_bits(), "grazing line {i}");
+                continue;
+            }
+            _ => {}
+        }
+        let r = ray(&vol, a, b);
+        let want = siddon_dividing_as_it_goes(&density, vol.dims, &r);
+        let got = lfdrr::render::exact::siddon_with(&density, vol.dims, &r, &mut planes);
+        assert_eq!(got.to_bits(), want.to_bits(), "line {i}: {got} vs {want}");
+        n += 1;
+        hit += usize::from(want > 0.0);
+    }
+    assert!(hit > n / 3, "{hit} of {n} lines cross the volume");
+}
