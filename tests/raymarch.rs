@@ -241,3 +241,117 @@ fn bad_requests_are_refused() {
         .unwrap_err();
     assert!(e.to_string().contains("limit"), "{e}");
 }
+
+/// The thorax phantom in a field of view wider than the body (air around it is -1000 HU, so
+/// density 0): a volume the occupancy grid can skip in.
+fn phantom_with_air() -> Volume {
+    Phantom::thorax()
+        .with_metal(DVec3::new(-20.0, 30.0, -10.0), 5.0)
+        .voxelize([96, 80, 40], [5.0, 5.0, 6.0], 1)
+        .unwrap()
+}
+
+#[test]
+fn skipping_on_the_cpu_is_bit_for_bit_the_full_sum() {
+    use lfdrr::render::raymarch::{
+        integrate_line, integrate_line_skipping, Occupancy, OCCUPANCY_BLOCK,
+    };
+    let vol = phantom_with_air();
+    let density = density_of(&vol);
+    let occ = Occupancy::of_density(&density, vol.dims, OCCUPANCY_BLOCK);
+    let frac = occ.occupied_fraction();
+    eprintln!("occupied fraction of the phantom's blocks: {frac:.3}");
+    assert!(
+        frac < 0.9 && frac > 0.1,
+        "the phantom has air to skip: {frac}"
+    );
+    // Every clear block's dilated neighbourhood really is 0.
+    let full = Occupancy::full(vol.dims, OCCUPANCY_BLOCK);
+    assert_eq!(full.occupied_fraction(), 1.0);
+    let mut rng = Rng(11);
+    let dims = glam::Vec3::new(vol.dims[0] as f32, vol.dims[1] as f32, vol.dims[2] as f32);
+    let (mut skipped_lines, mut nonzero) = (0, 0);
+    for i in 0..4000 {
+        // Lines between random points on a box around the volume, some axis-parallel.
+        let mut a = glam::Vec3::new(
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+        ) * 1.4
+            - 0.2;
+        let mut b = glam::Vec3::new(
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+        ) * 1.4
+            - 0.2;
+        if i % 10 == 0 {
+            b.y = a.y;
+            b.z = a.z;
+        }
+        if i % 10 == 1 {
+            a.x = b.x;
+        }
+        let origin = a * dims;
+        let dir = (b - a) * dims;
+        for step in [1.0f32, 0.5, 0.3] {
+            let want = integrate_line(&density, vol.dims, origin, dir, 2.5, step);
+            let got = integrate_line_skipping(&density, vol.dims, &occ, origin, dir, 2.5, step);
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "line {i} h={step}: {got} vs {want}"
+            );
+            let all = integrate_line_skipping(&density, vol.dims, &full, origin, dir, 2.5, step);
+            assert_eq!(all.to_bits(), want.to_bits(), "full grid, line {i}");
+            nonzero += usize::from(want > 0.0);
+        }
+        skipped_lines += 1;
+    }
+    assert!(nonzero > 3000, "most lines cross the body: {nonzero}");
+    assert_eq!(skipped_lines, 4000);
+}
+
+#[test]
+fn skipping_on_the_gpu_is_bit_for_bit_the_full_march() {
+    let ctx = gpu();
+    let vol = phantom_with_air();
+    let geo = small_geo(&vol, 64, 420.0);
+    let fans: Vec<_> = [
+        Pose::IDENTITY,
+        Pose::new([7.0, -4.0, 3.0], [12.0, -8.0, 15.0]),
+        Pose::new([-10.0, 20.0, 45.0], [-30.0, 5.0, -20.0]),
+    ]
+    .iter()
+    .map(|p| FanParams::new(&vol.voxel_from_world(), &geo.ray_fan(p)))
+    .collect();
+    for format in [TexelFormat::R32Float, TexelFormat::R16Float] {
+        let skip = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, format).unwrap();
+        let all = GpuVolume::upload_with(&ctx.device, &ctx.queue, &vol, format, false).unwrap();
+        assert!(skip.occupied_fraction < 0.9, "{}", skip.occupied_fraction);
+        assert_eq!(all.occupied_fraction, 1.0);
+        let samplings = if format == TexelFormat::R16Float {
+            vec![Sampling::Hardware]
+        } else {
+            samplings(&ctx)
+        };
+        for sampling in samplings {
+            let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
+            for step in [1.0f32, 0.5] {
+                let a = rm
+                    .render(&ctx.device, &ctx.queue, &skip, &fans, [64, 64], step)
+                    .unwrap();
+                let b = rm
+                    .render(&ctx.device, &ctx.queue, &all, &fans, [64, 64], step)
+                    .unwrap();
+                let differ = a
+                    .iter()
+                    .zip(&b)
+                    .filter(|(x, y)| x.to_bits() != y.to_bits())
+                    .count();
+                assert_eq!(differ, 0, "{format:?} {sampling:?} h={step}: pixels differ");
+                assert!(a.iter().filter(|v| **v > 0.0).count() > a.len() / 4);
+            }
+        }
+    }
+}

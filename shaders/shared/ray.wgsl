@@ -1,6 +1,8 @@
 // Line integral of the water-equivalent density along a voxel-space line.
 // CPU twin: src/render/raymarch.rs (`clip_to_box_f32`, `integrate_line`): same math, same names.
-// Needs `sample_density(p_vox)` from a SAMPLER include.
+// Needs `sample_density(p_vox)` from a SAMPLER include; skips the clear blocks of
+// shared/occupancy.wgsl (exactly: their samples are 0).
+#include "shared/occupancy.wgsl"
 
 // Clips origin + t*dir to the voxel box [-0.5, n-0.5]^3. Returns (t0, t1); t1 <= t0 means a miss.
 // Axes with dir == 0 constrain by position only (half-open box, as the exact renderer).
@@ -27,7 +29,9 @@ fn clip_to_box(origin: vec3<f32>, dir: vec3<f32>, dims: vec3<f32>) -> vec2<f32> 
 }
 
 // Midpoint rule on n equal sub-steps no longer than step_vox: every sample has the same weight,
-// so the first and last partial steps are not biased. Returns mm of water.
+// so the first and last partial steps are not biased. Returns mm of water. The leading and
+// trailing samples in clear blocks (`occupied_span`) are 0 and skipped; the others are added in
+// order, so the sum is that of every sample, bit for bit.
 fn integrate_line(origin: vec3<f32>, dir: vec3<f32>, mm_per_t: f32, dims: vec3<f32>, step_vox: f32) -> f32 {
     let span = clip_to_box(origin, dir, dims);
     if !(span.y > span.x) {
@@ -39,7 +43,8 @@ fn integrate_line(origin: vec3<f32>, dir: vec3<f32>, mm_per_t: f32, dims: vec3<f
     let p0 = origin + dir * (span.x + 0.5 * dt);
     let dp = dir * dt;
     var acc = 0.0;
-    for (var k = 0u; k < n; k = k + 1u) {
+    let span_k = occupied_span(p0, dp, n);
+    for (var k = span_k.x; k < span_k.y; k = k + 1u) {
         acc = acc + sample_density(p0 + dp * f32(k));
     }
     return acc * dt * mm_per_t;

@@ -330,17 +330,20 @@ pub fn run(a: BenchArgs) -> Result<()> {
     };
 
     // Ray-march variants, timed on the random poses.
-    let mut configs = vec![(TexelFormat::R32Float, Sampling::Manual)];
+    // (texel format, sampling, empty-space skipping): the hardware r32float path also without
+    // skipping, side by side (the same sums bit for bit, the time it saves).
+    let mut configs = vec![(TexelFormat::R32Float, Sampling::Manual, true)];
     if ctx.float32_filterable() {
-        configs.push((TexelFormat::R32Float, Sampling::Hardware));
+        configs.push((TexelFormat::R32Float, Sampling::Hardware, false));
+        configs.push((TexelFormat::R32Float, Sampling::Hardware, true));
     }
-    configs.push((TexelFormat::R16Float, Sampling::Hardware));
-    for (format, sampling) in configs {
+    configs.push((TexelFormat::R16Float, Sampling::Hardware, true));
+    for (format, sampling, skipping) in configs {
         let t = Instant::now();
         let rm = GpuRaymarcher::new(dev, sampling)?;
         let pipe_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
-        let gv = GpuVolume::upload(dev, q, &vol, format)?;
+        let gv = GpuVolume::upload_with(dev, q, &vol, format, skipping)?;
         dev.poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -355,16 +358,19 @@ pub fn run(a: BenchArgs) -> Result<()> {
             let m = measure(&projector, &geo, &poses[..n_random], &refs, false)?;
             let row = Row {
                 method: format!(
-                    "ray-march ({}, {} trilinear)",
+                    "ray-march ({}, {} trilinear{})",
                     format.name(),
-                    format!("{sampling:?}").to_lowercase()
+                    format!("{sampling:?}").to_lowercase(),
+                    if skipping { "" } else { ", no skipping" }
                 ),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
                 ms: m.ms,
                 batch_ms: None,
                 once: format!(
-                    "device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms"
+                    "device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms, \
+                     occupied blocks {:.0}%",
+                    gv.occupied_fraction * 100.0
                 ),
                 vs_rm: Some(m.vs_rm),
                 vs_exact: m.vs_exact,

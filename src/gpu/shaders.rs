@@ -21,6 +21,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/shared/params.wgsl"),
     ),
     (
+        "shared/occupancy.wgsl",
+        include_str!("../../shaders/shared/occupancy.wgsl"),
+    ),
+    (
         "shared/ray.wgsl",
         include_str!("../../shaders/shared/ray.wgsl"),
     ),

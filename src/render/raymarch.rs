@@ -137,6 +137,196 @@ pub fn integrate_line(
     acc * dt * mm_per_t
 }
 
+/// Voxels of a block of the occupancy grid, a side.
+pub const OCCUPANCY_BLOCK: u32 = 8;
+
+/// How far beyond its block a voxel still makes the block occupied: a trilinear sample inside a
+/// block reads voxels at most 1 beyond it, 1 more covers the texture unit's rounding of the
+/// sample position.
+pub const OCCUPANCY_MARGIN: usize = 2;
+
+/// Empty-space skipping (`shaders/shared/occupancy.wgsl`): one bit per block of
+/// [`OCCUPANCY_BLOCK`]³ voxels, set when a voxel within [`OCCUPANCY_MARGIN`] voxels of the block
+/// has a density above 0. Every sample inside a clear block is exactly 0, so the ray-march and
+/// the bakers skip a line's leading and trailing clear blocks without changing a bit of any line
+/// integral.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Occupancy {
+    /// Blocks along x, y, z.
+    pub grid: [u32; 3],
+    pub block: u32,
+    /// Bit `i` of word `i / 32`: block `x + gx * (y + gy * z)` is occupied.
+    pub bits: Vec<u32>,
+}
+
+impl Occupancy {
+    fn grid_of(dims: [usize; 3], block: u32) -> [u32; 3] {
+        dims.map(|d| (d as u32).div_ceil(block).max(1))
+    }
+
+    fn blocks(&self) -> usize {
+        self.grid.iter().map(|&g| g as usize).product()
+    }
+
+    /// The grid of `density` (x fastest, `dims`).
+    pub fn of_density(density: &[f32], dims: [usize; 3], block: u32) -> Self {
+        assert_eq!(
+            density.len(),
+            dims.iter().product::<usize>(),
+            "a density of dims"
+        );
+        let [nx, ny, nz] = dims;
+        // Nonzero voxels, dilated by the margin along x, then y, then z (separable max).
+        let mut m: Vec<u8> = density.iter().map(|&d| u8::from(d != 0.0)).collect();
+        let dilate = |m: &[u8], stride: usize, n: usize| -> Vec<u8> {
+            let mut out = vec![0u8; m.len()];
+            out.par_chunks_mut(nx * ny)
+                .enumerate()
+                .for_each(|(z, slice)| {
+                    for (j, o) in slice.iter_mut().enumerate() {
+                        let i = z * nx * ny + j;
+                        let c = (i / stride) % n;
+                        let lo = c.saturating_sub(OCCUPANCY_MARGIN);
+                        let hi = (c + OCCUPANCY_MARGIN).min(n - 1);
+                        let base = i - c * stride;
+                        *o = u8::from((lo..=hi).any(|q| m[base + q * stride] != 0));
+                    }
+                });
+            out
+        };
+        m = dilate(&m, 1, nx);
+        m = dilate(&m, nx, ny);
+        m = dilate(&m, nx * ny, nz);
+        let grid = Self::grid_of(dims, block);
+        let mut occ = Occupancy {
+            grid,
+            block,
+            bits: vec![0; (grid.iter().map(|&g| g as usize).product::<usize>()).div_ceil(32)],
+        };
+        let b = block as usize;
+        for z in 0..nz {
+            for y in 0..ny {
+                let row = &m[(z * ny + y) * nx..(z * ny + y + 1) * nx];
+                for (x, &v) in row.iter().enumerate() {
+                    if v != 0 {
+                        let i = x / b + grid[0] as usize * (y / b + grid[1] as usize * (z / b));
+                        occ.bits[i / 32] |= 1 << (i % 32);
+                    }
+                }
+            }
+        }
+        occ
+    }
+
+    /// Every block occupied: nothing is skipped.
+    pub fn full(dims: [usize; 3], block: u32) -> Self {
+        let grid = Self::grid_of(dims, block);
+        let n: usize = grid.iter().map(|&g| g as usize).product();
+        let mut bits = vec![u32::MAX; n.div_ceil(32)];
+        if n % 32 != 0 {
+            *bits.last_mut().expect("at least one block") = (1u32 << (n % 32)) - 1;
+        }
+        Occupancy { grid, block, bits }
+    }
+
+    /// The fraction of blocks occupied.
+    pub fn occupied_fraction(&self) -> f64 {
+        let ones: u32 = self.bits.iter().map(|w| w.count_ones()).sum();
+        ones as f64 / self.blocks() as f64
+    }
+
+    /// The storage buffer `shaders/shared/occupancy.wgsl` reads. Keep in sync with its layout.
+    pub fn words(&self) -> Vec<u32> {
+        let mut w = vec![self.grid[0], self.grid[1], self.grid[2], self.block];
+        w.extend_from_slice(&self.bits);
+        w
+    }
+
+    /// CPU twin of `occupancy_run`: for sample `k` of the line `p0 + dp * k` (of `n`), the
+    /// first sample of its block's run through `k` (at least `lo_k`), the first sample past it
+    /// (at least `k + 1`, at most `n`), and whether that block is occupied.
+    pub fn run(&self, p0: Vec3, dp: Vec3, k: u32, lo_k: u32, n: u32) -> (u32, u32, bool) {
+        let grid = [
+            self.grid[0] as i32,
+            self.grid[1] as i32,
+            self.grid[2] as i32,
+        ];
+        let bs = self.block as f32;
+        let p = p0 + dp * k as f32;
+        let q = ((p + Vec3::splat(0.5)) / bs).floor();
+        let b: [i32; 3] = std::array::from_fn(|a| (q[a] as i32).clamp(0, grid[a] - 1));
+        let idx = (b[0] + grid[0] * (b[1] + grid[1] * b[2])) as u32;
+        let occupied = self.bits[(idx >> 5) as usize] & (1u32 << (idx & 31)) != 0;
+        let (mut t_enter, mut t_exit) = (-3.0e38f32, 3.0e38f32);
+        for a in 0..3 {
+            let lo = b[a] as f32 * bs - 0.5;
+            let hi = lo + bs;
+            if dp[a] > 0.0 {
+                t_enter = t_enter.max((lo - p0[a]) / dp[a]);
+                t_exit = t_exit.min((hi - p0[a]) / dp[a]);
+            } else if dp[a] < 0.0 {
+                t_enter = t_enter.max((hi - p0[a]) / dp[a]);
+                t_exit = t_exit.min((lo - p0[a]) / dp[a]);
+            }
+        }
+        let first = t_enter.ceil().clamp(lo_k as f32, k as f32) as u32;
+        let end = (t_exit.floor() + 1.0).clamp((k + 1) as f32, n as f32) as u32;
+        (first, end, occupied)
+    }
+
+    /// CPU twin of `occupied_span`: the samples `[first, end)` of a line of `n` that may be
+    /// nonzero (the leading and trailing runs of clear blocks cut off).
+    pub fn span(&self, p0: Vec3, dp: Vec3, n: u32) -> (u32, u32) {
+        let mut first = 0;
+        while first < n {
+            let (_, end, occupied) = self.run(p0, dp, first, first, n);
+            if occupied {
+                break;
+            }
+            first = end;
+        }
+        let mut end = n;
+        while end > first {
+            let (run_first, _, occupied) = self.run(p0, dp, end - 1, first, n);
+            if occupied {
+                break;
+            }
+            end = run_first;
+        }
+        (first, end)
+    }
+}
+
+/// CPU twin of the shader's `integrate_line` as it runs, the leading and trailing clear blocks
+/// of `occ` skipped: bit for bit [`integrate_line`] (tested), which is the definition.
+pub fn integrate_line_skipping(
+    density: &[f32],
+    dims: [usize; 3],
+    occ: &Occupancy,
+    origin: Vec3,
+    dir: Vec3,
+    mm_per_t: f32,
+    step_vox: f32,
+) -> f32 {
+    let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
+    let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    if !(t1 > t0) {
+        return 0.0;
+    }
+    let len_vox = (t1 - t0) * dir.length();
+    let n = ((len_vox / step_vox).ceil() as u32).max(1);
+    let dt = (t1 - t0) / n as f32;
+    let p0 = origin + dir * (t0 + 0.5 * dt);
+    let dp = dir * dt;
+    let mut acc = 0.0f32;
+    let (first, end) = occ.span(p0, dp, n);
+    for k in first..end {
+        acc += sample_density(density, dims, p0 + dp * k as f32);
+    }
+    acc * dt * mm_per_t
+}
+
 /// CPU twin of `shaders/raymarch.wgsl` for one fan: water-equivalent mm per pixel.
 pub fn raymarch_cpu(
     density: &[f32],
@@ -198,18 +388,35 @@ impl TexelFormat {
 pub struct GpuVolume {
     pub texture: wgpu::Texture,
     pub view: wgpu::TextureView,
+    /// The occupancy grid the ray-marching stages skip clear blocks by (binding 4).
+    pub occupancy: wgpu::Buffer,
+    /// The fraction of its blocks that are occupied (1: nothing is skipped).
+    pub occupied_fraction: f64,
     pub dims: [usize; 3],
     pub format: TexelFormat,
     pub voxel_from_world: DMat4,
 }
 
 impl GpuVolume {
-    /// Uploads `vol` (densities computed here), slab by slab to bound staging memory.
+    /// Uploads `vol` (densities computed here), slab by slab to bound staging memory, with its
+    /// occupancy grid (empty-space skipping on).
     pub fn upload(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         vol: &Volume,
         format: TexelFormat,
+    ) -> Result<Self> {
+        Self::upload_with(device, queue, vol, format, true)
+    }
+
+    /// [`GpuVolume::upload`]; with `skipping` false every block is marked occupied, so the
+    /// stages sample every step (the same sums, for comparisons and timing).
+    pub fn upload_with(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        vol: &Volume,
+        format: TexelFormat,
+        skipping: bool,
     ) -> Result<Self> {
         let max3d = device.limits().max_texture_dimension_3d as usize;
         if vol.dims.iter().any(|&d| d > max3d) {
@@ -280,9 +487,21 @@ impl GpuVolume {
             );
         }
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        let occ = if skipping {
+            Occupancy::of_density(&density, vol.dims, OCCUPANCY_BLOCK)
+        } else {
+            Occupancy::full(vol.dims, OCCUPANCY_BLOCK)
+        };
+        let occupancy = crate::gpu::kernel::storage_init(
+            device,
+            "lfdrr occupancy",
+            bytemuck::cast_slice(&occ.words()),
+        );
         Ok(GpuVolume {
             texture,
             view,
+            occupancy,
+            occupied_fraction: occ.occupied_fraction(),
             dims: vol.dims,
             format,
             voxel_from_world: vol.voxel_from_world(),
@@ -297,7 +516,7 @@ pub struct GpuRaymarcher {
 }
 
 /// The bindings of every ray-marching stage (ray-march and bakers): uniform, fans/records,
-/// output, density texture, and the sampler when the texture unit filters.
+/// output, density texture, occupancy grid, and the sampler when the texture unit filters.
 pub fn march_slots(sampling: Sampling) -> Vec<Slot> {
     let hw = sampling == Sampling::Hardware;
     let mut slots = vec![
@@ -305,6 +524,7 @@ pub fn march_slots(sampling: Sampling) -> Vec<Slot> {
         Slot::Storage,
         Slot::StorageRw,
         Slot::Texture3d { filterable: hw },
+        Slot::Storage,
     ];
     if hw {
         slots.push(Slot::Sampler);
@@ -421,7 +641,7 @@ impl MarchKernel {
                     .into(),
             ));
         }
-        let mut resident = vec![Res::Texture(&volume.view)];
+        let mut resident = vec![Res::Texture(&volume.view), Res::Buffer(&volume.occupancy)];
         if let Some(s) = &self.sampler {
             resident.push(Res::Sampler(s));
         }
