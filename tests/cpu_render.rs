@@ -117,36 +117,42 @@ fn check<L: CpuLayout>(layout: &L, space: &ProjectionSpace, geo: &BeamGeometry) 
     let (mut total, mut nan) = (0, 0);
     for samples in samples_of(layout.total_samples() as usize, 11) {
         let t = samples.sample_type();
-        let cpu = CpuField::new(layout, samples.clone()).unwrap();
-        let all = cpu.render(&fans, cols, rows);
-        assert_eq!(all.len(), fans.len() * n_px);
-        for (f, fan) in fans.iter().enumerate() {
-            let twin = render_cpu(layout, &samples, fan, cols, rows);
-            let mine = &all[f * n_px..(f + 1) * n_px];
-            for (i, (a, b)) in mine.iter().zip(&twin).enumerate() {
-                let same = a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
-                assert!(
-                    same,
-                    "{} {t:?} fan {f} pixel ({}, {}): CPU renderer {a:e} ({:#010x}), twin {b:e} ({:#010x})",
-                    L::KIND,
-                    i / cols as usize,
-                    i % cols as usize,
-                    a.to_bits(),
-                    b.to_bits()
-                );
+        let twins: Vec<Vec<f32>> = fans
+            .iter()
+            .map(|fan| render_cpu(layout, &samples, fan, cols, rows))
+            .collect();
+        // Widened to f32 at load (the default) and converted per tap: the same bits.
+        for widen in [true, false] {
+            let cpu = CpuField::new_with(layout, samples.clone(), widen).unwrap();
+            let all = cpu.render(&fans, cols, rows);
+            assert_eq!(all.len(), fans.len() * n_px);
+            for (f, twin) in twins.iter().enumerate() {
+                let mine = &all[f * n_px..(f + 1) * n_px];
+                for (i, (a, b)) in mine.iter().zip(twin).enumerate() {
+                    let same = a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+                    assert!(
+                        same,
+                        "{} {t:?} widen {widen} fan {f} pixel ({}, {}): CPU renderer {a:e} ({:#010x}), twin {b:e} ({:#010x})",
+                        L::KIND,
+                        i / cols as usize,
+                        i % cols as usize,
+                        a.to_bits(),
+                        b.to_bits()
+                    );
+                }
+                total += n_px;
+                nan += twin.iter().filter(|v| v.is_nan()).count();
             }
-            total += n_px;
-            nan += twin.iter().filter(|v| v.is_nan()).count();
+            // One fan alone renders the same as within a batch.
+            let one = cpu.render(&fans[3..4], cols, rows);
+            assert_eq!(
+                one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                all[3 * n_px..4 * n_px]
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect::<Vec<_>>()
+            );
         }
-        // One fan alone renders the same as within a batch.
-        let one = cpu.render(&fans[3..4], cols, rows);
-        assert_eq!(
-            one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            all[3 * n_px..4 * n_px]
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
-        );
     }
     eprintln!(
         "{} {:?}: {total} pixels bitwise equal to the twin, {nan} of them NaN in both",

@@ -7,8 +7,10 @@
 //! `render_ray`, `window_bilinear`, `blend4`, `SampleData::fetch`), so the images are equal to
 //! the twin's bit for bit (tests/cpu_render.rs), NaN exactly where the twin's is. The speed
 //! comes from work the twin repeats and this renderer does once, never from reordered floats:
-//! - the sample type is resolved once per render (a monomorphised fetch per type, no `match`
-//!   per tap); f16 is widened inline ([`f16_to_f32`], equal to `half`'s conversion for all 65536
+//! - f16 and u16 samples are widened to f32 once, when the field is loaded (up to
+//!   [`WIDEN_MAX_BYTES`] of f32; the same values the per-tap conversion gives); beyond that the
+//!   sample type is resolved once per render (a monomorphised fetch per type, no `match` per
+//!   tap) and f16 is widened inline ([`f16_to_f32`], equal to `half`'s conversion for all 65536
 //!   patterns, tested);
 //! - `floor` inline and branch-free ([`floor_f32`], equal to `f32::floor` for all 2^32
 //!   patterns, tested; `f32::floor` is a libm call on the baseline x86-64 target);
@@ -324,8 +326,15 @@ impl CpuLayout for DppLayout {
     }
 }
 
+/// The largest f32 copy of an f16 or u16 field the CPU renderer makes (1 GiB: a 512 MiB field);
+/// larger fields are widened per tap instead.
+pub const WIDEN_MAX_BYTES: u64 = 1 << 30;
+
 /// A light field in host memory, ready for the CPU renderer: its lattice, window table and
-/// samples (in their stored type: f16 fields stay half the size of f32).
+/// samples. f16 and u16 samples are widened to f32 once, when the copy is at most
+/// [`WIDEN_MAX_BYTES`]: the values the per-tap conversion gives (`f16_to_f32`, `v * scale`),
+/// so the images are the same bit for bit, without a conversion per tap (a third of an f16
+/// render's time).
 pub struct CpuField {
     /// `"2PP"`, `"DPP"` (for names).
     pub kind: &'static str,
@@ -334,10 +343,31 @@ pub struct CpuField {
     samples: SampleData,
 }
 
+/// `samples` as f32 when they are f16 or u16 and the copy fits [`WIDEN_MAX_BYTES`]: exactly the
+/// values `F16s::at` / `U16s::at` fetch.
+fn widened(samples: SampleData) -> SampleData {
+    if samples.len() as u64 * 4 > WIDEN_MAX_BYTES {
+        return samples;
+    }
+    match samples {
+        SampleData::F16(v) => SampleData::F32(v.par_iter().map(|&h| f16_to_f32(h)).collect()),
+        SampleData::U16(v, scale) => {
+            SampleData::F32(v.par_iter().map(|&q| q as f32 * scale).collect())
+        }
+        f32s => f32s,
+    }
+}
+
 impl CpuField {
     /// The field of `layout` with `samples`; refused when the samples do not fill the layout
     /// or a window lies outside them.
     pub fn new<L: CpuLayout>(layout: &L, samples: SampleData) -> Result<Self> {
+        Self::new_with(layout, samples, true)
+    }
+
+    /// [`CpuField::new`]; with `widen` false the samples stay in their stored type and are
+    /// converted per tap (what a field beyond [`WIDEN_MAX_BYTES`] does; the same images).
+    pub fn new_with<L: CpuLayout>(layout: &L, samples: SampleData, widen: bool) -> Result<Self> {
         if samples.len() as u64 != layout.total_samples() {
             return Err(Error::param(
                 "samples",
@@ -366,7 +396,7 @@ impl CpuField {
             kind: L::KIND,
             lattice: layout.cpu_lattice().0,
             windows: layout.windows().iter().map(WindowGpu::from).collect(),
-            samples,
+            samples: if widen { widened(samples) } else { samples },
         })
     }
 
@@ -378,7 +408,7 @@ impl CpuField {
         }
     }
 
-    /// Host bytes held (window table and samples).
+    /// Host bytes held (window table and samples, widened to f32 where they were).
     pub fn host_bytes(&self) -> u64 {
         let per = self.samples.sample_type().bytes() as u64;
         (self.windows.len() * std::mem::size_of::<WindowGpu>()) as u64
