@@ -941,7 +941,7 @@ fn bake_layout<L: Layout>(
     out: &Path,
     opts: &BakeOptions,
 ) -> lfdrr::Result<BakeReport> {
-    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
+    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, gpu_volume.format);
     let baker = GpuBaker::<L>::new(&ctx.device, sampling)?;
     lfbake::bake(
         &ctx.device,
@@ -1013,7 +1013,8 @@ fn bake(
         let z_range = ct_z_range_beam(v, &frame.ct_from_beam());
         let bytes = sample_type.bytes() as u64;
         let ctx = gpu()?;
-        let gv = vol.uploaded(ctx)?;
+        // Baked from the CT in `lfdrr bake`'s default texels (not the ray-march's r32float copy).
+        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, v, lfbake::BAKE_TEXELS)?;
         match grid {
             None => {
                 let c = plan_2pp(&space, z_range, budget, bytes, &PlanOptions::default())?;

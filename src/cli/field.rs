@@ -116,8 +116,9 @@ pub struct BakeArgs {
     /// Ray-march step of the baker, voxels.
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
-    /// Texel format of the CT texture the baker samples.
-    #[arg(long, value_enum, default_value = "r32float")]
+    /// Texel format of the CT texture the baker samples: r16float (the default: a third less
+    /// bake time, the field's error unchanged; docs/performance.md) or r32float.
+    #[arg(long, value_enum, default_value = "r16float")]
     texels: TexelArg,
     /// Gantry angle of the light-field frame, degrees [default: 0].
     #[arg(long, allow_hyphen_values = true)]

@@ -17,7 +17,7 @@ use super::store::{SampleType, StoreLayout, StoreWriter};
 use crate::error::{Error, Result};
 use crate::geometry::Frame;
 use crate::gpu::shaders::Sampling;
-use crate::render::raymarch::{GpuVolume, MarchKernel};
+use crate::render::raymarch::{GpuVolume, MarchKernel, TexelFormat};
 use crate::volume::Volume;
 
 /// A block of whole rows of windows (2PP st rows, DPP direction rows) and the flat sample range
@@ -105,6 +105,12 @@ pub fn store_windows(windows: &[Window]) -> Vec<[i64; 5]> {
 pub fn voxel_from_beam_f32(vol: &Volume, ct_from_beam: &DMat4) -> Mat4 {
     (vol.voxel_from_world() * *ct_from_beam).as_mat4()
 }
+
+/// The texel format bakes sample the CT in unless told otherwise (`lfdrr bake --texels`, the
+/// Python package's `bake`): r16float keeps the field's error (the chest CT's 32 MiB 2PP field:
+/// rel L2 vs exact 7.7215e-3 against 7.7216e-3 from r32float texels, the two fields 3.3e-5
+/// apart) at two thirds of the bake time on lavapipe (docs/performance.md).
+pub const BAKE_TEXELS: TexelFormat = TexelFormat::R16Float;
 
 /// The bake pipeline of layout `L` (long-lived): a ray-marching kernel of `L::BAKE_SHADER`,
 /// dispatched once per block: x over a window's samples (64 per workgroup), y and z over the
