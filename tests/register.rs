@@ -461,6 +461,15 @@ fn the_cli_registers_a_rendered_xray_and_refuses_bad_ones_by_name() {
     }
     let (ok, err) = register(&xray, &[], &d.join("r.txt"));
     assert!(!ok && err.contains("the result is JSON"), "{err}");
+    let (ok, err) = register(
+        &xray,
+        &["--method", "raymarch", "--device", "cpu"],
+        &d.join("dev.json"),
+    );
+    assert!(
+        !ok && err.contains("--device chooses the light-field renderer"),
+        "{err}"
+    );
 
     // The same X-ray as a DICOM RT Image (16-bit with a rescale slope): its tags give the
     // detector (4 mm pitch at SID 1600 for 64 px over 160 mm at the isocenter), no flags.

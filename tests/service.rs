@@ -1434,6 +1434,8 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
         .arg(path)
         .arg("--xray")
         .arg(&xray_path)
+        // The service renders on the GPU renderer; the CLI's `auto` would pick the CPU one on
+        // a CPU adapter (same images, scores summed in another order).
         .args([
             "--pixels",
             "64",
@@ -1441,6 +1443,8 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
             "200",
             "--init",
             "0,0,0,0,0,0",
+            "--device",
+            "gpu",
             "--out",
         ])
         .arg(&out)

@@ -310,8 +310,10 @@ def test_register_is_the_cli(phantom_field, cli, tmp_path, method):
         ours = lfdrr.register(xray, ct=v, method="raymarch", init=init)
     else:
         # The field was baked from the unrounded phantom: open it without a CT.
+        # The package renders on the GPU renderer (the CLI's `auto` picks the CPU renderer on
+        # a CPU adapter: the same images, the scores summed in another order).
         run_cli(cli, "register", "--lf", field_path, "--xray", xray_path, "--pixels", "64",
-                "--init", pose_arg(init), "--out", out)
+                "--init", pose_arg(init), "--device", "gpu", "--out", out)
         ours = lfdrr.register(xray_path, fields=lfdrr.LightField.open(field_path), init=init)
     theirs = json.loads(out.read_text())
     assert set(ours) == set(theirs)
