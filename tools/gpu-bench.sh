@@ -33,24 +33,20 @@ import random, sys
 random.seed(12)
 ps = [",".join(f"{v:.3f}" for v in [random.uniform(-4, 4) for _ in range(3)] + [random.uniform(-15, 15) for _ in range(3)]) for _ in range(41)]
 open(sys.argv[1] + "/p41.txt", "w").write("\n".join(ps) + "\n"); open(sys.argv[1] + "/p1.txt", "w").write(ps[0] + "\n")' "$DIR"
-  {
-    echo
-    echo "## Whole processes (\`lfdrr render --lf $FIELD --poses\`, best of 2)"
-    echo
-    echo "| renderer | t1 (s) | t41 (s) | marginal ms / DRR |"
-    echo "|---|---:|---:|---:|"
-    for dev in gpu cpu; do
-      best1=1e9; best41=1e9
-      for r in 1 2; do
-        for n in 1 41; do
-          s=$(date +%s.%N)
-          "$BIN" render --lf "$FIELD" --poses "$DIR/p$n.txt" --device $dev --out "$DIR/o.npy" 2>/dev/null
-          t=$(echo "$(date +%s.%N) - $s" | bc)
-          if [ "$n" = 1 ]; then best1=$(echo "if ($t < $best1) $t else $best1" | bc); else best41=$(echo "if ($t < $best41) $t else $best41" | bc); fi
-        done
-      done
-      echo "| $dev | $best1 | $best41 | $(echo "scale=2; ($best41 - $best1) * 1000 / 40" | bc) |"
-    done
-  } | tee -a "$OUT"
+  python3 - "$BIN" "$FIELD" "$DIR" <<'PY' | tee -a "$OUT"
+import subprocess, sys, time
+bin_, field, d = sys.argv[1:]
+print(f"\n## Whole processes (`lfdrr render --lf {field} --poses`, best of 2)\n")
+print("| renderer | t1 (s) | t41 (s) | marginal ms / DRR |\n|---|---:|---:|---:|")
+for dev in ["gpu", "cpu"]:
+    best = {1: 1e9, 41: 1e9}
+    for _ in range(2):
+        for n in (1, 41):
+            t = time.perf_counter()
+            subprocess.run([bin_, "render", "--lf", field, "--poses", f"{d}/p{n}.txt", "--device", dev,
+                            "--out", f"{d}/o.npy"], check=True, capture_output=True)
+            best[n] = min(best[n], time.perf_counter() - t)
+    print(f"| {dev} | {best[1]:.3f} | {best[41]:.3f} | {(best[41] - best[1]) / 40 * 1e3:.2f} |")
+PY
 fi
 echo "gpu-bench: wrote $OUT in $(( $(date +%s) - t0 )) s" | tee -a "$OUT.info.txt"
