@@ -47,10 +47,18 @@ fn temp_path(path: &Path) -> PathBuf {
 
 /// Writes `bytes` atomically: a temp file beside `path`, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_parts(path, &[bytes])
+}
+
+/// [`write_atomic`] of the concatenation of `parts`, without building it in memory (an NPY
+/// header and the images' own bytes).
+pub fn write_atomic_parts(path: &Path, parts: &[&[u8]]) -> Result<()> {
     let tmp = temp_path(path);
     let res = (|| -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        for p in parts {
+            f.write_all(p)?;
+        }
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
@@ -63,6 +71,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// NPY v1.0 bytes of a float32 array of `shape` (C order).
 pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
+    let mut out = npy_header(shape);
+    out.extend_from_slice(&f32_le_bytes(data));
+    out
+}
+
+/// `data` as little-endian bytes: the slice itself on a little-endian machine.
+pub fn f32_le_bytes(data: &[f32]) -> std::borrow::Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        std::borrow::Cow::Borrowed(bytemuck::cast_slice(data))
+    } else {
+        std::borrow::Cow::Owned(data.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
+}
+
+/// The NPY v1.0 header of a float32 array of `shape` (C order), padded to 64 bytes.
+pub fn npy_header(shape: &[usize]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape_txt = if dims.len() == 1 {
         format!("({},)", dims[0])
@@ -74,13 +98,10 @@ pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
     let total = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - total % 64) % 64));
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 4);
+    let mut out = Vec::with_capacity(10 + header.len());
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
     out
 }
 
@@ -143,7 +164,9 @@ pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Resul
     }
     let bytes = match ImageFormat::from_path(path)? {
         ImageFormat::Exr => exr_bytes(data, cols, rows)?,
-        ImageFormat::Npy => npy_bytes(data, &[rows, cols]),
+        ImageFormat::Npy => {
+            return write_atomic_parts(path, &[&npy_header(&[rows, cols]), &f32_le_bytes(data)])
+        }
         ImageFormat::Png => png_bytes(data, cols, rows, None),
         ImageFormat::Dicom => return Err(Error::format(
             path,
@@ -180,7 +203,10 @@ pub fn write_stack(
     rows: usize,
 ) -> Result<Vec<PathBuf>> {
     if ImageFormat::from_path(path)? == ImageFormat::Npy {
-        write_atomic(path, &npy_bytes(images, &[n, rows, cols]))?;
+        write_atomic_parts(
+            path,
+            &[&npy_header(&[n, rows, cols]), &f32_le_bytes(images)],
+        )?;
         return Ok(vec![path.to_path_buf()]);
     }
     let written = stack_paths(path, n);
