@@ -16,7 +16,8 @@ use lfdrr::geometry::Frame;
 use lfdrr::geometry::Pose;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::layout::Slab2ppLayout;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::exact::ExactRenderer;
@@ -141,7 +142,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
         step_vox: a.step,
     };
     // No fallback here: the CT is already on the device for the ray-march row.
-    let session = FieldSession::open(dev, q, &field_path, None)?;
+    // Rendered where `lfdrr render --lf` renders it by default (the CPU renderer on a CPU adapter).
+    let session = FieldSession::open_on(
+        dev,
+        q,
+        &field_path,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Auto,
+    )?;
     let lightfield = session.projector(dev, q);
     let projectors: [(&str, &dyn Projector); 3] = [
         ("exact", &exact),
