@@ -270,21 +270,19 @@ fn skipping_on_the_cpu_is_bit_for_bit_the_full_sum() {
     assert_eq!(full.occupied_fraction(), 1.0);
     let mut rng = Rng(11);
     let dims = glam::Vec3::new(vol.dims[0] as f32, vol.dims[1] as f32, vol.dims[2] as f32);
+    let point = |rng: &mut Rng| {
+        glam::Vec3::new(
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+            rng.next_f64() as f32,
+        ) * 1.4
+            - 0.2
+    };
     let (mut skipped_lines, mut nonzero) = (0, 0);
     for i in 0..4000 {
         // Lines between random points on a box around the volume, some axis-parallel.
-        let mut a = glam::Vec3::new(
-            rng.next_f64() as f32,
-            rng.next_f64() as f32,
-            rng.next_f64() as f32,
-        ) * 1.4
-            - 0.2;
-        let mut b = glam::Vec3::new(
-            rng.next_f64() as f32,
-            rng.next_f64() as f32,
-            rng.next_f64() as f32,
-        ) * 1.4
-            - 0.2;
+        let mut a = point(&mut rng);
+        let mut b = point(&mut rng);
         if i % 10 == 0 {
             b.y = a.y;
             b.z = a.z;

@@ -28,11 +28,7 @@ FIELD=$(ls -d target/gpu-bench-fields/*2pp*"${BUDGET}"*f16*.zarr 2>/dev/null | h
 if [ -n "$FIELD" ]; then
   DIR=$(mktemp -d)
   trap 'rm -rf "$DIR"' EXIT
-  python3 -c '
-import random, sys
-random.seed(12)
-ps = [",".join(f"{v:.3f}" for v in [random.uniform(-4, 4) for _ in range(3)] + [random.uniform(-15, 15) for _ in range(3)]) for _ in range(41)]
-open(sys.argv[1] + "/p41.txt", "w").write("\n".join(ps) + "\n"); open(sys.argv[1] + "/p1.txt", "w").write(ps[0] + "\n")' "$DIR"
+  python3 tools/random_poses.py "$DIR/p" 1 41
   python3 - "$BIN" "$FIELD" "$DIR" <<'PY' | tee -a "$OUT"
 import subprocess, sys, time
 bin_, field, d = sys.argv[1:]

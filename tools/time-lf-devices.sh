@@ -8,14 +8,7 @@ set -euo pipefail
 if [ $# -eq 1 ]; then BIN=target/release/lfdrr; FIELD=$1; else BIN=$1; FIELD=$2; fi
 DIR=$(mktemp -d)
 trap 'rm -rf "$DIR"' EXIT
-python3 - "$DIR" <<'PY'
-import random, sys
-random.seed(12)
-ps = [",".join(f"{v:.3f}" for v in [random.uniform(-4, 4) for _ in range(3)]
-               + [random.uniform(-15, 15) for _ in range(3)]) for _ in range(41)]
-open(f"{sys.argv[1]}/poses41.txt", "w").write("\n".join(ps) + "\n")
-open(f"{sys.argv[1]}/poses1.txt", "w").write(ps[0] + "\n")
-PY
+python3 "$(dirname "$0")/random_poses.py" "$DIR/poses" 1 41
 for round in 1 2 3; do
   for dev in gpu cpu; do
     for n in 1 41; do

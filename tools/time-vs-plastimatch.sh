@@ -16,14 +16,7 @@ else BIN=$1; CT=$2; FIELD=$3; OUT=$4; fi
 command -v plastimatch >/dev/null || { echo "plastimatch is not installed (apt-get install plastimatch)" >&2; exit 1; }
 DIR=$(mktemp -d)
 trap 'rm -rf "$DIR"' EXIT
-python3 - "$DIR" <<'PY'
-import random, sys
-random.seed(12)
-ps = [",".join(f"{v:.3f}" for v in [random.uniform(-4, 4) for _ in range(3)]
-               + [random.uniform(-15, 15) for _ in range(3)]) for _ in range(41)]
-for n in (1, 11, 41):
-    open(f"{sys.argv[1]}/poses{n}.txt", "w").write("\n".join(ps[:n]) + "\n")
-PY
+python3 "$(dirname "$0")/random_poses.py" "$DIR/poses" 1 11 41
 # plastimatch's exact DRR misses a volume whose direction cosines are not the identity (every
 # pixel 0 for the chest CT, stored y-flipped): convert it once, outside the timing, to a MetaImage
 # with an identity direction (axes with a negative cosine flipped, the origin moved; the same

@@ -116,10 +116,11 @@ pub struct BakeArgs {
     /// Ray-march step of the baker, voxels.
     #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
     step: f32,
-    /// Texel format of the CT texture the baker samples: r16float (the default: a third less
-    /// bake time, the field's error unchanged; docs/performance.md) or r32float.
-    #[arg(long, value_enum, default_value = "r16float")]
-    texels: TexelArg,
+    /// Texel format of the CT texture the baker samples: r16float or r32float [default:
+    /// r16float (`bake::BAKE_TEXELS`): a third less bake time, the field's error unchanged;
+    /// docs/performance.md].
+    #[arg(long, value_enum)]
+    texels: Option<TexelArg>,
     /// Gantry angle of the light-field frame, degrees [default: 0].
     #[arg(long, allow_hyphen_values = true)]
     gantry: Option<f64>,
@@ -444,8 +445,9 @@ fn bake_layout<L: Layout>(
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
     let format = match a.texels {
-        TexelArg::R32float => TexelFormat::R32Float,
-        TexelArg::R16float => TexelFormat::R16Float,
+        Some(TexelArg::R32float) => TexelFormat::R32Float,
+        Some(TexelArg::R16float) => TexelFormat::R16Float,
+        None => lfdrr::lightfield::bake::BAKE_TEXELS,
     };
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;

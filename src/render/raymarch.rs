@@ -109,6 +109,28 @@ pub fn sample_density(density: &[f32], dims: [usize; 3], p: Vec3) -> f32 {
     mix(mix(x00, x10, f.y), mix(x01, x11, f.y), f.z)
 }
 
+/// The samples of the shader's `integrate_line`: the line clipped to the voxel box, split into
+/// `n` equal sub-steps of at most `step_vox`, sampled at their midpoints `p0 + dp * k`; `dt` is
+/// one sub-step in line-parameter units. `None` for a line that misses the box.
+fn line_samples(
+    origin: Vec3,
+    dir: Vec3,
+    dims: [usize; 3],
+    step_vox: f32,
+) -> Option<(Vec3, Vec3, u32, f32)> {
+    let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
+    let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
+    // Written as the shader's `!(span.y > span.x)`: a NaN span is a miss too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    if !(t1 > t0) {
+        return None;
+    }
+    let len_vox = (t1 - t0) * dir.length();
+    let n = ((len_vox / step_vox).ceil() as u32).max(1);
+    let dt = (t1 - t0) / n as f32;
+    Some((origin + dir * (t0 + 0.5 * dt), dir * dt, n, dt))
+}
+
 /// CPU twin of `integrate_line`: midpoint rule on equal sub-steps of at most `step_vox`.
 pub fn integrate_line(
     density: &[f32],
@@ -118,18 +140,9 @@ pub fn integrate_line(
     mm_per_t: f32,
     step_vox: f32,
 ) -> f32 {
-    let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
-    let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
-    // Written as the shader's `!(span.y > span.x)`: a NaN span is a miss too.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    if !(t1 > t0) {
+    let Some((p0, dp, n, dt)) = line_samples(origin, dir, dims, step_vox) else {
         return 0.0;
-    }
-    let len_vox = (t1 - t0) * dir.length();
-    let n = ((len_vox / step_vox).ceil() as u32).max(1);
-    let dt = (t1 - t0) / n as f32;
-    let p0 = origin + dir * (t0 + 0.5 * dt);
-    let dp = dir * dt;
+    };
     let mut acc = 0.0f32;
     for k in 0..n {
         acc += sample_density(density, dims, p0 + dp * k as f32);
@@ -308,17 +321,9 @@ pub fn integrate_line_skipping(
     mm_per_t: f32,
     step_vox: f32,
 ) -> f32 {
-    let dims_f = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
-    let (t0, t1) = clip_to_box_f32(origin, dir, dims_f);
-    #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    if !(t1 > t0) {
+    let Some((p0, dp, n, dt)) = line_samples(origin, dir, dims, step_vox) else {
         return 0.0;
-    }
-    let len_vox = (t1 - t0) * dir.length();
-    let n = ((len_vox / step_vox).ceil() as u32).max(1);
-    let dt = (t1 - t0) / n as f32;
-    let p0 = origin + dir * (t0 + 0.5 * dt);
-    let dp = dir * dt;
+    };
     let mut acc = 0.0f32;
     let (first, end) = occ.span(p0, dp, n);
     for k in first..end {
