@@ -216,6 +216,186 @@ pub fn write_stack(
     Ok(written)
 }
 
+/// Where a [`StackWriter`] puts its images.
+enum StackTarget {
+    /// One NPY file, streamed to its temporary file `tmp`.
+    Npy { file: std::fs::File, tmp: PathBuf },
+    /// One file per image (each written atomically).
+    Files(Vec<PathBuf>),
+}
+
+/// A stack of `n` images of `cols x rows` written while the later ones are still being
+/// rendered: a writer thread takes batches of whole images ([`StackWriter::push`]) and writes
+/// exactly what [`write_stack`] (or [`write_image`] for `n == 1`) writes: one NPY file, streamed
+/// to its temporary file with each batch flushed to disk as it arrives (`fdatasync`, so that the
+/// disk works while the next batch renders) and renamed into place once the last image is in;
+/// or one atomic file per image (`NAME_0000.EXT`, ...). An unwritable place fails at
+/// [`StackWriter::create`], before any rendering. Dropped unfinished (or after a failed write),
+/// it removes the NPY's temporary file: nothing half-written is left in place.
+pub struct StackWriter {
+    path: PathBuf,
+    tx: Option<std::sync::mpsc::SyncSender<Vec<f32>>>,
+    worker: Option<std::thread::JoinHandle<Result<Vec<PathBuf>>>>,
+    image_len: usize,
+    n: usize,
+    pushed: usize,
+}
+
+impl StackWriter {
+    /// At most this many batches wait for the writer (the renderer runs that far ahead).
+    const QUEUE: usize = 2;
+
+    /// A writer of `n >= 1` images to `path` (.npy, .exr or .png; a DICOM RT Image needs its
+    /// geometry: `clinical::rtimage`).
+    pub fn create(path: &Path, n: usize, cols: usize, rows: usize) -> Result<Self> {
+        if n == 0 || cols == 0 || rows == 0 {
+            return Err(Error::param(
+                "images",
+                format!("a stack of {n} images of {cols}x{rows} pixels is empty"),
+            ));
+        }
+        let format = ImageFormat::from_path(path)?;
+        let target = match format {
+            ImageFormat::Dicom => {
+                return Err(Error::format(
+                    path,
+                    "a DICOM RT Image needs its geometry: write it with \
+                     clinical::rtimage::write_rt_image",
+                ))
+            }
+            ImageFormat::Npy => {
+                let tmp = temp_path(path);
+                let shape: &[usize] = if n == 1 {
+                    &[rows, cols]
+                } else {
+                    &[n, rows, cols]
+                };
+                let file = std::fs::File::create(&tmp)
+                    .and_then(|mut f| f.write_all(&npy_header(shape)).map(|()| f))
+                    .map_err(|e| {
+                        let _ = std::fs::remove_file(&tmp);
+                        Error::io(path, e)
+                    })?;
+                StackTarget::Npy { file, tmp }
+            }
+            _ if n == 1 => StackTarget::Files(vec![path.to_path_buf()]),
+            _ => StackTarget::Files(stack_paths(path, n)),
+        };
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<f32>>(Self::QUEUE);
+        let image_len = cols * rows;
+        let total = n * image_len;
+        let dest = path.to_path_buf();
+        let worker = std::thread::Builder::new()
+            .name("lfdrr-writer".into())
+            .spawn(move || match target {
+                StackTarget::Npy { mut file, tmp } => {
+                    let res = (|| -> std::io::Result<()> {
+                        let mut got = 0;
+                        for batch in rx {
+                            file.write_all(&f32_le_bytes(&batch))?;
+                            file.sync_data()?;
+                            got += batch.len();
+                        }
+                        if got != total {
+                            return Err(std::io::Error::other(format!(
+                                "unfinished: {got} of {total} values"
+                            )));
+                        }
+                        file.sync_all()?;
+                        std::fs::rename(&tmp, &dest)
+                    })();
+                    match res {
+                        Ok(()) => Ok(vec![dest]),
+                        Err(e) => {
+                            let _ = std::fs::remove_file(&tmp);
+                            Err(Error::io(&dest, e))
+                        }
+                    }
+                }
+                StackTarget::Files(paths) => {
+                    let mut next = paths.iter();
+                    for batch in rx {
+                        for (img, p) in batch.chunks(image_len).zip(&mut next) {
+                            write_image(p, img, cols, rows)?;
+                        }
+                    }
+                    Ok(paths)
+                }
+            })
+            .map_err(|e| Error::io(path, e))?;
+        Ok(StackWriter {
+            path: path.to_path_buf(),
+            tx: Some(tx),
+            worker: Some(worker),
+            image_len,
+            n,
+            pushed: 0,
+        })
+    }
+
+    /// Hands the writer the next whole images (any number, in order). A write that failed
+    /// earlier is reported here.
+    pub fn push(&mut self, images: Vec<f32>) -> Result<()> {
+        let count = images.len() / self.image_len;
+        if images.len() % self.image_len != 0 || self.pushed + count > self.n {
+            return Err(Error::param(
+                "images",
+                format!(
+                    "{} values after {} of {} images of {} pixels",
+                    images.len(),
+                    self.pushed,
+                    self.n,
+                    self.image_len
+                ),
+            ));
+        }
+        let sent = self.tx.as_ref().map(|tx| tx.send(images).is_ok());
+        if sent != Some(true) {
+            // The writer stopped: its error says why.
+            self.tx = None;
+            return Err(self.join().err().unwrap_or_else(|| {
+                Error::io(&self.path, std::io::Error::other("the writer stopped"))
+            }));
+        }
+        self.pushed += count;
+        Ok(())
+    }
+
+    /// Waits for the last write and renames the file into place; the paths written.
+    pub fn finish(mut self) -> Result<Vec<PathBuf>> {
+        if self.pushed != self.n {
+            return Err(Error::param(
+                "images",
+                format!("{} of {} images given", self.pushed, self.n),
+            ));
+        }
+        self.tx = None;
+        self.join()
+    }
+
+    fn join(&mut self) -> Result<Vec<PathBuf>> {
+        match self.worker.take().map(|w| w.join()) {
+            Some(Ok(res)) => res,
+            Some(Err(_)) => Err(Error::io(
+                &self.path,
+                std::io::Error::other("the writer thread panicked"),
+            )),
+            None => Err(Error::io(
+                &self.path,
+                std::io::Error::other("the writer has finished"),
+            )),
+        }
+    }
+}
+
+impl Drop for StackWriter {
+    /// Unfinished: the writer sees the stack short and removes its temporary file.
+    fn drop(&mut self) {
+        self.tx = None;
+        let _ = self.join();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -252,6 +432,87 @@ mod tests {
             FlatSamples::F32(v) => v.clone(),
             _ => panic!("not f32"),
         }
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("lfdrr-out-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn a_streamed_stack_is_the_one_written_at_once() {
+        let d = scratch("stream");
+        let (cols, rows, n) = (5, 3, 7);
+        let images: Vec<f32> = (0..n * cols * rows)
+            .map(|v| v as f32 * 0.25 - 3.0)
+            .collect();
+        for ext in ["npy", "png", "exr"] {
+            let whole = d.join(format!("whole.{ext}"));
+            let streamed = d.join(format!("streamed.{ext}"));
+            let want = write_stack(&whole, &images, n, cols, rows).unwrap();
+            let mut w = StackWriter::create(&streamed, n, cols, rows).unwrap();
+            // Batches of 3, 3 and 1 images.
+            for batch in images.chunks(3 * cols * rows) {
+                w.push(batch.to_vec()).unwrap();
+            }
+            let got = w.finish().unwrap();
+            assert_eq!(got.len(), want.len(), "{ext}");
+            for (a, b) in want.iter().zip(&got) {
+                assert_eq!(
+                    std::fs::read(a).unwrap(),
+                    std::fs::read(b).unwrap(),
+                    "{ext}"
+                );
+            }
+            // One image: the path itself, as `write_image` writes it (a 2-D NPY).
+            let one = d.join(format!("one.{ext}"));
+            let one_whole = d.join(format!("one-whole.{ext}"));
+            write_image(&one_whole, &images[..cols * rows], cols, rows).unwrap();
+            let mut w = StackWriter::create(&one, 1, cols, rows).unwrap();
+            w.push(images[..cols * rows].to_vec()).unwrap();
+            assert_eq!(w.finish().unwrap(), vec![one.clone()]);
+            assert_eq!(
+                std::fs::read(&one).unwrap(),
+                std::fs::read(&one_whole).unwrap()
+            );
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn an_unfinished_stack_leaves_nothing() {
+        let d = scratch("unfinished");
+        let path = d.join("stack.npy");
+        let mut w = StackWriter::create(&path, 4, 2, 2).unwrap();
+        w.push(vec![1.0; 8]).unwrap();
+        // Not whole images, and more than the stack holds: refused, nothing sent.
+        assert!(w.push(vec![1.0; 3]).is_err());
+        assert!(w.push(vec![1.0; 12]).is_err());
+        let e = w.finish().unwrap_err();
+        assert!(e.to_string().contains("2 of 4 images"), "{e}");
+        assert!(names(&d).is_empty(), "{:?}", names(&d));
+        // Dropped mid-way (a render failed): no file, no temporary file.
+        let mut w = StackWriter::create(&path, 4, 2, 2).unwrap();
+        w.push(vec![1.0; 4]).unwrap();
+        drop(w);
+        assert!(names(&d).is_empty(), "{:?}", names(&d));
+        // An unwritable place fails before any image is rendered.
+        let e = StackWriter::create(&d.join("missing").join("s.npy"), 2, 2, 2)
+            .err()
+            .expect("refused");
+        assert!(e.to_string().contains("missing"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]

@@ -291,3 +291,81 @@ fn mesa_runtime_dir_noise_stays_out_of_the_output() {
         .expect("lfdrr runs");
     assert!(out.status.success());
 }
+
+/// A list of poses is rendered in batches, each written while the next renders: the files are
+/// those of one batch, byte for byte (NPY stack and one PNG per pose); a pose that cannot be
+/// rendered is refused before any work, with no file and no temporary file left.
+#[test]
+fn batched_renders_write_the_files_of_one_batch() {
+    let d = tmp("batch");
+    let ct = small_ct(&d);
+    let poses = d.join("poses.txt");
+    std::fs::write(
+        &poses,
+        "0 0 0 0 0 0\n1,-2,3,4,-5,6\n-3,2,1,0,8,-4\n2,2,-2,-6,0,3\n0,-1,4,5,5,-5\n",
+    )
+    .unwrap();
+    for ext in ["npy", "png"] {
+        let mut outputs = Vec::new();
+        for batch in ["2", "5"] {
+            let dir = d.join(format!("{ext}-{batch}"));
+            std::fs::create_dir_all(&dir).unwrap();
+            let out = dir.join(format!("s.{ext}"));
+            let (ok, err) = run(lfdrr()
+                .args(["render", "--method", "exact", "--ct"])
+                .arg(&ct)
+                .arg("--poses")
+                .arg(&poses)
+                .args(["--pixels", "24", "--batch", batch, "--out"])
+                .arg(&out));
+            assert!(ok, "{err}");
+            let mut files: Vec<_> = std::fs::read_dir(&dir)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect();
+            files.sort();
+            let bytes: Vec<(String, Vec<u8>)> = files
+                .iter()
+                .map(|f| {
+                    let name = f.file_name().unwrap().to_string_lossy().into_owned();
+                    (name, std::fs::read(f).unwrap())
+                })
+                .collect();
+            assert_eq!(
+                bytes.len(),
+                if ext == "npy" { 1 } else { 5 },
+                "{ext}: {files:?}"
+            );
+            outputs.push(bytes);
+        }
+        assert!(
+            outputs[0] == outputs[1],
+            "{ext}: batches of 2 and of 5 differ"
+        );
+    }
+    let npy = std::fs::read(d.join("npy-5").join("s.npy")).unwrap();
+    assert_eq!(npy.len(), 128 + 5 * 24 * 24 * 4);
+    // Unreadable poses and --batch 0: refused, nothing written.
+    let bad = d.join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let bad_poses = bad.join("p.txt");
+    std::fs::write(&bad_poses, "0 0 0 0 0 0\n1 2 3\n").unwrap();
+    for (poses, batch, want) in [
+        (&bad_poses, "1", "6 numbers"),
+        (&poses, "0", "--batch must be at least 1"),
+    ] {
+        let (ok, err) = run(lfdrr()
+            .args(["render", "--method", "exact", "--ct"])
+            .arg(&ct)
+            .arg("--poses")
+            .arg(poses)
+            .args(["--pixels", "24", "--batch", batch, "--out"])
+            .arg(bad.join("s.npy")));
+        assert!(!ok && err.contains(want), "{want}: {err}");
+        let left: Vec<_> = std::fs::read_dir(&bad)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("p.txt")], "{want}");
+    }
+}

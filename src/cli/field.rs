@@ -491,59 +491,85 @@ fn print_bake_report(rep: &BakeReport, out: &Path) {
     );
 }
 
-/// Renders `poses` from a light field (WEPL mm, concatenated). Poses outside the space are an
-/// error naming the bound, or are ray-marched through `ct` when `fallback` is set.
-pub fn render_field(
-    path: &Path,
-    ct: Option<&lfdrr::volume::Volume>,
-    geometry: &GeometryArgs,
-    poses: &[Pose],
+/// A light field opened for `lfdrr render`: its session (checked against the CT, uploaded or
+/// kept for the CPU renderer), the adapter it runs on, and the render geometry its metadata
+/// gives.
+pub struct FieldRender {
+    ctx: lfdrr::gpu::GpuContext,
+    session: FieldSession,
     fallback: bool,
-    step: f32,
-    device: DeviceChoice,
-) -> Result<(Vec<f32>, BeamGeometry)> {
-    if fallback && ct.is_none() {
-        anyhow::bail!("--fallback raymarch needs --ct");
-    }
-    let meta = lfdrr::lightfield::field::read_common_meta(path)?;
-    let geo = geometry.for_field(&meta)?;
-    let ctx = super::gpu()?;
-    tracing::info!("adapter: {}", ctx.adapter_line());
-    let t = Instant::now();
-    // Opened (and checked against the CT) once, then uploaded (GPU) or kept (CPU renderer).
-    let mut session = FieldSession::open_on(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        ct,
-        &Renderers::default(),
-        device,
-    )?;
-    session.fallback_step_vox = step;
-    tracing::info!(
-        "opened {} ({}, {} samples, {:.1} MiB on disk) in {:.2} s; --device {device}: {}",
-        path.display(),
-        session.meta.parameterization,
-        session.total_samples,
-        session.bytes_on_disk as f64 / 1048576.0,
-        t.elapsed().as_secs_f64(),
-        session.render_device().describe()
-    );
-    let (images, how) = session
-        .render(&ctx.device, &ctx.queue, &geo, poses, fallback)
-        .map_err(|e| match e {
+    pub geo: BeamGeometry,
+}
+
+impl FieldRender {
+    /// Opens `path` and checks every pose of `poses` before anything is rendered (an error
+    /// names the pose and the bound it violates).
+    pub fn open(
+        path: &Path,
+        ct: Option<&lfdrr::volume::Volume>,
+        geometry: &GeometryArgs,
+        poses: &[Pose],
+        fallback: bool,
+        step: f32,
+        device: DeviceChoice,
+    ) -> Result<Self> {
+        if fallback && ct.is_none() {
+            anyhow::bail!("--fallback raymarch needs --ct");
+        }
+        let meta = lfdrr::lightfield::field::read_common_meta(path)?;
+        let geo = geometry.for_field(&meta)?;
+        let ctx = super::gpu()?;
+        tracing::info!("adapter: {}", ctx.adapter_line());
+        let t = Instant::now();
+        let mut session = FieldSession::open_on(
+            &ctx.device,
+            &ctx.queue,
+            path,
+            ct,
+            &Renderers::default(),
+            device,
+        )?;
+        session.fallback_step_vox = step;
+        tracing::info!(
+            "opened {} ({}, {} samples, {:.1} MiB on disk) in {:.2} s; --device {device}: {}",
+            path.display(),
+            session.meta.parameterization,
+            session.total_samples,
+            session.bytes_on_disk as f64 / 1048576.0,
+            t.elapsed().as_secs_f64(),
+            session.render_device().describe()
+        );
+        let how = session.plan(&geo, poses, fallback).map_err(|e| match e {
             lfdrr::Error::OutsideSpace(_) if !fallback => {
                 anyhow::anyhow!("{e} (use --fallback raymarch with --ct to ray-march such poses)")
             }
             e => e.into(),
         })?;
-    for (i, h) in how.iter().enumerate() {
-        if *h == RenderedBy::RaymarchFallback {
-            tracing::warn!(
-                "pose {i} ({}) is outside the projection space: ray-marched",
-                poses[i]
-            );
+        for (i, h) in how.iter().enumerate() {
+            if *h == RenderedBy::RaymarchFallback {
+                tracing::warn!(
+                    "pose {i} ({}) is outside the projection space: ray-marched",
+                    poses[i]
+                );
+            }
         }
+        Ok(FieldRender {
+            ctx,
+            session,
+            fallback,
+            geo,
+        })
     }
-    Ok((images, geo))
+
+    /// The WEPL images of `poses` (checked by [`FieldRender::open`]), concatenated.
+    pub fn render(&self, poses: &[Pose]) -> Result<Vec<f32>> {
+        let (images, _) = self.session.render(
+            &self.ctx.device,
+            &self.ctx.queue,
+            &self.geo,
+            poses,
+            self.fallback,
+        )?;
+        Ok(images)
+    }
 }

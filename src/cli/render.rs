@@ -6,12 +6,14 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
+use super::field::FieldRender;
 use super::{GeometryArgs, LabelArgs, Method, OutputQuantity, QuantityArgs, SamplingArg, TexelArg};
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
 
 #[derive(Args)]
@@ -57,6 +59,10 @@ pub struct RenderArgs {
     /// Volume texel format of the ray-march.
     #[arg(long, value_enum, default_value = "r32float")]
     texels: TexelArg,
+    /// Images rendered per batch: each batch is written (by a thread, and flushed to disk)
+    /// while the next renders [default: about 8 MiB of images, e.g. 8 DRRs of 512²].
+    #[arg(long)]
+    batch: Option<usize>,
     /// Output: .exr (float32 `Y`), .npy (float32 rows x cols; a stack n x rows x cols for --poses),
     /// .png (16-bit windowed preview) or .dcm (DICOM RT Image, with the beam's geometry and, from
     /// a DICOM CT, its study and frame of reference). Several poses to .exr/.png/.dcm write
@@ -73,48 +79,71 @@ pub struct MarchOptions {
     pub texels: TexelArg,
 }
 
-/// Renders `poses` of `vol` with `method`, returning WEPL images (mm) concatenated.
-pub fn render_wepl(
-    vol: &Volume,
-    geo: &BeamGeometry,
-    poses: &[Pose],
-    method: Method,
-    march: MarchOptions,
-) -> Result<Vec<f32>> {
-    let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
-    match method {
-        Method::Exact => {
-            let r = ExactRenderer::new(vol);
-            Ok(fans.iter().flat_map(|f| r.render(f)).collect())
-        }
-        Method::Raymarch => {
-            let ctx = super::gpu()?;
-            tracing::info!("adapter: {}", ctx.adapter_line());
-            let format = match march.texels {
-                TexelArg::R32float => TexelFormat::R32Float,
-                TexelArg::R16float => TexelFormat::R16Float,
-            };
-            let sampling = match march.sampling {
-                SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),
-                SamplingArg::Hardware => Sampling::Hardware,
-                SamplingArg::Manual => Sampling::Manual,
-            };
-            let rm = GpuRaymarcher::new(&ctx.device, sampling)?;
-            let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
-            let params: Vec<_> = fans
-                .iter()
-                .map(|f| FanParams::new(&gv.voxel_from_world, f))
-                .collect();
-            Ok(rm.render(
-                &ctx.device,
-                &ctx.queue,
-                &gv,
-                &params,
-                [geo.detector.cols, geo.detector.rows],
-                march.step,
-            )?)
+/// A CT's ray-march, set up once (pipelines built, volume uploaded) for every batch of poses.
+struct March {
+    ctx: lfdrr::gpu::GpuContext,
+    march: GpuRaymarcher,
+    volume: GpuVolume,
+    step_vox: f32,
+}
+
+impl March {
+    fn new(vol: &Volume, options: MarchOptions) -> Result<Self> {
+        let ctx = super::gpu()?;
+        tracing::info!("adapter: {}", ctx.adapter_line());
+        let format = match options.texels {
+            TexelArg::R32float => TexelFormat::R32Float,
+            TexelArg::R16float => TexelFormat::R16Float,
+        };
+        let sampling = match options.sampling {
+            SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),
+            SamplingArg::Hardware => Sampling::Hardware,
+            SamplingArg::Manual => Sampling::Manual,
+        };
+        let march = GpuRaymarcher::new(&ctx.device, sampling)?;
+        let volume = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
+        Ok(March {
+            ctx,
+            march,
+            volume,
+            step_vox: options.step,
+        })
+    }
+
+    fn projector(&self) -> Raymarch<'_> {
+        Raymarch {
+            device: &self.ctx.device,
+            queue: &self.ctx.queue,
+            march: &self.march,
+            volume: &self.volume,
+            step_vox: self.step_vox,
         }
     }
+}
+
+/// What `lfdrr render` renders with, built once.
+enum Source {
+    Field(Box<FieldRender>),
+    Exact(ExactRenderer),
+    March(Box<March>),
+}
+
+impl Source {
+    /// WEPL images (mm) of `poses`, concatenated.
+    fn render(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
+        Ok(match self {
+            Source::Field(f) => f.render(poses)?,
+            Source::Exact(r) => r.project(geo, poses)?,
+            Source::March(m) => m.projector().project(geo, poses)?,
+        })
+    }
+}
+
+/// Images per batch: rendering goes on while the writer thread writes the previous batch (and
+/// the disk flushes it), so that a long list of poses costs little more than its rendering.
+/// About 8 MiB of f32 per batch (8 DRRs of 512²), at least one image.
+fn batch_len(pixels: usize) -> usize {
+    ((8usize << 20) / (4 * pixels.max(1))).max(1)
 }
 
 pub fn run(a: RenderArgs) -> Result<()> {
@@ -152,10 +181,9 @@ pub fn run(a: RenderArgs) -> Result<()> {
         }
         None => None,
     };
-    let t = Instant::now();
-    let (mut images, geo, what) = match &a.light_field {
+    let (source, geo, what) = match &a.light_field {
         Some(field) => {
-            let (images, geo) = super::field::render_field(
+            let f = FieldRender::open(
                 field,
                 vol.as_ref(),
                 &a.geometry,
@@ -164,59 +192,88 @@ pub fn run(a: RenderArgs) -> Result<()> {
                 a.step,
                 a.device,
             )?;
-            (images, geo, "light field".to_string())
+            let geo = f.geo;
+            (Source::Field(Box::new(f)), geo, "light field".to_string())
         }
         None => {
             let Some(vol) = vol.as_ref() else {
                 anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
             };
             let geo = a.geometry.build(vol.center_mm())?;
-            let images = render_wepl(
-                vol,
-                &geo,
-                &poses,
-                a.method,
-                MarchOptions {
-                    step: a.step,
-                    sampling: a.sampling,
-                    texels: a.texels,
-                },
-            )?;
-            (images, geo, format!("{:?}", a.method).to_lowercase())
+            let source = match a.method {
+                Method::Exact => Source::Exact(ExactRenderer::new(vol)),
+                Method::Raymarch => Source::March(Box::new(March::new(
+                    vol,
+                    MarchOptions {
+                        step: a.step,
+                        sampling: a.sampling,
+                        texels: a.texels,
+                    },
+                )?)),
+            };
+            (source, geo, format!("{:?}", a.method).to_lowercase())
         }
     };
-    tracing::info!(
-        "rendered {} DRR(s) ({what}) in {:.3} s",
-        poses.len(),
-        t.elapsed().as_secs_f64()
-    );
-    a.quantity.quantity.apply(&mut images, a.quantity.mu_water);
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
-    let written = if format == lfdrr::output::ImageFormat::Dicom {
-        let paths = if poses.len() == 1 {
-            vec![a.out.clone()]
-        } else {
-            lfdrr::output::stack_paths(&a.out, poses.len())
-        };
-        let quantity = a.quantity.quantity.name();
-        for ((p, img), pose) in paths.iter().zip(images.chunks(cols * rows)).zip(&poses) {
-            let info = lfdrr::clinical::rtimage::RtImageInfo {
-                geo: &geo,
-                pose: *pose,
-                quantity,
-                beam: beam.as_ref(),
-                ct: ct_refs.as_ref(),
-                method: &what,
-            };
-            lfdrr::clinical::rtimage::write_rt_image(p, img, &info)?;
-        }
-        paths
-    } else if poses.len() == 1 {
-        lfdrr::output::write_image(&a.out, &images, cols, rows)?;
+    // Non-DICOM output is written by a thread while later batches render; DICOM RT Images
+    // (which carry each pose) are written here after each batch.
+    let mut stack = if format == lfdrr::output::ImageFormat::Dicom {
+        None
+    } else {
+        Some(lfdrr::output::StackWriter::create(
+            &a.out,
+            poses.len(),
+            cols,
+            rows,
+        )?)
+    };
+    let dicom_paths = if poses.len() == 1 {
         vec![a.out.clone()]
     } else {
-        lfdrr::output::write_stack(&a.out, &images, poses.len(), cols, rows)?
+        lfdrr::output::stack_paths(&a.out, poses.len())
     };
+    let (mut t_render, mut t_write) = (0.0, 0.0);
+    let batch = match a.batch {
+        Some(0) => anyhow::bail!("--batch must be at least 1"),
+        Some(n) => n,
+        None => batch_len(cols * rows),
+    };
+    for (k, chunk) in poses.chunks(batch).enumerate() {
+        let t = Instant::now();
+        let mut images = source.render(&geo, chunk)?;
+        a.quantity.quantity.apply(&mut images, a.quantity.mu_water);
+        t_render += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        match stack.as_mut() {
+            Some(w) => w.push(images)?,
+            None => {
+                let quantity = a.quantity.quantity.name();
+                let paths = &dicom_paths[k * batch..];
+                for ((p, img), pose) in paths.iter().zip(images.chunks(cols * rows)).zip(chunk) {
+                    let info = lfdrr::clinical::rtimage::RtImageInfo {
+                        geo: &geo,
+                        pose: *pose,
+                        quantity,
+                        beam: beam.as_ref(),
+                        ct: ct_refs.as_ref(),
+                        method: &what,
+                    };
+                    lfdrr::clinical::rtimage::write_rt_image(p, img, &info)?;
+                }
+            }
+        }
+        t_write += t.elapsed().as_secs_f64();
+    }
+    let t = Instant::now();
+    let written = match stack {
+        Some(w) => w.finish()?,
+        None => dicom_paths,
+    };
+    t_write += t.elapsed().as_secs_f64();
+    tracing::info!(
+        "rendered {} DRR(s) ({what}) in {t_render:.3} s; waited {t_write:.3} s for the output",
+        poses.len()
+    );
     for w in &written {
         println!("{}", w.display());
     }
