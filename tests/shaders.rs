@@ -94,11 +94,18 @@ macro_rules! check_mirror {
 
 #[test]
 fn every_host_mirror_matches_naga_layout() {
+    use lfdrr::gpu::profile::FloorParams;
     use lfdrr::lightfield::layout::dpp::DppParams;
     use lfdrr::lightfield::layout::two_plane::SlabParams;
     use lfdrr::lightfield::layout::{BakeHeader, FanBeam, RenderHeader, WindowGpu};
     use lfdrr::register::similarity::SimParams;
     use lfdrr::render::raymarch::{FanParams, MarchParams};
+    check_mirror!(
+        "floor.wgsl",
+        "FloorParams",
+        FloorParams,
+        [n_words, n_threads, _pad0, _pad1]
+    );
     check_mirror!(
         "similarity.wgsl",
         "SimParams",

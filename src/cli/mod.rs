@@ -5,6 +5,7 @@ mod demo;
 mod experiment;
 mod experiment_registration;
 mod field;
+mod profile;
 mod register;
 mod render;
 mod serve;
@@ -49,6 +50,8 @@ enum Command {
     Register(register::RegisterArgs),
     /// Speed against error: every method on a CT at the reference geometry; writes a table.
     Bench(bench::BenchArgs),
+    /// Where the time goes: per-dispatch setup, submission, GPU time and readback of every stage.
+    Profile(profile::ProfileArgs),
     /// Describe a projection space (built-in `reference`, `quality-test`, or a TOML file).
     Space(field::SpaceArgs),
     /// Plan a 2PP light field: plane positions and steps minimising eps1 under a memory budget.
@@ -477,6 +480,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => render::run(a),
         Command::Register(a) => register::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Profile(a) => profile::run(a),
         Command::Space(a) => field::space(a),
         Command::Bake(a) => field::bake(a),
         Command::Experiment(a) => experiment::run(a),

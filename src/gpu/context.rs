@@ -82,7 +82,9 @@ impl GpuContext {
                 .map_err(|e| Error::Gpu(format!("no suitable adapter: {e}")))?,
         };
         let info = adapter.get_info();
-        let features = adapter.features() & wgpu::Features::FLOAT32_FILTERABLE;
+        // TIMESTAMP_QUERY only serves `lfdrr profile` (gpu/profile.rs); off otherwise.
+        let features = adapter.features()
+            & (wgpu::Features::FLOAT32_FILTERABLE | wgpu::Features::TIMESTAMP_QUERY);
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("lfdrr"),

@@ -13,6 +13,7 @@ use std::sync::Mutex;
 use wgpu::util::DeviceExt;
 
 use super::context::with_validation;
+use super::profile;
 use super::readback;
 use super::shaders;
 use crate::error::{Error, Result};
@@ -260,9 +261,14 @@ impl Kernel {
         if d.out_bytes == 0 {
             return Ok(Vec::new());
         }
-        let (_, staging) = self.submit(device, queue, d, true)?;
+        let (_, staging, timing) = self.submit(device, queue, d, true)?;
         let staging = staging.expect("a staging buffer when reading back");
-        readback::map_and_read_within(device, &staging, d.out_bytes, limit)
+        let t = std::time::Instant::now();
+        let out = readback::map_and_read_within(device, &staging, d.out_bytes, limit)?;
+        if let Some(timing) = timing {
+            timing.record(device, Some(t.elapsed().as_secs_f64()))?;
+        }
+        Ok(out)
     }
 
     /// Runs one [`Dispatch`] and leaves its output on the device: the returned buffer (pooled,
@@ -278,17 +284,24 @@ impl Kernel {
         if d.out_bytes == 0 {
             return Err(Error::param("pixels", "an empty output"));
         }
-        Ok(self.submit(device, queue, d, false)?.0)
+        let (out, _, timing) = self.submit(device, queue, d, false)?;
+        if let Some(timing) = timing {
+            timing.record(device, None)?;
+        }
+        Ok(out)
     }
 
-    /// Checks, binds, dispatches and (with `readback`) copies the output to a staging buffer.
+    /// Checks, binds, dispatches and (with `readback`) copies the output to a staging buffer;
+    /// while profiling, also times the setup and submission and the pass on the GPU.
     fn submit(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         d: &Dispatch,
         readback: bool,
-    ) -> Result<(wgpu::Buffer, Option<wgpu::Buffer>)> {
+    ) -> Result<(wgpu::Buffer, Option<wgpu::Buffer>, Option<Timing>)> {
+        let t0 = std::time::Instant::now();
+        let profiling = profile::enabled();
         let Dispatch {
             variant,
             uniform,
@@ -357,18 +370,59 @@ impl Kernel {
             let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some(&self.label),
             });
+            let timer = profiling
+                .then(|| profile::PassTimer::new(device, queue))
+                .flatten();
             {
-                let mut pass = enc.begin_compute_pass(&Default::default());
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: None,
+                    timestamp_writes: timer.as_ref().map(|t| t.writes()),
+                });
                 pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &bind, &[]);
                 pass.dispatch_workgroups(groups[0].max(1), groups[1].max(1), groups[2].max(1));
             }
+            if let Some(timer) = &timer {
+                timer.resolve(&mut enc);
+            }
             if let Some(staging) = &staging {
                 enc.copy_buffer_to_buffer(&out, 0, staging, 0, out_bytes);
             }
+            let t1 = std::time::Instant::now();
             queue.submit([enc.finish()]);
-            (out, staging)
+            let timing = profiling.then(|| Timing {
+                stage: self.label.clone(),
+                setup_s: (t1 - t0).as_secs_f64(),
+                submit_s: t1.elapsed().as_secs_f64(),
+                timer,
+            });
+            (out, staging, timing)
         })
+    }
+}
+
+/// A profiled dispatch's host timings and its pass timer, recorded once its output is read.
+struct Timing {
+    stage: String,
+    setup_s: f64,
+    submit_s: f64,
+    timer: Option<profile::PassTimer>,
+}
+
+impl Timing {
+    fn record(self, device: &wgpu::Device, wait_s: Option<f64>) -> Result<()> {
+        let gpu_s = match &self.timer {
+            Some(t) => Some(t.seconds(device)?),
+            None => None,
+        };
+        profile::record(profile::DispatchTiming {
+            stage: self.stage,
+            setup_s: self.setup_s,
+            submit_s: self.submit_s,
+            wait_s,
+            gpu_s,
+        });
+        Ok(())
     }
 }
 

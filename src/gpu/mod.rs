@@ -4,6 +4,7 @@
 
 pub mod context;
 pub mod kernel;
+pub mod profile;
 pub mod readback;
 pub mod shaders;
 

@@ -7,6 +7,7 @@ use crate::error::{Error, Result};
 /// Every WGSL file in `shaders/`, by path relative to it.
 pub const SOURCES: &[(&str, &str)] = &[
     ("raymarch.wgsl", include_str!("../../shaders/raymarch.wgsl")),
+    ("floor.wgsl", include_str!("../../shaders/floor.wgsl")),
     ("bake_2pp.wgsl", include_str!("../../shaders/bake_2pp.wgsl")),
     (
         "render_2pp.wgsl",
