@@ -2,7 +2,9 @@
 //! twin, on fields whose samples encode their own index: even and odd samples (the low and high
 //! halves of a 16-bit word) hold values far apart, so swapped halves, a wrong page or word index,
 //! or a dropped u16 scale would change the image by far more than the tolerance. Both
-//! parameterizations, several poses; absolute errors and sums, not correlation.
+//! parameterizations, several poses; absolute errors and sums, not correlation. The one-page
+//! fetch (the render pipelines' variant for a field of one page) and the 8-page one give the
+//! same images bit for bit.
 
 mod common;
 
@@ -40,6 +42,8 @@ fn samples_of(n: usize) -> [SampleData; 3] {
 /// 1e-4 between samples 2000 apart moves a pixel by 0.2.
 fn check<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, geo: &BeamGeometry, tol: f32) {
     let renderer = FieldRenderer::new::<L>(&ctx.device).unwrap();
+    // The 8-page fetch (a field of several pages) on the same one-page fields.
+    let paged = FieldRenderer::new::<L>(&ctx.device).unwrap().always_paged();
     let poses = [
         Pose::IDENTITY,
         Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]),
@@ -54,6 +58,15 @@ fn check<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, geo: &BeamGeometry
                 .unwrap();
             let c = render_cpu(layout, &data, &fan, 40, 40);
             let what = format!("{} {:?} at {pose}", L::KIND, data.sample_type());
+            let g8 = paged
+                .render(&ctx.device, &ctx.queue, &gfield, &[fan], 40, 40)
+                .unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&g),
+                bits(&g8),
+                "{what}: one-page and 8-page fetches differ"
+            );
             assert!(g.iter().all(|v| v.is_finite()), "{what}: NaN on the GPU");
             assert!(c.iter().all(|v| v.is_finite()), "{what}: NaN on the CPU");
             let max_abs = g

@@ -15,13 +15,20 @@ fn entries() -> Vec<&'static str> {
 #[test]
 fn every_shader_validates_in_every_variant() {
     assert!(!entries().is_empty());
-    let (samplers, samples) = (VARIANTS[0].1, VARIANTS[1].1);
+    let (samplers, samples, pages) = (VARIANTS[0].1, VARIANTS[1].1, VARIANTS[2].1);
+    assert_eq!(VARIANTS[2].0, "shared/pages.wgsl");
     for entry in entries() {
         for sampler in samplers {
             for sample in samples {
-                let subs = [("SAMPLER", *sampler), ("SAMPLES", *sample)];
-                let wgsl = compose_with(entry, &subs).unwrap();
-                validate(entry, &wgsl).unwrap_or_else(|e| panic!("{entry} {subs:?}: {e}"));
+                for page in pages {
+                    let subs = [
+                        ("SAMPLER", *sampler),
+                        ("SAMPLES", *sample),
+                        ("shared/pages.wgsl", *page),
+                    ];
+                    let wgsl = compose_with(entry, &subs).unwrap();
+                    validate(entry, &wgsl).unwrap_or_else(|e| panic!("{entry} {subs:?}: {e}"));
+                }
             }
         }
     }

@@ -3,7 +3,8 @@
 # adapter, bakes a 2PP light field of the CT (128 MiB of f16 samples unless BUDGET says otherwise)
 # and writes `lfdrr bench`'s speed-against-error table for whatever adapter wgpu finds (exact,
 # ray-march h = 1 and 0.5, the field on the GPU renderer and on the CPU renderer, one pose per
-# submission and all poses batched), then times whole processes as a user would (1 and 41 poses).
+# submission and all poses batched), profiles each stage (`lfdrr profile`: OUT-profile.md), then
+# times whole processes as a user would (1 and 41 poses).
 # Sized for under 8 minutes on a 16-core machine with an H100-class GPU (cold build ~3 min).
 #   tools/gpu-bench.sh [CT] [OUT.md]        (defaults: ../shared/data/chest_ct.nii.gz, docs/bench-gpu.md)
 #   BUDGET=4MiB POSES=3 tools/gpu-bench.sh ...   (a quick check of the script on a software adapter)
@@ -26,6 +27,10 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>
 # Whole processes: the field the bench baked, 1 and 41 poses, each renderer, best of 2.
 FIELD=$(ls -d target/gpu-bench-fields/*2pp*"${BUDGET}"*f16*.zarr 2>/dev/null | head -1 || true)
 if [ -n "$FIELD" ]; then
+  # Where each stage's time goes on this adapter (per-dispatch setup, submission, GPU time from
+  # timestamp queries, readback), rendering the bench's field.
+  "$BIN" profile --ct "$CT" --lf "$FIELD" --poses 8 --repeat 3 --bake-out target/gpu-bench-fields/profile.zarr \
+    --out "${OUT%.md}-profile.md" >/dev/null
   DIR=$(mktemp -d)
   trap 'rm -rf "$DIR"' EXIT
   python3 tools/random_poses.py "$DIR/p" 1 41

@@ -8,7 +8,7 @@
 //! (fans, window records), 2 the f32 output; bindings from 3 on are the stage's resident
 //! resources (the density texture and its sampler, a light field's windows and pages).
 
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
 
 use wgpu::util::DeviceExt;
 
@@ -165,19 +165,22 @@ pub struct Dispatch<'a> {
     pub groups: [u32; 3],
 }
 
-/// One compute stage: its bind-group layout (from its slots), one pipeline per shader variant,
+/// One compute stage: its bind-group layout (from its slots), one pipeline per shader variant
+/// (each compiled on its first dispatch: a field of one sample type never pays for the others),
 /// and a pool of output/staging buffers.
 pub struct Kernel {
     label: String,
     slots: Vec<Slot>,
     layout: wgpu::BindGroupLayout,
-    pipelines: Vec<wgpu::ComputePipeline>,
+    pipeline_layout: wgpu::PipelineLayout,
+    sources: Vec<String>,
+    pipelines: Vec<OnceLock<wgpu::ComputePipeline>>,
     pool: Mutex<Pool>,
 }
 
 impl Kernel {
-    /// Builds one pipeline (entry point `main`) per composed WGSL source in `variants`; slot
-    /// `i` is binding `i` of group 0.
+    /// One pipeline (entry point `main`) per composed WGSL source in `variants`, built on its
+    /// first dispatch; slot `i` is binding `i` of group 0.
     pub fn new(
         device: &wgpu::Device,
         label: &str,
@@ -209,28 +212,37 @@ impl Kernel {
                 bind_group_layouts: &[Some(&layout)],
                 immediate_size: 0,
             });
-            let pipelines = variants
-                .iter()
-                .map(|wgsl| {
-                    let module = shaders::create_module(device, label, wgsl);
-                    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                        label: Some(label),
-                        layout: Some(&pl),
-                        module: &module,
-                        entry_point: Some("main"),
-                        compilation_options: Default::default(),
-                        cache: None,
-                    })
-                })
-                .collect();
             Kernel {
                 label: label.to_string(),
                 slots: slots.to_vec(),
                 layout,
-                pipelines,
+                pipeline_layout: pl,
+                sources: variants.to_vec(),
+                pipelines: variants.iter().map(|_| OnceLock::new()).collect(),
                 pool: Mutex::new(Pool::default()),
             }
         })
+    }
+
+    /// Pipeline `variant`, compiled now if this is its first use.
+    fn pipeline(&self, device: &wgpu::Device, variant: usize) -> Result<&wgpu::ComputePipeline> {
+        let cell = &self.pipelines[variant];
+        if let Some(p) = cell.get() {
+            return Ok(p);
+        }
+        let p = with_validation(device, &self.label, || {
+            let module = shaders::create_module(device, &self.label, &self.sources[variant]);
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&self.label),
+                layout: Some(&self.pipeline_layout),
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        })?;
+        // Another thread may have built it meanwhile: either is the same pipeline.
+        Ok(cell.get_or_init(|| p))
     }
 
     /// The stage's name (its shader file).
@@ -323,7 +335,7 @@ impl Kernel {
             "{}: resources do not match the declared slots",
             self.label
         );
-        let pipeline = &self.pipelines[variant];
+        let pipeline = self.pipeline(device, variant)?;
         let mut pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
         with_validation(device, &self.label, || {
             let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {

@@ -71,6 +71,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/shared/pages.wgsl"),
     ),
     (
+        "shared/pages_one.wgsl",
+        include_str!("../../shaders/shared/pages_one.wgsl"),
+    ),
+    (
         "shared/render_lf.wgsl",
         include_str!("../../shaders/shared/render_lf.wgsl"),
     ),
@@ -159,6 +163,11 @@ pub const VARIANTS: &[(&str, &[&str])] = &[
             "shared/samples_f16.wgsl",
             "shared/samples_u16.wgsl",
         ],
+    ),
+    // A field in one page: the render pipelines substitute the file itself.
+    (
+        "shared/pages.wgsl",
+        &["shared/pages.wgsl", "shared/pages_one.wgsl"],
     ),
 ];
 

@@ -140,6 +140,8 @@ pub struct FieldRenderer {
     shader: &'static str,
     kernel: Kernel,
     dummy: wgpu::Buffer,
+    /// Always the 8-page fetch, even for a field of one page (tests compare the variants).
+    paged: bool,
 }
 
 impl FieldRenderer {
@@ -148,13 +150,25 @@ impl FieldRenderer {
         Self::for_shader(device, L::RENDER_SHADER)
     }
 
-    /// Builds the pipelines of the render shader `shader` for every sample type.
+    /// The pipelines of the render shader `shader` for every sample type, each for a field of
+    /// several pages and for one of a single page (no switch per tap: `shared/pages_one.wgsl`);
+    /// each built on its first use.
     pub fn for_shader(device: &wgpu::Device, shader: &'static str) -> Result<Self> {
         let mut slots = vec![Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
         slots.extend((0..MAX_PAGES).map(|_| Slot::Storage));
         let variants = SAMPLE_TYPES
             .iter()
-            .map(|t| shaders::compose_with(shader, &[("SAMPLES", samples_include(*t))]))
+            .flat_map(|t| {
+                ["shared/pages.wgsl", "shared/pages_one.wgsl"].map(|pages| {
+                    shaders::compose_with(
+                        shader,
+                        &[
+                            ("SAMPLES", samples_include(*t)),
+                            ("shared/pages.wgsl", pages),
+                        ],
+                    )
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
         let kernel = Kernel::new(device, shader, &slots, &variants)?;
         let dummy = storage_init(device, "lfdrr unused page", &[0u8; 16]);
@@ -162,7 +176,16 @@ impl FieldRenderer {
             shader,
             kernel,
             dummy,
+            paged: false,
         })
+    }
+
+    /// This renderer with the 8-page fetch for every field (`shared/pages.wgsl`'s switch, what
+    /// a field of several pages runs), so that tests can run it on small fields: the same
+    /// images as the one-page variant, bit for bit.
+    pub fn always_paged(mut self) -> Self {
+        self.paged = true;
+        self
     }
 
     /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. Output chunked to
@@ -237,10 +260,11 @@ impl FieldRenderer {
         rows: u32,
         then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
     ) -> Result<R> {
-        let variant = SAMPLE_TYPES
+        let variant = 2 * SAMPLE_TYPES
             .iter()
             .position(|t| *t == field.sample_type)
-            .expect("a pipeline per sample type");
+            .expect("a pipeline per sample type")
+            + usize::from(field.pages.len() == 1 && !self.paged);
         let mut resident = vec![Res::Buffer(&field.windows)];
         for p in 0..MAX_PAGES as usize {
             resident.push(Res::Buffer(field.pages.get(p).unwrap_or(&self.dummy)));
