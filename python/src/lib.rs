@@ -36,7 +36,7 @@ use lfdrr::lightfield::field::{check_request_in, AnyField, CommonMeta};
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, plan_dpp, DppPlanOptions, PlanOptions};
 use lfdrr::lightfield::render::Renderers;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::physics::Quantity;
 use lfdrr::render::exact::ExactRenderer;
@@ -756,7 +756,8 @@ fn render<'py>(
 // ---------------------------------------------------------------------------------------------
 // Light fields.
 
-/// A baked light field (a Zarr store of `lfdrr bake`) resident on the device.
+/// A baked light field (a Zarr store of `lfdrr bake`), resident where it is rendered: on the
+/// device for the GPU renderer, in host memory for the CPU renderer.
 #[pyclass(frozen, module = "lfdrr")]
 struct LightField {
     session: FieldSession,
@@ -769,11 +770,20 @@ struct LightField {
 
 #[pymethods]
 impl LightField {
-    /// Opens a light field and uploads it. With `ct` (a `Volume` or a path), checks the field was
-    /// baked from that CT and keeps it for `fallback="raymarch"`.
+    /// Opens a light field for the renderer `device` chooses (as `lfdrr render --device`):
+    /// "auto" (the CPU renderer when the GPU adapter is itself a CPU, e.g. lavapipe; the GPU
+    /// otherwise), "gpu" (uploaded, the WGSL renderer) or "cpu" (in host memory, the native CPU
+    /// renderer). With `ct` (a `Volume` or a path), checks the field was baked from that CT and
+    /// keeps it for `fallback="raymarch"`.
     #[staticmethod]
-    #[pyo3(signature = (path, ct=None))]
-    fn open(py: Python<'_>, path: PathBuf, ct: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+    #[pyo3(signature = (path, ct=None, device="auto"))]
+    fn open(
+        py: Python<'_>,
+        path: PathBuf,
+        ct: Option<&Bound<'_, PyAny>>,
+        device: &str,
+    ) -> PyResult<Self> {
+        let choice: DeviceChoice = device.parse().map_err(to_py)?;
         if !path.exists() {
             return Err(PyFileNotFoundError::new_err(format!(
                 "{}: no such light field (bake one with lfdrr.bake)",
@@ -788,12 +798,13 @@ impl LightField {
                 // Checked against the CT here, so the session does not hash it again.
                 let field = AnyField::open(&path, vol)?;
                 let estimate = lfdrr::lightfield::field::eps1_estimate(&field);
-                let session = FieldSession::of_checked_field(
+                let session = FieldSession::of_checked_field_on(
                     &ctx.device,
                     &ctx.queue,
                     field,
                     vol,
                     renderers(),
+                    choice,
                 )?;
                 Ok((session, estimate))
             })
@@ -887,6 +898,13 @@ impl LightField {
             obj.insert("path".into(), self.path.display().to_string().into());
             obj.insert("bytes_on_disk".into(), s.bytes_on_disk.into());
             obj.insert("device_bytes".into(), s.device_bytes().into());
+            obj.insert("host_bytes".into(), s.host_bytes().into());
+            let (device, renderer) = match s.render_device() {
+                RenderDevice::Gpu => ("gpu", RenderDevice::Gpu.describe()),
+                RenderDevice::Cpu => ("cpu", RenderDevice::Cpu.describe()),
+            };
+            obj.insert("device".into(), device.into());
+            obj.insert("renderer".into(), renderer.into());
             obj.insert("total_samples".into(), s.total_samples.into());
             obj.insert("has_ct".into(), s.has_ct().into());
             obj.insert("error_estimate".into(), self.error_estimate.clone().into());
@@ -1038,7 +1056,7 @@ fn bake(
     })
     .map_err(to_py)?;
     let ct_any = vol_obj.into_bound(py).into_any();
-    LightField::open(py, out, Some(&ct_any))
+    LightField::open(py, out, Some(&ct_any), "auto")
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -130,12 +130,39 @@ def test_bake_open_render_against_the_ray_march(phantom_field, cli, tmp_path):
     assert np.array_equal(again.render(poses, g), a)
     assert not again.info["has_ct"]
     out = tmp_path / "lf.npy"
-    # The CLI's --device auto would take the CPU renderer on a CPU adapter; Python renders on
-    # the GPU (bitwise the same 2PP images on lavapipe, but compare like with like).
+    # Both choose the renderer as "auto" does (the CPU renderer on a CPU adapter).
     run_cli(cli, "render", "--lf", path, "--pose", pose_arg(poses[1]), "--pixels", "64",
-            "--device", "gpu", "--out", out)
+            "--out", out)
     assert np.array_equal(np.load(out), a[1])
     assert lf.last_render_seconds > 0
+
+
+def test_the_renderer_is_chosen_as_the_cli_chooses_it(phantom_field, cli, tmp_path):
+    vol, lf, path = phantom_field
+    g = lfdrr.Geometry(pixels=48)
+    poses = np.array([[0, 0, 0, 0, 0, 0], [3, -2, 1, 5, -4, 2], [-4, 3, 2, -9, 6, 4]])
+    adapter_is_cpu = "(Cpu," in lfdrr.adapter()
+    assert lf.info["device"] == ("cpu" if adapter_is_cpu else "gpu")
+    images = {}
+    for device in ["gpu", "cpu"]:
+        f = lfdrr.LightField.open(path, device=device)
+        info = f.info
+        assert info["device"] == device and device.upper() in info["renderer"], info
+        assert (info["device_bytes"] > 0) == (device == "gpu"), info
+        assert (info["host_bytes"] > 0) == (device == "cpu"), info
+        images[device] = f.render(poses, g)
+        # Bitwise the CLI's images with the same --device.
+        out = tmp_path / f"{device}.npy"
+        np.savetxt(tmp_path / "p.txt", poses, delimiter=",")
+        run_cli(cli, "render", "--lf", path, "--poses", tmp_path / "p.txt", "--pixels", "48",
+                "--device", device, "--out", out)
+        assert np.array_equal(np.load(out), images[device]), device
+    # The two renderers agree (the CPU renderer is the GPU renderer's CPU twin bit for bit; the
+    # WGSL's plane crossings may round differently in the last bit).
+    d = images["cpu"] - images["gpu"]
+    assert np.abs(d).max() <= 1e-3 * np.abs(images["gpu"]).max(), np.abs(d).max()
+    with pytest.raises(ValueError, match="one of auto, gpu, cpu"):
+        lfdrr.LightField.open(path, device="tpu")
 
 
 def test_outside_the_space(phantom_field):
@@ -309,11 +336,10 @@ def test_register_is_the_cli(phantom_field, cli, tmp_path, method):
                 "--pixels", "64", "--init", pose_arg(init), "--out", out)
         ours = lfdrr.register(xray, ct=v, method="raymarch", init=init)
     else:
-        # The field was baked from the unrounded phantom: open it without a CT.
-        # The package renders on the GPU renderer (the CLI's `auto` picks the CPU renderer on
-        # a CPU adapter: the same images, the scores summed in another order).
+        # The field was baked from the unrounded phantom: open it without a CT. Both choose
+        # the renderer as "auto" does (on a CPU adapter the CPU renderer, scored on the host).
         run_cli(cli, "register", "--lf", field_path, "--xray", xray_path, "--pixels", "64",
-                "--init", pose_arg(init), "--device", "gpu", "--out", out)
+                "--init", pose_arg(init), "--out", out)
         ours = lfdrr.register(xray_path, fields=lfdrr.LightField.open(field_path), init=init)
     theirs = json.loads(out.read_text())
     assert set(ours) == set(theirs)

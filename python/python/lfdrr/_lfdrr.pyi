@@ -143,12 +143,20 @@ def render(
     """
 
 class LightField:
-    """A baked light field (the Zarr store of ``lfdrr bake``), resident on the device."""
+    """A baked light field (the Zarr store of ``lfdrr bake``), resident where it is rendered: on
+    the device (GPU renderer) or in host memory (CPU renderer)."""
 
     @staticmethod
-    def open(path: PathLike, ct: Optional[Union[Volume, PathLike]] = None) -> "LightField":
-        """Opens and uploads a field; with ``ct``, checks it was baked from that CT (by content
-        hash) and keeps the CT for ``fallback="raymarch"``."""
+    def open(
+        path: PathLike,
+        ct: Optional[Union[Volume, PathLike]] = None,
+        device: str = "auto",
+    ) -> "LightField":
+        """Opens a field for the renderer ``device`` chooses, as ``lfdrr render --device``:
+        "auto" (the native CPU renderer when the GPU adapter is itself a CPU, e.g. lavapipe,
+        the GPU renderer otherwise), "gpu" (uploaded, WGSL) or "cpu" (host memory; bitwise the
+        GPU renderer's CPU twin). With ``ct``, checks it was baked from that CT (by content hash)
+        and keeps the CT for ``fallback="raymarch"`` (ray-marched on the GPU adapter)."""
     def render(
         self,
         poses: Poses,
@@ -165,14 +173,16 @@ class LightField:
     @property
     def info(self) -> Dict[str, Any]:
         """What the store records (parameterization, space, frame, CT, bake, the layout's planes
-        or steps, sample type), with ``bytes_on_disk``, ``device_bytes``, ``total_samples``,
+        or steps, sample type), with ``device`` ("gpu" or "cpu": where it renders), ``renderer``,
+        ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``,
         ``has_ct`` and ``error_estimate`` (eps1 over random valid rays, mm)."""
     @property
     def path(self) -> pathlib.Path:
         """The store it was opened from."""
     @property
     def last_render_seconds(self) -> float:
-        """Seconds the last ``render`` spent in the library (GPU work and readback)."""
+        """Seconds the last ``render`` spent in the library (rendering, and the readback on the
+        GPU)."""
 
 def bake(
     ct: Union[Volume, PathLike],
