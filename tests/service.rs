@@ -20,7 +20,7 @@ use lfdrr::gpu::shaders::Sampling;
 use lfdrr::gpu::GpuContext;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout, Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::physics::Quantity;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
 use lfdrr::service::{self, Limits, ServiceConfig, ServiceError, ServiceState};
@@ -1182,9 +1182,12 @@ fn startup_refuses_bad_fields_with_a_clear_message() {
 #[cfg(unix)]
 type LogLines = std::io::Lines<std::io::BufReader<std::process::ChildStderr>>;
 
-/// `lfdrr serve --lf lung=FIELD --listen 127.0.0.1:0` with `env`: the child, its base URL, its
-/// log so far and the rest of its log.
-fn spawn_serve(env: &[(&str, &str)]) -> (std::process::Child, String, String, LogLines) {
+/// `lfdrr serve --lf lung=FIELD --listen 127.0.0.1:0 ARGS` with `env`: the child, its base URL,
+/// its log so far and the rest of its log.
+fn spawn_serve(
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> (std::process::Child, String, String, LogLines) {
     use std::io::{BufRead, BufReader};
     let (path, _) = field();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
@@ -1192,6 +1195,7 @@ fn spawn_serve(env: &[(&str, &str)]) -> (std::process::Child, String, String, Lo
         .arg("--lf")
         .arg(format!("lung={}", path.display()))
         .args(["--listen", "127.0.0.1:0"])
+        .args(args)
         .env("RUST_LOG", "lfdrr=info")
         .env("NO_COLOR", "1")
         .envs(env.iter().copied())
@@ -1217,8 +1221,15 @@ fn spawn_serve(env: &[(&str, &str)]) -> (std::process::Child, String, String, Lo
 
 #[test]
 fn lfdrr_serve_answers_and_exits_0_on_sigterm() {
-    let (mut child, base, log, lines) = spawn_serve(&[]);
+    let (mut child, base, log, lines) = spawn_serve(&[], &[]);
     assert!(log.contains("field `lung`"), "{log}");
+    // `--device auto`: the renderer the adapter calls for, named in the log.
+    let want = if gpu().info.device_type == wgpu::DeviceType::Cpu {
+        "CPU renderer"
+    } else {
+        "GPU renderer"
+    };
+    assert!(log.contains(want), "{want}: {log}");
     eprint!(
         "{}",
         log.lines()
@@ -1291,6 +1302,73 @@ fn dpp_fields() -> &'static Vec<(String, PathBuf)> {
         }
         out
     })
+}
+
+/// Fields loaded for the native CPU renderer (`lfdrr serve --device cpu`): described so, held
+/// in host memory, and answered bitwise as `lfdrr render --lf --device cpu` renders them, for
+/// every parameterization.
+#[test]
+fn the_service_serves_cpu_rendered_fields_bitwise_equal_to_the_cli() {
+    let ctx = gpu();
+    let renderers = lfdrr::lightfield::render::Renderers::default();
+    let mut all: Vec<(String, PathBuf)> = dpp_fields().clone();
+    all.push(("thorax".into(), field().0.clone()));
+    let fields: Vec<_> = all
+        .iter()
+        .map(|(name, path)| {
+            service::load_field_on(
+                &ctx.device,
+                &ctx.queue,
+                name,
+                path,
+                None,
+                &renderers,
+                DeviceChoice::Cpu,
+            )
+            .unwrap()
+        })
+        .collect();
+    let srv = Server::start_with(&ctx, fields, ServiceConfig::default());
+    let a = agent();
+    let fj = get(&a, &srv.url("/v1/fields")).json();
+    let pose = Pose::new([2.0, -1.5, 1.0], [6.0, -4.0, 3.0]);
+    for (name, path) in &all {
+        let info = fj["fields"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|f| f["name"] == name.as_str())
+            .unwrap_or_else(|| panic!("{name} not in {fj}"));
+        assert_eq!(info["renderer"], "cpu", "{info}");
+        assert_eq!(info["bytes_on_device"], 0, "{info}");
+        let out = path.with_extension("cpu.npy");
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+            .arg("render")
+            .arg("--lf")
+            .arg(path)
+            .args(["--device", "cpu"])
+            .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
+            .args(["--pose", &pose.to_string(), "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let want = std::fs::read(&out).unwrap();
+        let body = format!(
+            r#"{{"field":"{name}","pose":{},"detector":{DET},"format":"npy","quantity":"wepl"}}"#,
+            pose_json(&pose)
+        );
+        let r = post(&a, &srv.url("/v1/drr"), &body);
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(
+            r.body, want,
+            "{name}: service npy (CPU renderer) differs from `lfdrr render --lf --device cpu`"
+        );
+    }
 }
 
 #[test]
@@ -1723,7 +1801,9 @@ fn the_drain_timeout_bounds_a_shutdown_that_a_stuck_request_holds() {
 #[test]
 fn a_gpu_wait_past_its_timeout_is_a_500_naming_it_and_healthz_says_stalled() {
     // A GPU timeout of 1 us: every readback times out, as on a hung device.
-    let (mut child, base, log, lines) = spawn_serve(&[("LFDRR_GPU_TIMEOUT_S", "0.000001")]);
+    // The GPU renderer (readbacks to time out, whatever the adapter).
+    let (mut child, base, log, lines) =
+        spawn_serve(&["--device", "gpu"], &[("LFDRR_GPU_TIMEOUT_S", "0.000001")]);
     let a = agent();
     let r = post(
         &a,

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Args;
 
+use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::service::{self, Limits, ServiceConfig, ServiceState};
 use lfdrr::volume::Volume;
 
@@ -28,6 +29,12 @@ pub struct ServeArgs {
     /// its space for requests that ask `"fallback": "raymarch"`.
     #[arg(long)]
     ct: Vec<PathBuf>,
+    /// Where the fields are rendered: `auto` (the native CPU renderer when the GPU adapter is
+    /// itself a CPU, e.g. lavapipe; the GPU otherwise), `gpu` (uploaded, the WGSL renderer) or
+    /// `cpu` (host memory). `GET /v1/fields` says which (`renderer`). The ray-march fallback
+    /// and the registration's ray-march run on the adapter.
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    device: DeviceChoice,
     /// Address to listen on. Loopback by default: the service has no authentication.
     #[arg(long, default_value = "127.0.0.1:8765")]
     listen: SocketAddr,
@@ -176,13 +183,14 @@ pub fn run(a: ServeArgs) -> Result<()> {
                 ),
             }
         };
-        loaded.push(service::load_field_with(
+        loaded.push(service::load_field_on(
             &ctx.device,
             &ctx.queue,
             name,
             path,
             ct,
             &renderers,
+            a.device,
         )?);
     }
     drop(cts);

@@ -427,6 +427,9 @@ pub struct FieldInfo {
     pub sample_type: String,
     pub bytes_on_disk: u64,
     pub bytes_on_device: u64,
+    /// Where its DRRs are rendered: `gpu` (the WGSL renderer) or `cpu` (the native CPU renderer,
+    /// from host memory; `lfdrr serve --device`).
+    pub renderer: String,
     pub ct_hash: String,
     pub has_ct: bool,
     /// What `X-Error-Estimate` says for light-field renders of this field.

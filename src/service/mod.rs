@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use crate::lightfield::field::AnyField;
 use crate::lightfield::render::Renderers;
-use crate::lightfield::session::FieldSession;
+use crate::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use crate::volume::Volume;
 pub use api::{FieldInfo, Limits};
 pub use metrics::Metrics;
@@ -185,6 +185,21 @@ pub fn load_field_with(
     ct: Option<&Volume>,
     renderers: &Renderers,
 ) -> Result<LoadedField, ServiceError> {
+    load_field_on(device, queue, name, path, ct, renderers, DeviceChoice::Gpu)
+}
+
+/// [`load_field_with`] rendered where `choice` says (`lfdrr serve --device`): uploaded for the
+/// GPU renderer, or kept in host memory for the native CPU renderer (`auto`: the CPU renderer
+/// when the adapter is itself a CPU).
+pub fn load_field_on(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    name: &str,
+    path: &Path,
+    ct: Option<&Volume>,
+    renderers: &Renderers,
+    choice: DeviceChoice,
+) -> Result<LoadedField, ServiceError> {
     check_name(name)?;
     let wrap = |source| ServiceError::Field {
         name: name.into(),
@@ -195,8 +210,8 @@ pub fn load_field_with(
     // Opened once: the error estimate needs the layout, the session only the device copy.
     let field = AnyField::open(path, ct).map_err(wrap)?;
     let error_estimate = error_estimate(path, &field);
-    let session =
-        FieldSession::of_checked_field(device, queue, field, ct, renderers).map_err(wrap)?;
+    let session = FieldSession::of_checked_field_on(device, queue, field, ct, renderers, choice)
+        .map_err(wrap)?;
     let meta = &session.meta;
     let info = FieldInfo {
         name: name.into(),
@@ -209,18 +224,24 @@ pub fn load_field_with(
         sample_type: meta.sample_type.clone(),
         bytes_on_disk: session.bytes_on_disk,
         bytes_on_device: session.device_bytes(),
+        renderer: match session.render_device() {
+            RenderDevice::Gpu => "gpu",
+            RenderDevice::Cpu => "cpu",
+        }
+        .into(),
         ct_hash: meta.ct.content_hash.clone(),
         has_ct: session.has_ct(),
         error_estimate,
     };
     tracing::info!(
-        "field `{name}`: {} ({} samples {}, {:.1} MiB on disk, {:.1} MiB on the device{}) in {:.2} s",
+        "field `{name}`: {} ({} samples {}, {:.1} MiB on disk, {:.1} MiB on the device{}; {}) in {:.2} s",
         path.display(),
         info.samples,
         info.sample_type,
         info.bytes_on_disk as f64 / 1048576.0,
         info.bytes_on_device as f64 / 1048576.0,
         if info.has_ct { ", CT for the fallback" } else { "" },
+        session.render_device().describe(),
         t.elapsed().as_secs_f64()
     );
     Ok(LoadedField { info, session })
