@@ -40,7 +40,7 @@ use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::physics::Quantity;
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS};
 
 create_exception!(
     lfdrr,
@@ -110,12 +110,12 @@ fn gpu() -> lfdrr::Result<&'static GpuContext> {
     Ok(GPU.get_or_init(|| ctx))
 }
 
-/// The ray-march pipelines of the CLI (r32float texels, the adapter's preferred sampling).
+/// The ray-march pipelines of the CLI (its default texels, the adapter's preferred sampling).
 fn raymarcher(ctx: &GpuContext) -> lfdrr::Result<&'static GpuRaymarcher> {
     if let Some(m) = MARCH.get() {
         return Ok(m);
     }
-    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, TexelFormat::R32Float);
+    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, RAYMARCH_TEXELS);
     let m = GpuRaymarcher::new(&ctx.device, sampling)?;
     Ok(MARCH.get_or_init(|| m))
 }
@@ -274,7 +274,7 @@ impl Volume {
             &ctx.device,
             &ctx.queue,
             &self.inner,
-            TexelFormat::R32Float,
+            RAYMARCH_TEXELS,
         )?);
         *slot = Some(g.clone());
         Ok(g)
@@ -1031,8 +1031,10 @@ fn bake(
         let z_range = ct_z_range_beam(v, &frame.ct_from_beam());
         let bytes = sample_type.bytes() as u64;
         let ctx = gpu()?;
-        // Baked from the CT in `lfdrr bake`'s default texels (not the ray-march's r32float copy).
-        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, v, lfbake::BAKE_TEXELS)?;
+        // Baked from the CT in `lfdrr bake`'s default texels: the ray-march's, so the Volume's
+        // cached upload serves (uploaded now if it was not).
+        debug_assert_eq!(lfbake::BAKE_TEXELS, RAYMARCH_TEXELS);
+        let gv = vol.uploaded(ctx)?;
         match grid {
             None => {
                 let c = plan_2pp(&space, z_range, budget, bytes, &PlanOptions::default())?;

@@ -18,7 +18,7 @@ use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat, STEP_DEFAULT_VOX};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, STEP_DEFAULT_VOX};
 use lfdrr::volume::Volume;
 
 /// How the DRRs of a registration are rendered.
@@ -324,7 +324,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     };
     let march = match (&ctx, &ct, a.method) {
         (Some(c), Some(vol), RegisterMethod::Raymarch) => {
-            let format = TexelFormat::R32Float;
+            let format = lfdrr::render::raymarch::RAYMARCH_TEXELS;
             let rm = GpuRaymarcher::new(
                 &c.device,
                 GpuRaymarcher::preferred_sampling(&c.device, format),

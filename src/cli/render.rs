@@ -56,9 +56,10 @@ pub struct RenderArgs {
     /// Volume texture sampling of the ray-march.
     #[arg(long, value_enum, default_value = "auto")]
     sampling: SamplingArg,
-    /// Volume texel format of the ray-march.
-    #[arg(long, value_enum, default_value = "r32float")]
-    texels: TexelArg,
+    /// Volume texel format of the ray-march [default: r16float
+    /// (`raymarch::RAYMARCH_TEXELS`): the error of r32float at less time; docs/performance.md].
+    #[arg(long, value_enum)]
+    texels: Option<TexelArg>,
     /// Images rendered per batch: each batch is written (by a thread, and flushed to disk)
     /// while the next renders [default: about 8 MiB of images, e.g. 8 DRRs of 512²].
     #[arg(long)]
@@ -76,7 +77,7 @@ pub struct RenderArgs {
 pub struct MarchOptions {
     pub step: f32,
     pub sampling: SamplingArg,
-    pub texels: TexelArg,
+    pub texels: Option<TexelArg>,
 }
 
 /// A CT's ray-march, set up once (pipelines built, volume uploaded) for every batch of poses.
@@ -92,8 +93,9 @@ impl March {
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
         let format = match options.texels {
-            TexelArg::R32float => TexelFormat::R32Float,
-            TexelArg::R16float => TexelFormat::R16Float,
+            Some(TexelArg::R32float) => TexelFormat::R32Float,
+            Some(TexelArg::R16float) => TexelFormat::R16Float,
+            None => lfdrr::render::raymarch::RAYMARCH_TEXELS,
         };
         let sampling = match options.sampling {
             SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),

@@ -110,7 +110,7 @@ pub fn voxel_from_beam_f32(vol: &Volume, ct_from_beam: &DMat4) -> Mat4 {
 /// Python package's `bake`): r16float keeps the field's error (the chest CT's 32 MiB 2PP field:
 /// rel L2 vs exact 7.7215e-3 against 7.7216e-3 from r32float texels, the two fields 3.3e-5
 /// apart) at two thirds of the bake time on lavapipe (docs/performance.md).
-pub const BAKE_TEXELS: TexelFormat = TexelFormat::R16Float;
+pub const BAKE_TEXELS: TexelFormat = crate::render::raymarch::RAYMARCH_TEXELS;
 
 /// The bake pipeline of layout `L` (long-lived): a ray-marching kernel of `L::BAKE_SHADER`,
 /// dispatched once per block: x over a window's samples (64 per workgroup), y and z over the

@@ -23,7 +23,7 @@ use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
-use crate::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat, STEP_DEFAULT_VOX};
+use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
 use crate::volume::Volume;
 
 /// How a pose was rendered.
@@ -258,7 +258,7 @@ impl FieldSession {
         };
         let fallback = match ct {
             Some(vol) => {
-                let format = TexelFormat::R32Float;
+                let format = RAYMARCH_TEXELS;
                 let rm =
                     GpuRaymarcher::new(device, GpuRaymarcher::preferred_sampling(device, format))?;
                 Some((rm, GpuVolume::upload(device, queue, vol, format)?))
