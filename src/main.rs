@@ -1,6 +1,6 @@
-//! The `lfdrr` command line: info, demo, render, bench, space, plan, bake, experiment, serve (see
-//! `lfdrr --help`). Creates the GPU device (library code only borrows it) and turns library errors
-//! into messages.
+//! The `lfdrr` command line: info, demo, render, register, bench, profile, space, plan, bake,
+//! experiment, serve (see `lfdrr --help`). Creates the GPU device (library code only borrows it)
+//! and turns library errors into messages.
 
 mod cli;
 
