@@ -1,6 +1,6 @@
 // Line integral of the water-equivalent density along a voxel-space line.
 // CPU twin: src/render/raymarch.rs (`clip_to_box_f32`, `integrate_line`): same math, same names.
-// Needs `sample_density(p_vox)` from a SAMPLER include; skips the clear blocks of
+// Needs `line_sampler(p0, dp)` and `sample_line(s, k)` from a SAMPLER include; skips the clear blocks of
 // shared/occupancy.wgsl (exactly: their samples are 0).
 #include "shared/occupancy.wgsl"
 
@@ -44,8 +44,9 @@ fn integrate_line(origin: vec3<f32>, dir: vec3<f32>, mm_per_t: f32, dims: vec3<f
     let dp = dir * dt;
     var acc = 0.0;
     let span_k = occupied_span(p0, dp, n);
+    let line = line_sampler(p0, dp);
     for (var k = span_k.x; k < span_k.y; k = k + 1u) {
-        acc = acc + sample_density(p0 + dp * f32(k));
+        acc = acc + sample_line(line, f32(k));
     }
     return acc * dt * mm_per_t;
 }

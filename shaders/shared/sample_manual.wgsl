@@ -24,3 +24,17 @@ fn sample_density(p_vox: vec3<f32>) -> f32 {
     let x11 = mix(c011, c111, f.x);
     return mix(mix(x00, x10, f.y), mix(x01, x11, f.y), f.z);
 }
+
+// The samples p0 + dp * k of one line (voxel coordinates, as the CPU twin takes them).
+struct LineSampler {
+    p0: vec3<f32>,
+    dp: vec3<f32>,
+};
+
+fn line_sampler(p0_vox: vec3<f32>, dp_vox: vec3<f32>) -> LineSampler {
+    return LineSampler(p0_vox, dp_vox);
+}
+
+fn sample_line(s: LineSampler, k: f32) -> f32 {
+    return sample_density(s.p0 + s.dp * k);
+}

@@ -93,7 +93,7 @@ pub enum Sampling {
 }
 
 impl Sampling {
-    /// The shared file implementing `sample_density`.
+    /// The shared file implementing `line_sampler` and `sample_line`.
     pub fn include(self) -> &'static str {
         match self {
             Sampling::Hardware => "shared/sample_hw.wgsl",
