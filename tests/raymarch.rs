@@ -353,3 +353,77 @@ fn skipping_on_the_gpu_is_bit_for_bit_the_full_march() {
         }
     }
 }
+
+#[test]
+fn occupancy_by_axes_is_the_voxel_dilation() {
+    use lfdrr::render::raymarch::{Occupancy, OCCUPANCY_BLOCK};
+    let mut rng = Rng(23);
+    let mut cases: Vec<(Vec<f32>, [usize; 3])> =
+        vec![(density_of(&phantom_with_air()), phantom_with_air().dims)];
+    // Sparse random volumes of odd sizes (partial last blocks), a few voxels on the faces and
+    // corners, and volumes thinner than a block or than the margin.
+    for dims in [
+        [37, 29, 19],
+        [8, 8, 8],
+        [17, 1, 9],
+        [1, 1, 1],
+        [3, 40, 2],
+        [64, 9, 33],
+    ] {
+        for density in [0.0005, 0.01, 0.2] {
+            let n: usize = dims.iter().product();
+            let mut d: Vec<f32> = (0..n)
+                .map(|_| if rng.next_f64() < density { 1.0 } else { 0.0 })
+                .collect();
+            d[0] = 0.7;
+            cases.push((d.clone(), dims));
+            d[0] = 0.0;
+            d[n - 1] = 2.0;
+            cases.push((d, dims));
+        }
+        cases.push((vec![0.0; dims.iter().product()], dims));
+    }
+    let mut set = 0usize;
+    for (d, dims) in &cases {
+        for block in [OCCUPANCY_BLOCK, 4, 1, 5] {
+            let fast = Occupancy::of_density(d, *dims, block);
+            let reference = Occupancy::of_density_by_voxels(d, *dims, block);
+            assert_eq!(fast, reference, "dims {dims:?} block {block}");
+            set += fast
+                .bits
+                .iter()
+                .map(|w| w.count_ones() as usize)
+                .sum::<usize>();
+        }
+    }
+    assert!(set > 1000, "the cases set blocks: {set}");
+}
+
+#[test]
+fn f16_texels_round_as_from_f32() {
+    use lfdrr::render::raymarch::f16_texels;
+    let mut rng = Rng(29);
+    // Densities of every magnitude the texture meets, halfway cases, subnormals, overflow.
+    let mut v: Vec<f32> = (0..200_000)
+        .map(|i| match i % 4 {
+            0 => rng.next_f64() as f32 * 4.0,
+            1 => (rng.next_f64() as f32) * 1e-4,
+            2 => f32::from_bits((rng.next_f64() * 2147483648.0) as u32),
+            _ => {
+                half::f16::from_bits((rng.next_f64() * 31744.0) as u16).to_f32()
+                    * (1.0 + 2f32.powi(-11))
+            }
+        })
+        .collect();
+    v.extend([0.0, -0.0, 65504.0, 65520.0, 1e9, 5.96e-8, 2.98e-8]);
+    let got = f16_texels(&v);
+    let bad = v
+        .iter()
+        .zip(&got)
+        .filter(|(x, h)| {
+            let want = half::f16::from_f32(**x);
+            want.to_bits() != h.to_bits() && !(want.is_nan() && h.is_nan())
+        })
+        .count();
+    assert_eq!(bad, 0, "of {} values", v.len());
+}

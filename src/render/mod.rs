@@ -14,8 +14,9 @@ use crate::volume::Volume;
 
 /// The water-equivalent density of every voxel, `(1 + HU/1000)+`, what every renderer integrates.
 pub fn density_of(vol: &Volume) -> Vec<f32> {
+    use rayon::prelude::*;
     vol.hu
-        .iter()
+        .par_iter()
         .map(|&h| crate::physics::water_density(h))
         .collect()
 }

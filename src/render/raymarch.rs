@@ -190,7 +190,11 @@ impl Occupancy {
         self.grid.iter().map(|&g| g as usize).product()
     }
 
-    /// The grid of `density` (x fastest, `dims`).
+    /// The grid of `density` (x fastest, `dims`): a block is occupied when a nonzero voxel
+    /// lies in the block grown by [`OCCUPANCY_MARGIN`] voxels on every side (clipped to the
+    /// volume). The box is separable, so it is found one axis at a time on ever smaller arrays:
+    /// per x-block of every voxel row, then per y-block of every slice, then per z-block
+    /// (the same bits as dilating the voxels by the margin and testing each block, tested).
     pub fn of_density(density: &[f32], dims: [usize; 3], block: u32) -> Self {
         assert_eq!(
             density.len(),
@@ -198,23 +202,71 @@ impl Occupancy {
             "a density of dims"
         );
         let [nx, ny, nz] = dims;
-        // Nonzero voxels, dilated by the margin along x, then y, then z (separable max).
+        let grid = Self::grid_of(dims, block);
+        let [gx, gy, gz] = grid.map(|g| g as usize);
+        let b = block as usize;
+        // The voxels [lo, hi) along an axis of n that decide block q.
+        let reach = |q: usize, n: usize| {
+            (
+                (q * b).saturating_sub(OCCUPANCY_MARGIN),
+                (q * b + b + OCCUPANCY_MARGIN).min(n),
+            )
+        };
+        // x: for every row (y, z), which x-blocks see a nonzero voxel.
+        let mut by_x = vec![0u8; gx * ny * nz];
+        by_x.par_chunks_mut(gx)
+            .zip(density.par_chunks(nx))
+            .for_each(|(flags, row)| {
+                for (q, f) in flags.iter_mut().enumerate() {
+                    let (lo, hi) = reach(q, nx);
+                    *f = u8::from(lo < hi && row[lo..hi].iter().any(|&d| d != 0.0));
+                }
+            });
+        // y: for every slice z and x-block, which y-blocks see a flagged row.
+        let mut by_y = vec![0u8; gx * gy * nz];
+        by_y.par_chunks_mut(gx * gy)
+            .zip(by_x.par_chunks(gx * ny))
+            .for_each(|(flags, slice)| {
+                for qy in 0..gy {
+                    let (lo, hi) = reach(qy, ny);
+                    for qx in 0..gx {
+                        flags[qy * gx + qx] = u8::from((lo..hi).any(|y| slice[y * gx + qx] != 0));
+                    }
+                }
+            });
+        // z: the blocks.
+        let mut occ = Occupancy {
+            grid,
+            block,
+            bits: vec![0; (gx * gy * gz).div_ceil(32)],
+        };
+        for qz in 0..gz {
+            let (lo, hi) = reach(qz, nz);
+            for qxy in 0..gx * gy {
+                if (lo..hi).any(|z| by_y[z * gx * gy + qxy] != 0) {
+                    let i = qxy + gx * gy * qz;
+                    occ.bits[i / 32] |= 1 << (i % 32);
+                }
+            }
+        }
+        occ
+    }
+
+    /// [`Occupancy::of_density`] the direct way, for tests: every voxel dilated by the margin
+    /// along x, then y, then z, and each block set where a dilated voxel lies in it.
+    pub fn of_density_by_voxels(density: &[f32], dims: [usize; 3], block: u32) -> Self {
+        let [nx, ny, nz] = dims;
         let mut m: Vec<u8> = density.iter().map(|&d| u8::from(d != 0.0)).collect();
         let dilate = |m: &[u8], stride: usize, n: usize| -> Vec<u8> {
-            let mut out = vec![0u8; m.len()];
-            out.par_chunks_mut(nx * ny)
-                .enumerate()
-                .for_each(|(z, slice)| {
-                    for (j, o) in slice.iter_mut().enumerate() {
-                        let i = z * nx * ny + j;
-                        let c = (i / stride) % n;
-                        let lo = c.saturating_sub(OCCUPANCY_MARGIN);
-                        let hi = (c + OCCUPANCY_MARGIN).min(n - 1);
-                        let base = i - c * stride;
-                        *o = u8::from((lo..=hi).any(|q| m[base + q * stride] != 0));
-                    }
-                });
-            out
+            (0..m.len())
+                .map(|i| {
+                    let c = (i / stride) % n;
+                    let lo = c.saturating_sub(OCCUPANCY_MARGIN);
+                    let hi = (c + OCCUPANCY_MARGIN).min(n - 1);
+                    let base = i - c * stride;
+                    u8::from((lo..=hi).any(|q| m[base + q * stride] != 0))
+                })
+                .collect()
         };
         m = dilate(&m, 1, nx);
         m = dilate(&m, nx, ny);
@@ -228,9 +280,8 @@ impl Occupancy {
         let b = block as usize;
         for z in 0..nz {
             for y in 0..ny {
-                let row = &m[(z * ny + y) * nx..(z * ny + y + 1) * nx];
-                for (x, &v) in row.iter().enumerate() {
-                    if v != 0 {
+                for x in 0..nx {
+                    if m[(z * ny + y) * nx + x] != 0 {
                         let i = x / b + grid[0] as usize * (y / b + grid[1] as usize * (z / b));
                         occ.bits[i / 32] |= 1 << (i % 32);
                     }
@@ -398,6 +449,17 @@ impl TexelFormat {
     }
 }
 
+/// `density` as r16float texels: `half::f16::from_f32` of each (round to nearest even),
+/// converted in bulk (F16C where the CPU has it) and in parallel.
+pub fn f16_texels(density: &[f32]) -> Vec<half::f16> {
+    use half::slice::HalfFloatSliceExt;
+    let mut out = vec![half::f16::ZERO; density.len()];
+    out.par_chunks_mut(1 << 16)
+        .zip(density.par_chunks(1 << 16))
+        .for_each(|(o, d)| o.convert_from_f32_slice(d));
+    out
+}
+
 /// The CT's water-equivalent density as a 3-D texture on the device, uploaded once.
 pub struct GpuVolume {
     pub texture: wgpu::Texture,
@@ -466,10 +528,7 @@ impl GpuVolume {
             let part = &density[z0 * slice..z1 * slice];
             let bytes: Vec<u8> = match format {
                 TexelFormat::R32Float => bytemuck::cast_slice(part).to_vec(),
-                TexelFormat::R16Float => part
-                    .iter()
-                    .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-                    .collect(),
+                TexelFormat::R16Float => bytemuck::cast_slice(&f16_texels(part)).to_vec(),
             };
             let texel = if format == TexelFormat::R32Float {
                 4
