@@ -368,4 +368,16 @@ fn batched_renders_write_the_files_of_one_batch() {
             .collect();
         assert_eq!(left, vec![std::ffi::OsString::from("p.txt")], "{want}");
     }
+    // --batch 0 is refused before the CT is read (here one that does not exist).
+    let (ok, err) = run(lfdrr()
+        .args(["render", "--method", "exact", "--ct"])
+        .arg(bad.join("no-such-ct.nii"))
+        .arg("--poses")
+        .arg(&poses)
+        .args(["--pixels", "24", "--batch", "0", "--out"])
+        .arg(bad.join("s.npy")));
+    assert!(
+        !ok && err.contains("--batch must be at least 1") && !err.contains("no-such-ct"),
+        "{err}"
+    );
 }

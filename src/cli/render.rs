@@ -152,6 +152,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
     // Check the output format, the plan and its CT before any work.
     let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
+    anyhow::ensure!(a.batch != Some(0), "--batch must be at least 1");
     let beam = a.geometry.plan_beam()?;
     // The CT's DICOM identity: for the plan's checks and an RT Image's references.
     let ct_refs = if beam.is_some() || format == lfdrr::output::ImageFormat::Dicom {
@@ -235,11 +236,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
         lfdrr::output::stack_paths(&a.out, poses.len())
     };
     let (mut t_render, mut t_write) = (0.0, 0.0);
-    let batch = match a.batch {
-        Some(0) => anyhow::bail!("--batch must be at least 1"),
-        Some(n) => n,
-        None => batch_len(cols * rows),
-    };
+    let batch = a.batch.unwrap_or_else(|| batch_len(cols * rows));
     for (k, chunk) in poses.chunks(batch).enumerate() {
         let t = Instant::now();
         let mut images = source.render(&geo, chunk)?;
