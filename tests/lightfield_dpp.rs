@@ -329,7 +329,7 @@ fn bake_render_and_store_round_trip() {
                     density: &density,
                     dims: s.vol.dims,
                     voxel_from_beam: vfb,
-                    step_vox: 0.5,
+                    step_vox: small_opts().step_vox,
                 },
                 &params,
                 &WindowGpu::from(&w),

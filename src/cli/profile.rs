@@ -235,9 +235,10 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "bake",
         format!(
-            "2PP {} samples ({}), {} blocks, {:.3} M rays/s",
+            "2PP {} samples ({}, h = {} vox), {} blocks, {:.3} M rays/s",
             layout.total_samples(),
             texels.name(),
+            opts.step_vox,
             rep.blocks_baked,
             rays / s / 1e6
         ),
