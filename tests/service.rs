@@ -253,6 +253,35 @@ fn pose_json(p: &Pose) -> String {
     serde_json::to_string(&[rx, ry, rz, tx, ty, tz]).unwrap()
 }
 
+/// `lfdrr render --lf PATH --device DEVICE` of `pose` on the service tests' detector (64² over
+/// 200 mm, WEPL), as NPY bytes: what a CLI user gets for the service's `/v1/drr` of the pose.
+fn cli_npy(path: &Path, device: &str, pose: &Pose, out: &Path) -> Vec<u8> {
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+        .arg("render")
+        .arg("--lf")
+        .arg(path)
+        .args(["--device", device])
+        .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
+        .args(["--pose", &pose.to_string(), "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    std::fs::read(out).unwrap()
+}
+
+/// The `/v1/drr` body for field `name` at `pose` on the tests' detector, NPY of WEPL.
+fn drr_npy_body(name: &str, pose: &Pose) -> String {
+    format!(
+        r#"{{"field":"{name}","pose":{},"detector":{DET},"format":"npy","quantity":"wepl"}}"#,
+        pose_json(pose)
+    )
+}
+
 fn drr_body(p: &Pose, extra: &str) -> String {
     format!(
         r#"{{"field":"thorax","pose":{},"detector":{DET}{extra}}}"#,
@@ -1341,28 +1370,8 @@ fn the_service_serves_cpu_rendered_fields_bitwise_equal_to_the_cli() {
             .unwrap_or_else(|| panic!("{name} not in {fj}"));
         assert_eq!(info["renderer"], "cpu", "{info}");
         assert_eq!(info["bytes_on_device"], 0, "{info}");
-        let out = path.with_extension("cpu.npy");
-        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-            .arg("render")
-            .arg("--lf")
-            .arg(path)
-            .args(["--device", "cpu"])
-            .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
-            .args(["--pose", &pose.to_string(), "--out"])
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        let want = std::fs::read(&out).unwrap();
-        let body = format!(
-            r#"{{"field":"{name}","pose":{},"detector":{DET},"format":"npy","quantity":"wepl"}}"#,
-            pose_json(&pose)
-        );
-        let r = post(&a, &srv.url("/v1/drr"), &body);
+        let want = cli_npy(path, "cpu", &pose, &path.with_extension("cpu.npy"));
+        let r = post(&a, &srv.url("/v1/drr"), &drr_npy_body(name, &pose));
         assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
         assert_eq!(
             r.body, want,
@@ -1409,28 +1418,8 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
         // `lfdrr render --lf` of the same pose, through the binary, on the GPU device as the
         // service renders (`--device auto` picks the CPU renderer on lavapipe, whose DPP trig
         // is the CPU twin's, not the adapter's).
-        let out = path.with_extension("npy");
-        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-            .arg("render")
-            .arg("--lf")
-            .arg(path)
-            .args(["--device", "gpu"])
-            .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
-            .args(["--pose", &pose.to_string(), "--out"])
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        let want = std::fs::read(&out).unwrap();
-        let body = format!(
-            r#"{{"field":"{name}","pose":{},"detector":{DET},"format":"npy","quantity":"wepl"}}"#,
-            pose_json(&pose)
-        );
-        let r = post(&a, &srv.url("/v1/drr"), &body);
+        let want = cli_npy(path, "gpu", &pose, &path.with_extension("npy"));
+        let r = post(&a, &srv.url("/v1/drr"), &drr_npy_body(name, &pose));
         assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
         assert_eq!(r.header("x-method"), format!("lightfield-{name}"));
         assert_eq!(

@@ -21,7 +21,7 @@ use lfdrr::lightfield::plan::{
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
 
 #[derive(Args)]
 pub struct SpaceArgs {
@@ -444,11 +444,7 @@ fn bake_layout<L: Layout>(
 ) -> Result<()> {
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
-    let format = match a.texels {
-        Some(TexelArg::R32float) => TexelFormat::R32Float,
-        Some(TexelArg::R16float) => TexelFormat::R16Float,
-        None => lfdrr::lightfield::bake::BAKE_TEXELS,
-    };
+    let format = TexelArg::or_default(a.texels, lfdrr::lightfield::bake::BAKE_TEXELS);
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
     let opts = BakeOptions {

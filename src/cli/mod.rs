@@ -10,6 +10,7 @@ mod register;
 mod render;
 mod serve;
 
+use lfdrr::render::raymarch::TexelFormat;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -89,6 +90,17 @@ pub enum SamplingArg {
 pub enum TexelArg {
     R32float,
     R16float,
+}
+
+impl TexelArg {
+    /// The format `--texels` names, or `default` where it was not given.
+    pub fn or_default(arg: Option<TexelArg>, default: TexelFormat) -> TexelFormat {
+        match arg {
+            Some(TexelArg::R32float) => TexelFormat::R32Float,
+            Some(TexelArg::R16float) => TexelFormat::R16Float,
+            None => default,
+        }
+    }
 }
 
 /// Imaging geometry flags shared by render, demo and bench.

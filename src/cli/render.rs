@@ -13,7 +13,7 @@ use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
 use lfdrr::volume::Volume;
 
 #[derive(Args)]
@@ -92,11 +92,7 @@ impl March {
     fn new(vol: &Volume, options: MarchOptions) -> Result<Self> {
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
-        let format = match options.texels {
-            Some(TexelArg::R32float) => TexelFormat::R32Float,
-            Some(TexelArg::R16float) => TexelFormat::R16Float,
-            None => lfdrr::render::raymarch::RAYMARCH_TEXELS,
-        };
+        let format = TexelArg::or_default(options.texels, lfdrr::render::raymarch::RAYMARCH_TEXELS);
         let sampling = match options.sampling {
             SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),
             SamplingArg::Hardware => Sampling::Hardware,
