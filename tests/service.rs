@@ -253,16 +253,16 @@ fn pose_json(p: &Pose) -> String {
     serde_json::to_string(&[rx, ry, rz, tx, ty, tz]).unwrap()
 }
 
-/// `lfdrr render --lf PATH --device DEVICE` of `pose` on the service tests' detector (64² over
-/// 200 mm, WEPL), as NPY bytes: what a CLI user gets for the service's `/v1/drr` of the pose.
-fn cli_npy(path: &Path, device: &str, pose: &Pose, out: &Path) -> Vec<u8> {
+/// `lfdrr render --lf PATH ARGS --out OUT` on the service tests' detector (64² over 200 mm), as
+/// the bytes it wrote.
+fn cli_render(path: &Path, args: &[&str], out: &Path) -> Vec<u8> {
     let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
         .arg("render")
         .arg("--lf")
         .arg(path)
-        .args(["--device", device])
-        .args(["--pixels", "64", "--field", "200", "--quantity", "wepl"])
-        .args(["--pose", &pose.to_string(), "--out"])
+        .args(["--pixels", "64", "--field", "200"])
+        .args(args)
+        .arg("--out")
         .arg(out)
         .output()
         .unwrap();
@@ -272,6 +272,14 @@ fn cli_npy(path: &Path, device: &str, pose: &Pose, out: &Path) -> Vec<u8> {
         String::from_utf8_lossy(&st.stderr)
     );
     std::fs::read(out).unwrap()
+}
+
+/// [`cli_render`] of `pose` on `device`, WEPL as NPY: what a CLI user gets for the service's
+/// `/v1/drr` of the pose ([`drr_npy_body`]).
+fn cli_npy(path: &Path, device: &str, pose: &Pose, out: &Path) -> Vec<u8> {
+    let pose = pose.to_string();
+    let args = ["--device", device, "--quantity", "wepl", "--pose", &pose];
+    cli_render(path, &args, out)
 }
 
 /// The `/v1/drr` body for field `name` at `pose` on the tests' detector, NPY of WEPL.
@@ -510,24 +518,7 @@ fn service_bytes_equal_the_cli_render_bitwise() {
     let (path, _) = field();
     let dir = path.parent().unwrap().join("cli");
     std::fs::create_dir_all(&dir).unwrap();
-    let cli = |args: &[&str], out: &Path| {
-        let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-            .arg("render")
-            .arg("--light-field")
-            .arg(path)
-            .args(["--pixels", "64", "--field", "200"])
-            .args(args)
-            .arg("--out")
-            .arg(out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        std::fs::read(out).unwrap()
-    };
+    let cli = |args: &[&str], out: &Path| cli_render(path, args, out);
     let pose = Pose::new([-3.0, 2.25, 1.0], [-8.0, 5.5, -9.0]);
     for (q, mu) in [
         ("line-integral", "0.02"),
