@@ -127,6 +127,18 @@ fn bad_inputs_are_named() {
             ],
             "budget",
         ),
+        (
+            vec![
+                "bake".into(),
+                "--ct".into(),
+                ct.display().to_string(),
+                "--step".into(),
+                "fine".into(),
+                "--out".into(),
+                d.join("f.zarr").display().to_string(),
+            ],
+            "--step",
+        ),
     ];
     for (args, want) in cases {
         let (ok, err) = run(lfdrr().args(&args));
@@ -208,6 +220,11 @@ fn render_bake_and_render_from_the_field() {
         ])
         .arg(&field));
     assert!(ok, "{err}");
+    // The step it chose, and why.
+    assert!(
+        err.contains("bake step") && err.contains("auto:") && err.contains("lattice step 12"),
+        "{err}"
+    );
     let poses = d.join("poses.txt");
     std::fs::write(
         &poses,

@@ -976,8 +976,7 @@ fn bake_layout<L: Layout>(
 /// `lfdrr bake`; an interrupted bake resumes. Returns the field, opened with `ct`.
 #[pyfunction]
 #[pyo3(signature = (ct, out, space="reference", budget=None, param="2pp", sample="f16",
-    gantry_deg=0.0, isocenter_mm=None, progress=true, overwrite=false,
-    step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX))]
+    gantry_deg=0.0, isocenter_mm=None, progress=true, overwrite=false, step_vox=None))]
 #[allow(clippy::too_many_arguments)]
 fn bake(
     py: Python<'_>,
@@ -991,8 +990,13 @@ fn bake(
     isocenter_mm: Option<&Bound<'_, PyAny>>,
     progress: bool,
     overwrite: bool,
-    step_vox: f32,
+    step_vox: Option<f32>,
 ) -> PyResult<LightField> {
+    let step = match step_vox {
+        None => lfbake::BakeStep::Auto,
+        Some(v) if v.is_finite() && v > 0.0 => lfbake::BakeStep::Voxels(v),
+        Some(v) => return Err(value_err(format!("step_vox: {v} voxels: must be > 0"))),
+    };
     let budget = match budget {
         Some(b) => budget_of(b)?,
         None => 128 << 20,
@@ -1021,7 +1025,6 @@ fn bake(
     };
     let opts = BakeOptions {
         sample_type,
-        step_vox,
         overwrite,
         progress: progress && std::io::stderr().is_terminal(),
         ..BakeOptions::default()
@@ -1039,6 +1042,10 @@ fn bake(
             None => {
                 let c = plan_2pp(&space, z_range, budget, bytes, &PlanOptions::default())?;
                 let layout = Slab2ppLayout::new(&space, c[0].config)?;
+                let opts = BakeOptions {
+                    step_vox: step.voxels(&layout, v, &frame),
+                    ..opts.clone()
+                };
                 bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
             }
             Some(grid) => {
@@ -1051,6 +1058,10 @@ fn bake(
                     &DppPlanOptions::default(),
                 )?;
                 let layout = DppLayout::new(&space, c[0].config)?;
+                let opts = BakeOptions {
+                    step_vox: step.voxels(&layout, v, &frame),
+                    ..opts.clone()
+                };
                 bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
             }
         }

@@ -249,6 +249,8 @@ def test_errors_name_the_problem(tmp_path, ct_files):
         lfdrr.bake(v, tmp_path / "x.zarr", budget="12parsecs")
     with pytest.raises(ValueError, match="sample"):
         lfdrr.bake(v, tmp_path / "x.zarr", sample="f8")
+    with pytest.raises(ValueError, match="step_vox"):
+        lfdrr.bake(v, tmp_path / "x.zarr", step_vox=0.0)
     assert not (tmp_path / "x.zarr").exists()
 
 

@@ -10,7 +10,7 @@ use super::{GeometryArgs, TexelArg};
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Pose};
-use lfdrr::lightfield::bake::{self, BakeCt, BakeOptions, BakeReport, GpuBaker};
+use lfdrr::lightfield::bake::{self, BakeCt, BakeOptions, BakeReport, BakeStep, GpuBaker};
 use lfdrr::lightfield::layout::{
     DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
 };
@@ -113,9 +113,11 @@ pub struct BakeArgs {
     /// Sample type: f32, f16 (half the bytes) or u16 (half the bytes, fixed-point with a per-field scale).
     #[arg(long, default_value = "f16")]
     sample: String,
-    /// Ray-march step of the baker, voxels.
-    #[arg(long, default_value_t = lfdrr::render::raymarch::STEP_DEFAULT_VOX)]
-    step: f32,
+    /// Ray-march step of the baker, voxels, or `auto`: half the lattice's finest step in mm,
+    /// as voxels along the field's rays, within 0.5..=2 voxels (`bake::auto_step_vox`; 0.5 on
+    /// coarse CTs, up to 4x faster on fine ones at the same error: docs/performance.md).
+    #[arg(long, default_value = "auto", value_parser = parse_bake_step)]
+    step: BakeStep,
     /// Texel format of the CT texture the baker samples: r16float or r32float [default:
     /// r16float (`bake::BAKE_TEXELS`): a third less bake time, the field's error unchanged;
     /// docs/performance.md].
@@ -434,6 +436,10 @@ pub fn bake(a: BakeArgs) -> Result<()> {
     }
 }
 
+fn parse_bake_step(s: &str) -> std::result::Result<BakeStep, String> {
+    s.parse()
+}
+
 /// Bakes a planned layout of any parameterization.
 fn bake_layout<L: Layout>(
     a: &BakeArgs,
@@ -447,9 +453,21 @@ fn bake_layout<L: Layout>(
     let format = TexelArg::or_default(a.texels, lfdrr::lightfield::bake::BAKE_TEXELS);
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
+    let step_vox = a.step.voxels(layout, vol, frame);
+    tracing::info!(
+        "bake step {step_vox:.3} voxels ({})",
+        match a.step {
+            BakeStep::Auto => format!(
+                "auto: {:.3} mm per voxel along the rays, lattice step {:.3} mm",
+                lfdrr::lightfield::bake::mm_per_voxel_step(vol, frame, layout.space()),
+                L::finest_step_mm(layout.config())
+            ),
+            BakeStep::Voxels(_) => "--step".to_string(),
+        }
+    );
     let opts = BakeOptions {
         sample_type,
-        step_vox: a.step,
+        step_vox,
         block_samples: a.block_samples,
         overwrite: a.overwrite,
         stop_after_blocks: None,

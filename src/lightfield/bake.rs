@@ -8,13 +8,14 @@ use std::marker::PhantomData;
 use std::path::Path;
 use std::time::Instant;
 
-use glam::{DMat4, Mat4};
+use glam::{DMat4, DVec3, Mat4};
 
 use super::field::{BakeMeta, CtMeta, Field, FieldMeta};
 use super::layout::{uniform_bytes, BakeHeader, Layout, Window, WindowGpu};
 use super::samples::SampleData;
 use super::store::{SampleType, StoreLayout, StoreWriter};
 use crate::error::{Error, Result};
+use crate::geometry::space::ProjectionSpace;
 use crate::geometry::Frame;
 use crate::gpu::shaders::Sampling;
 use crate::render::raymarch::{GpuVolume, MarchKernel, TexelFormat};
@@ -195,6 +196,77 @@ impl<'a, L: Layout> BakeJob<'a, L> {
             layout,
             voxel_from_beam: voxel_from_beam_f32(vol, &frame.ct_from_beam()),
             step_vox,
+        }
+    }
+}
+
+/// The finest step [`auto_step_vox`] chooses (voxels): the ray-march's default, which coarse
+/// CTs keep (their voxels are coarser than the lattice).
+pub const AUTO_STEP_MIN_VOX: f32 = crate::render::raymarch::STEP_DEFAULT_VOX;
+/// The coarsest step [`auto_step_vox`] chooses (voxels): the coarsest measured to keep a
+/// field's error (docs/performance.md).
+pub const AUTO_STEP_MAX_VOX: f32 = 2.0;
+/// The bake step [`auto_step_vox`] aims at, as a fraction of the lattice's finest step.
+pub const AUTO_STEP_OF_LATTICE: f64 = 0.5;
+
+/// The longest path (mm) one voxel of a ray-march step covers along the lines of a field of
+/// `space` in `frame`: a step is measured in continuous voxel indices, so its length in mm
+/// depends on the direction through anisotropic voxels. Taken over the central ray and the
+/// rays to the corners of the field (beam frame: from the source at `z = d_si` to the corners
+/// of the field at the isocenter plane).
+pub fn mm_per_voxel_step(vol: &Volume, frame: &Frame, space: &ProjectionSpace) -> f64 {
+    let voxel_from_beam = vol.voxel_from_world() * frame.ct_from_beam();
+    let [fx, fy] = space.field_mm.map(|f| 0.5 * f);
+    [(0.0, 0.0), (-fx, -fy), (fx, -fy), (-fx, fy), (fx, fy)]
+        .into_iter()
+        .map(|(x, y)| {
+            let dir_mm = DVec3::new(x, y, -space.d_si_mm).normalize();
+            1.0 / voxel_from_beam.transform_vector3(dir_mm).length()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The bake step (voxels) lfdrr chooses when none is given: half the lattice's finest step
+/// ([`Layout::finest_step_mm`]) in mm, turned into voxels along the field's rays
+/// ([`mm_per_voxel_step`]), within [`AUTO_STEP_MIN_VOX`]..=[`AUTO_STEP_MAX_VOX`]. A field's
+/// error is then its lattice's, not its bake step's: on the chest CT (0.70 x 0.70 x 2.5 mm
+/// voxels, a 2.03 mm lattice) steps up to 2 voxels (1.41 mm) gave the 0.5-voxel bake's error
+/// to 0.03 % and 3 voxels (2.1 mm) 1.4 % more (docs/performance.md); a coarse CT (the tests'
+/// 5-6 mm phantom under a 2.5 mm lattice) keeps 0.5 voxels.
+pub fn auto_step_vox<L: Layout>(layout: &L, vol: &Volume, frame: &Frame) -> f32 {
+    let step_mm = AUTO_STEP_OF_LATTICE * L::finest_step_mm(layout.config());
+    let step = step_mm / mm_per_voxel_step(vol, frame, layout.space());
+    (step as f32).clamp(AUTO_STEP_MIN_VOX, AUTO_STEP_MAX_VOX)
+}
+
+/// The ray-march step of a bake: [`auto_step_vox`] of the layout and CT, or given in voxels.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum BakeStep {
+    #[default]
+    Auto,
+    Voxels(f32),
+}
+
+impl BakeStep {
+    /// The step (voxels) of baking `layout` of `vol` in `frame`.
+    pub fn voxels<L: Layout>(self, layout: &L, vol: &Volume, frame: &Frame) -> f32 {
+        match self {
+            BakeStep::Auto => auto_step_vox(layout, vol, frame),
+            BakeStep::Voxels(v) => v,
+        }
+    }
+}
+
+impl std::str::FromStr for BakeStep {
+    type Err = String;
+    /// `auto` or a number of voxels > 0.
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        if s == "auto" {
+            return Ok(BakeStep::Auto);
+        }
+        match s.parse::<f32>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Ok(BakeStep::Voxels(v)),
+            _ => Err(format!("`{s}` is not `auto` or a number of voxels > 0")),
         }
     }
 }

@@ -195,14 +195,16 @@ def bake(
     isocenter_mm: Optional[Tuple[float, float, float]] = None,
     progress: bool = True,
     overwrite: bool = False,
-    step_vox: float = 0.5,
+    step_vox: Optional[float] = None,
 ) -> LightField:
     """Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
     a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
     "reference", "quality-test" or a TOML file; ``param``: "2pp", "dpp" or "dpp-equal-area";
     ``sample``: "f32", "f16" or "u16". An interrupted bake resumes; an existing field is
-    replaced only with ``overwrite=True``. A progress bar is drawn on a terminal only. Returns
-    the field opened with ``ct``."""
+    replaced only with ``overwrite=True``. ``step_vox``: the ray-march step of the baker in
+    voxels; ``None`` chooses it as ``lfdrr bake --step auto`` does (half the lattice's finest
+    step, 0.5 to 2 voxels). A progress bar is drawn on a terminal only. Returns the field opened
+    with ``ct``."""
 
 def register(
     xrays: Union[npt.ArrayLike, PathLike, Sequence[Union[npt.ArrayLike, PathLike]]],

@@ -674,6 +674,10 @@ impl Layout for DppLayout {
         crate::lightfield::plan::dpp::eps1_dpp(config, line, z_range)
     }
 
+    fn finest_step_mm(config: &DppConfig) -> f64 {
+        config.pos_step_mm
+    }
+
     fn bake_line(p: &DppParams, win: u32, w: &WindowGpu, local: u32) -> (Vec3, Vec3) {
         let n_phi = p.dir_first[0] + (win % p.dir_count[0]) as i32;
         let n_w = p.dir_first[1] + (win / p.dir_count[0]) as i32;

@@ -282,6 +282,10 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
     /// The ray-approximation error eps1 (mm², thesis eq. 5.3) of `line` against the lattices
     /// of `config`, inside `z_range` (beam frame, mm). Windows play no part.
     fn eps1(config: &Self::Config, line: &Line, z_range: [f64; 2]) -> f64;
+    /// The finest positional step of the lattices of `config` (mm): the 2PP's finer plane
+    /// step, the DPP's positional step. The automatic bake step is a fraction of it
+    /// (`bake::auto_step_vox`).
+    fn finest_step_mm(config: &Self::Config) -> f64;
 
     /// CPU twin of the bake shader's `lf_bake_line`: the beam-frame line `(origin, dir)` of
     /// sample `local` of window `win` (global index), `|dir|` mm per unit of its parameter.

@@ -459,6 +459,10 @@ impl Layout for Slab2ppLayout {
         crate::lightfield::plan::two_plane::eps1_lattice(config, line, z_range)
     }
 
+    fn finest_step_mm(config: &Slab2ppConfig) -> f64 {
+        config.st_step_mm.min(config.uv_step_mm)
+    }
+
     fn bake_line(slab: &SlabParams, win: u32, w: &WindowGpu, local: u32) -> (Vec3, Vec3) {
         let i = win % slab.st_count[0];
         let j = win / slab.st_count[0];
