@@ -22,10 +22,13 @@
 //! - per direction (DPP): the grid steps `dpp_steps` in a table built once per field;
 //! - the four windows (and DPP steps) of the last lattice cell, reused while neighbouring
 //!   pixels stay in it (they mostly do: a cell spans several pixels);
+//! - the 2PP's 16 samples of the last (st cell, uv cell), reused while neighbouring pixels stay
+//!   in both, and its four window bilinears in the four lanes of one `Vec4` (lane by lane the
+//!   twin's scalar operations);
 //! - no `Option` or `Vec` per tap; rayon over the rows of every fan of a call.
 
 use bytemuck::Zeroable;
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::field::AnyField;
@@ -129,6 +132,46 @@ fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> 
     Some(mix(mix(a, b, fu), mix(c, d, fu), fv))
 }
 
+/// `mix` of the twin in four lanes: `a * (1 - t) + b * t`, each lane the scalar operations.
+#[inline(always)]
+fn mix4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
+    a * (1.0 - t) + b * t
+}
+
+/// The 2x2 footprints at lattice cell (k, l) of the four windows of an st cell, as the corners
+/// `[a, b, c, d]` of [`bilinear`] with window `n` in lane `n`; `None` when a footprint leaves
+/// its window (where the twin's `window_bilinear` is `None`).
+#[inline(always)]
+fn gather16<S: Fetch>(w: &[WindowGpu; 4], s: S, k: i32, l: i32) -> Option<[Vec4; 4]> {
+    let footprint = |w: &WindowGpu| {
+        let (du, dv) = (k - w.u0, l - w.v0);
+        if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
+            return None;
+        }
+        let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
+        let nu = w.nu as usize;
+        Some((
+            s.at(base),
+            s.at(base + 1),
+            s.at(base + nu),
+            s.at(base + nu + 1),
+        ))
+    };
+    let (p, q, r, t) = (
+        footprint(&w[0])?,
+        footprint(&w[1])?,
+        footprint(&w[2])?,
+        footprint(&w[3])?,
+    );
+    // Lanes assembled in registers (scalar stores read back as one vector would stall).
+    Some([
+        Vec4::new(p.0, q.0, r.0, t.0),
+        Vec4::new(p.1, q.1, r.1, t.1),
+        Vec4::new(p.2, q.2, r.2, t.2),
+        Vec4::new(p.3, q.3, r.3, t.3),
+    ])
+}
+
 /// One of the DPP's four taps: the bilinear interpolation at `pos` in a direction's grid of
 /// `steps` (the twin's `tap` closure).
 #[inline(always)]
@@ -184,6 +227,10 @@ fn row_2pp<S: Fetch>(
     // The windows of the last st cell (index of its first st sample).
     let mut cell = u32::MAX;
     let mut w = [WindowGpu::zeroed(); 4];
+    // The 16 samples of the last (st cell, uv cell), reused while the next pixels stay in both
+    // (most do: a uv cell spans several pixels and an st cell several more).
+    let mut key = (u32::MAX, i32::MIN, i32::MIN);
+    let mut corners = None;
     for (n, chunk) in out.chunks_mut(CHUNK).enumerate() {
         // Lattice coordinates (floored) and fractions: s, t, u, v.
         let mut lo = [[0.0f32; CHUNK]; 4];
@@ -224,14 +271,18 @@ fn row_2pp<S: Fetch>(
                     windows[(c + row) as usize + 1],
                 ];
             }
-            *px = match (
-                bilinear(&w[0], s, k, l, fu, fv),
-                bilinear(&w[1], s, k, l, fu, fv),
-                bilinear(&w[2], s, k, l, fu, fv),
-                bilinear(&w[3], s, k, l, fu, fv),
-            ) {
-                (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, fs, ft),
-                _ => f32::NAN,
+            if (c, k, l) != key {
+                key = (c, k, l);
+                corners = gather16(&w, s, k, l);
+            }
+            *px = match corners {
+                Some([a, b, c, d]) => {
+                    // The twin's `mix(mix(a, b, fu), mix(c, d, fu), fv)` of each window, the
+                    // four windows in the lanes (the same f32 operations lane by lane).
+                    let v = mix4(mix4(a, b, fu), mix4(c, d, fu), fv);
+                    blend4(v.x, v.y, v.z, v.w, fs, ft)
+                }
+                None => f32::NAN,
             };
         }
     }
