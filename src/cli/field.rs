@@ -115,7 +115,7 @@ pub struct BakeArgs {
     sample: String,
     /// Ray-march step of the baker, voxels, or `auto`: half the lattice's finest step in mm,
     /// as voxels along the field's rays, within 0.5..=2 voxels (`bake::auto_step_vox`; 0.5 on
-    /// coarse CTs, up to 4x faster on fine ones at the same error: docs/performance.md).
+    /// coarse CTs, up to 4x fewer samples on fine ones at the same error: docs/performance.md).
     #[arg(long, default_value = "auto", value_parser = parse_bake_step)]
     step: BakeStep,
     /// Texel format of the CT texture the baker samples: r16float or r32float [default:
