@@ -116,20 +116,28 @@ impl Fetch for U16s<'_> {
     }
 }
 
-/// `window_bilinear` of the twin for a window already looked up: NaN instead of `None`.
+/// The 2x2 footprint `(a, b, c, d)` at lattice cell (k, l) of a window already looked up: the
+/// four samples the twin's `window_bilinear` blends, `None` where it is `None`.
 #[inline(always)]
-fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> Option<f32> {
+fn footprint<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32) -> Option<(f32, f32, f32, f32)> {
     let (du, dv) = (k - w.u0, l - w.v0);
     if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
         return None;
     }
     let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
     let nu = w.nu as usize;
-    let a = s.at(base);
-    let b = s.at(base + 1);
-    let c = s.at(base + nu);
-    let d = s.at(base + nu + 1);
-    Some(mix(mix(a, b, fu), mix(c, d, fu), fv))
+    Some((
+        s.at(base),
+        s.at(base + 1),
+        s.at(base + nu),
+        s.at(base + nu + 1),
+    ))
+}
+
+/// `window_bilinear` of the twin for a window already looked up.
+#[inline(always)]
+fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> Option<f32> {
+    footprint(w, s, k, l).map(|(a, b, c, d)| mix(mix(a, b, fu), mix(c, d, fu), fv))
 }
 
 /// `mix` of the twin in four lanes: `a * (1 - t) + b * t`, each lane the scalar operations.
@@ -139,29 +147,15 @@ fn mix4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
 }
 
 /// The 2x2 footprints at lattice cell (k, l) of the four windows of an st cell, as the corners
-/// `[a, b, c, d]` of [`bilinear`] with window `n` in lane `n`; `None` when a footprint leaves
+/// `[a, b, c, d]` of [`footprint`] with window `n` in lane `n`; `None` when a footprint leaves
 /// its window (where the twin's `window_bilinear` is `None`).
 #[inline(always)]
 fn gather16<S: Fetch>(w: &[WindowGpu; 4], s: S, k: i32, l: i32) -> Option<[Vec4; 4]> {
-    let footprint = |w: &WindowGpu| {
-        let (du, dv) = (k - w.u0, l - w.v0);
-        if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
-            return None;
-        }
-        let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
-        let nu = w.nu as usize;
-        Some((
-            s.at(base),
-            s.at(base + 1),
-            s.at(base + nu),
-            s.at(base + nu + 1),
-        ))
-    };
     let (p, q, r, t) = (
-        footprint(&w[0])?,
-        footprint(&w[1])?,
-        footprint(&w[2])?,
-        footprint(&w[3])?,
+        footprint(&w[0], s, k, l)?,
+        footprint(&w[1], s, k, l)?,
+        footprint(&w[2], s, k, l)?,
+        footprint(&w[3], s, k, l)?,
     );
     // Lanes assembled in registers (scalar stores read back as one vector would stall).
     Some([
