@@ -206,6 +206,10 @@ fn every_host_mirror_matches_naga_layout() {
         ("n_windows", std::mem::offset_of!(BakeHeader, n_windows)),
         ("block_start", std::mem::offset_of!(BakeHeader, block_start)),
         ("step_vox", std::mem::offset_of!(BakeHeader, step_vox)),
+        ("run_windows", std::mem::offset_of!(BakeHeader, run_windows)),
+        ("n_runs", std::mem::offset_of!(BakeHeader, n_runs)),
+        ("run_stride", std::mem::offset_of!(BakeHeader, run_stride)),
+        ("_pad", std::mem::offset_of!(BakeHeader, _pad)),
     ];
     for (stage, name, header, header_size) in [
         (

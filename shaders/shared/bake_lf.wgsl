@@ -21,6 +21,18 @@ struct BakeParams {
     n_windows: u32,
     block_start: u32,
     step_vox: f32,
+    // The walk over the block (host: `bake::WindowOrder`): workgroup (x, y, z) bakes samples
+    // 64 y .. 64 y + 63 of window x of run (z * run_stride) % n_runs, the runs being
+    // run_windows neighbouring windows each. llvmpipe runs x fastest and hands each thread
+    // one contiguous share of the workgroups: consecutive workgroups are then the same uv
+    // samples of neighbouring st points, lines a voxel or two apart that read the same cache
+    // lines; the runs' stride (coprime with n_runs, near n_runs / golden ratio) spreads every
+    // thread's share over the whole block, so that no thread gets only the lines that cross
+    // the most tissue.
+    run_windows: u32,
+    n_runs: u32,
+    run_stride: u32,
+    _pad: u32,
 };
 
 // A stored line in the beam frame: a point and a direction whose length is the mm per unit of
@@ -35,20 +47,22 @@ struct BakeLine {
 @group(0) @binding(2) var<storage, read_write> out_samples: array<f32>;
 
 @compute @workgroup_size(64, 1, 1)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let local_win = gid.y + gid.z * 65535u;
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    let run = (wg.z * bake.run_stride) % bake.n_runs;
+    let local_win = run * bake.run_windows + wg.x;
     if local_win >= bake.n_windows {
         return;
     }
     // `block_windows` holds this block's records only.
     let w = block_windows[local_win];
-    if gid.x >= w.nu * w.nv {
+    let local = wg.y * 64u + lane;
+    if local >= w.nu * w.nv {
         return;
     }
-    let line = lf_bake_line(bake.lattice, bake.first_window + local_win, w, gid.x);
+    let line = lf_bake_line(bake.lattice, bake.first_window + local_win, w, local);
     let origin = (bake.voxel_from_beam * vec4<f32>(line.origin, 1.0)).xyz;
     let dir = (bake.voxel_from_beam * vec4<f32>(line.dir, 0.0)).xyz;
     let dims = vec3<f32>(bake.dims.xyz);
-    out_samples[w.offset - bake.block_start + gid.x] =
+    out_samples[w.offset - bake.block_start + local] =
         integrate_line(origin, dir, length(line.dir), dims, bake.step_vox);
 }

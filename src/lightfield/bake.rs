@@ -147,6 +147,7 @@ impl<L: Layout> GpuBaker<L> {
             .iter()
             .map(WindowGpu::from)
             .collect();
+        let order = WindowOrder::new(windows.len() as u32);
         let header = BakeHeader {
             voxel_from_beam: job.voxel_from_beam.to_cols_array_2d(),
             dims: [
@@ -159,9 +160,12 @@ impl<L: Layout> GpuBaker<L> {
             n_windows: windows.len() as u32,
             block_start: block.sample_begin as u32,
             step_vox: job.step_vox,
+            run_windows: order.run_windows,
+            n_runs: order.n_runs,
+            run_stride: order.run_stride,
+            _pad: 0,
         };
         let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
-        let n_win = windows.len() as u32;
         self.kernel.run(
             device,
             queue,
@@ -171,13 +175,78 @@ impl<L: Layout> GpuBaker<L> {
                 bytemuck::cast_slice(&windows),
             ),
             (block.sample_end - block.sample_begin) * 4,
-            [
-                max_len.div_ceil(64),
-                n_win.min(65535),
-                n_win.div_ceil(65535),
-            ],
+            [order.run_windows, max_len.div_ceil(64), order.n_runs],
         )
     }
+}
+
+/// The order in which a bake dispatch walks a block's windows. The windows are cut into runs
+/// of `run_windows` neighbouring windows; workgroup (x, y, z) bakes samples `64 y .. 64 y + 63`
+/// of window x of run `(z * run_stride) % n_runs`. llvmpipe runs the workgroups x fastest and
+/// hands each thread one contiguous share of them, so
+/// - consecutive workgroups bake the same uv samples of neighbouring st points: lines a voxel
+///   or two apart in the CT, which read the same cache lines (in plain order, window by
+///   window, each window's lines fan out over the whole CT, about the size of the last-level
+///   cache);
+/// - the runs are taken with a stride coprime with their number, near `n_runs / golden ratio`
+///   (a Weyl sequence): every run is baked once and any contiguous range of them spreads over
+///   the whole block. In plain order the st rows whose lines cross the most tissue fell to one
+///   thread, which then ran alone for 40% of the block (chest CT, 2 threads).
+///
+/// Keep in sync with `BakeParams` (shaders/shared/bake_lf.wgsl).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WindowOrder {
+    pub run_windows: u32,
+    pub n_runs: u32,
+    pub run_stride: u32,
+}
+
+/// Windows per run of [`WindowOrder`] (at least; more when a block has more than 65535 runs'
+/// worth): measured on the chest CT, docs/performance.md.
+pub const RUN_WINDOWS: u32 = 128;
+
+impl WindowOrder {
+    /// The walk over `n_windows` windows (workgroups x and z within 65535 up to 4.29e9 windows).
+    pub fn new(n_windows: u32) -> Self {
+        let run_windows = RUN_WINDOWS
+            .max(n_windows.div_ceil(65535))
+            .clamp(1, n_windows.max(1));
+        let n_runs = n_windows.div_ceil(run_windows).max(1);
+        WindowOrder {
+            run_windows,
+            n_runs,
+            run_stride: weyl_stride(n_runs),
+        }
+    }
+
+    /// The window (index in the block) that workgroup column `x` of row of runs `z` bakes,
+    /// `None` past the last window: the shader's walk.
+    pub fn window(&self, x: u32, z: u32, n_windows: u32) -> Option<u32> {
+        let run = (z * self.run_stride) % self.n_runs;
+        let w = run * self.run_windows + x;
+        (x < self.run_windows && z < self.n_runs && w < n_windows).then_some(w)
+    }
+}
+
+/// The integer nearest `n / golden ratio` coprime with `n` (1 for n <= 2): `i * stride % n`
+/// then visits 0..n once each, any contiguous range of i evenly over 0..n.
+pub fn weyl_stride(n: u32) -> u32 {
+    if n <= 2 {
+        return 1;
+    }
+    let golden = (5f64.sqrt() - 1.0) / 2.0;
+    let target = (f64::from(n) * golden).round() as u32;
+    (0..n)
+        .flat_map(|d| [target.saturating_sub(d), target + d])
+        .find(|&s| s >= 1 && s < n && gcd(s, n) == 1)
+        .unwrap_or(1)
+}
+
+fn gcd(mut a: u32, mut b: u32) -> u32 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
 }
 
 /// What one bake of a layout needs besides the device: the layout, where the CT sits in its

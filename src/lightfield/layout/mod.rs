@@ -213,6 +213,12 @@ pub struct BakeHeader {
     pub n_windows: u32,
     pub block_start: u32,
     pub step_vox: f32,
+    /// The walk over the block's windows (`bake::WindowOrder`): workgroup (x, y, z) bakes
+    /// samples 64 y.. of window x of run `(z * run_stride) % n_runs`.
+    pub run_windows: u32,
+    pub n_runs: u32,
+    pub run_stride: u32,
+    pub _pad: u32,
 }
 
 /// A uniform made of a layout's lattice `Params` followed by a stage's header (`RenderHeader`,
