@@ -209,7 +209,10 @@ fn every_host_mirror_matches_naga_layout() {
         ("run_windows", std::mem::offset_of!(BakeHeader, run_windows)),
         ("n_runs", std::mem::offset_of!(BakeHeader, n_runs)),
         ("run_stride", std::mem::offset_of!(BakeHeader, run_stride)),
-        ("_pad", std::mem::offset_of!(BakeHeader, _pad)),
+        (
+            "across_windows",
+            std::mem::offset_of!(BakeHeader, across_windows),
+        ),
     ];
     for (stage, name, header, header_size) in [
         (

@@ -22,17 +22,17 @@ struct BakeParams {
     block_start: u32,
     step_vox: f32,
     // The walk over the block (host: `bake::WindowOrder`): workgroup (x, y, z) bakes samples
-    // 64 y .. 64 y + 63 of window x of run (z * run_stride) % n_runs, the runs being
-    // run_windows neighbouring windows each. llvmpipe runs x fastest and hands each thread
-    // one contiguous share of the workgroups: consecutive workgroups are then the same uv
-    // samples of neighbouring st points, lines a voxel or two apart that read the same cache
-    // lines; the runs' stride (coprime with n_runs, near n_runs / golden ratio) spreads every
-    // thread's share over the whole block, so that no thread gets only the lines that cross
-    // the most tissue.
+    // 64 y .. 64 y + 63 of window x of run (z * run_stride) % n_runs (x and y swapped when
+    // across_windows is 0), the runs being run_windows neighbouring windows each. llvmpipe
+    // runs x fastest and hands each thread one contiguous share of the workgroups: for the
+    // 2PP consecutive workgroups are then the same uv samples of neighbouring st points, lines
+    // a voxel or two apart that read the same cache lines; the runs' stride (coprime with
+    // n_runs, near n_runs / golden ratio) spreads every thread's share over the whole block,
+    // so that no thread gets only the lines that cross the most tissue.
     run_windows: u32,
     n_runs: u32,
     run_stride: u32,
-    _pad: u32,
+    across_windows: u32,
 };
 
 // A stored line in the beam frame: a point and a direction whose length is the mm per unit of
@@ -48,14 +48,20 @@ struct BakeLine {
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    var in_run = wg.x;
+    var chunk = wg.y;
+    if bake.across_windows == 0u {
+        in_run = wg.y;
+        chunk = wg.x;
+    }
     let run = (wg.z * bake.run_stride) % bake.n_runs;
-    let local_win = run * bake.run_windows + wg.x;
+    let local_win = run * bake.run_windows + in_run;
     if local_win >= bake.n_windows {
         return;
     }
     // `block_windows` holds this block's records only.
     let w = block_windows[local_win];
-    let local = wg.y * 64u + lane;
+    let local = chunk * 64u + lane;
     if local >= w.nu * w.nv {
         return;
     }

@@ -163,7 +163,7 @@ impl<L: Layout> GpuBaker<L> {
             run_windows: order.run_windows,
             n_runs: order.n_runs,
             run_stride: order.run_stride,
-            _pad: 0,
+            across_windows: u32::from(L::BAKE_ACROSS_WINDOWS),
         };
         let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
         self.kernel.run(
@@ -175,13 +175,17 @@ impl<L: Layout> GpuBaker<L> {
                 bytemuck::cast_slice(&windows),
             ),
             (block.sample_end - block.sample_begin) * 4,
-            [order.run_windows, max_len.div_ceil(64), order.n_runs],
+            if L::BAKE_ACROSS_WINDOWS {
+                [order.run_windows, max_len.div_ceil(64), order.n_runs]
+            } else {
+                [max_len.div_ceil(64), order.run_windows, order.n_runs]
+            },
         )
     }
 }
 
 /// The order in which a bake dispatch walks a block's windows. The windows are cut into runs
-/// of `run_windows` neighbouring windows; workgroup (x, y, z) bakes samples `64 y .. 64 y + 63`
+/// of `run_windows` neighbouring windows (at most [`RUN_WINDOWS`], at least [`MIN_RUNS`] runs); workgroup (x, y, z) bakes samples `64 y .. 64 y + 63`
 /// of window x of run `(z * run_stride) % n_runs`. llvmpipe runs the workgroups x fastest and
 /// hands each thread one contiguous share of them, so
 /// - consecutive workgroups bake the same uv samples of neighbouring st points: lines a voxel
@@ -201,16 +205,22 @@ pub struct WindowOrder {
     pub run_stride: u32,
 }
 
-/// Windows per run of [`WindowOrder`] (at least; more when a block has more than 65535 runs'
-/// worth): measured on the chest CT, docs/performance.md.
+/// Windows per run of [`WindowOrder`] at most (more only when a block has more than 65535
+/// runs' worth): measured on the chest CT, docs/performance.md.
 pub const RUN_WINDOWS: u32 = 128;
+
+/// Runs per block at least (fewer only when a block has fewer windows): the threads' shares are
+/// whole runs, so a block of few runs cannot be shared evenly (a DPP block of ~400 windows in
+/// runs of 128 left one of 2 threads idle for a third of the bake).
+pub const MIN_RUNS: u32 = 64;
 
 impl WindowOrder {
     /// The walk over `n_windows` windows (workgroups x and z within 65535 up to 4.29e9 windows).
     pub fn new(n_windows: u32) -> Self {
-        let run_windows = RUN_WINDOWS
-            .max(n_windows.div_ceil(65535))
-            .clamp(1, n_windows.max(1));
+        let run_windows = n_windows
+            .div_ceil(MIN_RUNS)
+            .clamp(1, RUN_WINDOWS)
+            .max(n_windows.div_ceil(65535));
         let n_runs = n_windows.div_ceil(run_windows).max(1);
         WindowOrder {
             run_windows,

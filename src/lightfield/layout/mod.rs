@@ -218,7 +218,8 @@ pub struct BakeHeader {
     pub run_windows: u32,
     pub n_runs: u32,
     pub run_stride: u32,
-    pub _pad: u32,
+    /// 1: workgroup x is the window in its run and y the chunk of samples; 0: swapped.
+    pub across_windows: u32,
 }
 
 /// A uniform made of a layout's lattice `Params` followed by a stage's header (`RenderHeader`,
@@ -250,6 +251,10 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
     const BAKE_SHADER: &'static str;
     /// Its render shader (defines `lf_sample`).
     const RENDER_SHADER: &'static str;
+    /// Whether a bake dispatch runs a run's windows in turn for each chunk of samples (`true`)
+    /// or each window's samples in turn (`false`): whichever keeps consecutive workgroups'
+    /// lines closest (`bake::WindowOrder`).
+    const BAKE_ACROSS_WINDOWS: bool;
 
     /// The `parameterization` attribute of a field of `config`.
     fn parameterization_of(config: &Self::Config) -> &'static str;

@@ -377,6 +377,9 @@ impl Layout for Slab2ppLayout {
     const MATH_VERSION: u32 = 1;
     const BAKE_SHADER: &'static str = "bake_2pp.wgsl";
     const RENDER_SHADER: &'static str = "render_2pp.wgsl";
+    /// The same uv samples of neighbouring st points are lines a voxel or two apart; a
+    /// window's own lines fan out over the whole CT.
+    const BAKE_ACROSS_WINDOWS: bool = true;
 
     fn parameterization_of(_: &Slab2ppConfig) -> &'static str {
         "2pp"
