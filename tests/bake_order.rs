@@ -5,15 +5,11 @@
 
 mod common;
 
-use common::gpu;
-use lfdrr::geometry::space::ProjectionSpace;
-use lfdrr::geometry::{BeamGeometry, Frame};
-use lfdrr::lightfield::bake::{plan_blocks, weyl_stride, BakeJob, GpuBaker, WindowOrder};
+use common::{gpu, small_space, small_thorax};
+use lfdrr::lightfield::bake::{plan_blocks, weyl_stride, WindowOrder};
 use lfdrr::lightfield::layout::{
-    bake_sample_cpu, CpuBakeCt, DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig,
-    Slab2ppLayout, WindowGpu,
+    DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
 };
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
 
 #[test]
@@ -62,74 +58,41 @@ fn the_walk_visits_every_window_once() {
 /// CPU twin, for both walks (2PP across windows, DPP window by window): a window the walk
 /// skipped would stay 0.
 fn bakes_every_sample<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, vol: &Volume) {
-    let (dev, q) = (&ctx.device, &ctx.queue);
     let blocks = plan_blocks(layout, u64::MAX);
     assert_eq!(blocks.len(), 1);
-    let block = &blocks[0];
-    let n_windows = (block.st_end - block.st_begin) as u32;
+    let n_windows = (blocks[0].st_end - blocks[0].st_begin) as u32;
     let order = WindowOrder::new(n_windows);
     assert!(
         order.n_runs >= 3 && n_windows % order.run_windows != 0,
         "{}: the test needs several runs and a partial last one: {n_windows} windows, {order:?}",
         L::KIND
     );
-    let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
-    let gv = GpuVolume::upload(dev, q, vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker::<L>::new(dev, sampling).unwrap();
-    let geo = BeamGeometry::reference(vol.center_mm());
-    let job = BakeJob::new(layout, vol, &Frame::of(&geo), 0.5);
-    let got = baker.bake_block(dev, q, &gv, &job, block).unwrap();
-    let density = lfdrr::render::density_of(vol);
-    let ct = CpuBakeCt {
-        density: &density,
-        dims: vol.dims,
-        voxel_from_beam: job.voxel_from_beam,
-        step_vox: 0.5,
-    };
-    let params = layout.params();
-    let (mut n, mut nonzero, mut worst) = (0usize, 0usize, 0.0f32);
-    for win in block.st_begin..block.st_end {
-        let w = layout.windows()[win];
-        for local in 0..w.len() as u32 {
-            let cpu = bake_sample_cpu::<L>(&ct, &params, &WindowGpu::from(&w), win as u32, local);
-            let gpu = got[(w.offset - block.sample_begin) as usize + local as usize];
-            let d = (cpu - gpu).abs();
-            assert!(
-                d <= 0.01 * cpu.abs() + 0.1,
-                "{} {sampling:?}: window {win} sample {local}: CPU twin {cpu} mm, GPU {gpu} mm",
-                L::KIND
-            );
-            worst = worst.max(d / (cpu.abs() + 1.0));
-            n += 1;
-            nonzero += usize::from(cpu > 1.0);
-        }
-    }
+    let c = common::bake_against_twin(ctx, layout, vol, &blocks, 1);
+    let total = (blocks[0].sample_end - blocks[0].sample_begin) as usize;
     assert!(
-        nonzero > n / 4,
-        "{}: only {nonzero} of {n} lines cross the phantom",
-        L::KIND
+        c.samples == total && c.nonzero > total / 4,
+        "{}: {} of {total} samples compared, {} lines cross the phantom",
+        L::KIND,
+        c.samples,
+        c.nonzero
     );
     eprintln!(
-        "{}: {n_windows} windows in {} runs of {} ({sampling:?}): {n} samples ({nonzero} > 1 mm) \
-         equal to the CPU twin, worst |d| / (|v| + 1 mm) {worst:.2e}",
+        "{}: {n_windows} windows in {} runs of {} ({:?}): {} samples ({} > 1 mm) equal to the \
+         CPU twin, worst |d| / (|v| + 1 mm) {:.2e}",
         L::KIND,
         order.n_runs,
-        order.run_windows
+        order.run_windows,
+        c.sampling,
+        c.samples,
+        c.nonzero,
+        c.worst
     );
 }
 
 #[test]
 fn a_block_of_many_windows_bakes_every_sample() {
     let ctx = gpu();
-    let vol = lfdrr::volume::phantom::Phantom::thorax()
-        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
-        .unwrap();
-    let space = ProjectionSpace {
-        field_mm: [160.0, 160.0],
-        d_si_mm: 1000.0,
-        pd_max_mm: [10.0, 10.0, 10.0],
-        tau_deg: 5.0,
-    };
+    let (vol, space) = (small_thorax(), small_space());
     let two_plane = Slab2ppLayout::new(
         &space,
         Slab2ppConfig {

@@ -131,63 +131,28 @@ fn every_sample_type_matches_the_cpu_twin_on_indexed_samples() {
 /// filters in full precision and meets it with room; the figures are printed).
 #[test]
 fn the_cli_sampling_bakes_what_the_cpu_twin_computes() {
-    use lfdrr::geometry::Frame;
-    use lfdrr::lightfield::bake::{plan_blocks, BakeJob, GpuBaker};
-    use lfdrr::lightfield::layout::{bake_sample_cpu, CpuBakeCt, WindowGpu};
-    use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+    use lfdrr::lightfield::bake::plan_blocks;
 
     fn check<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, vol: &lfdrr::volume::Volume) {
-        let (dev, q) = (&ctx.device, &ctx.queue);
-        let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
-        let gv = GpuVolume::upload(dev, q, vol, TexelFormat::R32Float).unwrap();
-        let baker = GpuBaker::<L>::new(dev, sampling).unwrap();
-        let geo = BeamGeometry::reference(vol.center_mm());
-        let job = BakeJob::new(layout, vol, &Frame::of(&geo), 0.5);
-        let density = lfdrr::render::density_of(vol);
-        let ct = CpuBakeCt {
-            density: &density,
-            dims: vol.dims,
-            voxel_from_beam: job.voxel_from_beam,
-            step_vox: 0.5,
-        };
-        let params = layout.params();
-        let (mut worst, mut n) = (0.0f32, 0);
-        for block in plan_blocks(layout, 1 << 16).iter().take(3) {
-            let got = baker.bake_block(dev, q, &gv, &job, block).unwrap();
-            for win in (block.st_begin..block.st_end).step_by(7) {
-                let w = layout.windows()[win];
-                for local in (0..w.len() as u32).step_by(5) {
-                    let cpu =
-                        bake_sample_cpu::<L>(&ct, &params, &WindowGpu::from(&w), win as u32, local);
-                    let gpu = got[(w.offset - block.sample_begin) as usize + local as usize];
-                    let d = (cpu - gpu).abs();
-                    assert!(
-                        d <= 0.01 * cpu.abs() + 0.1,
-                        "{} {sampling:?}: window {win} sample {local}: {cpu} vs {gpu}",
-                        L::KIND
-                    );
-                    worst = worst.max(d / (cpu.abs() + 1.0));
-                    n += 1;
-                }
-            }
-        }
-        assert!(n > 500, "{}: only {n} samples compared", L::KIND);
+        let blocks: Vec<_> = plan_blocks(layout, 1 << 16).into_iter().take(3).collect();
+        let c = common::bake_against_twin(ctx, layout, vol, &blocks, 5);
+        assert!(
+            c.samples > 500,
+            "{}: only {} samples compared",
+            L::KIND,
+            c.samples
+        );
         eprintln!(
-            "{} bake with {sampling:?} sampling vs CPU twin: {n} samples, worst |d| / (|v| + 1 mm) {worst:.2e}",
-            L::KIND
+            "{} bake with {:?} sampling vs CPU twin: {} samples, worst |d| / (|v| + 1 mm) {:.2e}",
+            L::KIND,
+            c.sampling,
+            c.samples,
+            c.worst
         );
     }
 
     let ctx = gpu();
-    let vol = lfdrr::volume::phantom::Phantom::thorax()
-        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
-        .unwrap();
-    let space = ProjectionSpace {
-        field_mm: [160.0, 160.0],
-        d_si_mm: 1000.0,
-        pd_max_mm: [10.0, 10.0, 10.0],
-        tau_deg: 5.0,
-    };
+    let (vol, space) = (common::small_thorax(), common::small_space());
     let two_plane = Slab2ppLayout::new(
         &space,
         Slab2ppConfig {

@@ -22,6 +22,23 @@ pub fn gpu() -> GpuContext {
     }
 }
 
+/// The tests' small thorax phantom: 48x40x48 voxels of 6x5x5 mm.
+pub fn small_thorax() -> Volume {
+    lfdrr::volume::phantom::Phantom::thorax()
+        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
+        .unwrap()
+}
+
+/// A projection space around [`small_thorax`]: 160 mm field, SAD 1000, +-10 mm, +-5 deg.
+pub fn small_space() -> lfdrr::geometry::space::ProjectionSpace {
+    lfdrr::geometry::space::ProjectionSpace {
+        field_mm: [160.0, 160.0],
+        d_si_mm: 1000.0,
+        pd_max_mm: [10.0, 10.0, 10.0],
+        tau_deg: 5.0,
+    }
+}
+
 /// A volume of constant HU, axis-aligned, centred at the origin.
 pub fn constant_volume(dims: [usize; 3], spacing_mm: [f64; 3], hu: f32) -> Volume {
     let n = dims[0] * dims[1] * dims[2];
@@ -79,4 +96,72 @@ pub fn run_status(cmd: &mut std::process::Command) -> (bool, String) {
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// What [`bake_against_twin`] compared.
+pub struct TwinComparison {
+    pub sampling: lfdrr::gpu::shaders::Sampling,
+    pub samples: usize,
+    /// Samples above 1 mm (lines that cross the volume).
+    pub nonzero: usize,
+    /// The largest |GPU - CPU twin| / (|CPU twin| + 1 mm).
+    pub worst: f32,
+}
+
+/// Bakes `blocks` of `layout` on the GPU with the CLI's sampling (`preferred_sampling`,
+/// r32float texels, 0.5-voxel step) and checks every `every`-th window's every `every`-th
+/// sample against the CPU twin: within 1% of the line integral plus 0.1 mm (many GPUs
+/// interpolate with 8 fractional bits of weight; lavapipe in full precision).
+pub fn bake_against_twin<L: lfdrr::lightfield::layout::Layout>(
+    ctx: &GpuContext,
+    layout: &L,
+    vol: &Volume,
+    blocks: &[lfdrr::lightfield::bake::Block],
+    every: usize,
+) -> TwinComparison {
+    use lfdrr::geometry::{BeamGeometry, Frame};
+    use lfdrr::lightfield::bake::{BakeJob, GpuBaker};
+    use lfdrr::lightfield::layout::{bake_sample_cpu, CpuBakeCt, WindowGpu};
+    use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
+    let gv = GpuVolume::upload(dev, q, vol, TexelFormat::R32Float).unwrap();
+    let baker = GpuBaker::<L>::new(dev, sampling).unwrap();
+    let geo = BeamGeometry::reference(vol.center_mm());
+    let job = BakeJob::new(layout, vol, &Frame::of(&geo), 0.5);
+    let density = lfdrr::render::density_of(vol);
+    let ct = CpuBakeCt {
+        density: &density,
+        dims: vol.dims,
+        voxel_from_beam: job.voxel_from_beam,
+        step_vox: 0.5,
+    };
+    let params = layout.params();
+    let mut out = TwinComparison {
+        sampling,
+        samples: 0,
+        nonzero: 0,
+        worst: 0.0,
+    };
+    for block in blocks {
+        let got = baker.bake_block(dev, q, &gv, &job, block).unwrap();
+        for win in (block.st_begin..block.st_end).step_by(every) {
+            let w = layout.windows()[win];
+            for local in (0..w.len() as u32).step_by(every) {
+                let cpu =
+                    bake_sample_cpu::<L>(&ct, &params, &WindowGpu::from(&w), win as u32, local);
+                let gpu = got[(w.offset - block.sample_begin) as usize + local as usize];
+                let d = (cpu - gpu).abs();
+                assert!(
+                    d <= 0.01 * cpu.abs() + 0.1,
+                    "{} {sampling:?}: window {win} sample {local}: CPU twin {cpu} mm, GPU {gpu} mm",
+                    L::KIND
+                );
+                out.worst = out.worst.max(d / (cpu.abs() + 1.0));
+                out.samples += 1;
+                out.nonzero += usize::from(cpu > 1.0);
+            }
+        }
+    }
+    out
 }
