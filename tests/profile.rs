@@ -50,10 +50,9 @@ fn the_floor_is_its_twin_and_profiled_dispatches_are_recorded() {
             None => assert!(!timestamps, "the device has timestamps: {r:?}"),
         }
     }
-    // Streaming 12 MiB takes the GPU longer than an empty pass.
-    if let (Some(stream), Some(empty)) = (rec[0].gpu_s, rec[1].gpu_s) {
-        assert!(stream > empty, "{rec:?}");
-    }
+    // No comparison of the two passes' times: on a loaded CPU adapter an empty pass took
+    // 3.6 ms and the stream 0.65 ms (a clean-clone CI run failed on it). Which takes
+    // longer is a benchmark's question (`lfdrr profile`, docs/profile.md), not a test's.
     // Off again.
     floor.empty(dev, q, 4).unwrap();
     assert!(profile::take().is_empty());
