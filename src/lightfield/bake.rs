@@ -175,23 +175,21 @@ impl<L: Layout> GpuBaker<L> {
                 bytemuck::cast_slice(&windows),
             ),
             (block.sample_end - block.sample_begin) * 4,
-            if L::BAKE_ACROSS_WINDOWS {
-                [order.run_windows, max_len.div_ceil(64), order.n_runs]
-            } else {
-                [max_len.div_ceil(64), order.run_windows, order.n_runs]
-            },
+            order.workgroups(max_len, L::BAKE_ACROSS_WINDOWS),
         )
     }
 }
 
 /// The order in which a bake dispatch walks a block's windows. The windows are cut into runs
-/// of `run_windows` neighbouring windows (at most [`RUN_WINDOWS`], at least [`MIN_RUNS`] runs); workgroup (x, y, z) bakes samples `64 y .. 64 y + 63`
-/// of window x of run `(z * run_stride) % n_runs`. llvmpipe runs the workgroups x fastest and
+/// of `run_windows` neighbouring windows (at most [`RUN_WINDOWS`], at least [`MIN_RUNS`]
+/// runs); workgroup (x, y, z) bakes samples `64 y .. 64 y + 63` of window x of run
+/// `(z * run_stride) % n_runs`, x and y swapped for a layout that bakes window by window
+/// (`Layout::BAKE_ACROSS_WINDOWS` false: the DPP). llvmpipe runs the workgroups x fastest and
 /// hands each thread one contiguous share of them, so
-/// - consecutive workgroups bake the same uv samples of neighbouring st points: lines a voxel
-///   or two apart in the CT, which read the same cache lines (in plain order, window by
-///   window, each window's lines fan out over the whole CT, about the size of the last-level
-///   cache);
+/// - for the 2PP, consecutive workgroups bake the same uv samples of neighbouring st points:
+///   lines a voxel or two apart in the CT, which read the same cache lines (in plain order,
+///   window by window, each window's lines fan out over the whole CT, about the size of the
+///   last-level cache);
 /// - the runs are taken with a stride coprime with their number, near `n_runs / golden ratio`
 ///   (a Weyl sequence): every run is baked once and any contiguous range of them spreads over
 ///   the whole block. In plain order the st rows whose lines cross the most tissue fell to one
@@ -226,6 +224,18 @@ impl WindowOrder {
             run_windows,
             n_runs,
             run_stride: weyl_stride(n_runs),
+        }
+    }
+
+    /// The dispatch's workgroups for windows of at most `max_len` samples: (window in run,
+    /// chunk of 64 samples, run) when `across_windows`, the first two swapped otherwise (the
+    /// shader swaps them back).
+    pub fn workgroups(&self, max_len: u32, across_windows: bool) -> [u32; 3] {
+        let chunks = max_len.div_ceil(64);
+        if across_windows {
+            [self.run_windows, chunks, self.n_runs]
+        } else {
+            [chunks, self.run_windows, self.n_runs]
         }
     }
 
