@@ -191,8 +191,15 @@ fn dpp(space: &ProjectionSpace, grid: DirGrid) -> DppLayout {
 fn the_cpu_renderer_is_the_twin_bit_for_bit() {
     let space = ProjectionSpace::REFERENCE;
     // The reference detector's rays (61 x 47 pixels, not square: rows and columns are not
-    // swapped), and a wider one whose outer pixels look beyond the field (NaN there).
-    for geo in [geometry(61, 47, 200.0), geometry(40, 36, 320.0)] {
+    // swapped), a wider one whose outer pixels look beyond the field (NaN there), and rows
+    // longer than the 2PP renderer's segment of 128 pixels (two whole segments and a part:
+    // its cells are found anew in every segment), finer than the lattice so that runs of
+    // pixels share a cell across a segment's edge.
+    for geo in [
+        geometry(61, 47, 200.0),
+        geometry(40, 36, 320.0),
+        geometry(300, 7, 240.0),
+    ] {
         let (n, nan) = check(&two_plane(&space), &space, &geo);
         assert!(n > 0 && nan > 0 && nan < n, "2PP: {nan} NaN of {n}");
         for grid in [DirGrid::Spherical, DirGrid::EqualArea] {

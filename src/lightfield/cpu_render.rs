@@ -14,16 +14,20 @@
 //!   patterns, tested);
 //! - `floor` inline and branch-free ([`floor_f32`], equal to `f32::floor` for all 2^32
 //!   patterns, tested; `f32::floor` is a libm call on the baseline x86-64 target);
-//! - the 2PP's plane crossings and floors for 16 pixels of a row at a time, in a loop the
-//!   compiler vectorises (each lane the twin's scalar operations), then the taps;
+//! - the 2PP in segments of 128 pixels of a row: the plane crossings and floors of all of them
+//!   in a loop the compiler vectorises (each lane the twin's scalar operations), then the
+//!   sample indices of each (st cell, uv cell) the segment enters, then all their loads in one
+//!   loop of independent loads (many cache misses in flight at once, not one per cell behind
+//!   the arithmetic: the loads reordered, never the arithmetic), then the taps;
 //! - per fan and per row: the plane offsets `z - src.z`, `row_step * y`;
 //! - per pixel: the 2PP's two plane parameters `(z - src.z) / d.z` once each (the twin
 //!   computes each twice, the same value);
 //! - per direction (DPP): the grid steps `dpp_steps` in a table built once per field;
 //! - the four windows (and DPP steps) of the last lattice cell, reused while neighbouring
 //!   pixels stay in it (they mostly do: a cell spans several pixels);
-//! - the 2PP's 16 samples of the last (st cell, uv cell), reused while neighbouring pixels stay
-//!   in both, and its four window bilinears in the four lanes of one `Vec4` (lane by lane the
+//! - the 2PP's 16 samples of an (st cell, uv cell) loaded once for the run of pixels in it
+//!   (most runs are several pixels: a uv cell spans several pixels and an st cell several
+//!   more), and its four window bilinears in the four lanes of one `Vec4` (lane by lane the
 //!   twin's scalar operations);
 //! - no `Option` or `Vec` per tap; rayon over the rows of every fan of a call.
 
@@ -146,24 +150,36 @@ fn mix4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
     a * (1.0 - t) + b * t
 }
 
-/// The 2x2 footprints at lattice cell (k, l) of the four windows of an st cell, as the corners
-/// `[a, b, c, d]` of [`footprint`] with window `n` in lane `n`; `None` when a footprint leaves
-/// its window (where the twin's `window_bilinear` is `None`).
+/// The first sample of the 2x2 footprint at lattice cell (k, l) of each of the four windows
+/// of an st cell, and the windows' widths; `None` when a footprint leaves its window (where
+/// the twin's `window_bilinear` is `None`).
 #[inline(always)]
-fn gather16<S: Fetch>(w: &[WindowGpu; 4], s: S, k: i32, l: i32) -> Option<[Vec4; 4]> {
-    let (p, q, r, t) = (
-        footprint(&w[0], s, k, l)?,
-        footprint(&w[1], s, k, l)?,
-        footprint(&w[2], s, k, l)?,
-        footprint(&w[3], s, k, l)?,
-    );
-    // Lanes assembled in registers (scalar stores read back as one vector would stall).
-    Some([
-        Vec4::new(p.0, q.0, r.0, t.0),
-        Vec4::new(p.1, q.1, r.1, t.1),
-        Vec4::new(p.2, q.2, r.2, t.2),
-        Vec4::new(p.3, q.3, r.3, t.3),
-    ])
+fn footprints(w: &[WindowGpu; 4], k: i32, l: i32) -> Option<([u32; 4], [u32; 4])> {
+    let base = |w: &WindowGpu| {
+        let (du, dv) = (k - w.u0, l - w.v0);
+        if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
+            return None;
+        }
+        Some(w.offset + dv as u32 * w.nu + du as u32)
+    };
+    Some((
+        [base(&w[0])?, base(&w[1])?, base(&w[2])?, base(&w[3])?],
+        [w[0].nu, w[1].nu, w[2].nu, w[3].nu],
+    ))
+}
+
+/// The four windows' footprints at `base` (widths `nu`) as the corners `[a, b, c, d]` of
+/// [`footprint`], window `n` in lane `n`.
+#[inline(always)]
+fn gather16<S: Fetch>(s: S, base: &[u32; 4], nu: &[u32; 4]) -> [Vec4; 4] {
+    let at = |n: usize, d: u32| s.at(base[n] as usize + d as usize);
+    let lanes = |d: [u32; 4]| Vec4::new(at(0, d[0]), at(1, d[1]), at(2, d[2]), at(3, d[3]));
+    [
+        lanes([0; 4]),
+        lanes([1; 4]),
+        lanes(*nu),
+        lanes(nu.map(|n| n + 1)),
+    ]
 }
 
 /// One of the DPP's four taps: the bilinear interpolation at `pos` in a direction's grid of
@@ -197,13 +213,19 @@ impl From<&FanBeam> for Fan {
     }
 }
 
-/// Pixels per chunk of a row whose plane crossings are computed together (a loop the compiler
-/// vectorises: the divisions and floors of 16 pixels in SIMD lanes, each lane the twin's
-/// scalar operations).
-const CHUNK: usize = 16;
+/// Pixels of a row handled together: first the lattice coordinates of all of them (a loop the
+/// compiler vectorises: the divisions and floors in SIMD lanes, each lane the twin's scalar
+/// operations), then the sample indices of every (st cell, uv cell) they enter, then the
+/// loads of those cells (a loop of independent loads, so that many cache misses are in flight
+/// at once instead of one per cell behind the arithmetic), then the taps' arithmetic.
+const SEG: usize = 128;
 
-/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel): per chunk
-/// of pixels, first the lattice coordinates of every ray (vectorised), then the taps.
+/// Where a pixel of a segment takes its 16 samples from (an entry of the segment's cells).
+const OUTSIDE: u8 = u8::MAX;
+
+/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel), a segment of
+/// [`SEG`] pixels at a time. The loads are reordered (all cells of a segment before any
+/// arithmetic), never the arithmetic: every pixel is the twin's f32 operations in its order.
 fn row_2pp<S: Fetch>(
     p: &SlabParams,
     windows: &[WindowGpu],
@@ -221,16 +243,18 @@ fn row_2pp<S: Fetch>(
     // The windows of the last st cell (index of its first st sample).
     let mut cell = u32::MAX;
     let mut w = [WindowGpu::zeroed(); 4];
-    // The 16 samples of the last (st cell, uv cell), reused while the next pixels stay in both
-    // (most do: a uv cell spans several pixels and an st cell several more).
-    let mut key = (u32::MAX, i32::MIN, i32::MIN);
-    let mut corners = None;
-    for (n, chunk) in out.chunks_mut(CHUNK).enumerate() {
-        // Lattice coordinates (floored) and fractions: s, t, u, v.
-        let mut lo = [[0.0f32; CHUNK]; 4];
-        let mut fr = [[0.0f32; CHUNK]; 4];
-        for m in 0..CHUNK {
-            let x = (n * CHUNK + m) as f32;
+    // Lattice coordinates (floored) and fractions of a segment's pixels: s, t, u, v.
+    let mut lo = [[0.0f32; SEG]; 4];
+    let mut fr = [[0.0f32; SEG]; 4];
+    // Per pixel, its entry in `cells`, or OUTSIDE (off the st lattice, or a footprint leaves
+    // its window: where the twin's `window_bilinear` is None); per entry the first sample of
+    // each of its four windows' footprints and the windows' widths, then its 16 samples.
+    let mut slot = [OUTSIDE; SEG];
+    let mut cells = [([0u32; 4], [0u32; 4]); SEG];
+    let mut corners = [[Vec4::ZERO; 4]; SEG];
+    for (n, seg) in out.chunks_mut(SEG).enumerate() {
+        for m in 0..SEG {
+            let x = (n * SEG + m) as f32;
             // `(p00 + cs * x + rs * y) - src` of glam, component by component.
             let dx = (fan.p00.x + fan.cs.x * x + rs_y.x) - src.x;
             let dy = (fan.p00.y + fan.cs.y * x + rs_y.y) - src.y;
@@ -247,14 +271,17 @@ fn row_2pp<S: Fetch>(
                 fr[a][m] = c[a] - lo[a][m];
             }
         }
-        for (m, px) in chunk.iter_mut().enumerate() {
-            let (s0, t0, u0, v0) = (lo[0][m], lo[1][m], lo[2][m], lo[3][m]);
-            let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
+        // The (st cell, uv cell) of each pixel: a new entry where it differs from the last.
+        let mut key = (u32::MAX, i32::MIN, i32::MIN);
+        let mut last = OUTSIDE;
+        let mut n_cells = 0usize;
+        for m in 0..seg.len() {
+            let (s0, t0) = (lo[0][m], lo[1][m]);
             if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
-                *px = f32::NAN;
+                slot[m] = OUTSIDE;
                 continue;
             }
-            let (i, j, k, l) = (s0 as u32, t0 as u32, u0 as i32, v0 as i32);
+            let (i, j, k, l) = (s0 as u32, t0 as u32, lo[2][m] as i32, lo[3][m] as i32);
             let c = j * row + i;
             if c != cell {
                 cell = c;
@@ -267,16 +294,32 @@ fn row_2pp<S: Fetch>(
             }
             if (c, k, l) != key {
                 key = (c, k, l);
-                corners = gather16(&w, s, k, l);
+                last = match footprints(&w, k, l) {
+                    Some(f) => {
+                        cells[n_cells] = f;
+                        n_cells += 1;
+                        (n_cells - 1) as u8
+                    }
+                    None => OUTSIDE,
+                };
             }
-            *px = match corners {
-                Some([a, b, c, d]) => {
+            slot[m] = last;
+        }
+        // The loads, cell after cell, nothing waiting on them.
+        for ((base, nu), corner) in cells[..n_cells].iter().zip(corners.iter_mut()) {
+            *corner = gather16(s, base, nu);
+        }
+        for (m, px) in seg.iter_mut().enumerate() {
+            *px = match slot[m] {
+                OUTSIDE => f32::NAN,
+                e => {
+                    let [a, b, c, d] = corners[e as usize];
+                    let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
                     // The twin's `mix(mix(a, b, fu), mix(c, d, fu), fv)` of each window, the
                     // four windows in the lanes (the same f32 operations lane by lane).
                     let v = mix4(mix4(a, b, fu), mix4(c, d, fu), fv);
                     blend4(v.x, v.y, v.z, v.w, fs, ft)
                 }
-                None => f32::NAN,
             };
         }
     }
