@@ -84,9 +84,7 @@ fn every_light_field_matches_its_ray_march_in_absolute_terms() {
     let frame = Frame::of(&geo);
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float).unwrap();
     let ct = BakeCt::new(&vol, &gv, &frame);
-    let dir = std::env::temp_dir().join(format!("lfdrr-test-accuracy-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("test-accuracy", "fields");
     let opts = BakeOptions::default();
 
     let p2 = dir.join("2pp.zarr");

@@ -15,11 +15,8 @@ use lfdrr::lightfield::layout::{Layout, Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-bake-limits-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> common::Scratch {
+    common::scratch("bake-limits", name)
 }
 
 fn space() -> ProjectionSpace {

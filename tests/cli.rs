@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use common::{lfdrr, run_status as run};
 
-fn tmp(name: &str) -> PathBuf {
+fn tmp(name: &str) -> common::Scratch {
     common::scratch("cli", name)
 }
 

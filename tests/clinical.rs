@@ -18,7 +18,7 @@ use lfdrr::register::xray::read_xray;
 
 use common::{lfdrr, run_status as run};
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> common::Scratch {
     common::scratch("clinical", name)
 }
 

@@ -8,7 +8,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
@@ -296,7 +296,7 @@ fn timing_512() {
 
 use common::lfdrr;
 
-fn tmp(name: &str) -> PathBuf {
+fn tmp(name: &str) -> common::Scratch {
     common::scratch("cpu", name)
 }
 

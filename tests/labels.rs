@@ -16,7 +16,7 @@ use lfdrr::volume::{metaimage, Volume};
 
 use common::lfdrr;
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> common::Scratch {
     common::scratch("labels", name)
 }
 

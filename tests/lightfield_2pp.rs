@@ -25,11 +25,8 @@ use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-test-2pp-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> common::Scratch {
+    common::scratch("test-2pp", name)
 }
 
 struct Scene {

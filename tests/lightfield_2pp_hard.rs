@@ -164,9 +164,7 @@ fn bake_and_compare(
     let layout = Slab2ppLayout::new(space, config).unwrap();
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, TexelFormat::R32Float).unwrap();
     let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
-    let dir = std::env::temp_dir().join(format!("lfdrr-hard-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("hard", name);
     let path = dir.join("f.zarr");
     bake(
         &ctx.device,

@@ -238,11 +238,8 @@ fn planner_trades_directions_against_positions_under_a_budget() {
     let _ = summarize_eps1(vec![1.0], z_range);
 }
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-test-dpp-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> common::Scratch {
+    common::scratch("test-dpp", name)
 }
 
 struct Scene {

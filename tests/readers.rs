@@ -5,6 +5,8 @@
 //! The NIfTI and MetaImage fixtures are written byte by byte here (not by the crate's writers), so
 //! the tests pin the formats, not the crate's own round trip.
 
+mod common;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -15,11 +17,8 @@ use glam::{DMat3, DMat4, DQuat, DVec3};
 use lfdrr::volume::{self, dicom, metaimage, Volume};
 
 /// A fresh, empty scratch directory for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lfdrr-readers-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn scratch(name: &str) -> common::Scratch {
+    common::scratch("readers", name)
 }
 
 /// 7 x 5 x 4 voxels, anisotropic spacing, a non-trivial origin; values are distinct half-integers
@@ -725,7 +724,7 @@ fn metaimage_never_panics_on_cut_files() {
 // ---------------------------------------------------------------------------------------------
 // Bad DICOM series
 
-fn series(name: &str, v: &Volume) -> PathBuf {
+fn series(name: &str, v: &Volume) -> common::Scratch {
     let dir = scratch(name);
     dicom::write_series(&dir, v).unwrap();
     dir

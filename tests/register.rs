@@ -24,11 +24,8 @@ use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lfdrr-register-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmp(name: &str) -> common::Scratch {
+    common::scratch("register", name)
 }
 
 fn phantom() -> Volume {

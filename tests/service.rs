@@ -63,9 +63,8 @@ fn field() -> &'static (PathBuf, Volume) {
             },
         )
         .unwrap();
-        let dir = std::env::temp_dir().join(format!("lfdrr-test-service-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        // The fixture lives as long as the process (a static): at most one stays behind.
+        let dir = common::process_scratch("test-service");
         let path = dir.join("thorax.zarr");
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
         let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
@@ -1481,9 +1480,7 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     // The CLI on the same field and X-ray.
-    let dir = std::env::temp_dir().join(format!("lfdrr-test-service-reg-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("test-service-reg", "cli");
     let xray_path = dir.join("xray.npy");
     std::fs::write(&xray_path, &npy).unwrap();
     let out = dir.join("result.json");

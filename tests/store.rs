@@ -2,6 +2,8 @@
 //! the identical store, and every damaged or mismatched store refused with an error naming the
 //! file. The last test has zarr-python read a store. No GPU needed.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -9,11 +11,8 @@ use lfdrr::lightfield::store::{self, SampleType, StoreLayout, StoreWriter};
 use serde_json::json;
 
 /// A fresh, empty scratch directory for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lfdrr-store-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn scratch(name: &str) -> common::Scratch {
+    common::scratch("store", name)
 }
 
 /// Ragged blocks (one empty, one all-zero), a few windows, attributes with a scale.

@@ -81,9 +81,74 @@ pub fn lfdrr() -> std::process::Command {
     std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
 }
 
-/// A fresh, empty scratch directory `lfdrr-SUITE-PID-NAME` under the temp dir.
-pub fn scratch(suite: &str, name: &str) -> std::path::PathBuf {
+/// A fresh, empty scratch directory `lfdrr-SUITE-PID-NAME` under the temp dir, removed with
+/// everything in it when the guard is dropped, unless the test is failing: then it is kept and
+/// its path printed, to look at what the test left.
+pub fn scratch(suite: &str, name: &str) -> Scratch {
     let d = std::env::temp_dir().join(format!("lfdrr-{suite}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    Scratch(d)
+}
+
+/// A test's scratch directory (see [`scratch`]); derefs to its path.
+pub struct Scratch(std::path::PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for Scratch {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!(
+                "scratch directory kept for inspection: {}",
+                self.0.display()
+            );
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A scratch directory that lives as long as the test process (a fixture shared by its tests
+/// through a `static`, which is never dropped): `lfdrr-SUITE-PID` under the temp dir, fresh.
+/// The ones that earlier runs of the suite left (their process gone) are removed first, so
+/// that at most one stays behind.
+pub fn process_scratch(suite: &str) -> std::path::PathBuf {
+    let tmp = std::env::temp_dir();
+    let prefix = format!("lfdrr-{suite}-");
+    if let Ok(entries) = std::fs::read_dir(&tmp) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(pid) = name.strip_prefix(&prefix) else {
+                continue;
+            };
+            let Ok(pid) = pid.parse::<u32>() else {
+                continue;
+            };
+            if pid != std::process::id() && !std::path::Path::new(&format!("/proc/{pid}")).exists()
+            {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    let d = tmp.join(format!("{prefix}{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
