@@ -19,6 +19,10 @@
 //!   sample indices of each (st cell, uv cell) the segment enters, then all their loads in one
 //!   loop of independent loads (many cache misses in flight at once, not one per cell behind
 //!   the arithmetic: the loads reordered, never the arithmetic), then the taps;
+//! - the DPP in segments of 128 pixels too, each step a loop over the segment: the rays, unit
+//!   directions and plane points (vectorised), the directions' `atan2`s, the direction
+//!   lattice coordinates, the taps' grid coordinates (vectorised), the footprints, all their
+//!   loads, then the bilinears and the blend;
 //! - per fan and per row: the plane offsets `z - src.z`, `row_step * y`;
 //! - per pixel: the 2PP's two plane parameters `(z - src.z) / d.z` once each (the twin
 //!   computes each twice, the same value);
@@ -36,7 +40,7 @@ use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::field::AnyField;
-use super::layout::dpp::{dpp_dir_coords, dpp_steps, DppParams};
+use super::layout::dpp::{dpp_coords_of_angles, dpp_dir_angles, dpp_steps, DppParams};
 use super::layout::two_plane::SlabParams;
 use super::layout::{blend4, mix, DppLayout, FanBeam, Layout, Slab2ppLayout, WindowGpu};
 use super::samples::SampleData;
@@ -120,28 +124,16 @@ impl Fetch for U16s<'_> {
     }
 }
 
-/// The 2x2 footprint `(a, b, c, d)` at lattice cell (k, l) of a window already looked up: the
-/// four samples the twin's `window_bilinear` blends, `None` where it is `None`.
+/// The first sample of the 2x2 footprint at lattice cell (k, l) of a window already looked up
+/// (the twin's `window_bilinear` reads it, the next, and the two a window row on); `None`
+/// where the footprint leaves the window (where `window_bilinear` is `None`).
 #[inline(always)]
-fn footprint<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32) -> Option<(f32, f32, f32, f32)> {
+fn first_sample(w: &WindowGpu, k: i32, l: i32) -> Option<u32> {
     let (du, dv) = (k - w.u0, l - w.v0);
     if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
         return None;
     }
-    let base = (w.offset + dv as u32 * w.nu + du as u32) as usize;
-    let nu = w.nu as usize;
-    Some((
-        s.at(base),
-        s.at(base + 1),
-        s.at(base + nu),
-        s.at(base + nu + 1),
-    ))
-}
-
-/// `window_bilinear` of the twin for a window already looked up.
-#[inline(always)]
-fn bilinear<S: Fetch>(w: &WindowGpu, s: S, k: i32, l: i32, fu: f32, fv: f32) -> Option<f32> {
-    footprint(w, s, k, l).map(|(a, b, c, d)| mix(mix(a, b, fu), mix(c, d, fu), fv))
+    Some(w.offset + dv as u32 * w.nu + du as u32)
 }
 
 /// `mix` of the twin in four lanes: `a * (1 - t) + b * t`, each lane the scalar operations.
@@ -155,21 +147,19 @@ fn mix4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
 /// the twin's `window_bilinear` is `None`).
 #[inline(always)]
 fn footprints(w: &[WindowGpu; 4], k: i32, l: i32) -> Option<([u32; 4], [u32; 4])> {
-    let base = |w: &WindowGpu| {
-        let (du, dv) = (k - w.u0, l - w.v0);
-        if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
-            return None;
-        }
-        Some(w.offset + dv as u32 * w.nu + du as u32)
-    };
     Some((
-        [base(&w[0])?, base(&w[1])?, base(&w[2])?, base(&w[3])?],
+        [
+            first_sample(&w[0], k, l)?,
+            first_sample(&w[1], k, l)?,
+            first_sample(&w[2], k, l)?,
+            first_sample(&w[3], k, l)?,
+        ],
         [w[0].nu, w[1].nu, w[2].nu, w[3].nu],
     ))
 }
 
-/// The four windows' footprints at `base` (widths `nu`) as the corners `[a, b, c, d]` of
-/// [`footprint`], window `n` in lane `n`.
+/// The four windows' footprints at `base` (widths `nu`) as the corners `[a, b, c, d]` of the
+/// twin's `window_bilinear` (a, b in one window row, c, d in the next), window `n` in lane `n`.
 #[inline(always)]
 fn gather16<S: Fetch>(s: S, base: &[u32; 4], nu: &[u32; 4]) -> [Vec4; 4] {
     let at = |n: usize, d: u32| s.at(base[n] as usize + d as usize);
@@ -180,16 +170,6 @@ fn gather16<S: Fetch>(s: S, base: &[u32; 4], nu: &[u32; 4]) -> [Vec4; 4] {
         lanes(*nu),
         lanes(nu.map(|n| n + 1)),
     ]
-}
-
-/// One of the DPP's four taps: the bilinear interpolation at `pos` in a direction's grid of
-/// `steps` (the twin's `tap` closure).
-#[inline(always)]
-fn dpp_tap<S: Fetch>(w: &WindowGpu, s: S, pos: Vec2, steps: Vec2) -> Option<f32> {
-    let uv = pos / steps;
-    let uv0 = floor2(uv);
-    let fuv = uv - uv0;
-    bilinear(w, s, uv0.x as i32, uv0.y as i32, fuv.x, fuv.y)
 }
 
 /// One fan's rays, beam frame, mm (`FanBeam` as vectors).
@@ -325,8 +305,14 @@ fn row_2pp<S: Fetch>(
     }
 }
 
-/// Row `y` of a fan through a DPP field (`DppLayout::render_ray` per pixel); `steps` holds
-/// `dpp_steps` of every direction, in window order.
+/// Row `y` of a fan through a DPP field (`DppLayout::render_ray` per pixel), a segment of
+/// [`SEG`] pixels at a time; `steps` holds `dpp_steps` of every direction, in window order.
+/// Each pass is a loop over the segment's pixels, the twin's operations pixel by pixel: the
+/// rays, their unit directions and plane points (a loop the compiler vectorises); the
+/// directions' angles (the twin's libm `atan2`, one call after the other); the direction
+/// lattice coordinates and test (vectorised); per pixel the grid steps of its cell's four
+/// directions; the four taps' grid coordinates (vectorised); their footprints' first
+/// samples; all their loads (a loop of independent loads); the bilinears and the blend.
 fn row_dpp<S: Fetch>(
     p: &DppParams,
     windows: &[WindowGpu],
@@ -342,36 +328,109 @@ fn row_dpp<S: Fetch>(
     let dz = 0.0 - src.z;
     let (count_phi, count_w) = (p.dir_count[0] as f32, p.dir_count[1] as f32);
     let row = p.dir_count[0];
+    // The windows and grid steps of the last direction cell.
     let mut cell = u32::MAX;
     let mut w = [WindowGpu::zeroed(); 4];
-    let mut st = [Vec2::ZERO; 4];
-    for (x, px) in out.iter_mut().enumerate() {
-        let ray = (fan.p00 + fan.cs * x as f32 + rs_y) - src;
-        let fd = dpp_dir_coords(p, if ray.z < 0.0 { -ray } else { ray }.normalize());
-        let fd0 = floor2(fd);
-        let f = fd - fd0;
-        if fd0.x < 0.0 || fd0.y < 0.0 || fd0.x + 1.0 >= count_phi || fd0.y + 1.0 >= count_w {
-            *px = f32::NAN;
-            continue;
+    let mut st = [Vec2::ONE; 4];
+    // Per pixel of a segment: its unit direction, its point on the plane, the direction's
+    // angles, its direction lattice cell and fractions, whether it lies inside the lattice.
+    let mut dir = [Vec3::Z; SEG];
+    let mut pos = [Vec2::ZERO; SEG];
+    let mut ang = [Vec2::ZERO; SEG];
+    let mut lat = [Vec2::ZERO; SEG];
+    let mut fr = [Vec2::ZERO; SEG];
+    let mut inside = [false; SEG];
+    // Per tap (the cell's four directions) and pixel: the direction's grid steps, then the
+    // grid cell and fractions at the pixel's point, the footprint's first sample and its
+    // window's width (None where the footprint leaves the window), then the four samples.
+    let mut tap_steps = [[Vec2::ONE; SEG]; 4];
+    let mut tap_cell = [[Vec2::ZERO; SEG]; 4];
+    let mut tap_fr = [[Vec2::ZERO; SEG]; 4];
+    let mut tap_at = [[None::<(u32, u32)>; SEG]; 4];
+    let mut tap_v = [[[0.0f32; 4]; SEG]; 4];
+    for (n, seg) in out.chunks_mut(SEG).enumerate() {
+        let len = seg.len();
+        for m in 0..SEG {
+            let ray = (fan.p00 + fan.cs * (n * SEG + m) as f32 + rs_y) - src;
+            dir[m] = if ray.z < 0.0 { -ray } else { ray }.normalize();
+            pos[m] = src_xy + Vec2::new(ray.x, ray.y) * (dz / ray.z);
         }
-        let pos = src_xy + Vec2::new(ray.x, ray.y) * (dz / ray.z);
-        let (j, i) = (fd0.x as u32, fd0.y as u32);
-        let c = i * row + j;
-        if c != cell {
-            cell = c;
-            let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
-            w = n.map(|n| windows[n]);
-            st = n.map(|n| steps[n]);
+        for m in 0..len {
+            ang[m] = dpp_dir_angles(p, dir[m]);
         }
-        *px = match (
-            dpp_tap(&w[0], s, pos, st[0]),
-            dpp_tap(&w[1], s, pos, st[1]),
-            dpp_tap(&w[2], s, pos, st[2]),
-            dpp_tap(&w[3], s, pos, st[3]),
-        ) {
-            (Some(a), Some(b), Some(c), Some(d)) => blend4(a, b, c, d, f.x, f.y),
-            _ => f32::NAN,
-        };
+        for m in 0..SEG {
+            let fd = dpp_coords_of_angles(p, ang[m]);
+            let fd0 = floor2(fd);
+            fr[m] = fd - fd0;
+            lat[m] = fd0;
+            inside[m] =
+                !(fd0.x < 0.0 || fd0.y < 0.0 || fd0.x + 1.0 >= count_phi || fd0.y + 1.0 >= count_w);
+        }
+        inside[len..].fill(false);
+        for m in 0..len {
+            if !inside[m] {
+                continue;
+            }
+            let c = lat[m].y as u32 * row + lat[m].x as u32;
+            if c != cell {
+                cell = c;
+                let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
+                w = [windows[n[0]], windows[n[1]], windows[n[2]], windows[n[3]]];
+                st = [steps[n[0]], steps[n[1]], steps[n[2]], steps[n[3]]];
+            }
+            for t in 0..4 {
+                tap_steps[t][m] = st[t];
+            }
+        }
+        for t in 0..4 {
+            for m in 0..SEG {
+                // The twin's tap: `uv = pos / steps`, its floor and fraction.
+                let uv = pos[m] / tap_steps[t][m];
+                let uv0 = floor2(uv);
+                tap_fr[t][m] = uv - uv0;
+                tap_cell[t][m] = uv0;
+            }
+        }
+        // The footprints (the windows of each pixel's cell, as above).
+        for m in 0..len {
+            if !inside[m] {
+                continue;
+            }
+            let c = lat[m].y as u32 * row + lat[m].x as u32;
+            if c != cell {
+                cell = c;
+                let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
+                w = [windows[n[0]], windows[n[1]], windows[n[2]], windows[n[3]]];
+                st = [steps[n[0]], steps[n[1]], steps[n[2]], steps[n[3]]];
+            }
+            for t in 0..4 {
+                let (k, l) = (tap_cell[t][m].x as i32, tap_cell[t][m].y as i32);
+                tap_at[t][m] = first_sample(&w[t], k, l).map(|b| (b, w[t].nu));
+            }
+        }
+        // The loads, nothing waiting on them.
+        for t in 0..4 {
+            for m in 0..len {
+                if let (true, Some((b, nu))) = (inside[m], tap_at[t][m]) {
+                    let (b, nu) = (b as usize, nu as usize);
+                    tap_v[t][m] = [s.at(b), s.at(b + 1), s.at(b + nu), s.at(b + nu + 1)];
+                }
+            }
+        }
+        for (m, px) in seg.iter_mut().enumerate() {
+            // The twin's `window_bilinear` of each tap, then `blend4` over the four.
+            let bilinear = |t: usize| {
+                let [a, b, c, d] = tap_v[t][m];
+                let f = tap_fr[t][m];
+                mix(mix(a, b, f.x), mix(c, d, f.x), f.y)
+            };
+            let (v0, v1, v2, v3) = (bilinear(0), bilinear(1), bilinear(2), bilinear(3));
+            *px = if inside[m] && (0..4).all(|t| tap_at[t][m].is_some()) {
+                blend4(v0, v1, v2, v3, fr[m].x, fr[m].y)
+            } else {
+                f32::NAN
+            };
+        }
     }
 }
 

@@ -558,15 +558,28 @@ pub fn dpp_steps(p: &DppParams, n_phi: i32, n_w: i32) -> Vec2 {
 }
 
 /// CPU twin of `dpp_dir_coords`: fractional direction index (φ, w) relative to the first
-/// direction of a unit direction `d` (d.z > 0).
+/// direction of a unit direction `d` (d.z > 0): [`dpp_coords_of_angles`] of
+/// [`dpp_dir_angles`].
 pub fn dpp_dir_coords(p: &DppParams, d: Vec3) -> Vec2 {
+    dpp_coords_of_angles(p, dpp_dir_angles(p, d))
+}
+
+/// The first half of [`dpp_dir_coords`]: the direction's φ (rad) and w (θ in rad on the
+/// spherical grid, sin θ on the equal-area one).
+#[inline]
+pub fn dpp_dir_angles(p: &DppParams, d: Vec3) -> Vec2 {
     let w = if p.equal_area == 0 {
         d.y.atan2(Vec2::new(d.x, d.z).length())
     } else {
         d.y
     };
-    Vec2::new(d.x.atan2(d.z), w) / p.dir_step
-        - Vec2::new(p.dir_first[0] as f32, p.dir_first[1] as f32)
+    Vec2::new(d.x.atan2(d.z), w)
+}
+
+/// The second half of [`dpp_dir_coords`]: the angles as a fractional direction index.
+#[inline]
+pub fn dpp_coords_of_angles(p: &DppParams, angles: Vec2) -> Vec2 {
+    angles / p.dir_step - Vec2::new(p.dir_first[0] as f32, p.dir_first[1] as f32)
 }
 
 /// A DPP field's own attributes in its store (beside the shared ones).
