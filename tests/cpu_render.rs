@@ -498,3 +498,101 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
 fn auto_name(ctx: &lfdrr::gpu::GpuContext) -> &'static str {
     DeviceChoice::Auto.resolve(ctx.info.device_type).name()
 }
+
+/// Distance in units in the last place between two finite f32 of the same sign (or zeros).
+fn ulps(a: f32, b: f32) -> u32 {
+    let key = |v: f32| {
+        let b = v.to_bits() as i64;
+        if b < 0x8000_0000 {
+            b
+        } else {
+            0x8000_0000 - b
+        }
+    };
+    (key(a) - key(b)).unsigned_abs() as u32
+}
+
+/// The DPP twin's `atan2_f32` (f32 operations, no libm) against f64 `atan2` rounded to f32:
+/// within 3 ulp over all quadrants and magnitudes, and the special values of `atan2`.
+#[test]
+fn atan2_f32_is_atan2_within_3_ulp() {
+    use lfdrr::lightfield::layout::dpp::atan2_f32;
+    let mut worst = (0u32, 0.0f32, 0.0f32);
+    let mut check = |y: f32, x: f32| {
+        let want = (y as f64).atan2(x as f64) as f32;
+        let got = atan2_f32(y, x);
+        let d = ulps(got, want);
+        if d > worst.0 {
+            worst = (d, y, x);
+        }
+    };
+    // A deterministic sweep: angles all around the circle at many radii, and ratios of
+    // magnitudes from 1e-30 to 1e30 (xorshift, fixed seed).
+    let mut s = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 40) as f32 / (1u64 << 24) as f32
+    };
+    for _ in 0..2_000_000 {
+        let a = (next() * 2.0 - 1.0) * std::f32::consts::PI;
+        let r = 10f32.powf(next() * 8.0 - 4.0);
+        check(r * a.sin(), r * a.cos());
+        let (e1, e2) = (next() * 60.0 - 30.0, next() * 60.0 - 30.0);
+        let sy = if next() < 0.5 { -1.0 } else { 1.0 };
+        let sx = if next() < 0.5 { -1.0 } else { 1.0 };
+        check(sy * 10f32.powf(e1), sx * 10f32.powf(e2));
+    }
+    // The unit directions the DPP renders: d.z > 0 near the beam axis.
+    for i in -1000..=1000 {
+        for j in -20..=20 {
+            let (x, z) = ((i as f32 * 1e-3).sin(), (i as f32 * 1e-3).cos());
+            check(x, z);
+            check(j as f32 * 0.01, (x * x + z * z).sqrt());
+        }
+    }
+    assert!(
+        worst.0 <= 3,
+        "atan2_f32({}, {}): {} ulp",
+        worst.1,
+        worst.2,
+        worst.0
+    );
+    // Signs, quadrants and zeros as `atan2`'s.
+    for (y, x) in [
+        (0.0f32, 1.0f32),
+        (-0.0, 1.0),
+        (0.0, -1.0),
+        (-0.0, -1.0),
+        (0.0, 0.0),
+        (-0.0, 0.0),
+        (0.0, -0.0),
+        (-0.0, -0.0),
+        (1.0, 0.0),
+        (-1.0, 0.0),
+        (1.0, -0.0),
+        (5.0, f32::INFINITY),
+        (-5.0, f32::INFINITY),
+        (5.0, f32::NEG_INFINITY),
+        (f32::INFINITY, 3.0),
+        (f32::NEG_INFINITY, -3.0),
+        (1.0, 1.0),
+        (-1.0, -1.0),
+        (f32::MIN_POSITIVE, 1.0),
+        (1e-45, 1.0),
+    ] {
+        let (got, want) = (atan2_f32(y, x), y.atan2(x));
+        assert!(
+            got.is_sign_negative() == want.is_sign_negative() && ulps(got, want) <= 3,
+            "atan2_f32({y}, {x}) = {got}, atan2 = {want}"
+        );
+    }
+    for (y, x) in [(f32::NAN, 1.0), (1.0, f32::NAN), (f32::NAN, f32::NAN)] {
+        assert!(atan2_f32(y, x).is_nan(), "atan2_f32({y}, {x}) is not NaN");
+    }
+    eprintln!(
+        "atan2_f32: worst {} ulp at ({}, {})",
+        worst.0, worst.1, worst.2
+    );
+}

@@ -19,10 +19,10 @@
 //!   sample indices of each (st cell, uv cell) the segment enters, then all their loads in one
 //!   loop of independent loads (many cache misses in flight at once, not one per cell behind
 //!   the arithmetic: the loads reordered, never the arithmetic), then the taps;
-//! - the DPP in segments of 128 pixels too, each step a loop over the segment: the rays, unit
-//!   directions and plane points (vectorised), the directions' `atan2`s, the direction
-//!   lattice coordinates, the taps' grid coordinates (vectorised), the footprints, all their
-//!   loads, then the bilinears and the blend;
+//! - the DPP in segments of 128 pixels too, each step a loop over the segment: the rays, plane
+//!   points, directions and direction lattice coordinates (vectorised: the twin's `atan2` is
+//!   `atan2_f32`, f32 operations, no libm call), the taps' grid coordinates (vectorised), the
+//!   footprints, all their loads, then the bilinears and the blend;
 //! - per fan and per row: the plane offsets `z - src.z`, `row_step * y`;
 //! - per pixel: the 2PP's two plane parameters `(z - src.z) / d.z` once each (the twin
 //!   computes each twice, the same value);
@@ -309,10 +309,11 @@ fn row_2pp<S: Fetch>(
 /// [`SEG`] pixels at a time; `steps` holds `dpp_steps` of every direction, in window order.
 /// Each pass is a loop over the segment's pixels, the twin's operations pixel by pixel: the
 /// rays, their unit directions and plane points (a loop the compiler vectorises); the
-/// directions' angles (the twin's libm `atan2`, one call after the other); the direction
-/// lattice coordinates and test (vectorised); per pixel the grid steps of its cell's four
-/// directions; the four taps' grid coordinates (vectorised); their footprints' first
-/// samples; all their loads (a loop of independent loads); the bilinears and the blend.
+/// directions' angles (the twin's [`atan2_f32`](super::layout::dpp::atan2_f32), f32
+/// operations, no libm call: vectorised too); the direction lattice coordinates and test;
+/// per pixel the grid steps of its cell's four directions; the four taps' grid
+/// coordinates (vectorised); their footprints' first samples; all their loads (a loop of
+/// independent loads); the bilinears and the blend.
 fn row_dpp<S: Fetch>(
     p: &DppParams,
     windows: &[WindowGpu],
@@ -355,7 +356,7 @@ fn row_dpp<S: Fetch>(
             dir[m] = if ray.z < 0.0 { -ray } else { ray }.normalize();
             pos[m] = src_xy + Vec2::new(ray.x, ray.y) * (dz / ray.z);
         }
-        for m in 0..len {
+        for m in 0..SEG {
             ang[m] = dpp_dir_angles(p, dir[m]);
         }
         for m in 0..SEG {

@@ -565,15 +565,48 @@ pub fn dpp_dir_coords(p: &DppParams, d: Vec3) -> Vec2 {
 }
 
 /// The first half of [`dpp_dir_coords`]: the direction's φ (rad) and w (θ in rad on the
-/// spherical grid, sin θ on the equal-area one).
-#[inline]
+/// spherical grid, sin θ on the equal-area one), by [`atan2_f32`].
+#[inline(always)]
 pub fn dpp_dir_angles(p: &DppParams, d: Vec3) -> Vec2 {
     let w = if p.equal_area == 0 {
-        d.y.atan2(Vec2::new(d.x, d.z).length())
+        atan2_f32(d.y, Vec2::new(d.x, d.z).length())
     } else {
         d.y
     };
-    Vec2::new(d.x.atan2(d.z), w)
+    Vec2::new(atan2_f32(d.x, d.z), w)
+}
+
+/// `atan2(y, x)` in f32 operations only (no libm call), so that a loop of them vectorises and
+/// every platform gives the same bits: the CPU twin's and the CPU renderer's (the WGSL
+/// renderer uses the GPU's `atan2`, within WGSL's bound). Within 3 ulp of the exact angle
+/// (2e-7 relative; checked against f64 `atan2` in tests/cpu_render.rs), the signs and quadrants of `atan2`,
+/// `atan2(±0, +0) = ±0`, `atan2(±0, -0) = ±π`, NaN for NaN; for finite inputs (both
+/// infinite: NaN). Octant reduction to `t = min / max` of |x|, |y| in [0, 1], then `t` above
+/// tan(π/8) mapped by `(t - 1) / (t + 1)` (offset π/4), and the minimax polynomial of Cephes'
+/// `atanf` on |t| <= tan(π/8).
+#[inline(always)]
+pub fn atan2_f32(y: f32, x: f32) -> f32 {
+    const FRAC_PI_2: f32 = std::f32::consts::FRAC_PI_2;
+    const FRAC_PI_4: f32 = std::f32::consts::FRAC_PI_4;
+    const TAN_PI_8: f32 = 0.414_213_57;
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = if ay > ax { (ax, ay) } else { (ay, ax) };
+    let t = if hi == 0.0 { 0.0 } else { lo / hi };
+    let big = t > TAN_PI_8;
+    let u = if big { (t - 1.0) / (t + 1.0) } else { t };
+    let z = u * u;
+    let poly =
+        (((8.053_744_6e-2 * z - 1.387_768_5e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * u
+            + u;
+    let a = if big { FRAC_PI_4 + poly } else { poly };
+    let a = if ay > ax { FRAC_PI_2 - a } else { a };
+    let a = if x.is_sign_negative() {
+        std::f32::consts::PI - a
+    } else {
+        a
+    };
+    // A NaN input makes `t` NaN, and NaN stays NaN through the rest.
+    a.copysign(y)
 }
 
 /// The second half of [`dpp_dir_coords`]: the angles as a fractional direction index.
