@@ -531,23 +531,27 @@ pub fn run(a: BenchArgs) -> Result<()> {
                             format!("DPP equal-area light field ({}{renderer})", t.name())
                         }
                     };
-                    let row = Row {
-                    method,
-                    params: params.clone(),
-                    device: match on {
-                        RenderDevice::Gpu => ctx.info.name.clone(),
-                        RenderDevice::Cpu => {
-                            format!("CPU, {} threads", rayon::current_num_threads())
-                        }
-                    },
-                    ms: m.ms,
-                    batch_ms: m.batch_ms,
-                    once: format!(
-                        "plan+bake {} s, disk {:.0} MiB, {resident} {:.0} MiB{}, {} {upload_ms:.0} ms{}",
+                    let row =
+                        Row {
+                            method,
+                            params: params.clone(),
+                            device: match on {
+                                RenderDevice::Gpu => ctx.info.name.clone(),
+                                RenderDevice::Cpu => {
+                                    format!("CPU, {} threads", rayon::current_num_threads())
+                                }
+                            },
+                            ms: m.ms,
+                            batch_ms: m.batch_ms,
+                            once: format!(
+                        "{}, disk {:.0} MiB, {resident} {:.0} MiB{}, {} {upload_ms:.0} ms{}",
                         if bake_s.is_nan() {
-                            format!("(reused; planned in {plan_bake_s:.0})")
+                            format!(
+                                "plan+load {plan_bake_s:.1} s (the field of an earlier run, \
+                                 reused)"
+                            )
                         } else {
-                            format!("{bake_s:.0}")
+                            format!("plan+bake {bake_s:.0} s")
                         },
                         disk as f64 / 1048576.0,
                         resident_bytes as f64 / 1048576.0,
@@ -560,10 +564,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         },
                         if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
                     ),
-                    vs_rm: Some(m.vs_rm),
-                    vs_exact: m.vs_exact,
-                    worst_group: m.worst_group,
-                };
+                            vs_rm: Some(m.vs_rm),
+                            vs_exact: m.vs_exact,
+                            worst_group: m.worst_group,
+                        };
                     eprintln!(
                         "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
                         row.method,
