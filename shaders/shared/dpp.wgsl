@@ -46,7 +46,7 @@ fn dpp_steps(p: DppParams, n_phi: i32, n_w: i32) -> vec2<f32> {
 }
 
 // Fractional direction index (φ, w), relative to the first direction, of a unit direction d
-// (d.z > 0).
+// (d.z > 0). The GPU's atan2; the CPU twin's is `atan2_f32` (f32 operations, within 3 ulp).
 fn dpp_dir_coords(p: DppParams, d: vec3<f32>) -> vec2<f32> {
     let w = select(atan2(d.y, length(d.xz)), d.y, p.equal_area != 0u);
     return vec2<f32>(atan2(d.x, d.z), w) / p.dir_step - vec2<f32>(p.dir_first);
