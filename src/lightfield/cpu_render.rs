@@ -329,9 +329,9 @@ fn row_dpp<S: Fetch>(
     let dz = 0.0 - src.z;
     let (count_phi, count_w) = (p.dir_count[0] as f32, p.dir_count[1] as f32);
     let row = p.dir_count[0];
-    // The windows and grid steps of the last direction cell.
+    // The four directions (windows) of the last direction cell and their grid steps.
     let mut cell = u32::MAX;
-    let mut w = [WindowGpu::zeroed(); 4];
+    let mut dirs = [0u32; 4];
     let mut st = [Vec2::ONE; 4];
     // Per pixel of a segment: its unit direction, its point on the plane, the direction's
     // angles, its direction lattice cell and fractions, whether it lies inside the lattice.
@@ -341,9 +341,10 @@ fn row_dpp<S: Fetch>(
     let mut lat = [Vec2::ZERO; SEG];
     let mut fr = [Vec2::ZERO; SEG];
     let mut inside = [false; SEG];
-    // Per tap (the cell's four directions) and pixel: the direction's grid steps, then the
+    // Per tap (the cell's four directions) and pixel: the direction and its grid steps, then the
     // grid cell and fractions at the pixel's point, the footprint's first sample and its
     // window's width (None where the footprint leaves the window), then the four samples.
+    let mut tap_dir = [[0u32; SEG]; 4];
     let mut tap_steps = [[Vec2::ONE; SEG]; 4];
     let mut tap_cell = [[Vec2::ZERO; SEG]; 4];
     let mut tap_fr = [[Vec2::ZERO; SEG]; 4];
@@ -375,11 +376,12 @@ fn row_dpp<S: Fetch>(
             let c = lat[m].y as u32 * row + lat[m].x as u32;
             if c != cell {
                 cell = c;
-                let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
-                w = [windows[n[0]], windows[n[1]], windows[n[2]], windows[n[3]]];
-                st = [steps[n[0]], steps[n[1]], steps[n[2]], steps[n[3]]];
+                dirs = [c, c + 1, c + row, c + row + 1];
+                let at = |t: usize| steps[dirs[t] as usize];
+                st = [at(0), at(1), at(2), at(3)];
             }
             for t in 0..4 {
+                tap_dir[t][m] = dirs[t];
                 tap_steps[t][m] = st[t];
             }
         }
@@ -392,21 +394,14 @@ fn row_dpp<S: Fetch>(
                 tap_cell[t][m] = uv0;
             }
         }
-        // The footprints (the windows of each pixel's cell, as above).
-        for m in 0..len {
-            if !inside[m] {
-                continue;
-            }
-            let c = lat[m].y as u32 * row + lat[m].x as u32;
-            if c != cell {
-                cell = c;
-                let n = [c, c + 1, c + row, c + row + 1].map(|n| n as usize);
-                w = [windows[n[0]], windows[n[1]], windows[n[2]], windows[n[3]]];
-                st = [steps[n[0]], steps[n[1]], steps[n[2]], steps[n[3]]];
-            }
-            for t in 0..4 {
-                let (k, l) = (tap_cell[t][m].x as i32, tap_cell[t][m].y as i32);
-                tap_at[t][m] = first_sample(&w[t], k, l).map(|b| (b, w[t].nu));
+        // The footprints in the windows of each pixel's four directions.
+        for t in 0..4 {
+            for m in 0..len {
+                if inside[m] {
+                    let w = &windows[tap_dir[t][m] as usize];
+                    let (k, l) = (tap_cell[t][m].x as i32, tap_cell[t][m].y as i32);
+                    tap_at[t][m] = first_sample(w, k, l).map(|b| (b, w.nu));
+                }
             }
         }
         // The loads, nothing waiting on them.
