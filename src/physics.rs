@@ -34,12 +34,15 @@ impl Quantity {
         }
     }
 
-    /// Applies [`Quantity::from_wepl`] to a whole image in place.
+    /// Applies [`Quantity::from_wepl`] to a whole image (or a stack of them) in place, in
+    /// parallel (rayon, chunks of 64 Ki pixels).
     pub fn apply(self, image_wepl_mm: &mut [f32], mu_water_per_mm: f32) {
+        use rayon::prelude::*;
         if self != Quantity::Wepl {
-            image_wepl_mm
-                .iter_mut()
-                .for_each(|v| *v = self.from_wepl(*v, mu_water_per_mm));
+            image_wepl_mm.par_chunks_mut(1 << 16).for_each(|c| {
+                c.iter_mut()
+                    .for_each(|v| *v = self.from_wepl(*v, mu_water_per_mm))
+            });
         }
     }
 

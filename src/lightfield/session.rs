@@ -451,12 +451,15 @@ impl Projector for LightFieldProjector<'_> {
             }
             Backend::Cpu(field) => field.render(&fans, cols, rows),
         };
+        // Pixels read outside the stored windows (NaN), image by image, in parallel.
         let n_px = geo.detector.len();
-        for (i, p) in poses.iter().enumerate() {
-            let bad = out[i * n_px..(i + 1) * n_px]
-                .iter()
-                .filter(|v| !v.is_finite())
-                .count();
+        let bad_per_image: Vec<usize> = {
+            use rayon::prelude::*;
+            out.par_chunks(n_px.max(1))
+                .map(|img| img.iter().filter(|v| !v.is_finite()).count())
+                .collect()
+        };
+        for (p, &bad) in poses.iter().zip(&bad_per_image) {
             if bad > 0 {
                 return Err(Error::Coverage(format!(
                     "pose {p}: {bad} pixels read outside the stored light field"
