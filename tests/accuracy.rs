@@ -166,5 +166,4 @@ fn every_light_field_matches_its_ray_march_in_absolute_terms() {
         }
         eprintln!("{name}: worst over the poses {worst:?} (tolerance {tol:?})");
     }
-    let _ = std::fs::remove_dir_all(dir);
 }

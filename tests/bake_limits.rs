@@ -69,7 +69,6 @@ fn a_field_too_big_to_render_is_refused_before_anything_is_written() {
     );
     let left: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
     assert!(left.is_empty(), "left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -120,5 +119,4 @@ fn f16_overflow_is_refused_by_name_at_bake_time() {
     assert!(r.finished);
     let r = run(SampleType::U16, "u16.zarr").unwrap();
     assert!(r.finished && r.saturated == 0, "{r:?}");
-    let _ = std::fs::remove_dir_all(dir);
 }

@@ -169,7 +169,6 @@ fn bad_inputs_are_named() {
         .arg("--out")
         .arg(&out));
     assert!(!ok && err.contains("line 2"), "{err}");
-    let _ = std::fs::remove_dir_all(d);
 }
 
 #[test]
@@ -284,7 +283,6 @@ fn render_bake_and_render_from_the_field() {
         ])
         .arg(&field));
     assert!(!ok && err.contains("exists"), "{err}");
-    let _ = std::fs::remove_dir_all(d);
 }
 
 #[test]

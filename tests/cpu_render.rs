@@ -492,7 +492,6 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
         text.contains(&format!("--device auto picks: {}", auto_name(&ctx))),
         "{text}"
     );
-    let _ = std::fs::remove_dir_all(d);
 }
 
 fn auto_name(ctx: &lfdrr::gpu::GpuContext) -> &'static str {

@@ -163,7 +163,6 @@ fn bake_render_and_store_round_trip() {
         eprintln!("pose {pose}: 2PP vs ray-march {ag:?}");
         assert!(ag.cc > 0.99, "{pose}: {ag:?}");
     }
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -223,7 +222,6 @@ fn interrupted_bake_resumes_to_identical_field() {
     let b = Field2pp::open(&part, None).unwrap();
     assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
     assert_eq!(plan_blocks(&s.layout, 50_000).len(), r.blocks_total);
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -310,5 +308,4 @@ fn field_of_another_ct_or_with_edited_attributes_is_refused() {
     }
     std::fs::write(&attrs, &original).unwrap();
     assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());
-    let _ = std::fs::remove_dir_all(dir);
 }

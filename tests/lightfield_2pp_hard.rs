@@ -220,7 +220,6 @@ fn bake_and_compare(
         }
         worst = worst.min(compare(&lf, &truth).cc);
     }
-    let _ = std::fs::remove_dir_all(dir);
     eprintln!("{name}: worst CC vs ray-march {worst:.6}");
     worst
 }

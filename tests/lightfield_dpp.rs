@@ -405,7 +405,6 @@ fn bake_render_and_store_round_trip() {
             .unwrap();
         assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
     }
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -451,7 +450,6 @@ fn interrupted_bake_resumes_to_identical_field() {
     let b = FieldDpp::open(&part, None).unwrap();
     assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
     assert_eq!(plan_blocks(&layout, 40_000).len(), r.blocks_total);
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -564,7 +562,6 @@ fn wrong_fields_are_refused() {
     }
     std::fs::write(&attrs_path, &original).unwrap();
     assert!(FieldDpp::open(&dpp, Some(&s.vol)).is_ok());
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 /// `lfdrr bake --param dpp*` (explicit steps or the planner), `lfdrr plan --param dpp` and
@@ -669,5 +666,4 @@ fn cli_bakes_plans_and_renders_dpp_fields() {
         &field,
     ]);
     assert!(!ok && out.contains("--pos-step"), "{out}");
-    let _ = std::fs::remove_dir_all(d);
 }

@@ -371,7 +371,6 @@ fn all_formats_agree(name: &str, truth: &Volume, dicom_same_grid: bool) {
             }
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -425,7 +424,6 @@ fn nifti_geometry_is_converted_from_ras() {
         m.spacing_mm
     );
     assert!((m.world_from_voxel.w_axis.z + 78_900.0).abs() < 0.1);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -446,7 +444,6 @@ fn metaimage_transform_matrix_is_itk_axis_order() {
     bytes.extend_from_slice(&f32_le(&v));
     let got = volume::load(&write(&dir.join("rot.mha"), &bytes)).unwrap();
     assert_same("rotated mha", &v, &got, 0.0);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -462,7 +459,6 @@ fn write_mha_is_atomic_and_overwrites() {
         .collect();
     assert_eq!(names.len(), 1, "no temporary left behind: {names:?}");
     assert_same("rewritten", &v, &volume::load(&path).unwrap(), 0.0);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -558,7 +554,6 @@ fn nifti_bad_inputs_are_errors() {
     err_text(volume::load(&p), &["nan_voxel.nii.gz", "NaN"]);
 
     err_text(volume::load(&dir.join("absent.nii")), &["absent.nii"]);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -579,7 +574,6 @@ fn nifti_never_panics_on_cut_or_corrupt_files() {
             let _ = volume::load(&p);
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -689,7 +683,6 @@ fn metaimage_bad_inputs_are_errors() {
     case("short_raw.mhd", h.as_bytes(), &["short.raw", "truncated"]);
     let h = mhd_header(&v, "MET_FLOAT", false, "", "slice%03d.raw 1 4 1");
     case("pattern.mhd", h.as_bytes(), &["ElementDataFile"]);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -705,7 +698,6 @@ fn metaimage_header_size_is_skipped() {
     let h = mhd_header(&v, "MET_FLOAT", false, "HeaderSize = -1\n", "pad.raw");
     let got = volume::load(&write(&dir.join("tail.mhd"), h.as_bytes())).unwrap();
     assert_same("HeaderSize -1", &v, &got, 0.0);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -718,7 +710,6 @@ fn metaimage_never_panics_on_cut_files() {
         std::fs::write(&p, &good[..len]).unwrap();
         assert!(volume::load(&p).is_err(), "cut at {len} must be an error");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -883,7 +874,6 @@ fn dicom_skips_junk_and_cut_files_without_panicking() {
             assert_eq!(got.dims[2], 3, "cut at {len}");
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -906,7 +896,6 @@ fn dicom_rescale_and_sign_are_applied() {
         .unwrap();
     assert_ne!(intercept, -1024.0, "the range forced another intercept");
     assert_same("rescaled", &v, &volume::load(&dir).unwrap(), 0.5);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -927,7 +916,6 @@ fn dicom_unsigned_12_bit_reads_the_same() {
         });
     }
     assert_same("unsigned 12-bit", &v, &volume::load(&dir).unwrap(), 0.5);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1020,7 +1008,6 @@ fn dicom_element_longer_than_its_file_is_refused_before_allocating() {
             "corrupt DICOM",
         ],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Found by lfdrr-fuzz: a numeric element whose length is not a whole number of values (an
@@ -1046,7 +1033,6 @@ fn dicom_numeric_element_of_a_partial_value_is_refused() {
             "not a whole number of 8-byte values",
         ],
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Found by lfdrr-fuzz: an `ElementDataFile` that is not a regular file (`/dev/zero`) is refused
@@ -1063,5 +1049,4 @@ fn metaimage_data_file_must_be_a_regular_file() {
         &["ElementDataFile", "/dev/zero", "not a regular file"],
     );
     assert!(t.elapsed().as_secs_f64() < 5.0);
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -131,7 +131,6 @@ fn round_trip_each_sample_type() {
         assert_eq!(store::read_attributes(&path).unwrap(), f.attributes);
     }
     assert!("f64".parse::<SampleType>().is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -147,7 +146,6 @@ fn empty_field_round_trips() {
     bake(&path, &l);
     let f = store::open(&path).unwrap();
     assert!(f.samples.is_empty() && f.windows.is_empty() && f.blocks.is_empty());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -165,7 +163,6 @@ fn many_windows_span_several_table_chunks() {
     let f = store::open(&path).unwrap();
     assert_eq!(f.windows, l.windows);
     assert_eq!(f.samples, all_bytes(SampleType::U16, &l));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -218,7 +215,6 @@ fn interrupted_bake_resumes_to_identical_store() {
     assert_eq!(a.samples, b.samples);
     assert_eq!(a.attributes, b.attributes);
     assert_eq!(tree(&path), tree(&reference), "byte-identical files");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -255,7 +251,6 @@ fn resume_with_other_settings_is_refused() {
     // The original settings still resume.
     let (_, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
     assert_eq!(todo, vec![0, 1, 3, 4]);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -289,7 +284,6 @@ fn existing_path_needs_overwrite() {
         1,
         "nothing left beside it"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// An overwrite killed between its steps (old store moved aside, new one renamed in, old one
@@ -330,7 +324,6 @@ fn an_interrupted_overwrite_leaves_no_orphan_and_loses_nothing() {
         1,
         "nothing beside it"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -354,7 +347,6 @@ fn bad_writes_are_refused() {
     let mut bad = l.clone();
     bad.attributes = json!([1, 2]);
     assert!(StoreWriter::create_or_resume(&dir.join("b.zarr"), &bad, false).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -384,7 +376,6 @@ fn corrupted_chunk_is_refused_naming_it() {
     flip_byte(&c, 3);
     let e = err_text(store::open(&dir.join("t.zarr")));
     assert!(e.contains(&c.display().to_string()), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Writes `json` as the store's `zarr.json` with its `attributes_digest` recomputed: what a
@@ -452,7 +443,6 @@ fn edited_attributes_and_old_formats_ask_for_rebake() {
         .remove("attributes_digest");
     std::fs::write(&meta, serde_json::to_vec_pretty(&json).unwrap()).unwrap();
     assert!(err_text(store::open(&path)).contains("attributes_digest"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A valid chunk copied over another block's passes its own crc32c; the per-block digest binds
@@ -486,7 +476,6 @@ fn a_chunk_copied_over_another_block_is_refused() {
     flip_byte(&c, 5);
     let e = err_text(store::open(&dir.join("d.zarr")));
     assert!(e.contains("digests"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -520,7 +509,6 @@ fn truncated_or_missing_metadata_is_refused() {
 
     let e = err_text(store::open(&dir.join("nowhere.zarr")));
     assert!(e.contains("nowhere.zarr"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// 48 blocks of 64 Ki f32 samples: long enough a bake for a kill to land mid-write.
@@ -621,7 +609,6 @@ fn kill_9_mid_bake_resumes() {
     let f = store::open(&path).unwrap();
     let expect: Vec<u8> = (0..l.blocks.len()).flat_map(|b| big_block(&l, b)).collect();
     assert!(f.samples == expect, "resumed samples differ");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A blocks table (and samples shape) crafted to claim 2^33 samples is refused before anything
@@ -687,7 +674,6 @@ print("crafted")
     ));
     assert!(e.contains("at most"), "{e}");
     assert!(!dir.join("h.zarr.partial").exists());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -769,7 +755,6 @@ print("ok", t)
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The process's peak virtual memory (VmPeak), bytes; None where /proc is absent.
@@ -805,7 +790,6 @@ fn a_table_shape_claiming_more_rows_than_its_chunks_is_refused_before_allocating
             (b - a) >> 20
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Found by lfdrr-fuzz: a windows table (valid checksum) whose `nu * nv` overflows i64, or
