@@ -531,43 +531,47 @@ pub fn run(a: BenchArgs) -> Result<()> {
                             format!("DPP equal-area light field ({}{renderer})", t.name())
                         }
                     };
-                    let row =
-                        Row {
-                            method,
-                            params: params.clone(),
-                            device: match on {
-                                RenderDevice::Gpu => ctx.info.name.clone(),
-                                RenderDevice::Cpu => {
-                                    format!("CPU, {} threads", rayon::current_num_threads())
-                                }
-                            },
-                            ms: m.ms,
-                            batch_ms: m.batch_ms,
-                            once: format!(
-                        "{}, disk {:.0} MiB, {resident} {:.0} MiB{}, {} {upload_ms:.0} ms{}",
-                        if bake_s.is_nan() {
-                            format!(
-                                "plan+load {plan_bake_s:.1} s (the field of an earlier run, \
-                                 reused)"
-                            )
-                        } else {
-                            format!("plan+bake {bake_s:.0} s")
-                        },
+                    let cost = if bake_s.is_nan() {
+                        format!(
+                            "plan+load {plan_bake_s:.1} s (the field of an earlier run, reused)"
+                        )
+                    } else {
+                        format!("plan+bake {bake_s:.0} s")
+                    };
+                    let held = format!(
+                        "disk {:.0} MiB, {resident} {:.0} MiB{}",
                         disk as f64 / 1048576.0,
                         resident_bytes as f64 / 1048576.0,
                         stored_frac
                             .map(|f| format!(" ({:.0}% of a classic slab)", 100.0 * f))
                             .unwrap_or_default(),
-                        match on {
-                            RenderDevice::Gpu => "upload",
-                            RenderDevice::Cpu => "setup",
+                    );
+                    let setup = match on {
+                        RenderDevice::Gpu => "upload",
+                        RenderDevice::Cpu => "setup",
+                    };
+                    let saturated = if sat > 0 {
+                        format!(", {sat} u16 saturated")
+                    } else {
+                        String::new()
+                    };
+                    let once = format!("{cost}, {held}, {setup} {upload_ms:.0} ms{saturated}");
+                    let row = Row {
+                        method,
+                        params: params.clone(),
+                        device: match on {
+                            RenderDevice::Gpu => ctx.info.name.clone(),
+                            RenderDevice::Cpu => {
+                                format!("CPU, {} threads", rayon::current_num_threads())
+                            }
                         },
-                        if sat > 0 { format!(", {sat} u16 saturated") } else { String::new() }
-                    ),
-                            vs_rm: Some(m.vs_rm),
-                            vs_exact: m.vs_exact,
-                            worst_group: m.worst_group,
-                        };
+                        ms: m.ms,
+                        batch_ms: m.batch_ms,
+                        once,
+                        vs_rm: Some(m.vs_rm),
+                        vs_exact: m.vs_exact,
+                        worst_group: m.worst_group,
+                    };
                     eprintln!(
                         "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
                         row.method,

@@ -200,7 +200,8 @@ impl From<&FanBeam> for Fan {
 /// at once instead of one per cell behind the arithmetic), then the taps' arithmetic.
 const SEG: usize = 128;
 
-/// Where a pixel of a segment takes its 16 samples from (an entry of the segment's cells).
+/// The slot of a 2PP pixel that renders NaN (off the st lattice, or a footprint leaves its
+/// window); any other slot is the entry of the segment's cells it takes its 16 samples from.
 const OUTSIDE: u8 = u8::MAX;
 
 /// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel), a segment of

@@ -579,11 +579,11 @@ pub fn dpp_dir_angles(p: &DppParams, d: Vec3) -> Vec2 {
 /// `atan2(y, x)` in f32 operations only (no libm call), so that a loop of them vectorises and
 /// every platform gives the same bits: the CPU twin's and the CPU renderer's (the WGSL
 /// renderer uses the GPU's `atan2`, within WGSL's bound). Within 3 ulp of the exact angle
-/// (2e-7 relative; checked against f64 `atan2` in tests/cpu_render.rs), the signs and quadrants of `atan2`,
-/// `atan2(±0, +0) = ±0`, `atan2(±0, -0) = ±π`, NaN for NaN; for finite inputs (both
-/// infinite: NaN). Octant reduction to `t = min / max` of |x|, |y| in [0, 1], then `t` above
-/// tan(π/8) mapped by `(t - 1) / (t + 1)` (offset π/4), and the minimax polynomial of Cephes'
-/// `atanf` on |t| <= tan(π/8).
+/// (2e-7 relative; checked against f64 `atan2` in tests/cpu_render.rs), with the signs and
+/// quadrants of `atan2`: `atan2(±0, +0) = ±0`, `atan2(±0, -0) = ±π`, NaN for NaN; both inputs
+/// infinite give NaN. Octant reduction to `t = min / max` of |x|, |y| in [0, 1], then `t`
+/// above tan(π/8) mapped by `(t - 1) / (t + 1)` (offset π/4), and the minimax polynomial of
+/// Cephes' `atanf` on |t| <= tan(π/8).
 #[inline(always)]
 pub fn atan2_f32(y: f32, x: f32) -> f32 {
     const FRAC_PI_2: f32 = std::f32::consts::FRAC_PI_2;
