@@ -66,108 +66,35 @@ fn parse_timeout(s: &str) -> Result<Duration, String> {
     Duration::try_from_secs_f64(secs).map_err(|_| format!("`{s}` seconds is out of range"))
 }
 
-/// Copies `size` bytes from `src` (which needs `COPY_SRC`) into a fresh `Vec<f32>`, waiting for
-/// the GPU at most [`timeout`]. One staging buffer per call; batch renders keep calls few.
-/// `size` must be a multiple of 4.
-pub fn read_f32(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    src: &wgpu::Buffer,
-    size: u64,
-) -> Result<Vec<f32>> {
-    copy_and_read(device, queue, src, size, |b| {
-        bytemuck::cast_slice(b).to_vec()
-    })
-}
-
-/// Copies `size` bytes from `src` (which needs `COPY_SRC`) into a fresh `Vec<u8>`, as
-/// [`read_f32`] does. `size` must be a multiple of 4 ([`wgpu::COPY_BUFFER_ALIGNMENT`]).
-pub fn read_bytes(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    src: &wgpu::Buffer,
-    size: u64,
-) -> Result<Vec<u8>> {
-    copy_and_read(device, queue, src, size, <[u8]>::to_vec)
-}
-
 /// Maps an already-filled `MAP_READ` buffer and copies its first `size` bytes out as f32, waiting
-/// for the most recent submission at most [`timeout`].
-pub fn map_and_read(device: &wgpu::Device, staging: &wgpu::Buffer, size: u64) -> Result<Vec<f32>> {
-    map_and_read_within(device, staging, size, timeout()?)
-}
-
-/// [`map_and_read`], waiting at most `limit`.
+/// for the most recent submission at most `limit`.
 pub fn map_and_read_within(
     device: &wgpu::Device,
     staging: &wgpu::Buffer,
     size: u64,
     limit: Duration,
 ) -> Result<Vec<f32>> {
-    map_with_limit(device, staging, size, None, limit, |b| {
+    map_with_limit(device, staging, size, limit, |b| {
         bytemuck::cast_slice(b).to_vec()
     })
 }
 
-/// [`map_and_read`], returning the bytes.
+/// [`map_and_read_within`] waiting at most [`timeout`], returning the bytes.
 pub fn map_and_read_bytes(
     device: &wgpu::Device,
     staging: &wgpu::Buffer,
     size: u64,
 ) -> Result<Vec<u8>> {
-    map_with(device, staging, size, None, <[u8]>::to_vec)
+    map_with_limit(device, staging, size, timeout()?, <[u8]>::to_vec)
 }
 
-/// Copies `src` into a fresh staging buffer, then maps it and hands the bytes to `take`.
-fn copy_and_read<T>(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    src: &wgpu::Buffer,
-    size: u64,
-    take: impl FnOnce(&[u8]) -> T,
-) -> Result<T> {
-    if size % wgpu::COPY_BUFFER_ALIGNMENT != 0 {
-        return Err(Error::param(
-            "size",
-            format!(
-                "readback of {size} bytes: must be a multiple of {}",
-                wgpu::COPY_BUFFER_ALIGNMENT
-            ),
-        ));
-    }
-    let staging = device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("lfdrr readback"),
-        size,
-        usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
-        mapped_at_creation: false,
-    });
-    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-        label: Some("lfdrr readback"),
-    });
-    enc.copy_buffer_to_buffer(src, 0, &staging, 0, size);
-    let submission = queue.submit([enc.finish()]);
-    map_with(device, &staging, size, Some(submission), take)
-}
-
-/// Maps `staging` for reading, waits (at most [`timeout`]) for `submission` (or the most recent
-/// one), hands the mapped bytes to `take` and unmaps. On a timeout the pending map is cancelled,
-/// so the buffer can be reused or dropped.
-fn map_with<T>(
-    device: &wgpu::Device,
-    staging: &wgpu::Buffer,
-    size: u64,
-    submission: Option<wgpu::SubmissionIndex>,
-    take: impl FnOnce(&[u8]) -> T,
-) -> Result<T> {
-    map_with_limit(device, staging, size, submission, timeout()?, take)
-}
-
-/// [`map_with`], waiting at most `limit`.
+/// Maps `staging` for reading, waits (at most `limit`) for the most recent submission, hands
+/// the mapped bytes to `take` and unmaps. On a timeout the pending map is cancelled, so the
+/// buffer can be reused or dropped.
 fn map_with_limit<T>(
     device: &wgpu::Device,
     staging: &wgpu::Buffer,
     size: u64,
-    submission: Option<wgpu::SubmissionIndex>,
     limit: Duration,
     take: impl FnOnce(&[u8]) -> T,
 ) -> Result<T> {
@@ -188,7 +115,7 @@ fn map_with_limit<T>(
         let _ = tx.send(r);
     });
     match device.poll(wgpu::PollType::Wait {
-        submission_index: submission,
+        submission_index: None,
         timeout: Some(limit),
     }) {
         Ok(_) => {}
