@@ -4,84 +4,37 @@
 
 use crate::error::{Error, Result};
 
+/// `(path, text)` of each named WGSL file, embedded from `shaders/`.
+macro_rules! sources {
+    ($($name:literal),* $(,)?) => {
+        &[$(($name, include_str!(concat!("../../shaders/", $name)))),*]
+    };
+}
+
 /// Every WGSL file in `shaders/`, by path relative to it.
-pub const SOURCES: &[(&str, &str)] = &[
-    ("raymarch.wgsl", include_str!("../../shaders/raymarch.wgsl")),
-    ("floor.wgsl", include_str!("../../shaders/floor.wgsl")),
-    ("bake_2pp.wgsl", include_str!("../../shaders/bake_2pp.wgsl")),
-    (
-        "render_2pp.wgsl",
-        include_str!("../../shaders/render_2pp.wgsl"),
-    ),
-    (
-        "similarity.wgsl",
-        include_str!("../../shaders/similarity.wgsl"),
-    ),
-    (
-        "shared/params.wgsl",
-        include_str!("../../shaders/shared/params.wgsl"),
-    ),
-    (
-        "shared/occupancy.wgsl",
-        include_str!("../../shaders/shared/occupancy.wgsl"),
-    ),
-    (
-        "shared/ray.wgsl",
-        include_str!("../../shaders/shared/ray.wgsl"),
-    ),
-    (
-        "shared/sample_hw.wgsl",
-        include_str!("../../shaders/shared/sample_hw.wgsl"),
-    ),
-    (
-        "shared/sample_manual.wgsl",
-        include_str!("../../shaders/shared/sample_manual.wgsl"),
-    ),
-    (
-        "shared/slab_2pp.wgsl",
-        include_str!("../../shaders/shared/slab_2pp.wgsl"),
-    ),
-    (
-        "shared/samples_f32.wgsl",
-        include_str!("../../shaders/shared/samples_f32.wgsl"),
-    ),
-    (
-        "shared/samples_f16.wgsl",
-        include_str!("../../shaders/shared/samples_f16.wgsl"),
-    ),
-    (
-        "shared/samples_u16.wgsl",
-        include_str!("../../shaders/shared/samples_u16.wgsl"),
-    ),
-    ("bake_dpp.wgsl", include_str!("../../shaders/bake_dpp.wgsl")),
-    (
-        "render_dpp.wgsl",
-        include_str!("../../shaders/render_dpp.wgsl"),
-    ),
-    (
-        "shared/dpp.wgsl",
-        include_str!("../../shaders/shared/dpp.wgsl"),
-    ),
-    (
-        "shared/window.wgsl",
-        include_str!("../../shaders/shared/window.wgsl"),
-    ),
-    (
-        "shared/pages.wgsl",
-        include_str!("../../shaders/shared/pages.wgsl"),
-    ),
-    (
-        "shared/pages_one.wgsl",
-        include_str!("../../shaders/shared/pages_one.wgsl"),
-    ),
-    (
-        "shared/render_lf.wgsl",
-        include_str!("../../shaders/shared/render_lf.wgsl"),
-    ),
-    (
-        "shared/bake_lf.wgsl",
-        include_str!("../../shaders/shared/bake_lf.wgsl"),
-    ),
+pub const SOURCES: &[(&str, &str)] = sources![
+    "raymarch.wgsl",
+    "floor.wgsl",
+    "bake_2pp.wgsl",
+    "render_2pp.wgsl",
+    "similarity.wgsl",
+    "shared/params.wgsl",
+    "shared/occupancy.wgsl",
+    "shared/ray.wgsl",
+    "shared/sample_hw.wgsl",
+    "shared/sample_manual.wgsl",
+    "shared/slab_2pp.wgsl",
+    "shared/samples_f32.wgsl",
+    "shared/samples_f16.wgsl",
+    "shared/samples_u16.wgsl",
+    "bake_dpp.wgsl",
+    "render_dpp.wgsl",
+    "shared/dpp.wgsl",
+    "shared/window.wgsl",
+    "shared/pages.wgsl",
+    "shared/pages_one.wgsl",
+    "shared/render_lf.wgsl",
+    "shared/bake_lf.wgsl",
 ];
 
 /// How the volume texture is sampled: hardware trilinear, or 8 `textureLoad`s blended in the
