@@ -207,13 +207,7 @@ impl BeamGeometry {
 
     /// Rigid transform beam frame -> CT (LPS) mm.
     pub fn ct_from_beam(&self) -> DMat4 {
-        let r = self.lps_from_beam_rotation();
-        DMat4::from_cols(
-            r.x_axis.extend(0.0),
-            r.y_axis.extend(0.0),
-            r.z_axis.extend(0.0),
-            self.isocenter_mm.extend(1.0),
-        )
+        DMat4::from_mat3_translation(self.lps_from_beam_rotation(), self.isocenter_mm)
     }
 
     /// Nominal source position in the beam frame.

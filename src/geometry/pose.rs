@@ -56,13 +56,7 @@ impl Pose {
 
     /// The motion as a matrix: beam-frame point of the static patient -> where it moved to.
     pub fn beam_from_moved(&self) -> DMat4 {
-        let r = self.rotation();
-        DMat4::from_cols(
-            r.x_axis.extend(0.0),
-            r.y_axis.extend(0.0),
-            r.z_axis.extend(0.0),
-            self.translation().extend(1.0),
-        )
+        DMat4::from_mat3_translation(self.rotation(), self.translation())
     }
 
     /// The pose of a rigid motion matrix (inverse of [`Pose::beam_from_moved`]): the angles of

@@ -51,16 +51,10 @@ impl Volume {
             direction.y_axis * spacing_mm[1],
             direction.z_axis * spacing_mm[2],
         );
-        let world_from_voxel = DMat4::from_cols(
-            scaled.x_axis.extend(0.0),
-            scaled.y_axis.extend(0.0),
-            scaled.z_axis.extend(0.0),
-            origin_mm.extend(1.0),
-        );
         let v = Volume {
             dims,
             spacing_mm,
-            world_from_voxel,
+            world_from_voxel: DMat4::from_mat3_translation(scaled, origin_mm),
             hu,
             source,
         };
@@ -143,38 +137,19 @@ impl Volume {
 
     /// LPS mm of the volume's centre (the centre of the voxel box, the default isocenter).
     pub fn center_mm(&self) -> DVec3 {
-        let c = DVec3::new(
-            (self.dims[0] as f64 - 1.0) * 0.5,
-            (self.dims[1] as f64 - 1.0) * 0.5,
-            (self.dims[2] as f64 - 1.0) * 0.5,
-        );
+        let c = DVec3::from_array(self.dims.map(|d| (d as f64 - 1.0) * 0.5));
         self.world_from_voxel.transform_point3(c)
     }
 
     /// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3`, which every renderer clips to.
     pub fn box_corners_mm(&self) -> [DVec3; 8] {
-        let mut out = [DVec3::ZERO; 8];
-        for (n, c) in out.iter_mut().enumerate() {
-            let p = DVec3::new(
-                if n & 1 == 0 {
-                    -0.5
-                } else {
-                    self.dims[0] as f64 - 0.5
-                },
-                if n & 2 == 0 {
-                    -0.5
-                } else {
-                    self.dims[1] as f64 - 0.5
-                },
-                if n & 4 == 0 {
-                    -0.5
-                } else {
-                    self.dims[2] as f64 - 0.5
-                },
-            );
-            *c = self.world_from_voxel.transform_point3(p);
-        }
-        out
+        let voxel_box = crate::geometry::space::Aabb {
+            lo: [-0.5; 3],
+            hi: self.dims.map(|d| d as f64 - 0.5),
+        };
+        voxel_box
+            .corners()
+            .map(|c| self.world_from_voxel.transform_point3(c))
     }
 
     /// A stable content hash (FNV-1a 64 over dims, geometry and voxel bits), hex; light fields pin it.

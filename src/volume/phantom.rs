@@ -106,11 +106,7 @@ impl Phantom {
     pub fn voxelize(&self, dims: [usize; 3], spacing_mm: [f64; 3], ss: usize) -> Result<Volume> {
         let ss = ss.max(1);
         let sp = DVec3::from_array(spacing_mm);
-        let origin = -DVec3::new(
-            (dims[0] as f64 - 1.0) * 0.5,
-            (dims[1] as f64 - 1.0) * 0.5,
-            (dims[2] as f64 - 1.0) * 0.5,
-        ) * sp;
+        let origin = -DVec3::from_array(dims.map(|d| (d as f64 - 1.0) * 0.5)) * sp;
         let slice = dims[0] * dims[1];
         let mut hu = vec![0.0f32; slice * dims[2]];
         hu.par_chunks_mut(dims[0])
