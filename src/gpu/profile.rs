@@ -190,8 +190,7 @@ impl Floor {
         let params = FloorParams {
             n_words: (words.size() / 4) as u32,
             n_threads: FLOOR_THREADS,
-            _pad0: 0,
-            _pad1: 0,
+            ..Zeroable::zeroed()
         };
         let t = Instant::now();
         let out = self.kernel.run(

@@ -319,11 +319,7 @@ impl Occupancy {
     /// first sample of its block's run through `k` (at least `lo_k`), the first sample past it
     /// (at least `k + 1`, at most `n`), and whether that block is occupied.
     pub fn run(&self, p0: Vec3, dp: Vec3, k: u32, lo_k: u32, n: u32) -> (u32, u32, bool) {
-        let grid = [
-            self.grid[0] as i32,
-            self.grid[1] as i32,
-            self.grid[2] as i32,
-        ];
+        let grid = self.grid.map(|g| g as i32);
         let bs = self.block as f32;
         let p = p0 + dp * k as f32;
         let q = ((p + Vec3::splat(0.5)) / bs).floor();
@@ -521,19 +517,17 @@ impl GpuVolume {
         })?;
         let density = super::density_of(vol);
         let slice = nx * ny;
-        let slabs = (16usize << 20) / (slice * 4).max(1);
-        let slabs = slabs.max(1);
+        let slabs = ((16usize << 20) / (slice * 4).max(1)).max(1);
+        let texel = format
+            .wgpu()
+            .block_copy_size(None)
+            .expect("a one-plane format") as usize;
         for z0 in (0..nz).step_by(slabs) {
             let z1 = (z0 + slabs).min(nz);
             let part = &density[z0 * slice..z1 * slice];
             let bytes: Vec<u8> = match format {
                 TexelFormat::R32Float => bytemuck::cast_slice(part).to_vec(),
                 TexelFormat::R16Float => bytemuck::cast_slice(&f16_texels(part)).to_vec(),
-            };
-            let texel = if format == TexelFormat::R32Float {
-                4
-            } else {
-                2
             };
             queue.write_texture(
                 wgpu::TexelCopyTextureInfo {
@@ -829,21 +823,14 @@ impl GpuRaymarcher {
         step_vox: f32,
     ) -> (MarchParams, u64, [u32; 3]) {
         let n = fans.len() as u32;
+        let [nx, ny, nz] = volume.dims.map(|d| d as u32);
         let params = MarchParams {
-            dims: [
-                volume.dims[0] as u32,
-                volume.dims[1] as u32,
-                volume.dims[2] as u32,
-                0,
-            ],
+            dims: [nx, ny, nz, 0],
             cols,
             rows,
             n_fans: n,
-            _pad0: 0,
             step_vox,
-            _pad1: 0.0,
-            _pad2: 0.0,
-            _pad3: 0.0,
+            ..Zeroable::zeroed()
         };
         (
             params,
