@@ -37,6 +37,13 @@ const GAP_TOLERANCE: f64 = 0.01;
 /// Slices closer than this (mm) along the normal are duplicates.
 const DUPLICATE_MM: f64 = 1e-3;
 
+/// The explicit VRs whose element header has a 16-bit length as dicom-encoding reads it; every
+/// other VR, known or not, has a 32-bit one (`check_element_lengths`).
+const SHORT_LENGTH_VRS: [&[u8; 2]; 24] = [
+    b"AE", b"AS", b"AT", b"CS", b"DA", b"DS", b"DT", b"FL", b"FD", b"IS", b"LO", b"LT", b"OV",
+    b"PN", b"SH", b"SL", b"SS", b"ST", b"SV", b"TM", b"UI", b"UL", b"US", b"UV",
+];
+
 /// One decoded slice and the attributes the series checks need.
 struct Slice {
     path: PathBuf,
@@ -175,34 +182,7 @@ pub(crate) fn check_element_lengths(path: &Path, b: &[u8]) -> Result<()> {
                 return Ok((tag, None, u32_at(i + 4, be), i + 8));
             }
             let vr = [b[i + 4], b[i + 5]];
-            let short = matches!(
-                &vr,
-                b"AE"
-                    | b"AS"
-                    | b"AT"
-                    | b"CS"
-                    | b"DA"
-                    | b"DS"
-                    | b"DT"
-                    | b"FL"
-                    | b"FD"
-                    | b"IS"
-                    | b"LO"
-                    | b"LT"
-                    | b"OV"
-                    | b"PN"
-                    | b"SH"
-                    | b"SL"
-                    | b"SS"
-                    | b"ST"
-                    | b"SV"
-                    | b"TM"
-                    | b"UI"
-                    | b"UL"
-                    | b"US"
-                    | b"UV"
-            );
-            if short {
+            if SHORT_LENGTH_VRS.contains(&&vr) {
                 return Ok((tag, Some(vr), u16_at(i + 6, be) as u32, i + 8));
             }
             if n - i < 12 {
@@ -556,30 +536,19 @@ fn check_consistent(slices: &[Slice]) -> Result<()> {
                 ),
             )
         };
-        if first
-            .iop
-            .iter()
-            .zip(&s.iop)
-            .any(|(a, b)| (a - b).abs() > IOP_TOLERANCE)
-        {
-            return Err(differs(
-                "ImageOrientationPatient",
-                format!("{:?}", first.iop),
-                format!("{:?}", s.iop),
-            ));
-        }
-        if first
-            .pixel_spacing
-            .iter()
-            .zip(&s.pixel_spacing)
-            .any(|(a, b)| (a - b).abs() > SPACING_TOLERANCE)
-        {
-            return Err(differs(
-                "PixelSpacing",
-                format!("{:?}", first.pixel_spacing),
-                format!("{:?}", s.pixel_spacing),
-            ));
-        }
+        let apart = |what: &str, a: &[f64], b: &[f64], tolerance: f64| {
+            if a.iter().zip(b).any(|(x, y)| (x - y).abs() > tolerance) {
+                return Err(differs(what, format!("{a:?}"), format!("{b:?}")));
+            }
+            Ok(())
+        };
+        apart("ImageOrientationPatient", &first.iop, &s.iop, IOP_TOLERANCE)?;
+        apart(
+            "PixelSpacing",
+            &first.pixel_spacing,
+            &s.pixel_spacing,
+            SPACING_TOLERANCE,
+        )?;
         if (first.rows, first.cols) != (s.rows, s.cols) {
             return Err(differs(
                 "Rows x Columns",
@@ -594,16 +563,11 @@ fn check_consistent(slices: &[Slice]) -> Result<()> {
 /// Sorts the slices along the normal, checks the stack is a regular grid and builds the volume.
 fn assemble(dir: &Path, mut slices: Vec<Slice>) -> Result<Volume> {
     let f = &slices[0];
-    let axes = unit_axes(
-        &f.path,
-        [
-            DVec3::new(f.iop[0], f.iop[1], f.iop[2]),
-            DVec3::new(f.iop[3], f.iop[4], f.iop[5]),
-            DVec3::new(f.iop[0], f.iop[1], f.iop[2])
-                .cross(DVec3::new(f.iop[3], f.iop[4], f.iop[5])),
-        ],
-        "ImageOrientationPatient",
-    )?;
+    let (r, c) = (
+        DVec3::from_slice(&f.iop[..3]),
+        DVec3::from_slice(&f.iop[3..]),
+    );
+    let axes = unit_axes(&f.path, [r, c, r.cross(c)], "ImageOrientationPatient")?;
     let normal = axes.z_axis;
     slices.sort_by(|a, b| a.ipp.dot(normal).total_cmp(&b.ipp.dot(normal)));
 
