@@ -578,37 +578,25 @@ pub fn write_mha(path: &Path, vol: &Volume) -> Result<()> {
         m.y_axis.truncate() / s[1],
         m.z_axis.truncate() / s[2],
     ];
-    let o = m.w_axis.truncate();
     let [nx, ny, nz] = vol.dims;
     // `{}` prints the shortest string that parses back to the same f64: geometry round-trips.
+    let join = |v: &[f64]| v.iter().map(f64::to_string).collect::<Vec<_>>().join(" ");
     let header = format!(
         "ObjectType = Image\n\
          NDims = 3\n\
          BinaryData = True\n\
          BinaryDataByteOrderMSB = False\n\
          CompressedData = False\n\
-         TransformMatrix = {} {} {} {} {} {} {} {} {}\n\
-         Offset = {} {} {}\n\
+         TransformMatrix = {}\n\
+         Offset = {}\n\
          CenterOfRotation = 0 0 0\n\
-         ElementSpacing = {} {} {}\n\
+         ElementSpacing = {}\n\
          DimSize = {nx} {ny} {nz}\n\
          ElementType = MET_FLOAT\n\
          ElementDataFile = LOCAL\n",
-        axes[0].x,
-        axes[0].y,
-        axes[0].z,
-        axes[1].x,
-        axes[1].y,
-        axes[1].z,
-        axes[2].x,
-        axes[2].y,
-        axes[2].z,
-        o.x,
-        o.y,
-        o.z,
-        s[0],
-        s[1],
-        s[2],
+        join(&axes.map(|a| a.to_array()).concat()),
+        join(&m.w_axis.truncate().to_array()),
+        join(&s),
     );
     write_atomic(path, |w| {
         w.write_all(header.as_bytes())?;
