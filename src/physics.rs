@@ -59,14 +59,12 @@ impl Quantity {
 impl FromStr for Quantity {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "line-integral" => Ok(Quantity::LineIntegral),
-            "wepl" => Ok(Quantity::Wepl),
-            "intensity" => Ok(Quantity::Intensity),
-            _ => Err(format!(
-                "unknown quantity `{s}` (expected line-integral, wepl or intensity)"
-            )),
-        }
+        [Quantity::LineIntegral, Quantity::Wepl, Quantity::Intensity]
+            .into_iter()
+            .find(|q| q.name() == s)
+            .ok_or_else(|| {
+                format!("unknown quantity `{s}` (expected line-integral, wepl or intensity)")
+            })
     }
 }
 

@@ -96,22 +96,16 @@ fn cap_max(v: DVec3, e: DVec3, tau: f64) -> f64 {
 /// Bounding box of all rotations (by at most `tau`) of all points of `b`: exact, because
 /// `cap_max` is convex, so its maximum over a box is at a corner.
 fn rotated_box_bounds(b: &Aabb, tau: f64) -> Aabb {
-    let mut lo = [0.0; 3];
-    let mut hi = [0.0; 3];
-    for a in 0..3 {
-        let e = DVec3::AXES[a];
-        hi[a] = b
-            .corners()
+    let reach = |e: DVec3| {
+        b.corners()
             .iter()
             .map(|c| cap_max(*c, e, tau))
-            .fold(f64::MIN, f64::max);
-        lo[a] = -b
-            .corners()
-            .iter()
-            .map(|c| cap_max(*c, -e, tau))
-            .fold(f64::MIN, f64::max);
+            .fold(f64::MIN, f64::max)
+    };
+    Aabb {
+        lo: DVec3::AXES.map(|e| -reach(-e)),
+        hi: DVec3::AXES.map(reach),
     }
-    Aabb { lo, hi }
 }
 
 impl ProjectionSpace {
@@ -125,10 +119,8 @@ impl ProjectionSpace {
 
     /// The thesis's quality-test space: the reference space with tau 20 deg.
     pub const QUALITY_TEST: ProjectionSpace = ProjectionSpace {
-        field_mm: [200.0, 200.0],
-        d_si_mm: 1000.0,
-        pd_max_mm: [20.0, 20.0, 20.0],
         tau_deg: 20.0,
+        ..Self::REFERENCE
     };
 
     /// A built-in space by name (`reference`, `quality-test`).

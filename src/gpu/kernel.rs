@@ -423,10 +423,7 @@ struct Timing {
 
 impl Timing {
     fn record(self, device: &wgpu::Device, wait_s: Option<f64>) -> Result<()> {
-        let gpu_s = match &self.timer {
-            Some(t) => Some(t.seconds(device)?),
-            None => None,
-        };
+        let gpu_s = self.timer.as_ref().map(|t| t.seconds(device)).transpose()?;
         profile::record(profile::DispatchTiming {
             stage: self.stage,
             setup_s: self.setup_s,

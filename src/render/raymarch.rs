@@ -654,10 +654,9 @@ impl MarchKernel {
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<Vec<f32>> {
-        let limit = match self.readback_limit {
-            Some(l) => l,
-            None => crate::gpu::readback::timeout()?,
-        };
+        let limit = self
+            .readback_limit
+            .map_or_else(crate::gpu::readback::timeout, Ok)?;
         self.with_dispatch(
             device,
             volume,
