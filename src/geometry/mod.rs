@@ -86,25 +86,16 @@ impl Detector {
         (sad_mm, sid_mm): (f64, f64),
         principal_offset_mm: [f64; 2],
     ) -> Result<Self> {
-        let mut d = match pitch_mm {
-            Some(p) => {
-                if !p.iter().all(|v| v.is_finite() && *v > 0.0) {
-                    return Err(Error::param(
-                        "pitch",
-                        format!("{p:?} mm: must be finite and > 0"),
-                    ));
-                }
-                Detector {
-                    cols,
-                    rows,
-                    pitch_mm: p,
-                    principal_offset_mm: [0.0; 2],
-                }
-            }
-            None => Detector::from_field(cols, rows, field_mm, sad_mm, sid_mm)?,
+        let pitch_mm = match pitch_mm {
+            Some(p) => checked_pitch(p)?,
+            None => Detector::from_field(cols, rows, field_mm, sad_mm, sid_mm)?.pitch_mm,
         };
-        d.principal_offset_mm = principal_offset_mm;
-        Ok(d)
+        Ok(Detector {
+            cols,
+            rows,
+            pitch_mm,
+            principal_offset_mm,
+        })
     }
 
     /// Number of pixels.
@@ -116,6 +107,17 @@ impl Detector {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+}
+
+/// `pitch_mm` when both pitches are finite and > 0.
+fn checked_pitch(pitch_mm: [f64; 2]) -> Result<[f64; 2]> {
+    if !pitch_mm.iter().all(|p| p.is_finite() && *p > 0.0) {
+        return Err(Error::param(
+            "pitch",
+            format!("{pitch_mm:?} mm: must be finite and > 0"),
+        ));
+    }
+    Ok(pitch_mm)
 }
 
 /// The nominal imaging geometry: source, detector, gantry angle and isocenter.
@@ -186,12 +188,7 @@ impl BeamGeometry {
         if d.cols == 0 || d.rows == 0 {
             return Err(Error::param("pixels", "both counts must be > 0"));
         }
-        if !d.pitch_mm.iter().all(|p| p.is_finite() && *p > 0.0) {
-            return Err(Error::param(
-                "pitch",
-                format!("{:?} mm: must be finite and > 0", d.pitch_mm),
-            ));
-        }
+        checked_pitch(d.pitch_mm)?;
         if !d.principal_offset_mm.iter().all(|p| p.is_finite()) {
             return Err(Error::param("principal-offset", "must be finite"));
         }
