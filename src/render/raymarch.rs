@@ -650,21 +650,16 @@ impl MarchKernel {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        (uniform, records): (&[u8], &[u8]),
+        data: (&[u8], &[u8]),
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<Vec<f32>> {
         let limit = self
             .readback_limit
             .map_or_else(crate::gpu::readback::timeout, Ok)?;
-        self.with_dispatch(
-            device,
-            volume,
-            (uniform, records),
-            out_bytes,
-            groups,
-            |k, d| k.run_within(device, queue, d, limit),
-        )
+        self.with_dispatch(device, volume, (data, out_bytes, groups), |k, d| {
+            k.run_within(device, queue, d, limit)
+        })
     }
 
     /// [`MarchKernel::run`] with the output left on the device ([`Kernel::run_on_device`]).
@@ -673,27 +668,20 @@ impl MarchKernel {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        (uniform, records): (&[u8], &[u8]),
+        data: (&[u8], &[u8]),
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<wgpu::Buffer> {
-        self.with_dispatch(
-            device,
-            volume,
-            (uniform, records),
-            out_bytes,
-            groups,
-            |k, d| k.run_on_device(device, queue, d),
-        )
+        self.with_dispatch(device, volume, (data, out_bytes, groups), |k, d| {
+            k.run_on_device(device, queue, d)
+        })
     }
 
     fn with_dispatch<R>(
         &self,
         device: &wgpu::Device,
         volume: &GpuVolume,
-        (uniform, records): (&[u8], &[u8]),
-        out_bytes: u64,
-        groups: [u32; 3],
+        ((uniform, records), out_bytes, groups): ((&[u8], &[u8]), u64, [u32; 3]),
         then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
     ) -> Result<R> {
         if self.sampling == Sampling::Hardware
