@@ -341,10 +341,6 @@ fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
         "{}: no sform or qform (both codes 0); orientation unknown, assuming RAS axes at origin 0",
         path.display()
     );
-    let direction = DMat3::from_cols(
-        DVec3::new(-1.0, 0.0, 0.0),
-        DVec3::new(0.0, -1.0, 0.0),
-        DVec3::new(0.0, 0.0, 1.0),
-    );
+    let direction = DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0));
     Ok((pixdim, DVec3::ZERO, direction))
 }
