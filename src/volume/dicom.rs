@@ -400,21 +400,14 @@ fn read_slice(path: &Path, file: &DefaultDicomObject) -> Result<Option<Slice>> {
 
     let series_uid = text(obj, tags::SERIES_INSTANCE_UID)
         .ok_or_else(|| missing(path, "SeriesInstanceUID", tags::SERIES_INSTANCE_UID))?;
-    let iop = numbers(
-        path,
-        obj,
+    let attr = |tag, name, n| numbers(path, obj, tag, name, n);
+    let iop = attr(
         tags::IMAGE_ORIENTATION_PATIENT,
         "ImageOrientationPatient",
         6,
     )?;
-    let ipp = numbers(
-        path,
-        obj,
-        tags::IMAGE_POSITION_PATIENT,
-        "ImagePositionPatient",
-        3,
-    )?;
-    let ps = numbers(path, obj, tags::PIXEL_SPACING, "PixelSpacing", 2)?;
+    let ipp = attr(tags::IMAGE_POSITION_PATIENT, "ImagePositionPatient", 3)?;
+    let ps = attr(tags::PIXEL_SPACING, "PixelSpacing", 2)?;
     let thickness = opt_number(path, obj, tags::SLICE_THICKNESS, "SliceThickness")?;
     let (rows, cols, hu) = monochrome_pixels(path, obj)?;
 
