@@ -360,14 +360,10 @@ impl Kernel {
                     wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
                 )
             });
-            let mut all = vec![
-                Res::Buffer(&uniform),
-                Res::Buffer(&records),
-                Res::Buffer(&out),
-            ];
-            all.extend_from_slice(resident);
-            let entries: Vec<_> = all
-                .into_iter()
+            let leading = [&uniform, &records, &out].map(Res::Buffer);
+            let entries: Vec<_> = leading
+                .iter()
+                .chain(resident)
                 .enumerate()
                 .map(|(i, r)| wgpu::BindGroupEntry {
                     binding: i as u32,
