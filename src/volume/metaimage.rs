@@ -436,15 +436,9 @@ fn geometry(h: &Header) -> Result<Geometry> {
     let m = h
         .numbers::<f64>(&["TransformMatrix", "Rotation", "Orientation"], 9)?
         .unwrap_or(vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
-    let direction = unit_axes(
-        path,
-        [
-            DVec3::new(m[0], m[1], m[2]),
-            DVec3::new(m[3], m[4], m[5]),
-            DVec3::new(m[6], m[7], m[8]),
-        ],
-        "TransformMatrix",
-    )?;
+    // Axis a is `m[3a..3a + 3]` (the layout ITK reads, module doc).
+    let axes = [0, 3, 6].map(|i| DVec3::from_slice(&m[i..]));
+    let direction = unit_axes(path, axes, "TransformMatrix")?;
     if let Some(o) = h.get(&["AnatomicalOrientation"]) {
         // Informational only: ITK ignores it too, TransformMatrix is the geometry.
         tracing::debug!("{}: AnatomicalOrientation = {o}", path.display());
