@@ -685,11 +685,7 @@ pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
     let m = vol.world_from_voxel;
     let s = vol.spacing_mm;
     let [nx, ny, nz] = vol.dims;
-    let (ai, aj, ak) = (
-        m.x_axis.truncate() / s[0],
-        m.y_axis.truncate() / s[1],
-        m.z_axis.truncate() / s[2],
-    );
+    let [ai, aj, ak] = vol.axis_directions();
     let normal = ai.cross(aj);
     if (ak.dot(normal).abs() - 1.0).abs() > 1e-6 || (ai.dot(aj)).abs() > 1e-6 {
         return Err(Error::format(

@@ -567,11 +567,7 @@ pub fn write_mha(path: &Path, vol: &Volume) -> Result<()> {
     vol.validate()?;
     let m = vol.world_from_voxel;
     let s = vol.spacing_mm;
-    let axes = [
-        m.x_axis.truncate() / s[0],
-        m.y_axis.truncate() / s[1],
-        m.z_axis.truncate() / s[2],
-    ];
+    let axes = vol.axis_directions();
     let [nx, ny, nz] = vol.dims;
     // `{}` prints the shortest string that parses back to the same f64: geometry round-trips.
     let join = |v: &[f64]| v.iter().map(f64::to_string).collect::<Vec<_>>().join(" ");

@@ -130,6 +130,12 @@ impl Volume {
         self.hu[i + self.dims[0] * (j + self.dims[1] * k)]
     }
 
+    /// The directions (LPS) of the i, j, k axes: [`Volume::world_from_voxel`]'s columns divided
+    /// by the spacing.
+    pub fn axis_directions(&self) -> [DVec3; 3] {
+        std::array::from_fn(|a| self.world_from_voxel.col(a).truncate() / self.spacing_mm[a])
+    }
+
     /// Inverse of [`Volume::world_from_voxel`].
     pub fn voxel_from_world(&self) -> DMat4 {
         self.world_from_voxel.inverse()
