@@ -29,13 +29,13 @@ impl Pose {
         translation_mm: [0.0; 3],
     };
 
-    /// A pose from rotations (deg) and a translation (mm).
     /// `[rx, ry, rz, tx, ty, tz]` (deg, mm), as `--pose` writes it.
     pub fn to_array(&self) -> [f64; 6] {
         let (r, t) = (self.rotation_deg, self.translation_mm);
         [r[0], r[1], r[2], t[0], t[1], t[2]]
     }
 
+    /// A pose from rotations (deg) and a translation (mm).
     pub fn new(rotation_deg: [f64; 3], translation_mm: [f64; 3]) -> Self {
         Pose {
             rotation_deg,
