@@ -120,19 +120,22 @@ pub fn exr_bytes(data: &[f32], cols: usize, rows: usize) -> Result<Vec<u8>> {
     image
         .write()
         .to_buffered(&mut cursor)
-        .map_err(|e| crate::error::Error::param("image", format!("EXR encoding failed: {e}")))?;
+        .map_err(|e| crate::Error::param("image", format!("EXR encoding failed: {e}")))?;
     Ok(cursor.into_inner())
+}
+
+/// The window [`png_bytes`] applies when given none: min and max of the finite values.
+pub fn min_max(data: &[f32]) -> (f32, f32) {
+    data.iter()
+        .filter(|v| v.is_finite())
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        })
 }
 
 /// 16-bit PNG preview, linearly windowed to `[lo, hi]` (min/max of the image when `None`).
 pub fn png_bytes(data: &[f32], cols: usize, rows: usize, window: Option<(f32, f32)>) -> Vec<u8> {
-    let (lo, hi) = window.unwrap_or_else(|| {
-        data.iter()
-            .filter(|v| v.is_finite())
-            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            })
-    });
+    let (lo, hi) = window.unwrap_or_else(|| min_max(data));
     let span = if hi > lo { hi - lo } else { 1.0 };
     let mut pixels = Vec::with_capacity(data.len() * 2);
     for v in data {
@@ -154,24 +157,38 @@ pub fn png_bytes(data: &[f32], cols: usize, rows: usize, window: Option<(f32, f3
     out
 }
 
-/// Writes one image in the format its extension names.
-pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Result<()> {
+/// Refuses an image whose `data` is not `cols x rows` values.
+pub fn check_len(data: &[f32], cols: usize, rows: usize) -> Result<()> {
     if data.len() != cols * rows {
         return Err(Error::param(
             "image",
             format!("{} values for {cols}x{rows} pixels", data.len()),
         ));
     }
+    Ok(())
+}
+
+/// The refusal of a `.dcm` path where the image's geometry is not known.
+fn dicom_needs_geometry(path: &Path) -> Error {
+    Error::format(
+        path,
+        "a DICOM RT Image needs its geometry: write it with clinical::rtimage::write_rt_image",
+    )
+}
+
+/// Writes a float32 NPY of `shape` atomically, the images' own bytes after its header.
+fn write_npy(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
+    write_atomic_parts(path, &[&npy_header(shape), &f32_le_bytes(data)])
+}
+
+/// Writes one image in the format its extension names.
+pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Result<()> {
+    check_len(data, cols, rows)?;
     let bytes = match ImageFormat::from_path(path)? {
         ImageFormat::Exr => exr_bytes(data, cols, rows)?,
-        ImageFormat::Npy => {
-            return write_atomic_parts(path, &[&npy_header(&[rows, cols]), &f32_le_bytes(data)])
-        }
+        ImageFormat::Npy => return write_npy(path, data, &[rows, cols]),
         ImageFormat::Png => png_bytes(data, cols, rows, None),
-        ImageFormat::Dicom => return Err(Error::format(
-            path,
-            "a DICOM RT Image needs its geometry: write it with clinical::rtimage::write_rt_image",
-        )),
+        ImageFormat::Dicom => return Err(dicom_needs_geometry(path)),
     };
     write_atomic(path, &bytes)
 }
@@ -179,16 +196,8 @@ pub fn write_image(path: &Path, data: &[f32], cols: usize, rows: usize) -> Resul
 /// The files a stack of `n` images goes to when its format holds one image per file:
 /// `stem_0000.ext`, `stem_0001.ext`, ... beside `path`.
 pub fn stack_paths(path: &Path, n: usize) -> Vec<PathBuf> {
-    let stem = path
-        .file_stem()
-        .unwrap_or_default()
-        .to_string_lossy()
-        .to_string();
-    let ext = path
-        .extension()
-        .unwrap_or_default()
-        .to_string_lossy()
-        .to_string();
+    let text = |s: Option<&std::ffi::OsStr>| s.unwrap_or_default().to_string_lossy().to_string();
+    let (stem, ext) = (text(path.file_stem()), text(path.extension()));
     (0..n)
         .map(|i| path.with_file_name(format!("{stem}_{i:04}.{ext}")))
         .collect()
@@ -203,10 +212,7 @@ pub fn write_stack(
     rows: usize,
 ) -> Result<Vec<PathBuf>> {
     if ImageFormat::from_path(path)? == ImageFormat::Npy {
-        write_atomic_parts(
-            path,
-            &[&npy_header(&[n, rows, cols]), &f32_le_bytes(images)],
-        )?;
+        write_npy(path, images, &[n, rows, cols])?;
         return Ok(vec![path.to_path_buf()]);
     }
     let written = stack_paths(path, n);
@@ -256,13 +262,7 @@ impl StackWriter {
         }
         let format = ImageFormat::from_path(path)?;
         let target = match format {
-            ImageFormat::Dicom => {
-                return Err(Error::format(
-                    path,
-                    "a DICOM RT Image needs its geometry: write it with \
-                     clinical::rtimage::write_rt_image",
-                ))
-            }
+            ImageFormat::Dicom => return Err(dicom_needs_geometry(path)),
             ImageFormat::Npy => {
                 let tmp = temp_path(path);
                 let shape: &[usize] = if n == 1 {
@@ -353,9 +353,8 @@ impl StackWriter {
         if sent != Some(true) {
             // The writer stopped: its error says why.
             self.tx = None;
-            return Err(self.join().err().unwrap_or_else(|| {
-                Error::io(&self.path, std::io::Error::other("the writer stopped"))
-            }));
+            let e = self.join().err();
+            return Err(e.unwrap_or_else(|| self.gone("the writer stopped")));
         }
         self.pushed += count;
         Ok(())
@@ -376,15 +375,14 @@ impl StackWriter {
     fn join(&mut self) -> Result<Vec<PathBuf>> {
         match self.worker.take().map(|w| w.join()) {
             Some(Ok(res)) => res,
-            Some(Err(_)) => Err(Error::io(
-                &self.path,
-                std::io::Error::other("the writer thread panicked"),
-            )),
-            None => Err(Error::io(
-                &self.path,
-                std::io::Error::other("the writer has finished"),
-            )),
+            Some(Err(_)) => Err(self.gone("the writer thread panicked")),
+            None => Err(self.gone("the writer has finished")),
         }
+    }
+
+    /// An I/O error on the stack's path: the writer is gone for the reason `why`.
+    fn gone(&self, why: &str) -> Error {
+        Error::io(&self.path, std::io::Error::other(why))
     }
 }
 
@@ -414,24 +412,9 @@ mod tests {
     fn exr_round_trips() {
         let data: Vec<f32> = (0..12).map(|v| v as f32 * 0.5).collect();
         let bytes = exr_bytes(&data, 4, 3).unwrap();
-        let img = read_first_flat_layer_from_file_bytes(&bytes);
-        assert_eq!(img, data);
-    }
-
-    fn read_first_flat_layer_from_file_bytes(bytes: &[u8]) -> Vec<f32> {
-        use exr::prelude::*;
-        let image = read()
-            .no_deep_data()
-            .largest_resolution_level()
-            .all_channels()
-            .first_valid_layer()
-            .all_attributes()
-            .from_buffered(std::io::Cursor::new(bytes))
-            .unwrap();
-        match &image.layer_data.channel_data.list[0].sample_data {
-            FlatSamples::F32(v) => v.clone(),
-            _ => panic!("not f32"),
-        }
+        let img = crate::register::xray::read_exr(Path::new("x.exr"), &bytes).unwrap();
+        assert_eq!((img.cols, img.rows), (4, 3));
+        assert_eq!(img.pixels, data);
     }
 
     fn scratch(name: &str) -> PathBuf {

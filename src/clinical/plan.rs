@@ -10,7 +10,6 @@
 
 use std::path::{Path, PathBuf};
 
-use dicom_core::Tag;
 use dicom_dictionary_std::{tags, uids};
 use dicom_object::{file::ReadPreamble, InMemDicomObject, OpenFileOptions};
 use glam::DVec3;
@@ -102,15 +101,6 @@ impl PlanBeam {
     }
 }
 
-fn plan_err(path: &Path, reason: impl Into<String>) -> Error {
-    Error::format(path, reason)
-}
-
-/// An angle attribute of a control point, degrees (0 when absent).
-fn angle(path: &Path, cp: &InMemDicomObject, tag: Tag, name: &str) -> Result<f64> {
-    Ok(opt_number(path, cp, tag, name)?.unwrap_or(0.0))
-}
-
 fn is_zero_angle(a: f64) -> bool {
     let d = a.rem_euclid(360.0);
     d.min(360.0 - d) <= ANGLE_TOLERANCE_DEG
@@ -123,13 +113,13 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
         .open_file(path)
         .map_err(|e| match std::fs::metadata(path) {
             Err(io) => Error::io(path, io),
-            Ok(_) => plan_err(path, format!("not a readable DICOM file: {e}")),
+            Ok(_) => Error::format(path, format!("not a readable DICOM file: {e}")),
         })?;
     let obj: &InMemDicomObject = &file;
     let sop_class = text(obj, tags::SOP_CLASS_UID).unwrap_or_default();
     let modality = text(obj, tags::MODALITY).unwrap_or_default();
     if sop_class != uids::RT_PLAN_STORAGE && modality != "RTPLAN" {
-        return Err(plan_err(
+        return Err(Error::format(
             path,
             format!(
                 "not an RT Plan (SOPClassUID `{sop_class}`, Modality `{modality}`; expected {} / \
@@ -142,7 +132,7 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
         .get(tags::BEAM_SEQUENCE)
         .and_then(|e| e.items())
         .ok_or_else(|| {
-            plan_err(
+            Error::format(
                 path,
                 "no BeamSequence (300A,00B0): an ion plan or an empty plan is not read",
             )
@@ -173,52 +163,29 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
                 ),
             )
         })?;
+    let label = describe(item);
+    let beam_err = |why: &str| Error::format(path, format!("beam {label}: {why}"));
     let beam_number: i32 = text(item, tags::BEAM_NUMBER)
         .and_then(|s| s.parse().ok())
-        .ok_or_else(|| {
-            plan_err(
-                path,
-                format!("beam {}: BeamNumber is not an integer", describe(item)),
-            )
-        })?;
-    let label = describe(item);
+        .ok_or_else(|| beam_err("BeamNumber is not an integer"))?;
     let sad_mm = opt_number(path, item, tags::SOURCE_AXIS_DISTANCE, "SourceAxisDistance")?
-        .ok_or_else(|| {
-            plan_err(
-                path,
-                format!("beam {label}: no SourceAxisDistance (300A,00B4)"),
-            )
-        })?;
+        .ok_or_else(|| beam_err("no SourceAxisDistance (300A,00B4)"))?;
     if sad_mm <= 0.0 {
-        return Err(plan_err(
-            path,
-            format!("beam {label}: SourceAxisDistance {sad_mm} mm must be > 0"),
-        ));
+        return Err(beam_err(&format!(
+            "SourceAxisDistance {sad_mm} mm must be > 0"
+        )));
     }
     let cps = item
         .get(tags::CONTROL_POINT_SEQUENCE)
         .and_then(|e| e.items())
         .filter(|c| !c.is_empty())
-        .ok_or_else(|| {
-            plan_err(
-                path,
-                format!("beam {label}: no ControlPointSequence (300A,0111)"),
-            )
-        })?;
+        .ok_or_else(|| beam_err("no ControlPointSequence (300A,0111)"))?;
     let cp0 = &cps[0];
-    let gantry_deg =
-        opt_number(path, cp0, tags::GANTRY_ANGLE, "GantryAngle")?.ok_or_else(|| {
-            plan_err(
-                path,
-                format!("beam {label}: the first control point has no GantryAngle (300A,011E)"),
-            )
-        })?;
-    let collimator_deg = angle(
-        path,
-        cp0,
-        tags::BEAM_LIMITING_DEVICE_ANGLE,
-        "BeamLimitingDeviceAngle",
-    )?;
+    let gantry_deg = opt_number(path, cp0, tags::GANTRY_ANGLE, "GantryAngle")?
+        .ok_or_else(|| beam_err("the first control point has no GantryAngle (300A,011E)"))?;
+    // An angle attribute of the first control point, degrees (0 when absent).
+    let angle = |tag, name: &str| opt_number(path, cp0, tag, name).map(|a| a.unwrap_or(0.0));
+    let collimator_deg = angle(tags::BEAM_LIMITING_DEVICE_ANGLE, "BeamLimitingDeviceAngle")?;
     for (tag, name, what) in [
         (
             tags::PATIENT_SUPPORT_ANGLE,
@@ -241,7 +208,7 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
             "a table-top roll",
         ),
     ] {
-        let a = angle(path, cp0, tag, name)?;
+        let a = angle(tag, name)?;
         if !is_zero_angle(a) {
             return Err(Error::param(
                 "plan",
@@ -253,16 +220,10 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
             ));
         }
     }
-    let iso =
-        numbers(path, cp0, tags::ISOCENTER_POSITION, "IsocenterPosition", 3).map_err(|_| {
-            plan_err(
-                path,
-                format!(
-                "beam {label}: the first control point has no valid IsocenterPosition (300A,012C): \
-                 three numbers, LPS mm"
-            ),
-            )
-        })?;
+    let no_iso = "the first control point has no valid IsocenterPosition (300A,012C): three \
+                  numbers, LPS mm";
+    let iso = numbers(path, cp0, tags::ISOCENTER_POSITION, "IsocenterPosition", 3)
+        .map_err(|_| beam_err(no_iso))?;
     if let Some(last) = cps.last() {
         if let Some(g) = opt_number(path, last, tags::GANTRY_ANGLE, "GantryAngle")? {
             if !is_zero_angle(g - gantry_deg) {

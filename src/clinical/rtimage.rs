@@ -113,12 +113,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
     let geo = info.geo;
     let d = &geo.detector;
     let (cols, rows) = (d.cols as usize, d.rows as usize);
-    if data.len() != cols * rows {
-        return Err(Error::param(
-            "image",
-            format!("{} values for {cols}x{rows} pixels", data.len()),
-        ));
-    }
+    crate::output::check_len(data, cols, rows)?;
     if cols > u16::MAX as usize || rows > u16::MAX as usize {
         return Err(Error::param(
             "image",
@@ -136,6 +131,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
     let ct = info.ct;
     let beam = info.beam;
     let from_ct = |f: fn(&CtRefs) -> &Option<String>| ct.and_then(|c| f(c).clone());
+    let ct_text = |f| from_ct(f).unwrap_or_default();
     let study = from_ct(|c| &c.study_instance_uid)
         .or_else(|| beam.and_then(|b| b.study_instance_uid.clone()))
         .unwrap_or_else(|| format!("{root}.1"));
@@ -150,23 +146,15 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
     };
     let label: String = label.chars().take(16).collect();
     let (rel, sign) = intensity_relationship(info.quantity);
-    let p = info.pose;
+    let ds_list = |v: &[f64]| v.iter().map(|v| ds(*v)).collect::<Vec<_>>().join(",");
     let comments = format!(
         "lfdrr {} DRR ({}); quantity {}; pose rx,ry,rz,tx,ty,tz = {} deg/mm (beam frame); \
          isocenter {} mm (LPS)",
         env!("CARGO_PKG_VERSION"),
         info.method,
         info.quantity,
-        p.to_array()
-            .iter()
-            .map(|v| ds(*v))
-            .collect::<Vec<_>>()
-            .join(","),
-        [geo.isocenter_mm.x, geo.isocenter_mm.y, geo.isocenter_mm.z]
-            .iter()
-            .map(|v| ds(*v))
-            .collect::<Vec<_>>()
-            .join(",")
+        ds_list(&info.pose.to_array()),
+        ds_list(&geo.isocenter_mm.to_array())
     );
     let first_pixel = [
         d.principal_offset_mm[0] - (cols as f64 - 1.0) * 0.5 * d.pitch_mm[0],
@@ -180,12 +168,9 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
     ];
     let st = |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
     let us = |tag: Tag, v: u16| DataElement::new(tag, VR::US, PrimitiveValue::from(v));
+    let dss = |tag: Tag, v: &[f64]| DataElement::new(tag, VR::DS, ds_multi(v));
     let mut elems = vec![
-        DataElement::new(
-            tags::SPECIFIC_CHARACTER_SET,
-            VR::CS,
-            PrimitiveValue::from("ISO_IR 192"),
-        ),
+        st(tags::SPECIFIC_CHARACTER_SET, VR::CS, "ISO_IR 192"),
         DataElement::new(
             tags::IMAGE_TYPE,
             VR::CS,
@@ -203,26 +188,14 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         st(tags::MANUFACTURER, VR::LO, "lfdrr"),
         st(tags::REFERRING_PHYSICIAN_NAME, VR::PN, ""),
         st(tags::IMAGE_COMMENTS, VR::LT, &comments),
-        st(
-            tags::PATIENT_NAME,
-            VR::PN,
-            &from_ct(|c| &c.patient_name).unwrap_or_default(),
-        ),
-        st(
-            tags::PATIENT_ID,
-            VR::LO,
-            &from_ct(|c| &c.patient_id).unwrap_or_default(),
-        ),
+        st(tags::PATIENT_NAME, VR::PN, &ct_text(|c| &c.patient_name)),
+        st(tags::PATIENT_ID, VR::LO, &ct_text(|c| &c.patient_id)),
         st(tags::PATIENT_BIRTH_DATE, VR::DA, ""),
         st(tags::PATIENT_SEX, VR::CS, ""),
         st(tags::SOFTWARE_VERSIONS, VR::LO, env!("CARGO_PKG_VERSION")),
         st(tags::STUDY_INSTANCE_UID, VR::UI, &study),
         st(tags::SERIES_INSTANCE_UID, VR::UI, &series),
-        st(
-            tags::STUDY_ID,
-            VR::SH,
-            &from_ct(|c| &c.study_id).unwrap_or_default(),
-        ),
+        st(tags::STUDY_ID, VR::SH, &ct_text(|c| &c.study_id)),
         st(tags::SERIES_NUMBER, VR::IS, "1"),
         st(tags::OPERATORS_NAME, VR::PN, ""),
         st(tags::INSTANCE_NUMBER, VR::IS, "1"),
@@ -253,26 +226,20 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
             &format!("Digitally reconstructed radiograph ({})", info.quantity),
         ),
         st(tags::RT_IMAGE_PLANE, VR::CS, "NORMAL"),
-        DataElement::new(
+        dss(
             tags::X_RAY_IMAGE_RECEPTOR_TRANSLATION,
-            VR::DS,
-            ds_multi(&[
+            &[
                 d.principal_offset_mm[0],
                 d.principal_offset_mm[1],
                 geo.sad_mm - geo.sid_mm,
-            ]),
+            ],
         ),
         st(tags::X_RAY_IMAGE_RECEPTOR_ANGLE, VR::DS, "0"),
-        DataElement::new(
+        dss(
             tags::IMAGE_PLANE_PIXEL_SPACING,
-            VR::DS,
-            ds_multi(&[d.pitch_mm[1], d.pitch_mm[0]]),
+            &[d.pitch_mm[1], d.pitch_mm[0]],
         ),
-        DataElement::new(
-            tags::RT_IMAGE_POSITION,
-            VR::DS,
-            ds_multi(&rt_image_position),
-        ),
+        dss(tags::RT_IMAGE_POSITION, &rt_image_position),
         st(
             tags::RADIATION_MACHINE_NAME,
             VR::SH,
@@ -296,10 +263,10 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
             &ds(b.collimator_deg.rem_euclid(360.0)),
         ));
         elems.push(st(tags::PATIENT_SUPPORT_ANGLE, VR::DS, "0"));
-        elems.push(DataElement::new(
+        elems.push(st(
             tags::REFERENCED_BEAM_NUMBER,
             VR::IS,
-            PrimitiveValue::from(b.beam_number.to_string()),
+            &b.beam_number.to_string(),
         ));
         if !b.plan_sop_instance_uid.is_empty() {
             let item = InMemDicomObject::from_element_iter([
@@ -342,8 +309,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
 
 /// Writes one DRR as an RT Image at `path` (atomically).
 pub fn write_rt_image(path: &Path, data: &[f32], info: &RtImageInfo) -> Result<()> {
-    let bytes = rt_image_bytes(data, info)?;
-    write_atomic(path, &bytes)
+    write_atomic(path, &rt_image_bytes(data, info)?)
 }
 
 /// Today's date and time (UTC) as DICOM DA and TM strings.

@@ -22,34 +22,38 @@ pub struct Image {
     pub pixels: Vec<f32>,
 }
 
-fn format_err(path: &Path, reason: impl Into<String>) -> Error {
-    Error::Format {
-        path: path.to_path_buf(),
-        reason: reason.into(),
-    }
-}
-
 /// Reads an image by its extension: `.npy` (2-D, or 3-D with one image; f4, f8, u1, u2, i2,
 /// u4, i4), `.exr` (its `Y` channel, else its only channel) or `.png` (grey, 8 or 16 bit).
 pub fn read_image(path: &Path) -> Result<Image> {
+    let (bytes, ext) = read_with_ext(path)?;
+    decode_image(path, &bytes, &ext)
+}
+
+/// The bytes of the file at `path` and its extension, lowercase.
+fn read_with_ext(path: &Path) -> Result<(Vec<u8>, String)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_lowercase())
         .unwrap_or_default();
-    let img = match ext.as_str() {
-        "npy" => read_npy(path, &bytes)?,
-        "exr" => read_exr(path, &bytes)?,
-        "png" => read_png(path, &bytes)?,
+    Ok((bytes, ext))
+}
+
+/// [`read_image`] of the file's `bytes`, by its extension `ext`.
+fn decode_image(path: &Path, bytes: &[u8], ext: &str) -> Result<Image> {
+    let img = match ext {
+        "npy" => read_npy(path, bytes)?,
+        "exr" => read_exr(path, bytes)?,
+        "png" => read_png(path, bytes)?,
         _ => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 "unknown image format: expected .npy, .exr or .png",
             ))
         }
     };
     if img.cols == 0 || img.rows == 0 {
-        return Err(format_err(path, "the image has no pixels"));
+        return Err(Error::format(path, "the image has no pixels"));
     }
     Ok(img)
 }
@@ -83,16 +87,12 @@ pub struct Xray {
 /// Reads an X-ray: a DICOM file (`.dcm`, or any file with the `DICM` preamble) with its
 /// geometry tags, else an image by extension ([`read_image`]).
 pub fn read_xray(path: &Path) -> Result<Xray> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_lowercase())
-        .unwrap_or_default();
+    let (bytes, ext) = read_with_ext(path)?;
     if ext == "dcm" || bytes.get(128..132) == Some(b"DICM") {
         return read_dicom(path);
     }
     Ok(Xray {
-        image: read_image(path)?,
+        image: decode_image(path, &bytes, &ext)?,
         tags: XrayTags::default(),
     })
 }
@@ -119,18 +119,18 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     let file = OpenFileOptions::new()
         .read_preamble(ReadPreamble::Auto)
         .open_file(path)
-        .map_err(|e| format_err(path, format!("not a readable DICOM file: {e}")))?;
+        .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))?;
     check_transfer_syntax(
         path,
         file.meta().transfer_syntax().trim_end_matches(['\0', ' ']),
     )?;
     let obj: &InMemDicomObject = &file;
     if obj.get(tags::PIXEL_DATA).is_none() {
-        return Err(format_err(path, "a DICOM object without pixel data"));
+        return Err(Error::format(path, "a DICOM object without pixel data"));
     }
     if let Some(f) = text(obj, tags::NUMBER_OF_FRAMES) {
         if !f.is_empty() && f != "1" {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("NumberOfFrames = {f}: one X-ray per file"),
             ));
@@ -138,7 +138,7 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     }
     if let Some(spp) = text(obj, tags::SAMPLES_PER_PIXEL) {
         if spp != "1" {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("SamplesPerPixel = {spp}: an X-ray is monochrome"),
             ));
@@ -147,7 +147,7 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     match text(obj, tags::PHOTOMETRIC_INTERPRETATION).as_deref() {
         None | Some("MONOCHROME2") | Some("") => {}
         Some(other) => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!(
                     "PhotometricInterpretation {other}: only MONOCHROME2 (larger values = more \
@@ -159,44 +159,22 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     let (rows, cols, pixels) = monochrome_pixels(path, obj)?;
     let modality = text(obj, tags::MODALITY);
     let rt = modality.as_deref() == Some("RTIMAGE");
+    let num = |tag, name: &str| opt_number(path, obj, tag, name);
+    let nums = |tag, name: &str, n| opt_numbers(path, obj, tag, name, n);
     let (sid, sad, spacing) = if rt {
         (
-            opt_number(path, obj, tags::RT_IMAGE_SID, "RTImageSID")?,
-            opt_number(
-                path,
-                obj,
-                tags::RADIATION_MACHINE_SAD,
-                "RadiationMachineSAD",
-            )?,
-            opt_numbers(
-                path,
-                obj,
-                tags::IMAGE_PLANE_PIXEL_SPACING,
-                "ImagePlanePixelSpacing",
-                2,
-            )?,
+            num(tags::RT_IMAGE_SID, "RTImageSID")?,
+            num(tags::RADIATION_MACHINE_SAD, "RadiationMachineSAD")?,
+            nums(tags::IMAGE_PLANE_PIXEL_SPACING, "ImagePlanePixelSpacing", 2)?,
         )
     } else {
         (
-            opt_number(
-                path,
-                obj,
+            num(
                 tags::DISTANCE_SOURCE_TO_DETECTOR,
                 "DistanceSourceToDetector",
             )?,
-            opt_number(
-                path,
-                obj,
-                tags::DISTANCE_SOURCE_TO_PATIENT,
-                "DistanceSourceToPatient",
-            )?,
-            opt_numbers(
-                path,
-                obj,
-                tags::IMAGER_PIXEL_SPACING,
-                "ImagerPixelSpacing",
-                2,
-            )?,
+            num(tags::DISTANCE_SOURCE_TO_PATIENT, "DistanceSourceToPatient")?,
+            nums(tags::IMAGER_PIXEL_SPACING, "ImagerPixelSpacing", 2)?,
         )
     };
     for (name, v) in [
@@ -205,21 +183,19 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     ] {
         if let Some(v) = v {
             if v <= 0.0 {
-                return Err(format_err(path, format!("{name} {v} mm: must be > 0")));
+                return Err(Error::format(path, format!("{name} {v} mm: must be > 0")));
             }
         }
     }
     if let Some(ps) = &spacing {
         if ps.iter().any(|v| *v <= 0.0) {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("pixel spacing {ps:?} mm: must be > 0"),
             ));
         }
     }
-    let receptor = opt_numbers(
-        path,
-        obj,
+    let receptor = nums(
         tags::X_RAY_IMAGE_RECEPTOR_TRANSLATION,
         "XRayImageReceptorTranslation",
         3,
@@ -235,7 +211,7 @@ fn read_dicom(path: &Path) -> Result<Xray> {
             sid_mm: sid,
             sad_mm: sad,
             pitch_mm: spacing.map(|ps| [ps[1], ps[0]]),
-            gantry_deg: opt_number(path, obj, tags::GANTRY_ANGLE, "GantryAngle")?,
+            gantry_deg: num(tags::GANTRY_ANGLE, "GantryAngle")?,
             receptor_offset_mm: receptor.map(|t| [t[0], t[1]]),
         },
     })
@@ -266,13 +242,13 @@ fn npy_field<'a>(header: &'a str, key: &str) -> Option<&'a str> {
 /// Decodes NPY bytes (as [`read_image`] reads a `.npy`); `path` names them in errors.
 pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
-        return Err(format_err(path, "not an NPY file (bad magic)"));
+        return Err(Error::format(path, "not an NPY file (bad magic)"));
     }
     let (hlen, hstart) = match b[6] {
         1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10),
         2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
         v => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("NPY version {v} is not supported"),
             ))
@@ -281,18 +257,18 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
     let header = b
         .get(hstart..hstart + hlen)
         .and_then(|h| std::str::from_utf8(h).ok())
-        .ok_or_else(|| format_err(path, "truncated or non-text NPY header"))?;
+        .ok_or_else(|| Error::format(path, "truncated or non-text NPY header"))?;
     let descr = npy_field(header, "descr")
-        .ok_or_else(|| format_err(path, "NPY header without 'descr'"))?
+        .ok_or_else(|| Error::format(path, "NPY header without 'descr'"))?
         .trim_matches(|c| c == '\'' || c == '"');
     if npy_field(header, "fortran_order") != Some("False") {
-        return Err(format_err(
+        return Err(Error::format(
             path,
             "a Fortran-ordered NPY (save it C-ordered: np.ascontiguousarray)",
         ));
     }
-    let shape_txt =
-        npy_field(header, "shape").ok_or_else(|| format_err(path, "NPY header without 'shape'"))?;
+    let shape_txt = npy_field(header, "shape")
+        .ok_or_else(|| Error::format(path, "NPY header without 'shape'"))?;
     let dims: Vec<usize> = shape_txt
         .trim_matches(|c| c == '(' || c == ')')
         .split(',')
@@ -300,12 +276,12 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>())
         .collect::<std::result::Result<_, _>>()
-        .map_err(|_| format_err(path, format!("bad NPY shape {shape_txt}")))?;
+        .map_err(|_| Error::format(path, format!("bad NPY shape {shape_txt}")))?;
     let (rows, cols) = match dims[..] {
         [r, c] => (r, c),
         [1, r, c] => (r, c),
         _ => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("NPY shape {shape_txt}: expected one image (rows, cols)"),
             ))
@@ -314,7 +290,7 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
     let data = &b[hstart + hlen..];
     let n = rows
         .checked_mul(cols)
-        .ok_or_else(|| format_err(path, "NPY shape overflows"))?;
+        .ok_or_else(|| Error::format(path, "NPY shape overflows"))?;
     let (size, conv): (usize, fn(&[u8]) -> f32) = match descr {
         "<f4" => (4, |c| f32::from_le_bytes(c.try_into().unwrap())),
         "<f8" => (8, |c| f64::from_le_bytes(c.try_into().unwrap()) as f32),
@@ -324,7 +300,7 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
         "<u4" => (4, |c| u32::from_le_bytes(c.try_into().unwrap()) as f32),
         "<i4" => (4, |c| i32::from_le_bytes(c.try_into().unwrap()) as f32),
         other => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("NPY dtype {other} is not supported (use float32, float64, uint8/16/32 or int16/32, little-endian)"),
             ))
@@ -332,11 +308,11 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
     };
     // Checked: a shape of 2^62 float32 pixels overflowed here (found by lfdrr-fuzz through
     // `POST /v1/register`; a panic in debug builds, a wrapped byte count in release).
-    let expected = n
-        .checked_mul(size)
-        .ok_or_else(|| format_err(path, format!("NPY shape {shape_txt} of {descr} overflows")))?;
+    let expected = n.checked_mul(size).ok_or_else(|| {
+        Error::format(path, format!("NPY shape {shape_txt} of {descr} overflows"))
+    })?;
     if data.len() != expected {
-        return Err(format_err(
+        return Err(Error::format(
             path,
             format!(
                 "{} data bytes for shape {shape_txt} of {descr} ({expected} expected)",
@@ -351,7 +327,8 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
     })
 }
 
-fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
+/// Decodes EXR bytes (as [`read_image`] reads a `.exr`); `path` names them in errors.
+pub fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
     use exr::prelude::*;
     let image = read()
         .no_deep_data()
@@ -360,7 +337,7 @@ fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
         .first_valid_layer()
         .all_attributes()
         .from_buffered(std::io::Cursor::new(b))
-        .map_err(|e| format_err(path, format!("EXR: {e}")))?;
+        .map_err(|e| crate::Error::format(path, format!("EXR: {e}")))?;
     let layer = &image.layer_data;
     let list = &layer.channel_data.list;
     let ch = list
@@ -368,7 +345,7 @@ fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
         .find(|c| c.name.to_string() == "Y")
         .or(if list.len() == 1 { list.first() } else { None })
         .ok_or_else(|| {
-            format_err(
+            crate::Error::format(
                 path,
                 format!(
                     "EXR with channels {:?}: expected a `Y` channel or a single channel",
@@ -394,10 +371,10 @@ fn read_png(path: &Path, b: &[u8]) -> Result<Image> {
     decoder.set_transformations(png::Transformations::IDENTITY);
     let mut reader = decoder
         .read_info()
-        .map_err(|e| format_err(path, format!("PNG: {e}")))?;
+        .map_err(|e| Error::format(path, format!("PNG: {e}")))?;
     let info = reader.info();
     if info.color_type != png::ColorType::Grayscale {
-        return Err(format_err(
+        return Err(Error::format(
             path,
             format!(
                 "a {:?} PNG: an X-ray must be one grey channel",
@@ -410,7 +387,7 @@ fn read_png(path: &Path, b: &[u8]) -> Result<Image> {
     let mut buf = vec![0u8; reader.output_buffer_size()];
     let frame = reader
         .next_frame(&mut buf)
-        .map_err(|e| format_err(path, format!("PNG: {e}")))?;
+        .map_err(|e| Error::format(path, format!("PNG: {e}")))?;
     let data = &buf[..frame.buffer_size()];
     let pixels: Vec<f32> = match depth {
         png::BitDepth::Sixteen => data
@@ -419,7 +396,7 @@ fn read_png(path: &Path, b: &[u8]) -> Result<Image> {
             .collect(),
         png::BitDepth::Eight => data.iter().map(|&v| v as f32).collect(),
         d => {
-            return Err(format_err(
+            return Err(Error::format(
                 path,
                 format!("a {d:?}-bit grey PNG: expected 8 or 16 bits"),
             ))
