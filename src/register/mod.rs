@@ -142,9 +142,7 @@ impl Options {
             initial_step: [2.0, 2.0],
         }
     }
-}
 
-impl Options {
     /// Refuses levels that a view's detector (named) cannot be downsampled by, and a bad
     /// simplex size or tolerance.
     pub fn check<'d>(
@@ -185,12 +183,11 @@ impl Options {
 
 /// Factors 4, 2, 1 where the image divides by them and keeps at least 32 pixels a side.
 pub fn default_levels(cols: u32, rows: u32) -> Vec<u32> {
-    let levels: Vec<u32> = [4, 2]
+    [4, 2]
         .into_iter()
         .filter(|&f| cols % f == 0 && rows % f == 0 && cols.min(rows) / f >= 32)
         .chain([1])
-        .collect();
-    levels
+        .collect()
 }
 
 /// What one level did.
@@ -614,13 +611,9 @@ pub fn register(
 /// centre, beam frame), where the mean target registration error is measured.
 pub fn mtre_points(side_mm: f64) -> Vec<DVec3> {
     let h = side_mm * 0.5;
-    let mut pts = vec![DVec3::ZERO];
-    for i in 0..8 {
-        pts.push(DVec3::new(
-            if i & 1 == 0 { -h } else { h },
-            if i & 2 == 0 { -h } else { h },
-            if i & 4 == 0 { -h } else { h },
-        ));
-    }
-    pts
+    // Corner `i`'s coordinate along the axis of `bit` (1: x, 2: y, 4: z).
+    let at = |i: u32, bit: u32| if i & bit == 0 { -h } else { h };
+    std::iter::once(DVec3::ZERO)
+        .chain((0..8).map(|i| DVec3::new(at(i, 1), at(i, 2), at(i, 4))))
+        .collect()
 }

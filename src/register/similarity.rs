@@ -38,11 +38,9 @@ impl Measure {
         }
     }
 
+    /// The shader's `measure`: the declaration order (ncc 0, gc 1).
     fn code(self) -> u32 {
-        match self {
-            Measure::Ncc => 0,
-            Measure::Gc => 1,
-        }
+        self as u32
     }
 }
 
@@ -105,19 +103,17 @@ impl Target {
     ) -> Result<Self> {
         let (c, r) = (cols as usize, rows as usize);
         let n = c * r;
+        let shape_err = |what, len| {
+            Err(Error::param(
+                what,
+                format!("{len} pixels for a {cols}x{rows} detector"),
+            ))
+        };
         if xray.len() != n {
-            return Err(Error::param(
-                "xray",
-                format!("{} pixels for a {cols}x{rows} detector", xray.len()),
-            ));
+            return shape_err("xray", xray.len());
         }
-        if let Some(m) = mask {
-            if m.len() != n {
-                return Err(Error::param(
-                    "mask",
-                    format!("{} pixels for a {cols}x{rows} detector", m.len()),
-                ));
-            }
+        if let Some(m) = mask.filter(|m| m.len() != n) {
+            return shape_err("mask", m.len());
         }
         if let Some(i) = xray.iter().position(|v| !v.is_finite()) {
             return Err(Error::param(
