@@ -211,23 +211,20 @@ impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         // A 500's cause is ours (a file, a device, a bug): it goes to the log, under an id the
         // client gets instead of the internal text.
-        let body = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
+        let (error, request_id) = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
             let n = INTERNAL_ERRORS.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             let id = format!("{:x}-{n}", std::process::id());
             tracing::error!("request {id}: 500: {}", self.message);
-            ErrorBody {
-                status: 500,
-                error: format!("internal error (request {id}): the service's log has the cause"),
-                request_id: Some(id),
-                cause: self.cause.map(str::to_string),
-            }
+            let error = format!("internal error (request {id}): the service's log has the cause");
+            (error, Some(id))
         } else {
-            ErrorBody {
-                status: self.status.as_u16(),
-                error: self.message,
-                request_id: None,
-                cause: self.cause.map(str::to_string),
-            }
+            (self.message, None)
+        };
+        let body = ErrorBody {
+            status: self.status.as_u16(),
+            error,
+            request_id,
+            cause: self.cause.map(str::to_string),
         };
         let mut r = (self.status, axum::Json(body)).into_response();
         if let Some(s) = self.retry_after_s {
@@ -575,11 +572,11 @@ pub fn decode_view_image(
         XrayEncoding::Npy => crate::register::xray::read_npy(std::path::Path::new(what), &bytes)
             .map_err(|e| ApiError::bad_request(e.to_string()))?,
         XrayEncoding::F32 => {
-            if bytes.len() != cols as usize * rows as usize * 4 {
+            let expected = cols as usize * rows as usize * 4;
+            if bytes.len() != expected {
                 return Err(ApiError::unprocessable(format!(
-                    "{what}: {} bytes of float32 for a {cols}x{rows} detector ({} expected)",
+                    "{what}: {} bytes of float32 for a {cols}x{rows} detector ({expected} expected)",
                     bytes.len(),
-                    cols as usize * rows as usize * 4
                 )));
             }
             crate::register::xray::Image {

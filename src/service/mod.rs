@@ -173,24 +173,14 @@ pub fn load_field(
     path: &Path,
     ct: Option<&Volume>,
 ) -> Result<LoadedField, ServiceError> {
-    load_field_with(device, queue, name, path, ct, &Renderers::default())
+    let renderers = Renderers::default();
+    load_field_on(device, queue, name, path, ct, &renderers, DeviceChoice::Gpu)
 }
 
-/// [`load_field`] with the render pipelines of `renderers`, shared by every field of a kind.
-pub fn load_field_with(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    name: &str,
-    path: &Path,
-    ct: Option<&Volume>,
-    renderers: &Renderers,
-) -> Result<LoadedField, ServiceError> {
-    load_field_on(device, queue, name, path, ct, renderers, DeviceChoice::Gpu)
-}
-
-/// [`load_field_with`] rendered where `choice` says (`lfdrr serve --device`): uploaded for the
-/// GPU renderer, or kept in host memory for the native CPU renderer (`auto`: the CPU renderer
-/// when the adapter is itself a CPU).
+/// [`load_field`] with the render pipelines of `renderers`, shared by every field of a kind,
+/// rendered where `choice` says (`lfdrr serve --device`): uploaded for the GPU renderer, or kept
+/// in host memory for the native CPU renderer (`auto`: the CPU renderer when the adapter is
+/// itself a CPU).
 pub fn load_field_on(
     device: &wgpu::Device,
     queue: &wgpu::Queue,

@@ -112,11 +112,6 @@ async fn method_not_allowed(req: Request) -> ApiError {
     )
 }
 
-/// The body, or 413 past the body limit.
-fn body_bytes(st: &ServiceState, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    body_within(st.config.limits.max_body_bytes, body)
-}
-
 /// The body, or 413 past `limit` bytes.
 fn body_within(limit: usize, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
     body.map_err(|e| {
@@ -236,7 +231,7 @@ async fn drr(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_bytes(&st, body)?;
+    let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: DrrRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let c = req.check(&session.meta, &st.config.limits)?;
@@ -265,7 +260,7 @@ async fn drr(
                 1,
             ),
             ImageFormatName::Png => {
-                let w = min_max(&images);
+                let w = crate::output::min_max(&images);
                 let png = crate::output::png_bytes(&images, cols, rows, None);
                 (png.into(), Some(w), 1)
             }
@@ -309,21 +304,12 @@ async fn drr(
     Ok((StatusCode::OK, h, bytes).into_response())
 }
 
-/// The window `png_bytes` applies when given none: min and max of the finite values.
-fn min_max(data: &[f32]) -> (f32, f32) {
-    data.iter()
-        .filter(|v| v.is_finite())
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        })
-}
-
 /// `POST /v1/drr/batch`: many poses, one submission, one contiguous float32 array.
 async fn drr_batch(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_bytes(&st, body)?;
+    let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: BatchRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let c = req.check(&session.meta, &st.config.limits)?;
@@ -472,23 +458,15 @@ async fn register(
         let what = format!("views[{i}].xray");
         let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
         to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
-        let mask = match &v.mask {
-            Some(m) => Some(mask_of(&decode_view_image(
-                &format!("views[{i}].mask"),
-                m,
-                enc,
-                cols,
-                rows,
-            )?)),
-            None => None,
-        };
+        let mask = (v.mask.as_ref())
+            .map(|m| decode_view_image(&format!("views[{i}].mask"), m, enc, cols, rows))
+            .transpose()?
+            .map(|m| mask_of(&m));
         views.push((field, geo, img, mask, session));
     }
     let d0 = views[0].1.detector;
     let mut options = Options::for_detector(measure, d0.cols, d0.rows);
-    if let Some(l) = &req.levels {
-        options.levels = l.clone();
-    }
+    options.levels = req.levels.clone().unwrap_or(options.levels);
     if let Some(n) = req.max_iters {
         if n > MAX_REGISTER_ITERS {
             return Err(ApiError::unprocessable(format!(
@@ -497,12 +475,8 @@ async fn register(
         }
         options.max_iters = n;
     }
-    if let Some(t) = req.tolerance {
-        options.sd_tolerance = t;
-    }
-    if let Some(s) = req.initial_step {
-        options.initial_step = s;
-    }
+    options.sd_tolerance = req.tolerance.unwrap_or(options.sd_tolerance);
+    options.initial_step = req.initial_step.unwrap_or(options.initial_step);
     let names: Vec<String> = (0..views.len()).map(|i| format!("views[{i}]")).collect();
     options
         .check(
