@@ -67,12 +67,12 @@ pub fn rescale_of(data: &[f32]) -> Result<(f64, f64)> {
     if data.is_empty() {
         return Err(Error::param("image", "no pixels"));
     }
-    let intercept: f64 = ds(lo).parse().expect("ds writes a number");
+    // A value as its decimal string stores it.
+    let stored = |v: f64| -> f64 { ds(v).parse().expect("ds writes a number") };
+    let intercept = stored(lo);
     // The slope is rounded up so that the top of the range still fits 65535.
-    let mut slope: f64 = if hi > lo {
-        ds((hi - intercept) / 65535.0)
-            .parse()
-            .expect("ds writes a number")
+    let mut slope = if hi > lo {
+        stored((hi - intercept) / 65535.0)
     } else {
         1.0
     };
@@ -81,9 +81,7 @@ pub fn rescale_of(data: &[f32]) -> Result<(f64, f64)> {
         if intercept + slope * 65535.0 >= hi {
             break;
         }
-        slope = ds(slope * (1.0 + 1e-7))
-            .parse()
-            .expect("ds writes a number");
+        slope = stored(slope * (1.0 + 1e-7));
     }
     if slope <= 0.0 || !slope.is_finite() || intercept + slope * 65535.0 < hi {
         return Err(Error::param(

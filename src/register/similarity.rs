@@ -350,9 +350,7 @@ impl GpuSimilarity {
             n_images: n_images as u32,
             measure: t.measure.code(),
             groups_per_image: GROUPS_PER_IMAGE,
-            _pad0: 0,
-            _pad1: 0,
-            _pad2: 0,
+            ..bytemuck::Zeroable::zeroed()
         };
         let partials = self.kernel.run(
             device,

@@ -608,31 +608,23 @@ mod tests {
         assert!(e.contains("overflows"), "{e}");
     }
 
+    fn image(cols: u32, rows: u32, pixels: Vec<f32>) -> Image {
+        Image { cols, rows, pixels }
+    }
+
     #[test]
     fn intensity_becomes_a_line_integral() {
-        let mut img = Image {
-            cols: 2,
-            rows: 1,
-            pixels: vec![100.0, 100.0 * (-2.0f32).exp()],
-        };
+        let mut img = image(2, 1, vec![100.0, 100.0 * (-2.0f32).exp()]);
         let i0 =
             to_line_integral(&mut img, XrayQuantity::Intensity { i0: Some(100.0) }, "x").unwrap();
         assert_eq!(i0, Some(100.0));
         assert!(img.pixels[0].abs() < 1e-6 && (img.pixels[1] - 2.0).abs() < 1e-5);
-        let mut bad = Image {
-            cols: 2,
-            rows: 1,
-            pixels: vec![1.0, 0.0],
-        };
+        let mut bad = image(2, 1, vec![1.0, 0.0]);
         let e = to_line_integral(&mut bad, XrayQuantity::Intensity { i0: None }, "x")
             .unwrap_err()
             .to_string();
         assert!(e.contains("must be > 0") && e.contains("col 1"), "{e}");
-        let mut nan = Image {
-            cols: 1,
-            rows: 1,
-            pixels: vec![f32::NAN],
-        };
+        let mut nan = image(1, 1, vec![f32::NAN]);
         let e = to_line_integral(&mut nan, XrayQuantity::LineIntegral, "x")
             .unwrap_err()
             .to_string();

@@ -78,7 +78,6 @@ pub struct DetectorSpec {
     /// Field covered at the isocenter plane, `[x, y]` mm.
     pub field_mm: [f64; 2],
     /// Source-to-detector distance, mm (default 1600).
-    #[serde(default)]
     pub sid_mm: Option<f64>,
 }
 
@@ -101,15 +100,11 @@ pub struct DrrRequest {
     pub field: String,
     /// `[rx, ry, rz, tx, ty, tz]`: degrees about the beam axes (x, then y, then z) and mm.
     pub pose: [f64; 6],
-    #[serde(default)]
     pub quantity: Option<QuantityName>,
     /// Linear attenuation of water, 1/mm (default 0.02).
-    #[serde(default)]
     pub mu_water: Option<f64>,
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
     pub format: ImageFormatName,
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 
@@ -120,15 +115,10 @@ pub struct BatchRequest {
     pub field: String,
     /// Poses, each `[rx, ry, rz, tx, ty, tz]`.
     pub poses: Vec<[f64; 6]>,
-    #[serde(default)]
     pub quantity: Option<QuantityName>,
-    #[serde(default)]
     pub mu_water: Option<f64>,
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
-    #[serde(default)]
     pub format: Option<BatchFormatName>,
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 
@@ -505,13 +495,10 @@ pub struct RegisterView {
     /// The X-ray, base64 of an NPY file (2-D, float or integer) or of raw little-endian
     /// float32 pixels (`"xray_encoding": "f32"`, row-major, row 0 at the top).
     pub xray: String,
-    #[serde(default)]
     pub xray_encoding: Option<XrayEncoding>,
     /// The X-ray's detector (default: the reference detector, 512x512 over 200x200 mm).
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
     /// Region of interest, encoded as `xray` (nonzero = used).
-    #[serde(default)]
     pub mask: Option<String>,
 }
 
@@ -531,27 +518,18 @@ pub struct RegisterRequest {
     /// One or two views (e.g. an orthogonal pair); the pose is in the first view's beam frame.
     pub views: Vec<RegisterView>,
     /// Start `[rx, ry, rz, tx, ty, tz]` (default 0).
-    #[serde(default)]
     pub init: Option<[f64; 6]>,
     /// `ncc` (default) or `gc`.
-    #[serde(default)]
     pub similarity: Option<String>,
     /// `line-integral` (default) or `intensity` (converted by -ln(I / I0)).
-    #[serde(default)]
     pub xray_quantity: Option<String>,
-    #[serde(default)]
     pub i0: Option<f64>,
-    #[serde(default)]
     pub levels: Option<Vec<u32>>,
-    #[serde(default)]
     pub max_iters: Option<u64>,
-    #[serde(default)]
     pub tolerance: Option<f64>,
     /// `[deg, mm]` of the initial simplex at the coarsest level.
-    #[serde(default)]
     pub initial_step: Option<[f64; 2]>,
     /// `none` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 

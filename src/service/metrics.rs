@@ -297,15 +297,13 @@ fn write_histogram(out: &mut String, name: &str, labels: &str, h: &Histogram) {
         let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"{b}\"}} {cum}");
     }
     let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}", h.count);
-    let braces = |s: &str| {
-        if s.is_empty() {
-            String::new()
-        } else {
-            format!("{{{s}}}")
-        }
+    let braced = if labels.is_empty() {
+        String::new()
+    } else {
+        format!("{{{labels}}}")
     };
-    let _ = writeln!(out, "{name}_sum{} {}", braces(labels), h.sum);
-    let _ = writeln!(out, "{name}_count{} {}", braces(labels), h.count);
+    let _ = writeln!(out, "{name}_sum{braced} {}", h.sum);
+    let _ = writeln!(out, "{name}_count{braced} {}", h.count);
 }
 
 #[cfg(test)]

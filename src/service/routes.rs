@@ -25,6 +25,7 @@ use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
 use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
+use crate::output;
 
 /// The OpenAPI 3 description of this API.
 pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
@@ -192,7 +193,7 @@ fn hv(s: &str) -> HeaderValue {
 
 /// Headers every image response has.
 fn image_headers(
-    parameterization: &str,
+    session: &FieldSession,
     c: &Checked,
     r: &Rendered,
     estimate: &str,
@@ -208,7 +209,7 @@ fn image_headers(
     let methods: Vec<String> = r
         .how
         .iter()
-        .map(|m| method_name(*m, parameterization))
+        .map(|m| method_name(*m, &session.meta.parameterization))
         .collect();
     h.insert("x-method", hv(&methods.join(",")));
     let est = if r.how.contains(&RenderedBy::LightField) {
@@ -247,21 +248,17 @@ async fn drr(
     let encoded = tokio::task::spawn_blocking(move || -> Result<Encoded, ApiError> {
         Ok(match format {
             ImageFormatName::F32 => (Bytes::from_owner(F32Body(images)), None, 0),
-            ImageFormatName::Npy => (
-                crate::output::npy_bytes(&images, &[rows, cols]).into(),
-                None,
-                1,
-            ),
+            ImageFormatName::Npy => (output::npy_bytes(&images, &[rows, cols]).into(), None, 1),
             ImageFormatName::Exr => (
-                crate::output::exr_bytes(&images, cols, rows)
+                output::exr_bytes(&images, cols, rows)
                     .map_err(|e| ApiError::internal(e.to_string()))?
                     .into(),
                 None,
                 1,
             ),
             ImageFormatName::Png => {
-                let w = crate::output::min_max(&images);
-                let png = crate::output::png_bytes(&images, cols, rows, None);
+                let w = output::min_max(&images);
+                let png = output::png_bytes(&images, cols, rows, None);
                 (png.into(), Some(w), 1)
             }
             ImageFormatName::Dcm => {
@@ -289,14 +286,7 @@ async fn drr(
         ImageFormatName::Png => ("uint16", "image/png"),
         ImageFormatName::Dcm => ("uint16", "application/dicom"),
     };
-    let mut h = image_headers(
-        &session.meta.parameterization,
-        &c,
-        &r,
-        estimate,
-        dtype,
-        ctype,
-    );
+    let mut h = image_headers(session, &c, &r, estimate, dtype, ctype);
     if let Some((lo, hi)) = window {
         h.insert("x-window", hv(&format!("{lo},{hi}")));
     }
@@ -321,24 +311,14 @@ async fn drr_batch(
     let format = req.format.unwrap_or_default();
     let image_bytes = images.len() as u64 * 4;
     let (bytes, encode_copies) = match format {
-        BatchFormatName::Npy => (
-            crate::output::npy_bytes(&images, &[n, rows, cols]).into(),
-            1,
-        ),
+        BatchFormatName::Npy => (output::npy_bytes(&images, &[n, rows, cols]).into(), 1),
         BatchFormatName::F32 => (Bytes::from_owner(F32Body(images)), 0),
     };
     let ctype = match format {
         BatchFormatName::Npy => "application/x-npy",
         BatchFormatName::F32 => "application/octet-stream",
     };
-    let mut h = image_headers(
-        &session.meta.parameterization,
-        &c,
-        &r,
-        estimate,
-        "float32",
-        ctype,
-    );
+    let mut h = image_headers(session, &c, &r, estimate, "float32", ctype);
     h.insert("x-count", (n as u64).into());
     count_copies(&st, &mut h, r.host_copies + encode_copies, image_bytes);
     Ok((StatusCode::OK, h, bytes).into_response())
@@ -349,12 +329,9 @@ async fn fields(State(st): State<ServiceState>) -> Response {
     let list: Vec<_> = st
         .fields
         .values()
-        .map(|(_, info, _)| {
-            let mut info = info.clone();
-            if !st.config.expose_paths {
-                info.path = None;
-            }
-            info
+        .map(|(_, info, _)| super::FieldInfo {
+            path: info.path.clone().filter(|_| st.config.expose_paths),
+            ..info.clone()
         })
         .collect();
     Json(serde_json::json!({ "fields": list })).into_response()
@@ -458,7 +435,9 @@ async fn register(
         let what = format!("views[{i}].xray");
         let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
         to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
-        let mask = (v.mask.as_ref())
+        let mask = v
+            .mask
+            .as_ref()
             .map(|m| decode_view_image(&format!("views[{i}].mask"), m, enc, cols, rows))
             .transpose()?
             .map(|m| mask_of(&m));
@@ -478,14 +457,9 @@ async fn register(
     options.sd_tolerance = req.tolerance.unwrap_or(options.sd_tolerance);
     options.initial_step = req.initial_step.unwrap_or(options.initial_step);
     let names: Vec<String> = (0..views.len()).map(|i| format!("views[{i}]")).collect();
-    options
-        .check(
-            names
-                .iter()
-                .map(String::as_str)
-                .zip(views.iter().map(|v| &v.1.detector)),
-        )
-        .map_err(|e| ApiError::from_lib(&e))?;
+    let detectors = views.iter().map(|v| &v.1.detector);
+    let named = names.iter().map(String::as_str).zip(detectors);
+    options.check(named).map_err(|e| ApiError::from_lib(&e))?;
     // The start must be one every view serves (422 naming the bound), as a render's pose.
     let reference = views[0].1;
     for (i, (_, geo, _, _, session)) in views.iter().enumerate() {

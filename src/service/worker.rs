@@ -315,17 +315,11 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
         // Every job was planned before it was queued: poses that need the ray-march belong to
         // jobs that asked for it, so enabling the fallback for the group changes no plan.
         let fallback = group.iter().any(|j| j.fallback);
-        match render_once(
-            parts,
-            metrics,
-            group[0].field,
-            &group[0].geo,
-            &poses,
-            fallback,
-        ) {
+        let (field, geo) = (group[0].field, group[0].geo);
+        match render_once(parts, metrics, field, &geo, &poses, fallback) {
             Ok((images, how, secs)) => {
                 metrics.record_gpu(secs, poses.len(), group.len());
-                let n_px = group[0].geo.detector.len();
+                let n_px = geo.detector.len();
                 let mut at = 0;
                 let batched_with = group.len();
                 for j in group {
