@@ -126,8 +126,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
     }
 
     let root = uid_root();
-    let ct = info.ct;
-    let beam = info.beam;
+    let (ct, beam) = (info.ct, info.beam);
     let from_ct = |f: fn(&CtRefs) -> &Option<String>| ct.and_then(|c| f(c).clone());
     let ct_text = |f| from_ct(f).unwrap_or_default();
     let study = from_ct(|c| &c.study_instance_uid)

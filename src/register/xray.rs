@@ -128,21 +128,17 @@ fn read_dicom(path: &Path) -> Result<Xray> {
     if obj.get(tags::PIXEL_DATA).is_none() {
         return Err(Error::format(path, "a DICOM object without pixel data"));
     }
-    if let Some(f) = text(obj, tags::NUMBER_OF_FRAMES) {
-        if !f.is_empty() && f != "1" {
-            return Err(Error::format(
-                path,
-                format!("NumberOfFrames = {f}: one X-ray per file"),
-            ));
-        }
+    if let Some(f) = text(obj, tags::NUMBER_OF_FRAMES).filter(|f| !f.is_empty() && f != "1") {
+        return Err(Error::format(
+            path,
+            format!("NumberOfFrames = {f}: one X-ray per file"),
+        ));
     }
-    if let Some(spp) = text(obj, tags::SAMPLES_PER_PIXEL) {
-        if spp != "1" {
-            return Err(Error::format(
-                path,
-                format!("SamplesPerPixel = {spp}: an X-ray is monochrome"),
-            ));
-        }
+    if let Some(spp) = text(obj, tags::SAMPLES_PER_PIXEL).filter(|spp| spp != "1") {
+        return Err(Error::format(
+            path,
+            format!("SamplesPerPixel = {spp}: an X-ray is monochrome"),
+        ));
     }
     match text(obj, tags::PHOTOMETRIC_INTERPRETATION).as_deref() {
         None | Some("MONOCHROME2") | Some("") => {}
@@ -181,19 +177,15 @@ fn read_dicom(path: &Path) -> Result<Xray> {
         ("source-to-image distance", sid),
         ("source-to-axis distance", sad),
     ] {
-        if let Some(v) = v {
-            if v <= 0.0 {
-                return Err(Error::format(path, format!("{name} {v} mm: must be > 0")));
-            }
+        if let Some(v) = v.filter(|v| *v <= 0.0) {
+            return Err(Error::format(path, format!("{name} {v} mm: must be > 0")));
         }
     }
-    if let Some(ps) = &spacing {
-        if ps.iter().any(|v| *v <= 0.0) {
-            return Err(Error::format(
-                path,
-                format!("pixel spacing {ps:?} mm: must be > 0"),
-            ));
-        }
+    if let Some(ps) = spacing.as_ref().filter(|ps| ps.iter().any(|v| *v <= 0.0)) {
+        return Err(Error::format(
+            path,
+            format!("pixel spacing {ps:?} mm: must be > 0"),
+        ));
     }
     let receptor = nums(
         tags::X_RAY_IMAGE_RECEPTOR_TRANSLATION,
