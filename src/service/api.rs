@@ -78,7 +78,6 @@ pub struct DetectorSpec {
     /// Field covered at the isocenter plane, `[x, y]` mm.
     pub field_mm: [f64; 2],
     /// Source-to-detector distance, mm (default 1600).
-    #[serde(default)]
     pub sid_mm: Option<f64>,
 }
 
@@ -101,15 +100,11 @@ pub struct DrrRequest {
     pub field: String,
     /// `[rx, ry, rz, tx, ty, tz]`: degrees about the beam axes (x, then y, then z) and mm.
     pub pose: [f64; 6],
-    #[serde(default)]
     pub quantity: Option<QuantityName>,
     /// Linear attenuation of water, 1/mm (default 0.02).
-    #[serde(default)]
     pub mu_water: Option<f64>,
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
     pub format: ImageFormatName,
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 
@@ -120,15 +115,10 @@ pub struct BatchRequest {
     pub field: String,
     /// Poses, each `[rx, ry, rz, tx, ty, tz]`.
     pub poses: Vec<[f64; 6]>,
-    #[serde(default)]
     pub quantity: Option<QuantityName>,
-    #[serde(default)]
     pub mu_water: Option<f64>,
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
-    #[serde(default)]
     pub format: Option<BatchFormatName>,
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 
@@ -211,23 +201,20 @@ impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         // A 500's cause is ours (a file, a device, a bug): it goes to the log, under an id the
         // client gets instead of the internal text.
-        let body = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
+        let (error, request_id) = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
             let n = INTERNAL_ERRORS.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             let id = format!("{:x}-{n}", std::process::id());
             tracing::error!("request {id}: 500: {}", self.message);
-            ErrorBody {
-                status: 500,
-                error: format!("internal error (request {id}): the service's log has the cause"),
-                request_id: Some(id),
-                cause: self.cause.map(str::to_string),
-            }
+            let error = format!("internal error (request {id}): the service's log has the cause");
+            (error, Some(id))
         } else {
-            ErrorBody {
-                status: self.status.as_u16(),
-                error: self.message,
-                request_id: None,
-                cause: self.cause.map(str::to_string),
-            }
+            (self.message, None)
+        };
+        let body = ErrorBody {
+            status: self.status.as_u16(),
+            error,
+            request_id,
+            cause: self.cause.map(str::to_string),
         };
         let mut r = (self.status, axum::Json(body)).into_response();
         if let Some(s) = self.retry_after_s {
@@ -508,13 +495,10 @@ pub struct RegisterView {
     /// The X-ray, base64 of an NPY file (2-D, float or integer) or of raw little-endian
     /// float32 pixels (`"xray_encoding": "f32"`, row-major, row 0 at the top).
     pub xray: String,
-    #[serde(default)]
     pub xray_encoding: Option<XrayEncoding>,
     /// The X-ray's detector (default: the reference detector, 512x512 over 200x200 mm).
-    #[serde(default)]
     pub detector: Option<DetectorSpec>,
     /// Region of interest, encoded as `xray` (nonzero = used).
-    #[serde(default)]
     pub mask: Option<String>,
 }
 
@@ -534,27 +518,18 @@ pub struct RegisterRequest {
     /// One or two views (e.g. an orthogonal pair); the pose is in the first view's beam frame.
     pub views: Vec<RegisterView>,
     /// Start `[rx, ry, rz, tx, ty, tz]` (default 0).
-    #[serde(default)]
     pub init: Option<[f64; 6]>,
     /// `ncc` (default) or `gc`.
-    #[serde(default)]
     pub similarity: Option<String>,
     /// `line-integral` (default) or `intensity` (converted by -ln(I / I0)).
-    #[serde(default)]
     pub xray_quantity: Option<String>,
-    #[serde(default)]
     pub i0: Option<f64>,
-    #[serde(default)]
     pub levels: Option<Vec<u32>>,
-    #[serde(default)]
     pub max_iters: Option<u64>,
-    #[serde(default)]
     pub tolerance: Option<f64>,
     /// `[deg, mm]` of the initial simplex at the coarsest level.
-    #[serde(default)]
     pub initial_step: Option<[f64; 2]>,
     /// `none` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
-    #[serde(default)]
     pub fallback: Option<FallbackName>,
 }
 
@@ -575,11 +550,11 @@ pub fn decode_view_image(
         XrayEncoding::Npy => crate::register::xray::read_npy(std::path::Path::new(what), &bytes)
             .map_err(|e| ApiError::bad_request(e.to_string()))?,
         XrayEncoding::F32 => {
-            if bytes.len() != cols as usize * rows as usize * 4 {
+            let expected = cols as usize * rows as usize * 4;
+            if bytes.len() != expected {
                 return Err(ApiError::unprocessable(format!(
-                    "{what}: {} bytes of float32 for a {cols}x{rows} detector ({} expected)",
+                    "{what}: {} bytes of float32 for a {cols}x{rows} detector ({expected} expected)",
                     bytes.len(),
-                    cols as usize * rows as usize * 4
                 )));
             }
             crate::register::xray::Image {

@@ -25,6 +25,7 @@ use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
 use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
+use crate::output;
 
 /// The OpenAPI 3 description of this API.
 pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
@@ -112,11 +113,6 @@ async fn method_not_allowed(req: Request) -> ApiError {
     )
 }
 
-/// The body, or 413 past the body limit.
-fn body_bytes(st: &ServiceState, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    body_within(st.config.limits.max_body_bytes, body)
-}
-
 /// The body, or 413 past `limit` bytes.
 fn body_within(limit: usize, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
     body.map_err(|e| {
@@ -197,7 +193,7 @@ fn hv(s: &str) -> HeaderValue {
 
 /// Headers every image response has.
 fn image_headers(
-    parameterization: &str,
+    session: &FieldSession,
     c: &Checked,
     r: &Rendered,
     estimate: &str,
@@ -213,7 +209,7 @@ fn image_headers(
     let methods: Vec<String> = r
         .how
         .iter()
-        .map(|m| method_name(*m, parameterization))
+        .map(|m| method_name(*m, &session.meta.parameterization))
         .collect();
     h.insert("x-method", hv(&methods.join(",")));
     let est = if r.how.contains(&RenderedBy::LightField) {
@@ -236,7 +232,7 @@ async fn drr(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_bytes(&st, body)?;
+    let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: DrrRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let c = req.check(&session.meta, &st.config.limits)?;
@@ -252,21 +248,17 @@ async fn drr(
     let encoded = tokio::task::spawn_blocking(move || -> Result<Encoded, ApiError> {
         Ok(match format {
             ImageFormatName::F32 => (Bytes::from_owner(F32Body(images)), None, 0),
-            ImageFormatName::Npy => (
-                crate::output::npy_bytes(&images, &[rows, cols]).into(),
-                None,
-                1,
-            ),
+            ImageFormatName::Npy => (output::npy_bytes(&images, &[rows, cols]).into(), None, 1),
             ImageFormatName::Exr => (
-                crate::output::exr_bytes(&images, cols, rows)
+                output::exr_bytes(&images, cols, rows)
                     .map_err(|e| ApiError::internal(e.to_string()))?
                     .into(),
                 None,
                 1,
             ),
             ImageFormatName::Png => {
-                let w = min_max(&images);
-                let png = crate::output::png_bytes(&images, cols, rows, None);
+                let w = output::min_max(&images);
+                let png = output::png_bytes(&images, cols, rows, None);
                 (png.into(), Some(w), 1)
             }
             ImageFormatName::Dcm => {
@@ -294,14 +286,7 @@ async fn drr(
         ImageFormatName::Png => ("uint16", "image/png"),
         ImageFormatName::Dcm => ("uint16", "application/dicom"),
     };
-    let mut h = image_headers(
-        &session.meta.parameterization,
-        &c,
-        &r,
-        estimate,
-        dtype,
-        ctype,
-    );
+    let mut h = image_headers(session, &c, &r, estimate, dtype, ctype);
     if let Some((lo, hi)) = window {
         h.insert("x-window", hv(&format!("{lo},{hi}")));
     }
@@ -309,21 +294,12 @@ async fn drr(
     Ok((StatusCode::OK, h, bytes).into_response())
 }
 
-/// The window `png_bytes` applies when given none: min and max of the finite values.
-fn min_max(data: &[f32]) -> (f32, f32) {
-    data.iter()
-        .filter(|v| v.is_finite())
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        })
-}
-
 /// `POST /v1/drr/batch`: many poses, one submission, one contiguous float32 array.
 async fn drr_batch(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_bytes(&st, body)?;
+    let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: BatchRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let c = req.check(&session.meta, &st.config.limits)?;
@@ -335,24 +311,14 @@ async fn drr_batch(
     let format = req.format.unwrap_or_default();
     let image_bytes = images.len() as u64 * 4;
     let (bytes, encode_copies) = match format {
-        BatchFormatName::Npy => (
-            crate::output::npy_bytes(&images, &[n, rows, cols]).into(),
-            1,
-        ),
+        BatchFormatName::Npy => (output::npy_bytes(&images, &[n, rows, cols]).into(), 1),
         BatchFormatName::F32 => (Bytes::from_owner(F32Body(images)), 0),
     };
     let ctype = match format {
         BatchFormatName::Npy => "application/x-npy",
         BatchFormatName::F32 => "application/octet-stream",
     };
-    let mut h = image_headers(
-        &session.meta.parameterization,
-        &c,
-        &r,
-        estimate,
-        "float32",
-        ctype,
-    );
+    let mut h = image_headers(session, &c, &r, estimate, "float32", ctype);
     h.insert("x-count", (n as u64).into());
     count_copies(&st, &mut h, r.host_copies + encode_copies, image_bytes);
     Ok((StatusCode::OK, h, bytes).into_response())
@@ -363,12 +329,9 @@ async fn fields(State(st): State<ServiceState>) -> Response {
     let list: Vec<_> = st
         .fields
         .values()
-        .map(|(_, info, _)| {
-            let mut info = info.clone();
-            if !st.config.expose_paths {
-                info.path = None;
-            }
-            info
+        .map(|(_, info, _)| super::FieldInfo {
+            path: info.path.clone().filter(|_| st.config.expose_paths),
+            ..info.clone()
         })
         .collect();
     Json(serde_json::json!({ "fields": list })).into_response()
@@ -472,23 +435,17 @@ async fn register(
         let what = format!("views[{i}].xray");
         let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
         to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
-        let mask = match &v.mask {
-            Some(m) => Some(mask_of(&decode_view_image(
-                &format!("views[{i}].mask"),
-                m,
-                enc,
-                cols,
-                rows,
-            )?)),
-            None => None,
-        };
+        let mask = v
+            .mask
+            .as_ref()
+            .map(|m| decode_view_image(&format!("views[{i}].mask"), m, enc, cols, rows))
+            .transpose()?
+            .map(|m| mask_of(&m));
         views.push((field, geo, img, mask, session));
     }
     let d0 = views[0].1.detector;
     let mut options = Options::for_detector(measure, d0.cols, d0.rows);
-    if let Some(l) = &req.levels {
-        options.levels = l.clone();
-    }
+    options.levels = req.levels.clone().unwrap_or(options.levels);
     if let Some(n) = req.max_iters {
         if n > MAX_REGISTER_ITERS {
             return Err(ApiError::unprocessable(format!(
@@ -497,21 +454,12 @@ async fn register(
         }
         options.max_iters = n;
     }
-    if let Some(t) = req.tolerance {
-        options.sd_tolerance = t;
-    }
-    if let Some(s) = req.initial_step {
-        options.initial_step = s;
-    }
+    options.sd_tolerance = req.tolerance.unwrap_or(options.sd_tolerance);
+    options.initial_step = req.initial_step.unwrap_or(options.initial_step);
     let names: Vec<String> = (0..views.len()).map(|i| format!("views[{i}]")).collect();
-    options
-        .check(
-            names
-                .iter()
-                .map(String::as_str)
-                .zip(views.iter().map(|v| &v.1.detector)),
-        )
-        .map_err(|e| ApiError::from_lib(&e))?;
+    let detectors = views.iter().map(|v| &v.1.detector);
+    let named = names.iter().map(String::as_str).zip(detectors);
+    options.check(named).map_err(|e| ApiError::from_lib(&e))?;
     // The start must be one every view serves (422 naming the bound), as a render's pose.
     let reference = views[0].1;
     for (i, (_, geo, _, _, session)) in views.iter().enumerate() {
