@@ -22,7 +22,8 @@ use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, GpuTarget, Measure, Target};
 use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
@@ -82,7 +83,14 @@ fn main() -> Result<()> {
         &path,
         &opts,
     )?;
-    let session = FieldSession::open(dev, q, &path, None)?;
+    let session = FieldSession::open(
+        dev,
+        q,
+        &path,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Gpu,
+    )?;
     let lf = session.projector(dev, q);
     let sim = GpuSimilarity::new(dev)?;
     let pose = Pose::new([1.0, -0.5, 0.5], [2.0, -1.0, 1.5]);

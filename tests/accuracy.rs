@@ -17,7 +17,7 @@ use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout, Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::render::projector::{Projector, Raymarch};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
@@ -148,7 +148,8 @@ fn every_light_field_matches_its_ray_march_in_absolute_terms() {
     for (name, path, tol) in &fields {
         let field = AnyField::open(path, Some(&vol)).unwrap();
         assert_eq!(field.common().parameterization, *name);
-        let session = FieldSession::of_field(dev, q, field, None, &renderers).unwrap();
+        let session =
+            FieldSession::of_field(dev, q, field, None, &renderers, DeviceChoice::Gpu).unwrap();
         let lf = session.projector(dev, q).project(&geo, &poses).unwrap();
         let mut worst = (0.0f64, 0.0f64, 0.0f64);
         for (i, pose) in poses.iter().enumerate() {

@@ -401,7 +401,7 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
 
         // The library's images, as the CLI renders them (line integrals, mu 0.02 /mm).
         let library = |choice: DeviceChoice| {
-            let s = FieldSession::open_on(
+            let s = FieldSession::open(
                 &ctx.device,
                 &ctx.queue,
                 &field,

@@ -25,8 +25,8 @@ use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout};
 use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::plan::summarize_eps1;
 use lfdrr::lightfield::plan::{eps1_dpp, format_dpp_candidates, plan_dpp, DppPlanOptions};
-use lfdrr::lightfield::render::{FieldRenderer, GpuField};
-use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::lightfield::render::{FieldRenderer, GpuField, Renderers};
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::density_of;
@@ -374,7 +374,15 @@ fn bake_render_and_store_round_trip() {
         }
 
         // The session serves it too, with the same pixels.
-        let session = FieldSession::open(&ctx.device, &ctx.queue, &path, Some(&s.vol)).unwrap();
+        let session = FieldSession::open(
+            &ctx.device,
+            &ctx.queue,
+            &path,
+            Some(&s.vol),
+            &Renderers::default(),
+            DeviceChoice::Gpu,
+        )
+        .unwrap();
         assert_eq!(
             session.method_name(RenderedBy::LightField),
             format!("lightfield-{}", grid.parameterization())
@@ -518,8 +526,24 @@ fn wrong_fields_are_refused() {
         AnyField::Dpp(_)
     ));
     // One session serves every parameterization.
-    assert!(FieldSession::open(&ctx.device, &ctx.queue, &p2, None).is_ok());
-    assert!(FieldSession::open(&ctx.device, &ctx.queue, &dpp, None).is_ok());
+    assert!(FieldSession::open(
+        &ctx.device,
+        &ctx.queue,
+        &p2,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Gpu
+    )
+    .is_ok());
+    assert!(FieldSession::open(
+        &ctx.device,
+        &ctx.queue,
+        &dpp,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Gpu
+    )
+    .is_ok());
     // Attributes edited after the bake: a lattice that no longer matches, a moved plane, another
     // grid, another layout math. Each is refused by the attributes' digest, and, the digest
     // forged too, by its own check.

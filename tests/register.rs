@@ -14,7 +14,8 @@ use lfdrr::gpu::kernel::storage_init;
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
-use lfdrr::lightfield::session::FieldSession;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{moments_cpu, GpuSimilarity, GpuTarget, Measure, Target};
 use lfdrr::register::xray::Image;
 use lfdrr::register::{mtre_points, pose_in_view, register, Gpu, Options, View};
@@ -186,7 +187,17 @@ fn a_known_pose_is_recovered_from_a_3mm_3deg_start_one_view_and_two() {
     }
     let sessions: Vec<FieldSession> = paths
         .iter()
-        .map(|p| FieldSession::open(dev, q, p, Some(&vol)).unwrap())
+        .map(|p| {
+            FieldSession::open(
+                dev,
+                q,
+                p,
+                Some(&vol),
+                &Renderers::default(),
+                DeviceChoice::Gpu,
+            )
+            .unwrap()
+        })
         .collect();
     let projectors: Vec<_> = sessions.iter().map(|s| s.projector(dev, q)).collect();
     println!(

@@ -798,7 +798,7 @@ impl LightField {
                 // Checked against the CT here, so the session does not hash it again.
                 let field = AnyField::open(&path, vol)?;
                 let estimate = lfdrr::lightfield::field::eps1_estimate(&field);
-                let session = FieldSession::of_checked_field_on(
+                let session = FieldSession::of_checked_field(
                     &ctx.device,
                     &ctx.queue,
                     field,

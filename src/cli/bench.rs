@@ -509,7 +509,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     }
                     .expect("the quantized field until the last renderer");
                     let session =
-                        FieldSession::of_checked_field_on(dev, q, this, None, &renderers, choice)?;
+                        FieldSession::of_checked_field(dev, q, this, None, &renderers, choice)?;
                     dev.poll(wgpu::PollType::wait_indefinitely())
                         .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                     let upload_ms = tu.elapsed().as_secs_f64() * 1e3;

@@ -143,7 +143,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
     // No fallback here: the CT is already on the device for the ray-march row.
     // Rendered where `lfdrr render --lf` renders it by default (the CPU renderer on a CPU adapter).
-    let session = FieldSession::open_on(
+    let session = FieldSession::open(
         dev,
         q,
         &field_path,

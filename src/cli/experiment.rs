@@ -519,7 +519,14 @@ impl FrameRun<'_> {
                 bake_s += rep.seconds;
             }
             // `field_matches` or the bake has tied the field to this CT; no fallback is used.
-            let session = FieldSession::open_with(dev, q, &path, None, self.renderers)?;
+            let session = FieldSession::open(
+                dev,
+                q,
+                &path,
+                None,
+                self.renderers,
+                lfdrr::lightfield::session::DeviceChoice::Gpu,
+            )?;
             let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), false)?;
             let ag = compare(&img, self.truth);
             eprintln!(

@@ -368,7 +368,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                         c.dir_step_deg, c.pos_step_mm
                     )
                 };
-                let s = FieldSession::open_on(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
+                let s = FieldSession::open(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
                 let config = if reused {
                     format!("reused, config {}", s.layout_attributes["config"])
                 } else {

@@ -535,7 +535,7 @@ impl FieldRender {
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
         let t = Instant::now();
-        let mut session = FieldSession::open_on(
+        let mut session = FieldSession::open(
             &ctx.device,
             &ctx.queue,
             path,

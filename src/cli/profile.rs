@@ -255,7 +255,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     for device in [DeviceChoice::Gpu, DeviceChoice::Cpu] {
         let t = Instant::now();
         let session =
-            FieldSession::open_on(dev, q, &field, Some(&vol), &Renderers::default(), device)?;
+            FieldSession::open(dev, q, &field, Some(&vol), &Renderers::default(), device)?;
         let open_s = t.elapsed().as_secs_f64();
         profile::drain();
         let name = format!(

@@ -303,7 +303,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             .light_field
             .iter()
             .map(|f| {
-                let mut s = FieldSession::open_on(
+                let mut s = FieldSession::open(
                     &c.device,
                     &c.queue,
                     f,

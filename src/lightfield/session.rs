@@ -155,32 +155,11 @@ pub struct FieldSession {
 }
 
 impl FieldSession {
-    /// Opens `path` (any parameterization) and uploads it for the GPU renderer; with `ct`,
-    /// checks the field was baked from it and keeps the CT on the device for the ray-march
+    /// Opens `path` (any parameterization), rendered where `choice` says (resolved for
+    /// `device`'s adapter) with the pipelines of `renderers` (shared between sessions); with
+    /// `ct`, checks the field was baked from it and keeps the CT on the device for the ray-march
     /// fallback.
     pub fn open(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        path: &Path,
-        ct: Option<&Volume>,
-    ) -> Result<Self> {
-        Self::open_with(device, queue, path, ct, &Renderers::default())
-    }
-
-    /// [`FieldSession::open`] with the pipelines of `renderers` (shared between sessions).
-    pub fn open_with(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        path: &Path,
-        ct: Option<&Volume>,
-        renderers: &Renderers,
-    ) -> Result<Self> {
-        Self::open_on(device, queue, path, ct, renderers, DeviceChoice::Gpu)
-    }
-
-    /// [`FieldSession::open_with`] rendered where `choice` says (resolved for `device`'s
-    /// adapter).
-    pub fn open_on(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         path: &Path,
@@ -190,7 +169,7 @@ impl FieldSession {
     ) -> Result<Self> {
         // `AnyField::open` has checked the field against `ct`.
         let field = AnyField::open(path, ct)?;
-        Self::of_checked_field_on(device, queue, field, ct, renderers, choice)
+        Self::of_checked_field(device, queue, field, ct, renderers, choice)
     }
 
     /// A session of a field already loaded (with `ct`: the CT it was baked from, for the
@@ -201,6 +180,7 @@ impl FieldSession {
         field: AnyField,
         ct: Option<&Volume>,
         renderers: &Renderers,
+        choice: DeviceChoice,
     ) -> Result<Self> {
         if let Some(vol) = ct {
             let hash = vol.content_hash();
@@ -215,25 +195,14 @@ impl FieldSession {
                 ));
             }
         }
-        Self::of_checked_field(device, queue, field, ct, renderers)
+        Self::of_checked_field(device, queue, field, ct, renderers, choice)
     }
 
     /// [`FieldSession::of_field`] for a field already checked against `ct` (by
-    /// [`AnyField::open`] with the same `ct`): the CT is not hashed again. The GPU renderer.
+    /// [`AnyField::open`] with the same `ct`): the CT is not hashed again. Uploaded for the GPU
+    /// renderer, or kept in host memory for the CPU renderer (nothing of the field is uploaded
+    /// then; the fallback's CT still is).
     pub fn of_checked_field(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        field: AnyField,
-        ct: Option<&Volume>,
-        renderers: &Renderers,
-    ) -> Result<Self> {
-        Self::of_checked_field_on(device, queue, field, ct, renderers, DeviceChoice::Gpu)
-    }
-
-    /// [`FieldSession::of_checked_field`] rendered where `choice` says (resolved for
-    /// `device`'s adapter): uploaded for the GPU renderer, or kept in host memory for the CPU
-    /// renderer (nothing of the field is uploaded then; the fallback's CT still is).
-    pub fn of_checked_field_on(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         field: AnyField,
@@ -387,31 +356,15 @@ impl FieldSession {
         fallback: bool,
     ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
         let how = self.plan(geo, poses, fallback)?;
-        let lf = self.projector(device, queue);
-        let Some((march, volume)) = self.fallback.as_ref().filter(|_| fallback) else {
-            return Ok((lf.project(geo, poses)?, how));
+        let images = if fallback && self.has_ct() {
+            self.projector_with_fallback(device, queue)?
+                .project_marked(geo, poses)?
+                .0
+        } else {
+            self.projector(device, queue).project(geo, poses)?
         };
-        let both = WithFallback {
-            primary: lf,
-            fallback: Raymarch {
-                device,
-                queue,
-                march,
-                volume,
-                step_vox: self.fallback_step_vox,
-            },
-        };
-        let (images, _) = both.project_marked(geo, poses)?;
         Ok((images, how))
     }
-}
-
-/// The fans of `poses` in the beam (light-field) frame.
-fn fans_beam(geo: &BeamGeometry, poses: &[Pose]) -> Vec<FanBeam> {
-    poses
-        .iter()
-        .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
-        .collect()
 }
 
 /// A resident light field as a [`Projector`]: every pose must lie in its projection space.
@@ -421,16 +374,30 @@ pub struct LightFieldProjector<'a> {
     session: &'a FieldSession,
 }
 
+impl LightFieldProjector<'_> {
+    /// The fans of `poses` in the beam (light-field) frame, once every pose is checked.
+    fn checked_fans(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<FanBeam>> {
+        for p in poses {
+            self.check(geo, p)?;
+        }
+        Ok(poses
+            .iter()
+            .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
+            .collect())
+    }
+}
+
 impl Projector for LightFieldProjector<'_> {
     fn name(&self) -> String {
         let m = &self.session.meta;
-        match self.session.render_device() {
-            RenderDevice::Gpu => format!("{} light field ({})", m.parameterization, m.sample_type),
-            RenderDevice::Cpu => format!(
-                "{} light field ({}, CPU renderer)",
-                m.parameterization, m.sample_type
-            ),
-        }
+        let cpu = match self.session.render_device() {
+            RenderDevice::Gpu => "",
+            RenderDevice::Cpu => ", CPU renderer",
+        };
+        format!(
+            "{} light field ({}{cpu})",
+            m.parameterization, m.sample_type
+        )
     }
 
     fn check(&self, geo: &BeamGeometry, pose: &Pose) -> Result<()> {
@@ -439,12 +406,9 @@ impl Projector for LightFieldProjector<'_> {
     }
 
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
-        for p in poses {
-            self.check(geo, p)?;
-        }
+        let fans = self.checked_fans(geo, poses)?;
         let s = self.session;
         let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let fans = fans_beam(geo, poses);
         let out = match &s.backend {
             Backend::Gpu { field, renderer } => {
                 renderer.render(self.device, self.queue, field, &fans, cols, rows)?
@@ -474,14 +438,11 @@ impl Projector for LightFieldProjector<'_> {
         geo: &BeamGeometry,
         poses: &[Pose],
     ) -> Result<Option<wgpu::Buffer>> {
-        for p in poses {
-            self.check(geo, p)?;
-        }
+        let fans = self.checked_fans(geo, poses)?;
         let Backend::Gpu { field, renderer } = &self.session.backend else {
             // Rendered on the host: the caller projects instead.
             return Ok(None);
         };
-        let fans = fans_beam(geo, poses);
         renderer.render_on_device(
             self.device,
             self.queue,

@@ -210,7 +210,7 @@ pub fn load_field_on(
     // Opened once: the error estimate needs the layout, the session only the device copy.
     let field = AnyField::open(path, ct).map_err(wrap)?;
     let error_estimate = error_estimate(path, &field);
-    let session = FieldSession::of_checked_field_on(device, queue, field, ct, renderers, choice)
+    let session = FieldSession::of_checked_field(device, queue, field, ct, renderers, choice)
         .map_err(wrap)?;
     let meta = &session.meta;
     let info = FieldInfo {
