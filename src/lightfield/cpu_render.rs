@@ -546,10 +546,7 @@ impl CpuField {
 
     /// A loaded field of any parameterization, its samples moved in (not copied).
     pub fn of_field(field: AnyField) -> Result<Self> {
-        match field {
-            AnyField::TwoPlane(f) => Self::new(&f.layout, f.samples),
-            AnyField::Dpp(f) => Self::new(&f.layout, f.samples),
-        }
+        crate::with_field!(field, f => Self::new(&f.layout, f.samples))
     }
 
     /// Host bytes held (window table and samples, widened to f32 where they were).

@@ -9,7 +9,7 @@ use std::path::Path;
 use glam::{DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 
-use super::layout::{render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
+use super::layout::{hull, render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
 use super::plan::{sample_lines, summarize_eps1};
 use super::samples::SampleData;
 use super::store::{self, SampleType};
@@ -154,12 +154,6 @@ fn common_of(path: &Path, attrs: serde_json::Value) -> Result<CommonMeta> {
         ));
     }
     Ok(meta)
-}
-
-/// Reads only the metadata of a field of layout `L` (fast); another parameterization is refused
-/// by name.
-pub fn read_meta<L: Layout>(path: &Path) -> Result<FieldMeta<L::Stored>> {
-    meta_of::<L>(path, store::read_attributes(path)?)
 }
 
 fn meta_of<L: Layout>(path: &Path, attrs: serde_json::Value) -> Result<FieldMeta<L::Stored>> {
@@ -548,8 +542,7 @@ pub const EPS1_RAYS: usize = 20_000;
 fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
     let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
     let beam_from_ct = ct_from_beam.inverse();
-    let mut z = [f64::INFINITY, f64::NEG_INFINITY];
-    for n in 0..8 {
+    hull((0..8).map(|n| {
         let corner = |a: usize| {
             if n >> a & 1 == 0 {
                 -0.5
@@ -558,10 +551,8 @@ fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
             }
         };
         let p = DVec3::new(corner(0), corner(1), corner(2));
-        let zb = beam_from_ct.transform_point3(wfv.transform_point3(p)).z;
-        z = [z[0].min(zb), z[1].max(zb)];
-    }
-    z
+        beam_from_ct.transform_point3(wfv.transform_point3(p)).z
+    }))
 }
 
 /// A field's own estimate of its ray-approximation error (the service's

@@ -40,8 +40,8 @@ use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    blend4, check_stored_lattice, lattice_span, place_in_page, window_bilinear, Layout,
-    SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
+    blend4, check_stored_lattice, hull, intersect, lattice_span, place_in_page, window_bilinear,
+    Layout, SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
@@ -71,11 +71,9 @@ impl DirGrid {
 
     /// The grid of a `parameterization` attribute, if it names a DPP.
     pub fn from_parameterization(p: &str) -> Option<Self> {
-        match p {
-            "dpp" => Some(DirGrid::Spherical),
-            "dpp-equal-area" => Some(DirGrid::EqualArea),
-            _ => None,
-        }
+        [DirGrid::Spherical, DirGrid::EqualArea]
+            .into_iter()
+            .find(|g| g.parameterization() == p)
     }
 
     /// `(cos θ, sin θ)` at axis-1 lattice value `w` (elevation, or `s`).
@@ -190,14 +188,6 @@ pub struct DppLayout {
 
 /// An inclusive interval.
 type Interval = [f64; 2];
-
-fn hull(values: impl IntoIterator<Item = f64>) -> Interval {
-    values
-        .into_iter()
-        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
-            [lo.min(v), hi.max(v)]
-        })
-}
 
 /// The projections onto P, along every slope in `slope` (`d.x / d.z` or `d.y / d.z`), of the
 /// box's extent on axis `a`: `X_a - X_z m` is bilinear in (X_z, m), so its extremes are at
@@ -343,10 +333,6 @@ fn direction_window(
     }
 }
 
-fn intersect(a: Interval, b: Interval) -> Interval {
-    [a[0].max(b[0]), a[1].min(b[1])]
-}
-
 /// Computes every window in storage order, placing them in pages; hands each to `emit` and
 /// returns the total (padded) sample count.
 fn place_windows(
@@ -410,13 +396,6 @@ impl DppLayout {
             field_box: bounds.field_box,
             sigma: bounds.sigma,
         }
-    }
-
-    /// The `total_samples` of `DppLayout::new(space, config)` (the same errors too) without
-    /// keeping the windows: for searching many configurations of one space.
-    pub fn count_samples(bounds: &SpaceBounds, config: &DppConfig) -> Result<u64> {
-        let axes = direction_lattice(config, bounds.sigma)?;
-        place_windows(config, bounds, &axes, |_| {})
     }
 
     /// Number of directions.
@@ -649,7 +628,8 @@ impl Layout for DppLayout {
         DppLayout::new(space, config)
     }
     fn count_samples(bounds: &SpaceBounds, config: &DppConfig) -> Result<u64> {
-        DppLayout::count_samples(bounds, config)
+        let axes = direction_lattice(config, bounds.sigma)?;
+        place_windows(config, bounds, &axes, |_| {})
     }
     fn from_stored(
         space: &ProjectionSpace,

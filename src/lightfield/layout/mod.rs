@@ -87,6 +87,20 @@ pub fn lattice_span(lo: f64, hi: f64, step: f64) -> Option<(i64, i64)> {
     (fits(first) && fits(last) && last >= first).then(|| (first as i64, (last - first) as i64 + 1))
 }
 
+/// The smallest interval `[lo, hi]` holding every value (`[inf, -inf]` for none).
+pub(crate) fn hull(values: impl IntoIterator<Item = f64>) -> [f64; 2] {
+    values
+        .into_iter()
+        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+            [lo.min(v), hi.max(v)]
+        })
+}
+
+/// The intersection of two intervals (empty when `lo > hi`).
+pub(crate) fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0].max(b[0]), a[1].min(b[1])]
+}
+
 /// What every layout of one space is computed from: its source box, field box and sigma
 /// (computing sigma costs about a millisecond; the planner computes them once for many layouts).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -314,10 +328,6 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
     /// Samples actually stored (without page padding).
     fn stored_samples(&self) -> u64 {
         self.windows().iter().map(|w| w.len()).sum()
-    }
-    /// Number of storage pages the samples occupy.
-    fn pages(&self) -> u64 {
-        self.total_samples().div_ceil(PAGE_SAMPLES).max(1)
     }
 }
 

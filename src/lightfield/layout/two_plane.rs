@@ -16,11 +16,12 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    blend4, check_stored_lattice, lattice_span, place_in_page, window_bilinear, Layout,
-    SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
+    blend4, check_stored_lattice, hull, intersect, lattice_span, place_in_page, window_bilinear,
+    Layout, SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
+use crate::lightfield::plan::two_plane::lattice_line;
 use crate::lightfield::samples::SampleData;
 
 /// Where the planes sit and how finely they are sampled.
@@ -62,16 +63,6 @@ pub struct SlabCoords {
     pub st: [f64; 2],
     /// Fractional global uv lattice index.
     pub uv: [f64; 2],
-}
-
-fn interval_of(values: impl Iterator<Item = f64>) -> [f64; 2] {
-    values.fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
-        [lo.min(v), hi.max(v)]
-    })
-}
-
-fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0].max(b[0]), a[1].min(b[1])]
 }
 
 /// One axis (s/u or t/v) of a layout. Every window is separable: its u interval depends on the
@@ -120,7 +111,7 @@ fn st_span(c: &Slab2ppConfig, b: &SpaceBounds, a: usize) -> Option<(i64, i64)> {
 
     // st range: corner lines (source box -> field box) crossing z_st, intersected with the sigma
     // cones from both boxes. All three are supersets of the valid crossings.
-    let lines = interval_of(sb.corners().into_iter().flat_map(|p| {
+    let lines = hull(sb.corners().into_iter().flat_map(|p| {
         fb.corners().into_iter().map(move |q| {
             Line {
                 origin: p,
@@ -154,7 +145,7 @@ fn axis_plan(
             // The st cell that reads this sample.
             let cell = [centre - c.st_step_mm, centre + c.st_step_mm];
             // Source box projected through the cell.
-            let src = interval_of(cell.iter().flat_map(|&s| {
+            let src = hull(cell.iter().flat_map(|&s| {
                 [sb.lo[a], sb.hi[a]].into_iter().flat_map(move |px| {
                     [sb.lo[2], sb.hi[2]]
                         .into_iter()
@@ -166,7 +157,7 @@ fn axis_plan(
             let mut r = intersect(src, cone);
             // Field box projected from the cell, when the st-plane lies outside its z-range.
             if c.z_st_mm < fb.lo[2] || c.z_st_mm > fb.hi[2] {
-                let fld = interval_of(cell.iter().flat_map(|&s| {
+                let fld = hull(cell.iter().flat_map(|&s| {
                     [fb.lo[a], fb.hi[a]].into_iter().flat_map(move |qx| {
                         [fb.lo[2], fb.hi[2]]
                             .into_iter()
@@ -255,7 +246,25 @@ impl Slab2ppLayout {
         let axes = axis_plans(&config, &bounds)?;
         let mut windows = Vec::with_capacity(axes[0].count as usize * axes[1].count as usize);
         let total_samples = place_windows(&axes, |w| windows.push(w))?;
-        Ok(Slab2ppLayout {
+        Ok(Self::assemble(
+            space,
+            config,
+            &bounds,
+            &axes,
+            windows,
+            total_samples,
+        ))
+    }
+
+    fn assemble(
+        space: &ProjectionSpace,
+        config: Slab2ppConfig,
+        bounds: &SpaceBounds,
+        axes: &[AxisPlan; 2],
+        windows: Vec<Window>,
+        total_samples: u64,
+    ) -> Self {
+        Slab2ppLayout {
             space: *space,
             config,
             st_first: [axes[0].first, axes[1].first],
@@ -265,13 +274,7 @@ impl Slab2ppLayout {
             source_box: bounds.source_box,
             field_box: bounds.field_box,
             sigma: bounds.sigma,
-        })
-    }
-
-    /// The `total_samples` of `Slab2ppLayout::new(space, config)` (the same errors too), without
-    /// building the windows: for searching many configurations of one space.
-    pub fn count_samples(bounds: &SpaceBounds, config: &Slab2ppConfig) -> Result<u64> {
-        place_windows(&axis_plans(config, bounds)?, |_| {})
+        }
     }
 
     /// Samples a classic (unbounded-window) slab of the same resolutions would store: every st
@@ -298,17 +301,12 @@ impl Slab2ppLayout {
 
     /// The beam-frame line of stored sample (st sample i, j; uv lattice k, l).
     pub fn sample_line(&self, i: u32, j: u32, k: i64, l: i64) -> Line {
-        let st = self.st_mm(i, j);
-        let uv = [
-            k as f64 * self.config.uv_step_mm,
-            l as f64 * self.config.uv_step_mm,
-        ];
-        let p = glam::DVec3::new(st[0], st[1], self.config.z_st_mm);
-        let q = glam::DVec3::new(uv[0], uv[1], self.config.z_uv_mm);
-        Line {
-            origin: p,
-            dir: q - p,
-        }
+        let uv = self.config.uv_step_mm;
+        lattice_line(
+            &self.config,
+            self.st_mm(i, j),
+            [k as f64 * uv, l as f64 * uv],
+        )
     }
 
     /// Fractional lattice coordinates of a beam-frame line.
@@ -391,7 +389,7 @@ impl Layout for Slab2ppLayout {
         Slab2ppLayout::new(space, config)
     }
     fn count_samples(bounds: &SpaceBounds, config: &Slab2ppConfig) -> Result<u64> {
-        Slab2ppLayout::count_samples(bounds, config)
+        place_windows(&axis_plans(config, bounds)?, |_| {})
     }
     fn from_stored(
         space: &ProjectionSpace,
@@ -401,27 +399,23 @@ impl Layout for Slab2ppLayout {
     ) -> Result<Self> {
         let bounds = SpaceBounds::of(space)?;
         let axes = axis_plans(&stored.config, &bounds)?;
-        let (first, count) = (
-            [axes[0].first, axes[1].first],
-            [axes[0].count, axes[1].count],
-        );
         check_stored_lattice(
             "st lattice",
             (stored.st_first, stored.st_count),
-            (first, count),
+            (
+                [axes[0].first, axes[1].first],
+                [axes[0].count, axes[1].count],
+            ),
             windows.len(),
         )?;
-        Ok(Slab2ppLayout {
-            space: *space,
-            config: stored.config,
-            st_first: first,
-            st_count: count,
+        Ok(Self::assemble(
+            space,
+            stored.config,
+            &bounds,
+            &axes,
             windows,
             total_samples,
-            source_box: bounds.source_box,
-            field_box: bounds.field_box,
-            sigma: bounds.sigma,
-        })
+        ))
     }
     fn stored(&self) -> Slab2ppStored {
         Slab2ppStored {

@@ -17,7 +17,7 @@ pub mod two_plane;
 use glam::DMat4;
 use rayon::prelude::*;
 
-use super::layout::{Layout, SpaceBounds};
+use super::layout::{hull, Layout, SpaceBounds};
 use crate::error::{Error, Result};
 use crate::geometry::space::{Line, ProjectionSpace, SplitMix};
 use crate::volume::Volume;
@@ -61,12 +61,11 @@ pub fn parse_bytes(s: &str) -> Result<u64> {
 /// The z_b extent `[z0, z1]` (mm, beam frame) of the CT's voxel box.
 pub fn ct_z_range_beam(vol: &Volume, ct_from_beam: &DMat4) -> [f64; 2] {
     let beam_from_ct = ct_from_beam.inverse();
-    vol.box_corners_mm()
-        .iter()
-        .map(|c| beam_from_ct.transform_point3(*c).z)
-        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], z| {
-            [lo.min(z), hi.max(z)]
-        })
+    hull(
+        vol.box_corners_mm()
+            .iter()
+            .map(|c| beam_from_ct.transform_point3(*c).z),
+    )
 }
 
 /// `∫_{t0}^{t1} |a + b t| dt` for 2-D `a`, `b`, in closed form.
@@ -120,7 +119,7 @@ pub fn integrate_norm_linear(a: [f64; 2], b: [f64; 2], t0: f64, t1: f64) -> f64 
 }
 
 /// eps1 over a set of rays: area (mm²) and mean deviation (mm = area / z-extent).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Eps1Stats {
     pub mean_mm2: f64,
     pub p99_mm2: f64,
@@ -137,14 +136,7 @@ pub struct Eps1Stats {
 pub fn summarize_eps1(mut e: Vec<f64>, z_range: [f64; 2]) -> Eps1Stats {
     let n = e.len();
     if n == 0 {
-        return Eps1Stats {
-            mean_mm2: 0.0,
-            p99_mm2: 0.0,
-            mean_dev_mm: 0.0,
-            p99_dev_mm: 0.0,
-            sem_mm2: 0.0,
-            n,
-        };
+        return Eps1Stats::default();
     }
     let mean = e.iter().sum::<f64>() / n as f64;
     let var = e.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n.max(2) - 1) as f64;

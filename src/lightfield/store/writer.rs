@@ -129,11 +129,6 @@ impl StoreWriter {
         Ok((writer, todo))
     }
 
-    /// The number of blocks in the layout.
-    pub fn n_blocks(&self) -> usize {
-        self.blocks.len()
-    }
-
     /// Writes block `block`'s samples, little-endian raw bytes of the sample type
     /// (`(end - start) * bytes` long). The chunk lands atomically (temp + rename); writing a
     /// block twice replaces it.
