@@ -62,17 +62,9 @@ pub fn plan_row_blocks(
     let mut start_row = 0;
     let mut start_sample = 0u64;
     for r in 0..rows {
-        let end = if r + 1 == rows {
-            total_samples
-        } else {
-            row_end(r)
-        };
-        let next_end = if r + 1 < rows {
-            row_end(r + 1)
-        } else {
-            u64::MAX
-        };
-        if r + 1 == rows || next_end - start_sample > target_samples {
+        let last = r + 1 == rows;
+        let end = if last { total_samples } else { row_end(r) };
+        if last || row_end(r + 1) - start_sample > target_samples {
             blocks.push(Block {
                 st_begin: start_row * row,
                 st_end: (r + 1) * row,

@@ -42,7 +42,7 @@ use rayon::prelude::*;
 use super::field::AnyField;
 use super::layout::dpp::{dpp_coords_of_angles, dpp_dir_angles, dpp_steps, DppParams};
 use super::layout::two_plane::SlabParams;
-use super::layout::{blend4, mix, DppLayout, FanBeam, Layout, Slab2ppLayout, WindowGpu};
+use super::layout::{blend4, mix, DppLayout, Fan, FanBeam, Layout, Slab2ppLayout, WindowGpu};
 use super::samples::SampleData;
 use crate::error::{Error, Result};
 
@@ -170,27 +170,6 @@ fn gather16<S: Fetch>(s: S, base: &[u32; 4], nu: &[u32; 4]) -> [Vec4; 4] {
         lanes(*nu),
         lanes(nu.map(|n| n + 1)),
     ]
-}
-
-/// One fan's rays, beam frame, mm (`FanBeam` as vectors).
-#[derive(Clone, Copy)]
-struct Fan {
-    src: Vec3,
-    p00: Vec3,
-    cs: Vec3,
-    rs: Vec3,
-}
-
-impl From<&FanBeam> for Fan {
-    fn from(f: &FanBeam) -> Self {
-        let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
-        Fan {
-            src: v3(f.source),
-            p00: v3(f.pixel00),
-            cs: v3(f.col_step),
-            rs: v3(f.row_step),
-        }
-    }
 }
 
 /// Pixels of a row handled together: first the lattice coordinates of all of them (a loop the

@@ -66,26 +66,14 @@ impl SampleData {
 
     /// From little-endian bytes.
     pub fn from_le_bytes(t: SampleType, bytes: &[u8], scale: f32) -> Self {
+        fn decode<const N: usize, T>(bytes: &[u8], from: impl Fn([u8; N]) -> T) -> Vec<T> {
+            let word = |c: &[u8]| from(c.try_into().expect("N bytes"));
+            bytes.chunks_exact(N).map(word).collect()
+        }
         match t {
-            SampleType::F32 => SampleData::F32(
-                bytes
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-            ),
-            SampleType::F16 => SampleData::F16(
-                bytes
-                    .chunks_exact(2)
-                    .map(|c| half::f16::from_le_bytes([c[0], c[1]]))
-                    .collect(),
-            ),
-            SampleType::U16 => SampleData::U16(
-                bytes
-                    .chunks_exact(2)
-                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                    .collect(),
-                scale,
-            ),
+            SampleType::F32 => SampleData::F32(decode(bytes, f32::from_le_bytes)),
+            SampleType::F16 => SampleData::F16(decode(bytes, half::f16::from_le_bytes)),
+            SampleType::U16 => SampleData::U16(decode(bytes, u16::from_le_bytes), scale),
         }
     }
 

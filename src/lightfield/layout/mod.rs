@@ -202,6 +202,27 @@ impl From<&crate::geometry::RayFanBeam> for FanBeam {
     }
 }
 
+/// One fan's rays, beam frame, mm (`FanBeam` as vectors).
+#[derive(Clone, Copy)]
+pub(crate) struct Fan {
+    pub src: Vec3,
+    pub p00: Vec3,
+    pub cs: Vec3,
+    pub rs: Vec3,
+}
+
+impl From<&FanBeam> for Fan {
+    fn from(f: &FanBeam) -> Self {
+        let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        Fan {
+            src: v3(f.source),
+            p00: v3(f.pixel00),
+            cs: v3(f.col_step),
+            rs: v3(f.row_step),
+        }
+    }
+}
+
 /// The fields of `RenderParams` (shaders/shared/render_lf.wgsl) after its `lattice`. Keep in
 /// sync; the uniform is the layout's `Params` followed by this.
 #[repr(C)]
@@ -381,13 +402,7 @@ pub fn render_cpu<L: Layout>(
     use rayon::prelude::*;
     let p = layout.params();
     let windows: Vec<WindowGpu> = layout.windows().iter().map(WindowGpu::from).collect();
-    let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
-    let (src, p00, cs, rs) = (
-        v3(fan.source),
-        v3(fan.pixel00),
-        v3(fan.col_step),
-        v3(fan.row_step),
-    );
+    let Fan { src, p00, cs, rs } = Fan::from(fan);
     let mut out = vec![0.0f32; cols as usize * rows as usize];
     out.par_chunks_mut(cols as usize)
         .enumerate()

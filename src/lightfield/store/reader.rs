@@ -39,16 +39,12 @@ pub fn open(path: &Path) -> Result<StoredField> {
     let map = attributes
         .as_object()
         .expect("read_attributes returns an object");
+    let zarr_json = path.join("zarr.json");
     let sample_type: SampleType = match map.get("sample_type").and_then(Value::as_str) {
-        Some(s) => s.parse().map_err(|_| {
-            Error::format(path.join("zarr.json"), format!("unknown sample_type `{s}`"))
-        })?,
-        None => {
-            return Err(Error::format(
-                path.join("zarr.json"),
-                "attribute `sample_type` missing",
-            ))
-        }
+        Some(s) => s
+            .parse()
+            .map_err(|_| Error::format(&zarr_json, format!("unknown sample_type `{s}`")))?,
+        None => return Err(Error::format(&zarr_json, "attribute `sample_type` missing")),
     };
     let store = AtomicFsStore::open(path)?;
 
@@ -61,12 +57,12 @@ pub fn open(path: &Path) -> Result<StoredField> {
         .map(|&[s, e]| (s as u64, e as u64))
         .collect();
     let max_len = validate_blocks(&blocks).map_err(|r| Error::format(path.join("blocks"), r))?;
-    let claimed = blocks.last().map_or(0, |b| b.1);
-    if claimed > MAX_SAMPLES {
+    let total = blocks.last().map_or(0, |b| b.1);
+    if total > MAX_SAMPLES {
         return Err(Error::format(
             path.join("blocks"),
             format!(
-                "the blocks claim {claimed} samples; a light field holds at most {MAX_SAMPLES} \
+                "the blocks claim {total} samples; a light field holds at most {MAX_SAMPLES} \
                  (what the renderers bind): refused before allocating them"
             ),
         ));
@@ -89,7 +85,6 @@ pub fn open(path: &Path) -> Result<StoredField> {
         &[blocks.len() as u64, max_len],
         &[1, max_len],
     )?;
-    let total = blocks.last().map_or(0, |b| b.1);
     let elem = sample_type.bytes();
     let too_big = || Error::format(path.join("blocks"), format!("{total} samples do not fit"));
     let n_bytes = usize::try_from(total)
@@ -166,13 +161,13 @@ pub fn read_attributes(path: &Path) -> Result<Value> {
     let attributes = read_group_attributes(path)?;
     let meta = path.join("zarr.json");
     let map = attributes.as_object().expect("an object");
-    match map.get("format").and_then(Value::as_str) {
-        Some(FORMAT) => {}
-        Some(old) if RETIRED_FORMATS.iter().any(|(f, _)| *f == old) => {
-            let why = RETIRED_FORMATS
-                .iter()
-                .find(|(f, _)| *f == old)
-                .map_or("", |(_, w)| *w);
+    let format = map.get("format").and_then(Value::as_str);
+    match (
+        format,
+        RETIRED_FORMATS.iter().find(|(f, _)| Some(*f) == format),
+    ) {
+        (Some(FORMAT), _) => {}
+        (Some(old), Some((_, why))) => {
             return Err(Error::format(
                 &meta,
                 format!(
@@ -181,13 +176,13 @@ pub fn read_attributes(path: &Path) -> Result<Value> {
                 ),
             ));
         }
-        Some(other) => {
+        (Some(other), None) => {
             return Err(Error::format(
                 &meta,
                 format!("format `{other}` is not `{FORMAT}`: not an lfdrr light field"),
             ))
         }
-        None => {
+        (None, _) => {
             return Err(Error::format(
                 &meta,
                 "no `format` attribute: not an lfdrr light field",
@@ -320,10 +315,11 @@ pub(super) fn read_table<const W: usize>(
     name: &str,
 ) -> Result<Vec<[i64; W]>> {
     let array = open_array(store, root, name)?;
+    let meta = root.join(name).join("zarr.json");
     let rows = array.shape().first().copied().unwrap_or(0);
     if rows > MAX_SAMPLES {
         return Err(Error::format(
-            root.join(name).join("zarr.json"),
+            &meta,
             format!("{rows} rows: more than a light field can have ({MAX_SAMPLES})"),
         ));
     }
@@ -343,12 +339,8 @@ pub(super) fn read_table<const W: usize>(
         let bytes = retrieve_chunk(&array, &[c, 0], root, name)?
             .ok_or_else(|| Error::format(chunk_path(root, name, c, 0), "chunk is missing"))?;
         let keep = (rows - c * TABLE_CHUNK_ROWS).min(TABLE_CHUNK_ROWS) as usize;
-        out.try_reserve(keep).map_err(|_| {
-            Error::format(
-                root.join(name).join("zarr.json"),
-                format!("{rows} rows do not fit"),
-            )
-        })?;
+        out.try_reserve(keep)
+            .map_err(|_| Error::format(&meta, format!("{rows} rows do not fit")))?;
         for row in bytes.chunks_exact(8 * W).take(keep) {
             let mut r = [0i64; W];
             for (v, b) in r.iter_mut().zip(row.chunks_exact(8)) {

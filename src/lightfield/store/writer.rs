@@ -354,11 +354,15 @@ fn check_resume(
     Ok(())
 }
 
-/// Leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a real store.
 /// The `PATH.old-*` that an overwrite interrupted between its steps left beside `path`
 /// ([`StoreWriter::finish`] moves the old store aside, renames the new one in, then removes the
 /// old one).
 pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
+    siblings(path, ".old-")
+}
+
+/// The entries beside `path` named `path`'s name followed by `infix` and anything, sorted.
+fn siblings(path: &Path, infix: &str) -> Vec<PathBuf> {
     let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
         return Vec::new();
     };
@@ -367,7 +371,7 @@ pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
     } else {
         dir
     };
-    let prefix = format!("{}.old-", name.to_string_lossy());
+    let prefix = format!("{}{infix}", name.to_string_lossy());
     let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|entries| {
             entries
@@ -412,22 +416,11 @@ fn recover_interrupted_overwrite(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Removes the leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a
+/// real store.
 fn remove_stale_init_dirs(partial: &Path) {
-    let (Some(dir), Some(name)) = (partial.parent(), partial.file_name()) else {
-        return;
-    };
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    let prefix = format!("{}.init-", name.to_string_lossy());
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for entry in entries.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_dir_all(entry.path());
-            }
-        }
+    for init in siblings(partial, ".init-") {
+        let _ = std::fs::remove_dir_all(init);
     }
 }
 
