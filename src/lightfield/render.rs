@@ -7,7 +7,6 @@
 
 use std::sync::{Arc, Mutex};
 
-use super::field::AnyField;
 use super::layout::{FanBeam, Layout, RenderHeader, WindowGpu, PAGE_SAMPLES};
 use super::samples::SampleData;
 use super::store::SampleType;
@@ -122,15 +121,6 @@ impl GpuField {
             windows: windows_buf,
             pages,
         })
-    }
-
-    /// Uploads a field of any parameterization.
-    pub fn upload_any(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        field: &AnyField,
-    ) -> Result<Self> {
-        crate::with_field!(field, f => GpuField::upload(device, queue, &f.layout, &f.samples))
     }
 }
 

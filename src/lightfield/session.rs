@@ -84,15 +84,10 @@ impl DeviceChoice {
 impl FromStr for DeviceChoice {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "auto" => Ok(DeviceChoice::Auto),
-            "gpu" => Ok(DeviceChoice::Gpu),
-            "cpu" => Ok(DeviceChoice::Cpu),
-            _ => Err(Error::param(
-                "device",
-                format!("`{s}`: one of auto, gpu, cpu"),
-            )),
-        }
+        [DeviceChoice::Auto, DeviceChoice::Gpu, DeviceChoice::Cpu]
+            .into_iter()
+            .find(|c| c.to_string() == s)
+            .ok_or_else(|| Error::param("device", format!("`{s}`: one of auto, gpu, cpu")))
     }
 }
 
@@ -216,7 +211,9 @@ impl FieldSession {
         let layout_attributes = field.layout_attributes();
         let backend = match choice.resolve_for(device) {
             RenderDevice::Gpu => {
-                let gpu = GpuField::upload_any(device, queue, &field)?;
+                let gpu = crate::with_field!(&field, f => {
+                    GpuField::upload(device, queue, &f.layout, &f.samples)
+                })?;
                 let renderer = renderers.for_field(device, &gpu)?;
                 Backend::Gpu {
                     field: gpu,
