@@ -581,27 +581,7 @@ pub fn write_field<L: Layout>(path: &Path, field: &Field<L>, samples: &SampleDat
     let mut meta = field.meta.clone();
     meta.common.sample_type = samples.sample_type().name().into();
     meta.common.scale = samples.scale();
-    // `write_samples` refuses samples of another length than the layout's.
-    write_samples(
-        path,
-        field.layout.windows(),
-        field.layout.row_len(),
-        field.layout.total_samples(),
-        serde_json::to_value(&meta).expect("meta serializes"),
-        samples,
-    )
-}
-
-/// Writes `samples` as a finished store of `windows` (in rows of `row_len`) with `attributes`,
-/// replacing one that exists at `path`.
-pub fn write_samples(
-    path: &Path,
-    windows: &[Window],
-    row_len: usize,
-    total_samples: u64,
-    attributes: serde_json::Value,
-    samples: &SampleData,
-) -> Result<()> {
+    let (windows, total_samples) = (field.layout.windows(), field.layout.total_samples());
     if samples.len() as u64 != total_samples {
         return Err(Error::param(
             "samples",
@@ -610,7 +590,7 @@ pub fn write_samples(
     }
     let blocks = plan_row_blocks(
         windows,
-        row_len,
+        field.layout.row_len(),
         total_samples,
         BakeOptions::default().block_samples,
     );
@@ -621,7 +601,7 @@ pub fn write_samples(
             .iter()
             .map(|b| (b.sample_begin, b.sample_end))
             .collect(),
-        attributes,
+        attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
     let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, true)?;
     let bytes = samples.to_le_bytes();
