@@ -9,7 +9,7 @@ use std::path::Path;
 use glam::{DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 
-use super::layout::{hull, render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
+use super::layout::{hull, DppLayout, Layout, Slab2ppLayout, Window};
 use super::plan::{sample_lines, summarize_eps1};
 use super::samples::SampleData;
 use super::store::{self, SampleType};
@@ -493,11 +493,6 @@ impl AnyField {
         with_field!(self, f => f.layout.total_samples())
     }
 
-    /// Samples stored (without page padding).
-    pub fn stored_samples(&self) -> u64 {
-        with_field!(self, f => f.layout.stored_samples())
-    }
-
     /// Size of the store's files.
     pub fn bytes_on_disk(&self) -> u64 {
         with_field!(self, f => f.bytes_on_disk)
@@ -509,16 +504,6 @@ impl AnyField {
             AnyField::TwoPlane(f) => Slab2ppLayout::eps1(f.layout.config(), line, z_range),
             AnyField::Dpp(f) => DppLayout::eps1(f.layout.config(), line, z_range),
         }
-    }
-
-    /// Whether every tap of a beam-frame line is stored.
-    pub fn covers_line(&self, line: &Line) -> bool {
-        with_field!(self, f => f.layout.covers_line(line))
-    }
-
-    /// CPU twin of the GPU render of one fan (beam frame): WEPL mm, NaN outside the windows.
-    pub fn render_cpu(&self, fan: &FanBeam, cols: u32, rows: u32) -> Vec<f32> {
-        with_field!(self, f => render_cpu(&f.layout, &f.samples, fan, cols, rows))
     }
 }
 

@@ -558,29 +558,21 @@ mod tests {
             st_step_mm: 4.0,
             uv_step_mm: 4.0,
         };
-        assert!(Slab2ppLayout::new(
-            &sp,
+        for bad in [
             Slab2ppConfig {
                 st_step_mm: 0.0,
                 ..base
-            }
-        )
-        .is_err());
-        assert!(Slab2ppLayout::new(
-            &sp,
+            },
             Slab2ppConfig {
                 z_uv_mm: 0.0,
                 ..base
-            }
-        )
-        .is_err());
-        assert!(Slab2ppLayout::new(
-            &sp,
+            },
             Slab2ppConfig {
                 z_uv_mm: 990.0,
                 ..base
-            }
-        )
-        .is_err());
+            },
+        ] {
+            assert!(Slab2ppLayout::new(&sp, bad).is_err(), "{bad:?}");
+        }
     }
 }
