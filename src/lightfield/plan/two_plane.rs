@@ -203,25 +203,12 @@ pub fn format_candidates(
          centre, + toward the source; ratio = uv step / st step\n",
         z_range[0], z_range[1], centre
     );
-    s.push_str(&format!(
-        "{:>4} {:>8} {:>8} {:>7} {:>8} {:>8} {:>5} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
-        "rank",
-        "st mm",
-        "uv mm",
-        "sep mm",
-        "st step",
-        "uv step",
-        "ratio",
-        "samples",
-        "MiB",
-        "eps1 mean",
-        "eps1 p99",
-        "dev mean",
-        "dev p99"
-    ));
-    s.push_str(&format!(
-        "{:>4} {:>8} {:>8} {:>7} {:>8} {:>8} {:>5} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
-        "", "", "", "", "mm", "mm", "", "", "", "mm²", "mm²", "mm", "mm"
+    // The column names and units, right-aligned to the widths of the rows below.
+    s.push_str(concat!(
+        "rank    st mm    uv mm  sep mm  st step  uv step ratio      samples      MiB",
+        "  eps1 mean   eps1 p99  dev mean   dev p99\n",
+        "                                     mm       mm                            ",
+        "        mm²        mm²        mm        mm\n",
     ));
     for (i, c) in candidates.iter().take(max_rows).enumerate() {
         let cf = &c.config;
