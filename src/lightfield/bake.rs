@@ -142,12 +142,7 @@ impl<L: Layout> GpuBaker<L> {
         let order = WindowOrder::new(windows.len() as u32);
         let header = BakeHeader {
             voxel_from_beam: job.voxel_from_beam.to_cols_array_2d(),
-            dims: [
-                volume.dims[0] as u32,
-                volume.dims[1] as u32,
-                volume.dims[2] as u32,
-                0,
-            ],
+            dims: [volume.dims[0], volume.dims[1], volume.dims[2], 0].map(|d| d as u32),
             first_window: block.st_begin as u32,
             n_windows: windows.len() as u32,
             block_start: block.sample_begin as u32,

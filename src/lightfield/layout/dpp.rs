@@ -144,17 +144,21 @@ impl DppConfig {
     /// Fractional global lattice coordinates `(φ, w) / Δ` of a line's direction, and its
     /// crossing with P (mm). The line's sense does not matter.
     pub fn line_coords(&self, line: &Line) -> ([f64; 2], [f64; 2]) {
-        let d = if line.dir.z < 0.0 {
-            -line.dir
-        } else {
-            line.dir
-        }
-        .normalize();
+        let d = toward_source(line).normalize();
         let step = self.dir_step();
         (
             [d.x.atan2(d.z) / step, self.grid.axis1_of(d) / step],
             line.at_z(PLANE_Z_MM),
         )
+    }
+}
+
+/// A line's direction, reversed if needed to point toward the source (`d.z >= 0`).
+pub(crate) fn toward_source(line: &Line) -> DVec3 {
+    if line.dir.z < 0.0 {
+        -line.dir
+    } else {
+        line.dir
     }
 }
 

@@ -18,18 +18,14 @@
 use super::{check_ratios, integrate_norm_linear, search, table_footer, Candidate, Search, MIB};
 use crate::error::Result;
 use crate::geometry::space::{Line, ProjectionSpace};
-use crate::lightfield::layout::dpp::{DirGrid, DppConfig, DppLayout, PLANE_Z_MM};
+use crate::lightfield::layout::dpp::{toward_source, DirGrid, DppConfig, DppLayout, PLANE_Z_MM};
 
 /// eps1 (mm²) of `line` against the lattices of `config`: the stored ray of the nearest
 /// lattice direction through the nearest point of that direction's grid. Windows are ignored.
 pub fn eps1_dpp(config: &DppConfig, line: &Line, z_range: [f64; 2]) -> f64 {
     let (g, p) = config.line_coords(line);
     let (n_phi, n_w) = (g[0].round() as i64, g[1].round() as i64);
-    let d_i = if line.dir.z < 0.0 {
-        -line.dir
-    } else {
-        line.dir
-    };
+    let d_i = toward_source(line);
     let d_a = config.direction(n_phi, n_w);
     let [us, vs] = config.steps(n_phi, n_w);
     let q = [(p[0] / us).round() * us, (p[1] / vs).round() * vs];
