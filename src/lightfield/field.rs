@@ -290,17 +290,16 @@ pub fn decode_windows(
 pub fn decode_samples(
     path: &Path,
     stored: &store::StoredField,
-    sample_type: &str,
-    scale: f32,
-    total_samples: u64,
+    common: &CommonMeta,
 ) -> Result<SampleData> {
-    if stored.sample_type.name() != sample_type {
+    let total_samples = common.total_samples;
+    if stored.sample_type.name() != common.sample_type {
         return Err(Error::format(
             path,
             "sample type differs between attributes and array",
         ));
     }
-    let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, scale);
+    let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, common.scale);
     if samples.len() as u64 != total_samples {
         return Err(Error::format(
             path,
@@ -350,13 +349,7 @@ impl<L: Layout> Field<L> {
         let stored = store::open(path)?;
         let total = meta.common.total_samples;
         let windows = decode_windows(path, &stored, total)?;
-        let samples = decode_samples(
-            path,
-            &stored,
-            &meta.common.sample_type,
-            meta.common.scale,
-            total,
-        )?;
+        let samples = decode_samples(path, &stored, &meta.common)?;
         let layout =
             L::from_stored(&meta.common.space, &meta.layout, windows, total).map_err(|e| {
                 Error::format(path, format!("{} layout of the attributes: {e}", L::KIND))
