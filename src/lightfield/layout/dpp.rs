@@ -185,8 +185,7 @@ pub struct DppLayout {
     pub windows: Vec<Window>,
     /// Length of the flat sample array (windows plus page padding).
     pub total_samples: u64,
-    pub source_box: Aabb,
-    pub field_box: Aabb,
+    /// The space's sigma (rad), which the windows were computed from.
     pub sigma: [f64; 2],
 }
 
@@ -396,8 +395,6 @@ impl DppLayout {
             dir_count: [axes[0].1, axes[1].1],
             windows,
             total_samples,
-            source_box: bounds.source_box,
-            field_box: bounds.field_box,
             sigma: bounds.sigma,
         }
     }

@@ -50,9 +50,7 @@ pub struct Slab2ppLayout {
     pub windows: Vec<Window>,
     /// Length of the flat sample array (windows plus page padding).
     pub total_samples: u64,
-    /// The boxes and angles the windows were computed from.
-    pub source_box: Aabb,
-    pub field_box: Aabb,
+    /// The space's sigma (rad), which the windows were computed from.
     pub sigma: [f64; 2],
 }
 
@@ -271,8 +269,6 @@ impl Slab2ppLayout {
             st_count: [axes[0].count, axes[1].count],
             windows,
             total_samples,
-            source_box: bounds.source_box,
-            field_box: bounds.field_box,
             sigma: bounds.sigma,
         }
     }
