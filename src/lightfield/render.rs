@@ -95,8 +95,7 @@ impl GpuField {
                 "lfdrr light-field windows",
                 bytemuck::cast_slice(&windows),
             );
-            let mut pages = Vec::new();
-            for chunk in bytes.chunks(page_len) {
+            let pages = bytes.chunks(page_len).map(|chunk| {
                 // Pad to whole u32 words (16-bit samples are read two per word).
                 let mut padded = chunk.to_vec();
                 padded.resize(chunk.len().div_ceil(4).max(1) * 4, 0);
@@ -107,9 +106,9 @@ impl GpuField {
                     mapped_at_creation: false,
                 });
                 queue.write_buffer(&buf, 0, &padded);
-                pages.push(buf);
-            }
-            (windows_buf, pages)
+                buf
+            });
+            (windows_buf, pages.collect())
         })?;
         Ok(GpuField {
             shader: L::RENDER_SHADER,

@@ -222,15 +222,14 @@ impl FieldSession {
             }
             RenderDevice::Cpu => Backend::Cpu(CpuField::of_field(field)?),
         };
-        let fallback = match ct {
-            Some(vol) => {
+        let fallback = ct
+            .map(|vol| -> Result<_> {
                 let format = RAYMARCH_TEXELS;
                 let rm =
                     GpuRaymarcher::new(device, GpuRaymarcher::preferred_sampling(device, format))?;
-                Some((rm, GpuVolume::upload(device, queue, vol, format)?))
-            }
-            None => None,
-        };
+                Ok((rm, GpuVolume::upload(device, queue, vol, format)?))
+            })
+            .transpose()?;
         Ok(FieldSession {
             meta,
             bytes_on_disk,
@@ -413,19 +412,16 @@ impl Projector for LightFieldProjector<'_> {
             Backend::Cpu(field) => field.render(&fans, cols, rows),
         };
         // Pixels read outside the stored windows (NaN), image by image, in parallel.
-        let n_px = geo.detector.len();
-        let bad_per_image: Vec<usize> = {
-            use rayon::prelude::*;
-            out.par_chunks(n_px.max(1))
-                .map(|img| img.iter().filter(|v| !v.is_finite()).count())
-                .collect()
-        };
-        for (p, &bad) in poses.iter().zip(&bad_per_image) {
-            if bad > 0 {
-                return Err(Error::Coverage(format!(
-                    "pose {p}: {bad} pixels read outside the stored light field"
-                )));
-            }
+        use rayon::prelude::*;
+        let bad = out
+            .par_chunks(geo.detector.len().max(1))
+            .zip(poses)
+            .map(|(img, p)| (p, img.iter().filter(|v| !v.is_finite()).count()))
+            .find_first(|(_, bad)| *bad > 0);
+        if let Some((p, bad)) = bad {
+            return Err(Error::Coverage(format!(
+                "pose {p}: {bad} pixels read outside the stored light field"
+            )));
         }
         Ok(out)
     }

@@ -196,17 +196,11 @@ type Interval = [f64; 2];
 /// box's extent on axis `a`: `X_a - X_z m` is bilinear in (X_z, m), so its extremes are at
 /// the corners.
 fn projected(b: &Aabb, a: usize, slope: Interval) -> Interval {
-    let mut corners = [0.0; 8];
-    let mut n = 0;
-    for x in [b.lo[a], b.hi[a]] {
-        for z in [b.lo[2], b.hi[2]] {
-            for m in slope {
-                corners[n] = x - (z - PLANE_Z_MM) * m;
-                n += 1;
-            }
-        }
-    }
-    hull(corners)
+    hull([b.lo[a], b.hi[a]].into_iter().flat_map(|x| {
+        [b.lo[2], b.hi[2]]
+            .into_iter()
+            .flat_map(move |z| slope.map(|m| x - (z - PLANE_Z_MM) * m))
+    }))
 }
 
 fn check_config(c: &DppConfig, sigma: [f64; 2]) -> Result<()> {

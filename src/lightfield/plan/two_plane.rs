@@ -20,15 +20,15 @@ use crate::error::{Error, Result};
 use crate::geometry::space::{Line, ProjectionSpace};
 use crate::lightfield::layout::{Slab2ppConfig, Slab2ppLayout, SpaceBounds};
 
-/// eps1 of a line whose residuals (ideal minus stored crossing, mm) are `d_st` at `z_st` and
-/// `d_uv` at `z_uv`: the deviation is linear in z between (and beyond) the planes.
+/// eps1 of a line whose residuals (ideal minus stored crossing, mm) are `d_st` at the st-plane
+/// of `c` and `d_uv` at its uv-plane: the deviation is linear in z between (and beyond) the planes.
 fn eps1_from_residuals(
     d_st: [f64; 2],
     d_uv: [f64; 2],
-    z_st: f64,
-    z_uv: f64,
+    c: &Slab2ppConfig,
     z_range: [f64; 2],
 ) -> f64 {
+    let (z_st, z_uv) = (c.z_st_mm, c.z_uv_mm);
     let dz = z_uv - z_st;
     let g = [(d_uv[0] - d_st[0]) / dz, (d_uv[1] - d_st[1]) / dz];
     integrate_norm_linear(d_st, g, z_range[0] - z_st, z_range[1] - z_st).abs()
@@ -44,8 +44,7 @@ pub fn eps1_2pp(layout: &Slab2ppLayout, line: &Line, z_range: [f64; 2]) -> f64 {
     eps1_from_residuals(
         [res(sc.st[0], c.st_step_mm), res(sc.st[1], c.st_step_mm)],
         [res(sc.uv[0], c.uv_step_mm), res(sc.uv[1], c.uv_step_mm)],
-        c.z_st_mm,
-        c.z_uv_mm,
+        c,
         z_range,
     )
 }
@@ -59,8 +58,7 @@ pub fn eps1_lattice(config: &Slab2ppConfig, line: &Line, z_range: [f64; 2]) -> f
     eps1_from_residuals(
         [res(st[0], config.st_step_mm), res(st[1], config.st_step_mm)],
         [res(uv[0], config.uv_step_mm), res(uv[1], config.uv_step_mm)],
-        config.z_st_mm,
-        config.z_uv_mm,
+        config,
         z_range,
     )
 }
