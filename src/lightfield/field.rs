@@ -167,9 +167,8 @@ fn meta_of<L: Layout>(path: &Path, attrs: serde_json::Value) -> Result<FieldMeta
             format!("parameterization `{p}` is not a {} light field", L::KIND),
         ));
     }
-    let meta: FieldMeta<L::Stored> = serde_json::from_value(attrs)
-        .map_err(|e| Error::format(path, format!("{} light-field attributes: {e}", L::KIND)))?;
-    Ok(meta)
+    serde_json::from_value(attrs)
+        .map_err(|e| Error::format(path, format!("{} light-field attributes: {e}", L::KIND)))
 }
 
 /// Checks that a render request fits a field: the same frame and source distance, a detector

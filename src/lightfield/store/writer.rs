@@ -231,20 +231,19 @@ fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
         Value::Null => Map::new(),
         _ => return Err(Error::param("attributes", "must be a JSON object")),
     };
-    if let Some(st) = map.get("sample_type") {
-        if st.as_str() != Some(layout.sample_type.name()) {
-            return Err(Error::param(
-                "attributes",
-                format!(
-                    "sample_type {st} contradicts the layout's {}",
-                    layout.sample_type
-                ),
-            ));
-        }
+    let name = layout.sample_type.name();
+    if let Some(st) = map
+        .get("sample_type")
+        .filter(|st| st.as_str() != Some(name))
+    {
+        return Err(Error::param(
+            "attributes",
+            format!("sample_type {st} contradicts the layout's {name}"),
+        ));
     }
     map.insert("format".into(), FORMAT.into());
     map.insert("lfdrr_version".into(), VERSION.into());
-    map.insert("sample_type".into(), layout.sample_type.name().into());
+    map.insert("sample_type".into(), name.into());
     let digest = attributes_digest(&map);
     map.insert("attributes_digest".into(), digest.into());
     Ok(map)
