@@ -360,18 +360,11 @@ fn place_windows(
 impl DppLayout {
     /// Computes the layout of `space` for `config`.
     pub fn new(space: &ProjectionSpace, config: DppConfig) -> Result<Self> {
-        let bounds = SpaceBounds::of(space)?;
-        let axes = direction_lattice(&config, bounds.sigma)?;
+        let b = SpaceBounds::of(space)?;
+        let axes = direction_lattice(&config, b.sigma)?;
         let mut windows = Vec::with_capacity(axes[0].1 as usize * axes[1].1 as usize);
-        let total_samples = place_windows(&config, &bounds, &axes, |w| windows.push(w))?;
-        Ok(Self::assemble(
-            space,
-            config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        let total = place_windows(&config, &b, &axes, |w| windows.push(w))?;
+        Ok(Self::assemble(space, config, &b, &axes, windows, total))
     }
 
     fn assemble(
@@ -630,7 +623,7 @@ impl Layout for DppLayout {
         space: &ProjectionSpace,
         stored: &DppStored,
         windows: Vec<Window>,
-        total_samples: u64,
+        total: u64,
     ) -> Result<Self> {
         if stored.plane_z_mm != PLANE_Z_MM {
             return Err(Error::param(
@@ -641,22 +634,15 @@ impl Layout for DppLayout {
                 ),
             ));
         }
-        let bounds = SpaceBounds::of(space)?;
-        let axes = direction_lattice(&stored.config, bounds.sigma)?;
+        let (b, c) = (SpaceBounds::of(space)?, stored.config);
+        let axes = direction_lattice(&c, b.sigma)?;
         check_stored_lattice(
             "direction lattice",
             (stored.dir_first, stored.dir_count),
             ([axes[0].0, axes[1].0], [axes[0].1, axes[1].1]),
             windows.len(),
         )?;
-        Ok(Self::assemble(
-            space,
-            stored.config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        Ok(Self::assemble(space, c, &b, &axes, windows, total))
     }
     fn stored(&self) -> DppStored {
         DppStored {

@@ -240,18 +240,11 @@ fn place_windows(axes: &[AxisPlan; 2], mut emit: impl FnMut(Window)) -> Result<u
 impl Slab2ppLayout {
     /// Computes the layout of `space` for `config`.
     pub fn new(space: &ProjectionSpace, config: Slab2ppConfig) -> Result<Self> {
-        let bounds = SpaceBounds::of(space)?;
-        let axes = axis_plans(&config, &bounds)?;
+        let b = SpaceBounds::of(space)?;
+        let axes = axis_plans(&config, &b)?;
         let mut windows = Vec::with_capacity(axes[0].count as usize * axes[1].count as usize);
-        let total_samples = place_windows(&axes, |w| windows.push(w))?;
-        Ok(Self::assemble(
-            space,
-            config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        let total = place_windows(&axes, |w| windows.push(w))?;
+        Ok(Self::assemble(space, config, &b, &axes, windows, total))
     }
 
     fn assemble(
@@ -391,10 +384,10 @@ impl Layout for Slab2ppLayout {
         space: &ProjectionSpace,
         stored: &Slab2ppStored,
         windows: Vec<Window>,
-        total_samples: u64,
+        total: u64,
     ) -> Result<Self> {
-        let bounds = SpaceBounds::of(space)?;
-        let axes = axis_plans(&stored.config, &bounds)?;
+        let (b, c) = (SpaceBounds::of(space)?, stored.config);
+        let axes = axis_plans(&c, &b)?;
         check_stored_lattice(
             "st lattice",
             (stored.st_first, stored.st_count),
@@ -404,14 +397,7 @@ impl Layout for Slab2ppLayout {
             ),
             windows.len(),
         )?;
-        Ok(Self::assemble(
-            space,
-            stored.config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        Ok(Self::assemble(space, c, &b, &axes, windows, total))
     }
     fn stored(&self) -> Slab2ppStored {
         Slab2ppStored {
