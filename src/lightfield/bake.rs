@@ -62,17 +62,9 @@ pub fn plan_row_blocks(
     let mut start_row = 0;
     let mut start_sample = 0u64;
     for r in 0..rows {
-        let end = if r + 1 == rows {
-            total_samples
-        } else {
-            row_end(r)
-        };
-        let next_end = if r + 1 < rows {
-            row_end(r + 1)
-        } else {
-            u64::MAX
-        };
-        if r + 1 == rows || next_end - start_sample > target_samples {
+        let last = r + 1 == rows;
+        let end = if last { total_samples } else { row_end(r) };
+        if last || row_end(r + 1) - start_sample > target_samples {
             blocks.push(Block {
                 st_begin: start_row * row,
                 st_end: (r + 1) * row,
@@ -150,12 +142,7 @@ impl<L: Layout> GpuBaker<L> {
         let order = WindowOrder::new(windows.len() as u32);
         let header = BakeHeader {
             voxel_from_beam: job.voxel_from_beam.to_cols_array_2d(),
-            dims: [
-                volume.dims[0] as u32,
-                volume.dims[1] as u32,
-                volume.dims[2] as u32,
-                0,
-            ],
+            dims: [volume.dims[0], volume.dims[1], volume.dims[2], 0].map(|d| d as u32),
             first_window: block.st_begin as u32,
             n_windows: windows.len() as u32,
             block_start: block.sample_begin as u32,
@@ -589,27 +576,7 @@ pub fn write_field<L: Layout>(path: &Path, field: &Field<L>, samples: &SampleDat
     let mut meta = field.meta.clone();
     meta.common.sample_type = samples.sample_type().name().into();
     meta.common.scale = samples.scale();
-    // `write_samples` refuses samples of another length than the layout's.
-    write_samples(
-        path,
-        field.layout.windows(),
-        field.layout.row_len(),
-        field.layout.total_samples(),
-        serde_json::to_value(&meta).expect("meta serializes"),
-        samples,
-    )
-}
-
-/// Writes `samples` as a finished store of `windows` (in rows of `row_len`) with `attributes`,
-/// replacing one that exists at `path`.
-pub fn write_samples(
-    path: &Path,
-    windows: &[Window],
-    row_len: usize,
-    total_samples: u64,
-    attributes: serde_json::Value,
-    samples: &SampleData,
-) -> Result<()> {
+    let (windows, total_samples) = (field.layout.windows(), field.layout.total_samples());
     if samples.len() as u64 != total_samples {
         return Err(Error::param(
             "samples",
@@ -618,7 +585,7 @@ pub fn write_samples(
     }
     let blocks = plan_row_blocks(
         windows,
-        row_len,
+        field.layout.row_len(),
         total_samples,
         BakeOptions::default().block_samples,
     );
@@ -629,7 +596,7 @@ pub fn write_samples(
             .iter()
             .map(|b| (b.sample_begin, b.sample_end))
             .collect(),
-        attributes,
+        attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
     let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, true)?;
     let bytes = samples.to_le_bytes();

@@ -9,7 +9,7 @@ use std::path::Path;
 use glam::{DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 
-use super::layout::{render_cpu, DppLayout, FanBeam, Layout, Slab2ppLayout, Window};
+use super::layout::{hull, DppLayout, Layout, Slab2ppLayout, Window};
 use super::plan::{sample_lines, summarize_eps1};
 use super::samples::SampleData;
 use super::store::{self, SampleType};
@@ -156,12 +156,6 @@ fn common_of(path: &Path, attrs: serde_json::Value) -> Result<CommonMeta> {
     Ok(meta)
 }
 
-/// Reads only the metadata of a field of layout `L` (fast); another parameterization is refused
-/// by name.
-pub fn read_meta<L: Layout>(path: &Path) -> Result<FieldMeta<L::Stored>> {
-    meta_of::<L>(path, store::read_attributes(path)?)
-}
-
 fn meta_of<L: Layout>(path: &Path, attrs: serde_json::Value) -> Result<FieldMeta<L::Stored>> {
     let p = attrs
         .get("parameterization")
@@ -173,9 +167,8 @@ fn meta_of<L: Layout>(path: &Path, attrs: serde_json::Value) -> Result<FieldMeta
             format!("parameterization `{p}` is not a {} light field", L::KIND),
         ));
     }
-    let meta: FieldMeta<L::Stored> = serde_json::from_value(attrs)
-        .map_err(|e| Error::format(path, format!("{} light-field attributes: {e}", L::KIND)))?;
-    Ok(meta)
+    serde_json::from_value(attrs)
+        .map_err(|e| Error::format(path, format!("{} light-field attributes: {e}", L::KIND)))
 }
 
 /// Checks that a render request fits a field: the same frame and source distance, a detector
@@ -296,17 +289,16 @@ pub fn decode_windows(
 pub fn decode_samples(
     path: &Path,
     stored: &store::StoredField,
-    sample_type: &str,
-    scale: f32,
-    total_samples: u64,
+    common: &CommonMeta,
 ) -> Result<SampleData> {
-    if stored.sample_type.name() != sample_type {
+    let total_samples = common.total_samples;
+    if stored.sample_type.name() != common.sample_type {
         return Err(Error::format(
             path,
             "sample type differs between attributes and array",
         ));
     }
-    let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, scale);
+    let samples = SampleData::from_le_bytes(stored.sample_type, &stored.samples, common.scale);
     if samples.len() as u64 != total_samples {
         return Err(Error::format(
             path,
@@ -356,13 +348,7 @@ impl<L: Layout> Field<L> {
         let stored = store::open(path)?;
         let total = meta.common.total_samples;
         let windows = decode_windows(path, &stored, total)?;
-        let samples = decode_samples(
-            path,
-            &stored,
-            &meta.common.sample_type,
-            meta.common.scale,
-            total,
-        )?;
+        let samples = decode_samples(path, &stored, &meta.common)?;
         let layout =
             L::from_stored(&meta.common.space, &meta.layout, windows, total).map_err(|e| {
                 Error::format(path, format!("{} layout of the attributes: {e}", L::KIND))
@@ -499,11 +485,6 @@ impl AnyField {
         with_field!(self, f => f.layout.total_samples())
     }
 
-    /// Samples stored (without page padding).
-    pub fn stored_samples(&self) -> u64 {
-        with_field!(self, f => f.layout.stored_samples())
-    }
-
     /// Size of the store's files.
     pub fn bytes_on_disk(&self) -> u64 {
         with_field!(self, f => f.bytes_on_disk)
@@ -515,16 +496,6 @@ impl AnyField {
             AnyField::TwoPlane(f) => Slab2ppLayout::eps1(f.layout.config(), line, z_range),
             AnyField::Dpp(f) => DppLayout::eps1(f.layout.config(), line, z_range),
         }
-    }
-
-    /// Whether every tap of a beam-frame line is stored.
-    pub fn covers_line(&self, line: &Line) -> bool {
-        with_field!(self, f => f.layout.covers_line(line))
-    }
-
-    /// CPU twin of the GPU render of one fan (beam frame): WEPL mm, NaN outside the windows.
-    pub fn render_cpu(&self, fan: &FanBeam, cols: u32, rows: u32) -> Vec<f32> {
-        with_field!(self, f => render_cpu(&f.layout, &f.samples, fan, cols, rows))
     }
 }
 
@@ -548,8 +519,7 @@ pub const EPS1_RAYS: usize = 20_000;
 fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
     let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
     let beam_from_ct = ct_from_beam.inverse();
-    let mut z = [f64::INFINITY, f64::NEG_INFINITY];
-    for n in 0..8 {
+    hull((0..8).map(|n| {
         let corner = |a: usize| {
             if n >> a & 1 == 0 {
                 -0.5
@@ -558,10 +528,8 @@ fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
             }
         };
         let p = DVec3::new(corner(0), corner(1), corner(2));
-        let zb = beam_from_ct.transform_point3(wfv.transform_point3(p)).z;
-        z = [z[0].min(zb), z[1].max(zb)];
-    }
-    z
+        beam_from_ct.transform_point3(wfv.transform_point3(p)).z
+    }))
 }
 
 /// A field's own estimate of its ray-approximation error (the service's

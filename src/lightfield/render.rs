@@ -7,7 +7,6 @@
 
 use std::sync::{Arc, Mutex};
 
-use super::field::AnyField;
 use super::layout::{FanBeam, Layout, RenderHeader, WindowGpu, PAGE_SAMPLES};
 use super::samples::SampleData;
 use super::store::SampleType;
@@ -96,8 +95,7 @@ impl GpuField {
                 "lfdrr light-field windows",
                 bytemuck::cast_slice(&windows),
             );
-            let mut pages = Vec::new();
-            for chunk in bytes.chunks(page_len) {
+            let pages = bytes.chunks(page_len).map(|chunk| {
                 // Pad to whole u32 words (16-bit samples are read two per word).
                 let mut padded = chunk.to_vec();
                 padded.resize(chunk.len().div_ceil(4).max(1) * 4, 0);
@@ -108,9 +106,9 @@ impl GpuField {
                     mapped_at_creation: false,
                 });
                 queue.write_buffer(&buf, 0, &padded);
-                pages.push(buf);
-            }
-            (windows_buf, pages)
+                buf
+            });
+            (windows_buf, pages.collect())
         })?;
         Ok(GpuField {
             shader: L::RENDER_SHADER,
@@ -122,15 +120,6 @@ impl GpuField {
             windows: windows_buf,
             pages,
         })
-    }
-
-    /// Uploads a field of any parameterization.
-    pub fn upload_any(
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        field: &AnyField,
-    ) -> Result<Self> {
-        crate::with_field!(field, f => GpuField::upload(device, queue, &f.layout, &f.samples))
     }
 }
 

@@ -40,8 +40,8 @@ use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    blend4, check_stored_lattice, lattice_span, place_in_page, window_bilinear, Layout,
-    SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
+    blend4, check_stored_lattice, hull, intersect, lattice_span, place_in_page, window_bilinear,
+    Layout, SpaceBounds, Window, WindowGpu, PAGE_SAMPLES,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
@@ -71,11 +71,9 @@ impl DirGrid {
 
     /// The grid of a `parameterization` attribute, if it names a DPP.
     pub fn from_parameterization(p: &str) -> Option<Self> {
-        match p {
-            "dpp" => Some(DirGrid::Spherical),
-            "dpp-equal-area" => Some(DirGrid::EqualArea),
-            _ => None,
-        }
+        [DirGrid::Spherical, DirGrid::EqualArea]
+            .into_iter()
+            .find(|g| g.parameterization() == p)
     }
 
     /// `(cos θ, sin θ)` at axis-1 lattice value `w` (elevation, or `s`).
@@ -146,17 +144,21 @@ impl DppConfig {
     /// Fractional global lattice coordinates `(φ, w) / Δ` of a line's direction, and its
     /// crossing with P (mm). The line's sense does not matter.
     pub fn line_coords(&self, line: &Line) -> ([f64; 2], [f64; 2]) {
-        let d = if line.dir.z < 0.0 {
-            -line.dir
-        } else {
-            line.dir
-        }
-        .normalize();
+        let d = toward_source(line).normalize();
         let step = self.dir_step();
         (
             [d.x.atan2(d.z) / step, self.grid.axis1_of(d) / step],
             line.at_z(PLANE_Z_MM),
         )
+    }
+}
+
+/// A line's direction, reversed if needed to point toward the source (`d.z >= 0`).
+pub(crate) fn toward_source(line: &Line) -> DVec3 {
+    if line.dir.z < 0.0 {
+        -line.dir
+    } else {
+        line.dir
     }
 }
 
@@ -183,37 +185,22 @@ pub struct DppLayout {
     pub windows: Vec<Window>,
     /// Length of the flat sample array (windows plus page padding).
     pub total_samples: u64,
-    pub source_box: Aabb,
-    pub field_box: Aabb,
+    /// The space's sigma (rad), which the windows were computed from.
     pub sigma: [f64; 2],
 }
 
 /// An inclusive interval.
 type Interval = [f64; 2];
 
-fn hull(values: impl IntoIterator<Item = f64>) -> Interval {
-    values
-        .into_iter()
-        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
-            [lo.min(v), hi.max(v)]
-        })
-}
-
 /// The projections onto P, along every slope in `slope` (`d.x / d.z` or `d.y / d.z`), of the
 /// box's extent on axis `a`: `X_a - X_z m` is bilinear in (X_z, m), so its extremes are at
 /// the corners.
 fn projected(b: &Aabb, a: usize, slope: Interval) -> Interval {
-    let mut corners = [0.0; 8];
-    let mut n = 0;
-    for x in [b.lo[a], b.hi[a]] {
-        for z in [b.lo[2], b.hi[2]] {
-            for m in slope {
-                corners[n] = x - (z - PLANE_Z_MM) * m;
-                n += 1;
-            }
-        }
-    }
-    hull(corners)
+    hull([b.lo[a], b.hi[a]].into_iter().flat_map(|x| {
+        [b.lo[2], b.hi[2]]
+            .into_iter()
+            .flat_map(move |z| slope.map(|m| x - (z - PLANE_Z_MM) * m))
+    }))
 }
 
 fn check_config(c: &DppConfig, sigma: [f64; 2]) -> Result<()> {
@@ -343,10 +330,6 @@ fn direction_window(
     }
 }
 
-fn intersect(a: Interval, b: Interval) -> Interval {
-    [a[0].max(b[0]), a[1].min(b[1])]
-}
-
 /// Computes every window in storage order, placing them in pages; hands each to `emit` and
 /// returns the total (padded) sample count.
 fn place_windows(
@@ -377,18 +360,11 @@ fn place_windows(
 impl DppLayout {
     /// Computes the layout of `space` for `config`.
     pub fn new(space: &ProjectionSpace, config: DppConfig) -> Result<Self> {
-        let bounds = SpaceBounds::of(space)?;
-        let axes = direction_lattice(&config, bounds.sigma)?;
+        let b = SpaceBounds::of(space)?;
+        let axes = direction_lattice(&config, b.sigma)?;
         let mut windows = Vec::with_capacity(axes[0].1 as usize * axes[1].1 as usize);
-        let total_samples = place_windows(&config, &bounds, &axes, |w| windows.push(w))?;
-        Ok(Self::assemble(
-            space,
-            config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        let total = place_windows(&config, &b, &axes, |w| windows.push(w))?;
+        Ok(Self::assemble(space, config, &b, &axes, windows, total))
     }
 
     fn assemble(
@@ -406,17 +382,8 @@ impl DppLayout {
             dir_count: [axes[0].1, axes[1].1],
             windows,
             total_samples,
-            source_box: bounds.source_box,
-            field_box: bounds.field_box,
             sigma: bounds.sigma,
         }
-    }
-
-    /// The `total_samples` of `DppLayout::new(space, config)` (the same errors too) without
-    /// keeping the windows: for searching many configurations of one space.
-    pub fn count_samples(bounds: &SpaceBounds, config: &DppConfig) -> Result<u64> {
-        let axes = direction_lattice(config, bounds.sigma)?;
-        place_windows(config, bounds, &axes, |_| {})
     }
 
     /// Number of directions.
@@ -649,13 +616,14 @@ impl Layout for DppLayout {
         DppLayout::new(space, config)
     }
     fn count_samples(bounds: &SpaceBounds, config: &DppConfig) -> Result<u64> {
-        DppLayout::count_samples(bounds, config)
+        let axes = direction_lattice(config, bounds.sigma)?;
+        place_windows(config, bounds, &axes, |_| {})
     }
     fn from_stored(
         space: &ProjectionSpace,
         stored: &DppStored,
         windows: Vec<Window>,
-        total_samples: u64,
+        total: u64,
     ) -> Result<Self> {
         if stored.plane_z_mm != PLANE_Z_MM {
             return Err(Error::param(
@@ -666,22 +634,15 @@ impl Layout for DppLayout {
                 ),
             ));
         }
-        let bounds = SpaceBounds::of(space)?;
-        let axes = direction_lattice(&stored.config, bounds.sigma)?;
+        let (b, c) = (SpaceBounds::of(space)?, stored.config);
+        let axes = direction_lattice(&c, b.sigma)?;
         check_stored_lattice(
             "direction lattice",
             (stored.dir_first, stored.dir_count),
             ([axes[0].0, axes[1].0], [axes[0].1, axes[1].1]),
             windows.len(),
         )?;
-        Ok(Self::assemble(
-            space,
-            stored.config,
-            &bounds,
-            &axes,
-            windows,
-            total_samples,
-        ))
+        Ok(Self::assemble(space, c, &b, &axes, windows, total))
     }
     fn stored(&self) -> DppStored {
         DppStored {

@@ -87,6 +87,20 @@ pub fn lattice_span(lo: f64, hi: f64, step: f64) -> Option<(i64, i64)> {
     (fits(first) && fits(last) && last >= first).then(|| (first as i64, (last - first) as i64 + 1))
 }
 
+/// The smallest interval `[lo, hi]` holding every value (`[inf, -inf]` for none).
+pub(crate) fn hull(values: impl IntoIterator<Item = f64>) -> [f64; 2] {
+    values
+        .into_iter()
+        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+            [lo.min(v), hi.max(v)]
+        })
+}
+
+/// The intersection of two intervals (empty when `lo > hi`).
+pub(crate) fn intersect(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0].max(b[0]), a[1].min(b[1])]
+}
+
 /// What every layout of one space is computed from: its source box, field box and sigma
 /// (computing sigma costs about a millisecond; the planner computes them once for many layouts).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -184,6 +198,27 @@ impl From<&crate::geometry::RayFanBeam> for FanBeam {
             pixel00: v(f.pixel00_mm),
             col_step: v(f.col_step_mm),
             row_step: v(f.row_step_mm),
+        }
+    }
+}
+
+/// One fan's rays, beam frame, mm (`FanBeam` as vectors).
+#[derive(Clone, Copy)]
+pub(crate) struct Fan {
+    pub src: Vec3,
+    pub p00: Vec3,
+    pub cs: Vec3,
+    pub rs: Vec3,
+}
+
+impl From<&FanBeam> for Fan {
+    fn from(f: &FanBeam) -> Self {
+        let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
+        Fan {
+            src: v3(f.source),
+            p00: v3(f.pixel00),
+            cs: v3(f.col_step),
+            rs: v3(f.row_step),
         }
     }
 }
@@ -315,10 +350,6 @@ pub trait Layout: Clone + Debug + Send + Sync + Sized + 'static {
     fn stored_samples(&self) -> u64 {
         self.windows().iter().map(|w| w.len()).sum()
     }
-    /// Number of storage pages the samples occupy.
-    fn pages(&self) -> u64 {
-        self.total_samples().div_ceil(PAGE_SAMPLES).max(1)
-    }
 }
 
 /// `mix(a, b, t)` of WGSL as the CPU twins compute it: `a * (1 - t) + b * t`, in that order.
@@ -371,13 +402,7 @@ pub fn render_cpu<L: Layout>(
     use rayon::prelude::*;
     let p = layout.params();
     let windows: Vec<WindowGpu> = layout.windows().iter().map(WindowGpu::from).collect();
-    let v3 = |a: [f32; 4]| Vec3::new(a[0], a[1], a[2]);
-    let (src, p00, cs, rs) = (
-        v3(fan.source),
-        v3(fan.pixel00),
-        v3(fan.col_step),
-        v3(fan.row_step),
-    );
+    let Fan { src, p00, cs, rs } = Fan::from(fan);
     let mut out = vec![0.0f32; cols as usize * rows as usize];
     out.par_chunks_mut(cols as usize)
         .enumerate()

@@ -18,18 +18,14 @@
 use super::{check_ratios, integrate_norm_linear, search, table_footer, Candidate, Search, MIB};
 use crate::error::Result;
 use crate::geometry::space::{Line, ProjectionSpace};
-use crate::lightfield::layout::dpp::{DirGrid, DppConfig, DppLayout, PLANE_Z_MM};
+use crate::lightfield::layout::dpp::{toward_source, DirGrid, DppConfig, DppLayout, PLANE_Z_MM};
 
 /// eps1 (mm²) of `line` against the lattices of `config`: the stored ray of the nearest
 /// lattice direction through the nearest point of that direction's grid. Windows are ignored.
 pub fn eps1_dpp(config: &DppConfig, line: &Line, z_range: [f64; 2]) -> f64 {
     let (g, p) = config.line_coords(line);
     let (n_phi, n_w) = (g[0].round() as i64, g[1].round() as i64);
-    let d_i = if line.dir.z < 0.0 {
-        -line.dir
-    } else {
-        line.dir
-    };
+    let d_i = toward_source(line);
     let d_a = config.direction(n_phi, n_w);
     let [us, vs] = config.steps(n_phi, n_w);
     let q = [(p[0] / us).round() * us, (p[1] / vs).round() * vs];
@@ -126,23 +122,12 @@ pub fn format_dpp_candidates(candidates: &[DppCandidate], max_rows: usize) -> St
     let mut s = String::from(
         "DPP candidates; ratio = positional step / directional step (mm per degree)\n",
     );
-    s.push_str(&format!(
-        "{:>4} {:>15} {:>9} {:>9} {:>6} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
-        "rank",
-        "grid",
-        "dir step",
-        "pos step",
-        "ratio",
-        "samples",
-        "MiB",
-        "eps1 mean",
-        "eps1 p99",
-        "dev mean",
-        "dev p99"
-    ));
-    s.push_str(&format!(
-        "{:>4} {:>15} {:>9} {:>9} {:>6} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
-        "", "", "deg", "mm", "", "", "", "mm²", "mm²", "mm", "mm"
+    // The column names and units, right-aligned to the widths of the rows below.
+    s.push_str(concat!(
+        "rank            grid  dir step  pos step  ratio      samples      MiB",
+        "  eps1 mean   eps1 p99  dev mean   dev p99\n",
+        "                           deg        mm                             ",
+        "        mm²        mm²        mm        mm\n",
     ));
     for (i, c) in candidates.iter().take(max_rows).enumerate() {
         s.push_str(&format!(

@@ -129,11 +129,6 @@ impl StoreWriter {
         Ok((writer, todo))
     }
 
-    /// The number of blocks in the layout.
-    pub fn n_blocks(&self) -> usize {
-        self.blocks.len()
-    }
-
     /// Writes block `block`'s samples, little-endian raw bytes of the sample type
     /// (`(end - start) * bytes` long). The chunk lands atomically (temp + rename); writing a
     /// block twice replaces it.
@@ -236,20 +231,19 @@ fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
         Value::Null => Map::new(),
         _ => return Err(Error::param("attributes", "must be a JSON object")),
     };
-    if let Some(st) = map.get("sample_type") {
-        if st.as_str() != Some(layout.sample_type.name()) {
-            return Err(Error::param(
-                "attributes",
-                format!(
-                    "sample_type {st} contradicts the layout's {}",
-                    layout.sample_type
-                ),
-            ));
-        }
+    let name = layout.sample_type.name();
+    if let Some(st) = map
+        .get("sample_type")
+        .filter(|st| st.as_str() != Some(name))
+    {
+        return Err(Error::param(
+            "attributes",
+            format!("sample_type {st} contradicts the layout's {name}"),
+        ));
     }
     map.insert("format".into(), FORMAT.into());
     map.insert("lfdrr_version".into(), VERSION.into());
-    map.insert("sample_type".into(), layout.sample_type.name().into());
+    map.insert("sample_type".into(), name.into());
     let digest = attributes_digest(&map);
     map.insert("attributes_digest".into(), digest.into());
     Ok(map)
@@ -359,11 +353,15 @@ fn check_resume(
     Ok(())
 }
 
-/// Leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a real store.
 /// The `PATH.old-*` that an overwrite interrupted between its steps left beside `path`
 /// ([`StoreWriter::finish`] moves the old store aside, renames the new one in, then removes the
 /// old one).
 pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
+    siblings(path, ".old-")
+}
+
+/// The entries beside `path` named `path`'s name followed by `infix` and anything, sorted.
+fn siblings(path: &Path, infix: &str) -> Vec<PathBuf> {
     let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
         return Vec::new();
     };
@@ -372,7 +370,7 @@ pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
     } else {
         dir
     };
-    let prefix = format!("{}.old-", name.to_string_lossy());
+    let prefix = format!("{}{infix}", name.to_string_lossy());
     let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|entries| {
             entries
@@ -417,22 +415,11 @@ fn recover_interrupted_overwrite(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Removes the leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a
+/// real store.
 fn remove_stale_init_dirs(partial: &Path) {
-    let (Some(dir), Some(name)) = (partial.parent(), partial.file_name()) else {
-        return;
-    };
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    let prefix = format!("{}.init-", name.to_string_lossy());
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for entry in entries.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_dir_all(entry.path());
-            }
-        }
+    for init in siblings(partial, ".init-") {
+        let _ = std::fs::remove_dir_all(init);
     }
 }
 
