@@ -25,7 +25,7 @@ use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, median, Agreement};
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
 #[derive(Args)]
@@ -71,22 +71,6 @@ pub struct BenchArgs {
     geometry: GeometryArgs,
 }
 
-/// The machine, for the table's header.
-pub fn machine_line() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
-}
-
 /// The thesis protocol scaled into `space`, with a group name per pose.
 pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
     let lin = |n: usize, lo: f64, hi: f64| {
@@ -101,8 +85,13 @@ pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
     out
 }
 
+/// The light-field renderer's device column for the CPU.
+fn cpu_threads() -> String {
+    format!("CPU, {} threads", rayon::current_num_threads())
+}
+
 /// The f32 field of `layout` at `path`: reused when it holds that layout of `vol`, baked
-/// otherwise; with the bake's seconds (NaN when reused).
+/// otherwise; with the bake's seconds (NaN when reused), its samples and its bytes on disk.
 fn bake_or_reuse<L: Layout>(
     dev: &wgpu::Device,
     q: &wgpu::Queue,
@@ -110,12 +99,15 @@ fn bake_or_reuse<L: Layout>(
     ct: &BakeCt,
     layout: &L,
     path: &std::path::Path,
-) -> Result<(f64, Field<L>)> {
+) -> Result<(f64, Vec<f32>, u64, AnyField)>
+where
+    AnyField: From<Field<L>>,
+{
     let vol = ct.volume;
     let reuse = Field::<L>::open(path, Some(vol))
         .ok()
         .filter(|f| f.layout.windows() == layout.windows());
-    Ok(match reuse {
+    let (bake_s, f) = match reuse {
         Some(f) => (f64::NAN, f),
         None => {
             let opts = BakeOptions {
@@ -126,7 +118,11 @@ fn bake_or_reuse<L: Layout>(
             let rep = bake(dev, q, baker, ct, layout, path, &opts)?;
             (rep.seconds, Field::open(path, Some(vol))?)
         }
-    })
+    };
+    let SampleData::F32(v) = &f.samples else {
+        anyhow::bail!("expected f32 samples")
+    };
+    Ok((bake_s, v.clone(), f.bytes_on_disk, AnyField::from(f)))
 }
 
 struct Row {
@@ -209,6 +205,14 @@ fn summarize(ags: &[Agreement]) -> Agreement {
     }
 }
 
+/// The comma-separated budgets of `s` (none for an empty list).
+fn budget_list(s: &str) -> lfdrr::Result<Vec<u64>> {
+    s.split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(super::field::parse_bytes)
+        .collect()
+}
+
 pub fn run(a: BenchArgs) -> Result<()> {
     let steps: Vec<f32> = a
         .steps
@@ -217,18 +221,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         .collect::<Result<_, _>>()
         .map_err(|_| anyhow::anyhow!("--steps `{}`: comma-separated numbers", a.steps))?;
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
-    let budgets: Vec<u64> = a
-        .lf_budgets
-        .split(',')
-        .filter(|s| !s.trim().is_empty())
-        .map(super::field::parse_bytes)
-        .collect::<Result<_>>()?;
-    let dpp_budgets: Vec<u64> = a
-        .dpp_budgets
-        .split(',')
-        .filter(|s| !s.trim().is_empty())
-        .map(super::field::parse_bytes)
-        .collect::<Result<_>>()?;
+    let budgets = budget_list(&a.lf_budgets)?;
+    let dpp_budgets = budget_list(&a.dpp_budgets)?;
     let lf_devices: Vec<RenderDevice> = a
         .lf_devices
         .split(',')
@@ -246,7 +240,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let geo = a.geometry.build_with(vol.center_mm(), 0.0, space.d_si_mm)?;
     let frame = Frame::of(&geo);
     let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-    let machine = machine_line();
+    let machine = super::machine_line();
 
     // Poses: the random ones first (the ray-march variants use those), then the protocol.
     let mut rng = SplitMix(0x5eed_1234);
@@ -284,7 +278,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let mut table = vec![Row {
         method: exact.name(),
         params: "-".into(),
-        device: format!("CPU, {} threads", rayon::current_num_threads()),
+        device: cpu_threads(),
         ms: median(&exact_ms),
         batch_ms: None,
         once: format!("load {load_s:.1} s, density {:.0} ms", exact_prep * 1e3),
@@ -310,13 +304,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let ref_step = lfdrr::render::raymarch::STEP_DEFAULT_VOX;
     let rm_ref = GpuRaymarcher::new(dev, ref_sampling)?;
     let gv32 = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
-    let reference = Raymarch {
-        device: dev,
-        queue: q,
-        march: &rm_ref,
-        volume: &gv32,
-        step_vox: ref_step,
-    };
+    let reference = super::raymarch(&ctx, &rm_ref, &gv32, ref_step);
     let mut rm_refs = Vec::new();
     for (i, (_, p)) in poses.iter().enumerate() {
         rm_refs.push(reference.project(&geo, std::slice::from_ref(p))?);
@@ -348,13 +336,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
         for &step in &steps {
-            let projector = Raymarch {
-                device: dev,
-                queue: q,
-                march: &rm,
-                volume: &gv,
-                step_vox: step,
-            };
+            let projector = super::raymarch(&ctx, &rm, &gv, step);
             let m = measure(&projector, &geo, &poses[..n_random], &refs, false)?;
             let row = Row {
                 method: format!(
@@ -397,38 +379,31 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let renderers = Renderers::default();
         let ct32 = BakeCt::new(&vol, &gv32, &frame);
         std::fs::create_dir_all(&a.lf_dir)?;
-        let stem =
-            a.ct.file_name()
-                .map(|n| {
-                    n.to_string_lossy()
-                        .split('.')
-                        .next()
-                        .unwrap_or("ct")
-                        .to_string()
-                })
-                .unwrap_or_else(|| "ct".into());
+        let stem: String = a.ct.file_name().map_or("ct".into(), |n| {
+            n.to_string_lossy().split('.').next().unwrap_or("ct").into()
+        });
         let mut jobs: Vec<(Option<DirGrid>, u64)> = budgets.iter().map(|b| (None, *b)).collect();
         for &b in &dpp_budgets {
             jobs.push((Some(DirGrid::Spherical), b));
             jobs.push((Some(DirGrid::EqualArea), b));
         }
         for (grid, budget) in jobs {
-            let kind = match grid {
-                None => "2pp",
-                Some(g) => g.parameterization(),
+            let kind = grid.map_or("2pp", DirGrid::parameterization);
+            let family = match grid {
+                None => "2PP",
+                Some(DirGrid::Spherical) => "DPP",
+                Some(DirGrid::EqualArea) => "DPP equal-area",
             };
             let path = a
                 .lf_dir
                 .join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
             let t = Instant::now();
-            // One of the two kinds, as the rows need it: f32 samples, layout summary, and how
+            // One of the two kinds, as the rows need it: layout summary, f32 samples, and how
             // to write other sample types, upload and render.
-            let (values, params, stored_frac, bake_s, disk32, field) = match grid {
+            let (params, stored_frac, (bake_s, values, disk32, field)) = match grid {
                 None => {
-                    let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
-                    let layout = Slab2ppLayout::new(&space, config)?;
-                    let (bake_s, f) = bake_or_reuse(dev, q, &baker, &ct32, &layout, &path)?;
-                    let c = config;
+                    let c = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
+                    let layout = Slab2ppLayout::new(&space, c)?;
                     let params = format!(
                         "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
                         budget >> 20,
@@ -438,22 +413,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         c.uv_step_mm
                     );
                     let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
-                    let SampleData::F32(v) = &f.samples else {
-                        anyhow::bail!("expected f32 samples")
-                    };
-                    (
-                        v.clone(),
-                        params,
-                        Some(frac),
-                        bake_s,
-                        f.bytes_on_disk,
-                        AnyField::from(f),
-                    )
+                    let baked = bake_or_reuse(dev, q, &baker, &ct32, &layout, &path)?;
+                    (params, Some(frac), baked)
                 }
                 Some(g) => {
                     let config = super::field::plan_config_dpp(&space, &vol, &frame, g, budget, 2)?;
                     let layout = DppLayout::new(&space, config)?;
-                    let (bake_s, f) = bake_or_reuse(dev, q, &baker_dpp, &ct32, &layout, &path)?;
                     let params = format!(
                         "budget {} MiB: dir {:.3} deg, pos {:.2} mm, patch ratio {:.3}",
                         budget >> 20,
@@ -461,17 +426,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         config.pos_step_mm,
                         layout.patch_area_ratio()
                     );
-                    let SampleData::F32(v) = &f.samples else {
-                        anyhow::bail!("expected f32 samples")
-                    };
-                    (
-                        v.clone(),
-                        params,
-                        None,
-                        bake_s,
-                        f.bytes_on_disk,
-                        AnyField::from(f),
-                    )
+                    let baked = bake_or_reuse(dev, q, &baker_dpp, &ct32, &layout, &path)?;
+                    (params, None, baked)
                 }
             };
             let plan_bake_s = t.elapsed().as_secs_f64();
@@ -497,9 +453,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 // other.
                 for (n, &on) in lf_devices.iter().enumerate() {
                     let tu = Instant::now();
-                    let choice = match on {
-                        RenderDevice::Gpu => DeviceChoice::Gpu,
-                        RenderDevice::Cpu => DeviceChoice::Cpu,
+                    let (choice, renderer, resident, setup, device) = match on {
+                        RenderDevice::Gpu => (
+                            DeviceChoice::Gpu,
+                            "",
+                            "device",
+                            "upload",
+                            ctx.info.name.clone(),
+                        ),
+                        RenderDevice::Cpu => (
+                            DeviceChoice::Cpu,
+                            ", CPU renderer",
+                            "host",
+                            "setup",
+                            cpu_threads(),
+                        ),
                     };
                     // Moved into the last session, cloned for the others.
                     let this = if n + 1 == lf_devices.len() {
@@ -513,24 +481,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     dev.poll(wgpu::PollType::wait_indefinitely())
                         .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
                     let upload_ms = tu.elapsed().as_secs_f64() * 1e3;
-                    let (resident, resident_bytes) = match on {
-                        RenderDevice::Gpu => ("device", session.device_bytes()),
-                        RenderDevice::Cpu => ("host", session.host_bytes()),
+                    let resident_bytes = match on {
+                        RenderDevice::Gpu => session.device_bytes(),
+                        RenderDevice::Cpu => session.host_bytes(),
                     };
                     let m = measure(&session.projector(dev, q), &geo, &poses, &refs, true)?;
-                    let renderer = match on {
-                        RenderDevice::Gpu => "",
-                        RenderDevice::Cpu => ", CPU renderer",
-                    };
-                    let method = match grid {
-                        None => format!("2PP light field ({}{renderer})", t.name()),
-                        Some(DirGrid::Spherical) => {
-                            format!("DPP light field ({}{renderer})", t.name())
-                        }
-                        Some(DirGrid::EqualArea) => {
-                            format!("DPP equal-area light field ({}{renderer})", t.name())
-                        }
-                    };
+                    let method = format!("{family} light field ({}{renderer})", t.name());
                     let cost = if bake_s.is_nan() {
                         format!(
                             "plan+load {plan_bake_s:.1} s (the field of an earlier run, reused)"
@@ -546,10 +502,6 @@ pub fn run(a: BenchArgs) -> Result<()> {
                             .map(|f| format!(" ({:.0}% of a classic slab)", 100.0 * f))
                             .unwrap_or_default(),
                     );
-                    let setup = match on {
-                        RenderDevice::Gpu => "upload",
-                        RenderDevice::Cpu => "setup",
-                    };
                     let saturated = if sat > 0 {
                         format!(", {sat} u16 saturated")
                     } else {
@@ -559,12 +511,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     let row = Row {
                         method,
                         params: params.clone(),
-                        device: match on {
-                            RenderDevice::Gpu => ctx.info.name.clone(),
-                            RenderDevice::Cpu => {
-                                format!("CPU, {} threads", rayon::current_num_threads())
-                            }
-                        },
+                        device,
                         ms: m.ms,
                         batch_ms: m.batch_ms,
                         once,
@@ -672,14 +619,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             r.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
         )?;
     }
-    for p in [&a.out, &a.csv] {
-        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-    }
-    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
-    lfdrr::output::write_atomic(&a.csv, csv.as_bytes())?;
-    print!("{md}");
+    super::write_report(&a.out, &md, &a.csv, &csv)?;
     eprintln!("wrote {} and {}", a.out.display(), a.csv.display());
     Ok(())
 }

@@ -21,7 +21,7 @@ use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::phantom::Phantom;
 
@@ -134,13 +134,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     // phantom's analytic line integrals.
     let exact = ExactRenderer::new(&vol);
     let march = GpuRaymarcher::new(dev, sampling)?;
-    let raymarch = Raymarch {
-        device: dev,
-        queue: q,
-        march: &march,
-        volume: &gv,
-        step_vox: a.step,
-    };
+    let raymarch = super::raymarch(&ctx, &march, &gv, a.step);
     // No fallback here: the CT is already on the device for the ray-march row.
     // Rendered where `lfdrr render --lf` renders it by default (the CPU renderer on a CPU adapter).
     let session = FieldSession::open_on(

@@ -29,7 +29,6 @@ use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, eps1_stats};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::FieldSession;
-use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::{compare, Agreement};
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
@@ -282,15 +281,12 @@ fn spread_of(images: &[Vec<f32>], truth: &[f32]) -> (f64, f64, f64, Vec<f32>) {
 
 fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type = super::field::sample_type(&a.sample)?;
     let budgets: Vec<u64> = a
         .budgets
         .split(',')
         .map(parse_bytes)
-        .collect::<Result<_>>()
+        .collect::<lfdrr::Result<_>>()
         .context("--budgets")?;
     let pose0: Pose = a.pose.parse().map_err(|e| anyhow::anyhow!("--pose {e}"))?;
     space
@@ -631,7 +627,7 @@ fn write_report(r: &Report) -> Result<()> {
     writeln!(
         md,
         "- machine: {}; GPU adapter: {adapter}\n",
-        super::bench::machine_line()
+        super::machine_line()
     )?;
     writeln!(
         md,
@@ -744,13 +740,6 @@ fn write_report(r: &Report) -> Result<()> {
             )?;
         }
     }
-    for p in [&a.out, &a.csv] {
-        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-    }
-    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
-    lfdrr::output::write_atomic(&a.csv, csv.as_bytes())?;
-    print!("{md}");
+    super::write_report(&a.out, &md, &a.csv, &csv)?;
     Ok(())
 }

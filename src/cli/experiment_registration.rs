@@ -28,7 +28,6 @@ use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
-use lfdrr::lightfield::store::SampleType;
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
 use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
 use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
@@ -222,23 +221,6 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-/// A machine line for the report: CPU model and cores.
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
-}
-
 /// Local maxima of `profile` (interior points above both neighbours) within `|x| <= 5`.
 fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
     (1..profile.len().saturating_sub(1))
@@ -255,10 +237,7 @@ fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
 pub fn run(a: RegistrationArgs) -> Result<()> {
     let t_all = Instant::now();
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type = super::field::sample_type(&a.sample)?;
     let methods: Vec<Method> = a
         .methods
         .split(',')
@@ -457,21 +436,12 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
 
     let points = mtre_points(100.0);
     let mut rows: Vec<Row> = Vec::new();
-    let raymarchers: Vec<Raymarch> = geos
-        .iter()
-        .map(|_| Raymarch {
-            device: dev,
-            queue: q,
-            march: &march,
-            volume: &gv,
-            step_vox: a.step,
-        })
-        .collect();
+    let raymarch = super::raymarch(&ctx, &march, &gv, a.step);
     for (mi, m) in methods.iter().enumerate() {
         let projectors: Vec<Box<dyn Projector + '_>> = match m {
-            Method::Raymarch => raymarchers
+            Method::Raymarch => geos
                 .iter()
-                .map(|r| Box::new(Raymarch { ..*r }) as Box<dyn Projector>)
+                .map(|_| Box::new(Raymarch { ..raymarch }) as Box<dyn Projector>)
                 .collect(),
             Method::Field { .. } => sessions[mi]
                 .iter()
@@ -544,7 +514,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             .collect::<lfdrr::Result<_>>()?;
         for (mi, m) in methods.iter().enumerate() {
             let p: Box<dyn Projector> = match m {
-                Method::Raymarch => Box::new(Raymarch { ..raymarchers[0] }),
+                Method::Raymarch => Box::new(Raymarch { ..raymarch }),
                 Method::Field { .. } => Box::new(sessions[mi][0].projector(dev, q)),
             };
             let t = Instant::now();
@@ -690,7 +660,12 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
          Everything below was measured side by side in that one run.\n",
         c.seconds
     )?;
-    writeln!(md, "- Machine: {}; adapter: {}", machine(), c.adapter)?;
+    writeln!(
+        md,
+        "- Machine: {}; adapter: {}",
+        super::machine_line(),
+        c.adapter
+    )?;
     writeln!(
         md,
         "- Light fields rendered by the {} (`--lf-device {}`), their DRRs scored where they are \

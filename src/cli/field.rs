@@ -47,9 +47,11 @@ pub fn space(a: SpaceArgs) -> Result<()> {
     Ok(())
 }
 
-/// Parses `512MiB`, `1GiB`, `300MB`, `1000000` into bytes (the library's parser).
-pub fn parse_bytes(s: &str) -> Result<u64> {
-    Ok(lfdrr::lightfield::plan::parse_bytes(s)?)
+pub use lfdrr::lightfield::plan::parse_bytes;
+
+/// The sample type `--sample` names.
+pub fn sample_type(s: &str) -> Result<SampleType> {
+    s.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))
 }
 
 /// A light-field parameterization.
@@ -116,7 +118,7 @@ pub struct BakeArgs {
     /// Ray-march step of the baker, voxels, or `auto`: half the lattice's finest step in mm,
     /// as voxels along the field's rays, within 0.5..=2 voxels (`bake::auto_step_vox`; 0.5 on
     /// coarse CTs, up to 4x fewer samples on fine ones at the same error: docs/performance.md).
-    #[arg(long, default_value = "auto", value_parser = parse_bake_step)]
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<BakeStep>())]
     step: BakeStep,
     /// Texel format of the CT texture the baker samples: r16float or r32float [default:
     /// r16float (`bake::BAKE_TEXELS`): a third less bake time, the field's error unchanged;
@@ -186,10 +188,7 @@ pub struct PlanArgs {
 /// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
 pub fn plan(a: PlanArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type = sample_type(&a.sample)?;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let vol = lfdrr::volume::load(&a.ct)?;
     let frame = Frame {
@@ -300,10 +299,7 @@ pub fn plan_config_dpp(
 
 pub fn bake(a: BakeArgs) -> Result<()> {
     let mut space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type = sample_type(&a.sample)?;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let beam = match (&a.plan, &a.beam) {
         (Some(plan), Some(beam)) => {
@@ -434,10 +430,6 @@ pub fn bake(a: BakeArgs) -> Result<()> {
             bake_layout(&a, &vol, &frame, &layout, sample_type)
         }
     }
-}
-
-fn parse_bake_step(s: &str) -> std::result::Result<BakeStep, String> {
-    s.parse()
 }
 
 /// Bakes a planned layout of any parameterization.

@@ -10,7 +10,6 @@ mod register;
 mod render;
 mod serve;
 
-use lfdrr::render::raymarch::TexelFormat;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -20,6 +19,8 @@ use glam::DVec3;
 use lfdrr::clinical::plan::PlanBeam;
 use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
 use lfdrr::physics::Quantity;
+use lfdrr::render::projector::Raymarch;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
 
 #[derive(Parser)]
@@ -466,8 +467,53 @@ pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<
 
 /// Creates the GPU context, logging the adapter.
 pub fn gpu() -> Result<lfdrr::gpu::GpuContext> {
-    let ctx = lfdrr::gpu::GpuContext::new_headless()?;
-    Ok(ctx)
+    Ok(lfdrr::gpu::GpuContext::new_headless()?)
+}
+
+/// The ray-march of `volume` by `march` on `ctx`'s device, at most `step_vox` voxels a step.
+pub fn raymarch<'a>(
+    ctx: &'a lfdrr::gpu::GpuContext,
+    march: &'a GpuRaymarcher,
+    volume: &'a GpuVolume,
+    step_vox: f32,
+) -> Raymarch<'a> {
+    Raymarch {
+        device: &ctx.device,
+        queue: &ctx.queue,
+        march,
+        volume,
+        step_vox,
+    }
+}
+
+/// Writes a report's Markdown `md` to `out` and its `csv` to `csv_path` (creating their
+/// folders), then prints the Markdown.
+pub fn write_report(out: &Path, md: &str, csv_path: &Path, csv: &str) -> Result<()> {
+    for p in [out, csv_path] {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+    }
+    lfdrr::output::write_atomic(out, md.as_bytes())?;
+    lfdrr::output::write_atomic(csv_path, csv.as_bytes())?;
+    print!("{md}");
+    Ok(())
+}
+
+/// The machine, for a report's header: CPU model and cores.
+pub fn machine_line() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores")
 }
 
 /// Dispatches a parsed command line.

@@ -21,7 +21,7 @@ use lfdrr::lightfield::layout::{Layout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::physics::Quantity;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
 #[derive(Args)]
@@ -187,13 +187,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             1,
         ));
         for step_vox in [1.0, 0.5] {
-            let rm = Raymarch {
-                device: dev,
-                queue: q,
-                march: &march,
-                volume: &volume,
-                step_vox,
-            };
+            let rm = super::raymarch(&ctx, &march, &volume, step_vox);
             let (_, s, d) = timed(a.repeat, || Ok(rm.project(&geo, &poses)?))?;
             table.push(Row::new(
                 "ray-march",
@@ -355,7 +349,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         a.bake_budget,
         a.light_field.as_ref().map_or(String::new(), |p| format!(" --lf {}", p.display())),
         env!("CARGO_PKG_VERSION"),
-        super::bench::machine_line(),
+        super::machine_line(),
         ctx.adapter_line(),
         a.space,
         fgeo.detector.cols,

@@ -17,7 +17,7 @@ use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, STEP_DEFAULT_VOX};
 use lfdrr::volume::Volume;
 
@@ -350,13 +350,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             RegisterMethod::Raymarch => {
                 let c = ctx.as_ref().expect("a GPU for the ray-march");
                 let (march, volume) = march.as_ref().expect("uploaded above");
-                Box::new(Raymarch {
-                    device: &c.device,
-                    queue: &c.queue,
-                    march,
-                    volume,
-                    step_vox: a.step,
-                })
+                Box::new(super::raymarch(c, march, volume, a.step))
             }
             RegisterMethod::Exact => {
                 Box::new(ExactRenderer::new(ct.as_ref().expect("checked above")))

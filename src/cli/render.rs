@@ -109,13 +109,7 @@ impl March {
     }
 
     fn projector(&self) -> Raymarch<'_> {
-        Raymarch {
-            device: &self.ctx.device,
-            queue: &self.ctx.queue,
-            march: &self.march,
-            volume: &self.volume,
-            step_vox: self.step_vox,
-        }
+        super::raymarch(&self.ctx, &self.march, &self.volume, self.step_vox)
     }
 }
 
