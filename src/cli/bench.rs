@@ -214,11 +214,7 @@ fn budget_list(s: &str) -> lfdrr::Result<Vec<u64>> {
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
-    let steps: Vec<f32> = a
-        .steps
-        .split(',')
-        .map(|s| s.trim().parse::<f32>())
-        .collect::<Result<_, _>>()
+    let steps = super::list(&a.steps, str::parse::<f32>)
         .map_err(|_| anyhow::anyhow!("--steps `{}`: comma-separated numbers", a.steps))?;
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
     let budgets = budget_list(&a.lf_budgets)?;

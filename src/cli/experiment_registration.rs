@@ -238,21 +238,9 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     let t_all = Instant::now();
     let space = ProjectionSpace::load(&a.space)?;
     let sample_type = super::field::sample_type(&a.sample)?;
-    let methods: Vec<Method> = a
-        .methods
-        .split(',')
-        .map(|s| Method::parse(s.trim()))
-        .collect::<Result<_>>()?;
-    let starts: Vec<f64> = a
-        .starts
-        .split(',')
-        .map(|s| s.trim().parse::<f64>().context("--starts"))
-        .collect::<Result<_>>()?;
-    let view_counts: Vec<usize> = a
-        .views
-        .split(',')
-        .map(|s| s.trim().parse::<usize>().context("--views"))
-        .collect::<Result<_>>()?;
+    let methods = super::list(&a.methods, Method::parse)?;
+    let starts = super::list(&a.starts, |s| s.parse::<f64>().context("--starts"))?;
+    let view_counts = super::list(&a.views, |s| s.parse::<usize>().context("--views"))?;
     anyhow::ensure!(
         view_counts.iter().all(|&v| v == 1 || v == 2),
         "--views: 1 or 2"
@@ -470,10 +458,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     let init = start_of[ti][si];
                     let options = Options::for_detector(measure, a.pixels, a.pixels);
                     let out = reg::register(Some(gpu), &views, init, &options, &mut |_| {})?;
-                    let got = Pose::new(
-                        [out.pose[0], out.pose[1], out.pose[2]],
-                        [out.pose[3], out.pose[4], out.pose[5]],
-                    );
+                    let got = super::pose_of(out.pose);
                     let row = Row {
                         method: m.label(),
                         views: nv,
@@ -524,7 +509,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     .map(|&x| {
                         let mut v = [0.0; 6];
                         v[dof] = x;
-                        Pose::new([v[0], v[1], v[2]], [v[3], v[4], v[5]])
+                        super::pose_of(v)
                     })
                     .collect();
                 let inside: Vec<usize> = (0..poses.len())

@@ -188,7 +188,7 @@ pub struct PlanArgs {
 /// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
 pub fn plan(a: PlanArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type = sample_type(&a.sample)?;
+    let sb = sample_type(&a.sample)?.bytes() as u64;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let vol = lfdrr::volume::load(&a.ct)?;
     let frame = Frame {
@@ -202,14 +202,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
             ..DppPlanOptions::default()
         };
         let t = Instant::now();
-        let cands = plan_dpp(
-            &space,
-            grid,
-            z_range,
-            budget,
-            sample_type.bytes() as u64,
-            &opts,
-        )?;
+        let cands = plan_dpp(&space, grid, z_range, budget, sb, &opts)?;
         println!(
             "CT z-range [{:.1}, {:.1}] mm (beam frame, from the isocenter; the plane P is at 0)",
             z_range[0], z_range[1]
@@ -229,7 +222,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
         ..PlanOptions::default()
     };
     let t = Instant::now();
-    let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
+    let cands = plan_2pp(&space, z_range, budget, sb, &opts)?;
     println!("{}", format_candidates(&cands, z_range, a.show));
     println!(
         "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter), st {:.3} mm, uv {:.3} mm",
@@ -300,6 +293,7 @@ pub fn plan_config_dpp(
 pub fn bake(a: BakeArgs) -> Result<()> {
     let mut space = ProjectionSpace::load(&a.space)?;
     let sample_type = sample_type(&a.sample)?;
+    let sb = sample_type.bytes() as u64;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let beam = match (&a.plan, &a.beam) {
         (Some(plan), Some(beam)) => {
@@ -330,14 +324,9 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         a.ct.display(),
         t.elapsed().as_secs_f64()
     );
-    let iso = match (&a.isocenter, &beam) {
-        (_, Some(b)) => b.isocenter_mm,
-        (Some(s), None) => {
-            let v = super::numbers("isocenter", s)?;
-            anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-            glam::DVec3::new(v[0], v[1], v[2])
-        }
-        (None, None) => vol.center_mm(),
+    let iso = match &beam {
+        Some(b) => b.isocenter_mm,
+        None => super::isocenter_or(&a.isocenter, vol.center_mm())?,
     };
     let frame = Frame {
         gantry_deg: beam
@@ -365,15 +354,12 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                         uv_step_mm,
                     }
                 }
-                (None, None, None, None) => {
-                    plan_config(&space, &vol, &frame, budget, sample_type.bytes() as u64)?
-                }
+                (None, None, None, None) => plan_config(&space, &vol, &frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
                 ),
             };
             let layout = Slab2ppLayout::new(&space, config)?;
-            let bytes = layout.total_samples * sample_type.bytes() as u64;
             println!(
                 "2PP layout: planes z_st {:.1} mm, z_uv {:.1} mm; steps st {:.3} mm, uv {:.3} mm; {}x{} st samples; \
                  {} samples ({:.1} MiB as {}), {:.1}% of a classic slab",
@@ -384,7 +370,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 layout.st_count[0],
                 layout.st_count[1],
                 layout.total_samples,
-                bytes as f64 / 1048576.0,
+                (layout.total_samples * sb) as f64 / 1048576.0,
                 sample_type.name(),
                 100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
             );
@@ -401,14 +387,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                     dir_step_deg,
                     pos_step_mm,
                 },
-                (None, None) => plan_config_dpp(
-                    &space,
-                    &vol,
-                    &frame,
-                    grid,
-                    budget,
-                    sample_type.bytes() as u64,
-                )?,
+                (None, None) => plan_config_dpp(&space, &vol, &frame, grid, budget, sb)?,
                 _ => anyhow::bail!(
                     "give both --dir-step and --pos-step, or neither (the planner chooses)"
                 ),
@@ -424,7 +403,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 layout.dir_count[1],
                 layout.patch_area_ratio(),
                 layout.total_samples,
-                (layout.total_samples * sample_type.bytes() as u64) as f64 / 1048576.0,
+                (layout.total_samples * sb) as f64 / 1048576.0,
                 sample_type.name()
             );
             bake_layout(&a, &vol, &frame, &layout, sample_type)

@@ -144,6 +144,11 @@ pub struct GeometryArgs {
     plan_read: std::sync::OnceLock<PlanBeam>,
 }
 
+/// The comma-separated items of `s`, each trimmed and parsed by `parse`.
+pub fn list<T, E>(s: &str, parse: impl FnMut(&str) -> Result<T, E>) -> Result<Vec<T>, E> {
+    s.split(',').map(str::trim).map(parse).collect()
+}
+
 /// Parses `A[,B]` into two numbers (B = A when absent).
 fn pair(name: &'static str, s: &str) -> Result<[f64; 2]> {
     let v = numbers(name, s)?;
@@ -165,6 +170,18 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
             Ok(v)
         })
         .collect()
+}
+
+/// `--isocenter X,Y,Z` (LPS mm), or `default_iso` where it was not given.
+fn isocenter_or(isocenter: &Option<String>, default_iso: DVec3) -> Result<DVec3> {
+    Ok(match isocenter {
+        Some(s) => {
+            let v = numbers("isocenter", s)?;
+            anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
+            DVec3::new(v[0], v[1], v[2])
+        }
+        None => default_iso,
+    })
 }
 
 impl GeometryArgs {
@@ -284,7 +301,7 @@ impl GeometryArgs {
         }
         let sad = self.sad.unwrap_or(default_sad);
         let detector = self.detector(sad)?;
-        let isocenter_mm = self.isocenter_or(default_iso)?;
+        let isocenter_mm = isocenter_or(&self.isocenter, default_iso)?;
         let g = BeamGeometry {
             sad_mm: sad,
             sid_mm: self.sid,
@@ -294,17 +311,6 @@ impl GeometryArgs {
         };
         g.validate()?;
         Ok(g)
-    }
-
-    fn isocenter_or(&self, default_iso: DVec3) -> Result<DVec3> {
-        Ok(match &self.isocenter {
-            Some(s) => {
-                let v = numbers("isocenter", s)?;
-                anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-                DVec3::new(v[0], v[1], v[2])
-            }
-            None => default_iso,
-        })
     }
 
     /// The geometry of a render of a light field with `meta`: the field's frame and source
@@ -463,6 +469,11 @@ pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<
         }
         (None, None) => Ok(vec![Pose::IDENTITY]),
     }
+}
+
+/// The pose of `[rx, ry, rz, tx, ty, tz]` (deg, mm), as [`Pose::to_array`] writes it.
+pub fn pose_of(p: [f64; 6]) -> Pose {
+    Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]])
 }
 
 /// Creates the GPU context, logging the adapter.

@@ -194,11 +194,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             XrayQuantity::LineIntegral
         }
     };
-    let step: Vec<f64> = a
-        .initial_step
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<std::result::Result<_, _>>()
+    let step = super::list(&a.initial_step, str::parse::<f64>)
         .ok()
         .filter(|v: &Vec<f64>| v.len() == 2)
         .with_context(|| format!("--initial-step `{}`: expected DEG,MM", a.initial_step))?;
@@ -377,18 +373,15 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     opts.max_iters = a.max_iters;
     opts.sd_tolerance = a.tolerance;
     opts.initial_step = [step[0], step[1]];
-    let similarity = match &ctx {
-        Some(c) => Some(GpuSimilarity::new(&c.device)?),
-        None => None,
-    };
-    let gpu = match (&ctx, &similarity) {
-        (Some(c), Some(s)) => Some(Gpu {
-            device: &c.device,
-            queue: &c.queue,
-            similarity: s,
-        }),
-        _ => None,
-    };
+    let similarity = ctx
+        .as_ref()
+        .map(|c| GpuSimilarity::new(&c.device))
+        .transpose()?;
+    let gpu = ctx.as_ref().zip(similarity.as_ref()).map(|(c, s)| Gpu {
+        device: &c.device,
+        queue: &c.queue,
+        similarity: s,
+    });
     let n_levels = opts.levels.len();
     let mut li = 0;
     let outcome = reg::register(gpu, &views, init, &opts, &mut |r| {
@@ -449,10 +442,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
 /// Renders each view at the result and writes the checkerboards side by side (same rows) or
 /// one under the other.
 fn write_overlay(path: &Path, views: &[View], outcome: &Outcome) -> Result<()> {
-    let pose = Pose::new(
-        [outcome.pose[0], outcome.pose[1], outcome.pose[2]],
-        [outcome.pose[3], outcome.pose[4], outcome.pose[5]],
-    );
+    let pose = super::pose_of(outcome.pose);
     let mut tiles = Vec::new();
     for v in views {
         let p = reg::pose_in_view(&pose, &v.view_from_reference);

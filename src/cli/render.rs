@@ -72,14 +72,6 @@ pub struct RenderArgs {
     out: PathBuf,
 }
 
-/// Ray-march options.
-#[derive(Clone, Copy, Debug)]
-pub struct MarchOptions {
-    pub step: f32,
-    pub sampling: SamplingArg,
-    pub texels: Option<TexelArg>,
-}
-
 /// A CT's ray-march, set up once (pipelines built, volume uploaded) for every batch of poses.
 struct March {
     ctx: lfdrr::gpu::GpuContext,
@@ -89,11 +81,12 @@ struct March {
 }
 
 impl March {
-    fn new(vol: &Volume, options: MarchOptions) -> Result<Self> {
+    /// The ray-march `a` asks for (`--step`, `--sampling`, `--texels`).
+    fn new(vol: &Volume, a: &RenderArgs) -> Result<Self> {
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
-        let format = TexelArg::or_default(options.texels, lfdrr::render::raymarch::RAYMARCH_TEXELS);
-        let sampling = match options.sampling {
+        let format = TexelArg::or_default(a.texels, lfdrr::render::raymarch::RAYMARCH_TEXELS);
+        let sampling = match a.sampling {
             SamplingArg::Auto => GpuRaymarcher::preferred_sampling(&ctx.device, format),
             SamplingArg::Hardware => Sampling::Hardware,
             SamplingArg::Manual => Sampling::Manual,
@@ -104,7 +97,7 @@ impl March {
             ctx,
             march,
             volume,
-            step_vox: options.step,
+            step_vox: a.step,
         })
     }
 
@@ -195,14 +188,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
             let geo = a.geometry.build(vol.center_mm())?;
             let source = match a.method {
                 Method::Exact => Source::Exact(ExactRenderer::new(vol)),
-                Method::Raymarch => Source::March(Box::new(March::new(
-                    vol,
-                    MarchOptions {
-                        step: a.step,
-                        sampling: a.sampling,
-                        texels: a.texels,
-                    },
-                )?)),
+                Method::Raymarch => Source::March(Box::new(March::new(vol, &a)?)),
             };
             (source, geo, format!("{:?}", a.method).to_lowercase())
         }
