@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
-use super::GeometryArgs;
+use super::{field::summary_2pp, GeometryArgs};
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::Pose;
@@ -400,14 +400,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 None => {
                     let c = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
                     let layout = Slab2ppLayout::new(&space, c)?;
-                    let params = format!(
-                        "budget {} MiB: z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-                        budget >> 20,
-                        c.z_st_mm,
-                        c.z_uv_mm,
-                        c.st_step_mm,
-                        c.uv_step_mm
-                    );
+                    let params = format!("budget {} MiB: {}", budget >> 20, summary_2pp(&c));
                     let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
                     let baked = bake_or_reuse(dev, q, &baker, &ct32, &layout, &path)?;
                     (params, Some(frac), baked)

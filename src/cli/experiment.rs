@@ -19,7 +19,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use glam::{DMat4, DVec3, EulerRot};
 
-use super::field::{parse_bytes, plan_config, plan_config_dpp};
+use super::field::{parse_bytes, plan_config, plan_config_dpp, summary_2pp, summary_dpp};
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
@@ -373,6 +373,8 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
             q,
             gv: &gv,
             vol: &vol,
+            space: &space,
+            z_range,
             opts: &opts,
             frames: &frames,
             truth: &truth,
@@ -381,33 +383,16 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
             stem: format!("{}-{}KiB", name.to_lowercase(), budget >> 10),
         };
         // Planned once, in the first frame; the same layout serves every frame.
-        let (config, samples, eps1_dev_mm, (images, per_frame, bake_s)) = match grid {
+        let (config, (samples, eps1_dev_mm, images, per_frame, bake_s)) = match grid {
             None => {
                 let c = plan_config(&space, &vol, &frame0, budget, sample_bytes)?;
-                let e = eps1_stats::<Slab2ppLayout>(&c, &space, z_range, 20_000, 1).mean_dev_mm;
-                let layout = Slab2ppLayout::new(&space, c)?;
-                (
-                    format!(
-                        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-                        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
-                    ),
-                    layout.total_samples,
-                    e,
-                    run.render_in_frames(&baker2, &layout, budget)?,
-                )
+                (summary_2pp(&c), run.render_in_frames(&baker2, c, budget)?)
             }
             Some(g) => {
                 let c = plan_config_dpp(&space, &vol, &frame0, g, budget, sample_bytes)?;
-                let e = eps1_stats::<DppLayout>(&c, &space, z_range, 20_000, 1).mean_dev_mm;
-                let layout = DppLayout::new(&space, c)?;
                 (
-                    format!(
-                        "directions {:.3} deg, positions {:.3} mm",
-                        c.dir_step_deg, c.pos_step_mm
-                    ),
-                    layout.total_samples,
-                    e,
-                    run.render_in_frames(&baker_dpp, &layout, budget)?,
+                    summary_dpp(&c),
+                    run.render_in_frames(&baker_dpp, c, budget)?,
                 )
             }
         };
@@ -471,6 +456,9 @@ struct FrameRun<'a> {
     q: &'a wgpu::Queue,
     gv: &'a GpuVolume,
     vol: &'a Volume,
+    space: &'a ProjectionSpace,
+    /// The CT's extent along the first frame's beam axis, mm.
+    z_range: [f64; 2],
     opts: &'a BakeOptions,
     frames: &'a [(BeamGeometry, Pose)],
     truth: &'a [f32],
@@ -481,15 +469,18 @@ struct FrameRun<'a> {
 }
 
 impl FrameRun<'_> {
-    /// Bakes `layout` in every frame (reusing a finished field of it), renders the patient pose
-    /// from each; returns the images, their agreement with the truth, and the bake seconds.
+    /// Bakes the layout of `config` in every frame (reusing a finished field of it), renders
+    /// the patient pose from each; returns its samples, its mean eps1 deviation (mm), the
+    /// images, their agreement with the truth, and the bake seconds.
     fn render_in_frames<L: Layout>(
         &self,
         baker: &GpuBaker<L>,
-        layout: &L,
+        config: L::Config,
         budget: u64,
-    ) -> Result<(Vec<Vec<f32>>, Vec<Agreement>, f64)> {
+    ) -> Result<(u64, f64, Vec<Vec<f32>>, Vec<Agreement>, f64)> {
         let (dev, q) = (self.dev, self.q);
+        let eps1 = eps1_stats::<L>(&config, self.space, self.z_range, 20_000, 1).mean_dev_mm;
+        let layout = &L::new(self.space, config)?;
         let samples = layout.total_samples();
         eprintln!(
             "  {} at {} MiB: {samples} samples",
@@ -527,7 +518,7 @@ impl FrameRun<'_> {
             per_frame.push(ag);
             images.push(img);
         }
-        Ok((images, per_frame, bake_s))
+        Ok((samples, eps1, images, per_frame, bake_s))
     }
 }
 

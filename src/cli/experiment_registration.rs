@@ -302,24 +302,20 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     geo.gantry_deg
                 ));
                 let t = Instant::now();
-                let reused = AnyField::open(&path, Some(&vol))
-                    .map(|f| {
-                        f.common().frame == frame && f.common().sample_type == sample_type.name()
-                    })
-                    .unwrap_or(false);
+                let reused = AnyField::open(&path, Some(&vol)).is_ok_and(|f| {
+                    f.common().frame == frame && f.common().sample_type == sample_type.name()
+                });
                 let ct = BakeCt::new(&vol, &gv, &frame);
                 let sb = sample_type.bytes() as u64;
-                let config = if reused {
-                    "reused".to_string()
+                // The configuration baked here (a reused field's is read from it below).
+                let baked = if reused {
+                    None
                 } else if param == "2pp" {
                     let c = plan_config(&space, &vol, &frame, *budget, sb)?;
                     let layout = Slab2ppLayout::new(&space, c)?;
                     let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
                     bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    format!(
-                        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-                        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
-                    )
+                    Some(super::field::summary_2pp(&c))
                 } else {
                     let grid = if param == "dpp" {
                         DirGrid::Spherical
@@ -330,17 +326,11 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     let layout = DppLayout::new(&space, c)?;
                     let baker = GpuBaker::<DppLayout>::new(dev, sampling)?;
                     bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    format!(
-                        "directions {:.3} deg, positions {:.3} mm",
-                        c.dir_step_deg, c.pos_step_mm
-                    )
+                    Some(super::field::summary_dpp(&c))
                 };
                 let s = FieldSession::open_on(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
-                let config = if reused {
-                    format!("reused, config {}", s.layout_attributes["config"])
-                } else {
-                    config
-                };
+                let config = baked
+                    .unwrap_or_else(|| format!("reused, config {}", s.layout_attributes["config"]));
                 let note = format!(
                     "{} gantry {:.0}: {} samples, {config}, {:.0} s",
                     m.label(),

@@ -236,6 +236,22 @@ pub fn plan(a: PlanArgs) -> Result<()> {
     Ok(())
 }
 
+/// A 2PP configuration as the reports write it: plane positions and steps.
+pub fn summary_2pp(c: &Slab2ppConfig) -> String {
+    format!(
+        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
+    )
+}
+
+/// A DPP configuration as the experiments write it: directional and positional steps.
+pub fn summary_dpp(c: &DppConfig) -> String {
+    format!(
+        "directions {:.3} deg, positions {:.3} mm",
+        c.dir_step_deg, c.pos_step_mm
+    )
+}
+
 /// The planner's best configuration for `space` and `vol`, printing what it tried.
 pub fn plan_config(
     space: &ProjectionSpace,
