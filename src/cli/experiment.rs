@@ -30,7 +30,8 @@ use lfdrr::lightfield::plan::{ct_z_range_beam, eps1_stats};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::FieldSession;
 use lfdrr::metrics::{compare, Agreement};
-use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::projector::Projector;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
 
 #[derive(Args)]
@@ -334,14 +335,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
     let rm = GpuRaymarcher::new(dev, sampling)?;
     let (cols, rows) = (geo0.detector.cols, geo0.detector.rows);
-    let truth = rm.render(
-        dev,
-        q,
-        &gv,
-        &[FanParams::new(&gv.voxel_from_world, &geo0.ray_fan(&pose0))],
-        [cols, rows],
-        a.step,
-    )?;
+    let truth = super::raymarch(&ctx, &rm, &gv, a.step).project(&geo0, &[pose0])?;
     let baker2 = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
     let baker_dpp = GpuBaker::<DppLayout>::new(dev, sampling)?;
     let renderers = Renderers::default();
