@@ -129,12 +129,8 @@ struct Row {
     method: String,
     params: String,
     device: String,
-    ms: f64,
-    batch_ms: Option<f64>,
     once: String,
-    vs_rm: Option<Agreement>,
-    vs_exact: Agreement,
-    worst_group: String,
+    m: Measured,
 }
 
 /// The references every row is judged against, per pose: the exact renderer's and the
@@ -150,7 +146,8 @@ struct Measured {
     ms: f64,
     /// ms per DRR of all poses in one call, when asked.
     batch_ms: Option<f64>,
-    vs_rm: Agreement,
+    /// Against the ray-march reference (none in the exact renderer's own row).
+    vs_rm: Option<Agreement>,
     vs_exact: Agreement,
     /// The pose group of the worst CC against the ray-march.
     worst_group: String,
@@ -190,7 +187,7 @@ fn measure(
     Ok(Measured {
         ms: median(&ms),
         batch_ms,
-        vs_rm: summarize(&vs_rm),
+        vs_rm: Some(summarize(&vs_rm)),
         vs_exact: summarize(&vs_ex),
         worst_group: worst.1.to_string(),
     })
@@ -275,16 +272,18 @@ pub fn run(a: BenchArgs) -> Result<()> {
         method: exact.name(),
         params: "-".into(),
         device: cpu_threads(),
-        ms: median(&exact_ms),
-        batch_ms: None,
         once: format!("load {load_s:.1} s, density {:.0} ms", exact_prep * 1e3),
-        vs_rm: None,
-        vs_exact: Agreement {
-            cc: 1.0,
-            rel_l2: 0.0,
-            max_abs: 0.0,
+        m: Measured {
+            ms: median(&exact_ms),
+            batch_ms: None,
+            vs_rm: None,
+            vs_exact: Agreement {
+                cc: 1.0,
+                rel_l2: 0.0,
+                max_abs: 0.0,
+            },
+            worst_group: "-".into(),
         },
-        worst_group: "-".into(),
     }];
 
     let t = Instant::now();
@@ -343,20 +342,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 ),
                 params: format!("h = {step} vox"),
                 device: ctx.info.name.clone(),
-                ms: m.ms,
-                batch_ms: None,
                 once: format!(
                     "device {device_ms:.0} ms, pipeline {pipe_ms:.0} ms, upload {upload_ms:.0} ms, \
                      occupied blocks {:.0}%",
                     gv.occupied_fraction * 100.0
                 ),
-                vs_rm: Some(m.vs_rm),
-                vs_exact: m.vs_exact,
-                worst_group: m.worst_group,
+                m,
             };
             eprintln!(
                 "  {} {}: {:.1} ms, CC vs exact {:.6}",
-                row.method, row.params, row.ms, row.vs_exact.cc
+                row.method, row.params, row.m.ms, row.m.vs_exact.cc
             );
             table.push(row);
         }
@@ -501,20 +496,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
                         method,
                         params: params.clone(),
                         device,
-                        ms: m.ms,
-                        batch_ms: m.batch_ms,
                         once,
-                        vs_rm: Some(m.vs_rm),
-                        vs_exact: m.vs_exact,
-                        worst_group: m.worst_group,
+                        m,
                     };
                     eprintln!(
                         "  {} {}: {:.2} ms, CC vs ray-march {:.6} (worst: {})",
                         row.method,
                         row.params,
-                        row.ms,
-                        row.vs_rm.map(|v| v.cc).unwrap_or(0.0),
-                        row.worst_group
+                        row.m.ms,
+                        row.m.vs_rm.map(|v| v.cc).unwrap_or(0.0),
+                        row.m.worst_group
                     );
                     table.push(row);
                 }
@@ -572,29 +563,30 @@ pub fn run(a: BenchArgs) -> Result<()> {
         md,
         "|---|---|---|---:|---:|---:|---|---:|---:|---:|---:|---|"
     )?;
-    let exact_med = table[0].ms;
+    let exact_med = table[0].m.ms;
     let mut csv =
         String::from("method,params,device,ms,cc_vs_exact,rel_l2_vs_exact,cc_vs_raymarch\n");
     for r in &table {
+        let m = &r.m;
         writeln!(
             md,
             "| {} | {} | {} | {:.2} | {} | {:.1}x | {} | {} | {:.6} | {:.2e} | {:.3} | {} |",
             r.method,
             r.params,
             r.device,
-            r.ms,
-            r.batch_ms
+            m.ms,
+            m.batch_ms
                 .map(|b| format!("{b:.2}"))
                 .unwrap_or_else(|| "-".into()),
-            exact_med / r.ms,
+            exact_med / m.ms,
             r.once,
-            r.vs_rm
+            m.vs_rm
                 .map(|v| format!("{:.6}", v.cc))
                 .unwrap_or_else(|| "-".into()),
-            r.vs_exact.cc,
-            r.vs_exact.rel_l2,
-            r.vs_exact.max_abs,
-            r.worst_group
+            m.vs_exact.cc,
+            m.vs_exact.rel_l2,
+            m.vs_exact.max_abs,
+            m.worst_group
         )?;
         writeln!(
             csv,
@@ -602,10 +594,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
             r.method,
             r.params,
             r.device,
-            r.ms,
-            r.vs_exact.cc,
-            r.vs_exact.rel_l2,
-            r.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
+            m.ms,
+            m.vs_exact.cc,
+            m.vs_exact.rel_l2,
+            m.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
         )?;
     }
     super::write_report(&a.out, &md, &a.csv, &csv)?;
