@@ -258,12 +258,10 @@ pub fn run(a: RegisterArgs) -> Result<()> {
 
     // Geometry of each view.
     let mut geos: Vec<BeamGeometry> = Vec::new();
-    let mut metas = Vec::new();
     if with_fields {
         for f in &a.light_field {
             let meta = lfdrr::lightfield::field::read_common_meta(f)?;
             geos.push(a.geometry.for_field(&meta)?);
-            metas.push(meta);
         }
     } else {
         let vol = ct.as_ref().expect("checked above");
@@ -396,11 +394,9 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             r.drrs,
             r.seconds,
             if r.converged { "" } else { " (not converged)" },
-            if r.clamped > 0 {
-                format!(", {} poses clamped onto the projection space", r.clamped)
-            } else {
-                String::new()
-            }
+            (r.clamped > 0)
+                .then(|| format!(", {} poses clamped onto the projection space", r.clamped))
+                .unwrap_or_default()
         );
     })?;
     let file = reg::ResultFile {
