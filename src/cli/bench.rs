@@ -361,9 +361,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
     // quantize to f16/u16, upload, render every pose.
     if !budgets.is_empty() || !dpp_budgets.is_empty() {
         for (_, p) in &poses {
-            if let Err(v) = space.check_pose(p) {
-                anyhow::bail!("bench pose outside the space: {v}");
-            }
+            space
+                .check_pose(p)
+                .map_err(|v| anyhow::anyhow!("bench pose outside the space: {v}"))?;
         }
         let baker = GpuBaker::<Slab2ppLayout>::new(dev, ref_sampling)?;
         let baker_dpp = GpuBaker::<DppLayout>::new(dev, ref_sampling)?;

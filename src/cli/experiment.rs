@@ -519,13 +519,10 @@ impl FrameRun<'_> {
 /// Whether `path` holds a finished field of `vol`, baked in `frame`, of `samples` samples (a
 /// rerun reuses it).
 fn field_matches(path: &Path, vol: &Volume, frame: &Frame, samples: u64) -> bool {
-    match AnyField::open(path, Some(vol)) {
-        Ok(f) => {
-            let m = f.common();
-            m.frame == *frame && m.total_samples == samples
-        }
-        Err(_) => false,
-    }
+    AnyField::open(path, Some(vol)).is_ok_and(|f| {
+        let m = f.common();
+        m.frame == *frame && m.total_samples == samples
+    })
 }
 
 /// Everything the report describes.

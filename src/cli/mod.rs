@@ -337,9 +337,7 @@ impl GeometryArgs {
                 meta.frame.isocenter_mm,
                 meta.space.d_si_mm
             );
-            return Ok(meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid)?);
-        }
-        if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
+        } else if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
             return self.build_with(
                 DVec3::from_array(meta.frame.isocenter_mm),
                 meta.frame.gantry_deg,
