@@ -56,11 +56,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out_dir)
         .with_context(|| format!("creating {}", a.out_dir.display()))?;
     let phantom = Phantom::thorax();
-    let dims = [
-        (320.0 / a.voxel).round() as usize,
-        (224.0 / a.voxel).round() as usize,
-        (256.0 / a.voxel).round() as usize,
-    ];
+    let dims = [320.0, 224.0, 256.0].map(|mm: f64| (mm / a.voxel).round() as usize);
     let t = Instant::now();
     let vol = phantom.voxelize(dims, [a.voxel; 3], 2)?;
     println!(
@@ -79,19 +75,14 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
 
     // Analytic truth: the phantom frame is the CT frame (axis-aligned, centred at 0).
-    let analytic: Vec<f32> = poses
-        .iter()
-        .flat_map(|p| {
-            let fan = geo.ray_fan(p);
-            let mut img = vec![0.0f32; fan.len()];
-            for (i, v) in img.iter_mut().enumerate() {
-                let (r, c) = ((i / cols) as f64, (i % cols) as f64);
-                let pix = fan.pixel_mm(r, c);
-                *v = phantom.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32;
-            }
-            img
-        })
-        .collect();
+    let mut analytic: Vec<f32> = Vec::new();
+    for p in &poses {
+        let fan = geo.ray_fan(p);
+        analytic.extend((0..fan.len()).map(|i| {
+            let pix = fan.pixel_mm((i / cols) as f64, (i % cols) as f64);
+            phantom.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32
+        }));
+    }
 
     // The light field: plan and bake it on the GPU.
     let ctx = super::gpu()?;
