@@ -97,11 +97,9 @@ impl Row {
         let submit = sum(&|d| Some(d.submit_s));
         let wait = sum(&|d| d.wait_s);
         let gpu = sum(&|d| d.gpu_s);
-        let host = if self.dispatches.is_empty() {
-            None
-        } else {
-            Some(self.wall_ms - setup.unwrap_or(0.0) - submit.unwrap_or(0.0) - wait.unwrap_or(0.0))
-        };
+        // `ms` writes "-" for a row without dispatches.
+        let host =
+            self.wall_ms - setup.unwrap_or(0.0) - submit.unwrap_or(0.0) - wait.unwrap_or(0.0);
         format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.3} |",
             self.stage,
@@ -111,7 +109,7 @@ impl Row {
             ms(submit),
             ms(gpu),
             ms(wait),
-            ms(host),
+            ms(Some(host)),
             self.wall_ms,
             self.wall_ms / self.per.max(1) as f64
         )
