@@ -486,9 +486,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
                             .map(|f| format!(" ({:.0}% of a classic slab)", 100.0 * f))
                             .unwrap_or_default(),
                     );
-                    let saturated = (sat > 0)
-                        .then(|| format!(", {sat} u16 saturated"))
-                        .unwrap_or_default();
+                    let saturated = if sat > 0 {
+                        format!(", {sat} u16 saturated")
+                    } else {
+                        String::new()
+                    };
                     let once = format!("{cost}, {held}, {setup} {upload_ms:.0} ms{saturated}");
                     let row = Row {
                         method,

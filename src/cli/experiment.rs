@@ -462,16 +462,19 @@ struct FrameRun<'a> {
     stem: String,
 }
 
+/// A layout in every frame: its samples, its mean eps1 deviation (mm), the images, their
+/// agreement with the truth, and the bake seconds.
+type InFrames = (u64, f64, Vec<Vec<f32>>, Vec<Agreement>, f64);
+
 impl FrameRun<'_> {
     /// Bakes the layout of `config` in every frame (reusing a finished field of it), renders
-    /// the patient pose from each; returns its samples, its mean eps1 deviation (mm), the
-    /// images, their agreement with the truth, and the bake seconds.
+    /// the patient pose from each.
     fn render_in_frames<L: Layout>(
         &self,
         baker: &GpuBaker<L>,
         config: L::Config,
         budget: u64,
-    ) -> Result<(u64, f64, Vec<Vec<f32>>, Vec<Agreement>, f64)> {
+    ) -> Result<InFrames> {
         let (dev, q) = (self.dev, self.q);
         let eps1 = eps1_stats::<L>(&config, self.space, self.z_range, 20_000, 1).mean_dev_mm;
         let layout = &L::new(self.space, config)?;

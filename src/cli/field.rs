@@ -483,9 +483,11 @@ fn print_bake_report(rep: &BakeReport, out: &Path) {
         rep.samples,
         rep.seconds,
         rep.samples as f64 / rep.seconds.max(1e-9) / 1e6,
-        (rep.saturated > 0)
-            .then(|| format!(", {} u16 samples saturated", rep.saturated))
-            .unwrap_or_default(),
+        if rep.saturated > 0 {
+            format!(", {} u16 samples saturated", rep.saturated)
+        } else {
+            String::new()
+        },
         out.display()
     );
 }

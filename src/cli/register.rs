@@ -394,9 +394,11 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             r.drrs,
             r.seconds,
             if r.converged { "" } else { " (not converged)" },
-            (r.clamped > 0)
-                .then(|| format!(", {} poses clamped onto the projection space", r.clamped))
-                .unwrap_or_default()
+            if r.clamped > 0 {
+                format!(", {} poses clamped onto the projection space", r.clamped)
+            } else {
+                String::new()
+            }
         );
     })?;
     let file = reg::ResultFile {
