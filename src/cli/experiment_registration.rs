@@ -724,17 +724,19 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             groups.push(k);
         }
     }
-    for (m, v, s) in &groups {
-        let g: Vec<&Row> = c
-            .rows
+    // The registrations of one method, view count and start distance.
+    let group = |m: &str, v: usize, s: f64| -> Vec<&Row> {
+        c.rows
             .iter()
-            .filter(|r| &r.method == m && r.views == *v && r.start == *s)
-            .collect();
+            .filter(|r| r.method == m && r.views == v && r.start == s)
+            .collect()
+    };
+    for (m, v, s) in &groups {
+        let g = group(m, *v, *s);
         let mtre: Vec<f64> = g.iter().map(|r| r.mtre).collect();
         let n = g.len();
         let ok1 = g.iter().filter(|r| r.mtre < 1.0).count();
         let ok2 = g.iter().filter(|r| r.mtre < 2.0).count();
-        let secs = mean(&g.iter().map(|r| r.seconds).collect::<Vec<_>>());
         writeln!(
             md,
             "| {m} | {v} | {s} | {n} | {ok1}/{n} | {ok2}/{n} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.1} | {}/{n} |",
@@ -744,7 +746,7 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             mean(&g.iter().map(|r| r.rot_err_deg).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.trans_err_mm).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.drrs as f64).collect::<Vec<_>>()),
-            secs,
+            mean(&g.iter().map(|r| r.seconds).collect::<Vec<_>>()),
             g.iter().filter(|r| r.converged).count()
         )?;
     }
@@ -763,20 +765,13 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         if *m == rm_label {
             continue;
         }
-        let rm: Vec<&Row> = c
-            .rows
-            .iter()
-            .filter(|r| r.method == rm_label && r.views == *v && r.start == *s)
-            .collect();
+        let rm = group(&rm_label, *v, *s);
         if rm.is_empty() {
             continue;
         }
         let ids: Vec<usize> = rm.iter().map(|r| r.target).collect();
-        let me: Vec<&Row> = c
-            .rows
-            .iter()
-            .filter(|r| &r.method == m && r.views == *v && r.start == *s && ids.contains(&r.target))
-            .collect();
+        let mut me = group(m, *v, *s);
+        me.retain(|r| ids.contains(&r.target));
         let (a_med, b_med) = (
             percentile(&me.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),
             percentile(&rm.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),

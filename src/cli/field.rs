@@ -340,14 +340,15 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         a.ct.display(),
         t.elapsed().as_secs_f64()
     );
-    let iso = match &beam {
-        Some(b) => b.isocenter_mm,
-        None => super::isocenter_or(&a.isocenter, vol.center_mm())?,
+    let (gantry_deg, iso) = match &beam {
+        Some(b) => (b.gantry_deg, b.isocenter_mm),
+        None => (
+            a.gantry.unwrap_or(0.0),
+            super::isocenter_or(&a.isocenter, vol.center_mm())?,
+        ),
     };
     let frame = Frame {
-        gantry_deg: beam
-            .as_ref()
-            .map_or(a.gantry.unwrap_or(0.0), |b| b.gantry_deg),
+        gantry_deg,
         isocenter_mm: iso.to_array(),
     };
     let planes_given = [a.z_st, a.z_uv, a.st_step, a.uv_step]
@@ -564,13 +565,10 @@ impl FieldRender {
 
     /// The WEPL images of `poses` (checked by [`FieldRender::open`]), concatenated.
     pub fn render(&self, poses: &[Pose]) -> Result<Vec<f32>> {
-        let (images, _) = self.session.render(
-            &self.ctx.device,
-            &self.ctx.queue,
-            &self.geo,
-            poses,
-            self.fallback,
-        )?;
+        let (dev, q) = (&self.ctx.device, &self.ctx.queue);
+        let (images, _) = self
+            .session
+            .render(dev, q, &self.geo, poses, self.fallback)?;
         Ok(images)
     }
 }

@@ -271,10 +271,7 @@ impl GeometryArgs {
         beam: Option<&PlanBeam>,
         ct: Option<&Path>,
     ) -> Result<Option<lfdrr::clinical::CtRefs>> {
-        let refs = match ct {
-            Some(p) => lfdrr::clinical::ct_refs(p)?,
-            None => None,
-        };
+        let refs = ct.map(lfdrr::clinical::ct_refs).transpose()?.flatten();
         if let Some(b) = beam {
             b.check_ct(refs.as_ref())?;
         }
