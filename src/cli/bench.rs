@@ -194,7 +194,7 @@ fn measure(
 }
 
 /// Worst CC, mean rel L2, max abs over a list.
-fn summarize(ags: &[Agreement]) -> Agreement {
+pub(super) fn summarize(ags: &[Agreement]) -> Agreement {
     Agreement {
         cc: ags.iter().map(|a| a.cc).fold(1.0, f64::min),
         rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len().max(1) as f64,

@@ -227,6 +227,8 @@ struct Outcome {
     samples: u64,
     bytes: u64,
     eps1_dev_mm: f64,
+    /// Over the frames: the worst CC, the mean rel L2.
+    all: Agreement,
     per_frame: Vec<Agreement>,
     spread_mm: f64,
     spread_rel: f64,
@@ -238,16 +240,10 @@ struct Outcome {
 }
 
 impl Outcome {
-    fn worst_cc(&self) -> f64 {
-        self.per_frame.iter().map(|g| g.cc).fold(1.0, f64::min)
-    }
-    fn mean_rel_l2(&self) -> f64 {
-        self.per_frame.iter().map(|g| g.rel_l2).sum::<f64>() / self.per_frame.len() as f64
-    }
     /// How much the error level itself changes with the frame: the standard deviation of the
     /// frames' rel L2 over their mean (orientation bias shows here).
     fn level_variation(&self) -> f64 {
-        let m = self.mean_rel_l2();
+        let m = self.all.rel_l2;
         let var = self
             .per_frame
             .iter()
@@ -400,6 +396,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
             samples,
             bytes: samples * sample_bytes,
             eps1_dev_mm,
+            all: super::bench::summarize(&per_frame),
             per_frame,
             spread_mm,
             spread_rel: spread_mm / truth_rms,
@@ -645,14 +642,14 @@ fn write_report(r: &Report) -> Result<()> {
             o.samples,
             o.bytes as f64 / 1048576.0,
             o.eps1_dev_mm,
-            o.worst_cc(),
-            o.mean_rel_l2(),
+            o.all.cc,
+            o.all.rel_l2,
             100.0 * o.level_variation(),
             o.spread_mm,
             o.spread_rel,
             o.max_std_mm,
             o.bias_rel,
-            o.spread_rel / o.mean_rel_l2(),
+            o.spread_rel / o.all.rel_l2,
             o.bake_s
         )?;
         for (k, (g, off)) in o.per_frame.iter().zip(offsets).enumerate() {
@@ -676,8 +673,8 @@ fn write_report(r: &Report) -> Result<()> {
             "{},{},all,,,,,,{},{},{},{},{},{},{}",
             o.name,
             o.budget,
-            o.worst_cc(),
-            o.mean_rel_l2(),
+            o.all.cc,
+            o.all.rel_l2,
             o.level_variation(),
             o.spread_mm,
             o.spread_rel,
@@ -721,7 +718,7 @@ fn write_report(r: &Report) -> Result<()> {
                 o.name,
                 o.spread_mm / two.spread_mm,
                 o.level_variation() / two.level_variation(),
-                o.mean_rel_l2() / two.mean_rel_l2()
+                o.all.rel_l2 / two.all.rel_l2
             )?;
         }
     }

@@ -172,14 +172,17 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
         .collect()
 }
 
+/// `s` as exactly `N` numbers, else `--{name} `{s}`: expected {what}`.
+fn exactly<const N: usize>(name: &'static str, s: &str, what: &str) -> Result<[f64; N]> {
+    let v = numbers(name, s)?;
+    v.try_into()
+        .map_err(|_| anyhow::anyhow!("--{name} `{s}`: expected {what}"))
+}
+
 /// `--isocenter X,Y,Z` (LPS mm), or `default_iso` where it was not given.
 fn isocenter_or(isocenter: &Option<String>, default_iso: DVec3) -> Result<DVec3> {
     Ok(match isocenter {
-        Some(s) => {
-            let v = numbers("isocenter", s)?;
-            anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-            DVec3::new(v[0], v[1], v[2])
-        }
+        Some(s) => DVec3::from_array(exactly("isocenter", s, "X,Y,Z mm (LPS)")?),
         None => default_iso,
     })
 }
@@ -215,11 +218,7 @@ impl GeometryArgs {
             })?,
         };
         let offset = match &self.principal_offset {
-            Some(o) => {
-                let v = numbers("principal-offset", o)?;
-                anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
-                [v[0], v[1]]
-            }
+            Some(o) => exactly("principal-offset", o, "X,Y mm")?,
             None => [0.0; 2],
         };
         Ok(Detector::of_pitch_or_field(

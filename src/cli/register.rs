@@ -352,17 +352,15 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         };
         projectors.push(p);
     }
-    let mut views = Vec::new();
-    for (i, (img, mask)) in xrays.into_iter().zip(masks).enumerate() {
-        views.push(View::new(
-            a.xray[i].display().to_string(),
-            projectors[i].as_ref(),
-            geos[i],
-            img,
-            mask,
-            &geos[0],
-        )?);
-    }
+    let views = xrays
+        .into_iter()
+        .zip(masks)
+        .enumerate()
+        .map(|(i, (img, mask))| {
+            let name = a.xray[i].display().to_string();
+            View::new(name, projectors[i].as_ref(), geos[i], img, mask, &geos[0])
+        })
+        .collect::<lfdrr::Result<Vec<_>>>()?;
     let d = geos[0].detector;
     let mut opts = Options::for_detector(measure, d.cols, d.rows);
     if let Some(l) = &a.levels {
