@@ -65,11 +65,11 @@ struct Row {
 }
 
 impl Row {
+    /// A row of a call's wall time (s) and the dispatches it recorded, for `per` DRRs.
     fn new(
         stage: &str,
         what: String,
-        wall_s: f64,
-        dispatches: Vec<DispatchTiming>,
+        (wall_s, dispatches): (f64, Vec<DispatchTiming>),
         per: usize,
     ) -> Self {
         Row {
@@ -164,8 +164,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "floor",
         "empty dispatch + 1 MiB readback".into(),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -180,8 +179,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "ray-march",
             format!("upload the CT ({})", format.name()),
-            upload_s,
-            Vec::new(),
+            (upload_s, Vec::new()),
             1,
         ));
         for step_vox in [1.0, 0.5] {
@@ -190,8 +188,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             table.push(Row::new(
                 "ray-march",
                 format!("{}, h = {step_vox} vox, {n} DRRs", format.name()),
-                s,
-                d,
+                (s, d),
                 n,
             ));
         }
@@ -234,8 +231,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             rep.blocks_baked,
             rays / s / 1e6
         ),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -259,8 +255,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "light field",
             format!("open {name}"),
-            open_s,
-            Vec::new(),
+            (open_s, Vec::new()),
             1,
         ));
         let (out, s, d) = timed(a.repeat, || {
@@ -269,8 +264,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "light field",
             format!("{name}, {n} DRRs"),
-            s,
-            d,
+            (s, d),
             n,
         ));
         images = out;
@@ -298,8 +292,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             bytes as f64 / 1048576.0,
             bytes as f64 / s / 1e9
         ),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -309,8 +302,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "output",
         format!("line integral of {n} DRRs"),
-        t.elapsed().as_secs_f64(),
-        Vec::new(),
+        (t.elapsed().as_secs_f64(), Vec::new()),
         n,
     ));
     let tmp = a.out.with_extension("profile-tmp.npy");
@@ -326,8 +318,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "output",
         format!("NPY of {n} DRRs written and fsynced"),
-        t.elapsed().as_secs_f64(),
-        Vec::new(),
+        (t.elapsed().as_secs_f64(), Vec::new()),
         n,
     ));
     let _ = std::fs::remove_file(&tmp);
