@@ -290,9 +290,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         .check_pose(&pose0)
         .map_err(|v| anyhow::anyhow!("--pose: {v}"))?;
     let t_all = Instant::now();
-    let full = lfdrr::volume::load(&a.ct)?;
-    let vol = downsample(&full, a.downsample)?;
-    drop(full);
+    let vol = downsample(&lfdrr::volume::load(&a.ct)?, a.downsample)?;
     eprintln!(
         "view dependence: {} at {:?} voxels of {:?} mm",
         a.ct.display(),
