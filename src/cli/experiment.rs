@@ -346,6 +346,19 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         ..Default::default()
     };
 
+    let run = FrameRun {
+        a: &a,
+        dev,
+        q,
+        gv: &gv,
+        vol: &vol,
+        space: &space,
+        z_range,
+        opts: &opts,
+        frames: &frames,
+        truth: &truth,
+        renderers: &renderers,
+    };
     let mut outcomes = Vec::new();
     let kinds = [
         ("2PP", None),
@@ -356,52 +369,16 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         .iter()
         .flat_map(|b| kinds.iter().map(move |k| (*b, *k)))
     {
-        let run = FrameRun {
-            dev,
-            q,
-            gv: &gv,
-            vol: &vol,
-            space: &space,
-            z_range,
-            opts: &opts,
-            frames: &frames,
-            truth: &truth,
-            renderers: &renderers,
-            work_dir: &a.work_dir,
-            stem: format!("{}-{}KiB", name.to_lowercase(), budget >> 10),
-        };
         // Planned once, in the first frame; the same layout serves every frame.
-        let (config, (samples, eps1_dev_mm, images, per_frame, bake_s)) = match grid {
+        outcomes.push(match grid {
             None => {
                 let c = plan_config(&space, &vol, &frame0, budget, sample_bytes)?;
-                (summary_2pp(&c), run.render_in_frames(&baker2, c, budget)?)
+                run.outcome(name, budget, summary_2pp(&c), &baker2, c)?
             }
             Some(g) => {
                 let c = plan_config_dpp(&space, &vol, &frame0, g, budget, sample_bytes)?;
-                (
-                    summary_dpp(&c),
-                    run.render_in_frames(&baker_dpp, c, budget)?,
-                )
+                run.outcome(name, budget, summary_dpp(&c), &baker_dpp, c)?
             }
-        };
-        let (spread_mm, bias_mm, max_std_mm, std_map) = spread_of(&images, &truth);
-        let truth_rms =
-            (truth.iter().map(|t| (*t as f64).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
-        outcomes.push(Outcome {
-            name,
-            budget,
-            config,
-            samples,
-            bytes: samples * sample_bytes,
-            eps1_dev_mm,
-            all: super::bench::summarize(&per_frame),
-            per_frame,
-            spread_mm,
-            spread_rel: spread_mm / truth_rms,
-            max_std_mm,
-            bias_rel: bias_mm / truth_rms,
-            bake_s,
-            std_map,
         });
     }
     // The reference and each parameterization's per-pixel spread, for the plot.
@@ -419,17 +396,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
          each budget",
         npy.display()
     );
-    write_report(&Report {
-        a: &a,
-        vol: &vol,
-        space: &space,
-        geo0: &geo0,
-        pose0: &pose0,
-        offsets: &offsets,
-        frames: &frames,
-        outcomes: &outcomes,
-        adapter: &adapter,
-    })?;
+    run.write_report(&geo0, &pose0, &offsets, &outcomes, &adapter)?;
     eprintln!(
         "wrote {} and {} in {:.0} s",
         a.out.display(),
@@ -439,8 +406,9 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     Ok(())
 }
 
-/// What rendering one layout in every frame needs.
+/// What the experiment's renders in every frame and its report share.
 struct FrameRun<'a> {
+    a: &'a ViewDependenceArgs,
     dev: &'a wgpu::Device,
     q: &'a wgpu::Queue,
     gv: &'a GpuVolume,
@@ -452,31 +420,28 @@ struct FrameRun<'a> {
     frames: &'a [(BeamGeometry, Pose)],
     truth: &'a [f32],
     renderers: &'a Renderers,
-    work_dir: &'a Path,
-    /// File stem of this layout's fields (`{stem}-{frame}.zarr`).
-    stem: String,
 }
 
-/// A layout in every frame: its samples, its mean eps1 deviation (mm), the images, their
-/// agreement with the truth, and the bake seconds.
-type InFrames = (u64, f64, Vec<Vec<f32>>, Vec<Agreement>, f64);
-
 impl FrameRun<'_> {
-    /// Bakes the layout of `config` in every frame (reusing a finished field of it), renders
-    /// the patient pose from each.
-    fn render_in_frames<L: Layout>(
+    /// Bakes the layout of `config` (parameterization `name`, described by `summary`) in every
+    /// frame (reusing a finished field of it), renders the patient pose from each, and judges
+    /// the images against the truth.
+    fn outcome<L: Layout>(
         &self,
+        name: &'static str,
+        budget: u64,
+        summary: String,
         baker: &GpuBaker<L>,
         config: L::Config,
-        budget: u64,
-    ) -> Result<InFrames> {
+    ) -> Result<Outcome> {
         let (dev, q) = (self.dev, self.q);
+        // File stem of this layout's fields (`{stem}-{frame}.zarr`).
+        let stem = format!("{}-{}KiB", name.to_lowercase(), budget >> 10);
         let eps1 = eps1_stats::<L>(&config, self.space, self.z_range, 20_000, 1).mean_dev_mm;
         let layout = &L::new(self.space, config)?;
         let samples = layout.total_samples();
         eprintln!(
-            "  {} at {} MiB: {samples} samples",
-            self.stem,
+            "  {stem} at {} MiB: {samples} samples",
             budget as f64 / 1048576.0
         );
         let mut images = Vec::new();
@@ -484,7 +449,7 @@ impl FrameRun<'_> {
         let mut bake_s = 0.0;
         for (k, (geo, pose)) in self.frames.iter().enumerate() {
             let frame = Frame::of(geo);
-            let path = self.work_dir.join(format!("{}-{k}.zarr", self.stem));
+            let path = self.a.work_dir.join(format!("{stem}-{k}.zarr"));
             if !field_matches(&path, self.vol, &frame, samples) {
                 let rep = bake(
                     dev,
@@ -510,7 +475,211 @@ impl FrameRun<'_> {
             per_frame.push(ag);
             images.push(img);
         }
-        Ok((samples, eps1, images, per_frame, bake_s))
+        let truth = self.truth;
+        let (spread_mm, bias_mm, max_std_mm, std_map) = spread_of(&images, truth);
+        let truth_rms =
+            (truth.iter().map(|t| (*t as f64).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+        Ok(Outcome {
+            name,
+            budget,
+            config: summary,
+            samples,
+            bytes: samples * self.opts.sample_type.bytes() as u64,
+            eps1_dev_mm: eps1,
+            all: super::bench::summarize(&per_frame),
+            per_frame,
+            spread_mm,
+            spread_rel: spread_mm / truth_rms,
+            max_std_mm,
+            bias_rel: bias_mm / truth_rms,
+            bake_s,
+            std_map,
+        })
+    }
+
+    /// Writes the report: the Markdown table (printed too) and the CSV.
+    fn write_report(
+        &self,
+        geo0: &BeamGeometry,
+        pose0: &Pose,
+        offsets: &[FrameOffset],
+        outcomes: &[Outcome],
+        adapter: &str,
+    ) -> Result<()> {
+        let (a, vol, space, frames) = (self.a, self.vol, self.space, self.frames);
+        let mut md = String::new();
+        writeln!(md, "# View dependence of light-field DRRs (thesis §6.3)\n")?;
+        writeln!(
+            md,
+            "Generated by `lfdrr experiment view-dependence --ct {} --downsample {} --space {} --budgets {} \
+             --sample {} --pixels {} --pose {} --shift-mm {} --rotate-deg {}`.\n",
+            a.ct.display(),
+            a.downsample,
+            a.space,
+            a.budgets,
+            a.sample,
+            a.pixels,
+            a.pose,
+            a.shift_mm,
+            a.rotate_deg
+        )?;
+        writeln!(
+            md,
+            "- CT: `{}`, water-equivalent density averaged over {d}x{d} in-plane blocks: {:?} voxels of {:?} mm",
+            a.ct.display(),
+            vol.dims,
+            vol.spacing_mm,
+            d = a.downsample
+        )?;
+        writeln!(
+            md,
+            "- projection space `{}` (fd {:?} mm, d_si {} mm, pd {:?} mm, tau {} deg); detector {}x{} px \
+             over the field, SID {} mm",
+            a.space,
+            space.field_mm,
+            space.d_si_mm,
+            space.pd_max_mm,
+            space.tau_deg,
+            geo0.detector.cols,
+            geo0.detector.rows,
+            geo0.sid_mm
+        )?;
+        writeln!(
+            md,
+            "- patient pose `{}` in the first frame (gantry {} deg, isocenter {:?} mm LPS). Each \
+             other frame moves the light-field frame; its render pose is the same patient pose seen \
+             from that frame, so every field is asked for the same rays in the CT (checked to 1e-6 mm)",
+            pose_text(pose0),
+            geo0.gantry_deg,
+            geo0.isocenter_mm
+                .to_array()
+                .map(|v| (v * 100.0).round() / 100.0)
+        )?;
+        writeln!(
+            md,
+            "- every field: a budget of {} (each) as {}, planned once in the first frame (2PP: plane positions and \
+             steps; DPP: directional against positional step, each minimising eps1), baked with the \
+             ray-march (r32float, h = {} vox); the reference is that ray-march at the first frame",
+            a.budgets, a.sample, a.step
+        )?;
+        writeln!(
+            md,
+            "- machine: {}; GPU adapter: {adapter}\n",
+            super::machine_line()
+        )?;
+        writeln!(
+            md,
+            "error-level variation = standard deviation of the frames' rel L2 over their mean (how \
+             much the error itself depends on the frame: orientation bias). spread = per-pixel \
+             standard deviation across the {} frames, RMS over pixels; relative = over the RMS of \
+             the reference DRR (so comparable with rel L2). bias = the frames' mean DRR minus the \
+             reference, RMS, relative. spread / error = the view-dependent share of the error.\n",
+            frames.len()
+        )?;
+        writeln!(
+            md,
+            "| parameterization | budget | configuration | samples | MiB | eps1 mean dev (mm) | CC vs ray-march (worst frame) | rel L2 vs ray-march (mean) | error-level variation | spread (mm) | spread (relative) | max per-pixel std (mm) | bias (relative) | spread / error | bake s |"
+        )?;
+        writeln!(
+            md,
+            "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        )?;
+        let mut csv = String::from(
+            "parameterization,budget_bytes,frame,iso_offset_x_mm,iso_offset_y_mm,iso_offset_z_mm,gantry_offset_deg,\
+             render_pose,cc_vs_raymarch,rel_l2_vs_raymarch,level_variation,spread_mm,spread_rel,bias_rel,samples\n",
+        );
+        for o in outcomes {
+            writeln!(
+                md,
+                "| {} | {} MiB | {} | {} | {:.1} | {:.4} | {:.6} | {:.3e} | {:.2}% | {:.4} | {:.3e} | {:.3} | {:.3e} | {:.2} | {:.0} |",
+                o.name,
+                o.budget as f64 / 1048576.0,
+                o.config,
+                o.samples,
+                o.bytes as f64 / 1048576.0,
+                o.eps1_dev_mm,
+                o.all.cc,
+                o.all.rel_l2,
+                100.0 * o.level_variation(),
+                o.spread_mm,
+                o.spread_rel,
+                o.max_std_mm,
+                o.bias_rel,
+                o.spread_rel / o.all.rel_l2,
+                o.bake_s
+            )?;
+            for (k, (g, off)) in o.per_frame.iter().zip(offsets).enumerate() {
+                writeln!(
+                    csv,
+                    "{},{},{k},{},{},{},{},\"{}\",{},{},,,,,{}",
+                    o.name,
+                    o.budget,
+                    off.iso_mm.x,
+                    off.iso_mm.y,
+                    off.iso_mm.z,
+                    off.gantry_deg,
+                    pose_text(&frames[k].1),
+                    g.cc,
+                    g.rel_l2,
+                    o.samples
+                )?;
+            }
+            writeln!(
+                csv,
+                "{},{},all,,,,,,{},{},{},{},{},{},{}",
+                o.name,
+                o.budget,
+                o.all.cc,
+                o.all.rel_l2,
+                o.level_variation(),
+                o.spread_mm,
+                o.spread_rel,
+                o.bias_rel,
+                o.samples
+            )?;
+        }
+        writeln!(md, "\nPer frame (rel L2 vs the ray-march):\n")?;
+        write!(
+            md,
+            "| frame | isocenter offset (mm, LPS) | gantry offset (deg) | render pose |"
+        )?;
+        for o in outcomes {
+            write!(md, " {} {} MiB |", o.name, o.budget as f64 / 1048576.0)?;
+        }
+        writeln!(md)?;
+        writeln!(md, "|---:|---|---:|---|{}", "---:|".repeat(outcomes.len()))?;
+        for (k, off) in offsets.iter().enumerate() {
+            write!(
+                md,
+                "| {k} | {:?} | {} | `{}` |",
+                off.iso_mm.to_array().map(|v| (v * 1000.0).round() / 1000.0),
+                off.gantry_deg,
+                pose_text(&frames[k].1)
+            )?;
+            for o in outcomes {
+                write!(md, " {:.3e} |", o.per_frame[k].rel_l2)?;
+            }
+            writeln!(md)?;
+        }
+        writeln!(md)?;
+        for two in outcomes.iter().filter(|o| o.name == "2PP") {
+            for o in outcomes
+                .iter()
+                .filter(|o| o.budget == two.budget && o.name != "2PP")
+            {
+                writeln!(
+                    md,
+                    "- {} MiB, {} / 2PP: spread {:.2}, error-level variation {:.2}, mean error {:.2}",
+                    o.budget as f64 / 1048576.0,
+                    o.name,
+                    o.spread_mm / two.spread_mm,
+                    o.level_variation() / two.level_variation(),
+                    o.all.rel_l2 / two.all.rel_l2
+                )?;
+            }
+        }
+        super::write_report(&a.out, &md, &a.csv, &csv)?;
+        Ok(())
     }
 }
 
@@ -521,205 +690,4 @@ fn field_matches(path: &Path, vol: &Volume, frame: &Frame, samples: u64) -> bool
         let m = f.common();
         m.frame == *frame && m.total_samples == samples
     })
-}
-
-/// Everything the report describes.
-#[derive(Clone, Copy)]
-struct Report<'a> {
-    a: &'a ViewDependenceArgs,
-    vol: &'a Volume,
-    space: &'a ProjectionSpace,
-    geo0: &'a BeamGeometry,
-    pose0: &'a Pose,
-    offsets: &'a [FrameOffset],
-    frames: &'a [(BeamGeometry, Pose)],
-    outcomes: &'a [Outcome],
-    adapter: &'a str,
-}
-
-fn write_report(r: &Report) -> Result<()> {
-    let Report {
-        a,
-        vol,
-        space,
-        geo0,
-        pose0,
-        offsets,
-        frames,
-        outcomes,
-        adapter,
-    } = *r;
-    let mut md = String::new();
-    writeln!(md, "# View dependence of light-field DRRs (thesis §6.3)\n")?;
-    writeln!(
-        md,
-        "Generated by `lfdrr experiment view-dependence --ct {} --downsample {} --space {} --budgets {} \
-         --sample {} --pixels {} --pose {} --shift-mm {} --rotate-deg {}`.\n",
-        a.ct.display(),
-        a.downsample,
-        a.space,
-        a.budgets,
-        a.sample,
-        a.pixels,
-        a.pose,
-        a.shift_mm,
-        a.rotate_deg
-    )?;
-    writeln!(
-        md,
-        "- CT: `{}`, water-equivalent density averaged over {d}x{d} in-plane blocks: {:?} voxels of {:?} mm",
-        a.ct.display(),
-        vol.dims,
-        vol.spacing_mm,
-        d = a.downsample
-    )?;
-    writeln!(
-        md,
-        "- projection space `{}` (fd {:?} mm, d_si {} mm, pd {:?} mm, tau {} deg); detector {}x{} px \
-         over the field, SID {} mm",
-        a.space,
-        space.field_mm,
-        space.d_si_mm,
-        space.pd_max_mm,
-        space.tau_deg,
-        geo0.detector.cols,
-        geo0.detector.rows,
-        geo0.sid_mm
-    )?;
-    writeln!(
-        md,
-        "- patient pose `{}` in the first frame (gantry {} deg, isocenter {:?} mm LPS). Each \
-         other frame moves the light-field frame; its render pose is the same patient pose seen \
-         from that frame, so every field is asked for the same rays in the CT (checked to 1e-6 mm)",
-        pose_text(pose0),
-        geo0.gantry_deg,
-        geo0.isocenter_mm
-            .to_array()
-            .map(|v| (v * 100.0).round() / 100.0)
-    )?;
-    writeln!(
-        md,
-        "- every field: a budget of {} (each) as {}, planned once in the first frame (2PP: plane positions and \
-         steps; DPP: directional against positional step, each minimising eps1), baked with the \
-         ray-march (r32float, h = {} vox); the reference is that ray-march at the first frame",
-        a.budgets, a.sample, a.step
-    )?;
-    writeln!(
-        md,
-        "- machine: {}; GPU adapter: {adapter}\n",
-        super::machine_line()
-    )?;
-    writeln!(
-        md,
-        "error-level variation = standard deviation of the frames' rel L2 over their mean (how \
-         much the error itself depends on the frame: orientation bias). spread = per-pixel \
-         standard deviation across the {} frames, RMS over pixels; relative = over the RMS of \
-         the reference DRR (so comparable with rel L2). bias = the frames' mean DRR minus the \
-         reference, RMS, relative. spread / error = the view-dependent share of the error.\n",
-        frames.len()
-    )?;
-    writeln!(
-        md,
-        "| parameterization | budget | configuration | samples | MiB | eps1 mean dev (mm) | CC vs ray-march (worst frame) | rel L2 vs ray-march (mean) | error-level variation | spread (mm) | spread (relative) | max per-pixel std (mm) | bias (relative) | spread / error | bake s |"
-    )?;
-    writeln!(
-        md,
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
-    )?;
-    let mut csv = String::from(
-        "parameterization,budget_bytes,frame,iso_offset_x_mm,iso_offset_y_mm,iso_offset_z_mm,gantry_offset_deg,\
-         render_pose,cc_vs_raymarch,rel_l2_vs_raymarch,level_variation,spread_mm,spread_rel,bias_rel,samples\n",
-    );
-    for o in outcomes {
-        writeln!(
-            md,
-            "| {} | {} MiB | {} | {} | {:.1} | {:.4} | {:.6} | {:.3e} | {:.2}% | {:.4} | {:.3e} | {:.3} | {:.3e} | {:.2} | {:.0} |",
-            o.name,
-            o.budget as f64 / 1048576.0,
-            o.config,
-            o.samples,
-            o.bytes as f64 / 1048576.0,
-            o.eps1_dev_mm,
-            o.all.cc,
-            o.all.rel_l2,
-            100.0 * o.level_variation(),
-            o.spread_mm,
-            o.spread_rel,
-            o.max_std_mm,
-            o.bias_rel,
-            o.spread_rel / o.all.rel_l2,
-            o.bake_s
-        )?;
-        for (k, (g, off)) in o.per_frame.iter().zip(offsets).enumerate() {
-            writeln!(
-                csv,
-                "{},{},{k},{},{},{},{},\"{}\",{},{},,,,,{}",
-                o.name,
-                o.budget,
-                off.iso_mm.x,
-                off.iso_mm.y,
-                off.iso_mm.z,
-                off.gantry_deg,
-                pose_text(&frames[k].1),
-                g.cc,
-                g.rel_l2,
-                o.samples
-            )?;
-        }
-        writeln!(
-            csv,
-            "{},{},all,,,,,,{},{},{},{},{},{},{}",
-            o.name,
-            o.budget,
-            o.all.cc,
-            o.all.rel_l2,
-            o.level_variation(),
-            o.spread_mm,
-            o.spread_rel,
-            o.bias_rel,
-            o.samples
-        )?;
-    }
-    writeln!(md, "\nPer frame (rel L2 vs the ray-march):\n")?;
-    write!(
-        md,
-        "| frame | isocenter offset (mm, LPS) | gantry offset (deg) | render pose |"
-    )?;
-    for o in outcomes {
-        write!(md, " {} {} MiB |", o.name, o.budget as f64 / 1048576.0)?;
-    }
-    writeln!(md)?;
-    writeln!(md, "|---:|---|---:|---|{}", "---:|".repeat(outcomes.len()))?;
-    for (k, off) in offsets.iter().enumerate() {
-        write!(
-            md,
-            "| {k} | {:?} | {} | `{}` |",
-            off.iso_mm.to_array().map(|v| (v * 1000.0).round() / 1000.0),
-            off.gantry_deg,
-            pose_text(&frames[k].1)
-        )?;
-        for o in outcomes {
-            write!(md, " {:.3e} |", o.per_frame[k].rel_l2)?;
-        }
-        writeln!(md)?;
-    }
-    writeln!(md)?;
-    for two in outcomes.iter().filter(|o| o.name == "2PP") {
-        for o in outcomes
-            .iter()
-            .filter(|o| o.budget == two.budget && o.name != "2PP")
-        {
-            writeln!(
-                md,
-                "- {} MiB, {} / 2PP: spread {:.2}, error-level variation {:.2}, mean error {:.2}",
-                o.budget as f64 / 1048576.0,
-                o.name,
-                o.spread_mm / two.spread_mm,
-                o.level_variation() / two.level_variation(),
-                o.all.rel_l2 / two.all.rel_l2
-            )?;
-        }
-    }
-    super::write_report(&a.out, &md, &a.csv, &csv)?;
-    Ok(())
 }
