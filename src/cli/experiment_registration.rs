@@ -28,7 +28,6 @@ use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
-use lfdrr::lightfield::store::SampleType;
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
 use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
 use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
@@ -222,23 +221,6 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-/// A machine line for the report: CPU model and cores.
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
-}
-
 /// Local maxima of `profile` (interior points above both neighbours) within `|x| <= 5`.
 fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
     (1..profile.len().saturating_sub(1))
@@ -255,25 +237,10 @@ fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
 pub fn run(a: RegistrationArgs) -> Result<()> {
     let t_all = Instant::now();
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
-    let methods: Vec<Method> = a
-        .methods
-        .split(',')
-        .map(|s| Method::parse(s.trim()))
-        .collect::<Result<_>>()?;
-    let starts: Vec<f64> = a
-        .starts
-        .split(',')
-        .map(|s| s.trim().parse::<f64>().context("--starts"))
-        .collect::<Result<_>>()?;
-    let view_counts: Vec<usize> = a
-        .views
-        .split(',')
-        .map(|s| s.trim().parse::<usize>().context("--views"))
-        .collect::<Result<_>>()?;
+    let sample_type = super::field::sample_type(&a.sample)?;
+    let methods = super::list(&a.methods, Method::parse)?;
+    let starts = super::list(&a.starts, |s| s.parse::<f64>().context("--starts"))?;
+    let view_counts = super::list(&a.views, |s| s.parse::<usize>().context("--views"))?;
     anyhow::ensure!(
         view_counts.iter().all(|&v| v == 1 || v == 2),
         "--views: 1 or 2"
@@ -335,24 +302,20 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     geo.gantry_deg
                 ));
                 let t = Instant::now();
-                let reused = AnyField::open(&path, Some(&vol))
-                    .map(|f| {
-                        f.common().frame == frame && f.common().sample_type == sample_type.name()
-                    })
-                    .unwrap_or(false);
+                let reused = AnyField::open(&path, Some(&vol)).is_ok_and(|f| {
+                    f.common().frame == frame && f.common().sample_type == sample_type.name()
+                });
                 let ct = BakeCt::new(&vol, &gv, &frame);
                 let sb = sample_type.bytes() as u64;
-                let config = if reused {
-                    "reused".to_string()
+                // The configuration baked here (a reused field's is read from it below).
+                let baked = if reused {
+                    None
                 } else if param == "2pp" {
                     let c = plan_config(&space, &vol, &frame, *budget, sb)?;
                     let layout = Slab2ppLayout::new(&space, c)?;
                     let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
                     bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    format!(
-                        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-                        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
-                    )
+                    Some(super::field::summary_2pp(&c))
                 } else {
                     let grid = if param == "dpp" {
                         DirGrid::Spherical
@@ -363,17 +326,11 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     let layout = DppLayout::new(&space, c)?;
                     let baker = GpuBaker::<DppLayout>::new(dev, sampling)?;
                     bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    format!(
-                        "directions {:.3} deg, positions {:.3} mm",
-                        c.dir_step_deg, c.pos_step_mm
-                    )
+                    Some(super::field::summary_dpp(&c))
                 };
                 let s = FieldSession::open(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
-                let config = if reused {
-                    format!("reused, config {}", s.layout_attributes["config"])
-                } else {
-                    config
-                };
+                let config = baked
+                    .unwrap_or_else(|| format!("reused, config {}", s.layout_attributes["config"]));
                 let note = format!(
                     "{} gantry {:.0}: {} samples, {config}, {:.0} s",
                     m.label(),
@@ -457,21 +414,12 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
 
     let points = mtre_points(100.0);
     let mut rows: Vec<Row> = Vec::new();
-    let raymarchers: Vec<Raymarch> = geos
-        .iter()
-        .map(|_| Raymarch {
-            device: dev,
-            queue: q,
-            march: &march,
-            volume: &gv,
-            step_vox: a.step,
-        })
-        .collect();
+    let raymarch = super::raymarch(&ctx, &march, &gv, a.step);
     for (mi, m) in methods.iter().enumerate() {
         let projectors: Vec<Box<dyn Projector + '_>> = match m {
-            Method::Raymarch => raymarchers
+            Method::Raymarch => geos
                 .iter()
-                .map(|r| Box::new(Raymarch { ..*r }) as Box<dyn Projector>)
+                .map(|_| Box::new(Raymarch { ..raymarch }) as Box<dyn Projector>)
                 .collect(),
             Method::Field { .. } => sessions[mi]
                 .iter()
@@ -500,10 +448,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     let init = start_of[ti][si];
                     let options = Options::for_detector(measure, a.pixels, a.pixels);
                     let out = reg::register(Some(gpu), &views, init, &options, &mut |_| {})?;
-                    let got = Pose::new(
-                        [out.pose[0], out.pose[1], out.pose[2]],
-                        [out.pose[3], out.pose[4], out.pose[5]],
-                    );
+                    let got = super::pose_of(out.pose);
                     let row = Row {
                         method: m.label(),
                         views: nv,
@@ -544,7 +489,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             .collect::<lfdrr::Result<_>>()?;
         for (mi, m) in methods.iter().enumerate() {
             let p: Box<dyn Projector> = match m {
-                Method::Raymarch => Box::new(Raymarch { ..raymarchers[0] }),
+                Method::Raymarch => Box::new(Raymarch { ..raymarch }),
                 Method::Field { .. } => Box::new(sessions[mi][0].projector(dev, q)),
             };
             let t = Instant::now();
@@ -554,7 +499,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     .map(|&x| {
                         let mut v = [0.0; 6];
                         v[dof] = x;
-                        Pose::new([v[0], v[1], v[2]], [v[3], v[4], v[5]])
+                        super::pose_of(v)
                     })
                     .collect();
                 let inside: Vec<usize> = (0..poses.len())
@@ -690,7 +635,12 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
          Everything below was measured side by side in that one run.\n",
         c.seconds
     )?;
-    writeln!(md, "- Machine: {}; adapter: {}", machine(), c.adapter)?;
+    writeln!(
+        md,
+        "- Machine: {}; adapter: {}",
+        super::machine_line(),
+        c.adapter
+    )?;
     writeln!(
         md,
         "- Light fields rendered by the {} (`--lf-device {}`), their DRRs scored where they are \
@@ -774,17 +724,19 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             groups.push(k);
         }
     }
-    for (m, v, s) in &groups {
-        let g: Vec<&Row> = c
-            .rows
+    // The registrations of one method, view count and start distance.
+    let group = |m: &str, v: usize, s: f64| -> Vec<&Row> {
+        c.rows
             .iter()
-            .filter(|r| &r.method == m && r.views == *v && r.start == *s)
-            .collect();
+            .filter(|r| r.method == m && r.views == v && r.start == s)
+            .collect()
+    };
+    for (m, v, s) in &groups {
+        let g = group(m, *v, *s);
         let mtre: Vec<f64> = g.iter().map(|r| r.mtre).collect();
         let n = g.len();
         let ok1 = g.iter().filter(|r| r.mtre < 1.0).count();
         let ok2 = g.iter().filter(|r| r.mtre < 2.0).count();
-        let secs = mean(&g.iter().map(|r| r.seconds).collect::<Vec<_>>());
         writeln!(
             md,
             "| {m} | {v} | {s} | {n} | {ok1}/{n} | {ok2}/{n} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.1} | {}/{n} |",
@@ -794,7 +746,7 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             mean(&g.iter().map(|r| r.rot_err_deg).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.trans_err_mm).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.drrs as f64).collect::<Vec<_>>()),
-            secs,
+            mean(&g.iter().map(|r| r.seconds).collect::<Vec<_>>()),
             g.iter().filter(|r| r.converged).count()
         )?;
     }
@@ -813,20 +765,13 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         if *m == rm_label {
             continue;
         }
-        let rm: Vec<&Row> = c
-            .rows
-            .iter()
-            .filter(|r| r.method == rm_label && r.views == *v && r.start == *s)
-            .collect();
+        let rm = group(&rm_label, *v, *s);
         if rm.is_empty() {
             continue;
         }
         let ids: Vec<usize> = rm.iter().map(|r| r.target).collect();
-        let me: Vec<&Row> = c
-            .rows
-            .iter()
-            .filter(|r| &r.method == m && r.views == *v && r.start == *s && ids.contains(&r.target))
-            .collect();
+        let mut me = group(m, *v, *s);
+        me.retain(|r| ids.contains(&r.target));
         let (a_med, b_med) = (
             percentile(&me.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),
             percentile(&rm.iter().map(|r| r.mtre).collect::<Vec<_>>(), 0.5),

@@ -47,9 +47,11 @@ pub fn space(a: SpaceArgs) -> Result<()> {
     Ok(())
 }
 
-/// Parses `512MiB`, `1GiB`, `300MB`, `1000000` into bytes (the library's parser).
-pub fn parse_bytes(s: &str) -> Result<u64> {
-    Ok(lfdrr::lightfield::plan::parse_bytes(s)?)
+pub use lfdrr::lightfield::plan::parse_bytes;
+
+/// The sample type `--sample` names.
+pub fn sample_type(s: &str) -> Result<SampleType> {
+    s.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))
 }
 
 /// A light-field parameterization.
@@ -116,7 +118,7 @@ pub struct BakeArgs {
     /// Ray-march step of the baker, voxels, or `auto`: half the lattice's finest step in mm,
     /// as voxels along the field's rays, within 0.5..=2 voxels (`bake::auto_step_vox`; 0.5 on
     /// coarse CTs, up to 4x fewer samples on fine ones at the same error: docs/performance.md).
-    #[arg(long, default_value = "auto", value_parser = parse_bake_step)]
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<BakeStep>())]
     step: BakeStep,
     /// Texel format of the CT texture the baker samples: r16float or r32float [default:
     /// r16float (`bake::BAKE_TEXELS`): a third less bake time, the field's error unchanged;
@@ -186,10 +188,7 @@ pub struct PlanArgs {
 /// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
 pub fn plan(a: PlanArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sb = sample_type(&a.sample)?.bytes() as u64;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let vol = lfdrr::volume::load(&a.ct)?;
     let frame = Frame {
@@ -203,14 +202,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
             ..DppPlanOptions::default()
         };
         let t = Instant::now();
-        let cands = plan_dpp(
-            &space,
-            grid,
-            z_range,
-            budget,
-            sample_type.bytes() as u64,
-            &opts,
-        )?;
+        let cands = plan_dpp(&space, grid, z_range, budget, sb, &opts)?;
         println!(
             "CT z-range [{:.1}, {:.1}] mm (beam frame, from the isocenter; the plane P is at 0)",
             z_range[0], z_range[1]
@@ -230,7 +222,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
         ..PlanOptions::default()
     };
     let t = Instant::now();
-    let cands = plan_2pp(&space, z_range, budget, sample_type.bytes() as u64, &opts)?;
+    let cands = plan_2pp(&space, z_range, budget, sb, &opts)?;
     println!("{}", format_candidates(&cands, z_range, a.show));
     println!(
         "{} candidates in {:.1} s; best: z_st {:+.1} mm, z_uv {:+.1} mm (beam frame, from the isocenter), st {:.3} mm, uv {:.3} mm",
@@ -242,6 +234,22 @@ pub fn plan(a: PlanArgs) -> Result<()> {
         cands[0].config.uv_step_mm
     );
     Ok(())
+}
+
+/// A 2PP configuration as the reports write it: plane positions and steps.
+pub fn summary_2pp(c: &Slab2ppConfig) -> String {
+    format!(
+        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
+        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
+    )
+}
+
+/// A DPP configuration as the experiments write it: directional and positional steps.
+pub fn summary_dpp(c: &DppConfig) -> String {
+    format!(
+        "directions {:.3} deg, positions {:.3} mm",
+        c.dir_step_deg, c.pos_step_mm
+    )
 }
 
 /// The planner's best configuration for `space` and `vol`, printing what it tried.
@@ -300,10 +308,8 @@ pub fn plan_config_dpp(
 
 pub fn bake(a: BakeArgs) -> Result<()> {
     let mut space = ProjectionSpace::load(&a.space)?;
-    let sample_type: SampleType = a
-        .sample
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--sample: {e}"))?;
+    let sample_type = sample_type(&a.sample)?;
+    let sb = sample_type.bytes() as u64;
     let budget = parse_bytes(&a.budget).context("--budget")?;
     let beam = match (&a.plan, &a.beam) {
         (Some(plan), Some(beam)) => {
@@ -334,19 +340,15 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         a.ct.display(),
         t.elapsed().as_secs_f64()
     );
-    let iso = match (&a.isocenter, &beam) {
-        (_, Some(b)) => b.isocenter_mm,
-        (Some(s), None) => {
-            let v = super::numbers("isocenter", s)?;
-            anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-            glam::DVec3::new(v[0], v[1], v[2])
-        }
-        (None, None) => vol.center_mm(),
+    let (gantry_deg, iso) = match &beam {
+        Some(b) => (b.gantry_deg, b.isocenter_mm),
+        None => (
+            a.gantry.unwrap_or(0.0),
+            super::isocenter_or(&a.isocenter, vol.center_mm())?,
+        ),
     };
     let frame = Frame {
-        gantry_deg: beam
-            .as_ref()
-            .map_or(a.gantry.unwrap_or(0.0), |b| b.gantry_deg),
+        gantry_deg,
         isocenter_mm: iso.to_array(),
     };
     let planes_given = [a.z_st, a.z_uv, a.st_step, a.uv_step]
@@ -369,15 +371,12 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                         uv_step_mm,
                     }
                 }
-                (None, None, None, None) => {
-                    plan_config(&space, &vol, &frame, budget, sample_type.bytes() as u64)?
-                }
+                (None, None, None, None) => plan_config(&space, &vol, &frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
                 ),
             };
             let layout = Slab2ppLayout::new(&space, config)?;
-            let bytes = layout.total_samples * sample_type.bytes() as u64;
             println!(
                 "2PP layout: planes z_st {:.1} mm, z_uv {:.1} mm; steps st {:.3} mm, uv {:.3} mm; {}x{} st samples; \
                  {} samples ({:.1} MiB as {}), {:.1}% of a classic slab",
@@ -388,7 +387,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 layout.st_count[0],
                 layout.st_count[1],
                 layout.total_samples,
-                bytes as f64 / 1048576.0,
+                (layout.total_samples * sb) as f64 / 1048576.0,
                 sample_type.name(),
                 100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
             );
@@ -405,14 +404,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                     dir_step_deg,
                     pos_step_mm,
                 },
-                (None, None) => plan_config_dpp(
-                    &space,
-                    &vol,
-                    &frame,
-                    grid,
-                    budget,
-                    sample_type.bytes() as u64,
-                )?,
+                (None, None) => plan_config_dpp(&space, &vol, &frame, grid, budget, sb)?,
                 _ => anyhow::bail!(
                     "give both --dir-step and --pos-step, or neither (the planner chooses)"
                 ),
@@ -428,16 +420,12 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 layout.dir_count[1],
                 layout.patch_area_ratio(),
                 layout.total_samples,
-                (layout.total_samples * sample_type.bytes() as u64) as f64 / 1048576.0,
+                (layout.total_samples * sb) as f64 / 1048576.0,
                 sample_type.name()
             );
             bake_layout(&a, &vol, &frame, &layout, sample_type)
         }
     }
-}
-
-fn parse_bake_step(s: &str) -> std::result::Result<BakeStep, String> {
-    s.parse()
 }
 
 /// Bakes a planned layout of any parameterization.
@@ -577,13 +565,10 @@ impl FieldRender {
 
     /// The WEPL images of `poses` (checked by [`FieldRender::open`]), concatenated.
     pub fn render(&self, poses: &[Pose]) -> Result<Vec<f32>> {
-        let (images, _) = self.session.render(
-            &self.ctx.device,
-            &self.ctx.queue,
-            &self.geo,
-            poses,
-            self.fallback,
-        )?;
+        let (dev, q) = (&self.ctx.device, &self.ctx.queue);
+        let (images, _) = self
+            .session
+            .render(dev, q, &self.geo, poses, self.fallback)?;
         Ok(images)
     }
 }

@@ -10,7 +10,6 @@ mod register;
 mod render;
 mod serve;
 
-use lfdrr::render::raymarch::TexelFormat;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -20,6 +19,8 @@ use glam::DVec3;
 use lfdrr::clinical::plan::PlanBeam;
 use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
 use lfdrr::physics::Quantity;
+use lfdrr::render::projector::Raymarch;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::volume::Volume;
 
 #[derive(Parser)]
@@ -143,6 +144,11 @@ pub struct GeometryArgs {
     plan_read: std::sync::OnceLock<PlanBeam>,
 }
 
+/// The comma-separated items of `s`, each trimmed and parsed by `parse`.
+pub fn list<T, E>(s: &str, parse: impl FnMut(&str) -> Result<T, E>) -> Result<Vec<T>, E> {
+    s.split(',').map(str::trim).map(parse).collect()
+}
+
 /// Parses `A[,B]` into two numbers (B = A when absent).
 fn pair(name: &'static str, s: &str) -> Result<[f64; 2]> {
     let v = numbers(name, s)?;
@@ -164,6 +170,21 @@ fn numbers(name: &'static str, s: &str) -> Result<Vec<f64>> {
             Ok(v)
         })
         .collect()
+}
+
+/// `s` as exactly `N` numbers, else `--{name} `{s}`: expected {what}`.
+fn exactly<const N: usize>(name: &'static str, s: &str, what: &str) -> Result<[f64; N]> {
+    let v = numbers(name, s)?;
+    v.try_into()
+        .map_err(|_| anyhow::anyhow!("--{name} `{s}`: expected {what}"))
+}
+
+/// `--isocenter X,Y,Z` (LPS mm), or `default_iso` where it was not given.
+fn isocenter_or(isocenter: &Option<String>, default_iso: DVec3) -> Result<DVec3> {
+    Ok(match isocenter {
+        Some(s) => DVec3::from_array(exactly("isocenter", s, "X,Y,Z mm (LPS)")?),
+        None => default_iso,
+    })
 }
 
 impl GeometryArgs {
@@ -197,11 +218,7 @@ impl GeometryArgs {
             })?,
         };
         let offset = match &self.principal_offset {
-            Some(o) => {
-                let v = numbers("principal-offset", o)?;
-                anyhow::ensure!(v.len() == 2, "--principal-offset `{o}`: expected X,Y mm");
-                [v[0], v[1]]
-            }
+            Some(o) => exactly("principal-offset", o, "X,Y mm")?,
             None => [0.0; 2],
         };
         Ok(Detector::of_pitch_or_field(
@@ -253,10 +270,7 @@ impl GeometryArgs {
         beam: Option<&PlanBeam>,
         ct: Option<&Path>,
     ) -> Result<Option<lfdrr::clinical::CtRefs>> {
-        let refs = match ct {
-            Some(p) => lfdrr::clinical::ct_refs(p)?,
-            None => None,
-        };
+        let refs = ct.map(lfdrr::clinical::ct_refs).transpose()?.flatten();
         if let Some(b) = beam {
             b.check_ct(refs.as_ref())?;
         }
@@ -283,7 +297,7 @@ impl GeometryArgs {
         }
         let sad = self.sad.unwrap_or(default_sad);
         let detector = self.detector(sad)?;
-        let isocenter_mm = self.isocenter_or(default_iso)?;
+        let isocenter_mm = isocenter_or(&self.isocenter, default_iso)?;
         let g = BeamGeometry {
             sad_mm: sad,
             sid_mm: self.sid,
@@ -293,17 +307,6 @@ impl GeometryArgs {
         };
         g.validate()?;
         Ok(g)
-    }
-
-    fn isocenter_or(&self, default_iso: DVec3) -> Result<DVec3> {
-        Ok(match &self.isocenter {
-            Some(s) => {
-                let v = numbers("isocenter", s)?;
-                anyhow::ensure!(v.len() == 3, "--isocenter `{s}`: expected X,Y,Z mm (LPS)");
-                DVec3::new(v[0], v[1], v[2])
-            }
-            None => default_iso,
-        })
     }
 
     /// The geometry of a render of a light field with `meta`: the field's frame and source
@@ -330,9 +333,7 @@ impl GeometryArgs {
                 meta.frame.isocenter_mm,
                 meta.space.d_si_mm
             );
-            return Ok(meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid)?);
-        }
-        if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
+        } else if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
             return self.build_with(
                 DVec3::from_array(meta.frame.isocenter_mm),
                 meta.frame.gantry_deg,
@@ -464,10 +465,60 @@ pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<
     }
 }
 
+/// The pose of `[rx, ry, rz, tx, ty, tz]` (deg, mm), as [`Pose::to_array`] writes it.
+pub fn pose_of(p: [f64; 6]) -> Pose {
+    Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]])
+}
+
 /// Creates the GPU context, logging the adapter.
 pub fn gpu() -> Result<lfdrr::gpu::GpuContext> {
-    let ctx = lfdrr::gpu::GpuContext::new_headless()?;
-    Ok(ctx)
+    Ok(lfdrr::gpu::GpuContext::new_headless()?)
+}
+
+/// The ray-march of `volume` by `march` on `ctx`'s device, at most `step_vox` voxels a step.
+pub fn raymarch<'a>(
+    ctx: &'a lfdrr::gpu::GpuContext,
+    march: &'a GpuRaymarcher,
+    volume: &'a GpuVolume,
+    step_vox: f32,
+) -> Raymarch<'a> {
+    Raymarch {
+        device: &ctx.device,
+        queue: &ctx.queue,
+        march,
+        volume,
+        step_vox,
+    }
+}
+
+/// Writes a report's Markdown `md` to `out` and its `csv` to `csv_path` (creating their
+/// folders), then prints the Markdown.
+pub fn write_report(out: &Path, md: &str, csv_path: &Path, csv: &str) -> Result<()> {
+    for p in [out, csv_path] {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+    }
+    lfdrr::output::write_atomic(out, md.as_bytes())?;
+    lfdrr::output::write_atomic(csv_path, csv.as_bytes())?;
+    print!("{md}");
+    Ok(())
+}
+
+/// The machine, for a report's header: CPU model and cores.
+pub fn machine_line() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores")
 }
 
 /// Dispatches a parsed command line.

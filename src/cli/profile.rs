@@ -21,7 +21,7 @@ use lfdrr::lightfield::layout::{Layout, Slab2ppLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::physics::Quantity;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 
 #[derive(Args)]
@@ -65,11 +65,11 @@ struct Row {
 }
 
 impl Row {
+    /// A row of a call's wall time (s) and the dispatches it recorded, for `per` DRRs.
     fn new(
         stage: &str,
         what: String,
-        wall_s: f64,
-        dispatches: Vec<DispatchTiming>,
+        (wall_s, dispatches): (f64, Vec<DispatchTiming>),
         per: usize,
     ) -> Self {
         Row {
@@ -97,11 +97,9 @@ impl Row {
         let submit = sum(&|d| Some(d.submit_s));
         let wait = sum(&|d| d.wait_s);
         let gpu = sum(&|d| d.gpu_s);
-        let host = if self.dispatches.is_empty() {
-            None
-        } else {
-            Some(self.wall_ms - setup.unwrap_or(0.0) - submit.unwrap_or(0.0) - wait.unwrap_or(0.0))
-        };
+        // `ms` writes "-" for a row without dispatches.
+        let host =
+            self.wall_ms - setup.unwrap_or(0.0) - submit.unwrap_or(0.0) - wait.unwrap_or(0.0);
         format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.3} |",
             self.stage,
@@ -111,7 +109,7 @@ impl Row {
             ms(submit),
             ms(gpu),
             ms(wait),
-            ms(host),
+            ms(Some(host)),
             self.wall_ms,
             self.wall_ms / self.per.max(1) as f64
         )
@@ -166,8 +164,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "floor",
         "empty dispatch + 1 MiB readback".into(),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -182,24 +179,16 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "ray-march",
             format!("upload the CT ({})", format.name()),
-            upload_s,
-            Vec::new(),
+            (upload_s, Vec::new()),
             1,
         ));
         for step_vox in [1.0, 0.5] {
-            let rm = Raymarch {
-                device: dev,
-                queue: q,
-                march: &march,
-                volume: &volume,
-                step_vox,
-            };
+            let rm = super::raymarch(&ctx, &march, &volume, step_vox);
             let (_, s, d) = timed(a.repeat, || Ok(rm.project(&geo, &poses)?))?;
             table.push(Row::new(
                 "ray-march",
                 format!("{}, h = {step_vox} vox, {n} DRRs", format.name()),
-                s,
-                d,
+                (s, d),
                 n,
             ));
         }
@@ -242,8 +231,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             rep.blocks_baked,
             rays / s / 1e6
         ),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -267,8 +255,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "light field",
             format!("open {name}"),
-            open_s,
-            Vec::new(),
+            (open_s, Vec::new()),
             1,
         ));
         let (out, s, d) = timed(a.repeat, || {
@@ -277,8 +264,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         table.push(Row::new(
             "light field",
             format!("{name}, {n} DRRs"),
-            s,
-            d,
+            (s, d),
             n,
         ));
         images = out;
@@ -306,8 +292,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             bytes as f64 / 1048576.0,
             bytes as f64 / s / 1e9
         ),
-        s,
-        d,
+        (s, d),
         1,
     ));
 
@@ -317,8 +302,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "output",
         format!("line integral of {n} DRRs"),
-        t.elapsed().as_secs_f64(),
-        Vec::new(),
+        (t.elapsed().as_secs_f64(), Vec::new()),
         n,
     ));
     let tmp = a.out.with_extension("profile-tmp.npy");
@@ -334,8 +318,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     table.push(Row::new(
         "output",
         format!("NPY of {n} DRRs written and fsynced"),
-        t.elapsed().as_secs_f64(),
-        Vec::new(),
+        (t.elapsed().as_secs_f64(), Vec::new()),
         n,
     ));
     let _ = std::fs::remove_file(&tmp);
@@ -355,7 +338,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         a.bake_budget,
         a.light_field.as_ref().map_or(String::new(), |p| format!(" --lf {}", p.display())),
         env!("CARGO_PKG_VERSION"),
-        super::bench::machine_line(),
+        super::machine_line(),
         ctx.adapter_line(),
         a.space,
         fgeo.detector.cols,

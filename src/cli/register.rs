@@ -17,7 +17,7 @@ use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, STEP_DEFAULT_VOX};
 use lfdrr::volume::Volume;
 
@@ -194,11 +194,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             XrayQuantity::LineIntegral
         }
     };
-    let step: Vec<f64> = a
-        .initial_step
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<std::result::Result<_, _>>()
+    let step = super::list(&a.initial_step, str::parse::<f64>)
         .ok()
         .filter(|v: &Vec<f64>| v.len() == 2)
         .with_context(|| format!("--initial-step `{}`: expected DEG,MM", a.initial_step))?;
@@ -262,12 +258,10 @@ pub fn run(a: RegisterArgs) -> Result<()> {
 
     // Geometry of each view.
     let mut geos: Vec<BeamGeometry> = Vec::new();
-    let mut metas = Vec::new();
     if with_fields {
         for f in &a.light_field {
             let meta = lfdrr::lightfield::field::read_common_meta(f)?;
             geos.push(a.geometry.for_field(&meta)?);
-            metas.push(meta);
         }
     } else {
         let vol = ct.as_ref().expect("checked above");
@@ -350,13 +344,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             RegisterMethod::Raymarch => {
                 let c = ctx.as_ref().expect("a GPU for the ray-march");
                 let (march, volume) = march.as_ref().expect("uploaded above");
-                Box::new(Raymarch {
-                    device: &c.device,
-                    queue: &c.queue,
-                    march,
-                    volume,
-                    step_vox: a.step,
-                })
+                Box::new(super::raymarch(c, march, volume, a.step))
             }
             RegisterMethod::Exact => {
                 Box::new(ExactRenderer::new(ct.as_ref().expect("checked above")))
@@ -364,17 +352,15 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         };
         projectors.push(p);
     }
-    let mut views = Vec::new();
-    for (i, (img, mask)) in xrays.into_iter().zip(masks).enumerate() {
-        views.push(View::new(
-            a.xray[i].display().to_string(),
-            projectors[i].as_ref(),
-            geos[i],
-            img,
-            mask,
-            &geos[0],
-        )?);
-    }
+    let views = xrays
+        .into_iter()
+        .zip(masks)
+        .enumerate()
+        .map(|(i, (img, mask))| {
+            let name = a.xray[i].display().to_string();
+            View::new(name, projectors[i].as_ref(), geos[i], img, mask, &geos[0])
+        })
+        .collect::<lfdrr::Result<Vec<_>>>()?;
     let d = geos[0].detector;
     let mut opts = Options::for_detector(measure, d.cols, d.rows);
     if let Some(l) = &a.levels {
@@ -383,18 +369,15 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     opts.max_iters = a.max_iters;
     opts.sd_tolerance = a.tolerance;
     opts.initial_step = [step[0], step[1]];
-    let similarity = match &ctx {
-        Some(c) => Some(GpuSimilarity::new(&c.device)?),
-        None => None,
-    };
-    let gpu = match (&ctx, &similarity) {
-        (Some(c), Some(s)) => Some(Gpu {
-            device: &c.device,
-            queue: &c.queue,
-            similarity: s,
-        }),
-        _ => None,
-    };
+    let similarity = ctx
+        .as_ref()
+        .map(|c| GpuSimilarity::new(&c.device))
+        .transpose()?;
+    let gpu = ctx.as_ref().zip(similarity.as_ref()).map(|(c, s)| Gpu {
+        device: &c.device,
+        queue: &c.queue,
+        similarity: s,
+    });
     let n_levels = opts.levels.len();
     let mut li = 0;
     let outcome = reg::register(gpu, &views, init, &opts, &mut |r| {
@@ -455,10 +438,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
 /// Renders each view at the result and writes the checkerboards side by side (same rows) or
 /// one under the other.
 fn write_overlay(path: &Path, views: &[View], outcome: &Outcome) -> Result<()> {
-    let pose = Pose::new(
-        [outcome.pose[0], outcome.pose[1], outcome.pose[2]],
-        [outcome.pose[3], outcome.pose[4], outcome.pose[5]],
-    );
+    let pose = super::pose_of(outcome.pose);
     let mut tiles = Vec::new();
     for v in views {
         let p = reg::pose_in_view(&pose, &v.view_from_reference);
