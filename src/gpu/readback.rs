@@ -118,6 +118,10 @@ fn map_with_limit<T>(
         submission_index: None,
         timeout: Some(limit),
     }) {
+        // A wait that ended past the deadline is a timeout even when the work finished: the
+        // limit bounds the wait, whatever the device's speed (with a limit of 1 us, every
+        // readback times out on any device, as `tests/service.rs` relies on).
+        Ok(_) if Instant::now() >= deadline => return Err(timed_out()),
         Ok(_) => {}
         Err(wgpu::PollError::Timeout) => return Err(timed_out()),
         Err(e) => return Err(Error::Gpu(format!("poll failed: {e}"))),
