@@ -77,9 +77,9 @@ impl Candidate<Slab2ppConfig> {
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlanOptions {
     /// Random valid rays per eps1 estimate, the same rays for every candidate. The estimate's
-    /// noise is [`Eps1Stats::sem_mm2`], ~0.3% of the mean at 20000 rays: the best candidates of
-    /// the reference space lie closer together than that, so their order among themselves is
-    /// noise (the landscape is flat near the optimum).
+    /// noise is [`Eps1Stats::sem_mm2`](super::Eps1Stats::sem_mm2), ~0.3% of the mean at 20000
+    /// rays: the best candidates of the reference space lie closer together than that, so their
+    /// order among themselves is noise (the landscape is flat near the optimum).
     pub n_rays: usize,
     pub seed: u64,
     /// `uv_step / st_step` ratios tried.
