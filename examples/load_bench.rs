@@ -55,22 +55,6 @@ struct Args {
     out: std::path::PathBuf,
 }
 
-/// `cpu model, N cores` (as `lfdrr bench` names the machine).
-fn machine_line() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
-}
-
 /// The 1, 5 and 15 minute load averages: a software adapter (llvmpipe) renders on the CPU
 /// cores that the clients and any other job share, so the table says how busy they were.
 fn loadavg() -> String {
@@ -378,7 +362,7 @@ fn main() -> Result<()> {
         } else {
             format!("`lfdrr serve` at {url}")
         },
-        machine_line(),
+        lfdrr::gpu::context::machine_line(),
         health["adapter"].as_str().unwrap_or("?"),
         info["parameterization"].as_str().unwrap_or("?"),
         info["samples"],

@@ -108,18 +108,10 @@ fn main() -> Result<()> {
          of {}, every case in one run.\n",
         a.evaluations, a.repeats
     )?;
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_default();
     writeln!(
         md,
-        "Machine: {cpu}, {} cores; adapter: {}\n",
-        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "Machine: {}; adapter: {}\n",
+        lfdrr::gpu::context::machine_line(),
         ctx.adapter_line()
     )?;
     writeln!(

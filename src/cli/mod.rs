@@ -505,21 +505,7 @@ pub fn write_report(out: &Path, md: &str, csv_path: &Path, csv: &str) -> Result<
     Ok(())
 }
 
-/// The machine, for a report's header: CPU model and cores.
-pub fn machine_line() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
-}
+pub use lfdrr::gpu::context::machine_line;
 
 /// Dispatches a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {

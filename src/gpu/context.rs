@@ -164,6 +164,23 @@ impl GpuContext {
     }
 }
 
+/// The machine, for a report's header next to [`GpuContext::adapter_line`]: CPU model and
+/// cores (`AMD EPYC 7B13, 2 cores`).
+pub fn machine_line() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores")
+}
+
 /// Runs `f` inside a validation error scope and turns a captured error into [`Error::Gpu`].
 pub fn with_validation<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result<T> {
     let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
