@@ -298,6 +298,19 @@ fn drr_body(p: &Pose, extra: &str) -> String {
 }
 
 /// The geometry the service builds for the test detector.
+/// The field at `path` on the GPU renderer of `ctx` (with `ct`: for the fallback).
+fn gpu_session(ctx: &GpuContext, path: &Path, ct: Option<&Volume>) -> FieldSession {
+    FieldSession::open(
+        &ctx.device,
+        &ctx.queue,
+        path,
+        ct,
+        &Renderers::default(),
+        DeviceChoice::Gpu,
+    )
+    .unwrap()
+}
+
 fn geo_64() -> BeamGeometry {
     let (path, _) = field();
     let meta = lfdrr::lightfield::field::read_common_meta(path).unwrap();
@@ -338,15 +351,7 @@ fn every_endpoint_answers_and_images_match_a_direct_render() {
     let srv = Server::start(&ctx, false, ServiceConfig::default());
     let a = agent();
     let (path, _) = field();
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )
-    .unwrap();
+    let session = gpu_session(&ctx, path, None);
     let geo = geo_64();
 
     let h = get(&a, &srv.url("/healthz"));
@@ -874,15 +879,7 @@ fn fallback_raymarches_outside_poses_when_the_ct_is_loaded() {
     let srv = Server::start(&ctx, true, ServiceConfig::default());
     let a = agent();
     let (path, vol) = field();
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        Some(vol),
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )
-    .unwrap();
+    let session = gpu_session(&ctx, path, Some(vol));
     let geo = geo_64();
     let fj = get(&a, &srv.url("/v1/fields")).json();
     assert_eq!(fj["fields"][0]["has_ct"], true);
@@ -947,15 +944,7 @@ fn concurrent_clients_get_the_direct_render_bits() {
     let ctx = gpu();
     let srv = Server::start(&ctx, false, ServiceConfig::default());
     let (path, _) = field();
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )
-    .unwrap();
+    let session = gpu_session(&ctx, path, None);
     let geo = geo_64();
     const CLIENTS: usize = 6;
     const PER: usize = 8;
@@ -1026,15 +1015,7 @@ fn a_full_queue_answers_503_with_retry_after() {
         Some(path.display().to_string().as_str()),
         "--expose-paths shows them"
     );
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )
-    .unwrap();
+    let session = gpu_session(&ctx, path, None);
     let geo = geo_64();
     let pose = Pose::new([1.0, 0.0, -1.0], [3.0, 2.0, 1.0]);
     let (want, _) = direct(
@@ -1123,15 +1104,7 @@ fn shutdown_finishes_in_flight_requests() {
     let ctx = gpu();
     let srv = Server::start(&ctx, false, ServiceConfig::default());
     let (path, _) = field();
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )
-    .unwrap();
+    let session = gpu_session(&ctx, path, None);
     let poses = random_poses(16, 99);
     let mut geo = geo_64();
     geo.detector = Detector::from_field(256, 256, [200.0, 200.0], 1000.0, 1600.0).unwrap();
@@ -1458,15 +1431,7 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
             "{name}: service npy differs from `lfdrr render --lf`"
         );
         // And both equal the session's own render, with finite, positive path lengths.
-        let session = FieldSession::open(
-            &ctx.device,
-            &ctx.queue,
-            path,
-            None,
-            &Renderers::default(),
-            DeviceChoice::Gpu,
-        )
-        .unwrap();
+        let session = gpu_session(&ctx, path, None);
         let (img, _) = direct(
             &session,
             &ctx,
