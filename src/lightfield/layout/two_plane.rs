@@ -12,7 +12,7 @@
 //! twins of `shaders/bake_2pp.wgsl` and `shaders/render_2pp.wgsl` (`impl Layout`).
 
 use bytemuck::{Pod, Zeroable};
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{
@@ -21,7 +21,6 @@ use super::{
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Aabb, Line, ProjectionSpace};
-use crate::lightfield::plan::two_plane::lattice_line;
 use crate::lightfield::samples::SampleData;
 
 /// Where the planes sit and how finely they are sampled.
@@ -61,6 +60,16 @@ pub struct SlabCoords {
     pub st: [f64; 2],
     /// Fractional global uv lattice index.
     pub uv: [f64; 2],
+}
+
+/// The beam-frame line through lattice point `st` on `z_st` and `uv` on `z_uv` (mm).
+pub fn lattice_line(config: &Slab2ppConfig, st: [f64; 2], uv: [f64; 2]) -> Line {
+    let p = DVec3::new(st[0], st[1], config.z_st_mm);
+    let q = DVec3::new(uv[0], uv[1], config.z_uv_mm);
+    Line {
+        origin: p,
+        dir: q - p,
+    }
 }
 
 /// One axis (s/u or t/v) of a layout. Every window is separable: its u interval depends on the

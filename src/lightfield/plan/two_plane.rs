@@ -11,13 +11,13 @@
 //!
 //! Ratios are `uv_step / st_step` throughout.
 
-use glam::DVec3;
-
 use super::{
     check_inputs, check_ratios, integrate_norm_linear, search, table_footer, Candidate, Search, MIB,
 };
 use crate::error::{Error, Result};
 use crate::geometry::space::{Line, ProjectionSpace};
+/// The layout's line through two lattice points, which the planner measures against.
+pub use crate::lightfield::layout::two_plane::lattice_line;
 use crate::lightfield::layout::{Slab2ppConfig, Slab2ppLayout, SpaceBounds};
 
 /// eps1 of a line whose residuals (ideal minus stored crossing, mm) are `d_st` at the st-plane
@@ -201,12 +201,25 @@ pub fn format_candidates(
          centre, + toward the source; ratio = uv step / st step\n",
         z_range[0], z_range[1], centre
     );
-    // The column names and units, right-aligned to the widths of the rows below.
-    s.push_str(concat!(
-        "rank    st mm    uv mm  sep mm  st step  uv step ratio      samples      MiB",
-        "  eps1 mean   eps1 p99  dev mean   dev p99\n",
-        "                                     mm       mm                            ",
-        "        mm²        mm²        mm        mm\n",
+    s.push_str(&format!(
+        "{:>4} {:>8} {:>8} {:>7} {:>8} {:>8} {:>5} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
+        "rank",
+        "st mm",
+        "uv mm",
+        "sep mm",
+        "st step",
+        "uv step",
+        "ratio",
+        "samples",
+        "MiB",
+        "eps1 mean",
+        "eps1 p99",
+        "dev mean",
+        "dev p99"
+    ));
+    s.push_str(&format!(
+        "{:>4} {:>8} {:>8} {:>7} {:>8} {:>8} {:>5} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
+        "", "", "", "", "mm", "mm", "", "", "", "mm²", "mm²", "mm", "mm"
     ));
     for (i, c) in candidates.iter().take(max_rows).enumerate() {
         let cf = &c.config;
@@ -229,14 +242,4 @@ pub fn format_candidates(
     }
     s.push_str(&table_footer(candidates, max_rows));
     s
-}
-
-/// The beam-frame line through lattice point `st` on `z_st` and `uv` on `z_uv` (mm).
-pub fn lattice_line(config: &Slab2ppConfig, st: [f64; 2], uv: [f64; 2]) -> Line {
-    let p = DVec3::new(st[0], st[1], config.z_st_mm);
-    let q = DVec3::new(uv[0], uv[1], config.z_uv_mm);
-    Line {
-        origin: p,
-        dir: q - p,
-    }
 }
