@@ -122,12 +122,23 @@ pub fn format_dpp_candidates(candidates: &[DppCandidate], max_rows: usize) -> St
     let mut s = String::from(
         "DPP candidates; ratio = positional step / directional step (mm per degree)\n",
     );
-    // The column names and units, right-aligned to the widths of the rows below.
-    s.push_str(concat!(
-        "rank            grid  dir step  pos step  ratio      samples      MiB",
-        "  eps1 mean   eps1 p99  dev mean   dev p99\n",
-        "                           deg        mm                             ",
-        "        mm²        mm²        mm        mm\n",
+    s.push_str(&format!(
+        "{:>4} {:>15} {:>9} {:>9} {:>6} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
+        "rank",
+        "grid",
+        "dir step",
+        "pos step",
+        "ratio",
+        "samples",
+        "MiB",
+        "eps1 mean",
+        "eps1 p99",
+        "dev mean",
+        "dev p99"
+    ));
+    s.push_str(&format!(
+        "{:>4} {:>15} {:>9} {:>9} {:>6} {:>12} {:>8} {:>10} {:>10} {:>9} {:>9}\n",
+        "", "", "deg", "mm", "", "", "", "mm²", "mm²", "mm", "mm"
     ));
     for (i, c) in candidates.iter().take(max_rows).enumerate() {
         s.push_str(&format!(

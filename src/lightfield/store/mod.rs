@@ -75,7 +75,9 @@ pub fn attributes_digest(attributes: &serde_json::Map<String, Value>) -> String 
                 keys.sort();
                 out.push('{');
                 for (i, k) in keys.into_iter().enumerate() {
-                    out.push_str(if i > 0 { "," } else { "" });
+                    if i > 0 {
+                        out.push(',');
+                    }
                     out.push_str(&Value::String(k.clone()).to_string());
                     out.push(':');
                     canonical(&m[k], out);
@@ -85,7 +87,9 @@ pub fn attributes_digest(attributes: &serde_json::Map<String, Value>) -> String 
             Value::Array(a) => {
                 out.push('[');
                 for (i, x) in a.iter().enumerate() {
-                    out.push_str(if i > 0 { "," } else { "" });
+                    if i > 0 {
+                        out.push(',');
+                    }
                     canonical(x, out);
                 }
                 out.push(']');
