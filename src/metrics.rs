@@ -15,8 +15,12 @@ pub struct Agreement {
 pub fn compare(test: &[f32], reference: &[f32]) -> Agreement {
     assert_eq!(test.len(), reference.len(), "images of different sizes");
     let n = test.len() as f64;
-    let mean = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>() / n;
-    let (mt, mr) = (mean(test), mean(reference));
+    let (mut st, mut sr) = (0.0f64, 0.0f64);
+    for (a, b) in test.iter().zip(reference) {
+        st += *a as f64;
+        sr += *b as f64;
+    }
+    let (mt, mr) = (st / n, sr / n);
     let (mut stt, mut srr, mut str_, mut d2, mut r2, mut mx) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0f64);
     for (a, b) in test.iter().zip(reference) {
         let (a, b) = (*a as f64, *b as f64);

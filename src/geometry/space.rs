@@ -119,8 +119,10 @@ impl ProjectionSpace {
 
     /// The thesis's quality-test space: the reference space with tau 20 deg.
     pub const QUALITY_TEST: ProjectionSpace = ProjectionSpace {
+        field_mm: [200.0, 200.0],
+        d_si_mm: 1000.0,
+        pd_max_mm: [20.0, 20.0, 20.0],
         tau_deg: 20.0,
-        ..Self::REFERENCE
     };
 
     /// A built-in space by name (`reference`, `quality-test`).

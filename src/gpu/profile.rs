@@ -190,7 +190,8 @@ impl Floor {
         let params = FloorParams {
             n_words: (words.size() / 4) as u32,
             n_threads: FLOOR_THREADS,
-            ..Zeroable::zeroed()
+            _pad0: 0,
+            _pad1: 0,
         };
         let t = Instant::now();
         let out = self.kernel.run(

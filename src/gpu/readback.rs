@@ -1,4 +1,4 @@
-//! Copying storage buffers back to the host, with a bounded wait.
+//! Mapping filled staging buffers back to the host, with a bounded wait.
 //!
 //! Every readback waits for the GPU at most [`timeout`]: [`DEFAULT_TIMEOUT`] (60 s), or the number
 //! of seconds in the environment variable [`TIMEOUT_ENV`] (`LFDRR_GPU_TIMEOUT_S`, e.g. `300` or
@@ -119,8 +119,8 @@ fn map_with_limit<T>(
         timeout: Some(limit),
     }) {
         // A wait that ended past the deadline is a timeout even when the work finished: the
-        // limit bounds the wait, whatever the device's speed (with a limit of 1 us, every
-        // readback times out on any device, as `tests/service.rs` relies on).
+        // limit bounds the wait, whatever the device's speed (`tests/service.rs` sets 1 us, which
+        // the map and poll calls alone exceed, so that every readback times out there).
         Ok(_) if Instant::now() >= deadline => return Err(timed_out()),
         Ok(_) => {}
         Err(wgpu::PollError::Timeout) => return Err(timed_out()),

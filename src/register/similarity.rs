@@ -38,9 +38,12 @@ impl Measure {
         }
     }
 
-    /// The shader's `measure`: the declaration order (ncc 0, gc 1).
+    /// The shader's `measure` (shaders/similarity.wgsl: ncc 0, gc 1).
     fn code(self) -> u32 {
-        self as u32
+        match self {
+            Measure::Ncc => 0,
+            Measure::Gc => 1,
+        }
     }
 }
 
@@ -350,7 +353,9 @@ impl GpuSimilarity {
             n_images: n_images as u32,
             measure: t.measure.code(),
             groups_per_image: GROUPS_PER_IMAGE,
-            ..bytemuck::Zeroable::zeroed()
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         };
         let partials = self.kernel.run(
             device,

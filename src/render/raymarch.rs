@@ -518,10 +518,10 @@ impl GpuVolume {
         let density = super::density_of(vol);
         let slice = nx * ny;
         let slabs = ((16usize << 20) / (slice * 4).max(1)).max(1);
-        let texel = format
-            .wgpu()
-            .block_copy_size(None)
-            .expect("a one-plane format") as usize;
+        let texel = match format {
+            TexelFormat::R32Float => 4,
+            TexelFormat::R16Float => 2,
+        };
         for z0 in (0..nz).step_by(slabs) {
             let z1 = (z0 + slabs).min(nz);
             let part = &density[z0 * slice..z1 * slice];
@@ -650,16 +650,22 @@ impl MarchKernel {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        data: (&[u8], &[u8]),
+        (uniform, records): (&[u8], &[u8]),
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<Vec<f32>> {
-        let limit = self
-            .readback_limit
-            .map_or_else(crate::gpu::readback::timeout, Ok)?;
-        self.with_dispatch(device, volume, (data, out_bytes, groups), |k, d| {
-            k.run_within(device, queue, d, limit)
-        })
+        let limit = match self.readback_limit {
+            Some(l) => l,
+            None => crate::gpu::readback::timeout()?,
+        };
+        self.with_dispatch(
+            device,
+            volume,
+            (uniform, records),
+            out_bytes,
+            groups,
+            |k, d| k.run_within(device, queue, d, limit),
+        )
     }
 
     /// [`MarchKernel::run`] with the output left on the device ([`Kernel::run_on_device`]).
@@ -668,20 +674,27 @@ impl MarchKernel {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         volume: &GpuVolume,
-        data: (&[u8], &[u8]),
+        (uniform, records): (&[u8], &[u8]),
         out_bytes: u64,
         groups: [u32; 3],
     ) -> Result<wgpu::Buffer> {
-        self.with_dispatch(device, volume, (data, out_bytes, groups), |k, d| {
-            k.run_on_device(device, queue, d)
-        })
+        self.with_dispatch(
+            device,
+            volume,
+            (uniform, records),
+            out_bytes,
+            groups,
+            |k, d| k.run_on_device(device, queue, d),
+        )
     }
 
     fn with_dispatch<R>(
         &self,
         device: &wgpu::Device,
         volume: &GpuVolume,
-        ((uniform, records), out_bytes, groups): ((&[u8], &[u8]), u64, [u32; 3]),
+        (uniform, records): (&[u8], &[u8]),
+        out_bytes: u64,
+        groups: [u32; 3],
         then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
     ) -> Result<R> {
         if self.sampling == Sampling::Hardware
@@ -816,8 +829,11 @@ impl GpuRaymarcher {
             cols,
             rows,
             n_fans: n,
+            _pad0: 0,
             step_vox,
-            ..Zeroable::zeroed()
+            _pad1: 0.0,
+            _pad2: 0.0,
+            _pad3: 0.0,
         };
         (
             params,

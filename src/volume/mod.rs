@@ -149,13 +149,18 @@ impl Volume {
 
     /// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3`, which every renderer clips to.
     pub fn box_corners_mm(&self) -> [DVec3; 8] {
-        let voxel_box = crate::geometry::space::Aabb {
-            lo: [-0.5; 3],
-            hi: self.dims.map(|d| d as f64 - 0.5),
-        };
-        voxel_box
-            .corners()
-            .map(|c| self.world_from_voxel.transform_point3(c))
+        // Corner n: bit a of n picks the low or high face on axis a (the old loop's order).
+        std::array::from_fn(|n| {
+            let at = |a: usize| {
+                if n >> a & 1 == 0 {
+                    -0.5
+                } else {
+                    self.dims[a] as f64 - 0.5
+                }
+            };
+            self.world_from_voxel
+                .transform_point3(DVec3::new(at(0), at(1), at(2)))
+        })
     }
 
     /// A stable content hash (FNV-1a 64 over dims, geometry and voxel bits), hex; light fields pin it.
