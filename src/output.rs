@@ -120,7 +120,7 @@ pub fn exr_bytes(data: &[f32], cols: usize, rows: usize) -> Result<Vec<u8>> {
     image
         .write()
         .to_buffered(&mut cursor)
-        .map_err(|e| crate::Error::param("image", format!("EXR encoding failed: {e}")))?;
+        .map_err(|e| crate::error::Error::param("image", format!("EXR encoding failed: {e}")))?;
     Ok(cursor.into_inner())
 }
 

@@ -297,7 +297,6 @@ fn drr_body(p: &Pose, extra: &str) -> String {
     )
 }
 
-/// The geometry the service builds for the test detector.
 /// The field at `path` on the GPU renderer of `ctx` (with `ct`: for the fallback).
 fn gpu_session(ctx: &GpuContext, path: &Path, ct: Option<&Volume>) -> FieldSession {
     FieldSession::open(
@@ -311,6 +310,7 @@ fn gpu_session(ctx: &GpuContext, path: &Path, ct: Option<&Volume>) -> FieldSessi
     .unwrap()
 }
 
+/// The geometry the service builds for the test detector.
 fn geo_64() -> BeamGeometry {
     let (path, _) = field();
     let meta = lfdrr::lightfield::field::read_common_meta(path).unwrap();

@@ -329,9 +329,12 @@ async fn fields(State(st): State<ServiceState>) -> Response {
     let list: Vec<_> = st
         .fields
         .values()
-        .map(|(_, info, _)| super::FieldInfo {
-            path: info.path.clone().filter(|_| st.config.expose_paths),
-            ..info.clone()
+        .map(|(_, info, _)| {
+            let mut info = info.clone();
+            if !st.config.expose_paths {
+                info.path = None;
+            }
+            info
         })
         .collect();
     Json(serde_json::json!({ "fields": list })).into_response()
