@@ -328,7 +328,9 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
                     Some(super::field::summary_dpp(&c))
                 };
-                let s = FieldSession::open(dev, q, &path, Some(&vol), &renderers, a.lf_device)?;
+                // Checked against the CT above (or baked from it just now); only the light
+                // field is used, so no fallback CT goes to the device and none is hashed again.
+                let s = FieldSession::open(dev, q, &path, None, &renderers, a.lf_device)?;
                 let config = baked
                     .unwrap_or_else(|| format!("reused, config {}", s.layout_attributes["config"]));
                 let note = format!(
@@ -448,7 +450,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     let init = start_of[ti][si];
                     let options = Options::for_detector(measure, a.pixels, a.pixels);
                     let out = reg::register(Some(gpu), &views, init, &options, &mut |_| {})?;
-                    let got = super::pose_of(out.pose);
+                    let got = Pose::from_array(out.pose);
                     let row = Row {
                         method: m.label(),
                         views: nv,
@@ -499,7 +501,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     .map(|&x| {
                         let mut v = [0.0; 6];
                         v[dof] = x;
-                        super::pose_of(v)
+                        Pose::from_array(v)
                     })
                     .collect();
                 let inside: Vec<usize> = (0..poses.len())

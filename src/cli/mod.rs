@@ -465,11 +465,6 @@ pub fn poses_from(pose: &Option<String>, poses: &Option<PathBuf>) -> Result<Vec<
     }
 }
 
-/// The pose of `[rx, ry, rz, tx, ty, tz]` (deg, mm), as [`Pose::to_array`] writes it.
-pub fn pose_of(p: [f64; 6]) -> Pose {
-    Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]])
-}
-
 /// Creates the GPU context, logging the adapter.
 pub fn gpu() -> Result<lfdrr::gpu::GpuContext> {
     Ok(lfdrr::gpu::GpuContext::new_headless()?)
@@ -496,7 +491,8 @@ pub fn raymarch<'a>(
 pub fn write_report(out: &Path, md: &str, csv_path: &Path, csv: &str) -> Result<()> {
     for p in [out, csv_path] {
         if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
+            std::fs::create_dir_all(dir)
+                .map_err(|e| anyhow::anyhow!("creating folder {}: {e}", dir.display()))?;
         }
     }
     lfdrr::output::write_atomic(out, md.as_bytes())?;

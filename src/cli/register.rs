@@ -438,7 +438,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
 /// Renders each view at the result and writes the checkerboards side by side (same rows) or
 /// one under the other.
 fn write_overlay(path: &Path, views: &[View], outcome: &Outcome) -> Result<()> {
-    let pose = super::pose_of(outcome.pose);
+    let pose = Pose::from_array(outcome.pose);
     let mut tiles = Vec::new();
     for v in views {
         let p = reg::pose_in_view(&pose, &v.view_from_reference);

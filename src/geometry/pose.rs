@@ -35,6 +35,11 @@ impl Pose {
         [r[0], r[1], r[2], t[0], t[1], t[2]]
     }
 
+    /// The pose of `[rx, ry, rz, tx, ty, tz]` (deg, mm): the inverse of [`Pose::to_array`].
+    pub fn from_array(p: [f64; 6]) -> Self {
+        Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]])
+    }
+
     /// A pose from rotations (deg) and a translation (mm).
     pub fn new(rotation_deg: [f64; 3], translation_mm: [f64; 3]) -> Self {
         Pose {

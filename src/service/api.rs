@@ -294,7 +294,7 @@ pub fn pose_of(what: &str, p: &[f64; 6]) -> Result<Pose, ApiError> {
     for (v, n) in p.iter().zip(NAMES) {
         finite(&format!("{what}.{n}"), *v)?;
     }
-    Ok(Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]))
+    Ok(Pose::from_array(*p))
 }
 
 /// The request's beam geometry in `meta`'s frame, built by the same constructor as `lfdrr render
