@@ -24,6 +24,10 @@ pub enum Error {
     /// A geometry / request parameter out of range (negative SAD, zero pixels, NaN pose...).
     #[error("invalid parameter `{name}`: {reason}")]
     InvalidParameter { name: &'static str, reason: String },
+    /// A request over a configured limit (poses per request, pixels in all): the service
+    /// answers 413.
+    #[error("over the limit of `{name}`: {reason}")]
+    OverLimit { name: &'static str, reason: String },
     /// A pose or detector a light field cannot serve (names the violated bound).
     #[error("outside the light field's projection space: {0}")]
     OutsideSpace(String),

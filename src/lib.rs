@@ -11,6 +11,8 @@
 //! - `lightfield`: layouts, planners, bakers, the Zarr store and the light-field renderers.
 //! - `register`: 2D/3D registration of X-rays on DRRs of any projector (similarity measures on
 //!   the GPU and their CPU twins, Nelder-Mead coarse to fine).
+//! - `request`: the one request model of the CLI, Python and the service (geometry, renders,
+//!   fallbacks, limits): every check a request needs, with one message per refusal.
 //! - `service`: the HTTP DRR service (baked light fields, ray-march fallback).
 //! - `clinical`: radiotherapy DICOM: beams from an RT Plan, DRRs as RT Images (on `geometry`,
 //!   `volume::dicom` and `output`).
@@ -30,6 +32,7 @@ pub mod output;
 pub mod physics;
 pub mod register;
 pub mod render;
+pub mod request;
 pub mod service;
 pub mod volume;
 

@@ -12,7 +12,8 @@ pub fn water_density(hu: f32) -> f32 {
 }
 
 /// What a DRR pixel holds; all are derived from the water-equivalent path length `W` (mm).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Quantity {
     /// `mu_water * W` (dimensionless): the default.
     #[default]

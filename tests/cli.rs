@@ -93,7 +93,7 @@ fn bad_inputs_are_named() {
                 "--out".into(),
                 out.display().to_string(),
             ],
-            "--pixels",
+            "invalid parameter `pixels`: [0, 0]",
         ),
         (
             vec![

@@ -418,7 +418,7 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
                 )
                 .unwrap();
             let (mut img, _) = s
-                .render(&ctx.device, &ctx.queue, &geo, &poses, false)
+                .render(&ctx.device, &ctx.queue, &geo, &poses, lfdrr::request::Fallback::Refuse)
                 .unwrap();
             Quantity::LineIntegral.apply(&mut img, lfdrr::physics::MU_WATER_DEFAULT as f32);
             (s.render_device(), img)

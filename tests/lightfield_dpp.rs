@@ -6,6 +6,7 @@
 
 mod common;
 
+use lfdrr::request::Fallback;
 use common::gpu;
 use glam::DVec3;
 use lfdrr::geometry::space::{Line, ProjectionSpace, SplitMix};
@@ -389,7 +390,7 @@ fn bake_render_and_store_round_trip() {
         );
         let pose = Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]);
         let (img, how) = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[pose], false)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[pose], Fallback::Refuse)
             .unwrap();
         assert_eq!(how, vec![RenderedBy::LightField]);
         let direct = renderer
@@ -405,11 +406,11 @@ fn bake_render_and_store_round_trip() {
         assert_eq!(img, direct);
         let outside = Pose::new([0.0; 3], [0.0, 0.0, 30.0]);
         let e = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], false)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], Fallback::Refuse)
             .unwrap_err();
         assert!(matches!(e, lfdrr::Error::OutsideSpace(_)), "{e}");
         let (_, how) = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], true)
+            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], Fallback::Raymarch)
             .unwrap();
         assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
     }

@@ -24,6 +24,7 @@ use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::physics::Quantity;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
+use lfdrr::request::Fallback;
 use lfdrr::service::{self, Limits, ServiceConfig, ServiceError, ServiceState};
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
@@ -319,6 +320,15 @@ fn geo_64() -> BeamGeometry {
     g
 }
 
+/// The fallback a test's `raymarch` flag asks for.
+fn fallback_of(raymarch: bool) -> Fallback {
+    if raymarch {
+        Fallback::Raymarch
+    } else {
+        Fallback::Refuse
+    }
+}
+
 /// The images a direct `FieldSession::render` gives, with the quantity applied as the CLI does.
 fn direct(
     session: &FieldSession,
@@ -330,7 +340,7 @@ fn direct(
     mu: f64,
 ) -> (Vec<f32>, Vec<RenderedBy>) {
     let (mut img, how) = session
-        .render(&ctx.device, &ctx.queue, geo, poses, fallback)
+        .render(&ctx.device, &ctx.queue, geo, poses, fallback_of(fallback))
         .unwrap();
     q.apply(&mut img, mu as f32);
     (img, how)
@@ -722,7 +732,7 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","pose":[0,0,6,0,0,0],"format":"f32","detector":{DET},"fallback":"raymarch"}}"#
             ),
             422,
-            "the fallback needs the CT, none is loaded",
+            "invalid parameter `fallback`: raymarch needs the CT the light field was baked from; none is loaded",
         ),
         (
             "detector beyond the field",
@@ -738,7 +748,7 @@ fn bad_requests_get_their_status_and_a_message() {
             drr.clone(),
             format!(r#"{{"field":"thorax","pose":{ok_pose},"format":"f32"}}"#),
             422,
-            "262144 pixels exceeds this service's limit of 16384",
+            "invalid parameter `pixels`: 512x512 = 262144 pixels exceeds the limit of 16384 pixels per image",
         ),
         (
             "zero pixels",
@@ -747,7 +757,7 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[0,64],"field_mm":[100,100]}}}}"#
             ),
             422,
-            "both must be > 0",
+            "invalid parameter `pixels`: [0, 64]: whole numbers between 1 and 16384 (cols, rows)",
         ),
         (
             "mu_water not positive",
@@ -756,7 +766,7 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{DET},"mu_water":0}}"#
             ),
             422,
-            "mu_water = 0 /mm: must be > 0",
+            "invalid parameter `mu_water`: 0 /mm must be finite and > 0",
         ),
         (
             "a source distance no f32 holds",
@@ -765,7 +775,7 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{{"pixels":[64,64],"field_mm":[200,200],"sid_mm":1e300}}}}"#
             ),
             422,
-            "detector.sid_mm = 1e300",
+            "invalid parameter `sid_mm`: 1e300 is beyond what the GPU's 32-bit floats hold",
         ),
         (
             "a mu_water no f32 holds",
@@ -774,7 +784,7 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","pose":{ok_pose},"format":"f32","detector":{DET},"mu_water":1e39}}"#
             ),
             422,
-            "mu_water = 1e39",
+            "invalid parameter `mu_water`: 1e39 is beyond what the GPU's 32-bit floats hold",
         ),
         (
             "negative pixel count",
@@ -802,14 +812,14 @@ fn bad_requests_get_their_status_and_a_message() {
                 r#"{{"field":"thorax","poses":[{ok_pose},{ok_pose},{ok_pose},{ok_pose},{ok_pose}],"detector":{DET}}}"#
             ),
             413,
-            "5 poses exceed this service's limit of 4 per batch",
+            "over the limit of `poses`: 5 poses exceed the limit of 4 per request",
         ),
         (
             "empty batch",
             batch.clone(),
             format!(r#"{{"field":"thorax","poses":[],"detector":{DET}}}"#),
             422,
-            "the batch is empty",
+            "invalid parameter `poses`: no poses",
         ),
         (
             "one batch pose outside",
@@ -1162,7 +1172,7 @@ fn shutdown_finishes_in_flight_requests() {
             field: 0,
             geo,
             poses: vec![Pose::IDENTITY],
-            fallback: false,
+            fallback: Fallback::Refuse,
             reply: tx,
         })
         .expect_err("the queue is closed");

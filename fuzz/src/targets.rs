@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::Result;
 use lfdrr::lightfield::field::{AnyField, CommonMeta};
 use lfdrr::service::api::{
-    self, decode_view_image, parse_body, pose_of, ApiError, BatchRequest, DrrRequest, FallbackName,
+    self, decode_view_image, parse_body, pose_of, ApiError, BatchRequest, DrrRequest,
     Limits, RegisterRequest,
 };
 use lfdrr::volume::{dicom, metaimage, nifti, Volume};
@@ -217,12 +217,12 @@ impl Target {
         match endpoint {
             "drr" => {
                 let req: DrrRequest = parse_body(body)?;
-                let c = req.check(meta, limits)?;
+                let c = req.check(meta, false, limits)?;
                 checked_ok(&c, limits, 1)
             }
             "batch" => {
                 let req: BatchRequest = parse_body(body)?;
-                let c = req.check(meta, limits)?;
+                let c = req.check(meta, false, limits)?;
                 checked_ok(&c, limits, limits.max_batch)
             }
             _ => self.check_register(body),
@@ -232,34 +232,28 @@ impl Target {
     /// `routes::register` up to the hand-off to the GPU worker (the session's pose planning).
     fn check_register(&self, body: &[u8]) -> Result<String, ApiError> {
         use lfdrr::register::similarity::Measure;
-        use lfdrr::register::xray::{mask_of, to_line_integral, XrayQuantity};
+        use lfdrr::register::xray::{mask_of, to_line_integral};
         use lfdrr::register::Options;
         let limits = &self.limits;
         if body.len() > limits.max_register_body_bytes {
             return Err(ApiError::too_large("body"));
         }
         let req: RegisterRequest = parse_body(body)?;
-        if req.views.is_empty() || req.views.len() > 2 {
-            return Err(ApiError::unprocessable("views: one or two"));
-        }
-        let quantity = match req.xray_quantity.as_deref() {
-            None | Some("line-integral") => {
-                if req.i0.is_some() {
-                    return Err(ApiError::unprocessable("i0 needs intensity"));
-                }
-                XrayQuantity::LineIntegral
-            }
-            Some("intensity") => XrayQuantity::Intensity { i0: req.i0 },
-            Some(_) => return Err(ApiError::unprocessable("xray_quantity")),
-        };
+        let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
+        lfdrr::request::check_view_count(req.views.len()).map_err(lib)?;
+        let quantity =
+            lfdrr::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
         let measure: Measure = req
             .similarity
             .as_deref()
             .unwrap_or("ncc")
             .parse()
             .map_err(|e: lfdrr::Error| ApiError::unprocessable(e.to_string()))?;
-        let _init = pose_of("init", &req.init.unwrap_or([0.0; 6]))?;
-        let _fallback = req.fallback.unwrap_or_default() == FallbackName::Raymarch;
+        let _init = pose_of(&req.init.unwrap_or([0.0; 6]))?;
+        let _fallback = lfdrr::request::registration_fallback(
+            req.fallback.unwrap_or(lfdrr::request::Fallback::Clamp),
+        )
+        .map_err(lib)?;
         let mut detectors = Vec::new();
         for (i, v) in req.views.iter().enumerate() {
             let geo = api::geometry_for(&self.meta, &v.detector.unwrap_or_default(), limits)?;
@@ -539,7 +533,7 @@ fn api_outcome(r: Result<String, ApiError>) -> Outcome {
 }
 
 /// A checked request must hold only what the GPU can take.
-fn checked_ok(c: &api::Checked, limits: &Limits, max_poses: usize) -> Result<String, ApiError> {
+fn checked_ok(c: &lfdrr::request::CheckedRender, limits: &Limits, max_poses: usize) -> Result<String, ApiError> {
     let d = &c.geo.detector;
     let finite = c.poses.iter().all(|p| {
         p.to_array()

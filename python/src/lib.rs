@@ -29,10 +29,10 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use lfdrr::geometry::space::ProjectionSpace;
-use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
+use lfdrr::geometry::{Detector, Frame, Pose};
 use lfdrr::gpu::GpuContext;
 use lfdrr::lightfield::bake::{self as lfbake, BakeCt, BakeOptions, BakeReport, GpuBaker};
-use lfdrr::lightfield::field::{check_request_in, AnyField, CommonMeta};
+use lfdrr::lightfield::field::{check_request_in, AnyField};
 use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, plan_dpp, DppPlanOptions, PlanOptions};
 use lfdrr::lightfield::render::Renderers;
@@ -41,6 +41,7 @@ use lfdrr::lightfield::store::SampleType;
 use lfdrr::physics::Quantity;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS};
+use lfdrr::request::{CheckedRender, Fallback, GeometrySpec, Limits, RenderRequest};
 
 create_exception!(
     lfdrr,
@@ -71,7 +72,9 @@ fn to_py(e: lfdrr::Error) -> PyErr {
         }
         E::Io { .. } => PyOSError::new_err(msg),
         E::Format { .. } | E::InvalidVolume { path: Some(_), .. } => FormatError::new_err(msg),
-        E::InvalidVolume { .. } | E::InvalidParameter { .. } => PyValueError::new_err(msg),
+        E::InvalidVolume { .. } | E::InvalidParameter { .. } | E::OverLimit { .. } => {
+            PyValueError::new_err(msg)
+        }
         E::OutsideSpace(_) => OutOfSpaceError::new_err(msg),
         E::Coverage(_) => PyRuntimeError::new_err(msg),
         E::Gpu(_) | E::GpuTimeout(_) | E::DeviceLimit(_) => GpuError::new_err(msg),
@@ -150,33 +153,26 @@ fn shape_of(a: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
     a.getattr("shape")?.extract()
 }
 
-/// `[6]` or `[n, 6]` numbers (rx, ry, rz deg, tx, ty, tz mm) as poses; refuses other shapes,
-/// no poses, and non-finite values naming the pose.
-fn poses_of(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Pose>> {
+/// `[6]` or `[n, 6]` numbers (rx, ry, rz deg, tx, ty, tz mm) as `[rx, ry, rz, tx, ty, tz]`
+/// arrays; refuses other shapes.
+fn pose_arrays_of(obj: &Bound<'_, PyAny>) -> PyResult<Vec<[f64; 6]>> {
     let a = as_array(obj, "poses", "float64")?;
     let shape = shape_of(&a)?;
-    let n = match shape.as_slice() {
-        [6] => 1,
-        [n, 6] => *n,
-        s => {
-            return Err(value_err(format!(
-                "poses: expected shape [6] or [n, 6] (rx, ry, rz deg, tx, ty, tz mm), got {s:?}"
-            )))
-        }
-    };
-    if n == 0 {
-        return Err(value_err("poses: no poses (shape [0, 6])"));
+    if !matches!(shape.as_slice(), [6] | [_, 6]) {
+        return Err(value_err(format!(
+            "poses: expected shape [6] or [n, 6] (rx, ry, rz deg, tx, ty, tz mm), got {shape:?}"
+        )));
     }
     let flat: Vec<f64> = a.call_method0("ravel")?.call_method0("tolist")?.extract()?;
-    flat.chunks(6)
-        .enumerate()
-        .map(|(i, p)| {
-            if let Some(v) = p.iter().find(|v| !v.is_finite()) {
-                return Err(value_err(format!("poses[{i}]: {v} is not finite")));
-            }
-            Ok(Pose::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]))
-        })
-        .collect()
+    Ok(flat
+        .chunks(6)
+        .map(|p| [p[0], p[1], p[2], p[3], p[4], p[5]])
+        .collect())
+}
+
+/// [`pose_arrays_of`] as poses, checked by the library (at least one, every component finite).
+fn poses_of(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Pose>> {
+    lfdrr::request::poses(&pose_arrays_of(obj)?, &Limits::default()).map_err(to_py)
 }
 
 /// A fixed count of numbers from any sequence or array (a tuple, a list, a numpy array).
@@ -214,12 +210,7 @@ fn finite3(v: [f64; 3], what: &str) -> PyResult<DVec3> {
     }
 }
 
-fn quantity_of(quantity: &str, mu_water: f64) -> PyResult<Quantity> {
-    if !(mu_water.is_finite() && mu_water > 0.0) {
-        return Err(value_err(format!(
-            "mu_water: {mu_water} /mm must be finite and > 0"
-        )));
-    }
+fn quantity_of(quantity: &str) -> PyResult<Quantity> {
     quantity
         .parse::<Quantity>()
         .map_err(|e| value_err(format!("quantity: {e}")))
@@ -481,93 +472,18 @@ fn read_ct(py: Python<'_>, path: PathBuf) -> PyResult<Volume> {
 // ---------------------------------------------------------------------------------------------
 // Geometry.
 
-/// The imaging geometry, as the CLI's flags: `None` means "the default": for a CT, SAD 1000 mm,
-/// gantry 0 deg and the volume's centre; for a light field, the field's own d_si, gantry and
-/// isocenter (giving any of the three asks for another geometry, whose poses the field must
-/// still cover).
+/// The imaging geometry: the library's [`GeometrySpec`], whose `None`s mean "the default": for
+/// a CT, SAD 1000 mm, gantry 0 deg and the volume's centre; for a light field, the field's own
+/// d_si, gantry and isocenter (giving any of the three asks for another geometry, whose poses
+/// the field must still cover).
 #[pyclass(frozen, module = "lfdrr")]
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 struct Geometry {
-    #[pyo3(get)]
-    sad_mm: Option<f64>,
-    #[pyo3(get)]
-    sid_mm: f64,
-    /// (cols, rows).
-    #[pyo3(get)]
-    pixels: (u32, u32),
-    #[pyo3(get)]
-    field_mm: (f64, f64),
-    #[pyo3(get)]
-    pitch_mm: Option<(f64, f64)>,
-    #[pyo3(get)]
-    principal_offset_mm: (f64, f64),
-    #[pyo3(get)]
-    gantry_deg: Option<f64>,
-    #[pyo3(get)]
-    isocenter_mm: Option<(f64, f64, f64)>,
+    spec: GeometrySpec,
 }
 
-impl Default for Geometry {
-    fn default() -> Self {
-        Geometry {
-            sad_mm: None,
-            sid_mm: lfdrr::geometry::SID_DEFAULT_MM,
-            pixels: (512, 512),
-            field_mm: (200.0, 200.0),
-            pitch_mm: None,
-            principal_offset_mm: (0.0, 0.0),
-            gantry_deg: None,
-            isocenter_mm: None,
-        }
-    }
-}
-
-impl Geometry {
-    /// The detector for a source at `sad` mm (as `GeometryArgs::detector`).
-    fn detector(&self, sad: f64) -> lfdrr::Result<Detector> {
-        let (cols, rows) = self.pixels;
-        Detector::of_pitch_or_field(
-            cols,
-            rows,
-            self.pitch_mm.map(|(x, y)| [x, y]),
-            [self.field_mm.0, self.field_mm.1],
-            (sad, self.sid_mm),
-            [self.principal_offset_mm.0, self.principal_offset_mm.1],
-        )
-    }
-
-    fn build(&self, iso: DVec3, gantry: f64, sad: f64) -> lfdrr::Result<BeamGeometry> {
-        let sad = self.sad_mm.unwrap_or(sad);
-        let g = BeamGeometry {
-            sad_mm: sad,
-            sid_mm: self.sid_mm,
-            gantry_deg: self.gantry_deg.unwrap_or(gantry),
-            isocenter_mm: self
-                .isocenter_mm
-                .map(|(x, y, z)| DVec3::new(x, y, z))
-                .unwrap_or(iso),
-            detector: self.detector(sad)?,
-        };
-        g.validate()?;
-        Ok(g)
-    }
-
-    /// The geometry of a render of a CT.
-    fn for_volume(&self, vol: &lfdrr::volume::Volume) -> lfdrr::Result<BeamGeometry> {
-        self.build(vol.center_mm(), 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
-    }
-
-    /// The geometry of a render of a light field (as `GeometryArgs::for_field`).
-    fn for_field(&self, meta: &CommonMeta) -> lfdrr::Result<BeamGeometry> {
-        if self.gantry_deg.is_some() || self.isocenter_mm.is_some() || self.sad_mm.is_some() {
-            return self.build(
-                DVec3::from_array(meta.frame.isocenter_mm),
-                meta.frame.gantry_deg,
-                meta.space.d_si_mm,
-            );
-        }
-        meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid_mm)
-    }
+fn pair_tuple(v: [f64; 2]) -> (f64, f64) {
+    (v[0], v[1])
 }
 
 #[pymethods]
@@ -587,54 +503,33 @@ impl Geometry {
         gantry_deg: Option<f64>,
         isocenter_mm: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let offset = match principal_offset_mm {
-            Some(o) => numbers_of::<2>(o, "principal_offset_mm")?,
-            None => [0.0; 2],
-        };
-        let mut g = Geometry {
+        let spec = GeometrySpec {
             sad_mm,
-            sid_mm,
-            principal_offset_mm: (offset[0], offset[1]),
+            sid_mm: Some(sid_mm),
+            pixels: pixels.map(|p| pair_of(p, "pixels")).transpose()?,
+            field_mm: field_mm.map(|f| pair_of(f, "field_mm")).transpose()?,
+            pitch_mm: pitch_mm.map(|p| pair_of(p, "pitch_mm")).transpose()?,
+            principal_offset_mm: principal_offset_mm
+                .map(|o| numbers_of::<2>(o, "principal_offset_mm"))
+                .transpose()?,
             gantry_deg,
-            isocenter_mm: point_of(isocenter_mm, "isocenter_mm")?.map(|p| (p.x, p.y, p.z)),
-            ..Geometry::default()
+            isocenter_mm: isocenter_mm
+                .map(|o| numbers_of::<3>(o, "isocenter_mm"))
+                .transpose()?,
+            plan_beam: None,
         };
-        if let Some(p) = pixels {
-            let [c, r] = pair_of(p, "pixels")?;
-            if ![c, r]
-                .iter()
-                .all(|v| *v >= 1.0 && v.fract() == 0.0 && *v <= 16384.0)
-            {
-                return Err(value_err(format!(
-                    "pixels: ({c}, {r}): whole numbers between 1 and 16384 (cols, rows)"
-                )));
-            }
-            g.pixels = (c as u32, r as u32);
-        }
-        if let Some(f) = field_mm {
-            let [x, y] = pair_of(f, "field_mm")?;
-            g.field_mm = (x, y);
-        }
-        if let Some(p) = pitch_mm {
-            let [x, y] = pair_of(p, "pitch_mm")?;
-            g.pitch_mm = Some((x, y));
-        }
-        for (name, v) in [("sad_mm", sad_mm), ("gantry_deg", gantry_deg)] {
-            if v.is_some_and(|v| !v.is_finite()) {
-                return Err(value_err(format!("{name}: {} is not finite", v.unwrap())));
-            }
-        }
         // Everything the geometry can check without a volume or a field, now.
-        g.build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
+        spec.build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
             .map_err(to_py)?;
-        Ok(g)
+        Ok(Geometry { spec })
     }
 
     /// The geometry of beam `beam` (its BeamNumber or BeamName) of the DICOM RT Plan at `plan`:
     /// its SAD, gantry angle and isocenter (first control point), with the detector given here.
     /// With `ct` (a DICOM CT series directory) the plan's FrameOfReferenceUID must be the CT's;
     /// couch or table-top rotations and patient positions other than HFS are refused
-    /// (`ValueError` naming the attribute), as `lfdrr render --plan --beam` does.
+    /// (`ValueError` naming the attribute), as `lfdrr render --plan --beam` does. A light field
+    /// rendered with it must have been baked in the beam's frame.
     #[staticmethod]
     #[pyo3(signature = (plan, beam, ct=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM,
         pixels=None, field_mm=None, pitch_mm=None, principal_offset_mm=None))]
@@ -662,39 +557,102 @@ impl Geometry {
         };
         b.check_ct(refs.as_ref()).map_err(to_py)?;
         let g = Self::new(
-            Some(b.sad_mm),
+            None,
             sid_mm,
             pixels,
             field_mm,
             pitch_mm,
             principal_offset_mm,
-            Some(b.gantry_deg),
+            None,
             None,
         )?;
-        Ok(Geometry {
-            isocenter_mm: Some((b.isocenter_mm.x, b.isocenter_mm.y, b.isocenter_mm.z)),
-            ..g
-        })
+        let spec = g.spec.with_plan(b);
+        spec.build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
+            .map_err(to_py)?;
+        Ok(Geometry { spec })
+    }
+
+    /// Source-to-isocenter distance, mm (`None`: the default, or the light field's d_si).
+    #[getter]
+    fn sad_mm(&self) -> Option<f64> {
+        match &self.spec.plan_beam {
+            Some(b) => Some(b.sad_mm),
+            None => self.spec.sad_mm,
+        }
+    }
+
+    /// Source-to-detector distance, mm.
+    #[getter]
+    fn sid_mm(&self) -> f64 {
+        self.spec.sid_mm.unwrap_or(lfdrr::geometry::SID_DEFAULT_MM)
+    }
+
+    /// (cols, rows).
+    #[getter]
+    fn pixels(&self) -> (u32, u32) {
+        let [c, r] = self.spec.pixel_counts().unwrap_or([0, 0]);
+        (c, r)
+    }
+
+    /// Field covered at the isocenter plane, (x, y) mm.
+    #[getter]
+    fn field_mm(&self) -> (f64, f64) {
+        pair_tuple(
+            self.spec
+                .field_mm
+                .unwrap_or([lfdrr::geometry::FIELD_DEFAULT_MM; 2]),
+        )
+    }
+
+    /// Pixel pitch at the detector, (x, y) mm, when given (it overrides the field).
+    #[getter]
+    fn pitch_mm(&self) -> Option<(f64, f64)> {
+        self.spec.pitch_mm.map(pair_tuple)
+    }
+
+    /// Principal-point offset at the detector, (x, y) mm.
+    #[getter]
+    fn principal_offset_mm(&self) -> (f64, f64) {
+        pair_tuple(self.spec.principal_offset_mm.unwrap_or([0.0; 2]))
+    }
+
+    /// Gantry angle, degrees (`None`: 0, or the light field's).
+    #[getter]
+    fn gantry_deg(&self) -> Option<f64> {
+        match &self.spec.plan_beam {
+            Some(b) => Some(b.gantry_deg),
+            None => self.spec.gantry_deg,
+        }
+    }
+
+    /// Isocenter, LPS mm (`None`: the volume's centre, or the light field's).
+    #[getter]
+    fn isocenter_mm(&self) -> Option<(f64, f64, f64)> {
+        let iso = match &self.spec.plan_beam {
+            Some(b) => Some(b.isocenter_mm.to_array()),
+            None => self.spec.isocenter_mm,
+        };
+        iso.map(|[x, y, z]| (x, y, z))
     }
 
     fn __repr__(&self) -> String {
         format!(
             "lfdrr.Geometry(sad_mm={:?}, sid_mm={}, pixels={:?}, field_mm={:?}, pitch_mm={:?}, \
              principal_offset_mm={:?}, gantry_deg={:?}, isocenter_mm={:?})",
-            self.sad_mm,
-            self.sid_mm,
-            self.pixels,
-            self.field_mm,
-            self.pitch_mm,
-            self.principal_offset_mm,
-            self.gantry_deg,
-            self.isocenter_mm
+            self.sad_mm(),
+            self.sid_mm(),
+            self.pixels(),
+            self.field_mm(),
+            self.pitch_mm(),
+            self.principal_offset_mm(),
+            self.gantry_deg(),
+            self.isocenter_mm()
         )
     }
 }
 
-fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> Geometry {
-    g.map(|g| g.get().clone()).unwrap_or_default()
+fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
+    g.map(|g| g.get().spec.clone()).unwrap_or_default()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -714,8 +672,14 @@ fn render<'py>(
     quantity: &str,
     mu_water: f64,
 ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-    let quantity = quantity_of(quantity, mu_water)?;
-    let poses = poses_of(poses)?;
+    let request = RenderRequest {
+        geometry: geometry_arg(geometry),
+        poses: pose_arrays_of(poses)?,
+        quantity: quantity_of(quantity)?,
+        mu_water,
+        fallback: Fallback::Refuse,
+    };
+    request.validate(&Limits::default()).map_err(to_py)?;
     if !matches!(method, "raymarch" | "exact") {
         return Err(value_err(format!(
             "method: `{method}` is not \"raymarch\" (GPU) or \"exact\" (CPU Siddon)"
@@ -723,8 +687,13 @@ fn render<'py>(
     }
     let vol = volume_arg(py, volume, "volume")?;
     let vol = vol.get();
-    let geo = geometry_arg(geometry)
-        .for_volume(&vol.inner)
+    let CheckedRender {
+        geo,
+        poses,
+        quantity,
+        ..
+    } = request
+        .for_volume(&vol.inner, &Limits::default())
         .map_err(to_py)?;
     let images = py
         .detach(|| -> lfdrr::Result<Vec<f32>> {
@@ -818,9 +787,10 @@ impl LightField {
     }
 
     /// DRRs at `poses` (`[6]` or `[n, 6]`): `[n, rows, cols]` float32. A pose outside the
-    /// projection space raises `OutOfSpaceError` naming the bound, or with
-    /// `fallback="raymarch"` (the field opened with `ct=`) is ray-marched.
-    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT, fallback="none"))]
+    /// projection space raises `OutOfSpaceError` naming the bound (`fallback="refuse"`, or its
+    /// older spelling `"none"`), or with `fallback="raymarch"` (the field opened with `ct=`) is
+    /// ray-marched.
+    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT, fallback="refuse"))]
     fn render<'py>(
         &self,
         py: Python<'py>,
@@ -830,24 +800,21 @@ impl LightField {
         mu_water: f64,
         fallback: &str,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        let quantity = quantity_of(quantity, mu_water)?;
-        let poses = poses_of(poses)?;
-        let fallback = match fallback {
-            "none" => false,
-            "raymarch" if self.session.has_ct() => true,
-            "raymarch" => {
-                return Err(value_err(
-                    "fallback=\"raymarch\" needs the CT: LightField.open(path, ct=...)",
-                ))
-            }
-            f => {
-                return Err(value_err(format!(
-                    "fallback: `{f}` is not \"none\" or \"raymarch\""
-                )))
-            }
+        let request = RenderRequest {
+            geometry: geometry_arg(geometry),
+            poses: pose_arrays_of(poses)?,
+            quantity: quantity_of(quantity)?,
+            mu_water,
+            fallback: fallback.parse().map_err(to_py)?,
         };
-        let geo = geometry_arg(geometry)
-            .for_field(&self.session.meta)
+        let CheckedRender {
+            geo,
+            poses,
+            quantity,
+            fallback,
+            ..
+        } = request
+            .for_field(&self.session.meta, self.session.has_ct(), &Limits::default())
             .map_err(to_py)?;
         let (images, seconds) = py
             .detach(|| {

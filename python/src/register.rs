@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
+use lfdrr::request::GeometrySpec;
 use lfdrr::register::{self as reg, Gpu, Options, View};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
@@ -92,18 +93,7 @@ pub fn register<'py>(
     step_vox: f32,
 ) -> PyResult<Bound<'py, PyAny>> {
     let measure: Measure = similarity.parse().map_err(to_py)?;
-    let quantity = match xray_quantity {
-        "intensity" => XrayQuantity::Intensity { i0 },
-        "line-integral" if i0.is_some() => {
-            return Err(value_err("i0 needs xray_quantity=\"intensity\""))
-        }
-        "line-integral" => XrayQuantity::LineIntegral,
-        q => {
-            return Err(value_err(format!(
-                "xray_quantity: `{q}` is not \"line-integral\" or \"intensity\""
-            )))
-        }
-    };
+    let quantity = lfdrr::request::xray_quantity(Some(xray_quantity), i0).map_err(to_py)?;
     let init = match init {
         Some(p) => {
             let p = poses_of(p)?;
@@ -115,12 +105,7 @@ pub fn register<'py>(
         None => Pose::IDENTITY,
     };
     let xray_objs = list_of(xrays)?;
-    if !(1..=2).contains(&xray_objs.len()) {
-        return Err(value_err(format!(
-            "xrays: {} given: one or two views",
-            xray_objs.len()
-        )));
-    }
+    lfdrr::request::check_view_count(xray_objs.len()).map_err(to_py)?;
     let xs: Vec<XrayArg> = xray_objs
         .iter()
         .enumerate()
@@ -196,15 +181,11 @@ pub fn register<'py>(
             "two X-rays without light fields: give the second view's gantry2",
         ));
     }
-    let use_fallback = match fallback {
-        "clamp" => false,
-        "raymarch" => true,
-        f => {
-            return Err(value_err(format!(
-                "fallback: `{f}` is not \"clamp\" or \"raymarch\""
-            )))
-        }
-    };
+    let use_fallback = fallback
+        .parse()
+        .and_then(lfdrr::request::registration_fallback)
+        .map_err(to_py)?
+        == lfdrr::request::Fallback::Raymarch;
     let ct = ct.map(|c| volume_arg(py, c, "ct")).transpose()?;
     if method != "lightfield" && ct.is_none() {
         return Err(value_err(format!("method=\"{method}\" needs ct=")));
@@ -219,15 +200,15 @@ pub fn register<'py>(
     }
 
     // Geometry of each view: given (one for all, or one per view), else the X-ray's shape.
-    let given: Vec<Option<Geometry>> = match geometry {
+    let given: Vec<Option<GeometrySpec>> = match geometry {
         None => vec![None; xs.len()],
         Some(g) => {
             let g = list_of(g)?;
-            let g: Vec<Geometry> = g
+            let g: Vec<GeometrySpec> = g
                 .iter()
                 .map(|g| {
                     g.cast::<Geometry>()
-                        .map(|b| b.get().clone())
+                        .map(|b| b.get().spec.clone())
                         .map_err(|_| PyTypeError::new_err("geometry: expected lfdrr.Geometry"))
                 })
                 .collect::<PyResult<_>>()?;
@@ -245,8 +226,8 @@ pub fn register<'py>(
     };
     let mut geos: Vec<BeamGeometry> = Vec::new();
     for (i, x) in xs.iter().enumerate() {
-        let mut g = given[i].clone().unwrap_or_else(|| Geometry {
-            pixels: (x.image.cols, x.image.rows),
+        let mut g = given[i].clone().unwrap_or_else(|| GeometrySpec {
+            pixels: Some([x.image.cols as f64, x.image.rows as f64]),
             ..geometry_arg(None)
         });
         let mut geo = if with_fields {

@@ -202,7 +202,7 @@ def test_errors_name_the_problem(tmp_path, ct_files):
     assert issubclass(lfdrr.FormatError, ValueError)
     assert issubclass(lfdrr.GpuError, RuntimeError)
     v = lfdrr.Volume.phantom(16.0)
-    with pytest.raises(ValueError, match=r"poses\[0\]: NaN is not finite"):
+    with pytest.raises(ValueError, match=r"poses\[0\]\.rx = NaN is not finite"):
         lfdrr.render(v, [np.nan, 0, 0, 0, 0, 0])
     with pytest.raises(ValueError, match=r"shape \[6\] or \[n, 6\]"):
         lfdrr.render(v, np.zeros((2, 5)))

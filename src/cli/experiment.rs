@@ -471,7 +471,7 @@ impl FrameRun<'_> {
                 self.renderers,
                 lfdrr::lightfield::session::DeviceChoice::Gpu,
             )?;
-            let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), false)?;
+            let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), lfdrr::request::Fallback::Refuse)?;
             let ag = compare(&img, self.truth);
             eprintln!(
                 "    frame {k} (render pose {}): CC {:.6}, rel L2 {:.3e}",

@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use super::{GeometryArgs, TexelArg};
+use super::TexelArg;
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Pose};
@@ -22,6 +22,7 @@ use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::lightfield::store::SampleType;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
+use lfdrr::request::{Fallback, Limits, RenderRequest};
 
 #[derive(Args)]
 pub struct SpaceArgs {
@@ -499,27 +500,23 @@ fn print_bake_report(rep: &BakeReport, out: &Path) {
 pub struct FieldRender {
     ctx: lfdrr::gpu::GpuContext,
     session: FieldSession,
-    fallback: bool,
+    fallback: Fallback,
     pub geo: BeamGeometry,
 }
 
 impl FieldRender {
-    /// Opens `path` and checks every pose of `poses` before anything is rendered (an error
-    /// names the pose and the bound it violates).
+    /// Opens `path` and checks `request` and every one of its poses before anything is
+    /// rendered (an error names the pose and the bound it violates).
     pub fn open(
         path: &Path,
         ct: Option<&lfdrr::volume::Volume>,
-        geometry: &GeometryArgs,
-        poses: &[Pose],
-        fallback: bool,
+        request: &RenderRequest,
         step: f32,
         device: DeviceChoice,
     ) -> Result<Self> {
-        if fallback && ct.is_none() {
-            anyhow::bail!("--fallback raymarch needs --ct");
-        }
         let meta = lfdrr::lightfield::field::read_common_meta(path)?;
-        let geo = geometry.for_field(&meta)?;
+        let checked = request.for_field(&meta, ct.is_some(), &Limits::default())?;
+        let (geo, poses, fallback) = (checked.geo, &checked.poses, checked.fallback);
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
         let t = Instant::now();
@@ -542,7 +539,7 @@ impl FieldRender {
             session.render_device().describe()
         );
         let how = session.plan(&geo, poses, fallback).map_err(|e| match e {
-            lfdrr::Error::OutsideSpace(_) if !fallback => {
+            lfdrr::Error::OutsideSpace(_) if fallback != Fallback::Raymarch => {
                 anyhow::anyhow!("{e} (use --fallback raymarch with --ct to ray-march such poses)")
             }
             e => e.into(),

@@ -17,10 +17,11 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use glam::DVec3;
 
 use lfdrr::clinical::plan::PlanBeam;
-use lfdrr::geometry::{self, BeamGeometry, Detector, Pose};
+use lfdrr::geometry::{self, BeamGeometry, Pose};
 use lfdrr::physics::Quantity;
 use lfdrr::render::projector::Raymarch;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::request::GeometrySpec;
 use lfdrr::volume::Volume;
 
 #[derive(Parser)]
@@ -188,26 +189,14 @@ fn isocenter_or(isocenter: &Option<String>, default_iso: DVec3) -> Result<DVec3>
 }
 
 impl GeometryArgs {
-    /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
-    pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
-        self.build_with(default_iso, 0.0, geometry::SAD_DEFAULT_MM)
-    }
-
-    /// The detector of these flags for a source at `sad` mm.
-    pub fn detector(&self, sad: f64) -> Result<Detector> {
-        let px = pair("pixels", &self.pixels)?;
-        anyhow::ensure!(
-            px.iter()
-                .all(|p| *p >= 1.0 && p.fract() == 0.0 && *p <= 16384.0),
-            "--pixels `{}`: whole numbers between 1 and 16384",
-            self.pixels
-        );
-        let (cols, rows) = (px[0] as u32, px[1] as u32);
+    /// The flags as the library's geometry request (numbers parsed; `--plan`'s beam attached).
+    /// Every check of their values is the library's ([`GeometrySpec::check`]).
+    pub fn spec(&self) -> Result<GeometrySpec> {
         let pitch = self.pitch.as_ref().map(|p| pair("pitch", p)).transpose()?;
         // The field matters (and is parsed) only without a pitch.
         let field = match pitch {
-            Some(_) => [1.0; 2],
-            None => pair("field", &self.field).map_err(|e| {
+            Some(_) => None,
+            None => Some(pair("field", &self.field).map_err(|e| {
                 if self.field.ends_with(".zarr") || std::path::Path::new(&self.field).exists() {
                     anyhow::anyhow!(
                         "{e}: --field is the detector field in mm; a light field is --lf PATH"
@@ -215,20 +204,36 @@ impl GeometryArgs {
                 } else {
                     e
                 }
-            })?,
+            })?),
         };
-        let offset = match &self.principal_offset {
-            Some(o) => exactly("principal-offset", o, "X,Y mm")?,
-            None => [0.0; 2],
+        let spec = GeometrySpec {
+            sad_mm: self.sad,
+            sid_mm: Some(self.sid),
+            pixels: Some(pair("pixels", &self.pixels)?),
+            field_mm: field,
+            pitch_mm: pitch,
+            principal_offset_mm: self
+                .principal_offset
+                .as_ref()
+                .map(|o| exactly("principal-offset", o, "X,Y mm"))
+                .transpose()?,
+            gantry_deg: self.gantry,
+            isocenter_mm: self
+                .isocenter
+                .as_ref()
+                .map(|s| exactly("isocenter", s, "X,Y,Z mm (LPS)"))
+                .transpose()?,
+            plan_beam: None,
         };
-        Ok(Detector::of_pitch_or_field(
-            cols,
-            rows,
-            pitch,
-            field,
-            (sad, self.sid),
-            offset,
-        )?)
+        Ok(match self.plan_beam()? {
+            Some(b) => spec.with_plan(b),
+            None => spec,
+        })
+    }
+
+    /// The beam geometry about `default_iso` (the volume's centre) unless `--isocenter` is given.
+    pub fn build(&self, default_iso: DVec3) -> Result<BeamGeometry> {
+        self.build_with(default_iso, 0.0, geometry::SAD_DEFAULT_MM)
     }
 
     /// The beam `--plan` / `--beam` name, read from the plan (`None` without `--plan`).
@@ -284,63 +289,14 @@ impl GeometryArgs {
         default_gantry: f64,
         default_sad: f64,
     ) -> Result<BeamGeometry> {
-        if let Some(b) = self.plan_beam()? {
-            let mut g = BeamGeometry {
-                sad_mm: b.sad_mm,
-                sid_mm: self.sid,
-                gantry_deg: b.gantry_deg,
-                isocenter_mm: b.isocenter_mm,
-                detector: self.detector(b.sad_mm)?,
-            };
-            b.apply(&mut g)?;
-            return Ok(g);
-        }
-        let sad = self.sad.unwrap_or(default_sad);
-        let detector = self.detector(sad)?;
-        let isocenter_mm = isocenter_or(&self.isocenter, default_iso)?;
-        let g = BeamGeometry {
-            sad_mm: sad,
-            sid_mm: self.sid,
-            gantry_deg: self.gantry.unwrap_or(default_gantry),
-            isocenter_mm,
-            detector,
-        };
-        g.validate()?;
-        Ok(g)
+        Ok(self
+            .spec()?
+            .build(default_iso, default_gantry, default_sad)?)
     }
 
-    /// The geometry of a render of a light field with `meta`: the field's frame and source
-    /// distance (the one constructor the service uses too). `--gantry`, `--isocenter` or `--sad`
-    /// ask for another geometry: it is built as given, and a pose the field cannot serve there
-    /// is refused by name (or ray-marched with `--fallback raymarch`).
+    /// The geometry of a render of a light field with `meta` ([`GeometrySpec::for_field`]).
     pub fn for_field(&self, meta: &lfdrr::lightfield::field::CommonMeta) -> Result<BeamGeometry> {
-        if let Some(b) = self.plan_beam()? {
-            // A field is baked in one frame: the beam must be it.
-            let iso = DVec3::from_array(meta.frame.isocenter_mm);
-            let dg = (b.gantry_deg - meta.frame.gantry_deg).rem_euclid(360.0);
-            anyhow::ensure!(
-                dg.min(360.0 - dg) <= 0.5
-                    && (b.isocenter_mm - iso).length() <= 0.5
-                    && (b.sad_mm - meta.space.d_si_mm).abs() <= 0.5,
-                "{}: gantry {} deg, isocenter {:?} mm, SAD {} mm, but the light field was baked \
-                 at gantry {} deg, isocenter {:?} mm, d_si {} mm: bake one for this beam \
-                 (lfdrr bake --plan ... --beam ...)",
-                b.label(),
-                b.gantry_deg,
-                b.isocenter_mm.to_array(),
-                b.sad_mm,
-                meta.frame.gantry_deg,
-                meta.frame.isocenter_mm,
-                meta.space.d_si_mm
-            );
-        } else if self.gantry.is_some() || self.isocenter.is_some() || self.sad.is_some() {
-            return self.build_with(
-                DVec3::from_array(meta.frame.isocenter_mm),
-                meta.frame.gantry_deg,
-                meta.space.d_si_mm,
-            );
-        }
-        Ok(meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid)?)
+        Ok(self.spec()?.for_field(meta)?)
     }
 }
 

@@ -259,7 +259,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             1,
         ));
         let (out, s, d) = timed(a.repeat, || {
-            Ok(session.render(dev, q, &fgeo, &poses, false)?.0)
+            Ok(session.render(dev, q, &fgeo, &poses, lfdrr::request::Fallback::Refuse)?.0)
         })?;
         table.push(Row::new(
             "light field",

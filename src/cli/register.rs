@@ -15,6 +15,7 @@ use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
+use lfdrr::request::Fallback;
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::Projector;
@@ -59,8 +60,8 @@ pub struct RegisterArgs {
     ct: Option<PathBuf>,
     /// With --lf: a pose outside a field's projection space is `clamp`ed onto it, or
     /// ray-marched through --ct (`raymarch`).
-    #[arg(long, default_value = "clamp", value_parser = ["clamp", "raymarch"])]
-    fallback: String,
+    #[arg(long, default_value = "clamp", value_parser = |s: &str| s.parse().and_then(lfdrr::request::registration_fallback))]
+    fallback: Fallback,
     #[arg(long, value_enum, default_value = "lightfield")]
     method: RegisterMethod,
     /// With --lf: where the light fields are rendered and scored: `auto` (the native CPU
@@ -170,11 +171,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             o.display()
         );
     }
-    anyhow::ensure!(
-        a.xray.len() <= 2,
-        "--xray given {} times: one or two views",
-        a.xray.len()
-    );
+    lfdrr::request::check_view_count(a.xray.len())?;
     anyhow::ensure!(
         a.mask.is_empty() || a.mask.len() == a.xray.len(),
         "--mask given {} times for {} X-rays: none, or one per --xray",
@@ -187,13 +184,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     );
     let measure: Measure = a.similarity.parse()?;
     let init: Pose = a.init.parse().map_err(|e| anyhow::anyhow!("--init {e}"))?;
-    let quantity = match a.xray_quantity.as_str() {
-        "intensity" => XrayQuantity::Intensity { i0: a.i0 },
-        _ => {
-            anyhow::ensure!(a.i0.is_none(), "--i0 needs --xray-quantity intensity");
-            XrayQuantity::LineIntegral
-        }
-    };
+    let quantity = lfdrr::request::xray_quantity(Some(&a.xray_quantity), a.i0)?;
     let step = super::list(&a.initial_step, str::parse::<f64>)
         .ok()
         .filter(|v: &Vec<f64>| v.len() == 2)
@@ -242,7 +233,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             "two X-rays without --lf: give the second view's --gantry2"
         );
     }
-    let needs_ct = a.method != RegisterMethod::Lightfield || a.fallback == "raymarch";
+    let needs_ct = a.method != RegisterMethod::Lightfield || a.fallback == Fallback::Raymarch;
     let ct: Option<Volume> = match &a.ct {
         Some(p) => Some(lfdrr::volume::load(p)?),
         None if needs_ct => anyhow::bail!(
@@ -335,7 +326,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             RegisterMethod::Lightfield => {
                 let c = ctx.as_ref().expect("a GPU for light fields");
                 let session = session.expect("a session per view");
-                if a.fallback == "raymarch" {
+                if a.fallback == Fallback::Raymarch {
                     Box::new(session.projector_with_fallback(&c.device, &c.queue)?)
                 } else {
                     Box::new(session.projector(&c.device, &c.queue))

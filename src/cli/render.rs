@@ -14,6 +14,7 @@ use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
+use lfdrr::request::{Fallback, Limits, RenderRequest};
 use lfdrr::volume::Volume;
 
 #[derive(Args)]
@@ -25,10 +26,10 @@ pub struct RenderArgs {
     /// A baked light field (Zarr store from `lfdrr bake`): render from it (16 taps per pixel).
     #[arg(long = "light-field", visible_alias = "lf")]
     light_field: Option<PathBuf>,
-    /// With --lf: what to do with a pose outside the field's projection space: `none` (an
-    /// error naming the violated bound) or `raymarch` (ray-march it through --ct).
-    #[arg(long, default_value = "none", value_parser = ["none", "raymarch"])]
-    fallback: String,
+    /// With --lf: what to do with a pose outside the field's projection space: `refuse` (or
+    /// `none`: an error naming the violated bound) or `raymarch` (ray-march it through --ct).
+    #[arg(long, default_value = "refuse", value_parser = |s: &str| s.parse::<Fallback>())]
+    fallback: Fallback,
     /// With --lf: where the light field is rendered: `auto` (the CPU renderer when the GPU
     /// adapter is itself a CPU, e.g. lavapipe; the GPU otherwise; `lfdrr info` says which),
     /// `gpu` (the WGSL renderer on the adapter) or `cpu` (the native CPU renderer, bitwise the
@@ -136,6 +137,18 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
     let poses = super::poses_from(&a.pose, &a.poses)?;
     anyhow::ensure!(a.batch != Some(0), "--batch must be at least 1");
+    let path_length = a.quantity.quantity == OutputQuantity::PathLength;
+    let request = RenderRequest {
+        geometry: a.geometry.spec()?,
+        poses: poses.iter().map(Pose::to_array).collect(),
+        quantity: match a.quantity.quantity {
+            OutputQuantity::Physics(q) => q,
+            OutputQuantity::PathLength => lfdrr::physics::Quantity::Wepl,
+        },
+        mu_water: a.quantity.mu_water,
+        fallback: a.fallback,
+    };
+    request.validate(&Limits::default())?;
     let beam = a.geometry.plan_beam()?;
     // The CT's DICOM identity: for the plan's checks and an RT Image's references.
     let ct_refs = if beam.is_some() || format == lfdrr::output::ImageFormat::Dicom {
@@ -146,7 +159,6 @@ pub fn run(a: RenderArgs) -> Result<()> {
     if a.light_field.is_none() && a.device != DeviceChoice::Auto {
         anyhow::bail!("--device chooses the light-field renderer: it needs --lf");
     }
-    let path_length = a.quantity.quantity == OutputQuantity::PathLength;
     anyhow::ensure!(
         a.ct.is_some() || (!path_length && a.labels.is_empty()),
         "--labels and --quantity path-length restrict the CT: give --ct (a light field of labels \
@@ -169,15 +181,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
     };
     let (source, geo, what) = match &a.light_field {
         Some(field) => {
-            let f = FieldRender::open(
-                field,
-                vol.as_ref(),
-                &a.geometry,
-                &poses,
-                a.fallback == "raymarch",
-                a.step,
-                a.device,
-            )?;
+            let f = FieldRender::open(field, vol.as_ref(), &request, a.step, a.device)?;
             let geo = f.geo;
             (Source::Field(Box::new(f)), geo, "light field".to_string())
         }
@@ -185,7 +189,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
             let Some(vol) = vol.as_ref() else {
                 anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
             };
-            let geo = a.geometry.build(vol.center_mm())?;
+            let geo = request.for_volume(vol, &Limits::default())?.geo;
             let source = match a.method {
                 Method::Exact => Source::Exact(ExactRenderer::new(vol)),
                 Method::Raymarch => Source::March(Box::new(March::new(vol, &a)?)),

@@ -23,6 +23,7 @@ use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
+use crate::request::Fallback;
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
 use crate::volume::Volume;
 
@@ -277,12 +278,15 @@ impl FieldSession {
     }
 
     /// Checks every pose; returns, per pose, how it will be rendered. Errors name the bound.
+    /// [`Fallback::Clamp`] is a registration's (it moves the pose before it is rendered): here it
+    /// refuses as [`Fallback::Refuse`] does.
     pub fn plan(
         &self,
         geo: &BeamGeometry,
         poses: &[Pose],
-        fallback: bool,
+        fallback: Fallback,
     ) -> Result<Vec<RenderedBy>> {
+        let fallback = fallback == Fallback::Raymarch;
         poses
             .iter()
             .enumerate()
@@ -341,7 +345,7 @@ impl FieldSession {
     }
 
     /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage;
-    /// with `fallback`, poses outside the space are ray-marched through the CT (which must be
+    /// with [`Fallback::Raymarch`], poses outside the space are ray-marched through the CT (which must be
     /// loaded). Returns per pose how it was rendered.
     pub fn render(
         &self,
@@ -349,10 +353,10 @@ impl FieldSession {
         queue: &wgpu::Queue,
         geo: &BeamGeometry,
         poses: &[Pose],
-        fallback: bool,
+        fallback: Fallback,
     ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
         let how = self.plan(geo, poses, fallback)?;
-        let images = if fallback && self.has_ct() {
+        let images = if fallback == Fallback::Raymarch && self.has_ct() {
             self.projector_with_fallback(device, queue)?
                 .project_marked(geo, poses)?
                 .0

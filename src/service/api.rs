@@ -7,29 +7,10 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{self, BeamGeometry, Detector, Pose};
+use crate::geometry::{self, BeamGeometry, Pose};
 use crate::lightfield::field::CommonMeta;
 use crate::physics::{Quantity, MU_WATER_DEFAULT};
-
-/// `quantity`: what a pixel holds (DESIGN §1).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum QuantityName {
-    #[default]
-    LineIntegral,
-    Wepl,
-    Intensity,
-}
-
-impl From<QuantityName> for Quantity {
-    fn from(q: QuantityName) -> Self {
-        match q {
-            QuantityName::LineIntegral => Quantity::LineIntegral,
-            QuantityName::Wepl => Quantity::Wepl,
-            QuantityName::Intensity => Quantity::Intensity,
-        }
-    }
-}
+use crate::request::{self, CheckedRender, Fallback, GeometrySpec, RenderRequest};
 
 /// `format` of a single DRR.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
@@ -56,17 +37,6 @@ pub enum BatchFormatName {
     Npy,
     /// Raw little-endian float32, `n` images back to back.
     F32,
-}
-
-/// `fallback`: what to do with a pose outside the field's projection space.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum FallbackName {
-    /// Refuse it (422, naming the violated bound).
-    #[default]
-    None,
-    /// Ray-march it through the CT (needs `--ct` at start); `X-Method` says so.
-    Raymarch,
 }
 
 /// `detector`: a flat detector perpendicular to the beam axis (DESIGN §2).
@@ -100,12 +70,12 @@ pub struct DrrRequest {
     pub field: String,
     /// `[rx, ry, rz, tx, ty, tz]`: degrees about the beam axes (x, then y, then z) and mm.
     pub pose: [f64; 6],
-    pub quantity: Option<QuantityName>,
+    pub quantity: Option<Quantity>,
     /// Linear attenuation of water, 1/mm (default 0.02).
     pub mu_water: Option<f64>,
     pub detector: Option<DetectorSpec>,
     pub format: ImageFormatName,
-    pub fallback: Option<FallbackName>,
+    pub fallback: Option<Fallback>,
 }
 
 /// `POST /v1/drr/batch`.
@@ -115,11 +85,11 @@ pub struct BatchRequest {
     pub field: String,
     /// Poses, each `[rx, ry, rz, tx, ty, tz]`.
     pub poses: Vec<[f64; 6]>,
-    pub quantity: Option<QuantityName>,
+    pub quantity: Option<Quantity>,
     pub mu_water: Option<f64>,
     pub detector: Option<DetectorSpec>,
     pub format: Option<BatchFormatName>,
-    pub fallback: Option<FallbackName>,
+    pub fallback: Option<Fallback>,
 }
 
 /// The JSON body of every refusal.
@@ -192,6 +162,7 @@ impl ApiError {
             E::OutsideSpace(_) | E::InvalidParameter { .. } | E::DeviceLimit(_) => {
                 Self::unprocessable(e.to_string())
             }
+            E::OverLimit { .. } => Self::too_large(e.to_string()),
             _ => Self::internal(e.to_string()),
         }
     }
@@ -252,35 +223,16 @@ impl Default for Limits {
     }
 }
 
-/// The checked, typed form of a request: geometry, poses and how to present the result.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Checked {
-    pub geo: BeamGeometry,
-    pub poses: Vec<Pose>,
-    pub quantity: Quantity,
-    pub mu_water: f64,
-    pub fallback: bool,
-}
-
-/// `v`, when finite (else 400) and within what the GPU's 32-bit floats hold (else 422: a
-/// larger value would become infinite there and fail later as a coverage error).
-fn finite(what: &str, v: f64) -> Result<f64, ApiError> {
-    if !v.is_finite() {
-        return Err(ApiError::bad_request(format!(
-            "{what} = {v} is not a finite number"
-        )));
+impl Limits {
+    /// What the library's request checks bound ([`request::Limits`]).
+    pub fn request(&self, max_poses: usize) -> request::Limits {
+        request::Limits {
+            max_pixels: self.max_pixels,
+            max_poses,
+            max_request_pixels: self.max_batch_pixels,
+        }
     }
-    if v.abs() > F32_SAFE {
-        return Err(ApiError::unprocessable(format!(
-            "{what} = {v:e} is beyond what the GPU's 32-bit floats hold (|v| <= {F32_SAFE:e})"
-        )));
-    }
-    Ok(v)
 }
-
-/// The largest magnitude a request number may have: products of two such numbers and a
-/// detector's pixel count still fit an f32 (f32::MAX is about 3.4e38).
-const F32_SAFE: f64 = 1e15;
 
 /// Parses a JSON body into `T`; malformed JSON, wrong types and unknown keys are 400.
 pub fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
@@ -288,111 +240,92 @@ pub fn parse_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiE
         .map_err(|e| ApiError::bad_request(format!("invalid request body: {e}")))
 }
 
-/// A pose from its JSON array, every component finite.
-pub fn pose_of(what: &str, p: &[f64; 6]) -> Result<Pose, ApiError> {
-    const NAMES: [&str; 6] = ["rx", "ry", "rz", "tx", "ty", "tz"];
-    for (v, n) in p.iter().zip(NAMES) {
-        finite(&format!("{what}.{n}"), *v)?;
+impl DetectorSpec {
+    /// The library's geometry request of this detector (the field's frame and source).
+    pub fn spec(&self) -> GeometrySpec {
+        GeometrySpec {
+            pixels: Some(self.pixels.map(f64::from)),
+            field_mm: Some(self.field_mm),
+            sid_mm: self.sid_mm,
+            ..GeometrySpec::default()
+        }
     }
-    Ok(Pose::from_array(*p))
 }
 
-/// The request's beam geometry in `meta`'s frame, built by the same constructor as `lfdrr render
-/// --lf` ([`CommonMeta::render_geometry`]), so that both render the same rays.
+/// The request's beam geometry in `meta`'s frame, built by the one constructor of every front
+/// end ([`GeometrySpec::for_field`]), so that all render the same rays.
 pub fn geometry_for(
     meta: &CommonMeta,
     det: &DetectorSpec,
     limits: &Limits,
 ) -> Result<BeamGeometry, ApiError> {
-    let [cols, rows] = det.pixels;
-    let px = cols as u64 * rows as u64;
-    if cols == 0 || rows == 0 {
-        return Err(ApiError::unprocessable(format!(
-            "detector.pixels [{cols}, {rows}]: both must be > 0"
-        )));
-    }
-    if px > limits.max_pixels {
-        return Err(ApiError::unprocessable(format!(
-            "detector.pixels [{cols}, {rows}] = {px} pixels exceeds this service's limit of {} pixels per image",
-            limits.max_pixels
-        )));
-    }
-    let fx = finite("detector.field_mm[0]", det.field_mm[0])?;
-    let fy = finite("detector.field_mm[1]", det.field_mm[1])?;
-    let sid = finite(
-        "detector.sid_mm",
-        det.sid_mm.unwrap_or(geometry::SID_DEFAULT_MM),
-    )?;
-    let detector = Detector::from_field(cols, rows, [fx, fy], meta.space.d_si_mm, sid)
-        .map_err(|e| ApiError::unprocessable(e.to_string()))?;
-    meta.render_geometry(detector, sid)
-        .map_err(|e| ApiError::unprocessable(e.to_string()))
+    let spec = det.spec();
+    spec.check(&limits.request(1))
+        .and_then(|()| spec.for_field(meta))
+        .map_err(|e| ApiError::from_lib(&e))
 }
 
-fn mu_water_of(v: Option<f64>) -> Result<f64, ApiError> {
-    let mu = finite("mu_water", v.unwrap_or(MU_WATER_DEFAULT))?;
-    if mu <= 0.0 {
-        return Err(ApiError::unprocessable(format!(
-            "mu_water = {mu} /mm: must be > 0"
-        )));
+/// A pose from its JSON array, every component finite.
+pub fn pose_of(p: &[f64; 6]) -> Result<Pose, ApiError> {
+    request::poses(std::slice::from_ref(p), &request::Limits::default())
+        .map(|v| v[0])
+        .map_err(|e| ApiError::from_lib(&e))
+}
+
+/// The library's render request of one of the service's bodies.
+fn render_request(
+    detector: Option<DetectorSpec>,
+    poses: Vec<[f64; 6]>,
+    quantity: Option<Quantity>,
+    mu_water: Option<f64>,
+    fallback: Option<Fallback>,
+) -> RenderRequest {
+    RenderRequest {
+        geometry: detector.unwrap_or_default().spec(),
+        poses,
+        quantity: quantity.unwrap_or_default(),
+        mu_water: mu_water.unwrap_or(MU_WATER_DEFAULT),
+        fallback: fallback.unwrap_or_default(),
     }
-    Ok(mu)
 }
 
 impl DrrRequest {
     /// Checks everything but the pose against the space (the session's planner does that).
-    pub fn check(&self, meta: &CommonMeta, limits: &Limits) -> Result<Checked, ApiError> {
-        let pose = pose_of("pose", &self.pose)?;
-        let mu_water = mu_water_of(self.mu_water)?;
-        let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
-        Ok(Checked {
-            geo,
-            poses: vec![pose],
-            quantity: self.quantity.unwrap_or_default().into(),
-            mu_water,
-            fallback: self.fallback.unwrap_or_default() == FallbackName::Raymarch,
-        })
+    pub fn check(
+        &self,
+        meta: &CommonMeta,
+        has_ct: bool,
+        limits: &Limits,
+    ) -> Result<CheckedRender, ApiError> {
+        render_request(
+            self.detector,
+            vec![self.pose],
+            self.quantity,
+            self.mu_water,
+            self.fallback,
+        )
+        .for_field(meta, has_ct, &limits.request(1))
+        .map_err(|e| ApiError::from_lib(&e))
     }
 }
 
 impl BatchRequest {
-    /// As [`DrrRequest::check`], plus the batch-size limit (413) and a non-empty batch.
-    pub fn check(&self, meta: &CommonMeta, limits: &Limits) -> Result<Checked, ApiError> {
-        if self.poses.is_empty() {
-            return Err(ApiError::unprocessable("poses: the batch is empty"));
-        }
-        if self.poses.len() > limits.max_batch {
-            return Err(ApiError::too_large(format!(
-                "poses: {} poses exceed this service's limit of {} per batch",
-                self.poses.len(),
-                limits.max_batch
-            )));
-        }
-        let poses = self
-            .poses
-            .iter()
-            .enumerate()
-            .map(|(i, p)| pose_of(&format!("poses[{i}]"), p))
-            .collect::<Result<Vec<_>, _>>()?;
-        let mu_water = mu_water_of(self.mu_water)?;
-        let geo = geometry_for(meta, &self.detector.unwrap_or_default(), limits)?;
-        let total = geo.detector.len() as u64 * poses.len() as u64;
-        if total > limits.max_batch_pixels {
-            return Err(ApiError::too_large(format!(
-                "{} poses of {}x{} pixels = {total} pixels in all exceed this service's limit of {} pixels per batch",
-                poses.len(),
-                geo.detector.cols,
-                geo.detector.rows,
-                limits.max_batch_pixels
-            )));
-        }
-        Ok(Checked {
-            geo,
-            poses,
-            quantity: self.quantity.unwrap_or_default().into(),
-            mu_water,
-            fallback: self.fallback.unwrap_or_default() == FallbackName::Raymarch,
-        })
+    /// As [`DrrRequest::check`], plus the batch's limits (413) and a non-empty batch.
+    pub fn check(
+        &self,
+        meta: &CommonMeta,
+        has_ct: bool,
+        limits: &Limits,
+    ) -> Result<CheckedRender, ApiError> {
+        render_request(
+            self.detector,
+            self.poses.clone(),
+            self.quantity,
+            self.mu_water,
+            self.fallback,
+        )
+        .for_field(meta, has_ct, &limits.request(limits.max_batch))
+        .map_err(|e| ApiError::from_lib(&e))
     }
 }
 
@@ -470,19 +403,14 @@ mod tests {
         let ok: DrrRequest =
             parse_body(br#"{"field":"a","pose":[0,0,0,0,0,0],"format":"npy","quantity":"wepl"}"#)
                 .unwrap();
-        assert_eq!(ok.quantity, Some(QuantityName::Wepl));
+        assert_eq!(ok.quantity, Some(Quantity::Wepl));
     }
 
     #[test]
     fn non_finite_components_are_named() {
-        let e = pose_of("pose", &[0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0]).unwrap_err();
-        assert_eq!(e.status, StatusCode::BAD_REQUEST);
-        assert!(e.message.contains("pose.tx"), "{}", e.message);
-        assert!(mu_water_of(Some(f64::NAN)).is_err());
-        assert_eq!(
-            mu_water_of(Some(-1.0)).unwrap_err().status,
-            StatusCode::UNPROCESSABLE_ENTITY
-        );
+        let e = pose_of(&[0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0]).unwrap_err();
+        assert_eq!(e.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(e.message.contains("poses[0].tx"), "{}", e.message);
     }
 }
 
@@ -529,8 +457,8 @@ pub struct RegisterRequest {
     pub tolerance: Option<f64>,
     /// `[deg, mm]` of the initial simplex at the coarsest level.
     pub initial_step: Option<[f64; 2]>,
-    /// `none` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
-    pub fallback: Option<FallbackName>,
+    /// `clamp` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
+    pub fallback: Option<Fallback>,
 }
 
 /// Decodes a base64 image of `encoding` into an image of `cols x rows` (422 when it does not

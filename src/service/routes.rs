@@ -18,14 +18,15 @@ use axum::{Json, Router};
 use tokio::sync::oneshot;
 
 use super::api::{
-    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest, Checked,
-    DrrRequest, FallbackName, ImageFormatName, RegisterRequest,
+    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest,
+    DrrRequest, ImageFormatName, RegisterRequest,
 };
 use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
 use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
 use crate::output;
+use crate::request::{CheckedRender, Fallback};
 
 /// The OpenAPI 3 description of this API.
 pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
@@ -149,11 +150,11 @@ async fn render(
     st: &ServiceState,
     field: usize,
     session: &FieldSession,
-    c: &Checked,
+    c: &CheckedRender,
 ) -> Result<Rendered, ApiError> {
     session.plan(&c.geo, &c.poses, c.fallback).map_err(|e| {
         let mut a = ApiError::from_lib(&e);
-        if matches!(e, crate::Error::OutsideSpace(_)) && !c.fallback {
+        if matches!(e, crate::Error::OutsideSpace(_)) && c.fallback != Fallback::Raymarch {
             a.message.push_str(" (send \"fallback\": \"raymarch\" to ray-march such poses; the service needs --ct)");
         }
         a
@@ -194,7 +195,7 @@ fn hv(s: &str) -> HeaderValue {
 /// Headers every image response has.
 fn image_headers(
     session: &FieldSession,
-    c: &Checked,
+    c: &CheckedRender,
     r: &Rendered,
     estimate: &str,
     dtype: &str,
@@ -235,7 +236,7 @@ async fn drr(
     let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: DrrRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
-    let c = req.check(&session.meta, &st.config.limits)?;
+    let c = req.check(&session.meta, session.has_ct(), &st.config.limits)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let format = req.format;
@@ -302,7 +303,7 @@ async fn drr_batch(
     let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: BatchRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
-    let c = req.check(&session.meta, &st.config.limits)?;
+    let c = req.check(&session.meta, session.has_ct(), &st.config.limits)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let n = c.poses.len();
@@ -391,40 +392,26 @@ async fn register(
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
     use crate::register::similarity::Measure;
-    use crate::register::xray::{mask_of, to_line_integral, XrayQuantity};
+    use crate::register::xray::{mask_of, to_line_integral};
     use crate::register::{pose_in_view, Options};
     let body = body_within(st.config.limits.max_register_body_bytes, body)?;
     let req: RegisterRequest = parse_body(&body)?;
-    if req.views.is_empty() || req.views.len() > 2 {
-        return Err(ApiError::unprocessable(format!(
-            "views: {} given; one or two views",
-            req.views.len()
-        )));
-    }
-    let quantity = match req.xray_quantity.as_deref() {
-        None | Some("line-integral") => {
-            if req.i0.is_some() {
-                return Err(ApiError::unprocessable(
-                    "i0 needs \"xray_quantity\": \"intensity\"",
-                ));
-            }
-            XrayQuantity::LineIntegral
-        }
-        Some("intensity") => XrayQuantity::Intensity { i0: req.i0 },
-        Some(o) => {
-            return Err(ApiError::unprocessable(format!(
-                "xray_quantity `{o}`: expected line-integral or intensity"
-            )))
-        }
-    };
+    let lib = |e: crate::Error| ApiError::from_lib(&e);
+    crate::request::check_view_count(req.views.len()).map_err(lib)?;
+    let quantity =
+        crate::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
     let measure: Measure = req
         .similarity
         .as_deref()
         .unwrap_or("ncc")
         .parse()
         .map_err(|e: crate::Error| ApiError::unprocessable(e.to_string()))?;
-    let init = pose_of("init", &req.init.unwrap_or([0.0; 6]))?;
-    let fallback = req.fallback.unwrap_or_default() == FallbackName::Raymarch;
+    let init = pose_of(&req.init.unwrap_or([0.0; 6])).map_err(|mut e| {
+        e.message = format!("init: {}", e.message);
+        e
+    })?;
+    let fallback = crate::request::registration_fallback(req.fallback.unwrap_or(Fallback::Clamp))
+        .map_err(|e| ApiError::from_lib(&e))?;
     let mut views = Vec::new();
     for (i, v) in req.views.iter().enumerate() {
         let (field, session, _) = lookup(&st, &v.field)?;

@@ -29,6 +29,7 @@ use crate::register::similarity::GpuSimilarity;
 use crate::register::xray::Image;
 use crate::register::{self as reg, Gpu, Options, Outcome, View};
 use crate::render::projector::Projector;
+use crate::request::Fallback;
 
 /// A render the worker answers.
 pub struct Job {
@@ -36,7 +37,7 @@ pub struct Job {
     pub field: usize,
     pub geo: BeamGeometry,
     pub poses: Vec<Pose>,
-    pub fallback: bool,
+    pub fallback: Fallback,
     pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
 }
 
@@ -46,7 +47,7 @@ pub struct RegisterJob {
     pub views: Vec<(usize, BeamGeometry, Image, Option<Vec<bool>>)>,
     pub init: Pose,
     pub options: Options,
-    pub fallback: bool,
+    pub fallback: Fallback,
     pub reply: oneshot::Sender<Result<Outcome, ApiError>>,
 }
 
@@ -314,7 +315,11 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
         let poses: Vec<Pose> = group.iter().flat_map(|j| j.poses.iter().copied()).collect();
         // Every job was planned before it was queued: poses that need the ray-march belong to
         // jobs that asked for it, so enabling the fallback for the group changes no plan.
-        let fallback = group.iter().any(|j| j.fallback);
+        let fallback = if group.iter().any(|j| j.fallback == Fallback::Raymarch) {
+            Fallback::Raymarch
+        } else {
+            Fallback::Refuse
+        };
         let (field, geo) = (group[0].field, group[0].geo);
         match render_once(parts, metrics, field, &geo, &poses, fallback) {
             Ok((images, how, secs)) => {
@@ -425,7 +430,7 @@ fn render_once(
     field: usize,
     geo: &BeamGeometry,
     poses: &[Pose],
-    fallback: bool,
+    fallback: Fallback,
 ) -> Result<RenderOut, ApiError> {
     let Some(session) = parts.sessions.get(field) else {
         return Err(ApiError::internal(format!("no session {field}")));
@@ -475,7 +480,7 @@ fn register_once(
                 .sessions
                 .get(*field)
                 .ok_or_else(|| crate::Error::param("field", format!("no session {field}")))?;
-            projectors.push(if r.fallback {
+            projectors.push(if r.fallback == Fallback::Raymarch {
                 Box::new(session.projector_with_fallback(device, queue)?)
             } else {
                 Box::new(session.projector(device, queue))
@@ -527,7 +532,7 @@ mod tests {
             field: 0,
             geo,
             poses: vec![Pose::IDENTITY; poses],
-            fallback: false,
+            fallback: Fallback::Refuse,
             reply: oneshot::channel().0,
         }
     }

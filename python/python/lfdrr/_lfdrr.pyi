@@ -163,11 +163,11 @@ class LightField:
         geometry: Optional[Geometry] = None,
         quantity: str = "line-integral",
         mu_water: float = 0.02,
-        fallback: str = "none",
+        fallback: str = "refuse",
     ) -> npt.NDArray[np.float32]:
         """DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
-        raises ``OutOfSpaceError`` naming the bound, or with ``fallback="raymarch"`` (opened
-        with ``ct=``) is ray-marched through the CT."""
+        raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
+        with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT."""
     def contains(self, pose: Poses, geometry: Optional[Geometry] = None) -> bool:
         """Whether the field covers ``pose`` ([6]) with ``geometry`` (the field's by default)."""
     @property
