@@ -3,7 +3,9 @@
 //! (two-plane 2PP or direction-and-point DPP, stored as Zarr).
 //!
 //! Layout (arrows point one way): `geometry`, `physics` <- `volume` <- `render` <- `lightfield`
-//! <- `service` <- CLI (`src/cli`, in the binary).
+//! <- `request`. This crate is the core: no HTTP, async runtime, command line or terminal. The
+//! HTTP service (`crates/lfdrr-service`), the `lfdrr` binary (`crates/lfdrr-cli`) and the Python
+//! package (`python/`) are front ends over it.
 //! - `geometry`: beam frame, poses, detectors, projection spaces (pure f64 math);
 //!   `physics`: HU to attenuation, output quantities.
 //! - `volume`: the CT volume and its readers (NIfTI, MetaImage, DICOM) and phantoms.
@@ -13,12 +15,11 @@
 //!   the GPU and their CPU twins, Nelder-Mead coarse to fine).
 //! - `request`: the one request model of the CLI, Python and the service (geometry, renders,
 //!   fallbacks, limits): every check a request needs, with one message per refusal.
-//! - `service`: the HTTP DRR service (baked light fields, ray-march fallback).
 //! - `clinical`: radiotherapy DICOM: beams from an RT Plan, DRRs as RT Images (on `geometry`,
 //!   `volume::dicom` and `output`).
 //! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
 //!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
-//!   leaves used by `service` and the CLI; `error` is shared by all.
+//!   leaves used by the front ends; `error` is shared by all.
 //!
 //! See `docs/DESIGN.md` for the frames and units.
 
@@ -33,7 +34,6 @@ pub mod physics;
 pub mod register;
 pub mod render;
 pub mod request;
-pub mod service;
 pub mod volume;
 
 pub use error::{Error, Result};

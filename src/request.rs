@@ -203,9 +203,7 @@ impl GeometrySpec {
 
     /// `[cols, rows]`, refused unless whole numbers between 1 and [`MAX_DETECTOR_SIDE`].
     pub fn pixel_counts(&self) -> Result<[u32; 2]> {
-        let px = self
-            .pixels
-            .unwrap_or([geometry::PIXELS_DEFAULT as f64; 2]);
+        let px = self.pixels.unwrap_or([geometry::PIXELS_DEFAULT as f64; 2]);
         if !px
             .iter()
             .all(|p| *p >= 1.0 && p.fract() == 0.0 && *p <= MAX_DETECTOR_SIDE as f64)
@@ -493,7 +491,9 @@ pub fn check_view_count(views: usize) -> Result<()> {
     if !(1..=2).contains(&views) {
         return Err(Error::param(
             "views",
-            format!("{views} views: a registration takes one or two views (e.g. an orthogonal pair)"),
+            format!(
+                "{views} views: a registration takes one or two views (e.g. an orthogonal pair)"
+            ),
         ));
     }
     Ok(())
@@ -559,11 +559,17 @@ mod tests {
             ..RenderRequest::default()
         };
         let e = r(32.0, 1).validate(&limits).unwrap_err().to_string();
-        assert!(e.contains("32x32 = 1024 pixels exceeds the limit of 1000"), "{e}");
+        assert!(
+            e.contains("32x32 = 1024 pixels exceeds the limit of 1000"),
+            "{e}"
+        );
         let e = r(8.0, 3).validate(&limits).unwrap_err();
         assert!(matches!(e, Error::OverLimit { .. }), "{e}");
         let e = r(30.0, 2).validate(&limits).unwrap_err().to_string();
-        assert!(e.contains("1800 pixels in all exceed the limit of 1500"), "{e}");
+        assert!(
+            e.contains("1800 pixels in all exceed the limit of 1500"),
+            "{e}"
+        );
         let e = r(8.0, 0).validate(&limits).unwrap_err().to_string();
         assert_eq!(e, "invalid parameter `poses`: no poses");
         let nan_pose = RenderRequest {
@@ -571,7 +577,10 @@ mod tests {
             ..RenderRequest::default()
         };
         let e = nan_pose.validate(&limits).unwrap_err().to_string();
-        assert_eq!(e, "invalid parameter `poses`: poses[0].tx = NaN is not finite");
+        assert_eq!(
+            e,
+            "invalid parameter `poses`: poses[0].tx = NaN is not finite"
+        );
     }
 
     #[test]

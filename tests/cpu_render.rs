@@ -418,7 +418,13 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
                 )
                 .unwrap();
             let (mut img, _) = s
-                .render(&ctx.device, &ctx.queue, &geo, &poses, lfdrr::request::Fallback::Refuse)
+                .render(
+                    &ctx.device,
+                    &ctx.queue,
+                    &geo,
+                    &poses,
+                    lfdrr::request::Fallback::Refuse,
+                )
                 .unwrap();
             Quantity::LineIntegral.apply(&mut img, lfdrr::physics::MU_WATER_DEFAULT as f32);
             (s.render_device(), img)
@@ -483,10 +489,7 @@ fn cli_device_cpu_writes_the_librarys_image_and_gpu_stays_on_the_gpu() {
         "{err}"
     );
     // `lfdrr info` says what auto picks here.
-    let info = Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-        .arg("info")
-        .output()
-        .unwrap();
+    let info = common::lfdrr().arg("info").output().unwrap();
     let text = String::from_utf8_lossy(&info.stdout);
     assert!(
         text.contains(&format!("--device auto picks: {}", auto_name(&ctx))),

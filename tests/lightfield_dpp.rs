@@ -6,7 +6,6 @@
 
 mod common;
 
-use lfdrr::request::Fallback;
 use common::gpu;
 use glam::DVec3;
 use lfdrr::geometry::space::{Line, ProjectionSpace, SplitMix};
@@ -32,6 +31,7 @@ use lfdrr::lightfield::store::SampleType;
 use lfdrr::metrics::compare;
 use lfdrr::render::density_of;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::request::Fallback;
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
 use rayon::prelude::*;
@@ -406,11 +406,23 @@ fn bake_render_and_store_round_trip() {
         assert_eq!(img, direct);
         let outside = Pose::new([0.0; 3], [0.0, 0.0, 30.0]);
         let e = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], Fallback::Refuse)
+            .render(
+                &ctx.device,
+                &ctx.queue,
+                &s.geo,
+                &[outside],
+                Fallback::Refuse,
+            )
             .unwrap_err();
         assert!(matches!(e, lfdrr::Error::OutsideSpace(_)), "{e}");
         let (_, how) = session
-            .render(&ctx.device, &ctx.queue, &s.geo, &[outside], Fallback::Raymarch)
+            .render(
+                &ctx.device,
+                &ctx.queue,
+                &s.geo,
+                &[outside],
+                Fallback::Raymarch,
+            )
             .unwrap();
         assert_eq!(how, vec![RenderedBy::RaymarchFallback]);
     }
@@ -593,12 +605,8 @@ fn wrong_fields_are_refused() {
 /// `lfdrr render --lf` from a DPP, through the binary.
 #[test]
 fn cli_bakes_plans_and_renders_dpp_fields() {
-    use std::process::Command;
     let run = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_lfdrr"))
-            .args(args)
-            .output()
-            .expect("lfdrr runs");
+        let out = common::lfdrr().args(args).output().expect("lfdrr runs");
         (
             out.status.success(),
             String::from_utf8_lossy(&out.stdout).into_owned()

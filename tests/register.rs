@@ -284,7 +284,7 @@ fn a_known_pose_is_recovered_from_a_3mm_3deg_start_one_view_and_two() {
 }
 
 fn lfdrr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+    common::lfdrr()
 }
 
 /// Runs and returns (success, stderr + stdout).

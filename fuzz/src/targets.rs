@@ -6,11 +6,11 @@ use std::path::Path;
 
 use anyhow::Result;
 use lfdrr::lightfield::field::{AnyField, CommonMeta};
-use lfdrr::service::api::{
-    self, decode_view_image, parse_body, pose_of, ApiError, BatchRequest, DrrRequest,
-    Limits, RegisterRequest,
-};
 use lfdrr::volume::{dicom, metaimage, nifti, Volume};
+use lfdrr_service::api::{
+    self, decode_view_image, parse_body, pose_of, ApiError, BatchRequest, DrrRequest, Limits,
+    RegisterRequest,
+};
 use rand::Rng;
 
 use crate::mutate::{self, pick, Rand};
@@ -533,7 +533,11 @@ fn api_outcome(r: Result<String, ApiError>) -> Outcome {
 }
 
 /// A checked request must hold only what the GPU can take.
-fn checked_ok(c: &lfdrr::request::CheckedRender, limits: &Limits, max_poses: usize) -> Result<String, ApiError> {
+fn checked_ok(
+    c: &lfdrr::request::CheckedRender,
+    limits: &Limits,
+    max_poses: usize,
+) -> Result<String, ApiError> {
     let d = &c.geo.detector;
     let finite = c.poses.iter().all(|p| {
         p.to_array()

@@ -15,7 +15,7 @@
 //! about the beam axes, x first) and `tx, ty, tz` (mm, beam frame), images row 0 at the top.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
@@ -31,10 +31,10 @@ use pyo3::types::PyDict;
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::{Detector, Frame, Pose};
 use lfdrr::gpu::GpuContext;
-use lfdrr::lightfield::bake::{self as lfbake, BakeCt, BakeOptions, BakeReport, GpuBaker};
+use lfdrr::lightfield::bake::{self as lfbake, BakeCt, BakeOptions};
 use lfdrr::lightfield::field::{check_request_in, AnyField};
-use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
-use lfdrr::lightfield::plan::{ct_z_range_beam, plan_2pp, plan_dpp, DppPlanOptions, PlanOptions};
+use lfdrr::lightfield::parameterization::{Parameterization, PlannedLayout};
+use lfdrr::lightfield::plan::ct_z_range_beam;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::lightfield::store::SampleType;
@@ -814,7 +814,11 @@ impl LightField {
             fallback,
             ..
         } = request
-            .for_field(&self.session.meta, self.session.has_ct(), &Limits::default())
+            .for_field(
+                &self.session.meta,
+                self.session.has_ct(),
+                &Limits::default(),
+            )
             .map_err(to_py)?;
         let (images, seconds) = py
             .detach(|| {
@@ -916,27 +920,22 @@ fn budget_of(obj: &Bound<'_, PyAny>) -> PyResult<u64> {
     lfdrr::lightfield::plan::parse_bytes(&s).map_err(to_py)
 }
 
-/// Plans and bakes `layout`'s parameterization (the CLI's `bake` without explicit planes).
-fn bake_layout<L: Layout>(
-    ctx: &GpuContext,
-    vol: &lfdrr::volume::Volume,
-    gpu_volume: &GpuVolume,
-    frame: &Frame,
-    layout: &L,
-    out: &Path,
-    opts: &BakeOptions,
-) -> lfdrr::Result<BakeReport> {
-    let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, gpu_volume.format);
-    let baker = GpuBaker::<L>::new(&ctx.device, sampling)?;
-    lfbake::bake(
-        &ctx.device,
-        &ctx.queue,
-        &baker,
-        &BakeCt::new(vol, gpu_volume, frame),
-        layout,
-        out,
-        opts,
-    )
+/// A bar on stderr for `bake(progress=True)` when stderr is a terminal.
+fn bake_progress(show: bool) -> lfbake::Progress {
+    use lfbake::BakeEvent as E;
+    if !(show && std::io::stderr().is_terminal()) {
+        return lfbake::Progress::default();
+    }
+    let style = indicatif::ProgressStyle::with_template(
+        "lfdrr.bake [{bar:40}] {percent}% of {human_len} rays, {per_sec}, ETA {eta}",
+    );
+    let bar = indicatif::ProgressBar::new(0).with_style(style.expect("valid template"));
+    lfbake::Progress::new(move |e| match e {
+        E::Start { samples } => bar.set_length(samples),
+        E::Advance { samples } => bar.inc(samples),
+        E::Finish { completed } if completed => bar.finish_and_clear(),
+        E::Finish { .. } => bar.abandon(),
+    })
 }
 
 /// Plans (eps1 under `budget`) and bakes a light field of `ct` into a Zarr store at `out`, as
@@ -969,16 +968,7 @@ fn bake(
         None => 128 << 20,
     };
     let sample_type: SampleType = sample.parse().map_err(to_py)?;
-    let grid = match param {
-        "2pp" => None,
-        "dpp" => Some(DirGrid::Spherical),
-        "dpp-equal-area" => Some(DirGrid::EqualArea),
-        p => {
-            return Err(value_err(format!(
-                "param: `{p}` is not \"2pp\", \"dpp\" or \"dpp-equal-area\""
-            )))
-        }
-    };
+    let param: Parameterization = param.parse().map_err(to_py)?;
     if !gantry_deg.is_finite() {
         return Err(value_err(format!("gantry_deg: {gantry_deg} is not finite")));
     }
@@ -993,7 +983,7 @@ fn bake(
     let opts = BakeOptions {
         sample_type,
         overwrite,
-        progress: progress && std::io::stderr().is_terminal(),
+        progress: bake_progress(progress),
         ..BakeOptions::default()
     };
     py.detach(|| -> lfdrr::Result<()> {
@@ -1005,33 +995,15 @@ fn bake(
         // cached upload serves (uploaded now if it was not).
         debug_assert_eq!(lfbake::BAKE_TEXELS, RAYMARCH_TEXELS);
         let gv = vol.uploaded(ctx)?;
-        match grid {
-            None => {
-                let c = plan_2pp(&space, z_range, budget, bytes, &PlanOptions::default())?;
-                let layout = Slab2ppLayout::new(&space, c[0].config)?;
-                let opts = BakeOptions {
-                    step_vox: step.voxels(&layout, v, &frame),
-                    ..opts.clone()
-                };
-                bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
-            }
-            Some(grid) => {
-                let c = plan_dpp(
-                    &space,
-                    grid,
-                    z_range,
-                    budget,
-                    bytes,
-                    &DppPlanOptions::default(),
-                )?;
-                let layout = DppLayout::new(&space, c[0].config)?;
-                let opts = BakeOptions {
-                    step_vox: step.voxels(&layout, v, &frame),
-                    ..opts.clone()
-                };
-                bake_layout(ctx, v, &gv, &frame, &layout, &out, &opts)?;
-            }
-        }
+        let plan = PlannedLayout::plan(param, &space, z_range, budget, bytes)?;
+        let opts = BakeOptions {
+            step_vox: plan.layout.step_vox(step, v, &frame),
+            ..opts
+        };
+        let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, gv.format);
+        let ct = BakeCt::new(v, &gv, &frame);
+        plan.layout
+            .bake(&ctx.device, &ctx.queue, sampling, &ct, &out, &opts)?;
         Ok(())
     })
     .map_err(to_py)?;

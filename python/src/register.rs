@@ -7,10 +7,10 @@ use pyo3::prelude::*;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
-use lfdrr::request::GeometrySpec;
 use lfdrr::register::{self as reg, Gpu, Options, View};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::request::GeometrySpec;
 
 use super::{
     as_array, geometry_arg, gpu, numbers_of, path_of, poses_of, raymarcher, shape_of, to_py,

@@ -358,8 +358,46 @@ pub struct BakeOptions {
     pub overwrite: bool,
     /// Stop (as if killed) after this many blocks were written: for resume tests.
     pub stop_after_blocks: Option<usize>,
-    /// Draw a progress bar on stderr.
-    pub progress: bool,
+    /// Told how the bake advances (a front end draws a progress bar from it).
+    pub progress: Progress,
+}
+
+/// What a bake tells its [`Progress`] callback.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BakeEvent {
+    /// The bake starts with `samples` rays to bake (a resumed bake: those left).
+    Start { samples: u64 },
+    /// `samples` more rays were baked and written.
+    Advance { samples: u64 },
+    /// The bake ended: `completed` is false when it stopped early or failed.
+    Finish { completed: bool },
+}
+
+/// A bake's progress callback (none by default).
+#[derive(Clone, Default)]
+pub struct Progress(Option<std::sync::Arc<dyn Fn(BakeEvent) + Send + Sync>>);
+
+impl Progress {
+    /// A callback told every [`BakeEvent`].
+    pub fn new(f: impl Fn(BakeEvent) + Send + Sync + 'static) -> Self {
+        Progress(Some(std::sync::Arc::new(f)))
+    }
+
+    fn emit(&self, e: BakeEvent) {
+        if let Some(f) = &self.0 {
+            f(e)
+        }
+    }
+}
+
+impl std::fmt::Debug for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "Progress(callback)"
+        } else {
+            "Progress(none)"
+        })
+    }
 }
 
 impl Default for BakeOptions {
@@ -370,7 +408,7 @@ impl Default for BakeOptions {
             block_samples: 1 << 22,
             overwrite: false,
             stop_after_blocks: None,
-            progress: false,
+            progress: Progress::default(),
         }
     }
 }
@@ -503,19 +541,10 @@ pub fn bake_blocks(
         .iter()
         .map(|&b| blocks[b].sample_end - blocks[b].sample_begin)
         .sum();
-    let bar = if opts.progress {
-        let bar = indicatif::ProgressBar::new(todo_samples);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{spinner} baking [{bar:40}] {percent}% {human_pos}/{human_len} rays  {per_sec}  ETA {eta}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
-        bar
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let progress = &opts.progress;
+    progress.emit(BakeEvent::Start {
+        samples: todo_samples,
+    });
     let t = Instant::now();
     let mut report = BakeReport {
         blocks_total: blocks.len(),
@@ -527,7 +556,7 @@ pub fn bake_blocks(
     };
     for &b in &todo {
         if opts.stop_after_blocks == Some(report.blocks_baked) {
-            bar.abandon();
+            progress.emit(BakeEvent::Finish { completed: false });
             report.seconds = t.elapsed().as_secs_f64();
             return Ok(report);
         }
@@ -535,7 +564,7 @@ pub fn bake_blocks(
         let values = bake_block(block)?;
         let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
         if sat > 0 && opts.sample_type == SampleType::F16 {
-            bar.abandon();
+            progress.emit(BakeEvent::Finish { completed: false });
             let largest = values.iter().copied().fold(0.0f32, f32::max);
             return Err(Error::param(
                 "sample",
@@ -550,13 +579,15 @@ pub fn bake_blocks(
         report.saturated += sat;
         writer.write_block(b, &data.to_le_bytes())?;
         report.blocks_baked += 1;
-        bar.inc(block.sample_end - block.sample_begin);
+        progress.emit(BakeEvent::Advance {
+            samples: block.sample_end - block.sample_begin,
+        });
         tracing::debug!(
             "block {b} written ({} samples)",
             block.sample_end - block.sample_begin
         );
     }
-    bar.finish_and_clear();
+    progress.emit(BakeEvent::Finish { completed: true });
     writer.finish()?;
     report.seconds = t.elapsed().as_secs_f64();
     report.finished = true;

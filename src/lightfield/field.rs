@@ -132,9 +132,6 @@ impl<S> FieldMeta<S> {
     }
 }
 
-/// The parameterizations this code renders.
-pub const PARAMETERIZATIONS: [&str; 3] = ["2pp", "dpp", "dpp-equal-area"];
-
 /// Reads the shared attributes of a field of any kind (fast); refuses an unknown
 /// parameterization.
 pub fn read_common_meta(path: &Path) -> Result<CommonMeta> {
@@ -144,14 +141,11 @@ pub fn read_common_meta(path: &Path) -> Result<CommonMeta> {
 fn common_of(path: &Path, attrs: serde_json::Value) -> Result<CommonMeta> {
     let meta: CommonMeta = serde_json::from_value(attrs)
         .map_err(|e| Error::format(path, format!("light-field attributes: {e}")))?;
-    if !PARAMETERIZATIONS.contains(&meta.parameterization.as_str()) {
-        return Err(Error::format(
-            path,
-            format!(
-                "parameterization `{}` is not one of {PARAMETERIZATIONS:?}",
-                meta.parameterization
-            ),
-        ));
+    if let Err(e) = meta
+        .parameterization
+        .parse::<crate::lightfield::parameterization::Parameterization>()
+    {
+        return Err(Error::format(path, e.to_string()));
     }
     Ok(meta)
 }

@@ -16,6 +16,7 @@ pub mod bake;
 pub mod cpu_render;
 pub mod field;
 pub mod layout;
+pub mod parameterization;
 pub mod plan;
 pub mod render;
 pub mod samples;

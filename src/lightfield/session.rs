@@ -23,8 +23,8 @@ use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
-use crate::request::Fallback;
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
+use crate::request::Fallback;
 use crate::volume::Volume;
 
 /// How a pose was rendered.

@@ -76,9 +76,32 @@ pub fn write_attributes_with_digest(meta: &std::path::Path, json: &mut serde_jso
     std::fs::write(meta, json.to_string()).unwrap();
 }
 
-/// The `lfdrr` binary of this build.
+/// The `lfdrr` binary of this build: `LFDRR_BIN`, else `lfdrr` in the target directory this
+/// test runs from (the CLI crate's binary: `cargo test` at the repository root builds it with
+/// the tests). Panics naming the path when it is not there.
+pub fn lfdrr_path() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("LFDRR_BIN") {
+        return p.into();
+    }
+    // target/<profile>/deps/<test> -> target/<profile>/lfdrr
+    let exe = std::env::current_exe().expect("the test's own path");
+    let bin = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("a test runs from target/<profile>/deps")
+        .join(format!("lfdrr{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        bin.exists(),
+        "{}: no lfdrr binary; build it (cargo build --bin lfdrr), or run cargo test at the \
+         repository root, which builds it with the tests",
+        bin.display()
+    );
+    bin
+}
+
+/// The `lfdrr` binary of this build, as a command ([`lfdrr_path`]).
 pub fn lfdrr() -> std::process::Command {
-    std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+    std::process::Command::new(lfdrr_path())
 }
 
 /// A fresh, empty scratch directory `lfdrr-SUITE-PID-NAME` under the temp dir, removed with
@@ -229,4 +252,41 @@ pub fn bake_against_twin<L: lfdrr::lightfield::layout::Layout>(
         }
     }
     out
+}
+
+/// One case of `tests/refusals.json`: a request every front end refuses with the same words.
+#[derive(Debug, serde::Deserialize)]
+pub struct Refusal {
+    pub id: String,
+    pub what: String,
+    /// Fragments the front end's error must contain.
+    pub message: Vec<String>,
+    /// Front ends that cannot express the request, and why.
+    #[serde(default)]
+    pub not_in: std::collections::BTreeMap<String, String>,
+}
+
+/// The cases of `tests/refusals.json`.
+pub fn refusals() -> Vec<Refusal> {
+    #[derive(serde::Deserialize)]
+    struct Table {
+        cases: Vec<Refusal>,
+    }
+    let t: Table = serde_json::from_str(include_str!("../refusals.json")).expect("refusals.json");
+    t.cases
+}
+
+impl Refusal {
+    /// Panics unless `error` (a front end's refusal of this case) holds every fragment.
+    pub fn assert_refused(&self, front_end: &str, error: &str) {
+        for f in &self.message {
+            assert!(
+                error.contains(f.as_str()),
+                "{front_end}, {} ({}): `{error}` lacks `{f}`",
+                self.id,
+                self.what
+            );
+        }
+        eprintln!("{front_end}, {}: {error}", self.id);
+    }
 }

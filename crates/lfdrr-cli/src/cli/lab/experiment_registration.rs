@@ -20,12 +20,12 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use super::field::{parse_bytes, plan_config, plan_config_dpp};
+use crate::cli::field::{parse_bytes, plan_layout};
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
-use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::bake::{BakeCt, BakeOptions};
 use lfdrr::lightfield::field::AnyField;
-use lfdrr::lightfield::layout::{DirGrid, DppLayout, Slab2ppLayout};
+use lfdrr::lightfield::parameterization::Parameterization;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
@@ -116,7 +116,10 @@ pub struct RegistrationArgs {
 #[derive(Clone, Debug)]
 enum Method {
     Raymarch,
-    Field { param: String, budget: u64 },
+    Field {
+        param: Parameterization,
+        budget: u64,
+    },
 }
 
 impl Method {
@@ -127,12 +130,8 @@ impl Method {
         let (param, budget) = s
             .split_once(':')
             .with_context(|| format!("--methods `{s}`: raymarch or PARAM:BUDGET"))?;
-        anyhow::ensure!(
-            ["2pp", "dpp", "dpp-equal-area"].contains(&param),
-            "--methods `{s}`: the parameterization is 2pp, dpp or dpp-equal-area"
-        );
         Ok(Method::Field {
-            param: param.to_string(),
+            param: param.parse().with_context(|| format!("--methods `{s}`"))?,
             budget: parse_bytes(budget).with_context(|| format!("--methods `{s}`"))?,
         })
     }
@@ -141,7 +140,7 @@ impl Method {
         match self {
             Method::Raymarch => "ray-march".into(),
             Method::Field { param, budget } => {
-                format!("{} {} MiB", param.to_uppercase(), budget >> 20)
+                format!("{} {} MiB", param.name().to_uppercase(), budget >> 20)
             }
         }
     }
@@ -237,10 +236,10 @@ fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
 pub fn run(a: RegistrationArgs) -> Result<()> {
     let t_all = Instant::now();
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type = super::field::sample_type(&a.sample)?;
-    let methods = super::list(&a.methods, Method::parse)?;
-    let starts = super::list(&a.starts, |s| s.parse::<f64>().context("--starts"))?;
-    let view_counts = super::list(&a.views, |s| s.parse::<usize>().context("--views"))?;
+    let sample_type = crate::cli::field::sample_type(&a.sample)?;
+    let methods = crate::cli::list(&a.methods, Method::parse)?;
+    let starts = crate::cli::list(&a.starts, |s| s.parse::<f64>().context("--starts"))?;
+    let view_counts = crate::cli::list(&a.views, |s| s.parse::<usize>().context("--views"))?;
     anyhow::ensure!(
         view_counts.iter().all(|&v| v == 1 || v == 2),
         "--views: 1 or 2"
@@ -265,7 +264,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             Detector::from_field(a.pixels, a.pixels, space.field_mm, geo.sad_mm, geo.sid_mm)?;
         geos.push(geo);
     }
-    let ctx = super::gpu()?;
+    let ctx = crate::cli::gpu()?;
     let adapter = ctx.adapter_line();
     eprintln!("  adapter: {adapter}");
     let (dev, q) = (&ctx.device, &ctx.queue);
@@ -286,7 +285,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     let opts = BakeOptions {
         sample_type,
         step_vox: a.step,
-        progress: true,
+        progress: crate::cli::progress_bar(),
         ..Default::default()
     };
     let mut sessions: Vec<Vec<FieldSession>> = Vec::new();
@@ -310,23 +309,10 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                 // The configuration baked here (a reused field's is read from it below).
                 let baked = if reused {
                     None
-                } else if param == "2pp" {
-                    let c = plan_config(&space, &vol, &frame, *budget, sb)?;
-                    let layout = Slab2ppLayout::new(&space, c)?;
-                    let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
-                    bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    Some(super::field::summary_2pp(&c))
                 } else {
-                    let grid = if param == "dpp" {
-                        DirGrid::Spherical
-                    } else {
-                        DirGrid::EqualArea
-                    };
-                    let c = plan_config_dpp(&space, &vol, &frame, grid, *budget, sb)?;
-                    let layout = DppLayout::new(&space, c)?;
-                    let baker = GpuBaker::<DppLayout>::new(dev, sampling)?;
-                    bake(dev, q, &baker, &ct, &layout, &path, &opts)?;
-                    Some(super::field::summary_dpp(&c))
+                    let layout = plan_layout(*param, &space, &vol, &frame, *budget, sb)?;
+                    layout.bake(dev, q, sampling, &ct, &path, &opts)?;
+                    Some(layout.summary())
                 };
                 // Checked against the CT above (or baked from it just now); only the light
                 // field is used, so no fallback CT goes to the device and none is hashed again.
@@ -416,7 +402,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
 
     let points = mtre_points(100.0);
     let mut rows: Vec<Row> = Vec::new();
-    let raymarch = super::raymarch(&ctx, &march, &gv, a.step);
+    let raymarch = crate::cli::raymarch(&ctx, &march, &gv, a.step);
     for (mi, m) in methods.iter().enumerate() {
         let projectors: Vec<Box<dyn Projector + '_>> = match m {
             Method::Raymarch => geos
@@ -640,7 +626,7 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     writeln!(
         md,
         "- Machine: {}; adapter: {}",
-        super::machine_line(),
+        crate::cli::machine_line(),
         c.adapter
     )?;
     writeln!(

@@ -137,14 +137,14 @@ impl Drop for InProcess {
 
 fn start_in_process(path: &std::path::Path) -> Result<(String, InProcess)> {
     let ctx = lfdrr::gpu::GpuContext::new_headless()?;
-    let name = lfdrr::service::name_from_path(path);
-    let f = lfdrr::service::load_field(&ctx.device, &ctx.queue, &name, path, None)?;
-    let state = lfdrr::service::ServiceState::start(
+    let name = lfdrr_service::name_from_path(path);
+    let f = lfdrr_service::load_field(&ctx.device, &ctx.queue, &name, path, None)?;
+    let state = lfdrr_service::ServiceState::start(
         ctx.device.clone(),
         ctx.queue.clone(),
         ctx.adapter_line(),
         vec![f],
-        lfdrr::service::ServiceConfig::default(),
+        lfdrr_service::ServiceConfig::default(),
     )?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
@@ -155,7 +155,7 @@ fn start_in_process(path: &std::path::Path) -> Result<(String, InProcess)> {
         rt.block_on(async move {
             let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
             let _ = addr_tx.send(l.local_addr()?);
-            lfdrr::service::serve(l, state, async {
+            lfdrr_service::serve(l, state, async {
                 let _ = stop_rx.await;
             })
             .await

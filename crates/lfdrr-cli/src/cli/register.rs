@@ -15,11 +15,11 @@ use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{GpuSimilarity, Measure};
 use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
-use lfdrr::request::Fallback;
 use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::projector::Projector;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, STEP_DEFAULT_VOX};
+use lfdrr::request::Fallback;
 use lfdrr::volume::Volume;
 
 /// How the DRRs of a registration are rendered.

@@ -10,10 +10,9 @@ use super::TexelArg;
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Pose};
-use lfdrr::lightfield::bake::{self, BakeCt, BakeOptions, BakeReport, BakeStep, GpuBaker};
-use lfdrr::lightfield::layout::{
-    DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
-};
+use lfdrr::lightfield::bake::{BakeCt, BakeOptions, BakeReport, BakeStep};
+use lfdrr::lightfield::layout::{DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout};
+use lfdrr::lightfield::parameterization::{Parameterization, PlannedLayout};
 use lfdrr::lightfield::plan::{
     ct_z_range_beam, format_candidates, format_dpp_candidates, plan_2pp, plan_dpp, DppPlanOptions,
     PlanOptions,
@@ -55,36 +54,19 @@ pub fn sample_type(s: &str) -> Result<SampleType> {
     s.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))
 }
 
-/// A light-field parameterization.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ParamArg {
-    /// Bounded two-plane light slab (st- and uv-planes ⟂ the beam axis).
-    #[value(name = "2pp")]
-    TwoPlane,
-    /// Direction-and-point: spherical directions (pole ⟂ the beam axis), one plane P.
-    #[value(name = "dpp")]
-    Dpp,
-    /// Direction-and-point with equal-area directions (s = cos θ uniform).
-    #[value(name = "dpp-equal-area")]
-    DppEqualArea,
-}
-
-impl ParamArg {
-    /// The DPP's direction grid (`None` for the 2PP).
-    pub fn grid(self) -> Option<DirGrid> {
-        match self {
-            ParamArg::TwoPlane => None,
-            ParamArg::Dpp => Some(DirGrid::Spherical),
-            ParamArg::DppEqualArea => Some(DirGrid::EqualArea),
-        }
-    }
+/// `--param`: a light-field parameterization, its possible values listed in `--help`.
+fn param_parser() -> impl clap::builder::TypedValueParser<Value = Parameterization> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(Parameterization::ALL.map(Parameterization::name))
+        .try_map(|s| s.parse::<Parameterization>())
 }
 
 #[derive(Args)]
 pub struct BakeArgs {
-    /// Parameterization: 2pp (two planes), dpp (directions and one plane) or dpp-equal-area.
-    #[arg(long, value_enum, default_value = "2pp")]
-    param: ParamArg,
+    /// Parameterization: 2pp (two planes), dpp (directions and one plane) or dpp-equal-area
+    /// (equal-area directions).
+    #[arg(long, default_value = "2pp", value_parser = param_parser())]
+    param: Parameterization,
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
     #[arg(long)]
     ct: PathBuf,
@@ -161,8 +143,8 @@ pub struct BakeArgs {
 pub struct PlanArgs {
     /// Parameterization to plan: 2pp (plane positions and steps) or dpp / dpp-equal-area
     /// (directional against positional step).
-    #[arg(long, value_enum, default_value = "2pp")]
-    param: ParamArg,
+    #[arg(long, default_value = "2pp", value_parser = param_parser())]
+    param: Parameterization,
     /// CT whose extent along the beam axis the planes are placed against.
     #[arg(long)]
     ct: PathBuf,
@@ -237,23 +219,29 @@ pub fn plan(a: PlanArgs) -> Result<()> {
     Ok(())
 }
 
-/// A 2PP configuration as the reports write it: plane positions and steps.
-pub fn summary_2pp(c: &Slab2ppConfig) -> String {
-    format!(
-        "z_st {:+.0} / z_uv {:+.0} mm, st {:.2} / uv {:.2} mm",
-        c.z_st_mm, c.z_uv_mm, c.st_step_mm, c.uv_step_mm
-    )
+/// The planner's best layout of `param` for `space` and `vol`, printing what it tried.
+pub fn plan_layout(
+    param: Parameterization,
+    space: &ProjectionSpace,
+    vol: &lfdrr::volume::Volume,
+    frame: &Frame,
+    budget: u64,
+    sample_bytes: u64,
+) -> Result<PlannedLayout> {
+    let z_range = ct_z_range_beam(vol, &frame.ct_from_beam());
+    let t = Instant::now();
+    let plan = PlannedLayout::plan(param, space, z_range, budget, sample_bytes)?;
+    eprintln!("{}", plan.candidates);
+    tracing::info!(
+        "planned {} {}candidates in {:.1} s",
+        plan.count,
+        if param.grid().is_some() { "DPP " } else { "" },
+        t.elapsed().as_secs_f64()
+    );
+    Ok(plan.layout)
 }
 
-/// A DPP configuration as the experiments write it: directional and positional steps.
-pub fn summary_dpp(c: &DppConfig) -> String {
-    format!(
-        "directions {:.3} deg, positions {:.3} mm",
-        c.dir_step_deg, c.pos_step_mm
-    )
-}
-
-/// The planner's best configuration for `space` and `vol`, printing what it tried.
+/// The 2PP planner's best configuration for `space` and `vol`, printing what it tried.
 pub fn plan_config(
     space: &ProjectionSpace,
     vol: &lfdrr::volume::Volume,
@@ -261,50 +249,11 @@ pub fn plan_config(
     budget: u64,
     sample_bytes: u64,
 ) -> Result<Slab2ppConfig> {
-    let z_range = ct_z_range_beam(vol, &frame.ct_from_beam());
-    let t = Instant::now();
-    let cands = plan_2pp(
-        space,
-        z_range,
-        budget,
-        sample_bytes,
-        &PlanOptions::default(),
-    )?;
-    eprintln!("{}", format_candidates(&cands, z_range, 8));
-    tracing::info!(
-        "planned {} candidates in {:.1} s",
-        cands.len(),
-        t.elapsed().as_secs_f64()
-    );
-    Ok(cands[0].config)
-}
-
-/// The DPP planner's best configuration of `grid` for `space` and `vol`, printing what it tried.
-pub fn plan_config_dpp(
-    space: &ProjectionSpace,
-    vol: &lfdrr::volume::Volume,
-    frame: &Frame,
-    grid: DirGrid,
-    budget: u64,
-    sample_bytes: u64,
-) -> Result<DppConfig> {
-    let z_range = ct_z_range_beam(vol, &frame.ct_from_beam());
-    let t = Instant::now();
-    let cands = plan_dpp(
-        space,
-        grid,
-        z_range,
-        budget,
-        sample_bytes,
-        &DppPlanOptions::default(),
-    )?;
-    eprintln!("{}", format_dpp_candidates(&cands, 8));
-    tracing::info!(
-        "planned {} DPP candidates in {:.1} s",
-        cands.len(),
-        t.elapsed().as_secs_f64()
-    );
-    Ok(cands[0].config)
+    let param = Parameterization::TwoPlane;
+    match plan_layout(param, space, vol, frame, budget, sample_bytes)? {
+        PlannedLayout::TwoPlane(l) => Ok(*l.config()),
+        PlannedLayout::Dpp(_) => unreachable!("the 2PP planner plans a 2PP layout"),
+    }
 }
 
 pub fn bake(a: BakeArgs) -> Result<()> {
@@ -357,28 +306,60 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         .any(Option::is_some);
     let dpp_given = [a.dir_step, a.pos_step].iter().any(Option::is_some);
     // Planned and described before the GPU is touched.
-    match a.param.grid() {
+    let layout = match a.param.grid() {
         None => {
             anyhow::ensure!(
                 !dpp_given,
                 "--dir-step/--pos-step are DPP steps: give --param dpp or dpp-equal-area"
             );
-            let config = match (a.z_st, a.z_uv, a.st_step, a.uv_step) {
+            match (a.z_st, a.z_uv, a.st_step, a.uv_step) {
                 (Some(z_st_mm), Some(z_uv_mm), Some(st_step_mm), Some(uv_step_mm)) => {
-                    Slab2ppConfig {
+                    let config = Slab2ppConfig {
                         z_st_mm,
                         z_uv_mm,
                         st_step_mm,
                         uv_step_mm,
-                    }
+                    };
+                    PlannedLayout::TwoPlane(Slab2ppLayout::new(&space, config)?)
                 }
-                (None, None, None, None) => plan_config(&space, &vol, &frame, budget, sb)?,
+                (None, None, None, None) => plan_layout(a.param, &space, &vol, &frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
                 ),
-            };
-            let layout = Slab2ppLayout::new(&space, config)?;
-            println!(
+            }
+        }
+        Some(grid) => {
+            anyhow::ensure!(
+                !planes_given,
+                "--z-st/--z-uv/--st-step/--uv-step are 2PP planes: give --param 2pp"
+            );
+            match (a.dir_step, a.pos_step) {
+                (Some(dir_step_deg), Some(pos_step_mm)) => {
+                    let config = DppConfig {
+                        grid,
+                        dir_step_deg,
+                        pos_step_mm,
+                    };
+                    PlannedLayout::Dpp(DppLayout::new(&space, config)?)
+                }
+                (None, None) => plan_layout(a.param, &space, &vol, &frame, budget, sb)?,
+                _ => anyhow::bail!(
+                    "give both --dir-step and --pos-step, or neither (the planner chooses)"
+                ),
+            }
+        }
+    };
+    println!("{}", describe_layout(&layout, sample_type));
+    bake_layout(&a, &vol, &frame, &layout, sample_type)
+}
+
+/// The line `lfdrr bake` prints about the layout it bakes.
+fn describe_layout(layout: &PlannedLayout, sample_type: SampleType) -> String {
+    let mib = |samples: u64| (samples * sample_type.bytes() as u64) as f64 / 1048576.0;
+    match layout {
+        PlannedLayout::TwoPlane(layout) => {
+            let config = layout.config();
+            format!(
                 "2PP layout: planes z_st {:.1} mm, z_uv {:.1} mm; steps st {:.3} mm, uv {:.3} mm; {}x{} st samples; \
                  {} samples ({:.1} MiB as {}), {:.1}% of a classic slab",
                 config.z_st_mm,
@@ -388,53 +369,36 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 layout.st_count[0],
                 layout.st_count[1],
                 layout.total_samples,
-                (layout.total_samples * sb) as f64 / 1048576.0,
+                mib(layout.total_samples),
                 sample_type.name(),
                 100.0 * layout.stored_samples() as f64 / layout.classic_samples() as f64
-            );
-            bake_layout(&a, &vol, &frame, &layout, sample_type)
+            )
         }
-        Some(grid) => {
-            anyhow::ensure!(
-                !planes_given,
-                "--z-st/--z-uv/--st-step/--uv-step are 2PP planes: give --param 2pp"
-            );
-            let config = match (a.dir_step, a.pos_step) {
-                (Some(dir_step_deg), Some(pos_step_mm)) => DppConfig {
-                    grid,
-                    dir_step_deg,
-                    pos_step_mm,
-                },
-                (None, None) => plan_config_dpp(&space, &vol, &frame, grid, budget, sb)?,
-                _ => anyhow::bail!(
-                    "give both --dir-step and --pos-step, or neither (the planner chooses)"
-                ),
-            };
-            let layout = DppLayout::new(&space, config)?;
-            println!(
+        PlannedLayout::Dpp(layout) => {
+            let config = layout.config();
+            format!(
                 "{} layout: directional step {:.4} deg, positional step {:.4} mm; {}x{} directions \
                  (patch-area ratio 1 : {:.4}); plane P at the isocenter; {} samples ({:.1} MiB as {})",
-                grid.parameterization(),
+                config.grid.parameterization(),
                 config.dir_step_deg,
                 config.pos_step_mm,
                 layout.dir_count[0],
                 layout.dir_count[1],
                 layout.patch_area_ratio(),
                 layout.total_samples,
-                (layout.total_samples * sb) as f64 / 1048576.0,
+                mib(layout.total_samples),
                 sample_type.name()
-            );
-            bake_layout(&a, &vol, &frame, &layout, sample_type)
+            )
         }
     }
 }
 
 /// Bakes a planned layout of any parameterization.
-fn bake_layout<L: Layout>(
+fn bake_layout(
     a: &BakeArgs,
     vol: &lfdrr::volume::Volume,
     frame: &Frame,
-    layout: &L,
+    layout: &PlannedLayout,
     sample_type: SampleType,
 ) -> Result<()> {
     let ctx = super::gpu()?;
@@ -442,14 +406,14 @@ fn bake_layout<L: Layout>(
     let format = TexelArg::or_default(a.texels, lfdrr::lightfield::bake::BAKE_TEXELS);
     let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, format);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
-    let step_vox = a.step.voxels(layout, vol, frame);
+    let step_vox = layout.step_vox(a.step, vol, frame);
     tracing::info!(
         "bake step {step_vox:.3} voxels ({})",
         match a.step {
             BakeStep::Auto => format!(
                 "auto: {:.3} mm per voxel along the rays, lattice step {:.3} mm",
                 lfdrr::lightfield::bake::mm_per_voxel_step(vol, frame, layout.space()),
-                L::finest_step_mm(layout.config())
+                layout.finest_step_mm()
             ),
             BakeStep::Voxels(_) => "--step".to_string(),
         }
@@ -460,19 +424,10 @@ fn bake_layout<L: Layout>(
         block_samples: a.block_samples,
         overwrite: a.overwrite,
         stop_after_blocks: None,
-        progress: true,
+        progress: super::progress_bar(),
     };
-    let (dev, q) = (&ctx.device, &ctx.queue);
-    let baker = GpuBaker::<L>::new(dev, sampling)?;
-    let rep = bake::bake(
-        dev,
-        q,
-        &baker,
-        &BakeCt::new(vol, &gv, frame),
-        layout,
-        &a.out,
-        &opts,
-    )?;
+    let ct = BakeCt::new(vol, &gv, frame);
+    let rep = layout.bake(&ctx.device, &ctx.queue, sampling, &ct, &a.out, &opts)?;
     print_bake_report(&rep, &a.out);
     Ok(())
 }

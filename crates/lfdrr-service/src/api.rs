@@ -7,10 +7,10 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{self, BeamGeometry, Pose};
-use crate::lightfield::field::CommonMeta;
-use crate::physics::{Quantity, MU_WATER_DEFAULT};
-use crate::request::{self, CheckedRender, Fallback, GeometrySpec, RenderRequest};
+use lfdrr::geometry::{self, BeamGeometry, Pose};
+use lfdrr::lightfield::field::CommonMeta;
+use lfdrr::physics::{Quantity, MU_WATER_DEFAULT};
+use lfdrr::request::{self, CheckedRender, Fallback, GeometrySpec, RenderRequest};
 
 /// `format` of a single DRR.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
@@ -156,8 +156,8 @@ impl ApiError {
 
     /// The status a library error maps to: a request the field cannot serve is the client's
     /// (422); anything else is ours (500).
-    pub fn from_lib(e: &crate::Error) -> Self {
-        use crate::Error as E;
+    pub fn from_lib(e: &lfdrr::Error) -> Self {
+        use lfdrr::Error as E;
         match e {
             E::OutsideSpace(_) | E::InvalidParameter { .. } | E::DeviceLimit(_) => {
                 Self::unprocessable(e.to_string())
@@ -337,8 +337,8 @@ pub struct FieldInfo {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub path: Option<String>,
     pub parameterization: String,
-    pub space: crate::geometry::space::ProjectionSpace,
-    pub frame: crate::geometry::Frame,
+    pub space: lfdrr::geometry::space::ProjectionSpace,
+    pub frame: lfdrr::geometry::Frame,
     /// The layout's own attributes as its store holds them (2PP: `config` with the planes and
     /// steps, `st_first`, `st_count`; DPP: `config` with the grid and steps, `plane_z_mm`,
     /// `dir_first`, `dir_count`).
@@ -469,13 +469,13 @@ pub fn decode_view_image(
     encoding: XrayEncoding,
     cols: u32,
     rows: u32,
-) -> Result<crate::register::xray::Image, ApiError> {
+) -> Result<lfdrr::register::xray::Image, ApiError> {
     use base64::Engine;
     let bytes = base64::engine::general_purpose::STANDARD
         .decode(b64.trim())
         .map_err(|e| ApiError::bad_request(format!("{what}: not base64: {e}")))?;
     let img = match encoding {
-        XrayEncoding::Npy => crate::register::xray::read_npy(std::path::Path::new(what), &bytes)
+        XrayEncoding::Npy => lfdrr::register::xray::read_npy(std::path::Path::new(what), &bytes)
             .map_err(|e| ApiError::bad_request(e.to_string()))?,
         XrayEncoding::F32 => {
             let expected = cols as usize * rows as usize * 4;
@@ -485,7 +485,7 @@ pub fn decode_view_image(
                     bytes.len(),
                 )));
             }
-            crate::register::xray::Image {
+            lfdrr::register::xray::Image {
                 cols,
                 rows,
                 pixels: bytes

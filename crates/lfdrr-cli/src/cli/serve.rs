@@ -10,8 +10,8 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use lfdrr::lightfield::session::DeviceChoice;
-use lfdrr::service::{self, Limits, ServiceConfig, ServiceState};
 use lfdrr::volume::Volume;
+use lfdrr_service::{self as service, Limits, ServiceConfig, ServiceState};
 
 #[derive(Args)]
 pub struct ServeArgs {

@@ -1,14 +1,13 @@
 //! Argument definitions (clap) and dispatch. Units are in every `--help`.
 
-mod bench;
 mod demo;
-mod experiment;
-mod experiment_registration;
 mod field;
-mod profile;
+mod lab;
 mod register;
 mod render;
 mod serve;
+
+use lab::{bench, experiment, profile};
 
 use std::path::{Path, PathBuf};
 
@@ -458,6 +457,25 @@ pub fn write_report(out: &Path, md: &str, csv_path: &Path, csv: &str) -> Result<
 }
 
 pub use lfdrr::gpu::context::machine_line;
+
+/// A progress bar on stderr for a bake's [`lfdrr::lightfield::bake::Progress`].
+pub fn progress_bar() -> lfdrr::lightfield::bake::Progress {
+    use lfdrr::lightfield::bake::BakeEvent;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} baking [{bar:40}] {percent}% {human_pos}/{human_len} rays  {per_sec}  ETA {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    lfdrr::lightfield::bake::Progress::new(move |e| match e {
+        BakeEvent::Start { samples } => bar.set_length(samples),
+        BakeEvent::Advance { samples } => bar.inc(samples),
+        BakeEvent::Finish { completed: true } => bar.finish_and_clear(),
+        BakeEvent::Finish { completed: false } => bar.abandon(),
+    })
+}
 
 /// Dispatches a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {

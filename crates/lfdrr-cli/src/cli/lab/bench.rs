@@ -11,14 +11,15 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
-use super::{field::summary_2pp, GeometryArgs};
+use crate::cli::GeometryArgs;
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, write_field, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::{AnyField, Field};
-use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::layout::{DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::parameterization::{summary_2pp, Parameterization, PlannedLayout};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::samples::SampleData;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
@@ -111,7 +112,7 @@ where
         Some(f) => (f64::NAN, f),
         None => {
             let opts = BakeOptions {
-                progress: true,
+                progress: crate::cli::progress_bar(),
                 overwrite: true,
                 ..Default::default()
             };
@@ -206,12 +207,12 @@ pub(super) fn summarize(ags: &[Agreement]) -> Agreement {
 fn budget_list(s: &str) -> lfdrr::Result<Vec<u64>> {
     s.split(',')
         .filter(|s| !s.trim().is_empty())
-        .map(super::field::parse_bytes)
+        .map(crate::cli::field::parse_bytes)
         .collect()
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
-    let steps = super::list(&a.steps, str::parse::<f32>)
+    let steps = crate::cli::list(&a.steps, str::parse::<f32>)
         .map_err(|_| anyhow::anyhow!("--steps `{}`: comma-separated numbers", a.steps))?;
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
     let budgets = budget_list(&a.lf_budgets)?;
@@ -233,7 +234,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let geo = a.geometry.build_with(vol.center_mm(), 0.0, space.d_si_mm)?;
     let frame = Frame::of(&geo);
     let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-    let machine = super::machine_line();
+    let machine = crate::cli::machine_line();
 
     // Poses: the random ones first (the ray-march variants use those), then the protocol.
     let mut rng = SplitMix(0x5eed_1234);
@@ -287,7 +288,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }];
 
     let t = Instant::now();
-    let ctx = super::gpu()?;
+    let ctx = crate::cli::gpu()?;
     let device_ms = t.elapsed().as_secs_f64() * 1e3;
     let adapter = ctx.adapter_line();
     eprintln!("  adapter: {adapter}");
@@ -299,7 +300,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let ref_step = lfdrr::render::raymarch::STEP_DEFAULT_VOX;
     let rm_ref = GpuRaymarcher::new(dev, ref_sampling)?;
     let gv32 = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
-    let reference = super::raymarch(&ctx, &rm_ref, &gv32, ref_step);
+    let reference = crate::cli::raymarch(&ctx, &rm_ref, &gv32, ref_step);
     let mut rm_refs = Vec::new();
     for (i, (_, p)) in poses.iter().enumerate() {
         rm_refs.push(reference.project(&geo, std::slice::from_ref(p))?);
@@ -331,7 +332,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
         let upload_ms = t.elapsed().as_secs_f64() * 1e3;
         for &step in &steps {
-            let projector = super::raymarch(&ctx, &rm, &gv, step);
+            let projector = crate::cli::raymarch(&ctx, &rm, &gv, step);
             let m = measure(&projector, &geo, &poses[..n_random], &refs, false)?;
             let row = Row {
                 method: format!(
@@ -373,36 +374,33 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let stem: String = a.ct.file_name().map_or("ct".into(), |n| {
             n.to_string_lossy().split('.').next().unwrap_or("ct").into()
         });
-        let mut jobs: Vec<(Option<DirGrid>, u64)> = budgets.iter().map(|b| (None, *b)).collect();
+        let mut jobs: Vec<(Parameterization, u64)> = budgets
+            .iter()
+            .map(|b| (Parameterization::TwoPlane, *b))
+            .collect();
         for &b in &dpp_budgets {
-            jobs.push((Some(DirGrid::Spherical), b));
-            jobs.push((Some(DirGrid::EqualArea), b));
+            jobs.push((Parameterization::Dpp, b));
+            jobs.push((Parameterization::DppEqualArea, b));
         }
-        for (grid, budget) in jobs {
-            let kind = grid.map_or("2pp", DirGrid::parameterization);
-            let family = match grid {
-                None => "2PP",
-                Some(DirGrid::Spherical) => "DPP",
-                Some(DirGrid::EqualArea) => "DPP equal-area",
-            };
+        for (param, budget) in jobs {
+            let (kind, family) = (param.name(), param.label());
             let path = a
                 .lf_dir
                 .join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
             let t = Instant::now();
             // One of the two kinds, as the rows need it: layout summary, f32 samples, and how
             // to write other sample types, upload and render.
-            let (params, stored_frac, (bake_s, values, disk32, field)) = match grid {
-                None => {
-                    let c = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
-                    let layout = Slab2ppLayout::new(&space, c)?;
-                    let params = format!("budget {} MiB: {}", budget >> 20, summary_2pp(&c));
+            let planned = crate::cli::field::plan_layout(param, &space, &vol, &frame, budget, 2)?;
+            let (params, stored_frac, (bake_s, values, disk32, field)) = match planned {
+                PlannedLayout::TwoPlane(layout) => {
+                    let c = layout.config();
+                    let params = format!("budget {} MiB: {}", budget >> 20, summary_2pp(c));
                     let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
                     let baked = bake_or_reuse(dev, q, &baker, &ct32, &layout, &path)?;
                     (params, Some(frac), baked)
                 }
-                Some(g) => {
-                    let config = super::field::plan_config_dpp(&space, &vol, &frame, g, budget, 2)?;
-                    let layout = DppLayout::new(&space, config)?;
+                PlannedLayout::Dpp(layout) => {
+                    let config = layout.config();
                     let params = format!(
                         "budget {} MiB: dir {:.3} deg, pos {:.2} mm, patch ratio {:.3}",
                         budget >> 20,
@@ -600,7 +598,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             m.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
         )?;
     }
-    super::write_report(&a.out, &md, &a.csv, &csv)?;
+    crate::cli::write_report(&a.out, &md, &a.csv, &csv)?;
     eprintln!("wrote {} and {}", a.out.display(), a.csv.display());
     Ok(())
 }

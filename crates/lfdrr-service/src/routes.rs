@@ -18,18 +18,18 @@ use axum::{Json, Router};
 use tokio::sync::oneshot;
 
 use super::api::{
-    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest,
-    DrrRequest, ImageFormatName, RegisterRequest,
+    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest, DrrRequest,
+    ImageFormatName, RegisterRequest,
 };
 use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
-use crate::lightfield::session::{method_name, FieldSession, RenderedBy};
-use crate::output;
-use crate::request::{CheckedRender, Fallback};
+use lfdrr::lightfield::session::{method_name, FieldSession, RenderedBy};
+use lfdrr::output;
+use lfdrr::request::{CheckedRender, Fallback};
 
 /// The OpenAPI 3 description of this API.
-pub const OPENAPI_JSON: &str = include_str!("../../docs/openapi.json");
+pub const OPENAPI_JSON: &str = include_str!("../../../docs/openapi.json");
 
 /// The axum app over `state`.
 pub fn router(state: ServiceState) -> Router {
@@ -154,7 +154,7 @@ async fn render(
 ) -> Result<Rendered, ApiError> {
     session.plan(&c.geo, &c.poses, c.fallback).map_err(|e| {
         let mut a = ApiError::from_lib(&e);
-        if matches!(e, crate::Error::OutsideSpace(_)) && c.fallback != Fallback::Raymarch {
+        if matches!(e, lfdrr::Error::OutsideSpace(_)) && c.fallback != Fallback::Raymarch {
             a.message.push_str(" (send \"fallback\": \"raymarch\" to ray-march such poses; the service needs --ct)");
         }
         a
@@ -263,7 +263,7 @@ async fn drr(
                 (png.into(), Some(w), 1)
             }
             ImageFormatName::Dcm => {
-                let info = crate::clinical::rtimage::RtImageInfo {
+                let info = lfdrr::clinical::rtimage::RtImageInfo {
                     geo: &geo,
                     pose,
                     quantity,
@@ -271,7 +271,7 @@ async fn drr(
                     ct: None,
                     method: &method,
                 };
-                let dcm = crate::clinical::rtimage::rt_image_bytes(&images, &info)
+                let dcm = lfdrr::clinical::rtimage::rt_image_bytes(&images, &info)
                     .map_err(|e| ApiError::from_lib(&e))?;
                 (dcm.into(), None, 1)
             }
@@ -391,26 +391,26 @@ async fn register(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    use crate::register::similarity::Measure;
-    use crate::register::xray::{mask_of, to_line_integral};
-    use crate::register::{pose_in_view, Options};
+    use lfdrr::register::similarity::Measure;
+    use lfdrr::register::xray::{mask_of, to_line_integral};
+    use lfdrr::register::{pose_in_view, Options};
     let body = body_within(st.config.limits.max_register_body_bytes, body)?;
     let req: RegisterRequest = parse_body(&body)?;
-    let lib = |e: crate::Error| ApiError::from_lib(&e);
-    crate::request::check_view_count(req.views.len()).map_err(lib)?;
+    let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
+    lfdrr::request::check_view_count(req.views.len()).map_err(lib)?;
     let quantity =
-        crate::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
+        lfdrr::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
     let measure: Measure = req
         .similarity
         .as_deref()
         .unwrap_or("ncc")
         .parse()
-        .map_err(|e: crate::Error| ApiError::unprocessable(e.to_string()))?;
+        .map_err(|e: lfdrr::Error| ApiError::unprocessable(e.to_string()))?;
     let init = pose_of(&req.init.unwrap_or([0.0; 6])).map_err(|mut e| {
         e.message = format!("init: {}", e.message);
         e
     })?;
-    let fallback = crate::request::registration_fallback(req.fallback.unwrap_or(Fallback::Clamp))
+    let fallback = lfdrr::request::registration_fallback(req.fallback.unwrap_or(Fallback::Clamp))
         .map_err(|e| ApiError::from_lib(&e))?;
     let mut views = Vec::new();
     for (i, v) in req.views.iter().enumerate() {

@@ -4,7 +4,7 @@
 //!
 //! - A lost device stays lost: every render is answered 503 (`cause: device-lost`) and
 //!   `/healthz` is 503 until the service is restarted.
-//! - A GPU wait that timed out ([`crate::Error::GpuTimeout`]) makes the device *stalled*:
+//! - A GPU wait that timed out ([`lfdrr::Error::GpuTimeout`]) makes the device *stalled*:
 //!   `/healthz` is 503 until a later submission completes.
 //! - A stopped worker (shut down, or its thread ended) is unhealthy for good.
 //! - While draining (after SIGTERM) `/healthz` is 503 so that a load balancer stops sending.

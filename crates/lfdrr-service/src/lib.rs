@@ -24,11 +24,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::lightfield::field::AnyField;
-use crate::lightfield::render::Renderers;
-use crate::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
-use crate::volume::Volume;
 pub use api::{FieldInfo, Limits};
+use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
+use lfdrr::volume::Volume;
 pub use metrics::Metrics;
 pub use routes::router;
 use worker::{WorkerHandle, WorkerParts};
@@ -42,7 +42,7 @@ pub enum ServiceError {
         name: String,
         path: PathBuf,
         #[source]
-        source: crate::Error,
+        source: lfdrr::Error,
     },
     /// A `--field` name that is empty, has odd characters or is used twice.
     #[error("field name `{0}`: {1}")]
@@ -87,7 +87,7 @@ impl Default for ServiceConfig {
             queue_capacity: 64,
             max_submission_poses: 256,
             max_submission_pixels: 64 << 20,
-            step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
+            step_vox: lfdrr::render::raymarch::STEP_DEFAULT_VOX,
             expose_paths: false,
             request_timeout: Duration::from_secs(300),
             drain_timeout: Duration::from_secs(30),
@@ -137,7 +137,7 @@ impl std::fmt::Debug for LoadedField {
 /// sent compactly); when absent the service estimates eps1 itself (see [`eps1_estimate`]).
 pub const ERROR_ESTIMATE_ATTRIBUTE: &str = "error_estimate";
 
-pub use crate::lightfield::field::{eps1_estimate, EPS1_RAYS};
+pub use lfdrr::lightfield::field::{eps1_estimate, EPS1_RAYS};
 
 /// Makes a string usable as an HTTP header value (visible ASCII and spaces).
 fn header_safe(s: &str) -> String {
@@ -154,7 +154,7 @@ fn header_safe(s: &str) -> String {
 
 /// The field's error estimate: its own attribute when present, else [`eps1_estimate`].
 fn error_estimate(path: &Path, field: &AnyField) -> String {
-    let own = crate::lightfield::store::read_attributes(path)
+    let own = lfdrr::lightfield::store::read_attributes(path)
         .ok()
         .and_then(|a| a.get(ERROR_ESTIMATE_ATTRIBUTE).cloned());
     match own {

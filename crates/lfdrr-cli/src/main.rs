@@ -11,7 +11,9 @@ fn main() -> std::process::ExitCode {
     lfdrr::gpu::context::quiet_headless_runtime_dir();
     let args = cli::Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("lfdrr=info,wgpu_core=warn,wgpu_hal=error")
+        tracing_subscriber::EnvFilter::new(
+            "lfdrr=info,lfdrr_service=info,wgpu_core=warn,wgpu_hal=error",
+        )
     });
     tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -101,7 +101,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         sample_type: SampleType::F16,
         step_vox: a.step,
         overwrite: true,
-        progress: true,
+        progress: super::progress_bar(),
         ..Default::default()
     };
     let rep = bake(

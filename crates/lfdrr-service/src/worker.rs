@@ -23,13 +23,13 @@ use tokio::sync::oneshot;
 use super::api::ApiError;
 use super::health::Health;
 use super::metrics::Metrics;
-use crate::geometry::{BeamGeometry, Pose};
-use crate::lightfield::session::{FieldSession, RenderedBy};
-use crate::register::similarity::GpuSimilarity;
-use crate::register::xray::Image;
-use crate::register::{self as reg, Gpu, Options, Outcome, View};
-use crate::render::projector::Projector;
-use crate::request::Fallback;
+use lfdrr::geometry::{BeamGeometry, Pose};
+use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::register::similarity::GpuSimilarity;
+use lfdrr::register::xray::Image;
+use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
+use lfdrr::render::projector::Projector;
+use lfdrr::request::Fallback;
 
 /// A render the worker answers.
 pub struct Job {
@@ -396,7 +396,7 @@ fn device_lost(why: &str) -> ApiError {
 
 /// The answer to a failed render or registration, counted by cause; a timeout stalls the
 /// device's health. `e` is `None` for a panic.
-fn failure(parts: &WorkerParts, metrics: &Metrics, e: Option<&crate::Error>) -> ApiError {
+fn failure(parts: &WorkerParts, metrics: &Metrics, e: Option<&lfdrr::Error>) -> ApiError {
     // A lost device reports itself through its callback, which a poll runs.
     let _ = parts.device.poll(wgpu::PollType::Poll);
     if let Some(why) = parts.health.device_lost() {
@@ -409,12 +409,12 @@ fn failure(parts: &WorkerParts, metrics: &Metrics, e: Option<&crate::Error>) -> 
             ApiError::internal("a GPU render or registration panicked; see the service log")
                 .with_cause(GPU_PANIC)
         }
-        Some(e @ crate::Error::GpuTimeout(_)) => {
+        Some(e @ lfdrr::Error::GpuTimeout(_)) => {
             parts.health.set_stalled(true);
             metrics.record_gpu_failure("timeout");
             ApiError::internal(e.to_string()).with_cause(GPU_TIMEOUT)
         }
-        Some(e @ crate::Error::Gpu(_)) => {
+        Some(e @ lfdrr::Error::Gpu(_)) => {
             metrics.record_gpu_failure("other");
             ApiError::from_lib(e)
         }
@@ -473,13 +473,13 @@ fn register_once(
             Some(GpuSimilarity::new(device).map_err(|e| failure(parts, metrics, Some(&e)))?);
     }
     let sim = similarity.as_ref().expect("built above");
-    let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> crate::Result<Outcome> {
+    let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> lfdrr::Result<Outcome> {
         let mut projectors: Vec<Box<dyn Projector + '_>> = Vec::new();
         for (field, ..) in &r.views {
             let session = parts
                 .sessions
                 .get(*field)
-                .ok_or_else(|| crate::Error::param("field", format!("no session {field}")))?;
+                .ok_or_else(|| lfdrr::Error::param("field", format!("no session {field}")))?;
             projectors.push(if r.fallback == Fallback::Raymarch {
                 Box::new(session.projector_with_fallback(device, queue)?)
             } else {
@@ -502,7 +502,7 @@ fn register_once(
                     &reference,
                 )
             })
-            .collect::<crate::Result<Vec<_>>>()?;
+            .collect::<lfdrr::Result<Vec<_>>>()?;
         let gpu = Gpu {
             device,
             queue,
@@ -523,7 +523,7 @@ fn register_once(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Detector;
+    use lfdrr::geometry::Detector;
 
     fn job(side: u32, poses: usize) -> Job {
         let mut geo = BeamGeometry::reference(glam::DVec3::ZERO);

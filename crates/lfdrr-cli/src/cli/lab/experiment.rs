@@ -19,13 +19,14 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use glam::{DMat4, DVec3, EulerRot};
 
-use super::field::{parse_bytes, plan_config, plan_config_dpp, summary_2pp, summary_dpp};
+use crate::cli::field::{parse_bytes, plan_layout};
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::Frame;
 use lfdrr::geometry::{BeamGeometry, Detector, Pose};
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::AnyField;
-use lfdrr::lightfield::layout::{DirGrid, DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::layout::{DppLayout, Layout, Slab2ppLayout};
+use lfdrr::lightfield::parameterization::{Parameterization, PlannedLayout};
 use lfdrr::lightfield::plan::{ct_z_range_beam, eps1_stats};
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::FieldSession;
@@ -278,7 +279,7 @@ fn spread_of(images: &[Vec<f32>], truth: &[f32]) -> (f64, f64, f64, Vec<f32>) {
 
 fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.space)?;
-    let sample_type = super::field::sample_type(&a.sample)?;
+    let sample_type = crate::cli::field::sample_type(&a.sample)?;
     let budgets: Vec<u64> = a
         .budgets
         .split(',')
@@ -321,7 +322,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         frames.push((geo, pose));
     }
 
-    let ctx = super::gpu()?;
+    let ctx = crate::cli::gpu()?;
     let adapter = ctx.adapter_line();
     eprintln!("  adapter: {adapter}");
     let (dev, q) = (&ctx.device, &ctx.queue);
@@ -329,7 +330,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
     let rm = GpuRaymarcher::new(dev, sampling)?;
     let (cols, rows) = (geo0.detector.cols, geo0.detector.rows);
-    let truth = super::raymarch(&ctx, &rm, &gv, a.step).project(&geo0, &[pose0])?;
+    let truth = crate::cli::raymarch(&ctx, &rm, &gv, a.step).project(&geo0, &[pose0])?;
     let baker2 = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
     let baker_dpp = GpuBaker::<DppLayout>::new(dev, sampling)?;
     let renderers = Renderers::default();
@@ -342,7 +343,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         sample_type,
         step_vox: a.step,
         overwrite: true,
-        progress: true,
+        progress: crate::cli::progress_bar(),
         ..Default::default()
     };
 
@@ -360,24 +361,19 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         renderers: &renderers,
     };
     let mut outcomes = Vec::new();
-    let kinds = [
-        ("2PP", None),
-        ("DPP", Some(DirGrid::Spherical)),
-        ("DPP-equal-area", Some(DirGrid::EqualArea)),
-    ];
-    for (budget, (name, grid)) in budgets
+    for (budget, param) in budgets
         .iter()
-        .flat_map(|b| kinds.iter().map(move |k| (*b, *k)))
+        .flat_map(|b| Parameterization::ALL.map(move |p| (*b, p)))
     {
         // Planned once, in the first frame; the same layout serves every frame.
-        outcomes.push(match grid {
-            None => {
-                let c = plan_config(&space, &vol, &frame0, budget, sample_bytes)?;
-                run.outcome(name, budget, summary_2pp(&c), &baker2, c)?
+        let layout = plan_layout(param, &space, &vol, &frame0, budget, sample_bytes)?;
+        let summary = layout.summary();
+        outcomes.push(match layout {
+            PlannedLayout::TwoPlane(l) => {
+                run.outcome(param, budget, summary, &baker2, *l.config())?
             }
-            Some(g) => {
-                let c = plan_config_dpp(&space, &vol, &frame0, g, budget, sample_bytes)?;
-                run.outcome(name, budget, summary_dpp(&c), &baker_dpp, c)?
+            PlannedLayout::Dpp(l) => {
+                run.outcome(param, budget, summary, &baker_dpp, *l.config())?
             }
         });
     }
@@ -428,7 +424,7 @@ impl FrameRun<'_> {
     /// the images against the truth.
     fn outcome<L: Layout>(
         &self,
-        name: &'static str,
+        param: Parameterization,
         budget: u64,
         summary: String,
         baker: &GpuBaker<L>,
@@ -436,7 +432,7 @@ impl FrameRun<'_> {
     ) -> Result<Outcome> {
         let (dev, q) = (self.dev, self.q);
         // File stem of this layout's fields (`{stem}-{frame}.zarr`).
-        let stem = format!("{}-{}KiB", name.to_lowercase(), budget >> 10);
+        let (name, stem) = (param.label(), format!("{param}-{}KiB", budget >> 10));
         let eps1 = eps1_stats::<L>(&config, self.space, self.z_range, 20_000, 1).mean_dev_mm;
         let layout = &L::new(self.space, config)?;
         let samples = layout.total_samples();
@@ -471,7 +467,13 @@ impl FrameRun<'_> {
                 self.renderers,
                 lfdrr::lightfield::session::DeviceChoice::Gpu,
             )?;
-            let (img, _) = session.render(dev, q, geo, std::slice::from_ref(pose), lfdrr::request::Fallback::Refuse)?;
+            let (img, _) = session.render(
+                dev,
+                q,
+                geo,
+                std::slice::from_ref(pose),
+                lfdrr::request::Fallback::Refuse,
+            )?;
             let ag = compare(&img, self.truth);
             eprintln!(
                 "    frame {k} (render pose {}): CC {:.6}, rel L2 {:.3e}",
@@ -572,7 +574,7 @@ impl FrameRun<'_> {
         writeln!(
             md,
             "- machine: {}; GPU adapter: {adapter}\n",
-            super::machine_line()
+            crate::cli::machine_line()
         )?;
         writeln!(
             md,
@@ -685,7 +687,7 @@ impl FrameRun<'_> {
                 )?;
             }
         }
-        super::write_report(&a.out, &md, &a.csv, &csv)?;
+        crate::cli::write_report(&a.out, &md, &a.csv, &csv)?;
         Ok(())
     }
 }

@@ -12,7 +12,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
-use super::GeometryArgs;
+use crate::cli::GeometryArgs;
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::{BeamGeometry, Frame, Pose};
 use lfdrr::gpu::profile::{self, DispatchTiming, Floor};
@@ -138,14 +138,14 @@ fn timed<T>(
 pub fn run(a: ProfileArgs) -> Result<()> {
     anyhow::ensure!(a.poses >= 1, "--poses must be at least 1");
     anyhow::ensure!(a.repeat >= 1, "--repeat must be at least 1");
-    let budget = super::field::parse_bytes(&a.bake_budget)?;
+    let budget = crate::cli::field::parse_bytes(&a.bake_budget)?;
     let space = ProjectionSpace::load(&a.space)?;
     let vol = lfdrr::volume::load(&a.ct)?;
     let geo = a.geometry.build_with(vol.center_mm(), 0.0, space.d_si_mm)?;
     let mut rng = SplitMix(0x5eed_1234);
     let poses: Vec<Pose> = (0..a.poses).map(|_| space.sample_pose(&mut rng)).collect();
     let n = poses.len();
-    let ctx = super::gpu()?;
+    let ctx = crate::cli::gpu()?;
     let (dev, q) = (&ctx.device, &ctx.queue);
     let timestamps = dev.features().contains(wgpu::Features::TIMESTAMP_QUERY);
     let (cols, rows) = (geo.detector.cols, geo.detector.rows);
@@ -183,7 +183,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             1,
         ));
         for step_vox in [1.0, 0.5] {
-            let rm = super::raymarch(&ctx, &march, &volume, step_vox);
+            let rm = crate::cli::raymarch(&ctx, &march, &volume, step_vox);
             let (_, s, d) = timed(a.repeat, || Ok(rm.project(&geo, &poses)?))?;
             table.push(Row::new(
                 "ray-march",
@@ -196,7 +196,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
 
     // Bake a small 2PP field (f16, the default texels).
     let frame = Frame::of(&geo);
-    let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
+    let config = crate::cli::field::plan_config(&space, &vol, &frame, budget, 2)?;
     let layout = Slab2ppLayout::new(&space, config)?;
     let texels = bake::BAKE_TEXELS;
     let gv = GpuVolume::upload(dev, q, &vol, texels)?;
@@ -204,7 +204,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         GpuBaker::<Slab2ppLayout>::new(dev, GpuRaymarcher::preferred_sampling(dev, texels))?;
     let opts = BakeOptions {
         overwrite: true,
-        progress: false,
+        progress: Default::default(),
         ..Default::default()
     };
     profile::drain();
@@ -259,7 +259,9 @@ pub fn run(a: ProfileArgs) -> Result<()> {
             1,
         ));
         let (out, s, d) = timed(a.repeat, || {
-            Ok(session.render(dev, q, &fgeo, &poses, lfdrr::request::Fallback::Refuse)?.0)
+            Ok(session
+                .render(dev, q, &fgeo, &poses, lfdrr::request::Fallback::Refuse)?
+                .0)
         })?;
         table.push(Row::new(
             "light field",
@@ -338,7 +340,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
         a.bake_budget,
         a.light_field.as_ref().map_or(String::new(), |p| format!(" --lf {}", p.display())),
         env!("CARGO_PKG_VERSION"),
-        super::machine_line(),
+        crate::cli::machine_line(),
         ctx.adapter_line(),
         a.space,
         fgeo.detector.cols,

@@ -4,6 +4,7 @@
 //! clients, the 503 path of a full queue, graceful shutdown (in-flight requests complete), the
 //! start-up refusals, and `lfdrr serve` exiting 0 on SIGTERM. Servers bind 127.0.0.1:0.
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
 
 use std::collections::HashMap;
@@ -25,9 +26,9 @@ use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
 use lfdrr::physics::Quantity;
 use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
 use lfdrr::request::Fallback;
-use lfdrr::service::{self, Limits, ServiceConfig, ServiceError, ServiceState};
 use lfdrr::volume::phantom::Phantom;
 use lfdrr::volume::Volume;
+use lfdrr_service::{self as service, Limits, ServiceConfig, ServiceError, ServiceState};
 
 /// Test detector: 64x64 pixels over the space's 200x200 mm field.
 const PX: u32 = 64;
@@ -257,7 +258,7 @@ fn pose_json(p: &Pose) -> String {
 /// `lfdrr render --lf PATH ARGS --out OUT` on the service tests' detector (64² over 200 mm), as
 /// the bytes it wrote.
 fn cli_render(path: &Path, args: &[&str], out: &Path) -> Vec<u8> {
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+    let st = common::lfdrr()
         .arg("render")
         .arg("--lf")
         .arg(path)
@@ -883,6 +884,46 @@ fn bad_requests_get_their_status_and_a_message() {
     srv.stop().unwrap();
 }
 
+/// The shared refusal table (`tests/refusals.json`) through the HTTP API: every case the JSON
+/// API can express is refused with the library's words (status 422), as the CLI and Python
+/// refuse it.
+#[test]
+fn the_service_refuses_with_the_table_words() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let drr = srv.url("/v1/drr");
+    let view = r#"{"field":"thorax","xray":""}"#;
+    for case in common::refusals() {
+        if case.not_in.contains_key("service") {
+            continue;
+        }
+        let (url, body) = match case.id.as_str() {
+            "mu_water-negative" => (
+                drr.clone(),
+                format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{DET},"mu_water":-1}}"#),
+            ),
+            "three-views" => (
+                srv.url("/v1/register"),
+                format!(r#"{{"views":[{view},{view},{view}]}}"#),
+            ),
+            "pixels-over-limit" => (
+                drr.clone(),
+                r#"{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{"pixels":[20000,20000],"field_mm":[200,200]}}"#.to_string(),
+            ),
+            "pose-outside-refuse" => (
+                drr.clone(),
+                format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,60],"format":"f32","detector":{DET},"fallback":"refuse"}}"#),
+            ),
+            id => panic!("refusals.json case `{id}` has no service request: add one"),
+        };
+        let r = post(&a, &url, &body);
+        assert_eq!(r.status, 422, "{}: {}", case.id, r.error());
+        case.assert_refused("service", &r.error());
+    }
+    srv.stop().unwrap();
+}
+
 #[test]
 fn fallback_raymarches_outside_poses_when_the_ct_is_loaded() {
     let ctx = gpu();
@@ -1168,7 +1209,7 @@ fn shutdown_finishes_in_flight_requests() {
     let (tx, _rx) = tokio::sync::oneshot::channel();
     let e = state
         .worker()
-        .submit(lfdrr::service::worker::Job {
+        .submit(lfdrr_service::worker::Job {
             field: 0,
             geo,
             poses: vec![Pose::IDENTITY],
@@ -1233,13 +1274,13 @@ fn spawn_serve(
 ) -> (std::process::Child, String, String, LogLines) {
     use std::io::{BufRead, BufReader};
     let (path, _) = field();
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+    let mut child = common::lfdrr()
         .arg("serve")
         .arg("--lf")
         .arg(format!("lung={}", path.display()))
         .args(["--listen", "127.0.0.1:0"])
         .args(args)
-        .env("RUST_LOG", "lfdrr=info")
+        .env("RUST_LOG", "lfdrr=info,lfdrr_service=info")
         .env("NO_COLOR", "1")
         .envs(env.iter().copied())
         .stderr(std::process::Stdio::piped())
@@ -1508,7 +1549,7 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
     let xray_path = dir.join("xray.npy");
     std::fs::write(&xray_path, &npy).unwrap();
     let out = dir.join("result.json");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_lfdrr"))
+    let st = common::lfdrr()
         .args(["register", "--lf"])
         .arg(path)
         .arg("--xray")
