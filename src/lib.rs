@@ -37,3 +37,15 @@ pub mod request;
 pub mod volume;
 
 pub use error::{Error, Result};
+
+/// `Display` for a type that spells itself by its `name()` (the word every front end uses).
+#[macro_export]
+macro_rules! display_by_name {
+    ($t:ty) => {
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
+}

@@ -75,25 +75,36 @@ impl Fallback {
     }
 }
 
-impl std::fmt::Display for Fallback {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::display_by_name!(Fallback);
 
 impl FromStr for Fallback {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
+        let all = [Fallback::Refuse, Fallback::Clamp, Fallback::Raymarch];
         match s {
-            "refuse" | "none" => Ok(Fallback::Refuse),
-            "clamp" => Ok(Fallback::Clamp),
-            "raymarch" => Ok(Fallback::Raymarch),
-            _ => Err(Error::param(
-                "fallback",
-                format!("`{s}` is not refuse, clamp or raymarch"),
-            )),
+            "none" => Ok(Fallback::Refuse),
+            _ => one_of("fallback", s, &all, |f| f.name()),
         }
     }
+}
+
+/// The one of `all` that `name` spells `s`, else a refusal of `what` listing the spellings
+/// (`` `x` is not a, b or c ``).
+pub fn one_of<T: Copy>(
+    what: &'static str,
+    s: &str,
+    all: &[T],
+    name: impl Fn(T) -> &'static str,
+) -> Result<T> {
+    if let Some(t) = all.iter().copied().find(|t| name(*t) == s) {
+        return Ok(t);
+    }
+    let names: Vec<&str> = all.iter().map(|t| name(*t)).collect();
+    let (last, rest) = names.split_last().expect("a list of spellings");
+    Err(Error::param(
+        what,
+        format!("`{s}` is not {} or {last}", rest.join(", ")),
+    ))
 }
 
 /// `v` when finite and within what the GPU's 32-bit floats hold, else a refusal naming `name`.
@@ -234,6 +245,19 @@ impl GeometrySpec {
             (sad_mm, self.sid()),
             self.principal_offset_mm.unwrap_or([0.0; 2]),
         )
+    }
+
+    /// The SAD (mm), gantry (deg) and isocenter (LPS mm) this spec names: the plan beam's when
+    /// it has one; `None` where the default applies.
+    pub fn named_source(&self) -> (Option<f64>, Option<f64>, Option<[f64; 3]>) {
+        match &self.plan_beam {
+            Some(b) => (
+                Some(b.sad_mm),
+                Some(b.gantry_deg),
+                Some(b.isocenter_mm.to_array()),
+            ),
+            None => (self.sad_mm, self.gantry_deg, self.isocenter_mm),
+        }
     }
 
     /// Whether the SAD, gantry or isocenter was given (a plan beam gives all three).

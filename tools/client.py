@@ -3,7 +3,7 @@
 
 Renders a target DRR at a hidden pose, then searches for that pose by coordinate descent on the
 normalized cross-correlation, one DRR per step, 200 DRRs in all, and prints the request latency
-p50/p99 and the pose found -- the same loop as examples/registration_loop.rs.
+p50/p99 and the pose found -- the same loop as crates/lfdrr-service/examples/registration_loop.rs.
 
     lfdrr serve --field chest.zarr &
     python3 tools/client.py --url http://127.0.0.1:8765 --field chest

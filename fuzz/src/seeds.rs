@@ -452,7 +452,7 @@ pub fn api_seeds() -> Vec<Seed> {
         ],
         "init": [0, 0, 0, 1, 1, 1], "similarity": "gc", "xray_quantity": "intensity", "i0": 100.0,
         "levels": [2, 1], "max_iters": 50, "tolerance": 1e-6, "initial_step": [1.0, 2.0],
-        "fallback": "none"
+        "fallback": "clamp"
     });
     [("drr", drr), ("batch", batch), ("register", register)]
         .into_iter()

@@ -8,7 +8,7 @@ use anyhow::Result;
 use lfdrr::lightfield::field::{AnyField, CommonMeta};
 use lfdrr::volume::{dicom, metaimage, nifti, Volume};
 use lfdrr_service::api::{
-    self, decode_view_image, parse_body, pose_of, ApiError, BatchRequest, DrrRequest, Limits,
+    self, decode_view_image, parse_body, ApiError, BatchRequest, DrrRequest, Limits,
     RegisterRequest,
 };
 use rand::Rng;
@@ -217,12 +217,12 @@ impl Target {
         match endpoint {
             "drr" => {
                 let req: DrrRequest = parse_body(body)?;
-                let c = req.check(meta, false, limits)?;
+                let c = req.as_batch().check(meta, false, &limits.request(1))?;
                 checked_ok(&c, limits, 1)
             }
             "batch" => {
                 let req: BatchRequest = parse_body(body)?;
-                let c = req.check(meta, false, limits)?;
+                let c = req.check(meta, false, &limits.request(limits.max_batch))?;
                 checked_ok(&c, limits, limits.max_batch)
             }
             _ => self.check_register(body),
@@ -231,7 +231,6 @@ impl Target {
 
     /// `routes::register` up to the hand-off to the GPU worker (the session's pose planning).
     fn check_register(&self, body: &[u8]) -> Result<String, ApiError> {
-        use lfdrr::register::similarity::Measure;
         use lfdrr::register::xray::{mask_of, to_line_integral};
         use lfdrr::register::Options;
         let limits = &self.limits;
@@ -239,21 +238,8 @@ impl Target {
             return Err(ApiError::too_large("body"));
         }
         let req: RegisterRequest = parse_body(body)?;
-        let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
-        lfdrr::request::check_view_count(req.views.len()).map_err(lib)?;
-        let quantity =
-            lfdrr::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
-        let measure: Measure = req
-            .similarity
-            .as_deref()
-            .unwrap_or("ncc")
-            .parse()
-            .map_err(|e: lfdrr::Error| ApiError::unprocessable(e.to_string()))?;
-        let _init = pose_of(&req.init.unwrap_or([0.0; 6]))?;
-        let _fallback = lfdrr::request::registration_fallback(
-            req.fallback.unwrap_or(lfdrr::request::Fallback::Clamp),
-        )
-        .map_err(lib)?;
+        let opts = req.check_options()?;
+        let (quantity, measure) = (opts.quantity, opts.measure);
         let mut detectors = Vec::new();
         for (i, v) in req.views.iter().enumerate() {
             let geo = api::geometry_for(&self.meta, &v.detector.unwrap_or_default(), limits)?;

@@ -575,10 +575,7 @@ impl Geometry {
     /// Source-to-isocenter distance, mm (`None`: the default, or the light field's d_si).
     #[getter]
     fn sad_mm(&self) -> Option<f64> {
-        match &self.spec.plan_beam {
-            Some(b) => Some(b.sad_mm),
-            None => self.spec.sad_mm,
-        }
+        self.spec.named_source().0
     }
 
     /// Source-to-detector distance, mm.
@@ -619,20 +616,13 @@ impl Geometry {
     /// Gantry angle, degrees (`None`: 0, or the light field's).
     #[getter]
     fn gantry_deg(&self) -> Option<f64> {
-        match &self.spec.plan_beam {
-            Some(b) => Some(b.gantry_deg),
-            None => self.spec.gantry_deg,
-        }
+        self.spec.named_source().1
     }
 
     /// Isocenter, LPS mm (`None`: the volume's centre, or the light field's).
     #[getter]
     fn isocenter_mm(&self) -> Option<(f64, f64, f64)> {
-        let iso = match &self.spec.plan_beam {
-            Some(b) => Some(b.isocenter_mm.to_array()),
-            None => self.spec.isocenter_mm,
-        };
-        iso.map(|[x, y, z]| (x, y, z))
+        self.spec.named_source().2.map(|[x, y, z]| (x, y, z))
     }
 
     fn __repr__(&self) -> String {
@@ -649,6 +639,23 @@ impl Geometry {
             self.isocenter_mm()
         )
     }
+}
+
+/// The library's render request of a call's arguments (checked by the library).
+fn render_request(
+    geometry: Option<&Bound<'_, Geometry>>,
+    poses: &Bound<'_, PyAny>,
+    quantity: &str,
+    mu_water: f64,
+    fallback: Fallback,
+) -> PyResult<RenderRequest> {
+    Ok(RenderRequest {
+        geometry: geometry_arg(geometry),
+        poses: pose_arrays_of(poses)?,
+        quantity: quantity_of(quantity)?,
+        mu_water,
+        fallback,
+    })
 }
 
 fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
@@ -672,13 +679,7 @@ fn render<'py>(
     quantity: &str,
     mu_water: f64,
 ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-    let request = RenderRequest {
-        geometry: geometry_arg(geometry),
-        poses: pose_arrays_of(poses)?,
-        quantity: quantity_of(quantity)?,
-        mu_water,
-        fallback: Fallback::Refuse,
-    };
+    let request = render_request(geometry, poses, quantity, mu_water, Fallback::Refuse)?;
     request.validate(&Limits::default()).map_err(to_py)?;
     if !matches!(method, "raymarch" | "exact") {
         return Err(value_err(format!(
@@ -800,13 +801,8 @@ impl LightField {
         mu_water: f64,
         fallback: &str,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        let request = RenderRequest {
-            geometry: geometry_arg(geometry),
-            poses: pose_arrays_of(poses)?,
-            quantity: quantity_of(quantity)?,
-            mu_water,
-            fallback: fallback.parse().map_err(to_py)?,
-        };
+        let fallback = fallback.parse().map_err(to_py)?;
+        let request = render_request(geometry, poses, quantity, mu_water, fallback)?;
         let CheckedRender {
             geo,
             poses,

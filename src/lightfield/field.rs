@@ -224,19 +224,18 @@ pub fn check_request_in(
 
 /// Refuses a field baked from another CT than `ct` (when given).
 pub fn check_ct(path: &Path, baked_hash: &str, ct: Option<&Volume>) -> Result<()> {
-    if let Some(vol) = ct {
-        let hash = vol.content_hash();
-        if hash != baked_hash {
-            return Err(Error::format(
-                path,
-                format!(
-                    "baked from a CT with content hash {baked_hash}, but the CT given hashes to {hash}: \
-                     re-bake the field for this CT"
-                ),
-            ));
-        }
-    }
-    Ok(())
+    ct_mismatch(baked_hash, ct).map_or(Ok(()), |why| Err(Error::format(path, why)))
+}
+
+/// Why `ct` (when given) is not the CT a field whose CT hashed to `baked_hash` was baked from.
+pub fn ct_mismatch(baked_hash: &str, ct: Option<&Volume>) -> Option<String> {
+    let hash = ct?.content_hash();
+    (hash != baked_hash).then(|| {
+        format!(
+            "baked from a CT with content hash {baked_hash}, but the CT given hashes to {hash}: \
+             re-bake the field for this CT"
+        )
+    })
 }
 
 /// The windows of a stored field, checked: in increasing offset order, inside

@@ -74,24 +74,12 @@ impl Parameterization {
     }
 }
 
-impl std::fmt::Display for Parameterization {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::display_by_name!(Parameterization);
 
 impl FromStr for Parameterization {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        Parameterization::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| {
-                Error::param(
-                    "parameterization",
-                    format!("`{s}` is not 2pp, dpp or dpp-equal-area"),
-                )
-            })
+        crate::request::one_of("parameterization", s, &Parameterization::ALL, Self::name)
     }
 }
 
@@ -211,24 +199,16 @@ impl PlannedLayout {
         out: &Path,
         opts: &BakeOptions,
     ) -> Result<BakeReport> {
+        let (d, q) = (device, queue);
         match self {
-            PlannedLayout::TwoPlane(l) => bake_layout(device, queue, sampling, ct, l, out, opts),
-            PlannedLayout::Dpp(l) => bake_layout(device, queue, sampling, ct, l, out, opts),
+            PlannedLayout::TwoPlane(l) => {
+                bake::bake(d, q, &GpuBaker::new(d, sampling)?, ct, l, out, opts)
+            }
+            PlannedLayout::Dpp(l) => {
+                bake::bake(d, q, &GpuBaker::new(d, sampling)?, ct, l, out, opts)
+            }
         }
     }
-}
-
-fn bake_layout<L: Layout>(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    sampling: Sampling,
-    ct: &BakeCt,
-    layout: &L,
-    out: &Path,
-    opts: &BakeOptions,
-) -> Result<BakeReport> {
-    let baker = GpuBaker::<L>::new(device, sampling)?;
-    bake::bake(device, queue, &baker, ct, layout, out, opts)
 }
 
 /// A 2PP configuration as the reports write it: plane positions and steps.

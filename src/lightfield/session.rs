@@ -17,7 +17,7 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 use super::cpu_render::CpuField;
-use super::field::{check_request_in, AnyField, CommonMeta};
+use super::field::{check_request_in, ct_mismatch, AnyField, CommonMeta};
 use super::layout::FanBeam;
 use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
@@ -178,18 +178,8 @@ impl FieldSession {
         renderers: &Renderers,
         choice: DeviceChoice,
     ) -> Result<Self> {
-        if let Some(vol) = ct {
-            let hash = vol.content_hash();
-            if hash != field.common().ct.content_hash {
-                return Err(Error::param(
-                    "ct",
-                    format!(
-                        "the field was baked from a CT with content hash {}, this CT hashes to \
-                         {hash}: re-bake the field for this CT",
-                        field.common().ct.content_hash
-                    ),
-                ));
-            }
+        if let Some(why) = ct_mismatch(&field.common().ct.content_hash, ct) {
+            return Err(Error::param("ct", why));
         }
         Self::of_checked_field(device, queue, field, ct, renderers, choice)
     }

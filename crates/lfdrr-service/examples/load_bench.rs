@@ -5,9 +5,9 @@
 //!
 //! ```text
 //! # in-process server on 127.0.0.1:0 (creates the GPU device):
-//! cargo run --release --example load_bench -- --field /tmp/chest32.zarr
+//! cargo run --release -p lfdrr-service --example load_bench -- --field /tmp/chest32.zarr
 //! # or against a running `lfdrr serve` (loopback):
-//! cargo run --release --example load_bench -- --url http://127.0.0.1:8765
+//! cargo run --release -p lfdrr-service --example load_bench -- --url http://127.0.0.1:8765
 //! ```
 //!
 //! Bounded: each scenario stops after `--requests` requests (`--batch-requests` for batches)
@@ -351,7 +351,7 @@ fn main() -> Result<()> {
     let mut md = String::new();
     md.push_str("# DRR service load benchmark\n\n");
     md.push_str(&format!(
-        "`cargo run --release --example load_bench` over loopback (HTTP/1.1, one connection per client, \
+        "`cargo run --release -p lfdrr-service --example load_bench` over loopback (HTTP/1.1, one connection per client, \
          keep-alive). Every 200 answer was compared bit for bit with the same pose rendered alone first.\n\n\
          - server: {}\n- machine: {}\n- adapter: {}\n- field: `{name}` ({}, {} samples {}, {:.1} MiB on the device)\n\
          - DRR: {}x{} float32 (`format: f32`), line integral, poses drawn from the field's space\n\

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! lfdrr serve --lf chest.zarr &
-//! cargo run --release --example registration_loop -- --url http://127.0.0.1:8765 --field chest
+//! cargo run --release -p lfdrr-service --example registration_loop -- --url http://127.0.0.1:8765 --field chest
 //! ```
 //!
 //! Only loopback or the address you give is contacted; the loop is bounded (200 renders).

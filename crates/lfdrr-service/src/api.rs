@@ -272,60 +272,41 @@ pub fn pose_of(p: &[f64; 6]) -> Result<Pose, ApiError> {
         .map_err(|e| ApiError::from_lib(&e))
 }
 
-/// The library's render request of one of the service's bodies.
-fn render_request(
-    detector: Option<DetectorSpec>,
-    poses: Vec<[f64; 6]>,
-    quantity: Option<Quantity>,
-    mu_water: Option<f64>,
-    fallback: Option<Fallback>,
-) -> RenderRequest {
-    RenderRequest {
-        geometry: detector.unwrap_or_default().spec(),
-        poses,
-        quantity: quantity.unwrap_or_default(),
-        mu_water: mu_water.unwrap_or(MU_WATER_DEFAULT),
-        fallback: fallback.unwrap_or_default(),
-    }
-}
-
 impl DrrRequest {
-    /// Checks everything but the pose against the space (the session's planner does that).
-    pub fn check(
-        &self,
-        meta: &CommonMeta,
-        has_ct: bool,
-        limits: &Limits,
-    ) -> Result<CheckedRender, ApiError> {
-        render_request(
-            self.detector,
-            vec![self.pose],
-            self.quantity,
-            self.mu_water,
-            self.fallback,
-        )
-        .for_field(meta, has_ct, &limits.request(1))
-        .map_err(|e| ApiError::from_lib(&e))
+    /// This request as a batch of its one pose (checked as [`BatchRequest::check`] within
+    /// [`Limits::request`]`(1)`).
+    pub fn as_batch(&self) -> BatchRequest {
+        BatchRequest {
+            field: self.field.clone(),
+            poses: vec![self.pose],
+            quantity: self.quantity,
+            mu_water: self.mu_water,
+            detector: self.detector,
+            format: None,
+            fallback: self.fallback,
+        }
     }
 }
 
 impl BatchRequest {
-    /// As [`DrrRequest::check`], plus the batch's limits (413) and a non-empty batch.
+    /// The library's render request of this body, checked within `limits` (the service's
+    /// [`Limits::request`]): everything but the poses against the space (the session's planner
+    /// does that).
     pub fn check(
         &self,
         meta: &CommonMeta,
         has_ct: bool,
-        limits: &Limits,
+        limits: &request::Limits,
     ) -> Result<CheckedRender, ApiError> {
-        render_request(
-            self.detector,
-            self.poses.clone(),
-            self.quantity,
-            self.mu_water,
-            self.fallback,
-        )
-        .for_field(meta, has_ct, &limits.request(limits.max_batch))
-        .map_err(|e| ApiError::from_lib(&e))
+        let req = RenderRequest {
+            geometry: self.detector.unwrap_or_default().spec(),
+            poses: self.poses.clone(),
+            quantity: self.quantity.unwrap_or_default(),
+            mu_water: self.mu_water.unwrap_or(MU_WATER_DEFAULT),
+            fallback: self.fallback.unwrap_or_default(),
+        };
+        req.for_field(meta, has_ct, limits)
+            .map_err(|e| ApiError::from_lib(&e))
     }
 }
 
@@ -459,6 +440,44 @@ pub struct RegisterRequest {
     pub initial_step: Option<[f64; 2]>,
     /// `clamp` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
     pub fallback: Option<Fallback>,
+}
+
+/// What a registration body asks for besides its views' images and detectors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RegisterOptions {
+    pub quantity: lfdrr::register::xray::XrayQuantity,
+    pub measure: lfdrr::register::similarity::Measure,
+    pub init: Pose,
+    pub fallback: Fallback,
+}
+
+impl RegisterRequest {
+    /// Everything that needs no field: the view count, the X-rays' quantity and I0, the
+    /// similarity measure, the start pose and the fallback (the library's checks).
+    pub fn check_options(&self) -> Result<RegisterOptions, ApiError> {
+        let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
+        request::check_view_count(self.views.len()).map_err(lib)?;
+        let quantity =
+            request::xray_quantity(self.xray_quantity.as_deref(), self.i0).map_err(lib)?;
+        let measure = self
+            .similarity
+            .as_deref()
+            .unwrap_or("ncc")
+            .parse()
+            .map_err(lib)?;
+        let init = pose_of(&self.init.unwrap_or([0.0; 6])).map_err(|mut e| {
+            e.message = format!("init: {}", e.message);
+            e
+        })?;
+        let fallback = request::registration_fallback(self.fallback.unwrap_or(Fallback::Clamp))
+            .map_err(lib)?;
+        Ok(RegisterOptions {
+            quantity,
+            measure,
+            init,
+            fallback,
+        })
+    }
 }
 
 /// Decodes a base64 image of `encoding` into an image of `cols x rows` (422 when it does not

@@ -18,8 +18,8 @@ use axum::{Json, Router};
 use tokio::sync::oneshot;
 
 use super::api::{
-    decode_view_image, parse_body, pose_of, ApiError, BatchFormatName, BatchRequest, DrrRequest,
-    ImageFormatName, RegisterRequest,
+    decode_view_image, parse_body, ApiError, BatchFormatName, BatchRequest, DrrRequest,
+    ImageFormatName, RegisterOptions, RegisterRequest,
 };
 use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
@@ -236,7 +236,10 @@ async fn drr(
     let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: DrrRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
-    let c = req.check(&session.meta, session.has_ct(), &st.config.limits)?;
+    let limits = st.config.limits.request(1);
+    let c = req
+        .as_batch()
+        .check(&session.meta, session.has_ct(), &limits)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let format = req.format;
@@ -303,7 +306,8 @@ async fn drr_batch(
     let body = body_within(st.config.limits.max_body_bytes, body)?;
     let req: BatchRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
-    let c = req.check(&session.meta, session.has_ct(), &st.config.limits)?;
+    let limits = st.config.limits.request(st.config.limits.max_batch);
+    let c = req.check(&session.meta, session.has_ct(), &limits)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let n = c.poses.len();
@@ -391,27 +395,16 @@ async fn register(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    use lfdrr::register::similarity::Measure;
     use lfdrr::register::xray::{mask_of, to_line_integral};
     use lfdrr::register::{pose_in_view, Options};
     let body = body_within(st.config.limits.max_register_body_bytes, body)?;
     let req: RegisterRequest = parse_body(&body)?;
-    let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
-    lfdrr::request::check_view_count(req.views.len()).map_err(lib)?;
-    let quantity =
-        lfdrr::request::xray_quantity(req.xray_quantity.as_deref(), req.i0).map_err(lib)?;
-    let measure: Measure = req
-        .similarity
-        .as_deref()
-        .unwrap_or("ncc")
-        .parse()
-        .map_err(|e: lfdrr::Error| ApiError::unprocessable(e.to_string()))?;
-    let init = pose_of(&req.init.unwrap_or([0.0; 6])).map_err(|mut e| {
-        e.message = format!("init: {}", e.message);
-        e
-    })?;
-    let fallback = lfdrr::request::registration_fallback(req.fallback.unwrap_or(Fallback::Clamp))
-        .map_err(|e| ApiError::from_lib(&e))?;
+    let RegisterOptions {
+        quantity,
+        measure,
+        init,
+        fallback,
+    } = req.check_options()?;
     let mut views = Vec::new();
     for (i, v) in req.views.iter().enumerate() {
         let (field, session, _) = lookup(&st, &v.field)?;

@@ -164,11 +164,7 @@ impl SampleType {
     }
 }
 
-impl std::fmt::Display for SampleType {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+crate::display_by_name!(SampleType);
 
 impl FromStr for SampleType {
     type Err = Error;

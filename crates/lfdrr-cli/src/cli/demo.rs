@@ -91,8 +91,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let space = ProjectionSpace::REFERENCE;
     let frame = Frame::of(&geo);
     let budget = super::field::parse_bytes(&a.budget)?;
-    let config = super::field::plan_config(&space, &vol, &frame, budget, 2)?;
-    let layout = Slab2ppLayout::new(&space, config)?;
+    let param = lfdrr::lightfield::parameterization::Parameterization::TwoPlane;
+    let layout = match super::field::plan_layout(param, &space, &vol, &frame, budget, 2)? {
+        lfdrr::lightfield::parameterization::PlannedLayout::TwoPlane(l) => l,
+        _ => unreachable!("the 2PP planner plans a 2PP layout"),
+    };
     let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
     let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;

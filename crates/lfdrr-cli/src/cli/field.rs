@@ -61,21 +61,30 @@ fn param_parser() -> impl clap::builder::TypedValueParser<Value = Parameterizati
         .try_map(|s| s.parse::<Parameterization>())
 }
 
+/// What a light field is planned for: its parameterization, CT, projection space and budget
+/// (`lfdrr bake` and `lfdrr plan`).
 #[derive(Args)]
-pub struct BakeArgs {
+pub struct FieldTarget {
     /// Parameterization: 2pp (two planes), dpp (directions and one plane) or dpp-equal-area
     /// (equal-area directions).
     #[arg(long, default_value = "2pp", value_parser = param_parser())]
     param: Parameterization,
-    /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
+    /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory (the planner places the
+    /// layout against its extent along the beam axis).
     #[arg(long)]
     ct: PathBuf,
     /// Projection space: `reference`, `quality-test` or a TOML file (see `lfdrr space`).
     #[arg(long, default_value = "reference")]
     space: String,
-    /// Memory budget for the samples when the planner chooses planes and steps (e.g. 512MiB).
+    /// Memory budget for the samples when the planner chooses the layout (e.g. 512MiB).
     #[arg(long, default_value = "512MiB")]
     budget: String,
+}
+
+#[derive(Args)]
+pub struct BakeArgs {
+    #[command(flatten)]
+    target: FieldTarget,
     /// st-plane position along the beam axis, mm from the isocenter (+ toward the source).
     /// With --z-uv, --st-step and --uv-step, skips the planner.
     #[arg(long, allow_hyphen_values = true)]
@@ -141,19 +150,8 @@ pub struct BakeArgs {
 
 #[derive(Args)]
 pub struct PlanArgs {
-    /// Parameterization to plan: 2pp (plane positions and steps) or dpp / dpp-equal-area
-    /// (directional against positional step).
-    #[arg(long, default_value = "2pp", value_parser = param_parser())]
-    param: Parameterization,
-    /// CT whose extent along the beam axis the planes are placed against.
-    #[arg(long)]
-    ct: PathBuf,
-    /// Projection space: `reference`, `quality-test` or a TOML file.
-    #[arg(long, default_value = "reference")]
-    space: String,
-    /// Memory budget for the samples (e.g. 512MiB).
-    #[arg(long, default_value = "512MiB")]
-    budget: String,
+    #[command(flatten)]
+    target: FieldTarget,
     /// Sample type the budget is counted in (f32: 4 bytes, f16/u16: 2 bytes).
     #[arg(long, default_value = "f16")]
     sample: String,
@@ -170,16 +168,16 @@ pub struct PlanArgs {
 
 /// `lfdrr plan`: the 2PP planner's candidates (plane positions, steps, eps1) under a budget.
 pub fn plan(a: PlanArgs) -> Result<()> {
-    let space = ProjectionSpace::load(&a.space)?;
+    let space = ProjectionSpace::load(&a.target.space)?;
     let sb = sample_type(&a.sample)?.bytes() as u64;
-    let budget = parse_bytes(&a.budget).context("--budget")?;
-    let vol = lfdrr::volume::load(&a.ct)?;
+    let budget = parse_bytes(&a.target.budget).context("--budget")?;
+    let vol = lfdrr::volume::load(&a.target.ct)?;
     let frame = Frame {
         gantry_deg: a.gantry,
         isocenter_mm: vol.center_mm().to_array(),
     };
     let z_range = ct_z_range_beam(&vol, &frame.ct_from_beam());
-    if let Some(grid) = a.param.grid() {
+    if let Some(grid) = a.target.param.grid() {
         let opts = DppPlanOptions {
             n_rays: a.rays,
             ..DppPlanOptions::default()
@@ -241,26 +239,11 @@ pub fn plan_layout(
     Ok(plan.layout)
 }
 
-/// The 2PP planner's best configuration for `space` and `vol`, printing what it tried.
-pub fn plan_config(
-    space: &ProjectionSpace,
-    vol: &lfdrr::volume::Volume,
-    frame: &Frame,
-    budget: u64,
-    sample_bytes: u64,
-) -> Result<Slab2ppConfig> {
-    let param = Parameterization::TwoPlane;
-    match plan_layout(param, space, vol, frame, budget, sample_bytes)? {
-        PlannedLayout::TwoPlane(l) => Ok(*l.config()),
-        PlannedLayout::Dpp(_) => unreachable!("the 2PP planner plans a 2PP layout"),
-    }
-}
-
 pub fn bake(a: BakeArgs) -> Result<()> {
-    let mut space = ProjectionSpace::load(&a.space)?;
+    let mut space = ProjectionSpace::load(&a.target.space)?;
     let sample_type = sample_type(&a.sample)?;
     let sb = sample_type.bytes() as u64;
-    let budget = parse_bytes(&a.budget).context("--budget")?;
+    let budget = parse_bytes(&a.target.budget).context("--budget")?;
     let beam = match (&a.plan, &a.beam) {
         (Some(plan), Some(beam)) => {
             anyhow::ensure!(
@@ -268,7 +251,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 "--gantry and --isocenter conflict with --plan: the frame comes from the beam"
             );
             let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
-            b.check_ct(lfdrr::clinical::ct_refs(&a.ct)?.as_ref())?;
+            b.check_ct(lfdrr::clinical::ct_refs(&a.target.ct)?.as_ref())?;
             if (space.d_si_mm - b.sad_mm).abs() > 1e-9 {
                 tracing::info!(
                     "{}: SAD {} mm replaces the space's d_si {} mm",
@@ -284,10 +267,12 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         _ => None,
     };
     let t = Instant::now();
-    let vol = a.labels.apply(lfdrr::volume::load(&a.ct)?, a.path_length)?;
+    let vol = a
+        .labels
+        .apply(lfdrr::volume::load(&a.target.ct)?, a.path_length)?;
     tracing::info!(
         "loaded {} in {:.2} s",
-        a.ct.display(),
+        a.target.ct.display(),
         t.elapsed().as_secs_f64()
     );
     let (gantry_deg, iso) = match &beam {
@@ -306,7 +291,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         .any(Option::is_some);
     let dpp_given = [a.dir_step, a.pos_step].iter().any(Option::is_some);
     // Planned and described before the GPU is touched.
-    let layout = match a.param.grid() {
+    let layout = match a.target.param.grid() {
         None => {
             anyhow::ensure!(
                 !dpp_given,
@@ -322,7 +307,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                     };
                     PlannedLayout::TwoPlane(Slab2ppLayout::new(&space, config)?)
                 }
-                (None, None, None, None) => plan_layout(a.param, &space, &vol, &frame, budget, sb)?,
+                (None, None, None, None) => plan_layout(a.target.param, &space, &vol, &frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
                 ),
@@ -342,7 +327,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                     };
                     PlannedLayout::Dpp(DppLayout::new(&space, config)?)
                 }
-                (None, None) => plan_layout(a.param, &space, &vol, &frame, budget, sb)?,
+                (None, None) => plan_layout(a.target.param, &space, &vol, &frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give both --dir-step and --pos-step, or neither (the planner chooses)"
                 ),

@@ -196,8 +196,11 @@ pub fn run(a: ProfileArgs) -> Result<()> {
 
     // Bake a small 2PP field (f16, the default texels).
     let frame = Frame::of(&geo);
-    let config = crate::cli::field::plan_config(&space, &vol, &frame, budget, 2)?;
-    let layout = Slab2ppLayout::new(&space, config)?;
+    let param = lfdrr::lightfield::parameterization::Parameterization::TwoPlane;
+    let layout = match crate::cli::field::plan_layout(param, &space, &vol, &frame, budget, 2)? {
+        lfdrr::lightfield::parameterization::PlannedLayout::TwoPlane(l) => l,
+        _ => unreachable!("the 2PP planner plans a 2PP layout"),
+    };
     let texels = bake::BAKE_TEXELS;
     let gv = GpuVolume::upload(dev, q, &vol, texels)?;
     let baker =
