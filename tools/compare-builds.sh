@@ -8,7 +8,9 @@
 #
 # BASE and HEAD are git revisions (HEAD: the current commit by default); each is checked out in
 # a temporary worktree and built there (`cargo build --bin lfdrr`, the test profile's settings)
-# into this checkout's target directory, so only the lfdrr crates are compiled again. Each build
+# into target/compare-builds (CARGO_TARGET_DIR overrides): a target directory of its own, since a
+# worktree's crates would otherwise overwrite this checkout's build with the same names (the
+# first run compiles every dependency once; later runs only the lfdrr crates). Each build
 # runs the jobs in its own folder under the temporary directory it prints; the folders are kept
 # when something differs. The light field is rendered by the renderer `--device auto` picks, and
 # also by `--device gpu`.
@@ -18,7 +20,7 @@ root="$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 base="$(git -C "$root" rev-parse --verify "$1^{commit}")"
 head="$(git -C "$root" rev-parse --verify "${2:-HEAD}^{commit}")"
 work="$(mktemp -d -t lfdrr-compare-XXXXXX)"
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target/compare-builds}"
 echo "== comparing ${base:0:12} with ${head:0:12} in $work"
 
 build() { # REV NAME: builds REV's lfdrr binary into $work/NAME/lfdrr

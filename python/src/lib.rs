@@ -1008,6 +1008,81 @@ fn bake(
 }
 
 // ---------------------------------------------------------------------------------------------
+// Simulated X-rays and overlays.
+
+/// A simulated kV X-ray of WEPL images (mm, any shape: e.g. `render(..., quantity="wepl")`):
+/// each pixel reads `gain * Poisson(photons * exp(-mu_water * W)) + offset`, drawn pixel after
+/// pixel from `seed` (the same seed gives the same image). Returns the detector's reading,
+/// float32 of the same shape: an intensity, for `register(..., xray_quantity="intensity",
+/// i0=gain * photons + offset)`.
+#[pyfunction]
+#[pyo3(signature = (wepl_mm, photons, gain=1.0, offset=0.0, mu_water=lfdrr::physics::MU_WATER_DEFAULT, seed=0))]
+fn simulate_xray<'py>(
+    py: Python<'py>,
+    wepl_mm: &Bound<'py, PyAny>,
+    photons: f64,
+    gain: f64,
+    offset: f64,
+    mu_water: f64,
+    seed: u64,
+) -> PyResult<Bound<'py, PyAny>> {
+    let exposure = lfdrr::register::simulate::Exposure {
+        photons,
+        gain,
+        offset,
+        mu_water,
+    };
+    exposure.check().map_err(to_py)?;
+    let a = as_array(wepl_mm, "wepl_mm", "float32")?;
+    let shape = shape_of(&a)?;
+    let wepl: numpy::PyReadonlyArrayDyn<f32> = a.extract()?;
+    let wepl = wepl
+        .as_slice()
+        .map_err(|e| value_err(format!("wepl_mm: {e}")))?;
+    let mut rng = lfdrr::geometry::space::SplitMix(seed);
+    let reading = py.detach(|| exposure.read(wepl, &mut rng));
+    reading.into_pyarray(py).call_method1("reshape", (shape,))
+}
+
+/// A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1] over
+/// +-2.5 standard deviations, in 8 squares across the longer side (the DRR on the squares whose
+/// row + column is even): `lfdrr register --overlay`'s picture, float32 `[rows, cols]`.
+#[pyfunction]
+fn checkerboard<'py>(
+    py: Python<'py>,
+    drr: &Bound<'py, PyAny>,
+    xray: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let image = |obj: &Bound<'py, PyAny>, what: &str| -> PyResult<(Vec<usize>, Vec<f32>)> {
+        let a = as_array(obj, what, "float32")?;
+        let shape = shape_of(&a)?;
+        if shape.len() != 2 {
+            return Err(value_err(format!(
+                "{what}: expected a 2-D image, got shape {shape:?}"
+            )));
+        }
+        let px: PyReadonlyArray2<f32> = a.extract()?;
+        Ok((
+            shape,
+            px.as_slice()
+                .map_err(|e| value_err(format!("{what}: {e}")))?
+                .to_vec(),
+        ))
+    };
+    let (shape, d) = image(drr, "drr")?;
+    let (xshape, x) = image(xray, "xray")?;
+    if shape != xshape {
+        return Err(value_err(format!(
+            "xray: shape {xshape:?}, but the DRR's is {shape:?}"
+        )));
+    }
+    let out = lfdrr::register::overlay::checkerboard(&d, &x, shape[1], shape[0]);
+    Array2::from_shape_vec((shape[0], shape[1]), out)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| PyRuntimeError::new_err(format!("overlay shape: {e}")))
+}
+
+// ---------------------------------------------------------------------------------------------
 // Registration.
 
 mod register;
@@ -1027,6 +1102,8 @@ fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(bake, m)?)?;
     m.add_function(wrap_pyfunction!(register::register, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate_xray, m)?)?;
+    m.add_function(wrap_pyfunction!(checkerboard, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

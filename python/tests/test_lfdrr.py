@@ -373,3 +373,35 @@ def test_register_refuses_bad_inputs(phantom_field):
         lfdrr.register([img, img], ct=vol)
     with pytest.raises(ValueError, match="similarity|ncc"):
         lfdrr.register(img + 1, ct=vol, similarity="mi")
+
+
+def test_simulated_xrays_follow_the_exposure_and_register(phantom_field):
+    vol, lf, _ = phantom_field
+    g = lfdrr.Geometry(pixels=64)
+    truth = [1.0, -0.5, 0.5, 2.0, -1.0, 1.5]
+    wepl = lfdrr.render(vol, truth, g, quantity="wepl")[0]
+    photons, gain, offset = 2e4, 0.25, 50.0
+    x = lfdrr.simulate_xray(wepl, photons, gain=gain, offset=offset, seed=3)
+    assert x.shape == wepl.shape and x.dtype == np.float32
+    # The same seed draws the same image; another seed another.
+    assert np.array_equal(x, lfdrr.simulate_xray(wepl, photons, gain=gain, offset=offset, seed=3))
+    assert not np.array_equal(x, lfdrr.simulate_xray(wepl, photons, gain=gain, offset=offset, seed=4))
+    # Its mean reading is the exposure's expectation, computed here with numpy.
+    expected = gain * photons * np.exp(-0.02 * wepl.astype(np.float64)) + offset
+    assert abs(x.mean() - expected.mean()) / expected.mean() < 2e-3
+    # Poisson noise: the variance of (reading - offset) / gain is the expected count.
+    counts = (x.astype(np.float64) - offset) / gain
+    resid = counts - photons * np.exp(-0.02 * wepl.astype(np.float64))
+    ratio = resid.var() / (photons * np.exp(-0.02 * wepl.astype(np.float64))).mean()
+    assert 0.9 < ratio < 1.1, ratio
+    with pytest.raises(ValueError, match="photons"):
+        lfdrr.simulate_xray(wepl, -1.0)
+    # And a registration on the light field finds the pose from the noisy intensity image.
+    res = lfdrr.register(x, fields=lf, geometry=g, xray_quantity="intensity",
+                         i0=gain * photons + offset)
+    err = np.abs(np.array(res["pose"]) - truth)
+    assert err[:3].max() < 1.0 and err[3:].max() < 1.5, res["pose"]
+    board = lfdrr.checkerboard(lf.render(res["pose"], g)[0], x)
+    assert board.shape == (64, 64) and 0.0 <= board.min() and board.max() <= 1.0
+    with pytest.raises(ValueError, match="shape"):
+        lfdrr.checkerboard(np.zeros((4, 4)), np.zeros((4, 5)))

@@ -207,6 +207,12 @@ impl BeamGeometry {
         DMat4::from_mat3_translation(self.lps_from_beam_rotation(), self.isocenter_mm)
     }
 
+    /// This geometry's beam frame from `other`'s: a point in `other`'s beam frame, in this
+    /// one's (the two beams' CT frame is the same).
+    pub fn beam_from_beam(&self, other: &BeamGeometry) -> DMat4 {
+        self.ct_from_beam().inverse() * other.ct_from_beam()
+    }
+
     /// Nominal source position in the beam frame.
     pub fn source_in_beam(&self) -> DVec3 {
         DVec3::new(0.0, 0.0, self.sad_mm)
@@ -327,6 +333,19 @@ macro_rules! ray_fan {
             /// True when the fan has no pixel.
             pub fn is_empty(&self) -> bool {
                 self.len() == 0
+            }
+
+            /// The largest distance (mm) between this fan's rays and `other`'s: of the
+            /// sources, of pixel (0, 0), and across the grid of steps.
+            pub fn max_distance_mm(&self, other: &Self) -> f64 {
+                [
+                    (self.source_mm - other.source_mm).length(),
+                    (self.pixel00_mm - other.pixel00_mm).length(),
+                    (self.col_step_mm - other.col_step_mm).length() * self.cols as f64,
+                    (self.row_step_mm - other.row_step_mm).length() * self.rows as f64,
+                ]
+                .into_iter()
+                .fold(0.0, f64::max)
             }
         }
     };

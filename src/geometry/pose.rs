@@ -89,11 +89,32 @@ impl Pose {
             / points.len().max(1) as f64
     }
 
+    /// The angle (degrees, about whichever axis) of the rotation that takes `other`'s rotation
+    /// to this pose's: a registration's rotation error against the truth.
+    pub fn rotation_error_deg(&self, other: &Pose) -> f64 {
+        angle_deg(self.rotation() * other.rotation().transpose())
+    }
+
     /// Rotation angle of `R` (degrees, about whichever axis), what the projection space bounds.
     pub fn rotation_angle_deg(&self) -> f64 {
-        let r = self.rotation();
-        let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
-        c.acos().to_degrees()
+        angle_deg(self.rotation())
+    }
+
+    /// The pose that, at geometry `to`, moves the patient as `self` does at geometry `from`:
+    /// both render the same rays through the CT (`M(p_to) = M(p_from) beam_from_ct_from
+    /// ct_from_beam_to`), as Euler angles (x, then y, then z).
+    pub fn in_other_frame(
+        &self,
+        from: &crate::geometry::BeamGeometry,
+        to: &crate::geometry::BeamGeometry,
+    ) -> Pose {
+        let m = self.beam_from_moved() * from.ct_from_beam().inverse() * to.ct_from_beam();
+        let r = DMat3::from_mat4(m);
+        let (z, y, x) = glam::DQuat::from_mat3(&r).to_euler(glam::EulerRot::ZYX);
+        Pose::new(
+            [x.to_degrees(), y.to_degrees(), z.to_degrees()],
+            m.w_axis.truncate().to_array(),
+        )
     }
 
     /// Checks every component is finite.
@@ -140,6 +161,12 @@ impl std::fmt::Display for Pose {
         let [tx, ty, tz] = self.translation_mm;
         write!(f, "{rx},{ry},{rz},{tx},{ty},{tz}")
     }
+}
+
+/// The angle (degrees) of a rotation matrix, from its trace.
+fn angle_deg(r: DMat3) -> f64 {
+    let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
+    c.acos().to_degrees()
 }
 
 impl FromStr for Pose {

@@ -19,7 +19,9 @@
 //!   (one DRR per view); the initial simplex of each level (7 poses) is rendered in one
 //!   submission per view and cached for the solver.
 
+pub mod overlay;
 pub mod similarity;
+pub mod simulate;
 pub mod xray;
 
 use std::cell::RefCell;
@@ -91,7 +93,7 @@ impl<'a> View<'a> {
         Ok(View {
             name,
             projector,
-            view_from_reference: geometry.ct_from_beam().inverse() * reference.ct_from_beam(),
+            view_from_reference: geometry.beam_from_beam(reference),
             geometry,
             xray,
             mask,

@@ -446,10 +446,7 @@ async fn register(
     // The start must be one every view serves (422 naming the bound), as a render's pose.
     let reference = views[0].1;
     for (i, (_, geo, _, _, session)) in views.iter().enumerate() {
-        let p = pose_in_view(
-            &init,
-            &(geo.ct_from_beam().inverse() * reference.ct_from_beam()),
-        );
+        let p = pose_in_view(&init, &geo.beam_from_beam(&reference));
         session.plan(geo, &[p], fallback).map_err(|e| {
             let mut a = ApiError::from_lib(&e);
             a.message = format!("init, views[{i}]: {}", a.message);

@@ -34,9 +34,11 @@ from ._lfdrr import (  # noqa: F401
     __version__,
     adapter,
     bake,
+    checkerboard,
     read_ct,
     register,
     render,
+    simulate_xray,
 )
 
 __all__ = [
@@ -49,7 +51,9 @@ __all__ = [
     "__version__",
     "adapter",
     "bake",
+    "checkerboard",
     "read_ct",
     "register",
     "render",
+    "simulate_xray",
 ]

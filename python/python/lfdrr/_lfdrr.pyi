@@ -238,3 +238,20 @@ def register(
     (fields opened with ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0``
     given or estimated from the background.
     """
+
+def simulate_xray(
+    wepl_mm: npt.ArrayLike,
+    photons: float,
+    gain: float = 1.0,
+    offset: float = 0.0,
+    mu_water: float = 0.02,
+    seed: int = 0,
+) -> npt.NDArray[np.float32]:
+    """A simulated kV X-ray of WEPL images (mm, any shape): each pixel reads
+    ``gain * Poisson(photons * exp(-mu_water * W)) + offset``, drawn from ``seed``. Returns the
+    detector's reading (an intensity; its I0 is ``gain * photons + offset``), float32, the same
+    shape."""
+
+def checkerboard(drr: npt.ArrayLike, xray: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1],
+    8 squares across: ``lfdrr register --overlay``'s picture, float32 ``[rows, cols]``."""

@@ -126,34 +126,6 @@ fn read_xray(path: &Path, quantity: XrayQuantity) -> Result<(Image, XrayTags, Op
     Ok((img, x.tags, i0))
 }
 
-/// Each image standardised inside its mask and mapped to [0, 1] over +-2.5 standard deviations.
-fn standardised(px: &[f32]) -> Vec<f32> {
-    let n = px.len() as f64;
-    let mean = px.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let sd = (px.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n)
-        .sqrt()
-        .max(1e-12);
-    px.iter()
-        .map(|&v| (((v as f64 - mean) / sd / 5.0 + 0.5).clamp(0.0, 1.0)) as f32)
-        .collect()
-}
-
-/// A checkerboard of DRR and X-ray (8 squares across).
-fn checkerboard(drr: &[f32], xray: &[f32], cols: usize, rows: usize) -> Vec<f32> {
-    let (a, b) = (standardised(drr), standardised(xray));
-    let sq = (cols.max(rows) / 8).max(1);
-    (0..rows * cols)
-        .map(|i| {
-            let (r, c) = (i / cols, i % cols);
-            if (r / sq + c / sq) % 2 == 0 {
-                a[i]
-            } else {
-                b[i]
-            }
-        })
-        .collect()
-}
-
 pub fn run(a: RegisterArgs) -> Result<()> {
     let t0 = Instant::now();
     // A plan's beam (its geometry is read where the geometry is built) must be of this CT.
@@ -436,7 +408,12 @@ fn write_overlay(path: &Path, views: &[View], outcome: &Outcome) -> Result<()> {
         let drr = v.projector.project(&v.geometry, &[p])?;
         let d = v.geometry.detector;
         tiles.push((
-            checkerboard(&drr, &v.xray.pixels, d.cols as usize, d.rows as usize),
+            lfdrr::register::overlay::checkerboard(
+                &drr,
+                &v.xray.pixels,
+                d.cols as usize,
+                d.rows as usize,
+            ),
             d.cols as usize,
             d.rows as usize,
         ));

@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use glam::{DMat4, DVec3, EulerRot};
+use glam::{DMat4, DVec3};
 
 use crate::cli::field::{parse_bytes, plan_layout};
 use lfdrr::geometry::space::ProjectionSpace;
@@ -196,30 +196,6 @@ fn pose_text(p: &Pose) -> String {
         .join(",")
 }
 
-/// The pose that, at geometry `geo_k`, renders the same rays in the CT as `pose0` at `geo0`:
-/// `M(p_k) = M(p_0) beam0_from_ct ct_from_beam_k`.
-fn pose_in_frame(geo0: &BeamGeometry, pose0: &Pose, geo_k: &BeamGeometry) -> Pose {
-    let m = pose0.beam_from_moved() * geo0.ct_from_beam().inverse() * geo_k.ct_from_beam();
-    let r = glam::DMat3::from_mat4(m);
-    let (z, y, x) = glam::DQuat::from_mat3(&r).to_euler(EulerRot::ZYX);
-    Pose::new(
-        [x.to_degrees(), y.to_degrees(), z.to_degrees()],
-        m.w_axis.truncate().to_array(),
-    )
-}
-
-/// The largest distance (mm) between the rays of two fans (source, pixel grid).
-fn fan_distance(a: &lfdrr::geometry::RayFanCt, b: &lfdrr::geometry::RayFanCt) -> f64 {
-    [
-        (a.source_mm - b.source_mm).length(),
-        (a.pixel00_mm - b.pixel00_mm).length(),
-        (a.col_step_mm - b.col_step_mm).length() * a.cols as f64,
-        (a.row_step_mm - b.row_step_mm).length() * a.rows as f64,
-    ]
-    .into_iter()
-    .fold(0.0, f64::max)
-}
-
 /// What one parameterization's fields gave.
 struct Outcome {
     name: &'static str,
@@ -310,8 +286,8 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         let mut geo = geo0;
         geo.isocenter_mm += off.iso_mm;
         geo.gantry_deg += off.gantry_deg;
-        let pose = pose_in_frame(&geo0, &pose0, &geo);
-        let d = fan_distance(&geo.ray_fan(&pose), &geo0.ray_fan(&pose0));
+        let pose = pose0.in_other_frame(&geo0, &geo);
+        let d = geo.ray_fan(&pose).max_distance_mm(&geo0.ray_fan(&pose0));
         anyhow::ensure!(
             d < 1e-6,
             "frame {off:?}: the render pose {pose} misses the rays by {d} mm"

@@ -29,6 +29,7 @@ use lfdrr::lightfield::parameterization::Parameterization;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
+use lfdrr::register::simulate::Exposure;
 use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
 use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
 use lfdrr::render::exact::ExactRenderer;
@@ -159,33 +160,6 @@ struct Row {
     drrs: u64,
     seconds: f64,
     converged: bool,
-}
-
-fn rotation_error_deg(a: &Pose, b: &Pose) -> f64 {
-    let r = a.rotation() * b.rotation().transpose();
-    let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
-    c.acos().to_degrees()
-}
-
-/// A Poisson draw of mean `lambda` (Knuth below 30, a rounded normal above), at least 1: a
-/// detector reading 0 would make the line integral infinite.
-fn poisson(lambda: f64, rng: &mut SplitMix) -> f64 {
-    let k = if lambda < 30.0 {
-        let l = (-lambda).exp();
-        let (mut k, mut p) = (0.0, 1.0);
-        loop {
-            p *= rng.next_f64();
-            if p <= l {
-                break k;
-            }
-            k += 1.0;
-        }
-    } else {
-        let (u1, u2) = (rng.next_f64().max(1e-300), rng.next_f64());
-        let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
-        (lambda + lambda.sqrt() * z).round()
-    };
-    k.max(1.0)
 }
 
 /// A random direction scaled to `len`.
@@ -337,23 +311,22 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     // Targets and their X-rays (exact renderer, full-resolution CT, noisy intensities).
     let exact = ExactRenderer::new(&full);
     let mut rng = SplitMix(a.seed);
-    let mu = lfdrr::physics::MU_WATER_DEFAULT;
-    let i0 = a.gain * a.photons + a.offset;
+    let exposure = Exposure {
+        photons: a.photons,
+        gain: a.gain,
+        offset: a.offset,
+        mu_water: lfdrr::physics::MU_WATER_DEFAULT,
+    };
+    let i0 = exposure.i0();
     let xray_of = |pose: &Pose, rng: &mut SplitMix| -> Result<Vec<Image>> {
         geos.iter()
             .map(|g| {
-                let p = pose_in_view(pose, &(g.ct_from_beam().inverse() * geos[0].ct_from_beam()));
+                let p = pose_in_view(pose, &g.beam_from_beam(&geos[0]));
                 let wepl = exact.render(&g.ray_fan(&p));
                 let mut img = Image {
                     cols: g.detector.cols,
                     rows: g.detector.rows,
-                    pixels: wepl
-                        .iter()
-                        .map(|&w| {
-                            let counts = poisson(a.photons * (-(mu * w as f64)).exp(), rng);
-                            (a.gain * counts + a.offset) as f32
-                        })
-                        .collect(),
+                    pixels: exposure.read(&wepl, rng),
                 };
                 to_line_integral(&mut img, XrayQuantity::Intensity { i0: Some(i0) }, "xray")?;
                 Ok(img)
@@ -444,7 +417,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                         target: ti,
                         mtre_start: init.mtre_mm(truth, &points),
                         mtre: got.mtre_mm(truth, &points),
-                        rot_err_deg: rotation_error_deg(&got, truth),
+                        rot_err_deg: got.rotation_error_deg(truth),
                         trans_err_mm: (got.translation() - truth.translation()).length(),
                         drrs: out.drrs,
                         seconds: out.seconds,
