@@ -1,6 +1,7 @@
 //! The `lfdrr` binary end to end: bad input gets a clear error naming the problem and leaves
 //! nothing half-written; good input writes the files it says.
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
 
 use std::path::PathBuf;

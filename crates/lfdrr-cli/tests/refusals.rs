@@ -1,10 +1,11 @@
-//! The shared refusal table (`tests/refusals.json`) through the library and the `lfdrr` binary:
+//! The shared refusal table (`tests/refusals.json` at the repository root) through the library and the `lfdrr` binary:
 //! every case is refused with the library's words, and the CLI writes nothing for it. The
 //! service and the Python package run the same table (crates/lfdrr-service/tests/service.rs,
 //! python/tests/test_refusals.py).
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
-#[path = "common/plan.rs"]
+#[path = "../../../tests/common/plan.rs"]
 mod plan;
 
 use std::path::{Path, PathBuf};
