@@ -396,11 +396,12 @@ def test_simulated_xrays_follow_the_exposure_and_register(phantom_field):
     assert 0.9 < ratio < 1.1, ratio
     with pytest.raises(ValueError, match="photons"):
         lfdrr.simulate_xray(wepl, -1.0)
-    # And a registration on the light field finds the pose from the noisy intensity image.
+    # And a registration on the light field finds the in-plane pose (tx, ty, rz: what one view
+    # determines; depth and out-of-plane tilts need a second view) from the noisy intensity.
     res = lfdrr.register(x, fields=lf, geometry=g, xray_quantity="intensity",
                          i0=gain * photons + offset)
     err = np.abs(np.array(res["pose"]) - truth)
-    assert err[:3].max() < 1.0 and err[3:].max() < 1.5, res["pose"]
+    assert err[3] < 0.5 and err[4] < 0.5 and err[2] < 0.5, res["pose"]
     board = lfdrr.checkerboard(lf.render(res["pose"], g)[0], x)
     assert board.shape == (64, 64) and 0.0 <= board.min() and board.max() <= 1.0
     with pytest.raises(ValueError, match="shape"):
