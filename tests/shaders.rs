@@ -1,6 +1,7 @@
 //! Every WGSL file is composed and validated by naga (no GPU needed), and every host struct's
 //! size matches naga's layout of its WGSL twin.
 
+use lfdrr::gpu::kernel::Slot;
 use lfdrr::gpu::shaders::{compose_with, validate, Sampling, SOURCES, VARIANTS};
 
 /// Top-level entry files (the ones with a `@compute` entry point).
@@ -241,5 +242,106 @@ fn every_host_mirror_matches_naga_layout() {
                 .collect();
             assert_eq!(m, expect, "{name} in {entry}");
         }
+    }
+}
+
+/// What a WGSL `@group(0) @binding(i)` declares, as a host [`Slot`] (a 3-D texture's
+/// filterability is the host's to choose: checked as `filterable: false`).
+fn slot_of(module: &naga::Module, var: &naga::GlobalVariable) -> Slot {
+    use naga::{AddressSpace, ImageDimension, StorageAccess, TypeInner};
+    match (var.space, &module.types[var.ty].inner) {
+        (AddressSpace::Uniform, _) => Slot::Uniform,
+        (AddressSpace::Storage { access }, _) if access.contains(StorageAccess::STORE) => {
+            Slot::StorageRw
+        }
+        (AddressSpace::Storage { .. }, _) => Slot::Storage,
+        (_, TypeInner::Image { dim, .. }) if *dim == ImageDimension::D3 => {
+            Slot::Texture3d { filterable: false }
+        }
+        (_, TypeInner::Sampler { comparison: false }) => Slot::Sampler,
+        (space, ty) => panic!("a binding lfdrr has no slot for: {space:?} {ty:?}"),
+    }
+}
+
+/// The bindings `entry` composed with `subs` declares, in binding order (all in group 0, none
+/// missing).
+fn wgsl_slots(entry: &str, subs: &[(&str, &str)]) -> Vec<Slot> {
+    let module = validate(entry, &compose_with(entry, subs).unwrap()).unwrap();
+    let mut bound: Vec<(u32, Slot)> = module
+        .global_variables
+        .iter()
+        .filter_map(|(_, v)| v.binding.as_ref().map(|b| (b, v)))
+        .map(|(b, v)| {
+            assert_eq!(
+                b.group, 0,
+                "{entry}: binding {} in group {}",
+                b.binding, b.group
+            );
+            (b.binding, slot_of(&module, v))
+        })
+        .collect();
+    bound.sort_by_key(|(b, _)| *b);
+    for (i, (b, _)) in bound.iter().enumerate() {
+        assert_eq!(*b as usize, i, "{entry} {subs:?}: no binding {i}");
+    }
+    bound.into_iter().map(|(_, s)| s).collect()
+}
+
+/// Every stage's host binding list is the one its WGSL declares: in the same order, of the same
+/// kinds, and as many (a variant may declare a prefix: the single-page render,
+/// `shared/pages_one.wgsl`, binds one page of the layout's eight). Every entry file is some
+/// stage's.
+#[test]
+fn every_stage_binds_what_its_wgsl_declares() {
+    use lfdrr::gpu::kernel::Slot as S;
+    let unfilterable = |slots: Vec<S>| -> Vec<S> {
+        slots
+            .into_iter()
+            .map(|s| match s {
+                S::Texture3d { .. } => S::Texture3d { filterable: false },
+                s => s,
+            })
+            .collect()
+    };
+    let (samples, pages) = (VARIANTS[1].1, VARIANTS[2].1);
+    let mut checked = Vec::new();
+    let mut check = |entry: &'static str, subs: &[(&str, &str)], host: Vec<S>| {
+        let (wgsl, host) = (wgsl_slots(entry, subs), unfilterable(host));
+        let prefix = subs.contains(&("shared/pages.wgsl", "shared/pages_one.wgsl"));
+        let host = if prefix {
+            &host[..wgsl.len().min(host.len())]
+        } else {
+            &host[..]
+        };
+        assert_eq!(host, wgsl, "{entry} {subs:?}: host slots vs WGSL bindings");
+        checked.push(entry);
+    };
+    for entry in ["raymarch.wgsl", "bake_2pp.wgsl", "bake_dpp.wgsl"] {
+        for sampling in [Sampling::Hardware, Sampling::Manual] {
+            let subs = [("SAMPLER", sampling.include())];
+            check(entry, &subs, lfdrr::render::raymarch::march_slots(sampling));
+        }
+    }
+    for entry in ["render_2pp.wgsl", "render_dpp.wgsl"] {
+        for (sample, page) in samples
+            .iter()
+            .flat_map(|s| pages.iter().map(move |p| (s, p)))
+        {
+            let subs = [("SAMPLES", *sample), ("shared/pages.wgsl", *page)];
+            check(entry, &subs, lfdrr::lightfield::render::render_slots());
+        }
+    }
+    let similarity = lfdrr::register::similarity::SIMILARITY_SLOTS.to_vec();
+    check("similarity.wgsl", &[], similarity);
+    check("floor.wgsl", &[], lfdrr::gpu::profile::FLOOR_SLOTS.to_vec());
+    // The comparison tells kinds apart: a read-only output or a missing binding is caught.
+    let floor = wgsl_slots("floor.wgsl", &[]);
+    assert_ne!(floor, [S::Uniform, S::Storage, S::Storage, S::Storage]);
+    assert_ne!(floor, [S::Uniform, S::Storage, S::StorageRw]);
+    for entry in entries() {
+        assert!(
+            checked.contains(&entry),
+            "{entry}: no host binding list checked against it"
+        );
     }
 }

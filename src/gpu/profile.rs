@@ -139,6 +139,9 @@ pub struct FloorParams {
 /// Invocations of the streaming floor (each reads every `FLOOR_THREADS`-th word).
 pub const FLOOR_THREADS: u32 = 64 * 1024;
 
+/// The bindings of `shaders/floor.wgsl` (the kernel layer's fixed prefix and one input).
+pub const FLOOR_SLOTS: [Slot; 4] = [Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
+
 /// The adapter's floor: shaders/floor.wgsl through the kernel layer, as every stage runs.
 pub struct Floor {
     kernel: Kernel,
@@ -147,9 +150,8 @@ pub struct Floor {
 impl Floor {
     pub fn new(device: &wgpu::Device) -> Result<Self> {
         let wgsl = shaders::compose_with("floor.wgsl", &[])?;
-        let slots = [Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
         Ok(Floor {
-            kernel: Kernel::new(device, "floor.wgsl", &slots, &[wgsl])?,
+            kernel: Kernel::new(device, "floor.wgsl", &FLOOR_SLOTS, &[wgsl])?,
         })
     }
 

@@ -133,6 +133,14 @@ pub struct FieldRenderer {
     paged: bool,
 }
 
+/// The bindings of every light-field render stage: uniform, fans, output, windows, then the
+/// sample pages (`shaders/shared/render_lf.wgsl`, `shared/pages.wgsl`).
+pub fn render_slots() -> Vec<Slot> {
+    let mut slots = vec![Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
+    slots.extend((0..MAX_PAGES).map(|_| Slot::Storage));
+    slots
+}
+
 impl FieldRenderer {
     /// Builds the pipelines of layout `L` for every sample type.
     pub fn new<L: Layout>(device: &wgpu::Device) -> Result<Self> {
@@ -143,8 +151,7 @@ impl FieldRenderer {
     /// several pages and for one of a single page (no switch per tap: `shared/pages_one.wgsl`);
     /// each built on its first use.
     pub fn for_shader(device: &wgpu::Device, shader: &'static str) -> Result<Self> {
-        let mut slots = vec![Slot::Uniform, Slot::Storage, Slot::StorageRw, Slot::Storage];
-        slots.extend((0..MAX_PAGES).map(|_| Slot::Storage));
+        let slots = render_slots();
         let variants = SAMPLE_TYPES
             .iter()
             .flat_map(|t| {

@@ -301,6 +301,15 @@ impl GpuTarget {
     }
 }
 
+/// The bindings of `shaders/similarity.wgsl`: uniform, records, output, DRRs, target.
+pub const SIMILARITY_SLOTS: [Slot; 5] = [
+    Slot::Uniform,
+    Slot::Storage,
+    Slot::StorageRw,
+    Slot::Storage,
+    Slot::Storage,
+];
+
 /// The similarity reduction pipeline (long-lived).
 pub struct GpuSimilarity {
     kernel: Kernel,
@@ -309,15 +318,8 @@ pub struct GpuSimilarity {
 impl GpuSimilarity {
     pub fn new(device: &wgpu::Device) -> Result<Self> {
         let wgsl = shaders::compose_with("similarity.wgsl", &[])?;
-        let slots = [
-            Slot::Uniform,
-            Slot::Storage,
-            Slot::StorageRw,
-            Slot::Storage,
-            Slot::Storage,
-        ];
         Ok(GpuSimilarity {
-            kernel: Kernel::new(device, "similarity.wgsl", &slots, &[wgsl])?,
+            kernel: Kernel::new(device, "similarity.wgsl", &SIMILARITY_SLOTS, &[wgsl])?,
         })
     }
 
