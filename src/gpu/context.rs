@@ -39,48 +39,64 @@ pub fn quiet_headless_runtime_dir() {
     std::env::set_var("XDG_RUNTIME_DIR", &dir);
 }
 
+async fn headless_adapter_async() -> Result<wgpu::Adapter> {
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN);
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
+    desc.backends = backends;
+    let instance = wgpu::Instance::new(desc);
+    let adapters = instance.enumerate_adapters(backends).await;
+    if adapters.is_empty() {
+        return Err(Error::Gpu(format!(
+            "no GPU adapter found for backends {backends:?}. On a machine without a GPU install \
+             Mesa's lavapipe (Debian: `apt-get install -y mesa-vulkan-drivers`)"
+        )));
+    }
+    match std::env::var("WGPU_ADAPTER_NAME") {
+        Ok(want) => {
+            let want_lc = want.to_lowercase();
+            let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+            adapters
+                .into_iter()
+                .find(|a| a.get_info().name.to_lowercase().contains(&want_lc))
+                .ok_or_else(|| {
+                    Error::Gpu(format!(
+                        "WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"
+                    ))
+                })
+        }
+        Err(_) => instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::from_env()
+                    .unwrap_or(wgpu::PowerPreference::HighPerformance),
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| Error::Gpu(format!("no suitable adapter: {e}"))),
+    }
+}
+
 impl GpuContext {
     /// Creates a headless device. Errors clearly when no adapter exists (e.g. lavapipe missing).
     pub fn new_headless() -> Result<Self> {
-        pollster::block_on(Self::new_headless_async())
+        Self::on_adapter(Self::headless_adapter()?)
     }
 
-    async fn new_headless_async() -> Result<Self> {
-        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN);
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
-        let adapters = instance.enumerate_adapters(backends).await;
-        if adapters.is_empty() {
-            return Err(Error::Gpu(format!(
-                "no GPU adapter found for backends {backends:?}. On a machine without a GPU install \
-                 Mesa's lavapipe (Debian: `apt-get install -y mesa-vulkan-drivers`)"
-            )));
-        }
-        let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
-            Ok(want) => {
-                let want_lc = want.to_lowercase();
-                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-                adapters
-                    .into_iter()
-                    .find(|a| a.get_info().name.to_lowercase().contains(&want_lc))
-                    .ok_or_else(|| {
-                        Error::Gpu(format!(
-                            "WGPU_ADAPTER_NAME={want} matches none of the adapters {names:?}"
-                        ))
-                    })?
-            }
-            Err(_) => instance
-                .request_adapter(&wgpu::RequestAdapterOptions {
-                    power_preference: wgpu::PowerPreference::from_env()
-                        .unwrap_or(wgpu::PowerPreference::HighPerformance),
-                    force_fallback_adapter: false,
-                    compatible_surface: None,
-                    ..Default::default()
-                })
-                .await
-                .map_err(|e| Error::Gpu(format!("no suitable adapter: {e}")))?,
-        };
+    /// The adapter [`GpuContext::new_headless`] takes (`WGPU_BACKEND`, `WGPU_ADAPTER_NAME`
+    /// honoured): enumerate once, then make devices on it with [`GpuContext::on_adapter`] (the
+    /// tests share one per process).
+    pub fn headless_adapter() -> Result<wgpu::Adapter> {
+        pollster::block_on(headless_adapter_async())
+    }
+
+    /// A fresh device and queue on `adapter`: its own limits, `FLOAT32_FILTERABLE` and
+    /// `TIMESTAMP_QUERY` where it has them, uncaptured errors logged.
+    pub fn on_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        pollster::block_on(Self::on_adapter_async(adapter))
+    }
+
+    async fn on_adapter_async(adapter: wgpu::Adapter) -> Result<Self> {
         let info = adapter.get_info();
         // TIMESTAMP_QUERY only serves `lfdrr profile` (gpu/profile.rs); off otherwise.
         let features = adapter.features()

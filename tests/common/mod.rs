@@ -6,20 +6,24 @@ use glam::{DMat3, DVec3};
 use lfdrr::gpu::GpuContext;
 use lfdrr::volume::Volume;
 
-/// A headless device; panics with a clear message when no adapter exists (never skips).
+/// A fresh headless device on the process's one adapter (enumerated by the first test that
+/// asks); panics with a clear message when no adapter exists (never skips).
 pub fn gpu() -> GpuContext {
-    static QUIET: std::sync::Once = std::sync::Once::new();
-    QUIET.call_once(lfdrr::gpu::context::quiet_headless_runtime_dir);
-    match GpuContext::new_headless() {
-        Ok(ctx) => {
-            eprintln!("GPU test adapter: {}", ctx.adapter_line());
-            ctx
-        }
+    static ADAPTER: std::sync::OnceLock<Result<wgpu::Adapter, String>> = std::sync::OnceLock::new();
+    let adapter = ADAPTER.get_or_init(|| {
+        lfdrr::gpu::context::quiet_headless_runtime_dir();
+        GpuContext::headless_adapter().map_err(|e| e.to_string())
+    });
+    let ctx = match adapter {
+        Ok(a) => GpuContext::on_adapter(a.clone()),
         Err(e) => panic!(
             "GPU tests need a Vulkan adapter and none was found ({e}). Install Mesa lavapipe: \
              `apt-get install -y mesa-vulkan-drivers` (.ci/run does)"
         ),
-    }
+    };
+    let ctx = ctx.unwrap_or_else(|e| panic!("GPU test device: {e}"));
+    eprintln!("GPU test adapter: {}", ctx.adapter_line());
+    ctx
 }
 
 /// The tests' small thorax phantom: 48x40x48 voxels of 6x5x5 mm.
