@@ -262,23 +262,16 @@ impl GeometrySpec {
 
     /// Whether the SAD, gantry or isocenter was given (a plan beam gives all three).
     pub fn moves_source(&self) -> bool {
-        self.plan_beam.is_some()
-            || self.gantry_deg.is_some()
-            || self.isocenter_mm.is_some()
-            || self.sad_mm.is_some()
+        let (sad, gantry, iso) = self.named_source();
+        sad.is_some() || gantry.is_some() || iso.is_some()
     }
 
     /// The beam geometry, with `iso`, `gantry_deg` and `sad_mm` where the spec is silent.
     pub fn build(&self, iso: DVec3, gantry_deg: f64, sad_mm: f64) -> Result<BeamGeometry> {
         self.check(&Limits::default())?;
-        let (sad_mm, gantry_deg, isocenter_mm) = match &self.plan_beam {
-            Some(b) => (b.sad_mm, b.gantry_deg, b.isocenter_mm),
-            None => (
-                self.sad_mm.unwrap_or(sad_mm),
-                self.gantry_deg.unwrap_or(gantry_deg),
-                self.isocenter_mm.map(DVec3::from_array).unwrap_or(iso),
-            ),
-        };
+        let (sad, gantry, isocenter) = self.named_source();
+        let (sad_mm, gantry_deg) = (sad.unwrap_or(sad_mm), gantry.unwrap_or(gantry_deg));
+        let isocenter_mm = isocenter.map(DVec3::from_array).unwrap_or(iso);
         let g = BeamGeometry {
             sad_mm,
             sid_mm: self.sid(),
@@ -301,15 +294,16 @@ impl GeometrySpec {
     /// SAD asks for another geometry, built as given (a pose the field cannot serve there is
     /// refused when it is rendered).
     pub fn for_field(&self, meta: &CommonMeta) -> Result<BeamGeometry> {
-        self.check(&Limits::default())?;
-        if let Some(b) = &self.plan_beam {
-            check_plan_frame(b, meta)?;
-        } else if self.moves_source() {
+        if self.plan_beam.is_none() && self.moves_source() {
             return self.build(
                 DVec3::from_array(meta.frame.isocenter_mm),
                 meta.frame.gantry_deg,
                 meta.space.d_si_mm,
             );
+        }
+        self.check(&Limits::default())?;
+        if let Some(b) = &self.plan_beam {
+            check_plan_frame(b, meta)?;
         }
         meta.render_geometry(self.detector(meta.space.d_si_mm)?, self.sid())
     }

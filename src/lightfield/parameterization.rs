@@ -4,7 +4,8 @@
 //! `FromStr` / `Display` spelling is the store's `parameterization` attribute). [`PlannedLayout`]
 //! is a planned layout of any of them: [`PlannedLayout::plan`] runs that parameterization's
 //! planner under a budget, [`PlannedLayout::bake`] bakes it. Adding a parameterization adds a
-//! variant to both and nothing to their callers.
+//! variant to both; callers that run generic code on the layout itself (the bench, the
+//! view-dependence experiment) match on [`PlannedLayout`] and gain an arm.
 
 use std::path::Path;
 use std::str::FromStr;
@@ -137,17 +138,6 @@ impl PlannedLayout {
         })
     }
 
-    /// Its parameterization.
-    pub fn parameterization(&self) -> Parameterization {
-        match self {
-            PlannedLayout::TwoPlane(_) => Parameterization::TwoPlane,
-            PlannedLayout::Dpp(l) => match l.config().grid {
-                DirGrid::Spherical => Parameterization::Dpp,
-                DirGrid::EqualArea => Parameterization::DppEqualArea,
-            },
-        }
-    }
-
     /// Its configuration as the reports write it: the 2PP's plane positions and steps, the
     /// DPP's directional and positional steps.
     pub fn summary(&self) -> String {
@@ -170,14 +160,6 @@ impl PlannedLayout {
         match self {
             PlannedLayout::TwoPlane(l) => Slab2ppLayout::finest_step_mm(l.config()),
             PlannedLayout::Dpp(l) => DppLayout::finest_step_mm(l.config()),
-        }
-    }
-
-    /// Samples it stores (page padding included).
-    pub fn total_samples(&self) -> u64 {
-        match self {
-            PlannedLayout::TwoPlane(l) => l.total_samples(),
-            PlannedLayout::Dpp(l) => l.total_samples(),
         }
     }
 
