@@ -44,6 +44,10 @@ pub enum Error {
     /// A request that exceeds what the device can do (texture size, buffer size...).
     #[error("device limit: {0}")]
     DeviceLimit(String),
+    /// Work stopped before its end: cancelled by its caller (Ctrl-C, a client gone) or past its
+    /// deadline ([`crate::cancel::Cancel`]). Nothing half-done is kept.
+    #[error("cancelled: {0}")]
+    Cancelled(String),
 }
 
 fn source_suffix(path: &Option<PathBuf>) -> String {

@@ -17,12 +17,14 @@
 //!   fallbacks, limits): every check a request needs, with one message per refusal.
 //! - `clinical`: radiotherapy DICOM: beams from an RT Plan, DRRs as RT Images (on `geometry`,
 //!   `volume::dicom` and `output`).
+//! - `cancel`: stopping long work from another thread or at a deadline.
 //! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
 //!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
 //!   leaves used by the front ends; `error` is shared by all.
 //!
 //! See `docs/DESIGN.md` for the frames and units.
 
+pub mod cancel;
 pub mod clinical;
 pub mod error;
 pub mod geometry;

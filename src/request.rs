@@ -38,6 +38,10 @@ pub struct Limits {
     pub max_poses: usize,
     /// Pixels of one request in all (`poses * cols * rows`): bounds its memory.
     pub max_request_pixels: u64,
+    /// Nelder-Mead iterations per level (and restart) a registration may ask for.
+    pub max_register_iters: u64,
+    /// DRRs one registration may render: its default budget and the most it may ask for.
+    pub max_register_drrs: Option<u64>,
 }
 
 impl Default for Limits {
@@ -46,6 +50,8 @@ impl Default for Limits {
             max_pixels: MAX_DETECTOR_SIDE as u64 * MAX_DETECTOR_SIDE as u64,
             max_poses: usize::MAX,
             max_request_pixels: u64::MAX,
+            max_register_iters: u64::MAX,
+            max_register_drrs: None,
         }
     }
 }
@@ -567,6 +573,7 @@ mod tests {
             max_pixels: 1000,
             max_poses: 2,
             max_request_pixels: 1500,
+            ..Limits::default()
         };
         let r = |pixels: f64, n: usize| RenderRequest {
             geometry: GeometrySpec {

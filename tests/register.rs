@@ -407,6 +407,22 @@ fn the_cli_registers_a_rendered_xray_and_refuses_bad_ones_by_name() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&short).unwrap()).unwrap();
     assert_eq!(json["converged"], false);
+    assert!(json.get("budget_spent").is_none(), "no budget, none spent");
+
+    // A DRR budget stops the solver with its best pose so far, and the result says so.
+    let budget = d.join("budget.json");
+    let (ok, err) = register(
+        &xray,
+        &["--xray-quantity", "intensity", "--max-drrs", "40"],
+        &budget,
+    );
+    assert!(!ok && err.contains("stopped on its DRR budget"), "{err}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&budget).unwrap()).unwrap();
+    assert_eq!(json["budget_spent"], true);
+    assert_eq!(json["converged"], false);
+    // The solver's 40 and one DRR to score the view at the result.
+    assert!(json["drrs"].as_u64().unwrap() <= 41, "{}", json["drrs"]);
 
     // Bad X-rays are refused by name, and nothing is written.
     let write_npy = |name: &str, px: &[f32], shape: &[usize]| {
@@ -454,7 +470,17 @@ fn the_cli_registers_a_rendered_xray_and_refuses_bad_ones_by_name() {
                 "--mask",
                 xray.to_str().unwrap(),
             ],
-            "--mask given 2 times for 1 X-rays",
+            "`masks`: 2 for 1 X-rays: none, or one mask per X-ray",
+        ),
+        (
+            xray.clone(),
+            vec!["--levels", "1,2"],
+            "at most 6 factors, strictly decreasing",
+        ),
+        (
+            xray.clone(),
+            vec!["--tolerance", "1e-300"],
+            "`tolerance`: 1e-300: must lie between 1e-12 and 0.1",
         ),
     ];
     for (x, extra, needle) in cases {

@@ -7,10 +7,7 @@ use std::path::Path;
 use anyhow::Result;
 use lfdrr::lightfield::field::{AnyField, CommonMeta};
 use lfdrr::volume::{dicom, metaimage, nifti, Volume};
-use lfdrr_service::api::{
-    self, decode_view_image, parse_body, ApiError, BatchRequest, DrrRequest, Limits,
-    RegisterRequest,
-};
+use lfdrr_service::api::{parse_body, ApiError, BatchRequest, DrrRequest, Limits, RegisterRequest};
 use rand::Rng;
 
 use crate::mutate::{self, pick, Rand};
@@ -55,9 +52,7 @@ impl Kind {
             Kind::MetaImage => "volume::metaimage::read",
             Kind::Dicom => "volume::dicom::read_series",
             Kind::Store => "lightfield::field::AnyField::open (render --lf's open)",
-            Kind::Api => {
-                "service::api parse_body + check / decode_view_image (drr, batch, register)"
-            }
+            Kind::Api => "service::api parse_body + check (drr, batch, register)",
         }
     }
 
@@ -229,68 +224,30 @@ impl Target {
         }
     }
 
-    /// `routes::register` up to the hand-off to the GPU worker (the session's pose planning).
+    /// `routes::register` up to the hand-off to the GPU worker: the body limit, then the one
+    /// check the route calls ([`RegisterRequest::check`]), with this target's field for every
+    /// name; what it passes must hold images of its detectors' shapes.
     fn check_register(&self, body: &[u8]) -> Result<String, ApiError> {
-        use lfdrr::register::xray::{mask_of, to_line_integral};
-        use lfdrr::register::Options;
         let limits = &self.limits;
         if body.len() > limits.max_register_body_bytes {
             return Err(ApiError::too_large("body"));
         }
         let req: RegisterRequest = parse_body(body)?;
-        let opts = req.check_options()?;
-        let (quantity, measure) = (opts.quantity, opts.measure);
-        let mut detectors = Vec::new();
-        for (i, v) in req.views.iter().enumerate() {
-            let geo = api::geometry_for(&self.meta, &v.detector.unwrap_or_default(), limits)?;
-            let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-            let enc = v.xray_encoding.unwrap_or_default();
-            let what = format!("views[{i}].xray");
-            let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
-            to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
-            if img.pixels.len() != cols as usize * rows as usize {
+        let field = lfdrr::register::request::FieldRef {
+            meta: &self.meta,
+            has_ct: false,
+        };
+        let (_, checked) = req.check(|_| Ok((0, field)), limits, Default::default())?;
+        for v in &checked.views {
+            let d = v.geometry.detector;
+            if v.xray.pixels.len() != d.len() || v.mask.as_ref().is_some_and(|m| m.len() != d.len())
+            {
                 return Ok(format!(
-                    "INVALID: {} pixels for {cols}x{rows}",
-                    img.pixels.len()
+                    "INVALID: {}: image or mask not {}x{}",
+                    v.name, d.cols, d.rows
                 ));
             }
-            if let Some(m) = &v.mask {
-                let mask = mask_of(&decode_view_image(
-                    &format!("views[{i}].mask"),
-                    m,
-                    enc,
-                    cols,
-                    rows,
-                )?);
-                if mask.len() != img.pixels.len() {
-                    return Ok("INVALID: mask size".into());
-                }
-            }
-            detectors.push(geo.detector);
         }
-        let d0 = detectors[0];
-        let mut options = Options::for_detector(measure, d0.cols, d0.rows);
-        if let Some(l) = &req.levels {
-            options.levels = l.clone();
-        }
-        if let Some(n) = req.max_iters {
-            if n > 5000 {
-                return Err(ApiError::unprocessable("max_iters"));
-            }
-            options.max_iters = n;
-        }
-        if let Some(t) = req.tolerance {
-            options.sd_tolerance = t;
-        }
-        if let Some(s) = req.initial_step {
-            options.initial_step = s;
-        }
-        let names: Vec<String> = (0..detectors.len())
-            .map(|i| format!("views[{i}]"))
-            .collect();
-        options
-            .check(names.iter().map(String::as_str).zip(detectors.iter()))
-            .map_err(|e| ApiError::from_lib(&e))?;
         Ok(String::new())
     }
 

@@ -78,6 +78,7 @@ fn to_py(e: lfdrr::Error) -> PyErr {
         E::OutsideSpace(_) => OutOfSpaceError::new_err(msg),
         E::Coverage(_) => PyRuntimeError::new_err(msg),
         E::Gpu(_) | E::GpuTimeout(_) | E::DeviceLimit(_) => GpuError::new_err(msg),
+        E::Cancelled(_) => pyo3::exceptions::PyKeyboardInterrupt::new_err(msg),
     }
 }
 

@@ -357,10 +357,14 @@ def test_register_refuses_bad_inputs(phantom_field):
     img = np.zeros((64, 64), dtype=np.float32)
     with pytest.raises(ValueError, match="one or two views"):
         lfdrr.register([img, img, img], ct=vol)
-    with pytest.raises(ValueError, match="needs fields"):
+    with pytest.raises(ValueError, match="needs the light fields"):
         lfdrr.register(img, method="lightfield")
-    with pytest.raises(ValueError, match="needs ct"):
+    with pytest.raises(ValueError, match="method raymarch needs the CT"):
         lfdrr.register(img, method="raymarch")
+    with pytest.raises(ValueError, match="strictly decreasing"):
+        lfdrr.register(img + 1, ct=vol, levels=[1, 2])
+    with pytest.raises(ValueError, match="`method`: `siddon` is not lightfield, raymarch or exact"):
+        lfdrr.register(img + 1, ct=vol, method="siddon")
     with pytest.raises(ValueError, match="2-D image"):
         lfdrr.register(np.zeros((2, 64, 64)), ct=vol)
     bad = img.copy()
@@ -373,6 +377,45 @@ def test_register_refuses_bad_inputs(phantom_field):
         lfdrr.register([img, img], ct=vol)
     with pytest.raises(ValueError, match="similarity|ncc"):
         lfdrr.register(img + 1, ct=vol, similarity="mi")
+
+
+def _long_registration_args(vol):
+    """A registration of minutes: full resolution only, the tightest tolerance, the most
+    iterations, from a start far from the truth."""
+    xray = lfdrr.render(vol, [2, -1, 1, 4, -3, 2], lfdrr.Geometry(pixels=128))[0]
+    return dict(xrays=xray, ct=vol, method="raymarch", levels=[1], tolerance=1e-12,
+                max_iters=100000, initial_step=(4, 4))
+
+
+def test_a_drr_budget_stops_a_registration_with_its_best_pose(phantom_field):
+    vol, _, _ = phantom_field
+    t = time.monotonic()
+    r = lfdrr.register(**_long_registration_args(vol), max_drrs=60)
+    assert time.monotonic() - t < 60
+    assert r["budget_spent"] is True and r["converged"] is False
+    # The solver's 60 and one to score the view at the result.
+    assert r["drrs"] <= 61, r["drrs"]
+    assert r["levels"][0]["stopped"] == "the DRR budget (max_drrs) was spent"
+    with pytest.raises(ValueError, match="max_drrs"):
+        lfdrr.register(**_long_registration_args(vol), max_drrs=0)
+
+
+def test_ctrl_c_stops_a_registration_with_keyboard_interrupt(phantom_field):
+    import os
+    import signal
+
+    vol, _, _ = phantom_field
+    args = _long_registration_args(vol)
+    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    t = time.monotonic()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        lfdrr.register(**args)
+    waited = time.monotonic() - t
+    timer.cancel()
+    assert waited < 10, f"Ctrl-C took {waited:.1f} s to stop the registration"
+    # The package still works after the interrupt.
+    assert lfdrr.register(**args, max_drrs=30)["budget_spent"]
 
 
 def test_simulated_xrays_follow_the_exposure_and_register(phantom_field):

@@ -132,14 +132,7 @@ impl GpuContext {
 
     /// One line naming the adapter, for logs, tests and bench tables.
     pub fn adapter_line(&self) -> String {
-        format!(
-            "{} ({:?}, {:?}, driver: {} {})",
-            self.info.name,
-            self.info.device_type,
-            self.info.backend,
-            self.info.driver,
-            self.info.driver_info
-        )
+        adapter_line(&self.info)
     }
 
     /// Whether hardware filtering of r32float textures is available on this device.
@@ -213,4 +206,12 @@ pub fn with_validation<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() ->
         return Err(Error::Gpu(format!("{what}: {e}")));
     }
     Ok(out)
+}
+
+/// An adapter in one line: name, device type, backend, driver (what reports and results name).
+pub fn adapter_line(info: &wgpu::AdapterInfo) -> String {
+    format!(
+        "{} ({:?}, {:?}, driver: {} {})",
+        info.name, info.device_type, info.backend, info.driver, info.driver_info
+    )
 }

@@ -20,6 +20,7 @@
 //!   submission per view and cached for the solver.
 
 pub mod overlay;
+pub mod request;
 pub mod similarity;
 pub mod simulate;
 pub mod xray;
@@ -32,6 +33,7 @@ use argmin::core::{CostFunction, Executor, State, TerminationReason, Termination
 use argmin::solver::neldermead::NelderMead;
 use glam::{DMat4, DVec3};
 
+use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Detector, Pose};
 use crate::render::projector::Projector;
@@ -130,7 +132,21 @@ pub struct Options {
     /// Initial simplex size at the coarsest level: degrees (rotations) and mm (translations);
     /// halved at each finer level.
     pub initial_step: [f64; 2],
+    /// DRRs the solver may render in all (every view and level); `None`: no bound. A run that
+    /// spends it stops with the best pose so far (`budget_spent` in the outcome). The score of
+    /// each view at the result adds one DRR per view beyond it.
+    pub max_drrs: Option<u64>,
+    /// Checked before each evaluation: a cancelled run or one past its deadline stops with
+    /// [`Error::Cancelled`] within one evaluation.
+    pub cancel: Cancel,
 }
+
+/// Most levels a registration may have.
+pub const MAX_LEVELS: usize = 6;
+
+/// The smallest and largest convergence tolerance (sd of the simplex's costs) a registration
+/// takes: below 1e-12 the costs' own rounding keeps a level from converging.
+pub const TOLERANCE_RANGE: [f64; 2] = [1e-12, 0.1];
 
 impl Options {
     /// The defaults for a detector of `cols x rows`: levels from [`default_levels`], 400
@@ -142,6 +158,8 @@ impl Options {
             max_iters: 400,
             sd_tolerance: 1e-7,
             initial_step: [2.0, 2.0],
+            max_drrs: None,
+            cancel: Cancel::default(),
         }
     }
 
@@ -155,6 +173,16 @@ impl Options {
             return Err(Error::param(
                 "levels",
                 format!("{:?}: factors must be >= 1", self.levels),
+            ));
+        }
+        if self.levels.len() > MAX_LEVELS || self.levels.windows(2).any(|w| w[1] >= w[0]) {
+            return Err(Error::param(
+                "levels",
+                format!(
+                    "{:?}: at most {MAX_LEVELS} factors, strictly decreasing (coarse first, \
+                     e.g. [4, 2, 1])",
+                    self.levels
+                ),
             ));
         }
         for (name, d) in detectors {
@@ -173,11 +201,18 @@ impl Options {
         if !self.initial_step.iter().all(|s| s.is_finite() && *s > 0.0) {
             return Err(Error::param("initial-step", "must be finite and > 0"));
         }
-        if !(self.sd_tolerance.is_finite() && self.sd_tolerance > 0.0) {
-            return Err(Error::param("tolerance", "must be finite and > 0"));
+        let [lo, hi] = TOLERANCE_RANGE;
+        if !(lo..=hi).contains(&self.sd_tolerance) {
+            return Err(Error::param(
+                "tolerance",
+                format!("{:e}: must lie between {lo:e} and {hi}", self.sd_tolerance),
+            ));
         }
         if self.max_iters == 0 {
             return Err(Error::param("max-iters", "must be >= 1"));
+        }
+        if self.max_drrs == Some(0) {
+            return Err(Error::param("max_drrs", "must be >= 1"));
         }
         Ok(())
     }
@@ -234,25 +269,12 @@ pub struct Outcome {
     pub iterations: u64,
     /// DRRs rendered, all views and levels.
     pub drrs: u64,
+    /// Whether the solver stopped on its DRR budget (`max_drrs`) before the last level ended.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub budget_spent: bool,
     pub seconds: f64,
     pub views: Vec<ViewReport>,
     pub levels: Vec<LevelReport>,
-}
-
-/// `result.json` of `lfdrr register` (and the dict of the Python `lfdrr.register`): the
-/// outcome with how it was obtained.
-#[derive(serde::Serialize)]
-pub struct ResultFile<'a> {
-    #[serde(flatten)]
-    pub outcome: &'a Outcome,
-    /// `lightfield`, `raymarch` or `exact`.
-    pub method: String,
-    /// The start, as `--init`.
-    pub init: [f64; 6],
-    /// The GPU adapter (none for an exact registration on the CPU).
-    pub adapter: Option<String>,
-    /// The X-rays' I0 when they were intensities.
-    pub i0: Vec<Option<f64>>,
 }
 
 /// Pose as the solver's parameter vector.
@@ -293,7 +315,14 @@ struct Level<'v, 'a> {
     gpu: Option<Gpu<'a>>,
     drrs: u64,
     clamped: u64,
+    /// DRRs this level may render (what the run's budget has left).
+    budget: Option<u64>,
+    cancel: Cancel,
 }
+
+/// The name of the [`Error::OverLimit`] a level's scorer returns when the DRR budget is spent
+/// (caught by [`nelder_mead`], which ends the level with its best pose).
+const BUDGET: &str = "max_drrs";
 
 impl<'v, 'a> Level<'v, 'a> {
     fn new(
@@ -301,6 +330,18 @@ impl<'v, 'a> Level<'v, 'a> {
         factor: u32,
         measure: Measure,
         gpu: Option<Gpu<'a>>,
+    ) -> Result<Self> {
+        Self::within(views, factor, measure, gpu, None, Cancel::default())
+    }
+
+    /// A level that renders at most `budget` DRRs and checks `cancel` before each submission.
+    fn within(
+        views: &'v [View<'a>],
+        factor: u32,
+        measure: Measure,
+        gpu: Option<Gpu<'a>>,
+        budget: Option<u64>,
+        cancel: Cancel,
     ) -> Result<Self> {
         let mut out = Vec::new();
         for v in views {
@@ -332,6 +373,8 @@ impl<'v, 'a> Level<'v, 'a> {
             gpu,
             drrs: 0,
             clamped: 0,
+            budget,
+            cancel,
         })
     }
 
@@ -380,6 +423,16 @@ impl<'v, 'a> Level<'v, 'a> {
 
     /// Per pose (already served), the similarity of each view.
     fn score(&mut self, poses: &[Pose]) -> Result<Vec<Vec<f64>>> {
+        self.cancel.check("the registration")?;
+        let wanted = (poses.len() * self.views.len()) as u64;
+        if let Some(left) = self.budget {
+            if self.drrs + wanted > left {
+                return Err(Error::OverLimit {
+                    name: BUDGET,
+                    reason: format!("{left} DRRs spent"),
+                });
+            }
+        }
         let mut per_view = Vec::with_capacity(self.views.len());
         for lv in &self.views {
             let in_view: Vec<Pose> = poses
@@ -421,11 +474,15 @@ fn joint(scores: &[f64]) -> f64 {
 struct Cost<'l, 'v, 'a> {
     level: RefCell<&'l mut Level<'v, 'a>>,
     anchor: Pose,
-    cache: RefCell<HashMap<[u64; 6], f64>>,
+    cache: &'l RefCell<HashMap<[u64; 6], f64>>,
 }
 
 fn key(x: &[f64]) -> [u64; 6] {
     std::array::from_fn(|i| x[i].to_bits())
+}
+
+fn is_budget(e: &Error) -> bool {
+    matches!(e, Error::OverLimit { name, .. } if *name == BUDGET)
 }
 
 impl CostFunction for Cost<'_, '_, '_> {
@@ -444,6 +501,25 @@ impl CostFunction for Cost<'_, '_, '_> {
         Ok(c)
     }
 }
+
+/// The best pose a level evaluated before its budget was spent (clamped as it was scored).
+fn budget_best(
+    level: &mut Level,
+    start: Pose,
+    cache: &HashMap<[u64; 6], f64>,
+) -> Result<(Pose, f64, u64, TerminationReason)> {
+    let (bits, cost) = cache
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .expect("the initial simplex is cached");
+    let x: Vec<f64> = bits.iter().map(|b| f64::from_bits(*b)).collect();
+    let pose = level.clamp(&start, &to_pose(&x))?;
+    let why = TerminationReason::SolverExit(BUDGET_SPENT.into());
+    Ok((pose, *cost, cache.len() as u64, why))
+}
+
+/// Why a level stopped on the DRR budget (its report's `stopped`).
+const BUDGET_SPENT: &str = "the DRR budget (max_drrs) was spent";
 
 /// Nelder-Mead restarts per level at most.
 const MAX_RESTARTS: usize = 6;
@@ -469,26 +545,32 @@ fn nelder_mead(
         .map(|x| level.clamp(&start, &to_pose(x)))
         .collect::<Result<_>>()?;
     let first = level.score(&clamped)?;
-    let cache: HashMap<[u64; 6], f64> = simplex
-        .iter()
-        .zip(&first)
-        .map(|(x, s)| (key(x), 1.0 - joint(s)))
-        .collect();
+    let cache: RefCell<HashMap<[u64; 6], f64>> = RefCell::new(
+        simplex
+            .iter()
+            .zip(&first)
+            .map(|(x, s)| (key(x), 1.0 - joint(s)))
+            .collect(),
+    );
     let solver = NelderMead::new(simplex)
         .with_sd_tolerance(opts.sd_tolerance)
         .map_err(|e| Error::param("sd-tolerance", e.to_string()))?;
     let cost = Cost {
-        level: RefCell::new(level),
+        level: RefCell::new(&mut *level),
         anchor: start,
-        cache: RefCell::new(cache),
+        cache: &cache,
     };
-    let res = Executor::new(cost, solver)
+    let run = Executor::new(cost, solver)
         .configure(|s| s.max_iters(opts.max_iters))
         .run()
         .map_err(|e| match e.downcast::<Error>() {
             Ok(e) => e,
             Err(e) => Error::param("registration", e.to_string()),
-        })?;
+        });
+    let res = match run {
+        Err(e) if is_budget(&e) => return budget_best(level, start, &cache.into_inner()),
+        r => r?,
+    };
     let state = res.state();
     let x = state
         .get_best_param()
@@ -528,9 +610,18 @@ pub fn register(
     let mut best = init;
     let mut reports = Vec::new();
     let (mut iterations, mut drrs) = (0, 0);
+    let mut budget_spent = false;
+    // A level needs its initial simplex (7 poses) at least.
+    let simplex_drrs = 7 * views.len() as u64;
     for (li, &factor) in opts.levels.iter().enumerate() {
         let t = Instant::now();
-        let mut level = Level::new(views, factor, opts.measure, gpu)?;
+        let budget = opts.max_drrs.map(|b| b.saturating_sub(drrs));
+        if budget.is_some_and(|b| b < simplex_drrs) {
+            budget_spent = true;
+            break;
+        }
+        let cancel = opts.cancel.clone();
+        let mut level = Level::within(views, factor, opts.measure, gpu, budget, cancel)?;
         if li == 0 {
             for lv in &level.views {
                 let p = pose_in_view(&best, &lv.view.view_from_reference);
@@ -563,6 +654,7 @@ pub fn register(
                 break;
             }
         }
+        budget_spent = stopped.text() == BUDGET_SPENT;
         let converged = stopped == TerminationReason::SolverConverged;
         let report = LevelReport {
             factor,
@@ -581,6 +673,9 @@ pub fn register(
         drrs += level.drrs;
         progress(&report);
         reports.push(report);
+        if budget_spent {
+            break;
+        }
     }
     // Per-view similarity at the result, at full resolution.
     let mut last = Level::new(views, 1, opts.measure, gpu)?;
@@ -600,9 +695,10 @@ pub fn register(
         pose: best.to_array(),
         similarity: joint(&per_view),
         measure: opts.measure,
-        converged: reports.last().is_some_and(|r| r.converged),
+        converged: !budget_spent && reports.last().is_some_and(|r| r.converged),
         iterations,
         drrs,
+        budget_spent,
         seconds: t0.elapsed().as_secs_f64(),
         views: view_reports,
         levels: reports,

@@ -31,9 +31,48 @@ pub fn checkerboard(drr: &[f32], xray: &[f32], cols: usize, rows: usize) -> Vec<
         .collect()
 }
 
+/// Images placed side by side (top-aligned, black below the shorter ones).
+pub fn side_by_side(tiles: &[super::xray::Image]) -> super::xray::Image {
+    let rows = tiles.iter().map(|t| t.rows).max().unwrap_or(0) as usize;
+    let cols: usize = tiles.iter().map(|t| t.cols as usize).sum();
+    let mut out = vec![0.0f32; rows * cols];
+    let mut x0 = 0;
+    for t in tiles {
+        let c = t.cols as usize;
+        for row in 0..t.rows as usize {
+            out[row * cols + x0..row * cols + x0 + c]
+                .copy_from_slice(&t.pixels[row * c..(row + 1) * c]);
+        }
+        x0 += c;
+    }
+    super::xray::Image {
+        cols: cols as u32,
+        rows: rows as u32,
+        pixels: out,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiles_sit_side_by_side_top_aligned() {
+        use crate::register::xray::Image;
+        let a = Image {
+            cols: 2,
+            rows: 2,
+            pixels: vec![1.0, 2.0, 3.0, 4.0],
+        };
+        let b = Image {
+            cols: 1,
+            rows: 1,
+            pixels: vec![9.0],
+        };
+        let t = side_by_side(&[a, b]);
+        assert_eq!((t.cols, t.rows), (3, 2));
+        assert_eq!(t.pixels, vec![1.0, 2.0, 9.0, 3.0, 4.0, 0.0]);
+    }
 
     #[test]
     fn squares_alternate_between_the_two_images() {

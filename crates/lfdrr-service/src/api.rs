@@ -7,9 +7,14 @@ use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
+use lfdrr::cancel::Cancel;
 use lfdrr::geometry::{self, BeamGeometry, Pose};
 use lfdrr::lightfield::field::CommonMeta;
 use lfdrr::physics::{Quantity, MU_WATER_DEFAULT};
+use lfdrr::register::request::{
+    CheckedRegistration, FieldRef, Method, NamedImage, RegisterRequest as LibRegisterRequest,
+    XrayInput,
+};
 use lfdrr::request::{self, CheckedRender, Fallback, GeometrySpec, RenderRequest};
 
 /// `format` of a single DRR.
@@ -163,6 +168,8 @@ impl ApiError {
                 Self::unprocessable(e.to_string())
             }
             E::OverLimit { .. } => Self::too_large(e.to_string()),
+            // Stopped past its deadline or with its client gone: nobody is failed by a bug.
+            E::Cancelled(_) => Self::unavailable(e.to_string(), 1).with_cause(CANCELLED),
             _ => Self::internal(e.to_string()),
         }
     }
@@ -196,6 +203,10 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// The `cause` of a 503 for work stopped before its end (its deadline passed or its client
+/// went away).
+pub const CANCELLED: &str = "cancelled";
+
 /// What the service allows one request to ask for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Limits {
@@ -209,6 +220,10 @@ pub struct Limits {
     pub max_body_bytes: usize,
     /// Bytes of a `POST /v1/register` body (it carries images, base64).
     pub max_register_body_bytes: usize,
+    /// Nelder-Mead iterations per level (and restart) a registration may ask for.
+    pub max_register_iters: u64,
+    /// DRRs one registration may render: the default budget, and the most `max_drrs` asks.
+    pub max_register_drrs: u64,
 }
 
 impl Default for Limits {
@@ -219,6 +234,8 @@ impl Default for Limits {
             max_batch_pixels: 64 * 512 * 512,
             max_body_bytes: 1 << 20,
             max_register_body_bytes: 64 << 20,
+            max_register_iters: 5000,
+            max_register_drrs: 20_000,
         }
     }
 }
@@ -230,6 +247,8 @@ impl Limits {
             max_pixels: self.max_pixels,
             max_poses,
             max_request_pixels: self.max_batch_pixels,
+            max_register_iters: self.max_register_iters,
+            max_register_drrs: Some(self.max_register_drrs),
         }
     }
 }
@@ -440,43 +459,76 @@ pub struct RegisterRequest {
     pub initial_step: Option<[f64; 2]>,
     /// `clamp` (default: clamp candidate poses onto the space) or `raymarch` (needs the CT).
     pub fallback: Option<Fallback>,
-}
-
-/// What a registration body asks for besides its views' images and detectors.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RegisterOptions {
-    pub quantity: lfdrr::register::xray::XrayQuantity,
-    pub measure: lfdrr::register::similarity::Measure,
-    pub init: Pose,
-    pub fallback: Fallback,
+    /// DRRs the solver may render (default and most: the service's `--max-register-drrs`);
+    /// the result says `"budget_spent": true` when it stopped on it.
+    pub max_drrs: Option<u64>,
 }
 
 impl RegisterRequest {
-    /// Everything that needs no field: the view count, the X-rays' quantity and I0, the
-    /// similarity measure, the start pose and the fallback (the library's checks).
-    pub fn check_options(&self) -> Result<RegisterOptions, ApiError> {
+    /// Every check of a registration body: its images decoded to their detectors' shapes, then
+    /// the library's checks ([`lfdrr::register::request::RegisterRequest::check`]) within
+    /// `limits`. `field_of` resolves a view's field name (404 when unknown) to its index, its
+    /// attributes and whether its CT is loaded. Returns each view's field index and the
+    /// registration to run; the route and the fuzz target call this alone.
+    pub fn check<'m>(
+        &self,
+        field_of: impl Fn(&str) -> Result<(usize, FieldRef<'m>), ApiError>,
+        limits: &Limits,
+        cancel: Cancel,
+    ) -> Result<(Vec<usize>, CheckedRegistration), ApiError> {
         let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
         request::check_view_count(self.views.len()).map_err(lib)?;
+        let (mut indices, mut fields, mut xrays, mut masks, mut specs) =
+            (vec![], vec![], vec![], vec![], vec![]);
+        for (i, v) in self.views.iter().enumerate() {
+            let (index, field) = field_of(&v.field)?;
+            let spec = v.detector.unwrap_or_default().spec();
+            let [cols, rows] = spec.pixel_counts().map_err(lib)?;
+            let enc = v.xray_encoding.unwrap_or_default();
+            let name = format!("views[{i}].xray");
+            let image = decode_view_image(&name, &v.xray, enc, cols, rows)?;
+            xrays.push(XrayInput::of_image(format!("views[{i}]"), image));
+            if let Some(m) = &v.mask {
+                let name = format!("views[{i}].mask");
+                let image = decode_view_image(&name, m, enc, cols, rows)?;
+                masks.push(NamedImage { name, image });
+            }
+            indices.push(index);
+            fields.push(field);
+            specs.push(spec);
+        }
         let quantity =
             request::xray_quantity(self.xray_quantity.as_deref(), self.i0).map_err(lib)?;
-        let measure = self
-            .similarity
-            .as_deref()
-            .unwrap_or("ncc")
-            .parse()
-            .map_err(lib)?;
         let init = pose_of(&self.init.unwrap_or([0.0; 6])).map_err(|mut e| {
             e.message = format!("init: {}", e.message);
             e
         })?;
-        let fallback = request::registration_fallback(self.fallback.unwrap_or(Fallback::Clamp))
-            .map_err(lib)?;
-        Ok(RegisterOptions {
+        let defaults = LibRegisterRequest::default();
+        let req = LibRegisterRequest {
+            xrays,
+            masks,
+            fields,
+            method: Some(Method::Lightfield),
+            geometry: specs,
             quantity,
-            measure,
             init,
-            fallback,
-        })
+            measure: self
+                .similarity
+                .as_deref()
+                .unwrap_or("ncc")
+                .parse()
+                .map_err(lib)?,
+            levels: self.levels.clone(),
+            max_iters: self.max_iters.unwrap_or(defaults.max_iters),
+            tolerance: self.tolerance.unwrap_or(defaults.tolerance),
+            initial_step: self.initial_step.unwrap_or(defaults.initial_step),
+            max_drrs: self.max_drrs,
+            fallback: self.fallback.unwrap_or(Fallback::Clamp),
+            cancel,
+            ..defaults
+        };
+        let checked = req.check(&limits.request(1)).map_err(lib)?;
+        Ok((indices, checked))
     }
 }
 

@@ -18,14 +18,16 @@ use axum::{Json, Router};
 use tokio::sync::oneshot;
 
 use super::api::{
-    decode_view_image, parse_body, ApiError, BatchFormatName, BatchRequest, DrrRequest,
-    ImageFormatName, RegisterOptions, RegisterRequest,
+    parse_body, ApiError, BatchFormatName, BatchRequest, DrrRequest, ImageFormatName,
+    RegisterRequest,
 };
 use super::metrics::endpoint_label;
 use super::worker::{Job, RegisterJob, Rendered};
 use super::ServiceState;
+use lfdrr::cancel::Cancel;
 use lfdrr::lightfield::session::{method_name, FieldSession, RenderedBy};
 use lfdrr::output;
+use lfdrr::register::request::FieldRef;
 use lfdrr::request::{CheckedRender, Fallback};
 
 /// The OpenAPI 3 description of this API.
@@ -386,87 +388,48 @@ async fn openapi() -> Response {
     ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON).into_response()
 }
 
-/// Most Nelder-Mead iterations per level a registration request may ask for.
-const MAX_REGISTER_ITERS: u64 = 5000;
+/// Cancels its token when dropped: a handler future dropped before it ends (its client gone,
+/// or the request timeout) stops the registration it handed to the worker.
+struct CancelOnDrop(Cancel);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.cancel();
+    }
+}
 
 /// `POST /v1/register`: `lfdrr register` on loaded fields; answers `result.json`'s content
-/// (200 also when it did not converge: `"converged": false` says so).
+/// (200 also when it did not converge: `"converged": false` says so). The registration stops
+/// within one evaluation once its request is dropped or past the request timeout.
 async fn register(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    use lfdrr::register::xray::{mask_of, to_line_integral};
-    use lfdrr::register::{pose_in_view, Options};
     let body = body_within(st.config.limits.max_register_body_bytes, body)?;
     let req: RegisterRequest = parse_body(&body)?;
-    let RegisterOptions {
-        quantity,
-        measure,
-        init,
-        fallback,
-    } = req.check_options()?;
-    let mut views = Vec::new();
-    for (i, v) in req.views.iter().enumerate() {
-        let (field, session, _) = lookup(&st, &v.field)?;
-        let geo = super::api::geometry_for(
-            &session.meta,
-            &v.detector.unwrap_or_default(),
-            &st.config.limits,
-        )?;
-        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let enc = v.xray_encoding.unwrap_or_default();
-        let what = format!("views[{i}].xray");
-        let mut img = decode_view_image(&what, &v.xray, enc, cols, rows)?;
-        to_line_integral(&mut img, quantity, &what).map_err(|e| ApiError::from_lib(&e))?;
-        let mask = v
-            .mask
-            .as_ref()
-            .map(|m| decode_view_image(&format!("views[{i}].mask"), m, enc, cols, rows))
-            .transpose()?
-            .map(|m| mask_of(&m));
-        views.push((field, geo, img, mask, session));
-    }
-    let d0 = views[0].1.detector;
-    let mut options = Options::for_detector(measure, d0.cols, d0.rows);
-    options.levels = req.levels.clone().unwrap_or(options.levels);
-    if let Some(n) = req.max_iters {
-        if n > MAX_REGISTER_ITERS {
-            return Err(ApiError::unprocessable(format!(
-                "max_iters = {n} exceeds this service's limit of {MAX_REGISTER_ITERS}"
-            )));
-        }
-        options.max_iters = n;
-    }
-    options.sd_tolerance = req.tolerance.unwrap_or(options.sd_tolerance);
-    options.initial_step = req.initial_step.unwrap_or(options.initial_step);
-    let names: Vec<String> = (0..views.len()).map(|i| format!("views[{i}]")).collect();
-    let detectors = views.iter().map(|v| &v.1.detector);
-    let named = names.iter().map(String::as_str).zip(detectors);
-    options.check(named).map_err(|e| ApiError::from_lib(&e))?;
-    // The start must be one every view serves (422 naming the bound), as a render's pose.
-    let reference = views[0].1;
-    for (i, (_, geo, _, _, session)) in views.iter().enumerate() {
-        let p = pose_in_view(&init, &geo.beam_from_beam(&reference));
-        session.plan(geo, &[p], fallback).map_err(|e| {
-            let mut a = ApiError::from_lib(&e);
-            a.message = format!("init, views[{i}]: {}", a.message);
-            a
-        })?;
-    }
+    let cancel = Cancel::new().with_deadline(Instant::now() + st.config.request_timeout);
+    let field_of = |name: &str| {
+        let (i, session, _) = lookup(&st, name)?;
+        let meta = &session.meta;
+        Ok((
+            i,
+            FieldRef {
+                meta,
+                has_ct: session.has_ct(),
+            },
+        ))
+    };
+    let (fields, checked) = req.check(field_of, &st.config.limits, cancel.clone())?;
+    let _guard = CancelOnDrop(cancel);
     let (tx, rx) = oneshot::channel();
     st.worker().submit_register(RegisterJob {
-        views: views
-            .into_iter()
-            .map(|(f, g, img, m, _)| (f, g, img, m))
-            .collect(),
-        init,
-        options,
-        fallback,
+        fields,
+        checked,
         reply: tx,
     })?;
-    let outcome = rx.await.map_err(|_| {
+    let result = rx.await.map_err(|_| {
         ApiError::unavailable("the GPU worker stopped before answering", 1)
             .with_cause(WORKER_STOPPED)
     })??;
-    Ok(Json(outcome).into_response())
+    Ok(Json(result).into_response())
 }

@@ -25,10 +25,8 @@ use super::health::Health;
 use super::metrics::Metrics;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::register::request::{CheckedRegistration, Registration, Resources};
 use lfdrr::register::similarity::GpuSimilarity;
-use lfdrr::register::xray::Image;
-use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
-use lfdrr::render::projector::Projector;
 use lfdrr::request::Fallback;
 
 /// A render the worker answers.
@@ -43,12 +41,10 @@ pub struct Job {
 
 /// A registration the worker runs (between render groups; it holds the GPU for its duration).
 pub struct RegisterJob {
-    /// Per view: the session index, its geometry, the X-ray (line integral) and the mask.
-    pub views: Vec<(usize, BeamGeometry, Image, Option<Vec<bool>>)>,
-    pub init: Pose,
-    pub options: Options,
-    pub fallback: Fallback,
-    pub reply: oneshot::Sender<Result<Outcome, ApiError>>,
+    /// Per view, the index of its field's session.
+    pub fields: Vec<usize>,
+    pub checked: CheckedRegistration,
+    pub reply: oneshot::Sender<Result<Registration, ApiError>>,
 }
 
 /// What the worker's queue holds.
@@ -462,7 +458,7 @@ fn register_once(
     metrics: &Metrics,
     similarity: &mut Option<GpuSimilarity>,
     r: &RegisterJob,
-) -> Result<Outcome, ApiError> {
+) -> Result<Registration, ApiError> {
     let (device, queue) = (&parts.device, &parts.queue);
     if let Some(why) = parts.health.device_lost() {
         metrics.record_gpu_failure("device_lost");
@@ -473,42 +469,25 @@ fn register_once(
             Some(GpuSimilarity::new(device).map_err(|e| failure(parts, metrics, Some(&e)))?);
     }
     let sim = similarity.as_ref().expect("built above");
-    let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> lfdrr::Result<Outcome> {
-        let mut projectors: Vec<Box<dyn Projector + '_>> = Vec::new();
-        for (field, ..) in &r.views {
-            let session = parts
-                .sessions
-                .get(*field)
-                .ok_or_else(|| lfdrr::Error::param("field", format!("no session {field}")))?;
-            projectors.push(if r.fallback == Fallback::Raymarch {
-                Box::new(session.projector_with_fallback(device, queue)?)
-            } else {
-                Box::new(session.projector(device, queue))
-            });
-        }
-        let reference = r.views[0].1;
-        let views = r
-            .views
+    let out = std::panic::catch_unwind(AssertUnwindSafe(|| -> lfdrr::Result<Registration> {
+        let sessions = r
+            .fields
             .iter()
-            .zip(&projectors)
-            .enumerate()
-            .map(|(i, ((_, geo, img, mask), p))| {
-                View::new(
-                    format!("views[{i}]"),
-                    p.as_ref(),
-                    *geo,
-                    img.clone(),
-                    mask.clone(),
-                    &reference,
-                )
+            .map(|&i| {
+                parts
+                    .sessions
+                    .get(i)
+                    .map(|s| s.as_ref())
+                    .ok_or_else(|| lfdrr::Error::param("field", format!("no session {i}")))
             })
-            .collect::<lfdrr::Result<Vec<_>>>()?;
-        let gpu = Gpu {
-            device,
-            queue,
-            similarity: sim,
+            .collect::<lfdrr::Result<Vec<&FieldSession>>>()?;
+        let on = Resources {
+            gpu: Some((device, queue)),
+            similarity: Some(sim),
+            sessions: &sessions,
+            ct: None,
         };
-        reg::register(Some(gpu), &views, r.init, &r.options, &mut |_| {})
+        r.checked.run(on, &mut |_| {})
     }));
     match out {
         Ok(Ok(o)) => {

@@ -615,6 +615,7 @@ fn bad_requests_get_their_status_and_a_message() {
             max_batch_pixels: 3 * 64 * 64,
             max_body_bytes: 4096,
             max_register_body_bytes: 4096,
+            ..Limits::default()
         },
         ..Default::default()
     };
@@ -1645,6 +1646,26 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
             422,
             "an intensity image must be > 0",
         ),
+        (
+            body(&b64(&npy), r#","levels":[2,2,1]"#),
+            422,
+            "invalid parameter `levels`: [2, 2, 1]: at most 6 factors, strictly decreasing",
+        ),
+        (
+            body(&b64(&npy), r#","levels":[64,32,16,8,4,2,1]"#),
+            422,
+            "invalid parameter `levels`",
+        ),
+        (
+            body(&b64(&npy), r#","tolerance":1e-300"#),
+            422,
+            "invalid parameter `tolerance`: 1e-300: must lie between 1e-12 and 0.1",
+        ),
+        (
+            body(&b64(&npy), r#","max_drrs":1000000"#),
+            422,
+            "invalid parameter `max_drrs`: 1000000 DRRs exceeds the limit of 20000",
+        ),
     ];
     for (b, status, needle) in cases {
         let r = post(&a, &url, &b);
@@ -1657,6 +1678,51 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
         let e = r.error();
         assert!(e.contains(needle), "wanted `{needle}` in {e}");
     }
+}
+
+/// A 256² X-ray of the test field's CT at a small offset, base64 of its NPY.
+fn xray_256_b64() -> String {
+    use base64::Engine;
+    let (_, vol) = field();
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(256, 256, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
+    let xray = lfdrr::render::exact::ExactRenderer::new(vol).render(&geo.ray_fan(&truth));
+    let npy = lfdrr::output::npy_bytes(&xray, &[256, 256]);
+    base64::engine::general_purpose::STANDARD.encode(npy)
+}
+
+#[test]
+fn a_registration_past_its_deadline_is_cancelled_and_frees_the_worker() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        request_timeout: Duration::from_secs(1),
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let a = agent();
+    // Full resolution only, the tightest tolerance and the most iterations: a minute or more
+    // of the only worker, were it not stopped.
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]}}"#,
+        xray_256_b64()
+    );
+    let t = Instant::now();
+    let r = post(&a, &srv.url("/v1/register"), &body);
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    assert!(r.error().contains("request timeout"), "{}", r.error());
+    println!("register answered 503 after {:?}", t.elapsed());
+    // The worker is free again within one evaluation: a render is answered at once.
+    let t = Instant::now();
+    let d = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    let waited = t.elapsed();
+    println!("the next /v1/drr was answered after {waited:?}");
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+    assert!(waited < Duration::from_secs(5), "the DRR waited {waited:?}");
 }
 
 /// Polls `/healthz` until it answers `status` (at most 30 s) and returns that reply.

@@ -224,6 +224,7 @@ def register(
     i0: Optional[float] = None,
     gantry2: Optional[float] = None,
     step_vox: float = 0.5,
+    max_drrs: Optional[int] = None,
 ) -> Dict[str, Any]:
     """Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
     ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
@@ -236,7 +237,9 @@ def register(
     view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
     "gc". ``fallback``: "clamp" (poses leaving the space are clamped onto it) or "raymarch"
     (fields opened with ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0``
-    given or estimated from the background.
+    given or estimated from the background. ``max_drrs`` bounds the DRRs the solver renders:
+    a run that spends it returns its best pose so far with ``budget_spent: True``. Ctrl-C stops
+    a registration within one evaluation (``KeyboardInterrupt``).
     """
 
 def simulate_xray(

@@ -2,36 +2,27 @@
 //! default; the ray-march or the exact renderer for comparison), written to `result.json`,
 //! with an optional checkerboard overlay of DRR and X-ray.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 
 use super::GeometryArgs;
-use lfdrr::geometry::{BeamGeometry, Pose};
+use lfdrr::geometry::Pose;
 use lfdrr::gpu::GpuContext;
+use lfdrr::lightfield::field::CommonMeta;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
-use lfdrr::register::similarity::{GpuSimilarity, Measure};
-use lfdrr::register::xray::{self, Image, XrayQuantity, XrayTags};
-use lfdrr::register::{self as reg, Gpu, Options, Outcome, View};
-use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::Projector;
-use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, STEP_DEFAULT_VOX};
-use lfdrr::request::Fallback;
+use lfdrr::register::request::{
+    FieldRef, Method, NamedImage, RegisterRequest, Resources, XrayInput,
+};
+use lfdrr::register::similarity::Measure;
+use lfdrr::register::xray;
+use lfdrr::register::LevelReport;
+use lfdrr::render::raymarch::STEP_DEFAULT_VOX;
+use lfdrr::request::{Fallback, Limits};
 use lfdrr::volume::Volume;
-
-/// How the DRRs of a registration are rendered.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum RegisterMethod {
-    /// From the baked light fields (--lf), 16 taps per pixel.
-    Lightfield,
-    /// GPU trilinear ray-march of --ct at step --step (in the fields' geometry when --lf is given).
-    Raymarch,
-    /// CPU f64 Siddon of --ct (slow: for reference).
-    Exact,
-}
 
 #[derive(Args)]
 pub struct RegisterArgs {
@@ -62,8 +53,11 @@ pub struct RegisterArgs {
     /// ray-marched through --ct (`raymarch`).
     #[arg(long, default_value = "clamp", value_parser = |s: &str| s.parse().and_then(lfdrr::request::registration_fallback))]
     fallback: Fallback,
-    #[arg(long, value_enum, default_value = "lightfield")]
-    method: RegisterMethod,
+    /// lightfield (from the baked --lf, 16 taps per pixel), raymarch (GPU trilinear ray-march
+    /// of --ct at step --step, in the fields' geometry when --lf is given) or exact (CPU f64
+    /// Siddon of --ct: slow, for reference) [default: lightfield with --lf, raymarch without].
+    #[arg(long, value_parser = |s: &str| s.parse::<Method>())]
+    method: Option<Method>,
     /// With --lf: where the light fields are rendered and scored: `auto` (the native CPU
     /// renderer and the CPU similarity when the GPU adapter is itself a CPU, e.g. lavapipe; the
     /// GPU renderer and the GPU similarity otherwise; `lfdrr info` says which), `gpu` or
@@ -86,6 +80,10 @@ pub struct RegisterArgs {
     /// Nelder-Mead iterations per level at most.
     #[arg(long, default_value_t = 400)]
     max_iters: u64,
+    /// DRRs the solver may render in all (views and levels); the result says `budget_spent`
+    /// when it stopped on it [default: no bound].
+    #[arg(long)]
+    max_drrs: Option<u64>,
     /// A level converges when the standard deviation of the simplex's costs (1 - similarity)
     /// falls below this.
     #[arg(long, default_value_t = 1e-7)]
@@ -119,18 +117,60 @@ fn parse_levels(s: &str) -> Result<Vec<u32>> {
         .collect()
 }
 
-fn read_xray(path: &Path, quantity: XrayQuantity) -> Result<(Image, XrayTags, Option<f64>)> {
-    let x = xray::read_xray(path)?;
-    let mut img = x.image;
-    let i0 = xray::to_line_integral(&mut img, quantity, &path.display().to_string())?;
-    Ok((img, x.tags, i0))
+/// The flags as the library's registration request (the X-rays, masks and CT read).
+fn request<'a>(
+    a: &RegisterArgs,
+    metas: &'a [CommonMeta],
+    ct: Option<&'a Volume>,
+) -> Result<RegisterRequest<'a>> {
+    let step = super::list(&a.initial_step, str::parse::<f64>)
+        .ok()
+        .filter(|v: &Vec<f64>| v.len() == 2)
+        .with_context(|| format!("--initial-step `{}`: expected DEG,MM", a.initial_step))?;
+    let masks = a
+        .mask
+        .iter()
+        .map(|p| {
+            Ok(NamedImage {
+                name: format!("--mask {}", p.display()),
+                image: xray::read_image(p)?,
+            })
+        })
+        .collect::<Result<_>>()?;
+    Ok(RegisterRequest {
+        xrays: a
+            .xray
+            .iter()
+            .map(|p| XrayInput::read(p))
+            .collect::<lfdrr::Result<_>>()?,
+        masks,
+        fields: metas
+            .iter()
+            .map(|meta| FieldRef {
+                meta,
+                has_ct: ct.is_some(),
+            })
+            .collect(),
+        ct,
+        method: a.method,
+        geometry: vec![a.geometry.spec()?],
+        gantry2_deg: a.gantry2,
+        quantity: lfdrr::request::xray_quantity(Some(&a.xray_quantity), a.i0)?,
+        init: a.init.parse().map_err(|e| anyhow::anyhow!("--init {e}"))?,
+        measure: a.similarity.parse()?,
+        levels: a.levels.as_deref().map(parse_levels).transpose()?,
+        max_iters: a.max_iters,
+        tolerance: a.tolerance,
+        initial_step: [step[0], step[1]],
+        max_drrs: a.max_drrs,
+        fallback: a.fallback,
+        step_vox: a.step,
+        cancel: Default::default(),
+    })
 }
 
-pub fn run(a: RegisterArgs) -> Result<()> {
-    let t0 = Instant::now();
-    // A plan's beam (its geometry is read where the geometry is built) must be of this CT.
-    let beam = a.geometry.plan_beam()?;
-    a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
+/// Checks the output paths and the flags only the CLI has.
+fn check_flags(a: &RegisterArgs) -> Result<()> {
     anyhow::ensure!(
         a.out.extension().is_some_and(|e| e == "json"),
         "--out {}: the result is JSON (.json)",
@@ -143,237 +183,102 @@ pub fn run(a: RegisterArgs) -> Result<()> {
             o.display()
         );
     }
-    lfdrr::request::check_view_count(a.xray.len())?;
     anyhow::ensure!(
-        a.mask.is_empty() || a.mask.len() == a.xray.len(),
-        "--mask given {} times for {} X-rays: none, or one per --xray",
-        a.mask.len(),
+        a.light_field.is_empty() || a.light_field.len() == a.xray.len(),
+        "{} --lf for {} --xray: one light field per view",
+        a.light_field.len(),
         a.xray.len()
     );
+    let method = a.method.unwrap_or(if a.light_field.is_empty() {
+        Method::Raymarch
+    } else {
+        Method::Lightfield
+    });
     anyhow::ensure!(
-        a.method == RegisterMethod::Lightfield || a.device == DeviceChoice::Auto,
+        method == Method::Lightfield || a.device == DeviceChoice::Auto,
         "--device chooses the light-field renderer: it needs --method lightfield"
     );
-    let measure: Measure = a.similarity.parse()?;
-    let init: Pose = a.init.parse().map_err(|e| anyhow::anyhow!("--init {e}"))?;
-    let quantity = lfdrr::request::xray_quantity(Some(&a.xray_quantity), a.i0)?;
-    let step = super::list(&a.initial_step, str::parse::<f64>)
-        .ok()
-        .filter(|v: &Vec<f64>| v.len() == 2)
-        .with_context(|| format!("--initial-step `{}`: expected DEG,MM", a.initial_step))?;
-    let mut xrays = Vec::new();
-    let mut i0s = Vec::new();
-    let mut xray_tags = Vec::new();
-    for p in &a.xray {
-        let (img, tags, i0) = read_xray(p, quantity)?;
-        xrays.push(img);
-        xray_tags.push(tags);
-        i0s.push(i0);
-    }
-    let mut masks = Vec::new();
-    for (p, x) in a.mask.iter().zip(&xrays) {
-        let m = xray::read_image(p)?;
-        anyhow::ensure!(
-            (m.cols, m.rows) == (x.cols, x.rows),
-            "--mask {}: {}x{} pixels for a {}x{} X-ray",
-            p.display(),
-            m.cols,
-            m.rows,
-            x.cols,
-            x.rows
-        );
-        masks.push(Some(xray::mask_of(&m)));
-    }
-    masks.resize(xrays.len(), None);
+    Ok(())
+}
 
-    let with_fields = !a.light_field.is_empty();
-    if with_fields {
-        anyhow::ensure!(
-            a.light_field.len() == a.xray.len(),
-            "{} --lf for {} --xray: one light field per view",
-            a.light_field.len(),
-            a.xray.len()
-        );
-        anyhow::ensure!(a.gantry2.is_none(), "--gantry2 is for views without --lf");
-    } else {
-        anyhow::ensure!(
-            a.method != RegisterMethod::Lightfield,
-            "--method lightfield needs --lf (one baked light field per --xray)"
-        );
-        anyhow::ensure!(
-            a.xray.len() == 1 || a.gantry2.is_some(),
-            "two X-rays without --lf: give the second view's --gantry2"
-        );
-    }
-    let needs_ct = a.method != RegisterMethod::Lightfield || a.fallback == Fallback::Raymarch;
-    let ct: Option<Volume> = match &a.ct {
-        Some(p) => Some(lfdrr::volume::load(p)?),
-        None if needs_ct => anyhow::bail!(
-            "{} needs --ct",
-            if a.method != RegisterMethod::Lightfield {
-                "--method raymarch|exact"
-            } else {
-                "--fallback raymarch"
-            }
-        ),
-        None => None,
-    };
+/// The field sessions of a light-field registration (rendered where --device says).
+fn sessions(a: &RegisterArgs, ctx: &GpuContext, ct: Option<&Volume>) -> Result<Vec<FieldSession>> {
+    a.light_field
+        .iter()
+        .map(|f| {
+            let mut s = FieldSession::open(
+                &ctx.device,
+                &ctx.queue,
+                f,
+                ct,
+                &Renderers::default(),
+                a.device,
+            )?;
+            tracing::info!(
+                "{}: rendered by the {}",
+                f.display(),
+                s.render_device().describe()
+            );
+            s.fallback_step_vox = a.step;
+            Ok(s)
+        })
+        .collect()
+}
 
-    // Geometry of each view.
-    let mut geos: Vec<BeamGeometry> = Vec::new();
-    if with_fields {
-        for f in &a.light_field {
-            let meta = lfdrr::lightfield::field::read_common_meta(f)?;
-            geos.push(a.geometry.for_field(&meta)?);
-        }
-    } else {
-        let vol = ct.as_ref().expect("checked above");
-        let g = a.geometry.build(vol.center_mm())?;
-        geos.push(g);
-        if let Some(g2) = a.gantry2 {
-            geos.push(BeamGeometry {
-                gantry_deg: g2,
-                ..g
-            });
-        }
+pub fn run(a: RegisterArgs) -> Result<()> {
+    let t0 = Instant::now();
+    // A plan's beam (its geometry is read where the geometry is built) must be of this CT.
+    let beam = a.geometry.plan_beam()?;
+    a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
+    check_flags(&a)?;
+    lfdrr::request::check_view_count(a.xray.len())?;
+    let ct: Option<Volume> = a.ct.as_deref().map(lfdrr::volume::load).transpose()?;
+    let metas = a
+        .light_field
+        .iter()
+        .map(|f| lfdrr::lightfield::field::read_common_meta(f))
+        .collect::<lfdrr::Result<Vec<_>>>()?;
+    let checked = request(&a, &metas, ct.as_ref())?.check(&Limits::default())?;
+    let ctx = checked.needs_gpu().then(super::gpu).transpose()?;
+    if let Some(c) = &ctx {
+        tracing::info!("adapter: {}", c.adapter_line());
     }
-
-    for (i, g) in geos.iter_mut().enumerate() {
-        xray::apply_tags(
-            g,
-            &xray_tags[i],
-            &xrays[i],
-            &a.xray[i].display().to_string(),
-            with_fields,
-        )?;
-    }
-
-    let ctx: Option<GpuContext> = if a.method == RegisterMethod::Exact && !with_fields {
-        None
-    } else {
-        let ctx = super::gpu()?;
-        tracing::info!("adapter: {}", ctx.adapter_line());
-        Some(ctx)
-    };
-    let sessions: Vec<FieldSession> = match (&ctx, a.method) {
-        (Some(c), RegisterMethod::Lightfield) => a
-            .light_field
-            .iter()
-            .map(|f| {
-                let mut s = FieldSession::open(
-                    &c.device,
-                    &c.queue,
-                    f,
-                    ct.as_ref(),
-                    &Renderers::default(),
-                    a.device,
-                )?;
-                tracing::info!(
-                    "{}: rendered by the {}",
-                    f.display(),
-                    s.render_device().describe()
-                );
-                s.fallback_step_vox = a.step;
-                Ok(s)
-            })
-            .collect::<Result<_>>()?,
+    let sessions = match (&ctx, checked.method) {
+        (Some(c), Method::Lightfield) => sessions(&a, c, ct.as_ref())?,
         _ => Vec::new(),
     };
-    let march = match (&ctx, &ct, a.method) {
-        (Some(c), Some(vol), RegisterMethod::Raymarch) => {
-            let format = lfdrr::render::raymarch::RAYMARCH_TEXELS;
-            let rm = GpuRaymarcher::new(
-                &c.device,
-                GpuRaymarcher::preferred_sampling(&c.device, format),
-            )?;
-            let gv = GpuVolume::upload(&c.device, &c.queue, vol, format)?;
-            Some((rm, gv))
-        }
-        _ => None,
+    let session_refs: Vec<&FieldSession> = sessions.iter().collect();
+    let on = Resources {
+        gpu: ctx.as_ref().map(|c| (&c.device, &c.queue)),
+        similarity: None,
+        sessions: &session_refs,
+        ct: ct.as_ref(),
     };
-    let mut projectors: Vec<Box<dyn Projector + '_>> = Vec::new();
-    for i in 0..xrays.len() {
-        let session = sessions.get(i);
-        let p: Box<dyn Projector> = match a.method {
-            RegisterMethod::Lightfield => {
-                let c = ctx.as_ref().expect("a GPU for light fields");
-                let session = session.expect("a session per view");
-                if a.fallback == Fallback::Raymarch {
-                    Box::new(session.projector_with_fallback(&c.device, &c.queue)?)
-                } else {
-                    Box::new(session.projector(&c.device, &c.queue))
-                }
-            }
-            RegisterMethod::Raymarch => {
-                let c = ctx.as_ref().expect("a GPU for the ray-march");
-                let (march, volume) = march.as_ref().expect("uploaded above");
-                Box::new(super::raymarch(c, march, volume, a.step))
-            }
-            RegisterMethod::Exact => {
-                Box::new(ExactRenderer::new(ct.as_ref().expect("checked above")))
-            }
-        };
-        projectors.push(p);
-    }
-    let views = xrays
-        .into_iter()
-        .zip(masks)
-        .enumerate()
-        .map(|(i, (img, mask))| {
-            let name = a.xray[i].display().to_string();
-            View::new(name, projectors[i].as_ref(), geos[i], img, mask, &geos[0])
-        })
-        .collect::<lfdrr::Result<Vec<_>>>()?;
-    let d = geos[0].detector;
-    let mut opts = Options::for_detector(measure, d.cols, d.rows);
-    if let Some(l) = &a.levels {
-        opts.levels = parse_levels(l)?;
-    }
-    opts.max_iters = a.max_iters;
-    opts.sd_tolerance = a.tolerance;
-    opts.initial_step = [step[0], step[1]];
-    let similarity = ctx
-        .as_ref()
-        .map(|c| GpuSimilarity::new(&c.device))
-        .transpose()?;
-    let gpu = ctx.as_ref().zip(similarity.as_ref()).map(|(c, s)| Gpu {
-        device: &c.device,
-        queue: &c.queue,
-        similarity: s,
-    });
-    let n_levels = opts.levels.len();
+    let measure = checked.options.measure;
+    let n_levels = checked.options.levels.len();
     let mut li = 0;
-    let outcome = reg::register(gpu, &views, init, &opts, &mut |r| {
+    let result = checked.run(on, &mut |r| {
         li += 1;
         eprintln!(
-            "level {li}/{n_levels} ({}x{}): {} {:.6} after {} iterations, {} DRRs, {:.2} s{}{}",
+            "level {li}/{n_levels} ({}x{}): {}",
             r.cols,
             r.rows,
-            measure.name(),
-            r.similarity,
-            r.iterations,
-            r.drrs,
-            r.seconds,
-            if r.converged { "" } else { " (not converged)" },
-            if r.clamped > 0 {
-                format!(", {} poses clamped onto the projection space", r.clamped)
-            } else {
-                String::new()
-            }
+            level_line(measure, r)
         );
     })?;
-    let file = reg::ResultFile {
-        outcome: &outcome,
-        method: format!("{:?}", a.method).to_lowercase(),
-        init: init.to_array(),
-        adapter: ctx.as_ref().map(|c| c.adapter_line()),
-        i0: i0s,
-    };
-    let json = serde_json::to_string_pretty(&file)? + "\n";
+    let json = serde_json::to_string_pretty(&result)? + "\n";
     lfdrr::output::write_atomic(&a.out, json.as_bytes())?;
     if let Some(o) = &a.overlay {
-        write_overlay(o, &views, &outcome)?;
+        let img = checked.overlay(on, &Pose::from_array(result.outcome.pose))?;
+        let png = lfdrr::output::png_bytes(
+            &img.pixels,
+            img.cols as usize,
+            img.rows as usize,
+            Some((0.0, 1.0)),
+        );
+        lfdrr::output::write_atomic(o, &png)?;
     }
+    let outcome = &result.outcome;
     let p = outcome.pose;
     println!(
         "pose {},{},{},{},{},{} ({} {:.6}, {} iterations, {} DRRs, {:.2} s) -> {}",
@@ -391,6 +296,11 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         a.out.display()
     );
     anyhow::ensure!(
+        !outcome.budget_spent,
+        "the registration stopped on its DRR budget (result written with \"budget_spent\": \
+         true: raise --max-drrs, or start closer)"
+    );
+    anyhow::ensure!(
         outcome.converged,
         "the registration did not converge (result written with \"converged\": false: raise \
          --max-iters or --tolerance, or start closer)"
@@ -398,37 +308,20 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     Ok(())
 }
 
-/// Renders each view at the result and writes the checkerboards side by side (same rows) or
-/// one under the other.
-fn write_overlay(path: &Path, views: &[View], outcome: &Outcome) -> Result<()> {
-    let pose = Pose::from_array(outcome.pose);
-    let mut tiles = Vec::new();
-    for v in views {
-        let p = reg::pose_in_view(&pose, &v.view_from_reference);
-        let drr = v.projector.project(&v.geometry, &[p])?;
-        let d = v.geometry.detector;
-        tiles.push((
-            lfdrr::register::overlay::checkerboard(
-                &drr,
-                &v.xray.pixels,
-                d.cols as usize,
-                d.rows as usize,
-            ),
-            d.cols as usize,
-            d.rows as usize,
-        ));
-    }
-    let rows = tiles.iter().map(|t| t.2).max().unwrap_or(0);
-    let cols: usize = tiles.iter().map(|t| t.1).sum();
-    let mut out = vec![0.0f32; rows * cols];
-    let mut x0 = 0;
-    for (img, c, r) in &tiles {
-        for row in 0..*r {
-            out[row * cols + x0..row * cols + x0 + c].copy_from_slice(&img[row * c..(row + 1) * c]);
+/// A level's line on stderr after its size: similarity, iterations, DRRs, time, clamps.
+fn level_line(measure: Measure, r: &LevelReport) -> String {
+    format!(
+        "{} {:.6} after {} iterations, {} DRRs, {:.2} s{}{}",
+        measure.name(),
+        r.similarity,
+        r.iterations,
+        r.drrs,
+        r.seconds,
+        if r.converged { "" } else { " (not converged)" },
+        if r.clamped > 0 {
+            format!(", {} poses clamped onto the projection space", r.clamped)
+        } else {
+            String::new()
         }
-        x0 += c;
-    }
-    let png = lfdrr::output::png_bytes(&out, cols, rows, Some((0.0, 1.0)));
-    lfdrr::output::write_atomic(path, &png)?;
-    Ok(())
+    )
 }

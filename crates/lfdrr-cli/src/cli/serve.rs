@@ -53,6 +53,13 @@ pub struct ServeArgs {
     /// Largest `POST /v1/register` body (it carries the X-rays, base64); larger get 413.
     #[arg(long, default_value = "64MiB")]
     max_register_body: String,
+    /// Nelder-Mead iterations per level a `/v1/register` request may ask for.
+    #[arg(long, default_value_t = Limits::default().max_register_iters)]
+    max_register_iters: u64,
+    /// DRRs one `/v1/register` request may render: its default budget and the most its
+    /// `max_drrs` may ask (a registration that spends it answers its best pose so far).
+    #[arg(long, default_value_t = Limits::default().max_register_drrs)]
+    max_register_drrs: u64,
     /// Render jobs the GPU queue holds; when it is full requests get 503 with Retry-After.
     #[arg(long, default_value_t = ServiceConfig::default().queue_capacity)]
     queue: usize,
@@ -115,6 +122,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
                 super::field::parse_bytes(&a.max_register_body).context("--max-register-body")?,
             )
             .context("--max-register-body")?,
+            max_register_iters: a.max_register_iters,
+            max_register_drrs: a.max_register_drrs,
         },
         queue_capacity: a.queue,
         max_submission_poses: a.submission_poses.max(1),

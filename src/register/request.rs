@@ -1,0 +1,577 @@
+//! A registration as every front end asks for it. The CLI's flags, the Python arguments and the
+//! service's JSON body are each turned into a [`RegisterRequest`]; [`RegisterRequest::check`]
+//! makes every refusal (the same words from all three) and [`CheckedRegistration::run`] builds
+//! the projectors, registers and returns the [`Registration`] (`result.json`).
+
+use std::str::FromStr;
+
+use serde::Serialize;
+
+use super::similarity::{GpuSimilarity, Measure};
+use super::xray::{self, Image, XrayQuantity, XrayTags};
+use super::{Gpu, LevelReport, Options, Outcome, View};
+use crate::cancel::Cancel;
+use crate::geometry::{BeamGeometry, Pose};
+use crate::lightfield::field::{check_request_in, CommonMeta};
+use crate::lightfield::session::FieldSession;
+use crate::render::exact::ExactRenderer;
+use crate::render::projector::{Projector, Raymarch};
+use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
+use crate::request::{self, check_view_count, Fallback, GeometrySpec, Limits};
+use crate::volume::Volume;
+use crate::{Error, Result};
+
+/// How the DRRs of a registration are rendered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// From the views' baked light fields.
+    Lightfield,
+    /// The GPU trilinear ray-march of the CT (in the fields' geometry when fields are given).
+    Raymarch,
+    /// The CPU f64 Siddon of the CT (slow: for reference).
+    Exact,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::Lightfield, Method::Raymarch, Method::Exact];
+
+    /// The word every front end uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Lightfield => "lightfield",
+            Method::Raymarch => "raymarch",
+            Method::Exact => "exact",
+        }
+    }
+}
+
+crate::display_by_name!(Method);
+
+impl FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        request::one_of("method", s, &Method::ALL, Method::name)
+    }
+}
+
+/// An image with the name its errors and reports use (a file name, `views[0].xray`).
+#[derive(Clone, Debug)]
+pub struct NamedImage {
+    pub name: String,
+    pub image: Image,
+}
+
+/// One X-ray as given: what its pixels hold is the request's `quantity`; the tags of a DICOM
+/// file replace the detector it is given.
+#[derive(Clone, Debug)]
+pub struct XrayInput {
+    pub name: String,
+    pub image: Image,
+    pub tags: XrayTags,
+}
+
+impl XrayInput {
+    /// An image without DICOM tags.
+    pub fn of_image(name: impl Into<String>, image: Image) -> Self {
+        XrayInput {
+            name: name.into(),
+            image,
+            tags: XrayTags::default(),
+        }
+    }
+
+    /// The X-ray file at `path` (`.npy`, `.exr`, `.png` or DICOM), named by its path.
+    pub fn read(path: &std::path::Path) -> Result<Self> {
+        let x = xray::read_xray(path)?;
+        Ok(XrayInput {
+            name: path.display().to_string(),
+            image: x.image,
+            tags: x.tags,
+        })
+    }
+}
+
+/// A view's light field as the check needs it: its attributes, and whether the CT it was baked
+/// from is loaded (for the ray-march fallback).
+#[derive(Clone, Copy, Debug)]
+pub struct FieldRef<'a> {
+    pub meta: &'a CommonMeta,
+    pub has_ct: bool,
+}
+
+/// A registration as a front end asks for it. `None` and empty lists mean the default.
+#[derive(Clone, Debug)]
+pub struct RegisterRequest<'a> {
+    /// One or two X-rays (e.g. an orthogonal kV pair); the pose is in the first view's frame.
+    pub xrays: Vec<XrayInput>,
+    /// None, or one region of interest per X-ray (of its shape; nonzero = used).
+    pub masks: Vec<NamedImage>,
+    /// None, or one light field per X-ray: each view's geometry is its field's frame.
+    pub fields: Vec<FieldRef<'a>>,
+    /// The CT: needed by the ray-march and the exact methods (and without fields).
+    pub ct: Option<&'a Volume>,
+    /// Default: `lightfield` with fields, `raymarch` without.
+    pub method: Option<Method>,
+    /// The detector (and, without fields, the beam): one for every view, or one per view. A
+    /// spec without pixels takes the X-ray's shape. Default: [`GeometrySpec::default`].
+    pub geometry: Vec<GeometrySpec>,
+    /// Without fields: the second view's gantry angle, degrees (the first is the geometry's).
+    pub gantry2_deg: Option<f64>,
+    /// What the X-rays' pixels hold.
+    pub quantity: XrayQuantity,
+    /// The start, in the first view's beam frame.
+    pub init: Pose,
+    pub measure: Measure,
+    /// Downsampling factors, coarse first; default [`super::default_levels`].
+    pub levels: Option<Vec<u32>>,
+    pub max_iters: u64,
+    pub tolerance: f64,
+    /// `[deg, mm]` of the initial simplex at the coarsest level.
+    pub initial_step: [f64; 2],
+    /// The solver's DRR budget; default: the limits' `max_register_drrs`.
+    pub max_drrs: Option<u64>,
+    /// `clamp` (candidate poses onto the space) or `raymarch` (through the fields' CT).
+    pub fallback: Fallback,
+    /// Ray-march step, voxels (the ray-march method).
+    pub step_vox: f32,
+    /// Stops the run from another thread, or at a deadline.
+    pub cancel: Cancel,
+}
+
+impl Default for RegisterRequest<'_> {
+    fn default() -> Self {
+        RegisterRequest {
+            xrays: Vec::new(),
+            masks: Vec::new(),
+            fields: Vec::new(),
+            ct: None,
+            method: None,
+            geometry: Vec::new(),
+            gantry2_deg: None,
+            quantity: XrayQuantity::LineIntegral,
+            init: Pose::IDENTITY,
+            measure: Measure::Ncc,
+            levels: None,
+            max_iters: 400,
+            tolerance: 1e-7,
+            initial_step: [2.0, 2.0],
+            max_drrs: None,
+            fallback: Fallback::Clamp,
+            step_vox: STEP_DEFAULT_VOX,
+            cancel: Cancel::default(),
+        }
+    }
+}
+
+/// One view, checked: its geometry (the X-ray's detector) and its line-integral X-ray.
+#[derive(Clone, Debug)]
+pub struct CheckedView {
+    pub name: String,
+    pub geometry: BeamGeometry,
+    pub xray: Image,
+    pub mask: Option<Vec<bool>>,
+}
+
+/// A registration every check has passed, ready to run where the DRRs are rendered (it holds
+/// no reference: the service checks a body in its handler and runs it on its GPU worker).
+#[derive(Clone, Debug)]
+pub struct CheckedRegistration {
+    pub views: Vec<CheckedView>,
+    pub method: Method,
+    pub init: Pose,
+    pub options: Options,
+    pub fallback: Fallback,
+    pub step_vox: f32,
+    /// The X-rays' I0 where they were intensities.
+    pub i0: Vec<Option<f64>>,
+}
+
+/// What a registration runs on: the device (none for an exact registration on the CPU), the
+/// views' field sessions (the light-field method) and the CT (the ray-march and exact methods).
+#[derive(Clone, Copy, Default)]
+pub struct Resources<'a> {
+    pub gpu: Option<(&'a wgpu::Device, &'a wgpu::Queue)>,
+    /// A similarity pipeline the caller keeps (built on the device otherwise).
+    pub similarity: Option<&'a GpuSimilarity>,
+    pub sessions: &'a [&'a FieldSession],
+    pub ct: Option<&'a Volume>,
+}
+
+/// `result.json` of a registration (the Python dict, the service's answer): the outcome with
+/// how it was obtained.
+#[derive(Clone, Debug, Serialize)]
+pub struct Registration {
+    #[serde(flatten)]
+    pub outcome: Outcome,
+    pub method: Method,
+    /// The start, as `--init`.
+    pub init: [f64; 6],
+    /// The GPU adapter (none for an exact registration on the CPU).
+    pub adapter: Option<String>,
+    /// The X-rays' I0 when they were intensities.
+    pub i0: Vec<Option<f64>>,
+}
+
+/// Whether `n` items given for `views` views are none, or one per view.
+fn none_or_one_each(what: &'static str, n: usize, views: usize, per: &str) -> Result<()> {
+    if n == 0 || n == views {
+        return Ok(());
+    }
+    Err(Error::param(
+        what,
+        format!("{n} for {views} X-rays: none, or one {per} per X-ray"),
+    ))
+}
+
+impl RegisterRequest<'_> {
+    /// The method asked for, or the default of the sources given.
+    pub fn method(&self) -> Method {
+        self.method.unwrap_or(if self.fields.is_empty() {
+            Method::Raymarch
+        } else {
+            Method::Lightfield
+        })
+    }
+
+    /// Every refusal of a registration: the counts (one or two views; none or one mask, field
+    /// and geometry per view), what the method and the fallback need, the X-rays (finite, their
+    /// quantity), the masks' shapes, each view's geometry within `limits`, the solver's
+    /// settings and the start pose (inside every field's space unless it falls back to the CT).
+    pub fn check(mut self, limits: &Limits) -> Result<CheckedRegistration> {
+        let n = self.xrays.len();
+        check_view_count(n)?;
+        none_or_one_each("masks", self.masks.len(), n, "mask")?;
+        none_or_one_each("fields", self.fields.len(), n, "light field")?;
+        if self.geometry.len() > 1 && self.geometry.len() != n {
+            return Err(Error::param(
+                "geometry",
+                format!(
+                    "{} for {n} X-rays: one, or one per X-ray",
+                    self.geometry.len()
+                ),
+            ));
+        }
+        let method = self.method();
+        self.check_sources(method)?;
+        let xrays = std::mem::take(&mut self.xrays);
+        let (views, i0) = self.views(xrays, limits)?;
+        let options = self.options(&views, limits)?;
+        self.init.validate()?;
+        if method == Method::Lightfield {
+            self.check_init(&views)?;
+        }
+        Ok(CheckedRegistration {
+            views,
+            method,
+            init: self.init,
+            options,
+            fallback: request::registration_fallback(self.fallback)?,
+            step_vox: self.step_vox,
+            i0,
+        })
+    }
+
+    /// What the method and the fallback need: fields or a CT, a second gantry only without
+    /// fields, the CT of every field for the ray-march fallback.
+    fn check_sources(&self, method: Method) -> Result<()> {
+        let with_fields = !self.fields.is_empty();
+        if with_fields && self.gantry2_deg.is_some() {
+            return Err(Error::param(
+                "gantry2",
+                "the second view's gantry is for views without light fields (a field's view is \
+                 its frame)",
+            ));
+        }
+        if !with_fields && method == Method::Lightfield {
+            return Err(Error::param(
+                "method",
+                "lightfield needs the light fields (one baked light field per X-ray)",
+            ));
+        }
+        if !with_fields && self.xrays.len() == 2 && self.gantry2_deg.is_none() {
+            return Err(Error::param(
+                "gantry2",
+                "two X-rays without light fields: give the second view's gantry",
+            ));
+        }
+        if method != Method::Lightfield && self.ct.is_none() {
+            return Err(Error::param("ct", format!("method {method} needs the CT")));
+        }
+        let raymarch = request::registration_fallback(self.fallback)? == Fallback::Raymarch;
+        if method == Method::Lightfield && raymarch {
+            if let Some(i) = self.fields.iter().position(|f| !f.has_ct) {
+                return Err(Error::param(
+                    "fallback",
+                    format!(
+                        "raymarch: the light field of view {i} has no CT loaded (the fallback \
+                         ray-marches the CT the field was baked from)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Each view's geometry (with its DICOM tags), line-integral X-ray and mask; the I0s.
+    fn views(
+        &self,
+        xrays: Vec<XrayInput>,
+        limits: &Limits,
+    ) -> Result<(Vec<CheckedView>, Vec<Option<f64>>)> {
+        let mut views = Vec::new();
+        let mut i0s = Vec::new();
+        for (i, x) in xrays.into_iter().enumerate() {
+            let mut image = x.image;
+            i0s.push(xray::to_line_integral(&mut image, self.quantity, &x.name)?);
+            let mut geometry = self.geometry_of(i, &image, limits)?;
+            xray::apply_tags(
+                &mut geometry,
+                &x.tags,
+                &image,
+                &x.name,
+                !self.fields.is_empty(),
+            )?;
+            let mask = self
+                .masks
+                .get(i)
+                .map(|m| {
+                    let (c, r) = (m.image.cols, m.image.rows);
+                    if (c, r) != (image.cols, image.rows) {
+                        return Err(Error::param(
+                            "mask",
+                            format!(
+                                "{}: {c}x{r} pixels for a {}x{} X-ray",
+                                m.name, image.cols, image.rows
+                            ),
+                        ));
+                    }
+                    Ok(xray::mask_of(&m.image))
+                })
+                .transpose()?;
+            views.push(CheckedView {
+                name: x.name,
+                geometry,
+                xray: image,
+                mask,
+            });
+        }
+        Ok((views, i0s))
+    }
+
+    /// View `i`'s geometry: its spec (the X-ray's shape where it names no pixels) in its
+    /// field's frame, or about the CT (the second view at `gantry2_deg`).
+    fn geometry_of(&self, i: usize, image: &Image, limits: &Limits) -> Result<BeamGeometry> {
+        let mut spec = match self.geometry.len() {
+            0 => GeometrySpec::default(),
+            1 => self.geometry[0].clone(),
+            _ => self.geometry[i].clone(),
+        };
+        if spec.pixels.is_none() {
+            spec.pixels = Some([image.cols as f64, image.rows as f64]);
+        }
+        spec.check(limits)?;
+        if let Some(f) = self.fields.get(i) {
+            return spec.for_field(f.meta);
+        }
+        let ct = self.ct.expect("checked: a CT without fields");
+        let mut geo = spec.for_volume(ct)?;
+        if i == 1 {
+            geo.gantry_deg = self.gantry2_deg.expect("checked: two views without fields");
+            geo.validate()?;
+        }
+        Ok(geo)
+    }
+
+    /// The solver's settings for the first view's detector, within `limits`.
+    fn options(&self, views: &[CheckedView], limits: &Limits) -> Result<Options> {
+        let d = views[0].geometry.detector;
+        let mut o = Options::for_detector(self.measure, d.cols, d.rows);
+        if let Some(l) = &self.levels {
+            o.levels = l.clone();
+        }
+        o.max_iters = self.max_iters;
+        o.sd_tolerance = self.tolerance;
+        o.initial_step = self.initial_step;
+        o.cancel = self.cancel.clone();
+        // Settings of the solver, not sizes of the request: out of range (422), not over a
+        // size limit (413).
+        if self.max_iters > limits.max_register_iters {
+            return Err(Error::param(
+                "max_iters",
+                format!(
+                    "{} iterations per level exceeds the limit of {}",
+                    self.max_iters, limits.max_register_iters
+                ),
+            ));
+        }
+        o.max_drrs = match (self.max_drrs, limits.max_register_drrs) {
+            (Some(n), Some(max)) if n > max => {
+                return Err(Error::param(
+                    "max_drrs",
+                    format!("{n} DRRs exceeds the limit of {max}"),
+                ))
+            }
+            (n, max) => n.or(max),
+        };
+        let named = views
+            .iter()
+            .map(|v| (v.name.as_str(), &v.geometry.detector));
+        o.check(named)?;
+        Ok(o)
+    }
+
+    /// The start must lie in every field's space (in that view's frame), or fall back to the CT.
+    fn check_init(&self, views: &[CheckedView]) -> Result<()> {
+        let reference = views[0].geometry;
+        for (v, f) in views.iter().zip(&self.fields) {
+            let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
+            match check_request_in(&f.meta.space, &f.meta.frame, &v.geometry, &p) {
+                Err(Error::OutsideSpace(_)) if self.fallback == Fallback::Raymarch => {}
+                Err(Error::OutsideSpace(why)) => {
+                    return Err(Error::OutsideSpace(format!(
+                        "the initial pose {} ({}): {why}",
+                        self.init, v.name
+                    )))
+                }
+                r => r?,
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CheckedRegistration {
+    /// Whether the run renders on a GPU adapter (all but the exact method, which scores on
+    /// the CPU).
+    pub fn needs_gpu(&self) -> bool {
+        self.method != Method::Exact
+    }
+
+    /// Renders and registers on `on`; `progress` hears of each level as it ends. A run that
+    /// does not converge returns its result with `converged: false`.
+    pub fn run(
+        &self,
+        on: Resources<'_>,
+        progress: &mut dyn FnMut(&LevelReport),
+    ) -> Result<Registration> {
+        let adapter = on
+            .gpu
+            .map(|(d, _)| crate::gpu::context::adapter_line(&d.adapter_info()));
+        let march = self.raymarch_upload(&on)?;
+        let projectors = self.projectors(&on, march.as_ref())?;
+        let views = self.views_on(&projectors)?;
+        let built = match (on.gpu, on.similarity) {
+            (Some((device, _)), None) => Some(GpuSimilarity::new(device)?),
+            _ => None,
+        };
+        let gpu = on.gpu.map(|(device, queue)| Gpu {
+            device,
+            queue,
+            similarity: on.similarity.or(built.as_ref()).expect("built above"),
+        });
+        let outcome = super::register(gpu, &views, self.init, &self.options, progress)?;
+        Ok(Registration {
+            outcome,
+            method: self.method,
+            init: self.init.to_array(),
+            adapter,
+            i0: self.i0.clone(),
+        })
+    }
+
+    /// The registration's views rendered by `projectors` (one per view).
+    fn views_on<'p>(&self, projectors: &'p [Box<dyn Projector + 'p>]) -> Result<Vec<View<'p>>> {
+        let reference = self.views[0].geometry;
+        self.views
+            .iter()
+            .zip(projectors)
+            .map(|(v, p)| {
+                let (name, xray, mask) = (v.name.clone(), v.xray.clone(), v.mask.clone());
+                View::new(name, p.as_ref(), v.geometry, xray, mask, &reference)
+            })
+            .collect()
+    }
+
+    /// A checkerboard of each view's DRR at `pose` (the first view's frame) and its X-ray,
+    /// the views side by side ([`super::overlay`]).
+    pub fn overlay(&self, on: Resources<'_>, pose: &Pose) -> Result<Image> {
+        let march = self.raymarch_upload(&on)?;
+        let projectors = self.projectors(&on, march.as_ref())?;
+        let mut tiles = Vec::new();
+        for v in self.views_on(&projectors)? {
+            let p = super::pose_in_view(pose, &v.view_from_reference);
+            let drr = v.projector.project(&v.geometry, &[p])?;
+            let d = v.geometry.detector;
+            let (cols, rows) = (d.cols as usize, d.rows as usize);
+            tiles.push(Image {
+                cols: d.cols,
+                rows: d.rows,
+                pixels: super::overlay::checkerboard(&drr, &v.xray.pixels, cols, rows),
+            });
+        }
+        Ok(super::overlay::side_by_side(&tiles))
+    }
+
+    /// The CT on the device for the ray-march method.
+    fn raymarch_upload(&self, on: &Resources<'_>) -> Result<Option<(GpuRaymarcher, GpuVolume)>> {
+        if self.method != Method::Raymarch {
+            return Ok(None);
+        }
+        let ((device, queue), ct) = on
+            .gpu
+            .zip(on.ct)
+            .ok_or_else(|| Error::param("method", "raymarch runs on a GPU adapter, of the CT"))?;
+        let sampling = GpuRaymarcher::preferred_sampling(device, RAYMARCH_TEXELS);
+        let march = GpuRaymarcher::new(device, sampling)?;
+        Ok(Some((
+            march,
+            GpuVolume::upload(device, queue, ct, RAYMARCH_TEXELS)?,
+        )))
+    }
+
+    /// One projector per view.
+    fn projectors<'a>(
+        &self,
+        on: &Resources<'a>,
+        march: Option<&'a (GpuRaymarcher, GpuVolume)>,
+    ) -> Result<Vec<Box<dyn Projector + 'a>>> {
+        let n = self.views.len();
+        let mut out: Vec<Box<dyn Projector + 'a>> = Vec::with_capacity(n);
+        for i in 0..n {
+            out.push(match self.method {
+                Method::Lightfield => {
+                    let (device, queue) = on.gpu.ok_or_else(|| {
+                        Error::param("method", "lightfield runs on a GPU adapter")
+                    })?;
+                    let s = on.sessions.get(i).ok_or_else(|| {
+                        Error::param("fields", format!("no field session for view {i}"))
+                    })?;
+                    if self.fallback == Fallback::Raymarch {
+                        Box::new(s.projector_with_fallback(device, queue)?)
+                    } else {
+                        Box::new(s.projector(device, queue))
+                    }
+                }
+                Method::Raymarch => {
+                    let ((device, queue), (march, volume)) =
+                        on.gpu.zip(march).expect("uploaded by raymarch_upload");
+                    Box::new(Raymarch {
+                        device,
+                        queue,
+                        march,
+                        volume,
+                        step_vox: self.step_vox,
+                    })
+                }
+                Method::Exact => {
+                    let ct = on
+                        .ct
+                        .ok_or_else(|| Error::param("ct", "method exact needs the CT"))?;
+                    Box::new(ExactRenderer::new(ct))
+                }
+            });
+        }
+        Ok(out)
+    }
+}
