@@ -1,0 +1,227 @@
+//! `POST /v1/register`: the CLI's pose bit for bit, the refusals of bad views and settings,
+//! and a registration past its deadline cancelled so that the worker serves the next request.
+
+mod support;
+
+use support::*;
+
+#[test]
+fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
+    use base64::Engine;
+    let ctx = gpu();
+    let (path, vol) = field();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let url = srv.url("/v1/register");
+    // The X-ray: the exact renderer at a known pose, in the field's frame and the test detector.
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(PX, PX, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
+    let xray = lfdrr::render::exact::ExactRenderer::new(vol).render(&geo.ray_fan(&truth));
+    let npy = lfdrr::output::npy_bytes(&xray, &[PX as usize, PX as usize]);
+    let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
+    let init = "[0,0,0,0,0,0]";
+    let body = |xray: &str, extra: &str| {
+        format!(
+            r#"{{"views":[{{"field":"thorax","xray":"{xray}","detector":{DET}}}],"init":{init}{extra}}}"#
+        )
+    };
+    let r = post(&a, &url, &body(&b64(&npy), ""));
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    for key in [
+        "pose",
+        "similarity",
+        "converged",
+        "iterations",
+        "drrs",
+        "seconds",
+        "views",
+    ] {
+        assert!(j.get(key).is_some(), "no {key} in {j}");
+    }
+    let served: Vec<f64> = j["pose"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    // The CLI on the same field and X-ray.
+    let dir = common::scratch("test-service-reg", "cli");
+    let xray_path = dir.join("xray.npy");
+    std::fs::write(&xray_path, &npy).unwrap();
+    let out = dir.join("result.json");
+    let st = common::lfdrr()
+        .args(["register", "--lf"])
+        .arg(path)
+        .arg("--xray")
+        .arg(&xray_path)
+        // The service renders on the GPU renderer; the CLI's `auto` would pick the CPU one on
+        // a CPU adapter (same images, scores summed in another order).
+        .args([
+            "--pixels",
+            "64",
+            "--field",
+            "200",
+            "--init",
+            "0,0,0,0,0,0",
+            "--device",
+            "gpu",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let cli: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let cli_pose: Vec<f64> = cli["pose"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    println!("service {served:?}\ncli     {cli_pose:?}");
+    assert_eq!(
+        served, cli_pose,
+        "the service and the CLI answer the same pose"
+    );
+    assert_eq!(j["drrs"], cli["drrs"]);
+    // Raw float32 pixels are the same request.
+    let raw = post(
+        &a,
+        &url,
+        &body(&b64(bytemuck::cast_slice(&xray)), "")
+            .replace(r#""xray":"#, r#""xray_encoding":"f32","xray":"#),
+    );
+    assert_eq!(raw.status, 200, "{}", String::from_utf8_lossy(&raw.body));
+    assert_eq!(raw.json()["pose"], j["pose"]);
+
+    let mut nan = xray.clone();
+    nan[10] = f32::NAN;
+    let small = lfdrr::output::npy_bytes(&xray[..32 * 32], &[32, 32]);
+    let cases: Vec<(String, u16, &str)> = vec![
+        (r#"{"views":[]}"#.into(), 422, "one or two views"),
+        (
+            body(&b64(&npy), "").replace("thorax", "lung"),
+            404,
+            "unknown field `lung`",
+        ),
+        (body("%%%", ""), 400, "not base64"),
+        (
+            body(&b64(&small), ""),
+            422,
+            "the image is 32x32 pixels, its detector 64x64",
+        ),
+        (
+            body(&b64(&lfdrr::output::npy_bytes(&nan, &[64, 64])), ""),
+            422,
+            "pixel (row 0, col 10) is NaN",
+        ),
+        (
+            body(&b64(&npy), "").replace(init, "[0,0,0,25,0,0]"),
+            422,
+            "pd_max",
+        ),
+        (
+            body(&b64(&npy), r#","max_iters":1000000"#),
+            422,
+            "max_iters",
+        ),
+        (
+            body(&b64(&npy), r#","similarity":"mi""#),
+            422,
+            "expected ncc or gc",
+        ),
+        (
+            body(&b64(&npy), r#","levels":[3]"#),
+            422,
+            "cannot be downsampled by 3",
+        ),
+        (
+            body(&b64(&npy), r#","xray_quantity":"intensity""#),
+            422,
+            "an intensity image must be > 0",
+        ),
+        (
+            body(&b64(&npy), r#","levels":[2,2,1]"#),
+            422,
+            "invalid parameter `levels`: [2, 2, 1]: at most 6 factors, strictly decreasing",
+        ),
+        (
+            body(&b64(&npy), r#","levels":[64,32,16,8,4,2,1]"#),
+            422,
+            "invalid parameter `levels`",
+        ),
+        (
+            body(&b64(&npy), r#","tolerance":1e-300"#),
+            422,
+            "invalid parameter `tolerance`: 1e-300: must lie between 1e-12 and 0.1",
+        ),
+        (
+            body(&b64(&npy), r#","max_drrs":1000000"#),
+            422,
+            "invalid parameter `max_drrs`: 1000000 DRRs exceeds the limit of 20000",
+        ),
+    ];
+    for (b, status, needle) in cases {
+        let r = post(&a, &url, &b);
+        assert_eq!(
+            r.status,
+            status,
+            "{needle}: {}",
+            String::from_utf8_lossy(&r.body)
+        );
+        let e = r.error();
+        assert!(e.contains(needle), "wanted `{needle}` in {e}");
+    }
+}
+
+/// A 256² X-ray of the test field's CT at a small offset, base64 of its NPY.
+fn xray_256_b64() -> String {
+    use base64::Engine;
+    let (_, vol) = field();
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(256, 256, [200.0, 200.0], 1000.0, 1600.0).unwrap();
+    let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
+    let xray = lfdrr::render::exact::ExactRenderer::new(vol).render(&geo.ray_fan(&truth));
+    let npy = lfdrr::output::npy_bytes(&xray, &[256, 256]);
+    base64::engine::general_purpose::STANDARD.encode(npy)
+}
+
+#[test]
+fn a_registration_past_its_deadline_is_cancelled_and_frees_the_worker() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        request_timeout: Duration::from_secs(1),
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let a = agent();
+    // Full resolution only, the tightest tolerance and the most iterations: a minute or more
+    // of the only worker, were it not stopped.
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]}}"#,
+        xray_256_b64()
+    );
+    let t = Instant::now();
+    let r = post(&a, &srv.url("/v1/register"), &body);
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    assert!(r.error().contains("request timeout"), "{}", r.error());
+    println!("register answered 503 after {:?}", t.elapsed());
+    // The worker is free again within one evaluation: a render is answered at once.
+    let t = Instant::now();
+    let d = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    let waited = t.elapsed();
+    println!("the next /v1/drr was answered after {waited:?}");
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+    assert!(waited < Duration::from_secs(5), "the DRR waited {waited:?}");
+}
