@@ -12,6 +12,7 @@
 //!
 //! The library creates no device: the CLI (`lfdrr serve`) and the tests do.
 
+pub mod access;
 pub mod api;
 pub mod health;
 pub mod metrics;
@@ -56,7 +57,7 @@ pub enum ServiceError {
 }
 
 /// Knobs of a running service.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ServiceConfig {
     pub limits: Limits,
     /// Jobs the queue holds before requests are answered 503.
@@ -78,6 +79,8 @@ pub struct ServiceConfig {
     /// How long a shutdown waits for in-flight requests and queued jobs before it returns
     /// anyway (`--drain-timeout`).
     pub drain_timeout: Duration,
+    /// Which hosts it answers to and the token it needs (`--allow-host`, `--token-file`).
+    pub access: access::Access,
 }
 
 impl Default for ServiceConfig {
@@ -91,6 +94,7 @@ impl Default for ServiceConfig {
             expose_paths: false,
             request_timeout: Duration::from_secs(300),
             drain_timeout: Duration::from_secs(30),
+            access: access::Access::default(),
         }
     }
 }
@@ -340,7 +344,7 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     use std::future::IntoFuture;
-    let app = router(state.clone());
+    let app = routes::router_bound(state.clone(), listener.local_addr().ok());
     let drain = state.config.drain_timeout;
     let (began_tx, began_rx) = tokio::sync::oneshot::channel::<Instant>();
     let began = Arc::new(std::sync::OnceLock::<Instant>::new());

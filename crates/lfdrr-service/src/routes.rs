@@ -33,9 +33,17 @@ use lfdrr::request::{CheckedRender, Fallback};
 /// The OpenAPI 3 description of this API.
 pub const OPENAPI_JSON: &str = include_str!("../../../docs/openapi.json");
 
-/// The axum app over `state`.
+/// The axum app over `state`, answering to the loopback names (and the configured hosts).
 pub fn router(state: ServiceState) -> Router {
+    router_bound(state, None)
+}
+
+/// The axum app over `state` served on `bound`: requests must name a host it answers to (the
+/// loopback names, `bound`'s address, the configured hosts), carry its token when it has one,
+/// and send JSON bodies as `application/json` ([`super::access`]).
+pub fn router_bound(state: ServiceState, bound: Option<std::net::SocketAddr>) -> Router {
     let body_limit = state.config.limits.max_body_bytes;
+    let guard = super::access::Guard::new(&state.config.access, bound);
     Router::new()
         .route("/v1/drr", post(drr))
         .route("/v1/drr/batch", post(drr_batch))
@@ -52,6 +60,7 @@ pub fn router(state: ServiceState) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn_with_state(guard, super::access::guard))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .with_state(state)
 }

@@ -35,9 +35,19 @@ pub struct ServeArgs {
     /// and the registration's ray-march run on the adapter.
     #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
     device: DeviceChoice,
-    /// Address to listen on. Loopback by default: the service has no authentication.
+    /// Address to listen on. Loopback by default; another address should come with
+    /// --token-file.
     #[arg(long, default_value = "127.0.0.1:8765")]
     listen: SocketAddr,
+    /// A host name requests may name in `Host` besides the loopback names and the listening
+    /// address (repeatable; `*` allows any). Others get 421: a web page that rebinds its own
+    /// name to this machine cannot read the service.
+    #[arg(long, value_name = "NAME")]
+    allow_host: Vec<String>,
+    /// A file holding a bearer token (its first line) that every request but `GET /healthz`
+    /// must send as `Authorization: Bearer TOKEN`; others get 401.
+    #[arg(long, value_name = "PATH")]
+    token_file: Option<PathBuf>,
     /// Most pixels (cols x rows) of one DRR; larger requests get 422.
     #[arg(long, default_value_t = Limits::default().max_pixels)]
     max_pixels: u64,
@@ -112,6 +122,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         a.step.is_finite() && a.step > 0.0,
         "--step must be > 0 voxels"
     );
+    let token = a.token_file.as_deref().map(read_token).transpose()?;
     let config = ServiceConfig {
         limits: Limits {
             max_pixels: a.max_pixels,
@@ -132,14 +143,19 @@ pub fn run(a: ServeArgs) -> Result<()> {
         expose_paths: a.expose_paths,
         request_timeout: seconds("--request-timeout", a.request_timeout)?,
         drain_timeout: seconds("--drain-timeout", a.drain_timeout)?,
+        access: service::access::Access {
+            allowed_hosts: a.allow_host.clone(),
+            token,
+        },
     };
     let specs: Vec<(String, PathBuf)> = a.fields.iter().map(|s| field_spec(s)).collect();
     for (name, _) in &specs {
         service::check_name(name)?;
     }
-    if !a.listen.ip().is_loopback() {
+    if !a.listen.ip().is_loopback() && config.access.token.is_none() {
         tracing::warn!(
-            "listening on {} (not loopback): the service has no authentication",
+            "listening on {} (not loopback) without --token-file: anyone who reaches this \
+             address can render from the fields and occupy the GPU",
             a.listen
         );
     }
@@ -260,4 +276,17 @@ async fn shutdown_signal() {
         _ = ctrl_c => tracing::info!("Ctrl-C"),
         _ = term => tracing::info!("SIGTERM"),
     }
+}
+
+/// The token of `--token-file`: its first line, trimmed; refused when empty.
+fn read_token(path: &std::path::Path) -> Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--token-file {}", path.display()))?;
+    let token = text.lines().next().unwrap_or("").trim().to_string();
+    anyhow::ensure!(
+        !token.is_empty(),
+        "--token-file {}: the first line is empty (it holds the bearer token)",
+        path.display()
+    );
+    Ok(token)
 }
