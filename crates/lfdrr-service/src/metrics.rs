@@ -71,6 +71,9 @@ pub struct Metrics {
     gpu_failures: Mutex<BTreeMap<&'static str, u64>>,
     /// Requests answered 503 because they ran past the request timeout.
     request_timeouts: AtomicU64,
+    /// Jobs the worker dropped, or stopped between submissions, because nobody waited for them
+    /// any more (the client gone, the request timeout).
+    abandoned: AtomicU64,
     /// Host-side copies of image data made to answer requests (readback, batch split,
     /// encoding), and their bytes.
     host_copies: AtomicU64,
@@ -120,6 +123,16 @@ impl Metrics {
     /// Counts one request that ran past the request timeout.
     pub fn record_request_timeout(&self) {
         self.request_timeouts.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts one job dropped or stopped because its request was gone.
+    pub fn record_abandoned(&self) {
+        self.abandoned.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Jobs abandoned so far.
+    pub fn abandoned(&self) -> u64 {
+        self.abandoned.load(Ordering::Relaxed)
     }
 
     /// Counts `copies` host copies of image data of `bytes` bytes each.
@@ -247,6 +260,12 @@ impl Metrics {
             "lfdrr_request_timeouts_total",
             "Requests answered 503 after running past the request timeout.",
             self.request_timeouts.load(Ordering::Relaxed),
+        );
+        counter(
+            &mut out,
+            "lfdrr_jobs_abandoned_total",
+            "Jobs dropped, or stopped between GPU submissions, because their request was gone.",
+            self.abandoned(),
         );
         let (copies, bytes) = self.host_copies();
         counter(

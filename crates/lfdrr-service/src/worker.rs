@@ -261,19 +261,30 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
                 Work::Register(r) => registrations.push(r),
             }
         }
-        // A client that gave up (dropped its connection) needs no render.
-        jobs.retain(|j| !j.reply.is_closed());
-        for group in group_jobs(
+        for mut group in group_jobs(
             jobs,
             parts.max_submission_poses,
             parts.max_submission_pixels,
         ) {
+            // A client that gave up (its connection dropped, its request timed out) needs no
+            // render: checked again before every submission.
+            group.retain(|j| {
+                let gone = j.reply.is_closed();
+                if gone {
+                    metrics.record_abandoned();
+                }
+                !gone
+            });
+            if group.is_empty() {
+                continue;
+            }
             metrics.worker_busy.store(1, Ordering::SeqCst);
             render_group(&parts, group, metrics);
             metrics.worker_busy.store(0, Ordering::SeqCst);
         }
         for r in registrations {
             if r.reply.is_closed() {
+                metrics.record_abandoned();
                 continue;
             }
             metrics.worker_busy.store(1, Ordering::SeqCst);
@@ -358,20 +369,50 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
         }
     }
     for j in group {
-        let res = render_once(parts, metrics, j.field, &j.geo, &j.poses, j.fallback).map(
-            |(images, how, secs)| {
-                metrics.record_gpu(secs, j.poses.len(), 1);
-                Rendered {
-                    images,
-                    how,
-                    gpu_seconds: secs,
-                    batched_with: 1,
-                    host_copies: 1,
-                }
-            },
-        );
-        let _ = j.reply.send(res);
+        if let Some(res) = render_job(parts, metrics, &j) {
+            let _ = j.reply.send(res);
+        }
     }
+}
+
+/// One job alone, in submissions of at most the worker's poses and pixels each; `None` when
+/// its request went away between two of them (the rest is not rendered).
+fn render_job(
+    parts: &WorkerParts,
+    metrics: &Metrics,
+    j: &Job,
+) -> Option<Result<Rendered, ApiError>> {
+    let per_pose = j.geo.detector.len() as u64;
+    let by_pixels = (parts.max_submission_pixels / per_pose.max(1)).max(1) as usize;
+    let chunk = parts.max_submission_poses.min(by_pixels).max(1);
+    let chunks: Vec<&[Pose]> = j.poses.chunks(chunk).collect();
+    let mut done = Rendered {
+        images: Vec::new(),
+        how: Vec::new(),
+        gpu_seconds: 0.0,
+        batched_with: 1,
+        host_copies: if chunks.len() > 1 { 2 } else { 1 },
+    };
+    for (i, poses) in chunks.iter().enumerate() {
+        if i > 0 && j.reply.is_closed() {
+            metrics.record_abandoned();
+            return None;
+        }
+        match render_once(parts, metrics, j.field, &j.geo, poses, j.fallback) {
+            Ok((images, how, secs)) => {
+                metrics.record_gpu(secs, poses.len(), 1);
+                if chunks.len() == 1 {
+                    done.images = images;
+                } else {
+                    done.images.extend_from_slice(&images);
+                }
+                done.how.extend(how);
+                done.gpu_seconds += secs;
+            }
+            Err(e) => return Some(Err(e)),
+        }
+    }
+    Some(Ok(done))
 }
 
 /// The `cause` of a 503 for a lost device.

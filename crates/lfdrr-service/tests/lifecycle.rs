@@ -391,6 +391,50 @@ fn healthz_reports_a_stopped_worker_and_host_copies_are_counted() {
 }
 
 #[test]
+fn a_batch_past_its_deadline_is_abandoned_between_submissions() {
+    let ctx = gpu();
+    // One pose per submission, and a batch of many large poses: seconds of GPU work.
+    let config = ServiceConfig {
+        request_timeout: Duration::from_secs(1),
+        max_submission_poses: 1,
+        limits: Limits {
+            max_batch: 400,
+            max_batch_pixels: 400 * 512 * 512,
+            ..Limits::default()
+        },
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let a = agent();
+    let n = 400;
+    let poses = vec![pose_json(&Pose::IDENTITY); n].join(",");
+    let body = format!(
+        r#"{{"field":"thorax","poses":[{poses}],"detector":{{"pixels":[512,512],"field_mm":[200,200]}},"format":"f32"}}"#
+    );
+    let t = Instant::now();
+    let r = post(&a, &srv.url("/v1/drr/batch"), &body);
+    assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
+    println!("the batch answered 503 after {:?}", t.elapsed());
+    let t = Instant::now();
+    let d = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    let waited = t.elapsed();
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+    let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+    let rendered = metric(&m, "lfdrr_gpu_poses_total") - 1.0;
+    println!("the next /v1/drr waited {waited:?}; {rendered} of the batch's {n} poses rendered");
+    assert_eq!(metric(&m, "lfdrr_jobs_abandoned_total"), 1.0);
+    assert!(
+        rendered < n as f64,
+        "the whole batch was rendered for nobody"
+    );
+    assert!(waited < Duration::from_secs(5), "the DRR waited {waited:?}");
+}
+
+#[test]
 fn a_request_past_the_request_timeout_is_answered_503() {
     use std::io::Read;
     let ctx = gpu();
