@@ -78,9 +78,12 @@ fn a_host_the_service_does_not_answer_to_is_421() {
     assert_eq!(status, 421, "{text}");
     assert!(text.contains("Host `rebind.example:"), "{text}");
     assert!(text.contains("--allow-host rebind.example"), "{text}");
-    let get =
-        format!("GET /v1/fields HTTP/1.1\r\nHost: rebind.example\r\nConnection: close\r\n\r\n");
-    assert_eq!(raw(&srv, &get).0, 421, "reads are refused too");
+    let get = "GET /v1/fields HTTP/1.1
+Host: rebind.example
+Connection: close
+
+";
+    assert_eq!(raw(&srv, get).0, 421, "reads are refused too");
     for host in [format!("localhost:{port}"), format!("127.0.0.1:{port}")] {
         let (status, text) = raw(&srv, &drr_request(&host, json, &body));
         assert_eq!(status, 200, "{host}: {text}");
