@@ -14,6 +14,7 @@
 
 pub mod access;
 pub mod api;
+pub mod conn;
 pub mod health;
 pub mod metrics;
 pub mod routes;
@@ -81,6 +82,12 @@ pub struct ServiceConfig {
     pub drain_timeout: Duration,
     /// Which hosts it answers to and the token it needs (`--allow-host`, `--token-file`).
     pub access: access::Access,
+    /// A connection waiting for a request (new, or after a response) that sends nothing for
+    /// this long is closed (`--read-timeout`).
+    pub read_timeout: Duration,
+    /// A connection whose client takes nothing of its response for this long is closed, and
+    /// the response dropped (`--write-timeout`).
+    pub write_timeout: Duration,
 }
 
 impl Default for ServiceConfig {
@@ -95,6 +102,8 @@ impl Default for ServiceConfig {
             request_timeout: Duration::from_secs(300),
             drain_timeout: Duration::from_secs(30),
             access: access::Access::default(),
+            read_timeout: Duration::from_secs(60),
+            write_timeout: Duration::from_secs(60),
         }
     }
 }
@@ -349,6 +358,11 @@ pub async fn serve(
     let (began_tx, began_rx) = tokio::sync::oneshot::channel::<Instant>();
     let began = Arc::new(std::sync::OnceLock::<Instant>::new());
     let (st, b) = (state.clone(), began.clone());
+    let listener = conn::TimedListener {
+        inner: listener,
+        read_timeout: state.config.read_timeout,
+        write_timeout: state.config.write_timeout,
+    };
     let server = axum::serve(listener, app)
         .with_graceful_shutdown(async move {
             shutdown.await;

@@ -290,6 +290,12 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
             metrics.worker_busy.store(1, Ordering::SeqCst);
             let res = register_once(&parts, metrics, &mut similarity, &r);
             metrics.worker_busy.store(0, Ordering::SeqCst);
+            if res
+                .as_ref()
+                .is_err_and(|e| e.cause == Some(super::api::CANCELLED))
+            {
+                metrics.record_abandoned();
+            }
             let _ = r.reply.send(res);
         }
     }

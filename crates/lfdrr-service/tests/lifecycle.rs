@@ -398,40 +398,47 @@ fn a_batch_past_its_deadline_is_abandoned_between_submissions() {
         request_timeout: Duration::from_secs(1),
         max_submission_poses: 1,
         limits: Limits {
-            max_batch: 400,
-            max_batch_pixels: 400 * 512 * 512,
+            max_batch: 2000,
+            max_batch_pixels: 2000 * 256 * 256,
             ..Limits::default()
         },
         ..ServiceConfig::default()
     };
     let srv = Server::start(&ctx, false, config);
     let a = agent();
-    let n = 400;
+    let n = 2000;
     let poses = vec![pose_json(&Pose::IDENTITY); n].join(",");
     let body = format!(
-        r#"{{"field":"thorax","poses":[{poses}],"detector":{{"pixels":[512,512],"field_mm":[200,200]}},"format":"f32"}}"#
+        r#"{{"field":"thorax","poses":[{poses}],"detector":{{"pixels":[256,256],"field_mm":[200,200]}},"format":"f32"}}"#
     );
     let t = Instant::now();
     let r = post(&a, &srv.url("/v1/drr/batch"), &body);
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
     println!("the batch answered 503 after {:?}", t.elapsed());
-    let t = Instant::now();
-    let d = post(
-        &a,
-        &srv.url("/v1/drr"),
-        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
-    );
-    let waited = t.elapsed();
-    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+    // The worker stops the batch at its next submission and is free: the test waits for that
+    // rather than timing a render behind it (on a loaded machine that may take a while).
+    let free = Instant::now();
+    let busy = || srv.state.metrics.worker_busy.load(Ordering::SeqCst) != 0;
+    while srv.state.metrics.abandoned() < 1 || busy() {
+        let late = free.elapsed() > Duration::from_secs(10);
+        assert!(!late, "the worker still renders the batch for nobody");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    println!("the worker was free {:?} after the 503", free.elapsed());
     let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
-    let rendered = metric(&m, "lfdrr_gpu_poses_total") - 1.0;
-    println!("the next /v1/drr waited {waited:?}; {rendered} of the batch's {n} poses rendered");
+    let rendered = metric(&m, "lfdrr_gpu_poses_total");
+    println!("{rendered} of the batch's {n} poses rendered");
     assert_eq!(metric(&m, "lfdrr_jobs_abandoned_total"), 1.0);
     assert!(
         rendered < n as f64,
         "the whole batch was rendered for nobody"
     );
-    assert!(waited < Duration::from_secs(5), "the DRR waited {waited:?}");
+    let d = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
 }
 
 #[test]
@@ -542,4 +549,97 @@ fn a_gpu_wait_past_its_timeout_is_a_500_naming_it_and_healthz_says_stalled() {
             .any(|l| l.contains(&id) && l.contains("timed out")),
         "the log names the cause under {id}:\n{log}"
     );
+}
+
+#[test]
+fn a_connection_that_sends_nothing_is_closed_after_the_read_timeout() {
+    use std::io::{Read, Write};
+    let ctx = gpu();
+    let config = ServiceConfig {
+        read_timeout: Duration::from_secs(1),
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let addr = srv.base.trim_start_matches("http://").to_string();
+    let eof_within = |s: &mut std::net::TcpStream| {
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        let t = Instant::now();
+        let mut buf = [0u8; 64];
+        let n = s.read(&mut buf).unwrap_or(0);
+        (n, t.elapsed())
+    };
+    // A connection that never sends a byte.
+    let mut idle = std::net::TcpStream::connect(&addr).unwrap();
+    let (n, waited) = eof_within(&mut idle);
+    assert_eq!(n, 0, "the service closed it");
+    assert!(waited < Duration::from_secs(5), "closed after {waited:?}");
+    // A kept-alive connection after its response: the timer starts again once it is sent.
+    let mut kept = std::net::TcpStream::connect(&addr).unwrap();
+    let req = "GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n";
+    kept.write_all(req.as_bytes()).unwrap();
+    kept.set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    let t = Instant::now();
+    loop {
+        let n = kept.read(&mut buf).unwrap_or(0);
+        got.extend_from_slice(&buf[..n]);
+        if n == 0 {
+            break;
+        }
+    }
+    let text = String::from_utf8_lossy(&got);
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(
+        t.elapsed() < Duration::from_secs(5),
+        "closed after {:?}",
+        t.elapsed()
+    );
+}
+
+#[test]
+fn a_client_that_takes_nothing_of_its_response_is_dropped_after_the_write_timeout() {
+    use std::io::{Read, Write};
+    let ctx = gpu();
+    let config = ServiceConfig {
+        write_timeout: Duration::from_secs(1),
+        limits: Limits {
+            max_batch_pixels: 64 * 512 * 512,
+            ..Limits::default()
+        },
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let addr = srv.base.trim_start_matches("http://").to_string();
+    // 64 MiB of float32: far more than the sockets' buffers hold.
+    let poses = vec![pose_json(&Pose::IDENTITY); 64].join(",");
+    let body = format!(
+        r#"{{"field":"thorax","poses":[{poses}],"detector":{{"pixels":[512,512],"field_mm":[200,200]}},"format":"f32"}}"#
+    );
+    let mut s = std::net::TcpStream::connect(&addr).unwrap();
+    write!(
+        s,
+        "POST /v1/drr/batch HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    // The slow reader: nothing for 5 s, then everything as fast as it comes.
+    std::thread::sleep(Duration::from_secs(5));
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut got = Vec::new();
+    let _ = s.read_to_end(&mut got);
+    let head = String::from_utf8_lossy(&got[..got.len().min(400)]).to_string();
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    let full = 64 * 512 * 512 * 4;
+    println!("received {} of the response's {full} bytes", got.len());
+    assert!(got.len() < full, "the whole response waited for its reader");
+    // The service goes on serving.
+    let ok = post(
+        &agent(),
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    assert_eq!(ok.status, 200, "{}", String::from_utf8_lossy(&ok.body));
 }

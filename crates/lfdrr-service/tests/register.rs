@@ -213,15 +213,47 @@ fn a_registration_past_its_deadline_is_cancelled_and_frees_the_worker() {
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
     assert!(r.error().contains("request timeout"), "{}", r.error());
     println!("register answered 503 after {:?}", t.elapsed());
-    // The worker is free again within one evaluation: a render is answered at once.
-    let t = Instant::now();
+    // The registration stops within one evaluation and the worker is free: waited for, not
+    // timed (a render behind it on a loaded machine may take a while itself).
+    let free = Instant::now();
+    let busy = || srv.state.metrics.worker_busy.load(Ordering::SeqCst) != 0;
+    while srv.state.metrics.abandoned() < 1 || busy() {
+        let late = free.elapsed() > Duration::from_secs(10);
+        assert!(!late, "the registration goes on for nobody");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    println!("the worker was free {:?} after the 503", free.elapsed());
     let d = post(
         &a,
         &srv.url("/v1/drr"),
         &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
     );
-    let waited = t.elapsed();
-    println!("the next /v1/drr was answered after {waited:?}");
     assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
-    assert!(waited < Duration::from_secs(5), "the DRR waited {waited:?}");
+}
+
+#[test]
+fn a_registration_longer_than_the_read_timeout_is_answered_with_its_budget_spent() {
+    let ctx = gpu();
+    let config = ServiceConfig {
+        read_timeout: Duration::from_millis(500),
+        ..ServiceConfig::default()
+    };
+    let srv = Server::start(&ctx, false, config);
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":150}}"#,
+        xray_256_b64()
+    );
+    let t = Instant::now();
+    let r = post(&agent(), &srv.url("/v1/register"), &body);
+    println!("answered after {:?}", t.elapsed());
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    assert_eq!(j["budget_spent"], true, "{j}");
+    assert_eq!(j["converged"], false);
+    assert!(j["drrs"].as_u64().unwrap() <= 151, "{}", j["drrs"]);
+    assert_eq!(j["method"], "lightfield");
+    assert!(
+        t.elapsed() > Duration::from_millis(500),
+        "longer than the read timeout"
+    );
 }

@@ -93,6 +93,12 @@ pub struct ServeArgs {
     /// before exiting anyway.
     #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().drain_timeout.as_secs_f64())]
     drain_timeout: f64,
+    /// A connection waiting for a request that sends nothing for this long is closed.
+    #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().read_timeout.as_secs_f64())]
+    read_timeout: f64,
+    /// A connection whose client takes none of its response for this long is closed.
+    #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().write_timeout.as_secs_f64())]
+    write_timeout: f64,
 }
 
 /// A positive number of seconds from flag `name`.
@@ -143,6 +149,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
         expose_paths: a.expose_paths,
         request_timeout: seconds("--request-timeout", a.request_timeout)?,
         drain_timeout: seconds("--drain-timeout", a.drain_timeout)?,
+        read_timeout: seconds("--read-timeout", a.read_timeout)?,
+        write_timeout: seconds("--write-timeout", a.write_timeout)?,
         access: service::access::Access {
             allowed_hosts: a.allow_host.clone(),
             token,
