@@ -13,6 +13,7 @@
 //! The library creates no device: the CLI (`lfdrr serve`) and the tests do.
 
 pub mod access;
+pub mod admit;
 pub mod api;
 pub mod conn;
 pub mod health;
@@ -63,6 +64,13 @@ pub struct ServiceConfig {
     pub limits: Limits,
     /// Jobs the queue holds before requests are answered 503.
     pub queue_capacity: usize,
+    /// Requests handled at once (reading, queued, rendering, or sending their answer); more
+    /// are answered 503 at once (`--max-in-flight`).
+    pub max_in_flight: usize,
+    /// Bytes of request bodies in flight at once (each request reserves its length); past it,
+    /// 503 before the body is read (`--max-in-flight-body`). With the requests' limit, this
+    /// states the service's peak memory: see docs/service.md.
+    pub max_in_flight_body_bytes: u64,
     /// Most poses the worker renders in one submission when it batches requests.
     pub max_submission_poses: usize,
     /// Most output pixels the worker renders in one submission (4 bytes each on the device,
@@ -95,6 +103,8 @@ impl Default for ServiceConfig {
         ServiceConfig {
             limits: Limits::default(),
             queue_capacity: 64,
+            max_in_flight: 64,
+            max_in_flight_body_bytes: 256 << 20,
             max_submission_poses: 256,
             max_submission_pixels: 64 << 20,
             step_vox: lfdrr::render::raymarch::STEP_DEFAULT_VOX,

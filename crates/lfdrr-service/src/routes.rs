@@ -44,6 +44,13 @@ pub fn router(state: ServiceState) -> Router {
 pub fn router_bound(state: ServiceState, bound: Option<std::net::SocketAddr>) -> Router {
     let body_limit = state.config.limits.max_body_bytes;
     let guard = super::access::Guard::new(&state.config.access, bound);
+    let limits = &state.config.limits;
+    let admission = super::admit::Admission::new(
+        state.config.max_in_flight,
+        state.config.max_in_flight_body_bytes,
+        limits.max_body_bytes,
+        limits.max_register_body_bytes,
+    );
     Router::new()
         .route("/v1/drr", post(drr))
         .route("/v1/drr/batch", post(drr_batch))
@@ -60,6 +67,10 @@ pub fn router_bound(state: ServiceState, bound: Option<std::net::SocketAddr>) ->
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn_with_state(
+            admission,
+            super::admit::admit,
+        ))
         .layer(middleware::from_fn_with_state(guard, super::access::guard))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .with_state(state)
@@ -79,11 +90,18 @@ pub const REQUEST_TIMEOUT: &str = "request-timeout";
 /// The `cause` of a 503 when the GPU worker is gone.
 pub const WORKER_STOPPED: &str = "worker-stopped";
 
-/// Counts every request by endpoint and status and observes its latency; answers 503 for one
+/// Counts every request by endpoint and status, observes its latency and logs it in one line
+/// (`request ID: METHOD PATH STATUS in MS ms`, the id also in `X-Request-Id`); answers 503 for one
 /// that runs past the request timeout (dropping it drops its queued job's reply, so the worker
 /// skips the job).
 async fn track(State(st): State<ServiceState>, req: Request, next: Next) -> Response {
     let endpoint = endpoint_label(req.uri().path());
+    let id = format!(
+        "{:x}-{}",
+        std::process::id(),
+        REQUEST_IDS.fetch_add(1, Ordering::Relaxed) + 1
+    );
+    let (method, path) = (req.method().clone(), req.uri().path().to_string());
     st.metrics.in_flight.fetch_add(1, Ordering::SeqCst);
     let _guard = InFlight(st.metrics.clone());
     let t = Instant::now();
@@ -105,11 +123,21 @@ async fn track(State(st): State<ServiceState>, req: Request, next: Next) -> Resp
         }
     };
     let secs = t.elapsed().as_secs_f64();
-    st.metrics
-        .record_request(endpoint, resp.status().as_u16(), secs);
-    tracing::debug!("{endpoint} -> {} in {:.2} ms", resp.status(), secs * 1e3);
+    let status = resp.status().as_u16();
+    st.metrics.record_request(endpoint, status, secs);
+    tracing::info!(
+        "request {id}: {method} {path} {status} in {:.1} ms",
+        secs * 1e3
+    );
+    let mut resp = resp;
+    if let Ok(v) = HeaderValue::from_str(&id) {
+        resp.headers_mut().insert("x-request-id", v);
+    }
     resp
 }
+
+/// Requests counted so far (the number in each request's id).
+static REQUEST_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 async fn not_found(req: Request) -> ApiError {
     ApiError::new(

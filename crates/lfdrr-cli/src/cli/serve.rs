@@ -70,6 +70,13 @@ pub struct ServeArgs {
     /// `max_drrs` may ask (a registration that spends it answers its best pose so far).
     #[arg(long, default_value_t = Limits::default().max_register_drrs)]
     max_register_drrs: u64,
+    /// Requests handled at once (reading, queued, rendering or sending); more get 503.
+    #[arg(long, default_value_t = ServiceConfig::default().max_in_flight)]
+    max_in_flight: usize,
+    /// Bytes of request bodies in flight at once (e.g. 256MiB); a request that would pass it
+    /// gets 503 before its body is read.
+    #[arg(long, default_value = "256MiB")]
+    max_in_flight_body: String,
     /// Render jobs the GPU queue holds; when it is full requests get 503 with Retry-After.
     #[arg(long, default_value_t = ServiceConfig::default().queue_capacity)]
     queue: usize,
@@ -143,6 +150,9 @@ pub fn run(a: ServeArgs) -> Result<()> {
             max_register_drrs: a.max_register_drrs,
         },
         queue_capacity: a.queue,
+        max_in_flight: a.max_in_flight.max(1),
+        max_in_flight_body_bytes: super::field::parse_bytes(&a.max_in_flight_body)
+            .context("--max-in-flight-body")?,
         max_submission_poses: a.submission_poses.max(1),
         max_submission_pixels: a.submission_pixels.max(1),
         step_vox: a.step,
