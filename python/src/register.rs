@@ -143,11 +143,14 @@ pub fn register<'py>(
             .iter()
             .enumerate()
             .map(|(i, m)| {
+                if m.is_none() {
+                    return Ok(None);
+                }
                 let name = format!("masks[{i}]");
-                Ok(NamedImage {
+                Ok(Some(NamedImage {
                     image: image_of(m, &name)?,
                     name,
-                })
+                }))
             })
             .collect::<PyResult<_>>()?,
     };

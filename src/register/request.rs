@@ -105,8 +105,9 @@ pub struct FieldRef<'a> {
 pub struct RegisterRequest<'a> {
     /// One or two X-rays (e.g. an orthogonal kV pair); the pose is in the first view's frame.
     pub xrays: Vec<XrayInput>,
-    /// None, or one region of interest per X-ray (of its shape; nonzero = used).
-    pub masks: Vec<NamedImage>,
+    /// None, or one per X-ray: its region of interest (of its shape; nonzero = used), or `None`
+    /// for every pixel.
+    pub masks: Vec<Option<NamedImage>>,
     /// None, or one light field per X-ray: each view's geometry is its field's frame.
     pub fields: Vec<FieldRef<'a>>,
     /// The CT: needed by the ray-march and the exact methods (and without fields).
@@ -335,6 +336,7 @@ impl RegisterRequest<'_> {
             let mask = self
                 .masks
                 .get(i)
+                .and_then(Option::as_ref)
                 .map(|m| {
                     let (c, r) = (m.image.cols, m.image.rows);
                     if (c, r) != (image.cols, image.rows) {

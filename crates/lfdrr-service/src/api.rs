@@ -480,6 +480,7 @@ impl RegisterRequest {
         request::check_view_count(self.views.len()).map_err(lib)?;
         let (mut indices, mut fields, mut xrays, mut masks, mut specs) =
             (vec![], vec![], vec![], vec![], vec![]);
+        let any_mask = self.views.iter().any(|v| v.mask.is_some());
         for (i, v) in self.views.iter().enumerate() {
             let (index, field) = field_of(&v.field)?;
             let spec = v.detector.unwrap_or_default().spec();
@@ -488,10 +489,17 @@ impl RegisterRequest {
             let name = format!("views[{i}].xray");
             let image = decode_view_image(&name, &v.xray, enc, cols, rows)?;
             xrays.push(XrayInput::of_image(format!("views[{i}]"), image));
-            if let Some(m) = &v.mask {
-                let name = format!("views[{i}].mask");
-                let image = decode_view_image(&name, m, enc, cols, rows)?;
-                masks.push(NamedImage { name, image });
+            let mask = v
+                .mask
+                .as_ref()
+                .map(|m| {
+                    let name = format!("views[{i}].mask");
+                    let image = decode_view_image(&name, m, enc, cols, rows)?;
+                    Ok::<_, ApiError>(NamedImage { name, image })
+                })
+                .transpose()?;
+            if any_mask {
+                masks.push(mask);
             }
             indices.push(index);
             fields.push(field);

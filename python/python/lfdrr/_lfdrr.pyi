@@ -213,7 +213,7 @@ def register(
     method: Optional[str] = None,
     init: Optional[Poses] = None,
     similarity: str = "ncc",
-    masks: Optional[Union[npt.ArrayLike, Sequence[npt.ArrayLike]]] = None,
+    masks: Optional[Union[npt.ArrayLike, Sequence[Optional[npt.ArrayLike]]]] = None,
     geometry: Optional[Union[Geometry, Sequence[Geometry]]] = None,
     levels: Optional[List[int]] = None,
     max_iters: int = 400,

@@ -131,10 +131,10 @@ fn request<'a>(
         .mask
         .iter()
         .map(|p| {
-            Ok(NamedImage {
+            Ok(Some(NamedImage {
                 name: format!("--mask {}", p.display()),
                 image: xray::read_image(p)?,
-            })
+            }))
         })
         .collect::<Result<_>>()?;
     Ok(RegisterRequest {
