@@ -500,11 +500,42 @@ fn nifti_bad_inputs_are_errors() {
     b[48..50].copy_from_slice(&3i16.to_le_bytes());
     case("four_d.nii", &b, &["dim[4] = 3"]);
 
-    let mut b = good.clone();
+    // Without an sform, pixdim is the spacing: 0 is refused.
+    let mut b = nifti_bytes(
+        &v,
+        &NiiOpts {
+            data: NiiData::F32,
+            sform: false,
+            qform: true,
+        },
+    );
     b[80..84].copy_from_slice(&0.0f32.to_le_bytes());
     case("zero_pixdim.nii", &b, &["pixdim[1]"]);
 
+    // A non-finite scaling would make every voxel NaN (or silently unscaled).
     let mut b = good.clone();
+    b[112..116].copy_from_slice(&f32::NAN.to_le_bytes());
+    case("nan_slope.nii", &b, &["scl_slope = NaN", "finite"]);
+    let mut b = good.clone();
+    b[116..120].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    case("inf_inter.nii", &b, &["scl_inter = inf", "finite"]);
+
+    // A gzip member whose trailer does not match its data: the CRC32, then the length.
+    for (name, from_end) in [("crc.nii.gz", 8), ("isize.nii.gz", 4)] {
+        let mut gz = gzip(&good);
+        let at = gz.len() - from_end;
+        gz[at] ^= 0x5a;
+        case(name, &gz, &["corrupt or truncated gzip data"]);
+    }
+
+    let mut b = nifti_bytes(
+        &v,
+        &NiiOpts {
+            data: NiiData::F32,
+            sform: false,
+            qform: true,
+        },
+    );
     b[84..88].copy_from_slice(&f32::NAN.to_le_bytes());
     case("nan_pixdim.nii", &b, &["pixdim[2]", "NaN"]);
 
@@ -554,6 +585,18 @@ fn nifti_bad_inputs_are_errors() {
     err_text(volume::load(&p), &["nan_voxel.nii.gz", "NaN"]);
 
     err_text(volume::load(&dir.join("absent.nii")), &["absent.nii"]);
+}
+
+#[test]
+fn nifti_with_zero_pixdim_takes_the_sform_spacing() {
+    let dir = scratch("pixdim0");
+    let v = fixture(DMat3::IDENTITY);
+    let mut b = nifti_bytes(&v, &NII_F32_SFORM);
+    b[80..84].copy_from_slice(&0.0f32.to_le_bytes());
+    b[84..88].copy_from_slice(&0.0f32.to_le_bytes());
+    let p = write(&dir.join("pixdim0.nii"), &b);
+    let read = volume::load(&p).unwrap();
+    assert_same("pixdim 0 and NaN, sform", &v, &read, 0.0);
 }
 
 #[test]
@@ -675,6 +718,13 @@ fn metaimage_bad_inputs_are_errors() {
     let mut z = mhd_header(&v, "MET_FLOAT", false, "CompressedData = True\n", "LOCAL").into_bytes();
     z.extend_from_slice(&data);
     case("not_zlib.mha", &z, &["zlib"]);
+    // zlib's Adler-32 trailer of other data.
+    let mut z = mhd_header(&v, "MET_FLOAT", false, "CompressedData = True\n", "LOCAL").into_bytes();
+    let mut zdata = zlib(&data);
+    let last = zdata.len() - 1;
+    zdata[last] ^= 0x5a;
+    z.extend_from_slice(&zdata);
+    case("adler.mha", &z, &["corrupt or truncated zlib"]);
 
     let h = mhd_header(&v, "MET_FLOAT", false, "", "missing.raw");
     case("missing_raw.mhd", h.as_bytes(), &["missing.raw"]);
@@ -874,6 +924,23 @@ fn dicom_skips_junk_and_cut_files_without_panicking() {
             assert_eq!(got.dims[2], 3, "cut at {len}");
         }
     }
+}
+
+#[test]
+fn dicom_rescale_slope_0_is_refused_by_name() {
+    let v = fixture(DMat3::IDENTITY);
+    let dir = series("slope0", &v);
+    edit_slice(&slice_path(&dir, 2), |o| {
+        o.put(DataElement::new(
+            tags::RESCALE_SLOPE,
+            VR::DS,
+            PrimitiveValue::from("0"),
+        ));
+    });
+    err_text(
+        volume::load(&dir),
+        &["slice_0002.dcm", "RescaleSlope 0", "non-zero slope"],
+    );
 }
 
 #[test]

@@ -445,6 +445,15 @@ pub(crate) fn monochrome_pixels(
     let slope = opt_number(path, obj, tags::RESCALE_SLOPE, "RescaleSlope")?.unwrap_or(1.0);
     let intercept =
         opt_number(path, obj, tags::RESCALE_INTERCEPT, "RescaleIntercept")?.unwrap_or(0.0);
+    if slope == 0.0 || !slope.is_finite() || !intercept.is_finite() {
+        return Err(Error::format(
+            path,
+            format!(
+                "RescaleSlope {slope}, RescaleIntercept {intercept}: the rescale must be finite \
+                 with a non-zero slope (slope 0 makes every voxel the intercept)"
+            ),
+        ));
+    }
 
     let bits_allocated = uint(path, obj, tags::BITS_ALLOCATED, "BitsAllocated")?;
     let bits_stored = match obj.get(tags::BITS_STORED) {

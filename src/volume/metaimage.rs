@@ -120,6 +120,15 @@ pub(super) fn read_exact_bounded(
     Ok(buf)
 }
 
+/// Reads a compressed stream past its data to its end, so that its trailer is checked (gzip's
+/// CRC32 and length, zlib's Adler-32): data whose checksum does not match is refused, not read
+/// as a CT.
+pub(super) fn check_to_end(path: &Path, r: &mut dyn Read, what: &str) -> Result<()> {
+    io::copy(r, &mut io::sink())
+        .map(|_| ())
+        .map_err(|e| stream_error(path, what, e))
+}
+
 /// Maps an I/O error met while decoding a stream: corrupt or cut compressed data is a format
 /// problem of the file, anything else (permissions, disk) stays an I/O error.
 pub(super) fn stream_error(path: &Path, what: &str, e: io::Error) -> Error {
@@ -555,7 +564,9 @@ fn read_voxels(
             .map_or(u64::MAX, |v| v[0]);
         let mut z = ZlibDecoder::new(data.take(limit));
         let what = format!("zlib-compressed voxel data{location}");
-        read_exact_bounded(path, &mut z, nbytes, &what)
+        let bytes = read_exact_bounded(path, &mut z, nbytes, &what)?;
+        check_to_end(path, &mut z, &what)?;
+        Ok(bytes)
     } else {
         read_exact_bounded(path, &mut data, nbytes, &format!("voxel data{location}"))
     }

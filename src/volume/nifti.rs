@@ -18,7 +18,7 @@ use flate2::bufread::MultiGzDecoder;
 use glam::{DMat3, DVec3};
 use nifti::{Endianness, NiftiHeader};
 
-use super::metaimage::{decode, read_exact_bounded, stream_error, unit_axes, Sample};
+use super::metaimage::{check_to_end, decode, read_exact_bounded, stream_error, unit_axes, Sample};
 use super::Volume;
 use crate::error::{Error, Result};
 
@@ -65,9 +65,12 @@ pub fn read(path: &Path) -> Result<Volume> {
         "voxel data"
     };
     let bytes = read_exact_bounded(path, &mut reader, layout.nbytes, data_what)?;
+    if is_gz {
+        check_to_end(path, &mut reader, "gzip data")?;
+    }
     drop(reader);
 
-    let (slope, inter) = scaling(&header);
+    let (slope, inter) = scaling(path, &header)?;
     let big_endian = header.endianness == Endianness::Big;
     let hu = decode(&bytes, layout.sample, big_endian, slope, inter);
     drop(bytes);
@@ -213,14 +216,27 @@ impl Layout {
     }
 }
 
-/// `(slope, inter)` to apply; slope 0 or non-finite means "not scaled" (nifti1.h).
-fn scaling(h: &NiftiHeader) -> (f64, f64) {
-    let slope = h.scl_slope as f64;
-    if slope == 0.0 || !slope.is_finite() {
-        return (1.0, 0.0);
+/// `(slope, inter)` to apply; slope 0 means "not scaled" (nifti1.h). A non-finite slope, or a
+/// non-finite intercept of a scaled image, is refused: either would make every voxel NaN or
+/// infinite, or silently unscaled.
+fn scaling(path: &Path, h: &NiftiHeader) -> Result<(f64, f64)> {
+    let (slope, inter) = (h.scl_slope as f64, h.scl_inter as f64);
+    if !slope.is_finite() {
+        return Err(Error::format(
+            path,
+            format!("scl_slope = {slope}: the voxel scaling must be finite"),
+        ));
     }
-    let inter = h.scl_inter as f64;
-    (slope, if inter.is_finite() { inter } else { 0.0 })
+    if slope == 0.0 {
+        return Ok((1.0, 0.0));
+    }
+    if !inter.is_finite() {
+        return Err(Error::format(
+            path,
+            format!("scl_inter = {inter}: the voxel scaling must be finite"),
+        ));
+    }
+    Ok((slope, inter))
 }
 
 /// Millimetres per unit of `xyzt_units`' spatial code (unknown is taken as mm).
@@ -235,19 +251,21 @@ fn unit_mm(h: &NiftiHeader) -> f64 {
 /// `(spacing mm, origin LPS mm, direction columns in LPS)` from the header.
 fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
     let unit = unit_mm(h);
-    let mut pixdim = [0.0f64; 3];
-    for (a, p) in pixdim.iter_mut().enumerate() {
-        let v = h.pixdim[a + 1] as f64;
-        if !v.is_finite() || v == 0.0 {
+    let pixdim: [f64; 3] = std::array::from_fn(|a| h.pixdim[a + 1] as f64 * unit);
+    // With an sform, its columns give the spacing (pixdim is checked against them when set);
+    // without one, pixdim is the spacing.
+    let pixdim_bad = |a: usize| !pixdim[a].is_finite() || pixdim[a] == 0.0;
+    if h.sform_code <= 0 {
+        if let Some(a) = (0..3).find(|&a| pixdim_bad(a)) {
             return Err(Error::format(
                 path,
                 format!(
-                    "pixdim[{}] = {v}: voxel spacing must be finite and non-zero",
-                    a + 1
+                    "pixdim[{}] = {}: voxel spacing must be finite and non-zero",
+                    a + 1,
+                    h.pixdim[a + 1]
                 ),
             ));
         }
-        *p = v * unit;
     }
     // RAS -> LPS: negate the x and y components (`+ 0.0` turns -0.0 into 0.0 for printing).
     let lps = |v: DVec3| DVec3::new(-v.x + 0.0, -v.y + 0.0, v.z + 0.0);
@@ -270,6 +288,16 @@ fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
         for a in 0..3 {
             spacing[a] = cols[a].length();
             let p = pixdim[a].abs();
+            if pixdim_bad(a) {
+                tracing::warn!(
+                    "{}: pixdim[{}] = {}; the sform's spacing {:.6} mm is used",
+                    path.display(),
+                    a + 1,
+                    h.pixdim[a + 1],
+                    spacing[a]
+                );
+                continue;
+            }
             if ((spacing[a] - p) / p).abs() > PIXDIM_TOLERANCE {
                 return Err(Error::format(
                     path,
