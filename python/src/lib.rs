@@ -18,16 +18,19 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use glam::{DMat3, DVec3};
 use numpy::ndarray::{Array2, Array3, ShapeBuilder};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyMemoryError, PyOSError, PyRuntimeError, PyTypeError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use lfdrr::cancel::Cancel;
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::{Detector, Frame, Pose};
 use lfdrr::gpu::GpuContext;
@@ -84,6 +87,77 @@ fn to_py(e: lfdrr::Error) -> PyErr {
 
 fn value_err(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
+}
+
+/// Runs `work` on a thread of its own while this one waits for it with the GIL released,
+/// checking for signals every 50 ms: Ctrl-C cancels `cancel` (the work stops at its next
+/// check) and raises `KeyboardInterrupt` once it has stopped. A panic is a `RuntimeError`.
+fn interruptible<T: Send>(
+    py: Python<'_>,
+    cancel: &Cancel,
+    work: impl FnOnce() -> lfdrr::Result<T> + Send,
+) -> PyResult<T> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let rx = std::sync::Mutex::new(rx);
+    let wait = |timeout: Option<Duration>| {
+        let rx = rx.lock().unwrap_or_else(|p| p.into_inner());
+        match timeout {
+            Some(t) => rx.recv_timeout(t).ok(),
+            None => rx.recv().ok(),
+        }
+    };
+    std::thread::scope(|s| {
+        s.spawn(move || {
+            let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+            let _ = tx.send(out);
+        });
+        loop {
+            if let Some(out) = py.detach(|| wait(Some(Duration::from_millis(50)))) {
+                return match out {
+                    Ok(r) => r.map_err(to_py),
+                    Err(_) => Err(PyRuntimeError::new_err(
+                        "lfdrr panicked (a bug): the call was abandoned",
+                    )),
+                };
+            }
+            if let Err(e) = py.check_signals() {
+                cancel.cancel();
+                py.detach(|| wait(None));
+                return Err(e);
+            }
+        }
+    })
+}
+
+/// Poses a long render submits at once: Ctrl-C is seen between two such submissions.
+const RENDER_CHUNK: usize = 16;
+
+/// Renders `poses` (`n_px` pixels each) `RENDER_CHUNK` at a time with `render`, on a thread of
+/// its own, into an output allocated first: `MemoryError` naming its size when it cannot be,
+/// `KeyboardInterrupt` within one chunk of Ctrl-C.
+fn render_chunked(
+    py: Python<'_>,
+    n_px: usize,
+    poses: &[Pose],
+    render: impl Fn(&[Pose]) -> lfdrr::Result<Vec<f32>> + Sync,
+) -> PyResult<Vec<f32>> {
+    let total = poses.len().checked_mul(n_px);
+    let mut out: Vec<f32> = Vec::new();
+    if total.is_none_or(|t| out.try_reserve_exact(t).is_err()) {
+        let bytes = poses.len() as u128 * n_px as u128 * 4;
+        return Err(PyMemoryError::new_err(format!(
+            "{} DRRs of {n_px} pixels need {bytes} bytes of float32, which cannot be allocated",
+            poses.len()
+        )));
+    }
+    let cancel = Cancel::new();
+    interruptible(py, &cancel, || {
+        for chunk in poses.chunks(RENDER_CHUNK) {
+            cancel.check("the render")?;
+            out.extend_from_slice(&render(chunk)?);
+        }
+        Ok(out)
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -697,30 +771,28 @@ fn render<'py>(
     } = request
         .for_volume(&vol.inner, &Limits::default())
         .map_err(to_py)?;
-    let images = py
-        .detach(|| -> lfdrr::Result<Vec<f32>> {
-            let fans: Vec<_> = poses.iter().map(|p| geo.ray_fan(p)).collect();
-            if method == "exact" {
-                let r = ExactRenderer::new(&vol.inner);
-                return Ok(fans.iter().flat_map(|f| r.render(f)).collect());
-            }
-            let ctx = gpu()?;
-            let march = raymarcher(ctx)?;
-            let gv = vol.uploaded(ctx)?;
-            let params: Vec<_> = fans
-                .iter()
-                .map(|f| FanParams::new(&gv.voxel_from_world, f))
-                .collect();
-            march.render(
-                &ctx.device,
-                &ctx.queue,
-                &gv,
-                &params,
-                [geo.detector.cols, geo.detector.rows],
-                step_vox,
-            )
-        })
-        .map_err(to_py)?;
+    let exact = (method == "exact").then(|| ExactRenderer::new(&vol.inner));
+    let images = render_chunked(py, geo.detector.len(), &poses, |chunk| {
+        let fans: Vec<_> = chunk.iter().map(|p| geo.ray_fan(p)).collect();
+        if let Some(r) = &exact {
+            return Ok(fans.iter().flat_map(|f| r.render(f)).collect());
+        }
+        let ctx = gpu()?;
+        let march = raymarcher(ctx)?;
+        let gv = vol.uploaded(ctx)?;
+        let params: Vec<_> = fans
+            .iter()
+            .map(|f| FanParams::new(&gv.voxel_from_world, f))
+            .collect();
+        march.render(
+            &ctx.device,
+            &ctx.queue,
+            &gv,
+            &params,
+            [geo.detector.cols, geo.detector.rows],
+            step_vox,
+        )
+    })?;
     images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
 }
 
@@ -817,16 +889,18 @@ impl LightField {
                 &Limits::default(),
             )
             .map_err(to_py)?;
-        let (images, seconds) = py
-            .detach(|| {
-                let ctx = gpu()?;
-                let t = Instant::now();
-                let (images, _) =
-                    self.session
-                        .render(&ctx.device, &ctx.queue, &geo, &poses, fallback)?;
-                Ok((images, t.elapsed().as_secs_f64()))
-            })
-            .map_err(to_py)?;
+        let seconds = AtomicU64::new(0f64.to_bits());
+        let images = render_chunked(py, geo.detector.len(), &poses, |chunk| {
+            let ctx = gpu()?;
+            let t = Instant::now();
+            let (images, _) =
+                self.session
+                    .render(&ctx.device, &ctx.queue, &geo, chunk, fallback)?;
+            let s = f64::from_bits(seconds.load(Ordering::Relaxed)) + t.elapsed().as_secs_f64();
+            seconds.store(s.to_bits(), Ordering::Relaxed);
+            Ok(images)
+        })?;
+        let seconds = f64::from_bits(seconds.into_inner());
         self.last_render_seconds
             .store(seconds.to_bits(), Ordering::Relaxed);
         images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
@@ -977,13 +1051,15 @@ fn bake(
         gantry_deg,
         isocenter_mm: iso.to_array(),
     };
+    let cancel = Cancel::new();
     let opts = BakeOptions {
         sample_type,
         overwrite,
         progress: bake_progress(progress),
+        cancel: cancel.clone(),
         ..BakeOptions::default()
     };
-    py.detach(|| -> lfdrr::Result<()> {
+    interruptible(py, &cancel, || -> lfdrr::Result<()> {
         let v = &vol.inner;
         let z_range = ct_z_range_beam(v, &frame.ct_from_beam());
         let bytes = sample_type.bytes() as u64;
@@ -1002,8 +1078,7 @@ fn bake(
         plan.layout
             .bake(&ctx.device, &ctx.queue, sampling, &ct, &out, &opts)?;
         Ok(())
-    })
-    .map_err(to_py)?;
+    })?;
     let ct_any = vol_obj.into_bound(py).into_any();
     LightField::open(py, out, Some(&ct_any), "auto")
 }

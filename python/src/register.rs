@@ -1,8 +1,6 @@
 //! `lfdrr.register`: the library's registration (`lfdrr register`) from Python, returning the
 //! dict of the CLI's `result.json`.
 
-use std::time::Duration;
-
 use pyo3::exceptions::{PyRuntimeError, PyTypeError};
 use pyo3::prelude::*;
 
@@ -13,7 +11,10 @@ use lfdrr::register::request::{FieldRef, NamedImage, RegisterRequest, Resources,
 use lfdrr::register::xray::Image;
 use lfdrr::request::{GeometrySpec, Limits};
 
-use super::{as_array, gpu, numbers_of, path_of, poses_of, shape_of, to_py, value_err, volume_arg};
+use super::{
+    as_array, gpu, interruptible, numbers_of, path_of, poses_of, shape_of, to_py, value_err,
+    volume_arg,
+};
 use super::{Geometry, LightField};
 
 /// A 2-D array as an image (`what` names it in errors).
@@ -41,46 +42,6 @@ fn xray_arg(obj: &Bound<'_, PyAny>, i: usize) -> PyResult<XrayInput> {
     }
     let what = format!("xrays[{i}]");
     Ok(XrayInput::of_image(what.clone(), image_of(obj, &what)?))
-}
-
-/// Runs `work` on a thread of its own while this one waits for it with the GIL released,
-/// checking for signals every 50 ms: Ctrl-C cancels `cancel` (the work stops at its next
-/// check) and raises `KeyboardInterrupt` once it has stopped. A panic is a `RuntimeError`.
-pub(crate) fn interruptible<T: Send>(
-    py: Python<'_>,
-    cancel: &Cancel,
-    work: impl FnOnce() -> lfdrr::Result<T> + Send,
-) -> PyResult<T> {
-    let (tx, rx) = std::sync::mpsc::channel();
-    let rx = std::sync::Mutex::new(rx);
-    let wait = |timeout: Option<Duration>| {
-        let rx = rx.lock().unwrap_or_else(|p| p.into_inner());
-        match timeout {
-            Some(t) => rx.recv_timeout(t).ok(),
-            None => rx.recv().ok(),
-        }
-    };
-    std::thread::scope(|s| {
-        s.spawn(move || {
-            let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
-            let _ = tx.send(out);
-        });
-        loop {
-            if let Some(out) = py.detach(|| wait(Some(Duration::from_millis(50)))) {
-                return match out {
-                    Ok(r) => r.map_err(to_py),
-                    Err(_) => Err(PyRuntimeError::new_err(
-                        "lfdrr panicked (a bug): the call was abandoned",
-                    )),
-                };
-            }
-            if let Err(e) = py.check_signals() {
-                cancel.cancel();
-                py.detach(|| wait(None));
-                return Err(e);
-            }
-        }
-    })
 }
 
 /// One item or a list of them.

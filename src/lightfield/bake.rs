@@ -360,6 +360,9 @@ pub struct BakeOptions {
     pub stop_after_blocks: Option<usize>,
     /// Told how the bake advances (a front end draws a progress bar from it).
     pub progress: Progress,
+    /// Checked before each block: a cancelled bake stops with [`Error::Cancelled`], its store
+    /// left resumable (every block written so far is kept).
+    pub cancel: crate::cancel::Cancel,
 }
 
 /// What a bake tells its [`Progress`] callback.
@@ -409,6 +412,7 @@ impl Default for BakeOptions {
             overwrite: false,
             stop_after_blocks: None,
             progress: Progress::default(),
+            cancel: crate::cancel::Cancel::default(),
         }
     }
 }
@@ -559,6 +563,13 @@ pub fn bake_blocks(
             progress.emit(BakeEvent::Finish { completed: false });
             report.seconds = t.elapsed().as_secs_f64();
             return Ok(report);
+        }
+        if let Err(e) = opts.cancel.check(&format!(
+            "the bake of {} (resumable: bake again to go on)",
+            path.display()
+        )) {
+            progress.emit(BakeEvent::Finish { completed: false });
+            return Err(e);
         }
         let block = &blocks[b];
         let values = bake_block(block)?;

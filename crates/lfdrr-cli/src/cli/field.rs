@@ -410,6 +410,7 @@ fn bake_layout(
         overwrite: a.overwrite,
         stop_after_blocks: None,
         progress: super::progress_bar(),
+        cancel: Default::default(),
     };
     let ct = BakeCt::new(vol, &gv, frame);
     let rep = layout.bake(&ctx.device, &ctx.queue, sampling, &ct, &a.out, &opts)?;
