@@ -17,8 +17,9 @@ if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
   fi
 fi
-# pydicom: DICOM files lfdrr did not write (tests/test_dicom.py).
-"$venv/bin/pip" install -q "maturin>=1.9.4,<2" "numpy>=1.21" "pytest>=7" "pydicom>=3"
+# pydicom: DICOM files lfdrr did not write (tests/test_dicom.py); schemathesis: requests generated
+# from docs/openapi.json against a live `lfdrr serve` (tests/test_openapi.py).
+"$venv/bin/pip" install -q "maturin>=1.9.4,<2" "numpy>=1.21" "pytest>=7" "pydicom>=3" "schemathesis>=4,<5"
 cargo build --bin lfdrr -q  # a no-op after `cargo test`
 (cd python && VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH" maturin develop -q)
 LFDRR_BIN="${LFDRR_BIN:-$root/target/debug/lfdrr}" "$venv/bin/python" -m pytest python/tests -q "$@"
