@@ -161,7 +161,13 @@ fn bake_render_and_store_round_trip() {
             .unwrap();
         let ag = compare(&lf, &truth);
         eprintln!("pose {pose}: 2PP vs ray-march {ag:?}");
-        assert!(ag.cc > 0.99, "{pose}: {ag:?}");
+        let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
+        let sum_error = (sum(&lf) / sum(&truth) - 1.0).abs();
+        // Bars near what it measures on lavapipe (CC 0.99973, rel L2 0.0087, sums within 0.1 %).
+        assert!(
+            ag.cc > 0.9995 && ag.rel_l2 < 0.012 && sum_error < 0.003,
+            "{pose}: {ag:?}, sum error {sum_error:.2e}"
+        );
     }
 }
 

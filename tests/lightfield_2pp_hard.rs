@@ -151,13 +151,22 @@ fn out_of_space_rays_are_reported_and_never_read() {
     assert!(img.iter().all(|v| (*v - 1.0).abs() < 1e-5));
 }
 
+/// The worst agreement of a field's renders with the ray-march over a few poses.
+#[derive(Debug)]
+struct Worst {
+    cc: f64,
+    rel_l2: f64,
+    /// Largest `|sum(light field) / sum(ray-march) - 1|`.
+    sum_error: f64,
+}
+
 /// Bakes `vol` with `config` and compares renders against the baking ray-march at a few poses.
 fn bake_and_compare(
     vol: &lfdrr::volume::Volume,
     space: &ProjectionSpace,
     config: Slab2ppConfig,
     name: &str,
-) -> f64 {
+) -> Worst {
     let ctx = gpu();
     let mut geo = BeamGeometry::reference(vol.center_mm());
     geo.detector = Detector::from_field(40, 40, space.field_mm, 1000.0, 1600.0).unwrap();
@@ -180,7 +189,11 @@ fn bake_and_compare(
     let gf = GpuField::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
     let r = FieldRenderer::new::<Slab2ppLayout>(&ctx.device).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
-    let mut worst = 1.0f64;
+    let mut worst = Worst {
+        cc: 1.0,
+        rel_l2: 0.0,
+        sum_error: 0.0,
+    };
     for pose in [
         Pose::IDENTITY,
         Pose::new([1.5, -2.0, 1.0], [5.0, 5.0, -5.0]),
@@ -218,9 +231,13 @@ fn bake_and_compare(
                 );
             }
         }
-        worst = worst.min(compare(&lf, &truth).cc);
+        let a = compare(&lf, &truth);
+        let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
+        worst.cc = worst.cc.min(a.cc);
+        worst.rel_l2 = worst.rel_l2.max(a.rel_l2);
+        worst.sum_error = worst.sum_error.max((sum(&lf) / sum(&truth) - 1.0).abs());
     }
-    eprintln!("{name}: worst CC vs ray-march {worst:.6}");
+    eprintln!("{name}: worst vs ray-march {worst:?}");
     worst
 }
 
@@ -235,7 +252,7 @@ fn ct_much_smaller_than_the_field() {
         tau_deg: 3.0,
         ..ProjectionSpace::REFERENCE
     };
-    let cc = bake_and_compare(
+    let w = bake_and_compare(
         &vol,
         &space,
         Slab2ppConfig {
@@ -246,7 +263,11 @@ fn ct_much_smaller_than_the_field() {
         },
         "small-ct",
     );
-    assert!(cc > 0.95, "{cc}");
+    // Bars near what it measures on lavapipe (CC 0.99993, rel L2 0.0119, sum 0.61 %).
+    assert!(
+        w.cc > 0.9995 && w.rel_l2 < 0.016 && w.sum_error < 0.008,
+        "{w:?}"
+    );
 }
 
 #[test]
@@ -282,13 +303,22 @@ fn planes_inside_and_outside_the_ct() {
         },
         "outside",
     );
+    // Bars near what they measure on lavapipe (inside: CC 0.99989, rel L2 0.0055, sum 0.07 %;
+    // outside: CC 0.99723, rel L2 0.0275, sum 0.14 %).
     assert!(
-        inside > 0.99 && outside > 0.98,
-        "inside {inside}, outside {outside}"
+        inside.cc > 0.9995 && inside.rel_l2 < 0.0075 && inside.sum_error < 0.002,
+        "inside {inside:?}"
+    );
+    assert!(
+        outside.cc > 0.996 && outside.rel_l2 < 0.035 && outside.sum_error < 0.003,
+        "outside {outside:?}"
     );
     // Straddling the CT approximates rays better than planes far in front of it (the planner's
     // eps1 says the same).
-    assert!(inside > outside, "inside {inside} <= outside {outside}");
+    assert!(
+        inside.rel_l2 < outside.rel_l2,
+        "inside {inside:?}, outside {outside:?}"
+    );
 }
 
 #[test]

@@ -274,9 +274,12 @@ fn a_known_pose_is_recovered_from_a_3mm_3deg_start_one_view_and_two() {
                 out.converged,
                 "{n_views} views {measure:?} did not converge"
             );
+            // Bars near what it measures: one view leaves depth loose (0.22 and 0.29 mm), two
+            // orthogonal views pin it (0.014 and 0.022 mm).
+            let bar = if n_views == 1 { 0.35 } else { 0.05 };
             assert!(
-                after < 0.3,
-                "{n_views} views {measure:?}: mTRE {after:.3} mm from {before:.2} mm"
+                after < bar,
+                "{n_views} views {measure:?}: mTRE {after:.3} mm from {before:.2} mm (bar {bar})"
             );
             assert_eq!(out.views.len(), n_views);
         }
