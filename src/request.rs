@@ -462,7 +462,17 @@ impl RenderRequest {
     /// Validated for a render of `vol`.
     pub fn for_volume(&self, vol: &Volume, limits: &Limits) -> Result<CheckedRender> {
         let poses = self.validate(limits)?;
-        self.checked(self.geometry.for_volume(vol)?, poses)
+        let geo = self.geometry.for_volume(vol)?;
+        for (i, p) in poses.iter().enumerate() {
+            crate::render::check_fan_clear_of_box(vol, &geo.ray_fan(p)).map_err(|e| match e {
+                Error::InvalidParameter { name, reason } => Error::InvalidParameter {
+                    name,
+                    reason: format!("pose {i} ({p}): {reason}"),
+                },
+                e => e,
+            })?;
+        }
+        self.checked(geo, poses)
     }
 
     fn checked(&self, geo: BeamGeometry, poses: Vec<Pose>) -> Result<CheckedRender> {

@@ -497,8 +497,10 @@ pub fn bake<L: Layout>(
             .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
-    // Refused before the store is created: a field the renderers could not bind, and a block
+    // Refused before the store is created: a CT that reaches the source (its lines would count
+    // tissue behind it), a field the renderers could not bind, and a block
     // (one row of windows) larger than one dispatch of the baker may write.
+    check_ct_before_source(vol, frame, layout.space())?;
     super::render::check_renderable(device, layout.total_samples(), opts.sample_type, L::KIND)?;
     if let Some((i, b)) = blocks
         .iter()
@@ -519,6 +521,24 @@ pub fn bake<L: Layout>(
     bake_blocks(path, &store_layout, &blocks, opts, scale, |block| {
         baker.bake_block(device, queue, gpu_volume, &job, block)
     })
+}
+
+/// Refuses a CT whose box reaches the source of `space` (at z_b = d_si in the beam frame of
+/// `frame`): its stored lines would count tissue behind the source.
+pub fn check_ct_before_source(vol: &Volume, frame: &Frame, space: &ProjectionSpace) -> Result<()> {
+    let [_, z1] = super::plan::ct_z_range_beam(vol, &frame.ct_from_beam());
+    if z1 < space.d_si_mm {
+        return Ok(());
+    }
+    Err(Error::param(
+        "geometry",
+        format!(
+            "the CT's box reaches z_b = {z1:.1} mm in the beam frame, at or behind the source \
+             (d_si {} mm): the light field's lines would count tissue behind the source; bake \
+             a space of a larger d_si, or move the isocenter",
+            space.d_si_mm
+        ),
+    ))
 }
 
 /// The block loop every bake shares: creates or resumes the store of `store_layout` at `path`,

@@ -261,6 +261,15 @@ impl RegisterRequest<'_> {
         self.init.validate()?;
         if method == Method::Lightfield {
             self.check_init(&views)?;
+        } else {
+            let ct = self
+                .ct
+                .expect("checked: the CT of a ray-march or exact registration");
+            let reference = views[0].geometry;
+            for v in &views {
+                let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
+                crate::render::check_fan_clear_of_box(ct, &v.geometry.ray_fan(&p))?;
+            }
         }
         Ok(CheckedRegistration {
             views,

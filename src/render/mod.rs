@@ -69,3 +69,59 @@ pub fn clip_to_box(origin: DVec3, dir: DVec3, dims: [usize; 3]) -> Option<(f64, 
     }
     (t1 > t0 && t0.is_finite() && t1.is_finite()).then_some((t0, t1))
 }
+
+/// Refuses a fan whose source or detector lies inside the CT's box, or has part of the box
+/// behind it: every renderer integrates the whole line through the box, so tissue behind the
+/// source or beyond the detector would be counted. Checked at the box's 8 corners along the
+/// beam axis: each must lie strictly between the source's plane and the detector's.
+pub fn check_fan_clear_of_box(vol: &Volume, fan: &RayFanCt) -> crate::Result<()> {
+    let mut n = fan.col_step_mm.cross(fan.row_step_mm).normalize();
+    let mut sid = (fan.pixel00_mm - fan.source_mm).dot(n);
+    if sid < 0.0 {
+        (n, sid) = (-n, -sid);
+    }
+    let [x, y, z] = vol.dims.map(|d| d as f64 - 0.5);
+    let mut nearest = (f64::INFINITY, DVec3::ZERO);
+    let mut farthest = (f64::NEG_INFINITY, DVec3::ZERO);
+    for c in 0..8 {
+        let v = DVec3::new(
+            if c & 1 == 0 { -0.5 } else { x },
+            if c & 2 == 0 { -0.5 } else { y },
+            if c & 4 == 0 { -0.5 } else { z },
+        );
+        let w = vol.world_from_voxel.transform_point3(v);
+        let d = (w - fan.source_mm).dot(n);
+        if d < nearest.0 {
+            nearest = (d, w);
+        }
+        if d > farthest.0 {
+            farthest = (d, w);
+        }
+    }
+    let at = |p: DVec3| format!("[{:.1}, {:.1}, {:.1}] mm", p.x, p.y, p.z);
+    if nearest.0 <= 0.0 {
+        return Err(crate::Error::param(
+            "geometry",
+            format!(
+                "the source lies inside the CT's box, or the box extends behind it (its corner \
+                 at {} is {:.1} mm behind the source): tissue behind the source would be \
+                 counted; increase the SAD or move the isocenter",
+                at(nearest.1),
+                -nearest.0
+            ),
+        ));
+    }
+    if farthest.0 >= sid {
+        return Err(crate::Error::param(
+            "geometry",
+            format!(
+                "the detector lies inside the CT's box, or the box extends beyond it (its \
+                 corner at {} is {:.1} mm past the detector): tissue beyond the detector would \
+                 be counted; increase the SID",
+                at(farthest.1),
+                farthest.0 - sid
+            ),
+        ));
+    }
+    Ok(())
+}
