@@ -250,6 +250,23 @@ impl Kernel {
         &self.label
     }
 
+    /// Bytes of the output and staging buffers this stage keeps for its next dispatch.
+    pub fn pooled_bytes(&self) -> u64 {
+        let pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
+        [&pool.out, &pool.staging]
+            .iter()
+            .filter_map(|b| b.as_ref().map(wgpu::Buffer::size))
+            .sum()
+    }
+
+    /// Drops the kept buffers (a later dispatch allocates what it needs): after a burst of large
+    /// work (a registration), so that its memory does not stay held.
+    pub fn release_buffers(&self) {
+        let mut pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
+        pool.out = None;
+        pool.staging = None;
+    }
+
     /// Runs one [`Dispatch`] and reads its output back. Checks the output and records against
     /// the storage limit and the workgroup counts against the device's before anything is
     /// submitted.

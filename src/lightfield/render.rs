@@ -142,6 +142,18 @@ pub fn render_slots() -> Vec<Slot> {
 }
 
 impl FieldRenderer {
+    /// Bytes of buffers kept for the next render.
+    pub fn pooled_bytes(&self) -> u64 {
+        self.kernel.pooled_bytes()
+    }
+
+    /// Drops them.
+    pub fn release_buffers(&self) {
+        self.kernel.release_buffers()
+    }
+}
+
+impl FieldRenderer {
     /// Builds the pipelines of layout `L` for every sample type.
     pub fn new<L: Layout>(device: &wgpu::Device) -> Result<Self> {
         Self::for_shader(device, L::RENDER_SHADER)

@@ -256,6 +256,26 @@ impl FieldSession {
         }
     }
 
+    /// Bytes of output and staging buffers its renderers keep for their next render (the GPU
+    /// renderer's, shared with the fields of its kind, and the fallback's ray-march).
+    pub fn pooled_bytes(&self) -> u64 {
+        let renderer = match &self.backend {
+            Backend::Gpu { renderer, .. } => renderer.pooled_bytes(),
+            Backend::Cpu(_) => 0,
+        };
+        renderer + self.fallback.as_ref().map_or(0, |(m, _)| m.pooled_bytes())
+    }
+
+    /// Drops those buffers: after a burst of large work (a registration).
+    pub fn release_buffers(&self) {
+        if let Backend::Gpu { renderer, .. } = &self.backend {
+            renderer.release_buffers();
+        }
+        if let Some((m, _)) = &self.fallback {
+            m.release_buffers();
+        }
+    }
+
     /// Whether a CT is loaded for the fallback.
     pub fn has_ct(&self) -> bool {
         self.fallback.is_some()

@@ -316,6 +316,16 @@ pub struct GpuSimilarity {
 }
 
 impl GpuSimilarity {
+    /// Bytes of buffers kept for the next reduction.
+    pub fn pooled_bytes(&self) -> u64 {
+        self.kernel.pooled_bytes()
+    }
+
+    /// Drops them.
+    pub fn release_buffers(&self) {
+        self.kernel.release_buffers()
+    }
+
     pub fn new(device: &wgpu::Device) -> Result<Self> {
         let wgsl = shaders::compose_with("similarity.wgsl", &[])?;
         Ok(GpuSimilarity {

@@ -726,7 +726,29 @@ impl MarchKernel {
     }
 }
 
+impl MarchKernel {
+    /// Bytes of buffers kept for the next dispatch ([`Kernel::pooled_bytes`]).
+    pub fn pooled_bytes(&self) -> u64 {
+        self.kernel.pooled_bytes()
+    }
+
+    /// Drops them ([`Kernel::release_buffers`]).
+    pub fn release_buffers(&self) {
+        self.kernel.release_buffers()
+    }
+}
+
 impl GpuRaymarcher {
+    /// Bytes of buffers kept for the next render.
+    pub fn pooled_bytes(&self) -> u64 {
+        self.inner.pooled_bytes()
+    }
+
+    /// Drops them.
+    pub fn release_buffers(&self) {
+        self.inner.release_buffers()
+    }
+
     /// Builds the pipeline. `Sampling::Hardware` needs `FLOAT32_FILTERABLE` for r32float volumes.
     pub fn new(device: &wgpu::Device, sampling: Sampling) -> Result<Self> {
         Ok(GpuRaymarcher {

@@ -62,6 +62,26 @@ impl TimedIo {
         }
     }
 
+    /// What a write returned, with the timers kept: progress restarts the idle clocks, a
+    /// pending write runs the write timer.
+    fn after_write(
+        &mut self,
+        r: Poll<io::Result<usize>>,
+        cx: &mut Context<'_>,
+    ) -> Poll<io::Result<usize>> {
+        match r {
+            Poll::Ready(r) => {
+                self.write_timer = None;
+                if r.as_ref().is_ok_and(|n| *n > 0) {
+                    self.wrote = true;
+                    self.read_timer = None;
+                }
+                Poll::Ready(r)
+            }
+            Poll::Pending => self.blocked_write(cx),
+        }
+    }
+
     /// A write (or flush) that is pending: `Err` past the write timeout.
     fn blocked_write<T>(&mut self, cx: &mut Context<'_>) -> Poll<io::Result<T>> {
         match expired(&mut self.write_timer, self.write_timeout, cx, "write") {
@@ -112,18 +132,8 @@ impl AsyncWrite for TimedIo {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
-        match Pin::new(&mut self.io).poll_write(cx, buf) {
-            Poll::Ready(r) => {
-                self.write_timer = None;
-                if r.as_ref().is_ok_and(|n| *n > 0) {
-                    self.wrote = true;
-                    // Progress: the idle clock starts again.
-                    self.read_timer = None;
-                }
-                Poll::Ready(r)
-            }
-            Poll::Pending => self.blocked_write(cx),
-        }
+        let r = Pin::new(&mut self.io).poll_write(cx, buf);
+        self.after_write(r, cx)
     }
 
     fn poll_write_vectored(
@@ -131,18 +141,8 @@ impl AsyncWrite for TimedIo {
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
-        match Pin::new(&mut self.io).poll_write_vectored(cx, bufs) {
-            Poll::Ready(r) => {
-                self.write_timer = None;
-                if r.as_ref().is_ok_and(|n| *n > 0) {
-                    self.wrote = true;
-                    // Progress: the idle clock starts again.
-                    self.read_timer = None;
-                }
-                Poll::Ready(r)
-            }
-            Poll::Pending => self.blocked_write(cx),
-        }
+        let r = Pin::new(&mut self.io).poll_write_vectored(cx, bufs);
+        self.after_write(r, cx)
     }
 
     fn is_write_vectored(&self) -> bool {

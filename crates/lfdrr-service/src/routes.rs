@@ -415,9 +415,19 @@ async fn metrics(State(st): State<ServiceState>) -> Response {
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        st.metrics.render(st.queue_capacity(), &st.health_report()),
+        st.metrics.render(st.queue_capacity(), &st.health_report()) + &pooled_gauge(&st),
     )
         .into_response()
+}
+
+/// `lfdrr_pooled_bytes`: output and staging buffers the fields' renderers keep for their next
+/// render (a render's stay for reuse; a registration's are released when it ends).
+fn pooled_gauge(st: &ServiceState) -> String {
+    let bytes: u64 = st.fields.values().map(|(_, _, s)| s.pooled_bytes()).sum();
+    format!(
+        "# HELP lfdrr_pooled_bytes Output and staging buffers the renderers keep for their next \
+         render.\n# TYPE lfdrr_pooled_bytes gauge\nlfdrr_pooled_bytes {bytes}\n"
+    )
 }
 
 /// `GET /openapi.json`.

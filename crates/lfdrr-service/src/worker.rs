@@ -289,6 +289,13 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
             }
             metrics.worker_busy.store(1, Ordering::SeqCst);
             let res = register_once(&parts, metrics, &mut similarity, &r);
+            // Its full-resolution buffers are not kept for the renders that follow.
+            for s in r.fields.iter().filter_map(|&i| parts.sessions.get(i)) {
+                s.release_buffers();
+            }
+            if let Some(s) = &similarity {
+                s.release_buffers();
+            }
             metrics.worker_busy.store(0, Ordering::SeqCst);
             if res
                 .as_ref()

@@ -415,16 +415,9 @@ fn a_batch_past_its_deadline_is_abandoned_between_submissions() {
     let r = post(&a, &srv.url("/v1/drr/batch"), &body);
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
     println!("the batch answered 503 after {:?}", t.elapsed());
-    // The worker stops the batch at its next submission and is free: the test waits for that
-    // rather than timing a render behind it (on a loaded machine that may take a while).
-    let free = Instant::now();
-    let busy = || srv.state.metrics.worker_busy.load(Ordering::SeqCst) != 0;
-    while srv.state.metrics.abandoned() < 1 || busy() {
-        let late = free.elapsed() > Duration::from_secs(10);
-        assert!(!late, "the worker still renders the batch for nobody");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    println!("the worker was free {:?} after the 503", free.elapsed());
+    // The worker stops it at its next submission or evaluation, and is free.
+    let free = wait_until_abandoned(&srv, "the batch");
+    println!("the worker was free {free:?} after the 503");
     let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
     let rendered = metric(&m, "lfdrr_gpu_poses_total");
     println!("{rendered} of the batch's {n} poses rendered");

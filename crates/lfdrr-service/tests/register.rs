@@ -213,16 +213,9 @@ fn a_registration_past_its_deadline_is_cancelled_and_frees_the_worker() {
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
     assert!(r.error().contains("request timeout"), "{}", r.error());
     println!("register answered 503 after {:?}", t.elapsed());
-    // The registration stops within one evaluation and the worker is free: waited for, not
-    // timed (a render behind it on a loaded machine may take a while itself).
-    let free = Instant::now();
-    let busy = || srv.state.metrics.worker_busy.load(Ordering::SeqCst) != 0;
-    while srv.state.metrics.abandoned() < 1 || busy() {
-        let late = free.elapsed() > Duration::from_secs(10);
-        assert!(!late, "the registration goes on for nobody");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    println!("the worker was free {:?} after the 503", free.elapsed());
+    // The worker stops it at its next submission or evaluation, and is free.
+    let free = wait_until_abandoned(&srv, "the registration");
+    println!("the worker was free {free:?} after the 503");
     let d = post(
         &a,
         &srv.url("/v1/drr"),
@@ -256,4 +249,34 @@ fn a_registration_longer_than_the_read_timeout_is_answered_with_its_budget_spent
         t.elapsed() > Duration::from_millis(500),
         "longer than the read timeout"
     );
+}
+
+#[test]
+fn a_registration_leaves_no_buffers_held_but_a_render_keeps_its_own() {
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let a = agent();
+    let pooled = || {
+        let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
+        metric(&m, "lfdrr_pooled_bytes")
+    };
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[2,1],"max_drrs":60}}"#,
+        xray_256_b64()
+    );
+    let r = post(&a, &srv.url("/v1/register"), &body);
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(
+        pooled(),
+        0.0,
+        "the registration's 256² buffers are released"
+    );
+    let d = post(
+        &a,
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    assert_eq!(d.status, 200);
+    // A render's output and staging buffers (64² float32) stay for the next render.
+    assert_eq!(pooled(), 2.0 * 64.0 * 64.0 * 4.0);
 }

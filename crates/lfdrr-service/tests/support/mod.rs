@@ -390,3 +390,19 @@ pub fn stuck_request(srv: &Server) -> std::net::TcpStream {
     s.flush().unwrap();
     s
 }
+
+/// Waits (at most 10 s) until the worker has abandoned a job and is idle: a job whose request
+/// went away is stopped within one submission or evaluation. Waited for, not timed: a render
+/// behind it on a loaded machine may take a while itself.
+pub fn wait_until_abandoned(srv: &Server, what: &str) -> Duration {
+    let free = Instant::now();
+    let busy = || srv.state.metrics.worker_busy.load(Ordering::SeqCst) != 0;
+    while srv.state.metrics.abandoned() < 1 || busy() {
+        assert!(
+            free.elapsed() < Duration::from_secs(10),
+            "the worker still works on {what} for nobody"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    free.elapsed()
+}
