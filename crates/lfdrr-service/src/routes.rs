@@ -435,8 +435,8 @@ async fn openapi() -> Response {
     ([(header::CONTENT_TYPE, "application/json")], OPENAPI_JSON).into_response()
 }
 
-/// Cancels its token when dropped: a handler future dropped before it ends (its client gone,
-/// or the request timeout) stops the registration it handed to the worker.
+/// Cancels its token when dropped: a handler future dropped before it ends (past the request
+/// timeout, or its connection seen closed) stops the registration it handed to the worker.
 struct CancelOnDrop(Cancel);
 
 impl Drop for CancelOnDrop {

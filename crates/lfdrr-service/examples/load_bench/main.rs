@@ -11,7 +11,11 @@
 //! ```
 //!
 //! Bounded: each scenario stops after `--requests` requests (`--batch-requests` for batches)
-//! or `--seconds`, whichever comes first.
+//! or `--seconds`, whichever comes first. Then the hostile mix ([`hostile`]) for
+//! `--hostile-seconds`: 4 normal clients beside slow readers, maximal register bodies and
+//! abandoned over-long registrations.
+
+mod hostile;
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -50,6 +54,16 @@ struct Args {
     /// Concurrent clients, comma-separated.
     #[arg(long, default_value = "1,4,16")]
     clients: String,
+    /// Seconds of the hostile mix (0: none).
+    #[arg(long, default_value_t = 30.0)]
+    hostile_seconds: f64,
+    /// In-process server: its write timeout, seconds (a slow reader is cut after it).
+    #[arg(long, default_value_t = 10.0)]
+    write_timeout: f64,
+    /// In-process server: its request timeout, seconds (an abandoned registration stops by it
+    /// at the latest).
+    #[arg(long, default_value_t = 10.0)]
+    request_timeout: f64,
     /// Markdown output.
     #[arg(long, default_value = "docs/service-bench.md")]
     out: std::path::PathBuf,
@@ -135,7 +149,7 @@ impl Drop for InProcess {
     }
 }
 
-fn start_in_process(path: &std::path::Path) -> Result<(String, InProcess)> {
+fn start_in_process(path: &std::path::Path, a: &Args) -> Result<(String, InProcess)> {
     let ctx = lfdrr::gpu::GpuContext::new_headless()?;
     let name = lfdrr_service::name_from_path(path);
     let f = lfdrr_service::load_field(&ctx.device, &ctx.queue, &name, path, None)?;
@@ -144,7 +158,11 @@ fn start_in_process(path: &std::path::Path) -> Result<(String, InProcess)> {
         ctx.queue.clone(),
         ctx.adapter_line(),
         vec![f],
-        lfdrr_service::ServiceConfig::default(),
+        lfdrr_service::ServiceConfig {
+            write_timeout: Duration::from_secs_f64(a.write_timeout),
+            request_timeout: Duration::from_secs_f64(a.request_timeout),
+            ..lfdrr_service::ServiceConfig::default()
+        },
     )?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
@@ -178,7 +196,7 @@ fn main() -> Result<()> {
     let (url, _server) = match (&a.url, &a.field) {
         (Some(u), None) => (u.trim_end_matches('/').to_string(), None),
         (None, Some(f)) => {
-            let (u, s) = start_in_process(f)?;
+            let (u, s) = start_in_process(f, &a)?;
             (u, Some(s))
         }
         _ => anyhow::bail!("give --url (a running service) or --field (serve it in-process)"),
@@ -348,6 +366,25 @@ fn main() -> Result<()> {
         }
     }
 
+    let mix = (a.hostile_seconds > 0.0)
+        .then(|| -> Result<hostile::Hostile> {
+            let xray_body = serde_json::json!({"field": name, "pose": [0.5, 0.0, 0.0, 1.0, 0.0, 0.0], "format": "f32",
+                "detector": {"pixels": [512, 512], "field_mm": [200.0, 200.0]}});
+            let (st, xray) = post(&ag, &format!("{url}/v1/drr"), &xray_body.to_string())?;
+            anyhow::ensure!(st == 200, "the X-ray of the hostile mix: {st}");
+            eprintln!("hostile mix for {} s", a.hostile_seconds);
+            hostile::run(&hostile::Mix {
+                url: &url,
+                field: &name,
+                seconds: a.hostile_seconds,
+                normal_clients: 4,
+                single_body: &single_body,
+                reference: &reference,
+                xray: &xray,
+            })
+        })
+        .transpose()?;
+
     let mut md = String::new();
     md.push_str("# DRR service load benchmark\n\n");
     md.push_str(&format!(
@@ -401,6 +438,9 @@ fn main() -> Result<()> {
          \"Requests per GPU submission\" is how many requests the worker merged into one render \
          (from `/metrics`).\n",
     );
+    if let Some(h) = &mix {
+        md.push_str(&hostile_section(h, &rows, &a));
+    }
     if health["adapter"]
         .as_str()
         .is_some_and(|s| s.contains("Cpu"))
@@ -415,7 +455,69 @@ fn main() -> Result<()> {
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     println!("{md}");
     eprintln!("wrote {}", a.out.display());
-    let wrong: usize = rows.iter().map(|r| r.wrong).sum();
+    let wrong: usize =
+        rows.iter().map(|r| r.wrong).sum::<usize>() + mix.as_ref().map_or(0, |h| h.normal_wrong);
     anyhow::ensure!(wrong == 0, "{wrong} wrong answers");
     Ok(())
+}
+
+/// The hostile mix's table: the normal traffic beside the same clients alone (the `single` row
+/// of 4 clients of this run), and what each hostile client got.
+fn hostile_section(h: &hostile::Hostile, rows: &[Row], a: &Args) -> String {
+    let alone = rows.iter().find(|r| r.mode == "single" && r.clients == 4);
+    let count = |c: u16| h.big_bodies.iter().filter(|&&s| s == c).count();
+    let mut md = format!(
+        "\n## Hostile mix\n\n{:.0} s of 4 normal `/v1/drr` clients (the poses above, every answer \
+         checked bit for bit) beside 4 slow readers of a batch of 8 512² DRRs (one byte a second), \
+         4 clients sending 60 MiB `/v1/register` bodies (a valid 512² view padded with JSON \
+         whitespace, `max_drrs` 30) with `Expect: 100-continue`, and 2 clients sending \
+         registrations that would run for minutes (full resolution, tolerance 1e-12, 5000 \
+         iterations) and giving up after 3 s. In-process server: `--write-timeout {}`, \
+         `--request-timeout {}`, the other limits at their defaults.\n\n\
+         | normal traffic | answered | req/s | p50 ms | p99 ms | 503 | wrong |\n|---|---:|---:|---:|---:|---:|---:|\n",
+        h.seconds, a.write_timeout, a.request_timeout
+    );
+    if let Some(r) = alone {
+        md += &format!(
+            "| alone (the row above) | {} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            r.requests,
+            r.requests as f64 / r.wall_s,
+            r.p50_ms,
+            r.p99_ms,
+            r.refused,
+            r.wrong
+        );
+    }
+    md += &format!(
+        "| beside the hostile clients | {} | {:.1} | {:.1} | {:.1} | {} | {} |\n\n",
+        h.normal_ms.len(),
+        h.normal_ms.len() as f64 / h.seconds,
+        percentile(&h.normal_ms, 0.5),
+        percentile(&h.normal_ms, 0.99),
+        h.normal_refused,
+        h.normal_wrong
+    );
+    md += &format!(
+        "- slow readers: {} of {} cut off by the service before their answer's end\n\
+         - 60 MiB register bodies: {} sent, {} answered 200, {} 503 (busy, body unread), {} 413, \
+         {} other or no answer\n\
+         - over-long registrations abandoned by their clients: {}\n\
+         - peak resident memory of the bench process (server and clients) over its start: {} MiB\n\n\
+         One GPU worker serves renders and registrations in turn, so the normal traffic waits \
+         behind every registration it runs. A registration whose client gave up runs on until \
+         its request passes `--request-timeout` (or spends its DRR budget): over HTTP/1.1 the \
+         service notices a closed connection only when it writes the answer. The memory stays \
+         within the in-flight bounds, the slow readers are cut at the write timeout, and no \
+         answer is wrong.\n",
+        h.slow_cut,
+        h.slow_readers,
+        h.big_bodies.len(),
+        count(200),
+        count(503),
+        count(413),
+        h.big_bodies.len() - count(200) - count(503) - count(413),
+        h.long_registrations,
+        h.peak_rss_growth >> 20
+    );
+    md
 }
