@@ -14,6 +14,8 @@ use crate::{Error, Result};
 pub struct Cancel {
     flag: Option<Arc<AtomicBool>>,
     deadline: Option<Instant>,
+    /// Other tokens' flags this one also stops on (set by them, never by this one), with why.
+    also: Vec<(Arc<AtomicBool>, &'static str)>,
 }
 
 impl Cancel {
@@ -22,6 +24,7 @@ impl Cancel {
         Cancel {
             flag: Some(Arc::new(AtomicBool::new(false))),
             deadline: None,
+            also: Vec::new(),
         }
     }
 
@@ -31,6 +34,15 @@ impl Cancel {
             deadline: Some(deadline),
             ..self
         }
+    }
+
+    /// This token, also stopping when `other` is cancelled (`why` says so in the error);
+    /// cancelling this one leaves `other` as it is.
+    pub fn also_on(mut self, other: &Cancel, why: &'static str) -> Self {
+        if let Some(f) = &other.flag {
+            self.also.push((f.clone(), why));
+        }
+        self
     }
 
     /// Asks the work holding this token (or a clone) to stop at its next check.
@@ -46,6 +58,7 @@ impl Cancel {
             .as_ref()
             .is_some_and(|f| f.load(Ordering::Relaxed))
             || self.deadline.is_some_and(|d| Instant::now() >= d)
+            || self.also.iter().any(|(f, _)| f.load(Ordering::Relaxed))
     }
 
     /// [`Error::Cancelled`] (naming `what` was stopped and why) when the work should stop.
@@ -59,6 +72,9 @@ impl Cancel {
         }
         if self.deadline.is_some_and(|d| Instant::now() >= d) {
             return Err(Error::Cancelled(format!("{what}: its deadline passed")));
+        }
+        if let Some((_, why)) = self.also.iter().find(|(f, _)| f.load(Ordering::Relaxed)) {
+            return Err(Error::Cancelled(format!("{what}: {why}")));
         }
         Ok(())
     }
@@ -86,5 +102,16 @@ mod tests {
             .contains("deadline"));
         let future = Cancel::new().with_deadline(Instant::now() + Duration::from_secs(3600));
         assert!(future.check("x").is_ok());
+        // A token that also stops on another's flag; cancelling it leaves the other alone.
+        let conn = Cancel::new();
+        let req = Cancel::new().also_on(&conn, "its client closed the connection");
+        req.cancel();
+        assert!(req.is_cancelled() && !conn.is_cancelled());
+        let req = Cancel::new().also_on(&conn, "its client closed the connection");
+        conn.cancel();
+        assert_eq!(
+            req.check("the registration").unwrap_err().to_string(),
+            "cancelled: the registration: its client closed the connection"
+        );
     }
 }

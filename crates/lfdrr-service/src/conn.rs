@@ -6,6 +6,12 @@
 //! The read timer runs only while the connection waits for a request: from its opening, and
 //! from each flushed response until the next byte arrives; never while a request is being
 //! handled, however long that takes (the request timeout bounds that).
+//!
+//! HTTP/1.1 reads nothing while a request is handled, so a client that closes its connection
+//! then would go unnoticed until the answer is written. Each connection has a watcher on a
+//! duplicate of its socket that peeks (reads nothing away) for the client's end of stream and
+//! cancels the connection's [`Peer::closed`] token: a registration checks it between
+//! evaluations.
 
 use std::future::Future;
 use std::io;
@@ -21,6 +27,8 @@ use tokio::time::Sleep;
 /// A TCP stream with the idle timeouts above.
 pub struct TimedIo {
     io: TcpStream,
+    /// Dropped with the connection: ends its watcher.
+    _watched: Option<tokio::sync::oneshot::Sender<()>>,
     read_timeout: Duration,
     write_timeout: Duration,
     /// Whether the connection is waiting for a request (the read timer applies).
@@ -53,6 +61,7 @@ impl TimedIo {
     pub fn new(io: TcpStream, read_timeout: Duration, write_timeout: Duration) -> Self {
         TimedIo {
             io,
+            _watched: None,
             read_timeout,
             write_timeout,
             waiting: true,
@@ -175,6 +184,69 @@ impl AsyncWrite for TimedIo {
     }
 }
 
+/// Who is at the other end of a connection: its address, and a token cancelled once the client
+/// has closed its side (axum's connect info: handlers read it as `ConnectInfo<Peer>`).
+#[derive(Clone, Debug)]
+pub struct Peer {
+    pub addr: SocketAddr,
+    pub closed: lfdrr::cancel::Cancel,
+}
+
+impl axum::extract::connect_info::Connected<axum::serve::IncomingStream<'_, TimedListener>>
+    for Peer
+{
+    fn connect_info(stream: axum::serve::IncomingStream<'_, TimedListener>) -> Self {
+        stream.remote_addr().clone()
+    }
+}
+
+/// Cancels `closed` when the client ends its side of the stream `watch` duplicates (a peek
+/// that reads 0 bytes, or an error); returns when `done` fires (the connection is gone).
+async fn watch_close(
+    watch: TcpStream,
+    closed: lfdrr::cancel::Cancel,
+    mut done: tokio::sync::oneshot::Receiver<()>,
+) {
+    let mut byte = [0u8; 1];
+    loop {
+        tokio::select! {
+            _ = &mut done => return,
+            r = watch.peek(&mut byte) => match r {
+                Ok(0) | Err(_) => {
+                    closed.cancel();
+                    return;
+                }
+                // Bytes the connection has not read yet: look again a little later.
+                Ok(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+            },
+        }
+    }
+}
+
+/// A watcher of `io`'s client end on a duplicate of its socket, and the signal that stops it
+/// (none where the socket cannot be duplicated: the connection then works without one).
+fn watch(
+    io: &TcpStream,
+    closed: &lfdrr::cancel::Cancel,
+) -> Option<tokio::sync::oneshot::Sender<()>> {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsFd;
+        let fd = io.as_fd().try_clone_to_owned().ok()?;
+        let dup = std::net::TcpStream::from(fd);
+        dup.set_nonblocking(true).ok()?;
+        let dup = TcpStream::from_std(dup).ok()?;
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        tokio::spawn(watch_close(dup, closed.clone(), rx));
+        Some(tx)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (io, closed);
+        None
+    }
+}
+
 /// A listener whose connections are [`TimedIo`]s.
 pub struct TimedListener {
     pub inner: TcpListener,
@@ -184,17 +256,21 @@ pub struct TimedListener {
 
 impl axum::serve::Listener for TimedListener {
     type Io = TimedIo;
-    type Addr = SocketAddr;
+    type Addr = Peer;
 
     async fn accept(&mut self) -> (Self::Io, Self::Addr) {
         let (io, addr) = axum::serve::Listener::accept(&mut self.inner).await;
-        (
-            TimedIo::new(io, self.read_timeout, self.write_timeout),
-            addr,
-        )
+        let closed = lfdrr::cancel::Cancel::new();
+        let watcher = watch(&io, &closed);
+        let mut timed = TimedIo::new(io, self.read_timeout, self.write_timeout);
+        timed._watched = watcher;
+        (timed, Peer { addr, closed })
     }
 
     fn local_addr(&self) -> io::Result<Self::Addr> {
-        self.inner.local_addr()
+        Ok(Peer {
+            addr: self.inner.local_addr()?,
+            closed: lfdrr::cancel::Cancel::default(),
+        })
     }
 }

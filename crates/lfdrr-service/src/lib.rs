@@ -373,6 +373,7 @@ pub async fn serve(
         read_timeout: state.config.read_timeout,
         write_timeout: state.config.write_timeout,
     };
+    let app = app.into_make_service_with_connect_info::<conn::Peer>();
     let server = axum::serve(listener, app)
         .with_graceful_shutdown(async move {
             shutdown.await;

@@ -450,11 +450,15 @@ impl Drop for CancelOnDrop {
 /// within one evaluation once its request is dropped or past the request timeout.
 async fn register(
     State(st): State<ServiceState>,
+    peer: Option<axum::Extension<axum::extract::ConnectInfo<super::conn::Peer>>>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
     let body = body_within(st.config.limits.max_register_body_bytes, body)?;
     let req: RegisterRequest = parse_body(&body)?;
-    let cancel = Cancel::new().with_deadline(Instant::now() + st.config.request_timeout);
+    let mut cancel = Cancel::new().with_deadline(Instant::now() + st.config.request_timeout);
+    if let Some(axum::Extension(axum::extract::ConnectInfo(p))) = &peer {
+        cancel = cancel.also_on(&p.closed, "its client closed the connection");
+    }
     let field_of = |name: &str| {
         let (i, session, _) = lookup(&st, name)?;
         let meta = &session.meta;

@@ -280,3 +280,39 @@ fn a_registration_leaves_no_buffers_held_but_a_render_keeps_its_own() {
     // A render's output and staging buffers (64² float32) stay for the next render.
     assert_eq!(pooled(), 2.0 * 64.0 * 64.0 * 4.0);
 }
+
+#[test]
+fn a_registration_whose_client_closes_its_connection_stops() {
+    use std::io::Write;
+    let ctx = gpu();
+    // A request timeout far away: only the client's leaving can stop it.
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]}}"#,
+        xray_256_b64()
+    );
+    let addr = srv.base.trim_start_matches("http://");
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "POST /v1/register HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    // Until the worker runs it, then the client goes.
+    let t = Instant::now();
+    while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
+        assert!(t.elapsed() < Duration::from_secs(30), "never started");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(s);
+    let free = wait_until_abandoned(&srv, "the registration of a client that left");
+    println!("the worker was free {free:?} after the client left");
+    let d = post(
+        &agent(),
+        &srv.url("/v1/drr"),
+        &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
+    );
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+}

@@ -504,11 +504,10 @@ fn hostile_section(h: &hostile::Hostile, rows: &[Row], a: &Args) -> String {
          - over-long registrations abandoned by their clients: {}\n\
          - peak resident memory of the bench process (server and clients) over its start: {} MiB\n\n\
          One GPU worker serves renders and registrations in turn, so the normal traffic waits \
-         behind every registration it runs. A registration whose client gave up runs on until \
-         its request passes `--request-timeout` (or spends its DRR budget): over HTTP/1.1 the \
-         service notices a closed connection only when it writes the answer. The memory stays \
-         within the in-flight bounds, the slow readers are cut at the write timeout, and no \
-         answer is wrong.\n",
+         behind every registration it runs (the 60 MiB bodies are valid registrations); an \
+         abandoned one stops within an evaluation of its client's leaving. The stated memory \
+         bound is 3 x `--max-in-flight-body` (768 MiB at the default) above the memory at rest, \
+         plus the answers in flight.\n",
         h.slow_cut,
         h.slow_readers,
         h.big_bodies.len(),
