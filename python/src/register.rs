@@ -7,13 +7,15 @@ use pyo3::prelude::*;
 use lfdrr::cancel::Cancel;
 use lfdrr::geometry::Pose;
 use lfdrr::lightfield::session::FieldSession;
-use lfdrr::register::request::{FieldRef, NamedImage, RegisterRequest, Resources, XrayInput};
+use lfdrr::register::request::{
+    FieldRef, Method, NamedImage, RegisterRequest, Resources, XrayInput,
+};
 use lfdrr::register::xray::Image;
 use lfdrr::request::{GeometrySpec, Limits};
 
 use super::{
-    as_array, gpu, interruptible, numbers_of, path_of, poses_of, shape_of, to_py, value_err,
-    volume_arg,
+    as_array, gpu, interruptible, numbers_of, path_of, poses_of, raymarcher, shape_of, to_py,
+    value_err, volume_arg,
 };
 use super::{Geometry, LightField};
 
@@ -174,11 +176,19 @@ pub fn register<'py>(
     let checked = req.check(&Limits::default()).map_err(to_py)?;
     let result = interruptible(py, &cancel, || {
         let ctx = checked.needs_gpu().then(gpu).transpose()?;
+        // The process's ray-march pipeline and the Volume's upload, kept across calls.
+        let kept = match (ctx, &ct) {
+            (Some(c), Some(v)) if checked.method == Method::Raymarch => {
+                Some((raymarcher(c)?, v.get().uploaded(c)?))
+            }
+            _ => None,
+        };
         let on = Resources {
             gpu: ctx.map(|c| (&c.device, &c.queue)),
             similarity: None,
             sessions: &sessions,
             ct: ct_ref,
+            raymarch: kept.as_ref().map(|(m, v)| (*m, v.as_ref())),
         };
         checked.run(on, &mut |_| {})
     })?;

@@ -197,6 +197,9 @@ pub struct Resources<'a> {
     pub similarity: Option<&'a GpuSimilarity>,
     pub sessions: &'a [&'a FieldSession],
     pub ct: Option<&'a Volume>,
+    /// The CT already on the device with a ray-march pipeline, as a caller that keeps them has
+    /// them (the ray-march method uploads the CT for the run otherwise).
+    pub raymarch: Option<(&'a GpuRaymarcher, &'a GpuVolume)>,
 }
 
 /// `result.json` of a registration (the Python dict, the service's answer): the outcome with
@@ -469,8 +472,9 @@ impl CheckedRegistration {
         let adapter = on
             .gpu
             .map(|(d, _)| crate::gpu::context::adapter_line(&d.adapter_info()));
-        let march = self.raymarch_upload(&on)?;
-        let projectors = self.projectors(&on, march.as_ref())?;
+        let owned = self.raymarch_upload(&on)?;
+        let march = on.raymarch.or(owned.as_ref().map(|(m, v)| (m, v)));
+        let projectors = self.projectors(&on, march)?;
         let views = self.views_on(&projectors)?;
         let built = match (on.gpu, on.similarity) {
             (Some((device, _)), None) => Some(GpuSimilarity::new(device)?),
@@ -507,8 +511,9 @@ impl CheckedRegistration {
     /// A checkerboard of each view's DRR at `pose` (the first view's frame) and its X-ray,
     /// the views side by side ([`super::overlay`]).
     pub fn overlay(&self, on: Resources<'_>, pose: &Pose) -> Result<Image> {
-        let march = self.raymarch_upload(&on)?;
-        let projectors = self.projectors(&on, march.as_ref())?;
+        let owned = self.raymarch_upload(&on)?;
+        let march = on.raymarch.or(owned.as_ref().map(|(m, v)| (m, v)));
+        let projectors = self.projectors(&on, march)?;
         let mut tiles = Vec::new();
         for v in self.views_on(&projectors)? {
             let p = super::pose_in_view(pose, &v.view_from_reference);
@@ -524,9 +529,9 @@ impl CheckedRegistration {
         Ok(super::overlay::side_by_side(&tiles))
     }
 
-    /// The CT on the device for the ray-march method.
+    /// The CT on the device for the ray-march method, when the caller has none there.
     fn raymarch_upload(&self, on: &Resources<'_>) -> Result<Option<(GpuRaymarcher, GpuVolume)>> {
-        if self.method != Method::Raymarch {
+        if self.method != Method::Raymarch || on.raymarch.is_some() {
             return Ok(None);
         }
         let ((device, queue), ct) = on
@@ -545,7 +550,7 @@ impl CheckedRegistration {
     fn projectors<'a>(
         &self,
         on: &Resources<'a>,
-        march: Option<&'a (GpuRaymarcher, GpuVolume)>,
+        march: Option<(&'a GpuRaymarcher, &'a GpuVolume)>,
     ) -> Result<Vec<Box<dyn Projector + 'a>>> {
         let n = self.views.len();
         let mut out: Vec<Box<dyn Projector + 'a>> = Vec::with_capacity(n);

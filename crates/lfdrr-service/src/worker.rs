@@ -540,6 +540,7 @@ fn register_once(
             similarity: Some(sim),
             sessions: &sessions,
             ct: None,
+            raymarch: None,
         };
         r.checked.run(on, &mut |_| {})
     }));

@@ -253,6 +253,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         similarity: None,
         sessions: &session_refs,
         ct: ct.as_ref(),
+        raymarch: None,
     };
     let measure = checked.options.measure;
     let n_levels = checked.options.levels.len();
