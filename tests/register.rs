@@ -235,6 +235,7 @@ fn a_known_pose_is_recovered_from_a_3mm_3deg_start_one_view_and_two() {
         device: dev,
         queue: q,
         similarity: &sim,
+        between: None,
     };
     let points = mtre_points(100.0);
     let mut rng = SplitMix(7);

@@ -116,6 +116,10 @@ pub struct Gpu<'a> {
     pub device: &'a wgpu::Device,
     pub queue: &'a wgpu::Queue,
     pub similarity: &'a GpuSimilarity,
+    /// Called before each evaluation, when the registration has nothing in flight on the
+    /// device: a caller that shares the device serves its other work there (the service
+    /// renders the requests queued behind the registration).
+    pub between: Option<&'a dyn Fn()>,
 }
 
 /// Registration settings.
@@ -423,6 +427,9 @@ impl<'v, 'a> Level<'v, 'a> {
 
     /// Per pose (already served), the similarity of each view.
     fn score(&mut self, poses: &[Pose]) -> Result<Vec<Vec<f64>>> {
+        if let Some(between) = self.gpu.and_then(|g| g.between) {
+            between();
+        }
         self.cancel.check("the registration")?;
         let wanted = (poses.len() * self.views.len()) as u64;
         if let Some(left) = self.budget {

@@ -200,6 +200,8 @@ pub struct Resources<'a> {
     /// The CT already on the device with a ray-march pipeline, as a caller that keeps them has
     /// them (the ray-march method uploads the CT for the run otherwise).
     pub raymarch: Option<(&'a GpuRaymarcher, &'a GpuVolume)>,
+    /// Called before each evaluation on the device ([`super::Gpu::between`]).
+    pub between: Option<&'a dyn Fn()>,
 }
 
 /// `result.json` of a registration (the Python dict, the service's answer): the outcome with
@@ -484,6 +486,7 @@ impl CheckedRegistration {
             device,
             queue,
             similarity: on.similarity.or(built.as_ref()).expect("built above"),
+            between: on.between,
         });
         let outcome = super::register(gpu, &views, self.init, &self.options, progress)?;
         Ok(Registration {

@@ -11,6 +11,8 @@
 //! `/metrics` (`lfdrr_gpu_failures_total{cause}`), and a batch that failed so is not retried job
 //! by job (each retry would wait out the timeout again).
 
+use std::cell::RefCell;
+use std::collections::VecDeque;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
@@ -39,7 +41,8 @@ pub struct Job {
     pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
 }
 
-/// A registration the worker runs (between render groups; it holds the GPU for its duration).
+/// A registration the worker runs (between render groups; it serves the renders queued behind
+/// it between its evaluations).
 pub struct RegisterJob {
     /// Per view, the index of its field's session.
     pub fields: Vec<usize>,
@@ -153,20 +156,18 @@ impl WorkerHandle {
         let Some(tx) = guard.as_ref() else {
             return Err(ApiError::unavailable("the service is shutting down", 1));
         };
-        // Count before sending so that the worker's decrement never runs first.
-        self.metrics.queue_depth.fetch_add(1, Ordering::SeqCst);
+        // Count before sending so that the worker's decrement never runs first. The depth
+        // counts the registrations the worker has put aside as well: it bounds them too.
+        if self.metrics.queue_depth.fetch_add(1, Ordering::SeqCst) >= self.capacity {
+            self.metrics.queue_depth.fetch_sub(1, Ordering::SeqCst);
+            return Err(self.full());
+        }
         match tx.try_send(job) {
             Ok(()) => Ok(()),
             Err(e) => {
                 self.metrics.queue_depth.fetch_sub(1, Ordering::SeqCst);
                 Err(match e {
-                    TrySendError::Full(_) => ApiError::unavailable(
-                        format!(
-                            "the GPU queue is full ({} jobs waiting): retry shortly",
-                            self.capacity
-                        ),
-                        1,
-                    ),
+                    TrySendError::Full(_) => self.full(),
                     TrySendError::Disconnected(_) => {
                         ApiError::unavailable("the GPU worker has stopped", 1)
                             .with_cause(super::routes::WORKER_STOPPED)
@@ -174,6 +175,16 @@ impl WorkerHandle {
                 })
             }
         }
+    }
+
+    fn full(&self) -> ApiError {
+        ApiError::unavailable(
+            format!(
+                "the GPU queue is full ({} jobs waiting): retry shortly",
+                self.capacity
+            ),
+            1,
+        )
     }
 
     /// Whether the worker thread is running (not shut down, not ended).
@@ -232,81 +243,121 @@ impl Drop for WorkerHandle {
     }
 }
 
-/// The worker loop: block for one job, take whatever else is queued, render by group.
+/// The worker loop: take the next piece of work (a registration put aside first), render what
+/// is queued with it by group, then run one registration. A registration serves the renders
+/// queued behind it between its evaluations (and puts aside the registrations), so that
+/// renders wait one evaluation at most, not the whole registration.
 fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
     // The similarity pipeline, built at the first registration.
     let mut similarity: Option<GpuSimilarity> = None;
-    // `recv` fails only once every sender is gone and the queue is empty: queued work is done.
-    while let Ok(first) = rx.recv() {
-        let mut work = vec![first];
-        let mut poses = work[0].poses();
-        let mut pixels = work[0].pixels();
-        // Drain what is queued, up to a submission's worth of poses and pixels (the rest waits
-        // its turn): queued 2048² requests cannot pile into one giant submission.
-        while poses < parts.max_submission_poses && pixels < parts.max_submission_pixels {
-            match rx.try_recv() {
-                Ok(j) => {
-                    poses += j.poses();
-                    pixels += j.pixels();
-                    work.push(j);
-                }
+    // Registrations taken off the queue while another ran, in arrival order (still counted in
+    // the queue's depth, which bounds them with the queue).
+    let waiting: RefCell<VecDeque<RegisterJob>> = RefCell::new(VecDeque::new());
+    loop {
+        let next = waiting.borrow_mut().pop_front();
+        // `recv` fails only once every sender is gone and the queue is empty: queued work is
+        // done.
+        let first = match next {
+            Some(r) => Work::Register(r),
+            None => match rx.recv() {
+                Ok(w) => w,
                 Err(_) => break,
-            }
+            },
+        };
+        let jobs = take_queued(first, &parts, &rx, &waiting, metrics);
+        render_jobs(&parts, jobs, metrics);
+        let next = waiting.borrow_mut().pop_front();
+        let Some(r) = next else { continue };
+        metrics.queue_depth.fetch_sub(1, Ordering::SeqCst);
+        if r.reply.is_closed() {
+            metrics.record_abandoned();
+            continue;
         }
-        metrics.queue_depth.fetch_sub(work.len(), Ordering::SeqCst);
-        let (mut jobs, mut registrations) = (Vec::new(), Vec::new());
-        for w in work {
-            match w {
-                Work::Render(j) => jobs.push(j),
-                Work::Register(r) => registrations.push(r),
-            }
+        let between = || {
+            let jobs = match rx.try_recv() {
+                Ok(w) => take_queued(w, &parts, &rx, &waiting, metrics),
+                Err(_) => return,
+            };
+            render_jobs(&parts, jobs, metrics);
+        };
+        metrics.worker_busy.store(1, Ordering::SeqCst);
+        let res = register_once(&parts, metrics, &mut similarity, &r, &between);
+        // Its full-resolution buffers are not kept for the renders that follow.
+        for s in r.fields.iter().filter_map(|&i| parts.sessions.get(i)) {
+            s.release_buffers();
         }
-        for mut group in group_jobs(
-            jobs,
-            parts.max_submission_poses,
-            parts.max_submission_pixels,
-        ) {
-            // A client that gave up (its connection dropped, its request timed out) needs no
-            // render: checked again before every submission.
-            group.retain(|j| {
-                let gone = j.reply.is_closed();
-                if gone {
-                    metrics.record_abandoned();
-                }
-                !gone
-            });
-            if group.is_empty() {
-                continue;
-            }
-            metrics.worker_busy.store(1, Ordering::SeqCst);
-            render_group(&parts, group, metrics);
-            metrics.worker_busy.store(0, Ordering::SeqCst);
+        if let Some(s) = &similarity {
+            s.release_buffers();
         }
-        for r in registrations {
-            if r.reply.is_closed() {
-                metrics.record_abandoned();
-                continue;
-            }
-            metrics.worker_busy.store(1, Ordering::SeqCst);
-            let res = register_once(&parts, metrics, &mut similarity, &r);
-            // Its full-resolution buffers are not kept for the renders that follow.
-            for s in r.fields.iter().filter_map(|&i| parts.sessions.get(i)) {
-                s.release_buffers();
-            }
-            if let Some(s) = &similarity {
-                s.release_buffers();
-            }
-            metrics.worker_busy.store(0, Ordering::SeqCst);
-            if res
-                .as_ref()
-                .is_err_and(|e| e.cause == Some(super::api::CANCELLED))
-            {
-                metrics.record_abandoned();
-            }
-            let _ = r.reply.send(res);
+        metrics.worker_busy.store(0, Ordering::SeqCst);
+        if res
+            .as_ref()
+            .is_err_and(|e| e.cause == Some(super::api::CANCELLED))
+        {
+            metrics.record_abandoned();
         }
+        let _ = r.reply.send(res);
     }
     tracing::info!("GPU worker: queue closed and drained");
+}
+
+/// `first` and what else is queued, up to a submission's worth of poses and pixels (the rest
+/// waits its turn, so that queued 2048² requests cannot pile into one giant submission): the
+/// renders, taken off the queue's depth; registrations go to `waiting`.
+fn take_queued(
+    first: Work,
+    parts: &WorkerParts,
+    rx: &Receiver<Work>,
+    waiting: &RefCell<VecDeque<RegisterJob>>,
+    metrics: &Metrics,
+) -> Vec<Job> {
+    let (mut poses, mut pixels) = (first.poses(), first.pixels());
+    let mut work = vec![first];
+    while poses < parts.max_submission_poses && pixels < parts.max_submission_pixels {
+        match rx.try_recv() {
+            Ok(j) => {
+                poses += j.poses();
+                pixels += j.pixels();
+                work.push(j);
+            }
+            Err(_) => break,
+        }
+    }
+    let mut jobs = Vec::new();
+    for w in work {
+        match w {
+            Work::Render(j) => jobs.push(j),
+            Work::Register(r) => waiting.borrow_mut().push_back(r),
+        }
+    }
+    metrics.queue_depth.fetch_sub(jobs.len(), Ordering::SeqCst);
+    jobs
+}
+
+/// Renders `jobs` by group, skipping those whose client gave up.
+fn render_jobs(parts: &WorkerParts, jobs: Vec<Job>, metrics: &Metrics) {
+    for mut group in group_jobs(
+        jobs,
+        parts.max_submission_poses,
+        parts.max_submission_pixels,
+    ) {
+        // A client that gave up (its connection dropped, its request timed out) needs no
+        // render: checked again before every submission.
+        group.retain(|j| {
+            let gone = j.reply.is_closed();
+            if gone {
+                metrics.record_abandoned();
+            }
+            !gone
+        });
+        if group.is_empty() {
+            continue;
+        }
+        // Busy already when a registration lends the device between its evaluations.
+        let was = metrics.worker_busy.swap(1, Ordering::SeqCst);
+        render_group(parts, group, metrics);
+        metrics.worker_busy.store(was, Ordering::SeqCst);
+    }
 }
 
 /// Groups jobs by (field, geometry), in arrival order, each group at most `max_poses` poses and
@@ -512,6 +563,7 @@ fn register_once(
     metrics: &Metrics,
     similarity: &mut Option<GpuSimilarity>,
     r: &RegisterJob,
+    between: &dyn Fn(),
 ) -> Result<Registration, ApiError> {
     let (device, queue) = (&parts.device, &parts.queue);
     if let Some(why) = parts.health.device_lost() {
@@ -541,6 +593,7 @@ fn register_once(
             sessions: &sessions,
             ct: None,
             raymarch: None,
+            between: Some(between),
         };
         r.checked.run(on, &mut |_| {})
     }));

@@ -1,5 +1,6 @@
 //! `POST /v1/register`: the CLI's pose bit for bit, the refusals of bad views and settings,
-//! and a registration past its deadline cancelled so that the worker serves the next request.
+//! a registration past its deadline cancelled so that the worker serves the next request, and
+//! the renders queued behind a registration served between its evaluations.
 
 mod support;
 
@@ -315,4 +316,52 @@ fn a_registration_whose_client_closes_its_connection_stops() {
         &drr_body(&Pose::IDENTITY, r#","format":"f32""#),
     );
     assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+}
+
+#[test]
+fn renders_queued_behind_a_registration_are_served_between_its_evaluations() {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    let ctx = gpu();
+    let srv = Server::start(&ctx, false, ServiceConfig::default());
+    // Some seconds of the worker on lavapipe: 400 DRRs of 256².
+    let body = format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":400}}"#,
+        xray_256_b64()
+    );
+    let done = Arc::new(AtomicBool::new(false));
+    let reg = {
+        let (url, done) = (srv.url("/v1/register"), done.clone());
+        std::thread::spawn(move || {
+            let r = post(&agent(), &url, &body);
+            done.store(true, Ordering::SeqCst);
+            r
+        })
+    };
+    let t = Instant::now();
+    while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
+        assert!(t.elapsed() < Duration::from_secs(30), "never started");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let a = agent();
+    let mut waits = Vec::new();
+    for i in 0..5 {
+        let t = Instant::now();
+        let pose = Pose::new([0.0, 0.0, i as f64 * 0.2], [0.0; 3]);
+        let d = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, r#","format":"f32""#));
+        assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+        assert_eq!(d.f32s().len(), 64 * 64);
+        waits.push(t.elapsed());
+    }
+    let reg_running = !done.load(Ordering::SeqCst);
+    println!("renders answered in {waits:?} while the registration ran: {reg_running}");
+    assert!(
+        reg_running,
+        "the renders were answered only after the registration ended"
+    );
+    let r = reg.join().unwrap();
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    assert!(j["drrs"].as_u64().unwrap() <= 401, "{j}");
+    println!("registration: {} DRRs in {:?}", j["drrs"], t.elapsed());
 }

@@ -250,6 +250,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         device: dev,
         queue: q,
         similarity: &sim,
+        between: None,
     };
 
     // Fields: one per method and view frame, baked once (reused by a rerun).
