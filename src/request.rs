@@ -456,22 +456,19 @@ impl RenderRequest {
                 "raymarch needs the CT the light field was baked from; none is loaded",
             ));
         }
-        self.checked(self.geometry.for_field(meta)?, poses)
+        let geo = self.geometry.for_field(meta)?;
+        // The field's lines cross the whole CT: a detector inside its box would count the
+        // tissue beyond it.
+        let world_from_voxel = glam::DMat4::from_cols_array(&meta.ct.world_from_voxel);
+        check_clear_of_box(meta.ct.dims, &world_from_voxel, &geo, &poses)?;
+        self.checked(geo, poses)
     }
 
     /// Validated for a render of `vol`.
     pub fn for_volume(&self, vol: &Volume, limits: &Limits) -> Result<CheckedRender> {
         let poses = self.validate(limits)?;
         let geo = self.geometry.for_volume(vol)?;
-        for (i, p) in poses.iter().enumerate() {
-            crate::render::check_fan_clear_of_box(vol, &geo.ray_fan(p)).map_err(|e| match e {
-                Error::InvalidParameter { name, reason } => Error::InvalidParameter {
-                    name,
-                    reason: format!("pose {i} ({p}): {reason}"),
-                },
-                e => e,
-            })?;
-        }
+        check_clear_of_box(vol.dims, &vol.world_from_voxel, &geo, &poses)?;
         self.checked(geo, poses)
     }
 
@@ -529,6 +526,28 @@ pub fn check_view_count(views: usize) -> Result<()> {
                 "{views} views: a registration takes one or two views (e.g. an orthogonal pair)"
             ),
         ));
+    }
+    Ok(())
+}
+
+/// Refuses the first pose whose fan has its source or detector inside the CT's box of `dims`
+/// voxels placed by `world_from_voxel` ([`crate::render::check_fan_clear_of`]), naming it.
+fn check_clear_of_box(
+    dims: [usize; 3],
+    world_from_voxel: &glam::DMat4,
+    geo: &BeamGeometry,
+    poses: &[Pose],
+) -> Result<()> {
+    for (i, p) in poses.iter().enumerate() {
+        crate::render::check_fan_clear_of(dims, world_from_voxel, &geo.ray_fan(p)).map_err(
+            |e| match e {
+                Error::InvalidParameter { name, reason } => Error::InvalidParameter {
+                    name,
+                    reason: format!("pose {i} ({p}): {reason}"),
+                },
+                e => e,
+            },
+        )?;
     }
     Ok(())
 }

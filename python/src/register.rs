@@ -189,7 +189,7 @@ pub fn register<'py>(
             sessions: &sessions,
             ct: ct_ref,
             raymarch: kept.as_ref().map(|(m, v)| (*m, v.as_ref())),
-        ..Resources::default()
+            ..Resources::default()
         };
         checked.run(on, &mut |_| {})
     })?;

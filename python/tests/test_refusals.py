@@ -45,6 +45,8 @@ def request(case_id, vol, lf, d):
         return lambda: lf.render(pose, g)
     if case_id == "pose-outside-refuse":
         return lambda: lf.render([0, 0, 0, 0, 0, 60], lfdrr.Geometry(pixels=32), fallback="refuse")
+    if case_id == "detector-inside-ct":
+        return lambda: lf.render(pose, lfdrr.Geometry(pixels=32, sid_mm=1050.0))
     raise AssertionError(f"refusals.json case `{case_id}` has no Python request: add one")
 
 

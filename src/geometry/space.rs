@@ -184,7 +184,11 @@ impl ProjectionSpace {
         if self.pd_max_mm[2] + half >= self.d_si_mm * 0.5 {
             return Err(Error::param(
                 "d_si_mm",
-                "the source must stay far outside the field",
+                format!(
+                    "{} mm: the source must stay far outside the field (half the field, {half} \
+                     mm, plus pd_max z, {} mm, must stay under half of d_si)",
+                    self.d_si_mm, self.pd_max_mm[2]
+                ),
             ));
         }
         Ok(())

@@ -266,14 +266,21 @@ impl RegisterRequest<'_> {
         self.init.validate()?;
         if method == Method::Lightfield {
             self.check_init(&views)?;
-        } else {
-            let ct = self
-                .ct
-                .expect("checked: the CT of a ray-march or exact registration");
-            let reference = views[0].geometry;
-            for v in &views {
-                let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
-                crate::render::check_fan_clear_of_box(ct, &v.geometry.ray_fan(&p))?;
+        }
+        let reference = views[0].geometry;
+        for (i, v) in views.iter().enumerate() {
+            let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
+            let fan = v.geometry.ray_fan(&p);
+            match self.fields.get(i) {
+                Some(f) => {
+                    let world_from_voxel =
+                        glam::DMat4::from_cols_array(&f.meta.ct.world_from_voxel);
+                    crate::render::check_fan_clear_of(f.meta.ct.dims, &world_from_voxel, &fan)?
+                }
+                None => {
+                    let ct = self.ct.expect("checked: a CT without fields");
+                    crate::render::check_fan_clear_of_box(ct, &fan)?
+                }
             }
         }
         Ok(CheckedRegistration {

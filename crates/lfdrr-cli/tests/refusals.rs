@@ -32,7 +32,7 @@ fn the_library_refuses_with_the_table_words() {
             "pixels-over-limit" => render(0.02, 20000.0).validate(&limits),
             "three-views" => check_view_count(3).map(|()| Vec::new()),
             // These need a light field: the front-end tests make one.
-            "plan-of-another-frame" | "pose-outside-refuse" => continue,
+            "plan-of-another-frame" | "pose-outside-refuse" | "detector-inside-ct" => continue,
             id => panic!("refusals.json case `{id}` has no library request: add one"),
         };
         case.assert_refused("library", &error.unwrap_err().to_string());
@@ -117,6 +117,9 @@ fn the_cli_refuses_with_the_table_words_and_writes_nothing() {
                 "--fallback",
                 "refuse",
             ],
+            "detector-inside-ct" => {
+                vec!["render", "--lf", &field, "--sid", "1050", "--pixels", "32"]
+            }
             id => panic!("refusals.json case `{id}` has no CLI request: add one"),
         }
         .into_iter()

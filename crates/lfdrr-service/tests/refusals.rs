@@ -316,6 +316,10 @@ fn the_service_refuses_with_the_table_words() {
                 drr.clone(),
                 format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,60],"format":"f32","detector":{DET},"fallback":"refuse"}}"#),
             ),
+            "detector-inside-ct" => (
+                drr.clone(),
+                r#"{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{"pixels":[64,64],"field_mm":[200,200],"sid_mm":1050}}"#.to_string(),
+            ),
             id => panic!("refusals.json case `{id}` has no service request: add one"),
         };
         let r = post(&a, &url, &body);

@@ -348,7 +348,11 @@ fn renders_queued_behind_a_registration_are_served_between_its_evaluations() {
     for i in 0..5 {
         let t = Instant::now();
         let pose = Pose::new([0.0, 0.0, i as f64 * 0.2], [0.0; 3]);
-        let d = post(&a, &srv.url("/v1/drr"), &drr_body(&pose, r#","format":"f32""#));
+        let d = post(
+            &a,
+            &srv.url("/v1/drr"),
+            &drr_body(&pose, r#","format":"f32""#),
+        );
         assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
         assert_eq!(d.f32s().len(), 64 * 64);
         waits.push(t.elapsed());

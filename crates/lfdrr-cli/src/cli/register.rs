@@ -254,7 +254,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
         sessions: &session_refs,
         ct: ct.as_ref(),
         raymarch: None,
-    ..Resources::default()
+        ..Resources::default()
     };
     let measure = checked.options.measure;
     let n_levels = checked.options.levels.len();
