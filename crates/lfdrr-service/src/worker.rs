@@ -11,7 +11,7 @@
 //! `/metrics` (`lfdrr_gpu_failures_total{cause}`), and a batch that failed so is not retried job
 //! by job (each retry would wait out the timeout again).
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::VecDeque;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::Ordering;
@@ -245,8 +245,9 @@ impl Drop for WorkerHandle {
 
 /// The worker loop: take the next piece of work (a registration put aside first), render what
 /// is queued with it by group, then run one registration. A registration serves the renders
-/// queued behind it between its evaluations (and puts aside the registrations), so that
-/// renders wait one evaluation at most, not the whole registration.
+/// queued behind it between its evaluations (and puts aside the registrations), sharing the
+/// worker's time equally with them: renders wait a few evaluations, not the whole
+/// registration, and a flood of renders slows a registration by half at most.
 fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
     // The similarity pipeline, built at the first registration.
     let mut similarity: Option<GpuSimilarity> = None;
@@ -273,12 +274,22 @@ fn run(parts: WorkerParts, rx: Receiver<Work>, metrics: &Metrics) {
             metrics.record_abandoned();
             continue;
         }
+        // The registration and the renders queued behind it share the worker's time equally:
+        // renders are served before an evaluation once the registration has run at least as
+        // long as the renders served during it (`credit`: its seconds less theirs).
+        let credit = Cell::new(0.0f64);
+        let since = Cell::new(Instant::now());
         let between = || {
-            let jobs = match rx.try_recv() {
-                Ok(w) => take_queued(w, &parts, &rx, &waiting, metrics),
-                Err(_) => return,
-            };
-            render_jobs(&parts, jobs, metrics);
+            credit.set(credit.get() + since.get().elapsed().as_secs_f64());
+            if credit.get() >= 0.0 {
+                if let Ok(w) = rx.try_recv() {
+                    let t = Instant::now();
+                    let jobs = take_queued(w, &parts, &rx, &waiting, metrics);
+                    render_jobs(&parts, jobs, metrics);
+                    credit.set(credit.get() - t.elapsed().as_secs_f64());
+                }
+            }
+            since.set(Instant::now());
         };
         metrics.worker_busy.store(1, Ordering::SeqCst);
         let res = register_once(&parts, metrics, &mut similarity, &r, &between);

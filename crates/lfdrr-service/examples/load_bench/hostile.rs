@@ -23,7 +23,9 @@ pub struct Hostile {
     pub slow_readers: usize,
     pub slow_cut: usize,
     /// Maximal register bodies sent, by final status.
-    pub big_bodies: Vec<u16>,
+    /// Per maximal register body: the final status, and whether the body was sent (a 503
+    /// before it is the admission's; after it, the request timeout's).
+    pub big_bodies: Vec<(u16, bool)>,
     /// Over-long registrations abandoned by their clients.
     pub long_registrations: usize,
     /// The service's peak resident memory over its memory at the start (in-process: this
@@ -45,8 +47,13 @@ fn rss() -> (u64, u64) {
 }
 
 /// Sends a raw HTTP/1.1 request head (and, once the service asks with `100 Continue`, `body`),
-/// returning the final status; `None` when the connection failed.
-fn send_with_continue(addr: &str, path: &str, body: &[u8], timeout: Duration) -> Option<u16> {
+/// returning the final status and whether the body was sent; `None` when the connection failed.
+fn send_with_continue(
+    addr: &str,
+    path: &str,
+    body: &[u8],
+    timeout: Duration,
+) -> Option<(u16, bool)> {
     let mut s = TcpStream::connect(addr).ok()?;
     s.set_read_timeout(Some(timeout)).ok()?;
     write!(
@@ -71,13 +78,13 @@ fn send_with_continue(addr: &str, path: &str, body: &[u8], timeout: Duration) ->
     };
     let first = head()?;
     if first != 100 {
-        return Some(first);
+        return Some((first, false));
     }
     s.write_all(body).ok()?;
     let last = head();
     let mut rest = Vec::new();
     let _ = r.read_to_end(&mut rest);
-    last
+    last.map(|c| (c, true))
 }
 
 /// Requests `body` from `path` and reads the answer at one byte a second until `until`;
@@ -212,7 +219,7 @@ pub fn run(m: &Mix) -> Result<Hostile> {
                         big.as_bytes(),
                         Duration::from_secs(120),
                     );
-                    big_statuses.lock().unwrap().push(st.unwrap_or(0));
+                    big_statuses.lock().unwrap().push(st.unwrap_or((0, true)));
                     std::thread::sleep(Duration::from_millis(200));
                 }
             });

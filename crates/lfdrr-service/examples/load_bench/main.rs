@@ -65,7 +65,7 @@ struct Args {
     #[arg(long, default_value_t = 10.0)]
     request_timeout: f64,
     /// Markdown output.
-    #[arg(long, default_value = "docs/service-bench.md")]
+    #[arg(long, default_value = "docs/results/service-bench.md")]
     out: std::path::PathBuf,
 }
 
@@ -465,7 +465,8 @@ fn main() -> Result<()> {
 /// of 4 clients of this run), and what each hostile client got.
 fn hostile_section(h: &hostile::Hostile, rows: &[Row], a: &Args) -> String {
     let alone = rows.iter().find(|r| r.mode == "single" && r.clients == 4);
-    let count = |c: u16| h.big_bodies.iter().filter(|&&s| s == c).count();
+    let count = |c: u16| h.big_bodies.iter().filter(|&&(s, _)| s == c).count();
+    let busy = h.big_bodies.iter().filter(|&&s| s == (503, false)).count();
     let mut md = format!(
         "\n## Hostile mix\n\n{:.0} s of 4 normal `/v1/drr` clients (the poses above, every answer \
          checked bit for bit) beside 4 slow readers of a batch of 8 512² DRRs (one byte a second), \
@@ -499,20 +500,24 @@ fn hostile_section(h: &hostile::Hostile, rows: &[Row], a: &Args) -> String {
     );
     md += &format!(
         "- slow readers: {} of {} cut off by the service before their answer's end\n\
-         - 60 MiB register bodies: {} sent, {} answered 200, {} 503 (busy, body unread), {} 413, \
+         - 60 MiB register bodies: {} sent, {} answered 200, {} 503 before the body was read (the \
+         in-flight bounds), {} 503 after it (the request timeout, waiting their turn), {} 413, \
          {} other or no answer\n\
          - over-long registrations abandoned by their clients: {}\n\
          - peak resident memory of the bench process (server and clients) over its start: {} MiB\n\n\
-         One GPU worker serves renders and registrations in turn, so the normal traffic waits \
-         behind every registration it runs (the 60 MiB bodies are valid registrations); an \
-         abandoned one stops within an evaluation of its client's leaving. The stated memory \
+         One GPU worker serves renders and registrations (the 60 MiB bodies are valid \
+         registrations, run one at a time); a registration renders the requests queued behind \
+         it between its evaluations, sharing the worker's time equally with them, so the normal \
+         traffic waits a few evaluations, not a registration; an abandoned one stops within an \
+         evaluation of its client's leaving. The stated memory \
          bound is 3 x `--max-in-flight-body` (768 MiB at the default) above the memory at rest, \
          plus the answers in flight.\n",
         h.slow_cut,
         h.slow_readers,
         h.big_bodies.len(),
         count(200),
-        count(503),
+        busy,
+        count(503) - busy,
         count(413),
         h.big_bodies.len() - count(200) - count(503) - count(413),
         h.long_registrations,
