@@ -3,6 +3,7 @@
 mod demo;
 mod field;
 mod lab;
+mod reference;
 mod register;
 mod render;
 mod serve;
@@ -56,14 +57,18 @@ enum Command {
     Profile(profile::ProfileArgs),
     /// Describe a projection space (built-in `reference`, `quality-test`, or a TOML file).
     Space(field::SpaceArgs),
-    /// Plan a 2PP light field: plane positions and steps minimising eps1 under a memory budget.
+    /// Plan a light field: the layout (2PP planes and steps, DPP steps) minimising eps1 under a
+    /// memory budget.
     Plan(field::PlanArgs),
-    /// Bake a bounded two-plane light slab (2PP) of a CT for a projection space into a Zarr store.
+    /// Bake a light field (2PP, DPP or equal-area DPP) of a CT for a projection space into a Zarr
+    /// store.
     Bake(field::BakeArgs),
     /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames).
     Experiment(experiment::ExperimentArgs),
     /// Serve DRRs from baked light fields over HTTP (loopback by default).
     Serve(serve::ServeArgs),
+    /// Write the CLI and HTTP references (docs/reference/cli.md, http.md) from the definitions.
+    Reference(reference::ReferenceArgs),
 }
 
 /// Rendering method.
@@ -504,6 +509,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bake(a) => field::bake(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Reference(a) => reference::run(a),
         Command::Plan(a) => field::plan(a),
     }
 }
