@@ -24,10 +24,18 @@ use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
 use lfdrr::request::GeometrySpec;
 use lfdrr::volume::Volume;
 
+/// `lfdrr --version`: the version (CHANGELOG.md) and the commit the binary was built from.
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (commit ",
+    env!("LFDRR_COMMIT"),
+    ")"
+);
+
 #[derive(Parser)]
 #[command(
     name = "lfdrr",
-    version,
+    version = VERSION,
     about = "Digitally reconstructed radiographs (DRRs) from CT: exact (CPU Siddon) or GPU ray-march",
     long_about = "Digitally reconstructed radiographs (DRRs) from CT.\n\n\
         Frames (DESIGN §2): CT in DICOM LPS mm; beam frame IEC 61217 (origin at the isocenter, z toward \
@@ -487,7 +495,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Command::Info => {
             let ctx = gpu()?;
-            println!("lfdrr {}", env!("CARGO_PKG_VERSION"));
+            println!("lfdrr {VERSION}");
             println!("{}", ctx.describe());
             let auto = lfdrr::lightfield::session::DeviceChoice::Auto.resolve(ctx.info.device_type);
             println!(
