@@ -1,8 +1,8 @@
 //! What a bake refuses, and when: a layout the renderers could not bind is refused before the
-//! store is created (it used to create `PATH.partial` with its tables and fail at the first
-//! dispatch with a storage-binding error), and line integrals beyond f16's range are refused by
-//! name at bake time (they used to be written as infinities, counted as "u16 samples saturated",
-//! and reported at render time as a coverage failure).
+//! store is created (so no `PATH.partial` with its tables is left to fail at the first dispatch
+//! with a storage-binding error), and line integrals beyond f16's range are refused by name at
+//! bake time (rather than written as infinities, counted as "u16 samples saturated" and
+//! reported at render time as a coverage failure).
 
 mod common;
 

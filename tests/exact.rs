@@ -294,8 +294,8 @@ fn handedness_left_is_right_superior_is_top() {
     );
 }
 
-/// The traversal as it was before its plane crossings were computed ahead (one division per
-/// step, as the walk goes): the renderer must give the same sums, bit for bit.
+/// The traversal with its plane crossings computed as the walk goes (one division per step),
+/// not ahead as the renderer computes them: the renderer must give the same sums, bit for bit.
 fn siddon_dividing_as_it_goes(density: &[f32], dims: [usize; 3], ray: &VoxelRay) -> f64 {
     let Some((t_enter, t_exit)) = lfdrr::render::clip_to_box(ray.origin, ray.dir, dims) else {
         return 0.0;

@@ -1,8 +1,8 @@
 //! Layout construction refuses configurations whose lattices cannot be indexed: a step so fine
 //! that a count or an index overflows is an error naming the step, found in f64 before anything
-//! is cast or allocated. (Before, the 2PP built one record per st sample of each axis before
-//! checking the st count, e.g. 2.8e8 records per axis for `--st-step 1e-6`, and cast counts and
-//! lattice origins to u32 / i32 unchecked.)
+//! is cast or allocated: building one record per st sample of each axis before checking the st
+//! count would allocate e.g. 2.8e8 records per axis for `--st-step 1e-6`, and counts and lattice
+//! origins cast to u32 / i32 unchecked would wrap.
 
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::lightfield::layout::{

@@ -277,9 +277,9 @@ fn field_of_another_ct_or_with_edited_attributes_is_refused() {
     assert!(e.to_string().contains("exists"), "{e}");
     // Attributes edited after the bake (a step, the space, a plane) are refused when the field
     // is opened: by the attributes' digest first (an edit that leaves the windows as they are,
-    // e.g. the uv-plane moved by 1 mm, opened and rendered wrong before it), and, were the
-    // digest forged too, by the windows recomputed from them (before that check such a field
-    // opened and rendered the wrong samples).
+    // e.g. the uv-plane moved by 1 mm, would otherwise open and render wrong), and, were the
+    // digest forged too, by the windows recomputed from them (without that check such a field
+    // would open and render the wrong samples).
     let attrs = path.join("zarr.json");
     let original = std::fs::read_to_string(&attrs).unwrap();
     assert!(Field2pp::open(&path, Some(&s.vol)).is_ok());

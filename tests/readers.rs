@@ -1052,10 +1052,10 @@ fn find_bytes(bytes: &[u8], pattern: &[u8]) -> usize {
         .unwrap_or_else(|| panic!("{pattern:?} not found"))
 }
 
-/// Found by lfdrr-fuzz: an element claiming more bytes than its file holds (here the last
-/// slice's PixelData claims 4 GiB) is refused naming the file and the element, before the DICOM
-/// parser allocates the claimed length; before, the parser allocated it (a 2 KiB file, 4 GiB),
-/// failed to read it, and the slice was skipped as "not DICOM": a series one slice short.
+/// An element claiming more bytes than its file holds (here the last slice's PixelData claims
+/// 4 GiB) is refused naming the file and the element, before the DICOM parser allocates the
+/// claimed length; left to the parser, it would be allocated, fail to read, and the slice be
+/// skipped as "not DICOM": a series one slice short.
 #[test]
 fn dicom_element_longer_than_its_file_is_refused_before_allocating() {
     let v = fixture(oblique());
@@ -1077,10 +1077,10 @@ fn dicom_element_longer_than_its_file_is_refused_before_allocating() {
     );
 }
 
-/// Found by lfdrr-fuzz: a numeric element whose length is not a whole number of values (an
-/// InstanceNumber re-labelled FD, 2 bytes long) is refused by name; before, the parser read no
-/// value from it but counted its 2 bytes as read, so it took the next header 2 bytes off and
-/// allocated the "length" it found there (825 MB), then skipped the slice as "not DICOM".
+/// A numeric element whose length is not a whole number of values (an InstanceNumber
+/// re-labelled FD, 2 bytes long) is refused by name; left to the parser, it would read no value
+/// from it but count its 2 bytes as read, take the next header 2 bytes off and allocate the
+/// "length" it found there (825 MB), then skip the slice as "not DICOM".
 #[test]
 fn dicom_numeric_element_of_a_partial_value_is_refused() {
     let v = fixture(oblique());
@@ -1102,9 +1102,9 @@ fn dicom_numeric_element_of_a_partial_value_is_refused() {
     );
 }
 
-/// Found by lfdrr-fuzz: an `ElementDataFile` that is not a regular file (`/dev/zero`) is refused
-/// by name; before, the voxels were read from it for as long as DimSize claimed (800 MB of
-/// zeros here, returned as a volume; a larger DimSize grows the buffer until memory runs out).
+/// An `ElementDataFile` that is not a regular file (`/dev/zero`) is refused by name; read as
+/// one, it would yield voxels for as long as DimSize claims (800 MB of zeros here, returned as
+/// a volume; a larger DimSize grows the buffer until memory runs out).
 #[test]
 fn metaimage_data_file_must_be_a_regular_file() {
     let dir = scratch("devzero");

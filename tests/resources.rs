@@ -2,11 +2,12 @@
 //! and the process's executable mappings (a driver that JIT-compiles a shader per dispatch maps
 //! new code each time) and resident memory must stay flat.
 //!
-//! Found on lavapipe (Mesa 22.3): the DPP shaders branched with `if` on a uniform alone
-//! (`equal_area`), which lets the driver inline the uniform and compile a new variant at every
-//! dispatch, never freed: +1 executable mapping and +0.75 MiB per DRR (a two-view registration on
-//! the chest CT grew to 24 GB), and ~4x slower renders. This test failed there before the
-//! shaders chose with `select`. One test in its own binary: nothing else runs in the process.
+//! The failure it guards against, on lavapipe (Mesa 22.3): a shader that branches with `if` on
+//! a uniform alone (the DPP's `equal_area`) lets the driver inline the uniform and compile a new
+//! variant at every dispatch, never freed: an executable mapping and some memory more per DRR
+//! (a registration's many DRRs grow the process by gigabytes), and slower renders; so the DPP
+//! shaders choose with `select` (shaders/shared/dpp.wgsl). One test in its own binary: nothing
+//! else runs in the process.
 
 mod common;
 

@@ -288,9 +288,9 @@ fn existing_path_needs_overwrite() {
 
 /// An overwrite killed between its steps (old store moved aside, new one renamed in, old one
 /// removed) leaves `PATH.old-PID` beside the store, or in place of it. The next bake finishes
-/// the job: it removes the orphan, or puts the old store back when no store is in place (before,
-/// the orphan stayed for ever and, killed between the renames, the field was gone). Opening the
-/// missing field says where it is.
+/// the job: it removes the orphan, or puts the old store back when no store is in place
+/// (otherwise the orphan would stay for ever and, killed between the renames, the field would
+/// be gone). Opening the missing field says where it is.
 #[test]
 fn an_interrupted_overwrite_leaves_no_orphan_and_loses_nothing() {
     let dir = scratch("old");
@@ -396,7 +396,8 @@ fn edited_attributes_and_old_formats_ask_for_rebake() {
     let original: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
     // Any attribute edited by hand is refused (here one the samples do not even depend on);
-    // before the digest an edited plane or step that left the windows alone opened silently.
+    // without the digest an edited plane or step that leaves the windows alone would open
+    // silently.
     for (key, value) in [
         ("lfdrr_version", json!("0.0.0-old")),
         ("scale", json!(0.25)),
@@ -425,7 +426,7 @@ fn edited_attributes_and_old_formats_ask_for_rebake() {
     json["attributes"]["lfdrr_version"] = json!("0.0.9");
     write_with_digest(&meta, &mut json);
     assert!(store::open(&path).is_ok());
-    // The format before digests is refused by name.
+    // The retired format without digests is refused by name.
     let mut json = original.clone();
     json["attributes"]["format"] = json!("lfdrr-lightfield-1");
     write_with_digest(&meta, &mut json);
@@ -446,8 +447,8 @@ fn edited_attributes_and_old_formats_ask_for_rebake() {
 }
 
 /// A valid chunk copied over another block's passes its own crc32c; the per-block digest binds
-/// it to its place. This test failed before the digests (the copy opened, with block 2's
-/// samples served as block 1's).
+/// it to its place (without it the copy would open, with block 2's samples served as block
+/// 1's).
 #[test]
 fn a_chunk_copied_over_another_block_is_refused() {
     let dir = scratch("swap");
@@ -612,9 +613,9 @@ fn kill_9_mid_bake_resumes() {
 }
 
 /// A blocks table (and samples shape) crafted to claim 2^33 samples is refused before anything
-/// is allocated for them; before the bound, `open` reserved and zero-filled the claimed bytes
-/// (16 GiB as f16 here) before reading a chunk. The table is rewritten with zarr-python, so
-/// that its chunk is a valid one.
+/// is allocated for them; without the bound, `open` would reserve and zero-fill the claimed
+/// bytes (16 GiB as f16 here) before reading a chunk. The table is rewritten with zarr-python,
+/// so that its chunk is a valid one.
 #[test]
 fn a_crafted_blocks_table_is_refused_before_allocating() {
     let have_zarr = Command::new("python3")
@@ -765,10 +766,10 @@ fn vm_peak_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// Found by lfdrr-fuzz: a table whose `zarr.json` claims more rows than its chunks hold (the
-/// blocks table's shape edited from 5 rows to 2^28) is refused at its first missing chunk
-/// without reserving the claimed rows; before, `read_table` reserved them first (4 GiB for
-/// 2^28 rows of two int64; the fuzzer's 7.7 M rows took 123 MiB), visible here as VmPeak.
+/// A table whose `zarr.json` claims more rows than its chunks hold (the blocks table's shape
+/// edited from 5 rows to 2^28) is refused at its first missing chunk without reserving the
+/// claimed rows (reserving them first would take 4 GiB for 2^28 rows of two int64), visible
+/// here as VmPeak.
 #[test]
 fn a_table_shape_claiming_more_rows_than_its_chunks_is_refused_before_allocating() {
     let dir = scratch("tallshape");
@@ -792,9 +793,9 @@ fn a_table_shape_claiming_more_rows_than_its_chunks_is_refused_before_allocating
     }
 }
 
-/// Found by lfdrr-fuzz: a windows table (valid checksum) whose `nu * nv` overflows i64, or
-/// whose `nu` does not fit u32 beside `nv = 0`, is "malformed", not a panic (`attempt to
-/// multiply with overflow` in `decode_windows`, debug builds) or a truncated window.
+/// A windows table (valid checksum) whose `nu * nv` overflows i64, or whose `nu` does not fit
+/// u32 beside `nv = 0`, is "malformed", not a panic (`attempt to multiply with overflow` in
+/// `decode_windows`, debug builds) or a truncated window.
 #[test]
 fn windows_whose_size_overflows_are_malformed() {
     use lfdrr::lightfield::field::decode_windows;

@@ -1,6 +1,6 @@
 #!/bin/bash
 # Whole-process timing of lfdrr against plastimatch's exact CPU DRR, side by side, as a user times
-# it (issue 12; docs/performance.md, "Against plastimatch"). Every command reads the CT from disk;
+# it (docs/performance.md, "Against plastimatch"). Every command reads the CT from disk;
 # interleaved, three rounds, best of 3:
 #   plastimatch drr -i exact         1 and 11 DRRs (gantry 0..10 deg)
 #   lfdrr render --method exact      1 and 11 poses

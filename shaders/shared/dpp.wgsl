@@ -20,8 +20,8 @@ alias LatticeParams = DppParams;
 
 // The grid is chosen by `select`, never by an `if` on `equal_area`: a branch whose condition
 // is a uniform alone lets lavapipe (Mesa 22.3) inline that uniform and JIT-compile a new shader
-// variant at every dispatch, never freed (+0.75 MiB and ~10 ms per DRR; see
-// tests/sample_paths.rs `dpp_renders_do_not_grow_the_process`). Both formulas are cheap.
+// variant at every dispatch, never freed (memory and time grow with every DRR; see
+// tests/resources.rs `repeated_renders_do_not_grow_the_process`). Both formulas are cheap.
 
 // (cos θ, sin θ) at global axis-1 lattice index n.
 fn dpp_theta_trig(p: DppParams, n: i32) -> vec2<f32> {

@@ -1,6 +1,6 @@
 // Light-field samples that fit one storage page (fewer than 2^25 samples): pages.wgsl's
 // `fetch_word` without its switch over the 8 pages, the render pipelines' variant for such
-// fields (src/lightfield/render.rs; 1.4x faster on lavapipe, docs/performance.md). It replaces
+// fields (src/lightfield/render.rs; faster on lavapipe, docs/performance.md). It replaces
 // shared/pages.wgsl where the composition substitutes it; the other page bindings stay in the
 // bind-group layout, unused.
 // CPU twin: src/lightfield/samples.rs (`SampleData::fetch`, `SampleData::word`).

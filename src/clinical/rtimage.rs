@@ -333,7 +333,7 @@ mod tests {
             assert!((0.0..=65535.0).contains(&q));
             assert!((q * s + i - v as f64).abs() <= s / 2.0 + 1e-9);
         }
-        // Ranges whose slope rounds down in its decimal string (a fixed-step round-up used to
+        // Ranges whose slope rounds down in its decimal string (a fixed-step round-up would
         // loop for ever on them).
         let mut x = 0x9e37_79b9_7f4a_7c15u64;
         for _ in 0..2000 {

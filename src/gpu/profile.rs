@@ -1,10 +1,9 @@
-//! Per-dispatch timings for `lfdrr profile` (issue 12, "profile first"): while profiling is on
-//! ([`start`]), every [`Kernel`] dispatch records its host setup (uniform and record buffers,
-//! bind group, encoding), its submission (`queue.submit`), its GPU time
-//! (timestamp queries at the start and end of its compute pass, where the device has
-//! `TIMESTAMP_QUERY`) and the wait for its readback (from the submission until the output is in
-//! host memory: the GPU's work, then the copy and the mapping). Off, the cost is one atomic load
-//! per dispatch.
+//! Per-dispatch timings for `lfdrr profile`: while profiling is on ([`start`]), every
+//! [`Kernel`] dispatch records its host setup (uniform and record buffers, bind group,
+//! encoding), its submission (`queue.submit`), its GPU time (timestamp queries at the start
+//! and end of its compute pass, where the device has `TIMESTAMP_QUERY`) and the wait for its
+//! readback (from the submission until the output is in host memory: the GPU's work, then the
+//! copy and the mapping). Off, the cost is one atomic load per dispatch.
 //!
 //! Also the adapter's floor ([`Floor`], `shaders/floor.wgsl`): an empty dispatch with a readback
 //! of a given size, and a kernel that reads a buffer once and writes almost nothing.

@@ -23,7 +23,7 @@ pub const TIMEOUT_ENV: &str = "LFDRR_GPU_TIMEOUT_S";
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// How long a bake's readback waits when [`TIMEOUT_ENV`] is not set: a block of millions of
-/// rays on lavapipe, sharing two cores, was seen to take over 60 s.
+/// rays on lavapipe, sharing two cores, can take longer than [`DEFAULT_TIMEOUT`].
 pub const DEFAULT_BAKE_TIMEOUT: Duration = Duration::from_secs(1800);
 
 /// How long a bake block's readback waits: [`TIMEOUT_ENV`] if set, else

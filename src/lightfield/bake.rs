@@ -100,9 +100,9 @@ pub fn voxel_from_beam_f32(vol: &Volume, ct_from_beam: &DMat4) -> Mat4 {
 }
 
 /// The texel format bakes sample the CT in unless told otherwise (`lfdrr bake --texels`, the
-/// Python package's `bake`): r16float keeps the field's error (the chest CT's 32 MiB 2PP field:
-/// rel L2 vs exact 7.7215e-3 against 7.7216e-3 from r32float texels, the two fields 3.3e-5
-/// apart) at two thirds of the bake time on lavapipe (docs/performance.md).
+/// Python package's `bake`): r16float keeps the field's error (that of a bake from r32float
+/// texels) at less bake time on lavapipe, where the baker is bound by memory traffic
+/// (docs/performance.md, "Baking").
 pub const BAKE_TEXELS: TexelFormat = crate::render::raymarch::RAYMARCH_TEXELS;
 
 /// The bake pipeline of layout `L` (long-lived): a ray-marching kernel of `L::BAKE_SHADER`,
@@ -179,8 +179,8 @@ impl<L: Layout> GpuBaker<L> {
 ///   last-level cache);
 /// - the runs are taken with a stride coprime with their number, near `n_runs / golden ratio`
 ///   (a Weyl sequence): every run is baked once and any contiguous range of them spreads over
-///   the whole block. In plain order the st rows whose lines cross the most tissue fell to one
-///   thread, which then ran alone for 40% of the block (chest CT, 2 threads).
+///   the whole block. In plain order the st rows whose lines cross the most tissue fall to one
+///   thread, which then runs alone for much of the block (docs/performance.md).
 ///
 /// Keep in sync with `BakeParams` (shaders/shared/bake_lf.wgsl).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -196,7 +196,7 @@ pub const RUN_WINDOWS: u32 = 128;
 
 /// Runs per block at least (fewer only when a block has fewer windows): the threads' shares are
 /// whole runs, so a block of few runs cannot be shared evenly (a DPP block of ~400 windows in
-/// runs of 128 left one of 2 threads idle for a third of the bake).
+/// runs of 128 is three and a bit runs, which 2 threads cannot split evenly).
 pub const MIN_RUNS: u32 = 64;
 
 impl WindowOrder {
@@ -305,10 +305,10 @@ pub fn mm_per_voxel_step(vol: &Volume, frame: &Frame, space: &ProjectionSpace) -
 /// The bake step (voxels) lfdrr chooses when none is given: half the lattice's finest step
 /// ([`Layout::finest_step_mm`]) in mm, turned into voxels along the field's rays
 /// ([`mm_per_voxel_step`]), within [`AUTO_STEP_MIN_VOX`]..=[`AUTO_STEP_MAX_VOX`]. A field's
-/// error is then its lattice's, not its bake step's: on the chest CT (0.70 x 0.70 x 2.5 mm
-/// voxels, a 2.03 mm lattice) steps up to 2 voxels (1.41 mm) gave the 0.5-voxel bake's error
-/// to 0.03 % and 3 voxels (2.1 mm) 1.4 % more (docs/performance.md); a coarse CT (the tests'
-/// 5-6 mm phantom under a 2.5 mm lattice) keeps 0.5 voxels.
+/// error is then its lattice's, not its bake step's: on the chest CT, steps up to 2 voxels
+/// (below the lattice step) keep the 0.5-voxel bake's error and a step about the lattice's adds
+/// to it (docs/performance.md); a coarse CT (voxels coarser than the lattice, as the tests'
+/// phantom's) keeps 0.5 voxels.
 pub fn auto_step_vox<L: Layout>(layout: &L, vol: &Volume, frame: &Frame) -> f32 {
     let step_mm = AUTO_STEP_OF_LATTICE * L::finest_step_mm(layout.config());
     let step = step_mm / mm_per_voxel_step(vol, frame, layout.space());

@@ -456,8 +456,8 @@ pub const WIDEN_MAX_BYTES: u64 = 1 << 30;
 /// A light field in host memory, ready for the CPU renderer: its lattice, window table and
 /// samples. f16 and u16 samples are widened to f32 once, when the copy is at most
 /// [`WIDEN_MAX_BYTES`]: the values the per-tap conversion gives (`f16_to_f32`, `v * scale`),
-/// so the images are the same bit for bit, without a conversion per tap (a third of an f16
-/// render's time).
+/// so the images are the same bit for bit, without a conversion per tap (a large share of an
+/// f16 render's time: docs/performance.md).
 pub struct CpuField {
     /// `"2PP"`, `"DPP"` (for names).
     pub kind: &'static str,

@@ -250,7 +250,7 @@ pub fn decode_windows(
     let mut prev_end = 0u64;
     for (n, w) in stored.windows.iter().enumerate() {
         let [offset, u0, v0, nu, nv] = *w;
-        // Checked: a crafted table's `nu * nv` overflowed here (found by lfdrr-fuzz).
+        // Checked: a crafted table's `nu * nv` can overflow i64.
         let end = nu.checked_mul(nv).and_then(|n| offset.checked_add(n));
         let ok = offset >= 0
             && (offset as u64) >= prev_end

@@ -128,7 +128,7 @@ pub struct Options {
     pub measure: Measure,
     /// Detector downsampling factors, coarse first (e.g. `[4, 2, 1]`: 128², 256², 512²).
     pub levels: Vec<u32>,
-    /// Nelder-Mead iterations per level at most.
+    /// Nelder-Mead iterations of each run at most (a level restarts up to `MAX_RESTARTS` times).
     pub max_iters: u64,
     /// A level has converged when the standard deviation of the simplex's costs
     /// (`1 - similarity`) falls below this.

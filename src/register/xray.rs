@@ -298,8 +298,8 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
             ))
         }
     };
-    // Checked: a shape of 2^62 float32 pixels overflowed here (found by lfdrr-fuzz through
-    // `POST /v1/register`; a panic in debug builds, a wrapped byte count in release).
+    // Checked: a shape of 2^62 float32 pixels (e.g. from `POST /v1/register`) overflows here,
+    // a panic in debug builds and a wrapped byte count in release.
     let expected = n.checked_mul(size).ok_or_else(|| {
         Error::format(path, format!("NPY shape {shape_txt} of {descr} overflows"))
     })?;
@@ -584,9 +584,9 @@ mod tests {
         assert!(e.contains("expected one image"), "{e}");
     }
 
-    /// Found by lfdrr-fuzz: a shape whose pixel count fits usize but whose byte count does not
-    /// (2^62 float32 pixels) is refused; it used to overflow (`attempt to multiply with
-    /// overflow` in debug builds).
+    /// A shape whose pixel count fits usize but whose byte count does not (2^62 float32
+    /// pixels) is refused, not overflowed (`attempt to multiply with overflow` in debug
+    /// builds).
     #[test]
     fn npy_shape_whose_bytes_overflow_is_refused() {
         let header =

@@ -132,12 +132,11 @@ enum Encoding {
 /// Refuses a DICOM file (one with the `DICM` magic) in which an element claims more bytes than
 /// the file holds, or a numeric element's length is not a whole number of values, before the
 /// DICOM parser sees it: the parser allocates every value from its length field (a 2 KiB file
-/// claiming a 4 GiB value made it allocate 4 GiB), and reads a numeric value's whole values
-/// only, so that a length of 2 for an 8-byte `FD` left it reading the next header 2 bytes off
-/// (whose "length" it then allocated). Both found by `lfdrr-fuzz`. Walks the file meta group
-/// as the parser does (up to its group length) and then every element header of the dataset,
-/// into sequences and items; files the parser refuses anyway are left to it (skipped as not
-/// DICOM).
+/// claiming a 4 GiB value would make it allocate 4 GiB), and reads a numeric value's whole
+/// values only, so that a length of 2 for an 8-byte `FD` leaves it reading the next header 2
+/// bytes off (whose "length" it then allocates). Walks the file meta group as the parser does
+/// (up to its group length) and then every element header of the dataset, into sequences and
+/// items; files the parser refuses anyway are left to it (skipped as not DICOM).
 pub(crate) fn check_element_lengths(path: &Path, b: &[u8]) -> Result<()> {
     use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
     let start = if b.len() >= 132 && &b[128..132] == b"DICM" {

@@ -149,7 +149,8 @@ impl Volume {
 
     /// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3`, which every renderer clips to.
     pub fn box_corners_mm(&self) -> [DVec3; 8] {
-        // Corner n: bit a of n picks the low or high face on axis a (the old loop's order).
+        // Corner n: bit a of n picks the low or high face on axis a, so corners 0 and 7 span
+        // the diagonal (`bake::wepl_upper_bound`).
         std::array::from_fn(|n| {
             let at = |a: usize| {
                 if n >> a & 1 == 0 {

@@ -602,7 +602,7 @@ impl Layout for DppLayout {
     const MATH_VERSION: u32 = 1;
     const BAKE_SHADER: &'static str = "bake_dpp.wgsl";
     const RENDER_SHADER: &'static str = "render_dpp.wgsl";
-    /// A window's lines are parallel neighbours; across windows (directions) the walk was
+    /// A window's lines are parallel neighbours; across windows (directions) the walk is
     /// slower (docs/performance.md).
     const BAKE_ACROSS_WINDOWS: bool = false;
 

@@ -45,7 +45,7 @@ use crate::error::{Error, Result};
 pub use reader::{open, read_attributes, StoredField};
 pub use writer::StoreWriter;
 
-/// Formats this lfdrr knows but no longer reads, and why.
+/// Formats this lfdrr recognises but does not read, and why (each is refused by name).
 pub const RETIRED_FORMATS: [(&str, &str); 1] = [(
     "lfdrr-lightfield-1",
     "written before stores recorded a digest per block and the layout's math version",

@@ -332,8 +332,8 @@ pub(super) fn read_table<const W: usize>(
         &[TABLE_CHUNK_ROWS, W as u64],
     )?;
     // Room is made chunk by chunk, as decoded chunks arrive: reserving the rows the metadata
-    // claims first let an edited `shape` (7.7 M rows of a 225-row table, found by lfdrr-fuzz)
-    // allocate 123 MiB, up to 4 GiB, before the first missing chunk was noticed.
+    // claims first would let an edited `shape` (millions of rows for a 225-row table) allocate
+    // up to 4 GiB before the first missing chunk is noticed.
     let mut out = Vec::new();
     for c in 0..rows.div_ceil(TABLE_CHUNK_ROWS) {
         let bytes = retrieve_chunk(&array, &[c, 0], root, name)?

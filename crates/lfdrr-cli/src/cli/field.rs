@@ -109,11 +109,11 @@ pub struct BakeArgs {
     sample: String,
     /// Ray-march step of the baker, voxels, or `auto`: half the lattice's finest step in mm,
     /// as voxels along the field's rays, within 0.5..=2 voxels (`bake::auto_step_vox`; 0.5 on
-    /// coarse CTs, up to 4x fewer samples on fine ones at the same error: docs/performance.md).
+    /// coarse CTs, fewer samples on fine ones at the same error: docs/performance.md).
     #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<BakeStep>())]
     step: BakeStep,
     /// Texel format of the CT texture the baker samples: r16float or r32float [default:
-    /// r16float (`bake::BAKE_TEXELS`): a third less bake time, the field's error unchanged;
+    /// r16float (`bake::BAKE_TEXELS`): less bake time, the field's error unchanged;
     /// docs/performance.md].
     #[arg(long, value_enum)]
     texels: Option<TexelArg>,

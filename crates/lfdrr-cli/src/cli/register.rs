@@ -77,7 +77,7 @@ pub struct RegisterArgs {
     /// image keeps at least 32 pixels a side].
     #[arg(long)]
     levels: Option<String>,
-    /// Nelder-Mead iterations per level at most.
+    /// Nelder-Mead iterations of each run at most (a level restarts up to 6 times).
     #[arg(long, default_value_t = 400)]
     max_iters: u64,
     /// DRRs the solver may render in all (views and levels); the result says `budget_spent`
