@@ -9,7 +9,7 @@
 //! Writes a Markdown table naming the machine and the adapter.
 //!
 //! ```text
-//! cargo run --release --example similarity_readback -- --out docs/similarity-readback.md
+//! cargo run --release --example similarity_readback -- --out docs/results/similarity-readback.md
 //! ```
 
 use std::fmt::Write as _;
@@ -40,7 +40,7 @@ struct Args {
     /// Timings per case (the best is kept).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    #[arg(long, default_value = "docs/similarity-readback.md")]
+    #[arg(long, default_value = "docs/results/similarity-readback.md")]
     out: std::path::PathBuf,
 }
 

@@ -50,9 +50,9 @@ fn the_floor_is_its_twin_and_profiled_dispatches_are_recorded() {
             None => assert!(!timestamps, "the device has timestamps: {r:?}"),
         }
     }
-    // No comparison of the two passes' times: on a loaded CPU adapter an empty pass took
-    // 3.6 ms and the stream 0.65 ms (a clean-clone CI run failed on it). Which takes
-    // longer is a benchmark's question (`lfdrr profile`, docs/profile.md), not a test's.
+    // No comparison of the two passes' times: on a loaded CPU adapter an empty pass can take
+    // longer than the stream. Which takes longer is a benchmark's question (`lfdrr profile`,
+    // docs/results/profile.md), not a test's.
     // Off again.
     floor.empty(dev, q, 4).unwrap();
     assert!(profile::take().is_empty());

@@ -1,16 +1,16 @@
 #!/bin/bash
-# The prepared bench for a machine with a real GPU (issue 12 item 6): builds lfdrr, prints the
-# adapter, bakes a 2PP light field of the CT (128 MiB of f16 samples unless BUDGET says otherwise)
-# and writes `lfdrr bench`'s speed-against-error table for whatever adapter wgpu finds (exact,
-# ray-march h = 1 and 0.5, the field on the GPU renderer and on the CPU renderer, one pose per
-# submission and all poses batched), profiles each stage (`lfdrr profile`: OUT-profile.md), then
-# times whole processes as a user would (1 and 41 poses).
+# The prepared bench for a machine with a real GPU: builds lfdrr, prints the adapter, bakes a 2PP
+# light field of the CT (128 MiB of f16 samples unless BUDGET says otherwise) and writes
+# `lfdrr bench`'s speed-against-error table for whatever adapter wgpu finds (exact, ray-march
+# h = 1 and 0.5, the field on the GPU renderer and on the CPU renderer, one pose per submission
+# and all poses batched), profiles each stage (`lfdrr profile`: OUT-profile.md), then times
+# whole processes as a user would (1 and 41 poses).
 # Sized for under 8 minutes on a 16-core machine with an H100-class GPU (cold build ~3 min).
-#   tools/gpu-bench.sh [CT] [OUT.md]        (defaults: ../shared/data/chest_ct.nii.gz, docs/bench-gpu.md)
+#   tools/gpu-bench.sh [CT] [OUT.md]        (defaults: ../shared/data/chest_ct.nii.gz, docs/results/bench-gpu.md)
 #   BUDGET=4MiB POSES=3 tools/gpu-bench.sh ...   (a quick check of the script on a software adapter)
 set -euo pipefail
 CT=${1:-../shared/data/chest_ct.nii.gz}
-OUT=${2:-docs/bench-gpu.md}
+OUT=${2:-docs/results/bench-gpu.md}
 BUDGET=${BUDGET:-128MiB}
 POSES=${POSES:-10}
 cd "$(dirname "$0")/.."

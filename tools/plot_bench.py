@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Plots speed against error from the CSV `lfdrr bench` writes (docs/bench.csv -> docs/bench.png):
+"""Plots speed against error from the CSV `lfdrr bench` writes (docs/results/bench.csv -> docs/results/bench.png):
 ms per DRR (log) against relative L2 error vs the exact renderer (log), one marker per method.
 
-    python3 tools/plot_bench.py [docs/bench.csv] [docs/bench.png]
+    python3 tools/plot_bench.py [docs/results/bench.csv] [docs/results/bench.png]
 
 Needs matplotlib.
 """
@@ -63,5 +63,5 @@ def main(src: str, dst: str) -> None:
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:] + ["docs/bench.csv", "docs/bench.png"][len(sys.argv[1:]):]
+    args = sys.argv[1:] + ["docs/results/bench.csv", "docs/results/bench.png"][len(sys.argv[1:]):]
     main(args[0], args[1])

@@ -3,8 +3,8 @@
 freedom and measure, every method's profile through the true pose) and the mTRE of every
 registration per method, view count and start distance.
 
-Usage: python3 tools/plot_registration.py [--landscapes docs/registration-landscapes.csv]
-       [--csv docs/registration.csv] [--out docs/registration.png]
+Usage: python3 tools/plot_registration.py [--landscapes docs/results/registration-landscapes.csv]
+       [--csv docs/results/registration.csv] [--out docs/results/registration.png]
 (needs matplotlib: python3 -m venv v && v/bin/pip install matplotlib)
 """
 
@@ -23,9 +23,9 @@ DOF = ["rx", "ry", "rz", "tx", "ty", "tz"]
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--landscapes", default="docs/registration-landscapes.csv")
-    ap.add_argument("--csv", default="docs/registration.csv")
-    ap.add_argument("--out", default="docs/registration.png")
+    ap.add_argument("--landscapes", default="docs/results/registration-landscapes.csv")
+    ap.add_argument("--csv", default="docs/results/registration.csv")
+    ap.add_argument("--out", default="docs/results/registration.png")
     a = ap.parse_args()
 
     prof = defaultdict(list)  # (method, measure, dof) -> [(x, s)]

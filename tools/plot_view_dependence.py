@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Plot of `lfdrr experiment view-dependence` (docs/view-dependence.csv): per parameterization
+"""Plot of `lfdrr experiment view-dependence` (docs/results/view-dependence.csv): per parameterization
 and budget, the view-dependent spread of one pose's DRR across light-field frames and the mean
 error against the ray-march, both relative to the reference DRR; and, when the experiment's
 std-maps.npy is given, the per-pixel spread at the largest budget.
 
-Usage: python3 tools/plot_view_dependence.py [--csv docs/view-dependence.csv]
-       [--maps target/view-dependence/std-maps.npy] [--out docs/view-dependence.png]
+Usage: python3 tools/plot_view_dependence.py [--csv docs/results/view-dependence.csv]
+       [--maps target/view-dependence/std-maps.npy] [--out docs/results/view-dependence.png]
 """
 
 import argparse
@@ -24,9 +24,9 @@ COLORS = {"2PP": "tab:blue", "DPP": "tab:orange", "DPP-equal-area": "tab:green"}
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--csv", default="docs/view-dependence.csv")
+    ap.add_argument("--csv", default="docs/results/view-dependence.csv")
     ap.add_argument("--maps", default="target/view-dependence/std-maps.npy")
-    ap.add_argument("--out", default="docs/view-dependence.png")
+    ap.add_argument("--out", default="docs/results/view-dependence.png")
     a = ap.parse_args()
 
     summary = defaultdict(dict)  # kind -> budget -> row

@@ -10,7 +10,7 @@
 //!
 //! `cargo test -p lfdrr-fuzz` runs a short fixed-seed pass (`tests/short_pass.rs`);
 //! `cargo run -p lfdrr-fuzz --bin fuzz-bench -- --inputs 1000000` the bench
-//! (docs/fuzz-bench.md).
+//! (docs/results/fuzz-bench.md).
 
 pub mod alloc;
 pub mod mutate;

@@ -19,7 +19,7 @@ use crate::mutate::Rand;
 use crate::targets::{Case, Kind, Outcome, Target};
 
 /// The memory bound per input: 256 MiB live above what was live before it (see
-/// docs/fuzz-bench.md for why).
+/// docs/results/fuzz-bench.md for why).
 pub const DEFAULT_BOUND_BYTES: usize = 256 << 20;
 
 /// How a run goes.

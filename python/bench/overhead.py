@@ -3,7 +3,7 @@ the library's own render time inside the same call (`LightField.last_render_seco
 whole processes as a user would time them (`python -c` against `lfdrr render --lf`, both
 loading the same field and rendering 1 and 41 poses: the marginal cost per DRR).
 
-Writes a Markdown table (machine and adapter named) to --out (default docs/python-bench.md).
+Writes a Markdown table (machine and adapter named) to --out (default docs/results/python-bench.md).
 
     python python/bench/overhead.py [--field F.zarr] [--lfdrr target/release/lfdrr]
 """
@@ -47,7 +47,7 @@ def main():
     ap.add_argument("--field", help="a baked field (default: bake the phantom, 32 MiB f16)")
     ap.add_argument("--lfdrr", default="target/release/lfdrr", help="the CLI to compare with")
     ap.add_argument("--calls", type=int, default=40)
-    ap.add_argument("--out", default="docs/python-bench.md")
+    ap.add_argument("--out", default="docs/results/python-bench.md")
     a = ap.parse_args()
 
     tmp = tempfile.mkdtemp(prefix="lfdrr-bench-")

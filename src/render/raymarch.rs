@@ -18,11 +18,11 @@ pub const STEP_DEFAULT_VOX: f32 = 0.5;
 
 /// The texel format every ray-march samples the CT in unless told otherwise (`lfdrr render`
 /// and `lfdrr register --texels`, the light-field fallback, the service, the Python package):
-/// r16float keeps the ray-march's error (the chest CT in `lfdrr bench`: CC 0.999735, rel L2
-/// 6.35e-3, max |d| 16.688 mm against the exact renderer, the same as r32float's to the digits
-/// shown) at 0.87x its time on lavapipe (docs/profile.md), half the texture memory, and
-/// hardware filtering on adapters that cannot filter r32float. The bakes use it too
-/// (`bake::BAKE_TEXELS`), so one upload serves both.
+/// r16float keeps the ray-march's error against the exact renderer (the same as r32float's:
+/// `lfdrr bench`, docs/results/bench.md) at less time on lavapipe (`lfdrr profile`,
+/// docs/results/profile.md), half the texture memory, and hardware filtering on adapters that
+/// cannot filter r32float. The bakes use it too (`bake::BAKE_TEXELS`), so one upload serves
+/// both.
 pub const RAYMARCH_TEXELS: TexelFormat = TexelFormat::R16Float;
 
 /// Uniform of the ray-march. Keep in sync with `shaders/shared/params.wgsl` (`MarchParams`).

@@ -3,7 +3,7 @@
 //! against the bound, with the machine and the commit.
 //!
 //! ```text
-//! cargo run -p lfdrr-fuzz --bin fuzz-bench -- --inputs 1000000 --target all --out docs/fuzz-bench.md
+//! cargo run -p lfdrr-fuzz --bin fuzz-bench -- --inputs 1000000 --target all --out docs/results/fuzz-bench.md
 //! cargo run -p lfdrr-fuzz --bin fuzz-bench -- --target dicom --replay 123   # one input, verbose
 //! ```
 

@@ -63,10 +63,10 @@ pub struct BenchArgs {
     #[arg(long, default_value = "target/bench-fields")]
     lf_dir: PathBuf,
     /// Markdown file the table is written to.
-    #[arg(long, default_value = "docs/bench.md")]
+    #[arg(long, default_value = "docs/results/bench.md")]
     out: PathBuf,
     /// CSV of the same rows (for tools/plot_bench.py).
-    #[arg(long, default_value = "docs/bench.csv")]
+    #[arg(long, default_value = "docs/results/bench.csv")]
     csv: PathBuf,
     #[command(flatten)]
     geometry: GeometryArgs,

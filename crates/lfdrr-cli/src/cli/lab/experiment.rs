@@ -89,10 +89,10 @@ pub struct ViewDependenceArgs {
     #[arg(long, default_value = "target/view-dependence")]
     work_dir: PathBuf,
     /// Markdown report.
-    #[arg(long, default_value = "docs/view-dependence.md")]
+    #[arg(long, default_value = "docs/results/view-dependence.md")]
     out: PathBuf,
     /// CSV of the same numbers (for tools/plot_view_dependence.py).
-    #[arg(long, default_value = "docs/view-dependence.csv")]
+    #[arg(long, default_value = "docs/results/view-dependence.csv")]
     csv: PathBuf,
 }
 

@@ -103,13 +103,13 @@ pub struct RegistrationArgs {
     #[arg(long, default_value = "target/registration")]
     work_dir: PathBuf,
     /// Markdown report.
-    #[arg(long, default_value = "docs/registration.md")]
+    #[arg(long, default_value = "docs/results/registration.md")]
     out: PathBuf,
     /// One row per registration.
-    #[arg(long, default_value = "docs/registration.csv")]
+    #[arg(long, default_value = "docs/results/registration.csv")]
     csv: PathBuf,
     /// The landscape profiles (for tools/plot_registration.py).
-    #[arg(long, default_value = "docs/registration-landscapes.csv")]
+    #[arg(long, default_value = "docs/results/registration-landscapes.csv")]
     landscapes_csv: PathBuf,
 }
 
@@ -754,7 +754,7 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             "One view, through the identity pose, each degree of freedom over +-10 (mm or deg), \
              {} steps; poses a field cannot serve are left out. Local maxima: interior points above \
              both neighbours within +-5; RMS: difference to the ray-march's profile where both \
-             exist. Plot: `tools/plot_registration.py` -> docs/registration.png.\n",
+             exist. Plot: `tools/plot_registration.py` -> docs/results/registration.png.\n",
             a.landscape_steps
         )?;
         writeln!(md, "| method | measure | local maxima within +-5 (rx ry rz tx ty tz) | extra maxima vs ray-march | RMS difference to ray-march |")?;

@@ -1,9 +1,9 @@
-//! `lfdrr profile`: where each stage's time goes on this machine's adapter (issue 12, "profile
-//! first"). For the ray-march, the baker and the light-field renderers, every dispatch's host
-//! setup, submission, GPU time (timestamp queries, where the adapter has them) and wait for the
-//! readback (`lfdrr::gpu::profile`), against the call's wall time (the rest is host work around
-//! the dispatches: fans, uploads, copies); the CPU renderer's wall time; the output's quantity
-//! and encoding; and the adapter's floor: an empty dispatch with a 1 MiB readback, and a kernel
+//! `lfdrr profile`: where each stage's time goes on this machine's adapter. For the ray-march,
+//! the baker and the light-field renderers, every dispatch's host setup, submission, GPU time
+//! (timestamp queries, where the adapter has them) and wait for the readback
+//! (`lfdrr::gpu::profile`), against the call's wall time (the rest is host work around the
+//! dispatches: fans, uploads, copies); the CPU renderer's wall time; the output's quantity and
+//! encoding; and the adapter's floor: an empty dispatch with a 1 MiB readback, and a kernel
 //! that reads a field's bytes once. Writes a Markdown table, machine and adapter named.
 
 use std::path::PathBuf;
@@ -49,7 +49,7 @@ pub struct ProfileArgs {
     #[arg(long, default_value = "reference")]
     space: String,
     /// Markdown file the table is written to.
-    #[arg(long, default_value = "docs/profile.md")]
+    #[arg(long, default_value = "docs/results/profile.md")]
     out: PathBuf,
     #[command(flatten)]
     geometry: GeometryArgs,
