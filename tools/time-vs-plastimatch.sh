@@ -102,9 +102,10 @@ ADAPTER=$("$BIN" info 2>/dev/null | sed -n 's/^adapter: //p')
 TYPE=$("$BIN" info 2>/dev/null | sed -n 's/^  type: //p')
 MODEL=$(sed -n 's/^model name\s*: //p' /proc/cpuinfo | head -1)
 python3 - "$DIR/times.txt" "$OUT" "$CT" "$FIELD" "$MODEL, $(nproc) cores" "$ADAPTER ($TYPE)" \
-  "$(plastimatch --version 2>&1 | head -1); its input: the CT converted to an identity-direction MetaImage (outside the timing)" "$(uptime | sed 's/.*load average: //')" <<'PY'
+  "$(plastimatch --version 2>&1 | head -1); its input: the CT converted to an identity-direction MetaImage (outside the timing)" "$(uptime | sed 's/.*load average: //')" \
+  "tools/time-vs-plastimatch.sh $BIN $CT $FIELD $OUT" "$("$BIN" --version)" "$(date -u '+%Y-%m-%d %H:%M UTC')" <<'PY'
 import collections, sys
-times, out, ct, field, machine, adapter, pmv, load = sys.argv[1:]
+times, out, ct, field, machine, adapter, pmv, load, command, build, date = sys.argv[1:]
 best = collections.defaultdict(lambda: 1e9)
 for line in open(times):
     k, n, t = line.split()
@@ -120,7 +121,7 @@ rows = [
 marg = {k: (best[(k, n)] - best[(k, 1)]) / (n - 1) for k, _, n in rows}
 pm = marg["plastimatch-exact"]
 L = ["# lfdrr against plastimatch, whole processes", "",
-     "Written by `tools/time-vs-plastimatch.sh`. Every command a separate process reading the CT "
+     f"Written by `{command}` on {date} ({build}). Every command a separate process reading the CT "
      "(or the field) from disk; interleaved, three rounds, best of 3; marginal cost per DRR = "
      "(t_n - t_1) / (n - 1). 512² DRRs, reference detector (200 mm at the isocenter, SAD 1000, "
      "SID 1600), random valid poses.", "",

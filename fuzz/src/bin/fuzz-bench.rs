@@ -216,6 +216,22 @@ fn markdown(a: &Args, reports: &[Report]) -> String {
     } else {
         "release profile"
     };
+    let command: Vec<String> = std::env::args().skip(1).collect();
+    let date = std::process::Command::new("date")
+        .args(["-u", "+%Y-%m-%d %H:%M UTC"])
+        .output()
+        .ok()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown date".into());
+    let _ = writeln!(s, "# Fuzzing the readers\n");
+    let _ = writeln!(
+        s,
+        "Written by `cargo run -p lfdrr-fuzz --bin fuzz-bench -- {}` on {date}. What each target \
+         feeds and the property it checks: [docs/fuzzing.md](../fuzzing.md). Every input is \
+         held to: an error or a valid result; never a panic, a hang past the time limit, or an \
+         allocation past the bound.\n",
+        command.join(" ")
+    );
     let _ = writeln!(s, "| target | reader | inputs | s | inputs/s | ok | refused by kind | panics | hangs | over bound | invalid ok | peak live / input | largest alloc | bound |");
     let _ = writeln!(
         s,

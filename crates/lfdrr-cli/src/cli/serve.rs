@@ -63,7 +63,8 @@ pub struct ServeArgs {
     /// Largest `POST /v1/register` body (it carries the X-rays, base64); larger get 413.
     #[arg(long, default_value = "64MiB")]
     max_register_body: String,
-    /// Nelder-Mead iterations per level a `/v1/register` request may ask for.
+    /// Nelder-Mead iterations of each run (a level restarts up to 6 times) a `/v1/register`
+    /// request may ask for.
     #[arg(long, default_value_t = Limits::default().max_register_iters)]
     max_register_iters: u64,
     /// DRRs one `/v1/register` request may render: its default budget and the most its
@@ -77,7 +78,8 @@ pub struct ServeArgs {
     /// gets 503 before its body is read.
     #[arg(long, default_value = "256MiB")]
     max_in_flight_body: String,
-    /// Render jobs the GPU queue holds; when it is full requests get 503 with Retry-After.
+    /// Jobs (renders and registrations) waiting for the GPU worker at most; beyond it requests
+    /// get 503 with Retry-After.
     #[arg(long, default_value_t = ServiceConfig::default().queue_capacity)]
     queue: usize,
     /// Most poses the GPU worker renders in one submission when it batches queued requests.

@@ -514,6 +514,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     // Report.
     let mut md = String::new();
     writeln!(md, "# lfdrr bench: speed against error\n")?;
+    writeln!(md, "{}.\n", super::written_by())?;
     writeln!(
         md,
         "- CT: `{}` ({:?} voxels, {:?} mm), loaded in {load_s:.2} s",

@@ -593,8 +593,8 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     writeln!(md, "# Registration on light-field DRRs\n")?;
     writeln!(
         md,
-        "Written by `lfdrr experiment registration` (crates/lfdrr-cli/src/cli/lab/experiment_registration.rs) in {:.0} s. \
-         Everything below was measured side by side in that one run.\n",
+        "{}, in {:.0} s. Everything below was measured side by side in that one run.\n",
+        super::written_by(),
         c.seconds
     )?;
     writeln!(

@@ -330,7 +330,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     profile::take();
 
     let mut md = format!(
-        "# Where the time goes\n\nWritten by `lfdrr profile --ct {} --poses {n} --repeat {} --bake-budget {}{}` (lfdrr {}).\n\n\
+        "# Where the time goes\n\n{}.\n\n\
          - Machine: {}; adapter: {}\n- {n} random valid poses of the `{}` space per call, {cols}x{rows} pixels \
          (the light field: {}x{}); one warm-up call, then the fastest of {} timed calls.\n\
          - Per dispatch (`lfdrr::gpu::profile`): host setup (buffers, bind group, encoding), submission, GPU time \
@@ -338,11 +338,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
          \"other host\" is the call's wall time less those: fans, uploads, copies, conversions.\n\n\
          | stage | what | dispatches | setup ms | submit ms | GPU ms | wait + readback ms | other host ms | wall ms | ms per DRR |\n\
          |---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
-        a.ct.display(),
-        a.repeat,
-        a.bake_budget,
-        a.light_field.as_ref().map_or(String::new(), |p| format!(" --lf {}", p.display())),
-        env!("CARGO_PKG_VERSION"),
+        super::written_by(),
         crate::cli::machine_line(),
         ctx.adapter_line(),
         a.space,
