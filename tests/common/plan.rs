@@ -84,3 +84,21 @@ pub fn write_plan(path: &Path, frame: &str, position: &str, beams: &[Beam]) {
         .unwrap();
     file.write_to_file(path).unwrap();
 }
+
+/// An HFS plan on frame `frame` with beam 1 `AP` at gantry 0 and beam 2 `LAT` at gantry 90,
+/// both about `iso` (LPS mm).
+pub fn write_ap_lat_plan(path: &Path, frame: &str, iso: [f64; 3]) {
+    let beam = |number, name, gantry| Beam {
+        number,
+        name,
+        gantry,
+        couch: 0.0,
+        iso,
+    };
+    write_plan(
+        path,
+        frame,
+        "HFS",
+        &[beam(1, "AP", 0.0), beam(2, "LAT", 90.0)],
+    );
+}

@@ -145,19 +145,7 @@ impl Fixture {
         let frame = frame_of_reference(&series);
         let rp = dir.join("RP.dcm");
         let iso = vol.center_mm().to_array();
-        let beam = |number, name, gantry| plan::Beam {
-            number,
-            name,
-            gantry,
-            couch: 0.0,
-            iso,
-        };
-        plan::write_plan(
-            &rp,
-            &frame,
-            "HFS",
-            &[beam(1, "AP", 0.0), beam(2, "LAT", 90.0)],
-        );
+        plan::write_ap_lat_plan(&rp, &frame, iso);
         let poses = dir.join("poses.txt");
         std::fs::write(
             &poses,

@@ -66,19 +66,7 @@ fn fixture(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     assert!(ok, "{err}");
     let plan = dir.join("plan.dcm");
     let iso = vol.center_mm().to_array();
-    let beam = |number, name, gantry| plan::Beam {
-        number,
-        name,
-        gantry,
-        couch: 0.0,
-        iso,
-    };
-    plan::write_plan(
-        &plan,
-        "2.25.7",
-        "HFS",
-        &[beam(1, "AP", 0.0), beam(2, "LAT", 90.0)],
-    );
+    plan::write_ap_lat_plan(&plan, "2.25.7", iso);
     (ct, field, plan)
 }
 
