@@ -459,8 +459,7 @@ impl RenderRequest {
         let geo = self.geometry.for_field(meta)?;
         // The field's lines cross the whole CT: a detector inside its box would count the
         // tissue beyond it.
-        let world_from_voxel = glam::DMat4::from_cols_array(&meta.ct.world_from_voxel);
-        check_clear_of_box(meta.ct.dims, &world_from_voxel, &geo, &poses)?;
+        check_clear_of_box(&meta.ct.box_corners_mm(), &geo, &poses)?;
         self.checked(geo, poses)
     }
 
@@ -468,7 +467,7 @@ impl RenderRequest {
     pub fn for_volume(&self, vol: &Volume, limits: &Limits) -> Result<CheckedRender> {
         let poses = self.validate(limits)?;
         let geo = self.geometry.for_volume(vol)?;
-        check_clear_of_box(vol.dims, &vol.world_from_voxel, &geo, &poses)?;
+        check_clear_of_box(&vol.box_corners_mm(), &geo, &poses)?;
         self.checked(geo, poses)
     }
 
@@ -530,24 +529,17 @@ pub fn check_view_count(views: usize) -> Result<()> {
     Ok(())
 }
 
-/// Refuses the first pose whose fan has its source or detector inside the CT's box of `dims`
-/// voxels placed by `world_from_voxel` ([`crate::render::check_fan_clear_of`]), naming it.
-fn check_clear_of_box(
-    dims: [usize; 3],
-    world_from_voxel: &glam::DMat4,
-    geo: &BeamGeometry,
-    poses: &[Pose],
-) -> Result<()> {
+/// Refuses the first pose whose fan has its source or detector inside the CT's box (its corners,
+/// LPS mm: [`crate::render::check_fan_clear_of`]), naming it.
+fn check_clear_of_box(corners_mm: &[DVec3; 8], geo: &BeamGeometry, poses: &[Pose]) -> Result<()> {
     for (i, p) in poses.iter().enumerate() {
-        crate::render::check_fan_clear_of(dims, world_from_voxel, &geo.ray_fan(p)).map_err(
-            |e| match e {
-                Error::InvalidParameter { name, reason } => Error::InvalidParameter {
-                    name,
-                    reason: format!("pose {i} ({p}): {reason}"),
-                },
-                e => e,
+        crate::render::check_fan_clear_of(corners_mm, &geo.ray_fan(p)).map_err(|e| match e {
+            Error::InvalidParameter { name, reason } => Error::InvalidParameter {
+                name,
+                reason: format!("pose {i} ({p}): {reason}"),
             },
-        )?;
+            e => e,
+        })?;
     }
     Ok(())
 }

@@ -31,6 +31,11 @@ pub struct CtMeta {
 }
 
 impl CtMeta {
+    /// The 8 corners (LPS mm) of the CT's voxel box ([`crate::volume::box_corners_mm`]).
+    pub fn box_corners_mm(&self) -> [DVec3; 8] {
+        crate::volume::box_corners_mm(self.dims, &DMat4::from_cols_array(&self.world_from_voxel))
+    }
+
     /// Of a volume.
     pub fn of(vol: &Volume) -> Self {
         CtMeta {
@@ -510,19 +515,12 @@ pub const EPS1_RAYS: usize = 20_000;
 /// The z_b extent (beam frame, mm) of the CT's voxel box, from the metadata the field pins, so
 /// that the estimate needs no CT.
 fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
-    let wfv = DMat4::from_cols_array(&ct.world_from_voxel);
     let beam_from_ct = ct_from_beam.inverse();
-    hull((0..8).map(|n| {
-        let corner = |a: usize| {
-            if n >> a & 1 == 0 {
-                -0.5
-            } else {
-                ct.dims[a] as f64 - 0.5
-            }
-        };
-        let p = DVec3::new(corner(0), corner(1), corner(2));
-        beam_from_ct.transform_point3(wfv.transform_point3(p)).z
-    }))
+    hull(
+        ct.box_corners_mm()
+            .into_iter()
+            .map(|p| beam_from_ct.transform_point3(p).z),
+    )
 }
 
 /// A field's own estimate of its ray-approximation error (the service's

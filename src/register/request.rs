@@ -272,11 +272,7 @@ impl RegisterRequest<'_> {
             let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
             let fan = v.geometry.ray_fan(&p);
             match self.fields.get(i) {
-                Some(f) => {
-                    let world_from_voxel =
-                        glam::DMat4::from_cols_array(&f.meta.ct.world_from_voxel);
-                    crate::render::check_fan_clear_of(f.meta.ct.dims, &world_from_voxel, &fan)?
-                }
+                Some(f) => crate::render::check_fan_clear_of(&f.meta.ct.box_corners_mm(), &fan)?,
                 None => {
                     let ct = self.ct.expect("checked: a CT without fields");
                     crate::render::check_fan_clear_of_box(ct, &fan)?

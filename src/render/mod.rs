@@ -75,31 +75,20 @@ pub fn clip_to_box(origin: DVec3, dir: DVec3, dims: [usize; 3]) -> Option<(f64, 
 /// source or beyond the detector would be counted. Checked at the box's 8 corners along the
 /// beam axis: each must lie strictly between the source's plane and the detector's.
 pub fn check_fan_clear_of_box(vol: &Volume, fan: &RayFanCt) -> crate::Result<()> {
-    check_fan_clear_of(vol.dims, &vol.world_from_voxel, fan)
+    check_fan_clear_of(&vol.box_corners_mm(), fan)
 }
 
-/// [`check_fan_clear_of_box`] for the box of a CT of `dims` voxels placed by
-/// `world_from_voxel` (a light field's CT, known by its metadata).
-pub fn check_fan_clear_of(
-    dims: [usize; 3],
-    world_from_voxel: &glam::DMat4,
-    fan: &RayFanCt,
-) -> crate::Result<()> {
+/// [`check_fan_clear_of_box`] for a CT box given by its corners (LPS mm): a light field's CT,
+/// known by its metadata ([`crate::lightfield::field::CtMeta::box_corners_mm`]).
+pub fn check_fan_clear_of(corners_mm: &[DVec3; 8], fan: &RayFanCt) -> crate::Result<()> {
     let mut n = fan.col_step_mm.cross(fan.row_step_mm).normalize();
     let mut sid = (fan.pixel00_mm - fan.source_mm).dot(n);
     if sid < 0.0 {
         (n, sid) = (-n, -sid);
     }
-    let [x, y, z] = dims.map(|d| d as f64 - 0.5);
     let mut nearest = (f64::INFINITY, DVec3::ZERO);
     let mut farthest = (f64::NEG_INFINITY, DVec3::ZERO);
-    for c in 0..8 {
-        let v = DVec3::new(
-            if c & 1 == 0 { -0.5 } else { x },
-            if c & 2 == 0 { -0.5 } else { y },
-            if c & 4 == 0 { -0.5 } else { z },
-        );
-        let w = world_from_voxel.transform_point3(v);
+    for &w in corners_mm {
         let d = (w - fan.source_mm).dot(n);
         if d < nearest.0 {
             nearest = (d, w);

@@ -149,19 +149,7 @@ impl Volume {
 
     /// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3`, which every renderer clips to.
     pub fn box_corners_mm(&self) -> [DVec3; 8] {
-        // Corner n: bit a of n picks the low or high face on axis a, so corners 0 and 7 span
-        // the diagonal (`bake::wepl_upper_bound`).
-        std::array::from_fn(|n| {
-            let at = |a: usize| {
-                if n >> a & 1 == 0 {
-                    -0.5
-                } else {
-                    self.dims[a] as f64 - 0.5
-                }
-            };
-            self.world_from_voxel
-                .transform_point3(DVec3::new(at(0), at(1), at(2)))
-        })
+        box_corners_mm(self.dims, &self.world_from_voxel)
     }
 
     /// A stable content hash (FNV-1a 64 over dims, geometry and voxel bits), hex; light fields pin it.
@@ -182,6 +170,23 @@ impl Volume {
         feed(bytemuck::cast_slice(&self.hu));
         format!("{h:016x}")
     }
+}
+
+/// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3` of a grid of `dims` voxels placed
+/// by `world_from_voxel` (a [`Volume`]'s, or a light field's CT as its metadata records it).
+/// Corner n: bit a of n picks the low or high face on axis a, so corners 0 and 7 span the
+/// diagonal (`bake::wepl_upper_bound`).
+pub fn box_corners_mm(dims: [usize; 3], world_from_voxel: &DMat4) -> [DVec3; 8] {
+    std::array::from_fn(|n| {
+        let at = |a: usize| {
+            if n >> a & 1 == 0 {
+                -0.5
+            } else {
+                dims[a] as f64 - 0.5
+            }
+        };
+        world_from_voxel.transform_point3(DVec3::new(at(0), at(1), at(2)))
+    })
 }
 
 /// Reads a CT from a path, choosing the reader by extension (`.nii`, `.nii.gz`, `.mha`, `.mhd`) or,

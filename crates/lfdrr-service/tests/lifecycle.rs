@@ -46,14 +46,7 @@ fn a_full_queue_answers_503_with_retry_after() {
         rounds += 1;
         let replies = std::thread::scope(|s| {
             let big_reply = s.spawn(|| post(&agent(), &srv.url("/v1/drr/batch"), &big_body));
-            let t = Instant::now();
-            while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
-                assert!(
-                    t.elapsed() < Duration::from_secs(60),
-                    "the worker never started"
-                );
-                std::thread::sleep(Duration::from_millis(1));
-            }
+            wait_until_worker_busy(&srv);
             let burst: Vec<_> = (0..8)
                 .map(|_| {
                     s.spawn(|| {

@@ -182,6 +182,15 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
     }
 }
 
+/// A `/v1/register` body of one view of the test field: [`xray_256_b64`] on a 256² detector,
+/// then `settings` (JSON members).
+fn register_256(settings: &str) -> String {
+    format!(
+        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],{settings}}}"#,
+        xray_256_b64()
+    )
+}
+
 /// A 256² X-ray of the test field's CT at a small offset, base64 of its NPY.
 fn xray_256_b64() -> String {
     use base64::Engine;
@@ -205,10 +214,8 @@ fn a_registration_past_its_deadline_is_cancelled_and_frees_the_worker() {
     let a = agent();
     // Full resolution only, the tightest tolerance and the most iterations: a minute or more
     // of the only worker, were it not stopped.
-    let body = format!(
-        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]}}"#,
-        xray_256_b64()
-    );
+    let body =
+        register_256(r#""levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]"#);
     let t = Instant::now();
     let r = post(&a, &srv.url("/v1/register"), &body);
     assert_eq!(r.status, 503, "{}", String::from_utf8_lossy(&r.body));
@@ -233,9 +240,8 @@ fn a_registration_longer_than_the_read_timeout_is_answered_with_its_budget_spent
         ..ServiceConfig::default()
     };
     let srv = Server::start(&ctx, false, config);
-    let body = format!(
-        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":150}}"#,
-        xray_256_b64()
+    let body = register_256(
+        r#""levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":150"#,
     );
     let t = Instant::now();
     let r = post(&agent(), &srv.url("/v1/register"), &body);
@@ -261,10 +267,7 @@ fn a_registration_leaves_no_buffers_held_but_a_render_keeps_its_own() {
         let m = String::from_utf8(get(&a, &srv.url("/metrics")).body).unwrap();
         metric(&m, "lfdrr_pooled_bytes")
     };
-    let body = format!(
-        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[2,1],"max_drrs":60}}"#,
-        xray_256_b64()
-    );
+    let body = register_256(r#""levels":[2,1],"max_drrs":60"#);
     let r = post(&a, &srv.url("/v1/register"), &body);
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(
@@ -288,10 +291,8 @@ fn a_registration_whose_client_closes_its_connection_stops() {
     let ctx = gpu();
     // A request timeout far away: only the client's leaving can stop it.
     let srv = Server::start(&ctx, false, ServiceConfig::default());
-    let body = format!(
-        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]}}"#,
-        xray_256_b64()
-    );
+    let body =
+        register_256(r#""levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4]"#);
     let addr = srv.base.trim_start_matches("http://");
     let mut s = std::net::TcpStream::connect(addr).unwrap();
     write!(
@@ -302,11 +303,7 @@ fn a_registration_whose_client_closes_its_connection_stops() {
     )
     .unwrap();
     // Until the worker runs it, then the client goes.
-    let t = Instant::now();
-    while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
-        assert!(t.elapsed() < Duration::from_secs(30), "never started");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_until_worker_busy(&srv);
     drop(s);
     let free = wait_until_abandoned(&srv, "the registration of a client that left");
     println!("the worker was free {free:?} after the client left");
@@ -325,9 +322,8 @@ fn renders_queued_behind_a_registration_are_served_between_its_evaluations() {
     let ctx = gpu();
     let srv = Server::start(&ctx, false, ServiceConfig::default());
     // Some seconds of the worker on lavapipe: 400 DRRs of 256².
-    let body = format!(
-        r#"{{"views":[{{"field":"thorax","xray":"{}","detector":{{"pixels":[256,256],"field_mm":[200,200]}}}}],"levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":400}}"#,
-        xray_256_b64()
+    let body = register_256(
+        r#""levels":[1],"tolerance":1e-12,"max_iters":5000,"initial_step":[4,4],"max_drrs":400"#,
     );
     let done = Arc::new(AtomicBool::new(false));
     let reg = {
@@ -339,10 +335,7 @@ fn renders_queued_behind_a_registration_are_served_between_its_evaluations() {
         })
     };
     let t = Instant::now();
-    while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
-        assert!(t.elapsed() < Duration::from_secs(30), "never started");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_until_worker_busy(&srv);
     let a = agent();
     let mut waits = Vec::new();
     for i in 0..5 {

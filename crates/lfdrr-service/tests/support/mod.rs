@@ -406,3 +406,15 @@ pub fn wait_until_abandoned(srv: &Server, what: &str) -> Duration {
     }
     free.elapsed()
 }
+
+/// Waits (at most 60 s) until the GPU worker is busy: a job it was given has started.
+pub fn wait_until_worker_busy(srv: &Server) {
+    let t = Instant::now();
+    while srv.state.metrics.worker_busy.load(Ordering::SeqCst) == 0 {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "the worker never started"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
