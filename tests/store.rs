@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use lfdrr::lightfield::store::{self, SampleType, StoreLayout, StoreWriter};
+use lfdrr::lightfield::store::{self, SampleType, StoreLayout, StoreMode, StoreWriter};
 use serde_json::json;
 
 /// A fresh, empty scratch directory for one test.
@@ -53,7 +53,7 @@ fn all_bytes(t: SampleType, l: &StoreLayout) -> Vec<u8> {
 
 /// Bakes `l` uninterrupted into `path`.
 fn bake(path: &Path, l: &StoreLayout) {
-    let (w, todo) = StoreWriter::create_or_resume(path, l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(path, l, StoreMode::Create).unwrap();
     assert_eq!(todo, (0..l.blocks.len()).collect::<Vec<_>>());
     for &b in &todo {
         w.write_block(b, &block_bytes(l.sample_type, l, b)).unwrap();
@@ -173,7 +173,7 @@ fn interrupted_bake_resumes_to_identical_store() {
     bake(&reference, &l);
 
     let path = dir.join("lf.zarr");
-    let (w, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     assert_eq!(todo, vec![0, 1, 2, 3, 4]);
     w.write_block(0, &block_bytes(l.sample_type, &l, 0))
         .unwrap();
@@ -185,7 +185,7 @@ fn interrupted_bake_resumes_to_identical_store() {
     std::fs::create_dir_all(partial(&path).join("samples/c/3")).unwrap();
     std::fs::write(partial(&path).join("samples/c/3/0.999.lfdrr-tmp"), b"torn").unwrap();
 
-    let (w, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     assert_eq!(todo, vec![1, 3, 4], "exactly the missing blocks");
     w.write_block(1, &block_bytes(l.sample_type, &l, 1))
         .unwrap();
@@ -195,13 +195,13 @@ fn interrupted_bake_resumes_to_identical_store() {
 
     // Damage a chunk that was written: the resume must rewrite it.
     flip_byte(&chunk(&partial(&path), 2), 9);
-    let (w, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     assert_eq!(todo, vec![2, 4], "the damaged chunk and the missing one");
     // finish refuses while blocks are missing.
     let e = err_text(w.finish());
     assert!(e.contains("not written"), "{e}");
 
-    let (w, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     for &b in &todo {
         w.write_block(b, &block_bytes(l.sample_type, &l, b))
             .unwrap();
@@ -222,34 +222,50 @@ fn resume_with_other_settings_is_refused() {
     let dir = scratch("mismatch");
     let path = dir.join("lf.zarr");
     let l = layout(SampleType::F16);
-    let (w, _) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, _) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     w.write_block(2, &block_bytes(l.sample_type, &l, 2))
         .unwrap();
     drop(w);
 
     let mut other = l.clone();
     other.attributes["scale"] = json!(0.25);
-    let e = err_text(StoreWriter::create_or_resume(&path, &other, false));
+    let e = err_text(StoreWriter::create_or_resume(
+        &path,
+        &other,
+        StoreMode::Create,
+    ));
     assert!(e.contains("delete") && e.contains("scale"), "{e}");
     assert!(e.contains(&partial(&path).display().to_string()), "{e}");
 
     let mut other = l.clone();
     other.windows[1][3] = 4;
-    let e = err_text(StoreWriter::create_or_resume(&path, &other, false));
+    let e = err_text(StoreWriter::create_or_resume(
+        &path,
+        &other,
+        StoreMode::Create,
+    ));
     assert!(e.contains("windows") && e.contains("delete"), "{e}");
 
     let mut other = l.clone();
     other.blocks = vec![(0, 10), (10, 26)];
-    let e = err_text(StoreWriter::create_or_resume(&path, &other, false));
+    let e = err_text(StoreWriter::create_or_resume(
+        &path,
+        &other,
+        StoreMode::Create,
+    ));
     assert!(e.contains("delete"), "{e}");
 
     let mut other = l.clone();
     other.sample_type = SampleType::U16;
-    let e = err_text(StoreWriter::create_or_resume(&path, &other, false));
+    let e = err_text(StoreWriter::create_or_resume(
+        &path,
+        &other,
+        StoreMode::Create,
+    ));
     assert!(e.contains("sample_type") && e.contains("delete"), "{e}");
 
     // The original settings still resume.
-    let (_, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (_, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     assert_eq!(todo, vec![0, 1, 3, 4]);
 }
 
@@ -260,7 +276,7 @@ fn existing_path_needs_overwrite() {
     let l = layout(SampleType::U16);
     bake(&path, &l);
 
-    let e = err_text(StoreWriter::create_or_resume(&path, &l, false));
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, StoreMode::Create));
     assert!(
         e.contains(&path.display().to_string()) && e.contains("exists"),
         "{e}"
@@ -270,7 +286,7 @@ fn existing_path_needs_overwrite() {
     let mut new = l.clone();
     new.attributes["ct_hash"] = json!("def456");
     new.sample_type = SampleType::F32;
-    let (w, todo) = StoreWriter::create_or_resume(&path, &new, true).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &new, StoreMode::Overwrite).unwrap();
     for b in todo {
         w.write_block(b, &block_bytes(new.sample_type, &new, b))
             .unwrap();
@@ -284,6 +300,60 @@ fn existing_path_needs_overwrite() {
         1,
         "nothing left beside it"
     );
+}
+
+/// A finished store of the same settings is what `StoreMode::Resume` keeps; one of other
+/// settings is refused naming the attribute that differs. Overwrite starts over from a partial
+/// of other settings, and each mode has one spelling.
+#[test]
+fn store_modes_keep_replace_or_refuse() {
+    let dir = scratch("modes");
+    let path = dir.join("lf.zarr");
+    let l = layout(SampleType::F16);
+    bake(&path, &l);
+    StoreWriter::check_finished(&path, &l).unwrap();
+    let mut other = l.clone();
+    other.attributes["ct_hash"] = json!("def456");
+    let e = err_text(StoreWriter::check_finished(&path, &other));
+    assert!(
+        e.contains("different settings") && e.contains("ct_hash") && e.contains("overwrite"),
+        "{e}"
+    );
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, StoreMode::Create));
+    assert!(e.contains("mode resume") && e.contains("overwrite"), "{e}");
+
+    // A partial of other settings: refused by create, started over by overwrite.
+    let p2 = dir.join("two.zarr");
+    let (w, _) = StoreWriter::create_or_resume(&p2, &l, StoreMode::Create).unwrap();
+    w.write_block(0, &block_bytes(l.sample_type, &l, 0))
+        .unwrap();
+    drop(w);
+    let e = err_text(StoreWriter::create_or_resume(
+        &p2,
+        &other,
+        StoreMode::Create,
+    ));
+    assert!(
+        e.contains("interrupted bake") && e.contains("mode overwrite"),
+        "{e}"
+    );
+    let (w, todo) = StoreWriter::create_or_resume(&p2, &other, StoreMode::Overwrite).unwrap();
+    assert_eq!(todo.len(), other.blocks.len(), "started over");
+    for b in todo {
+        w.write_block(b, &block_bytes(other.sample_type, &other, b))
+            .unwrap();
+    }
+    w.finish().unwrap();
+    assert_eq!(
+        store::open(&p2).unwrap().attributes["ct_hash"],
+        json!("def456")
+    );
+
+    for m in StoreMode::ALL {
+        assert_eq!(m.to_string().parse::<StoreMode>().unwrap(), m);
+    }
+    let e = err_text("append".parse::<StoreMode>());
+    assert!(e.contains("create, resume or overwrite"), "{e}");
 }
 
 /// An overwrite killed between its steps (old store moved aside, new one renamed in, old one
@@ -302,7 +372,7 @@ fn an_interrupted_overwrite_leaves_no_orphan_and_loses_nothing() {
     bake(&path, &l);
     bake(&dir.join("other.zarr"), &l);
     std::fs::rename(dir.join("other.zarr"), &old).unwrap();
-    let e = err_text(StoreWriter::create_or_resume(&path, &l, false));
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, StoreMode::Create));
     assert!(e.contains("exists"), "{e}");
     assert!(!old.exists(), "the orphan was removed");
     assert!(store::open(&path).is_ok());
@@ -314,7 +384,7 @@ fn an_interrupted_overwrite_leaves_no_orphan_and_loses_nothing() {
         e.contains("interrupted overwrite") && e.contains("lf.zarr.old-424242"),
         "{e}"
     );
-    let e = err_text(StoreWriter::create_or_resume(&path, &l, false));
+    let e = err_text(StoreWriter::create_or_resume(&path, &l, StoreMode::Create));
     assert!(e.contains("exists"), "{e}");
     assert!(!old.exists());
     let f = store::open(&path).expect("the old store is back");
@@ -333,7 +403,7 @@ fn bad_writes_are_refused() {
     let l = layout(SampleType::F32);
     fn send_sync<T: Send + Sync>() {}
     send_sync::<StoreWriter>();
-    let (w, _) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, _) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     assert!(w.write_block(2, &[0u8; 12]).is_err(), "wrong length");
     assert!(w.write_block(5, &[]).is_err(), "no such block");
     let mut gap = l.clone();
@@ -341,12 +411,12 @@ fn bad_writes_are_refused() {
     let e = err_text(StoreWriter::create_or_resume(
         &dir.join("gap.zarr"),
         &gap,
-        false,
+        StoreMode::Create,
     ));
     assert!(e.contains("block 1"), "{e}");
     let mut bad = l.clone();
     bad.attributes = json!([1, 2]);
-    assert!(StoreWriter::create_or_resume(&dir.join("b.zarr"), &bad, false).is_err());
+    assert!(StoreWriter::create_or_resume(&dir.join("b.zarr"), &bad, StoreMode::Create).is_err());
 }
 
 #[test]
@@ -541,7 +611,7 @@ fn kill_9_child() {
         return;
     };
     let l = big_layout();
-    let (w, _) = StoreWriter::create_or_resume(Path::new(&path), &l, false).unwrap();
+    let (w, _) = StoreWriter::create_or_resume(Path::new(&path), &l, StoreMode::Create).unwrap();
     loop {
         for b in 0..l.blocks.len() {
             w.write_block(b, &big_block(&l, b)).unwrap();
@@ -590,7 +660,7 @@ fn kill_9_mid_bake_resumes() {
     child.wait().unwrap();
     assert!(!path.exists());
 
-    let (w, todo) = StoreWriter::create_or_resume(&path, &l, false).unwrap();
+    let (w, todo) = StoreWriter::create_or_resume(&path, &l, StoreMode::Create).unwrap();
     let torn = std::fs::read_dir(&chunks)
         .unwrap()
         .flatten()
@@ -671,7 +741,7 @@ print("crafted")
     let e = err_text(StoreWriter::create_or_resume(
         &dir.join("h.zarr"),
         &huge,
-        false,
+        StoreMode::Create,
     ));
     assert!(e.contains("at most"), "{e}");
     assert!(!dir.join("h.zarr.partial").exists());

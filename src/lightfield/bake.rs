@@ -13,7 +13,7 @@ use glam::{DMat4, DVec3, Mat4};
 use super::field::{BakeMeta, CtMeta, Field, FieldMeta};
 use super::layout::{uniform_bytes, BakeHeader, Layout, Window, WindowGpu};
 use super::samples::SampleData;
-use super::store::{SampleType, StoreLayout, StoreWriter};
+use super::store::{SampleType, StoreLayout, StoreMode, StoreWriter};
 use crate::error::{Error, Result};
 use crate::geometry::space::ProjectionSpace;
 use crate::geometry::Frame;
@@ -354,8 +354,8 @@ pub struct BakeOptions {
     pub step_vox: f32,
     /// Target samples per block (one store chunk, one GPU dispatch).
     pub block_samples: u64,
-    /// Replace an existing finished field.
-    pub overwrite: bool,
+    /// What to do with a store already at the output path.
+    pub mode: StoreMode,
     /// Stop (as if killed) after this many blocks were written: for resume tests.
     pub stop_after_blocks: Option<usize>,
     /// Told how the bake advances (a front end draws a progress bar from it).
@@ -409,7 +409,7 @@ impl Default for BakeOptions {
             sample_type: SampleType::F32,
             step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
             block_samples: 1 << 22,
-            overwrite: false,
+            mode: StoreMode::Create,
             stop_after_blocks: None,
             progress: Progress::default(),
             cancel: crate::cancel::Cancel::default(),
@@ -428,6 +428,9 @@ pub struct BakeReport {
     pub saturated: usize,
     /// Finished (false when stopped by `stop_after_blocks`).
     pub finished: bool,
+    /// A finished field of these settings was already there and was kept
+    /// ([`StoreMode::Resume`]): nothing was baked.
+    pub kept: bool,
 }
 
 /// Conservative upper bound of any line integral through `vol` (mm): the largest density times
@@ -552,7 +555,23 @@ pub fn bake_blocks(
     scale: f32,
     mut bake_block: impl FnMut(&Block) -> Result<Vec<f32>>,
 ) -> Result<BakeReport> {
-    let (writer, todo) = StoreWriter::create_or_resume(path, store_layout, opts.overwrite)?;
+    if opts.mode == StoreMode::Resume && path.exists() {
+        StoreWriter::check_finished(path, store_layout)?;
+        tracing::info!(
+            "{}: a finished field of these settings, kept",
+            path.display()
+        );
+        return Ok(BakeReport {
+            blocks_total: blocks.len(),
+            blocks_baked: 0,
+            samples: blocks.last().map_or(0, |b| b.sample_end),
+            seconds: 0.0,
+            saturated: 0,
+            finished: true,
+            kept: true,
+        });
+    }
+    let (writer, todo) = StoreWriter::create_or_resume(path, store_layout, opts.mode)?;
     if todo.len() < blocks.len() {
         tracing::info!(
             "resuming {}: {} of {} blocks left",
@@ -577,6 +596,7 @@ pub fn bake_blocks(
         seconds: 0.0,
         saturated: 0,
         finished: false,
+        kept: false,
     };
     for &b in &todo {
         if opts.stop_after_blocks == Some(report.blocks_baked) {
@@ -660,7 +680,7 @@ pub fn write_field<L: Layout>(path: &Path, field: &Field<L>, samples: &SampleDat
             .collect(),
         attributes: serde_json::to_value(&meta).expect("meta serializes"),
     };
-    let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, true)?;
+    let (writer, todo) = StoreWriter::create_or_resume(path, &store_layout, StoreMode::Overwrite)?;
     let bytes = samples.to_le_bytes();
     let per = samples.sample_type().bytes();
     for b in todo {

@@ -283,7 +283,44 @@ fn render_bake_and_render_from_the_field() {
             "--out",
         ])
         .arg(&field));
-    assert!(!ok && err.contains("exists"), "{err}");
+    assert!(
+        !ok && err.contains("exists") && err.contains("mode resume"),
+        "{err}"
+    );
+    // --mode resume keeps a finished field of the same settings and refuses one of others.
+    let bake_again = |extra: &[&str]| {
+        let out = lfdrr()
+            .args(["bake", "--ct"])
+            .arg(&ct)
+            .args(["--z-st", "-60", "--z-uv", "60", "--st-step", "12"])
+            .args(["--uv-step", "12", "--sample", "u16", "--mode", "resume"])
+            .args(extra)
+            .arg("--out")
+            .arg(&field)
+            .output()
+            .expect("lfdrr runs");
+        let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+        (out.status.success(), text(&out.stdout), text(&out.stderr))
+    };
+    let stamp = std::fs::metadata(field.join("zarr.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let (ok, out, err) = bake_again(&[]);
+    assert!(
+        ok && out.lines().any(|l| l.starts_with("kept ")),
+        "{out}{err}"
+    );
+    let (ok, _, err) = bake_again(&["--step", "0.25"]);
+    assert!(
+        !ok && err.contains("different settings") && err.contains("mode overwrite"),
+        "{err}"
+    );
+    let now = std::fs::metadata(field.join("zarr.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(now, stamp, "the field is as it was");
 }
 
 #[test]

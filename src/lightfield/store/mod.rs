@@ -181,6 +181,45 @@ impl FromStr for SampleType {
     }
 }
 
+/// What a bake does with what it finds at its output `PATH`.
+///
+/// Every mode continues an interrupted bake of the same settings (`PATH.partial`); they differ
+/// in what they do with a finished store at `PATH` and with a `PATH.partial` of other settings.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum StoreMode {
+    /// A new store: a finished one at `PATH` is refused, as is a partial of other settings.
+    #[default]
+    Create,
+    /// As `Create`, but a finished store of the same settings at `PATH` is kept as it is
+    /// (nothing is baked); one of other settings is refused, naming what differs.
+    Resume,
+    /// Replaces a finished store at `PATH` once the new one is complete, and starts over from
+    /// a partial of other settings.
+    Overwrite,
+}
+
+impl StoreMode {
+    pub const ALL: [StoreMode; 3] = [StoreMode::Create, StoreMode::Resume, StoreMode::Overwrite];
+
+    /// `create`, `resume` or `overwrite`.
+    pub fn name(self) -> &'static str {
+        match self {
+            StoreMode::Create => "create",
+            StoreMode::Resume => "resume",
+            StoreMode::Overwrite => "overwrite",
+        }
+    }
+}
+
+crate::display_by_name!(StoreMode);
+
+impl FromStr for StoreMode {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        crate::request::one_of("mode", s, &StoreMode::ALL, Self::name)
+    }
+}
+
 /// Everything a store is created from; a resume must present the identical layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StoreLayout {

@@ -16,7 +16,7 @@ use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
 use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
 use super::{
     attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType,
-    StoreLayout, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
+    StoreLayout, StoreMode, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
 };
 use crate::error::{Error, Result};
 
@@ -46,20 +46,29 @@ impl std::fmt::Debug for StoreWriter {
 
 impl StoreWriter {
     /// Creates `PATH.partial/`, or resumes it if it holds a bake of the identical layout and
-    /// attributes (a different one is refused: delete it). Returns the writer and the blocks
-    /// still to write: all for a new store; for a resume, those whose chunk is absent or does
-    /// not decode and verify (a corrupt chunk is rewritten). Refuses if `PATH` exists, unless
-    /// `overwrite` (then [`finish`](Self::finish) replaces it).
+    /// attributes (one of other settings is refused, or with [`StoreMode::Overwrite`] removed
+    /// and started over). Returns the writer and the blocks still to write: all for a new store;
+    /// for a resume, those whose chunk is absent or does not decode and verify (a corrupt chunk
+    /// is rewritten). A finished store at `PATH` is refused unless `mode` is
+    /// [`StoreMode::Overwrite`] (then [`finish`](Self::finish) replaces it); a caller that
+    /// keeps a matching one ([`StoreMode::Resume`]) checks it with [`Self::check_finished`]
+    /// first.
     pub fn create_or_resume(
         path: &Path,
         layout: &StoreLayout,
-        overwrite: bool,
+        mode: StoreMode,
     ) -> Result<(StoreWriter, Vec<usize>)> {
         recover_interrupted_overwrite(path)?;
+        let overwrite = mode == StoreMode::Overwrite;
         if path.exists() && !overwrite {
             return Err(Error::format(
                 path,
-                "already exists; remove it or pass overwrite to replace it",
+                format!(
+                    "already exists; bake with mode {} to keep it if its settings are these, or \
+                     {} to replace it",
+                    StoreMode::Resume,
+                    StoreMode::Overwrite
+                ),
             ));
         }
         let attributes = full_attributes(layout)?;
@@ -73,7 +82,15 @@ impl StoreWriter {
         }
         let partial = with_suffix(path, ".partial");
 
-        let resumed = partial.exists();
+        let mut resumed = partial.exists();
+        if resumed && overwrite {
+            let store = AtomicFsStore::open(&partial)?;
+            if let Err(e) = check_resume(&partial, &store, layout, &attributes) {
+                tracing::info!("{e}: removed (overwrite)");
+                std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
+                resumed = false;
+            }
+        }
         if !resumed {
             create_partial(path, &partial, layout, &attributes, max_len)?;
         }
@@ -127,6 +144,24 @@ impl StoreWriter {
             digests: Mutex::new(digests),
         };
         Ok((writer, todo))
+    }
+
+    /// Checks that the finished store at `path` holds the identical layout and attributes: a
+    /// bake of these settings that [`StoreMode::Resume`] keeps as it is. Its blocks are
+    /// verified when it is opened.
+    pub fn check_finished(path: &Path, layout: &StoreLayout) -> Result<()> {
+        let attributes = full_attributes(layout)?;
+        let store = AtomicFsStore::open(path)?;
+        check_same(path, &store, layout, &attributes).map_err(|what| {
+            Error::format(
+                path,
+                format!(
+                    "a finished light field of different {what} is here; bake with mode {} to \
+                     replace it",
+                    StoreMode::Overwrite
+                ),
+            )
+        })
     }
 
     /// Writes block `block`'s samples, little-endian raw bytes of the sample type
@@ -205,7 +240,7 @@ impl StoreWriter {
             if !self.overwrite {
                 return Err(Error::format(
                     &self.path,
-                    "appeared during the bake; not replaced (remove it or pass overwrite)",
+                    "appeared during the bake; not replaced (remove it or bake with mode overwrite)",
                 ));
             }
             // Move the old store aside first, so that a failure never loses both.
@@ -312,19 +347,31 @@ fn check_resume(
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
 ) -> Result<()> {
-    let refuse = |what: String| {
+    check_same(partial, store, layout, attributes).map_err(|what| {
         Error::format(
             partial,
             format!(
                 "an interrupted bake with different {what} is here; delete it to start over \
-                 (rm -r '{}')",
-                partial.display()
+                 (rm -r '{}'), or bake with mode {}",
+                partial.display(),
+                StoreMode::Overwrite
             ),
         )
-    };
-    let found = read_group_attributes(partial)
-        .map_err(|e| refuse(format!("or unreadable metadata ({e})")))?;
-    let found = found.as_object().expect("an object");
+    })
+}
+
+/// Whether the store at `root` holds `attributes`, `layout.windows` and `layout.blocks`; else
+/// what differs.
+fn check_same(
+    root: &Path,
+    store: &AtomicFsStore,
+    layout: &StoreLayout,
+    attributes: &Map<String, Value>,
+) -> std::result::Result<(), String> {
+    let found = read_group_attributes(root).map_err(|e| format!("or unreadable metadata ({e})"))?;
+    let found = found
+        .as_object()
+        .ok_or("or unreadable metadata (not an object)")?;
     if found != attributes {
         let mut keys: Vec<&String> = attributes
             .keys()
@@ -333,22 +380,22 @@ fn check_resume(
             .collect();
         keys.sort();
         keys.dedup();
-        return Err(refuse(format!("settings (attributes {keys:?})")));
+        return Err(format!("settings (attributes {keys:?})"));
     }
-    let windows = read_table::<5>(store, partial, "windows")
-        .map_err(|e| refuse(format!("or unreadable windows ({e})")))?;
+    let windows = read_table::<5>(store, root, "windows")
+        .map_err(|e| format!("or unreadable windows ({e})"))?;
     if windows != layout.windows {
-        return Err(refuse("windows".into()));
+        return Err("windows".into());
     }
-    let blocks = read_table::<2>(store, partial, "blocks")
-        .map_err(|e| refuse(format!("or unreadable blocks ({e})")))?;
+    let blocks = read_table::<2>(store, root, "blocks")
+        .map_err(|e| format!("or unreadable blocks ({e})"))?;
     let same_blocks = blocks.len() == layout.blocks.len()
         && blocks
             .iter()
             .zip(&layout.blocks)
             .all(|(a, b)| a[0] == b.0 as i64 && a[1] == b.1 as i64);
     if !same_blocks {
-        return Err(refuse("blocks".into()));
+        return Err("blocks".into());
     }
     Ok(())
 }

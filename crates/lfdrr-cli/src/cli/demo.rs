@@ -103,7 +103,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let opts = BakeOptions {
         sample_type: SampleType::F16,
         step_vox: a.step,
-        overwrite: true,
+        mode: lfdrr::lightfield::store::StoreMode::Overwrite,
         progress: super::progress_bar(),
         ..Default::default()
     };

@@ -19,7 +19,7 @@ use lfdrr::lightfield::plan::{
 };
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
-use lfdrr::lightfield::store::SampleType;
+use lfdrr::lightfield::store::{SampleType, StoreMode};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
 use lfdrr::request::{Fallback, Limits, RenderRequest};
 
@@ -52,6 +52,13 @@ pub use lfdrr::lightfield::plan::parse_bytes;
 /// The sample type `--sample` names.
 pub fn sample_type(s: &str) -> Result<SampleType> {
     s.parse().map_err(|e| anyhow::anyhow!("--sample: {e}"))
+}
+
+/// `--mode`: what a bake does with a field already at its output, its values listed in `--help`.
+fn mode_parser() -> impl clap::builder::TypedValueParser<Value = StoreMode> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(StoreMode::ALL.map(StoreMode::name))
+        .try_map(|s| s.parse::<StoreMode>())
 }
 
 /// `--param`: a light-field parameterization, its possible values listed in `--help`.
@@ -136,8 +143,13 @@ pub struct BakeArgs {
     /// is their path length in mm, instead of their density.
     #[arg(long, requires = "labels")]
     path_length: bool,
-    /// Replace an existing field at --out.
-    #[arg(long)]
+    /// What to do with a field already at --out: `create` (refuse it), `resume` (keep it when
+    /// its settings are these, refuse it otherwise) or `overwrite` (replace it). Each continues
+    /// an interrupted bake of the same settings at OUT.partial.
+    #[arg(long, default_value = "create", value_parser = mode_parser())]
+    mode: StoreMode,
+    /// Short for --mode overwrite.
+    #[arg(long, conflicts_with = "mode")]
     overwrite: bool,
     /// Samples per block (one store chunk and one GPU dispatch).
     #[arg(long, default_value_t = 1 << 22)]
@@ -407,7 +419,11 @@ fn bake_layout(
         sample_type,
         step_vox,
         block_samples: a.block_samples,
-        overwrite: a.overwrite,
+        mode: if a.overwrite {
+            StoreMode::Overwrite
+        } else {
+            a.mode
+        },
         stop_after_blocks: None,
         progress: super::progress_bar(),
         cancel: Default::default(),
@@ -419,6 +435,15 @@ fn bake_layout(
 }
 
 fn print_bake_report(rep: &BakeReport, out: &Path) {
+    if rep.kept {
+        println!(
+            "kept {}: a finished field of these settings ({} blocks, {} samples)",
+            out.display(),
+            rep.blocks_total,
+            rep.samples
+        );
+        return;
+    }
     println!(
         "baked {} of {} blocks ({} samples) in {:.1} s ({:.2} M rays/s){}; wrote {}",
         rep.blocks_baked,

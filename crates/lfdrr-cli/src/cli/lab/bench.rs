@@ -113,7 +113,7 @@ where
         None => {
             let opts = BakeOptions {
                 progress: crate::cli::progress_bar(),
-                overwrite: true,
+                mode: lfdrr::lightfield::store::StoreMode::Overwrite,
                 ..Default::default()
             };
             let rep = bake(dev, q, baker, ct, layout, path, &opts)?;

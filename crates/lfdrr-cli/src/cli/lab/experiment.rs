@@ -318,7 +318,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     let opts = BakeOptions {
         sample_type,
         step_vox: a.step,
-        overwrite: true,
+        mode: lfdrr::lightfield::store::StoreMode::Overwrite,
         progress: crate::cli::progress_bar(),
         ..Default::default()
     };

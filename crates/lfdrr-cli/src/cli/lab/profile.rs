@@ -206,7 +206,7 @@ pub fn run(a: ProfileArgs) -> Result<()> {
     let baker =
         GpuBaker::<Slab2ppLayout>::new(dev, GpuRaymarcher::preferred_sampling(dev, texels))?;
     let opts = BakeOptions {
-        overwrite: true,
+        mode: lfdrr::lightfield::store::StoreMode::Overwrite,
         progress: Default::default(),
         ..Default::default()
     };
