@@ -31,12 +31,15 @@ def exported(init: ast.Module) -> list:
 def signature(fn: ast.FunctionDef, owner: str = "") -> str:
     """`name(args) -> ret` as the stub writes it, `self` dropped."""
     args = ast.unparse(fn.args)
-    if args.startswith("self, "):
-        args = args[len("self, "):]
-    elif args == "self":
-        args = ""
+    for first in ("self", "cls"):
+        if args.startswith(f"{first}, "):
+            args = args[len(first) + 2:]
+        elif args == first:
+            args = ""
     ret = f" -> {ast.unparse(fn.returns)}" if fn.returns is not None else ""
     name = f"{owner}.{fn.name}" if owner else fn.name
+    if fn.name == "__new__":
+        return f"{owner}({args})"
     return f"{name}({args}){ret}"
 
 
@@ -54,6 +57,10 @@ def function_section(fn: ast.FunctionDef, owner: str, level: str) -> list:
         ret = f": {ast.unparse(fn.returns)}" if fn.returns is not None else ""
         head = f"{owner}.{fn.name}{ret}"
         tag = " (property)"
+    elif fn.name == "__new__":
+        head = signature(fn, owner)
+        body = "The constructor; its arguments are described above."
+        return [f"{level} `{owner}(...)` (constructor)", "", "```python", head, "```", "", body, ""]
     else:
         head = signature(fn, owner)
         tag = " (static method)" if "staticmethod" in kind else ""
@@ -65,7 +72,7 @@ def class_section(cls: ast.ClassDef) -> list:
     out = [f"## class `{cls.name}`" + (f"({bases})" if bases else ""), "", doc(cls), ""]
     for node in cls.body:
         if isinstance(node, ast.FunctionDef) and (
-            not node.name.startswith("_") or node.name == "__init__"
+            not node.name.startswith("_") or node.name in ("__init__", "__new__")
         ):
             out += function_section(node, cls.name, "###")
     return out

@@ -40,7 +40,7 @@ use lfdrr::lightfield::parameterization::{Parameterization, PlannedLayout};
 use lfdrr::lightfield::plan::ct_z_range_beam;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
-use lfdrr::lightfield::store::SampleType;
+use lfdrr::lightfield::store::{SampleType, StoreMode};
 use lfdrr::physics::Quantity;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS};
@@ -64,6 +64,12 @@ create_exception!(
     PyRuntimeError,
     "No usable GPU adapter (install Mesa lavapipe), or the device refused a request."
 );
+
+// The signatures' defaults are written as literals, so that `help()` and the stubs show them;
+// they are the library's defaults.
+const _: () = assert!(lfdrr::render::raymarch::STEP_DEFAULT_VOX == 0.5);
+const _: () = assert!(lfdrr::physics::MU_WATER_DEFAULT == 0.02);
+const _: () = assert!(lfdrr::geometry::SID_DEFAULT_MM == 1600.0);
 
 /// The library's error as the Python exception its kind calls for, with its message.
 fn to_py(e: lfdrr::Error) -> PyErr {
@@ -198,7 +204,7 @@ fn raymarcher(ctx: &GpuContext) -> lfdrr::Result<&'static GpuRaymarcher> {
     Ok(MARCH.get_or_init(|| m))
 }
 
-/// The GPU adapter this process renders on (name, type, driver); creates the device.
+/// The GPU adapter of this process (name, type, backend, driver); creates the device.
 #[pyfunction]
 fn adapter(py: Python<'_>) -> PyResult<String> {
     py.detach(|| gpu().map(|c| c.adapter_line())).map_err(to_py)
@@ -316,6 +322,9 @@ fn path_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<PathBuf> {
 // Volume.
 
 /// A CT: Hounsfield units on a regular grid placed in DICOM LPS millimetres.
+///
+/// Build one with ``read_ct``, ``Volume.from_nibabel``, ``Volume.from_sitk``,
+/// ``Volume.from_itk``, ``Volume.from_numpy`` or ``Volume.phantom``.
 #[pyclass(frozen, module = "lfdrr")]
 struct Volume {
     inner: Arc<lfdrr::volume::Volume>,
@@ -345,6 +354,18 @@ impl Volume {
         *slot = Some(g.clone());
         Ok(g)
     }
+
+    /// `from_numpy` of the arguments `lfdrr._loaders.<args>(image)` reads off another package's
+    /// image.
+    fn loaded(image: &Bound<'_, PyAny>, args: &str) -> PyResult<Py<Volume>> {
+        let py = image.py();
+        let kwargs = py.import("lfdrr._loaders")?.call_method1(args, (image,))?;
+        let kwargs = kwargs.cast::<PyDict>()?;
+        let v = py
+            .get_type::<Volume>()
+            .call_method("from_numpy", (), Some(kwargs))?;
+        Ok(v.cast::<Volume>()?.clone().unbind())
+    }
 }
 
 /// A `Volume` argument, or a path read as the CLI reads `--ct`.
@@ -361,12 +382,44 @@ fn volume_arg(py: Python<'_>, obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Py
     Py::new(py, Volume::of(v))
 }
 
+/// A warning when the volume's extents (`dims` voxels along i, j, k times `spacing_mm`) look
+/// like a real patient's only with the array read in the other `order`: the sign of a nibabel
+/// array passed as "zyx" or a SimpleITK array passed as "xyz".
+fn order_warning(dims: [usize; 3], spacing_mm: [f64; 3], order: &str) -> Option<String> {
+    let extents = |d: [usize; 3]| [0, 1, 2].map(|a| d[a] as f64 * spacing_mm[a]);
+    let elongation = |e: [f64; 3]| {
+        let (lo, hi) = e
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(l, h), &x| (l.min(x), h.max(x)));
+        hi / lo
+    };
+    let (given, other) = (extents(dims), extents([dims[2], dims[1], dims[0]]));
+    let (eg, eo) = (elongation(given), elongation(other));
+    if !(eg > 3.0 && eg > 2.0 * eo) {
+        return None;
+    }
+    let mm = |e: [f64; 3]| format!("{:.0} x {:.0} x {:.0} mm", e[0], e[1], e[2]);
+    let other_order = if order == "zyx" { "xyz" } else { "zyx" };
+    Some(format!(
+        "hu: read as order=\"{order}\" the volume spans {}, as order=\"{other_order}\" {}: \
+         check `order` (SimpleITK's arrays are \"zyx\", nibabel's \"xyz\"; \
+         Volume.from_sitk and Volume.from_nibabel read them with their geometry)",
+        mm(given),
+        mm(other)
+    ))
+}
+
 #[pymethods]
 impl Volume {
-    /// Builds a volume from a 3-D array of Hounsfield units. `order="zyx"`: `hu[k, j, i]`
-    /// (SimpleITK's `GetArrayFromImage`); `"xyz"`: `hu[i, j, k]` (nibabel's `get_fdata`).
-    /// `origin_mm`: LPS mm of the centre of voxel (0, 0, 0); `direction`: 3x3, its columns the
-    /// LPS unit vectors of the voxel axes i, j, k (ITK's `GetDirection` reshaped 3x3).
+    /// A volume of ``hu`` (3-D, any integer or float dtype, converted to float32).
+    ///
+    /// ``order="zyx"``: ``hu[k, j, i]`` (SimpleITK's ``GetArrayFromImage``); ``"xyz"``:
+    /// ``hu[i, j, k]`` (nibabel). ``spacing_mm``: along i, j, k. ``origin_mm``: LPS mm of the
+    /// centre of voxel (0, 0, 0), the LPS origin if None. ``direction``: 3x3, its columns the
+    /// LPS unit vectors of the axes i, j, k (ITK: ``np.array(img.GetDirection()).reshape(3, 3)``);
+    /// identity if None. Warns (``UserWarning``) when the volume's extents look like a
+    /// patient's only in the other ``order``. Raises ``ValueError`` naming a bad shape, dtype,
+    /// order, NaN or non-orthonormal direction.
     #[staticmethod]
     #[pyo3(signature = (hu, spacing_mm, origin_mm=None, direction=None, order="zyx"))]
     fn from_numpy(
@@ -401,6 +454,10 @@ impl Volume {
             }
         };
         let spacing_mm = numbers_of::<3>(spacing_mm, "spacing_mm")?;
+        if let Some(w) = order_warning(dims, spacing_mm, order) {
+            let w = std::ffi::CString::new(w).expect("no NUL in the message");
+            PyErr::warn(py, &py.get_type::<pyo3::exceptions::PyUserWarning>(), &w, 1)?;
+        }
         let origin = point_of(origin_mm, "origin_mm")?.unwrap_or(DVec3::ZERO);
         let direction = match direction {
             None => DMat3::IDENTITY,
@@ -440,8 +497,30 @@ impl Volume {
         Ok(Volume::of(v))
     }
 
-    /// The built-in thorax phantom (the one `lfdrr demo` renders), voxelized at `voxel_mm`
-    /// (320 x 224 x 256 mm, centred on the LPS origin).
+    /// A volume of a nibabel image (``nibabel.load(path)``, any ``SpatialImage``): its scaled
+    /// data read as ``hu[i, j, k]`` and its RAS affine turned to LPS, so the DRR is the one of
+    /// ``read_ct(path)``. Raises ``ValueError`` for a sheared affine or a non-3-D image.
+    #[staticmethod]
+    fn from_nibabel(img: &Bound<'_, PyAny>) -> PyResult<Py<Volume>> {
+        Self::loaded(img, "nibabel_args")
+    }
+
+    /// A volume of a SimpleITK image (``SimpleITK.ReadImage(path)``): its array, spacing,
+    /// origin and direction (already LPS). Raises ``ValueError`` for a non-3-D or vector image.
+    #[staticmethod]
+    fn from_sitk(image: &Bound<'_, PyAny>) -> PyResult<Py<Volume>> {
+        Self::loaded(image, "sitk_args")
+    }
+
+    /// A volume of an ITK image (``itk.imread(path)``): its array, spacing, origin and
+    /// direction (already LPS). Raises ``ValueError`` for a non-3-D or vector image.
+    #[staticmethod]
+    fn from_itk(image: &Bound<'_, PyAny>) -> PyResult<Py<Volume>> {
+        Self::loaded(image, "itk_args")
+    }
+
+    /// The built-in thorax phantom of ``lfdrr demo``, voxelized at ``voxel_mm`` (>= 0.5):
+    /// 320 x 224 x 256 mm centred on the LPS origin.
     #[staticmethod]
     #[pyo3(signature = (voxel_mm=4.0))]
     fn phantom(py: Python<'_>, voxel_mm: f64) -> PyResult<Self> {
@@ -459,7 +538,7 @@ impl Volume {
         Ok(Volume::of(v))
     }
 
-    /// The Hounsfield units as a float32 array, `order` as in `from_numpy` (a copy).
+    /// A float32 copy of the HU: ``[nz, ny, nx]`` for "zyx", ``[nx, ny, nz]`` for "xyz".
     #[pyo3(signature = (order="zyx"))]
     fn to_numpy<'py>(&self, py: Python<'py>, order: &str) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let [nx, ny, nz] = self.inner.dims;
@@ -473,7 +552,8 @@ impl Volume {
         Ok(a.into_pyarray(py))
     }
 
-    /// Voxels along i, j, k: `(nx, ny, nz)` (ITK's `GetSize`; `to_numpy()` is `[nz, ny, nx]`).
+    /// Voxels along i, j, k: ``(nx, ny, nz)`` (ITK's ``GetSize``; ``to_numpy()`` is
+    /// ``[nz, ny, nx]``).
     #[getter]
     fn shape(&self) -> (usize, usize, usize) {
         let d = self.inner.dims;
@@ -537,7 +617,9 @@ impl Volume {
     }
 }
 
-/// Reads a CT: NIfTI (`.nii`, `.nii.gz`), MetaImage (`.mha`, `.mhd`) or a DICOM series directory.
+/// Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory.
+///
+/// Raises ``FileNotFoundError``, or ``FormatError`` naming the file and the problem.
 #[pyfunction]
 fn read_ct(py: Python<'_>, path: PathBuf) -> PyResult<Volume> {
     let v = py.detach(|| lfdrr::volume::load(&path)).map_err(to_py)?;
@@ -547,14 +629,25 @@ fn read_ct(py: Python<'_>, path: PathBuf) -> PyResult<Volume> {
 // ---------------------------------------------------------------------------------------------
 // Geometry.
 
-/// The imaging geometry: the library's [`GeometrySpec`], whose `None`s mean "the default": for
-/// a CT, SAD 1000 mm, gantry 0 deg and the volume's centre; for a light field, the field's own
-/// d_si, gantry and isocenter (giving any of the three asks for another geometry, whose poses
-/// the field must still cover).
+/// The imaging geometry, as the CLI's flags (IEC 61217 beam frame, mm and degrees).
+///
+/// ``None`` means the default: for a CT, SAD 1000 mm, gantry 0 deg and the volume's centre;
+/// for a light field, the field's own source distance, gantry and isocenter (giving any of the
+/// three asks for another geometry, whose poses the field must still cover). ``pixels``:
+/// ``(cols, rows)`` or one number (default 512); ``field_mm``: the detector's field at the
+/// isocenter plane ``(x, y)`` or one number (default 200 mm), ignored when ``pitch_mm`` (pixel
+/// pitch at the detector) is given; ``principal_offset_mm``: the principal point off the
+/// detector centre, along the image's right and up axes (default none). Checked as the CLI
+/// checks its flags (``ValueError``). Read-only once made.
 #[pyclass(frozen, module = "lfdrr")]
 #[derive(Clone, Debug, Default)]
 struct Geometry {
     spec: GeometrySpec,
+}
+
+/// `repr(v)`: Python's spelling (`None`, `900.0`, `(512, 512)`).
+fn py_repr(v: &Bound<'_, PyAny>) -> PyResult<String> {
+    v.repr()?.extract()
 }
 
 fn pair_tuple(v: [f64; 2]) -> (f64, f64) {
@@ -564,7 +657,7 @@ fn pair_tuple(v: [f64; 2]) -> (f64, f64) {
 #[pymethods]
 impl Geometry {
     #[new]
-    #[pyo3(signature = (sad_mm=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM, pixels=None,
+    #[pyo3(signature = (sad_mm=None, sid_mm=1600.0, pixels=None,
         field_mm=None, pitch_mm=None, principal_offset_mm=None, gantry_deg=None,
         isocenter_mm=None))]
     #[allow(clippy::too_many_arguments)]
@@ -599,14 +692,14 @@ impl Geometry {
         Ok(Geometry { spec })
     }
 
-    /// The geometry of beam `beam` (its BeamNumber or BeamName) of the DICOM RT Plan at `plan`:
-    /// its SAD, gantry angle and isocenter (first control point), with the detector given here.
-    /// With `ct` (a DICOM CT series directory) the plan's FrameOfReferenceUID must be the CT's;
-    /// couch or table-top rotations and patient positions other than HFS are refused
-    /// (`ValueError` naming the attribute), as `lfdrr render --plan --beam` does. A light field
-    /// rendered with it must have been baked in the beam's frame.
+    /// The geometry of ``beam`` (BeamNumber or BeamName) of the DICOM RT Plan ``plan``: its
+    /// SAD, gantry angle and isocenter (first control point), with the detector given here.
+    /// With ``ct`` (a DICOM series directory) the plan's FrameOfReferenceUID must be the CT's;
+    /// couch or table-top rotations and patient positions other than HFS raise ``ValueError``
+    /// naming the attribute (as ``lfdrr render --plan --beam``). A light field rendered with it
+    /// must have been baked in the beam's frame.
     #[staticmethod]
-    #[pyo3(signature = (plan, beam, ct=None, sid_mm=lfdrr::geometry::SID_DEFAULT_MM,
+    #[pyo3(signature = (plan, beam, ct=None, sid_mm=1600.0,
         pixels=None, field_mm=None, pitch_mm=None, principal_offset_mm=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_plan(
@@ -647,7 +740,7 @@ impl Geometry {
         Ok(Geometry { spec })
     }
 
-    /// Source-to-isocenter distance, mm (`None`: the default, or the light field's d_si).
+    /// Source-to-isocenter distance, mm (``None``: the default, or the light field's).
     #[getter]
     fn sad_mm(&self) -> Option<f64> {
         self.spec.named_source().0
@@ -659,14 +752,14 @@ impl Geometry {
         self.spec.sid_mm.unwrap_or(lfdrr::geometry::SID_DEFAULT_MM)
     }
 
-    /// (cols, rows).
+    /// Detector pixels ``(cols, rows)``.
     #[getter]
     fn pixels(&self) -> (u32, u32) {
         let [c, r] = self.spec.pixel_counts().unwrap_or([0, 0]);
         (c, r)
     }
 
-    /// Field covered at the isocenter plane, (x, y) mm.
+    /// Field covered at the isocenter plane ``(x, y)``, mm.
     #[getter]
     fn field_mm(&self) -> (f64, f64) {
         pair_tuple(
@@ -676,43 +769,43 @@ impl Geometry {
         )
     }
 
-    /// Pixel pitch at the detector, (x, y) mm, when given (it overrides the field).
+    /// Pixel pitch at the detector ``(x, y)``, mm, when given (it overrides the field).
     #[getter]
     fn pitch_mm(&self) -> Option<(f64, f64)> {
         self.spec.pitch_mm.map(pair_tuple)
     }
 
-    /// Principal-point offset at the detector, (x, y) mm.
+    /// Principal-point offset at the detector ``(x, y)``, mm.
     #[getter]
     fn principal_offset_mm(&self) -> (f64, f64) {
         pair_tuple(self.spec.principal_offset_mm.unwrap_or([0.0; 2]))
     }
 
-    /// Gantry angle, degrees (`None`: 0, or the light field's).
+    /// Gantry angle, degrees (``None``: 0, or the light field's).
     #[getter]
     fn gantry_deg(&self) -> Option<f64> {
         self.spec.named_source().1
     }
 
-    /// Isocenter, LPS mm (`None`: the volume's centre, or the light field's).
+    /// Isocenter, LPS mm (``None``: the volume's centre, or the light field's).
     #[getter]
     fn isocenter_mm(&self) -> Option<(f64, f64, f64)> {
         self.spec.named_source().2.map(|[x, y, z]| (x, y, z))
     }
 
-    fn __repr__(&self) -> String {
-        format!(
-            "lfdrr.Geometry(sad_mm={:?}, sid_mm={}, pixels={:?}, field_mm={:?}, pitch_mm={:?}, \
-             principal_offset_mm={:?}, gantry_deg={:?}, isocenter_mm={:?})",
-            self.sad_mm(),
-            self.sid_mm(),
-            self.pixels(),
-            self.field_mm(),
-            self.pitch_mm(),
-            self.principal_offset_mm(),
-            self.gantry_deg(),
-            self.isocenter_mm()
-        )
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        Ok(format!(
+            "lfdrr.Geometry(sad_mm={}, sid_mm={}, pixels={}, field_mm={}, pitch_mm={}, \
+             principal_offset_mm={}, gantry_deg={}, isocenter_mm={})",
+            py_repr(self.sad_mm().into_pyobject(py)?.as_any())?,
+            py_repr(self.sid_mm().into_pyobject(py)?.as_any())?,
+            py_repr(self.pixels().into_pyobject(py)?.as_any())?,
+            py_repr(self.field_mm().into_pyobject(py)?.as_any())?,
+            py_repr(self.pitch_mm().into_pyobject(py)?.as_any())?,
+            py_repr(self.principal_offset_mm().into_pyobject(py)?.as_any())?,
+            py_repr(self.gantry_deg().into_pyobject(py)?.as_any())?,
+            py_repr(self.isocenter_mm().into_pyobject(py)?.as_any())?,
+        ))
     }
 }
 
@@ -740,9 +833,15 @@ fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
 // ---------------------------------------------------------------------------------------------
 // CT renders.
 
-/// DRRs of `volume` at `poses`: `[n, rows, cols]` float32.
+/// DRRs of a CT at ``poses``: float32 ``[n, rows, cols]``, row 0 at the top.
+///
+/// ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
+/// reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
+/// (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
+/// An output too large to allocate raises ``MemoryError``; Ctrl-C raises
+/// ``KeyboardInterrupt`` within one batch of poses.
 #[pyfunction]
-#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT))]
+#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=0.5, quantity="line-integral", mu_water=0.02))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -799,25 +898,25 @@ fn render<'py>(
 // ---------------------------------------------------------------------------------------------
 // Light fields.
 
-/// A baked light field (a Zarr store of `lfdrr bake`), resident where it is rendered: on the
-/// device for the GPU renderer, in host memory for the CPU renderer.
+/// A baked light field (the Zarr store of ``lfdrr bake``), resident where it is rendered: on
+/// the device (GPU renderer) or in host memory (CPU renderer).
 #[pyclass(frozen, module = "lfdrr")]
 struct LightField {
     session: FieldSession,
     path: PathBuf,
     /// eps1 over random valid rays of its space (the service's `X-Error-Estimate` header).
-    error_estimate: String,
+    error_estimate: lfdrr::lightfield::field::Eps1Estimate,
     /// Seconds of the last render inside the library (for the overhead bench).
     last_render_seconds: AtomicU64,
 }
 
 #[pymethods]
 impl LightField {
-    /// Opens a light field for the renderer `device` chooses (as `lfdrr render --device`):
-    /// "auto" (the CPU renderer when the GPU adapter is itself a CPU, e.g. lavapipe; the GPU
-    /// otherwise), "gpu" (uploaded, the WGSL renderer) or "cpu" (in host memory, the native CPU
-    /// renderer). With `ct` (a `Volume` or a path), checks the field was baked from that CT and
-    /// keeps it for `fallback="raymarch"`.
+    /// Opens a field for the renderer ``device`` chooses, as ``lfdrr render --device``:
+    /// "auto" (the native CPU renderer when the GPU adapter is itself a CPU, e.g. lavapipe,
+    /// the GPU renderer otherwise), "gpu" (uploaded, WGSL) or "cpu" (host memory; bitwise the
+    /// GPU renderer's CPU twin). With ``ct``, checks it was baked from that CT (by content hash)
+    /// and keeps the CT for ``fallback="raymarch"`` (ray-marched on the GPU adapter).
     #[staticmethod]
     #[pyo3(signature = (path, ct=None, device="auto"))]
     fn open(
@@ -860,11 +959,10 @@ impl LightField {
         })
     }
 
-    /// DRRs at `poses` (`[6]` or `[n, 6]`): `[n, rows, cols]` float32. A pose outside the
-    /// projection space raises `OutOfSpaceError` naming the bound (`fallback="refuse"`, or its
-    /// older spelling `"none"`), or with `fallback="raymarch"` (the field opened with `ct=`) is
-    /// ray-marched.
-    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=lfdrr::physics::MU_WATER_DEFAULT, fallback="refuse"))]
+    /// DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
+    /// raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
+    /// with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT.
+    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=0.02, fallback="refuse"))]
     fn render<'py>(
         &self,
         py: Python<'py>,
@@ -906,28 +1004,41 @@ impl LightField {
         images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
     }
 
-    /// Whether the field covers `pose` (`[6]`) with `geometry` (the field's by default).
+    /// Whether the field covers ``pose`` with ``geometry`` (the field's by default): a bool
+    /// for one pose ([6]), a bool array ``[n]`` for ``[n, 6]`` poses (render
+    /// ``poses[lf.contains(poses)]`` to leave out the ones it does not cover).
     #[pyo3(signature = (pose, geometry=None))]
-    fn contains(
+    fn contains<'py>(
         &self,
-        pose: &Bound<'_, PyAny>,
-        geometry: Option<&Bound<'_, Geometry>>,
-    ) -> PyResult<bool> {
+        py: Python<'py>,
+        pose: &Bound<'py, PyAny>,
+        geometry: Option<&Bound<'py, Geometry>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let one = shape_of(&as_array(pose, "poses", "float64")?)?.len() == 1;
         let poses = poses_of(pose)?;
-        if poses.len() != 1 {
-            return Err(value_err("pose: one pose ([6]) at a time"));
-        }
         let m = &self.session.meta;
         let geo = geometry_arg(geometry).for_field(m).map_err(to_py)?;
-        match check_request_in(&m.space, &m.frame, &geo, &poses[0]) {
-            Ok(()) => Ok(true),
-            Err(lfdrr::Error::OutsideSpace(_)) => Ok(false),
-            Err(e) => Err(to_py(e)),
+        let covered = poses
+            .iter()
+            .map(|p| match check_request_in(&m.space, &m.frame, &geo, p) {
+                Ok(()) => Ok(true),
+                Err(lfdrr::Error::OutsideSpace(_)) => Ok(false),
+                Err(e) => Err(to_py(e)),
+            })
+            .collect::<PyResult<Vec<bool>>>()?;
+        if one {
+            return Ok(pyo3::types::PyBool::new(py, covered[0])
+                .to_owned()
+                .into_any());
         }
+        Ok(covered.into_pyarray(py).into_any())
     }
 
-    /// What the store records: parameterization, projection space, frame, CT, bake, the
-    /// layout's planes or steps and its eps1 estimate, sample type; plus bytes and samples.
+    /// What the store records (parameterization, space, frame, CT, bake, the layout's planes
+    /// or steps, sample type), with ``device`` ("gpu" or "cpu": where it renders), ``renderer``,
+    /// ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``, ``has_ct`` and
+    /// ``error_estimate``: eps1 over random valid rays, a dict of ``eps1_mean_dev_mm``,
+    /// ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int).
     #[getter]
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let s = &self.session;
@@ -949,19 +1060,22 @@ impl LightField {
             obj.insert("renderer".into(), renderer.into());
             obj.insert("total_samples".into(), s.total_samples.into());
             obj.insert("has_ct".into(), s.has_ct().into());
-            obj.insert("error_estimate".into(), self.error_estimate.clone().into());
+            obj.insert(
+                "error_estimate".into(),
+                serde_json::to_value(self.error_estimate).expect("numbers serialize"),
+            );
         }
         py.import("json")?.call_method1("loads", (v.to_string(),))
     }
 
-    /// The path it was opened from.
+    /// The store it was opened from.
     #[getter]
     fn path(&self) -> PathBuf {
         self.path.clone()
     }
 
-    /// Seconds the last `render` spent in the library (GPU work and readback), for comparing
-    /// with the wall time of the Python call.
+    /// Seconds the last ``render`` spent in the library (rendering, and the readback on the
+    /// GPU).
     #[getter]
     fn last_render_seconds(&self) -> f64 {
         f64::from_bits(self.last_render_seconds.load(Ordering::Relaxed))
@@ -1009,11 +1123,21 @@ fn bake_progress(show: bool) -> lfbake::Progress {
     })
 }
 
-/// Plans (eps1 under `budget`) and bakes a light field of `ct` into a Zarr store at `out`, as
-/// `lfdrr bake`; an interrupted bake resumes. Returns the field, opened with `ct`.
+/// Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
+/// a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
+/// "reference", "quality-test" or a TOML file; ``param``: "2pp", "dpp" or "dpp-equal-area";
+/// ``sample``: "f32", "f16" or "u16". ``mode``: what to do with a field already at ``out``:
+/// "create" refuses it (``FormatError``), "resume" keeps it when its settings are these (and
+/// refuses it otherwise, naming what differs), "overwrite" replaces it; each continues an
+/// interrupted bake of the same settings. ``overwrite=True`` is the deprecated spelling of
+/// ``mode="overwrite"``. ``step_vox``: the baker's ray-march step in voxels; ``None`` chooses
+/// it as ``lfdrr bake --step auto`` does (half the lattice's finest step, 0.5 to 2 voxels). A
+/// progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
+/// to resume. Returns the field opened with ``ct``.
 #[pyfunction]
 #[pyo3(signature = (ct, out, space="reference", budget=None, param="2pp", sample="f16",
-    gantry_deg=0.0, isocenter_mm=None, progress=true, overwrite=false, step_vox=None))]
+    gantry_deg=0.0, isocenter_mm=None, progress=true, mode="create", step_vox=None,
+    overwrite=None))]
 #[allow(clippy::too_many_arguments)]
 fn bake(
     py: Python<'_>,
@@ -1026,9 +1150,22 @@ fn bake(
     gantry_deg: f64,
     isocenter_mm: Option<&Bound<'_, PyAny>>,
     progress: bool,
-    overwrite: bool,
+    mode: &str,
     step_vox: Option<f32>,
+    overwrite: Option<bool>,
 ) -> PyResult<LightField> {
+    let mut mode: StoreMode = mode.parse().map_err(to_py)?;
+    if let Some(o) = overwrite {
+        PyErr::warn(
+            py,
+            &py.get_type::<pyo3::exceptions::PyDeprecationWarning>(),
+            c"bake(overwrite=...) is deprecated: pass mode=\"overwrite\" (or \"create\")",
+            1,
+        )?;
+        if o {
+            mode = StoreMode::Overwrite;
+        }
+    }
     let step = match step_vox {
         None => lfbake::BakeStep::Auto,
         Some(v) if v.is_finite() && v > 0.0 => lfbake::BakeStep::Voxels(v),
@@ -1054,7 +1191,7 @@ fn bake(
     let cancel = Cancel::new();
     let opts = BakeOptions {
         sample_type,
-        overwrite,
+        mode,
         progress: bake_progress(progress),
         cancel: cancel.clone(),
         ..BakeOptions::default()
@@ -1086,13 +1223,12 @@ fn bake(
 // ---------------------------------------------------------------------------------------------
 // Simulated X-rays and overlays.
 
-/// A simulated kV X-ray of WEPL images (mm, any shape: e.g. `render(..., quantity="wepl")`):
-/// each pixel reads `gain * Poisson(photons * exp(-mu_water * W)) + offset`, drawn pixel after
-/// pixel from `seed` (the same seed gives the same image). Returns the detector's reading,
-/// float32 of the same shape: an intensity, for `register(..., xray_quantity="intensity",
-/// i0=gain * photons + offset)`.
+/// A simulated kV X-ray of WEPL images (mm, any shape): each pixel reads
+/// ``gain * Poisson(photons * exp(-mu_water * W)) + offset``, drawn from ``seed`` (the same
+/// seed gives the same image). Returns the detector's reading (an intensity; its I0 is
+/// ``gain * photons + offset``), float32, the same shape.
 #[pyfunction]
-#[pyo3(signature = (wepl_mm, photons, gain=1.0, offset=0.0, mu_water=lfdrr::physics::MU_WATER_DEFAULT, seed=0))]
+#[pyo3(signature = (wepl_mm, photons, gain=1.0, offset=0.0, mu_water=0.02, seed=0))]
 fn simulate_xray<'py>(
     py: Python<'py>,
     wepl_mm: &Bound<'py, PyAny>,
@@ -1120,9 +1256,9 @@ fn simulate_xray<'py>(
     reading.into_pyarray(py).call_method1("reshape", (shape,))
 }
 
-/// A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1] over
-/// +-2.5 standard deviations, in 8 squares across the longer side (the DRR on the squares whose
-/// row + column is even): `lfdrr register --overlay`'s picture, float32 `[rows, cols]`.
+/// A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1]
+/// over +-2.5 standard deviations, 8 squares across the longer side: ``lfdrr register
+/// --overlay``'s picture, float32 ``[rows, cols]``.
 #[pyfunction]
 fn checkerboard<'py>(
     py: Python<'py>,

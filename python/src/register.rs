@@ -46,6 +46,35 @@ fn xray_arg(obj: &Bound<'_, PyAny>, i: usize) -> PyResult<XrayInput> {
     Ok(XrayInput::of_image(what.clone(), image_of(obj, &what)?))
 }
 
+/// A mask: a 2-D array of weights, booleans read as 1 (inside) and 0.
+fn mask_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Image> {
+    let raw = obj.py().import("numpy")?.call_method1("asarray", (obj,))?;
+    let kind: String = raw.getattr("dtype")?.getattr("kind")?.extract()?;
+    let raw = if kind == "b" {
+        raw.call_method1("astype", ("float32",))?
+    } else {
+        raw
+    };
+    image_of(&raw, what)
+}
+
+/// Images: one (an array, a path, or a list of rows of numbers) or a list of them.
+fn images_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+    let is_sequence =
+        obj.is_instance_of::<pyo3::types::PyList>() || obj.is_instance_of::<pyo3::types::PyTuple>();
+    if is_sequence {
+        // A list of lists of numbers is one image, not a list of 1-D ones.
+        if let Ok(a) = obj.py().import("numpy")?.call_method1("asarray", (obj,)) {
+            let ndim: usize = a.getattr("ndim")?.extract()?;
+            let kind: String = a.getattr("dtype")?.getattr("kind")?.extract()?;
+            if ndim == 2 && matches!(kind.as_str(), "b" | "i" | "u" | "f") {
+                return Ok(vec![obj.clone()]);
+            }
+        }
+    }
+    list_of(obj)
+}
+
 /// One item or a list of them.
 fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
     let is_sequence =
@@ -57,12 +86,27 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
     }
 }
 
-/// The registration's settings as `lfdrr register`'s flags; see the stub for each.
+/// Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
+/// ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
+/// ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``).
+///
+/// ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
+/// one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
+/// detector geometry). ``masks``: one per X-ray (or ``None``), weights or booleans. ``fields``: one ``LightField`` per X-ray (then
+/// ``method`` defaults to "lightfield"); else ``ct`` with ``method`` "raymarch" or "exact" and,
+/// for two X-rays, the second view's ``gantry2``. ``geometry``: one for all views or one per
+/// view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
+/// "gc". ``initial_step``: the first simplex step ``(deg, mm)``, default (2, 2). ``fallback``:
+/// "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
+/// ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
+/// from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
+/// returns its best pose so far with ``budget_spent: True``. Ctrl-C stops a registration within
+/// one evaluation (``KeyboardInterrupt``).
 #[pyfunction]
 #[pyo3(signature = (xrays, fields=None, ct=None, method=None, init=None, similarity="ncc",
     masks=None, geometry=None, levels=None, max_iters=400, tolerance=1e-7,
     initial_step=None, fallback="clamp", xray_quantity="line-integral", i0=None,
-    gantry2=None, step_vox=lfdrr::render::raymarch::STEP_DEFAULT_VOX, max_drrs=None))]
+    gantry2=None, step_vox=0.5, max_drrs=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn register<'py>(
     py: Python<'py>,
@@ -95,14 +139,14 @@ pub fn register<'py>(
         }
         None => Pose::IDENTITY,
     };
-    let xrays = list_of(xrays)?
+    let xrays = images_of(xrays)?
         .iter()
         .enumerate()
         .map(|(i, x)| xray_arg(x, i))
         .collect::<PyResult<Vec<_>>>()?;
     let masks = match masks {
         None => Vec::new(),
-        Some(m) => list_of(m)?
+        Some(m) => images_of(m)?
             .iter()
             .enumerate()
             .map(|(i, m)| {
@@ -111,7 +155,7 @@ pub fn register<'py>(
                 }
                 let name = format!("masks[{i}]");
                 Ok(Some(NamedImage {
-                    image: image_of(m, &name)?,
+                    image: mask_of(m, &name)?,
                     name,
                 }))
             })

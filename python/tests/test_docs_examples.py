@@ -1,11 +1,12 @@
 """The documentation's Python runs: every ``python`` block of README.md and docs/python.md is
-executed on small data (the thorax phantom at 8 mm, written as a MetaImage, stands for
+executed on small data (the thorax phantom at 8 mm, written as a NIfTI file, stands for
 ``chest.nii.gz``; budgets become 2 MiB), so a renamed function or argument fails here. Blocks that
 talk to a running service (``requests``) are docs/service.md's and are not run."""
 
 import pathlib
 import re
 
+import nibabel as nib
 import numpy as np
 import pytest
 
@@ -19,20 +20,13 @@ def python_blocks(text):
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
-def write_mha(path, vol):
-    hu = vol.to_numpy("zyx").astype("<f4")
-    nx, ny, nz = vol.shape
-    sx, sy, sz = vol.spacing_mm
-    ox, oy, oz = vol.origin_mm
-    d = vol.direction
-    matrix = " ".join(str(d[r, c]) for c in range(3) for r in range(3))
-    header = (
-        "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n"
-        f"TransformMatrix = {matrix}\nOffset = {ox} {oy} {oz}\n"
-        f"ElementSpacing = {sx} {sy} {sz}\nDimSize = {nx} {ny} {nz}\n"
-        "ElementType = MET_FLOAT\nElementDataFile = LOCAL\n"
-    )
-    path.write_bytes(header.encode() + hu.tobytes())
+def write_nifti(path, vol):
+    """``vol`` as a NIfTI file (nibabel: RAS affine, ``hu[i, j, k]``)."""
+    ras = np.diag([-1.0, -1.0, 1.0])
+    affine = np.eye(4)
+    affine[:3, :3] = ras @ vol.direction @ np.diag(vol.spacing_mm)
+    affine[:3, 3] = ras @ np.array(vol.origin_mm)
+    nib.save(nib.Nifti1Image(vol.to_numpy("xyz"), affine), path)
 
 
 CASES = [
@@ -49,8 +43,8 @@ def test_the_documents_have_python_blocks():
 
 @pytest.mark.parametrize("doc,i,block", CASES, ids=[f"{d}#{i}" for d, i, _ in CASES])
 def test_a_documented_python_block_runs(doc, i, block, tmp_path, adapter):
-    ct = tmp_path / "chest.mha"
-    write_mha(ct, lfdrr.Volume.phantom(8.0))
+    ct = tmp_path / "chest.nii.gz"
+    write_nifti(ct, lfdrr.Volume.phantom(8.0))
     code = block.replace('"chest.nii.gz"', repr(str(ct)))
     code = code.replace('"chest.zarr"', repr(str(tmp_path / "chest.zarr")))
     code = re.sub(r'budget="[0-9]+[KMG]iB"', 'budget="2MiB"', code)

@@ -102,7 +102,9 @@ def test_bake_open_render_against_the_ray_march(phantom_field, cli, tmp_path):
     info = lf.info
     assert info["parameterization"] == "2pp" and info["sample_type"] == "f16"
     assert info["has_ct"] and info["total_samples"] > 0 and info["bytes_on_disk"] > 0
-    assert info["error_estimate"].startswith("eps1-mean-dev-mm=")
+    est = info["error_estimate"]
+    assert set(est) == {"eps1_mean_dev_mm", "eps1_p99_dev_mm", "rays"}, est
+    assert 0 < est["eps1_mean_dev_mm"] <= est["eps1_p99_dev_mm"] < 10 and est["rays"] > 1000
     assert info["ct"]["content_hash"] == vol.content_hash()
     g = lfdrr.Geometry(pixels=64)
     # The interior and the bounds of the reference space (|t| <= 20 mm, rotation <= 10 deg).

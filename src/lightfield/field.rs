@@ -523,19 +523,37 @@ fn ct_z_range(ct: &CtMeta, ct_from_beam: &DMat4) -> [f64; 2] {
     )
 }
 
-/// A field's own estimate of its ray-approximation error (the service's
-/// `X-Error-Estimate` header, the Python `LightField.info["error_estimate"]`): eps1 (DESIGN §5) over
-/// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm,
-/// e.g. `eps1-mean-dev-mm=0.123; eps1-p99-dev-mm=0.310; rays=20000`. It measures how far the
-/// stored rays lie from the asked ones, not the image error. Every parameterization answers it
-/// through its layout's eps1.
-pub fn eps1_estimate(field: &AnyField) -> String {
+/// A field's own estimate of its ray-approximation error (the service's `X-Error-Estimate`
+/// header, the Python `LightField.info["error_estimate"]`): eps1 (DESIGN §5) over
+/// [`EPS1_RAYS`] random valid rays (fixed seed), as the mean and p99 lateral deviation in mm.
+/// It measures how far the stored rays lie from the asked ones, not the image error.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Eps1Estimate {
+    pub eps1_mean_dev_mm: f64,
+    pub eps1_p99_dev_mm: f64,
+    pub rays: usize,
+}
+
+/// The header's form: `eps1-mean-dev-mm=0.1230; eps1-p99-dev-mm=0.3100; rays=20000`.
+impl std::fmt::Display for Eps1Estimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
+            self.eps1_mean_dev_mm, self.eps1_p99_dev_mm, self.rays
+        )
+    }
+}
+
+/// [`Eps1Estimate`] of `field`; every parameterization answers it through its layout's eps1.
+pub fn eps1_estimate(field: &AnyField) -> Eps1Estimate {
     let meta = field.common();
     let z = ct_z_range(&meta.ct, &meta.frame.ct_from_beam());
     let lines = sample_lines(&meta.space, EPS1_RAYS, 0x5e21_1ce5);
     let s = summarize_eps1(lines.iter().map(|l| field.eps1(l, z)).collect(), z);
-    format!(
-        "eps1-mean-dev-mm={:.4}; eps1-p99-dev-mm={:.4}; rays={}",
-        s.mean_dev_mm, s.p99_dev_mm, s.n
-    )
+    Eps1Estimate {
+        eps1_mean_dev_mm: s.mean_dev_mm,
+        eps1_p99_dev_mm: s.p99_dev_mm,
+        rays: s.n,
+    }
 }

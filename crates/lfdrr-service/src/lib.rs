@@ -183,7 +183,7 @@ fn error_estimate(path: &Path, field: &AnyField) -> String {
     match own {
         Some(serde_json::Value::String(s)) => header_safe(&s),
         Some(v) => header_safe(&v.to_string()),
-        None => eps1_estimate(field),
+        None => eps1_estimate(field).to_string(),
     }
 }
 

@@ -1,18 +1,43 @@
-"""Type stubs of lfdrr's extension module (frames and units: see ``lfdrr.__doc__``)."""
+"""Type stubs of lfdrr's extension module (frames and units: see ``lfdrr.__doc__``).
+
+Every docstring here is the extension's own (``help()`` shows the same text), and every
+signature matches the module at run time (both checked by ``python/tests/test_stubs.py``).
+"""
 
 import os
 import pathlib
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple, Union, final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "OutOfSpaceError",
+    "FormatError",
+    "GpuError",
+    "Volume",
+    "Geometry",
+    "LightField",
+    "adapter",
+    "read_ct",
+    "render",
+    "bake",
+    "register",
+    "simulate_xray",
+    "checkerboard",
+    "__version__",
+]
+
 __version__: str
 
 PathLike = Union[str, "os.PathLike[str]"]
+# Type aliases (stubtest's allowlist names them: they exist for type checkers only).
 # One pose (rx, ry, rz deg, tx, ty, tz mm) or n of them: [6] or [n, 6], any real dtype.
 Poses = npt.ArrayLike
-Pair = Union[float, Tuple[float, float]]
+# One number (both axes) or a pair (x, y).
+Pair = Union[float, Tuple[float, float], npt.ArrayLike]
+Order = Literal["zyx", "xyz"]
+Quantity = Literal["line-integral", "wepl", "intensity"]
 
 class OutOfSpaceError(ValueError):
     """A pose or detector outside a light field's projection space; the message names the bound."""
@@ -26,33 +51,55 @@ class GpuError(RuntimeError):
 def adapter() -> str:
     """The GPU adapter of this process (name, type, backend, driver); creates the device."""
 
+@final
 class Volume:
-    """A CT: Hounsfield units on a regular grid placed in DICOM LPS millimetres."""
+    """A CT: Hounsfield units on a regular grid placed in DICOM LPS millimetres.
+
+    Build one with ``read_ct``, ``Volume.from_nibabel``, ``Volume.from_sitk``,
+    ``Volume.from_itk``, ``Volume.from_numpy`` or ``Volume.phantom``.
+    """
 
     @staticmethod
     def from_numpy(
         hu: npt.ArrayLike,
         spacing_mm: Tuple[float, float, float],
-        origin_mm: Tuple[float, float, float] = (0.0, 0.0, 0.0),
+        origin_mm: Optional[Tuple[float, float, float]] = None,
         direction: Optional[npt.ArrayLike] = None,
-        order: str = "zyx",
+        order: Order = "zyx",
     ) -> "Volume":
         """A volume of ``hu`` (3-D, any integer or float dtype, converted to float32).
 
         ``order="zyx"``: ``hu[k, j, i]`` (SimpleITK's ``GetArrayFromImage``); ``"xyz"``:
         ``hu[i, j, k]`` (nibabel). ``spacing_mm``: along i, j, k. ``origin_mm``: LPS mm of the
-        centre of voxel (0, 0, 0). ``direction``: 3x3, its columns the LPS unit vectors of the
-        axes i, j, k (ITK: ``np.array(img.GetDirection()).reshape(3, 3)``); identity if None.
-        Raises ``ValueError`` naming a bad shape, dtype, order, NaN or non-orthonormal direction.
+        centre of voxel (0, 0, 0), the LPS origin if None. ``direction``: 3x3, its columns the
+        LPS unit vectors of the axes i, j, k (ITK: ``np.array(img.GetDirection()).reshape(3, 3)``);
+        identity if None. Warns (``UserWarning``) when the volume's extents look like a
+        patient's only in the other ``order``. Raises ``ValueError`` naming a bad shape, dtype,
+        order, NaN or non-orthonormal direction.
         """
     @staticmethod
+    def from_nibabel(img: Any) -> "Volume":
+        """A volume of a nibabel image (``nibabel.load(path)``, any ``SpatialImage``): its scaled
+        data read as ``hu[i, j, k]`` and its RAS affine turned to LPS, so the DRR is the one of
+        ``read_ct(path)``. Raises ``ValueError`` for a sheared affine or a non-3-D image."""
+    @staticmethod
+    def from_sitk(image: Any) -> "Volume":
+        """A volume of a SimpleITK image (``SimpleITK.ReadImage(path)``): its array, spacing,
+        origin and direction (already LPS). Raises ``ValueError`` for a non-3-D or vector image."""
+    @staticmethod
+    def from_itk(image: Any) -> "Volume":
+        """A volume of an ITK image (``itk.imread(path)``): its array, spacing, origin and
+        direction (already LPS). Raises ``ValueError`` for a non-3-D or vector image."""
+    @staticmethod
     def phantom(voxel_mm: float = 4.0) -> "Volume":
-        """The built-in thorax phantom of ``lfdrr demo`` (320 x 224 x 256 mm about the origin)."""
-    def to_numpy(self, order: str = "zyx") -> npt.NDArray[np.float32]:
+        """The built-in thorax phantom of ``lfdrr demo``, voxelized at ``voxel_mm`` (>= 0.5):
+        320 x 224 x 256 mm centred on the LPS origin."""
+    def to_numpy(self, order: Order = "zyx") -> npt.NDArray[np.float32]:
         """A float32 copy of the HU: ``[nz, ny, nx]`` for "zyx", ``[nx, ny, nz]`` for "xyz"."""
     @property
     def shape(self) -> Tuple[int, int, int]:
-        """Voxels along i, j, k: ``(nx, ny, nz)`` (ITK's ``GetSize``)."""
+        """Voxels along i, j, k: ``(nx, ny, nz)`` (ITK's ``GetSize``; ``to_numpy()`` is
+        ``[nz, ny, nx]``)."""
     @property
     def spacing_mm(self) -> Tuple[float, float, float]:
         """Voxel spacing along i, j, k, mm."""
@@ -61,7 +108,7 @@ class Volume:
         """LPS mm of the centre of voxel (0, 0, 0)."""
     @property
     def direction(self) -> npt.NDArray[np.float64]:
-        """3x3: columns are the LPS unit vectors of the voxel axes i, j, k."""
+        """3x3 float64: its columns are the LPS unit vectors of the voxel axes i, j, k."""
     @property
     def center_mm(self) -> Tuple[float, float, float]:
         """LPS mm of the centre of the voxel box (the default isocenter)."""
@@ -77,29 +124,31 @@ def read_ct(path: PathLike) -> Volume:
     Raises ``FileNotFoundError``, or ``FormatError`` naming the file and the problem.
     """
 
+@final
 class Geometry:
     """The imaging geometry, as the CLI's flags (IEC 61217 beam frame, mm and degrees).
 
-    ``None`` means the default: for a CT, SAD 1000 mm, gantry 0 deg and the volume's centre; for
-    a light field, the field's own source distance, gantry and isocenter (giving any of the
-    three asks for another geometry, whose poses the field must still cover).
-    ``pixels``: ``(cols, rows)`` or one number; ``field_mm``: the detector's field at the
-    isocenter plane ``(x, y)`` (default 200 mm), ignored when ``pitch_mm`` (pixel pitch at the
-    detector) is given; ``principal_offset_mm``: the principal point off the detector centre,
-    along the image's right and up axes. Checked as the CLI checks its flags (``ValueError``).
+    ``None`` means the default: for a CT, SAD 1000 mm, gantry 0 deg and the volume's centre;
+    for a light field, the field's own source distance, gantry and isocenter (giving any of the
+    three asks for another geometry, whose poses the field must still cover). ``pixels``:
+    ``(cols, rows)`` or one number (default 512); ``field_mm``: the detector's field at the
+    isocenter plane ``(x, y)`` or one number (default 200 mm), ignored when ``pitch_mm`` (pixel
+    pitch at the detector) is given; ``principal_offset_mm``: the principal point off the
+    detector centre, along the image's right and up axes (default none). Checked as the CLI
+    checks its flags (``ValueError``). Read-only once made.
     """
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         sad_mm: Optional[float] = None,
         sid_mm: float = 1600.0,
         pixels: Optional[Union[int, Tuple[int, int]]] = None,
         field_mm: Optional[Pair] = None,
         pitch_mm: Optional[Pair] = None,
-        principal_offset_mm: Tuple[float, float] = (0.0, 0.0),
+        principal_offset_mm: Optional[Tuple[float, float]] = None,
         gantry_deg: Optional[float] = None,
         isocenter_mm: Optional[Tuple[float, float, float]] = None,
-    ) -> None: ...
+    ) -> "Geometry": ...
     @staticmethod
     def from_plan(
         plan: PathLike,
@@ -109,30 +158,46 @@ class Geometry:
         pixels: Optional[Union[int, Tuple[int, int]]] = None,
         field_mm: Optional[Pair] = None,
         pitch_mm: Optional[Pair] = None,
-        principal_offset_mm: Tuple[float, float] = (0.0, 0.0),
+        principal_offset_mm: Optional[Tuple[float, float]] = None,
     ) -> "Geometry":
         """The geometry of ``beam`` (BeamNumber or BeamName) of the DICOM RT Plan ``plan``: its
         SAD, gantry angle and isocenter (first control point), with the detector given here.
         With ``ct`` (a DICOM series directory) the plan's FrameOfReferenceUID must be the CT's;
-        couch / table-top rotations and patient positions other than HFS raise ``ValueError``
-        naming the attribute (as ``lfdrr render --plan --beam``)."""
-        ...
-    sad_mm: Optional[float]
-    sid_mm: float
-    pixels: Tuple[int, int]
-    field_mm: Tuple[float, float]
-    pitch_mm: Optional[Tuple[float, float]]
-    principal_offset_mm: Tuple[float, float]
-    gantry_deg: Optional[float]
-    isocenter_mm: Optional[Tuple[float, float, float]]
+        couch or table-top rotations and patient positions other than HFS raise ``ValueError``
+        naming the attribute (as ``lfdrr render --plan --beam``). A light field rendered with it
+        must have been baked in the beam's frame."""
+    @property
+    def sad_mm(self) -> Optional[float]:
+        """Source-to-isocenter distance, mm (``None``: the default, or the light field's)."""
+    @property
+    def sid_mm(self) -> float:
+        """Source-to-detector distance, mm."""
+    @property
+    def pixels(self) -> Tuple[int, int]:
+        """Detector pixels ``(cols, rows)``."""
+    @property
+    def field_mm(self) -> Tuple[float, float]:
+        """Field covered at the isocenter plane ``(x, y)``, mm."""
+    @property
+    def pitch_mm(self) -> Optional[Tuple[float, float]]:
+        """Pixel pitch at the detector ``(x, y)``, mm, when given (it overrides the field)."""
+    @property
+    def principal_offset_mm(self) -> Tuple[float, float]:
+        """Principal-point offset at the detector ``(x, y)``, mm."""
+    @property
+    def gantry_deg(self) -> Optional[float]:
+        """Gantry angle, degrees (``None``: 0, or the light field's)."""
+    @property
+    def isocenter_mm(self) -> Optional[Tuple[float, float, float]]:
+        """Isocenter, LPS mm (``None``: the volume's centre, or the light field's)."""
 
 def render(
     volume: Union[Volume, PathLike],
     poses: Poses,
     geometry: Optional[Geometry] = None,
-    method: str = "raymarch",
+    method: Literal["raymarch", "exact"] = "raymarch",
     step_vox: float = 0.5,
-    quantity: str = "line-integral",
+    quantity: Quantity = "line-integral",
     mu_water: float = 0.02,
 ) -> npt.NDArray[np.float32]:
     """DRRs of a CT at ``poses``: float32 ``[n, rows, cols]``, row 0 at the top.
@@ -140,8 +205,11 @@ def render(
     ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
     reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
     (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
+    An output too large to allocate raises ``MemoryError``; Ctrl-C raises
+    ``KeyboardInterrupt`` within one batch of poses.
     """
 
+@final
 class LightField:
     """A baked light field (the Zarr store of ``lfdrr bake``), resident where it is rendered: on
     the device (GPU renderer) or in host memory (CPU renderer)."""
@@ -150,7 +218,7 @@ class LightField:
     def open(
         path: PathLike,
         ct: Optional[Union[Volume, PathLike]] = None,
-        device: str = "auto",
+        device: Literal["auto", "gpu", "cpu"] = "auto",
     ) -> "LightField":
         """Opens a field for the renderer ``device`` chooses, as ``lfdrr render --device``:
         "auto" (the native CPU renderer when the GPU adapter is itself a CPU, e.g. lavapipe,
@@ -161,21 +229,26 @@ class LightField:
         self,
         poses: Poses,
         geometry: Optional[Geometry] = None,
-        quantity: str = "line-integral",
+        quantity: Quantity = "line-integral",
         mu_water: float = 0.02,
-        fallback: str = "refuse",
+        fallback: Literal["refuse", "raymarch", "none"] = "refuse",
     ) -> npt.NDArray[np.float32]:
         """DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
         raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
         with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT."""
-    def contains(self, pose: Poses, geometry: Optional[Geometry] = None) -> bool:
-        """Whether the field covers ``pose`` ([6]) with ``geometry`` (the field's by default)."""
+    def contains(
+        self, pose: Poses, geometry: Optional[Geometry] = None
+    ) -> Union[bool, npt.NDArray[np.bool_]]:
+        """Whether the field covers ``pose`` with ``geometry`` (the field's by default): a bool
+        for one pose ([6]), a bool array ``[n]`` for ``[n, 6]`` poses (render
+        ``poses[lf.contains(poses)]`` to leave out the ones it does not cover)."""
     @property
     def info(self) -> Dict[str, Any]:
         """What the store records (parameterization, space, frame, CT, bake, the layout's planes
         or steps, sample type), with ``device`` ("gpu" or "cpu": where it renders), ``renderer``,
-        ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``,
-        ``has_ct`` and ``error_estimate`` (eps1 over random valid rays, mm)."""
+        ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``, ``has_ct`` and
+        ``error_estimate``: eps1 over random valid rays, a dict of ``eps1_mean_dev_mm``,
+        ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int)."""
     @property
     def path(self) -> pathlib.Path:
         """The store it was opened from."""
@@ -187,40 +260,44 @@ class LightField:
 def bake(
     ct: Union[Volume, PathLike],
     out: PathLike,
-    space: str = "reference",
+    space: PathLike = "reference",
     budget: Optional[Union[int, str]] = None,
-    param: str = "2pp",
-    sample: str = "f16",
+    param: Literal["2pp", "dpp", "dpp-equal-area"] = "2pp",
+    sample: Literal["f32", "f16", "u16"] = "f16",
     gantry_deg: float = 0.0,
     isocenter_mm: Optional[Tuple[float, float, float]] = None,
     progress: bool = True,
-    overwrite: bool = False,
+    mode: Literal["create", "resume", "overwrite"] = "create",
     step_vox: Optional[float] = None,
+    overwrite: Optional[bool] = None,
 ) -> LightField:
     """Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
     a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
     "reference", "quality-test" or a TOML file; ``param``: "2pp", "dpp" or "dpp-equal-area";
-    ``sample``: "f32", "f16" or "u16". An interrupted bake resumes; an existing field is
-    replaced only with ``overwrite=True``. ``step_vox``: the ray-march step of the baker in
-    voxels; ``None`` chooses it as ``lfdrr bake --step auto`` does (half the lattice's finest
-    step, 0.5 to 2 voxels). A progress bar is drawn on a terminal only. Returns the field opened
-    with ``ct``."""
+    ``sample``: "f32", "f16" or "u16". ``mode``: what to do with a field already at ``out``:
+    "create" refuses it (``FormatError``), "resume" keeps it when its settings are these (and
+    refuses it otherwise, naming what differs), "overwrite" replaces it; each continues an
+    interrupted bake of the same settings. ``overwrite=True`` is the deprecated spelling of
+    ``mode="overwrite"``. ``step_vox``: the baker's ray-march step in voxels; ``None`` chooses
+    it as ``lfdrr bake --step auto`` does (half the lattice's finest step, 0.5 to 2 voxels). A
+    progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
+    to resume. Returns the field opened with ``ct``."""
 
 def register(
     xrays: Union[npt.ArrayLike, PathLike, Sequence[Union[npt.ArrayLike, PathLike]]],
     fields: Optional[Union[LightField, Sequence[LightField]]] = None,
     ct: Optional[Union[Volume, PathLike]] = None,
-    method: Optional[str] = None,
+    method: Optional[Literal["lightfield", "raymarch", "exact"]] = None,
     init: Optional[Poses] = None,
-    similarity: str = "ncc",
+    similarity: Literal["ncc", "gc"] = "ncc",
     masks: Optional[Union[npt.ArrayLike, Sequence[Optional[npt.ArrayLike]]]] = None,
     geometry: Optional[Union[Geometry, Sequence[Geometry]]] = None,
     levels: Optional[List[int]] = None,
     max_iters: int = 400,
     tolerance: float = 1e-7,
-    initial_step: Tuple[float, float] = (2.0, 2.0),
-    fallback: str = "clamp",
-    xray_quantity: str = "line-integral",
+    initial_step: Optional[Tuple[float, float]] = None,
+    fallback: Literal["clamp", "raymarch"] = "clamp",
+    xray_quantity: Literal["line-integral", "intensity"] = "line-integral",
     i0: Optional[float] = None,
     gantry2: Optional[float] = None,
     step_vox: float = 0.5,
@@ -230,16 +307,18 @@ def register(
     ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
     ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``).
 
-    ``xrays``: 2-D arrays ``[rows, cols]`` or files (.npy, .exr, .png, DICOM RT Image / DX / CR,
-    whose tags give the detector geometry). ``fields``: one ``LightField`` per X-ray (then
+    ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
+    one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
+    detector geometry). ``masks``: one per X-ray (or ``None``), weights or booleans. ``fields``: one ``LightField`` per X-ray (then
     ``method`` defaults to "lightfield"); else ``ct`` with ``method`` "raymarch" or "exact" and,
     for two X-rays, the second view's ``gantry2``. ``geometry``: one for all views or one per
     view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
-    "gc". ``fallback``: "clamp" (poses leaving the space are clamped onto it) or "raymarch"
-    (fields opened with ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0``
-    given or estimated from the background. ``max_drrs`` bounds the DRRs the solver renders:
-    a run that spends it returns its best pose so far with ``budget_spent: True``. Ctrl-C stops
-    a registration within one evaluation (``KeyboardInterrupt``).
+    "gc". ``initial_step``: the first simplex step ``(deg, mm)``, default (2, 2). ``fallback``:
+    "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
+    ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
+    from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
+    returns its best pose so far with ``budget_spent: True``. Ctrl-C stops a registration within
+    one evaluation (``KeyboardInterrupt``).
     """
 
 def simulate_xray(
@@ -251,10 +330,11 @@ def simulate_xray(
     seed: int = 0,
 ) -> npt.NDArray[np.float32]:
     """A simulated kV X-ray of WEPL images (mm, any shape): each pixel reads
-    ``gain * Poisson(photons * exp(-mu_water * W)) + offset``, drawn from ``seed``. Returns the
-    detector's reading (an intensity; its I0 is ``gain * photons + offset``), float32, the same
-    shape."""
+    ``gain * Poisson(photons * exp(-mu_water * W)) + offset``, drawn from ``seed`` (the same
+    seed gives the same image). Returns the detector's reading (an intensity; its I0 is
+    ``gain * photons + offset``), float32, the same shape."""
 
 def checkerboard(drr: npt.ArrayLike, xray: npt.ArrayLike) -> npt.NDArray[np.float32]:
-    """A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1],
-    8 squares across: ``lfdrr register --overlay``'s picture, float32 ``[rows, cols]``."""
+    """A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1]
+    over +-2.5 standard deviations, 8 squares across the longer side: ``lfdrr register
+    --overlay``'s picture, float32 ``[rows, cols]``."""
