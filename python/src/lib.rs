@@ -20,7 +20,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use glam::{DMat3, DVec3};
+use glam::{DMat3, DMat4, DVec3};
 use numpy::ndarray::{Array2, Array3, ShapeBuilder};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::create_exception;
@@ -217,7 +217,14 @@ fn adapter(py: Python<'_>) -> PyResult<String> {
 /// is one), refusing dtypes that are not real numbers by name.
 fn as_array<'py>(obj: &Bound<'py, PyAny>, what: &str, dtype: &str) -> PyResult<Bound<'py, PyAny>> {
     let np = obj.py().import("numpy")?;
-    let raw = np.call_method1("asarray", (obj,))?;
+    // A tensor of another package that numpy cannot read through `__array__` (JAX, CuPy on the
+    // host, ...) but that speaks DLPack.
+    let dlpack_only = obj.hasattr("__dlpack__")? && !obj.hasattr("__array__")?;
+    let raw = if dlpack_only {
+        np.call_method1("from_dlpack", (obj,))?
+    } else {
+        np.call_method1("asarray", (obj,))?
+    };
     let kind: String = raw.getattr("dtype")?.getattr("kind")?.extract()?;
     if !matches!(kind.as_str(), "i" | "u" | "f") {
         let name: String = raw.getattr("dtype")?.str()?.extract()?;
@@ -311,6 +318,28 @@ fn images_array<'py>(
     let a = Array3::from_shape_vec(shape, images)
         .map_err(|e| PyRuntimeError::new_err(format!("image stack shape: {e}")))?;
     Ok(a.into_pyarray(py))
+}
+
+/// `images` as the array type `array` names: "numpy" (as it is) or "torch" (a CPU tensor sharing
+/// its memory, `torch.from_numpy`; PyTorch is imported only then).
+fn as_requested<'py>(
+    images: Bound<'py, PyArray3<f32>>,
+    array: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    match array {
+        "numpy" => Ok(images.into_any()),
+        "torch" => {
+            let torch = images.py().import("torch").map_err(|e| {
+                pyo3::exceptions::PyImportError::new_err(format!(
+                    "array=\"torch\" needs PyTorch (pip install torch): {e}"
+                ))
+            })?;
+            torch.call_method1("from_numpy", (images,))
+        }
+        o => Err(value_err(format!(
+            "array: `{o}` is not \"numpy\" or \"torch\""
+        ))),
+    }
 }
 
 fn path_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<PathBuf> {
@@ -740,6 +769,108 @@ impl Geometry {
         Ok(Geometry { spec })
     }
 
+    /// The geometry and pose (``[6]``) that see a CT as a pinhole camera does, ray for ray: the
+    /// source at the camera's origin, ``+z`` toward the detector (the plane ``z = sdd_mm``),
+    /// ``+x`` along the image's columns and ``+y`` down its rows; ``lps_from_camera`` (4x4)
+    /// places the camera in the CT's LPS millimetres. ``principal_point_mm``: nanodrr's
+    /// ``(x0, y0)``, the principal point's offset from the detector's centre. The isocenter is
+    /// the point of the camera's axis nearest ``near_mm`` (e.g. the CT's ``center_mm``), and the
+    /// beam frame the one of ``gantry_deg``; the camera's placement becomes the pose.
+    /// ``lfdrr.cameras`` converts intrinsic matrices and RAS placements (nanodrr, DiffDRR).
+    #[staticmethod]
+    #[pyo3(signature = (lps_from_camera, sdd_mm, pixels, pitch_mm, near_mm,
+        principal_point_mm=None, gantry_deg=0.0))]
+    fn from_camera<'py>(
+        py: Python<'py>,
+        lps_from_camera: &Bound<'py, PyAny>,
+        sdd_mm: f64,
+        pixels: &Bound<'py, PyAny>,
+        pitch_mm: &Bound<'py, PyAny>,
+        near_mm: &Bound<'py, PyAny>,
+        principal_point_mm: Option<&Bound<'py, PyAny>>,
+        gantry_deg: f64,
+    ) -> PyResult<(Geometry, Bound<'py, PyAny>)> {
+        let m = numbers_of::<16>(lps_from_camera, "lps_from_camera")?;
+        // Row-major 4x4 as numpy holds it.
+        let lps_from_camera = DMat4::from_cols_array(&m).transpose();
+        let [cols, rows] = pair_of(pixels, "pixels")?;
+        let counts = GeometrySpec {
+            pixels: Some([cols, rows]),
+            ..GeometrySpec::default()
+        }
+        .pixel_counts()
+        .map_err(to_py)?;
+        let camera = lfdrr::geometry::PinholeCamera {
+            lps_from_camera,
+            sdd_mm,
+            cols: counts[0],
+            rows: counts[1],
+            pitch_mm: pair_of(pitch_mm, "pitch_mm")?,
+            principal_point_mm: principal_point_mm
+                .map(|p| numbers_of::<2>(p, "principal_point_mm"))
+                .transpose()?
+                .unwrap_or([0.0; 2]),
+        };
+        let near = finite3(numbers_of::<3>(near_mm, "near_mm")?, "near_mm")?;
+        let (geo, pose) = camera.to_beam(near, gantry_deg).map_err(to_py)?;
+        let d = &geo.detector;
+        let spec = GeometrySpec {
+            sad_mm: Some(geo.sad_mm),
+            sid_mm: Some(geo.sid_mm),
+            pixels: Some([d.cols as f64, d.rows as f64]),
+            field_mm: None,
+            pitch_mm: Some(d.pitch_mm),
+            principal_offset_mm: Some(d.principal_offset_mm),
+            gantry_deg: Some(geo.gantry_deg),
+            isocenter_mm: Some(geo.isocenter_mm.to_array()),
+            plan_beam: None,
+        };
+        let pose = numpy::PyArray1::from_slice(py, &pose.to_array()).into_any();
+        Ok((Geometry { spec }, pose))
+    }
+
+    /// The pinhole camera of this geometry with the patient moved by ``pose`` (default none):
+    /// a dict of ``lps_from_camera`` (4x4 float64), ``sdd_mm``, ``pixels`` ``(cols, rows)``,
+    /// ``pitch_mm`` and ``principal_point_mm``, as ``from_camera`` takes them. Needs the
+    /// isocenter (``isocenter_mm``, or a plan's), since the default one is the CT's centre.
+    #[pyo3(signature = (pose=None))]
+    fn to_camera<'py>(
+        &self,
+        py: Python<'py>,
+        pose: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if self.spec.named_source().2.is_none() {
+            return Err(value_err(
+                "isocenter_mm: to_camera needs the isocenter (the default one is the CT's centre)",
+            ));
+        }
+        let pose = match pose {
+            Some(p) => {
+                let p = poses_of(p)?;
+                if p.len() != 1 {
+                    return Err(value_err("pose: one pose [6]"));
+                }
+                p[0]
+            }
+            None => Pose::IDENTITY,
+        };
+        let geo = self
+            .spec
+            .build(DVec3::ZERO, 0.0, lfdrr::geometry::SAD_DEFAULT_MM)
+            .map_err(to_py)?;
+        let c = lfdrr::geometry::PinholeCamera::of_beam(&geo, &pose);
+        let m = c.lps_from_camera.transpose().to_cols_array();
+        let out = PyDict::new(py);
+        let matrix = Array2::from_shape_vec((4, 4), m.to_vec())
+            .map_err(|e| PyRuntimeError::new_err(format!("camera matrix: {e}")))?;
+        out.set_item("lps_from_camera", matrix.into_pyarray(py))?;
+        out.set_item("sdd_mm", c.sdd_mm)?;
+        out.set_item("pixels", (c.cols, c.rows))?;
+        out.set_item("pitch_mm", pair_tuple(c.pitch_mm))?;
+        out.set_item("principal_point_mm", pair_tuple(c.principal_point_mm))?;
+        Ok(out)
+    }
+
     /// Source-to-isocenter distance, mm (``None``: the default, or the light field's).
     #[getter]
     fn sad_mm(&self) -> Option<f64> {
@@ -838,10 +969,11 @@ fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
 /// ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
 /// reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
 /// (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
-/// An output too large to allocate raises ``MemoryError``; Ctrl-C raises
-/// ``KeyboardInterrupt`` within one batch of poses.
+/// ``array``: "numpy" (an ndarray) or "torch" (a CPU ``torch.Tensor`` sharing its memory;
+/// PyTorch is imported only then). An output too large to allocate raises ``MemoryError``;
+/// Ctrl-C raises ``KeyboardInterrupt`` within one batch of poses.
 #[pyfunction]
-#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=0.5, quantity="line-integral", mu_water=0.02))]
+#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=0.5, quantity="line-integral", mu_water=0.02, array="numpy"))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -852,7 +984,8 @@ fn render<'py>(
     step_vox: f32,
     quantity: &str,
     mu_water: f64,
-) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    array: &str,
+) -> PyResult<Bound<'py, PyAny>> {
     let request = render_request(geometry, poses, quantity, mu_water, Fallback::Refuse)?;
     request.validate(&Limits::default()).map_err(to_py)?;
     if !matches!(method, "raymarch" | "exact") {
@@ -892,7 +1025,8 @@ fn render<'py>(
             step_vox,
         )
     })?;
-    images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
+    let images = images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)?;
+    as_requested(images, array)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -961,8 +1095,10 @@ impl LightField {
 
     /// DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
     /// raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
-    /// with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT.
-    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=0.02, fallback="refuse"))]
+    /// with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT;
+    /// ``contains(poses)`` says which poses it covers. ``array``: as ``lfdrr.render``'s.
+    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=0.02, fallback="refuse", array="numpy"))]
+    #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
         py: Python<'py>,
@@ -971,7 +1107,8 @@ impl LightField {
         quantity: &str,
         mu_water: f64,
         fallback: &str,
-    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        array: &str,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let fallback = fallback.parse().map_err(to_py)?;
         let request = render_request(geometry, poses, quantity, mu_water, fallback)?;
         let CheckedRender {
@@ -1001,7 +1138,8 @@ impl LightField {
         let seconds = f64::from_bits(seconds.into_inner());
         self.last_render_seconds
             .store(seconds.to_bits(), Ordering::Relaxed);
-        images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)
+        let images = images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)?;
+        as_requested(images, array)
     }
 
     /// Whether the field covers ``pose`` with ``geometry`` (the field's by default): a bool

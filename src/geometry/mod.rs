@@ -7,9 +7,11 @@
 //! mm, [`RayFanBeam`] the same in the beam frame. A light field's [`Frame`] (the beam frame it
 //! was baked in) and its projection space with the valid-ray sampler (`space.rs`) live here too.
 
+pub mod camera;
 mod pose;
 pub mod space;
 
+pub use camera::PinholeCamera;
 pub use pose::Pose;
 
 use glam::{DMat3, DMat4, DVec3};
@@ -71,6 +73,28 @@ impl Detector {
                 field_mm[1] / rows as f64 * mag,
             ],
             principal_offset_mm: [0.0, 0.0],
+        })
+    }
+
+    /// A detector of `cols x rows` pixels of `pitch_mm`, its principal point
+    /// `principal_offset_mm` off the centre.
+    pub fn from_pitch(
+        cols: u32,
+        rows: u32,
+        pitch_mm: [f64; 2],
+        principal_offset_mm: [f64; 2],
+    ) -> Result<Self> {
+        if cols == 0 || rows == 0 {
+            return Err(Error::param(
+                "pixels",
+                format!("{cols}x{rows}: both must be > 0"),
+            ));
+        }
+        Ok(Detector {
+            cols,
+            rows,
+            pitch_mm: checked_pitch(pitch_mm)?,
+            principal_offset_mm,
         })
     }
 

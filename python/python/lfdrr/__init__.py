@@ -40,6 +40,7 @@ from ._lfdrr import (  # noqa: F401
     render,
     simulate_xray,
 )
+from . import cameras  # noqa: F401  (lfdrr.cameras: pinhole cameras of nanodrr and others)
 
 __all__ = [
     "FormatError",

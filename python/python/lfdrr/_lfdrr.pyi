@@ -38,6 +38,8 @@ Poses = npt.ArrayLike
 Pair = Union[float, Tuple[float, float], npt.ArrayLike]
 Order = Literal["zyx", "xyz"]
 Quantity = Literal["line-integral", "wepl", "intensity"]
+# What a render returns: a numpy array, or a CPU torch tensor sharing its memory.
+ArrayKind = Literal["numpy", "torch"]
 
 class OutOfSpaceError(ValueError):
     """A pose or detector outside a light field's projection space; the message names the bound."""
@@ -166,6 +168,29 @@ class Geometry:
         couch or table-top rotations and patient positions other than HFS raise ``ValueError``
         naming the attribute (as ``lfdrr render --plan --beam``). A light field rendered with it
         must have been baked in the beam's frame."""
+    @staticmethod
+    def from_camera(
+        lps_from_camera: npt.ArrayLike,
+        sdd_mm: float,
+        pixels: Union[int, Tuple[int, int]],
+        pitch_mm: Pair,
+        near_mm: Tuple[float, float, float],
+        principal_point_mm: Optional[Tuple[float, float]] = None,
+        gantry_deg: float = 0.0,
+    ) -> Tuple["Geometry", npt.NDArray[np.float64]]:
+        """The geometry and pose (``[6]``) that see a CT as a pinhole camera does, ray for ray: the
+        source at the camera's origin, ``+z`` toward the detector (the plane ``z = sdd_mm``),
+        ``+x`` along the image's columns and ``+y`` down its rows; ``lps_from_camera`` (4x4)
+        places the camera in the CT's LPS millimetres. ``principal_point_mm``: nanodrr's
+        ``(x0, y0)``, the principal point's offset from the detector's centre. The isocenter is
+        the point of the camera's axis nearest ``near_mm`` (e.g. the CT's ``center_mm``), and the
+        beam frame the one of ``gantry_deg``; the camera's placement becomes the pose.
+        ``lfdrr.cameras`` converts intrinsic matrices and RAS placements (nanodrr, DiffDRR)."""
+    def to_camera(self, pose: Optional[Poses] = None) -> Dict[str, Any]:
+        """The pinhole camera of this geometry with the patient moved by ``pose`` (default none):
+        a dict of ``lps_from_camera`` (4x4 float64), ``sdd_mm``, ``pixels`` ``(cols, rows)``,
+        ``pitch_mm`` and ``principal_point_mm``, as ``from_camera`` takes them. Needs the
+        isocenter (``isocenter_mm``, or a plan's), since the default one is the CT's centre."""
     @property
     def sad_mm(self) -> Optional[float]:
         """Source-to-isocenter distance, mm (``None``: the default, or the light field's)."""
@@ -199,14 +224,16 @@ def render(
     step_vox: float = 0.5,
     quantity: Quantity = "line-integral",
     mu_water: float = 0.02,
-) -> npt.NDArray[np.float32]:
+    array: ArrayKind = "numpy",
+) -> Any:
     """DRRs of a CT at ``poses``: float32 ``[n, rows, cols]``, row 0 at the top.
 
     ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
     reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
     (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
-    An output too large to allocate raises ``MemoryError``; Ctrl-C raises
-    ``KeyboardInterrupt`` within one batch of poses.
+    ``array``: "numpy" (an ndarray) or "torch" (a CPU ``torch.Tensor`` sharing its memory;
+    PyTorch is imported only then). An output too large to allocate raises ``MemoryError``;
+    Ctrl-C raises ``KeyboardInterrupt`` within one batch of poses.
     """
 
 @final
@@ -232,10 +259,12 @@ class LightField:
         quantity: Quantity = "line-integral",
         mu_water: float = 0.02,
         fallback: Literal["refuse", "raymarch", "none"] = "refuse",
-    ) -> npt.NDArray[np.float32]:
+        array: ArrayKind = "numpy",
+    ) -> Any:
         """DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
         raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
-        with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT."""
+        with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT;
+        ``contains(poses)`` says which poses it covers. ``array``: as ``lfdrr.render``'s."""
     def contains(
         self, pose: Poses, geometry: Optional[Geometry] = None
     ) -> Union[bool, npt.NDArray[np.bool_]]:
