@@ -1,6 +1,11 @@
-//! What a DRR pixel is: HU -> water-equivalent density, and the output quantities (DESIGN §1).
+//! What a DRR pixel is: HU -> density (water-equivalent by default, or a CT-to-density table:
+//! [`calibration`]), and the output quantities (DESIGN §1).
 
 use std::str::FromStr;
+
+pub mod calibration;
+
+pub use calibration::HuCalibration;
 
 /// Default linear attenuation of water, 1/mm.
 pub const MU_WATER_DEFAULT: f64 = 0.02;

@@ -397,6 +397,28 @@ impl Volume {
     }
 }
 
+/// An HU calibration argument: a built-in table's name ("water", "bilinear"), the path of a CSV
+/// of `hu,density_g_cm3` rows, or an `[n, 2]` array of (hu, density) points.
+fn calibration_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::HuCalibration> {
+    use lfdrr::physics::calibration::{HuCalibration, HuTable};
+    if let Ok(path) = obj.extract::<PathBuf>() {
+        return HuCalibration::parse(&path.to_string_lossy()).map_err(to_py);
+    }
+    let a = as_array(obj, "hu_table", "float32")?;
+    let shape = shape_of(&a)?;
+    if !matches!(shape.as_slice(), [_, 2]) {
+        return Err(value_err(format!(
+            "hu_table: expected a name, a CSV path or an [n, 2] array of (hu, density_g_cm3), \
+             got shape {shape:?}"
+        )));
+    }
+    let v: Vec<f32> = a.call_method0("ravel")?.call_method0("tolist")?.extract()?;
+    let points = v.chunks(2).map(|p| (p[0], p[1])).collect();
+    Ok(HuCalibration::Table(
+        HuTable::new("an array", points).map_err(to_py)?,
+    ))
+}
+
 /// A `Volume` argument, or a path read as the CLI reads `--ct`.
 fn volume_arg(py: Python<'_>, obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Py<Volume>> {
     if let Ok(v) = obj.cast::<Volume>() {
@@ -625,6 +647,25 @@ impl Volume {
         self.inner.source.clone()
     }
 
+    /// This CT under another HU calibration (the voxels and geometry shared): ``hu_table`` a
+    /// built-in table's name ("water": (1 + HU/1000)+, the default; "bilinear":
+    /// water-equivalent up to 0 HU, 0.6 times as steep above, clamped at 3071 HU), the path of a
+    /// CSV of ``hu,density_g_cm3`` rows, or an ``[n, 2]`` array of (hu, density) points
+    /// (piecewise linear, clamped at its ends). A light field records it and refuses a CT
+    /// under another.
+    fn with_hu_table(&self, hu_table: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let calibration = calibration_of(hu_table)?;
+        Ok(Volume::of(
+            self.inner.as_ref().clone().with_calibration(calibration),
+        ))
+    }
+
+    /// The HU calibration's name: "water", "bilinear" or the table's file.
+    #[getter]
+    fn hu_table(&self) -> String {
+        self.inner.calibration.name().to_string()
+    }
+
     /// The content hash a light field baked from this CT records.
     fn content_hash(&self, py: Python<'_>) -> String {
         let v = self.inner.clone();
@@ -646,13 +687,19 @@ impl Volume {
     }
 }
 
-/// Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory.
+/// Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory,
+/// under the HU calibration ``hu_table`` (as ``Volume.with_hu_table``; None: "water").
 ///
 /// Raises ``FileNotFoundError``, or ``FormatError`` naming the file and the problem.
 #[pyfunction]
-fn read_ct(py: Python<'_>, path: PathBuf) -> PyResult<Volume> {
+#[pyo3(signature = (path, hu_table=None))]
+fn read_ct(py: Python<'_>, path: PathBuf, hu_table: Option<&Bound<'_, PyAny>>) -> PyResult<Volume> {
+    let calibration = hu_table
+        .map(calibration_of)
+        .transpose()?
+        .unwrap_or_default();
     let v = py.detach(|| lfdrr::volume::load(&path)).map_err(to_py)?;
-    Ok(Volume::of(v))
+    Ok(Volume::of(v.with_calibration(calibration)))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -439,7 +439,7 @@ pub fn wepl_upper_bound(vol: &Volume) -> f64 {
     let dmax = vol
         .hu
         .iter()
-        .map(|h| crate::physics::water_density(*h))
+        .map(|h| vol.density(*h))
         .fold(0.0f32, f32::max);
     let c = vol.box_corners_mm();
     (c[7] - c[0]).length() * dmax as f64

@@ -24,10 +24,22 @@ use crate::volume::Volume;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CtMeta {
     pub content_hash: String,
+    /// [`crate::physics::HuCalibration::digest`] of the calibration the field was baked under;
+    /// absent (and not written) for the default, `water`, so such stores read as before.
+    #[serde(default = "water", skip_serializing_if = "is_water")]
+    pub hu_calibration: String,
     pub dims: [usize; 3],
     pub spacing_mm: [f64; 3],
     /// Column-major 4x4.
     pub world_from_voxel: [f64; 16],
+}
+
+fn water() -> String {
+    "water".into()
+}
+
+fn is_water(digest: &str) -> bool {
+    digest == "water"
 }
 
 impl CtMeta {
@@ -40,6 +52,7 @@ impl CtMeta {
     pub fn of(vol: &Volume) -> Self {
         CtMeta {
             content_hash: vol.content_hash(),
+            hu_calibration: vol.calibration.digest(),
             dims: vol.dims,
             spacing_mm: vol.spacing_mm,
             world_from_voxel: vol.world_from_voxel.to_cols_array(),
@@ -227,18 +240,31 @@ pub fn check_request_in(
     sp.check_pose(pose).map_err(|v| Error::OutsideSpace(v.0))
 }
 
-/// Refuses a field baked from another CT than `ct` (when given).
-pub fn check_ct(path: &Path, baked_hash: &str, ct: Option<&Volume>) -> Result<()> {
-    ct_mismatch(baked_hash, ct).map_or(Ok(()), |why| Err(Error::format(path, why)))
+/// Refuses a field baked from another CT than `ct` (when given), or under another HU
+/// calibration.
+pub fn check_ct(path: &Path, baked: &CtMeta, ct: Option<&Volume>) -> Result<()> {
+    ct_mismatch(baked, ct).map_or(Ok(()), |why| Err(Error::format(path, why)))
 }
 
-/// Why `ct` (when given) is not the CT a field whose CT hashed to `baked_hash` was baked from.
-pub fn ct_mismatch(baked_hash: &str, ct: Option<&Volume>) -> Option<String> {
-    let hash = ct?.content_hash();
-    (hash != baked_hash).then(|| {
+/// Why `ct` (when given) is not the CT, or not under the HU calibration, that the field of
+/// `baked` was baked from.
+pub fn ct_mismatch(baked: &CtMeta, ct: Option<&Volume>) -> Option<String> {
+    let ct = ct?;
+    let hash = ct.content_hash();
+    if hash != baked.content_hash {
+        return Some(format!(
+            "baked from a CT with content hash {}, but the CT given hashes to {hash}: \
+             re-bake the field for this CT",
+            baked.content_hash
+        ));
+    }
+    let digest = ct.calibration.digest();
+    (digest != baked.hu_calibration).then(|| {
         format!(
-            "baked from a CT with content hash {baked_hash}, but the CT given hashes to {hash}: \
-             re-bake the field for this CT"
+            "baked under HU calibration {}, but the CT given is calibrated {digest} ({}): give \
+             the table the field was baked with (--hu-table), or re-bake",
+            baked.hu_calibration,
+            ct.calibration.name()
         )
     })
 }
@@ -342,7 +368,7 @@ impl<L: Layout> Field<L> {
                 ),
             ));
         }
-        check_ct(path, &meta.common.ct.content_hash, ct)?;
+        check_ct(path, &meta.common.ct, ct)?;
         let stored = store::open(path)?;
         let total = meta.common.total_samples;
         let windows = decode_windows(path, &stored, total)?;

@@ -178,7 +178,7 @@ impl FieldSession {
         renderers: &Renderers,
         choice: DeviceChoice,
     ) -> Result<Self> {
-        if let Some(why) = ct_mismatch(&field.common().ct.content_hash, ct) {
+        if let Some(why) = ct_mismatch(&field.common().ct, ct) {
             return Err(Error::param("ct", why));
         }
         Self::of_checked_field(device, queue, field, ct, renderers, choice)

@@ -12,13 +12,11 @@ use glam::DVec3;
 use crate::geometry::RayFanCt;
 use crate::volume::Volume;
 
-/// The water-equivalent density of every voxel, `(1 + HU/1000)+`, what every renderer integrates.
+/// The density of every voxel under the volume's HU calibration (water-equivalent,
+/// `(1 + HU/1000)+`, by default): what every renderer integrates.
 pub fn density_of(vol: &Volume) -> Vec<f32> {
     use rayon::prelude::*;
-    vol.hu
-        .par_iter()
-        .map(|&h| crate::physics::water_density(h))
-        .collect()
+    vol.hu.par_iter().map(|&h| vol.density(h)).collect()
 }
 
 /// One ray in continuous voxel-index coordinates: `p(t) = origin + t * dir`, `t = 0` at the source

@@ -134,7 +134,9 @@ pub fn keep_labels(ct: &Volume, labels: &Volume, ids: &[i64]) -> Result<Volume> 
 /// WEPL of its DRR is the labels' path length (mm).
 pub fn indicator(labels: &Volume, ids: &[i64]) -> Result<Volume> {
     let keep = inside(labels, ids)?;
-    let mut out = labels.clone();
+    let mut out = labels
+        .clone()
+        .with_calibration(crate::physics::HuCalibration::Water);
     for (v, k) in out.hu.iter_mut().zip(keep) {
         *v = if k { 0.0 } else { AIR_HU };
     }

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use glam::{DMat3, DMat4, DVec3};
 
 use crate::error::{Error, Result};
+use crate::physics::HuCalibration;
 
 /// Largest |HU| accepted: far beyond metal (~30000 on extended-scale CTs), short of f32 overflow
 /// in any line integral.
@@ -33,6 +34,8 @@ pub struct Volume {
     pub hu: Vec<f32>,
     /// Where it was read from, for error messages.
     pub source: Option<PathBuf>,
+    /// How its HU become the density the renderers integrate ([`Volume::density`]).
+    pub calibration: HuCalibration,
 }
 
 impl Volume {
@@ -57,6 +60,7 @@ impl Volume {
             world_from_voxel: DMat4::from_mat3_translation(scaled, origin_mm),
             hu,
             source,
+            calibration: HuCalibration::Water,
         };
         v.validate()?;
         Ok(v)
@@ -150,6 +154,18 @@ impl Volume {
     /// The 8 corners (LPS mm) of the voxel box `[-0.5, n - 0.5]^3`, which every renderer clips to.
     pub fn box_corners_mm(&self) -> [DVec3; 8] {
         box_corners_mm(self.dims, &self.world_from_voxel)
+    }
+
+    /// The density the renderers integrate for `hu` under this volume's calibration.
+    #[inline]
+    pub fn density(&self, hu: f32) -> f32 {
+        self.calibration.density(hu)
+    }
+
+    /// This volume under another HU calibration (the voxels and geometry as they are).
+    pub fn with_calibration(mut self, calibration: HuCalibration) -> Self {
+        self.calibration = calibration;
+        self
     }
 
     /// A stable content hash (FNV-1a 64 over dims, geometry and voxel bits), hex; light fields pin it.

@@ -434,3 +434,75 @@ fn batched_renders_write_the_files_of_one_batch() {
         "{err}"
     );
 }
+
+#[test]
+fn hu_tables_change_the_drr_and_a_field_refuses_a_ct_under_another() {
+    let d = tmp("hutable");
+    let ct = small_ct(&d);
+    let render = |table: &str, out: &str| {
+        run(lfdrr()
+            .args(["render", "--ct"])
+            .arg(&ct)
+            .args(["--method", "exact", "--pixels", "24", "--hu-table", table])
+            .args(["--quantity", "wepl", "--out"])
+            .arg(d.join(out)))
+    };
+    let (ok, err) = render("water", "water.npy");
+    assert!(ok, "{err}");
+    let (ok, err) = render("bilinear", "bilinear.npy");
+    assert!(ok, "{err}");
+    let (w, b) = (
+        std::fs::read(d.join("water.npy")).unwrap(),
+        std::fs::read(d.join("bilinear.npy")).unwrap(),
+    );
+    assert_eq!(w.len(), b.len());
+    assert_ne!(w, b, "the calibration changes the DRR");
+    let (ok, err) = render("no-such-table", "x.npy");
+    assert!(
+        !ok && err.contains("hu-table") && err.contains("water, bilinear"),
+        "{err}"
+    );
+    assert!(!d.join("x.npy").exists());
+
+    let field = d.join("bilinear.zarr");
+    let (ok, err) = run(lfdrr()
+        .args(["bake", "--ct"])
+        .arg(&ct)
+        .args([
+            "--z-st",
+            "-60",
+            "--z-uv",
+            "60",
+            "--st-step",
+            "12",
+            "--uv-step",
+            "12",
+        ])
+        .args(["--hu-table", "bilinear", "--out"])
+        .arg(&field));
+    assert!(ok, "{err}");
+    let fallback = |table: &str| {
+        run(lfdrr()
+            .args(["render", "--lf"])
+            .arg(&field)
+            .arg("--ct")
+            .arg(&ct)
+            .args([
+                "--hu-table",
+                table,
+                "--fallback",
+                "raymarch",
+                "--pixels",
+                "24",
+            ])
+            .args(["--pose", "0,0,0,25,0,0", "--out"])
+            .arg(d.join("fb.npy")))
+    };
+    let (ok, err) = fallback("water");
+    assert!(
+        !ok && err.contains("HU calibration") && err.contains("--hu-table"),
+        "{err}"
+    );
+    let (ok, err) = fallback("bilinear");
+    assert!(ok, "{err}");
+}

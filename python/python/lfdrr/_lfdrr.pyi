@@ -38,6 +38,8 @@ Poses = npt.ArrayLike
 Pair = Union[float, Tuple[float, float], npt.ArrayLike]
 Order = Literal["zyx", "xyz"]
 Quantity = Literal["line-integral", "wepl", "intensity"]
+# An HU calibration: a built-in name ("water", "bilinear"), a CSV path, or [n, 2] points.
+HuTable = Union[str, "os.PathLike[str]", npt.ArrayLike]
 # What a render returns: a numpy array, or a CPU torch tensor sharing its memory.
 ArrayKind = Literal["numpy", "torch"]
 
@@ -117,11 +119,22 @@ class Volume:
     @property
     def source(self) -> Optional[pathlib.Path]:
         """The file it was read from, if any."""
+    def with_hu_table(self, hu_table: HuTable) -> "Volume":
+        """This CT under another HU calibration (the voxels and geometry shared): ``hu_table`` a
+        built-in table's name ("water": (1 + HU/1000)+, the default; "bilinear":
+        water-equivalent up to 0 HU, 0.6 times as steep above, clamped at 3071 HU), the path of a
+        CSV of ``hu,density_g_cm3`` rows, or an ``[n, 2]`` array of (hu, density) points
+        (piecewise linear, clamped at its ends). A light field records it and refuses a CT
+        under another."""
+    @property
+    def hu_table(self) -> str:
+        """The HU calibration's name: "water", "bilinear" or the table's file."""
     def content_hash(self) -> str:
         """The content hash a light field baked from this CT records."""
 
-def read_ct(path: PathLike) -> Volume:
-    """Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory.
+def read_ct(path: PathLike, hu_table: Optional[HuTable] = None) -> Volume:
+    """Reads a CT: NIfTI (.nii, .nii.gz), MetaImage (.mha, .mhd) or a DICOM series directory,
+    under the HU calibration ``hu_table`` (as ``Volume.with_hu_table``; None: "water").
 
     Raises ``FileNotFoundError``, or ``FormatError`` naming the file and the problem.
     """

@@ -139,6 +139,8 @@ pub struct BakeArgs {
     beam: Option<String>,
     #[command(flatten)]
     labels: super::LabelArgs,
+    #[command(flatten)]
+    hu_table: super::HuTableArgs,
     /// With --labels: bake the labels' indicator (0 HU inside, air outside), whose rendered WEPL
     /// is their path length in mm, instead of their density.
     #[arg(long, requires = "labels")]
@@ -281,7 +283,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
     let t = Instant::now();
     let vol = a
         .labels
-        .apply(lfdrr::volume::load(&a.target.ct)?, a.path_length)?;
+        .apply(a.hu_table.load(&a.target.ct)?, a.path_length)?;
     tracing::info!(
         "loaded {} in {:.2} s",
         a.target.ct.display(),

@@ -361,6 +361,29 @@ pub struct QuantityArgs {
     mu_water: f64,
 }
 
+/// The HU calibration flag of every command that reads a CT.
+#[derive(Args, Clone, Debug)]
+pub struct HuTableArgs {
+    /// CT-to-density calibration: `water` ((1 + HU/1000)+, the default), `bilinear`
+    /// (water-equivalent up to 0 HU, 0.6 times as steep above, clamped at 3071 HU), or a CSV
+    /// file of `hu,density_g_cm3` rows (piecewise linear, clamped at its ends). A light field
+    /// records it and refuses a CT given under another.
+    #[arg(
+        long = "hu-table",
+        value_name = "NAME|FILE.csv",
+        default_value = "water"
+    )]
+    hu_table: String,
+}
+
+impl HuTableArgs {
+    /// The CT at `path` under this calibration.
+    pub fn load(&self, path: &std::path::Path) -> Result<Volume> {
+        let calibration = lfdrr::physics::HuCalibration::parse(&self.hu_table)?;
+        Ok(lfdrr::volume::load(path)?.with_calibration(calibration))
+    }
+}
+
 /// Label-map flags: DRRs of chosen structures only.
 #[derive(Args, Clone, Debug)]
 pub struct LabelArgs {

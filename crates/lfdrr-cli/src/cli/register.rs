@@ -49,6 +49,8 @@ pub struct RegisterArgs {
     /// and by --fallback raymarch; with --lf, checked against the fields.
     #[arg(long)]
     ct: Option<PathBuf>,
+    #[command(flatten)]
+    hu_table: super::HuTableArgs,
     /// With --lf: a pose outside a field's projection space is `clamp`ed onto it, or
     /// ray-marched through --ct (`raymarch`).
     #[arg(long, default_value = "clamp", value_parser = |s: &str| s.parse().and_then(lfdrr::request::registration_fallback))]
@@ -232,7 +234,7 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
     check_flags(&a)?;
     lfdrr::request::check_view_count(a.xray.len())?;
-    let ct: Option<Volume> = a.ct.as_deref().map(lfdrr::volume::load).transpose()?;
+    let ct: Option<Volume> = a.ct.as_deref().map(|p| a.hu_table.load(p)).transpose()?;
     let metas = a
         .light_field
         .iter()

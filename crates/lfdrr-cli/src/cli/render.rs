@@ -54,6 +54,8 @@ pub struct RenderArgs {
     quantity: QuantityArgs,
     #[command(flatten)]
     labels: LabelArgs,
+    #[command(flatten)]
+    hu_table: super::HuTableArgs,
     /// Volume texture sampling of the ray-march.
     #[arg(long, value_enum, default_value = "auto")]
     sampling: SamplingArg,
@@ -167,7 +169,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let vol = match &a.ct {
         Some(ct) => {
             let t = Instant::now();
-            let vol = a.labels.apply(lfdrr::volume::load(ct)?, path_length)?;
+            let vol = a.labels.apply(a.hu_table.load(ct)?, path_length)?;
             tracing::info!(
                 "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
                 ct.display(),

@@ -29,6 +29,8 @@ pub struct ServeArgs {
     /// its space for requests that ask `"fallback": "raymarch"`.
     #[arg(long)]
     ct: Vec<PathBuf>,
+    #[command(flatten)]
+    hu_table: super::HuTableArgs,
     /// Where the fields are rendered: `auto` (the native CPU renderer when the GPU adapter is
     /// itself a CPU, e.g. lavapipe; the GPU otherwise), `gpu` (uploaded, the WGSL renderer) or
     /// `cpu` (host memory). `GET /v1/fields` says which (`renderer`). The ray-march fallback
@@ -184,7 +186,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         a.ct.iter()
             .map(|p| {
                 let t = Instant::now();
-                let v = lfdrr::volume::load(p)?;
+                let v = a.hu_table.load(p)?;
                 tracing::info!(
                     "CT {} ({:?} voxels) loaded in {:.2} s",
                     p.display(),

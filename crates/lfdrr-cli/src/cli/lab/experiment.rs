@@ -103,9 +103,9 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     }
 }
 
-/// `vol` with its water-equivalent density averaged over `n x n` in-plane voxel blocks (the HU
-/// written back so that `water_density` returns the average); the block centres keep the
-/// geometry exact.
+/// `vol` with its density averaged over `n x n` in-plane voxel blocks (written back as the HU
+/// whose water-equivalent density is the average, so the result is calibrated `Water`); the
+/// block centres keep the geometry exact.
 pub(super) fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
     if n <= 1 {
         return Ok(vol.clone());
@@ -123,8 +123,7 @@ pub(super) fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
                 let mut acc = 0.0f64;
                 for dj in 0..n {
                     for di in 0..n {
-                        acc +=
-                            lfdrr::physics::water_density(vol.at(i * n + di, j * n + dj, k)) as f64;
+                        acc += vol.density(vol.at(i * n + di, j * n + dj, k)) as f64;
                     }
                 }
                 let d = acc / (n * n) as f64;
@@ -150,6 +149,7 @@ pub(super) fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
         world_from_voxel,
         hu,
         source: vol.source.clone(),
+        calibration: lfdrr::physics::HuCalibration::Water,
     };
     out.validate()?;
     Ok(out)
