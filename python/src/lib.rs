@@ -827,6 +827,7 @@ impl Geometry {
     #[staticmethod]
     #[pyo3(signature = (lps_from_camera, sdd_mm, pixels, pitch_mm, near_mm,
         principal_point_mm=None, gantry_deg=0.0))]
+    #[allow(clippy::too_many_arguments)]
     fn from_camera<'py>(
         py: Python<'py>,
         lps_from_camera: &Bound<'py, PyAny>,
