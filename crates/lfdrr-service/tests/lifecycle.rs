@@ -611,8 +611,13 @@ fn a_client_that_takes_nothing_of_its_response_is_dropped_after_the_write_timeou
         body.len()
     )
     .unwrap();
-    // The slow reader: nothing for 5 s, then everything as fast as it comes.
-    std::thread::sleep(Duration::from_secs(5));
+    // The slow reader: nothing until the response has begun to arrive (however long the
+    // render takes on a loaded machine), nothing for three write timeouts more, then everything
+    // as fast as it comes. `peek` takes nothing out of the socket's buffer.
+    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    s.peek(&mut [0u8; 1])
+        .expect("the response begins within 120 s");
+    std::thread::sleep(Duration::from_secs(3));
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     let mut got = Vec::new();
     let _ = s.read_to_end(&mut got);
