@@ -7,6 +7,7 @@ GPU tests fail (never skip) when there is no adapter: `lfdrr.adapter()` raises G
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 
 import numpy as np
@@ -22,6 +23,16 @@ def pytest_report_header(config):
         return f"lfdrr {lfdrr.__version__}, adapter: {lfdrr.adapter()}"
     except lfdrr.GpuError as e:  # the GPU tests fail with this message
         return f"lfdrr {lfdrr.__version__}, NO ADAPTER: {e}"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ctrl_c_is_keyboard_interrupt():
+    """Python's own SIGINT handler for the whole run. A process that a shell without job control
+    starts in the background (`cmd &` in a script) inherits SIGINT ignored, and Python then
+    installs no KeyboardInterrupt handler: the Ctrl-C tests would see nothing."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 @pytest.fixture(scope="session")

@@ -38,7 +38,7 @@ pub const BUILT_IN: [(&str, &str); 2] = [
 
 impl HuTable {
     /// A table of `points`, checked: at least two, HU strictly increasing, all finite,
-    /// densities >= 0. `what` names it in errors.
+    /// densities >= 0. `name` names it in errors.
     pub fn new(name: impl Into<String>, points: Vec<(f32, f32)>) -> Result<Self> {
         let name = name.into();
         let bad = |reason: String| Error::param("hu-table", format!("{name}: {reason}"));
