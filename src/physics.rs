@@ -1,11 +1,17 @@
 //! What a DRR pixel is: HU -> density (water-equivalent by default, or a CT-to-density table:
-//! [`calibration`]), and the output quantities (DESIGN §1).
+//! [`calibration`]), the density's split into water and bone ([`BoneFraction`]), the beam
+//! ([`beam`]: water-equivalent, one energy, or a spectrum, with the materials' NIST attenuation
+//! in [`attenuation`]), and the output quantities (DESIGN §1).
 
 use std::str::FromStr;
 
+pub mod attenuation;
+pub mod beam;
 pub mod calibration;
 
-pub use calibration::HuCalibration;
+pub use attenuation::Material;
+pub use beam::{Beam, DetectorResponse, Spectrum};
+pub use calibration::{BoneFraction, HuCalibration};
 
 /// Default linear attenuation of water, 1/mm.
 pub const MU_WATER_DEFAULT: f64 = 0.02;

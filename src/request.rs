@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::clinical::plan::PlanBeam;
 use crate::geometry::{self, BeamGeometry, Detector, Pose};
 use crate::lightfield::field::CommonMeta;
-use crate::physics::Quantity;
+use crate::physics::{Beam, DetectorResponse, Quantity, Spectrum};
 use crate::volume::Volume;
 use crate::{Error, Result};
 
@@ -384,9 +384,15 @@ pub struct RenderRequest {
     /// `[rx, ry, rz, tx, ty, tz]` each: degrees about the beam axes (x, then y, then z) and mm.
     pub poses: Vec<[f64; 6]>,
     pub quantity: Quantity,
-    /// Linear attenuation of water, 1/mm.
+    /// Linear attenuation of water, 1/mm (the water-equivalent model's).
     pub mu_water: f64,
     pub fallback: Fallback,
+    /// A monoenergetic beam through water and bone, keV, instead of the water-equivalent model.
+    pub energy_kev: Option<f64>,
+    /// A tube spectrum through water and bone, instead of the water-equivalent model.
+    pub spectrum: Option<Spectrum>,
+    /// How the detector weighs the spectrum's energies (energy-integrating by default).
+    pub detector: Option<DetectorResponse>,
 }
 
 impl Default for RenderRequest {
@@ -397,6 +403,9 @@ impl Default for RenderRequest {
             quantity: Quantity::default(),
             mu_water: crate::physics::MU_WATER_DEFAULT,
             fallback: Fallback::Refuse,
+            energy_kev: None,
+            spectrum: None,
+            detector: None,
         }
     }
 }
@@ -409,13 +418,28 @@ pub struct CheckedRender {
     pub quantity: Quantity,
     pub mu_water: f64,
     pub fallback: Fallback,
+    /// The beam the pixels simulate (the water-equivalent model at `mu_water` by default).
+    pub beam: Beam,
 }
 
 impl RenderRequest {
+    /// The beam it asks for, checked against its quantity.
+    pub fn beam(&self) -> Result<Beam> {
+        let beam = Beam::new(
+            self.mu_water,
+            self.energy_kev,
+            self.spectrum.clone(),
+            self.detector,
+        )?;
+        beam.check_quantity(self.quantity)?;
+        Ok(beam)
+    }
+
     /// Every check that needs no CT or field, in the order every front end reports them:
     /// `mu_water`, the poses, the geometry, the fallback, the request's pixels in all.
     pub fn validate(&self, limits: &Limits) -> Result<Vec<Pose>> {
         mu_water(self.mu_water)?;
+        self.beam()?;
         let poses = poses(&self.poses, limits)?;
         self.geometry.check(limits)?;
         if self.fallback == Fallback::Clamp {
@@ -450,6 +474,13 @@ impl RenderRequest {
         limits: &Limits,
     ) -> Result<CheckedRender> {
         let poses = self.validate(limits)?;
+        if self.beam()?.two_materials() {
+            return Err(Error::param(
+                "energy",
+                "a light field holds water-equivalent path lengths: a DRR at an energy or of a \
+                 spectrum is rendered from the CT (exact or ray-march), through water and bone",
+            ));
+        }
         if self.fallback == Fallback::Raymarch && !has_ct {
             return Err(Error::param(
                 "fallback",
@@ -478,6 +509,7 @@ impl RenderRequest {
             quantity: self.quantity,
             mu_water: self.mu_water,
             fallback: self.fallback,
+            beam: self.beam()?,
         })
     }
 }

@@ -44,6 +44,7 @@ use lfdrr::lightfield::store::{SampleType, StoreMode};
 use lfdrr::physics::Quantity;
 use lfdrr::render::exact::ExactRenderer;
 use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS};
+use lfdrr::render::DensityPart;
 use lfdrr::request::{CheckedRender, Fallback, GeometrySpec, Limits, RenderRequest};
 
 create_exception!(
@@ -304,16 +305,13 @@ fn quantity_of(quantity: &str) -> PyResult<Quantity> {
         .map_err(|e| value_err(format!("quantity: {e}")))
 }
 
-/// WEPL images (mm) as the `[n, rows, cols]` float32 array of `quantity`, without a copy.
+/// Images as an `[n, rows, cols]` float32 array, without a copy.
 fn images_array<'py>(
     py: Python<'py>,
-    mut images: Vec<f32>,
+    images: Vec<f32>,
     n: usize,
     detector: &Detector,
-    quantity: Quantity,
-    mu_water: f64,
 ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-    quantity.apply(&mut images, mu_water as f32);
     let shape = (n, detector.rows as usize, detector.cols as usize);
     let a = Array3::from_shape_vec(shape, images)
         .map_err(|e| PyRuntimeError::new_err(format!("image stack shape: {e}")))?;
@@ -357,30 +355,32 @@ fn path_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<PathBuf> {
 #[pyclass(frozen, module = "lfdrr")]
 struct Volume {
     inner: Arc<lfdrr::volume::Volume>,
-    /// Uploaded on the first ray-march, then reused.
-    on_device: Mutex<Option<Arc<GpuVolume>>>,
+    /// Each density part uploaded on its first ray-march, then reused.
+    on_device: Mutex<Vec<(DensityPart, Arc<GpuVolume>)>>,
 }
 
 impl Volume {
     fn of(v: lfdrr::volume::Volume) -> Self {
         Volume {
             inner: Arc::new(v),
-            on_device: Mutex::new(None),
+            on_device: Mutex::new(Vec::new()),
         }
     }
 
-    fn uploaded(&self, ctx: &GpuContext) -> lfdrr::Result<Arc<GpuVolume>> {
-        let mut slot = self.on_device.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(g) = slot.as_ref() {
+    fn uploaded(&self, ctx: &GpuContext, part: DensityPart) -> lfdrr::Result<Arc<GpuVolume>> {
+        let mut slots = self.on_device.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, g)) = slots.iter().find(|(p, _)| *p == part) {
             return Ok(g.clone());
         }
-        let g = Arc::new(GpuVolume::upload(
+        let g = Arc::new(GpuVolume::upload_part(
             &ctx.device,
             &ctx.queue,
             &self.inner,
+            part,
             RAYMARCH_TEXELS,
+            true,
         )?);
-        *slot = Some(g.clone());
+        slots.push((part, g.clone()));
         Ok(g)
     }
 
@@ -417,6 +417,43 @@ fn calibration_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::HuCalibrat
     Ok(HuCalibration::Table(
         HuTable::new("an array", points).map_err(to_py)?,
     ))
+}
+
+/// A bone-fraction argument: "default", the path of a CSV of `hu,bone_fraction` rows, or an
+/// `[n, 2]` array of (hu, fraction) points.
+fn bone_fraction_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::BoneFraction> {
+    use lfdrr::physics::BoneFraction;
+    if let Ok(path) = obj.extract::<PathBuf>() {
+        return BoneFraction::parse(&path.to_string_lossy()).map_err(to_py);
+    }
+    let points = pairs_of(obj, "bone_fraction", "(hu, fraction)")?;
+    BoneFraction::new("an array", points).map_err(to_py)
+}
+
+/// The rows of an `[n, 2]` array argument (float32), or a `ValueError` naming `what` and `rows`.
+fn pairs_of(obj: &Bound<'_, PyAny>, what: &str, rows: &str) -> PyResult<Vec<(f32, f32)>> {
+    let a = as_array(obj, what, "float32")?;
+    let shape = shape_of(&a)?;
+    if !matches!(shape.as_slice(), [_, 2]) {
+        return Err(value_err(format!(
+            "{what}: expected a name, a CSV path or an [n, 2] array of {rows}, got shape \
+             {shape:?}"
+        )));
+    }
+    let v: Vec<f32> = a.call_method0("ravel")?.call_method0("tolist")?.extract()?;
+    Ok(v.chunks(2).map(|p| (p[0], p[1])).collect())
+}
+
+/// A spectrum argument: a built-in's name ("70kvp", "120kvp"), the path of a CSV of
+/// `energy_kev,fluence` rows, or an `[n, 2]` array of (energy keV, fluence).
+fn spectrum_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::Spectrum> {
+    use lfdrr::physics::Spectrum;
+    if let Ok(path) = obj.extract::<PathBuf>() {
+        return Spectrum::parse(&path.to_string_lossy()).map_err(to_py);
+    }
+    let rows = pairs_of(obj, "spectrum", "(energy_kev, fluence)")?;
+    let (e, f) = rows.iter().map(|&(e, f)| (e as f64, f as f64)).unzip();
+    Spectrum::new("an array", e, f).map_err(to_py)
 }
 
 /// A `Volume` argument, or a path read as the CLI reads `--ct`.
@@ -664,6 +701,23 @@ impl Volume {
     #[getter]
     fn hu_table(&self) -> String {
         self.inner.calibration.name().to_string()
+    }
+
+    /// This CT with another split of its density into water and bone, for DRRs at an
+    /// ``energy_kev`` or of a ``spectrum``: ``bone_fraction`` "default" (0 up to 100 HU, rising
+    /// linearly to 1 at 1000 HU), the path of a CSV of ``hu,bone_fraction`` rows, or an
+    /// ``[n, 2]`` array of (hu, fraction) points (piecewise linear, clamped at its ends).
+    fn with_bone_fraction(&self, bone_fraction: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let f = bone_fraction_of(bone_fraction)?;
+        Ok(Volume::of(
+            self.inner.as_ref().clone().with_bone_fraction(f),
+        ))
+    }
+
+    /// The bone-fraction curve's name: "default", the table's file, or "an array".
+    #[getter]
+    fn bone_fraction(&self) -> String {
+        self.inner.bone_fraction.table.name.clone()
     }
 
     /// The content hash a light field baked from this CT records.
@@ -1002,7 +1056,24 @@ fn render_request(
         quantity: quantity_of(quantity)?,
         mu_water,
         fallback,
+        ..RenderRequest::default()
     })
+}
+
+/// The beam arguments of a render (checked by the library with the rest of the request).
+fn with_beam(
+    mut request: RenderRequest,
+    energy_kev: Option<f64>,
+    spectrum: Option<&Bound<'_, PyAny>>,
+    detector: Option<&str>,
+) -> PyResult<RenderRequest> {
+    request.energy_kev = energy_kev;
+    request.spectrum = spectrum.map(spectrum_of).transpose()?;
+    request.detector = detector
+        .map(|d| d.parse::<lfdrr::physics::DetectorResponse>())
+        .transpose()
+        .map_err(to_py)?;
+    Ok(request)
 }
 
 fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
@@ -1017,11 +1088,16 @@ fn geometry_arg(g: Option<&Bound<'_, Geometry>>) -> GeometrySpec {
 /// ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
 /// reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
 /// (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
+/// ``energy_kev`` (1-150) renders a monoenergetic DRR and ``spectrum`` (a built-in name
+/// "70kvp" / "120kvp", a CSV path of ``energy_kev,fluence`` rows or an ``[n, 2]`` array) a
+/// polychromatic one, through water and bone (``Volume.with_bone_fraction``), seen by a
+/// ``detector`` "energy-integrating" (the default) or "photon-counting"; their quantity is
+/// "line-integral" (-ln(I/I0), beam hardening included) or "intensity" (I/I0).
 /// ``array``: "numpy" (an ndarray) or "torch" (a CPU ``torch.Tensor`` sharing its memory;
 /// PyTorch is imported only then). An output too large to allocate raises ``MemoryError``;
 /// Ctrl-C raises ``KeyboardInterrupt`` within one batch of poses.
 #[pyfunction]
-#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=0.5, quantity="line-integral", mu_water=0.02, array="numpy"))]
+#[pyo3(signature = (volume, poses, geometry=None, method="raymarch", step_vox=0.5, quantity="line-integral", mu_water=0.02, energy_kev=None, spectrum=None, detector=None, array="numpy"))]
 #[allow(clippy::too_many_arguments)]
 fn render<'py>(
     py: Python<'py>,
@@ -1032,9 +1108,13 @@ fn render<'py>(
     step_vox: f32,
     quantity: &str,
     mu_water: f64,
+    energy_kev: Option<f64>,
+    spectrum: Option<&Bound<'py, PyAny>>,
+    detector: Option<&str>,
     array: &str,
 ) -> PyResult<Bound<'py, PyAny>> {
     let request = render_request(geometry, poses, quantity, mu_water, Fallback::Refuse)?;
+    let request = with_beam(request, energy_kev, spectrum, detector)?;
     request.validate(&Limits::default()).map_err(to_py)?;
     if !matches!(method, "raymarch" | "exact") {
         return Err(value_err(format!(
@@ -1047,34 +1127,80 @@ fn render<'py>(
         geo,
         poses,
         quantity,
+        beam,
         ..
     } = request
         .for_volume(&vol.inner, &Limits::default())
         .map_err(to_py)?;
-    let exact = (method == "exact").then(|| ExactRenderer::new(&vol.inner));
+    let parts = DensityPart::for_beam(&beam);
+    let map = py.detach(|| lfdrr::render::materials::beam_map(&beam, &vol.inner));
+    let exact: Option<Vec<ExactRenderer>> = (method == "exact").then(|| {
+        (parts.iter())
+            .map(|&p| ExactRenderer::of_part(&vol.inner, p))
+            .collect()
+    });
     let images = render_chunked(py, geo.detector.len(), &poses, |chunk| {
         let fans: Vec<_> = chunk.iter().map(|p| geo.ray_fan(p)).collect();
-        if let Some(r) = &exact {
-            return Ok(fans.iter().flat_map(|f| r.render(f)).collect());
-        }
-        let ctx = gpu()?;
-        let march = raymarcher(ctx)?;
-        let gv = vol.uploaded(ctx)?;
-        let params: Vec<_> = fans
+        let lengths = parts
             .iter()
-            .map(|f| FanParams::new(&gv.voxel_from_world, f))
-            .collect();
-        march.render(
-            &ctx.device,
-            &ctx.queue,
-            &gv,
-            &params,
-            [geo.detector.cols, geo.detector.rows],
-            step_vox,
-        )
+            .enumerate()
+            .map(|(k, &part)| {
+                if let Some(r) = &exact {
+                    return Ok(fans.iter().flat_map(|f| r[k].render(f)).collect());
+                }
+                let ctx = gpu()?;
+                let march = raymarcher(ctx)?;
+                let gv = vol.uploaded(ctx, part)?;
+                let params: Vec<_> = fans
+                    .iter()
+                    .map(|f| FanParams::new(&gv.voxel_from_world, f))
+                    .collect();
+                march.render(
+                    &ctx.device,
+                    &ctx.queue,
+                    &gv,
+                    &params,
+                    [geo.detector.cols, geo.detector.rows],
+                    step_vox,
+                )
+            })
+            .collect::<lfdrr::Result<Vec<_>>>()?;
+        lfdrr::render::materials::to_quantity(&map, quantity, lengths)
     })?;
-    let images = images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)?;
+    let images = images_array(py, images, poses.len(), &geo.detector)?;
     as_requested(images, array)
+}
+
+/// A material argument: "water" or "bone".
+fn material_of(name: &str) -> PyResult<lfdrr::physics::Material> {
+    name.parse().map_err(to_py)
+}
+
+/// Mass attenuation coefficients (cm²/g) of ``material`` ("water" or "bone", ICRU-44
+/// cortical bone) at ``energy_kev`` (1-150 keV; clamped beyond): the NIST tables (Hubbell &
+/// Seltzer, SRD 126) lfdrr renders with, interpolated log-log.
+#[pyfunction]
+fn mass_attenuation<'py>(
+    py: Python<'py>,
+    material: &str,
+    energy_kev: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let m = material_of(material)?;
+    let np = py.import("numpy")?;
+    let e = np.call_method1("asarray", (energy_kev, "float64"))?;
+    let flat: Vec<f64> = e.call_method0("ravel")?.call_method0("tolist")?.extract()?;
+    let mu: Vec<f64> = flat.iter().map(|&x| m.mass_attenuation(x)).collect();
+    np.call_method1("asarray", (mu,))?
+        .call_method1("reshape", (e.getattr("shape")?,))
+}
+
+/// The NIST table of ``material`` as lfdrr holds it: ``[n, 2]`` of (energy keV, mu/rho
+/// cm²/g), 1-150 keV, an absorption edge's energy listed twice (below, then above it).
+#[pyfunction]
+fn attenuation_table<'py>(py: Python<'py>, material: &str) -> PyResult<Bound<'py, PyAny>> {
+    let m = material_of(material)?;
+    let rows: Vec<[f64; 2]> = m.table().iter().map(|&(e, mu)| [e, mu]).collect();
+    py.import("numpy")?.call_method1("asarray", (rows,))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1186,7 +1312,9 @@ impl LightField {
         let seconds = f64::from_bits(seconds.into_inner());
         self.last_render_seconds
             .store(seconds.to_bits(), Ordering::Relaxed);
-        let images = images_array(py, images, poses.len(), &geo.detector, quantity, mu_water)?;
+        let mut images = images;
+        quantity.apply(&mut images, mu_water as f32);
+        let images = images_array(py, images, poses.len(), &geo.detector)?;
         as_requested(images, array)
     }
 
@@ -1390,7 +1518,7 @@ fn bake(
         // Baked from the CT in `lfdrr bake`'s default texels: the ray-march's, so the Volume's
         // cached upload serves (uploaded now if it was not).
         debug_assert_eq!(lfbake::BAKE_TEXELS, RAYMARCH_TEXELS);
-        let gv = vol.uploaded(ctx)?;
+        let gv = vol.uploaded(ctx, DensityPart::Whole)?;
         let plan = PlannedLayout::plan(param, &space, z_range, budget, bytes)?;
         let opts = BakeOptions {
             step_vox: plan.layout.step_vox(step, v, &frame),
@@ -1498,6 +1626,8 @@ fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(adapter, m)?)?;
     m.add_function(wrap_pyfunction!(read_ct, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
+    m.add_function(wrap_pyfunction!(mass_attenuation, m)?)?;
+    m.add_function(wrap_pyfunction!(attenuation_table, m)?)?;
     m.add_function(wrap_pyfunction!(bake, m)?)?;
     m.add_function(wrap_pyfunction!(register::register, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_xray, m)?)?;

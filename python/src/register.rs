@@ -222,9 +222,10 @@ pub fn register<'py>(
         let ctx = checked.needs_gpu().then(gpu).transpose()?;
         // The process's ray-march pipeline and the Volume's upload, kept across calls.
         let kept = match (ctx, &ct) {
-            (Some(c), Some(v)) if checked.method == Method::Raymarch => {
-                Some((raymarcher(c)?, v.get().uploaded(c)?))
-            }
+            (Some(c), Some(v)) if checked.method == Method::Raymarch => Some((
+                raymarcher(c)?,
+                v.get().uploaded(c, lfdrr::render::DensityPart::Whole)?,
+            )),
             _ => None,
         };
         let on = Resources {

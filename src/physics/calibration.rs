@@ -68,36 +68,10 @@ impl HuTable {
     /// Reads a CSV of `hu,density_g_cm3` rows (a header line of those names first; `#`
     /// comments and blank lines ignored).
     pub fn read_csv(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut rows = text
-            .lines()
-            .enumerate()
-            .map(|(i, l)| (i + 1, l.trim()))
-            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-        let header = rows.next().map(|(_, l)| l.replace(' ', ""));
-        if header.as_deref() != Some("hu,density_g_cm3") {
-            return Err(Error::format(
-                path,
-                "the first line must be the header `hu,density_g_cm3`",
-            ));
-        }
-        let points = rows
-            .map(|(n, l)| {
-                let cols: Vec<&str> = l.split(',').map(str::trim).collect();
-                let parse = |s: &str| s.parse::<f32>().ok();
-                match cols.as_slice() {
-                    [h, d] => parse(h).zip(parse(d)),
-                    _ => None,
-                }
-                .ok_or_else(|| {
-                    Error::format(
-                        path,
-                        format!("line {n}: `{l}` is not two numbers hu,density"),
-                    )
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        HuTable::new(path.display().to_string(), points)
+        HuTable::new(
+            path.display().to_string(),
+            read_pairs(path, "hu,density_g_cm3")?,
+        )
     }
 
     /// The density at `hu`: linear between the points, clamped beyond the first and last.
@@ -113,6 +87,40 @@ impl HuTable {
         let ((h0, d0), (h1, d1)) = (p[i - 1], p[i]);
         d0 + (d1 - d0) * ((hu - h0) / (h1 - h0))
     }
+}
+
+/// The rows of a two-column CSV of numbers whose first line is `header` (e.g.
+/// `hu,density_g_cm3`; spaces ignored); `#` comments and blank lines are skipped. Errors name
+/// the file and the line.
+pub fn read_pairs(path: &Path, header: &str) -> Result<Vec<(f32, f32)>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    parse_pairs(&text, header, path)
+}
+
+/// [`read_pairs`] of a CSV's `text`; `path` names it in errors.
+pub fn parse_pairs(text: &str, header: &str, path: &Path) -> Result<Vec<(f32, f32)>> {
+    let mut rows = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let first = rows.next().map(|(_, l)| l.replace(' ', ""));
+    if first.as_deref() != Some(header) {
+        return Err(Error::format(
+            path,
+            format!("the first line must be the header `{header}`"),
+        ));
+    }
+    rows.map(|(n, l)| {
+        let cols: Vec<&str> = l.split(',').map(str::trim).collect();
+        let parse = |s: &str| s.parse::<f32>().ok();
+        match cols.as_slice() {
+            [a, b] => parse(a).zip(parse(b)),
+            _ => None,
+        }
+        .ok_or_else(|| Error::format(path, format!("line {n}: `{l}` is not two numbers {header}")))
+    })
+    .collect()
 }
 
 impl HuCalibration {
@@ -151,16 +159,7 @@ impl HuCalibration {
     pub fn digest(&self) -> String {
         match self {
             HuCalibration::Water => "water".into(),
-            HuCalibration::Table(t) => {
-                let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-                for (hu, rho) in &t.points {
-                    for b in hu.to_le_bytes().into_iter().chain(rho.to_le_bytes()) {
-                        h ^= b as u64;
-                        h = h.wrapping_mul(0x0100_0000_01b3);
-                    }
-                }
-                format!("table:{h:016x}")
-            }
+            HuCalibration::Table(t) => format!("table:{:016x}", fnv1a(&t.points)),
         }
     }
 
@@ -171,6 +170,92 @@ impl HuCalibration {
             HuCalibration::Table(t) => &t.name,
         }
     }
+}
+
+/// How a voxel's density splits between the two basis materials: the fraction of it (by mass)
+/// that is cortical bone, a piecewise-linear curve of HU clamped at its ends (the rest is water).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BoneFraction {
+    /// `(hu, fraction)` points, HU strictly increasing, fractions in [0, 1].
+    pub table: HuTable,
+}
+
+/// The default bone-fraction curve, as its points: none up to 100 HU (air, lung, fat and soft
+/// tissue are water), rising linearly to all bone at 1000 HU and above.
+pub const BONE_FRACTION_DEFAULT: [(f32, f32); 2] = [(100.0, 0.0), (1000.0, 1.0)];
+
+impl Default for BoneFraction {
+    fn default() -> Self {
+        BoneFraction {
+            table: HuTable {
+                name: "default".into(),
+                points: BONE_FRACTION_DEFAULT.to_vec(),
+            },
+        }
+    }
+}
+
+impl BoneFraction {
+    /// `default`, or the path of a CSV file of `hu,bone_fraction` rows (piecewise linear,
+    /// clamped at its ends, fractions in [0, 1]).
+    pub fn parse(spec: &str) -> Result<Self> {
+        if spec == "default" {
+            return Ok(BoneFraction::default());
+        }
+        let path = Path::new(spec);
+        if !path.exists() {
+            return Err(Error::param(
+                "bone-fraction",
+                format!("`{spec}` is neither `default` nor an existing CSV file"),
+            ));
+        }
+        BoneFraction::new(spec, read_pairs(path, "hu,bone_fraction")?)
+    }
+
+    /// A curve of `points` `(hu, fraction)`, checked: at least two, HU strictly increasing,
+    /// fractions in [0, 1]. `name` names it in errors.
+    pub fn new(name: &str, points: Vec<(f32, f32)>) -> Result<Self> {
+        let bad = |reason: String| Error::param("bone-fraction", reason);
+        let table = HuTable::new(name, points).map_err(|e| match e {
+            Error::InvalidParameter { reason, .. } => bad(reason
+                .replace("density_g_cm3", "bone_fraction")
+                .replace("density", "fraction")),
+            e => e,
+        })?;
+        if let Some(p) = table.points.iter().position(|p| p.1 > 1.0) {
+            return Err(bad(format!(
+                "{name}: point {} has fraction {} > 1",
+                p + 1,
+                table.points[p].1
+            )));
+        }
+        Ok(BoneFraction { table })
+    }
+
+    /// The mass fraction of bone in a voxel of `hu`.
+    #[inline]
+    pub fn at(&self, hu: f32) -> f32 {
+        self.table.density(hu)
+    }
+
+    /// The FNV-1a digest of its points, as [`HuCalibration::digest`] (`default` for the default).
+    pub fn digest(&self) -> String {
+        if self.table.points == BONE_FRACTION_DEFAULT {
+            return "default".into();
+        }
+        format!("table:{:016x}", fnv1a(&self.table.points))
+    }
+}
+
+fn fnv1a(points: &[(f32, f32)]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for (a, b) in points {
+        for byte in a.to_le_bytes().into_iter().chain(b.to_le_bytes()) {
+            h ^= byte as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
 }
 
 #[cfg(test)]

@@ -29,6 +29,15 @@ impl ExactRenderer {
         }
     }
 
+    /// The renderer of `part` of the volume's density (its water or bone part).
+    pub fn of_part(vol: &Volume, part: super::DensityPart) -> Self {
+        ExactRenderer {
+            dims: vol.dims,
+            density: super::density_part(vol, part),
+            voxel_from_world: vol.voxel_from_world(),
+        }
+    }
+
     /// Water-equivalent path length (mm) of every pixel of `fan`, row-major. Rayon over rows;
     /// each thread reuses one set of plane buffers for all its rays (no allocation per ray).
     pub fn render(&self, fan: &RayFanCt) -> Vec<f32> {

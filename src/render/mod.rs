@@ -1,22 +1,66 @@
 //! DRR renderers: the exact CPU reference (Siddon/Jacobs, f64) and the GPU ray-march with its
 //! CPU twin, behind one [`projector::Projector`] interface that the light fields implement too.
-//! All renderers produce water-equivalent path lengths (mm), row-major, row 0 at the top;
-//! [`crate::physics::Quantity`] converts them.
+//! All renderers produce path lengths of a density (mm·g/cm³; of the water-equivalent density
+//! by default, the WEPL in mm), row-major, row 0 at the top; [`materials`] renders the water
+//! and bone parts a beam through two materials needs, and [`crate::physics::Beam`] converts
+//! them to the output quantity.
 
 pub mod exact;
+pub mod materials;
 pub mod projector;
 pub mod raymarch;
 
 use glam::DVec3;
 
 use crate::geometry::RayFanCt;
+use crate::physics::{Beam, BoneFraction, Material};
 use crate::volume::Volume;
 
 /// The density of every voxel under the volume's HU calibration (water-equivalent,
 /// `(1 + HU/1000)+`, by default): what every renderer integrates.
 pub fn density_of(vol: &Volume) -> Vec<f32> {
+    density_part(vol, DensityPart::Whole)
+}
+
+/// What a renderer integrates: the whole density (the water-equivalent model's), or one basis
+/// material's part of it (g/cm³), split by the volume's bone-fraction curve of HU
+/// ([`Volume::bone_fraction`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DensityPart {
+    #[default]
+    Whole,
+    Of(Material),
+}
+
+impl DensityPart {
+    /// The part of `density` (at `hu`, whose bone fraction `bone` gives) this integrates.
+    #[inline]
+    pub fn of(self, hu: f32, density: f32, bone: &BoneFraction) -> f32 {
+        match self {
+            DensityPart::Whole => density,
+            DensityPart::Of(Material::Water) => density * (1.0 - bone.at(hu)),
+            DensityPart::Of(Material::Bone) => density * bone.at(hu),
+        }
+    }
+
+    /// The parts a beam needs: the whole density for the water-equivalent model, else water's
+    /// and bone's.
+    pub fn for_beam(beam: &Beam) -> Vec<DensityPart> {
+        if beam.two_materials() {
+            Material::ALL.map(DensityPart::Of).to_vec()
+        } else {
+            vec![DensityPart::Whole]
+        }
+    }
+}
+
+/// `part` of the density of every voxel of `vol`.
+pub fn density_part(vol: &Volume, part: DensityPart) -> Vec<f32> {
     use rayon::prelude::*;
-    vol.hu.par_iter().map(|&h| vol.density(h)).collect()
+    vol.hu
+        .par_iter()
+        .map(|&h| part.of(h, vol.density(h), &vol.bone_fraction))
+        .collect()
 }
 
 /// One ray in continuous voxel-index coordinates: `p(t) = origin + t * dir`, `t = 0` at the source

@@ -490,6 +490,25 @@ impl GpuVolume {
         format: TexelFormat,
         skipping: bool,
     ) -> Result<Self> {
+        Self::upload_part(
+            device,
+            queue,
+            vol,
+            super::DensityPart::Whole,
+            format,
+            skipping,
+        )
+    }
+
+    /// [`GpuVolume::upload_with`] of `part` of the volume's density (its water or bone part).
+    pub fn upload_part(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        vol: &Volume,
+        part: super::DensityPart,
+        format: TexelFormat,
+        skipping: bool,
+    ) -> Result<Self> {
         let max3d = device.limits().max_texture_dimension_3d as usize;
         if vol.dims.iter().any(|&d| d > max3d) {
             return Err(Error::DeviceLimit(format!(
@@ -515,7 +534,7 @@ impl GpuVolume {
                 view_formats: &[],
             })
         })?;
-        let density = super::density_of(vol);
+        let density = super::density_part(vol, part);
         let slice = nx * ny;
         let slabs = ((16usize << 20) / (slice * 4).max(1)).max(1);
         let texel = match format {

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use glam::{DMat3, DMat4, DVec3};
 
 use crate::error::{Error, Result};
-use crate::physics::HuCalibration;
+use crate::physics::{BoneFraction, HuCalibration};
 
 /// Largest |HU| accepted: far beyond metal (~30000 on extended-scale CTs), short of f32 overflow
 /// in any line integral.
@@ -36,6 +36,8 @@ pub struct Volume {
     pub source: Option<PathBuf>,
     /// How its HU become the density the renderers integrate ([`Volume::density`]).
     pub calibration: HuCalibration,
+    /// How that density splits into water and bone, for a beam through two materials.
+    pub bone_fraction: BoneFraction,
 }
 
 impl Volume {
@@ -61,6 +63,7 @@ impl Volume {
             hu,
             source,
             calibration: HuCalibration::Water,
+            bone_fraction: BoneFraction::default(),
         };
         v.validate()?;
         Ok(v)
@@ -165,6 +168,12 @@ impl Volume {
     /// This volume under another HU calibration (the voxels and geometry as they are).
     pub fn with_calibration(mut self, calibration: HuCalibration) -> Self {
         self.calibration = calibration;
+        self
+    }
+
+    /// This volume with another split of its density into water and bone.
+    pub fn with_bone_fraction(mut self, bone_fraction: BoneFraction) -> Self {
+        self.bone_fraction = bone_fraction;
         self
     }
 

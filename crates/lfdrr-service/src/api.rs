@@ -323,6 +323,7 @@ impl BatchRequest {
             quantity: self.quantity.unwrap_or_default(),
             mu_water: self.mu_water.unwrap_or(MU_WATER_DEFAULT),
             fallback: self.fallback.unwrap_or_default(),
+            ..RenderRequest::default()
         };
         req.for_field(meta, has_ct, limits)
             .map_err(|e| ApiError::from_lib(&e))

@@ -21,6 +21,8 @@ __all__ = [
     "adapter",
     "read_ct",
     "render",
+    "mass_attenuation",
+    "attenuation_table",
     "bake",
     "register",
     "simulate_xray",
@@ -40,6 +42,12 @@ Order = Literal["zyx", "xyz"]
 Quantity = Literal["line-integral", "wepl", "intensity"]
 # An HU calibration: a built-in name ("water", "bilinear"), a CSV path, or [n, 2] points.
 HuTable = Union[str, "os.PathLike[str]", npt.ArrayLike]
+# A bone-fraction curve: "default", a CSV path, or [n, 2] (hu, fraction) points.
+BoneFraction = Union[str, "os.PathLike[str]", npt.ArrayLike]
+# A tube spectrum: a built-in name ("70kvp", "120kvp"), a CSV path, or [n, 2] (keV, fluence).
+Spectrum = Union[str, "os.PathLike[str]", npt.ArrayLike]
+DetectorResponse = Literal["energy-integrating", "photon-counting"]
+Material = Literal["water", "bone"]
 # What a render returns: a numpy array, or a CPU torch tensor sharing its memory.
 ArrayKind = Literal["numpy", "torch"]
 
@@ -129,6 +137,14 @@ class Volume:
     @property
     def hu_table(self) -> str:
         """The HU calibration's name: "water", "bilinear" or the table's file."""
+    def with_bone_fraction(self, bone_fraction: BoneFraction) -> "Volume":
+        """This CT with another split of its density into water and bone, for DRRs at an
+        ``energy_kev`` or of a ``spectrum``: ``bone_fraction`` "default" (0 up to 100 HU, rising
+        linearly to 1 at 1000 HU), the path of a CSV of ``hu,bone_fraction`` rows, or an
+        ``[n, 2]`` array of (hu, fraction) points (piecewise linear, clamped at its ends)."""
+    @property
+    def bone_fraction(self) -> str:
+        """The bone-fraction curve's name: "default", the table's file, or "an array"."""
     def content_hash(self) -> str:
         """The content hash a light field baked from this CT records."""
 
@@ -237,6 +253,9 @@ def render(
     step_vox: float = 0.5,
     quantity: Quantity = "line-integral",
     mu_water: float = 0.02,
+    energy_kev: Optional[float] = None,
+    spectrum: Optional[Spectrum] = None,
+    detector: Optional[DetectorResponse] = None,
     array: ArrayKind = "numpy",
 ) -> Any:
     """DRRs of a CT at ``poses``: float32 ``[n, rows, cols]``, row 0 at the top.
@@ -244,10 +263,24 @@ def render(
     ``method``: "raymarch" (GPU, trilinear, ``step_vox`` voxels) or "exact" (CPU Siddon, the
     reference). ``quantity``: "line-integral" (mu_water * WEPL), "wepl" (mm) or "intensity"
     (exp(-mu_water * WEPL)); ``mu_water`` in 1/mm. Bitwise the DRRs of ``lfdrr render``.
+    ``energy_kev`` (1-150) renders a monoenergetic DRR and ``spectrum`` (a built-in name
+    "70kvp" / "120kvp", a CSV path of ``energy_kev,fluence`` rows or an ``[n, 2]`` array) a
+    polychromatic one, through water and bone (``Volume.with_bone_fraction``), seen by a
+    ``detector`` "energy-integrating" (the default) or "photon-counting"; their quantity is
+    "line-integral" (-ln(I/I0), beam hardening included) or "intensity" (I/I0).
     ``array``: "numpy" (an ndarray) or "torch" (a CPU ``torch.Tensor`` sharing its memory;
     PyTorch is imported only then). An output too large to allocate raises ``MemoryError``;
     Ctrl-C raises ``KeyboardInterrupt`` within one batch of poses.
     """
+
+def mass_attenuation(material: Material, energy_kev: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Mass attenuation coefficients (cm²/g) of ``material`` ("water" or "bone", ICRU-44
+    cortical bone) at ``energy_kev`` (1-150 keV; clamped beyond): the NIST tables (Hubbell &
+    Seltzer, SRD 126) lfdrr renders with, interpolated log-log."""
+
+def attenuation_table(material: Material) -> npt.NDArray[np.float64]:
+    """The NIST table of ``material`` as lfdrr holds it: ``[n, 2]`` of (energy keV, mu/rho
+    cm²/g), 1-150 keV, an absorption edge's energy listed twice (below, then above it)."""
 
 @final
 class LightField:

@@ -340,13 +340,6 @@ impl OutputQuantity {
             OutputQuantity::PathLength => "path-length",
         }
     }
-
-    /// Turns WEPL images into this quantity (path length: the WEPL of the indicator, as is).
-    pub fn apply(self, images: &mut [f32], mu_water: f64) {
-        if let OutputQuantity::Physics(q) = self {
-            q.apply(images, mu_water as f32);
-        }
-    }
 }
 
 /// Output quantity flags.
@@ -359,6 +352,57 @@ pub struct QuantityArgs {
     /// Linear attenuation of water, 1/mm.
     #[arg(long, default_value_t = lfdrr::physics::MU_WATER_DEFAULT)]
     mu_water: f64,
+}
+
+/// The beam flags: a DRR at one energy or of a tube spectrum, through water and bone.
+#[derive(Args, Clone, Debug)]
+pub struct BeamArgs {
+    /// Render a monoenergetic DRR at this energy, keV (1-150), through water and bone (NIST
+    /// attenuation; docs/physics.md), instead of the water-equivalent model (--mu-water).
+    #[arg(long, value_name = "KEV", conflicts_with = "spectrum")]
+    energy: Option<f64>,
+    /// Render a polychromatic DRR of this tube spectrum through water and bone: a built-in
+    /// (`70kvp`, `120kvp`) or a CSV file of `energy_kev,fluence` rows (e.g. from spekpy).
+    #[arg(long, value_name = "NAME|FILE.csv")]
+    spectrum: Option<String>,
+    /// With --spectrum: how the detector weighs each energy: energy-integrating (the default)
+    /// or photon-counting.
+    #[arg(long, requires = "spectrum", value_parser = |s: &str| s.parse::<lfdrr::physics::DetectorResponse>())]
+    detector: Option<lfdrr::physics::DetectorResponse>,
+    /// With --energy or --spectrum: the fraction of each voxel's density that is bone, by HU:
+    /// `default` (0 up to 100 HU, rising linearly to 1 at 1000 HU) or a CSV file of
+    /// `hu,bone_fraction` rows (piecewise linear, clamped at its ends).
+    #[arg(
+        long = "bone-fraction",
+        value_name = "default|FILE.csv",
+        default_value = "default"
+    )]
+    bone_fraction: String,
+}
+
+impl BeamArgs {
+    /// Sets the request's beam fields.
+    pub fn apply(&self, request: &mut lfdrr::request::RenderRequest) -> Result<()> {
+        request.energy_kev = self.energy;
+        request.spectrum = self
+            .spectrum
+            .as_deref()
+            .map(lfdrr::physics::Spectrum::parse)
+            .transpose()?;
+        request.detector = self.detector;
+        Ok(())
+    }
+
+    /// Whether a beam through water and bone is asked for.
+    pub fn two_materials(&self) -> bool {
+        self.energy.is_some() || self.spectrum.is_some()
+    }
+
+    /// `vol` with the --bone-fraction curve.
+    pub fn split(&self, vol: Volume) -> Result<Volume> {
+        let f = lfdrr::physics::BoneFraction::parse(&self.bone_fraction)?;
+        Ok(vol.with_bone_fraction(f))
+    }
 }
 
 /// The HU calibration flag of every command that reads a CT.

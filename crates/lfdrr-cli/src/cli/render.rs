@@ -12,8 +12,10 @@ use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::session::DeviceChoice;
 use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::projector::{Projector, Raymarch};
+use lfdrr::render::materials::{to_quantity, PartProjectors};
+use lfdrr::render::projector::Raymarch;
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
+use lfdrr::render::DensityPart;
 use lfdrr::request::{Fallback, Limits, RenderRequest};
 use lfdrr::volume::Volume;
 
@@ -53,6 +55,8 @@ pub struct RenderArgs {
     #[command(flatten)]
     quantity: QuantityArgs,
     #[command(flatten)]
+    beam: super::BeamArgs,
+    #[command(flatten)]
     labels: LabelArgs,
     #[command(flatten)]
     hu_table: super::HuTableArgs,
@@ -75,17 +79,18 @@ pub struct RenderArgs {
     out: PathBuf,
 }
 
-/// A CT's ray-march, set up once (pipelines built, volume uploaded) for every batch of poses.
+/// A CT's ray-march, set up once (pipelines built, volume uploaded: one texture per density
+/// part the beam needs) for every batch of poses.
 struct March {
     ctx: lfdrr::gpu::GpuContext,
     march: GpuRaymarcher,
-    volume: GpuVolume,
+    volumes: Vec<GpuVolume>,
     step_vox: f32,
 }
 
 impl March {
     /// The ray-march `a` asks for (`--step`, `--sampling`, `--texels`).
-    fn new(vol: &Volume, a: &RenderArgs) -> Result<Self> {
+    fn new(vol: &Volume, parts: &[DensityPart], a: &RenderArgs) -> Result<Self> {
         let ctx = super::gpu()?;
         tracing::info!("adapter: {}", ctx.adapter_line());
         let format = TexelArg::or_default(a.texels, lfdrr::render::raymarch::RAYMARCH_TEXELS);
@@ -95,34 +100,42 @@ impl March {
             SamplingArg::Manual => Sampling::Manual,
         };
         let march = GpuRaymarcher::new(&ctx.device, sampling)?;
-        let volume = GpuVolume::upload(&ctx.device, &ctx.queue, vol, format)?;
+        let volumes = parts
+            .iter()
+            .map(|&p| GpuVolume::upload_part(&ctx.device, &ctx.queue, vol, p, format, true))
+            .collect::<lfdrr::Result<_>>()?;
         Ok(March {
             ctx,
             march,
-            volume,
+            volumes,
             step_vox: a.step,
         })
     }
 
-    fn projector(&self) -> Raymarch<'_> {
-        super::raymarch(&self.ctx, &self.march, &self.volume, self.step_vox)
+    fn projectors(&self) -> PartProjectors<Raymarch<'_>> {
+        PartProjectors {
+            parts: (self.volumes.iter())
+                .map(|v| super::raymarch(&self.ctx, &self.march, v, self.step_vox))
+                .collect(),
+        }
     }
 }
 
 /// What `lfdrr render` renders with, built once.
 enum Source {
     Field(Box<FieldRender>),
-    Exact(ExactRenderer),
+    Exact(PartProjectors<ExactRenderer>),
     March(Box<March>),
 }
 
 impl Source {
-    /// WEPL images (mm) of `poses`, concatenated.
-    fn render(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
+    /// The path-length images of `poses`, concatenated: the WEPL (mm), or the water and bone
+    /// path lengths (mm·g/cm³) for a beam through two materials.
+    fn render(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<Vec<f32>>> {
         Ok(match self {
-            Source::Field(f) => f.render(poses)?,
-            Source::Exact(r) => r.project(geo, poses)?,
-            Source::March(m) => m.projector().project(geo, poses)?,
+            Source::Field(f) => vec![f.render(poses)?],
+            Source::Exact(r) => r.path_lengths(geo, poses)?,
+            Source::March(m) => m.projectors().path_lengths(geo, poses)?,
         })
     }
 }
@@ -140,7 +153,12 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let poses = super::poses_from(&a.pose, &a.poses)?;
     anyhow::ensure!(a.batch != Some(0), "--batch must be at least 1");
     let path_length = a.quantity.quantity == OutputQuantity::PathLength;
-    let request = RenderRequest {
+    anyhow::ensure!(
+        !(path_length && a.beam.two_materials()),
+        "--quantity path-length measures the --label structures, not a beam: drop --energy and \
+         --spectrum"
+    );
+    let mut request = RenderRequest {
         geometry: a.geometry.spec()?,
         poses: poses.iter().map(Pose::to_array).collect(),
         quantity: match a.quantity.quantity {
@@ -149,12 +167,16 @@ pub fn run(a: RenderArgs) -> Result<()> {
         },
         mu_water: a.quantity.mu_water,
         fallback: a.fallback,
+        ..RenderRequest::default()
     };
+    a.beam.apply(&mut request)?;
     request.validate(&Limits::default())?;
-    let beam = a.geometry.plan_beam()?;
+    let beam = request.beam()?;
+    let plan_beam = a.geometry.plan_beam()?;
     // The CT's DICOM identity: for the plan's checks and an RT Image's references.
-    let ct_refs = if beam.is_some() || format == lfdrr::output::ImageFormat::Dicom {
-        a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?
+    let ct_refs = if plan_beam.is_some() || format == lfdrr::output::ImageFormat::Dicom {
+        a.geometry
+            .check_plan_ct(plan_beam.as_ref(), a.ct.as_deref())?
     } else {
         None
     };
@@ -169,7 +191,9 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let vol = match &a.ct {
         Some(ct) => {
             let t = Instant::now();
-            let vol = a.labels.apply(a.hu_table.load(ct)?, path_length)?;
+            let vol = a
+                .beam
+                .split(a.labels.apply(a.hu_table.load(ct)?, path_length)?)?;
             tracing::info!(
                 "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
                 ct.display(),
@@ -192,12 +216,22 @@ pub fn run(a: RenderArgs) -> Result<()> {
                 anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
             };
             let geo = request.for_volume(vol, &Limits::default())?.geo;
+            let parts = DensityPart::for_beam(&beam);
             let source = match a.method {
-                Method::Exact => Source::Exact(ExactRenderer::new(vol)),
-                Method::Raymarch => Source::March(Box::new(March::new(vol, &a)?)),
+                Method::Exact => Source::Exact(PartProjectors {
+                    parts: parts
+                        .iter()
+                        .map(|&p| ExactRenderer::of_part(vol, p))
+                        .collect(),
+                }),
+                Method::Raymarch => Source::March(Box::new(March::new(vol, &parts, &a)?)),
             };
             (source, geo, format!("{:?}", a.method).to_lowercase())
         }
+    };
+    let map = match &vol {
+        Some(vol) => lfdrr::render::materials::beam_map(&beam, vol),
+        None => beam.map_over([1.0; 2]),
     };
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
     // Non-DICOM output is written by a thread while later batches render; DICOM RT Images
@@ -221,8 +255,11 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let batch = a.batch.unwrap_or_else(|| batch_len(cols * rows));
     for (k, chunk) in poses.chunks(batch).enumerate() {
         let t = Instant::now();
-        let mut images = source.render(&geo, chunk)?;
-        a.quantity.quantity.apply(&mut images, a.quantity.mu_water);
+        let lengths = source.render(&geo, chunk)?;
+        let images = match a.quantity.quantity {
+            OutputQuantity::Physics(q) => to_quantity(&map, q, lengths)?,
+            OutputQuantity::PathLength => lengths.into_iter().next().unwrap_or_default(),
+        };
         t_render += t.elapsed().as_secs_f64();
         let t = Instant::now();
         match stack.as_mut() {
@@ -235,7 +272,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
                         geo: &geo,
                         pose: *pose,
                         quantity,
-                        beam: beam.as_ref(),
+                        beam: plan_beam.as_ref(),
                         ct: ct_refs.as_ref(),
                         method: &what,
                     };

@@ -150,6 +150,7 @@ pub(super) fn downsample(vol: &Volume, n: usize) -> Result<Volume> {
         hu,
         source: vol.source.clone(),
         calibration: lfdrr::physics::HuCalibration::Water,
+        bone_fraction: Default::default(),
     };
     out.validate()?;
     Ok(out)
