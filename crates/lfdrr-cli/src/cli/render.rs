@@ -226,7 +226,12 @@ pub fn run(a: RenderArgs) -> Result<()> {
                 }),
                 Method::Raymarch => Source::March(Box::new(March::new(vol, &parts, &a)?)),
             };
-            (source, geo, format!("{:?}", a.method).to_lowercase())
+            let method = format!("{:?}", a.method).to_lowercase();
+            let what = match beam.two_materials() {
+                true => format!("{method}, {}", beam.describe()),
+                false => method,
+            };
+            (source, geo, what)
         }
     };
     let map = match &vol {
