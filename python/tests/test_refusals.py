@@ -36,6 +36,10 @@ def request(case_id, vol, lf, d):
     if case_id == "three-views":
         img = np.zeros((64, 64), dtype=np.float32)
         return lambda: lfdrr.register([img, img, img], ct=vol)
+    if case_id == "energy-out-of-range":
+        return lambda: lfdrr.render(vol, pose, energy_kev=200.0)
+    if case_id == "wepl-of-a-spectrum":
+        return lambda: lfdrr.render(vol, pose, spectrum="70kvp", quantity="wepl")
     if case_id == "pixels-over-limit":
         return lambda: lfdrr.Geometry(pixels=20000)
     if case_id == "plan-of-another-frame":

@@ -31,6 +31,17 @@ fn the_library_refuses_with_the_table_words() {
             "mu_water-nan" => render(f64::NAN, 64.0).validate(&limits),
             "pixels-over-limit" => render(0.02, 20000.0).validate(&limits),
             "three-views" => check_view_count(3).map(|()| Vec::new()),
+            "energy-out-of-range" => RenderRequest {
+                energy_kev: Some(200.0),
+                ..RenderRequest::default()
+            }
+            .validate(&limits),
+            "wepl-of-a-spectrum" => RenderRequest {
+                spectrum: Some(lfdrr::physics::Spectrum::parse("70kvp").unwrap()),
+                quantity: lfdrr::physics::Quantity::Wepl,
+                ..RenderRequest::default()
+            }
+            .validate(&limits),
             // These need a light field: the front-end tests make one.
             "plan-of-another-frame" | "pose-outside-refuse" | "detector-inside-ct" => continue,
             id => panic!("refusals.json case `{id}` has no library request: add one"),
@@ -91,6 +102,16 @@ fn the_cli_refuses_with_the_table_words_and_writes_nothing() {
                 "register", "--ct", &ct, "--xray", &xray, "--xray", &xray, "--xray", &xray,
             ],
             "pixels-over-limit" => vec!["render", "--ct", &ct, "--pixels", "20000"],
+            "energy-out-of-range" => vec!["render", "--ct", &ct, "--energy", "200"],
+            "wepl-of-a-spectrum" => vec![
+                "render",
+                "--ct",
+                &ct,
+                "--spectrum",
+                "70kvp",
+                "--quantity",
+                "wepl",
+            ],
             "plan-of-another-frame" => vec![
                 "render", "--lf", &field, "--plan", &plan, "--beam", "LAT", "--pixels", "32",
             ],
