@@ -474,12 +474,8 @@ impl RenderRequest {
         limits: &Limits,
     ) -> Result<CheckedRender> {
         let poses = self.validate(limits)?;
-        if self.beam()?.two_materials() {
-            return Err(Error::param(
-                "energy",
-                "a light field holds water-equivalent path lengths: a DRR at an energy or of a \
-                 spectrum is rendered from the CT (exact or ray-march), through water and bone",
-            ));
+        if self.beam()?.two_materials() && meta.materials.is_none() {
+            return Err(field_without_materials());
         }
         if self.fallback == Fallback::Raymarch && !has_ct {
             return Err(Error::param(
@@ -516,6 +512,16 @@ impl RenderRequest {
 
 /// A registration's fallback: `clamp` or `raymarch` (its candidate poses go wherever the
 /// optimiser takes them, so it cannot refuse them).
+/// The refusal of a beam through two materials by a light field of one.
+pub fn field_without_materials() -> Error {
+    Error::param(
+        "energy",
+        "this light field holds water-equivalent path lengths only: a DRR at an energy or of a \
+         spectrum needs a field baked with the materials water,bone, or the CT (exact or \
+         ray-march)",
+    )
+}
+
 pub fn registration_fallback(f: Fallback) -> Result<Fallback> {
     if f == Fallback::Refuse {
         return Err(Error::param(

@@ -339,6 +339,7 @@ fn field_of<L: Layout>(layout: L, t: SampleType, scale: f32) -> (Field<L>, Sampl
         meta,
         layout,
         samples: samples.clone(),
+        bone: None,
         bytes_on_disk: 0,
     };
     (field, samples)

@@ -455,18 +455,35 @@ pub fn sample_scale(vol: &Volume, sample_type: SampleType) -> f32 {
 }
 
 /// The CT a bake ray-marches, as the field will know it: on the host (its content hash,
-/// geometry and u16 scale), on the device, and the light-field frame it is baked in.
+/// geometry and u16 scale), on the device, and the light-field frame it is baked in; for a
+/// field of two materials, also its bone part on the device.
 #[derive(Clone, Copy)]
 pub struct BakeCt<'a> {
     pub volume: &'a Volume,
     pub gpu: &'a GpuVolume,
     pub frame: &'a Frame,
+    /// The bone part of the density ([`GpuVolume::upload_part`] of
+    /// [`crate::render::DensityPart::Of`] bone): a second channel is baked from it.
+    pub bone: Option<&'a GpuVolume>,
 }
 
 impl<'a> BakeCt<'a> {
     /// `volume` (uploaded as `gpu`) in `frame`.
     pub fn new(volume: &'a Volume, gpu: &'a GpuVolume, frame: &'a Frame) -> Self {
-        BakeCt { volume, gpu, frame }
+        BakeCt {
+            volume,
+            gpu,
+            frame,
+            bone: None,
+        }
+    }
+
+    /// The same CT baked as two materials: `bone` is its bone part on the device.
+    pub fn with_bone(self, bone: &'a GpuVolume) -> Self {
+        BakeCt {
+            bone: Some(bone),
+            ..self
+        }
     }
 }
 
@@ -481,9 +498,9 @@ pub fn bake<L: Layout>(
     opts: &BakeOptions,
 ) -> Result<BakeReport> {
     let (vol, gpu_volume, frame) = (ct.volume, ct.gpu, ct.frame);
-    let blocks = plan_blocks(layout, opts.block_samples);
+    let lattice_blocks = plan_blocks(layout, opts.block_samples);
     let scale = sample_scale(vol, opts.sample_type);
-    let meta = FieldMeta::of(
+    let mut meta = FieldMeta::of(
         layout,
         frame,
         CtMeta::of(vol),
@@ -491,6 +508,19 @@ pub fn bake<L: Layout>(
         opts.sample_type,
         scale,
     );
+    // A two-material field stores its bone channel after the whole density's: the same blocks
+    // again, offset by the lattice's samples (the bone part is at most the whole, so the u16
+    // scale serves both).
+    let lattice = layout.total_samples();
+    let mut blocks = lattice_blocks.clone();
+    if ct.bone.is_some() {
+        meta.common.materials = Some(super::field::MaterialsMeta::of(vol));
+        blocks.extend(lattice_blocks.iter().map(|b| Block {
+            sample_begin: b.sample_begin + lattice,
+            sample_end: b.sample_end + lattice,
+            ..*b
+        }));
+    }
     let store_layout = StoreLayout {
         sample_type: opts.sample_type,
         windows: store_windows(layout.windows()),
@@ -521,9 +551,24 @@ pub fn bake<L: Layout>(
         )?;
     }
     let job = BakeJob::new(layout, vol, frame, opts.step_vox);
-    bake_blocks(path, &store_layout, &blocks, opts, scale, |block| {
-        baker.bake_block(device, queue, gpu_volume, &job, block)
-    })
+    bake_blocks(
+        path,
+        &store_layout,
+        &blocks,
+        opts,
+        scale,
+        |block| match ct.bone {
+            Some(bone) if block.sample_begin >= lattice => {
+                let of_lattice = Block {
+                    sample_begin: block.sample_begin - lattice,
+                    sample_end: block.sample_end - lattice,
+                    ..*block
+                };
+                baker.bake_block(device, queue, bone, &job, &of_lattice)
+            }
+            _ => baker.bake_block(device, queue, gpu_volume, &job, block),
+        },
+    )
 }
 
 /// Refuses a CT whose box reaches the source of `space` (at z_b = d_si in the beam frame of

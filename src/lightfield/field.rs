@@ -83,6 +83,35 @@ pub struct CommonMeta {
     pub bake: BakeMeta,
     /// [`Layout::MATH_VERSION`] of the layout that baked it (checked on open).
     pub layout_math_version: u32,
+    /// A field of two materials: its store holds a second channel, the bone part's path
+    /// lengths, after the whole density's. Absent (and not written) for a field of one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub materials: Option<MaterialsMeta>,
+}
+
+/// What the second channel of a two-material field holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaterialsMeta {
+    /// The channels in store order: `["total", "bone"]` (the whole density's path length, as a
+    /// one-material field holds it, then the bone part's; the water part is their difference).
+    pub channels: Vec<String>,
+    /// [`crate::physics::BoneFraction::digest`] of the curve the bone part was split by.
+    pub bone_fraction: String,
+}
+
+impl MaterialsMeta {
+    /// The channels of a field of `vol` (under its bone fraction).
+    pub fn of(vol: &Volume) -> Self {
+        MaterialsMeta {
+            channels: vec!["total".into(), "bone".into()],
+            bone_fraction: vol.bone_fraction.digest(),
+        }
+    }
+
+    /// Store channels per lattice sample.
+    pub fn channel_count(m: &Option<MaterialsMeta>) -> u64 {
+        m.as_ref().map_or(1, |m| m.channels.len() as u64)
+    }
 }
 
 /// Everything a field depends on, stored as the Zarr group's attributes: the shared part and
@@ -144,6 +173,7 @@ impl<S> FieldMeta<S> {
                 ct,
                 bake,
                 layout_math_version: L::MATH_VERSION,
+                materials: None,
             },
             layout: layout.stored(),
         }
@@ -309,13 +339,27 @@ pub fn decode_windows(
     Ok(windows)
 }
 
-/// The samples of a stored field, checked against the attributes' sample type and count.
+/// The samples of a stored field, checked against the attributes' sample type and count: the
+/// whole density's channel, and a two-material field's bone channel.
 pub fn decode_samples(
     path: &Path,
     stored: &store::StoredField,
     common: &CommonMeta,
-) -> Result<SampleData> {
-    let total_samples = common.total_samples;
+) -> Result<(SampleData, Option<SampleData>)> {
+    let lattice = common.total_samples;
+    if let Some(m) = &common.materials {
+        if m.channels != ["total", "bone"] {
+            return Err(Error::format(
+                path,
+                format!(
+                    "material channels {:?}: this lfdrr reads [\"total\", \"bone\"]",
+                    m.channels
+                ),
+            ));
+        }
+    }
+    let channels = MaterialsMeta::channel_count(&common.materials);
+    let total_samples = lattice * channels;
     if stored.sample_type.name() != common.sample_type {
         return Err(Error::format(
             path,
@@ -329,7 +373,11 @@ pub fn decode_samples(
             format!("{} samples stored, {total_samples} expected", samples.len()),
         ));
     }
-    Ok(samples)
+    if channels == 1 {
+        return Ok((samples, None));
+    }
+    let (total, bone) = samples.split_at(lattice as usize);
+    Ok((total, Some(bone)))
 }
 
 /// A loaded field of layout `L`: metadata, layout and samples, ready to upload or render on
@@ -338,7 +386,10 @@ pub fn decode_samples(
 pub struct Field<L: Layout> {
     pub meta: FieldMeta<L::Stored>,
     pub layout: L,
+    /// The whole density's path lengths (mm), one per lattice sample.
     pub samples: SampleData,
+    /// A two-material field's bone-part path lengths (mm·g/cm³), on the same lattice.
+    pub bone: Option<SampleData>,
     pub bytes_on_disk: u64,
 }
 
@@ -372,7 +423,7 @@ impl<L: Layout> Field<L> {
         let stored = store::open(path)?;
         let total = meta.common.total_samples;
         let windows = decode_windows(path, &stored, total)?;
-        let samples = decode_samples(path, &stored, &meta.common)?;
+        let (samples, bone) = decode_samples(path, &stored, &meta.common)?;
         let layout =
             L::from_stored(&meta.common.space, &meta.layout, windows, total).map_err(|e| {
                 Error::format(path, format!("{} layout of the attributes: {e}", L::KIND))
@@ -392,11 +443,28 @@ impl<L: Layout> Field<L> {
             meta,
             layout,
             samples,
+            bone,
             bytes_on_disk: stored.bytes_on_disk,
         })
     }
 
-    /// The same field with other samples (e.g. a f32 bake quantized to f16).
+    /// Its bone channel as a field of its own (the same lattice and metadata, one material),
+    /// taken out of this one; `None` for a one-material field.
+    pub fn take_bone_channel(&mut self) -> Option<Self> {
+        let bone = self.bone.take()?;
+        let mut meta = self.meta.clone();
+        meta.common.materials = None;
+        Some(Field {
+            meta,
+            layout: self.layout.clone(),
+            samples: bone,
+            bone: None,
+            bytes_on_disk: 0,
+        })
+    }
+
+    /// The same field with other samples (e.g. a f32 bake quantized to f16), of one material
+    /// (a bone channel is dropped).
     pub fn with_samples(&self, samples: SampleData) -> Result<Self> {
         if samples.len() as u64 != self.layout.total_samples() {
             return Err(Error::param(
@@ -411,10 +479,12 @@ impl<L: Layout> Field<L> {
         let mut meta = self.meta.clone();
         meta.common.sample_type = samples.sample_type().name().into();
         meta.common.scale = samples.scale();
+        meta.common.materials = None;
         Ok(Field {
             meta,
             layout: self.layout.clone(),
             samples,
+            bone: None,
             bytes_on_disk: self.bytes_on_disk,
         })
     }
@@ -507,6 +577,15 @@ impl AnyField {
     /// Length of the flat sample array (page padding included).
     pub fn total_samples(&self) -> u64 {
         with_field!(self, f => f.layout.total_samples())
+    }
+
+    /// Its bone channel as a field of its own, taken out of this one
+    /// ([`Field::take_bone_channel`]).
+    pub fn take_bone_channel(&mut self) -> Option<AnyField> {
+        match self {
+            AnyField::TwoPlane(f) => f.take_bone_channel().map(AnyField::TwoPlane),
+            AnyField::Dpp(f) => f.take_bone_channel().map(AnyField::Dpp),
+        }
     }
 
     /// Size of the store's files.

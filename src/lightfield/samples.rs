@@ -55,6 +55,39 @@ impl SampleData {
         }
     }
 
+    /// The first `n` samples and the rest (a two-material store's whole-density and bone
+    /// channels).
+    pub fn split_at(self, n: usize) -> (Self, Self) {
+        fn halves<T: Clone>(mut v: Vec<T>, n: usize) -> (Vec<T>, Vec<T>) {
+            let rest = v.split_off(n);
+            (v, rest)
+        }
+        match self {
+            SampleData::F32(v) => {
+                let (a, b) = halves(v, n);
+                (SampleData::F32(a), SampleData::F32(b))
+            }
+            SampleData::F16(v) => {
+                let (a, b) = halves(v, n);
+                (SampleData::F16(a), SampleData::F16(b))
+            }
+            SampleData::U16(v, s) => {
+                let (a, b) = halves(v, n);
+                (SampleData::U16(a, s), SampleData::U16(b, s))
+            }
+        }
+    }
+
+    /// The largest sample, mm (0 for none).
+    pub fn max_mm(&self) -> f32 {
+        use rayon::prelude::*;
+        (0..self.len())
+            .into_par_iter()
+            .with_min_len(1 << 16)
+            .map(|i| self.fetch(i))
+            .reduce(|| 0.0, f32::max)
+    }
+
     /// Little-endian bytes, as stored and uploaded.
     pub fn to_le_bytes(&self) -> Vec<u8> {
         match self {

@@ -22,8 +22,11 @@ use super::layout::FanBeam;
 use super::render::{FieldRenderer, GpuField, Renderers};
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
+use crate::physics::beam::BeamMap;
+use crate::physics::{Beam, Material, Quantity};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
+use crate::render::DensityPart;
 use crate::request::Fallback;
 use crate::volume::Volume;
 
@@ -148,6 +151,12 @@ pub struct FieldSession {
     pub fallback_step_vox: f32,
     backend: Backend,
     fallback: Option<(GpuRaymarcher, GpuVolume)>,
+    /// A two-material field's bone channel, resident as a session of its own (its fallback
+    /// ray-marches the CT's bone part).
+    bone: Option<Box<FieldSession>>,
+    /// The longest whole-density and bone path lengths the field stores (mm; mm·g/cm³): the
+    /// range of a spectrum's line-integral table. Zero for a one-material field.
+    path_range: [f32; 2],
 }
 
 impl FieldSession {
@@ -191,10 +200,55 @@ impl FieldSession {
     pub fn of_checked_field(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
+        mut field: AnyField,
+        ct: Option<&Volume>,
+        renderers: &Renderers,
+        choice: DeviceChoice,
+    ) -> Result<Self> {
+        let Some(bone_field) = field.take_bone_channel() else {
+            return Self::of_channel(
+                device,
+                queue,
+                field,
+                ct,
+                renderers,
+                choice,
+                DensityPart::Whole,
+            );
+        };
+        let path_range = [field.samples().max_mm(), bone_field.samples().max_mm()];
+        let bone = Self::of_channel(
+            device,
+            queue,
+            bone_field,
+            ct,
+            renderers,
+            choice,
+            DensityPart::Of(Material::Bone),
+        )?;
+        let mut session = Self::of_channel(
+            device,
+            queue,
+            field,
+            ct,
+            renderers,
+            choice,
+            DensityPart::Whole,
+        )?;
+        session.bone = Some(Box::new(bone));
+        session.path_range = path_range;
+        Ok(session)
+    }
+
+    /// The session of one channel of a field, its fallback ray-marching `part` of the CT.
+    fn of_channel(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
         field: AnyField,
         ct: Option<&Volume>,
         renderers: &Renderers,
         choice: DeviceChoice,
+        part: DensityPart,
     ) -> Result<Self> {
         let meta = field.common().clone();
         let bytes_on_disk = field.bytes_on_disk();
@@ -218,7 +272,8 @@ impl FieldSession {
                 let format = RAYMARCH_TEXELS;
                 let rm =
                     GpuRaymarcher::new(device, GpuRaymarcher::preferred_sampling(device, format))?;
-                Ok((rm, GpuVolume::upload(device, queue, vol, format)?))
+                let gv = GpuVolume::upload_part(device, queue, vol, part, format, true)?;
+                Ok((rm, gv))
             })
             .transpose()?;
         Ok(FieldSession {
@@ -229,7 +284,88 @@ impl FieldSession {
             layout_attributes,
             backend,
             fallback,
+            bone: None,
+            path_range: [0.0; 2],
         })
+    }
+
+    /// Whether it holds a bone channel: a beam through two materials can be rendered from it.
+    pub fn has_materials(&self) -> bool {
+        self.bone.is_some()
+    }
+
+    /// What maps its path lengths to pixels under `beam` (a spectrum's table over the longest
+    /// paths it stores).
+    pub fn beam_map(&self, beam: &Beam) -> BeamMap {
+        beam.map_over(self.path_range.map(|r| r.max(1.0)))
+    }
+
+    /// The images of `quantity` under `map` ([`FieldSession::beam_map`]) at `poses`
+    /// ([`FieldSession::path_lengths`] mapped). Returns per pose how it was rendered.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_beam(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+        fallback: Fallback,
+        map: &BeamMap,
+        quantity: Quantity,
+    ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
+        let (lengths, how) =
+            self.path_lengths(device, queue, geo, poses, fallback, map.two_materials())?;
+        let images = crate::render::materials::to_quantity(map, quantity, lengths)?;
+        Ok((images, how))
+    }
+
+    /// The path-length images of `poses`: the WEPL (mm), or with `two_materials` the water and
+    /// bone parts' (mm·g/cm³; the bone channel rendered with the same lattice and taps, the
+    /// water part the whole less the bone), as [`crate::render::materials::to_quantity`] takes
+    /// them. Refused for two materials by a field of one.
+    pub fn path_lengths(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+        fallback: Fallback,
+        two_materials: bool,
+    ) -> Result<(Vec<Vec<f32>>, Vec<RenderedBy>)> {
+        if !two_materials {
+            let (total, how) = self.render(device, queue, geo, poses, fallback)?;
+            return Ok((vec![total], how));
+        }
+        let Some(bone) = &self.bone else {
+            return Err(crate::request::field_without_materials());
+        };
+        let (mut water, how) = self.render(device, queue, geo, poses, fallback)?;
+        let bone_paths =
+            bone.render_at(device, queue, geo, poses, fallback, self.fallback_step_vox)?;
+        water
+            .iter_mut()
+            .zip(&bone_paths)
+            .for_each(|(w, b)| *w = (*w - b).max(0.0));
+        Ok((vec![water, bone_paths], how))
+    }
+
+    /// [`FieldSession::render`]'s images with the fallback ray-marching at `step_vox`.
+    fn render_at(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+        fallback: Fallback,
+        step_vox: f32,
+    ) -> Result<Vec<f32>> {
+        self.plan(geo, poses, fallback)?;
+        if fallback == Fallback::Raymarch && self.has_ct() {
+            let mut p = self.projector_with_fallback(device, queue)?;
+            p.fallback.step_vox = step_vox;
+            return Ok(p.project_marked(geo, poses)?.0);
+        }
+        self.projector(device, queue).project(geo, poses)
     }
 
     /// Bytes resident on the device for the field (windows + samples); 0 for the CPU renderer.

@@ -213,6 +213,22 @@ impl LogLogSpline {
     }
 }
 
+/// The materials a light field stores, as a front end spells them: `water` (one: the
+/// water-equivalent model's path length) or `water,bone` (two).
+pub fn parse_materials(spec: &str) -> crate::Result<Vec<Material>> {
+    let list = spec
+        .split(',')
+        .map(|m| m.trim().parse::<Material>())
+        .collect::<crate::Result<Vec<_>>>()?;
+    if list != [Material::Water] && list != Material::ALL {
+        return Err(crate::Error::param(
+            "materials",
+            format!("`{spec}`: a field stores water (one material) or water,bone (two)"),
+        ));
+    }
+    Ok(list)
+}
+
 impl std::fmt::Display for Material {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

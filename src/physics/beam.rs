@@ -354,6 +354,11 @@ pub enum BeamMap {
 }
 
 impl BeamMap {
+    /// Whether it maps water and bone path lengths (else a WEPL).
+    pub fn two_materials(&self) -> bool {
+        !matches!(self, BeamMap::WaterEquivalent(_))
+    }
+
     /// The images of `quantity` from path-length images ([`Beam::images`]).
     pub fn images(&self, quantity: Quantity, water: Vec<f32>, bone: &[f32]) -> Result<Vec<f32>> {
         let mut out = water;

@@ -153,6 +153,20 @@ pub struct BakeArgs {
     /// Short for --mode overwrite.
     #[arg(long, conflicts_with = "mode")]
     overwrite: bool,
+    /// The materials a field stores: `water` (one: the water-equivalent path length, the
+    /// default) or `water,bone` (a second channel, the bone part's path lengths: twice the
+    /// samples and the bake time; DRRs at an --energy or of a --spectrum then render from it).
+    #[arg(long, default_value = "water", value_name = "water|water,bone")]
+    materials: String,
+    /// With --materials water,bone: the fraction of each voxel's density that is bone, by HU:
+    /// `default` (0 up to 100 HU, rising linearly to 1 at 1000 HU) or a CSV file of
+    /// `hu,bone_fraction` rows.
+    #[arg(
+        long = "bone-fraction",
+        value_name = "default|FILE.csv",
+        default_value = "default"
+    )]
+    bone_fraction: String,
     /// Samples per block (one store chunk and one GPU dispatch).
     #[arg(long, default_value_t = 1 << 22)]
     block_samples: u64,
@@ -280,10 +294,13 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         }
         _ => None,
     };
+    let two_materials = lfdrr::physics::attenuation::parse_materials(&a.materials)?.len() == 2;
+    let bone_fraction = lfdrr::physics::BoneFraction::parse(&a.bone_fraction)?;
     let t = Instant::now();
     let vol = a
         .labels
-        .apply(a.hu_table.load(&a.target.ct)?, a.path_length)?;
+        .apply(a.hu_table.load(&a.target.ct)?, a.path_length)?
+        .with_bone_fraction(bone_fraction);
     tracing::info!(
         "loaded {} in {:.2} s",
         a.target.ct.display(),
@@ -349,7 +366,10 @@ pub fn bake(a: BakeArgs) -> Result<()> {
         }
     };
     println!("{}", describe_layout(&layout, sample_type));
-    bake_layout(&a, &vol, &frame, &layout, sample_type)
+    if two_materials {
+        println!("two materials: the bone part's path lengths are a second channel");
+    }
+    bake_layout(&a, &vol, &frame, &layout, sample_type, two_materials)
 }
 
 /// The line `lfdrr bake` prints about the layout it bakes.
@@ -399,6 +419,7 @@ fn bake_layout(
     frame: &Frame,
     layout: &PlannedLayout,
     sample_type: SampleType,
+    two_materials: bool,
 ) -> Result<()> {
     let ctx = super::gpu()?;
     tracing::info!("adapter: {}", ctx.adapter_line());
@@ -430,7 +451,16 @@ fn bake_layout(
         progress: super::progress_bar(),
         cancel: Default::default(),
     };
-    let ct = BakeCt::new(vol, &gv, frame);
+    let bone = two_materials
+        .then(|| {
+            let bone = lfdrr::render::DensityPart::Of(lfdrr::physics::Material::Bone);
+            GpuVolume::upload_part(&ctx.device, &ctx.queue, vol, bone, format, true)
+        })
+        .transpose()?;
+    let mut ct = BakeCt::new(vol, &gv, frame);
+    if let Some(bone) = &bone {
+        ct = ct.with_bone(bone);
+    }
     let rep = layout.bake(&ctx.device, &ctx.queue, sampling, &ct, &a.out, &opts)?;
     print_bake_report(&rep, &a.out);
     Ok(())
@@ -528,12 +558,18 @@ impl FieldRender {
         })
     }
 
-    /// The WEPL images of `poses` (checked by [`FieldRender::open`]), concatenated.
-    pub fn render(&self, poses: &[Pose]) -> Result<Vec<f32>> {
+    /// The path-length images of `poses` a beam needs: the WEPL, or with `two_materials` the
+    /// water and bone parts' ([`FieldSession::path_lengths`]).
+    pub fn path_lengths(&self, poses: &[Pose], two_materials: bool) -> Result<Vec<Vec<f32>>> {
         let (dev, q) = (&self.ctx.device, &self.ctx.queue);
-        let (images, _) = self
-            .session
-            .render(dev, q, &self.geo, poses, self.fallback)?;
-        Ok(images)
+        let (lengths, _) =
+            self.session
+                .path_lengths(dev, q, &self.geo, poses, self.fallback, two_materials)?;
+        Ok(lengths)
+    }
+
+    /// What maps this field's path lengths to pixels under `beam`.
+    pub fn beam_map(&self, beam: &lfdrr::physics::Beam) -> lfdrr::physics::beam::BeamMap {
+        self.session.beam_map(beam)
     }
 }

@@ -131,9 +131,9 @@ enum Source {
 impl Source {
     /// The path-length images of `poses`, concatenated: the WEPL (mm), or the water and bone
     /// path lengths (mm·g/cm³) for a beam through two materials.
-    fn render(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<Vec<f32>>> {
+    fn render(&self, geo: &BeamGeometry, poses: &[Pose], two: bool) -> Result<Vec<Vec<f32>>> {
         Ok(match self {
-            Source::Field(f) => vec![f.render(poses)?],
+            Source::Field(f) => f.path_lengths(poses, two)?,
             Source::Exact(r) => r.path_lengths(geo, poses)?,
             Source::March(m) => m.projectors().path_lengths(geo, poses)?,
         })
@@ -234,9 +234,10 @@ pub fn run(a: RenderArgs) -> Result<()> {
             (source, geo, what)
         }
     };
-    let map = match &vol {
-        Some(vol) => lfdrr::render::materials::beam_map(&beam, vol),
-        None => beam.map_over([1.0; 2]),
+    let map = match (&source, &vol) {
+        (Source::Field(f), _) => f.beam_map(&beam),
+        (_, Some(vol)) => lfdrr::render::materials::beam_map(&beam, vol),
+        (_, None) => beam.map_over([1.0; 2]),
     };
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
     // Non-DICOM output is written by a thread while later batches render; DICOM RT Images
@@ -260,7 +261,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let batch = a.batch.unwrap_or_else(|| batch_len(cols * rows));
     for (k, chunk) in poses.chunks(batch).enumerate() {
         let t = Instant::now();
-        let lengths = source.render(&geo, chunk)?;
+        let lengths = source.render(&geo, chunk, beam.two_materials())?;
         let images = match a.quantity.quantity {
             OutputQuantity::Physics(q) => to_quantity(&map, q, lengths)?,
             OutputQuantity::PathLength => lengths.into_iter().next().unwrap_or_default(),
