@@ -1,0 +1,274 @@
+//! Two-material light fields against the two-material ray-march that baked them: 2PP and DPP,
+//! f16 and f32, on the GPU and CPU renderers, at one energy and of a spectrum. Also: the first
+//! channel of such a field is a one-material field sample for sample, and a field of one
+//! material refuses a beam through two.
+
+mod common;
+
+use std::path::Path;
+
+use common::gpu;
+use lfdrr::geometry::space::ProjectionSpace;
+use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
+use lfdrr::gpu::shaders::Sampling;
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::layout::{
+    DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
+};
+use lfdrr::lightfield::render::Renderers;
+use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
+use lfdrr::lightfield::store::SampleType;
+use lfdrr::metrics::compare;
+use lfdrr::physics::{Beam, Material, Quantity, Spectrum};
+use lfdrr::render::materials::{beam_map, PartProjectors};
+use lfdrr::render::projector::Raymarch;
+use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::DensityPart;
+use lfdrr::request::Fallback;
+use lfdrr::volume::Volume;
+
+fn space() -> ProjectionSpace {
+    common::small_space()
+}
+
+fn geometry(vol: &Volume) -> BeamGeometry {
+    let sp = space();
+    let mut geo = BeamGeometry::reference(vol.center_mm());
+    geo.detector = Detector::from_field(40, 40, sp.field_mm, sp.d_si_mm, 1600.0).unwrap();
+    geo
+}
+
+fn poses() -> [Pose; 3] {
+    [
+        Pose::IDENTITY,
+        Pose::new([2.0, -1.0, 3.0], [4.0, -2.0, 1.0]),
+        Pose::new([-3.0, 2.0, -1.0], [-5.0, 3.0, -4.0]),
+    ]
+}
+
+/// The water model first (its error is the yardstick of the others), then one energy and a
+/// spectrum through two materials.
+fn beams() -> [Beam; 3] {
+    [
+        Beam::new(0.02, None, None, None).unwrap(),
+        Beam::new(0.02, Some(60.0), None, None).unwrap(),
+        Beam::new(0.02, None, Some(Spectrum::parse("70kvp").unwrap()), None).unwrap(),
+    ]
+}
+
+/// Bakes `layout` of `vol` at `path`, of two materials when `bone` is given.
+fn bake_it<L: Layout>(
+    ctx: &lfdrr::gpu::GpuContext,
+    vol: &Volume,
+    layout: &L,
+    sample_type: SampleType,
+    two: bool,
+    path: &Path,
+) {
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let gv = GpuVolume::upload(dev, q, vol, TexelFormat::R32Float).unwrap();
+    let bone = GpuVolume::upload_part(
+        dev,
+        q,
+        vol,
+        DensityPart::Of(Material::Bone),
+        TexelFormat::R32Float,
+        true,
+    )
+    .unwrap();
+    let frame = Frame::of(&geometry(vol));
+    let mut ct = BakeCt::new(vol, &gv, &frame);
+    if two {
+        ct = ct.with_bone(&bone);
+    }
+    let baker = GpuBaker::<L>::new(dev, Sampling::Manual).unwrap();
+    let opts = BakeOptions {
+        sample_type,
+        ..BakeOptions::default()
+    };
+    bake(dev, q, &baker, &ct, layout, path, &opts).unwrap();
+}
+
+/// The two-material ray-march's images of `beam` (the baker's kernel and step).
+fn raymarch(ctx: &lfdrr::gpu::GpuContext, vol: &Volume, beam: &Beam) -> Vec<f32> {
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let march = GpuRaymarcher::new(dev, Sampling::Manual).unwrap();
+    let volumes: Vec<GpuVolume> = DensityPart::for_beam(beam)
+        .into_iter()
+        .map(|p| GpuVolume::upload_part(dev, q, vol, p, TexelFormat::R32Float, true).unwrap())
+        .collect();
+    let parts = PartProjectors {
+        parts: volumes
+            .iter()
+            .map(|volume| Raymarch {
+                device: dev,
+                queue: q,
+                march: &march,
+                volume,
+                step_vox: 0.5,
+            })
+            .collect(),
+    };
+    parts
+        .render(
+            &beam_map(beam, vol),
+            Quantity::LineIntegral,
+            &geometry(vol),
+            &poses(),
+        )
+        .unwrap()
+}
+
+fn check_layout<L: Layout>(what: &str, layout: &L) {
+    let ctx = gpu();
+    let vol = common::small_thorax();
+    let d = common::scratch("lightfield_materials", what);
+    let references: Vec<Vec<f32>> = beams().iter().map(|b| raymarch(&ctx, &vol, b)).collect();
+    for sample_type in [SampleType::F32, SampleType::F16] {
+        let path = d.join(format!("{what}-{sample_type}.zarr"));
+        bake_it(&ctx, &vol, layout, sample_type, true, &path);
+        for choice in [DeviceChoice::Gpu, DeviceChoice::Cpu] {
+            let session = FieldSession::open(
+                &ctx.device,
+                &ctx.queue,
+                &path,
+                None,
+                &Renderers::default(),
+                choice,
+            )
+            .unwrap();
+            assert!(session.has_materials());
+            let mut water_rel_l2 = 0.0;
+            for (beam, reference) in beams().iter().zip(&references) {
+                let map = session.beam_map(beam);
+                let (img, _) = session
+                    .render_beam(
+                        &ctx.device,
+                        &ctx.queue,
+                        &geometry(&vol),
+                        &poses(),
+                        Fallback::Refuse,
+                        &map,
+                        Quantity::LineIntegral,
+                    )
+                    .unwrap();
+                let a = compare(&img, reference);
+                let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
+                let ratio = sum(&img) / sum(reference);
+                let peak = reference.iter().cloned().fold(0.0, f32::max);
+                eprintln!(
+                    "{what} {sample_type} {choice}, {}: sum ratio {ratio:.5}, rel L2 {:.2e}, \
+                     max |d| {:.3} (of values up to {peak:.2})",
+                    beam.describe(),
+                    a.rel_l2,
+                    a.max_abs
+                );
+                // Through two materials the field errs as it does for the water model: the
+                // same taps of two channels.
+                if !beam.two_materials() {
+                    water_rel_l2 = a.rel_l2;
+                }
+                assert!(
+                    (ratio - 1.0).abs() < 5e-3
+                        && a.rel_l2 < 1.5 * water_rel_l2 + 1e-3
+                        && a.max_abs < 0.1 * peak as f64,
+                    "{what} {sample_type} {choice}, {}: ratio {ratio}, rel L2 {} (water model \
+                     {water_rel_l2}), max |d| {}",
+                    beam.describe(),
+                    a.rel_l2,
+                    a.max_abs
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_2pp_field_of_two_materials_renders_their_beams() {
+    let layout = Slab2ppLayout::new(
+        &space(),
+        Slab2ppConfig {
+            z_st_mm: -60.0,
+            z_uv_mm: 60.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        },
+    )
+    .unwrap();
+    check_layout("2pp", &layout);
+}
+
+#[test]
+fn a_dpp_field_of_two_materials_renders_their_beams() {
+    let config = DppConfig {
+        grid: DirGrid::EqualArea,
+        dir_step_deg: 2.0,
+        pos_step_mm: 5.0,
+    };
+    check_layout("dpp", &DppLayout::new(&space(), config).unwrap());
+}
+
+#[test]
+fn the_first_channel_is_the_one_material_field_and_one_material_refuses_a_beam() {
+    let ctx = gpu();
+    let vol = common::small_thorax();
+    let d = common::scratch("lightfield_materials", "channels");
+    let layout = Slab2ppLayout::new(
+        &space(),
+        Slab2ppConfig {
+            z_st_mm: -60.0,
+            z_uv_mm: 60.0,
+            st_step_mm: 8.0,
+            uv_step_mm: 8.0,
+        },
+    )
+    .unwrap();
+    let (one, two) = (d.join("one.zarr"), d.join("two.zarr"));
+    bake_it(&ctx, &vol, &layout, SampleType::F16, false, &one);
+    bake_it(&ctx, &vol, &layout, SampleType::F16, true, &two);
+    let (a, mut b) = (
+        AnyField::open(&one, Some(&vol)).unwrap(),
+        AnyField::open(&two, Some(&vol)).unwrap(),
+    );
+    assert_eq!(a.samples().to_le_bytes(), b.samples().to_le_bytes());
+    assert!(a.common().materials.is_none());
+    let m = b
+        .common()
+        .materials
+        .clone()
+        .expect("two materials recorded");
+    assert_eq!(m.channels, ["total", "bone"]);
+    let bone = b.take_bone_channel().expect("a bone channel");
+    let (total_max, bone_max) = (b.samples().max_mm(), bone.samples().max_mm());
+    assert!(
+        bone_max > 10.0 && bone_max < total_max,
+        "the phantom's bone: {bone_max} of {total_max}"
+    );
+    // Every bone path is at most the whole path along the same line.
+    let (t, bn) = (b.samples(), bone.samples());
+    assert!((0..t.len()).all(|i| bn.fetch(i) <= t.fetch(i) + 0.01));
+    let session = FieldSession::open(
+        &ctx.device,
+        &ctx.queue,
+        &one,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Cpu,
+    )
+    .unwrap();
+    let beam = &beams()[1];
+    let e = session
+        .render_beam(
+            &ctx.device,
+            &ctx.queue,
+            &geometry(&vol),
+            &poses(),
+            Fallback::Refuse,
+            &session.beam_map(beam),
+            Quantity::LineIntegral,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("water-equivalent path lengths only"), "{e}");
+}
