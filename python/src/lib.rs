@@ -1270,8 +1270,10 @@ impl LightField {
     /// DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
     /// raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
     /// with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT;
-    /// ``contains(poses)`` says which poses it covers. ``array``: as ``lfdrr.render``'s.
-    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=0.02, fallback="refuse", array="numpy"))]
+    /// ``contains(poses)`` says which poses it covers. ``energy_kev``, ``spectrum`` and
+    /// ``detector``: as ``lfdrr.render``'s, for a field baked with ``materials="water,bone"``
+    /// (a field of one material raises ``ValueError``). ``array``: as ``lfdrr.render``'s.
+    #[pyo3(signature = (poses, geometry=None, quantity="line-integral", mu_water=0.02, fallback="refuse", energy_kev=None, spectrum=None, detector=None, array="numpy"))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -1281,15 +1283,20 @@ impl LightField {
         quantity: &str,
         mu_water: f64,
         fallback: &str,
+        energy_kev: Option<f64>,
+        spectrum: Option<&Bound<'py, PyAny>>,
+        detector: Option<&str>,
         array: &str,
     ) -> PyResult<Bound<'py, PyAny>> {
         let fallback = fallback.parse().map_err(to_py)?;
         let request = render_request(geometry, poses, quantity, mu_water, fallback)?;
+        let request = with_beam(request, energy_kev, spectrum, detector)?;
         let CheckedRender {
             geo,
             poses,
             quantity,
             fallback,
+            beam,
             ..
         } = request
             .for_field(
@@ -1299,12 +1306,19 @@ impl LightField {
             )
             .map_err(to_py)?;
         let seconds = AtomicU64::new(0f64.to_bits());
+        let map = py.detach(|| self.session.beam_map(&beam));
         let images = render_chunked(py, geo.detector.len(), &poses, |chunk| {
             let ctx = gpu()?;
             let t = Instant::now();
-            let (images, _) =
-                self.session
-                    .render(&ctx.device, &ctx.queue, &geo, chunk, fallback)?;
+            let (images, _) = self.session.render_beam(
+                &ctx.device,
+                &ctx.queue,
+                &geo,
+                chunk,
+                fallback,
+                &map,
+                quantity,
+            )?;
             let s = f64::from_bits(seconds.load(Ordering::Relaxed)) + t.elapsed().as_secs_f64();
             seconds.store(s.to_bits(), Ordering::Relaxed);
             Ok(images)
@@ -1312,8 +1326,6 @@ impl LightField {
         let seconds = f64::from_bits(seconds.into_inner());
         self.last_render_seconds
             .store(seconds.to_bits(), Ordering::Relaxed);
-        let mut images = images;
-        quantity.apply(&mut images, mu_water as f32);
         let images = images_array(py, images, poses.len(), &geo.detector)?;
         as_requested(images, array)
     }
@@ -1352,7 +1364,8 @@ impl LightField {
     /// or steps, sample type), with ``device`` ("gpu" or "cpu": where it renders), ``renderer``,
     /// ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``, ``has_ct`` and
     /// ``error_estimate``: eps1 over random valid rays, a dict of ``eps1_mean_dev_mm``,
-    /// ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int).
+    /// ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int); a field of two materials also has
+    /// ``materials`` (its ``channels``, ["total", "bone"], and the ``bone_fraction`` digest).
     #[getter]
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let s = &self.session;
@@ -1447,11 +1460,14 @@ fn bake_progress(show: bool) -> lfbake::Progress {
 /// ``mode="overwrite"``. ``step_vox``: the baker's ray-march step in voxels; ``None`` chooses
 /// it as ``lfdrr bake --step auto`` does (half the lattice's finest step, 0.5 to 2 voxels). A
 /// progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
-/// to resume. Returns the field opened with ``ct``.
+/// to resume. ``materials="water,bone"`` also stores the bone part's path lengths (by the
+/// CT's ``Volume.with_bone_fraction`` curve; twice the samples and the bake time), so that
+/// ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. Returns the field opened
+/// with ``ct``.
 #[pyfunction]
 #[pyo3(signature = (ct, out, space="reference", budget=None, param="2pp", sample="f16",
     gantry_deg=0.0, isocenter_mm=None, progress=true, mode="create", step_vox=None,
-    overwrite=None))]
+    overwrite=None, materials="water"))]
 #[allow(clippy::too_many_arguments)]
 fn bake(
     py: Python<'_>,
@@ -1467,7 +1483,12 @@ fn bake(
     mode: &str,
     step_vox: Option<f32>,
     overwrite: Option<bool>,
+    materials: &str,
 ) -> PyResult<LightField> {
+    let two_materials = lfdrr::physics::attenuation::parse_materials(materials)
+        .map_err(to_py)?
+        .len()
+        == 2;
     let mut mode: StoreMode = mode.parse().map_err(to_py)?;
     if let Some(o) = overwrite {
         PyErr::warn(
@@ -1525,7 +1546,13 @@ fn bake(
             ..opts
         };
         let sampling = GpuRaymarcher::preferred_sampling(&ctx.device, gv.format);
-        let ct = BakeCt::new(v, &gv, &frame);
+        let bone = two_materials
+            .then(|| vol.uploaded(ctx, DensityPart::Of(lfdrr::physics::Material::Bone)))
+            .transpose()?;
+        let mut ct = BakeCt::new(v, &gv, &frame);
+        if let Some(bone) = &bone {
+            ct = ct.with_bone(bone);
+        }
         plan.layout
             .bake(&ctx.device, &ctx.queue, sampling, &ct, &out, &opts)?;
         Ok(())

@@ -123,3 +123,35 @@ def test_bone_fraction_moves_density_between_the_materials(adapter):
     assert at(vol).sum() > at(none).sum() * 1.01
     with pytest.raises(ValueError, match="fraction 2 > 1"):
         vol.with_bone_fraction([[0.0, 0.0], [1000.0, 2.0]])
+
+
+def test_a_field_of_two_materials_renders_beams_as_the_cli(tmp_path, ct_files, cli, adapter):
+    path = ct_files["plain"][0]
+    vol = lfdrr.read_ct(path)
+    lf = lfdrr.bake(vol, tmp_path / "two.zarr", budget="2MiB", progress=False,
+                    materials="water,bone")
+    assert lf.info["materials"]["channels"] == ["total", "bone"]
+    g = lfdrr.Geometry(pixels=(24, 20))
+    pose = [1.0, -2.0, 0.5, 3.0, -1.0, 2.0]
+    for args, kwargs in [
+        (["--energy", "60"], {"energy_kev": 60.0}),
+        (["--spectrum", "120kvp", "--detector", "photon-counting"],
+         {"spectrum": "120kvp", "detector": "photon-counting"}),
+        ([], {}),
+    ]:
+        out = tmp_path / "drr.npy"
+        run_cli(cli, "render", "--lf", tmp_path / "two.zarr", "--pose=" + ",".join(map(str, pose)),
+                "--pixels", "24,20", "--out", out, *args)
+        got = lf.render(pose, g, **kwargs)[0]
+        np.testing.assert_array_equal(got, np.load(out), err_msg=str(args))
+        if kwargs:
+            # Close to the two-material ray-march of the CT.
+            ref = lfdrr.render(vol, pose, g, **kwargs)[0]
+            rel = np.sqrt(((got - ref) ** 2).sum() / (ref ** 2).sum())
+            assert rel < 0.03, (args, rel)
+    one = lfdrr.bake(vol, tmp_path / "one.zarr", budget="2MiB", progress=False)
+    assert "materials" not in one.info
+    with pytest.raises(ValueError, match="water-equivalent path lengths only"):
+        one.render(pose, g, energy_kev=60.0)
+    with pytest.raises(ValueError, match=r"stores water \(one material\) or water,bone \(two\)"):
+        lfdrr.bake(vol, tmp_path / "x.zarr", budget="2MiB", progress=False, materials="bone")

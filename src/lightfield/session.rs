@@ -157,6 +157,9 @@ pub struct FieldSession {
     /// The longest whole-density and bone path lengths the field stores (mm; mm·g/cm³): the
     /// range of a spectrum's line-integral table. Zero for a one-material field.
     path_range: [f32; 2],
+    /// The last beam's map (a spectrum's table takes ~0.1 s to build): reused while the beam is
+    /// the same.
+    last_map: std::sync::Mutex<Option<(Beam, Arc<BeamMap>)>>,
 }
 
 impl FieldSession {
@@ -286,6 +289,7 @@ impl FieldSession {
             fallback,
             bone: None,
             path_range: [0.0; 2],
+            last_map: Default::default(),
         })
     }
 
@@ -296,8 +300,16 @@ impl FieldSession {
 
     /// What maps its path lengths to pixels under `beam` (a spectrum's table over the longest
     /// paths it stores).
-    pub fn beam_map(&self, beam: &Beam) -> BeamMap {
-        beam.map_over(self.path_range.map(|r| r.max(1.0)))
+    pub fn beam_map(&self, beam: &Beam) -> Arc<BeamMap> {
+        let mut last = self.last_map.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((b, map)) = last.as_ref() {
+            if b == beam {
+                return map.clone();
+            }
+        }
+        let map = Arc::new(beam.map_over(self.path_range.map(|r| r.max(1.0))));
+        *last = Some((beam.clone(), map.clone()));
+        map
     }
 
     /// The images of `quantity` under `map` ([`FieldSession::beam_map`]) at `poses`
@@ -370,7 +382,8 @@ impl FieldSession {
 
     /// Bytes resident on the device for the field (windows + samples); 0 for the CPU renderer.
     pub fn device_bytes(&self) -> u64 {
-        match &self.backend {
+        let bone = self.bone.as_ref().map_or(0, |b| b.device_bytes());
+        bone + match &self.backend {
             Backend::Gpu { field, .. } => field.device_bytes,
             Backend::Cpu(_) => 0,
         }
@@ -378,7 +391,8 @@ impl FieldSession {
 
     /// Bytes of the field in host memory (windows + samples): the CPU renderer's; 0 for the GPU.
     pub fn host_bytes(&self) -> u64 {
-        match &self.backend {
+        let bone = self.bone.as_ref().map_or(0, |b| b.host_bytes());
+        bone + match &self.backend {
             Backend::Gpu { .. } => 0,
             Backend::Cpu(f) => f.host_bytes(),
         }

@@ -305,12 +305,17 @@ class LightField:
         quantity: Quantity = "line-integral",
         mu_water: float = 0.02,
         fallback: Literal["refuse", "raymarch", "none"] = "refuse",
+        energy_kev: Optional[float] = None,
+        spectrum: Optional[Spectrum] = None,
+        detector: Optional[DetectorResponse] = None,
         array: ArrayKind = "numpy",
     ) -> Any:
         """DRRs at ``poses``: float32 ``[n, rows, cols]``. A pose outside the projection space
         raises ``OutOfSpaceError`` naming the bound (``fallback="refuse"``, or ``"none"``), or
         with ``fallback="raymarch"`` (opened with ``ct=``) is ray-marched through the CT;
-        ``contains(poses)`` says which poses it covers. ``array``: as ``lfdrr.render``'s."""
+        ``contains(poses)`` says which poses it covers. ``energy_kev``, ``spectrum`` and
+        ``detector``: as ``lfdrr.render``'s, for a field baked with ``materials="water,bone"``
+        (a field of one material raises ``ValueError``). ``array``: as ``lfdrr.render``'s."""
     def contains(
         self, pose: Poses, geometry: Optional[Geometry] = None
     ) -> Union[bool, npt.NDArray[np.bool_]]:
@@ -323,7 +328,8 @@ class LightField:
         or steps, sample type), with ``device`` ("gpu" or "cpu": where it renders), ``renderer``,
         ``bytes_on_disk``, ``device_bytes``, ``host_bytes``, ``total_samples``, ``has_ct`` and
         ``error_estimate``: eps1 over random valid rays, a dict of ``eps1_mean_dev_mm``,
-        ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int)."""
+        ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int); a field of two materials also has
+        ``materials`` (its ``channels``, ["total", "bone"], and the ``bone_fraction`` digest)."""
     @property
     def path(self) -> pathlib.Path:
         """The store it was opened from."""
@@ -345,6 +351,7 @@ def bake(
     mode: Literal["create", "resume", "overwrite"] = "create",
     step_vox: Optional[float] = None,
     overwrite: Optional[bool] = None,
+    materials: Literal["water", "water,bone"] = "water",
 ) -> LightField:
     """Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
     a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
@@ -356,7 +363,10 @@ def bake(
     ``mode="overwrite"``. ``step_vox``: the baker's ray-march step in voxels; ``None`` chooses
     it as ``lfdrr bake --step auto`` does (half the lattice's finest step, 0.5 to 2 voxels). A
     progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
-    to resume. Returns the field opened with ``ct``."""
+    to resume. ``materials="water,bone"`` also stores the bone part's path lengths (by the
+    CT's ``Volume.with_bone_fraction`` curve; twice the samples and the bake time), so that
+    ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. Returns the field opened
+    with ``ct``."""
 
 def register(
     xrays: Union[npt.ArrayLike, PathLike, Sequence[Union[npt.ArrayLike, PathLike]]],

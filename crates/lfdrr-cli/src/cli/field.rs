@@ -570,6 +570,6 @@ impl FieldRender {
 
     /// What maps this field's path lengths to pixels under `beam`.
     pub fn beam_map(&self, beam: &lfdrr::physics::Beam) -> lfdrr::physics::beam::BeamMap {
-        self.session.beam_map(beam)
+        self.session.beam_map(beam).as_ref().clone()
     }
 }
