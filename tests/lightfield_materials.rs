@@ -12,7 +12,9 @@ use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
 use lfdrr::gpu::shaders::Sampling;
 use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
+use lfdrr::lightfield::cpu_render::CpuField;
 use lfdrr::lightfield::field::AnyField;
+use lfdrr::lightfield::layout::FanBeam;
 use lfdrr::lightfield::layout::{
     DirGrid, DppConfig, DppLayout, Layout, Slab2ppConfig, Slab2ppLayout,
 };
@@ -239,6 +241,23 @@ fn the_first_channel_is_the_one_material_field_and_one_material_refuses_a_beam()
         .clone()
         .expect("two materials recorded");
     assert_eq!(m.channels, ["total", "bone"]);
+    // The CPU renderer's one pass over both channels gives each channel's own render, bit for
+    // bit.
+    let fans: Vec<FanBeam> = (poses().iter())
+        .map(|p| FanBeam::from(&geometry(&vol).ray_fan_beam(p)))
+        .collect();
+    let both = CpuField::of_field(b.clone())
+        .unwrap()
+        .render_two(&fans, 40, 40)
+        .expect("two channels");
+    let bone_alone = CpuField::of_field(b.clone().take_bone_channel().unwrap())
+        .unwrap()
+        .render(&fans, 40, 40);
+    let total_alone = CpuField::of_field(a.clone()).unwrap().render(&fans, 40, 40);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let (t2, b2): (Vec<f32>, Vec<f32>) = both.chunks_exact(2).map(|p| (p[0], p[1])).unzip();
+    assert_eq!(bits(&t2), bits(&total_alone));
+    assert_eq!(bits(&b2), bits(&bone_alone));
     let bone = b.take_bone_channel().expect("a bone channel");
     let (total_max, bone_max) = (b.samples().max_mm(), bone.samples().max_mm());
     assert!(

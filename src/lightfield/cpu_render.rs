@@ -97,6 +97,39 @@ trait Fetch: Copy + Send + Sync {
     fn at(self, i: usize) -> f32;
 }
 
+/// The samples of `K` channels at one lattice index: one channel as it is stored, or two
+/// interleaved (`[total, bone]` side by side, so that one cache line serves both).
+trait Channels<const K: usize>: Copy + Send + Sync {
+    fn at(self, i: usize) -> [f32; K];
+}
+
+impl<S: Fetch> Channels<1> for S {
+    #[inline(always)]
+    fn at(self, i: usize) -> [f32; 1] {
+        [Fetch::at(self, i)]
+    }
+}
+
+/// Two channels interleaved in one array: sample `i` of channel `k` at `2 i + k`.
+#[derive(Clone, Copy)]
+struct Pairs<S>(S);
+impl<S: Fetch> Channels<2> for Pairs<S> {
+    #[inline(always)]
+    fn at(self, i: usize) -> [f32; 2] {
+        [self.0.at(2 * i), self.0.at(2 * i + 1)]
+    }
+}
+
+/// The first of two interleaved channels alone (a two-material field rendered as one).
+#[derive(Clone, Copy)]
+struct FirstOfPairs<S>(S);
+impl<S: Fetch> Fetch for FirstOfPairs<S> {
+    #[inline(always)]
+    fn at(self, i: usize) -> f32 {
+        self.0.at(2 * i)
+    }
+}
+
 #[derive(Clone, Copy)]
 struct F32s<'a>(&'a [f32]);
 impl Fetch for F32s<'_> {
@@ -160,16 +193,22 @@ fn footprints(w: &[WindowGpu; 4], k: i32, l: i32) -> Option<([u32; 4], [u32; 4])
 
 /// The four windows' footprints at `base` (widths `nu`) as the corners `[a, b, c, d]` of the
 /// twin's `window_bilinear` (a, b in one window row, c, d in the next), window `n` in lane `n`.
+/// Per channel.
 #[inline(always)]
-fn gather16<S: Fetch>(s: S, base: &[u32; 4], nu: &[u32; 4]) -> [Vec4; 4] {
+fn gather16<C: Channels<K>, const K: usize>(
+    s: C,
+    base: &[u32; 4],
+    nu: &[u32; 4],
+) -> [[Vec4; 4]; K] {
     let at = |n: usize, d: u32| s.at(base[n] as usize + d as usize);
-    let lanes = |d: [u32; 4]| Vec4::new(at(0, d[0]), at(1, d[1]), at(2, d[2]), at(3, d[3]));
-    [
-        lanes([0; 4]),
-        lanes([1; 4]),
-        lanes(*nu),
-        lanes(nu.map(|n| n + 1)),
-    ]
+    let mut out = [[Vec4::ZERO; 4]; K];
+    for (corner, d) in [[0; 4], [1; 4], *nu, nu.map(|n| n + 1)].iter().enumerate() {
+        let v = [at(0, d[0]), at(1, d[1]), at(2, d[2]), at(3, d[3])];
+        for k in 0..K {
+            out[k][corner] = Vec4::new(v[0][k], v[1][k], v[2][k], v[3][k]);
+        }
+    }
+    out
 }
 
 /// Pixels of a row handled together: first the lattice coordinates of all of them (a loop the
@@ -186,10 +225,10 @@ const OUTSIDE: u8 = u8::MAX;
 /// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel), a segment of
 /// [`SEG`] pixels at a time. The loads are reordered (all cells of a segment before any
 /// arithmetic), never the arithmetic: every pixel is the twin's f32 operations in its order.
-fn row_2pp<S: Fetch>(
+fn row_2pp<C: Channels<K>, const K: usize>(
     p: &SlabParams,
     windows: &[WindowGpu],
-    s: S,
+    s: C,
     fan: &Fan,
     y: usize,
     out: &mut [f32],
@@ -211,8 +250,10 @@ fn row_2pp<S: Fetch>(
     // each of its four windows' footprints and the windows' widths, then its 16 samples.
     let mut slot = [OUTSIDE; SEG];
     let mut cells = [([0u32; 4], [0u32; 4]); SEG];
-    let mut corners = [[Vec4::ZERO; 4]; SEG];
-    for (n, seg) in out.chunks_mut(SEG).enumerate() {
+    let mut corners = [[[Vec4::ZERO; 4]; K]; SEG];
+    // `out` holds K channels per pixel, interleaved: a segment is SEG pixels of K values.
+    for (n, seg) in out.chunks_mut(SEG * K).enumerate() {
+        let len = seg.len() / K;
         for m in 0..SEG {
             let x = (n * SEG + m) as f32;
             // `(p00 + cs * x + rs * y) - src` of glam, component by component.
@@ -235,7 +276,7 @@ fn row_2pp<S: Fetch>(
         let mut key = (u32::MAX, i32::MIN, i32::MIN);
         let mut last = OUTSIDE;
         let mut n_cells = 0usize;
-        for m in 0..seg.len() {
+        for m in 0..len {
             let (s0, t0) = (lo[0][m], lo[1][m]);
             if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
                 slot[m] = OUTSIDE;
@@ -269,18 +310,20 @@ fn row_2pp<S: Fetch>(
         for ((base, nu), corner) in cells[..n_cells].iter().zip(corners.iter_mut()) {
             *corner = gather16(s, base, nu);
         }
-        for (m, px) in seg.iter_mut().enumerate() {
-            *px = match slot[m] {
-                OUTSIDE => f32::NAN,
-                e => {
-                    let [a, b, c, d] = corners[e as usize];
-                    let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
-                    // The twin's `mix(mix(a, b, fu), mix(c, d, fu), fv)` of each window, the
-                    // four windows in the lanes (the same f32 operations lane by lane).
-                    let v = mix4(mix4(a, b, fu), mix4(c, d, fu), fv);
-                    blend4(v.x, v.y, v.z, v.w, fs, ft)
-                }
-            };
+        for (m, px) in seg.chunks_mut(K).enumerate() {
+            for (k, px) in px.iter_mut().enumerate() {
+                *px = match slot[m] {
+                    OUTSIDE => f32::NAN,
+                    e => {
+                        let [a, b, c, d] = corners[e as usize][k];
+                        let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
+                        // The twin's `mix(mix(a, b, fu), mix(c, d, fu), fv)` of each window,
+                        // the four windows in the lanes (the same f32 operations lane by lane).
+                        let v = mix4(mix4(a, b, fu), mix4(c, d, fu), fv);
+                        blend4(v.x, v.y, v.z, v.w, fs, ft)
+                    }
+                };
+            }
         }
     }
 }
@@ -294,11 +337,11 @@ fn row_2pp<S: Fetch>(
 /// per pixel the grid steps of its cell's four directions; the four taps' grid
 /// coordinates (vectorised); their footprints' first samples; all their loads (a loop of
 /// independent loads); the bilinears and the blend.
-fn row_dpp<S: Fetch>(
+fn row_dpp<C: Channels<K>, const K: usize>(
     p: &DppParams,
     windows: &[WindowGpu],
     steps: &[Vec2],
-    s: S,
+    s: C,
     fan: &Fan,
     y: usize,
     out: &mut [f32],
@@ -329,9 +372,10 @@ fn row_dpp<S: Fetch>(
     let mut tap_cell = [[Vec2::ZERO; SEG]; 4];
     let mut tap_fr = [[Vec2::ZERO; SEG]; 4];
     let mut tap_at = [[None::<(u32, u32)>; SEG]; 4];
-    let mut tap_v = [[[0.0f32; 4]; SEG]; 4];
-    for (n, seg) in out.chunks_mut(SEG).enumerate() {
-        let len = seg.len();
+    let mut tap_v = [[[[0.0f32; 4]; K]; SEG]; 4];
+    // `out` holds K channels per pixel, interleaved: a segment is SEG pixels of K values.
+    for (n, seg) in out.chunks_mut(SEG * K).enumerate() {
+        let len = seg.len() / K;
         for m in 0..SEG {
             let ray = (fan.p00 + fan.cs * (n * SEG + m) as f32 + rs_y) - src;
             dir[m] = if ray.z < 0.0 { -ray } else { ray }.normalize();
@@ -389,23 +433,29 @@ fn row_dpp<S: Fetch>(
             for m in 0..len {
                 if let (true, Some((b, nu))) = (inside[m], tap_at[t][m]) {
                     let (b, nu) = (b as usize, nu as usize);
-                    tap_v[t][m] = [s.at(b), s.at(b + 1), s.at(b + nu), s.at(b + nu + 1)];
+                    let v = [s.at(b), s.at(b + 1), s.at(b + nu), s.at(b + nu + 1)];
+                    for k in 0..K {
+                        tap_v[t][m][k] = [v[0][k], v[1][k], v[2][k], v[3][k]];
+                    }
                 }
             }
         }
-        for (m, px) in seg.iter_mut().enumerate() {
-            // The twin's `window_bilinear` of each tap, then `blend4` over the four.
-            let bilinear = |t: usize| {
-                let [a, b, c, d] = tap_v[t][m];
-                let f = tap_fr[t][m];
-                mix(mix(a, b, f.x), mix(c, d, f.x), f.y)
-            };
-            let (v0, v1, v2, v3) = (bilinear(0), bilinear(1), bilinear(2), bilinear(3));
-            *px = if inside[m] && (0..4).all(|t| tap_at[t][m].is_some()) {
-                blend4(v0, v1, v2, v3, fr[m].x, fr[m].y)
-            } else {
-                f32::NAN
-            };
+        for (m, px) in seg.chunks_mut(K).enumerate() {
+            let covered = inside[m] && (0..4).all(|t| tap_at[t][m].is_some());
+            for (k, px) in px.iter_mut().enumerate() {
+                // The twin's `window_bilinear` of each tap, then `blend4` over the four.
+                let bilinear = |t: usize| {
+                    let [a, b, c, d] = tap_v[t][m][k];
+                    let f = tap_fr[t][m];
+                    mix(mix(a, b, f.x), mix(c, d, f.x), f.y)
+                };
+                let (v0, v1, v2, v3) = (bilinear(0), bilinear(1), bilinear(2), bilinear(3));
+                *px = if covered {
+                    blend4(v0, v1, v2, v3, fr[m].x, fr[m].y)
+                } else {
+                    f32::NAN
+                };
+            }
         }
     }
 }
@@ -464,6 +514,9 @@ pub struct CpuField {
     lattice: Lattice,
     windows: Vec<WindowGpu>,
     samples: SampleData,
+    /// Whether `samples` holds two channels interleaved (a two-material field: `[total, bone]`
+    /// per lattice sample), rendered with the same taps by [`CpuField::render_two`].
+    two: bool,
 }
 
 /// `samples` as f32 when they are f16 or u16 and the copy fits [`WIDEN_MAX_BYTES`]: exactly the
@@ -520,12 +573,30 @@ impl CpuField {
             lattice: layout.cpu_lattice().0,
             windows: layout.windows().iter().map(WindowGpu::from).collect(),
             samples: if widen { widened(samples) } else { samples },
+            two: false,
         })
     }
 
-    /// A loaded field of any parameterization, its samples moved in (not copied).
+    /// A loaded field of any parameterization, its samples moved in (not copied); a
+    /// two-material field's channels interleaved.
     pub fn of_field(field: AnyField) -> Result<Self> {
-        crate::with_field!(field, f => Self::new(&f.layout, f.samples))
+        crate::with_field!(field, f => {
+            let two = f.bone.is_some();
+            let widen = f.samples.len() as u64 * 4 * (1 + two as u64) <= WIDEN_MAX_BYTES;
+            let mut cpu = Self::new_with(&f.layout, f.samples, widen)?;
+            if let Some(bone) = f.bone {
+                let bone = if widen { widened(bone) } else { bone };
+                let total = std::mem::replace(&mut cpu.samples, SampleData::F32(Vec::new()));
+                cpu.samples = total.interleave(bone)?;
+                cpu.two = true;
+            }
+            Ok(cpu)
+        })
+    }
+
+    /// Whether it holds a bone channel.
+    pub fn has_bone(&self) -> bool {
+        self.two
     }
 
     /// Host bytes held (window table and samples, widened to f32 where they were).
@@ -545,19 +616,58 @@ impl CpuField {
             return out;
         }
         let fans: Vec<Fan> = fans.iter().map(Fan::from).collect();
-        match &self.samples {
-            SampleData::F32(v) => self.render_with(F32s(v), &fans, rows, cols, &mut out),
-            SampleData::F16(v) => self.render_with(F16s(v), &fans, rows, cols, &mut out),
-            SampleData::U16(v, scale) => {
-                self.render_with(U16s(v, *scale), &fans, rows, cols, &mut out)
+        let o = &mut out;
+        match (&self.samples, self.two) {
+            (SampleData::F32(v), false) => self.render_with(F32s(v), &fans, rows, cols, o),
+            (SampleData::F16(v), false) => self.render_with(F16s(v), &fans, rows, cols, o),
+            (SampleData::U16(v, scale), false) => {
+                self.render_with(U16s(v, *scale), &fans, rows, cols, o)
+            }
+            (SampleData::F32(v), true) => {
+                self.render_with(FirstOfPairs(F32s(v)), &fans, rows, cols, o)
+            }
+            (SampleData::F16(v), true) => {
+                self.render_with(FirstOfPairs(F16s(v)), &fans, rows, cols, o)
+            }
+            (SampleData::U16(v, scale), true) => {
+                self.render_with(FirstOfPairs(U16s(v, *scale)), &fans, rows, cols, o)
             }
         }
         out
     }
 
-    fn render_with<S: Fetch>(&self, s: S, fans: &[Fan], rows: usize, cols: usize, out: &mut [f32]) {
+    /// The whole-density (mm) and bone (mm·g/cm³) images of `fans` in one pass, the same taps
+    /// for both: interleaved, `[total, bone]` per pixel, each channel bit for bit
+    /// [`CpuField::render`] of that channel. `None` for a field of one material.
+    pub fn render_two(&self, fans: &[FanBeam], cols: u32, rows: u32) -> Option<Vec<f32>> {
+        if !self.two {
+            return None;
+        }
+        let (cols, rows) = (cols as usize, rows as usize);
+        let mut out = vec![0.0f32; 2 * fans.len() * cols * rows];
+        if cols == 0 || rows == 0 {
+            return Some(out);
+        }
+        let fans: Vec<Fan> = fans.iter().map(Fan::from).collect();
+        let o = &mut out;
+        match &self.samples {
+            SampleData::F32(v) => self.render_with(Pairs(F32s(v)), &fans, rows, cols, o),
+            SampleData::F16(v) => self.render_with(Pairs(F16s(v)), &fans, rows, cols, o),
+            SampleData::U16(v, s) => self.render_with(Pairs(U16s(v, *s)), &fans, rows, cols, o),
+        }
+        Some(out)
+    }
+
+    fn render_with<C: Channels<K>, const K: usize>(
+        &self,
+        s: C,
+        fans: &[Fan],
+        rows: usize,
+        cols: usize,
+        out: &mut [f32],
+    ) {
         let w = &self.windows[..];
-        let rows_of = out.par_chunks_mut(cols).enumerate();
+        let rows_of = out.par_chunks_mut(cols * K).enumerate();
         match &self.lattice {
             Lattice::TwoPlane(p) => rows_of.for_each(|(n, line)| {
                 row_2pp(p, w, s, &fans[n / rows], n % rows, line);

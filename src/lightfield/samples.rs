@@ -78,6 +78,30 @@ impl SampleData {
         }
     }
 
+    /// Two channels of one type interleaved: `[self[0], other[0], self[1], other[1], ...]`.
+    pub fn interleave(self, other: SampleData) -> crate::Result<Self> {
+        fn zip<T: Copy>(a: Vec<T>, b: Vec<T>) -> Vec<T> {
+            a.into_iter().zip(b).flat_map(|(x, y)| [x, y]).collect()
+        }
+        Ok(match (self, other) {
+            (SampleData::F32(a), SampleData::F32(b)) if a.len() == b.len() => {
+                SampleData::F32(zip(a, b))
+            }
+            (SampleData::F16(a), SampleData::F16(b)) if a.len() == b.len() => {
+                SampleData::F16(zip(a, b))
+            }
+            (SampleData::U16(a, s), SampleData::U16(b, t)) if a.len() == b.len() && s == t => {
+                SampleData::U16(zip(a, b), s)
+            }
+            _ => {
+                return Err(crate::Error::param(
+                    "samples",
+                    "two channels of different types, scales or lengths",
+                ))
+            }
+        })
+    }
+
     /// The largest sample, mm (0 for none).
     pub fn max_mm(&self) -> f32 {
         use rayon::prelude::*;

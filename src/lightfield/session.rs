@@ -20,6 +20,7 @@ use super::cpu_render::CpuField;
 use super::field::{check_request_in, ct_mismatch, AnyField, CommonMeta};
 use super::layout::FanBeam;
 use super::render::{FieldRenderer, GpuField, Renderers};
+use super::samples::SampleData;
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
 use crate::physics::beam::BeamMap;
@@ -157,9 +158,11 @@ pub struct FieldSession {
     /// The longest whole-density and bone path lengths the field stores (mm; mm·g/cm³): the
     /// range of a spectrum's line-integral table. Zero for a one-material field.
     path_range: [f32; 2],
-    /// The last beam's map (a spectrum's table takes ~0.1 s to build): reused while the beam is
-    /// the same.
-    last_map: std::sync::Mutex<Option<(Beam, Arc<BeamMap>)>>,
+    /// The CT's bone part on the device, for the fallback of a two-material field the CPU
+    /// renders (the GPU's bone channel session has its own).
+    bone_fallback: Option<GpuVolume>,
+    /// The tables of the last spectra rendered (one takes ~0.1 s to build), most recent last.
+    tables: std::sync::Mutex<Vec<(Beam, Arc<BeamMap>)>>,
 }
 
 impl FieldSession {
@@ -208,37 +211,38 @@ impl FieldSession {
         renderers: &Renderers,
         choice: DeviceChoice,
     ) -> Result<Self> {
-        let Some(bone_field) = field.take_bone_channel() else {
-            return Self::of_channel(
-                device,
-                queue,
-                field,
-                ct,
-                renderers,
-                choice,
-                DensityPart::Whole,
-            );
+        let bone_max = match &field {
+            AnyField::TwoPlane(f) => f.bone.as_ref().map(SampleData::max_mm),
+            AnyField::Dpp(f) => f.bone.as_ref().map(SampleData::max_mm),
         };
-        let path_range = [field.samples().max_mm(), bone_field.samples().max_mm()];
-        let bone = Self::of_channel(
-            device,
-            queue,
-            bone_field,
-            ct,
-            renderers,
-            choice,
-            DensityPart::Of(Material::Bone),
-        )?;
-        let mut session = Self::of_channel(
-            device,
-            queue,
-            field,
-            ct,
-            renderers,
-            choice,
-            DensityPart::Whole,
-        )?;
-        session.bone = Some(Box::new(bone));
+        let whole = DensityPart::Whole;
+        let Some(bone_max) = bone_max else {
+            return Self::of_channel(device, queue, field, ct, renderers, choice, whole);
+        };
+        let path_range = [field.samples().max_mm(), bone_max];
+        let bone_part = DensityPart::Of(Material::Bone);
+        let mut session = match choice.resolve_for(device) {
+            // The GPU renders each channel as a field of its own.
+            RenderDevice::Gpu => {
+                let bone_field = field.take_bone_channel().expect("a bone channel");
+                let bone =
+                    Self::of_channel(device, queue, bone_field, ct, renderers, choice, bone_part)?;
+                let mut s = Self::of_channel(device, queue, field, ct, renderers, choice, whole)?;
+                s.bone = Some(Box::new(bone));
+                s
+            }
+            // The CPU renderer keeps both channels and renders them with the same taps; the
+            // fallback ray-marches the CT's bone part too.
+            RenderDevice::Cpu => {
+                let mut s = Self::of_channel(device, queue, field, ct, renderers, choice, whole)?;
+                s.bone_fallback = ct
+                    .map(|vol| {
+                        GpuVolume::upload_part(device, queue, vol, bone_part, RAYMARCH_TEXELS, true)
+                    })
+                    .transpose()?;
+                s
+            }
+        };
         session.path_range = path_range;
         Ok(session)
     }
@@ -289,26 +293,35 @@ impl FieldSession {
             fallback,
             bone: None,
             path_range: [0.0; 2],
-            last_map: Default::default(),
+            bone_fallback: None,
+            tables: Default::default(),
         })
     }
 
     /// Whether it holds a bone channel: a beam through two materials can be rendered from it.
     pub fn has_materials(&self) -> bool {
-        self.bone.is_some()
+        self.bone.is_some() || matches!(&self.backend, Backend::Cpu(f) if f.has_bone())
     }
 
     /// What maps its path lengths to pixels under `beam` (a spectrum's table over the longest
     /// paths it stores).
     pub fn beam_map(&self, beam: &Beam) -> Arc<BeamMap> {
-        let mut last = self.last_map.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((b, map)) = last.as_ref() {
-            if b == beam {
-                return map.clone();
-            }
+        let range = self.path_range.map(|r| r.max(1.0));
+        if !matches!(beam, Beam::Poly(_)) {
+            return Arc::new(beam.map_over(range));
         }
-        let map = Arc::new(beam.map_over(self.path_range.map(|r| r.max(1.0))));
-        *last = Some((beam.clone(), map.clone()));
+        let mut tables = self.tables.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = tables.iter().position(|(b, _)| b == beam) {
+            let hit = tables.remove(i);
+            let map = hit.1.clone();
+            tables.push(hit);
+            return map;
+        }
+        let map = Arc::new(beam.map_over(range));
+        if tables.len() == SPECTRA_KEPT {
+            tables.remove(0);
+        }
+        tables.push((beam.clone(), map.clone()));
         map
     }
 
@@ -325,6 +338,18 @@ impl FieldSession {
         map: &BeamMap,
         quantity: Quantity,
     ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
+        if let (true, Backend::Cpu(f)) = (map.two_materials(), &self.backend) {
+            let how = self.plan(geo, poses, fallback)?;
+            if f.has_bone() && how.iter().all(|h| *h == RenderedBy::LightField) {
+                // Both channels in one pass, mapped straight from the interleaved pairs.
+                let fans: Vec<FanBeam> = (poses.iter())
+                    .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
+                    .collect();
+                let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+                let pairs = f.render_two(&fans, cols, rows).expect("a bone channel");
+                return Ok((map.images_of_pairs(quantity, &pairs)?, how));
+            }
+        }
         let (lengths, how) =
             self.path_lengths(device, queue, geo, poses, fallback, map.two_materials())?;
         let images = crate::render::materials::to_quantity(map, quantity, lengths)?;
@@ -348,17 +373,81 @@ impl FieldSession {
             let (total, how) = self.render(device, queue, geo, poses, fallback)?;
             return Ok((vec![total], how));
         }
+        if let Backend::Cpu(f) = &self.backend {
+            if f.has_bone() {
+                return self.path_lengths_cpu(f, device, queue, geo, poses, fallback);
+            }
+        }
         let Some(bone) = &self.bone else {
             return Err(crate::request::field_without_materials());
         };
         let (mut water, how) = self.render(device, queue, geo, poses, fallback)?;
-        let bone_paths =
-            bone.render_at(device, queue, geo, poses, fallback, self.fallback_step_vox)?;
-        water
-            .iter_mut()
-            .zip(&bone_paths)
-            .for_each(|(w, b)| *w = (*w - b).max(0.0));
+        let step = self.fallback_step_vox;
+        let bone_paths = bone.render_at(device, queue, geo, poses, fallback, step)?;
+        (water.iter_mut().zip(&bone_paths)).for_each(|(w, b)| *w = water_part(*w, *b));
         Ok((vec![water, bone_paths], how))
+    }
+
+    /// [`FieldSession::path_lengths`] of two materials on the CPU renderer: both channels in
+    /// one pass for the poses the field covers, the fallback's ray-march of both parts for
+    /// the others.
+    fn path_lengths_cpu(
+        &self,
+        f: &CpuField,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+        fallback: Fallback,
+    ) -> Result<(Vec<Vec<f32>>, Vec<RenderedBy>)> {
+        let how = self.plan(geo, poses, fallback)?;
+        let n_px = geo.detector.len();
+        let mut water = vec![0.0f32; n_px * poses.len()];
+        let mut bone = vec![0.0f32; n_px * poses.len()];
+        let (by_field, by_march): (Vec<usize>, Vec<usize>) =
+            (0..poses.len()).partition(|&i| how[i] == RenderedBy::LightField);
+        if !by_field.is_empty() {
+            let fans: Vec<FanBeam> = (by_field.iter())
+                .map(|&i| FanBeam::from(&geo.ray_fan_beam(&poses[i])))
+                .collect();
+            let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+            let both = f.render_two(&fans, cols, rows).expect("a bone channel");
+            for (n, &i) in by_field.iter().enumerate() {
+                let pairs = both[2 * n * n_px..2 * (n + 1) * n_px].chunks_exact(2);
+                let dst = (water[i * n_px..].iter_mut()).zip(bone[i * n_px..].iter_mut());
+                for ((w, b), pair) in dst.zip(pairs) {
+                    (*w, *b) = (water_part(pair[0], pair[1]), pair[1]);
+                }
+            }
+        }
+        if !by_march.is_empty() {
+            let (Some((march, whole)), Some(bone_volume)) = (&self.fallback, &self.bone_fallback)
+            else {
+                return Err(Error::param(
+                    "fallback",
+                    "the ray-march fallback needs the CT the field was baked from; none is loaded",
+                ));
+            };
+            let group: Vec<Pose> = by_march.iter().map(|&i| poses[i]).collect();
+            let project = |volume| {
+                let rm = Raymarch {
+                    device,
+                    queue,
+                    march,
+                    volume,
+                    step_vox: self.fallback_step_vox,
+                };
+                rm.project(geo, &group)
+            };
+            let (total, bone_paths) = (project(whole)?, project(bone_volume)?);
+            for (n, &i) in by_march.iter().enumerate() {
+                for p in 0..n_px {
+                    let (t, b) = (total[n * n_px + p], bone_paths[n * n_px + p]);
+                    (water[i * n_px + p], bone[i * n_px + p]) = (water_part(t, b), b);
+                }
+            }
+        }
+        Ok((vec![water, bone], how))
     }
 
     /// [`FieldSession::render`]'s images with the fallback ray-marching at `step_vox`.
@@ -524,6 +613,21 @@ impl FieldSession {
             self.projector(device, queue).project(geo, poses)?
         };
         Ok((images, how))
+    }
+}
+
+/// Spectra whose line-integral tables a session keeps (1 MiB each).
+const SPECTRA_KEPT: usize = 4;
+
+/// The water part of a line's path from its whole and bone parts: their difference, at least 0
+/// (f16 rounding may make it slightly negative); NaN stays NaN.
+#[inline]
+fn water_part(total: f32, bone: f32) -> f32 {
+    let w = total - bone;
+    if w < 0.0 {
+        0.0
+    } else {
+        w
     }
 }
 

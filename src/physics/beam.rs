@@ -386,6 +386,41 @@ fn wepl_refused() -> Error {
     )
 }
 
+impl BeamMap {
+    /// The images of `quantity` from interleaved `[total, bone]` path lengths per pixel (a
+    /// two-material field's channels as the CPU renderer gives them: the water part is their
+    /// difference, at least 0).
+    pub fn images_of_pairs(&self, quantity: Quantity, pairs: &[f32]) -> Result<Vec<f32>> {
+        let mut out = vec![0.0f32; pairs.len() / 2];
+        match self {
+            BeamMap::WaterEquivalent(_) => {
+                let total: Vec<f32> = pairs.iter().step_by(2).copied().collect();
+                return self.images(quantity, total, &[]);
+            }
+            _ if quantity == Quantity::Wepl => return Err(wepl_refused()),
+            BeamMap::Linear([mw, mb]) => map_interleaved(&mut out, pairs, |w, b| mw * w + mb * b),
+            BeamMap::Table(lut) => map_interleaved(&mut out, pairs, |w, b| lut.eval(w, b)),
+        }
+        if quantity == Quantity::Intensity {
+            out.par_iter_mut().for_each(|v| *v = (-*v).exp());
+        }
+        Ok(out)
+    }
+}
+
+/// `out[i] = f(water, bone)` of the interleaved `[total, bone]` pair `i`, water = total - bone
+/// (at least 0; NaN stays NaN), in parallel.
+fn map_interleaved(out: &mut [f32], pairs: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) {
+    out.par_chunks_mut(1 << 14)
+        .zip(pairs.par_chunks(2 << 14))
+        .for_each(|(o, p)| {
+            for (o, p) in o.iter_mut().zip(p.chunks_exact(2)) {
+                let w = p[0] - p[1];
+                *o = f(if w < 0.0 { 0.0 } else { w }, p[1]);
+            }
+        });
+}
+
 /// `water[i] = f(water[i], bone[i])`, in parallel.
 fn map_pairs(water: &mut [f32], bone: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) {
     assert_eq!(water.len(), bone.len(), "one bone path length per pixel");
@@ -395,25 +430,27 @@ fn map_pairs(water: &mut [f32], bone: &[f32], f: impl Fn(f32, f32) -> f32 + Sync
         .for_each(|(w, b)| w.iter_mut().zip(b).for_each(|(w, &b)| *w = f(*w, b)));
 }
 
-/// A polychromatic beam's line integral `-ln(I/I0)` tabulated on a grid of `(L_w, L_b)` and
-/// interpolated bilinearly: the same table the GPU reads. Along each axis the grid is regular in
-/// `u = ln(1 + STRETCH L / range) / ln(1 + STRETCH)`, denser at short paths where the spectrum
-/// hardens fastest (the line integral's curvature is largest there); beyond `range` it
-/// extrapolates linearly in `L` from its last cell. Its error against direct evaluation is
-/// tested (below 1e-4 of the value, 512² points).
+/// A polychromatic beam's line integral `-ln(I/I0)` as its first-order part (the
+/// spectrum-weighted mean attenuations times the path lengths) plus the rest (beam hardening:
+/// zero at zero path, smooth), the rest tabulated on a grid of `(L_w, L_b)` and interpolated
+/// bilinearly: the same table the GPU reads. Along each axis the grid is regular in
+/// `u = sqrt(L / range)`, denser at short paths where the spectrum hardens fastest; beyond
+/// `range` it extrapolates linearly in `L` from its last cell. Its error against direct
+/// evaluation is tested (below 1e-4 of the value and 1e-4 absolute, 512² points). Evaluating
+/// it costs two square roots and four loads per pixel.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LineIntegralLut {
     /// The largest `L_w` and `L_b` tabulated, mm·g/cm³.
     pub range: [f32; 2],
-    /// `values[iw + SIDE * ib]`.
+    /// The first-order attenuation per mm·g/cm³ of water and bone: `sum_E w mu_m(E)`.
+    pub mean_mu: [f32; 2],
+    /// `values[iw + SIDE * ib]`: the line integral less its first-order part.
     pub values: Vec<f32>,
 }
 
 impl LineIntegralLut {
     /// Points along each axis.
     pub const SIDE: usize = 512;
-    /// How much denser the grid is at 0 than at `range`, less one.
-    pub const STRETCH: f32 = 10.0;
 
     /// The table of `beam` over `[0, max]` of the path lengths in `water` and `bone` (at least
     /// 1 mm·g/cm³ along each axis).
@@ -425,34 +462,42 @@ impl LineIntegralLut {
     /// The path length of grid point `i` on an axis of `range`.
     fn node(i: usize, range: f32) -> f32 {
         let u = i as f32 / (Self::SIDE - 1) as f32;
-        range * (u * Self::STRETCH.ln_1p()).exp_m1() / Self::STRETCH
+        range * u * u
     }
 
     /// The table of `beam` over `[0, range[0]] x [0, range[1]]` (mm·g/cm³).
     pub fn over(beam: &Polychromatic, range: [f32; 2]) -> Self {
         let n = Self::SIDE;
+        let mean_mu = [
+            beam.bins.iter().map(|b| b.0 * b.1).sum::<f64>() as f32,
+            beam.bins.iter().map(|b| b.0 * b.2).sum::<f64>() as f32,
+        ];
         let values = (0..n * n)
             .into_par_iter()
             .map(|k| {
                 let (lw, lb) = (Self::node(k % n, range[0]), Self::node(k / n, range[1]));
-                beam.line_integral(lw as f64, lb as f64) as f32
+                let first = mean_mu[0] as f64 * lw as f64 + mean_mu[1] as f64 * lb as f64;
+                (beam.line_integral(lw as f64, lb as f64) - first) as f32
             })
             .collect();
-        LineIntegralLut { range, values }
+        LineIntegralLut {
+            range,
+            mean_mu,
+            values,
+        }
     }
 
     /// The cell of `l` on an axis of `range` and the fraction across it (> 1 beyond `range`).
-    #[inline]
+    #[inline(always)]
     fn axis(l: f32, range: f32) -> (usize, f32) {
-        let n = Self::SIDE;
-        let u =
-            (Self::STRETCH * l.max(0.0) / range).ln_1p() / Self::STRETCH.ln_1p() * (n - 1) as f32;
-        if u < (n - 1) as f32 {
+        let last = (Self::SIDE - 1) as f32;
+        let u = (l.max(0.0) / range).sqrt() * last;
+        if u < last {
             let i = u as usize;
             (i, u - i as f32)
         } else {
-            let l0 = Self::node(n - 2, range);
-            (n - 2, (l - l0) / (range - l0))
+            let l0 = Self::node(Self::SIDE - 2, range);
+            (Self::SIDE - 2, (l - l0) / (range - l0))
         }
     }
 
@@ -462,10 +507,11 @@ impl LineIntegralLut {
         let n = Self::SIDE;
         let (iw, fw) = Self::axis(l_w, self.range[0]);
         let (ib, fb) = Self::axis(l_b, self.range[1]);
-        let v = |i: usize, j: usize| self.values[i + n * j];
-        let lo = v(iw, ib) + fw * (v(iw + 1, ib) - v(iw, ib));
-        let hi = v(iw, ib + 1) + fw * (v(iw + 1, ib + 1) - v(iw, ib + 1));
-        lo + fb * (hi - lo)
+        // The cell's four values: one bounds check for the two rows.
+        let v = &self.values[iw + n * ib..iw + n * ib + n + 2];
+        let lo = v[0] + fw * (v[1] - v[0]);
+        let hi = v[n] + fw * (v[n + 1] - v[n]);
+        self.mean_mu[0] * l_w + self.mean_mu[1] * l_b + (lo + fb * (hi - lo))
     }
 }
 
@@ -549,6 +595,7 @@ mod tests {
                 worst_abs = worst_abs.max(d);
             }
         }
+        eprintln!("LUT error against the direct sum: rel {worst_rel:.2e}, abs {worst_abs:.2e}");
         assert!(
             worst_rel < 1e-4 && worst_abs < 1e-4,
             "LUT error: rel {worst_rel:e}, abs {worst_abs:e}"
