@@ -85,7 +85,7 @@ def generate() -> str:
     by_name = {
         n.name: n for n in stubs.body if isinstance(n, (ast.ClassDef, ast.FunctionDef))
     }
-    missing = [n for n in names if n not in by_name and n != "__version__"]
+    missing = [n for n in names if n not in by_name and n not in ("__version__", "__build_profile__")]
     if missing:
         raise SystemExit(f"exported but not in the stubs: {', '.join(missing)}")
     lines = [
@@ -102,7 +102,7 @@ def generate() -> str:
         "## Contents",
         "",
     ]
-    items = [n for n in names if n != "__version__"]
+    items = [n for n in names if n not in ("__version__", "__build_profile__")]
     for n in items:
         kind = "class" if isinstance(by_name[n], ast.ClassDef) else "function"
         lines.append(f"- `{n}` ({kind})")

@@ -1,7 +1,10 @@
 """DRRs of one CT through the beam models side by side: the water-equivalent model, 60 keV,
 and the 70 and 120 kVp tube spectra (energy-integrating detector), with the bone contrast of
-each measured on the same two regions and the time per DRR of each renderer.
+each measured on the same two regions and the time per DRR of each renderer: the exact
+renderer, the ray-march, and two-material light fields (2PP and DPP) on the CPU renderer
+against the ray-march that baked them and a one-material field of the same lattice.
 
+    (cd python && maturin develop --release)   # timings need a release build
     python python/bench/physics.py --ct ../shared/data/chest_ct.nii.gz \
         --out docs/results/physics.md
 
@@ -63,6 +66,46 @@ def per_drr(f, n):
     return (time.perf_counter() - t) / n, out
 
 
+def field_rows(vol, a):
+    """Per parameterization, per beam: ms/DRR of the two-material field on the CPU renderer
+    (medians of interleaved rounds), of a one-material field of the same lattice (the water
+    model), and the field's agreement with the two-material ray-march at the same poses."""
+    d = pathlib.Path(a.lf_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    g = lfdrr.Geometry(pixels=a.pixels)
+    rng = np.random.default_rng(1)
+    poses = np.zeros((a.lf_drrs, 6))
+    poses[:, :3] = rng.uniform(-3, 3, (a.lf_drrs, 3))
+    poses[:, 3:] = rng.uniform(-8, 8, (a.lf_drrs, 3))
+    rows = []
+    for param in ("2pp", "dpp"):
+        kw = dict(budget=a.lf_budget, param=param, progress=False, mode="resume")
+        two = lfdrr.bake(vol, d / f"physics-{param}-two.zarr", materials="water,bone", **kw)
+        one = lfdrr.bake(vol, d / f"physics-{param}-one.zarr", **kw)
+        two = lfdrr.LightField.open(two.path, device="cpu")
+        one = lfdrr.LightField.open(one.path, device="cpu")
+        calls = [("one-material field, water model", one, {})] + [
+            (name, two, beam) for name, beam in BEAMS]
+        for _, lf, beam in calls:
+            lf.render(poses[:2], g, **beam)
+        times = {name: [] for name, _, _ in calls}
+        for _ in range(a.rounds):
+            for name, lf, beam in calls:
+                t = time.perf_counter()
+                lf.render(poses, g, **beam)
+                times[name].append((time.perf_counter() - t) / len(poses))
+        check = poses[: a.check_drrs]
+        for name, lf, beam in calls:
+            got = lf.render(check, g, **beam)
+            ref = lfdrr.render(vol, check, g, method="raymarch", **beam)
+            d_ = got - ref
+            rows.append((param, name, float(np.median(times[name])), got.sum() / ref.sum(),
+                         np.sqrt((d_ ** 2).sum() / (ref ** 2).sum()), np.abs(d_).max()))
+            print(f"{param} {name}: {rows[-1][2] * 1e3:.2f} ms/DRR, rel L2 {rows[-1][4]:.2e}",
+                  flush=True)
+    return rows
+
+
 def regions(vol, g):
     """Boolean masks (bone, tissue) on the detector, and the bone path image (mm g/cm3)."""
     pose = [0.0] * 6
@@ -84,7 +127,15 @@ def main():
     ap.add_argument("--out", default="docs/results/physics.md")
     ap.add_argument("--pixels", type=int, default=512)
     ap.add_argument("--raymarch-drrs", type=int, default=8, help="DRRs timed per ray-march row")
+    ap.add_argument("--lf-budget", default="32MiB", help="light-field budget per channel")
+    ap.add_argument("--lf-drrs", type=int, default=32, help="DRRs per timed light-field call")
+    ap.add_argument("--rounds", type=int, default=6, help="interleaved rounds of those calls")
+    ap.add_argument("--check-drrs", type=int, default=8, help="DRRs compared with the ray-march")
+    ap.add_argument("--lf-dir", default="target/bench-fields", help="where fields are kept")
     a = ap.parse_args()
+    if lfdrr.__build_profile__ != "release":
+        print("warning: a debug build of the extension: build it with "
+              "`maturin develop --release` for timings", file=sys.stderr)
     vol = lfdrr.read_ct(a.ct)
     g = lfdrr.Geometry(pixels=a.pixels)
     bone, tissue, bone_path = regions(vol, g)
@@ -101,9 +152,10 @@ def main():
         images.append((name, img, contrast))
         print(f"{name}: contrast {contrast:.3f}, exact {t_exact * 1e3:.0f} ms/DRR, ray-march "
               f"{t_march * 1e3:.0f} ms/DRR (rel L2 {rel:.2e})", flush=True)
+    lf_rows = field_rows(vol, a)
     out = pathlib.Path(a.out)
     figure(images, bone, tissue, out.with_suffix(".png"))
-    write(out, a, rows, bone, tissue, bone_path)
+    write(out, a, rows, bone, tissue, bone_path, lf_rows)
     print(out)
 
 
@@ -123,7 +175,7 @@ def figure(images, bone, tissue, path):
     fig.savefig(path, dpi=110)
 
 
-def write(out, a, rows, bone, tissue, bone_path):
+def write(out, a, rows, bone, tissue, bone_path, lf_rows):
     cmd = "python " + " ".join([pathlib.Path(sys.argv[0]).as_posix()] + sys.argv[1:])
     lines = [
         "# DRRs through two materials: water model, 60 keV, 70 and 120 kVp",
@@ -131,7 +183,8 @@ def write(out, a, rows, bone, tissue, bone_path):
         f"Written by `{cmd}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} "
         f"(lfdrr {lfdrr.__version__} ({commit()})).",
         "",
-        f"Machine: {cpu_name()}, {os.cpu_count()} cores; adapter: {lfdrr.adapter()}.",
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores; adapter: {lfdrr.adapter()}; the "
+        f"extension a {lfdrr.__build_profile__} build.",
         "",
         f"CT `{a.ct}` (water HU calibration, default bone fraction: none up to 100 HU, all bone "
         f"from 1000 HU); reference geometry (SAD 1000 mm, SID 1600 mm, gantry 0), "
@@ -156,6 +209,26 @@ def write(out, a, rows, bone, tissue, bone_path):
     for name, c, b, t, te, tm, rel in rows:
         lines.append(f"| {name} | {c:.3f} | {b:.3f} | {t:.3f} | {te * 1e3:.0f} | {tm * 1e3:.0f} "
                      f"| {rel:.2e} |")
+    lines += [
+        "",
+        "## Light fields through two materials",
+        "",
+        f"Fields baked with `materials=\"water,bone\"` ({a.lf_budget} per channel, f16, the "
+        "planner's layout) and, of the same lattice, with one material; both rendered by the "
+        f"CPU renderer, {a.lf_drrs} random poses of the space per call, medians of {a.rounds} "
+        "rounds that interleave every row (one run, so the ratios compare like with like). "
+        f"Agreement: {a.check_drrs} of those poses against the ray-march of the same beam "
+        "(r16float, h = 0.5 voxel; the bake's own sampling differs slightly).",
+        "",
+        "| field | beam | ms/DRR | vs the one-material field | sum ratio | rel L2 | max abs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for param in ("2pp", "dpp"):
+        mine = [r for r in lf_rows if r[0] == param]
+        base = mine[0][2]
+        for _, name, ms, ratio, rel, mx in mine:
+            lines.append(f"| {param} | {name} | {ms * 1e3:.2f} | {ms / base:.2f}x | {ratio:.5f} | "
+                         f"{rel:.2e} | {mx:.3f} |")
     order = ", ".join(f"{name} {c:.3f}" for name, c, *_ in sorted(rows, key=lambda r: r[1]))
     lines += [
         "",

@@ -28,9 +28,12 @@ __all__ = [
     "simulate_xray",
     "checkerboard",
     "__version__",
+    "__build_profile__",
 ]
 
 __version__: str
+# "release" or "debug": how the extension was compiled (benchmarks need "release").
+__build_profile__: str
 
 PathLike = Union[str, "os.PathLike[str]"]
 # Type aliases (stubtest's allowlist names them: they exist for type checkers only).
