@@ -40,6 +40,8 @@ def request(case_id, vol, lf, d):
         return lambda: lfdrr.render(vol, pose, energy_kev=200.0)
     if case_id == "wepl-of-a-spectrum":
         return lambda: lfdrr.render(vol, pose, spectrum="70kvp", quantity="wepl")
+    if case_id == "energy-from-a-one-material-field":
+        return lambda: lf.render(pose, lfdrr.Geometry(pixels=32), energy_kev=60.0)
     if case_id == "pixels-over-limit":
         return lambda: lfdrr.Geometry(pixels=20000)
     if case_id == "plan-of-another-frame":

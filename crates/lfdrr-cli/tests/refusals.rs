@@ -43,7 +43,10 @@ fn the_library_refuses_with_the_table_words() {
             }
             .validate(&limits),
             // These need a light field: the front-end tests make one.
-            "plan-of-another-frame" | "pose-outside-refuse" | "detector-inside-ct" => continue,
+            "plan-of-another-frame"
+            | "pose-outside-refuse"
+            | "detector-inside-ct"
+            | "energy-from-a-one-material-field" => continue,
             id => panic!("refusals.json case `{id}` has no library request: add one"),
         };
         case.assert_refused("library", &error.unwrap_err().to_string());
@@ -128,6 +131,9 @@ fn the_cli_refuses_with_the_table_words_and_writes_nothing() {
             ],
             "detector-inside-ct" => {
                 vec!["render", "--lf", &field, "--sid", "1050", "--pixels", "32"]
+            }
+            "energy-from-a-one-material-field" => {
+                vec!["render", "--lf", &field, "--energy", "60", "--pixels", "32"]
             }
             id => panic!("refusals.json case `{id}` has no CLI request: add one"),
         }
