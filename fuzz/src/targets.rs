@@ -212,12 +212,12 @@ impl Target {
         match endpoint {
             "drr" => {
                 let req: DrrRequest = parse_body(body)?;
-                let c = req.as_batch().check(meta, false, &limits.request(1))?;
+                let c = req.as_batch().check(meta, false, &limits.request(1), &[])?;
                 checked_ok(&c, limits, 1)
             }
             "batch" => {
                 let req: BatchRequest = parse_body(body)?;
-                let c = req.check(meta, false, &limits.request(limits.max_batch))?;
+                let c = req.check(meta, false, &limits.request(limits.max_batch), &[])?;
                 checked_ok(&c, limits, limits.max_batch)
             }
             _ => self.check_register(body),

@@ -125,6 +125,43 @@ pub struct FieldMeta<S> {
 }
 
 impl CommonMeta {
+    /// What `lfdrr info --lf` prints of a field: one line per aspect.
+    pub fn summary_lines(&self) -> Vec<String> {
+        let sp = &self.space;
+        let materials = match &self.materials {
+            None => "water-equivalent path length (one material: the water model only)".into(),
+            Some(m) => format!(
+                "{} (two materials: water and bone; bone fraction {}): the water model,                  --energy and --spectrum",
+                m.channels.join(", "),
+                m.bone_fraction
+            ),
+        };
+        vec![
+            format!("parameterization: {}", self.parameterization),
+            format!(
+                "space: field {:?} mm, d_si {} mm, pd_max {:?} mm, tau {} deg",
+                sp.field_mm, sp.d_si_mm, sp.pd_max_mm, sp.tau_deg
+            ),
+            format!(
+                "frame: gantry {} deg, isocenter {:?} mm (LPS)",
+                self.frame.gantry_deg, self.frame.isocenter_mm
+            ),
+            format!(
+                "samples: {} per channel, {} (scale {})",
+                self.total_samples, self.sample_type, self.scale
+            ),
+            format!("channels: {materials}"),
+            format!(
+                "CT: content hash {}, {:?} voxels of {:?} mm, HU calibration {}",
+                self.ct.content_hash, self.ct.dims, self.ct.spacing_mm, self.ct.hu_calibration
+            ),
+            format!(
+                "bake: step {} voxels, {} sampling, {} texels; layout math version {}",
+                self.bake.step_vox, self.bake.sampling, self.bake.texels, self.layout_math_version
+            ),
+        ]
+    }
+
     /// The beam geometry of a render of this field: the field's frame (gantry, isocenter) and
     /// source distance, `detector` at `sid_mm` from the source. The CLI's `render --lf` and the
     /// service both build their geometry here, so that both render the same rays.

@@ -99,6 +99,23 @@ impl Spectrum {
         Spectrum::from_csv_text(spec, &text, path)
     }
 
+    /// The built-in spectrum `name`; refused naming the built-ins and `loaded` (a service's own
+    /// spectra), not as a file path.
+    pub fn parse_built_in(name: &str, loaded: &[Spectrum]) -> Result<Self> {
+        if let Some((n, text)) = BUILT_IN_SPECTRA.iter().find(|b| b.0 == name) {
+            return Spectrum::from_csv_text(n, text, Path::new(n));
+        }
+        let mut names: Vec<&str> = loaded.iter().map(|s| s.name.as_str()).collect();
+        names.extend(Spectrum::built_in_names());
+        Err(Error::param(
+            "spectrum",
+            format!(
+                "`{name}` is not a spectrum of this service ({})",
+                names.join(", ")
+            ),
+        ))
+    }
+
     /// The names of the built-in spectra.
     pub fn built_in_names() -> Vec<&'static str> {
         BUILT_IN_SPECTRA.iter().map(|b| b.0).collect()

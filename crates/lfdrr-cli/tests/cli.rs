@@ -506,3 +506,72 @@ fn hu_tables_change_the_drr_and_a_field_refuses_a_ct_under_another() {
     let (ok, err) = fallback("bilinear");
     assert!(ok, "{err}");
 }
+
+#[test]
+fn a_two_material_field_renders_beams_and_says_what_it_holds() {
+    let d = tmp("materials");
+    let ct = small_ct(&d);
+    let s = |p: &std::path::Path| p.display().to_string();
+    let (two, one) = (d.join("two.zarr"), d.join("one.zarr"));
+    let bake = |out: &std::path::Path, materials: &str| {
+        let (ok, err) = run(lfdrr()
+            .args([
+                "bake",
+                "--ct",
+                &s(&ct),
+                "--budget",
+                "1MiB",
+                "--materials",
+                materials,
+            ])
+            .args(["--out", &s(out)]));
+        assert!(ok, "{err}");
+    };
+    bake(&two, "water,bone");
+    bake(&one, "water");
+    let info = |field: &std::path::Path| {
+        let out = lfdrr().args(["info", "--lf", &s(field)]).output().unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let (i2, i1) = (info(&two), info(&one));
+    assert!(i2.contains("channels: total, bone (two materials"), "{i2}");
+    assert!(
+        i1.contains("channels: water-equivalent path length (one material"),
+        "{i1}"
+    );
+    assert!(
+        i2.contains("parameterization: 2pp") && i2.contains("HU calibration water"),
+        "{i2}"
+    );
+    // The first channel is the one-material field: the water model renders the same image.
+    let render = |field: &std::path::Path, extra: &[&str], name: &str| {
+        let out = d.join(name);
+        let (ok, err) = run(lfdrr()
+            .args([
+                "render",
+                "--lf",
+                &s(field),
+                "--pixels",
+                "24",
+                "--pose",
+                "1,0,-1,2,0,1",
+            ])
+            .args(extra)
+            .args(["--out", &s(&out)]));
+        (ok, err, std::fs::read(&out).ok())
+    };
+    let (ok, err, a) = render(&two, &[], "two.npy");
+    assert!(ok, "{err}");
+    let (ok, err, b) = render(&one, &[], "one.npy");
+    assert!(ok, "{err}");
+    assert_eq!(
+        a, b,
+        "the total channel renders the one-material field's image"
+    );
+    let (ok, err, c) = render(&two, &["--spectrum", "70kvp"], "poly.npy");
+    assert!(ok && c.is_some(), "{err}");
+    let (ok, err, none) = render(&one, &["--energy", "60"], "refused.npy");
+    assert!(!ok && none.is_none(), "refused, nothing written");
+    assert!(err.contains("water-equivalent path lengths only"), "{err}");
+}

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use lfdrr::cancel::Cancel;
 use lfdrr::geometry::{self, BeamGeometry, Pose};
 use lfdrr::lightfield::field::CommonMeta;
+use lfdrr::physics::{DetectorResponse, Spectrum};
 use lfdrr::physics::{Quantity, MU_WATER_DEFAULT};
 use lfdrr::register::request::{
     CheckedRegistration, FieldRef, Method, NamedImage, RegisterRequest as LibRegisterRequest,
@@ -81,6 +82,40 @@ pub struct DrrRequest {
     pub detector: Option<DetectorSpec>,
     pub format: ImageFormatName,
     pub fallback: Option<Fallback>,
+    /// A monoenergetic DRR at this energy, keV (a field of two materials).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub energy_kev: Option<f64>,
+    /// A polychromatic DRR of this spectrum (a field of two materials).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectrum: Option<SpectrumArg>,
+    /// How the detector weighs the spectrum's energies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector_response: Option<DetectorResponse>,
+}
+
+/// A spectrum in a request: the name of a built-in (`70kvp`, `120kvp`) or of one loaded at
+/// start (`lfdrr serve --spectrum FILE.csv`: its file stem), or `[[energy_kev, fluence], ...]`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum SpectrumArg {
+    Name(String),
+    Bins(Vec<[f64; 2]>),
+}
+
+impl SpectrumArg {
+    /// The spectrum it names (the service's own first, then the built-ins) or gives.
+    pub fn resolve(&self, loaded: &[Spectrum]) -> lfdrr::Result<Spectrum> {
+        match self {
+            SpectrumArg::Name(n) => match loaded.iter().find(|s| s.name == *n) {
+                Some(s) => Ok(s.clone()),
+                None => Spectrum::parse_built_in(n, loaded),
+            },
+            SpectrumArg::Bins(rows) => {
+                let (e, f) = rows.iter().map(|r| (r[0], r[1])).unzip();
+                Spectrum::new("inline", e, f)
+            }
+        }
+    }
 }
 
 /// `POST /v1/drr/batch`.
@@ -95,6 +130,12 @@ pub struct BatchRequest {
     pub detector: Option<DetectorSpec>,
     pub format: Option<BatchFormatName>,
     pub fallback: Option<Fallback>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub energy_kev: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectrum: Option<SpectrumArg>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector_response: Option<DetectorResponse>,
 }
 
 /// The JSON body of every refusal.
@@ -303,6 +344,9 @@ impl DrrRequest {
             detector: self.detector,
             format: None,
             fallback: self.fallback,
+            energy_kev: self.energy_kev,
+            spectrum: self.spectrum.clone(),
+            detector_response: self.detector_response,
         }
     }
 }
@@ -316,17 +360,23 @@ impl BatchRequest {
         meta: &CommonMeta,
         has_ct: bool,
         limits: &request::Limits,
+        spectra: &[Spectrum],
     ) -> Result<CheckedRender, ApiError> {
+        let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
         let req = RenderRequest {
             geometry: self.detector.unwrap_or_default().spec(),
             poses: self.poses.clone(),
             quantity: self.quantity.unwrap_or_default(),
             mu_water: self.mu_water.unwrap_or(MU_WATER_DEFAULT),
             fallback: self.fallback.unwrap_or_default(),
-            ..RenderRequest::default()
+            energy_kev: self.energy_kev,
+            spectrum: (self.spectrum.as_ref())
+                .map(|s| s.resolve(spectra))
+                .transpose()
+                .map_err(lib)?,
+            detector: self.detector_response,
         };
-        req.for_field(meta, has_ct, limits)
-            .map_err(|e| ApiError::from_lib(&e))
+        req.for_field(meta, has_ct, limits).map_err(lib)
     }
 }
 

@@ -62,6 +62,9 @@ pub enum ServiceError {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ServiceConfig {
     pub limits: Limits,
+    /// Spectra a request may name besides the built-ins (`lfdrr serve --spectrum FILE.csv`,
+    /// each named by its file stem).
+    pub spectra: Vec<lfdrr::physics::Spectrum>,
     /// Jobs the queue holds before requests are answered 503.
     pub queue_capacity: usize,
     /// Requests handled at once (reading, queued, rendering, or sending their answer); more
@@ -102,6 +105,7 @@ impl Default for ServiceConfig {
     fn default() -> Self {
         ServiceConfig {
             limits: Limits::default(),
+            spectra: Vec::new(),
             queue_capacity: 64,
             max_in_flight: 64,
             max_in_flight_body_bytes: 256 << 20,

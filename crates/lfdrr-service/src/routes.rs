@@ -199,11 +199,13 @@ async fn render(
         a
     })?;
     let (tx, rx) = oneshot::channel();
+    let beam = (c.beam.two_materials()).then(|| (session.beam_map(&c.beam), c.quantity));
     st.worker().submit(Job {
         field,
         geo: c.geo,
         poses: c.poses.clone(),
         fallback: c.fallback,
+        beam,
         reply: tx,
     })?;
     rx.await.map_err(|_| {
@@ -276,15 +278,16 @@ async fn drr(
     let req: DrrRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let limits = st.config.limits.request(1);
-    let c = req
-        .as_batch()
-        .check(&session.meta, session.has_ct(), &limits)?;
+    let c = (req.as_batch()).check(&session.meta, session.has_ct(), &limits, &st.config.spectra)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let format = req.format;
     let mut images = std::mem::take(&mut r.images);
-    // What `lfdrr render` does before writing: the quantity from WEPL, in f32.
-    c.quantity.apply(&mut images, c.mu_water as f32);
+    // What `lfdrr render` does before writing: the quantity from WEPL, in f32 (the worker
+    // maps a beam through two materials itself).
+    if !c.beam.two_materials() {
+        c.quantity.apply(&mut images, c.mu_water as f32);
+    }
     let image_bytes = images.len() as u64 * 4;
     let (geo, pose, quantity) = (c.geo, c.poses[0], c.quantity.name());
     let method = method_name(r.how[0], &session.meta.parameterization);
@@ -346,12 +349,14 @@ async fn drr_batch(
     let req: BatchRequest = parse_body(&body)?;
     let (field, session, estimate) = lookup(&st, &req.field)?;
     let limits = st.config.limits.request(st.config.limits.max_batch);
-    let c = req.check(&session.meta, session.has_ct(), &limits)?;
+    let c = req.check(&session.meta, session.has_ct(), &limits, &st.config.spectra)?;
     let mut r = render(&st, field, session, &c).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let n = c.poses.len();
     let mut images = std::mem::take(&mut r.images);
-    c.quantity.apply(&mut images, c.mu_water as f32);
+    if !c.beam.two_materials() {
+        c.quantity.apply(&mut images, c.mu_water as f32);
+    }
     let format = req.format.unwrap_or_default();
     let image_bytes = images.len() as u64 * 4;
     let (bytes, encode_copies) = match format {

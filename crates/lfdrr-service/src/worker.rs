@@ -27,6 +27,8 @@ use super::health::Health;
 use super::metrics::Metrics;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::lightfield::session::{FieldSession, RenderedBy};
+use lfdrr::physics::beam::BeamMap;
+use lfdrr::physics::Quantity;
 use lfdrr::register::request::{CheckedRegistration, Registration, Resources};
 use lfdrr::register::similarity::GpuSimilarity;
 use lfdrr::request::Fallback;
@@ -38,6 +40,9 @@ pub struct Job {
     pub geo: BeamGeometry,
     pub poses: Vec<Pose>,
     pub fallback: Fallback,
+    /// A beam through two materials and the quantity it renders: the worker maps the path
+    /// lengths (such a job renders alone). `None`: the WEPL, mapped by the route.
+    pub beam: Option<(Arc<BeamMap>, Quantity)>,
     pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
 }
 
@@ -83,6 +88,7 @@ impl Job {
 /// A job's answer: WEPL images (mm), concatenated, and how each pose was rendered.
 #[derive(Debug)]
 pub struct Rendered {
+    /// The WEPL (mm), or for a job with a beam its images of the quantity.
     pub images: Vec<f32>,
     pub how: Vec<RenderedBy>,
     /// Wall time of the GPU submission that rendered it (shared with its batch-mates).
@@ -379,6 +385,8 @@ fn group_jobs(jobs: Vec<Job>, max_poses: usize, max_pixels: u64) -> Vec<Vec<Job>
         let slot = groups.iter_mut().find(|g| {
             g[0].field == j.field
                 && g[0].geo == j.geo
+                && g[0].beam.is_none()
+                && j.beam.is_none()
                 && g.iter().map(|x| x.poses.len()).sum::<usize>() + j.poses.len() <= max_poses
                 && g.iter().map(Job::pixels).sum::<u64>() + j.pixels() <= max_pixels
         });
@@ -403,7 +411,7 @@ fn render_group(parts: &WorkerParts, group: Vec<Job>, metrics: &Metrics) {
             Fallback::Refuse
         };
         let (field, geo) = (group[0].field, group[0].geo);
-        match render_once(parts, metrics, field, &geo, &poses, fallback) {
+        match render_once(parts, metrics, field, &geo, &poses, fallback, None) {
             Ok((images, how, secs)) => {
                 metrics.record_gpu(secs, poses.len(), group.len());
                 let n_px = geo.detector.len();
@@ -473,7 +481,15 @@ fn render_job(
             metrics.record_abandoned();
             return None;
         }
-        match render_once(parts, metrics, j.field, &j.geo, poses, j.fallback) {
+        match render_once(
+            parts,
+            metrics,
+            j.field,
+            &j.geo,
+            poses,
+            j.fallback,
+            j.beam.as_ref(),
+        ) {
             Ok((images, how, secs)) => {
                 metrics.record_gpu(secs, poses.len(), 1);
                 if chunks.len() == 1 {
@@ -536,6 +552,7 @@ fn failure(parts: &WorkerParts, metrics: &Metrics, e: Option<&lfdrr::Error>) -> 
 
 type RenderOut = (Vec<f32>, Vec<RenderedBy>, f64);
 
+/// One submission of `poses`: the WEPL, or with `beam` its images of the quantity.
 fn render_once(
     parts: &WorkerParts,
     metrics: &Metrics,
@@ -543,6 +560,7 @@ fn render_once(
     geo: &BeamGeometry,
     poses: &[Pose],
     fallback: Fallback,
+    beam: Option<&(Arc<BeamMap>, Quantity)>,
 ) -> Result<RenderOut, ApiError> {
     let Some(session) = parts.sessions.get(field) else {
         return Err(ApiError::internal(format!("no session {field}")));
@@ -554,8 +572,10 @@ fn render_once(
     let t = Instant::now();
     // A panic inside a render (a driver or library bug) answers these jobs with 500 and leaves
     // the worker serving the next ones.
-    let out = std::panic::catch_unwind(AssertUnwindSafe(|| {
-        session.render(&parts.device, &parts.queue, geo, poses, fallback)
+    let (device, queue) = (&parts.device, &parts.queue);
+    let out = std::panic::catch_unwind(AssertUnwindSafe(|| match beam {
+        Some((map, q)) => session.render_beam(device, queue, geo, poses, fallback, map, *q),
+        None => session.render(device, queue, geo, poses, fallback),
     }));
     let secs = t.elapsed().as_secs_f64();
     match out {
@@ -631,6 +651,7 @@ mod tests {
             geo,
             poses: vec![Pose::IDENTITY; poses],
             fallback: Fallback::Refuse,
+            beam: None,
             reply: oneshot::channel().0,
         }
     }

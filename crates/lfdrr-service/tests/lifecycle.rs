@@ -163,6 +163,7 @@ fn shutdown_finishes_in_flight_requests() {
             geo,
             poses: vec![Pose::IDENTITY],
             fallback: Fallback::Refuse,
+            beam: None,
             reply: tx,
         })
         .expect_err("the queue is closed");

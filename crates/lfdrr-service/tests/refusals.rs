@@ -320,6 +320,18 @@ fn the_service_refuses_with_the_table_words() {
                 drr.clone(),
                 r#"{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{"pixels":[64,64],"field_mm":[200,200],"sid_mm":1050}}"#.to_string(),
             ),
+            "energy-out-of-range" => (
+                drr.clone(),
+                format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{DET},"energy_kev":200}}"#),
+            ),
+            "wepl-of-a-spectrum" => (
+                drr.clone(),
+                format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{DET},"spectrum":"70kvp","quantity":"wepl"}}"#),
+            ),
+            "energy-from-a-one-material-field" => (
+                drr.clone(),
+                format!(r#"{{"field":"thorax","pose":[0,0,0,0,0,0],"format":"f32","detector":{DET},"energy_kev":60}}"#),
+            ),
             id => panic!("refusals.json case `{id}` has no service request: add one"),
         };
         let r = post(&a, &url, &body);

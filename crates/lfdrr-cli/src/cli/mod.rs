@@ -49,10 +49,20 @@ pub struct Cli {
     cmd: Command,
 }
 
+/// `lfdrr info` flags.
+#[derive(Args)]
+pub struct InfoArgs {
+    /// A baked light field (Zarr store): print its parameterization, space, frame, samples,
+    /// materials and the CT and bake it records (no GPU needed).
+    #[arg(long = "light-field", visible_alias = "lf")]
+    light_field: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Command {
-    /// Print the GPU adapter: name, driver, features and the limits lfdrr depends on.
-    Info,
+    /// Print the GPU adapter: name, driver, features and the limits lfdrr depends on; with
+    /// --lf, what a baked light field holds instead.
+    Info(InfoArgs),
     /// Render DRRs of the built-in thorax phantom (no CT needed) with every method, and compare.
     Demo(demo::DemoArgs),
     /// Render DRRs of a CT (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, or a DICOM series directory).
@@ -560,7 +570,17 @@ pub fn progress_bar() -> lfdrr::lightfield::bake::Progress {
 /// Dispatches a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Command::Info => {
+        Command::Info(InfoArgs {
+            light_field: Some(path),
+        }) => {
+            let meta = lfdrr::lightfield::field::read_common_meta(&path)?;
+            println!("{}", path.display());
+            for line in meta.summary_lines() {
+                println!("  {line}");
+            }
+            Ok(())
+        }
+        Command::Info(InfoArgs { light_field: None }) => {
             let ctx = gpu()?;
             println!("lfdrr {VERSION}");
             println!("{}", ctx.describe());

@@ -110,6 +110,11 @@ pub struct ServeArgs {
     /// A connection whose client takes none of its response for this long is closed.
     #[arg(long, value_name = "SECONDS", default_value_t = ServiceConfig::default().write_timeout.as_secs_f64())]
     write_timeout: f64,
+    /// A tube spectrum a request may name (besides the built-ins 70kvp and 120kvp), a CSV file
+    /// of `energy_kev,fluence` rows named by its file stem; repeatable. Requests may also give
+    /// a spectrum inline. Fields baked with --materials water,bone render it.
+    #[arg(long = "spectrum", value_name = "FILE.csv")]
+    spectra: Vec<PathBuf>,
 }
 
 /// A positive number of seconds from flag `name`.
@@ -140,7 +145,15 @@ pub fn run(a: ServeArgs) -> Result<()> {
         "--step must be > 0 voxels"
     );
     let token = a.token_file.as_deref().map(read_token).transpose()?;
+    let spectra = (a.spectra.iter())
+        .map(|p| -> Result<lfdrr::physics::Spectrum> {
+            let mut s = lfdrr::physics::Spectrum::parse(&p.display().to_string())?;
+            s.name = service::name_from_path(p);
+            Ok(s)
+        })
+        .collect::<Result<Vec<_>>>()?;
     let config = ServiceConfig {
+        spectra,
         limits: Limits {
             max_pixels: a.max_pixels,
             max_batch: a.max_batch,

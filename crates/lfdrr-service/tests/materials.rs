@@ -1,0 +1,174 @@
+//! Beams through two materials from the service: a field baked with water and bone, a request
+//! naming an energy, a built-in spectrum, a spectrum the service loaded at start, or one given
+//! inline; each answer bitwise the library's own render of the same field. A field of one
+//! material refuses such a request with the library's words.
+
+mod support;
+
+use lfdrr::physics::{Beam, Material, Spectrum};
+use lfdrr::render::DensityPart;
+use support::*;
+
+/// The test phantom baked as two materials, on the shared fixture's layout and frame.
+fn two_material_field(ctx: &GpuContext, dir: &Path) -> PathBuf {
+    let vol = phantom();
+    let geo = BeamGeometry::reference(vol.center_mm());
+    let layout = Slab2ppLayout::new(
+        &space(),
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 8.0,
+            uv_step_mm: 6.0,
+        },
+    )
+    .unwrap();
+    let path = dir.join("two.zarr");
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float).unwrap();
+    let bone = DensityPart::Of(Material::Bone);
+    let bv = GpuVolume::upload_part(dev, q, &vol, bone, TexelFormat::R32Float, true).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(dev, Sampling::Manual).unwrap();
+    let frame = Frame::of(&geo);
+    let ct = BakeCt::new(&vol, &gv, &frame).with_bone(&bv);
+    bake(dev, q, &baker, &ct, &layout, &path, &BakeOptions::default()).unwrap();
+    path
+}
+
+#[test]
+fn beams_render_from_a_two_material_field_as_the_library_renders_them() {
+    let ctx = gpu();
+    let d = common::scratch("service-materials", "beams");
+    let path = two_material_field(&ctx, &d);
+    let csv = d.join("soft.csv");
+    std::fs::write(&csv, "energy_kev,fluence\n30,1\n50,2\n70,1\n").unwrap();
+    let mut soft = Spectrum::parse(&csv.display().to_string()).unwrap();
+    soft.name = "soft".into();
+    let config = ServiceConfig {
+        spectra: vec![soft.clone()],
+        ..ServiceConfig::default()
+    };
+    let two = service::load_field(&ctx.device, &ctx.queue, "two", &path, None).unwrap();
+    let (one_path, _) = field();
+    let one = service::load_field(&ctx.device, &ctx.queue, "one", one_path, None).unwrap();
+    let srv = Server::start_with(&ctx, vec![two, one], config);
+    let a = agent();
+    let session = FieldSession::open(
+        &ctx.device,
+        &ctx.queue,
+        &path,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Auto,
+    )
+    .unwrap();
+    let geo = geo_64();
+    let poses = random_poses(3, 11);
+    let pose_list: Vec<String> = poses.iter().map(pose_json).collect();
+    let inline = Spectrum::new("inline", vec![40.0, 80.0], vec![1.0, 3.0]).unwrap();
+    let cases = [
+        (
+            r#""energy_kev":60"#,
+            Beam::new(0.02, Some(60.0), None, None),
+        ),
+        (
+            r#""spectrum":"120kvp","detector_response":"photon-counting""#,
+            Beam::new(
+                0.02,
+                None,
+                Some(Spectrum::parse("120kvp").unwrap()),
+                Some(lfdrr::physics::DetectorResponse::PhotonCounting),
+            ),
+        ),
+        (
+            r#""spectrum":"soft""#,
+            Beam::new(0.02, None, Some(soft), None),
+        ),
+        (
+            r#""spectrum":[[40,1],[80,3]],"quantity":"intensity""#,
+            Beam::new(0.02, None, Some(inline), None),
+        ),
+    ];
+    for (extra, beam) in cases {
+        let beam = beam.unwrap();
+        let body = format!(
+            r#"{{"field":"two","poses":[{}],"format":"f32","detector":{DET},{extra}}}"#,
+            pose_list.join(",")
+        );
+        let r = post(&a, &srv.url("/v1/drr/batch"), &body);
+        assert_eq!(r.status, 200, "{extra}: {}", r.error());
+        let q = if extra.contains("intensity") {
+            Quantity::Intensity
+        } else {
+            Quantity::LineIntegral
+        };
+        let (want, _) = session
+            .render_beam(
+                &ctx.device,
+                &ctx.queue,
+                &geo,
+                &poses,
+                Fallback::Refuse,
+                &session.beam_map(&beam),
+                q,
+            )
+            .unwrap();
+        assert!(
+            same_bits(&r.f32s(), &want),
+            "{extra}: differs from the library"
+        );
+    }
+    // One pose by /v1/drr too.
+    let body = format!(
+        r#"{{"field":"two","pose":{},"format":"f32","detector":{DET},"energy_kev":60}}"#,
+        pose_list[0]
+    );
+    let r = post(&a, &srv.url("/v1/drr"), &body);
+    assert_eq!(r.status, 200, "{}", r.error());
+    let beam = Beam::new(0.02, Some(60.0), None, None).unwrap();
+    let (want, _) = session
+        .render_beam(
+            &ctx.device,
+            &ctx.queue,
+            &geo,
+            &poses[..1],
+            Fallback::Refuse,
+            &session.beam_map(&beam),
+            Quantity::LineIntegral,
+        )
+        .unwrap();
+    assert!(same_bits(&r.f32s(), &want));
+    // Refusals, in the library's words.
+    for (field, extra, words) in [
+        (
+            "one",
+            r#""energy_kev":60"#,
+            "water-equivalent path lengths only",
+        ),
+        (
+            "two",
+            r#""spectrum":"hard""#,
+            "`hard` is not a spectrum of this service (soft, 70kvp, 120kvp)",
+        ),
+        ("two", r#""energy_kev":200"#, "200 keV: within 1-150 keV"),
+        (
+            "two",
+            r#""spectrum":[[50,1],[40,1]]"#,
+            "energies must increase strictly",
+        ),
+        (
+            "two",
+            r#""energy_kev":60,"quantity":"wepl""#,
+            "wepl is the water-equivalent path length",
+        ),
+    ] {
+        let body = format!(
+            r#"{{"field":"{field}","pose":{},"format":"f32","detector":{DET},{extra}}}"#,
+            pose_list[0]
+        );
+        let r = post(&a, &srv.url("/v1/drr"), &body);
+        assert_eq!(r.status, 422, "{extra}");
+        assert!(r.error().contains(words), "{extra}: {}", r.error());
+    }
+    srv.stop().unwrap();
+}
