@@ -233,6 +233,17 @@ fn the_first_channel_is_the_one_material_field_and_one_material_refuses_a_beam()
         AnyField::open(&one, Some(&vol)).unwrap(),
         AnyField::open(&two, Some(&vol)).unwrap(),
     );
+    // A CT split by another bone-fraction curve is refused by the two-material field only.
+    let other = lfdrr::physics::BoneFraction::new("other", vec![(0.0, 0.0), (500.0, 1.0)]).unwrap();
+    let split_otherwise = vol.clone().with_bone_fraction(other);
+    let e = AnyField::open(&two, Some(&split_otherwise))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bone fraction default") && e.contains("(other)"),
+        "{e}"
+    );
+    AnyField::open(&one, Some(&split_otherwise)).unwrap();
     assert_eq!(a.samples().to_le_bytes(), b.samples().to_le_bytes());
     assert!(a.common().materials.is_none());
     let m = b

@@ -313,6 +313,30 @@ pub fn check_ct(path: &Path, baked: &CtMeta, ct: Option<&Volume>) -> Result<()> 
     ct_mismatch(baked, ct).map_or(Ok(()), |why| Err(Error::format(path, why)))
 }
 
+/// Refuses a CT (when given) whose bone-fraction curve is not the one a two-material field was
+/// split by: its ray-march fallback would split the density otherwise.
+fn check_bone_fraction(
+    path: &Path,
+    materials: &Option<MaterialsMeta>,
+    ct: Option<&Volume>,
+) -> Result<()> {
+    let (Some(m), Some(vol)) = (materials, ct) else {
+        return Ok(());
+    };
+    let digest = vol.bone_fraction.digest();
+    if digest == m.bone_fraction {
+        return Ok(());
+    }
+    Err(Error::format(
+        path,
+        format!(
+            "baked with bone fraction {}, but the CT given is split by {digest} ({}): give the \
+             CT with the bone-fraction curve of the bake",
+            m.bone_fraction, vol.bone_fraction.table.name
+        ),
+    ))
+}
+
 /// Why `ct` (when given) is not the CT, or not under the HU calibration, that the field of
 /// `baked` was baked from.
 pub fn ct_mismatch(baked: &CtMeta, ct: Option<&Volume>) -> Option<String> {
@@ -457,6 +481,7 @@ impl<L: Layout> Field<L> {
             ));
         }
         check_ct(path, &meta.common.ct, ct)?;
+        check_bone_fraction(path, &meta.common.materials, ct)?;
         let stored = store::open(path)?;
         let total = meta.common.total_samples;
         let windows = decode_windows(path, &stored, total)?;
