@@ -24,6 +24,10 @@ const BUILT_IN_SPECTRA: [(&str, &str); 2] = [
     ("120kvp", include_str!("../../data/spectra/120kvp.csv")),
 ];
 
+/// The most bins a spectrum may have: its line-integral table costs a sum over the bins at
+/// each of its 512² points.
+pub const MAX_BINS: usize = 2000;
+
 /// An X-ray tube's spectrum: fluence per energy bin (any unit; only its shape matters).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Spectrum {
@@ -45,6 +49,12 @@ impl Spectrum {
                 "{} energies and {} fluences: give one fluence per energy, at least one",
                 energies_kev.len(),
                 fluence.len()
+            )));
+        }
+        if energies_kev.len() > MAX_BINS {
+            return Err(bad(format!(
+                "{} bins: at most {MAX_BINS} (0.1 keV bins over 1-150 keV need 1490)",
+                energies_kev.len()
             )));
         }
         let (lo, hi) = ENERGY_RANGE_KEV;
@@ -560,6 +570,11 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("increase"), "{e}");
+        let many: Vec<f64> = (0..2001).map(|i| 1.0 + i as f64 * 0.07).collect();
+        let e = Spectrum::new("s", many.clone(), vec![1.0; 2001])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("2001 bins: at most 2000"), "{e}");
     }
 
     #[test]

@@ -199,7 +199,7 @@ async fn render(
         a
     })?;
     let (tx, rx) = oneshot::channel();
-    let beam = (c.beam.two_materials()).then(|| (session.beam_map(&c.beam), c.quantity));
+    let beam = (c.beam.two_materials()).then(|| (c.beam.clone(), c.quantity));
     st.worker().submit(Job {
         field,
         geo: c.geo,

@@ -27,8 +27,7 @@ use super::health::Health;
 use super::metrics::Metrics;
 use lfdrr::geometry::{BeamGeometry, Pose};
 use lfdrr::lightfield::session::{FieldSession, RenderedBy};
-use lfdrr::physics::beam::BeamMap;
-use lfdrr::physics::Quantity;
+use lfdrr::physics::{Beam, Quantity};
 use lfdrr::register::request::{CheckedRegistration, Registration, Resources};
 use lfdrr::register::similarity::GpuSimilarity;
 use lfdrr::request::Fallback;
@@ -41,8 +40,9 @@ pub struct Job {
     pub poses: Vec<Pose>,
     pub fallback: Fallback,
     /// A beam through two materials and the quantity it renders: the worker maps the path
-    /// lengths (such a job renders alone). `None`: the WEPL, mapped by the route.
-    pub beam: Option<(Arc<BeamMap>, Quantity)>,
+    /// lengths, building (or reusing) the field's table for it (such a job renders alone).
+    /// `None`: the WEPL, mapped by the route.
+    pub beam: Option<(Beam, Quantity)>,
     pub reply: oneshot::Sender<Result<Rendered, ApiError>>,
 }
 
@@ -560,7 +560,7 @@ fn render_once(
     geo: &BeamGeometry,
     poses: &[Pose],
     fallback: Fallback,
-    beam: Option<&(Arc<BeamMap>, Quantity)>,
+    beam: Option<&(Beam, Quantity)>,
 ) -> Result<RenderOut, ApiError> {
     let Some(session) = parts.sessions.get(field) else {
         return Err(ApiError::internal(format!("no session {field}")));
@@ -574,7 +574,10 @@ fn render_once(
     // the worker serving the next ones.
     let (device, queue) = (&parts.device, &parts.queue);
     let out = std::panic::catch_unwind(AssertUnwindSafe(|| match beam {
-        Some((map, q)) => session.render_beam(device, queue, geo, poses, fallback, map, *q),
+        Some((b, q)) => {
+            let map = session.beam_map(b);
+            session.render_beam(device, queue, geo, poses, fallback, &map, *q)
+        }
         None => session.render(device, queue, geo, poses, fallback),
     }));
     let secs = t.elapsed().as_secs_f64();
