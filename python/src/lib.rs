@@ -357,6 +357,8 @@ struct Volume {
     inner: Arc<lfdrr::volume::Volume>,
     /// Each density part uploaded on its first ray-march, then reused.
     on_device: Mutex<Vec<(DensityPart, Arc<GpuVolume>)>>,
+    /// The maps of its beams (spectra's tables over its longest paths), made on first use.
+    maps: std::sync::OnceLock<lfdrr::physics::beam::BeamMaps>,
 }
 
 impl Volume {
@@ -364,7 +366,20 @@ impl Volume {
         Volume {
             inner: Arc::new(v),
             on_device: Mutex::new(Vec::new()),
+            maps: std::sync::OnceLock::new(),
         }
+    }
+
+    /// The map of `beam` for its DRRs: a spectrum's table over its longest paths, kept for
+    /// the next render.
+    fn beam_map(&self, beam: &lfdrr::physics::Beam) -> Arc<lfdrr::physics::beam::BeamMap> {
+        if !beam.two_materials() {
+            return Arc::new(beam.map_over([1.0; 2]));
+        }
+        let maps = self.maps.get_or_init(|| {
+            lfdrr::physics::beam::BeamMaps::over(lfdrr::render::materials::path_range(&self.inner))
+        });
+        maps.get(beam)
     }
 
     fn uploaded(&self, ctx: &GpuContext, part: DensityPart) -> lfdrr::Result<Arc<GpuVolume>> {
@@ -1133,7 +1148,7 @@ fn render<'py>(
         .for_volume(&vol.inner, &Limits::default())
         .map_err(to_py)?;
     let parts = DensityPart::for_beam(&beam);
-    let map = py.detach(|| lfdrr::render::materials::beam_map(&beam, &vol.inner));
+    let map = py.detach(|| vol.beam_map(&beam));
     let exact: Option<Vec<ExactRenderer>> = (method == "exact").then(|| {
         (parts.iter())
             .map(|&p| ExactRenderer::of_part(&vol.inner, p))

@@ -23,7 +23,7 @@ use super::render::{FieldRenderer, GpuField, Renderers};
 use super::samples::SampleData;
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
-use crate::physics::beam::BeamMap;
+use crate::physics::beam::{BeamMap, BeamMaps};
 use crate::physics::{Beam, Material, Quantity};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
@@ -155,14 +155,12 @@ pub struct FieldSession {
     /// A two-material field's bone channel, resident as a session of its own (its fallback
     /// ray-marches the CT's bone part).
     bone: Option<Box<FieldSession>>,
-    /// The longest whole-density and bone path lengths the field stores (mm; mm·g/cm³): the
-    /// range of a spectrum's line-integral table. Zero for a one-material field.
-    path_range: [f32; 2],
+    /// The maps of its beams, over the longest whole-density and bone path lengths the field
+    /// stores (mm; mm·g/cm³; 1 for a one-material field).
+    maps: BeamMaps,
     /// The CT's bone part on the device, for the fallback of a two-material field the CPU
     /// renders (the GPU's bone channel session has its own).
     bone_fallback: Option<GpuVolume>,
-    /// The tables of the last spectra rendered (one takes ~0.1 s to build), most recent last.
-    tables: std::sync::Mutex<Vec<(Beam, Arc<BeamMap>)>>,
 }
 
 impl FieldSession {
@@ -243,7 +241,7 @@ impl FieldSession {
                 s
             }
         };
-        session.path_range = path_range;
+        session.maps = BeamMaps::over(path_range);
         Ok(session)
     }
 
@@ -292,9 +290,8 @@ impl FieldSession {
             backend,
             fallback,
             bone: None,
-            path_range: [0.0; 2],
+            maps: BeamMaps::default(),
             bone_fallback: None,
-            tables: Default::default(),
         })
     }
 
@@ -306,23 +303,7 @@ impl FieldSession {
     /// What maps its path lengths to pixels under `beam` (a spectrum's table over the longest
     /// paths it stores).
     pub fn beam_map(&self, beam: &Beam) -> Arc<BeamMap> {
-        let range = self.path_range.map(|r| r.max(1.0));
-        if !matches!(beam, Beam::Poly(_)) {
-            return Arc::new(beam.map_over(range));
-        }
-        let mut tables = self.tables.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(i) = tables.iter().position(|(b, _)| b == beam) {
-            let hit = tables.remove(i);
-            let map = hit.1.clone();
-            tables.push(hit);
-            return map;
-        }
-        let map = Arc::new(beam.map_over(range));
-        if tables.len() == SPECTRA_KEPT {
-            tables.remove(0);
-        }
-        tables.push((beam.clone(), map.clone()));
-        map
+        self.maps.get(beam)
     }
 
     /// The images of `quantity` under `map` ([`FieldSession::beam_map`]) at `poses`
@@ -615,9 +596,6 @@ impl FieldSession {
         Ok((images, how))
     }
 }
-
-/// Spectra whose line-integral tables a session keeps (1 MiB each).
-const SPECTRA_KEPT: usize = 4;
 
 /// The water part of a line's path from its whole and bone parts: their difference, at least 0
 /// (f16 rounding may make it slightly negative); NaN stays NaN.

@@ -435,6 +435,55 @@ impl BeamMap {
     }
 }
 
+/// The maps of the beams rendered over one range of path lengths (a CT's or a field's): a
+/// spectrum's table (about 0.1 s to build, 1 MiB) is kept for the last
+/// [`BeamMaps::SPECTRA_KEPT`] spectra; the other maps cost nothing to make.
+#[derive(Debug)]
+pub struct BeamMaps {
+    range: [f32; 2],
+    tables: std::sync::Mutex<Vec<(Beam, Arc<BeamMap>)>>,
+}
+
+impl Default for BeamMaps {
+    /// Maps over 1 mm·g/cm³ of each material (what a field of one material has).
+    fn default() -> Self {
+        BeamMaps::over([1.0; 2])
+    }
+}
+
+impl BeamMaps {
+    /// Spectra whose tables are kept.
+    pub const SPECTRA_KEPT: usize = 4;
+
+    /// Maps over `range` (mm·g/cm³ of water and bone; at least 1 each).
+    pub fn over(range: [f32; 2]) -> Self {
+        BeamMaps {
+            range: range.map(|r| r.max(1.0)),
+            tables: Default::default(),
+        }
+    }
+
+    /// The map of `beam`, a spectrum's table reused when it was built before.
+    pub fn get(&self, beam: &Beam) -> Arc<BeamMap> {
+        if !matches!(beam, Beam::Poly(_)) {
+            return Arc::new(beam.map_over(self.range));
+        }
+        let mut tables = self.tables.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = tables.iter().position(|(b, _)| b == beam) {
+            let hit = tables.remove(i);
+            let map = hit.1.clone();
+            tables.push(hit);
+            return map;
+        }
+        let map = Arc::new(beam.map_over(self.range));
+        if tables.len() == Self::SPECTRA_KEPT {
+            tables.remove(0);
+        }
+        tables.push((beam.clone(), map.clone()));
+        map
+    }
+}
+
 /// `out[i] = f(water, bone)` of the interleaved `[total, bone]` pair `i`, water = total - bone
 /// (at least 0; NaN stays NaN), in parallel.
 fn map_interleaved(out: &mut [f32], pairs: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) {
