@@ -122,6 +122,28 @@ fn raymarch(ctx: &lfdrr::gpu::GpuContext, vol: &Volume, beam: &Beam) -> Vec<f32>
         .unwrap()
 }
 
+/// The field at `path`, rendered where `choice` says.
+fn open(ctx: &lfdrr::gpu::GpuContext, path: &Path, choice: DeviceChoice) -> FieldSession {
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    FieldSession::open(dev, q, path, None, &Renderers::default(), choice).unwrap()
+}
+
+/// The field's line-integral images of `beam` at the test poses.
+fn render_beam(
+    ctx: &lfdrr::gpu::GpuContext,
+    session: &FieldSession,
+    vol: &Volume,
+    beam: &Beam,
+) -> lfdrr::Result<Vec<f32>> {
+    let (dev, q, geo) = (&ctx.device, &ctx.queue, geometry(vol));
+    let map = session.beam_map(beam);
+    let refuse = Fallback::Refuse;
+    let line = Quantity::LineIntegral;
+    Ok(session
+        .render_beam(dev, q, &geo, &poses(), refuse, &map, line)?
+        .0)
+}
+
 fn check_layout<L: Layout>(what: &str, layout: &L) {
     let ctx = gpu();
     let vol = common::small_thorax();
@@ -131,30 +153,11 @@ fn check_layout<L: Layout>(what: &str, layout: &L) {
         let path = d.join(format!("{what}-{sample_type}.zarr"));
         bake_it(&ctx, &vol, layout, sample_type, true, &path);
         for choice in [DeviceChoice::Gpu, DeviceChoice::Cpu] {
-            let session = FieldSession::open(
-                &ctx.device,
-                &ctx.queue,
-                &path,
-                None,
-                &Renderers::default(),
-                choice,
-            )
-            .unwrap();
+            let session = open(&ctx, &path, choice);
             assert!(session.has_materials());
             let mut water_rel_l2 = 0.0;
             for (beam, reference) in beams().iter().zip(&references) {
-                let map = session.beam_map(beam);
-                let (img, _) = session
-                    .render_beam(
-                        &ctx.device,
-                        &ctx.queue,
-                        &geometry(&vol),
-                        &poses(),
-                        Fallback::Refuse,
-                        &map,
-                        Quantity::LineIntegral,
-                    )
-                    .unwrap();
+                let img = render_beam(&ctx, &session, &vol, beam).unwrap();
                 let a = compare(&img, reference);
                 let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
                 let ratio = sum(&img) / sum(reference);
@@ -278,26 +281,8 @@ fn the_first_channel_is_the_one_material_field_and_one_material_refuses_a_beam()
     // Every bone path is at most the whole path along the same line.
     let (t, bn) = (b.samples(), bone.samples());
     assert!((0..t.len()).all(|i| bn.fetch(i) <= t.fetch(i) + 0.01));
-    let session = FieldSession::open(
-        &ctx.device,
-        &ctx.queue,
-        &one,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Cpu,
-    )
-    .unwrap();
-    let beam = &beams()[1];
-    let e = session
-        .render_beam(
-            &ctx.device,
-            &ctx.queue,
-            &geometry(&vol),
-            &poses(),
-            Fallback::Refuse,
-            &session.beam_map(beam),
-            Quantity::LineIntegral,
-        )
+    let session = open(&ctx, &one, DeviceChoice::Cpu);
+    let e = render_beam(&ctx, &session, &vol, &beams()[1])
         .unwrap_err()
         .to_string();
     assert!(e.contains("water-equivalent path lengths only"), "{e}");

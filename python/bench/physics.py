@@ -19,7 +19,6 @@ default bone fraction and with none.
 import argparse
 import os
 import pathlib
-import platform
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ import time
 import numpy as np
 
 import lfdrr
+from overhead import cpu_name  # noqa: E402  (python/bench/overhead.py, beside this script)
 
 BEAMS = [
     ("water-equivalent, mu_water 0.02 /mm", {}),
@@ -34,17 +34,6 @@ BEAMS = [
     ("70 kVp", {"spectrum": "70kvp"}),
     ("120 kVp", {"spectrum": "120kvp"}),
 ]
-
-
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def commit():
@@ -198,9 +187,9 @@ def write(out, a, rows, bone, tissue, bone_path, lf_rows):
         f"{bone_path[bone].max():.1f} mm g/cm3); tissue region: {tissue.sum()} pixels. Contrast "
         "= mean line integral of the bone region / that of the tissue region - 1, on the exact "
         "renderer's DRR. Time per DRR: in-process (Python), the exact renderer over 1 DRR and "
-        f"the ray-march (r16float, h = 0.5 voxel) over {a.raymarch_drrs}, after a warm-up DRR; a "
-        "spectrum's line-integral table is built once per CT and call (in the times). Ray-march "
-        "error: rel L2 against the exact DRR of the same beam.",
+        f"the ray-march (r16float, h = 0.5 voxel) over {a.raymarch_drrs}, after a warm-up DRR (a "
+        "spectrum's line-integral table is built on a CT's first call, the warm-up, and kept). "
+        "Ray-march error: rel L2 against the exact DRR of the same beam.",
         "",
         "| beam | bone contrast | bone mean | tissue mean | exact, ms/DRR | ray-march, ms/DRR "
         "| ray-march rel L2 |",

@@ -23,7 +23,7 @@ use super::render::{FieldRenderer, GpuField, Renderers};
 use super::samples::SampleData;
 use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
-use crate::physics::beam::{BeamMap, BeamMaps};
+use crate::physics::beam::{water_part, BeamMap, BeamMaps};
 use crate::physics::{Beam, Material, Quantity};
 use crate::render::projector::{Projector, Raymarch, WithFallback};
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
@@ -323,11 +323,7 @@ impl FieldSession {
             let how = self.plan(geo, poses, fallback)?;
             if f.has_bone() && how.iter().all(|h| *h == RenderedBy::LightField) {
                 // Both channels in one pass, mapped straight from the interleaved pairs.
-                let fans: Vec<FanBeam> = (poses.iter())
-                    .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
-                    .collect();
-                let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-                let pairs = f.render_two(&fans, cols, rows).expect("a bone channel");
+                let pairs = render_pairs(f, geo, poses.iter());
                 return Ok((map.images_of_pairs(quantity, &pairs)?, how));
             }
         }
@@ -388,11 +384,7 @@ impl FieldSession {
         let (by_field, by_march): (Vec<usize>, Vec<usize>) =
             (0..poses.len()).partition(|&i| how[i] == RenderedBy::LightField);
         if !by_field.is_empty() {
-            let fans: Vec<FanBeam> = (by_field.iter())
-                .map(|&i| FanBeam::from(&geo.ray_fan_beam(&poses[i])))
-                .collect();
-            let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-            let both = f.render_two(&fans, cols, rows).expect("a bone channel");
+            let both = render_pairs(f, geo, by_field.iter().map(|&i| &poses[i]));
             for (n, &i) in by_field.iter().enumerate() {
                 let pairs = both[2 * n * n_px..2 * (n + 1) * n_px].chunks_exact(2);
                 let dst = (water[i * n_px..].iter_mut()).zip(bone[i * n_px..].iter_mut());
@@ -404,10 +396,7 @@ impl FieldSession {
         if !by_march.is_empty() {
             let (Some((march, whole)), Some(bone_volume)) = (&self.fallback, &self.bone_fallback)
             else {
-                return Err(Error::param(
-                    "fallback",
-                    "the ray-march fallback needs the CT the field was baked from; none is loaded",
-                ));
+                return Err(no_ct_for_fallback());
             };
             let group: Vec<Pose> = by_march.iter().map(|&i| poses[i]).collect();
             let project = |volume| {
@@ -557,10 +546,7 @@ impl FieldSession {
         queue: &'a wgpu::Queue,
     ) -> Result<WithFallback<LightFieldProjector<'a>, Raymarch<'a>>> {
         let Some((march, volume)) = self.fallback.as_ref() else {
-            return Err(Error::param(
-                "fallback",
-                "the ray-march fallback needs the CT the field was baked from; none is loaded",
-            ));
+            return Err(no_ct_for_fallback());
         };
         Ok(WithFallback {
             primary: self.projector(device, queue),
@@ -597,16 +583,23 @@ impl FieldSession {
     }
 }
 
-/// The water part of a line's path from its whole and bone parts: their difference, at least 0
-/// (f16 rounding may make it slightly negative); NaN stays NaN.
-#[inline]
-fn water_part(total: f32, bone: f32) -> f32 {
-    let w = total - bone;
-    if w < 0.0 {
-        0.0
-    } else {
-        w
-    }
+/// The refusal of a fallback with no CT loaded.
+fn no_ct_for_fallback() -> Error {
+    Error::param(
+        "fallback",
+        "the ray-march fallback needs the CT the field was baked from; none is loaded",
+    )
+}
+
+/// Both channels of a two-material CPU field at `poses` (checked), interleaved per pixel.
+fn render_pairs<'a>(
+    f: &CpuField,
+    geo: &BeamGeometry,
+    poses: impl Iterator<Item = &'a Pose>,
+) -> Vec<f32> {
+    let fans: Vec<FanBeam> = poses.map(|p| FanBeam::from(&geo.ray_fan_beam(p))).collect();
+    let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+    f.render_two(&fans, cols, rows).expect("a bone channel")
 }
 
 /// A resident light field as a [`Projector`]: every pose must lie in its projection space.

@@ -342,18 +342,6 @@ impl Beam {
         }
     }
 
-    /// The images of `quantity` from path-length images: `water` (the WEPL for the
-    /// water-equivalent beam, `L_w` otherwise) and `bone` (`L_b`; empty for the water-equivalent
-    /// beam). A spectrum's table is built here over the images' range: to render many batches,
-    /// build a [`BeamMap`] once ([`Beam::map_over`]).
-    pub fn images(&self, quantity: Quantity, water: Vec<f32>, bone: &[f32]) -> Result<Vec<f32>> {
-        let map = match self {
-            Beam::Poly(p) => BeamMap::Table(LineIntegralLut::new(p, &water, bone)),
-            _ => self.map_over([1.0; 2]),
-        };
-        map.images(quantity, water, bone)
-    }
-
     /// What maps path lengths to pixels, for paths up to `range` (mm·g/cm³ of water and bone;
     /// a spectrum's table, longer paths extrapolated).
     pub fn map_over(&self, range: [f32; 2]) -> BeamMap {
@@ -386,7 +374,9 @@ impl BeamMap {
         !matches!(self, BeamMap::WaterEquivalent(_))
     }
 
-    /// The images of `quantity` from path-length images ([`Beam::images`]).
+    /// The images of `quantity` from path-length images: `water` (the WEPL for the
+    /// water-equivalent map, `L_w` otherwise) and `bone` (`L_b`; empty for the water-equivalent
+    /// map).
     pub fn images(&self, quantity: Quantity, water: Vec<f32>, bone: &[f32]) -> Result<Vec<f32>> {
         let mut out = water;
         match self {
@@ -484,15 +474,26 @@ impl BeamMaps {
     }
 }
 
-/// `out[i] = f(water, bone)` of the interleaved `[total, bone]` pair `i`, water = total - bone
-/// (at least 0; NaN stays NaN), in parallel.
+/// The water part of a line's path from its whole and bone parts: their difference, at least 0
+/// (f16 rounding may make it slightly negative); NaN stays NaN.
+#[inline]
+pub fn water_part(total: f32, bone: f32) -> f32 {
+    let w = total - bone;
+    if w < 0.0 {
+        0.0
+    } else {
+        w
+    }
+}
+
+/// `out[i] = f(water, bone)` of the interleaved `[total, bone]` pair `i` ([`water_part`]), in
+/// parallel.
 fn map_interleaved(out: &mut [f32], pairs: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) {
     out.par_chunks_mut(1 << 14)
         .zip(pairs.par_chunks(2 << 14))
         .for_each(|(o, p)| {
             for (o, p) in o.iter_mut().zip(p.chunks_exact(2)) {
-                let w = p[0] - p[1];
-                *o = f(if w < 0.0 { 0.0 } else { w }, p[1]);
+                *o = f(water_part(p[0], p[1]), p[1]);
             }
         });
 }
@@ -527,13 +528,6 @@ pub struct LineIntegralLut {
 impl LineIntegralLut {
     /// Points along each axis.
     pub const SIDE: usize = 512;
-
-    /// The table of `beam` over `[0, max]` of the path lengths in `water` and `bone` (at least
-    /// 1 mm·g/cm³ along each axis).
-    pub fn new(beam: &Polychromatic, water: &[f32], bone: &[f32]) -> Self {
-        let max = |v: &[f32]| v.par_iter().copied().reduce(|| 0.0, f32::max).max(1.0);
-        Self::over(beam, [max(water), max(bone)])
-    }
 
     /// The path length of grid point `i` on an axis of `range`.
     fn node(i: usize, range: f32) -> f32 {

@@ -1,7 +1,7 @@
 //! DRRs of a beam: the path-length images a beam needs (the WEPL for the water-equivalent
 //! model; the water and bone path lengths `L_w`, `L_b` for an energy or a spectrum), each
 //! rendered by a projector of that part of the density, then mapped to the output quantity by
-//! [`Beam::images`].
+//! [`BeamMap::images`].
 
 use rayon::prelude::*;
 
@@ -35,15 +35,6 @@ impl<P: Projector> PartProjectors<P> {
     ) -> Result<Vec<f32>> {
         let lengths = self.path_lengths(geo, poses)?;
         to_quantity(map, quantity, lengths)
-    }
-
-    /// For tables and logs: the first part's projector, and how many parts it renders.
-    pub fn name(&self) -> String {
-        match self.parts.as_slice() {
-            [one] => one.name(),
-            [first, ..] => format!("{} x {} materials", first.name(), self.parts.len()),
-            [] => "no projector".into(),
-        }
     }
 }
 

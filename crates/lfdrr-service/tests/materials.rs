@@ -5,41 +5,15 @@
 
 mod support;
 
-use lfdrr::physics::{Beam, Material, Spectrum};
-use lfdrr::render::DensityPart;
+use lfdrr::physics::{Beam, Spectrum};
 use support::*;
-
-/// The test phantom baked as two materials, on the shared fixture's layout and frame.
-fn two_material_field(ctx: &GpuContext, dir: &Path) -> PathBuf {
-    let vol = phantom();
-    let geo = BeamGeometry::reference(vol.center_mm());
-    let layout = Slab2ppLayout::new(
-        &space(),
-        Slab2ppConfig {
-            z_st_mm: 0.0,
-            z_uv_mm: 150.0,
-            st_step_mm: 8.0,
-            uv_step_mm: 6.0,
-        },
-    )
-    .unwrap();
-    let path = dir.join("two.zarr");
-    let (dev, q) = (&ctx.device, &ctx.queue);
-    let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float).unwrap();
-    let bone = DensityPart::Of(Material::Bone);
-    let bv = GpuVolume::upload_part(dev, q, &vol, bone, TexelFormat::R32Float, true).unwrap();
-    let baker = GpuBaker::<Slab2ppLayout>::new(dev, Sampling::Manual).unwrap();
-    let frame = Frame::of(&geo);
-    let ct = BakeCt::new(&vol, &gv, &frame).with_bone(&bv);
-    bake(dev, q, &baker, &ct, &layout, &path, &BakeOptions::default()).unwrap();
-    path
-}
 
 #[test]
 fn beams_render_from_a_two_material_field_as_the_library_renders_them() {
     let ctx = gpu();
     let d = common::scratch("service-materials", "beams");
-    let path = two_material_field(&ctx, &d);
+    let path = d.join("two.zarr");
+    bake_phantom(&ctx, &phantom(), &path, true);
     let csv = d.join("soft.csv");
     std::fs::write(&csv, "energy_kev,fluence\n30,1\n50,2\n70,1\n").unwrap();
     let mut soft = Spectrum::parse(&csv.display().to_string()).unwrap();

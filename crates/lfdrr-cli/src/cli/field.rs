@@ -1,6 +1,7 @@
 //! `lfdrr space`, `lfdrr bake` and the light-field half of `lfdrr render`.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -569,7 +570,7 @@ impl FieldRender {
     }
 
     /// What maps this field's path lengths to pixels under `beam`.
-    pub fn beam_map(&self, beam: &lfdrr::physics::Beam) -> lfdrr::physics::beam::BeamMap {
-        self.session.beam_map(beam).as_ref().clone()
+    pub fn beam_map(&self, beam: &lfdrr::physics::Beam) -> Arc<lfdrr::physics::beam::BeamMap> {
+        self.session.beam_map(beam)
     }
 }

@@ -236,8 +236,8 @@ pub fn run(a: RenderArgs) -> Result<()> {
     };
     let map = match (&source, &vol) {
         (Source::Field(f), _) => f.beam_map(&beam),
-        (_, Some(vol)) => lfdrr::render::materials::beam_map(&beam, vol),
-        (_, None) => beam.map_over([1.0; 2]),
+        (_, Some(vol)) => std::sync::Arc::new(lfdrr::render::materials::beam_map(&beam, vol)),
+        (_, None) => std::sync::Arc::new(beam.map_over([1.0; 2])),
     };
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
     // Non-DICOM output is written by a thread while later batches render; DICOM RT Images

@@ -54,41 +54,45 @@ pub fn field() -> &'static (PathBuf, Volume) {
     FIELD.get_or_init(|| {
         let ctx = gpu();
         let vol = phantom();
-        let geo = BeamGeometry::reference(vol.center_mm());
-        let layout = Slab2ppLayout::new(
-            &space(),
-            Slab2ppConfig {
-                z_st_mm: 0.0,
-                z_uv_mm: 150.0,
-                st_step_mm: 8.0,
-                uv_step_mm: 6.0,
-            },
-        )
-        .unwrap();
         // The fixture lives as long as the process (a static): at most one stays behind.
         let dir = common::process_scratch("test-service");
         let path = dir.join("thorax.zarr");
-        let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
-        let baker = GpuBaker::<Slab2ppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
         let t = Instant::now();
-        bake(
-            &ctx.device,
-            &ctx.queue,
-            &baker,
-            &BakeCt::new(&vol, &gv, &Frame::of(&geo)),
-            &layout,
-            &path,
-            &BakeOptions::default(),
-        )
-        .unwrap();
+        bake_phantom(&ctx, &vol, &path, false);
         eprintln!(
-            "baked {} samples into {} in {:.1} s",
-            layout.total_samples,
+            "baked {} in {:.1} s",
             path.display(),
             t.elapsed().as_secs_f64()
         );
         (path, vol)
     })
+}
+
+/// Bakes the tests' 2PP layout of `vol` at `path` in the reference frame about its centre, of
+/// two materials (water and bone) when `two`.
+pub fn bake_phantom(ctx: &GpuContext, vol: &Volume, path: &Path, two: bool) {
+    let geo = BeamGeometry::reference(vol.center_mm());
+    let layout = Slab2ppLayout::new(
+        &space(),
+        Slab2ppConfig {
+            z_st_mm: 0.0,
+            z_uv_mm: 150.0,
+            st_step_mm: 8.0,
+            uv_step_mm: 6.0,
+        },
+    )
+    .unwrap();
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let gv = GpuVolume::upload(dev, q, vol, TexelFormat::R32Float).unwrap();
+    let bone = lfdrr::render::DensityPart::Of(lfdrr::physics::Material::Bone);
+    let bv = GpuVolume::upload_part(dev, q, vol, bone, TexelFormat::R32Float, true).unwrap();
+    let baker = GpuBaker::<Slab2ppLayout>::new(dev, Sampling::Manual).unwrap();
+    let frame = Frame::of(&geo);
+    let mut ct = BakeCt::new(vol, &gv, &frame);
+    if two {
+        ct = ct.with_bone(&bv);
+    }
+    bake(dev, q, &baker, &ct, &layout, path, &BakeOptions::default()).unwrap();
 }
 
 /// A server running on its own tokio runtime thread, stopped on drop.
