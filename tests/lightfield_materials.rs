@@ -287,3 +287,136 @@ fn the_first_channel_is_the_one_material_field_and_one_material_refuses_a_beam()
         .to_string();
     assert!(e.contains("water-equivalent path lengths only"), "{e}");
 }
+
+/// A registration scores the beam's line integral: an X-ray of a spectrum (the two-material
+/// ray-march at a known pose) is registered from the two-material field and by the ray-march
+/// of the CT's parts with that spectrum, and matches better than the water model can.
+#[test]
+fn a_polychromatic_xray_registers_with_its_beam() {
+    use lfdrr::register::request::{FieldRef, Method, RegisterRequest, Resources, XrayInput};
+    use lfdrr::register::xray::Image;
+    use lfdrr::request::{GeometrySpec, Limits};
+
+    let ctx = gpu();
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let vol = common::small_thorax();
+    let d = common::scratch("lightfield_materials", "register");
+    let layout = Slab2ppLayout::new(
+        &space(),
+        Slab2ppConfig {
+            z_st_mm: -60.0,
+            z_uv_mm: 60.0,
+            st_step_mm: 4.0,
+            uv_step_mm: 4.0,
+        },
+    )
+    .unwrap();
+    let path = d.join("two.zarr");
+    bake_it(&ctx, &vol, &layout, SampleType::F32, true, &path);
+    let session = open(&ctx, &path, DeviceChoice::Auto);
+    let spectrum = Spectrum::parse("70kvp").unwrap();
+    let beam = Beam::new(0.02, None, Some(spectrum.clone()), None).unwrap();
+    let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
+    let geo = geometry(&vol);
+    let xray = {
+        let march = GpuRaymarcher::new(dev, Sampling::Manual).unwrap();
+        let volumes: Vec<GpuVolume> = DensityPart::for_beam(&beam)
+            .into_iter()
+            .map(|p| GpuVolume::upload_part(dev, q, &vol, p, TexelFormat::R32Float, true).unwrap())
+            .collect();
+        let parts = volumes
+            .iter()
+            .map(|volume| Raymarch {
+                device: dev,
+                queue: q,
+                march: &march,
+                volume,
+                step_vox: 0.5,
+            })
+            .collect();
+        let map = beam_map(&beam, &vol);
+        let px = PartProjectors { parts }
+            .render(&map, Quantity::LineIntegral, &geo, &[truth])
+            .unwrap();
+        Image {
+            cols: geo.detector.cols,
+            rows: geo.detector.rows,
+            pixels: px,
+        }
+    };
+    let points = lfdrr::register::mtre_points(100.0);
+    let spec = GeometrySpec {
+        field_mm: Some(space().field_mm),
+        ..GeometrySpec::default()
+    };
+    let init = Pose::new([0.0, 0.5, 0.0], [0.0, 0.0, 0.0]);
+    let run = |method: Method, spectrum: Option<Spectrum>| {
+        let with_field = method == Method::Lightfield;
+        let meta = [FieldRef {
+            meta: &session.meta,
+            has_ct: false,
+        }];
+        let req = RegisterRequest {
+            xrays: vec![XrayInput::of_image("xray", xray.clone())],
+            fields: if with_field { meta.to_vec() } else { vec![] },
+            ct: (!with_field).then_some(&vol),
+            method: Some(method),
+            geometry: vec![spec.clone()],
+            init,
+            spectrum,
+            ..RegisterRequest::default()
+        };
+        let checked = req.check(&Limits::default()).unwrap();
+        let sessions = [&session];
+        let on = Resources {
+            gpu: Some((dev, q)),
+            sessions: if with_field { &sessions } else { &[] },
+            ct: Some(&vol),
+            ..Resources::default()
+        };
+        let r = checked.run(on, &mut |_| {}).unwrap();
+        let got = Pose::from_array(r.outcome.pose);
+        let mtre = got.mtre_mm(&truth, &points);
+        // One view leaves the depth (tz) loose: the bar is on the other five.
+        let (p, t) = (r.outcome.pose, truth.to_array());
+        let in_plane = (0..5).map(|i| (p[i] - t[i]).abs()).fold(0.0, f64::max);
+        println!(
+            "{method} {}: {got}, ncc {:.6}, mTRE {mtre:.3} mm, worst of rx..ty {in_plane:.3}, \
+             {} DRRs",
+            r.beam, r.outcome.similarity, r.outcome.drrs
+        );
+        (r, in_plane)
+    };
+    for method in [Method::Lightfield, Method::Raymarch] {
+        let (poly, in_plane) = run(method, Some(spectrum.clone()));
+        let (water, _) = run(method, None);
+        assert!(poly.beam.contains("70kvp"), "{}", poly.beam);
+        assert!(water.beam.contains("water-equivalent"), "{}", water.beam);
+        assert!(poly.outcome.converged, "{method}");
+        // Its own beam explains the X-ray: the similarity at the optimum is higher than the
+        // water model's (whose bone is too faint) and the pose is found (in the plane: one
+        // view leaves the depth loose).
+        let (s_poly, s_water) = (poly.outcome.similarity, water.outcome.similarity);
+        assert!(
+            s_poly > 0.9995 && s_poly > s_water,
+            "{method}: {s_poly} vs {s_water}"
+        );
+        assert!(in_plane < 0.1, "{method}: {in_plane:.3} deg or mm off");
+    }
+    // A field of one material refuses the beam by name, before anything runs.
+    let one = d.join("one.zarr");
+    bake_it(&ctx, &vol, &layout, SampleType::F16, false, &one);
+    let one = open(&ctx, &one, DeviceChoice::Auto);
+    let req = RegisterRequest {
+        xrays: vec![XrayInput::of_image("xray", xray.clone())],
+        fields: vec![FieldRef {
+            meta: &one.meta,
+            has_ct: false,
+        }],
+        geometry: vec![spec.clone()],
+        energy_kev: Some(60.0),
+        ..RegisterRequest::default()
+    };
+    let e = req.check(&Limits::default()).unwrap_err().to_string();
+    assert!(e.contains("water-equivalent path lengths only"), "{e}");
+}

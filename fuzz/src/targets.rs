@@ -237,7 +237,7 @@ impl Target {
             meta: &self.meta,
             has_ct: false,
         };
-        let (_, checked) = req.check(|_| Ok((0, field)), limits, Default::default())?;
+        let (_, checked) = req.check(|_| Ok((0, field)), limits, &[], Default::default())?;
         for v in &checked.views {
             let d = v.geometry.detector;
             if v.xray.pixels.len() != d.len() || v.mask.as_ref().is_some_and(|m| m.len() != d.len())

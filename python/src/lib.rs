@@ -461,7 +461,7 @@ fn pairs_of(obj: &Bound<'_, PyAny>, what: &str, rows: &str) -> PyResult<Vec<(f32
 
 /// A spectrum argument: a built-in's name ("70kvp", "120kvp"), the path of a CSV of
 /// `energy_kev,fluence` rows, or an `[n, 2]` array of (energy keV, fluence).
-fn spectrum_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::Spectrum> {
+pub(crate) fn spectrum_of(obj: &Bound<'_, PyAny>) -> PyResult<lfdrr::physics::Spectrum> {
     use lfdrr::physics::Spectrum;
     if let Ok(path) = obj.extract::<PathBuf>() {
         return Spectrum::parse(&path.to_string_lossy()).map_err(to_py);

@@ -13,9 +13,11 @@ use lfdrr::register::request::{
 use lfdrr::register::xray::Image;
 use lfdrr::request::{GeometrySpec, Limits};
 
+use lfdrr::physics::Material;
+
 use super::{
-    as_array, gpu, interruptible, numbers_of, path_of, poses_of, raymarcher, shape_of, to_py,
-    value_err, volume_arg,
+    as_array, gpu, interruptible, numbers_of, path_of, poses_of, raymarcher, shape_of, spectrum_of,
+    to_py, value_err, volume_arg,
 };
 use super::{Geometry, LightField};
 
@@ -88,7 +90,8 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
 
 /// Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
 /// ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
-/// ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``).
+/// ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``,
+/// ``beam``).
 ///
 /// ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
 /// one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
@@ -100,13 +103,16 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
 /// "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
 /// ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
 /// from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
-/// returns its best pose so far with ``budget_spent: True``. Ctrl-C stops a registration within
+/// returns its best pose so far with ``budget_spent: True``. ``energy_kev`` or ``spectrum``
+/// (and ``detector``) render the DRRs of that beam through water and bone, as ``render``
+/// does (fields baked with ``materials=("water", "bone")``, or the ``ct``); ``result["beam"]``
+/// names it. Ctrl-C stops a registration within
 /// one evaluation (``KeyboardInterrupt``).
 #[pyfunction]
 #[pyo3(signature = (xrays, fields=None, ct=None, method=None, init=None, similarity="ncc",
     masks=None, geometry=None, levels=None, max_iters=400, tolerance=1e-7,
     initial_step=None, fallback="clamp", xray_quantity="line-integral", i0=None,
-    gantry2=None, step_vox=0.5, max_drrs=None))]
+    gantry2=None, step_vox=0.5, max_drrs=None, energy_kev=None, spectrum=None, detector=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn register<'py>(
     py: Python<'py>,
@@ -128,6 +134,9 @@ pub fn register<'py>(
     gantry2: Option<f64>,
     step_vox: f32,
     max_drrs: Option<u64>,
+    energy_kev: Option<f64>,
+    spectrum: Option<&Bound<'py, PyAny>>,
+    detector: Option<&str>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let init = match init {
         Some(p) => {
@@ -215,6 +224,12 @@ pub fn register<'py>(
         max_drrs,
         fallback: fallback.parse().map_err(to_py)?,
         step_vox,
+        energy_kev,
+        spectrum: spectrum.map(spectrum_of).transpose()?,
+        detector: detector
+            .map(|d| d.parse::<lfdrr::physics::DetectorResponse>())
+            .transpose()
+            .map_err(to_py)?,
         cancel: cancel.clone(),
     };
     let checked = req.check(&Limits::default()).map_err(to_py)?;
@@ -228,12 +243,23 @@ pub fn register<'py>(
             )),
             _ => None,
         };
+        // With a beam through two materials: the Volume's water and bone parts, kept too.
+        let parts = match (ctx, &ct) {
+            (Some(c), Some(v))
+                if checked.method == Method::Raymarch && checked.beam.two_materials() =>
+            {
+                let of = |m| v.get().uploaded(c, lfdrr::render::DensityPart::Of(m));
+                Some([of(Material::Water)?, of(Material::Bone)?])
+            }
+            _ => None,
+        };
         let on = Resources {
             gpu: ctx.map(|c| (&c.device, &c.queue)),
             similarity: None,
             sessions: &sessions,
             ct: ct_ref,
             raymarch: kept.as_ref().map(|(m, v)| (*m, v.as_ref())),
+            raymarch_parts: parts.as_ref().map(|[w, b]| [w.as_ref(), b.as_ref()]),
             ..Resources::default()
         };
         checked.run(on, &mut |_| {})

@@ -2,6 +2,8 @@
 an independent tabulation of the same physics), and DRRs at an energy or of a spectrum that
 equal the CLI's bitwise, with the same refusals."""
 
+import json
+
 import numpy as np
 import pytest
 import xraydb
@@ -155,3 +157,32 @@ def test_a_field_of_two_materials_renders_beams_as_the_cli(tmp_path, ct_files, c
         one.render(pose, g, energy_kev=60.0)
     with pytest.raises(ValueError, match=r"stores water \(one material\) or water,bone \(two\)"):
         lfdrr.bake(vol, tmp_path / "x.zarr", budget="2MiB", progress=False, materials="bone")
+
+
+def test_a_polychromatic_xray_registers_with_its_beam_as_the_cli(tmp_path, ct_files, cli,
+                                                                  adapter):
+    path = ct_files["plain"][0]
+    vol = lfdrr.read_ct(path)
+    lf = lfdrr.bake(vol, tmp_path / "two.zarr", budget="2MiB", progress=False,
+                    materials="water,bone")
+    g = lfdrr.Geometry(pixels=(24, 24))
+    truth = [1.0, 0.0, -1.0, 2.0, 0.0, 1.0]
+    xray = lf.render(truth, g, spectrum="70kvp")[0]
+    np.save(tmp_path / "xray.npy", xray)
+    init = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+    res = lfdrr.register(xray, fields=lf, init=init, spectrum="70kvp")
+    assert "70kvp" in res["beam"] and res["converged"]
+    off = max(abs(a - b) for a, b in zip(res["pose"][:5], truth[:5]))
+    assert off < 0.25, res["pose"]
+    out = tmp_path / "result.json"
+    run_cli(cli, "register", "--lf", tmp_path / "two.zarr", "--xray", tmp_path / "xray.npy",
+            "--init=" + ",".join(map(str, init)), "--pixels", "24", "--spectrum", "70kvp",
+            "--out", out)
+    assert json.loads(out.read_text())["pose"] == res["pose"]
+    # By the ray-march of the CT's parts too, the spectrum given as an array.
+    bins = np.array([[40.0, 1.0], [50.0, 2.0], [60.0, 1.0]])
+    res = lfdrr.register(xray, ct=vol, geometry=g, init=init, spectrum=bins, method="raymarch")
+    assert "an array spectrum" in res["beam"] and res["converged"]
+    one = lfdrr.bake(vol, tmp_path / "one.zarr", budget="2MiB", progress=False)
+    with pytest.raises(ValueError, match="water-equivalent path lengths only"):
+        lfdrr.register(xray, fields=one, energy_kev=60.0)

@@ -131,7 +131,7 @@ impl CommonMeta {
         let materials = match &self.materials {
             None => "water-equivalent path length (one material: the water model only)".into(),
             Some(m) => format!(
-                "{} (two materials: water and bone; bone fraction {}): the water model,                  --energy and --spectrum",
+                "{} (two materials: water and bone; bone fraction {}): the water model, --energy and --spectrum",
                 m.channels.join(", "),
                 m.bone_fraction
             ),

@@ -560,6 +560,30 @@ impl FieldSession {
         })
     }
 
+    /// The line integral of `beam` (two materials) as a [`Projector`]: both channels with the
+    /// same taps, mapped by the beam's map; poses outside the space ray-marched through the
+    /// CT's parts with [`Fallback::Raymarch`] (refused otherwise, for a registration to clamp).
+    /// Refused by a field of one material.
+    pub fn beam_projector<'a>(
+        &'a self,
+        device: &'a wgpu::Device,
+        queue: &'a wgpu::Queue,
+        beam: &Beam,
+        fallback: Fallback,
+    ) -> Result<FieldBeamProjector<'a>> {
+        if beam.two_materials() && !self.has_materials() {
+            return Err(crate::request::field_without_materials());
+        }
+        Ok(FieldBeamProjector {
+            device,
+            queue,
+            session: self,
+            map: self.beam_map(beam),
+            label: beam.describe(),
+            fallback,
+        })
+    }
+
     /// Renders `poses` (WEPL mm, concatenated) in one submission per method, checking coverage;
     /// with [`Fallback::Raymarch`], poses outside the space are ray-marched through the CT (which must be
     /// loaded). Returns per pose how it was rendered.
@@ -650,18 +674,7 @@ impl Projector for LightFieldProjector<'_> {
             }
             Backend::Cpu(field) => field.render(&fans, cols, rows),
         };
-        // Pixels read outside the stored windows (NaN), image by image, in parallel.
-        use rayon::prelude::*;
-        let bad = out
-            .par_chunks(geo.detector.len().max(1))
-            .zip(poses)
-            .map(|(img, p)| (p, img.iter().filter(|v| !v.is_finite()).count()))
-            .find_first(|(_, bad)| *bad > 0);
-        if let Some((p, bad)) = bad {
-            return Err(Error::Coverage(format!(
-                "pose {p}: {bad} pixels read outside the stored light field"
-            )));
-        }
+        check_finite(&out, geo, poses)?;
         Ok(out)
     }
 
@@ -683,5 +696,65 @@ impl Projector for LightFieldProjector<'_> {
             geo.detector.cols,
             geo.detector.rows,
         )
+    }
+}
+
+/// A coverage error for the first image of `poses` with a pixel read outside the stored
+/// windows (NaN), image by image, in parallel.
+fn check_finite(images: &[f32], geo: &BeamGeometry, poses: &[Pose]) -> Result<()> {
+    use rayon::prelude::*;
+    let bad = images
+        .par_chunks(geo.detector.len().max(1))
+        .zip(poses)
+        .map(|(img, p)| (p, img.iter().filter(|v| !v.is_finite()).count()))
+        .find_first(|(_, bad)| *bad > 0);
+    match bad {
+        Some((p, bad)) => Err(Error::Coverage(format!(
+            "pose {p}: {bad} pixels read outside the stored light field"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// A two-material field's line integral of one beam as a [`Projector`]
+/// ([`FieldSession::beam_projector`]): rendered and mapped on the host.
+pub struct FieldBeamProjector<'a> {
+    device: &'a wgpu::Device,
+    queue: &'a wgpu::Queue,
+    session: &'a FieldSession,
+    map: Arc<BeamMap>,
+    label: String,
+    fallback: Fallback,
+}
+
+impl Projector for FieldBeamProjector<'_> {
+    fn name(&self) -> String {
+        let lf = self.session.projector(self.device, self.queue).name();
+        match self.fallback {
+            Fallback::Raymarch => format!("{lf} (else ray-march), {}", self.label),
+            _ => format!("{lf}, {}", self.label),
+        }
+    }
+
+    fn check(&self, geo: &BeamGeometry, pose: &Pose) -> Result<()> {
+        self.session
+            .plan(geo, std::slice::from_ref(pose), self.fallback)
+            .map(drop)
+    }
+
+    fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
+        let s = self.session;
+        let quantity = Quantity::LineIntegral;
+        let (out, _) = s.render_beam(
+            self.device,
+            self.queue,
+            geo,
+            poses,
+            self.fallback,
+            &self.map,
+            quantity,
+        )?;
+        check_finite(&out, geo, poses)?;
+        Ok(out)
     }
 }

@@ -4,6 +4,7 @@
 //! the projectors, registers and returns the [`Registration`] (`result.json`).
 
 use std::str::FromStr;
+use std::sync::Arc;
 
 use serde::Serialize;
 
@@ -14,9 +15,12 @@ use crate::cancel::Cancel;
 use crate::geometry::{BeamGeometry, Pose};
 use crate::lightfield::field::{check_request_in, CommonMeta};
 use crate::lightfield::session::FieldSession;
+use crate::physics::{Beam, DetectorResponse, Spectrum, MU_WATER_DEFAULT};
 use crate::render::exact::ExactRenderer;
+use crate::render::materials::{self, BeamProjector};
 use crate::render::projector::{Projector, Raymarch};
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
+use crate::render::DensityPart;
 use crate::request::{self, check_view_count, Fallback, GeometrySpec, Limits};
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -136,6 +140,13 @@ pub struct RegisterRequest<'a> {
     pub fallback: Fallback,
     /// Ray-march step, voxels (the ray-march method).
     pub step_vox: f32,
+    /// DRRs of a monoenergetic beam through water and bone, keV (instead of the
+    /// water-equivalent model: the X-ray's contrast of bone and soft tissue at that energy).
+    pub energy_kev: Option<f64>,
+    /// DRRs of a polychromatic beam through water and bone (beam hardening included).
+    pub spectrum: Option<Spectrum>,
+    /// How the detector weighs the spectrum's energies (with `spectrum`).
+    pub detector: Option<DetectorResponse>,
     /// Stops the run from another thread, or at a deadline.
     pub cancel: Cancel,
 }
@@ -160,6 +171,9 @@ impl Default for RegisterRequest<'_> {
             max_drrs: None,
             fallback: Fallback::Clamp,
             step_vox: STEP_DEFAULT_VOX,
+            energy_kev: None,
+            spectrum: None,
+            detector: None,
             cancel: Cancel::default(),
         }
     }
@@ -186,6 +200,10 @@ pub struct CheckedRegistration {
     pub step_vox: f32,
     /// The X-rays' I0 where they were intensities.
     pub i0: Vec<Option<f64>>,
+    /// The beam the DRRs simulate: the water-equivalent model (its WEPL scored as it is: the
+    /// similarity ignores gain and offset), or a beam through water and bone whose line
+    /// integral is scored.
+    pub beam: Beam,
 }
 
 /// What a registration runs on: the device (none for an exact registration on the CPU), the
@@ -200,6 +218,9 @@ pub struct Resources<'a> {
     /// The CT already on the device with a ray-march pipeline, as a caller that keeps them has
     /// them (the ray-march method uploads the CT for the run otherwise).
     pub raymarch: Option<(&'a GpuRaymarcher, &'a GpuVolume)>,
+    /// The CT's water and bone parts on the device, for the ray-march method with a beam
+    /// through two materials (uploaded for the run otherwise).
+    pub raymarch_parts: Option<[&'a GpuVolume; 2]>,
     /// Called before each evaluation on the device ([`super::Gpu::between`]).
     pub between: Option<&'a dyn Fn()>,
 }
@@ -217,6 +238,8 @@ pub struct Registration {
     pub adapter: Option<String>,
     /// The X-rays' I0 when they were intensities.
     pub i0: Vec<Option<f64>>,
+    /// The beam the DRRs simulated ([`Beam::describe`]).
+    pub beam: String,
 }
 
 /// Whether `n` items given for `views` views are none, or one per view.
@@ -260,6 +283,7 @@ impl RegisterRequest<'_> {
         }
         let method = self.method();
         self.check_sources(method)?;
+        let beam = self.beam(method)?;
         let xrays = std::mem::take(&mut self.xrays);
         let (views, i0) = self.views(xrays, limits)?;
         let options = self.options(&views, limits)?;
@@ -287,7 +311,23 @@ impl RegisterRequest<'_> {
             fallback: request::registration_fallback(self.fallback)?,
             step_vox: self.step_vox,
             i0,
+            beam,
         })
+    }
+
+    /// The beam asked for; one through two materials needs fields that hold both (or the CT).
+    fn beam(&self, method: Method) -> Result<Beam> {
+        let beam = Beam::new(
+            MU_WATER_DEFAULT,
+            self.energy_kev,
+            self.spectrum.clone(),
+            self.detector,
+        )?;
+        let one_material = self.fields.iter().any(|f| f.meta.materials.is_none());
+        if beam.two_materials() && method == Method::Lightfield && one_material {
+            return Err(crate::request::field_without_materials());
+        }
+        Ok(beam)
     }
 
     /// What the method and the fallback need: fields or a CT, a second gantry only without
@@ -478,8 +518,7 @@ impl CheckedRegistration {
             .gpu
             .map(|(d, _)| crate::gpu::context::adapter_line(&d.adapter_info()));
         let owned = self.raymarch_upload(&on)?;
-        let march = on.raymarch.or(owned.as_ref().map(|(m, v)| (m, v)));
-        let projectors = self.projectors(&on, march)?;
+        let projectors = self.projectors(&on, owned.refs(&on, &self.beam))?;
         let views = self.views_on(&projectors)?;
         let built = match (on.gpu, on.similarity) {
             (Some((device, _)), None) => Some(GpuSimilarity::new(device)?),
@@ -498,6 +537,7 @@ impl CheckedRegistration {
             init: self.init.to_array(),
             adapter,
             i0: self.i0.clone(),
+            beam: self.beam.describe(),
         })
     }
 
@@ -518,8 +558,7 @@ impl CheckedRegistration {
     /// the views side by side ([`super::overlay`]).
     pub fn overlay(&self, on: Resources<'_>, pose: &Pose) -> Result<Image> {
         let owned = self.raymarch_upload(&on)?;
-        let march = on.raymarch.or(owned.as_ref().map(|(m, v)| (m, v)));
-        let projectors = self.projectors(&on, march)?;
+        let projectors = self.projectors(&on, owned.refs(&on, &self.beam))?;
         let mut tiles = Vec::new();
         for v in self.views_on(&projectors)? {
             let p = super::pose_in_view(pose, &v.view_from_reference);
@@ -535,29 +574,50 @@ impl CheckedRegistration {
         Ok(super::overlay::side_by_side(&tiles))
     }
 
-    /// The CT on the device for the ray-march method, when the caller has none there.
-    fn raymarch_upload(&self, on: &Resources<'_>) -> Result<Option<(GpuRaymarcher, GpuVolume)>> {
-        if self.method != Method::Raymarch || on.raymarch.is_some() {
-            return Ok(None);
+    /// The CT on the device for the ray-march method, what the caller has not there already:
+    /// the pipeline and the whole density, or the water and bone parts for a beam through two
+    /// materials.
+    fn raymarch_upload(&self, on: &Resources<'_>) -> Result<Uploaded> {
+        let mut up = Uploaded::default();
+        if self.method != Method::Raymarch {
+            return Ok(up);
+        }
+        let parts_kept = !self.beam.two_materials() || on.raymarch_parts.is_some();
+        if on.raymarch.is_some() && parts_kept {
+            return Ok(up);
         }
         let ((device, queue), ct) = on
             .gpu
             .zip(on.ct)
             .ok_or_else(|| Error::param("method", "raymarch runs on a GPU adapter, of the CT"))?;
-        let sampling = GpuRaymarcher::preferred_sampling(device, RAYMARCH_TEXELS);
-        let march = GpuRaymarcher::new(device, sampling)?;
-        Ok(Some((
-            march,
-            GpuVolume::upload(device, queue, ct, RAYMARCH_TEXELS)?,
-        )))
+        if on.raymarch.is_none() {
+            // The caller's parts, if any, are of its own pipeline's format: upload them too.
+            let sampling = GpuRaymarcher::preferred_sampling(device, RAYMARCH_TEXELS);
+            up.march = Some(GpuRaymarcher::new(device, sampling)?);
+        }
+        for part in DensityPart::for_beam(&self.beam) {
+            let normalized = true;
+            up.volumes.push(GpuVolume::upload_part(
+                device,
+                queue,
+                ct,
+                part,
+                RAYMARCH_TEXELS,
+                normalized,
+            )?);
+        }
+        Ok(up)
     }
 
     /// One projector per view.
     fn projectors<'a>(
         &self,
         on: &Resources<'a>,
-        march: Option<(&'a GpuRaymarcher, &'a GpuVolume)>,
+        march: Option<(&'a GpuRaymarcher, Vec<&'a GpuVolume>)>,
     ) -> Result<Vec<Box<dyn Projector + 'a>>> {
+        if self.beam.two_materials() {
+            return self.beam_projectors(on, march);
+        }
         let n = self.views.len();
         let mut out: Vec<Box<dyn Projector + 'a>> = Vec::with_capacity(n);
         for i in 0..n {
@@ -576,13 +636,15 @@ impl CheckedRegistration {
                     }
                 }
                 Method::Raymarch => {
-                    let ((device, queue), (march, volume)) =
-                        on.gpu.zip(march).expect("uploaded by raymarch_upload");
+                    let ((device, queue), (march, volumes)) = on
+                        .gpu
+                        .zip(march.clone())
+                        .expect("uploaded by raymarch_upload");
                     Box::new(Raymarch {
                         device,
                         queue,
                         march,
-                        volume,
+                        volume: volumes[0],
                         step_vox: self.step_vox,
                     })
                 }
@@ -595,5 +657,88 @@ impl CheckedRegistration {
             });
         }
         Ok(out)
+    }
+
+    /// One projector per view of the beam's line integral (a beam through two materials).
+    fn beam_projectors<'a>(
+        &self,
+        on: &Resources<'a>,
+        march: Option<(&'a GpuRaymarcher, Vec<&'a GpuVolume>)>,
+    ) -> Result<Vec<Box<dyn Projector + 'a>>> {
+        let beam = &self.beam;
+        let parts = DensityPart::for_beam(beam);
+        let mut out: Vec<Box<dyn Projector + 'a>> = Vec::new();
+        for i in 0..self.views.len() {
+            out.push(match self.method {
+                Method::Lightfield => {
+                    let (device, queue) = on.gpu.ok_or_else(|| {
+                        Error::param("method", "lightfield runs on a GPU adapter")
+                    })?;
+                    let s = on.sessions.get(i).ok_or_else(|| {
+                        Error::param("fields", format!("no field session for view {i}"))
+                    })?;
+                    Box::new(s.beam_projector(device, queue, beam, self.fallback)?)
+                }
+                Method::Raymarch => {
+                    let ((device, queue), (march, volumes)) = on
+                        .gpu
+                        .zip(march.clone())
+                        .expect("uploaded by raymarch_upload");
+                    let ct = on
+                        .ct
+                        .ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
+                    let projectors = (volumes.into_iter())
+                        .map(|volume| Raymarch {
+                            device,
+                            queue,
+                            march,
+                            volume,
+                            step_vox: self.step_vox,
+                        })
+                        .collect();
+                    let map = Arc::new(materials::beam_map(beam, ct));
+                    Box::new(BeamProjector::new(beam, projectors, map))
+                }
+                Method::Exact => {
+                    let ct = on
+                        .ct
+                        .ok_or_else(|| Error::param("ct", "method exact needs the CT"))?;
+                    let projectors = (parts.iter())
+                        .map(|&p| ExactRenderer::of_part(ct, p))
+                        .collect();
+                    let map = Arc::new(materials::beam_map(beam, ct));
+                    Box::new(BeamProjector::new(beam, projectors, map))
+                }
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// What a registration uploads for its run where the caller keeps nothing on the device.
+#[derive(Default)]
+struct Uploaded {
+    march: Option<GpuRaymarcher>,
+    /// The whole density, or the water and bone parts.
+    volumes: Vec<GpuVolume>,
+}
+
+impl Uploaded {
+    /// The ray-march pipeline and the CT's volumes (`beam`'s parts), the caller's where it
+    /// keeps them; `None` where nothing is there (a method without the ray-march).
+    fn refs<'b>(
+        &'b self,
+        on: &Resources<'b>,
+        beam: &Beam,
+    ) -> Option<(&'b GpuRaymarcher, Vec<&'b GpuVolume>)> {
+        let march = self.march.as_ref().or(on.raymarch.map(|(m, _)| m))?;
+        let volumes: Vec<&GpuVolume> = if !self.volumes.is_empty() {
+            self.volumes.iter().collect()
+        } else if beam.two_materials() {
+            on.raymarch_parts?.to_vec()
+        } else {
+            vec![on.raymarch?.1]
+        };
+        Some((march, volumes))
     }
 }

@@ -3,6 +3,8 @@
 //! rendered by a projector of that part of the density, then mapped to the output quantity by
 //! [`BeamMap::images`].
 
+use std::sync::Arc;
+
 use rayon::prelude::*;
 
 use crate::error::Result;
@@ -35,6 +37,43 @@ impl<P: Projector> PartProjectors<P> {
     ) -> Result<Vec<f32>> {
         let lengths = self.path_lengths(geo, poses)?;
         to_quantity(map, quantity, lengths)
+    }
+}
+
+/// A beam's line integral `-ln(I / I0)` as a [`Projector`] of its own (what a registration
+/// scores against an X-ray): its parts' path lengths mapped by `map` on the host.
+pub struct BeamProjector<P> {
+    pub parts: PartProjectors<P>,
+    pub map: Arc<BeamMap>,
+    /// The beam, for the projector's name ([`Beam::describe`]).
+    pub label: String,
+}
+
+impl<P: Projector> BeamProjector<P> {
+    /// The projector of `beam`'s line integral from `parts` (one per part
+    /// [`DensityPart::for_beam`] lists, in its order).
+    pub fn new(beam: &Beam, parts: Vec<P>, map: Arc<BeamMap>) -> Self {
+        BeamProjector {
+            parts: PartProjectors { parts },
+            map,
+            label: beam.describe(),
+        }
+    }
+}
+
+impl<P: Projector> Projector for BeamProjector<P> {
+    fn name(&self) -> String {
+        let first = self.parts.parts.first().map(|p| p.name());
+        format!("{}, {}", first.unwrap_or_default(), self.label)
+    }
+
+    fn check(&self, geo: &BeamGeometry, pose: &Pose) -> Result<()> {
+        self.parts.parts.iter().try_for_each(|p| p.check(geo, pose))
+    }
+
+    fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
+        self.parts
+            .render(&self.map, Quantity::LineIntegral, geo, poses)
     }
 }
 

@@ -574,4 +574,36 @@ fn a_two_material_field_renders_beams_and_says_what_it_holds() {
     let (ok, err, none) = render(&one, &["--energy", "60"], "refused.npy");
     assert!(!ok && none.is_none(), "refused, nothing written");
     assert!(err.contains("water-equivalent path lengths only"), "{err}");
+    // The polychromatic X-ray registers with its beam; the field of one material refuses it.
+    let register = |field: &std::path::Path, beam: &[&str], name: &str| {
+        let out = d.join(name);
+        let (ok, err) = run(lfdrr()
+            .args([
+                "register",
+                "--lf",
+                &s(field),
+                "--xray",
+                &s(&d.join("poly.npy")),
+            ])
+            .args(["--init", "0,0,0,1,0,0", "--pixels", "24"])
+            .args(beam)
+            .args(["--out", &s(&out)]));
+        let json = std::fs::read(&out)
+            .ok()
+            .map(|b| serde_json::from_slice::<serde_json::Value>(&b).unwrap());
+        (ok, err, json)
+    };
+    let (ok, err, json) = register(&two, &["--spectrum", "70kvp"], "result.json");
+    assert!(ok, "{err}");
+    let json = json.unwrap();
+    assert!(json["beam"].as_str().unwrap().contains("70kvp"), "{json}");
+    let pose: Vec<f64> = (0..6).map(|i| json["pose"][i].as_f64().unwrap()).collect();
+    let truth = [1.0, 0.0, -1.0, 2.0, 0.0];
+    let off = (0..5)
+        .map(|i| (pose[i] - truth[i]).abs())
+        .fold(0.0, f64::max);
+    assert!(off < 0.25, "pose {pose:?} (in-plane worst {off})");
+    let (ok, err, none) = register(&one, &["--energy", "60"], "refused.json");
+    assert!(!ok && none.is_none(), "refused, nothing written");
+    assert!(err.contains("water-equivalent path lengths only"), "{err}");
 }

@@ -513,18 +513,28 @@ pub struct RegisterRequest {
     /// DRRs the solver may render (default and most: the service's `--max-register-drrs`);
     /// the result says `"budget_spent": true` when it stopped on it.
     pub max_drrs: Option<u64>,
+    /// DRRs of a monoenergetic beam at this energy, keV (fields of two materials).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub energy_kev: Option<f64>,
+    /// DRRs of a polychromatic beam of this spectrum (fields of two materials).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectrum: Option<SpectrumArg>,
+    /// How the detector weighs the spectrum's energies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector_response: Option<DetectorResponse>,
 }
 
 impl RegisterRequest {
     /// Every check of a registration body: its images decoded to their detectors' shapes, then
     /// the library's checks ([`lfdrr::register::request::RegisterRequest::check`]) within
-    /// `limits`. `field_of` resolves a view's field name (404 when unknown) to its index, its
+    /// `limits`, a spectrum named from `spectra` or the built-ins. `field_of` resolves a view's field name (404 when unknown) to its index, its
     /// attributes and whether its CT is loaded. Returns each view's field index and the
     /// registration to run; the route and the fuzz target call this alone.
     pub fn check<'m>(
         &self,
         field_of: impl Fn(&str) -> Result<(usize, FieldRef<'m>), ApiError>,
         limits: &Limits,
+        spectra: &[Spectrum],
         cancel: Cancel,
     ) -> Result<(Vec<usize>, CheckedRegistration), ApiError> {
         let lib = |e: lfdrr::Error| ApiError::from_lib(&e);
@@ -583,6 +593,12 @@ impl RegisterRequest {
             initial_step: self.initial_step.unwrap_or(defaults.initial_step),
             max_drrs: self.max_drrs,
             fallback: self.fallback.unwrap_or(Fallback::Clamp),
+            energy_kev: self.energy_kev,
+            spectrum: (self.spectrum.as_ref())
+                .map(|s| s.resolve(spectra))
+                .transpose()
+                .map_err(lib)?,
+            detector: self.detector_response,
             cancel,
             ..defaults
         };

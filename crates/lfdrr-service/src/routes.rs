@@ -475,7 +475,12 @@ async fn register(
             },
         ))
     };
-    let (fields, checked) = req.check(field_of, &st.config.limits, cancel.clone())?;
+    let (fields, checked) = req.check(
+        field_of,
+        &st.config.limits,
+        &st.config.spectra,
+        cancel.clone(),
+    )?;
     let _guard = CancelOnDrop(cancel);
     let (tx, rx) = oneshot::channel();
     st.worker().submit_register(RegisterJob {

@@ -626,8 +626,8 @@ fn register_once(
             similarity: Some(sim),
             sessions: &sessions,
             ct: None,
-            raymarch: None,
             between: Some(between),
+            ..Resources::default()
         };
         r.checked.run(on, &mut |_| {})
     }));

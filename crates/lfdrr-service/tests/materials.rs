@@ -1,7 +1,8 @@
 //! Beams through two materials from the service: a field baked with water and bone, a request
 //! naming an energy, a built-in spectrum, a spectrum the service loaded at start, or one given
 //! inline; each answer bitwise the library's own render of the same field. A field of one
-//! material refuses such a request with the library's words.
+//! material refuses such a request with the library's words. `/v1/register` takes the same
+//! beams.
 
 mod support;
 
@@ -144,5 +145,39 @@ fn beams_render_from_a_two_material_field_as_the_library_renders_them() {
         assert_eq!(r.status, 422, "{extra}");
         assert!(r.error().contains(words), "{extra}: {}", r.error());
     }
+    // A registration of a 70 kVp X-ray (the field's own DRR at the first pose) with that
+    // spectrum; a field of one material refuses the beam with the same words.
+    use base64::Engine;
+    let beam = Beam::new(0.02, None, Some(Spectrum::parse("70kvp").unwrap()), None).unwrap();
+    let (xray, _) = (session.render_beam(
+        &ctx.device,
+        &ctx.queue,
+        &geo,
+        &poses[..1],
+        Fallback::Refuse,
+        &session.beam_map(&beam),
+        Quantity::LineIntegral,
+    ))
+    .unwrap();
+    let bytes: Vec<u8> = xray.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let b64 = base64::engine::general_purpose::STANDARD.encode(bytes);
+    let register = |field: &str, extra: &str| {
+        let body = format!(
+            r#"{{"views":[{{"field":"{field}","xray":"{b64}","xray_encoding":"f32","detector":{DET}}}],{extra}}}"#
+        );
+        post(&a, &srv.url("/v1/register"), &body)
+    };
+    let r = register("two", r#""spectrum":"70kvp""#);
+    assert_eq!(r.status, 200, "{}", r.error());
+    let j = r.json();
+    assert!(j["beam"].as_str().unwrap().contains("70kvp"), "{j}");
+    assert!(j["similarity"].as_f64().unwrap() > 0.999, "{j}");
+    let r = register("one", r#""energy_kev":60"#);
+    assert_eq!(r.status, 422);
+    assert!(
+        r.error().contains("water-equivalent path lengths only"),
+        "{}",
+        r.error()
+    );
     srv.stop().unwrap();
 }

@@ -390,10 +390,14 @@ def register(
     gantry2: Optional[float] = None,
     step_vox: float = 0.5,
     max_drrs: Optional[int] = None,
+    energy_kev: Optional[float] = None,
+    spectrum: Optional[Spectrum] = None,
+    detector: Optional[DetectorResponse] = None,
 ) -> Dict[str, Any]:
     """Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
     ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
-    ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``).
+    ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``,
+    ``beam``).
 
     ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
     one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
@@ -405,7 +409,10 @@ def register(
     "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
     ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
     from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
-    returns its best pose so far with ``budget_spent: True``. Ctrl-C stops a registration within
+    returns its best pose so far with ``budget_spent: True``. ``energy_kev`` or ``spectrum``
+    (and ``detector``) render the DRRs of that beam through water and bone, as ``render``
+    does (fields baked with ``materials=("water", "bone")``, or the ``ct``); ``result["beam"]``
+    names it. Ctrl-C stops a registration within
     one evaluation (``KeyboardInterrupt``).
     """
 

@@ -367,11 +367,11 @@ pub struct QuantityArgs {
 /// The beam flags: a DRR at one energy or of a tube spectrum, through water and bone.
 #[derive(Args, Clone, Debug)]
 pub struct BeamArgs {
-    /// Render a monoenergetic DRR at this energy, keV (1-150), through water and bone (NIST
-    /// attenuation; docs/physics.md), instead of the water-equivalent model (--mu-water).
+    /// DRRs of a monoenergetic beam at this energy, keV (1-150), through water and bone (NIST
+    /// attenuation; docs/physics.md), instead of the water-equivalent model.
     #[arg(long, value_name = "KEV", conflicts_with = "spectrum")]
     energy: Option<f64>,
-    /// Render a polychromatic DRR of this tube spectrum through water and bone: a built-in
+    /// DRRs of a polychromatic beam of this tube spectrum through water and bone: a built-in
     /// (`70kvp`, `120kvp`) or a CSV file of `energy_kev,fluence` rows (e.g. from spekpy).
     #[arg(long, value_name = "NAME|FILE.csv")]
     spectrum: Option<String>,
@@ -394,13 +394,26 @@ impl BeamArgs {
     /// Sets the request's beam fields.
     pub fn apply(&self, request: &mut lfdrr::request::RenderRequest) -> Result<()> {
         request.energy_kev = self.energy;
-        request.spectrum = self
-            .spectrum
-            .as_deref()
-            .map(lfdrr::physics::Spectrum::parse)
-            .transpose()?;
+        request.spectrum = self.spectrum()?;
         request.detector = self.detector;
         Ok(())
+    }
+
+    /// Sets the registration's beam fields.
+    pub fn apply_register(
+        &self,
+        request: &mut lfdrr::register::request::RegisterRequest,
+    ) -> Result<()> {
+        request.energy_kev = self.energy;
+        request.spectrum = self.spectrum()?;
+        request.detector = self.detector;
+        Ok(())
+    }
+
+    /// The --spectrum read (a built-in or a CSV file).
+    fn spectrum(&self) -> Result<Option<lfdrr::physics::Spectrum>> {
+        let spectrum = self.spectrum.as_deref();
+        Ok(spectrum.map(lfdrr::physics::Spectrum::parse).transpose()?)
     }
 
     /// Whether a beam through water and bone is asked for.

@@ -51,6 +51,9 @@ pub struct RegisterArgs {
     ct: Option<PathBuf>,
     #[command(flatten)]
     hu_table: super::HuTableArgs,
+    /// The beam the DRRs simulate (the X-ray's): the water-equivalent model by default.
+    #[command(flatten)]
+    beam: super::BeamArgs,
     /// With --lf: a pose outside a field's projection space is `clamp`ed onto it, or
     /// ray-marched through --ct (`raymarch`).
     #[arg(long, default_value = "clamp", value_parser = |s: &str| s.parse().and_then(lfdrr::request::registration_fallback))]
@@ -139,7 +142,7 @@ fn request<'a>(
             }))
         })
         .collect::<Result<_>>()?;
-    Ok(RegisterRequest {
+    let mut request = RegisterRequest {
         xrays: a
             .xray
             .iter()
@@ -167,8 +170,10 @@ fn request<'a>(
         max_drrs: a.max_drrs,
         fallback: a.fallback,
         step_vox: a.step,
-        cancel: Default::default(),
-    })
+        ..RegisterRequest::default()
+    };
+    a.beam.apply_register(&mut request)?;
+    Ok(request)
 }
 
 /// Checks the output paths and the flags only the CLI has.
@@ -234,7 +239,9 @@ pub fn run(a: RegisterArgs) -> Result<()> {
     a.geometry.check_plan_ct(beam.as_ref(), a.ct.as_deref())?;
     check_flags(&a)?;
     lfdrr::request::check_view_count(a.xray.len())?;
-    let ct: Option<Volume> = a.ct.as_deref().map(|p| a.hu_table.load(p)).transpose()?;
+    let ct: Option<Volume> = (a.ct.as_deref())
+        .map(|p| a.beam.split(a.hu_table.load(p)?))
+        .transpose()?;
     let metas = a
         .light_field
         .iter()
