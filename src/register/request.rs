@@ -596,15 +596,9 @@ impl CheckedRegistration {
             up.march = Some(GpuRaymarcher::new(device, sampling)?);
         }
         for part in DensityPart::for_beam(&self.beam) {
-            let normalized = true;
-            up.volumes.push(GpuVolume::upload_part(
-                device,
-                queue,
-                ct,
-                part,
-                RAYMARCH_TEXELS,
-                normalized,
-            )?);
+            let skipping = true;
+            let format = RAYMARCH_TEXELS;
+            up.volumes.push(GpuVolume::upload_part(device, queue, ct, part, format, skipping)?);
         }
         Ok(up)
     }

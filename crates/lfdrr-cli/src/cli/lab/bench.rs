@@ -68,6 +68,14 @@ pub struct BenchArgs {
     /// CSV of the same rows (for tools/plot_bench.py).
     #[arg(long, default_value = "docs/results/bench.csv")]
     csv: PathBuf,
+    /// The polychromatic rows' spectrum (a built-in or a CSV file; empty to skip them): its
+    /// DRRs by the exact renderer, the ray-march and a two-material 2PP field of
+    /// --poly-budget, on the random poses.
+    #[arg(long, default_value = "70kvp")]
+    poly_spectrum: String,
+    /// The two-material field's planner budget.
+    #[arg(long, default_value = "32MiB", value_parser = |s: &str| crate::cli::field::parse_bytes(s))]
+    poly_budget: u64,
     #[command(flatten)]
     geometry: GeometryArgs,
 }
@@ -87,7 +95,7 @@ pub fn protocol_poses(space: &ProjectionSpace) -> Vec<(&'static str, Pose)> {
 }
 
 /// The light-field renderer's device column for the CPU.
-fn cpu_threads() -> String {
+pub(super) fn cpu_threads() -> String {
     format!("CPU, {} threads", rayon::current_num_threads())
 }
 
@@ -136,27 +144,27 @@ struct Row {
 
 /// The references every row is judged against, per pose: the exact renderer's and the
 /// ray-march's that bakes the light fields.
-struct Refs {
-    exact: Vec<Vec<f32>>,
-    raymarch: Vec<Vec<f32>>,
+pub(super) struct Refs {
+    pub exact: Vec<Vec<f32>>,
+    pub raymarch: Vec<Vec<f32>>,
 }
 
 /// A projector timed over poses.
-struct Measured {
+pub(super) struct Measured {
     /// Median ms per DRR, one pose per call (after one warm-up call).
-    ms: f64,
+    pub ms: f64,
     /// ms per DRR of all poses in one call, when asked.
-    batch_ms: Option<f64>,
+    pub batch_ms: Option<f64>,
     /// Against the ray-march reference (none in the exact renderer's own row).
-    vs_rm: Option<Agreement>,
-    vs_exact: Agreement,
+    pub vs_rm: Option<Agreement>,
+    pub vs_exact: Agreement,
     /// The pose group of the worst CC against the ray-march.
-    worst_group: String,
+    pub worst_group: String,
 }
 
 /// Times `p` pose by pose over `poses` (the first poses of the references), compares every
 /// image with the references, and with `batch` times all poses in one call too.
-fn measure(
+pub(super) fn measure(
     p: &dyn Projector,
     geo: &lfdrr::geometry::BeamGeometry,
     poses: &[(&str, Pose)],
@@ -211,11 +219,28 @@ fn budget_list(s: &str) -> lfdrr::Result<Vec<u64>> {
         .collect()
 }
 
+/// The CT file's name up to its first dot: the start of the bench's field names.
+fn stem(ct: &std::path::Path) -> String {
+    ct.file_name().map_or("ct".into(), |n| {
+        n.to_string_lossy().split('.').next().unwrap_or("ct").into()
+    })
+}
+
 pub fn run(a: BenchArgs) -> Result<()> {
     let steps = crate::cli::list(&a.steps, str::parse::<f32>)
         .map_err(|_| anyhow::anyhow!("--steps `{}`: comma-separated numbers", a.steps))?;
     anyhow::ensure!(steps.iter().all(|s| *s > 0.0), "--steps must be > 0");
     let budgets = budget_list(&a.lf_budgets)?;
+    // Refused before the long work when it does not read.
+    let poly_beam = match a.poly_spectrum.trim() {
+        "" => None,
+        name => Some(lfdrr::physics::Beam::new(
+            lfdrr::physics::MU_WATER_DEFAULT,
+            None,
+            Some(lfdrr::physics::Spectrum::parse(name)?),
+            None,
+        )?),
+    };
     let dpp_budgets = budget_list(&a.dpp_budgets)?;
     let lf_devices: Vec<RenderDevice> = a
         .lf_devices
@@ -371,9 +396,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let renderers = Renderers::default();
         let ct32 = BakeCt::new(&vol, &gv32, &frame);
         std::fs::create_dir_all(&a.lf_dir)?;
-        let stem: String = a.ct.file_name().map_or("ct".into(), |n| {
-            n.to_string_lossy().split('.').next().unwrap_or("ct").into()
-        });
+        let stem = stem(&a.ct);
         let mut jobs: Vec<(Parameterization, u64)> = budgets
             .iter()
             .map(|b| (Parameterization::TwoPlane, *b))
@@ -511,6 +534,25 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
     }
 
+    let poly = match &poly_beam {
+        None => Vec::new(),
+        Some(beam) => super::bench_poly::PolyBench {
+            ctx: &ctx,
+            vol: &vol,
+            geo: &geo,
+            frame: &frame,
+            space: &space,
+            poses: &poses[..n_random],
+            beam: beam.clone(),
+            budget: a.poly_budget,
+            lf_dir: &a.lf_dir,
+            stem: &stem(&a.ct),
+            devices: &lf_devices,
+            sampling: ref_sampling,
+        }
+        .rows()?,
+    };
+
     // Report.
     let mut md = String::new();
     writeln!(md, "# lfdrr bench: speed against error\n")?;
@@ -598,6 +640,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
             m.vs_exact.rel_l2,
             m.vs_rm.map(|v| v.cc.to_string()).unwrap_or_default()
         )?;
+    }
+    if let Some(beam) = &poly_beam {
+        super::bench_poly::write_table(&mut md, &poly, beam, n_random)?;
     }
     crate::cli::write_report(&a.out, &md, &a.csv, &csv)?;
     eprintln!("wrote {} and {}", a.out.display(), a.csv.display());

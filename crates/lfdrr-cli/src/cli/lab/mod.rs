@@ -2,6 +2,7 @@
 //! `experiment` (view dependence, registration), which write reports rather than DRRs.
 
 pub mod bench;
+pub mod bench_poly;
 pub mod experiment;
 pub mod experiment_registration;
 pub mod profile;
