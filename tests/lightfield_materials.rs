@@ -152,12 +152,27 @@ fn check_layout<L: Layout>(what: &str, layout: &L) {
     for sample_type in [SampleType::F32, SampleType::F16] {
         let path = d.join(format!("{what}-{sample_type}.zarr"));
         bake_it(&ctx, &vol, layout, sample_type, true, &path);
+        // Per beam, the GPU renderer's image (its channels mapped on the device), for the CPU
+        // renderer's to equal.
+        let mut on_gpu: Vec<Vec<f32>> = Vec::new();
         for choice in [DeviceChoice::Gpu, DeviceChoice::Cpu] {
             let session = open(&ctx, &path, choice);
             assert!(session.has_materials());
             let mut water_rel_l2 = 0.0;
-            for (beam, reference) in beams().iter().zip(&references) {
+            for (k, (beam, reference)) in beams().iter().zip(&references).enumerate() {
                 let img = render_beam(&ctx, &session, &vol, beam).unwrap();
+                if choice == DeviceChoice::Gpu {
+                    on_gpu.push(img.clone());
+                } else {
+                    // The same taps, the same table: equal but for f32 rounding.
+                    let a = compare(&img, &on_gpu[k]);
+                    assert!(
+                        a.max_abs < 1e-5,
+                        "{what} {sample_type}, {}: GPU and CPU renderers differ by {}",
+                        beam.describe(),
+                        a.max_abs
+                    );
+                }
                 let a = compare(&img, reference);
                 let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
                 let ratio = sum(&img) / sum(reference);
@@ -314,6 +329,8 @@ fn a_polychromatic_xray_registers_with_its_beam() {
     let path = d.join("two.zarr");
     bake_it(&ctx, &vol, &layout, SampleType::F32, true, &path);
     let session = open(&ctx, &path, DeviceChoice::Auto);
+    // The GPU renderer's session too: its DRRs mapped and scored on the device.
+    let on_gpu = open(&ctx, &path, DeviceChoice::Gpu);
     let spectrum = Spectrum::parse("70kvp").unwrap();
     let beam = Beam::new(0.02, None, Some(spectrum.clone()), None).unwrap();
     let truth = Pose::new([1.0, -0.5, 0.5], [2.0, -1.5, 1.0]);
@@ -350,7 +367,7 @@ fn a_polychromatic_xray_registers_with_its_beam() {
         ..GeometrySpec::default()
     };
     let init = Pose::new([0.0, 0.5, 0.0], [0.0, 0.0, 0.0]);
-    let run = |method: Method, spectrum: Option<Spectrum>| {
+    let run = |method: Method, spectrum: Option<Spectrum>, session: &FieldSession| {
         let with_field = method == Method::Lightfield;
         let meta = [FieldRef {
             meta: &session.meta,
@@ -367,7 +384,7 @@ fn a_polychromatic_xray_registers_with_its_beam() {
             ..RegisterRequest::default()
         };
         let checked = req.check(&Limits::default()).unwrap();
-        let sessions = [&session];
+        let sessions = [session];
         let on = Resources {
             gpu: Some((dev, q)),
             sessions: if with_field { &sessions } else { &[] },
@@ -387,9 +404,11 @@ fn a_polychromatic_xray_registers_with_its_beam() {
         );
         (r, in_plane)
     };
+    let (gpu_poly, gpu_in_plane) = run(Method::Lightfield, Some(spectrum.clone()), &on_gpu);
+    assert!(gpu_poly.outcome.converged && gpu_in_plane < 0.1);
     for method in [Method::Lightfield, Method::Raymarch] {
-        let (poly, in_plane) = run(method, Some(spectrum.clone()));
-        let (water, _) = run(method, None);
+        let (poly, in_plane) = run(method, Some(spectrum.clone()), &session);
+        let (water, _) = run(method, None, &session);
         assert!(poly.beam.contains("70kvp"), "{}", poly.beam);
         assert!(water.beam.contains("water-equivalent"), "{}", water.beam);
         assert!(poly.outcome.converged, "{method}");

@@ -435,3 +435,56 @@ fn beam_hardening_shows_through_the_cylinder() {
         }
     }
 }
+
+/// `shaders/beam_map.wgsl` against its CPU twin (`BeamMap::images_of_pairs`): path lengths
+/// over a grid of the table's range and beyond it, a water part rounded below 0 and a NaN
+/// (a read outside a field), for one energy and two spectra, both quantities.
+#[test]
+fn the_gpu_beam_map_equals_its_cpu_twin() {
+    use lfdrr::gpu::kernel::storage_init;
+    use lfdrr::render::beam_map::GpuBeamMap;
+    let ctx = common::gpu();
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let range = [300.0f32, 60.0];
+    let mut pairs = Vec::new();
+    for i in 0..230 {
+        for j in 0..50 {
+            let (w, b) = (i as f32 * 1.77, j as f32 * 1.43);
+            pairs.extend([w + b, b]);
+        }
+    }
+    pairs.extend([5.0, 5.5, f32::NAN, f32::NAN, 0.0, 0.0, 460.0, 90.0]);
+    let total: Vec<f32> = pairs.iter().step_by(2).copied().collect();
+    let bone: Vec<f32> = pairs.iter().skip(1).step_by(2).copied().collect();
+    let n = total.len();
+    let tb = storage_init(dev, "total", bytemuck::cast_slice(&total));
+    let bb = storage_init(dev, "bone", bytemuck::cast_slice(&bone));
+    let stage = GpuBeamMap::new(dev).unwrap();
+    let mut beams = beams();
+    beams.remove(1);
+    for beam in &beams {
+        let map = std::sync::Arc::new(beam.map_over(range));
+        for quantity in [Quantity::LineIntegral, Quantity::Intensity] {
+            let want = map.images_of_pairs(quantity, &pairs).unwrap();
+            let got = stage.apply(dev, q, &map, quantity, &tb, &bb, n).unwrap();
+            assert_eq!(got.len(), n);
+            let mut worst = 0.0f64;
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                if w.is_nan() {
+                    assert!(g.is_nan(), "pixel {i}: {g} for NaN");
+                    continue;
+                }
+                let d = (*g as f64 - *w as f64).abs() / (w.abs() as f64).max(1.0);
+                worst = worst.max(d);
+            }
+            eprintln!("{} {quantity:?}: worst |GPU - CPU| {worst:.1e}", beam.describe());
+            assert!(worst < 2e-6, "{} {quantity:?}: {worst:e}", beam.describe());
+        }
+    }
+    let water = std::sync::Arc::new(Beam::new(0.02, None, None, None).unwrap().map_over(range));
+    let e = stage
+        .apply(dev, q, &water, Quantity::LineIntegral, &tb, &bb, n)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("nothing to map"), "{e}");
+}

@@ -115,6 +115,12 @@ fn every_host_mirror_matches_naga_layout() {
         [n_words, n_threads, _pad0, _pad1]
     );
     check_mirror!(
+        "beam_map.wgsl",
+        "BeamParams",
+        lfdrr::render::beam_map::BeamParams,
+        [n_px, map, quantity, side, stride, _pad0, _pad1, _pad2, range, mu]
+    );
+    check_mirror!(
         "similarity.wgsl",
         "SimParams",
         SimParams,
@@ -333,6 +339,8 @@ fn every_stage_binds_what_its_wgsl_declares() {
     }
     let similarity = lfdrr::register::similarity::SIMILARITY_SLOTS.to_vec();
     check("similarity.wgsl", &[], similarity);
+    let beam_map = lfdrr::render::beam_map::BEAM_MAP_SLOTS.to_vec();
+    check("beam_map.wgsl", &[], beam_map);
     check("floor.wgsl", &[], lfdrr::gpu::profile::FLOOR_SLOTS.to_vec());
     // The comparison tells kinds apart: a read-only output or a missing binding is caught.
     let floor = wgsl_slots("floor.wgsl", &[]);

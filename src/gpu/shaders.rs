@@ -18,6 +18,7 @@ pub const SOURCES: &[(&str, &str)] = sources![
     "bake_2pp.wgsl",
     "render_2pp.wgsl",
     "similarity.wgsl",
+    "beam_map.wgsl",
     "shared/params.wgsl",
     "shared/occupancy.wgsl",
     "shared/ray.wgsl",

@@ -305,9 +305,22 @@ impl FieldRenderer {
 #[derive(Default)]
 pub struct Renderers {
     built: Mutex<Vec<Arc<FieldRenderer>>>,
+    /// The beam-map stage of two-material fields, built on first use.
+    beam_map: Mutex<Option<Arc<crate::render::beam_map::GpuBeamMap>>>,
 }
 
 impl Renderers {
+    /// The beam-map pipeline (`shaders/beam_map.wgsl`) every two-material field shares.
+    pub fn beam_map(&self, device: &wgpu::Device) -> Result<Arc<crate::render::beam_map::GpuBeamMap>> {
+        let mut kept = self.beam_map.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(b) = kept.as_ref() {
+            return Ok(b.clone());
+        }
+        let b = Arc::new(crate::render::beam_map::GpuBeamMap::new(device)?);
+        *kept = Some(b.clone());
+        Ok(b)
+    }
+
     /// The renderer of `field`'s layout.
     pub fn for_field(&self, device: &wgpu::Device, field: &GpuField) -> Result<Arc<FieldRenderer>> {
         let mut built = self.built.lock().unwrap_or_else(|p| p.into_inner());

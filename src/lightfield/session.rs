@@ -25,6 +25,7 @@ use crate::error::{Error, Result};
 use crate::geometry::{BeamGeometry, Pose};
 use crate::physics::beam::{water_part, BeamMap, BeamMaps};
 use crate::physics::{Beam, Material, Quantity};
+use crate::render::beam_map::GpuBeamMap;
 use crate::render::projector::{Projector, Raymarch, WithFallback};
 use crate::render::raymarch::{GpuRaymarcher, GpuVolume, RAYMARCH_TEXELS, STEP_DEFAULT_VOX};
 use crate::render::DensityPart;
@@ -161,6 +162,9 @@ pub struct FieldSession {
     /// The CT's bone part on the device, for the fallback of a two-material field the CPU
     /// renders (the GPU's bone channel session has its own).
     bone_fallback: Option<GpuVolume>,
+    /// The beam-map pipeline of a two-material field the GPU renders (both channels mapped
+    /// where they were rendered).
+    beam_gpu: Option<Arc<GpuBeamMap>>,
 }
 
 impl FieldSession {
@@ -227,6 +231,7 @@ impl FieldSession {
                     Self::of_channel(device, queue, bone_field, ct, renderers, choice, bone_part)?;
                 let mut s = Self::of_channel(device, queue, field, ct, renderers, choice, whole)?;
                 s.bone = Some(Box::new(bone));
+                s.beam_gpu = Some(renderers.beam_map(device)?);
                 s
             }
             // The CPU renderer keeps both channels and renders them with the same taps; the
@@ -292,6 +297,7 @@ impl FieldSession {
             bone: None,
             maps: BeamMaps::default(),
             bone_fallback: None,
+            beam_gpu: None,
         })
     }
 
@@ -316,21 +322,81 @@ impl FieldSession {
         geo: &BeamGeometry,
         poses: &[Pose],
         fallback: Fallback,
-        map: &BeamMap,
+        map: &Arc<BeamMap>,
         quantity: Quantity,
     ) -> Result<(Vec<f32>, Vec<RenderedBy>)> {
-        if let (true, Backend::Cpu(f)) = (map.two_materials(), &self.backend) {
+        if map.two_materials() && quantity != Quantity::Wepl {
             let how = self.plan(geo, poses, fallback)?;
-            if f.has_bone() && how.iter().all(|h| *h == RenderedBy::LightField) {
-                // Both channels in one pass, mapped straight from the interleaved pairs.
-                let pairs = render_pairs(f, geo, poses.iter());
-                return Ok((map.images_of_pairs(quantity, &pairs)?, how));
+            if how.iter().all(|h| *h == RenderedBy::LightField) {
+                if let Backend::Cpu(f) = &self.backend {
+                    if f.has_bone() {
+                        // Both channels in one pass, mapped straight from the interleaved pairs.
+                        let pairs = render_pairs(f, geo, poses.iter());
+                        return Ok((map.images_of_pairs(quantity, &pairs)?, how));
+                    }
+                }
+                // Both channels on the device, mapped there; only the pixels come back.
+                let mapped = self.with_channels_on_device(device, queue, geo, poses, |g, w, b, n| {
+                    g.apply(device, queue, map, quantity, w, b, n)
+                })?;
+                if let Some(pixels) = mapped {
+                    return Ok((pixels, how));
+                }
             }
         }
         let (lengths, how) =
             self.path_lengths(device, queue, geo, poses, fallback, map.two_materials())?;
         let images = crate::render::materials::to_quantity(map, quantity, lengths)?;
         Ok((images, how))
+    }
+
+    /// Both channels of `poses` (checked: in the space) rendered on the device, then `then` of
+    /// the beam-map pipeline, the whole's and the bone part's images and their pixel count;
+    /// `None` where the GPU does not render this field's two channels or they need more than
+    /// one dispatch.
+    fn with_channels_on_device<R>(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+        then: impl FnOnce(&GpuBeamMap, &wgpu::Buffer, &wgpu::Buffer, usize) -> Result<R>,
+    ) -> Result<Option<R>> {
+        let (Backend::Gpu { field, renderer }, Some(bone), Some(beam_gpu)) =
+            (&self.backend, &self.bone, &self.beam_gpu)
+        else {
+            return Ok(None);
+        };
+        let Backend::Gpu {
+            field: bone_field,
+            renderer: bone_renderer,
+        } = &bone.backend
+        else {
+            return Ok(None);
+        };
+        let fans: Vec<FanBeam> = poses.iter().map(|p| FanBeam::from(&geo.ray_fan_beam(p))).collect();
+        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+        let Some(total) = renderer.render_on_device(device, queue, field, &fans, cols, rows)? else {
+            return Ok(None);
+        };
+        // The bone channel's render reuses the renderer's output: the whole's is copied first.
+        let n_px = geo.detector.len() * poses.len();
+        let bytes = n_px as u64 * 4;
+        let whole = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("lfdrr whole-density paths"),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(&total, 0, &whole, 0, bytes);
+        queue.submit([encoder.finish()]);
+        let bone_paths =
+            bone_renderer.render_on_device(device, queue, bone_field, &fans, cols, rows)?;
+        let Some(bone_paths) = bone_paths else {
+            return Ok(None);
+        };
+        then(beam_gpu, &whole, &bone_paths, n_px).map(Some)
     }
 
     /// The path-length images of `poses`: the WEPL (mm), or with `two_materials` the water and
@@ -740,6 +806,24 @@ impl Projector for FieldBeamProjector<'_> {
         self.session
             .plan(geo, std::slice::from_ref(pose), self.fallback)
             .map(drop)
+    }
+
+    /// On the device where the GPU renders both channels and every pose is in the space.
+    fn project_on_device(
+        &self,
+        geo: &BeamGeometry,
+        poses: &[Pose],
+    ) -> Result<Option<wgpu::Buffer>> {
+        let how = self.session.plan(geo, poses, self.fallback)?;
+        if how.iter().any(|h| *h != RenderedBy::LightField) {
+            return Ok(None);
+        }
+        let (device, queue) = (self.device, self.queue);
+        let line = Quantity::LineIntegral;
+        self.session
+            .with_channels_on_device(device, queue, geo, poses, |g, w, b, n| {
+                g.apply_on_device(device, queue, &self.map, line, w, b, n)
+            })
     }
 
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {

@@ -395,7 +395,8 @@ impl BeamMap {
     }
 }
 
-fn wepl_refused() -> Error {
+/// The refusal of a WEPL from a beam through two materials.
+pub(crate) fn wepl_refused() -> Error {
     Error::param(
         "quantity",
         "wepl is the water-equivalent path length: with an energy or a spectrum give \

@@ -5,6 +5,7 @@
 //! and bone parts a beam through two materials needs, and [`crate::physics::Beam`] converts
 //! them to the output quantity.
 
+pub mod beam_map;
 pub mod exact;
 pub mod materials;
 pub mod projector;

@@ -31,6 +31,15 @@ pub struct ServeArgs {
     ct: Vec<PathBuf>,
     #[command(flatten)]
     hu_table: super::HuTableArgs,
+    /// With --ct: how each HU splits into bone, as `lfdrr bake --bone-fraction` split it for
+    /// the two-material fields: `default` or a CSV file of `hu,bone_fraction` rows (a field of
+    /// two materials baked with another curve refuses the CT).
+    #[arg(
+        long = "bone-fraction",
+        value_name = "default|FILE.csv",
+        default_value = "default"
+    )]
+    bone_fraction: String,
     /// Where the fields are rendered: `auto` (the native CPU renderer when the GPU adapter is
     /// itself a CPU, e.g. lavapipe; the GPU otherwise), `gpu` (uploaded, the WGSL renderer) or
     /// `cpu` (host memory). `GET /v1/fields` says which (`renderer`). The ray-march fallback
@@ -195,11 +204,12 @@ pub fn run(a: ServeArgs) -> Result<()> {
         );
     }
 
+    let bone_fraction = lfdrr::physics::BoneFraction::parse(&a.bone_fraction)?;
     let cts: Vec<(PathBuf, Volume)> =
         a.ct.iter()
             .map(|p| {
                 let t = Instant::now();
-                let v = a.hu_table.load(p)?;
+                let v = a.hu_table.load(p)?.with_bone_fraction(bone_fraction.clone());
                 tracing::info!(
                     "CT {} ({:?} voxels) loaded in {:.2} s",
                     p.display(),
