@@ -1612,6 +1612,80 @@ fn simulate_xray<'py>(
     reading.into_pyarray(py).call_method1("reshape", (shape,))
 }
 
+/// A realistic kV X-ray of a line-integral DRR ``[rows, cols]`` (``-ln(I/I0)`` of any beam,
+/// e.g. ``render(..., spectrum="70kvp")``) with pixels of ``pitch_mm`` (one value, or
+/// ``(across, down)``): the primary ``photons * exp(-line_integral)`` blurred by the focal
+/// spot (``focal_blur_mm``, Gaussian sigma at the detector), plus scatter (its mean
+/// ``scatter_to_primary`` times the primary's, the primary low-passed over
+/// ``scatter_width_mm``), Poisson noise (``noise``), the detector's blur
+/// (``detector_blur_mm``), a flat field (the gain varying by up to ``flat_field`` over the
+/// detector), then ``gain * counts + offset``. An effect not given is off (the scatter's
+/// width 50 mm); with ``realistic=True`` it takes the registration study's setting instead
+/// (focal 0.11 mm, detector 0.15 mm, scatter 0.5 over 40 mm, flat field 0.05). Returns the
+/// reading, float32 ``[rows, cols]``; the same seed gives the same image.
+#[pyfunction]
+#[pyo3(signature = (line_integral, pitch_mm, photons=1e4, noise=true, focal_blur_mm=None,
+    detector_blur_mm=None, scatter_to_primary=None, scatter_width_mm=None, flat_field=None,
+    gain=1.0, offset=0.0, seed=0, realistic=false))]
+#[allow(clippy::too_many_arguments)]
+fn simulate_radiograph<'py>(
+    py: Python<'py>,
+    line_integral: &Bound<'py, PyAny>,
+    pitch_mm: &Bound<'py, PyAny>,
+    photons: f64,
+    noise: bool,
+    focal_blur_mm: Option<f64>,
+    detector_blur_mm: Option<f64>,
+    scatter_to_primary: Option<f64>,
+    scatter_width_mm: Option<f64>,
+    flat_field: Option<f64>,
+    gain: f64,
+    offset: f64,
+    seed: u64,
+    realistic: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    use lfdrr::register::simulate::Simulation;
+    let start = if realistic {
+        Simulation::realistic()
+    } else {
+        Simulation::default()
+    };
+    let sim = Simulation {
+        photons,
+        noise,
+        focal_blur_mm: focal_blur_mm.unwrap_or(start.focal_blur_mm),
+        detector_blur_mm: detector_blur_mm.unwrap_or(start.detector_blur_mm),
+        scatter_to_primary: scatter_to_primary.unwrap_or(start.scatter_to_primary),
+        scatter_width_mm: scatter_width_mm.unwrap_or(start.scatter_width_mm),
+        flat_field: flat_field.unwrap_or(start.flat_field),
+        gain,
+        offset,
+        seed,
+    };
+    let pitch = match pitch_mm.extract::<f64>() {
+        Ok(p) => [p, p],
+        Err(_) => numbers_of::<2>(pitch_mm, "pitch_mm")?,
+    };
+    if !pitch.iter().all(|p| p.is_finite() && *p > 0.0) {
+        return Err(value_err(format!("pitch_mm: {pitch:?} must be finite and > 0")));
+    }
+    let a = as_array(line_integral, "line_integral", "float32")?;
+    let shape = shape_of(&a)?;
+    let [rows, cols] = shape[..] else {
+        return Err(value_err(format!(
+            "line_integral: a 2-D image [rows, cols], not of shape {shape:?}"
+        )));
+    };
+    let li: numpy::PyReadonlyArrayDyn<f32> = a.extract()?;
+    let li = li
+        .as_slice()
+        .map_err(|e| value_err(format!("line_integral: {e}")))?;
+    let reading = py
+        .detach(|| sim.read(li, cols, rows, pitch))
+        .map_err(to_py)?;
+    reading.into_pyarray(py).call_method1("reshape", (shape,))
+}
+
 /// A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1]
 /// over +-2.5 standard deviations, 8 squares across the longer side: ``lfdrr register
 /// --overlay``'s picture, float32 ``[rows, cols]``.
@@ -1673,6 +1747,7 @@ fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(bake, m)?)?;
     m.add_function(wrap_pyfunction!(register::register, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_xray, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate_radiograph, m)?)?;
     m.add_function(wrap_pyfunction!(checkerboard, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add(

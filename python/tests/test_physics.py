@@ -186,3 +186,37 @@ def test_a_polychromatic_xray_registers_with_its_beam_as_the_cli(tmp_path, ct_fi
     one = lfdrr.bake(vol, tmp_path / "one.zarr", budget="2MiB", progress=False)
     with pytest.raises(ValueError, match="water-equivalent path lengths only"):
         lfdrr.register(xray, fields=one, energy_kev=60.0)
+
+
+def test_a_radiograph_simulates_noise_blur_scatter_and_flat_field():
+    li = np.full((96, 128), 0.5, np.float32)
+    r = lfdrr.simulate_radiograph(li, 0.4, photons=4000.0, gain=2.0, offset=50.0, seed=3)
+    assert r.shape == li.shape and r.dtype == np.float32
+    lam = 4000.0 * np.exp(-0.5)
+    assert abs(r.mean() - (2 * lam + 50)) < 1.0
+    assert abs(r.var() / (4 * lam) - 1) < 0.05
+    # The same seed, the same image; no noise: the expected reading.
+    np.testing.assert_array_equal(
+        r, lfdrr.simulate_radiograph(li, 0.4, photons=4000.0, gain=2.0, offset=50.0, seed=3))
+    quiet = lfdrr.simulate_radiograph(li, 0.4, noise=False)
+    np.testing.assert_allclose(quiet, 1e4 * np.exp(-0.5), rtol=1e-6)
+    # Scatter: its fraction of the primary, whatever the image.
+    edge = np.where(np.arange(128) < 64, 0.2, 2.0).astype(np.float32)[None, :].repeat(96, 0)
+    p = lfdrr.simulate_radiograph(edge, (0.4, 0.4), noise=False)
+    s = lfdrr.simulate_radiograph(edge, (0.4, 0.4), noise=False, scatter_to_primary=0.3,
+                                  scatter_width_mm=8.0)
+    assert abs((s.sum() - p.sum()) / p.sum() - 0.3) < 1e-5
+    # The realistic preset blurs the edge and keeps the mean within its flat field's reach.
+    real = lfdrr.simulate_radiograph(edge, 0.4, noise=False, realistic=True)
+    assert real[:, 60:68].std() > 0 and abs(real.mean() / s.mean() - 1.5 / 1.3) < 0.05
+    # An effect given explicitly overrides the preset.
+    sharp = lfdrr.simulate_radiograph(edge, 0.4, noise=False, realistic=True,
+                                      focal_blur_mm=0.0, detector_blur_mm=0.0,
+                                      scatter_to_primary=0.0, flat_field=0.0)
+    np.testing.assert_allclose(sharp, p, rtol=1e-6)
+    with pytest.raises(ValueError, match="flat_field"):
+        lfdrr.simulate_radiograph(li, 0.4, flat_field=1.5)
+    with pytest.raises(ValueError, match="2-D image"):
+        lfdrr.simulate_radiograph(li[0], 0.4)
+    with pytest.raises(ValueError, match="pitch_mm"):
+        lfdrr.simulate_radiograph(li, 0.0)

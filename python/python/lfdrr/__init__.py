@@ -41,6 +41,7 @@ from ._lfdrr import (  # noqa: F401
     read_ct,
     register,
     render,
+    simulate_radiograph,
     simulate_xray,
 )
 from . import cameras  # noqa: F401  (lfdrr.cameras: pinhole cameras of nanodrr and others)
@@ -62,5 +63,6 @@ __all__ = [
     "read_ct",
     "register",
     "render",
+    "simulate_radiograph",
     "simulate_xray",
 ]

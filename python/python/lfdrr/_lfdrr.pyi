@@ -25,6 +25,7 @@ __all__ = [
     "attenuation_table",
     "bake",
     "register",
+    "simulate_radiograph",
     "simulate_xray",
     "checkerboard",
     "__version__",
@@ -428,6 +429,33 @@ def simulate_xray(
     ``gain * Poisson(photons * exp(-mu_water * W)) + offset``, drawn from ``seed`` (the same
     seed gives the same image). Returns the detector's reading (an intensity; its I0 is
     ``gain * photons + offset``), float32, the same shape."""
+
+def simulate_radiograph(
+    line_integral: npt.ArrayLike,
+    pitch_mm: Union[float, Tuple[float, float]],
+    photons: float = 1e4,
+    noise: bool = True,
+    focal_blur_mm: Optional[float] = None,
+    detector_blur_mm: Optional[float] = None,
+    scatter_to_primary: Optional[float] = None,
+    scatter_width_mm: Optional[float] = None,
+    flat_field: Optional[float] = None,
+    gain: float = 1.0,
+    offset: float = 0.0,
+    seed: int = 0,
+    realistic: bool = False,
+) -> npt.NDArray[np.float32]:
+    """A realistic kV X-ray of a line-integral DRR ``[rows, cols]`` (``-ln(I/I0)`` of any beam,
+    e.g. ``render(..., spectrum="70kvp")``) with pixels of ``pitch_mm`` (one value, or
+    ``(across, down)``): the primary ``photons * exp(-line_integral)`` blurred by the focal
+    spot (``focal_blur_mm``, Gaussian sigma at the detector), plus scatter (its mean
+    ``scatter_to_primary`` times the primary's, the primary low-passed over
+    ``scatter_width_mm``), Poisson noise (``noise``), the detector's blur
+    (``detector_blur_mm``), a flat field (the gain varying by up to ``flat_field`` over the
+    detector), then ``gain * counts + offset``. An effect not given is off (the scatter's
+    width 50 mm); with ``realistic=True`` it takes the registration study's setting instead
+    (focal 0.11 mm, detector 0.15 mm, scatter 0.5 over 40 mm, flat field 0.05). Returns the
+    reading, float32 ``[rows, cols]``; the same seed gives the same image."""
 
 def checkerboard(drr: npt.ArrayLike, xray: npt.ArrayLike) -> npt.NDArray[np.float32]:
     """A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1]
