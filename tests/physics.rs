@@ -477,7 +477,10 @@ fn the_gpu_beam_map_equals_its_cpu_twin() {
                 let d = (*g as f64 - *w as f64).abs() / (w.abs() as f64).max(1.0);
                 worst = worst.max(d);
             }
-            eprintln!("{} {quantity:?}: worst |GPU - CPU| {worst:.1e}", beam.describe());
+            eprintln!(
+                "{} {quantity:?}: worst |GPU - CPU| {worst:.1e}",
+                beam.describe()
+            );
             assert!(worst < 2e-6, "{} {quantity:?}: {worst:e}", beam.describe());
         }
     }

@@ -619,3 +619,70 @@ fn a_hand_built_rt_image_gives_its_pitch_columns_first() {
         assert!((a - b).abs() < 1e-3, "{a} vs {b}");
     }
 }
+
+/// A start outside the field's space (tz 14 mm, the space's bound 10 mm) is moved onto it
+/// and said in the outcome, as every candidate pose is clamped; the registration goes on.
+#[test]
+fn a_start_outside_the_space_is_clamped_onto_it() {
+    use lfdrr::register::request::{FieldRef, RegisterRequest, Resources, XrayInput};
+    use lfdrr::request::{GeometrySpec, Limits};
+    let ctx = gpu();
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let vol = phantom();
+    let dir = tmp("clamped-start");
+    let geo = geometry(&vol, 0.0, 32);
+    let path = dir.join("g0.zarr");
+    bake_field(dev, q, &vol, &geo, &path);
+    let session = FieldSession::open(
+        dev,
+        q,
+        &path,
+        None,
+        &Renderers::default(),
+        DeviceChoice::Auto,
+    )
+    .unwrap();
+    let truth = Pose::new([0.5, 0.0, 0.0], [1.0, -1.0, 6.0]);
+    let xray = image(
+        session.projector(dev, q).project(&geo, &[truth]).unwrap(),
+        &geo,
+    );
+    let outside = Pose::new([0.0, 0.0, 0.0], [0.0, 0.0, 14.0]);
+    let req = RegisterRequest {
+        xrays: vec![XrayInput::of_image("xray", xray)],
+        fields: vec![FieldRef {
+            meta: &session.meta,
+            has_ct: false,
+        }],
+        geometry: vec![GeometrySpec {
+            field_mm: Some(space().field_mm),
+            ..GeometrySpec::default()
+        }],
+        init: outside,
+        ..RegisterRequest::default()
+    };
+    let checked = req.check(&Limits::default()).unwrap();
+    let sessions = [&session];
+    let on = Resources {
+        gpu: Some((dev, q)),
+        sessions: &sessions,
+        ..Resources::default()
+    };
+    let r = checked.run(on, &mut |_| {}).unwrap();
+    let start = r.outcome.start_clamped.expect("the start was clamped");
+    println!(
+        "start {outside} clamped to {start:?}; result {:?}; {:?}",
+        r.outcome.pose, r.outcome.levels
+    );
+    // Moved in along the segment from the identity until its first simplex (2 mm) fits: tz
+    // 8 mm.
+    assert!((start[5] - 8.0).abs() < 1e-3 && start[..5].iter().all(|v| v.abs() < 1e-9));
+    assert!(r.outcome.levels[0].clamped >= 1);
+    let json = serde_json::to_value(&r).unwrap();
+    assert!(json["start_clamped"].is_array(), "{json}");
+    // In the plane the pose is found (one view leaves the depth loose).
+    let off = (0..5)
+        .map(|i| (r.outcome.pose[i] - truth.to_array()[i]).abs())
+        .fold(0.0, f64::max);
+    assert!(off < 0.2, "{:?}", r.outcome.pose);
+}

@@ -1667,7 +1667,9 @@ fn simulate_radiograph<'py>(
         Err(_) => numbers_of::<2>(pitch_mm, "pitch_mm")?,
     };
     if !pitch.iter().all(|p| p.is_finite() && *p > 0.0) {
-        return Err(value_err(format!("pitch_mm: {pitch:?} must be finite and > 0")));
+        return Err(value_err(format!(
+            "pitch_mm: {pitch:?} must be finite and > 0"
+        )));
     }
     let a = as_array(line_integral, "line_integral", "float32")?;
     let shape = shape_of(&a)?;

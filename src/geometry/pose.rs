@@ -89,6 +89,25 @@ impl Pose {
             / points.len().max(1) as f64
     }
 
+    /// Mean projection distance (mm) of `self` against `truth` over `points` (beam frame, mm)
+    /// for a source at `source_mm` (beam frame; `(0, 0, SAD)`): the mean distance of where
+    /// this motion takes each point from the line through the source and where `truth` takes
+    /// it. The in-plane part of the error, what one view determines (the error along the
+    /// projection lines, depth for one view, does not count).
+    pub fn mpd_mm(&self, truth: &Pose, points: &[DVec3], source_mm: DVec3) -> f64 {
+        let (a, b) = (self.beam_from_moved(), truth.beam_from_moved());
+        points
+            .iter()
+            .map(|p| {
+                let (got, want) = (a.transform_point3(*p), b.transform_point3(*p));
+                let dir = (want - source_mm).normalize();
+                let off = got - source_mm;
+                (off - dir * off.dot(dir)).length()
+            })
+            .sum::<f64>()
+            / points.len().max(1) as f64
+    }
+
     /// The angle (degrees, about whichever axis) of the rotation that takes `other`'s rotation
     /// to this pose's: a registration's rotation error against the truth.
     pub fn rotation_error_deg(&self, other: &Pose) -> f64 {
@@ -256,5 +275,27 @@ mod tests {
         assert_eq!(list.len(), 2);
         let e = Pose::parse_list("0,0,0,0,0,0\nbad\n", "poses.txt").unwrap_err();
         assert!(e.to_string().contains("poses.txt line 2"), "{e}");
+    }
+
+    #[test]
+    fn the_projection_distance_ignores_motion_along_the_rays() {
+        let source = DVec3::new(0.0, 0.0, 1000.0);
+        let points = [DVec3::new(30.0, -20.0, 10.0), DVec3::new(-40.0, 5.0, -25.0)];
+        let truth = Pose::new([1.0, -2.0, 0.5], [3.0, 1.0, -2.0]);
+        // The truth moved 5 mm along the central ray (depth): tiny mPD, mTRE 5 mm.
+        let deeper = Pose::from_beam_from_moved(
+            &(DMat4::from_translation(DVec3::new(0.0, 0.0, 5.0)) * truth.beam_from_moved()),
+        );
+        assert!((deeper.mtre_mm(&truth, &points) - 5.0).abs() < 1e-9);
+        let mpd = deeper.mpd_mm(&truth, &points, source);
+        // Off the central ray the depth shift shows as its parallax: 5 mm x r / 1000.
+        assert!(mpd < 0.3, "mPD {mpd}");
+        // Moved 2 mm across the beam: mPD about 2 mm.
+        let across = Pose::from_beam_from_moved(
+            &(DMat4::from_translation(DVec3::new(2.0, 0.0, 0.0)) * truth.beam_from_moved()),
+        );
+        let mpd = across.mpd_mm(&truth, &points, source);
+        assert!((mpd - 2.0).abs() < 0.05, "mPD {mpd}");
+        assert!(truth.mpd_mm(&truth, &points, source) < 1e-9);
     }
 }

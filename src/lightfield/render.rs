@@ -311,7 +311,10 @@ pub struct Renderers {
 
 impl Renderers {
     /// The beam-map pipeline (`shaders/beam_map.wgsl`) every two-material field shares.
-    pub fn beam_map(&self, device: &wgpu::Device) -> Result<Arc<crate::render::beam_map::GpuBeamMap>> {
+    pub fn beam_map(
+        &self,
+        device: &wgpu::Device,
+    ) -> Result<Arc<crate::render::beam_map::GpuBeamMap>> {
         let mut kept = self.beam_map.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(b) = kept.as_ref() {
             return Ok(b.clone());

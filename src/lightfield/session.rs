@@ -336,9 +336,10 @@ impl FieldSession {
                     }
                 }
                 // Both channels on the device, mapped there; only the pixels come back.
-                let mapped = self.with_channels_on_device(device, queue, geo, poses, |g, w, b, n| {
-                    g.apply(device, queue, map, quantity, w, b, n)
-                })?;
+                let mapped =
+                    self.with_channels_on_device(device, queue, geo, poses, |g, w, b, n| {
+                        g.apply(device, queue, map, quantity, w, b, n)
+                    })?;
                 if let Some(pixels) = mapped {
                     return Ok((pixels, how));
                 }
@@ -374,9 +375,13 @@ impl FieldSession {
         else {
             return Ok(None);
         };
-        let fans: Vec<FanBeam> = poses.iter().map(|p| FanBeam::from(&geo.ray_fan_beam(p))).collect();
+        let fans: Vec<FanBeam> = poses
+            .iter()
+            .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
+            .collect();
         let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let Some(total) = renderer.render_on_device(device, queue, field, &fans, cols, rows)? else {
+        let Some(total) = renderer.render_on_device(device, queue, field, &fans, cols, rows)?
+        else {
             return Ok(None);
         };
         // The bone channel's render reuses the renderer's output: the whole's is copied first.

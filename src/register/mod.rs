@@ -143,6 +143,9 @@ pub struct Options {
     /// Checked before each evaluation: a cancelled run or one past its deadline stops with
     /// [`Error::Cancelled`] within one evaluation.
     pub cancel: Cancel,
+    /// A start outside a projector's space is clamped onto it (as every candidate pose is:
+    /// along the segment from the identity), and said in the outcome; refused otherwise.
+    pub clamp_start: bool,
 }
 
 /// Most levels a registration may have.
@@ -164,6 +167,7 @@ impl Options {
             initial_step: [2.0, 2.0],
             max_drrs: None,
             cancel: Cancel::default(),
+            clamp_start: false,
         }
     }
 
@@ -277,6 +281,10 @@ pub struct Outcome {
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub budget_spent: bool,
     pub seconds: f64,
+    /// The start the solver used when the one given lay outside a projector's space and was
+    /// clamped onto it ([`Options::clamp_start`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_clamped: Option<[f64; 6]>,
     pub views: Vec<ViewReport>,
     pub levels: Vec<LevelReport>,
 }
@@ -473,6 +481,71 @@ impl<'v, 'a> Level<'v, 'a> {
     }
 }
 
+/// `init` where every view's projector serves it; else, with `clamp`, the last pose on the
+/// segment from the identity towards it whose first simplex (`step`) the spaces hold (where
+/// it leaves them, if the identity's simplex does not fit); else the refusal, naming the view
+/// and the bound.
+fn served_start(level: &mut Level, init: Pose, clamp: bool, step: [f64; 2]) -> Result<Pose> {
+    let mut refusal = None;
+    for lv in &level.views {
+        let p = pose_in_view(&init, &lv.view.view_from_reference);
+        match lv.view.projector.check(&lv.geo, &p) {
+            Ok(()) => {}
+            Err(Error::OutsideSpace(why)) => {
+                refusal.get_or_insert(Error::OutsideSpace(format!(
+                    "the initial pose {init} ({}): {why}",
+                    lv.view.name
+                )));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    match refusal {
+        None => Ok(init),
+        Some(e) if !clamp || !level.serves(&Pose::IDENTITY)? => Err(e),
+        Some(_) if !fits(level, &Pose::IDENTITY, step)? => level.clamp(&Pose::IDENTITY, &init),
+        Some(_) => {
+            // The last pose along the segment whose first simplex fits too: a start on the
+            // bound would see its simplex clamped back onto itself, and stop there.
+            level.clamped += 1;
+            let (a, b) = (to_x(&Pose::IDENTITY), to_x(&init));
+            let at = |t: f64| {
+                to_pose(
+                    &a.iter()
+                        .zip(&b)
+                        .map(|(a, b)| a + t * (b - a))
+                        .collect::<Vec<_>>(),
+                )
+            };
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if fits(level, &at(mid), step)? {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            Ok(at(lo))
+        }
+    }
+}
+
+/// Whether every view serves `pose` and the first simplex about it (`step`: deg, mm).
+fn fits(level: &Level, pose: &Pose, [sr, st]: [f64; 2]) -> Result<bool> {
+    let x0 = to_x(pose);
+    for i in 0..7 {
+        let mut x = x0.clone();
+        if i > 0 {
+            x[i - 1] += if i <= 3 { sr } else { st };
+        }
+        if !level.serves(&to_pose(&x))? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
 fn joint(scores: &[f64]) -> f64 {
     scores.iter().sum::<f64>() / scores.len() as f64
 }
@@ -618,6 +691,7 @@ pub fn register(
     let mut reports = Vec::new();
     let (mut iterations, mut drrs) = (0, 0);
     let mut budget_spent = false;
+    let mut start_clamped = None;
     // A level needs its initial simplex (7 poses) at least.
     let simplex_drrs = 7 * views.len() as u64;
     for (li, &factor) in opts.levels.iter().enumerate() {
@@ -630,15 +704,10 @@ pub fn register(
         let cancel = opts.cancel.clone();
         let mut level = Level::within(views, factor, opts.measure, gpu, budget, cancel)?;
         if li == 0 {
-            for lv in &level.views {
-                let p = pose_in_view(&best, &lv.view.view_from_reference);
-                lv.view.projector.check(&lv.geo, &p).map_err(|e| match e {
-                    Error::OutsideSpace(why) => Error::OutsideSpace(format!(
-                        "the initial pose {best} ({}): {why}",
-                        lv.view.name
-                    )),
-                    e => e,
-                })?;
+            best = served_start(&mut level, init, opts.clamp_start, opts.initial_step)?;
+            if best != init {
+                tracing::info!("the initial pose {init} lies outside the space: clamped to {best}");
+                start_clamped = Some(best.to_array());
             }
         }
         let scale = 0.5f64.powi(li as i32);
@@ -699,6 +768,7 @@ pub fn register(
         })
         .collect();
     Ok(Outcome {
+        start_clamped,
         pose: best.to_array(),
         similarity: joint(&per_view),
         measure: opts.measure,

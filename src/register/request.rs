@@ -453,6 +453,7 @@ impl RegisterRequest<'_> {
         o.sd_tolerance = self.tolerance;
         o.initial_step = self.initial_step;
         o.cancel = self.cancel.clone();
+        o.clamp_start = self.fallback == Fallback::Clamp;
         // Settings of the solver, not sizes of the request: out of range (422), not over a
         // size limit (413).
         if self.max_iters > limits.max_register_iters {
@@ -480,20 +481,16 @@ impl RegisterRequest<'_> {
         Ok(o)
     }
 
-    /// The start must lie in every field's space (in that view's frame), or fall back to the CT.
+    /// The start's checks in every field's frame but its space: a start outside a field's
+    /// space is ray-marched (`raymarch`) or clamped onto it by the run (`clamp`, said in the
+    /// outcome's `start_clamped`).
     fn check_init(&self, views: &[CheckedView]) -> Result<()> {
         let reference = views[0].geometry;
         for (v, f) in views.iter().zip(&self.fields) {
             let p = super::pose_in_view(&self.init, &v.geometry.beam_from_beam(&reference));
             match check_request_in(&f.meta.space, &f.meta.frame, &v.geometry, &p) {
-                Err(Error::OutsideSpace(_)) if self.fallback == Fallback::Raymarch => {}
-                Err(Error::OutsideSpace(why)) => {
-                    return Err(Error::OutsideSpace(format!(
-                        "the initial pose {} ({}): {why}",
-                        self.init, v.name
-                    )))
-                }
-                r => r?,
+                Ok(()) | Err(Error::OutsideSpace(_)) => {}
+                Err(e) => return Err(e),
             }
         }
         Ok(())
@@ -598,7 +595,9 @@ impl CheckedRegistration {
         for part in DensityPart::for_beam(&self.beam) {
             let skipping = true;
             let format = RAYMARCH_TEXELS;
-            up.volumes.push(GpuVolume::upload_part(device, queue, ct, part, format, skipping)?);
+            up.volumes.push(GpuVolume::upload_part(
+                device, queue, ct, part, format, skipping,
+            )?);
         }
         Ok(up)
     }

@@ -159,7 +159,10 @@ impl Simulation {
         let positive = [("photons", self.photons), ("gain", self.gain)];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(crate::Error::param(name, format!("{v} must be finite and > 0")));
+                return Err(crate::Error::param(
+                    name,
+                    format!("{v} must be finite and > 0"),
+                ));
             }
         }
         let at_least_0 = [
@@ -170,7 +173,10 @@ impl Simulation {
         ];
         for (name, v) in at_least_0 {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(crate::Error::param(name, format!("{v} must be finite and >= 0")));
+                return Err(crate::Error::param(
+                    name,
+                    format!("{v} must be finite and >= 0"),
+                ));
             }
         }
         if !(self.scatter_width_mm.is_finite() && self.scatter_width_mm > 0.0) {
@@ -228,7 +234,10 @@ impl Simulation {
             gaussian_blur(&mut scatter, cols, rows, sigma(self.scatter_width_mm));
             let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
             let k = self.scatter_to_primary * mean(&photons) / mean(&scatter).max(1e-300);
-            photons.iter_mut().zip(&scatter).for_each(|(p, s)| *p += k * s);
+            photons
+                .iter_mut()
+                .zip(&scatter)
+                .for_each(|(p, s)| *p += k * s);
         }
         if self.noise {
             let mut rng = SplitMix(self.seed);
@@ -265,7 +274,8 @@ pub fn gaussian_blur(image: &mut [f64], cols: usize, rows: usize, sigma_px: [f64
     if sigma_px[1] > 0.0 {
         let k = gaussian_kernel(sigma_px[1]);
         let mut t = transpose(image, cols, rows);
-        t.par_chunks_mut(rows).for_each(|col| convolve_line(col, &k));
+        t.par_chunks_mut(rows)
+            .for_each(|col| convolve_line(col, &k));
         image.copy_from_slice(&transpose(&t, rows, cols));
     }
 }
@@ -361,13 +371,19 @@ mod tests {
             ..Simulation::default()
         };
         let (cols, rows) = (128, 128);
-        let r = sim.read(&flat(0.5, cols, rows), cols, rows, [0.5; 2]).unwrap();
+        let r = sim
+            .read(&flat(0.5, cols, rows), cols, rows, [0.5; 2])
+            .unwrap();
         let n = r.len() as f64;
         let mean = r.iter().map(|&v| v as f64).sum::<f64>() / n;
         let var = r.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
         let lambda = 4000.0 * (-0.5f64).exp();
         assert!((mean - (2.0 * lambda + 50.0)).abs() < 0.5, "mean {mean}");
-        assert!((var / (4.0 * lambda) - 1.0).abs() < 0.04, "variance {var} vs {}", 4.0 * lambda);
+        assert!(
+            (var / (4.0 * lambda) - 1.0).abs() < 0.04,
+            "variance {var} vs {}",
+            4.0 * lambda
+        );
     }
 
     #[test]
@@ -389,7 +405,10 @@ mod tests {
         };
         assert!((sum - 1.0).abs() < 1e-12, "sum {sum}");
         let (sx, sy) = (moment(0, 40.0).sqrt(), moment(1, 30.0).sqrt());
-        assert!((sx - 3.0).abs() < 0.01 && (sy - 1.5).abs() < 0.01, "sigma {sx}, {sy}");
+        assert!(
+            (sx - 3.0).abs() < 0.01 && (sy - 1.5).abs() < 0.01,
+            "sigma {sx}, {sy}"
+        );
         // Through the simulator: focal and detector blurs add in quadrature (0.3 and 0.4 mm
         // at 0.1 mm pitch: 5 pixels). An impulse in intensity is a dip in the line integral:
         // measure the spread of the reading's deficit.
@@ -410,7 +429,10 @@ mod tests {
             .sum::<f64>()
             / total;
         assert!((m2.sqrt() - 5.0).abs() < 0.02, "sigma {} px", m2.sqrt());
-        assert!((total - 1e4 * (1.0 - (-1.0f64).exp())).abs() < 0.5, "deficit {total}");
+        assert!(
+            (total - 1e4 * (1.0 - (-1.0f64).exp())).abs() < 0.5,
+            "deficit {total}"
+        );
     }
 
     #[test]
@@ -436,7 +458,12 @@ mod tests {
         assert!((spr - 0.3).abs() < 1e-6, "scatter to primary {spr}");
         // Smooth: the scatter on the dark side next to the edge exceeds that far from it.
         let s = |c: usize| r[32 * cols + c] as f64 - primary[32 * cols + c] as f64;
-        assert!(s(cols / 2) > 1.5 * s(cols - 1), "{} vs {}", s(cols / 2), s(cols - 1));
+        assert!(
+            s(cols / 2) > 1.5 * s(cols - 1),
+            "{} vs {}",
+            s(cols / 2),
+            s(cols - 1)
+        );
         // The flat field: gain times 1 + a r, r the documented shape.
         let ff = Simulation {
             flat_field: 0.05,
@@ -444,7 +471,8 @@ mod tests {
         };
         let r = ff.read(&li, cols, rows, [0.5; 2]).unwrap();
         for i in [0, 17 * cols + 5, cols * rows - 1] {
-            let want = primary[i] as f64 * (1.0 + 0.05 * flat_shape(i % cols, i / cols, cols, rows));
+            let want =
+                primary[i] as f64 * (1.0 + 0.05 * flat_shape(i % cols, i / cols, cols, rows));
             assert!((r[i] as f64 - want).abs() < 1e-3 * want, "pixel {i}");
         }
         let shape: Vec<f64> = (0..cols * rows)
@@ -456,10 +484,34 @@ mod tests {
     #[test]
     fn bad_settings_are_refused_by_name() {
         for (sim, name) in [
-            (Simulation { photons: 0.0, ..Simulation::default() }, "photons"),
-            (Simulation { focal_blur_mm: -1.0, ..Simulation::default() }, "focal_blur_mm"),
-            (Simulation { scatter_width_mm: 0.0, ..Simulation::default() }, "scatter_width_mm"),
-            (Simulation { flat_field: 1.0, ..Simulation::default() }, "flat_field"),
+            (
+                Simulation {
+                    photons: 0.0,
+                    ..Simulation::default()
+                },
+                "photons",
+            ),
+            (
+                Simulation {
+                    focal_blur_mm: -1.0,
+                    ..Simulation::default()
+                },
+                "focal_blur_mm",
+            ),
+            (
+                Simulation {
+                    scatter_width_mm: 0.0,
+                    ..Simulation::default()
+                },
+                "scatter_width_mm",
+            ),
+            (
+                Simulation {
+                    flat_field: 1.0,
+                    ..Simulation::default()
+                },
+                "flat_field",
+            ),
         ] {
             let e = sim.read(&[0.0; 4], 2, 2, [1.0; 2]).unwrap_err().to_string();
             assert!(e.contains(name), "{e}");

@@ -76,7 +76,9 @@ impl GpuBeamMap {
     ) -> Result<Vec<f32>> {
         let (params, table) = self.prepare(device, map, quantity, total, bone, n_px)?;
         let resident = [Res::Buffer(total), Res::Buffer(bone), Res::Buffer(&table)];
-        let mut out = self.kernel.run(device, queue, &dispatch(&params, &resident))?;
+        let mut out = self
+            .kernel
+            .run(device, queue, &dispatch(&params, &resident))?;
         out.truncate(n_px);
         Ok(out)
     }
@@ -127,9 +129,8 @@ impl GpuBeamMap {
             Quantity::Intensity => 1,
             Quantity::Wepl => return Err(crate::physics::beam::wepl_refused()),
         };
-        let n = u32::try_from(n_px).map_err(|_| {
-            Error::DeviceLimit(format!("{n_px} pixels in one beam-map dispatch"))
-        })?;
+        let n = u32::try_from(n_px)
+            .map_err(|_| Error::DeviceLimit(format!("{n_px} pixels in one beam-map dispatch")))?;
         let groups = n.div_ceil(256).min(MAX_GROUPS);
         let mut params = BeamParams {
             n_px: n,

@@ -209,7 +209,10 @@ pub fn run(a: ServeArgs) -> Result<()> {
         a.ct.iter()
             .map(|p| {
                 let t = Instant::now();
-                let v = a.hu_table.load(p)?.with_bone_fraction(bone_fraction.clone());
+                let v = a
+                    .hu_table
+                    .load(p)?
+                    .with_bone_fraction(bone_fraction.clone());
                 tracing::info!(
                     "CT {} ({:?} voxels) loaded in {:.2} s",
                     p.display(),

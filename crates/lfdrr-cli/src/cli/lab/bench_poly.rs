@@ -309,7 +309,10 @@ pub(super) fn write_table(
         md,
         "| method | parameters | device | ms / DRR | batch ms / DRR | water-model ms / DRR | x water | one-time costs | rel L2 vs ray-march | max abs vs ray-march | rel L2 vs exact | max abs vs exact |"
     )?;
-    writeln!(md, "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|")?;
+    writeln!(
+        md,
+        "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|"
+    )?;
     for r in rows {
         let m = &r.m;
         let rm = m.vs_rm.unwrap_or(m.vs_exact);
@@ -322,7 +325,8 @@ pub(super) fn write_table(
             m.ms,
             m.batch_ms.map_or("-".into(), |b| format!("{b:.2}")),
             r.water_ms.map_or("-".into(), |w| format!("{w:.2}")),
-            r.water_ms.map_or("-".into(), |w| format!("{:.2}x", m.ms / w)),
+            r.water_ms
+                .map_or("-".into(), |w| format!("{:.2}x", m.ms / w)),
             r.once,
             rm.rel_l2,
             rm.max_abs,

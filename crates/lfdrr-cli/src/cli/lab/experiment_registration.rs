@@ -21,6 +21,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::cli::field::{parse_bytes, plan_layout};
+use glam::DVec3;
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
 use lfdrr::lightfield::bake::{BakeCt, BakeOptions};
@@ -28,13 +29,16 @@ use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::parameterization::Parameterization;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
+use lfdrr::physics::Beam;
 use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
-use lfdrr::register::simulate::Exposure;
+use lfdrr::register::simulate::{Exposure, Simulation};
 use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
 use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
 use lfdrr::render::exact::ExactRenderer;
+use lfdrr::render::materials::BeamProjector;
 use lfdrr::render::projector::{Projector, Raymarch};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::DensityPart;
 use lfdrr::volume::Volume;
 
 #[derive(Args)]
@@ -78,6 +82,21 @@ pub struct RegistrationArgs {
     /// Similarity of the registrations (the landscapes show both).
     #[arg(long, default_value = "ncc")]
     similarity: String,
+    /// How the X-rays are simulated: `realistic` (the line integral of --xray-spectrum through
+    /// water and bone of the CT read under --xray-hu-table, then focal-spot and detector blur,
+    /// scatter, Poisson noise, a flat field, gain and offset: `Simulation::realistic`; I0
+    /// estimated from the background) or `simple` (the water model's WEPL with Poisson noise,
+    /// gain and offset; I0 known).
+    #[arg(long, default_value = "realistic", value_parser = ["realistic", "simple"])]
+    xray_model: String,
+    /// The realistic X-rays' tube spectrum (a built-in or a CSV file); the DRRs keep the water
+    /// model.
+    #[arg(long, default_value = "70kvp")]
+    xray_spectrum: String,
+    /// The realistic X-rays' HU calibration; the DRRs keep the CT's `water`: a calibration the
+    /// registration does not know.
+    #[arg(long, default_value = "bilinear")]
+    xray_hu_table: String,
     /// Photons per unattenuated pixel of the X-rays (Poisson noise).
     #[arg(long, default_value_t = 1e4)]
     photons: f64,
@@ -155,6 +174,8 @@ struct Row {
     target: usize,
     mtre_start: f64,
     mtre: f64,
+    /// Mean projection distance in the first view (the in-plane error).
+    mpd: f64,
     rot_err_deg: f64,
     trans_err_mm: f64,
     drrs: u64,
@@ -312,25 +333,13 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     // Targets and their X-rays (exact renderer, full-resolution CT, noisy intensities).
     let exact = ExactRenderer::new(&full);
     let mut rng = SplitMix(a.seed);
-    let exposure = Exposure {
-        photons: a.photons,
-        gain: a.gain,
-        offset: a.offset,
-        mu_water: lfdrr::physics::MU_WATER_DEFAULT,
-    };
-    let i0 = exposure.i0();
+    eprintln!("  X-rays: {}", xray_description(&a));
+    let xray_source = XraySource::new(&a, &full, &exact)?;
     let xray_of = |pose: &Pose, rng: &mut SplitMix| -> Result<Vec<Image>> {
         geos.iter()
             .map(|g| {
                 let p = pose_in_view(pose, &g.beam_from_beam(&geos[0]));
-                let wepl = exact.render(&g.ray_fan(&p));
-                let mut img = Image {
-                    cols: g.detector.cols,
-                    rows: g.detector.rows,
-                    pixels: exposure.read(&wepl, rng),
-                };
-                to_line_integral(&mut img, XrayQuantity::Intensity { i0: Some(i0) }, "xray")?;
-                Ok(img)
+                xray_source.xray(g, &p, rng)
             })
             .collect()
     };
@@ -418,6 +427,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                         target: ti,
                         mtre_start: init.mtre_mm(truth, &points),
                         mtre: got.mtre_mm(truth, &points),
+                        mpd: got.mpd_mm(truth, &points, DVec3::new(0.0, 0.0, geos[0].sad_mm)),
                         rot_err_deg: got.rotation_error_deg(truth),
                         trans_err_mm: (got.translation() - truth.translation()).length(),
                         drrs: out.drrs,
@@ -550,18 +560,19 @@ const DOF: [&str; 6] = ["rx", "ry", "rz", "tx", "ty", "tz"];
 /// The per-registration CSV.
 fn write_rows(path: &std::path::Path, rows: &[Row]) -> Result<()> {
     let mut csv = String::from(
-        "method,views,start,target,mtre_start_mm,mtre_mm,rot_err_deg,trans_err_mm,drrs,seconds,converged\n",
+        "method,views,start,target,mtre_start_mm,mtre_mm,mpd_mm,rot_err_deg,trans_err_mm,drrs,seconds,converged\n",
     );
     for r in rows {
         writeln!(
             csv,
-            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{},{:.3},{}",
+            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.3},{}",
             r.method,
             r.views,
             r.start,
             r.target,
             r.mtre_start,
             r.mtre,
+            r.mpd,
             r.rot_err_deg,
             r.trans_err_mm,
             r.drrs,
@@ -653,18 +664,16 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     )?;
     writeln!(
         md,
-        "- X-rays: intensity = {} x Poisson({} exp(-mu W)) + {}, converted by -ln(I / I0) with \
-         the flat field I0 = {}; targets: random rotations up to 3 deg (angle) and translations \
-         up to 40% of pd_max; starts: D deg and D mm away in random directions, inside the space.",
-        a.gain,
-        a.photons,
-        a.offset,
-        a.gain * a.photons + a.offset
+        "- X-rays: {}; targets: random rotations up to 3 deg (angle) and translations up to 40% \
+         of pd_max; starts: D deg and D mm away in random directions, inside the space.",
+        xray_description(a)
     )?;
     writeln!(
         md,
         "- Registration: {} (Nelder-Mead, argmin), mTRE over a 9-point 100 mm cube about the \
-         isocenter. Success: mTRE < 1 mm (and < 2 mm).",
+         isocenter; mPD (mean projection distance: the in-plane error, what one view \
+         determines) over the same points and the first view's source. Success: mTRE < 1 mm \
+         (and < 2 mm).",
         c.measure.name().to_uppercase()
     )?;
     for n in c.bake_notes {
@@ -673,11 +682,11 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     writeln!(md, "\n## Registration\n")?;
     writeln!(
         md,
-        "| method | views | start | n | < 1 mm | < 2 mm | mTRE mean | median | p95 | rot err (deg) | trans err (mm) | DRRs / reg | s / reg | converged |"
+        "| method | views | start | n | < 1 mm | < 2 mm | mTRE mean | median | p95 | mPD median | rot err (deg) | trans err (mm) | DRRs / reg | s / reg | converged |"
     )?;
     writeln!(
         md,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
     let mut groups: Vec<(String, usize, f64)> = Vec::new();
     for r in c.rows {
@@ -701,10 +710,11 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         let ok2 = g.iter().filter(|r| r.mtre < 2.0).count();
         writeln!(
             md,
-            "| {m} | {v} | {s} | {n} | {ok1}/{n} | {ok2}/{n} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.1} | {}/{n} |",
+            "| {m} | {v} | {s} | {n} | {ok1}/{n} | {ok2}/{n} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.1} | {}/{n} |",
             mean(&mtre),
             percentile(&mtre, 0.5),
             percentile(&mtre, 0.95),
+            percentile(&g.iter().map(|r| r.mpd).collect::<Vec<_>>(), 0.5),
             mean(&g.iter().map(|r| r.rot_err_deg).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.trans_err_mm).collect::<Vec<_>>()),
             mean(&g.iter().map(|r| r.drrs as f64).collect::<Vec<_>>()),
@@ -800,4 +810,113 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     }
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     Ok(())
+}
+
+/// How the experiment's X-rays are made ([`RegistrationArgs::xray_model`]).
+enum XraySource<'a> {
+    /// The water model's WEPL through the exact renderer, noise, gain and offset.
+    Simple {
+        exact: &'a ExactRenderer,
+        exposure: Exposure,
+    },
+    /// A spectrum's line integral through the water and bone of the CT under another HU
+    /// calibration, then every effect of [`Simulation::realistic`].
+    Realistic {
+        parts: BeamProjector<ExactRenderer>,
+        simulation: Simulation,
+    },
+}
+
+impl<'a> XraySource<'a> {
+    fn new(a: &RegistrationArgs, full: &Volume, exact: &'a ExactRenderer) -> Result<Self> {
+        if a.xray_model == "simple" {
+            let exposure = Exposure {
+                photons: a.photons,
+                gain: a.gain,
+                offset: a.offset,
+                mu_water: lfdrr::physics::MU_WATER_DEFAULT,
+            };
+            exposure.check()?;
+            return Ok(XraySource::Simple { exact, exposure });
+        }
+        let calibration = lfdrr::physics::HuCalibration::parse(&a.xray_hu_table)?;
+        let ct = full.clone().with_calibration(calibration);
+        let spectrum = lfdrr::physics::Spectrum::parse(&a.xray_spectrum)?;
+        let beam = Beam::new(lfdrr::physics::MU_WATER_DEFAULT, None, Some(spectrum), None)?;
+        let parts = DensityPart::for_beam(&beam)
+            .into_iter()
+            .map(|p| ExactRenderer::of_part(&ct, p))
+            .collect();
+        let map = std::sync::Arc::new(lfdrr::render::materials::beam_map(&beam, &ct));
+        let simulation = Simulation {
+            photons: a.photons,
+            gain: a.gain,
+            offset: a.offset,
+            ..Simulation::realistic()
+        };
+        simulation.check()?;
+        Ok(XraySource::Realistic {
+            parts: BeamProjector::new(&beam, parts, map),
+            simulation,
+        })
+    }
+
+    /// The X-ray of `g` at `pose` (in that view's frame) as the registration reads it: a line
+    /// integral, by -ln(I / I0).
+    fn xray(&self, g: &BeamGeometry, pose: &Pose, rng: &mut SplitMix) -> Result<Image> {
+        let (cols, rows) = (g.detector.cols, g.detector.rows);
+        let (pixels, i0) = match self {
+            XraySource::Simple { exact, exposure } => {
+                let wepl = exact.render(&g.ray_fan(pose));
+                (exposure.read(&wepl, rng), Some(exposure.i0()))
+            }
+            XraySource::Realistic { parts, simulation } => {
+                let line = parts.project(g, std::slice::from_ref(pose))?;
+                let sim = Simulation {
+                    seed: (rng.next_f64() * 2f64.powi(53)) as u64,
+                    ..*simulation
+                };
+                let px = sim.read(&line, cols as usize, rows as usize, g.detector.pitch_mm)?;
+                // The flat field and the scatter are not known: I0 from the background.
+                (px, None)
+            }
+        };
+        let mut img = Image { cols, rows, pixels };
+        to_line_integral(&mut img, XrayQuantity::Intensity { i0 }, "xray")?;
+        Ok(img)
+    }
+}
+
+/// The X-rays' model in words, for the log and the report.
+fn xray_description(a: &RegistrationArgs) -> String {
+    if a.xray_model == "simple" {
+        return format!(
+            "intensity = {} x Poisson({} exp(-mu W)) + {}, the water model's WEPL W by the exact \
+             renderer, converted by -ln(I / I0) with the flat field I0 = {}",
+            a.gain,
+            a.photons,
+            a.offset,
+            a.gain * a.photons + a.offset
+        );
+    }
+    let s = Simulation::realistic();
+    format!(
+        "the {} spectrum's -ln(I/I0) through water and bone (energy-integrating detector) by the \
+         exact renderer of the full CT read under the `{}` HU calibration (the DRRs: the water \
+         model under `water`), then a focal-spot blur of sigma {} mm and a detector blur of {} mm \
+         at the detector, scatter {} of the primary low-passed over {} mm, Poisson noise of {} \
+         photons per unattenuated pixel, a {}% flat field, gain {} and offset {} \
+         (`Simulation::realistic`); converted by -ln(I / I0) with I0 estimated as the 99.5th \
+         percentile (neither the flat field nor the scatter given)",
+        a.xray_spectrum,
+        a.xray_hu_table,
+        s.focal_blur_mm,
+        s.detector_blur_mm,
+        s.scatter_to_primary,
+        s.scatter_width_mm,
+        a.photons,
+        100.0 * s.flat_field,
+        a.gain,
+        a.offset
+    )
 }
