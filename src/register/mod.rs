@@ -20,6 +20,7 @@
 //!   submission per view and cached for the solver.
 
 pub mod overlay;
+pub mod protocol;
 pub mod request;
 pub mod similarity;
 pub mod simulate;

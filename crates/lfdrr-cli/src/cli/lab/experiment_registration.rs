@@ -25,7 +25,6 @@ use glam::DVec3;
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
 use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
 use lfdrr::lightfield::bake::{BakeCt, BakeOptions};
-use lfdrr::lightfield::field::AnyField;
 use lfdrr::lightfield::parameterization::Parameterization;
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
@@ -282,6 +281,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         sample_type,
         step_vox: a.step,
         progress: crate::cli::progress_bar(),
+        mode: lfdrr::lightfield::store::StoreMode::Resume,
         ..Default::default()
     };
     let mut sessions: Vec<Vec<FieldSession>> = Vec::new();
@@ -297,26 +297,31 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                     geo.gantry_deg
                 ));
                 let t = Instant::now();
-                let reused = AnyField::open(&path, Some(&vol)).is_ok_and(|f| {
-                    f.common().frame == frame && f.common().sample_type == sample_type.name()
-                });
                 let ct = BakeCt::new(&vol, &gv, &frame);
                 let sb = sample_type.bytes() as u64;
-                // The configuration baked here (a reused field's is read from it below).
-                let baked = if reused {
-                    None
-                } else {
-                    let layout = plan_layout(*param, &space, &vol, &frame, *budget, sb)?;
-                    layout.bake(dev, q, sampling, &ct, &path, &opts)?;
-                    Some(layout.summary())
+                let layout = plan_layout(*param, &space, &vol, &frame, *budget, sb)?;
+                // Kept only when the store holds these settings (CT, space, planned layout,
+                // sample type, step: the store's own resume check); baked anew otherwise.
+                let report = match layout.bake(dev, q, sampling, &ct, &path, &opts) {
+                    Err(e @ lfdrr::Error::Format { .. }) => {
+                        eprintln!("  {e}; baking it anew");
+                        let anew = BakeOptions {
+                            mode: lfdrr::lightfield::store::StoreMode::Overwrite,
+                            ..opts.clone()
+                        };
+                        layout.bake(dev, q, sampling, &ct, &path, &anew)?
+                    }
+                    r => r?,
+                };
+                let baked = match report.kept {
+                    true => format!("{} (a field of an earlier run, kept)", layout.summary()),
+                    false => layout.summary(),
                 };
                 // Checked against the CT above (or baked from it just now); only the light
                 // field is used, so no fallback CT goes to the device and none is hashed again.
                 let s = FieldSession::open(dev, q, &path, None, &renderers, a.lf_device)?;
-                let config = baked
-                    .unwrap_or_else(|| format!("reused, config {}", s.layout_attributes["config"]));
                 let note = format!(
-                    "{} gantry {:.0}: {} samples, {config}, {:.0} s",
+                    "{} gantry {:.0}: {} samples, {baked}, {:.0} s",
                     m.label(),
                     geo.gantry_deg,
                     s.total_samples,
