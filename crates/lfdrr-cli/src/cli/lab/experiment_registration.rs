@@ -249,15 +249,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         vol.spacing_mm
     );
     let max_views = *view_counts.iter().max().unwrap_or(&1);
-    let mut geos = Vec::new();
-    for g in [0.0, 90.0].iter().take(max_views) {
-        let mut geo = BeamGeometry::reference(vol.center_mm());
-        geo.sad_mm = space.d_si_mm;
-        geo.gantry_deg = *g;
-        geo.detector =
-            Detector::from_field(a.pixels, a.pixels, space.field_mm, geo.sad_mm, geo.sid_mm)?;
-        geos.push(geo);
-    }
+    let geos = geometries(&a, &space, &vol, max_views)?;
     let ctx = crate::cli::gpu()?;
     let adapter = ctx.adapter_line();
     eprintln!("  adapter: {adapter}");
@@ -272,68 +264,18 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         similarity: &sim,
         between: None,
     };
-
-    // Fields: one per method and view frame, baked once (reused by a rerun).
-    std::fs::create_dir_all(&a.work_dir)
-        .with_context(|| format!("creating {}", a.work_dir.display()))?;
     let renderers = Renderers::default();
-    let opts = BakeOptions {
+    let baking = Baking {
+        a: &a,
+        ctx: &ctx,
+        vol: &vol,
+        gv: &gv,
+        space: &space,
+        sampling,
         sample_type,
-        step_vox: a.step,
-        progress: crate::cli::progress_bar(),
-        mode: lfdrr::lightfield::store::StoreMode::Resume,
-        ..Default::default()
+        renderers: &renderers,
     };
-    let mut sessions: Vec<Vec<FieldSession>> = Vec::new();
-    let mut bake_notes = Vec::new();
-    for m in &methods {
-        let mut per_view = Vec::new();
-        if let Method::Field { param, budget } = m {
-            for geo in &geos {
-                let frame = Frame::of(geo);
-                let path = a.work_dir.join(format!(
-                    "{param}-{}MiB-g{:.0}.zarr",
-                    budget >> 20,
-                    geo.gantry_deg
-                ));
-                let t = Instant::now();
-                let ct = BakeCt::new(&vol, &gv, &frame);
-                let sb = sample_type.bytes() as u64;
-                let layout = plan_layout(*param, &space, &vol, &frame, *budget, sb)?;
-                // Kept only when the store holds these settings (CT, space, planned layout,
-                // sample type, step: the store's own resume check); baked anew otherwise.
-                let report = match layout.bake(dev, q, sampling, &ct, &path, &opts) {
-                    Err(e @ lfdrr::Error::Format { .. }) => {
-                        eprintln!("  {e}; baking it anew");
-                        let anew = BakeOptions {
-                            mode: lfdrr::lightfield::store::StoreMode::Overwrite,
-                            ..opts.clone()
-                        };
-                        layout.bake(dev, q, sampling, &ct, &path, &anew)?
-                    }
-                    r => r?,
-                };
-                let baked = match report.kept {
-                    true => format!("{} (a field of an earlier run, kept)", layout.summary()),
-                    false => layout.summary(),
-                };
-                // Checked against the CT above (or baked from it just now); only the light
-                // field is used, so no fallback CT goes to the device and none is hashed again.
-                let s = FieldSession::open(dev, q, &path, None, &renderers, a.lf_device)?;
-                let note = format!(
-                    "{} gantry {:.0}: {} samples, {baked}, {:.0} s",
-                    m.label(),
-                    geo.gantry_deg,
-                    s.total_samples,
-                    t.elapsed().as_secs_f64()
-                );
-                eprintln!("  {note}");
-                bake_notes.push(note);
-                per_view.push(s);
-            }
-        }
-        sessions.push(per_view);
-    }
+    let (sessions, bake_notes) = baking.fields(&methods, &geos)?;
 
     // Targets and their X-rays (exact renderer, full-resolution CT, noisy intensities).
     let exact = ExactRenderer::new(&full);
@@ -348,168 +290,38 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             })
             .collect()
     };
-    let t = Instant::now();
-    let mut targets = Vec::new();
-    while targets.len() < a.targets {
-        let pose = Pose::new(direction(rng.range(0.0, 3.0), &mut rng), {
-            let v: [f64; 3] = std::array::from_fn(|i| rng.range(-0.4, 0.4) * space.pd_max_mm[i]);
-            v
-        });
-        if space.check_pose(&pose).is_err() {
-            continue;
-        }
-        let xrays = xray_of(&pose, &mut rng)?;
-        targets.push((pose, xrays));
-    }
-    eprintln!(
-        "  {} targets and their X-rays in {:.1} s",
-        targets.len(),
-        t.elapsed().as_secs_f64()
-    );
-    // Starts per target and distance, inside the space.
-    let mut start_of = Vec::new();
-    for (truth, _) in &targets {
-        let mut per = Vec::new();
-        for &d in &starts {
-            let mut tries = 0;
-            let s = loop {
-                tries += 1;
-                anyhow::ensure!(
-                    tries < 100_000,
-                    "no start {d} deg / mm from {truth} inside the space"
-                );
-                let s = offset_pose(truth, direction(d, &mut rng), direction(d, &mut rng));
-                if space.check_pose(&s).is_ok() {
-                    break s;
-                }
-            };
-            per.push(s);
-        }
-        start_of.push(per);
-    }
-
-    let points = mtre_points(100.0);
-    let mut rows: Vec<Row> = Vec::new();
+    let targets = make_targets(a.targets, &space, &xray_of, &mut rng)?;
+    let start_of = make_starts(&targets, &starts, &space, &mut rng)?;
     let raymarch = crate::cli::raymarch(&ctx, &march, &gv, a.step);
-    for (mi, m) in methods.iter().enumerate() {
-        let projectors: Vec<Box<dyn Projector + '_>> = match m {
-            Method::Raymarch => geos
-                .iter()
+    let projectors_of = |mi: usize| -> Vec<Box<dyn Projector + '_>> {
+        match &methods[mi] {
+            Method::Raymarch => (geos.iter())
                 .map(|_| Box::new(Raymarch { ..raymarch }) as Box<dyn Projector>)
                 .collect(),
-            Method::Field { .. } => sessions[mi]
-                .iter()
+            Method::Field { .. } => (sessions[mi].iter())
                 .map(|s| Box::new(s.projector(dev, q)) as Box<dyn Projector>)
                 .collect(),
-        };
-        let n_targets = match m {
-            Method::Raymarch => a.raymarch_targets.min(targets.len()),
-            _ => targets.len(),
-        };
-        for &nv in &view_counts {
-            for (si, &d) in starts.iter().enumerate() {
-                for (ti, (truth, xrays)) in targets.iter().enumerate().take(n_targets) {
-                    let views: Vec<View> = (0..nv)
-                        .map(|v| {
-                            View::new(
-                                format!("view {v}"),
-                                projectors[v].as_ref(),
-                                geos[v],
-                                xrays[v].clone(),
-                                None,
-                                &geos[0],
-                            )
-                        })
-                        .collect::<lfdrr::Result<_>>()?;
-                    let init = start_of[ti][si];
-                    let options = Options::for_detector(measure, a.pixels, a.pixels);
-                    let out = reg::register(Some(gpu), &views, init, &options, &mut |_| {})?;
-                    let got = Pose::from_array(out.pose);
-                    let row = Row {
-                        method: m.label(),
-                        views: nv,
-                        start: d,
-                        target: ti,
-                        mtre_start: init.mtre_mm(truth, &points),
-                        mtre: got.mtre_mm(truth, &points),
-                        mpd: got.mpd_mm(truth, &points, DVec3::new(0.0, 0.0, geos[0].sad_mm)),
-                        rot_err_deg: got.rotation_error_deg(truth),
-                        trans_err_mm: (got.translation() - truth.translation()).length(),
-                        drrs: out.drrs,
-                        seconds: out.seconds,
-                        converged: out.converged,
-                    };
-                    eprintln!(
-                        "  {} {nv} view(s), start {d}: target {ti} mTRE {:.2} -> {:.3} mm, {} DRRs, {:.1} s",
-                        row.method, row.mtre_start, row.mtre, row.drrs, row.seconds
-                    );
-                    rows.push(row);
-                    // Kept on disk as it grows: a run cut short still leaves its rows.
-                    write_rows(&a.csv, &rows)?;
-                }
-            }
         }
-    }
-
-    // Landscapes: one view, through the identity pose (every profile stays inside the space).
-    let mut landscapes: Vec<Landscape> = Vec::new();
-    if a.landscape_steps >= 3 {
-        let truth = Pose::IDENTITY;
-        let xray = xray_of(&truth, &mut rng)?.remove(0);
-        let xs: Vec<f64> = (0..a.landscape_steps)
-            .map(|i| -10.0 + 20.0 * i as f64 / (a.landscape_steps - 1) as f64)
-            .collect();
-        let d = geos[0].detector;
-        let targets: Vec<(Measure, Target)> = [Measure::Ncc, Measure::Gc]
-            .into_iter()
-            .map(|ms| Ok((ms, Target::new(&xray.pixels, None, d.cols, d.rows, ms)?)))
-            .collect::<lfdrr::Result<_>>()?;
-        for (mi, m) in methods.iter().enumerate() {
-            let p: Box<dyn Projector> = match m {
-                Method::Raymarch => Box::new(Raymarch { ..raymarch }),
-                Method::Field { .. } => Box::new(sessions[mi][0].projector(dev, q)),
-            };
-            let t = Instant::now();
-            for dof in 0..6 {
-                let poses: Vec<Pose> = xs
-                    .iter()
-                    .map(|&x| {
-                        let mut v = [0.0; 6];
-                        v[dof] = x;
-                        Pose::from_array(v)
-                    })
-                    .collect();
-                let inside: Vec<usize> = (0..poses.len())
-                    .filter(|&i| p.check(&geos[0], &poses[i]).is_ok())
-                    .collect();
-                let sel: Vec<Pose> = inside.iter().map(|&i| poses[i]).collect();
-                let mut images = Vec::new();
-                for chunk in sel.chunks(16) {
-                    images.extend(p.project(&geos[0], chunk)?);
-                }
-                for (ms, target) in &targets {
-                    let scores = score_cpu(target, &images)?;
-                    let mut profile = vec![f64::NAN; xs.len()];
-                    for (k, &i) in inside.iter().enumerate() {
-                        profile[i] = scores[k];
-                    }
-                    landscapes.push(Landscape {
-                        method: m.label(),
-                        measure: *ms,
-                        dof,
-                        xs: xs.clone(),
-                        profile,
-                    });
-                }
-            }
-            eprintln!(
-                "  landscapes of {} in {:.1} s",
-                m.label(),
-                t.elapsed().as_secs_f64()
-            );
+    };
+    let trials = Trials {
+        a: &a,
+        gpu,
+        geos: &geos,
+        measure,
+        targets: &targets,
+        start_of: &start_of,
+        starts: &starts,
+        view_counts: &view_counts,
+    };
+    let rows = trials.register(&methods, &projectors_of)?;
+    let landscapes = match a.landscape_steps >= 3 {
+        // One view, through the identity pose (every profile stays inside the space).
+        true => {
+            let xray = xray_of(&Pose::IDENTITY, &mut rng)?.remove(0);
+            landscapes(&methods, &projectors_of, &geos[0], &xray, a.landscape_steps)?
         }
-    }
-
+        false => Vec::new(),
+    };
     write_outputs(
         &a,
         &Context2 {
@@ -534,6 +346,332 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         t_all.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// The views' geometries: gantry 0 (and 90), the space's source distance and field.
+fn geometries(
+    a: &RegistrationArgs,
+    space: &ProjectionSpace,
+    vol: &Volume,
+    max_views: usize,
+) -> Result<Vec<BeamGeometry>> {
+    let mut geos = Vec::new();
+    for g in [0.0, 90.0].iter().take(max_views) {
+        let mut geo = BeamGeometry::reference(vol.center_mm());
+        geo.sad_mm = space.d_si_mm;
+        geo.gantry_deg = *g;
+        geo.detector =
+            Detector::from_field(a.pixels, a.pixels, space.field_mm, geo.sad_mm, geo.sid_mm)?;
+        geos.push(geo);
+    }
+    Ok(geos)
+}
+
+/// What the fields are baked from and with.
+struct Baking<'a> {
+    a: &'a RegistrationArgs,
+    ctx: &'a lfdrr::gpu::GpuContext,
+    vol: &'a Volume,
+    gv: &'a GpuVolume,
+    space: &'a ProjectionSpace,
+    sampling: lfdrr::gpu::shaders::Sampling,
+    sample_type: lfdrr::lightfield::store::SampleType,
+    renderers: &'a Renderers,
+}
+
+impl Baking<'_> {
+    /// Per method, one field session per view frame (none for the ray-march), and a note of
+    /// each field: baked once, kept by a rerun of the same settings.
+    fn fields(
+        &self,
+        methods: &[Method],
+        geos: &[BeamGeometry],
+    ) -> Result<(Vec<Vec<FieldSession>>, Vec<String>)> {
+        let a = self.a;
+        std::fs::create_dir_all(&a.work_dir)
+            .with_context(|| format!("creating {}", a.work_dir.display()))?;
+        let mut sessions: Vec<Vec<FieldSession>> = Vec::new();
+        let mut bake_notes = Vec::new();
+        for m in methods {
+            let mut per_view = Vec::new();
+            if let Method::Field { param, budget } = m {
+                for geo in geos {
+                    let (s, note) = self.field(m, *param, *budget, geo)?;
+                    eprintln!("  {note}");
+                    bake_notes.push(note);
+                    per_view.push(s);
+                }
+            }
+            sessions.push(per_view);
+        }
+        Ok((sessions, bake_notes))
+    }
+
+    /// The field of `param` at `budget` in `geo`'s frame, and its note.
+    fn field(
+        &self,
+        m: &Method,
+        param: Parameterization,
+        budget: u64,
+        geo: &BeamGeometry,
+    ) -> Result<(FieldSession, String)> {
+        let (a, vol, sampling) = (self.a, self.vol, self.sampling);
+        let (dev, q) = (&self.ctx.device, &self.ctx.queue);
+        let opts = BakeOptions {
+            sample_type: self.sample_type,
+            step_vox: a.step,
+            progress: crate::cli::progress_bar(),
+            mode: lfdrr::lightfield::store::StoreMode::Resume,
+            ..Default::default()
+        };
+        let frame = Frame::of(geo);
+        let path = a.work_dir.join(format!(
+            "{param}-{}MiB-g{:.0}.zarr",
+            budget >> 20,
+            geo.gantry_deg
+        ));
+        let t = Instant::now();
+        let ct = BakeCt::new(vol, self.gv, &frame);
+        let sb = self.sample_type.bytes() as u64;
+        let layout = plan_layout(param, self.space, vol, &frame, budget, sb)?;
+        // Kept only when the store holds these settings (CT, space, planned layout, sample
+        // type, step: the store's own resume check); baked anew otherwise.
+        let report = match layout.bake(dev, q, sampling, &ct, &path, &opts) {
+            Err(e @ lfdrr::Error::Format { .. }) => {
+                eprintln!("  {e}; baking it anew");
+                let anew = BakeOptions {
+                    mode: lfdrr::lightfield::store::StoreMode::Overwrite,
+                    ..opts.clone()
+                };
+                layout.bake(dev, q, sampling, &ct, &path, &anew)?
+            }
+            r => r?,
+        };
+        let baked = match report.kept {
+            true => format!("{} (a field of an earlier run, kept)", layout.summary()),
+            false => layout.summary(),
+        };
+        // Checked against the CT above (or baked from it just now); only the light field is
+        // used, so no fallback CT goes to the device and none is hashed again.
+        let s = FieldSession::open(dev, q, &path, None, self.renderers, a.lf_device)?;
+        let note = format!(
+            "{} gantry {:.0}: {} samples, {baked}, {:.0} s",
+            m.label(),
+            geo.gantry_deg,
+            s.total_samples,
+            t.elapsed().as_secs_f64()
+        );
+        Ok((s, note))
+    }
+}
+
+/// A target pose and its X-ray per view.
+type TargetXrays = (Pose, Vec<Image>);
+
+/// `n` random targets inside the space (rotations up to 3 deg, translations up to 40% of
+/// pd_max) with their X-rays.
+fn make_targets(
+    n: usize,
+    space: &ProjectionSpace,
+    xray_of: &dyn Fn(&Pose, &mut SplitMix) -> Result<Vec<Image>>,
+    rng: &mut SplitMix,
+) -> Result<Vec<TargetXrays>> {
+    let t = Instant::now();
+    let mut targets = Vec::new();
+    while targets.len() < n {
+        let pose = Pose::new(direction(rng.range(0.0, 3.0), rng), {
+            let v: [f64; 3] = std::array::from_fn(|i| rng.range(-0.4, 0.4) * space.pd_max_mm[i]);
+            v
+        });
+        if space.check_pose(&pose).is_err() {
+            continue;
+        }
+        let xrays = xray_of(&pose, rng)?;
+        targets.push((pose, xrays));
+    }
+    eprintln!(
+        "  {} targets and their X-rays in {:.1} s",
+        targets.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(targets)
+}
+
+/// Per target and distance D, a start D deg and D mm away in random directions, inside the
+/// space.
+fn make_starts(
+    targets: &[TargetXrays],
+    starts: &[f64],
+    space: &ProjectionSpace,
+    rng: &mut SplitMix,
+) -> Result<Vec<Vec<Pose>>> {
+    let mut start_of = Vec::new();
+    for (truth, _) in targets {
+        let mut per = Vec::new();
+        for &d in starts {
+            let mut tries = 0;
+            let s = loop {
+                tries += 1;
+                anyhow::ensure!(
+                    tries < 100_000,
+                    "no start {d} deg / mm from {truth} inside the space"
+                );
+                let s = offset_pose(truth, direction(d, rng), direction(d, rng));
+                if space.check_pose(&s).is_ok() {
+                    break s;
+                }
+            };
+            per.push(s);
+        }
+        start_of.push(per);
+    }
+    Ok(start_of)
+}
+
+/// The registrations to run: every method, view count, start distance and target.
+struct Trials<'a> {
+    a: &'a RegistrationArgs,
+    gpu: Gpu<'a>,
+    geos: &'a [BeamGeometry],
+    measure: Measure,
+    targets: &'a [TargetXrays],
+    start_of: &'a [Vec<Pose>],
+    starts: &'a [f64],
+    view_counts: &'a [usize],
+}
+
+impl Trials<'_> {
+    /// Every registration's row (the CSV rewritten as they come: a run cut short still leaves
+    /// its rows); `projectors_of(i)`: method `i`'s projector per view.
+    fn register<'p>(
+        &self,
+        methods: &[Method],
+        projectors_of: &dyn Fn(usize) -> Vec<Box<dyn Projector + 'p>>,
+    ) -> Result<Vec<Row>> {
+        let mut rows: Vec<Row> = Vec::new();
+        for (mi, m) in methods.iter().enumerate() {
+            let projectors = projectors_of(mi);
+            let n_targets = match m {
+                Method::Raymarch => self.a.raymarch_targets.min(self.targets.len()),
+                _ => self.targets.len(),
+            };
+            for &nv in self.view_counts {
+                for (si, &d) in self.starts.iter().enumerate() {
+                    for ti in 0..n_targets {
+                        let row = self.one(m, &projectors[..nv], ti, si, d)?;
+                        eprintln!(
+                            "  {} {nv} view(s), start {d}: target {ti} mTRE {:.2} -> {:.3} mm, {} DRRs, {:.1} s",
+                            row.method, row.mtre_start, row.mtre, row.drrs, row.seconds
+                        );
+                        rows.push(row);
+                        write_rows(&self.a.csv, &rows)?;
+                    }
+                }
+            }
+        }
+        Ok(rows)
+    }
+
+    /// Method `m` registering target `ti` from its start `si` (distance `d`) with
+    /// `projectors` (one per view).
+    fn one(
+        &self,
+        m: &Method,
+        projectors: &[Box<dyn Projector + '_>],
+        ti: usize,
+        si: usize,
+        d: f64,
+    ) -> Result<Row> {
+        let (truth, xrays) = &self.targets[ti];
+        let geos = self.geos;
+        let views: Vec<View> = (projectors.iter().enumerate())
+            .map(|(v, p)| {
+                let (name, xray) = (format!("view {v}"), xrays[v].clone());
+                View::new(name, p.as_ref(), geos[v], xray, None, &geos[0])
+            })
+            .collect::<lfdrr::Result<_>>()?;
+        let init = self.start_of[ti][si];
+        let options = Options::for_detector(self.measure, self.a.pixels, self.a.pixels);
+        let out = reg::register(Some(self.gpu), &views, init, &options, &mut |_| {})?;
+        let got = Pose::from_array(out.pose);
+        let points = mtre_points(100.0);
+        Ok(Row {
+            method: m.label(),
+            views: projectors.len(),
+            start: d,
+            target: ti,
+            mtre_start: init.mtre_mm(truth, &points),
+            mtre: got.mtre_mm(truth, &points),
+            mpd: got.mpd_mm(truth, &points, DVec3::new(0.0, 0.0, geos[0].sad_mm)),
+            rot_err_deg: got.rotation_error_deg(truth),
+            trans_err_mm: (got.translation() - truth.translation()).length(),
+            drrs: out.drrs,
+            seconds: out.seconds,
+            converged: out.converged,
+        })
+    }
+}
+
+/// Every method's similarity profiles (NCC and GC, each degree of freedom over +-10 in
+/// `steps` steps) of `xray` through the identity in `geo`; poses a field cannot serve are
+/// left out (NaN).
+fn landscapes<'p>(
+    methods: &[Method],
+    projectors_of: &dyn Fn(usize) -> Vec<Box<dyn Projector + 'p>>,
+    geo: &BeamGeometry,
+    xray: &Image,
+    steps: usize,
+) -> Result<Vec<Landscape>> {
+    let xs: Vec<f64> = (0..steps)
+        .map(|i| -10.0 + 20.0 * i as f64 / (steps - 1) as f64)
+        .collect();
+    let d = geo.detector;
+    let targets: Vec<(Measure, Target)> = [Measure::Ncc, Measure::Gc]
+        .into_iter()
+        .map(|ms| Ok((ms, Target::new(&xray.pixels, None, d.cols, d.rows, ms)?)))
+        .collect::<lfdrr::Result<_>>()?;
+    let mut landscapes = Vec::new();
+    for (mi, m) in methods.iter().enumerate() {
+        let p = projectors_of(mi).swap_remove(0);
+        let t = Instant::now();
+        for dof in 0..6 {
+            let poses: Vec<Pose> = (xs.iter())
+                .map(|&x| {
+                    let mut v = [0.0; 6];
+                    v[dof] = x;
+                    Pose::from_array(v)
+                })
+                .collect();
+            let inside: Vec<usize> = (0..poses.len())
+                .filter(|&i| p.check(geo, &poses[i]).is_ok())
+                .collect();
+            let sel: Vec<Pose> = inside.iter().map(|&i| poses[i]).collect();
+            let mut images = Vec::new();
+            for chunk in sel.chunks(16) {
+                images.extend(p.project(geo, chunk)?);
+            }
+            for (ms, target) in &targets {
+                let scores = score_cpu(target, &images)?;
+                let mut profile = vec![f64::NAN; xs.len()];
+                for (k, &i) in inside.iter().enumerate() {
+                    profile[i] = scores[k];
+                }
+                landscapes.push(Landscape {
+                    method: m.label(),
+                    measure: *ms,
+                    dof,
+                    xs: xs.clone(),
+                    profile,
+                });
+            }
+        }
+        eprintln!(
+            "  landscapes of {} in {:.1} s",
+            m.label(),
+            t.elapsed().as_secs_f64()
+        );
+    }
+    Ok(landscapes)
 }
 
 /// One similarity profile through the true pose.
