@@ -729,6 +729,18 @@ fn write_rows(path: &std::path::Path, rows: &[Row]) -> Result<()> {
 
 fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     write_rows(&a.csv, c.rows)?;
+    write_landscapes_csv(a, c)?;
+    let mut md = String::new();
+    md_header(&mut md, a, c)?;
+    md_registrations(&mut md, c)?;
+    md_against_raymarch(&mut md, c)?;
+    md_landscapes(&mut md, a, c)?;
+    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
+    Ok(())
+}
+
+/// The landscape profiles, one line per point (for tools/plot_registration.py).
+fn write_landscapes_csv(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     let mut lcsv = String::from("method,measure,dof,offset,similarity\n");
     for l in c.landscapes {
         for (x, s) in l.xs.iter().zip(&l.profile) {
@@ -742,8 +754,30 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         }
     }
     lfdrr::output::write_atomic(&a.landscapes_csv, lcsv.as_bytes())?;
+    Ok(())
+}
 
-    let mut md = String::new();
+/// The (method, views, start distance) groups of `rows`, in order of appearance.
+fn groups(rows: &[Row]) -> Vec<(String, usize, f64)> {
+    let mut groups: Vec<(String, usize, f64)> = Vec::new();
+    for r in rows {
+        let k = (r.method.clone(), r.views, r.start);
+        if !groups.contains(&k) {
+            groups.push(k);
+        }
+    }
+    groups
+}
+
+/// The registrations of one method, view count and start distance.
+fn group_rows<'r>(rows: &'r [Row], m: &str, v: usize, s: f64) -> Vec<&'r Row> {
+    (rows.iter())
+        .filter(|r| r.method == m && r.views == v && r.start == s)
+        .collect()
+}
+
+/// The report's title, how it was made, and the setup.
+fn md_header(md: &mut String, a: &RegistrationArgs, c: &Context2) -> Result<()> {
     writeln!(md, "# Registration on light-field DRRs\n")?;
     writeln!(
         md,
@@ -822,6 +856,11 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
     for n in c.bake_notes {
         writeln!(md, "- Field: {n}")?;
     }
+    Ok(())
+}
+
+/// The table of every method, view count and start distance.
+fn md_registrations(md: &mut String, c: &Context2) -> Result<()> {
     writeln!(md, "\n## Registration\n")?;
     writeln!(
         md,
@@ -831,20 +870,8 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
         md,
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
-    let mut groups: Vec<(String, usize, f64)> = Vec::new();
-    for r in c.rows {
-        let k = (r.method.clone(), r.views, r.start);
-        if !groups.contains(&k) {
-            groups.push(k);
-        }
-    }
-    // The registrations of one method, view count and start distance.
-    let group = |m: &str, v: usize, s: f64| -> Vec<&Row> {
-        c.rows
-            .iter()
-            .filter(|r| r.method == m && r.views == v && r.start == s)
-            .collect()
-    };
+    let groups = groups(c.rows);
+    let group = |m: &str, v: usize, s: f64| group_rows(c.rows, m, v, s);
     for (m, v, s) in &groups {
         let g = group(m, *v, *s);
         let mtre: Vec<f64> = g.iter().map(|r| r.mtre).collect();
@@ -865,6 +892,13 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             g.iter().filter(|r| r.converged).count()
         )?;
     }
+    Ok(())
+}
+
+/// Each field against the ray-march on the same targets and starts.
+fn md_against_raymarch(md: &mut String, c: &Context2) -> Result<()> {
+    let groups = groups(c.rows);
+    let group = |m: &str, v: usize, s: f64| group_rows(c.rows, m, v, s);
     // Against the ray-march on the same targets.
     writeln!(
         md,
@@ -900,6 +934,12 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             a_med - b_med
         )?;
     }
+    Ok(())
+}
+
+/// The landscapes' local maxima and their difference to the ray-march's.
+fn md_landscapes(md: &mut String, a: &RegistrationArgs, c: &Context2) -> Result<()> {
+    let rm_label = Method::Raymarch.label();
     if !c.landscapes.is_empty() {
         writeln!(md, "\n## Similarity landscapes\n")?;
         writeln!(
@@ -951,7 +991,6 @@ fn write_outputs(a: &RegistrationArgs, c: &Context2) -> Result<()> {
             }
         }
     }
-    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     Ok(())
 }
 
