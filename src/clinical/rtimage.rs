@@ -108,8 +108,7 @@ fn strs(values: &[&str]) -> PrimitiveValue {
 
 /// The encoded RT Image file (DICOM Part 10, Explicit VR Little Endian) of one DRR.
 pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
-    let geo = info.geo;
-    let d = &geo.detector;
+    let d = &info.geo.detector;
     let (cols, rows) = (d.cols as usize, d.rows as usize);
     crate::output::check_len(data, cols, rows)?;
     if cols > u16::MAX as usize || rows > u16::MAX as usize {
@@ -124,25 +123,82 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         let q = ((v as f64 - intercept) / slope).round().clamp(0.0, 65535.0) as u16;
         pixels.extend_from_slice(&q.to_le_bytes());
     }
+    let ids = Identity::of(info);
+    let mut elems = identity_elements(info, &ids);
+    elems.extend(image_elements(info, slope, intercept));
+    elems.extend(geometry_elements(info));
+    if let Some(b) = info.beam {
+        elems.extend(beam_elements(b));
+    }
+    elems.push(DataElement::new(
+        tags::PIXEL_DATA,
+        VR::OW,
+        PrimitiveValue::from(pixels),
+    ));
+    let file = InMemDicomObject::from_element_iter(elems)
+        .with_meta(
+            FileMetaTableBuilder::new()
+                .transfer_syntax(uids::EXPLICIT_VR_LITTLE_ENDIAN)
+                .media_storage_sop_class_uid(uids::RT_IMAGE_STORAGE)
+                .media_storage_sop_instance_uid(&ids.instance),
+        )
+        .map_err(|e| Error::param("image", format!("cannot build the DICOM file meta: {e}")))?;
+    let mut bytes = Vec::with_capacity(data.len() * 2 + 4096);
+    file.write_all(&mut bytes)
+        .map_err(|e| Error::param("image", format!("cannot encode the RT Image: {e}")))?;
+    Ok(bytes)
+}
 
-    let root = uid_root();
-    let (ct, beam) = (info.ct, info.beam);
-    let from_ct = |f: fn(&CtRefs) -> &Option<String>| ct.and_then(|c| f(c).clone());
-    let ct_text = |f| from_ct(f).unwrap_or_default();
-    let study = from_ct(|c| &c.study_instance_uid)
-        .or_else(|| beam.and_then(|b| b.study_instance_uid.clone()))
-        .unwrap_or_else(|| format!("{root}.1"));
-    let frame = from_ct(|c| &c.frame_of_reference_uid)
-        .or_else(|| beam.and_then(|b| b.frame_of_reference_uid.clone()))
-        .unwrap_or_else(|| format!("{root}.3"));
-    let (series, instance) = (format!("{root}.2"), format!("{root}.4"));
+/// A text element.
+fn st(tag: Tag, vr: VR, v: &str) -> DataElement<InMemDicomObject> {
+    DataElement::new(tag, vr, PrimitiveValue::from(v))
+}
+
+/// An unsigned short element.
+fn us(tag: Tag, v: u16) -> DataElement<InMemDicomObject> {
+    DataElement::new(tag, VR::US, PrimitiveValue::from(v))
+}
+
+/// A decimal-string element of several values.
+fn dss(tag: Tag, v: &[f64]) -> DataElement<InMemDicomObject> {
+    DataElement::new(tag, VR::DS, ds_multi(v))
+}
+
+/// The file's UIDs: the CT's study and frame of reference (else the plan's, else new ones), a
+/// new series and instance.
+struct Identity {
+    study: String,
+    frame: String,
+    series: String,
+    instance: String,
+}
+
+impl Identity {
+    fn of(info: &RtImageInfo) -> Self {
+        let root = uid_root();
+        let (ct, beam) = (info.ct, info.beam);
+        let from_ct = |f: fn(&CtRefs) -> &Option<String>| ct.and_then(|c| f(c).clone());
+        let study = from_ct(|c| &c.study_instance_uid)
+            .or_else(|| beam.and_then(|b| b.study_instance_uid.clone()))
+            .unwrap_or_else(|| format!("{root}.1"));
+        let frame = from_ct(|c| &c.frame_of_reference_uid)
+            .or_else(|| beam.and_then(|b| b.frame_of_reference_uid.clone()))
+            .unwrap_or_else(|| format!("{root}.3"));
+        Identity {
+            study,
+            frame,
+            series: format!("{root}.2"),
+            instance: format!("{root}.4"),
+        }
+    }
+}
+
+/// The patient, study, series and instance modules: who and when, and how it was made.
+fn identity_elements(info: &RtImageInfo, ids: &Identity) -> Vec<DataElement<InMemDicomObject>> {
+    let geo = info.geo;
+    let ct_text =
+        |f: fn(&CtRefs) -> &Option<String>| info.ct.and_then(|c| f(c).clone()).unwrap_or_default();
     let now = now_da_tm();
-    let label = match beam {
-        Some(b) => format!("DRR {}", b.label()),
-        None => format!("DRR G{}", ds(geo.gantry_deg)),
-    };
-    let label: String = label.chars().take(16).collect();
-    let (rel, sign) = intensity_relationship(info.quantity);
     let ds_list = |v: &[f64]| v.iter().map(|v| ds(*v)).collect::<Vec<_>>().join(",");
     let comments = format!(
         "lfdrr {} DRR ({}); quantity {}; pose rx,ry,rz,tx,ty,tz = {} deg/mm (beam frame); \
@@ -153,20 +209,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         ds_list(&info.pose.to_array()),
         ds_list(&geo.isocenter_mm.to_array())
     );
-    let first_pixel = [
-        d.principal_offset_mm[0] - (cols as f64 - 1.0) * 0.5 * d.pitch_mm[0],
-        d.principal_offset_mm[1] + (rows as f64 - 1.0) * 0.5 * d.pitch_mm[1],
-    ];
-    // RTImagePosition is relative to the receptor's origin (its centre), which the translation
-    // moves off the beam axis.
-    let rt_image_position = [
-        first_pixel[0] - d.principal_offset_mm[0],
-        first_pixel[1] - d.principal_offset_mm[1],
-    ];
-    let st = |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
-    let us = |tag: Tag, v: u16| DataElement::new(tag, VR::US, PrimitiveValue::from(v));
-    let dss = |tag: Tag, v: &[f64]| DataElement::new(tag, VR::DS, ds_multi(v));
-    let mut elems = vec![
+    vec![
         st(tags::SPECIFIC_CHARACTER_SET, VR::CS, "ISO_IR 192"),
         DataElement::new(
             tags::IMAGE_TYPE,
@@ -174,7 +217,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
             strs(&["DERIVED", "SECONDARY", "DRR"]),
         ),
         st(tags::SOP_CLASS_UID, VR::UI, uids::RT_IMAGE_STORAGE),
-        st(tags::SOP_INSTANCE_UID, VR::UI, &instance),
+        st(tags::SOP_INSTANCE_UID, VR::UI, &ids.instance),
         st(tags::STUDY_DATE, VR::DA, &now.0),
         st(tags::STUDY_TIME, VR::TM, &now.1),
         st(tags::CONTENT_DATE, VR::DA, &now.0),
@@ -190,19 +233,36 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         st(tags::PATIENT_BIRTH_DATE, VR::DA, ""),
         st(tags::PATIENT_SEX, VR::CS, ""),
         st(tags::SOFTWARE_VERSIONS, VR::LO, env!("CARGO_PKG_VERSION")),
-        st(tags::STUDY_INSTANCE_UID, VR::UI, &study),
-        st(tags::SERIES_INSTANCE_UID, VR::UI, &series),
+        st(tags::STUDY_INSTANCE_UID, VR::UI, &ids.study),
+        st(tags::SERIES_INSTANCE_UID, VR::UI, &ids.series),
         st(tags::STUDY_ID, VR::SH, &ct_text(|c| &c.study_id)),
         st(tags::SERIES_NUMBER, VR::IS, "1"),
         st(tags::OPERATORS_NAME, VR::PN, ""),
         st(tags::INSTANCE_NUMBER, VR::IS, "1"),
         st(tags::PATIENT_ORIENTATION, VR::CS, ""),
-        st(tags::FRAME_OF_REFERENCE_UID, VR::UI, &frame),
+        st(tags::FRAME_OF_REFERENCE_UID, VR::UI, &ids.frame),
         st(tags::POSITION_REFERENCE_INDICATOR, VR::LO, ""),
+    ]
+}
+
+/// The image pixel module and the pixels' meaning (rescale, intensity relationship, label).
+fn image_elements(
+    info: &RtImageInfo,
+    slope: f64,
+    intercept: f64,
+) -> Vec<DataElement<InMemDicomObject>> {
+    let d = &info.geo.detector;
+    let label = match info.beam {
+        Some(b) => format!("DRR {}", b.label()),
+        None => format!("DRR G{}", ds(info.geo.gantry_deg)),
+    };
+    let label: String = label.chars().take(16).collect();
+    let (rel, sign) = intensity_relationship(info.quantity);
+    vec![
         us(tags::SAMPLES_PER_PIXEL, 1),
         st(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, "MONOCHROME2"),
-        us(tags::ROWS, rows as u16),
-        us(tags::COLUMNS, cols as u16),
+        us(tags::ROWS, d.rows as u16),
+        us(tags::COLUMNS, d.cols as u16),
         us(tags::BITS_ALLOCATED, 16),
         us(tags::BITS_STORED, 16),
         us(tags::HIGH_BIT, 15),
@@ -222,6 +282,27 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
             VR::ST,
             &format!("Digitally reconstructed radiograph ({})", info.quantity),
         ),
+    ]
+}
+
+/// The RT Image module's geometry: receptor translation, pixel spacing, the first pixel's
+/// position, the machine's SAD, the SID and the gantry angle.
+fn geometry_elements(info: &RtImageInfo) -> Vec<DataElement<InMemDicomObject>> {
+    let geo = info.geo;
+    let d = &geo.detector;
+    let (cols, rows) = (d.cols as f64, d.rows as f64);
+    let first_pixel = [
+        d.principal_offset_mm[0] - (cols - 1.0) * 0.5 * d.pitch_mm[0],
+        d.principal_offset_mm[1] + (rows - 1.0) * 0.5 * d.pitch_mm[1],
+    ];
+    // RTImagePosition is relative to the receptor's origin (its centre), which the translation
+    // moves off the beam axis.
+    let rt_image_position = [
+        first_pixel[0] - d.principal_offset_mm[0],
+        first_pixel[1] - d.principal_offset_mm[1],
+    ];
+    let machine = info.beam.and_then(|b| b.treatment_machine.clone());
+    vec![
         st(tags::RT_IMAGE_PLANE, VR::CS, "NORMAL"),
         dss(
             tags::X_RAY_IMAGE_RECEPTOR_TRANSLATION,
@@ -240,9 +321,7 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
         st(
             tags::RADIATION_MACHINE_NAME,
             VR::SH,
-            &beam
-                .and_then(|b| b.treatment_machine.clone())
-                .unwrap_or_default(),
+            &machine.unwrap_or_default(),
         ),
         st(tags::PRIMARY_DOSIMETER_UNIT, VR::CS, ""),
         st(tags::RADIATION_MACHINE_SAD, VR::DS, &ds(geo.sad_mm)),
@@ -252,56 +331,44 @@ pub fn rt_image_bytes(data: &[f32], info: &RtImageInfo) -> Result<Vec<u8>> {
             VR::DS,
             &ds(geo.gantry_deg.rem_euclid(360.0)),
         ),
-    ];
-    if let Some(b) = beam {
-        elems.push(st(
+    ]
+}
+
+/// The plan beam's references: collimator and couch angles, beam number, the RT Plan.
+fn beam_elements(b: &PlanBeam) -> Vec<DataElement<InMemDicomObject>> {
+    let mut elems = vec![
+        st(
             tags::BEAM_LIMITING_DEVICE_ANGLE,
             VR::DS,
             &ds(b.collimator_deg.rem_euclid(360.0)),
-        ));
-        elems.push(st(tags::PATIENT_SUPPORT_ANGLE, VR::DS, "0"));
-        elems.push(st(
+        ),
+        st(tags::PATIENT_SUPPORT_ANGLE, VR::DS, "0"),
+        st(
             tags::REFERENCED_BEAM_NUMBER,
             VR::IS,
             &b.beam_number.to_string(),
+        ),
+    ];
+    if !b.plan_sop_instance_uid.is_empty() {
+        let item = InMemDicomObject::from_element_iter([
+            st(
+                tags::REFERENCED_SOP_CLASS_UID,
+                VR::UI,
+                uids::RT_PLAN_STORAGE,
+            ),
+            st(
+                tags::REFERENCED_SOP_INSTANCE_UID,
+                VR::UI,
+                &b.plan_sop_instance_uid,
+            ),
+        ]);
+        elems.push(DataElement::new(
+            tags::REFERENCED_RT_PLAN_SEQUENCE,
+            VR::SQ,
+            DataSetSequence::from(vec![item]),
         ));
-        if !b.plan_sop_instance_uid.is_empty() {
-            let item = InMemDicomObject::from_element_iter([
-                st(
-                    tags::REFERENCED_SOP_CLASS_UID,
-                    VR::UI,
-                    uids::RT_PLAN_STORAGE,
-                ),
-                st(
-                    tags::REFERENCED_SOP_INSTANCE_UID,
-                    VR::UI,
-                    &b.plan_sop_instance_uid,
-                ),
-            ]);
-            elems.push(DataElement::new(
-                tags::REFERENCED_RT_PLAN_SEQUENCE,
-                VR::SQ,
-                DataSetSequence::from(vec![item]),
-            ));
-        }
     }
-    elems.push(DataElement::new(
-        tags::PIXEL_DATA,
-        VR::OW,
-        PrimitiveValue::from(pixels),
-    ));
-    let file = InMemDicomObject::from_element_iter(elems)
-        .with_meta(
-            FileMetaTableBuilder::new()
-                .transfer_syntax(uids::EXPLICIT_VR_LITTLE_ENDIAN)
-                .media_storage_sop_class_uid(uids::RT_IMAGE_STORAGE)
-                .media_storage_sop_instance_uid(&instance),
-        )
-        .map_err(|e| Error::param("image", format!("cannot build the DICOM file meta: {e}")))?;
-    let mut bytes = Vec::with_capacity(data.len() * 2 + 4096);
-    file.write_all(&mut bytes)
-        .map_err(|e| Error::param("image", format!("cannot encode the RT Image: {e}")))?;
-    Ok(bytes)
+    elems
 }
 
 /// Writes one DRR as an RT Image at `path` (atomically).
