@@ -108,6 +108,76 @@ fn is_zero_angle(a: f64) -> bool {
 
 /// Reads beam `beam` (its BeamNumber, or its BeamName) of the RT Plan at `path`.
 pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
+    let file = open_plan(path)?;
+    let obj: &InMemDicomObject = &file;
+    let item = find_beam(path, obj, beam)?;
+    let label = describe_beam(item);
+    let beam_err = |why: &str| Error::format(path, format!("beam {label}: {why}"));
+    let beam_number: i32 = text(item, tags::BEAM_NUMBER)
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| beam_err("BeamNumber is not an integer"))?;
+    let sad_mm = opt_number(path, item, tags::SOURCE_AXIS_DISTANCE, "SourceAxisDistance")?
+        .ok_or_else(|| beam_err("no SourceAxisDistance (300A,00B4)"))?;
+    if sad_mm <= 0.0 {
+        return Err(beam_err(&format!(
+            "SourceAxisDistance {sad_mm} mm must be > 0"
+        )));
+    }
+    let cps = item
+        .get(tags::CONTROL_POINT_SEQUENCE)
+        .and_then(|e| e.items())
+        .filter(|c| !c.is_empty())
+        .ok_or_else(|| beam_err("no ControlPointSequence (300A,0111)"))?;
+    let cp0 = &cps[0];
+    let gantry_deg = opt_number(path, cp0, tags::GANTRY_ANGLE, "GantryAngle")?
+        .ok_or_else(|| beam_err("the first control point has no GantryAngle (300A,011E)"))?;
+    let collimator_deg = opt_number(
+        path,
+        cp0,
+        tags::BEAM_LIMITING_DEVICE_ANGLE,
+        "BeamLimitingDeviceAngle",
+    )?
+    .unwrap_or(0.0);
+    check_couch(path, cp0, &label)?;
+    let no_iso = "the first control point has no valid IsocenterPosition (300A,012C): three \
+                  numbers, LPS mm";
+    let iso = numbers(path, cp0, tags::ISOCENTER_POSITION, "IsocenterPosition", 3)
+        .map_err(|_| beam_err(no_iso))?;
+    if let Some(last) = cps.last() {
+        if let Some(g) = opt_number(path, last, tags::GANTRY_ANGLE, "GantryAngle")? {
+            if !is_zero_angle(g - gantry_deg) {
+                tracing::warn!(
+                    "{}: beam {label} is an arc (gantry {gantry_deg} -> {g} deg): the DRR is made \
+                     at its first control point",
+                    path.display()
+                );
+            }
+        }
+    }
+    let patient_position = patient_position(obj, item);
+    if let Some(p) = &patient_position {
+        check_patient_position(Some(p), &format!("{} beam {label}", path.display()))?;
+    }
+    let t = |tag| text(obj, tag).filter(|s| !s.is_empty());
+    Ok(PlanBeam {
+        plan_path: path.to_path_buf(),
+        plan_sop_instance_uid: t(tags::SOP_INSTANCE_UID).unwrap_or_default(),
+        plan_label: t(tags::RT_PLAN_LABEL),
+        frame_of_reference_uid: t(tags::FRAME_OF_REFERENCE_UID),
+        study_instance_uid: t(tags::STUDY_INSTANCE_UID),
+        beam_number,
+        beam_name: text(item, tags::BEAM_NAME).filter(|s| !s.is_empty()),
+        treatment_machine: text(item, tags::TREATMENT_MACHINE_NAME).filter(|s| !s.is_empty()),
+        sad_mm,
+        gantry_deg,
+        collimator_deg,
+        isocenter_mm: DVec3::new(iso[0], iso[1], iso[2]),
+        patient_position,
+    })
+}
+
+/// The DICOM file at `path`, refused unless it is an RT Plan.
+fn open_plan(path: &Path) -> Result<dicom_object::DefaultDicomObject> {
     let file = OpenFileOptions::new()
         .read_preamble(ReadPreamble::Auto)
         .open_file(path)
@@ -128,6 +198,25 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
             ),
         ));
     }
+    Ok(file)
+}
+
+/// A beam as errors name it: `1 (AP)`, or its number alone.
+fn describe_beam(b: &InMemDicomObject) -> String {
+    let n = text(b, tags::BEAM_NUMBER).unwrap_or_else(|| "?".into());
+    match text(b, tags::BEAM_NAME).filter(|s| !s.is_empty()) {
+        Some(name) => format!("{n} ({name})"),
+        None => n,
+    }
+}
+
+/// The BeamSequence item whose BeamNumber, else BeamName, is `beam`; refused naming the
+/// plan's beams.
+fn find_beam<'o>(
+    path: &Path,
+    obj: &'o InMemDicomObject,
+    beam: &str,
+) -> Result<&'o InMemDicomObject> {
     let beams = obj
         .get(tags::BEAM_SEQUENCE)
         .and_then(|e| e.items())
@@ -137,55 +226,33 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
                 "no BeamSequence (300A,00B0): an ion plan or an empty plan is not read",
             )
         })?;
-    let describe = |b: &InMemDicomObject| {
-        let n = text(b, tags::BEAM_NUMBER).unwrap_or_else(|| "?".into());
-        match text(b, tags::BEAM_NAME).filter(|s| !s.is_empty()) {
-            Some(name) => format!("{n} ({name})"),
-            None => n,
-        }
-    };
     let wanted = beam.trim();
-    let item = beams
-        .iter()
-        .find(|b| text(b, tags::BEAM_NUMBER).as_deref() == Some(wanted))
-        .or_else(|| {
-            beams
-                .iter()
-                .find(|b| text(b, tags::BEAM_NAME).as_deref() == Some(wanted))
-        })
+    let by = |tag| {
+        beams
+            .iter()
+            .find(|b| text(b, tag).as_deref() == Some(wanted))
+    };
+    by(tags::BEAM_NUMBER)
+        .or_else(|| by(tags::BEAM_NAME))
         .ok_or_else(|| {
             Error::param(
                 "beam",
                 format!(
                     "`{wanted}` is neither a BeamNumber nor a BeamName of {}; its beams: {}",
                     path.display(),
-                    beams.iter().map(describe).collect::<Vec<_>>().join(", ")
+                    beams
+                        .iter()
+                        .map(describe_beam)
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             )
-        })?;
-    let label = describe(item);
-    let beam_err = |why: &str| Error::format(path, format!("beam {label}: {why}"));
-    let beam_number: i32 = text(item, tags::BEAM_NUMBER)
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| beam_err("BeamNumber is not an integer"))?;
-    let sad_mm = opt_number(path, item, tags::SOURCE_AXIS_DISTANCE, "SourceAxisDistance")?
-        .ok_or_else(|| beam_err("no SourceAxisDistance (300A,00B4)"))?;
-    if sad_mm <= 0.0 {
-        return Err(beam_err(&format!(
-            "SourceAxisDistance {sad_mm} mm must be > 0"
-        )));
-    }
-    let cps = item
-        .get(tags::CONTROL_POINT_SEQUENCE)
-        .and_then(|e| e.items())
-        .filter(|c| !c.is_empty())
-        .ok_or_else(|| beam_err("no ControlPointSequence (300A,0111)"))?;
-    let cp0 = &cps[0];
-    let gantry_deg = opt_number(path, cp0, tags::GANTRY_ANGLE, "GantryAngle")?
-        .ok_or_else(|| beam_err("the first control point has no GantryAngle (300A,011E)"))?;
-    // An angle attribute of the first control point, degrees (0 when absent).
-    let angle = |tag, name: &str| opt_number(path, cp0, tag, name).map(|a| a.unwrap_or(0.0));
-    let collimator_deg = angle(tags::BEAM_LIMITING_DEVICE_ANGLE, "BeamLimitingDeviceAngle")?;
+        })
+}
+
+/// Refuses a couch or table-top rotation at the first control point `cp0` (lfdrr's beam frame
+/// turns about the gantry axis only).
+fn check_couch(path: &Path, cp0: &InMemDicomObject, label: &str) -> Result<()> {
     for (tag, name, what) in [
         (
             tags::PATIENT_SUPPORT_ANGLE,
@@ -208,7 +275,7 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
             "a table-top roll",
         ),
     ] {
-        let a = angle(tag, name)?;
+        let a = opt_number(path, cp0, tag, name)?.unwrap_or(0.0);
         if !is_zero_angle(a) {
             return Err(Error::param(
                 "plan",
@@ -220,25 +287,14 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
             ));
         }
     }
-    let no_iso = "the first control point has no valid IsocenterPosition (300A,012C): three \
-                  numbers, LPS mm";
-    let iso = numbers(path, cp0, tags::ISOCENTER_POSITION, "IsocenterPosition", 3)
-        .map_err(|_| beam_err(no_iso))?;
-    if let Some(last) = cps.last() {
-        if let Some(g) = opt_number(path, last, tags::GANTRY_ANGLE, "GantryAngle")? {
-            if !is_zero_angle(g - gantry_deg) {
-                tracing::warn!(
-                    "{}: beam {label} is an arc (gantry {gantry_deg} -> {g} deg): the DRR is made \
-                     at its first control point",
-                    path.display()
-                );
-            }
-        }
-    }
-    // The patient setup this beam refers to, if the plan has one.
+    Ok(())
+}
+
+/// The PatientPosition of the patient setup the beam `item` refers to (the plan's only or
+/// first one when it names none), if the plan has one.
+fn patient_position(obj: &InMemDicomObject, item: &InMemDicomObject) -> Option<String> {
     let setup_number = text(item, tags::REFERENCED_PATIENT_SETUP_NUMBER);
-    let patient_position = obj
-        .get(tags::PATIENT_SETUP_SEQUENCE)
+    obj.get(tags::PATIENT_SETUP_SEQUENCE)
         .and_then(|e| e.items())
         .and_then(|setups| {
             setups
@@ -248,24 +304,5 @@ pub fn read_plan_beam(path: &Path, beam: &str) -> Result<PlanBeam> {
                 })
                 .and_then(|s| text(s, tags::PATIENT_POSITION))
         })
-        .filter(|s| !s.is_empty());
-    if let Some(p) = &patient_position {
-        check_patient_position(Some(p), &format!("{} beam {label}", path.display()))?;
-    }
-    let t = |tag| text(obj, tag).filter(|s| !s.is_empty());
-    Ok(PlanBeam {
-        plan_path: path.to_path_buf(),
-        plan_sop_instance_uid: t(tags::SOP_INSTANCE_UID).unwrap_or_default(),
-        plan_label: t(tags::RT_PLAN_LABEL),
-        frame_of_reference_uid: t(tags::FRAME_OF_REFERENCE_UID),
-        study_instance_uid: t(tags::STUDY_INSTANCE_UID),
-        beam_number,
-        beam_name: text(item, tags::BEAM_NAME).filter(|s| !s.is_empty()),
-        treatment_machine: text(item, tags::TREATMENT_MACHINE_NAME).filter(|s| !s.is_empty()),
-        sad_mm,
-        gantry_deg,
-        collimator_deg,
-        isocenter_mm: DVec3::new(iso[0], iso[1], iso[2]),
-        patient_position,
-    })
+        .filter(|s| !s.is_empty())
 }
