@@ -124,11 +124,6 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
             "pixel (row 0, col 10) is NaN",
         ),
         (
-            body(&b64(&npy), "").replace(init, "[0,0,0,25,0,0]"),
-            422,
-            "pd_max",
-        ),
-        (
             body(&b64(&npy), r#","max_iters":1000000"#),
             422,
             "max_iters",
@@ -180,6 +175,17 @@ fn the_register_route_answers_the_pose_the_cli_answers_and_refuses_bad_views() {
         let e = r.error();
         assert!(e.contains(needle), "wanted `{needle}` in {e}");
     }
+    // A start outside the field's space (tx 25 mm) is moved onto it, as the candidate poses
+    // are clamped, and the answer says where it started.
+    let r = post(
+        &a,
+        &url,
+        &body(&b64(&npy), "").replace(init, "[0,0,0,25,0,0]"),
+    );
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let j = r.json();
+    let tx = j["start_clamped"][3].as_f64().expect("start_clamped");
+    assert!(tx > 0.0 && tx < 25.0, "{j}");
 }
 
 /// A `/v1/register` body of one view of the test field: [`xray_256_b64`] on a 256² detector,
