@@ -413,25 +413,8 @@ impl<'v, 'a> Level<'v, 'a> {
             return Ok(*pose);
         }
         self.clamped += 1;
-        let (a, b) = (to_x(anchor), to_x(pose));
-        let at = |t: f64| {
-            to_pose(
-                &a.iter()
-                    .zip(&b)
-                    .map(|(a, b)| a + t * (b - a))
-                    .collect::<Vec<_>>(),
-            )
-        };
-        let (mut lo, mut hi) = (0.0, 1.0);
-        for _ in 0..40 {
-            let mid = 0.5 * (lo + hi);
-            if self.serves(&at(mid))? {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        Ok(at(lo))
+        let level = &*self;
+        last_along(anchor, pose, |p| level.serves(p))
     }
 
     /// Per pose (already served), the similarity of each view.
@@ -509,27 +492,34 @@ fn served_start(level: &mut Level, init: Pose, clamp: bool, step: [f64; 2]) -> R
             // The last pose along the segment whose first simplex fits too: a start on the
             // bound would see its simplex clamped back onto itself, and stop there.
             level.clamped += 1;
-            let (a, b) = (to_x(&Pose::IDENTITY), to_x(&init));
-            let at = |t: f64| {
-                to_pose(
-                    &a.iter()
-                        .zip(&b)
-                        .map(|(a, b)| a + t * (b - a))
-                        .collect::<Vec<_>>(),
-                )
-            };
-            let (mut lo, mut hi) = (0.0, 1.0);
-            for _ in 0..40 {
-                let mid = 0.5 * (lo + hi);
-                if fits(level, &at(mid), step)? {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            Ok(at(lo))
+            let level = &*level;
+            last_along(&Pose::IDENTITY, &init, |p| fits(level, p, step))
         }
     }
+}
+
+/// The last pose on the segment from `anchor` (where `ok` holds) towards `pose` where `ok`
+/// holds, by bisection of the segment's parameter (40 halvings).
+fn last_along(anchor: &Pose, pose: &Pose, ok: impl Fn(&Pose) -> Result<bool>) -> Result<Pose> {
+    let (a, b) = (to_x(anchor), to_x(pose));
+    let at = |t: f64| {
+        to_pose(
+            &a.iter()
+                .zip(&b)
+                .map(|(a, b)| a + t * (b - a))
+                .collect::<Vec<_>>(),
+        )
+    };
+    let (mut lo, mut hi) = (0.0, 1.0);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if ok(&at(mid))? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok(at(lo))
 }
 
 /// Whether every view serves `pose` and the first simplex about it (`step`: deg, mm).
