@@ -13,7 +13,7 @@ use glam::{DMat4, DVec3, Mat4};
 use super::field::{BakeMeta, CtMeta, Field, FieldMeta};
 use super::layout::{uniform_bytes, BakeHeader, Layout, Window, WindowGpu};
 use super::samples::SampleData;
-use super::store::{SampleType, StoreLayout, StoreMode, StoreWriter};
+use super::store::{SampleType, Shard, StoreLayout, StoreMode, StoreWriter};
 use crate::error::{Error, Result};
 use crate::geometry::space::ProjectionSpace;
 use crate::geometry::Frame;
@@ -356,6 +356,10 @@ pub struct BakeOptions {
     pub block_samples: u64,
     /// What to do with a store already at the output path.
     pub mode: StoreMode,
+    /// Bake only this share of the blocks, leaving the store for
+    /// [`StoreWriter::finish_partial`] to finish once every shard is done (none: all of them,
+    /// and finish).
+    pub shard: Option<Shard>,
     /// Stop (as if killed) after this many blocks were written: for resume tests.
     pub stop_after_blocks: Option<usize>,
     /// Told how the bake advances (a front end draws a progress bar from it).
@@ -410,6 +414,7 @@ impl Default for BakeOptions {
             step_vox: crate::render::raymarch::STEP_DEFAULT_VOX,
             block_samples: 1 << 22,
             mode: StoreMode::Create,
+            shard: None,
             stop_after_blocks: None,
             progress: Progress::default(),
             cancel: crate::cancel::Cancel::default(),
@@ -426,8 +431,14 @@ pub struct BakeReport {
     pub seconds: f64,
     /// u16 samples clipped at 65535 steps (0 for the float types).
     pub saturated: usize,
-    /// Finished (false when stopped by `stop_after_blocks`).
+    /// Finished (false when stopped by `stop_after_blocks`, and for a shard: the store is
+    /// finished once every shard is done).
     pub finished: bool,
+    /// The shard baked, if one.
+    pub shard: Option<Shard>,
+    /// Blocks of the store no process has written yet, when this shard was done (0 unless
+    /// sharded).
+    pub blocks_missing: usize,
     /// A finished field of these settings was already there and was kept
     /// ([`StoreMode::Resume`]): nothing was baked.
     pub kept: bool,
@@ -614,10 +625,13 @@ pub fn bake_blocks(
             saturated: 0,
             finished: true,
             kept: true,
+            shard: opts.shard,
+            blocks_missing: 0,
         });
     }
-    let (writer, todo) = StoreWriter::create_or_resume(path, store_layout, opts.mode)?;
-    if todo.len() < blocks.len() {
+    let (writer, todo) =
+        StoreWriter::create_or_resume_shard(path, store_layout, opts.mode, opts.shard)?;
+    if opts.shard.is_none() && todo.len() < blocks.len() {
         tracing::info!(
             "resuming {}: {} of {} blocks left",
             path.display(),
@@ -642,6 +656,8 @@ pub fn bake_blocks(
         saturated: 0,
         finished: false,
         kept: false,
+        shard: opts.shard,
+        blocks_missing: 0,
     };
     for &b in &todo {
         if opts.stop_after_blocks == Some(report.blocks_baked) {
@@ -684,9 +700,22 @@ pub fn bake_blocks(
         );
     }
     progress.emit(BakeEvent::Finish { completed: true });
-    writer.finish()?;
+    match opts.shard {
+        Some(shard) => {
+            report.blocks_missing = writer.blocks_missing();
+            tracing::info!(
+                "shard {shard}: {} blocks baked; {} of the store's {} not yet written",
+                report.blocks_baked,
+                report.blocks_missing,
+                blocks.len()
+            );
+        }
+        None => {
+            writer.finish()?;
+            report.finished = true;
+        }
+    }
     report.seconds = t.elapsed().as_secs_f64();
-    report.finished = true;
     if report.saturated > 0 {
         tracing::warn!(
             "{} u16 samples saturated at {} mm",

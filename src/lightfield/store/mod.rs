@@ -43,7 +43,7 @@ use zarrs::array::{data_type, DataType};
 use crate::error::{Error, Result};
 
 pub use reader::{open, read_attributes, StoredField};
-pub use writer::StoreWriter;
+pub use writer::{FinishReport, StoreWriter};
 
 /// Formats this lfdrr recognises but does not read, and why (each is refused by name).
 pub const RETIRED_FORMATS: [(&str, &str); 1] = [(
@@ -217,6 +217,55 @@ impl FromStr for StoreMode {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         crate::request::one_of("mode", s, &StoreMode::ALL, Self::name)
+    }
+}
+
+/// One share of a bake run by several processes into one store (`--shard I/N`): shard `index`
+/// (1-based) of `count` bakes the blocks `b` with `b % count == index - 1`, interleaved so that
+/// every shard gets blocks from the whole lattice. Shards create the store together (whichever
+/// comes first; every attribute pinned, so that a shard of another bake is refused), write only
+/// their blocks and leave the store unfinished: [`StoreWriter::finish_partial`] (`lfdrr bake
+/// --finish`) finishes it once every block is there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Shard {
+    /// 1-based.
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// Shard `index` (1-based) of `count`; refused unless `1 <= index <= count`.
+    pub fn new(index: usize, count: usize) -> Result<Self> {
+        if count == 0 || index == 0 || index > count {
+            return Err(Error::param(
+                "shard",
+                format!("{index}/{count}: give I/N with 1 <= I <= N"),
+            ));
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether block `b` is this shard's.
+    pub fn owns(self, b: usize) -> bool {
+        b % self.count == self.index - 1
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+impl FromStr for Shard {
+    type Err = Error;
+    /// `I/N`, e.g. `2/4`.
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || Error::param("shard", format!("`{s}` is not I/N (e.g. 2/4)"));
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let i: usize = i.trim().parse().map_err(|_| bad())?;
+        let n: usize = n.trim().parse().map_err(|_| bad())?;
+        Shard::new(i, n)
     }
 }
 

@@ -15,7 +15,7 @@ use zarrs::group::GroupBuilder;
 use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
 use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
 use super::{
-    attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType,
+    attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType, Shard,
     StoreLayout, StoreMode, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
 };
 use crate::error::{Error, Result};
@@ -58,8 +58,33 @@ impl StoreWriter {
         layout: &StoreLayout,
         mode: StoreMode,
     ) -> Result<(StoreWriter, Vec<usize>)> {
-        recover_interrupted_overwrite(path)?;
+        Self::create_or_resume_shard(path, layout, mode, None)
+    }
+
+    /// As [`create_or_resume`](Self::create_or_resume), for one [`Shard`] of a bake that several
+    /// processes run at once into the same store: `PATH.partial/` is created by whichever shard
+    /// comes first (the others find it and resume it: the same settings, or refused naming what
+    /// differs), only this shard's blocks are verified, and only those it owns are returned to
+    /// write. A shard never overwrites (the others are writing into the store).
+    pub fn create_or_resume_shard(
+        path: &Path,
+        layout: &StoreLayout,
+        mode: StoreMode,
+        shard: Option<Shard>,
+    ) -> Result<(StoreWriter, Vec<usize>)> {
         let overwrite = mode == StoreMode::Overwrite;
+        if let (Some(shard), true) = (shard, overwrite) {
+            return Err(Error::param(
+                "mode",
+                format!(
+                    "shard {shard}: a shard cannot bake with mode {} (the other shards write \
+                     into the same store): remove the store first, then bake with mode {}",
+                    StoreMode::Overwrite,
+                    StoreMode::Create
+                ),
+            ));
+        }
+        recover_interrupted_overwrite(path)?;
         if path.exists() && !overwrite {
             return Err(Error::format(
                 path,
@@ -85,18 +110,19 @@ impl StoreWriter {
         let mut resumed = partial.exists();
         if resumed && overwrite {
             let store = AtomicFsStore::open(&partial)?;
-            if let Err(e) = check_resume(&partial, &store, layout, &attributes) {
+            if let Err(e) = check_resume(&partial, &store, layout, &attributes, shard) {
                 tracing::info!("{e}: removed (overwrite)");
                 std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
                 resumed = false;
             }
         }
         if !resumed {
-            create_partial(path, &partial, layout, &attributes, max_len)?;
+            // Another process (a shard of the same bake) may have created it meanwhile.
+            resumed = !create_partial(path, &partial, layout, &attributes, max_len)?;
         }
         let store = AtomicFsStore::open(&partial)?;
         if resumed {
-            check_resume(&partial, &store, layout, &attributes)?;
+            check_resume(&partial, &store, layout, &attributes, shard)?;
         }
         let samples = open_array(&store, &partial, "samples")?;
         check_array(
@@ -109,10 +135,14 @@ impl StoreWriter {
         )?;
 
         let n = layout.blocks.len();
+        let mine = |b: usize| shard.is_none_or(|s| s.owns(b));
         let digests: Vec<Option<u64>> = if resumed {
             (0..n)
                 .into_par_iter()
                 .map(|b| {
+                    if !mine(b) {
+                        return None;
+                    }
                     match decode_block(&samples, &partial, layout.sample_type, &layout.blocks, b) {
                         Ok(found) => found.map(|bytes| block_digest(b, &bytes)),
                         Err(e) => {
@@ -125,12 +155,16 @@ impl StoreWriter {
         } else {
             vec![None; n]
         };
-        let todo: Vec<usize> = (0..n).filter(|&b| digests[b].is_none()).collect();
+        let todo: Vec<usize> = (0..n)
+            .filter(|&b| mine(b) && digests[b].is_none())
+            .collect();
         if resumed {
+            let owned = (0..n).filter(|&b| mine(b)).count();
             tracing::info!(
-                "{}: resuming, {} of {n} blocks already written",
+                "{}: resuming{}, {} of {owned} blocks already written",
                 partial.display(),
-                n - todo.len()
+                shard.map_or(String::new(), |s| format!(" shard {s}")),
+                owned - todo.len()
             );
         }
         let writer = StoreWriter {
@@ -162,6 +196,58 @@ impl StoreWriter {
                 ),
             )
         })
+    }
+
+    /// Finishes the unfinished bake at `PATH.partial` from what it holds (its own attributes,
+    /// windows and blocks; `lfdrr bake --finish`): every block is decoded and verified, the
+    /// digests written and the store renamed to `PATH`, byte-identical to a bake in one
+    /// process. Refused, naming the blocks, while any is missing or damaged (the shards that
+    /// own them, run again, write only those). A store already finished at `PATH` is opened
+    /// and verified instead.
+    pub fn finish_partial(path: &Path) -> Result<FinishReport> {
+        let partial = with_suffix(path, ".partial");
+        if !partial.exists() {
+            if path.exists() {
+                let field = super::open(path)?;
+                return Ok(FinishReport {
+                    blocks: field.blocks.len(),
+                    samples: field.blocks.last().map_or(0, |b| b.1),
+                    already_finished: true,
+                });
+            }
+            return Err(Error::format(
+                &partial,
+                "no unfinished bake to finish here (nor a finished one)",
+            ));
+        }
+        let layout = partial_layout(&partial)?;
+        let (writer, todo) = Self::create_or_resume(path, &layout, StoreMode::Create)?;
+        if !todo.is_empty() {
+            return Err(Error::format(
+                &partial,
+                format!(
+                    "cannot finish: {} of {} blocks missing or damaged (first: {:?}); run the \
+                     shards again (each bakes only its blocks still missing), then finish",
+                    todo.len(),
+                    layout.blocks.len(),
+                    &todo[..todo.len().min(8)]
+                ),
+            ));
+        }
+        writer.finish()?;
+        Ok(FinishReport {
+            blocks: layout.blocks.len(),
+            samples: layout.blocks.last().map_or(0, |b| b.1),
+            already_finished: false,
+        })
+    }
+
+    /// Blocks of the store that no process has written yet (their chunk files absent; not
+    /// decoded): what other shards still have to bake.
+    pub fn blocks_missing(&self) -> usize {
+        (0..self.blocks.len())
+            .filter(|&b| !chunk_path(&self.partial, "samples", b as u64, 0).is_file())
+            .count()
     }
 
     /// Writes block `block`'s samples, little-endian raw bytes of the sample type
@@ -256,8 +342,44 @@ impl StoreWriter {
     }
 }
 
+/// What [`StoreWriter::finish_partial`] finished.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FinishReport {
+    pub blocks: usize,
+    pub samples: u64,
+    /// The store was already finished (opened and verified; nothing written).
+    pub already_finished: bool,
+}
+
 // ---------------------------------------------------------------------------------------------
 // Creation and resume
+
+/// The layout an unfinished store at `partial` was created with, read back from it.
+fn partial_layout(partial: &Path) -> Result<StoreLayout> {
+    let attributes = read_group_attributes(partial)?;
+    let zarr_json = partial.join("zarr.json");
+    let sample_type: SampleType = attributes
+        .get("sample_type")
+        .and_then(Value::as_str)
+        .ok_or_else(|| Error::format(&zarr_json, "attribute `sample_type` missing"))?
+        .parse()
+        .map_err(|e: Error| Error::format(&zarr_json, e.to_string()))?;
+    let store = AtomicFsStore::open(partial)?;
+    let windows = read_table::<5>(&store, partial, "windows")?;
+    let blocks = read_table::<2>(&store, partial, "blocks")?;
+    if blocks.iter().any(|r| r[0] < 0 || r[1] < r[0]) {
+        return Err(Error::format(
+            partial.join("blocks"),
+            "negative block bound",
+        ));
+    }
+    Ok(StoreLayout {
+        sample_type,
+        windows,
+        blocks: blocks.iter().map(|&[s, e]| (s as u64, e as u64)).collect(),
+        attributes,
+    })
+}
 
 /// The caller's attributes plus the store's own keys.
 fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
@@ -285,14 +407,15 @@ fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
 }
 
 /// Writes a complete, empty store into a scratch folder and renames it to `partial`, so that
-/// `partial` only ever exists fully initialized.
+/// `partial` only ever exists fully initialized. False when another process created `partial`
+/// first (the scratch folder is removed; the caller resumes theirs).
 fn create_partial(
     path: &Path,
     partial: &Path,
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
     max_len: u64,
-) -> Result<()> {
+) -> Result<bool> {
     remove_stale_init_dirs(partial);
     let init = with_suffix(partial, &format!(".init-{}", std::process::id()));
     if init.exists() {
@@ -335,20 +458,36 @@ fn create_partial(
         .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?
         .store_metadata()
         .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?;
-    std::fs::rename(&init, partial).map_err(|e| Error::io(partial, e))?;
+    if let Err(e) = std::fs::rename(&init, partial) {
+        let _ = std::fs::remove_dir_all(&init);
+        if partial.join("zarr.json").is_file() {
+            tracing::info!("{}: created by another process first", partial.display());
+            return Ok(false);
+        }
+        return Err(Error::io(partial, e));
+    }
     sync_parent(partial);
-    Ok(())
+    Ok(true)
 }
 
-/// A resume must find the identical attributes, windows and blocks.
+/// A resume (or a shard joining the bake) must find the identical attributes, windows and
+/// blocks.
 fn check_resume(
     partial: &Path,
     store: &AtomicFsStore,
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
+    shard: Option<Shard>,
 ) -> Result<()> {
-    check_same(partial, store, layout, attributes).map_err(|what| {
-        Error::format(
+    check_same(partial, store, layout, attributes).map_err(|what| match shard {
+        Some(shard) => Error::format(
+            partial,
+            format!(
+                "shard {shard}: this store is another bake's (different {what}): every shard of \
+                 one store must be given the same settings"
+            ),
+        ),
+        None => Error::format(
             partial,
             format!(
                 "an interrupted bake with different {what} is here; delete it to start over \
@@ -356,7 +495,7 @@ fn check_resume(
                 partial.display(),
                 StoreMode::Overwrite
             ),
-        )
+        ),
     })
 }
 

@@ -20,7 +20,7 @@ use lfdrr::lightfield::plan::{
 };
 use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
-use lfdrr::lightfield::store::{SampleType, StoreMode};
+use lfdrr::lightfield::store::{SampleType, Shard, StoreMode};
 use lfdrr::render::raymarch::{GpuRaymarcher, GpuVolume};
 use lfdrr::request::{Fallback, Limits, RenderRequest};
 
@@ -79,8 +79,10 @@ pub struct FieldTarget {
     param: Parameterization,
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory (the planner places the
     /// layout against its extent along the beam axis).
-    #[arg(long)]
-    ct: PathBuf,
+    // An Option only so that `lfdrr bake --finish` (exclusive: clap then skips the required
+    // checks) parses without it; clap requires it otherwise.
+    #[arg(long, required = true)]
+    ct: Option<PathBuf>,
     /// Projection space: `reference`, `quality-test` or a TOML file (see `lfdrr space`).
     #[arg(long, default_value = "reference")]
     space: String,
@@ -91,6 +93,12 @@ pub struct FieldTarget {
 
 #[derive(Args)]
 pub struct BakeArgs {
+    /// Finish the sharded bake at STORE once every shard is done: every block decoded and
+    /// verified, the digests written, STORE.partial renamed to STORE (byte-identical to a bake
+    /// in one process); refused, naming the blocks, while any is missing. Takes no other
+    /// option.
+    #[arg(long, value_name = "STORE", exclusive = true)]
+    finish: Option<PathBuf>,
     #[command(flatten)]
     target: FieldTarget,
     /// st-plane position along the beam axis, mm from the isocenter (+ toward the source).
@@ -154,6 +162,12 @@ pub struct BakeArgs {
     /// Short for --mode overwrite.
     #[arg(long, conflicts_with = "mode")]
     overwrite: bool,
+    /// Bake only share I of N (1-based: blocks b with b mod N = I - 1) into OUT.partial, which
+    /// the shards create together (each attribute pinned: a shard of another bake is refused).
+    /// Shards may run at once, on any machines sharing OUT; a killed one, run again, resumes.
+    /// When all are done, `lfdrr bake --finish OUT` finishes the store.
+    #[arg(long, value_name = "I/N", conflicts_with = "overwrite", value_parser = |s: &str| s.parse::<Shard>())]
+    shard: Option<Shard>,
     /// The materials a field stores: `water` (one: the water-equivalent path length, the
     /// default) or `water,bone` (a second channel, the bone part's path lengths: twice the
     /// samples and the bake time; DRRs at an --energy or of a --spectrum then render from it).
@@ -173,8 +187,22 @@ pub struct BakeArgs {
     block_samples: u64,
     /// Output light field (a Zarr v3 store, a directory). An interrupted bake resumes from
     /// OUT.partial when run again with the same arguments.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
+}
+
+impl FieldTarget {
+    /// `--ct` (clap requires it but with `bake --finish`).
+    fn ct(&self) -> &Path {
+        self.ct.as_deref().expect("clap requires --ct")
+    }
+}
+
+impl BakeArgs {
+    /// `--out` (clap requires it but with `--finish`).
+    fn out(&self) -> &Path {
+        self.out.as_deref().expect("clap requires --out")
+    }
 }
 
 #[derive(Args)]
@@ -200,7 +228,7 @@ pub fn plan(a: PlanArgs) -> Result<()> {
     let space = ProjectionSpace::load(&a.target.space)?;
     let sb = sample_type(&a.sample)?.bytes() as u64;
     let budget = parse_bytes(&a.target.budget).context("--budget")?;
-    let vol = lfdrr::volume::load(&a.target.ct)?;
+    let vol = lfdrr::volume::load(a.target.ct())?;
     let frame = Frame {
         gantry_deg: a.gantry,
         isocenter_mm: vol.center_mm().to_array(),
@@ -269,6 +297,36 @@ pub fn plan_layout(
 }
 
 pub fn bake(a: BakeArgs) -> Result<()> {
+    match &a.finish {
+        Some(store) => finish(store),
+        None => bake_field(a),
+    }
+}
+
+/// `lfdrr bake --finish STORE`.
+fn finish(store: &Path) -> Result<()> {
+    let t = Instant::now();
+    let rep = lfdrr::lightfield::store::StoreWriter::finish_partial(store)?;
+    if rep.already_finished {
+        println!(
+            "{}: already finished ({} blocks, {} samples, verified)",
+            store.display(),
+            rep.blocks,
+            rep.samples
+        );
+    } else {
+        println!(
+            "finished {}: {} blocks ({} samples) verified in {:.1} s",
+            store.display(),
+            rep.blocks,
+            rep.samples,
+            t.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn bake_field(a: BakeArgs) -> Result<()> {
     let mut space = ProjectionSpace::load(&a.target.space)?;
     let sample_type = sample_type(&a.sample)?;
     let sb = sample_type.bytes() as u64;
@@ -280,7 +338,7 @@ pub fn bake(a: BakeArgs) -> Result<()> {
                 "--gantry and --isocenter conflict with --plan: the frame comes from the beam"
             );
             let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
-            b.check_ct(lfdrr::clinical::ct_refs(&a.target.ct)?.as_ref())?;
+            b.check_ct(lfdrr::clinical::ct_refs(a.target.ct())?.as_ref())?;
             if (space.d_si_mm - b.sad_mm).abs() > 1e-9 {
                 tracing::info!(
                     "{}: SAD {} mm replaces the space's d_si {} mm",
@@ -300,11 +358,11 @@ pub fn bake(a: BakeArgs) -> Result<()> {
     let t = Instant::now();
     let vol = a
         .labels
-        .apply(a.hu_table.load(&a.target.ct)?, a.path_length)?
+        .apply(a.hu_table.load(a.target.ct())?, a.path_length)?
         .with_bone_fraction(bone_fraction);
     tracing::info!(
         "loaded {} in {:.2} s",
-        a.target.ct.display(),
+        a.target.ct().display(),
         t.elapsed().as_secs_f64()
     );
     let (gantry_deg, iso) = match &beam {
@@ -448,6 +506,7 @@ fn bake_layout(
         } else {
             a.mode
         },
+        shard: a.shard,
         stop_after_blocks: None,
         progress: super::progress_bar(),
         cancel: Default::default(),
@@ -462,8 +521,8 @@ fn bake_layout(
     if let Some(bone) = &bone {
         ct = ct.with_bone(bone);
     }
-    let rep = layout.bake(&ctx.device, &ctx.queue, sampling, &ct, &a.out, &opts)?;
-    print_bake_report(&rep, &a.out);
+    let rep = layout.bake(&ctx.device, &ctx.queue, sampling, &ct, a.out(), &opts)?;
+    print_bake_report(&rep, a.out());
     Ok(())
 }
 
@@ -474,6 +533,22 @@ fn print_bake_report(rep: &BakeReport, out: &Path) {
             out.display(),
             rep.blocks_total,
             rep.samples
+        );
+        return;
+    }
+    if let Some(shard) = rep.shard {
+        println!(
+            "shard {shard}: baked {} blocks in {:.1} s; {} of {} blocks of {} not yet written{}",
+            rep.blocks_baked,
+            rep.seconds,
+            rep.blocks_missing,
+            rep.blocks_total,
+            out.display(),
+            if rep.blocks_missing == 0 {
+                format!(": finish it with `lfdrr bake --finish {}`", out.display())
+            } else {
+                " (by the other shards)".to_string()
+            }
         );
         return;
     }

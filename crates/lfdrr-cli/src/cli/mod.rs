@@ -79,7 +79,7 @@ enum Command {
     /// memory budget.
     Plan(field::PlanArgs),
     /// Bake a light field (2PP, DPP or equal-area DPP) of a CT for a projection space into a Zarr
-    /// store.
+    /// store; with --shard, one share of it; with --finish, finish a sharded bake.
     Bake(field::BakeArgs),
     /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames).
     Experiment(experiment::ExperimentArgs),
