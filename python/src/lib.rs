@@ -1477,12 +1477,19 @@ fn bake_progress(show: bool) -> lfbake::Progress {
 /// progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
 /// to resume. ``materials="water,bone"`` also stores the bone part's path lengths (by the
 /// CT's ``Volume.with_bone_fraction`` curve; twice the samples and the bake time), so that
-/// ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. Returns the field opened
-/// with ``ct``.
+/// ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. ``block_samples``: rays
+/// per block (one store chunk, one GPU dispatch). Returns the field opened with ``ct``.
+///
+/// ``shard=(i, n)`` (or ``"i/n"``, 1-based) bakes only share ``i`` of ``n`` of the blocks into
+/// ``out`` (``lfdrr bake --shard``): shards of one bake, given the same settings, may run at
+/// once in any processes or machines sharing ``out``; the first creates the store, a shard of
+/// other settings is refused naming what differs, a killed one run again resumes. A shard
+/// returns ``None``; ``finish_bake(out)`` finishes the store once all are done
+/// (``lfdrr.distributed.bake`` runs the shards on a Dask cluster).
 #[pyfunction]
 #[pyo3(signature = (ct, out, space="reference", budget=None, param="2pp", sample="f16",
     gantry_deg=0.0, isocenter_mm=None, progress=true, mode="create", step_vox=None,
-    overwrite=None, materials="water"))]
+    overwrite=None, materials="water", shard=None, block_samples=4194304))]
 #[allow(clippy::too_many_arguments)]
 fn bake(
     py: Python<'_>,
@@ -1499,7 +1506,13 @@ fn bake(
     step_vox: Option<f32>,
     overwrite: Option<bool>,
     materials: &str,
-) -> PyResult<LightField> {
+    shard: Option<&Bound<'_, PyAny>>,
+    block_samples: u64,
+) -> PyResult<Option<LightField>> {
+    let shard = shard.map(shard_of).transpose()?;
+    if block_samples == 0 {
+        return Err(value_err("block_samples: must be > 0"));
+    }
     let two_materials = lfdrr::physics::attenuation::parse_materials(materials)
         .map_err(to_py)?
         .len()
@@ -1542,6 +1555,8 @@ fn bake(
     let opts = BakeOptions {
         sample_type,
         mode,
+        shard,
+        block_samples,
         progress: bake_progress(progress),
         cancel: cancel.clone(),
         ..BakeOptions::default()
@@ -1572,8 +1587,41 @@ fn bake(
             .bake(&ctx.device, &ctx.queue, sampling, &ct, &out, &opts)?;
         Ok(())
     })?;
+    if shard.is_some() {
+        return Ok(None);
+    }
     let ct_any = vol_obj.into_bound(py).into_any();
-    LightField::open(py, out, Some(&ct_any), "auto")
+    LightField::open(py, out, Some(&ct_any), "auto").map(Some)
+}
+
+/// A shard given as ``(index, count)`` or ``"index/count"`` (1-based).
+fn shard_of(shard: &Bound<'_, PyAny>) -> PyResult<lfdrr::lightfield::store::Shard> {
+    use lfdrr::lightfield::store::Shard;
+    if let Ok(text) = shard.extract::<String>() {
+        return text.parse::<Shard>().map_err(to_py);
+    }
+    let (index, count): (usize, usize) = shard.extract().map_err(|_| {
+        value_err("shard: give (index, count) or \"index/count\" (1-based, e.g. (2, 4))")
+    })?;
+    Shard::new(index, count).map_err(to_py)
+}
+
+/// Finishes the sharded bake at ``store`` once every shard is done (``lfdrr bake
+/// --finish``): every block is decoded and verified, the per-block digests written and
+/// ``store.partial`` renamed to ``store``, byte-identical to a bake in one process. Raises
+/// ``FormatError`` naming the blocks while any is missing or damaged (run their shards again:
+/// each bakes only its blocks still missing). A store already finished is opened and verified.
+/// Returns the field opened with ``ct``.
+#[pyfunction]
+#[pyo3(signature = (store, ct=None))]
+fn finish_bake(
+    py: Python<'_>,
+    store: PathBuf,
+    ct: Option<&Bound<'_, PyAny>>,
+) -> PyResult<LightField> {
+    py.detach(|| lfdrr::lightfield::store::StoreWriter::finish_partial(&store))
+        .map_err(to_py)?;
+    LightField::open(py, store, ct, "auto")
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1747,6 +1795,7 @@ fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(mass_attenuation, m)?)?;
     m.add_function(wrap_pyfunction!(attenuation_table, m)?)?;
     m.add_function(wrap_pyfunction!(bake, m)?)?;
+    m.add_function(wrap_pyfunction!(finish_bake, m)?)?;
     m.add_function(wrap_pyfunction!(register::register, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_xray, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_radiograph, m)?)?;

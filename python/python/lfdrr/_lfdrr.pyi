@@ -24,6 +24,7 @@ __all__ = [
     "mass_attenuation",
     "attenuation_table",
     "bake",
+    "finish_bake",
     "register",
     "simulate_radiograph",
     "simulate_xray",
@@ -356,7 +357,9 @@ def bake(
     step_vox: Optional[float] = None,
     overwrite: Optional[bool] = None,
     materials: Literal["water", "water,bone"] = "water",
-) -> LightField:
+    shard: Optional[Union[Tuple[int, int], str]] = None,
+    block_samples: int = 4194304,
+) -> Optional[LightField]:
     """Plans (eps1 under ``budget``: bytes or a size such as "128MiB", default 128 MiB) and bakes
     a light field of ``ct`` into the Zarr store ``out``, as ``lfdrr bake``. ``space``:
     "reference", "quality-test" or a TOML file; ``param``: "2pp", "dpp" or "dpp-equal-area";
@@ -369,8 +372,23 @@ def bake(
     progress bar is drawn on a terminal only; Ctrl-C stops the bake within one block, leaving it
     to resume. ``materials="water,bone"`` also stores the bone part's path lengths (by the
     CT's ``Volume.with_bone_fraction`` curve; twice the samples and the bake time), so that
-    ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. Returns the field opened
-    with ``ct``."""
+    ``LightField.render`` takes an ``energy_kev`` or a ``spectrum``. ``block_samples``: rays
+    per block (one store chunk, one GPU dispatch). Returns the field opened with ``ct``.
+
+    ``shard=(i, n)`` (or ``"i/n"``, 1-based) bakes only share ``i`` of ``n`` of the blocks into
+    ``out`` (``lfdrr bake --shard``): shards of one bake, given the same settings, may run at
+    once in any processes or machines sharing ``out``; the first creates the store, a shard of
+    other settings is refused naming what differs, a killed one run again resumes. A shard
+    returns ``None``; ``finish_bake(out)`` finishes the store once all are done
+    (``lfdrr.distributed.bake`` runs the shards on a Dask cluster)."""
+
+def finish_bake(store: PathLike, ct: Optional[Union[Volume, PathLike]] = None) -> LightField:
+    """Finishes the sharded bake at ``store`` once every shard is done (``lfdrr bake
+    --finish``): every block is decoded and verified, the per-block digests written and
+    ``store.partial`` renamed to ``store``, byte-identical to a bake in one process. Raises
+    ``FormatError`` naming the blocks while any is missing or damaged (run their shards again:
+    each bakes only its blocks still missing). A store already finished is opened and verified.
+    Returns the field opened with ``ct``."""
 
 def register(
     xrays: Union[npt.ArrayLike, PathLike, Sequence[Union[npt.ArrayLike, PathLike]]],
