@@ -1249,7 +1249,7 @@ impl LightField {
         device: &str,
     ) -> PyResult<Self> {
         let choice: DeviceChoice = device.parse().map_err(to_py)?;
-        if !path.exists() {
+        if !lfdrr::lightfield::store::exists(&path).map_err(to_py)? {
             return Err(PyFileNotFoundError::new_err(format!(
                 "{}: no such light field (bake one with lfdrr.bake)",
                 path.display()

@@ -611,7 +611,7 @@ pub fn bake_blocks(
     scale: f32,
     mut bake_block: impl FnMut(&Block) -> Result<Vec<f32>>,
 ) -> Result<BakeReport> {
-    if opts.mode == StoreMode::Resume && path.exists() {
+    if opts.mode == StoreMode::Resume && super::store::exists(path)? {
         StoreWriter::check_finished(path, store_layout)?;
         tracing::info!(
             "{}: a finished field of these settings, kept",

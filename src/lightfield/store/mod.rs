@@ -31,6 +31,7 @@
 //!   of arrays, tables and chunks (also used by a resume to check what is already on disk).
 
 mod atomic;
+mod dir;
 mod reader;
 mod writer;
 
@@ -42,8 +43,15 @@ use zarrs::array::{data_type, DataType};
 
 use crate::error::{Error, Result};
 
+pub use dir::{is_object_url, S3_SCHEME};
 pub use reader::{open, read_attributes, StoredField};
 pub use writer::{FinishReport, StoreWriter};
+
+/// Whether something is at the store location `path` (a folder, or an object store's prefix
+/// holding a store's `zarr.json`); an `s3://` location this build cannot reach is an error.
+pub fn exists(path: &Path) -> Result<bool> {
+    dir::Dir::of(path)?.exists()
+}
 
 /// Formats this lfdrr recognises but does not read, and why (each is refused by name).
 pub const RETIRED_FORMATS: [(&str, &str); 1] = [(
@@ -300,10 +308,12 @@ fn validate_blocks(blocks: &[(u64, u64)]) -> Result<u64, String> {
 
 /// The file of chunk `[i, j]` of array `name` (default chunk key encoding, `/` separator).
 fn chunk_path(root: &Path, name: &str, i: u64, j: u64) -> PathBuf {
-    root.join(name)
-        .join("c")
-        .join(i.to_string())
-        .join(j.to_string())
+    root.join(chunk_key(name, i, j))
+}
+
+/// The key of chunk `[i, j]` of array `name` under the store's root.
+fn chunk_key(name: &str, i: u64, j: u64) -> String {
+    format!("{name}/c/{i}/{j}")
 }
 
 /// Little-endian <-> native byte order, in place (a no-op on little-endian machines).

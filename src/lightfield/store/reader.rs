@@ -5,13 +5,12 @@
 //! unexpected array, table or chunk is an error naming its file.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde_json::{Map, Value};
 use zarrs::array::{data_type, Array, ArrayBytes, CodecOptions, DataType};
 
-use super::atomic::AtomicFsStore;
+use super::dir::{Dir, Storage, StoredArray};
 use super::{
     attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType, FORMAT,
     MAX_SAMPLES, RETIRED_FORMATS, TABLE_CHUNK_ROWS, VERSION,
@@ -46,7 +45,8 @@ pub fn open(path: &Path) -> Result<StoredField> {
             .map_err(|_| Error::format(&zarr_json, format!("unknown sample_type `{s}`")))?,
         None => return Err(Error::format(&zarr_json, "attribute `sample_type` missing")),
     };
-    let store = AtomicFsStore::open(path)?;
+    let dir = Dir::of(path)?;
+    let store = dir.storage()?;
 
     let blocks_i = read_table::<2>(&store, path, "blocks")?;
     if blocks_i.iter().any(|r| r[0] < 0 || r[1] < 0) {
@@ -136,29 +136,40 @@ pub fn open(path: &Path) -> Result<StoredField> {
         windows,
         blocks,
         samples: out,
-        bytes_on_disk: dir_size(path),
+        bytes_on_disk: dir.size(),
     })
 }
 
 /// Reads only the group attributes of a finished store (checking format and version), e.g. to
 /// compare the CT hash before loading any samples.
 pub fn read_attributes(path: &Path) -> Result<Value> {
-    if !path.is_dir() {
-        let olds = super::writer::old_stores(path);
+    let dir = Dir::of(path)?;
+    if !dir.is_store_dir()? {
+        let olds = super::writer::old_stores(&dir);
+        let partial = dir.with_suffix(".partial");
         return Err(Error::format(
             path,
             match olds.last() {
                 Some(old) => format!(
                     "no light-field store here, but an interrupted overwrite left {}: bake \
                      again (it is put back first) or rename it to {}",
-                    old.display(),
+                    old.path().display(),
                     path.display()
                 ),
-                None => "no light-field store here (not a directory)".to_string(),
+                None if partial.exists()? => format!(
+                    "no light-field store here, but an unfinished bake at {}: bake again to \
+                     resume it (or, when sharded, run the missing shards and `lfdrr bake \
+                     --finish`)",
+                    partial.path().display()
+                ),
+                None if matches!(dir, Dir::Local(_)) => {
+                    "no light-field store here (not a directory)".to_string()
+                }
+                None => "no light-field store here (no zarr.json under this prefix)".to_string(),
             },
         ));
     }
-    let attributes = read_group_attributes(path)?;
+    let attributes = read_group_attributes(&dir)?;
     let meta = path.join("zarr.json");
     let map = attributes.as_object().expect("an object");
     let format = map.get("format").and_then(Value::as_str);
@@ -218,12 +229,8 @@ pub fn read_attributes(path: &Path) -> Result<Value> {
 // ---------------------------------------------------------------------------------------------
 // Arrays, tables and chunks (also used by a resume)
 
-pub(super) fn open_array(
-    store: &AtomicFsStore,
-    root: &Path,
-    name: &str,
-) -> Result<Array<AtomicFsStore>> {
-    Array::open(Arc::new(store.clone()), &format!("/{name}")).map_err(|e| {
+pub(super) fn open_array(store: &Storage, root: &Path, name: &str) -> Result<StoredArray> {
+    Array::open(store.clone(), &format!("/{name}")).map_err(|e| {
         Error::format(
             root.join(name).join("zarr.json"),
             format!("cannot open array `{name}`: {e}"),
@@ -234,7 +241,7 @@ pub(super) fn open_array(
 /// Refuses an array whose type, shape or chunking is not what this code writes (which also
 /// bounds the memory a chunk can take).
 pub(super) fn check_array(
-    array: &Array<AtomicFsStore>,
+    array: &StoredArray,
     root: &Path,
     name: &str,
     dtype: &DataType,
@@ -266,7 +273,7 @@ pub(super) fn check_array(
 /// Decodes one chunk to native-endian bytes: `None` if absent, an error naming the file if it
 /// fails crc32c / zstd / size.
 fn retrieve_chunk(
-    array: &Array<AtomicFsStore>,
+    array: &StoredArray,
     indices: &[u64],
     root: &Path,
     name: &str,
@@ -286,7 +293,7 @@ fn retrieve_chunk(
 
 /// Block `b` as little-endian bytes without its padding (checked to be zero).
 pub(super) fn decode_block(
-    samples: &Array<AtomicFsStore>,
+    samples: &StoredArray,
     root: &Path,
     sample_type: SampleType,
     blocks: &[(u64, u64)],
@@ -310,7 +317,7 @@ pub(super) fn decode_block(
 
 /// Reads an `[n, W]` int64 table written by the writer's `write_table`.
 pub(super) fn read_table<const W: usize>(
-    store: &AtomicFsStore,
+    store: &Storage,
     root: &Path,
     name: &str,
 ) -> Result<Vec<[i64; W]>> {
@@ -353,9 +360,9 @@ pub(super) fn read_table<const W: usize>(
 }
 
 /// The group attributes from `root/zarr.json`, parsed here for errors that name the file.
-pub(super) fn read_group_attributes(root: &Path) -> Result<Value> {
-    let meta = root.join("zarr.json");
-    let text = std::fs::read(&meta).map_err(|e| Error::io(&meta, e))?;
+pub(super) fn read_group_attributes(dir: &Dir) -> Result<Value> {
+    let meta = dir.path().join("zarr.json");
+    let text = dir.read("zarr.json")?;
     let json: Value = serde_json::from_slice(&text)
         .map_err(|e| Error::format(&meta, format!("malformed zarr.json: {e}")))?;
     if json.get("zarr_format").and_then(Value::as_u64) != Some(3)
@@ -368,19 +375,4 @@ pub(super) fn read_group_attributes(root: &Path) -> Result<Value> {
         None => Ok(Value::Object(Map::new())),
         Some(_) => Err(Error::format(&meta, "`attributes` is not an object")),
     }
-}
-
-/// Size of all files under `dir` (0 for what cannot be read).
-fn dir_size(dir: &Path) -> u64 {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return 0;
-    };
-    entries
-        .flatten()
-        .map(|e| match e.file_type() {
-            Ok(t) if t.is_dir() => dir_size(&e.path()),
-            Ok(_) => e.metadata().map_or(0, |m| m.len()),
-            Err(_) => 0,
-        })
-        .sum()
 }

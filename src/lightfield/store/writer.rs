@@ -9,14 +9,16 @@ use std::sync::{Arc, Mutex};
 use rayon::prelude::*;
 use serde_json::{Map, Value};
 use zarrs::array::codec::{BytesCodec, Crc32cCodec, ZstdCodec};
-use zarrs::array::{data_type, Array, ArrayBuilder, ArrayBytes, CodecOptions, DataType, FillValue};
+use zarrs::array::{data_type, ArrayBuilder, ArrayBytes, CodecOptions, DataType, FillValue};
 use zarrs::group::GroupBuilder;
 
-use super::atomic::{sweep_tmp, sync_parent, with_suffix, AtomicFsStore};
+use super::atomic::with_suffix;
+use super::dir::{Dir, Storage, StoredArray};
 use super::reader::{check_array, decode_block, open_array, read_group_attributes, read_table};
 use super::{
-    attributes_digest, block_digest, chunk_path, swap_le_ne, validate_blocks, SampleType, Shard,
-    StoreLayout, StoreMode, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION, ZSTD_LEVEL,
+    attributes_digest, block_digest, chunk_key, chunk_path, swap_le_ne, validate_blocks,
+    SampleType, Shard, StoreLayout, StoreMode, FORMAT, MAX_SAMPLES, TABLE_CHUNK_ROWS, VERSION,
+    ZSTD_LEVEL,
 };
 use crate::error::{Error, Result};
 
@@ -25,11 +27,13 @@ use crate::error::{Error, Result};
 pub struct StoreWriter {
     path: PathBuf,
     partial: PathBuf,
+    dir: Dir,
+    partial_dir: Dir,
     overwrite: bool,
     sample_type: SampleType,
     blocks: Vec<(u64, u64)>,
     max_len: u64,
-    samples: Array<AtomicFsStore>,
+    samples: StoredArray,
     /// Per block: its digest once written (or verified on resume).
     digests: Mutex<Vec<Option<u64>>>,
 }
@@ -84,8 +88,9 @@ impl StoreWriter {
                 ),
             ));
         }
-        recover_interrupted_overwrite(path)?;
-        if path.exists() && !overwrite {
+        let dir = Dir::of(path)?;
+        recover_interrupted_overwrite(&dir)?;
+        if dir.exists()? && !overwrite {
             return Err(Error::format(
                 path,
                 format!(
@@ -106,23 +111,24 @@ impl StoreWriter {
             ));
         }
         let partial = with_suffix(path, ".partial");
+        let partial_dir = dir.with_suffix(".partial");
 
-        let mut resumed = partial.exists();
+        let mut resumed = partial_dir.exists()?;
         if resumed && overwrite {
-            let store = AtomicFsStore::open(&partial)?;
-            if let Err(e) = check_resume(&partial, &store, layout, &attributes, shard) {
+            let store = partial_dir.storage()?;
+            if let Err(e) = check_resume(&partial_dir, &store, layout, &attributes, shard) {
                 tracing::info!("{e}: removed (overwrite)");
-                std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
+                partial_dir.remove_all()?;
                 resumed = false;
             }
         }
         if !resumed {
             // Another process (a shard of the same bake) may have created it meanwhile.
-            resumed = !create_partial(path, &partial, layout, &attributes, max_len)?;
+            resumed = !create_partial(&partial_dir, layout, &attributes, max_len)?;
         }
-        let store = AtomicFsStore::open(&partial)?;
+        let store = partial_dir.storage()?;
         if resumed {
-            check_resume(&partial, &store, layout, &attributes, shard)?;
+            check_resume(&partial_dir, &store, layout, &attributes, shard)?;
         }
         let samples = open_array(&store, &partial, "samples")?;
         check_array(
@@ -170,6 +176,8 @@ impl StoreWriter {
         let writer = StoreWriter {
             path: path.to_path_buf(),
             partial,
+            dir,
+            partial_dir,
             overwrite,
             sample_type: layout.sample_type,
             blocks: layout.blocks.clone(),
@@ -185,8 +193,9 @@ impl StoreWriter {
     /// verified when it is opened.
     pub fn check_finished(path: &Path, layout: &StoreLayout) -> Result<()> {
         let attributes = full_attributes(layout)?;
-        let store = AtomicFsStore::open(path)?;
-        check_same(path, &store, layout, &attributes).map_err(|what| {
+        let dir = Dir::of(path)?;
+        let store = dir.storage()?;
+        check_same(&dir, &store, layout, &attributes).map_err(|what| {
             Error::format(
                 path,
                 format!(
@@ -206,8 +215,10 @@ impl StoreWriter {
     /// and verified instead.
     pub fn finish_partial(path: &Path) -> Result<FinishReport> {
         let partial = with_suffix(path, ".partial");
-        if !partial.exists() {
-            if path.exists() {
+        let dir = Dir::of(path)?;
+        let partial_dir = dir.with_suffix(".partial");
+        if !partial_dir.exists()? {
+            if dir.exists()? {
                 let field = super::open(path)?;
                 return Ok(FinishReport {
                     blocks: field.blocks.len(),
@@ -220,7 +231,7 @@ impl StoreWriter {
                 "no unfinished bake to finish here (nor a finished one)",
             ));
         }
-        let layout = partial_layout(&partial)?;
+        let layout = partial_layout(&partial_dir)?;
         let (writer, todo) = Self::create_or_resume(path, &layout, StoreMode::Create)?;
         if !todo.is_empty() {
             return Err(Error::format(
@@ -246,7 +257,12 @@ impl StoreWriter {
     /// decoded): what other shards still have to bake.
     pub fn blocks_missing(&self) -> usize {
         (0..self.blocks.len())
-            .filter(|&b| !chunk_path(&self.partial, "samples", b as u64, 0).is_file())
+            .filter(|&b| {
+                !self
+                    .partial_dir
+                    .has(&chunk_key("samples", b as u64, 0))
+                    .unwrap_or(false)
+            })
             .count()
     }
 
@@ -295,7 +311,11 @@ impl StoreWriter {
         let done = digests.len();
         let missing: Vec<usize> = (0..done)
             .filter(|&b| {
-                digests[b].is_none() || !chunk_path(&self.partial, "samples", b as u64, 0).is_file()
+                digests[b].is_none()
+                    || !self
+                        .partial_dir
+                        .has(&chunk_key("samples", b as u64, 0))
+                        .unwrap_or(false)
             })
             .collect();
         if !missing.is_empty() {
@@ -313,7 +333,7 @@ impl StoreWriter {
             .iter()
             .map(|d| i64::from_ne_bytes(d.expect("checked above").to_ne_bytes()))
             .collect();
-        let store = AtomicFsStore::open(&self.partial)?;
+        let store = self.partial_dir.storage()?;
         write_table::<1>(
             &store,
             &self.partial,
@@ -321,23 +341,31 @@ impl StoreWriter {
             &table,
             ["block", "digest"],
         )?;
-        sweep_tmp(&self.partial);
-        if self.path.exists() {
+        self.partial_dir.sweep_tmp();
+        let appeared = || {
+            Error::format(
+                &self.path,
+                "appeared during the bake; not replaced (remove it or bake with mode overwrite)",
+            )
+        };
+        if self.dir.exists()? {
             if !self.overwrite {
-                return Err(Error::format(
-                    &self.path,
-                    "appeared during the bake; not replaced (remove it or bake with mode overwrite)",
-                ));
+                return Err(appeared());
             }
             // Move the old store aside first, so that a failure never loses both.
-            let old = with_suffix(&self.path, &format!(".old-{}", std::process::id()));
-            std::fs::rename(&self.path, &old).map_err(|e| Error::io(&self.path, e))?;
-            std::fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.partial, e))?;
-            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-        } else {
-            std::fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.partial, e))?;
+            let old = self
+                .dir
+                .with_suffix(&format!(".old-{}", std::process::id()));
+            if !self.dir.rename_to(&old)? {
+                return Err(Error::format(old.path(), "is in the way of the old store"));
+            }
+            if !self.partial_dir.rename_to(&self.dir)? {
+                return Err(appeared());
+            }
+            old.remove_all()?;
+        } else if !self.partial_dir.rename_to(&self.dir)? {
+            return Err(appeared());
         }
-        sync_parent(&self.path);
         Ok(())
     }
 }
@@ -355,8 +383,9 @@ pub struct FinishReport {
 // Creation and resume
 
 /// The layout an unfinished store at `partial` was created with, read back from it.
-fn partial_layout(partial: &Path) -> Result<StoreLayout> {
-    let attributes = read_group_attributes(partial)?;
+fn partial_layout(partial_dir: &Dir) -> Result<StoreLayout> {
+    let partial = &partial_dir.path();
+    let attributes = read_group_attributes(partial_dir)?;
     let zarr_json = partial.join("zarr.json");
     let sample_type: SampleType = attributes
         .get("sample_type")
@@ -364,7 +393,7 @@ fn partial_layout(partial: &Path) -> Result<StoreLayout> {
         .ok_or_else(|| Error::format(&zarr_json, "attribute `sample_type` missing"))?
         .parse()
         .map_err(|e: Error| Error::format(&zarr_json, e.to_string()))?;
-    let store = AtomicFsStore::open(partial)?;
+    let store = partial_dir.storage()?;
     let windows = read_table::<5>(&store, partial, "windows")?;
     let blocks = read_table::<2>(&store, partial, "blocks")?;
     if blocks.iter().any(|r| r[0] < 0 || r[1] < r[0]) {
@@ -410,27 +439,24 @@ fn full_attributes(layout: &StoreLayout) -> Result<Map<String, Value>> {
 /// `partial` only ever exists fully initialized. False when another process created `partial`
 /// first (the scratch folder is removed; the caller resumes theirs).
 fn create_partial(
-    path: &Path,
-    partial: &Path,
+    partial_dir: &Dir,
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
     max_len: u64,
 ) -> Result<bool> {
-    remove_stale_init_dirs(partial);
-    let init = with_suffix(partial, &format!(".init-{}", std::process::id()));
-    if init.exists() {
-        std::fs::remove_dir_all(&init).map_err(|e| Error::io(&init, e))?;
+    remove_stale_init_dirs(partial_dir);
+    let init_dir = partial_dir.with_suffix(&format!(".init-{}", std::process::id()));
+    let init = &init_dir.path();
+    if init_dir.exists()? {
+        init_dir.remove_all()?;
     }
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    std::fs::create_dir(&init).map_err(|e| Error::io(&init, e))?;
-    let store = AtomicFsStore::open(&init)?;
+    init_dir.create()?;
+    let store = init_dir.storage()?;
     let n_blocks = layout.blocks.len() as u64;
 
     let samples = build_array(
         &store,
-        &init,
+        init,
         "samples",
         vec![n_blocks, max_len],
         vec![1, max_len],
@@ -443,43 +469,43 @@ fn create_partial(
         .map_err(|e| Error::format(init.join("samples/zarr.json"), e.to_string()))?;
 
     let windows: Vec<i64> = layout.windows.iter().flatten().copied().collect();
-    write_table::<5>(&store, &init, "windows", &windows, ["window", "field"])?;
+    write_table::<5>(&store, init, "windows", &windows, ["window", "field"])?;
     let blocks: Vec<i64> = layout
         .blocks
         .iter()
         .flat_map(|&(s, e)| [s as i64, e as i64])
         .collect();
-    write_table::<2>(&store, &init, "blocks", &blocks, ["block", "range"])?;
+    write_table::<2>(&store, init, "blocks", &blocks, ["block", "range"])?;
 
     // The group's zarr.json last: the mark of a complete initialization.
     GroupBuilder::new()
         .attributes(attributes.clone())
-        .build(Arc::new(store), "/")
+        .build(store, "/")
         .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?
         .store_metadata()
         .map_err(|e| Error::format(init.join("zarr.json"), e.to_string()))?;
-    if let Err(e) = std::fs::rename(&init, partial) {
-        let _ = std::fs::remove_dir_all(&init);
-        if partial.join("zarr.json").is_file() {
-            tracing::info!("{}: created by another process first", partial.display());
-            return Ok(false);
-        }
-        return Err(Error::io(partial, e));
+    if !init_dir.rename_to(partial_dir)? {
+        let _ = init_dir.remove_all();
+        tracing::info!(
+            "{}: created by another process first",
+            partial_dir.path().display()
+        );
+        return Ok(false);
     }
-    sync_parent(partial);
     Ok(true)
 }
 
 /// A resume (or a shard joining the bake) must find the identical attributes, windows and
 /// blocks.
 fn check_resume(
-    partial: &Path,
-    store: &AtomicFsStore,
+    partial_dir: &Dir,
+    store: &Storage,
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
     shard: Option<Shard>,
 ) -> Result<()> {
-    check_same(partial, store, layout, attributes).map_err(|what| match shard {
+    let partial = &partial_dir.path();
+    check_same(partial_dir, store, layout, attributes).map_err(|what| match shard {
         Some(shard) => Error::format(
             partial,
             format!(
@@ -502,12 +528,13 @@ fn check_resume(
 /// Whether the store at `root` holds `attributes`, `layout.windows` and `layout.blocks`; else
 /// what differs.
 fn check_same(
-    root: &Path,
-    store: &AtomicFsStore,
+    dir: &Dir,
+    store: &Storage,
     layout: &StoreLayout,
     attributes: &Map<String, Value>,
 ) -> std::result::Result<(), String> {
-    let found = read_group_attributes(root).map_err(|e| format!("or unreadable metadata ({e})"))?;
+    let root = &dir.path();
+    let found = read_group_attributes(dir).map_err(|e| format!("or unreadable metadata ({e})"))?;
     let found = found
         .as_object()
         .ok_or("or unreadable metadata (not an object)")?;
@@ -542,70 +569,46 @@ fn check_same(
 /// The `PATH.old-*` that an overwrite interrupted between its steps left beside `path`
 /// ([`StoreWriter::finish`] moves the old store aside, renames the new one in, then removes the
 /// old one).
-pub(super) fn old_stores(path: &Path) -> Vec<PathBuf> {
-    siblings(path, ".old-")
-}
-
-/// The entries beside `path` named `path`'s name followed by `infix` and anything, sorted.
-fn siblings(path: &Path, infix: &str) -> Vec<PathBuf> {
-    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
-        return Vec::new();
-    };
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    let prefix = format!("{}{infix}", name.to_string_lossy());
-    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|entries| {
-            entries
-                .flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-                .map(|e| e.path())
-                .collect()
-        })
-        .unwrap_or_default();
-    found.sort();
-    found
+pub(super) fn old_stores(dir: &Dir) -> Vec<Dir> {
+    dir.siblings(".old-")
 }
 
 /// Finishes what an interrupted overwrite left: with the new store in place, the old one it
 /// was removing is removed; with none in place (killed between the renames), the old store is
 /// put back, so that nothing is lost and nothing is orphaned.
-fn recover_interrupted_overwrite(path: &Path) -> Result<()> {
-    let mut olds = old_stores(path);
+fn recover_interrupted_overwrite(dir: &Dir) -> Result<()> {
+    let mut olds = old_stores(dir);
     if olds.is_empty() {
         return Ok(());
     }
-    if !path.exists() {
+    let path = dir.path();
+    if !dir.exists()? {
         // The newest by modification time is the one moved aside last.
-        olds.sort_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
+        olds.sort_by_key(Dir::modified);
         let newest = olds.pop().expect("not empty");
         tracing::warn!(
             "{}: an interrupted overwrite left the previous store at {}: putting it back",
             path.display(),
-            newest.display()
+            newest.path().display()
         );
-        std::fs::rename(&newest, path).map_err(|e| Error::io(&newest, e))?;
-        sync_parent(path);
+        newest.rename_to(dir)?;
     }
     for old in olds {
         tracing::warn!(
             "{}: removing {}, left by an interrupted overwrite",
             path.display(),
-            old.display()
+            old.path().display()
         );
-        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        old.remove_all()?;
     }
     Ok(())
 }
 
 /// Removes the leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a
 /// real store.
-fn remove_stale_init_dirs(partial: &Path) {
-    for init in siblings(partial, ".init-") {
-        let _ = std::fs::remove_dir_all(init);
+fn remove_stale_init_dirs(partial_dir: &Dir) {
+    for init in partial_dir.siblings(".init-") {
+        let _ = init.remove_all();
     }
 }
 
@@ -619,7 +622,7 @@ fn codec_options() -> CodecOptions {
 
 #[allow(clippy::too_many_arguments)]
 fn build_array(
-    store: &AtomicFsStore,
+    store: &Storage,
     root: &Path,
     name: &str,
     shape: Vec<u64>,
@@ -627,7 +630,7 @@ fn build_array(
     dtype: DataType,
     elem: usize,
     dims: [&str; 2],
-) -> Result<Array<AtomicFsStore>> {
+) -> Result<StoredArray> {
     ArrayBuilder::new(shape, chunk, dtype, FillValue::new(vec![0u8; elem]))
         .array_to_bytes_codec(Arc::new(BytesCodec::little()))
         .bytes_to_bytes_codecs(vec![
@@ -635,12 +638,12 @@ fn build_array(
             Arc::new(Crc32cCodec::new()),
         ])
         .dimension_names(Some(dims))
-        .build(Arc::new(store.clone()), &format!("/{name}"))
+        .build(store.clone(), &format!("/{name}"))
         .map_err(|e| Error::format(root.join(name), e.to_string()))
 }
 
 fn store_chunk(
-    array: &Array<AtomicFsStore>,
+    array: &StoredArray,
     indices: &[u64],
     ne_bytes: Vec<u8>,
     root: &Path,
@@ -658,7 +661,7 @@ fn store_chunk(
 
 /// Writes an `[n, W]` int64 table in chunks of [`TABLE_CHUNK_ROWS`] rows.
 fn write_table<const W: usize>(
-    store: &AtomicFsStore,
+    store: &Storage,
     root: &Path,
     name: &str,
     flat: &[i64],
