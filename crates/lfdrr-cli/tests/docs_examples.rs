@@ -27,6 +27,7 @@ const DOCS: &[&str] = &[
     "docs/light-fields.md",
     "docs/registration.md",
     "docs/service.md",
+    "docs/scale.md",
     "docs/python.md",
     "docs/geometry.md",
     "docs/formats.md",
@@ -220,7 +221,7 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// Starts `args` (a `serve` command) on a free port and waits until `/healthz` answers 200.
+/// Starts `args` (a `serve` command) on a free port and waits until `/readyz` answers 200.
 fn serve(args: Vec<String>, cwd: &Path, line: &str) -> Server {
     let port = free_port();
     let mut args = args;
@@ -239,7 +240,7 @@ fn serve(args: Vec<String>, cwd: &Path, line: &str) -> Server {
     let agent = ureq::Agent::new_with_defaults();
     let t = Instant::now();
     loop {
-        let url = format!("http://127.0.0.1:{port}/healthz");
+        let url = format!("http://127.0.0.1:{port}/readyz");
         if agent.get(&url).call().is_ok_and(|r| r.status() == 200) {
             return server;
         }

@@ -380,3 +380,107 @@ fn a_killed_bake_on_s3_resumes_and_shards_finish_there() {
     assert!(text.contains("finished s3://fields/s.zarr"), "{text}");
     assert_same(&want, &s3.objects("fields", "s.zarr", &d));
 }
+
+/// `lfdrr serve` of `lf` on a free port: the child and its base URL, once its log says where
+/// it listens (it answers `/readyz` 503 until its fields are resident).
+fn spawn_replica(s3: &S3Server, lf: &str) -> (Child, String) {
+    use std::io::BufRead;
+    let mut child = s3
+        .lfdrr()
+        .args(["serve", "--lf", lf, "--listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "lfdrr=info,lfdrr_service=info")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("serve exited before listening")
+            .unwrap();
+        if let Some(rest) = line.split("listening on ").nth(1) {
+            break rest.split(';').next().unwrap().to_string();
+        }
+    };
+    // Keep draining its log so that it never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    (child, format!("http://{addr}"))
+}
+
+#[test]
+fn replicas_on_one_s3_field_serve_the_same_drrs() {
+    let Some(s3) = S3Server::start() else { return };
+    s3.create_bucket("fields");
+    let d = common::scratch("object-store", "replicas");
+    let ct = small_ct(&d);
+    ok(s3
+        .lfdrr()
+        .args(bake_args(&ct, 4000, 12))
+        .args(["--out", "s3://fields/r/chest.zarr"]));
+    let replicas: Vec<(Child, String)> = (0..2)
+        .map(|_| spawn_replica(&s3, "chest=s3://fields/r/chest.zarr"))
+        .collect();
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .into();
+    for (_, base) in &replicas {
+        // Not ready until its field is resident: 503 `loading`, then 200 `ready`.
+        let t = Instant::now();
+        loop {
+            let mut resp = agent.get(format!("{base}/readyz")).call().unwrap();
+            let status = resp.status().as_u16();
+            let body = resp.body_mut().read_to_string().unwrap();
+            if status == 200 {
+                assert!(
+                    body.contains("\"ready\"") && body.contains("chest"),
+                    "{body}"
+                );
+                break;
+            }
+            assert!(
+                status == 503 && body.contains("\"loading\""),
+                "{status} {body}"
+            );
+            assert!(t.elapsed() < Duration::from_secs(120), "never ready");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let body = r#"{"field":"chest","pose":[2,-3,1,8,-6,10],"format":"npy","quantity":"wepl","detector":{"pixels":[48,40],"field_mm":[200,200]}}"#;
+    let drrs: Vec<Vec<u8>> = replicas
+        .iter()
+        .map(|(_, base)| {
+            let mut resp = agent
+                .post(format!("{base}/v1/drr"))
+                .header("Content-Type", "application/json")
+                .send(body)
+                .unwrap();
+            assert_eq!(resp.status().as_u16(), 200);
+            resp.body_mut().read_to_vec().unwrap()
+        })
+        .collect();
+    assert!(
+        drrs[0].len() > 48 * 40 * 4 && drrs[0] == drrs[1],
+        "byte-identical DRRs"
+    );
+    let cli = d.join("cli.npy");
+    ok(s3
+        .lfdrr()
+        .args([
+            "render",
+            "--lf",
+            "s3://fields/r/chest.zarr",
+            "--pixels",
+            "48,40",
+        ])
+        .args(["--field", "200", "--quantity", "wepl"])
+        .args(["--pose", "2,-3,1,8,-6,10", "--out"])
+        .arg(&cli));
+    assert_eq!(std::fs::read(cli).unwrap(), drrs[0], "the CLI's DRR too");
+    for (mut child, _) in replicas {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}

@@ -21,7 +21,8 @@ pub struct Access {
     /// Host names (or addresses) a request's `Host` may name besides the loopback names and the
     /// bound address (`--allow-host`); `*` allows any.
     pub allowed_hosts: Vec<String>,
-    /// The bearer token every request but `GET /healthz` must carry (`--token-file`).
+    /// The bearer token every request but `GET /healthz` and `GET /readyz` must carry
+    /// (`--token-file`).
     pub token: Option<String>,
 }
 
@@ -78,12 +79,12 @@ impl Guard {
     }
 
     /// 401 unless the request carries the configured bearer token (compared in constant time);
-    /// `GET /healthz` needs none (a load balancer's probe).
+    /// `GET /healthz` and `GET /readyz` need none (a load balancer's probes).
     fn check_token(&self, req: &Request) -> Result<(), ApiError> {
         let Some(token) = &self.token else {
             return Ok(());
         };
-        if req.method() == Method::GET && req.uri().path() == "/healthz" {
+        if req.method() == Method::GET && matches!(req.uri().path(), "/healthz" | "/readyz") {
             return Ok(());
         }
         let given = req

@@ -33,7 +33,7 @@ use lfdrr::lightfield::render::Renderers;
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderDevice};
 use lfdrr::volume::Volume;
 pub use metrics::Metrics;
-pub use routes::router;
+pub use routes::{loading_router, router, Loading};
 use worker::{WorkerHandle, WorkerParts};
 
 /// Why the service could not start.
@@ -354,6 +354,18 @@ impl ServiceState {
     pub fn health_report(&self) -> health::HealthReport {
         self.health.report(self.worker.is_running())
     }
+}
+
+/// Serves [`loading_router`] on `listener` (what a replica answers while it loads its
+/// fields) until `shutdown` resolves.
+pub async fn serve_loading(
+    listener: tokio::net::TcpListener,
+    loading: Arc<Loading>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, loading_router(loading))
+        .with_graceful_shutdown(shutdown)
+        .await
 }
 
 /// Serves `state` on `listener` until `shutdown` resolves; then stops accepting, lets every

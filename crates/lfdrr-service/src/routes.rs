@@ -62,6 +62,7 @@ pub fn router_bound(state: ServiceState, bound: Option<std::net::SocketAddr>) ->
         )
         .route("/v1/fields", get(fields))
         .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/openapi.json", get(openapi))
         .fallback(not_found)
@@ -411,6 +412,80 @@ async fn healthz(State(st): State<ServiceState>) -> Response {
         "version": env!("CARGO_PKG_VERSION"),
     }));
     (status, body).into_response()
+}
+
+/// `GET /readyz`: 200 `ready` once every field is resident and the service can render (a load
+/// balancer sends it requests); 503 otherwise, with `status` `unhealthy` or `draining` and the
+/// problems. Before this router serves, while `lfdrr serve` loads its fields, the
+/// [`loading_router`] answers 503 `loading`.
+async fn readyz(State(st): State<ServiceState>) -> Response {
+    let report = st.health_report();
+    let (status, word) = if report.healthy() {
+        (StatusCode::OK, "ready")
+    } else {
+        (StatusCode::SERVICE_UNAVAILABLE, report.status())
+    };
+    let fields = st.fields.keys().collect::<Vec<_>>();
+    let body = Json(serde_json::json!({
+        "status": word,
+        "problems": report.problems(),
+        "fields_loaded": fields.len(),
+        "fields_total": fields.len(),
+        "fields": fields,
+    }));
+    (status, body).into_response()
+}
+
+/// How far `lfdrr serve` is in loading its fields, for the [`loading_router`].
+#[derive(Debug, Default)]
+pub struct Loading {
+    /// Fields resident so far.
+    pub loaded: std::sync::atomic::AtomicUsize,
+    /// Fields to load.
+    pub total: usize,
+}
+
+/// What a replica answers while it loads its fields, before it serves: `GET /healthz` 200
+/// (`status` `loading`: the process is alive), `GET /readyz` 503 `loading` (send it nothing
+/// yet), every other request 503 `cause: loading` with `Retry-After`. Each says how many of
+/// its fields are resident.
+pub fn loading_router(loading: Arc<Loading>) -> Router {
+    fn body(l: &Loading) -> serde_json::Value {
+        let loaded = l.loaded.load(Ordering::Relaxed);
+        serde_json::json!({
+            "status": "loading",
+            "problems": [format!("loading fields: {loaded} of {} resident", l.total)],
+            "fields_loaded": loaded,
+            "fields_total": l.total,
+        })
+    }
+    let (a, b, c) = (loading.clone(), loading.clone(), loading);
+    Router::new()
+        .route(
+            "/healthz",
+            get(move || async move { Json(body(&a)).into_response() }),
+        )
+        .route(
+            "/readyz",
+            get(move || async move {
+                (StatusCode::SERVICE_UNAVAILABLE, Json(body(&b))).into_response()
+            }),
+        )
+        .fallback(move || async move {
+            let loaded = c.loaded.load(Ordering::Relaxed);
+            let err = ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                format!(
+                    "loading fields: {loaded} of {} resident; retry when GET /readyz is 200",
+                    c.total
+                ),
+            )
+            .with_cause("loading");
+            let mut resp = err.into_response();
+            resp.headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from_static("5"));
+            resp
+        })
 }
 
 /// `GET /metrics`: Prometheus text.

@@ -145,6 +145,9 @@ fn with_a_token_every_route_but_healthz_needs_it() {
         200,
         "a probe needs no token"
     );
+    let ready = get(&a, &srv.url("/readyz"));
+    assert_eq!(ready.status, 200, "the readiness probe needs none either");
+    assert_eq!(ready.json()["status"], "ready");
 }
 
 #[cfg(unix)]

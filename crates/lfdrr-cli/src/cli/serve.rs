@@ -4,6 +4,7 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -56,7 +57,7 @@ pub struct ServeArgs {
     #[arg(long, value_name = "NAME")]
     allow_host: Vec<String>,
     /// A file holding a bearer token (its first line) that every request but `GET /healthz`
-    /// must send as `Authorization: Bearer TOKEN`; others get 401.
+    /// and `GET /readyz` must send as `Authorization: Bearer TOKEN`; others get 401.
     #[arg(long, value_name = "PATH")]
     token_file: Option<PathBuf>,
     /// Most pixels (cols x rows) of one DRR; larger requests get 422.
@@ -204,6 +205,77 @@ pub fn run(a: ServeArgs) -> Result<()> {
         );
     }
 
+    // Listening from here on: while the CTs and fields load, /healthz is 200 `loading` and
+    // /readyz 503 (a load balancer sends nothing yet); then the service takes the socket over.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("lfdrr-http")
+        .build()
+        .context("tokio runtime")?;
+    let socket = std::net::TcpListener::bind(a.listen)
+        .with_context(|| format!("cannot listen on {}", a.listen))?;
+    socket.set_nonblocking(true).context("listener")?;
+    tracing::info!(
+        "listening on {}; loading {} field(s): GET /readyz is 503 until they are resident",
+        socket.local_addr().context("listener")?,
+        specs.len()
+    );
+    let loading = Arc::new(service::Loading {
+        total: specs.len(),
+        ..Default::default()
+    });
+    let (stop_loading, loading_server) = serve_loading(&rt, &socket, loading.clone())?;
+
+    let state = load_service(&a, &specs, config, &loading)?;
+    let _ = stop_loading.send(());
+    if let Ok(Err(e)) = rt.block_on(loading_server) {
+        tracing::warn!("the loading-phase listener ended with {e}");
+    }
+    let served = rt.block_on(async move {
+        let listener = tokio::net::TcpListener::from_std(socket)?;
+        tracing::info!(
+            "serving {} field(s) on http://{} (POST /v1/drr, /v1/drr/batch; GET /v1/fields, /healthz, /readyz, /metrics, /openapi.json)",
+            state.fields.len(),
+            listener.local_addr()?
+        );
+        service::serve(listener, state, shutdown_signal()).await?;
+        anyhow::Ok(())
+    });
+    // Past the drain deadline, connections or encodings still running are abandoned: the
+    // runtime does not wait for them.
+    rt.shutdown_timeout(Duration::from_millis(500));
+    served
+}
+
+/// Serves [`service::loading_router`] on a clone of `socket` until told to stop.
+#[allow(clippy::type_complexity)]
+fn serve_loading(
+    rt: &tokio::runtime::Runtime,
+    socket: &std::net::TcpListener,
+    loading: Arc<service::Loading>,
+) -> Result<(
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<std::io::Result<()>>,
+)> {
+    let early = socket.try_clone().context("listener")?;
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = rt.spawn(async move {
+        let listener = tokio::net::TcpListener::from_std(early)?;
+        service::serve_loading(listener, loading, async {
+            let _ = stop_rx.await;
+        })
+        .await
+    });
+    Ok((stop_tx, server))
+}
+
+/// Loads the CTs and uploads the fields (counting them in `loading`), then starts the service.
+fn load_service(
+    a: &ServeArgs,
+    specs: &[(String, PathBuf)],
+    config: ServiceConfig,
+    loading: &service::Loading,
+) -> Result<ServiceState> {
     let bone_fraction = lfdrr::physics::BoneFraction::parse(&a.bone_fraction)?;
     let cts: Vec<(PathBuf, Volume)> =
         a.ct.iter()
@@ -265,37 +337,18 @@ pub fn run(a: ServeArgs) -> Result<()> {
             &renderers,
             a.device,
         )?);
+        loading
+            .loaded
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
     drop(cts);
-    let state = ServiceState::start(
+    Ok(ServiceState::start(
         ctx.device.clone(),
         ctx.queue.clone(),
         adapter,
         loaded,
         config,
-    )?;
-
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .thread_name("lfdrr-http")
-        .build()
-        .context("tokio runtime")?;
-    let served = rt.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(a.listen)
-            .await
-            .with_context(|| format!("cannot listen on {}", a.listen))?;
-        tracing::info!(
-            "serving {} field(s) on http://{} (POST /v1/drr, /v1/drr/batch; GET /v1/fields, /healthz, /metrics, /openapi.json)",
-            state.fields.len(),
-            listener.local_addr()?
-        );
-        service::serve(listener, state, shutdown_signal()).await?;
-        anyhow::Ok(())
-    });
-    // Past the drain deadline, connections or encodings still running are abandoned: the
-    // runtime does not wait for them.
-    rt.shutdown_timeout(Duration::from_millis(500));
-    served
+    )?)
 }
 
 /// Resolves on Ctrl-C or SIGTERM.
