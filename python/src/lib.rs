@@ -1410,10 +1410,17 @@ impl LightField {
         py.import("json")?.call_method1("loads", (v.to_string(),))
     }
 
-    /// The store it was opened from.
+    /// The store it was opened from: a path, or the ``s3://bucket/key`` URL as a ``str``
+    /// (pathlib would fold its ``//``).
     #[getter]
-    fn path(&self) -> PathBuf {
-        self.path.clone()
+    fn path<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        // An s3:// URL stays a str: pathlib would fold its `//`.
+        match self.path.to_str() {
+            Some(url) if lfdrr::lightfield::store::is_object_url(&self.path) => {
+                Ok(url.into_pyobject(py)?.into_any())
+            }
+            _ => Ok(self.path.clone().into_pyobject(py)?.into_any()),
+        }
     }
 
     /// Seconds the last ``render`` spent in the library (rendering, and the readback on the

@@ -336,8 +336,9 @@ class LightField:
         ``eps1_p99_dev_mm`` (floats, mm) and ``rays`` (int); a field of two materials also has
         ``materials`` (its ``channels``, ["total", "bone"], and the ``bone_fraction`` digest)."""
     @property
-    def path(self) -> pathlib.Path:
-        """The store it was opened from."""
+    def path(self) -> Union[pathlib.Path, str]:
+        """The store it was opened from: a path, or the ``s3://bucket/key`` URL as a ``str``
+        (pathlib would fold its ``//``)."""
     @property
     def last_render_seconds(self) -> float:
         """Seconds the last ``render`` spent in the library (rendering, and the readback on the
