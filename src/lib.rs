@@ -17,6 +17,7 @@
 //!   fallbacks, limits): every check a request needs, with one message per refusal.
 //! - `clinical`: radiotherapy DICOM: beams from an RT Plan, DRRs as RT Images (on `geometry`,
 //!   `volume::dicom` and `output`).
+//! - `dataset`: the store of a DRR dataset (many CTs x many poses, Zarr v3, resumable).
 //! - `cancel`: stopping long work from another thread or at a deadline.
 //! - `gpu` is a leaf used by `render` and `lightfield` (library code borrows the device, never
 //!   creates one); `output` (EXR / NPY / PNG writers) and `metrics` (image agreement measures) are
@@ -26,6 +27,7 @@
 
 pub mod cancel;
 pub mod clinical;
+pub mod dataset;
 pub mod error;
 pub mod geometry;
 pub mod gpu;

@@ -172,6 +172,31 @@ def test_a_worker_killed_mid_dataset(client, cts, tmp_path):
     assert np.array_equal(drrs, one_by_one(cts, np.broadcast_to(table, (3, 50, 6)), rep.fields))
 
 
+def test_lfdrr_dataset_writes_the_same_store(client, cts, tmp_path, cli):
+    """The CLI's writer of the format (`lfdrr dataset`, Rust) and this one (zarr-python): the
+    same DRRs, poses and flags for the same CTs, poses, geometry and bake options."""
+    import subprocess
+
+    table = poses(10, 5)
+    pose_file = tmp_path / "poses.txt"
+    np.savetxt(pose_file, table, fmt="%.17g", delimiter=",")
+    out = tmp_path / "cli.zarr"
+    args = [str(cli), "dataset", "--ct", str(cts[0]), "--ct", str(cts[1]), "--poses",
+            str(pose_file), "--pixels", "24", "--field", "180", "--budget", "1MiB",
+            "--chunk-poses", "4", "--out", str(out)]
+    p = subprocess.run(args, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    ld.dataset(cts[:2], table, tmp_path / "py.zarr", client=client, geometry=GEOMETRY,
+               bake_options=dict(budget="1MiB"), chunk_poses=4, progress=False)
+    a, b = zarr.open_group(out, mode="r"), zarr.open_group(tmp_path / "py.zarr", mode="r")
+    assert a.attrs["format"] == b.attrs["format"] == "lfdrr-dataset-1"
+    for name in ("drrs", "poses", "done"):
+        x, y = np.asarray(a[name][:]), np.asarray(b[name][:])
+        assert x.shape == y.shape and x.dtype == y.dtype, name
+        assert np.array_equal(x, y), name
+    assert [c["content_hash"] for c in a.attrs["cts"]] == [c["content_hash"] for c in b.attrs["cts"]]
+
+
 def test_bad_arguments_are_named(client, cts, tmp_path):
     with pytest.raises(ValueError, match="poses: shape"):
         ld.dataset(cts, np.zeros((4, 5)), tmp_path / "x.zarr", client=client, progress=False)

@@ -23,12 +23,12 @@ const TMP_SUFFIX: &str = ".lfdrr-tmp";
 /// A filesystem store whose every write goes through a temp file and a rename: a reader, or a
 /// resume after kill -9, sees the old file or the new one, never a torn one.
 #[derive(Clone)]
-pub(super) struct AtomicFsStore {
+pub(crate) struct AtomicFsStore {
     inner: Arc<FilesystemStore>,
 }
 
 impl AtomicFsStore {
-    pub(super) fn open(root: &Path) -> Result<Self> {
+    pub(crate) fn open(root: &Path) -> Result<Self> {
         let inner = FilesystemStore::new(root)
             .map_err(|e| Error::format(root, format!("cannot open as a store: {e}")))?;
         Ok(Self {

@@ -31,6 +31,7 @@
 //!   of arrays, tables and chunks (also used by a resume to check what is already on disk).
 
 mod atomic;
+pub(crate) use atomic::AtomicFsStore;
 mod dir;
 mod reader;
 mod writer;

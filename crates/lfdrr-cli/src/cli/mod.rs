@@ -1,5 +1,6 @@
 //! Argument definitions (clap) and dispatch. Units are in every `--help`.
 
+mod dataset;
 mod demo;
 mod field;
 mod lab;
@@ -81,6 +82,9 @@ enum Command {
     /// Bake a light field (2PP, DPP or equal-area DPP) of a CT for a projection space into a Zarr
     /// store; with --shard, one share of it; with --finish, finish a sharded bake.
     Bake(field::BakeArgs),
+    /// DRRs of many CTs at many poses into one Zarr v3 store (light fields baked or reused per
+    /// CT, or the ray-march); resumable.
+    Dataset(dataset::DatasetArgs),
     /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames).
     Experiment(experiment::ExperimentArgs),
     /// Serve DRRs from baked light fields over HTTP (loopback by default).
@@ -617,6 +621,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bake(a) => field::bake(a),
         Command::Experiment(a) => experiment::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Dataset(a) => dataset::run(a),
         Command::Reference(a) => reference::run(a),
         Command::Plan(a) => field::plan(a),
     }
