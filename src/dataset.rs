@@ -273,13 +273,7 @@ fn check_same(
         .and_then(Value::as_object)
         .cloned()
         .unwrap_or_default();
-    let mut differ: Vec<&String> = attributes
-        .keys()
-        .chain(found.keys())
-        .filter(|k| attributes.get(*k) != found.get(*k))
-        .collect();
-    differ.sort();
-    differ.dedup();
+    let differ = crate::lightfield::store::differing_keys(attributes, &found);
     let refuse = |what: String| {
         Error::format(
             path,

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 import lfdrr
-from overhead import cpu_name  # noqa: E402  (python/bench/overhead.py, beside this script)
+from machine import cpu_name  # noqa: E402  (python/bench/machine.py, beside this script)
 
 BEAMS = [
     ("water-equivalent, mu_water 0.02 /mm", {}),

@@ -12,7 +12,6 @@ adapter named. Needs the release extension (`__build_profile__ == "release"`).
 import argparse
 import datetime
 import os
-import platform
 import shutil
 import statistics
 import tempfile
@@ -23,18 +22,8 @@ import zarr
 from distributed import Client, LocalCluster
 
 import lfdrr
+from machine import cpu_name
 import lfdrr.distributed as ld
-
-
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def random_poses(n, seed, rot_deg=5.0, trans_mm=10.0):

@@ -294,3 +294,37 @@ impl Refusal {
         eprintln!("{front_end}, {}: {error}", self.id);
     }
 }
+
+/// Every file under `dir`, relative (`/`-separated), with its bytes, sorted: two stores compared
+/// file for file.
+pub fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(root: &std::path::Path, dir: &std::path::Path, out: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let rel = p
+                    .strip_prefix(root)
+                    .unwrap()
+                    .to_string_lossy()
+                    .replace('\\', "/");
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+/// The thorax phantom at 8 mm (40 x 28 x 32 voxels), written as MetaImage to `dir/ct.mha`.
+pub fn thorax_mha(dir: &std::path::Path) -> std::path::PathBuf {
+    let vol = lfdrr::volume::phantom::Phantom::thorax()
+        .voxelize([40, 28, 32], [8.0; 3], 1)
+        .unwrap();
+    let p = dir.join("ct.mha");
+    lfdrr::volume::metaimage::write_mha(&p, &vol).unwrap();
+    p
+}

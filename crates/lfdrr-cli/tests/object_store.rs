@@ -11,7 +11,7 @@
 mod common;
 
 use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -129,7 +129,7 @@ impl S3Server {
              s3.download_file('{bucket}', o['Key'], f)",
             dest.display()
         ));
-        files(&dest)
+        common::files(&dest)
     }
 
     /// `lfdrr` with the standard AWS variables pointing at this server.
@@ -143,44 +143,12 @@ impl S3Server {
     }
 }
 
-/// Every file under `dir`, relative (`/`-separated), with its bytes, sorted.
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, Vec<u8>)>) {
-        for e in std::fs::read_dir(dir).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                let rel = p
-                    .strip_prefix(root)
-                    .unwrap()
-                    .to_string_lossy()
-                    .replace('\\', "/");
-                out.push((rel, std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(dir, dir, &mut out);
-    out.sort();
-    out
-}
-
 fn assert_same(local: &[(String, Vec<u8>)], remote: &[(String, Vec<u8>)]) {
     let names = |v: &[(String, Vec<u8>)]| v.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
     assert_eq!(names(local), names(remote), "the same objects as files");
     for ((name, a), (_, b)) in local.iter().zip(remote) {
         assert!(a == b, "{name} differs");
     }
-}
-
-fn small_ct(dir: &Path) -> PathBuf {
-    let vol = lfdrr::volume::phantom::Phantom::thorax()
-        .voxelize([40, 28, 32], [8.0; 3], 1)
-        .unwrap();
-    let p = dir.join("ct.mha");
-    lfdrr::volume::metaimage::write_mha(&p, &vol).unwrap();
-    p
 }
 
 /// The arguments of a small fixed 2PP bake in blocks of `block` rays.
@@ -217,7 +185,7 @@ fn bake_to_s3_renders_and_stores_as_a_folder_does() {
     let Some(s3) = S3Server::start() else { return };
     s3.create_bucket("fields");
     let d = common::scratch("object-store", "equal");
-    let ct = small_ct(&d);
+    let ct = common::thorax_mha(&d);
     let local = d.join("f.zarr");
     ok(lfdrr()
         .args(bake_args(&ct, 4000, 12))
@@ -227,7 +195,10 @@ fn bake_to_s3_renders_and_stores_as_a_folder_does() {
         .lfdrr()
         .args(bake_args(&ct, 4000, 12))
         .args(["--out", "s3://fields/ct/f.zarr"]));
-    assert_same(&files(&local), &s3.objects("fields", "ct/f.zarr", &d));
+    assert_same(
+        &common::files(&local),
+        &s3.objects("fields", "ct/f.zarr", &d),
+    );
     assert!(
         s3.keys("fields", "ct/f.zarr.partial").is_empty(),
         "nothing left of the partial"
@@ -303,14 +274,14 @@ fn a_killed_bake_on_s3_resumes_and_shards_finish_there() {
     let Some(s3) = S3Server::start() else { return };
     s3.create_bucket("fields");
     let d = common::scratch("object-store", "resume");
-    let ct = small_ct(&d);
+    let ct = common::thorax_mha(&d);
     // 6 mm steps, a block per row of windows: tens of blocks.
     let local = d.join("f.zarr");
     ok(lfdrr()
         .args(bake_args(&ct, 500, 6))
         .arg("--out")
         .arg(&local));
-    let want = files(&local);
+    let want = common::files(&local);
     let n_blocks = want
         .iter()
         .filter(|f| f.0.starts_with("samples/c/"))
@@ -414,7 +385,7 @@ fn replicas_on_one_s3_field_serve_the_same_drrs() {
     let Some(s3) = S3Server::start() else { return };
     s3.create_bucket("fields");
     let d = common::scratch("object-store", "replicas");
-    let ct = small_ct(&d);
+    let ct = common::thorax_mha(&d);
     ok(s3
         .lfdrr()
         .args(bake_args(&ct, 4000, 12))

@@ -5,19 +5,9 @@
 #[path = "../../../tests/common/mod.rs"]
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use common::{lfdrr, run_status as run};
-
-/// A small phantom CT written as MetaImage by the library.
-fn small_ct(dir: &Path) -> PathBuf {
-    let vol = lfdrr::volume::phantom::Phantom::thorax()
-        .voxelize([40, 28, 32], [8.0; 3], 1)
-        .unwrap();
-    let p = dir.join("ct.mha");
-    lfdrr::volume::metaimage::write_mha(&p, &vol).unwrap();
-    p
-}
 
 /// `lfdrr bake` of a fixed small 2PP layout in blocks of 4000 rays (15 blocks) to `out`.
 fn bake(ct: &Path, out: &Path, extra: &[&str]) -> std::process::Command {
@@ -38,29 +28,10 @@ fn bake(ct: &Path, out: &Path, extra: &[&str]) -> std::process::Command {
     cmd
 }
 
-/// Every file under `dir`, relative, with its bytes.
-fn tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    fn walk(root: &Path, dir: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
-        for e in std::fs::read_dir(dir).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                let rel = p.strip_prefix(root).unwrap().to_path_buf();
-                out.push((rel, std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(dir, dir, &mut out);
-    out.sort();
-    out
-}
-
 #[test]
 fn shards_at_once_then_finish_equal_one_bake() {
     let d = common::scratch("shards", "equal");
-    let ct = small_ct(&d);
+    let ct = common::thorax_mha(&d);
     let one = d.join("one.zarr");
     let (ok, err) = run(&mut bake(&ct, &one, &[]));
     assert!(ok, "{err}");
@@ -122,14 +93,14 @@ fn shards_at_once_then_finish_equal_one_bake() {
         "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let (a, b) = (tree(&one), tree(&sharded));
+    let (a, b) = (common::files(&one), common::files(&sharded));
     assert_eq!(
         a.iter().map(|f| &f.0).collect::<Vec<_>>(),
         b.iter().map(|f| &f.0).collect::<Vec<_>>(),
         "the same files"
     );
     for ((name, x), (_, y)) in a.iter().zip(&b) {
-        assert!(x == y, "{} differs", name.display());
+        assert!(x == y, "{name} differs");
     }
     // Finishing again verifies and says so.
     let out = lfdrr()
@@ -147,7 +118,7 @@ fn shards_at_once_then_finish_equal_one_bake() {
 #[test]
 fn shards_of_another_bake_and_bad_shards_are_refused() {
     let d = common::scratch("shards", "refused");
-    let ct = small_ct(&d);
+    let ct = common::thorax_mha(&d);
     let store = d.join("f.zarr");
     let (ok, err) = run(&mut bake(&ct, &store, &["--shard", "1/2"]));
     assert!(ok, "{err}");

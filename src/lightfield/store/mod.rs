@@ -116,6 +116,22 @@ pub fn attributes_digest(attributes: &serde_json::Map<String, Value>) -> String 
     format!("{:016x}", xxhash_rust::xxh3::xxh3_64(text.as_bytes()))
 }
 
+/// The keys whose values differ between two attribute maps (present in one only, or
+/// different), sorted: what a refusal names.
+pub(crate) fn differing_keys<'a>(
+    a: &'a serde_json::Map<String, Value>,
+    b: &'a serde_json::Map<String, Value>,
+) -> Vec<&'a String> {
+    let mut keys: Vec<&String> = a
+        .keys()
+        .chain(b.keys())
+        .filter(|k| a.get(*k) != b.get(*k))
+        .collect();
+    keys.sort();
+    keys.dedup();
+    keys
+}
+
 /// The digest that binds a block's samples to its place in the store: xxh3-64 of the block's
 /// index (u64, little-endian) followed by its samples (little-endian bytes, no padding).
 /// Recorded at bake time in the `digests` table, checked on open: a chunk copied over another

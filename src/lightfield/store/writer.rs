@@ -342,6 +342,7 @@ impl StoreWriter {
             ["block", "digest"],
         )?;
         self.partial_dir.sweep_tmp();
+        remove_stale_init_dirs(&self.partial_dir);
         let appeared = || {
             Error::format(
                 &self.path,
@@ -444,8 +445,13 @@ fn create_partial(
     attributes: &Map<String, Value>,
     max_len: u64,
 ) -> Result<bool> {
-    remove_stale_init_dirs(partial_dir);
-    let init_dir = partial_dir.with_suffix(&format!(".init-{}", std::process::id()));
+    // A name no other process uses (shards on other machines may share a pid). Other
+    // processes' scratch folders are left alone: they may be initializing right now (the
+    // finish removes what killed ones left).
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    let init_dir = partial_dir.with_suffix(&format!(".init-{}-{nanos}", std::process::id()));
     let init = &init_dir.path();
     if init_dir.exists()? {
         init_dir.remove_all()?;
@@ -539,13 +545,7 @@ fn check_same(
         .as_object()
         .ok_or("or unreadable metadata (not an object)")?;
     if found != attributes {
-        let mut keys: Vec<&String> = attributes
-            .keys()
-            .chain(found.keys())
-            .filter(|k| attributes.get(*k) != found.get(*k))
-            .collect();
-        keys.sort();
-        keys.dedup();
+        let keys = super::differing_keys(attributes, found);
         return Err(format!("settings (attributes {keys:?})"));
     }
     let windows = read_table::<5>(store, root, "windows")
@@ -604,8 +604,8 @@ fn recover_interrupted_overwrite(dir: &Dir) -> Result<()> {
     Ok(())
 }
 
-/// Removes the leftovers of initializations killed midway (`PATH.partial.init-<pid>`): never a
-/// real store.
+/// Removes the leftovers of initializations killed midway (`PATH.partial.init-<pid>-<time>`):
+/// never a real store. Run by the finish, when no process initializes the store any more.
 fn remove_stale_init_dirs(partial_dir: &Dir) {
     for init in partial_dir.siblings(".init-") {
         let _ = init.remove_all();
