@@ -309,15 +309,13 @@ impl StoreWriter {
     pub fn finish(self) -> Result<()> {
         let digests = self.digests.into_inner().unwrap_or_else(|e| e.into_inner());
         let done = digests.len();
-        let missing: Vec<usize> = (0..done)
-            .filter(|&b| {
-                digests[b].is_none()
-                    || !self
-                        .partial_dir
-                        .has(&chunk_key("samples", b as u64, 0))
-                        .unwrap_or(false)
-            })
-            .collect();
+        // An unreachable object store is its own error, not "blocks not written".
+        let mut missing: Vec<usize> = Vec::new();
+        for (b, digest) in digests.iter().enumerate() {
+            if digest.is_none() || !self.partial_dir.has(&chunk_key("samples", b as u64, 0))? {
+                missing.push(b);
+            }
+        }
         if !missing.is_empty() {
             return Err(Error::format(
                 &self.partial,
