@@ -45,10 +45,11 @@ pub struct ExperimentArgs {
 enum Experiment {
     /// Spread of one pose's DRR across light fields baked in different frames (2PP, DPP,
     /// DPP-equal-area at the same byte budget); writes a Markdown table and a CSV.
-    ViewDependence(ViewDependenceArgs),
-    /// Registration with light-field DRRs against the ray-march: success rates, mTRE, time per
+    ViewDependence(Box<ViewDependenceArgs>),
+    /// Registration with light-field DRRs against the ray-marches by the standard protocol:
+    /// success rates, capture range, paired mTRE differences, time per DRR and per
     /// registration, similarity landscapes; writes a Markdown report and CSVs.
-    Registration(super::experiment_registration::RegistrationArgs),
+    Registration(Box<super::experiment_registration::RegistrationArgs>),
 }
 
 #[derive(Args)]
@@ -98,8 +99,8 @@ pub struct ViewDependenceArgs {
 
 pub fn run(a: ExperimentArgs) -> Result<()> {
     match a.which {
-        Experiment::ViewDependence(v) => view_dependence(v),
-        Experiment::Registration(r) => super::experiment_registration::run(r),
+        Experiment::ViewDependence(v) => view_dependence(*v),
+        Experiment::Registration(r) => super::experiment_registration::run(*r),
     }
 }
 

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_poly;
 pub mod experiment;
 pub mod experiment_registration;
+pub mod experiment_registration_report;
 pub mod profile;
 
 /// A report's first line: the command line that wrote it, when (UTC) and which build
