@@ -100,7 +100,10 @@ fn the_report_is_its_csv_aggregated() {
         .arg("--csv")
         .arg(&csv)
         .arg("--landscapes-csv")
-        .arg(d.join("l.csv")));
+        .arg(d.join("l.csv"))
+        .args(["--landscape-2d-steps", "5", "--landscape-poses", "1"])
+        .arg("--landscapes-2d-csv")
+        .arg(d.join("l2.csv")));
     assert!(ok, "{err}");
     let rows = rows(&csv);
     let md = std::fs::read_to_string(&md).unwrap();
@@ -161,6 +164,11 @@ fn the_report_is_its_csv_aggregated() {
         .filter(|(a, b)| a.mtre < 1.0 && b.mtre < 1.0)
         .count();
     assert!(c[7].starts_with(&format!("{both} / ")), "{}", c[7]);
+    // The 2-D slices: 4 pairs x 1 target x 2 measures per method, 5 x 5 points each.
+    let slices = std::fs::read_to_string(d.join("l2.csv")).unwrap();
+    assert_eq!(slices.lines().count(), 1 + 2 * 4 * 2 * 25);
+    let c = cells(&md, "## 2-D similarity slices", methods[1], "gc");
+    assert_eq!(c[2], "4", "slices");
     // Every line from the options: the detector, the levels and the space are stated.
     assert!(md.contains("Detector 32²"), "{md}");
     assert!(md.contains("pd_max [20.0, 20.0, 20.0] mm"), "{md}");

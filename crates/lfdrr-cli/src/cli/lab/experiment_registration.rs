@@ -20,7 +20,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use super::experiment_registration_report::{self as report, Landscape, Report, Row};
+use super::experiment_registration_report::{self as report, Landscape, Report, Row, Slice};
 use crate::cli::field::{parse_bytes, plan_layout};
 use glam::DVec3;
 use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
@@ -118,6 +118,16 @@ pub struct RegistrationArgs {
     /// Steps of each landscape profile over +-10 mm / +-10 deg (0: no landscapes).
     #[arg(long, default_value_t = 81)]
     pub landscape_steps: usize,
+    /// Steps of each 2-D landscape slice over +-10 mm / deg in each of its two parameters (0:
+    /// none); the slices go through the first --landscape-poses targets.
+    #[arg(long, default_value_t = 15)]
+    pub landscape_2d_steps: usize,
+    /// Targets the 2-D landscape slices go through.
+    #[arg(long, default_value_t = 3)]
+    pub landscape_poses: usize,
+    /// The 2-D slices (for tools/plot_registration.py).
+    #[arg(long, default_value = "docs/results/registration-landscapes-2d.csv")]
+    pub landscapes_2d_csv: PathBuf,
     /// Bootstrap resamples of each paired comparison's interval.
     #[arg(long, default_value_t = 2000)]
     pub bootstrap: usize,
@@ -336,6 +346,18 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         }
         false => Vec::new(),
     };
+    let slices = match a.landscape_2d_steps >= 3 {
+        true => {
+            let through = &targets[..a.landscape_poses.min(targets.len())];
+            let plan = SlicePlan {
+                geo: &geos[0],
+                through,
+                steps: a.landscape_2d_steps,
+            };
+            plan.slices(&setup.methods, &projectors_of)?
+        }
+        false => Vec::new(),
+    };
     report::write(
         &a,
         &Report {
@@ -347,6 +369,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             lf_renderer: a.lf_device.resolve_for(dev).describe(),
             rows: &rows,
             landscapes: &landscapes,
+            slices: &slices,
             bake_notes: &bake_notes,
             seconds: t_all.elapsed().as_secs_f64(),
         },
@@ -770,6 +793,98 @@ fn landscapes<'p>(
         );
     }
     Ok(landscapes)
+}
+
+/// The pairs of degrees of freedom (rx ry rz tx ty tz) of the 2-D slices: the in-plane
+/// translations, and three pairs a projection couples or leaves loose.
+pub const PAIRS: [(usize, usize); 4] = [(3, 4), (0, 4), (1, 3), (2, 5)];
+
+/// 2-D similarity slices through targets: every pair of [`PAIRS`] over +-10 about each
+/// target's true pose, scored against its first view's X-ray.
+struct SlicePlan<'a> {
+    geo: &'a BeamGeometry,
+    through: &'a [TargetXrays],
+    steps: usize,
+}
+
+impl SlicePlan<'_> {
+    fn offsets(&self) -> Vec<f64> {
+        let n = self.steps;
+        (0..n)
+            .map(|i| -10.0 + 20.0 * i as f64 / (n - 1) as f64)
+            .collect()
+    }
+
+    /// Every method's slices, NCC and GC; poses a field cannot serve are NaN.
+    fn slices<'p>(
+        &self,
+        methods: &[Method],
+        projectors_of: &ProjectorsOf<'p>,
+    ) -> Result<Vec<Slice>> {
+        let mut out = Vec::new();
+        for (mi, m) in methods.iter().enumerate() {
+            let p = projectors_of(mi)?.swap_remove(0);
+            let t = Instant::now();
+            for (ti, (truth, xrays)) in self.through.iter().enumerate() {
+                for &pair in &PAIRS {
+                    out.extend(self.slice(m, p.as_ref(), (ti, truth, &xrays[0]), pair)?);
+                }
+            }
+            eprintln!(
+                "  2-D slices of {} in {:.1} s",
+                m.label(),
+                t.elapsed().as_secs_f64()
+            );
+        }
+        Ok(out)
+    }
+
+    /// One pair's slice about target `ti`, for both measures.
+    fn slice(
+        &self,
+        m: &Method,
+        p: &dyn Projector,
+        (ti, truth, xray): (usize, &Pose, &Image),
+        (i, j): (usize, usize),
+    ) -> Result<Vec<Slice>> {
+        let xs = self.offsets();
+        let base = truth.to_array();
+        let poses: Vec<Pose> = (0..xs.len() * xs.len())
+            .map(|k| {
+                let mut v = base;
+                v[i] += xs[k % xs.len()];
+                v[j] += xs[k / xs.len()];
+                Pose::from_array(v)
+            })
+            .collect();
+        let inside: Vec<usize> = (0..poses.len())
+            .filter(|&k| p.check(self.geo, &poses[k]).is_ok())
+            .collect();
+        let sel: Vec<Pose> = inside.iter().map(|&k| poses[k]).collect();
+        let mut images = Vec::new();
+        for chunk in sel.chunks(16) {
+            images.extend(p.project(self.geo, chunk)?);
+        }
+        let d = self.geo.detector;
+        let mut out = Vec::new();
+        for measure in [Measure::Ncc, Measure::Gc] {
+            let target = Target::new(&xray.pixels, None, d.cols, d.rows, measure)?;
+            let scores = score_cpu(&target, &images)?;
+            let mut grid = vec![f64::NAN; poses.len()];
+            for (k, &at) in inside.iter().enumerate() {
+                grid[at] = scores[k];
+            }
+            out.push(Slice {
+                method: m.label(),
+                measure,
+                target: ti,
+                pair: (i, j),
+                xs: xs.clone(),
+                grid,
+            });
+        }
+        Ok(out)
+    }
 }
 
 /// How the experiment's X-rays are made ([`RegistrationArgs::xray_model`]).

@@ -46,6 +46,58 @@ pub struct Landscape {
     pub profile: Vec<f64>,
 }
 
+/// A 2-D similarity slice through a target's true pose: `grid[b * n + a]` at offsets
+/// `(xs[a], xs[b])` of the pair's two parameters.
+pub struct Slice {
+    pub method: String,
+    pub measure: Measure,
+    pub target: usize,
+    pub pair: (usize, usize),
+    pub xs: Vec<f64>,
+    pub grid: Vec<f64>,
+}
+
+impl Slice {
+    /// The grid's local maxima (finite, above each of its eight neighbours that is finite)
+    /// within +-5 of the truth, as offsets.
+    pub fn local_maxima(&self) -> Vec<(f64, f64)> {
+        let n = self.xs.len();
+        let at = |a: usize, b: usize| self.grid[b * n + a];
+        let mut out = Vec::new();
+        for b in 1..n.saturating_sub(1) {
+            for a in 1..n - 1 {
+                let (x, y) = (self.xs[a], self.xs[b]);
+                let v = at(a, b);
+                if x.abs() > 5.0 + 1e-9 || y.abs() > 5.0 + 1e-9 || !v.is_finite() {
+                    continue;
+                }
+                let around = (b - 1..=b + 1)
+                    .flat_map(|bb| (a - 1..=a + 1).map(move |aa| (aa, bb)))
+                    .filter(|&k| k != (a, b));
+                // A neighbour a field cannot serve (NaN) does not count against it.
+                let above = |(aa, bb): (usize, usize)| {
+                    let w = at(aa, bb);
+                    w.is_nan() || w < v
+                };
+                if around.into_iter().all(above) {
+                    out.push((x, y));
+                }
+            }
+        }
+        out
+    }
+
+    /// The offset of the grid's largest finite value (the slice's maximum).
+    pub fn argmax(&self) -> (f64, f64) {
+        let n = self.xs.len();
+        let best = (0..self.grid.len())
+            .filter(|&k| self.grid[k].is_finite())
+            .max_by(|&p, &q| self.grid[p].total_cmp(&self.grid[q]))
+            .unwrap_or(0);
+        (self.xs[best % n], self.xs[best / n])
+    }
+}
+
 /// Everything the report needs.
 pub struct Report<'a> {
     pub setup: &'a Setup,
@@ -57,6 +109,7 @@ pub struct Report<'a> {
     pub lf_renderer: String,
     pub rows: &'a [Row],
     pub landscapes: &'a [Landscape],
+    pub slices: &'a [Slice],
     pub bake_notes: &'a [String],
     pub seconds: f64,
 }
@@ -96,12 +149,14 @@ pub fn write_rows(path: &Path, rows: &[Row]) -> Result<()> {
 pub fn write(a: &RegistrationArgs, c: &Report) -> Result<()> {
     write_rows(&a.csv, c.rows)?;
     write_landscapes_csv(&a.landscapes_csv, c.landscapes)?;
+    write_slices_csv(&a.landscapes_2d_csv, c.slices)?;
     let mut md = String::new();
     md_header(&mut md, a, c)?;
     md_protocol(&mut md, c)?;
     md_bins(&mut md, c)?;
     md_paired(&mut md, a, c)?;
     md_landscapes(&mut md, a, c)?;
+    md_slices(&mut md, a, c)?;
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     Ok(())
 }
@@ -130,6 +185,30 @@ fn mm3(x: f64) -> String {
         true => format!("{x:.3}"),
         false => "-".into(),
     }
+}
+
+/// The 2-D slices, one line per grid point (for tools/plot_registration.py).
+fn write_slices_csv(path: &Path, slices: &[Slice]) -> Result<()> {
+    let mut csv = String::from("method,measure,target,dof_a,dof_b,offset_a,offset_b,similarity\n");
+    for s in slices {
+        let n = s.xs.len();
+        for (k, v) in s.grid.iter().enumerate() {
+            let (i, j) = s.pair;
+            writeln!(
+                csv,
+                "{},{},{},{},{},{:.3},{:.3},{v:.8}",
+                s.method,
+                s.measure.name(),
+                s.target,
+                DOF[i],
+                DOF[j],
+                s.xs[k % n],
+                s.xs[k / n]
+            )?;
+        }
+    }
+    lfdrr::output::write_atomic(path, csv.as_bytes())?;
+    Ok(())
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -465,6 +544,80 @@ fn md_landscapes(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()
     Ok(())
 }
 
+/// The 2-D slices' local maxima, where their maximum lies and their difference to the first
+/// ray-march's slices.
+fn md_slices(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
+    if c.slices.is_empty() {
+        return Ok(());
+    }
+    let rm_label = (c.setup.methods.iter())
+        .find(|m| m.is_raymarch())
+        .map(Method::label)
+        .unwrap_or_default();
+    let pairs: Vec<String> = (super::experiment_registration::PAIRS.iter())
+        .map(|&(i, j)| format!("{}-{}", DOF[i], DOF[j]))
+        .collect();
+    writeln!(md, "\n## 2-D similarity slices\n")?;
+    writeln!(
+        md,
+        "One view, through the true poses of the first {} targets (their X-rays), the pairs {} \
+         each over +-10 (mm or deg) in {}² steps; poses a field cannot serve are left out. Local \
+         maxima: grid points above their eight neighbours within +-5; maximum off: the distance \
+         of the slice's largest value from the truth (grid units of mm or deg); RMS: difference \
+         to the {rm_label} slice where both exist.\n",
+        a.landscape_poses.min(a.targets),
+        pairs.join(", "),
+        a.landscape_2d_steps
+    )?;
+    writeln!(
+        md,
+        "| method | measure | slices | local maxima per slice | slices with one maximum | maximum off (mean) | RMS difference to ray-march |"
+    )?;
+    writeln!(md, "|---|---|---|---|---|---|---|")?;
+    for m in &c.setup.methods {
+        for ms in [Measure::Ncc, Measure::Gc] {
+            let mine: Vec<&Slice> = (c.slices.iter())
+                .filter(|s| s.method == m.label() && s.measure == ms)
+                .collect();
+            let maxima: Vec<usize> = mine.iter().map(|s| s.local_maxima().len()).collect();
+            let off: Vec<f64> = (mine.iter())
+                .map(|s| {
+                    let (x, y) = s.argmax();
+                    x.hypot(y)
+                })
+                .collect();
+            let (mut d2, mut n) = (0.0, 0usize);
+            for s in &mine {
+                let rm = (c.slices.iter()).find(|r| {
+                    r.method == rm_label
+                        && r.measure == ms
+                        && r.target == s.target
+                        && r.pair == s.pair
+                });
+                for (x, y) in s.grid.iter().zip(rm.map_or(&[][..], |r| &r.grid[..])) {
+                    if x.is_finite() && y.is_finite() {
+                        d2 += (x - y) * (x - y);
+                        n += 1;
+                    }
+                }
+            }
+            writeln!(
+                md,
+                "| {} | {} | {} | {:.2} | {}/{} | {:.2} | {:.2e} |",
+                m.label(),
+                ms.name(),
+                mine.len(),
+                mean(&maxima.iter().map(|&k| k as f64).collect::<Vec<_>>()),
+                maxima.iter().filter(|&&k| k == 1).count(),
+                mine.len(),
+                mean(&off),
+                (d2 / n.max(1) as f64).sqrt()
+            )?;
+        }
+    }
+    Ok(())
+}
+
 /// A method's landscape row: maxima per degree of freedom, extra maxima and RMS difference.
 fn landscape_line(landscapes: &[Landscape], label: &str, rm_label: &str, ms: Measure) -> String {
     let mut counts = Vec::new();
@@ -533,6 +686,26 @@ pub fn xray_description(a: &RegistrationArgs) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_slice_finds_its_maxima_and_its_peak() {
+        let xs: Vec<f64> = (0..5).map(|i| -10.0 + 5.0 * i as f64).collect();
+        // A peak at (+5, 0) and a lower one at (-5, -5); NaN where a field cannot serve.
+        let mut grid = vec![0.0; 25];
+        grid[2 * 5 + 3] = 2.0;
+        grid[5 + 1] = 1.0;
+        grid[0] = f64::NAN;
+        let s = Slice {
+            method: "m".into(),
+            measure: Measure::Ncc,
+            target: 0,
+            pair: (3, 4),
+            xs,
+            grid,
+        };
+        assert_eq!(s.local_maxima(), vec![(-5.0, -5.0), (5.0, 0.0)]);
+        assert_eq!(s.argmax(), (5.0, 0.0));
+    }
 
     #[test]
     fn local_maxima_are_interior_and_near() {
