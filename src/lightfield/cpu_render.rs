@@ -35,14 +35,11 @@
 //!   twin's scalar operations);
 //! - no `Option` or `Vec` per tap; rayon over the rows of every fan of a call.
 
-use bytemuck::Zeroable;
-use glam::{Vec2, Vec3, Vec4};
+use glam::Vec2;
 use rayon::prelude::*;
 
 use super::field::AnyField;
-use super::layout::dpp::{dpp_coords_of_angles, dpp_dir_angles, dpp_steps, DppParams};
-use super::layout::two_plane::SlabParams;
-use super::layout::{blend4, mix, DppLayout, Fan, FanBeam, Layout, Slab2ppLayout, WindowGpu};
+use super::layout::{Fan, FanBeam, Layout, WindowGpu};
 use super::samples::SampleData;
 use crate::error::{Error, Result};
 
@@ -88,18 +85,18 @@ pub fn floor_f32(x: f32) -> f32 {
 
 /// `Vec2::floor` bit for bit ([`floor_f32`] per component).
 #[inline(always)]
-fn floor2(v: Vec2) -> Vec2 {
+pub(crate) fn floor2(v: Vec2) -> Vec2 {
     Vec2::new(floor_f32(v.x), floor_f32(v.y))
 }
 
 /// A sample array of one stored type: `at(i)` is `SampleData::fetch(i)` bit for bit.
-trait Fetch: Copy + Send + Sync {
+pub(crate) trait Fetch: Copy + Send + Sync {
     fn at(self, i: usize) -> f32;
 }
 
 /// The samples of `K` channels at one lattice index: one channel as it is stored, or two
 /// interleaved (`[total, bone]` side by side, so that one cache line serves both).
-trait Channels<const K: usize>: Copy + Send + Sync {
+pub(crate) trait Channels<const K: usize>: Copy + Send + Sync {
     fn at(self, i: usize) -> [f32; K];
 }
 
@@ -112,7 +109,7 @@ impl<S: Fetch> Channels<1> for S {
 
 /// Two channels interleaved in one array: sample `i` of channel `k` at `2 i + k`.
 #[derive(Clone, Copy)]
-struct Pairs<S>(S);
+pub(crate) struct Pairs<S>(S);
 impl<S: Fetch> Channels<2> for Pairs<S> {
     #[inline(always)]
     fn at(self, i: usize) -> [f32; 2] {
@@ -122,7 +119,7 @@ impl<S: Fetch> Channels<2> for Pairs<S> {
 
 /// The first of two interleaved channels alone (a two-material field rendered as one).
 #[derive(Clone, Copy)]
-struct FirstOfPairs<S>(S);
+pub(crate) struct FirstOfPairs<S>(S);
 impl<S: Fetch> Fetch for FirstOfPairs<S> {
     #[inline(always)]
     fn at(self, i: usize) -> f32 {
@@ -131,7 +128,7 @@ impl<S: Fetch> Fetch for FirstOfPairs<S> {
 }
 
 #[derive(Clone, Copy)]
-struct F32s<'a>(&'a [f32]);
+pub(crate) struct F32s<'a>(&'a [f32]);
 impl Fetch for F32s<'_> {
     #[inline(always)]
     fn at(self, i: usize) -> f32 {
@@ -140,7 +137,7 @@ impl Fetch for F32s<'_> {
 }
 
 #[derive(Clone, Copy)]
-struct F16s<'a>(&'a [half::f16]);
+pub(crate) struct F16s<'a>(&'a [half::f16]);
 impl Fetch for F16s<'_> {
     #[inline(always)]
     fn at(self, i: usize) -> f32 {
@@ -149,7 +146,7 @@ impl Fetch for F16s<'_> {
 }
 
 #[derive(Clone, Copy)]
-struct U16s<'a>(&'a [u16], f32);
+pub(crate) struct U16s<'a>(&'a [u16], f32);
 impl Fetch for U16s<'_> {
     #[inline(always)]
     fn at(self, i: usize) -> f32 {
@@ -161,7 +158,7 @@ impl Fetch for U16s<'_> {
 /// (the twin's `window_bilinear` reads it, the next, and the two a window row on); `None`
 /// where the footprint leaves the window (where `window_bilinear` is `None`).
 #[inline(always)]
-fn first_sample(w: &WindowGpu, k: i32, l: i32) -> Option<u32> {
+pub(crate) fn first_sample(w: &WindowGpu, k: i32, l: i32) -> Option<u32> {
     let (du, dv) = (k - w.u0, l - w.v0);
     if du < 0 || dv < 0 || du + 1 >= w.nu as i32 || dv + 1 >= w.nv as i32 {
         return None;
@@ -169,335 +166,66 @@ fn first_sample(w: &WindowGpu, k: i32, l: i32) -> Option<u32> {
     Some(w.offset + dv as u32 * w.nu + du as u32)
 }
 
-/// `mix` of the twin in four lanes: `a * (1 - t) + b * t`, each lane the scalar operations.
-#[inline(always)]
-fn mix4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
-    a * (1.0 - t) + b * t
-}
-
-/// The first sample of the 2x2 footprint at lattice cell (k, l) of each of the four windows
-/// of an st cell, and the windows' widths; `None` when a footprint leaves its window (where
-/// the twin's `window_bilinear` is `None`).
-#[inline(always)]
-fn footprints(w: &[WindowGpu; 4], k: i32, l: i32) -> Option<([u32; 4], [u32; 4])> {
-    Some((
-        [
-            first_sample(&w[0], k, l)?,
-            first_sample(&w[1], k, l)?,
-            first_sample(&w[2], k, l)?,
-            first_sample(&w[3], k, l)?,
-        ],
-        [w[0].nu, w[1].nu, w[2].nu, w[3].nu],
-    ))
-}
-
-/// The four windows' footprints at `base` (widths `nu`) as the corners `[a, b, c, d]` of the
-/// twin's `window_bilinear` (a, b in one window row, c, d in the next), window `n` in lane `n`.
-/// Per channel.
-#[inline(always)]
-fn gather16<C: Channels<K>, const K: usize>(
-    s: C,
-    base: &[u32; 4],
-    nu: &[u32; 4],
-) -> [[Vec4; 4]; K] {
-    let at = |n: usize, d: u32| s.at(base[n] as usize + d as usize);
-    let mut out = [[Vec4::ZERO; 4]; K];
-    for (corner, d) in [[0; 4], [1; 4], *nu, nu.map(|n| n + 1)].iter().enumerate() {
-        let v = [at(0, d[0]), at(1, d[1]), at(2, d[2]), at(3, d[3])];
-        for k in 0..K {
-            out[k][corner] = Vec4::new(v[0][k], v[1][k], v[2][k], v[3][k]);
-        }
-    }
-    out
-}
-
 /// Pixels of a row handled together: first the lattice coordinates of all of them (a loop the
 /// compiler vectorises: the divisions and floors in SIMD lanes, each lane the twin's scalar
 /// operations), then the sample indices of every (st cell, uv cell) they enter, then the
 /// loads of those cells (a loop of independent loads, so that many cache misses are in flight
 /// at once instead of one per cell behind the arithmetic), then the taps' arithmetic.
-const SEG: usize = 128;
+pub(crate) const SEG: usize = 128;
 
-/// The slot of a 2PP pixel that renders NaN (off the st lattice, or a footprint leaves its
-/// window); any other slot is the entry of the segment's cells it takes its 16 samples from.
-const OUTSIDE: u8 = u8::MAX;
-
-/// Row `y` of a fan through a 2PP field (`Slab2ppLayout::render_ray` per pixel), a segment of
-/// [`SEG`] pixels at a time. The loads are reordered (all cells of a segment before any
-/// arithmetic), never the arithmetic: every pixel is the twin's f32 operations in its order.
-fn row_2pp<C: Channels<K>, const K: usize>(
-    p: &SlabParams,
-    windows: &[WindowGpu],
-    s: C,
-    fan: &Fan,
-    y: usize,
-    out: &mut [f32],
-) {
-    let src = fan.src;
-    let rs_y = fan.rs * y as f32;
-    let (dz_st, dz_uv) = (p.z_st_mm - src.z, p.z_uv_mm - src.z);
-    let (first_s, first_t) = (p.st_first[0] as f32, p.st_first[1] as f32);
-    let (count_s, count_t) = (p.st_count[0] as f32, p.st_count[1] as f32);
-    let row = p.st_count[0];
-    // The windows of the last st cell (index of its first st sample).
-    let mut cell = u32::MAX;
-    let mut w = [WindowGpu::zeroed(); 4];
-    // Lattice coordinates (floored) and fractions of a segment's pixels: s, t, u, v.
-    let mut lo = [[0.0f32; SEG]; 4];
-    let mut fr = [[0.0f32; SEG]; 4];
-    // Per pixel, its entry in `cells`, or OUTSIDE (off the st lattice, or a footprint leaves
-    // its window: where the twin's `window_bilinear` is None); per entry the first sample of
-    // each of its four windows' footprints and the windows' widths, then its 16 samples.
-    let mut slot = [OUTSIDE; SEG];
-    let mut cells = [([0u32; 4], [0u32; 4]); SEG];
-    let mut corners = [[[Vec4::ZERO; 4]; K]; SEG];
-    // `out` holds K channels per pixel, interleaved: a segment is SEG pixels of K values.
-    for (n, seg) in out.chunks_mut(SEG * K).enumerate() {
-        let len = seg.len() / K;
-        for m in 0..SEG {
-            let x = (n * SEG + m) as f32;
-            // `(p00 + cs * x + rs * y) - src` of glam, component by component.
-            let dx = (fan.p00.x + fan.cs.x * x + rs_y.x) - src.x;
-            let dy = (fan.p00.y + fan.cs.y * x + rs_y.y) - src.y;
-            let dz = (fan.p00.z + fan.cs.z * x + rs_y.z) - src.z;
-            let (a_st, a_uv) = (dz_st / dz, dz_uv / dz);
-            let c = [
-                (src.x + dx * a_st) / p.st_step_mm - first_s,
-                (src.y + dy * a_st) / p.st_step_mm - first_t,
-                (src.x + dx * a_uv) / p.uv_step_mm,
-                (src.y + dy * a_uv) / p.uv_step_mm,
-            ];
-            for a in 0..4 {
-                lo[a][m] = floor_f32(c[a]);
-                fr[a][m] = c[a] - lo[a][m];
-            }
-        }
-        // The (st cell, uv cell) of each pixel: a new entry where it differs from the last.
-        let mut key = (u32::MAX, i32::MIN, i32::MIN);
-        let mut last = OUTSIDE;
-        let mut n_cells = 0usize;
-        for m in 0..len {
-            let (s0, t0) = (lo[0][m], lo[1][m]);
-            if s0 < 0.0 || t0 < 0.0 || s0 + 1.0 >= count_s || t0 + 1.0 >= count_t {
-                slot[m] = OUTSIDE;
-                continue;
-            }
-            let (i, j, k, l) = (s0 as u32, t0 as u32, lo[2][m] as i32, lo[3][m] as i32);
-            let c = j * row + i;
-            if c != cell {
-                cell = c;
-                w = [
-                    windows[c as usize],
-                    windows[c as usize + 1],
-                    windows[(c + row) as usize],
-                    windows[(c + row) as usize + 1],
-                ];
-            }
-            if (c, k, l) != key {
-                key = (c, k, l);
-                last = match footprints(&w, k, l) {
-                    Some(f) => {
-                        cells[n_cells] = f;
-                        n_cells += 1;
-                        (n_cells - 1) as u8
-                    }
-                    None => OUTSIDE,
-                };
-            }
-            slot[m] = last;
-        }
-        // The loads, cell after cell, nothing waiting on them.
-        for ((base, nu), corner) in cells[..n_cells].iter().zip(corners.iter_mut()) {
-            *corner = gather16(s, base, nu);
-        }
-        for (m, px) in seg.chunks_mut(K).enumerate() {
-            for (k, px) in px.iter_mut().enumerate() {
-                *px = match slot[m] {
-                    OUTSIDE => f32::NAN,
-                    e => {
-                        let [a, b, c, d] = corners[e as usize][k];
-                        let (fs, ft, fu, fv) = (fr[0][m], fr[1][m], fr[2][m], fr[3][m]);
-                        // The twin's `mix(mix(a, b, fu), mix(c, d, fu), fv)` of each window,
-                        // the four windows in the lanes (the same f32 operations lane by lane).
-                        let v = mix4(mix4(a, b, fu), mix4(c, d, fu), fv);
-                        blend4(v.x, v.y, v.z, v.w, fs, ft)
-                    }
-                };
-            }
-        }
-    }
+/// What a row kernel reads: the samples of one stored type, one channel (or the first of two
+/// interleaved) or two interleaved; resolved once per row, so that each kernel runs
+/// monomorphised for its sample type (no `match` per tap).
+#[derive(Clone, Copy)]
+pub(crate) enum Reader<'a> {
+    F32(F32s<'a>),
+    F16(F16s<'a>),
+    U16(U16s<'a>),
+    FirstF32(FirstOfPairs<F32s<'a>>),
+    FirstF16(FirstOfPairs<F16s<'a>>),
+    FirstU16(FirstOfPairs<U16s<'a>>),
+    PairsF32(Pairs<F32s<'a>>),
+    PairsF16(Pairs<F16s<'a>>),
+    PairsU16(Pairs<U16s<'a>>),
 }
 
-/// Row `y` of a fan through a DPP field (`DppLayout::render_ray` per pixel), a segment of
-/// [`SEG`] pixels at a time; `steps` holds `dpp_steps` of every direction, in window order.
-/// Each pass is a loop over the segment's pixels, the twin's operations pixel by pixel: the
-/// rays, their unit directions and plane points (a loop the compiler vectorises); the
-/// directions' angles (the twin's [`atan2_f32`](super::layout::dpp::atan2_f32), f32
-/// operations, no libm call: vectorised too); the direction lattice coordinates and test;
-/// per pixel the grid steps of its cell's four directions; the four taps' grid
-/// coordinates (vectorised); their footprints' first samples; all their loads (a loop of
-/// independent loads); the bilinears and the blend.
-fn row_dpp<C: Channels<K>, const K: usize>(
-    p: &DppParams,
-    windows: &[WindowGpu],
-    steps: &[Vec2],
-    s: C,
-    fan: &Fan,
-    y: usize,
-    out: &mut [f32],
-) {
-    let src = fan.src;
-    let rs_y = fan.rs * y as f32;
-    let src_xy = Vec2::new(src.x, src.y);
-    let dz = 0.0 - src.z;
-    let (count_phi, count_w) = (p.dir_count[0] as f32, p.dir_count[1] as f32);
-    let row = p.dir_count[0];
-    // The four directions (windows) of the last direction cell and their grid steps.
-    let mut cell = u32::MAX;
-    let mut dirs = [0u32; 4];
-    let mut st = [Vec2::ONE; 4];
-    // Per pixel of a segment: its unit direction, its point on the plane, the direction's
-    // angles, its direction lattice cell and fractions, whether it lies inside the lattice.
-    let mut dir = [Vec3::Z; SEG];
-    let mut pos = [Vec2::ZERO; SEG];
-    let mut ang = [Vec2::ZERO; SEG];
-    let mut lat = [Vec2::ZERO; SEG];
-    let mut fr = [Vec2::ZERO; SEG];
-    let mut inside = [false; SEG];
-    // Per tap (the cell's four directions) and pixel: the direction and its grid steps, then the
-    // grid cell and fractions at the pixel's point, the footprint's first sample and its
-    // window's width (None where the footprint leaves the window), then the four samples.
-    let mut tap_dir = [[0u32; SEG]; 4];
-    let mut tap_steps = [[Vec2::ONE; SEG]; 4];
-    let mut tap_cell = [[Vec2::ZERO; SEG]; 4];
-    let mut tap_fr = [[Vec2::ZERO; SEG]; 4];
-    let mut tap_at = [[None::<(u32, u32)>; SEG]; 4];
-    let mut tap_v = [[[[0.0f32; 4]; K]; SEG]; 4];
-    // `out` holds K channels per pixel, interleaved: a segment is SEG pixels of K values.
-    for (n, seg) in out.chunks_mut(SEG * K).enumerate() {
-        let len = seg.len() / K;
-        for m in 0..SEG {
-            let ray = (fan.p00 + fan.cs * (n * SEG + m) as f32 + rs_y) - src;
-            dir[m] = if ray.z < 0.0 { -ray } else { ray }.normalize();
-            pos[m] = src_xy + Vec2::new(ray.x, ray.y) * (dz / ray.z);
+/// `$body` with `$s` bound to the [`Reader`]'s concrete sample accessor (a [`Channels`] of one
+/// or two channels): each layout's kernel is written once, generic, and instantiated here.
+macro_rules! with_reader {
+    ($reader:expr, $s:ident => $body:expr) => {{
+        use $crate::lightfield::cpu_render::Reader;
+        match $reader {
+            Reader::F32($s) => $body,
+            Reader::F16($s) => $body,
+            Reader::U16($s) => $body,
+            Reader::FirstF32($s) => $body,
+            Reader::FirstF16($s) => $body,
+            Reader::FirstU16($s) => $body,
+            Reader::PairsF32($s) => $body,
+            Reader::PairsF16($s) => $body,
+            Reader::PairsU16($s) => $body,
         }
-        for m in 0..SEG {
-            ang[m] = dpp_dir_angles(p, dir[m]);
-        }
-        for m in 0..SEG {
-            let fd = dpp_coords_of_angles(p, ang[m]);
-            let fd0 = floor2(fd);
-            fr[m] = fd - fd0;
-            lat[m] = fd0;
-            inside[m] =
-                !(fd0.x < 0.0 || fd0.y < 0.0 || fd0.x + 1.0 >= count_phi || fd0.y + 1.0 >= count_w);
-        }
-        inside[len..].fill(false);
-        for m in 0..len {
-            if !inside[m] {
-                continue;
-            }
-            let c = lat[m].y as u32 * row + lat[m].x as u32;
-            if c != cell {
-                cell = c;
-                dirs = [c, c + 1, c + row, c + row + 1];
-                let at = |t: usize| steps[dirs[t] as usize];
-                st = [at(0), at(1), at(2), at(3)];
-            }
-            for t in 0..4 {
-                tap_dir[t][m] = dirs[t];
-                tap_steps[t][m] = st[t];
-            }
-        }
-        for t in 0..4 {
-            for m in 0..SEG {
-                // The twin's tap: `uv = pos / steps`, its floor and fraction.
-                let uv = pos[m] / tap_steps[t][m];
-                let uv0 = floor2(uv);
-                tap_fr[t][m] = uv - uv0;
-                tap_cell[t][m] = uv0;
-            }
-        }
-        // The footprints in the windows of each pixel's four directions.
-        for t in 0..4 {
-            for m in 0..len {
-                if inside[m] {
-                    let w = &windows[tap_dir[t][m] as usize];
-                    let (k, l) = (tap_cell[t][m].x as i32, tap_cell[t][m].y as i32);
-                    tap_at[t][m] = first_sample(w, k, l).map(|b| (b, w.nu));
-                }
-            }
-        }
-        // The loads, nothing waiting on them.
-        for t in 0..4 {
-            for m in 0..len {
-                if let (true, Some((b, nu))) = (inside[m], tap_at[t][m]) {
-                    let (b, nu) = (b as usize, nu as usize);
-                    let v = [s.at(b), s.at(b + 1), s.at(b + nu), s.at(b + nu + 1)];
-                    for k in 0..K {
-                        tap_v[t][m][k] = [v[0][k], v[1][k], v[2][k], v[3][k]];
-                    }
-                }
-            }
-        }
-        for (m, px) in seg.chunks_mut(K).enumerate() {
-            let covered = inside[m] && (0..4).all(|t| tap_at[t][m].is_some());
-            for (k, px) in px.iter_mut().enumerate() {
-                // The twin's `window_bilinear` of each tap, then `blend4` over the four.
-                let bilinear = |t: usize| {
-                    let [a, b, c, d] = tap_v[t][m][k];
-                    let f = tap_fr[t][m];
-                    mix(mix(a, b, f.x), mix(c, d, f.x), f.y)
-                };
-                let (v0, v1, v2, v3) = (bilinear(0), bilinear(1), bilinear(2), bilinear(3));
-                *px = if covered {
-                    blend4(v0, v1, v2, v3, fr[m].x, fr[m].y)
-                } else {
-                    f32::NAN
-                };
-            }
-        }
-    }
+    }};
+}
+pub(crate) use with_reader;
+
+/// A layout's native CPU row kernel (it lives with the layout, in `layout/NAME/cpu_rows.rs`).
+pub(crate) trait RowKernel: Send + Sync {
+    /// Row `y` of `fan` through the field of window table `windows` and samples `s`: `K`
+    /// values a pixel (the reader's channels), bit for bit the layout's `render_ray` of each
+    /// pixel (NaN where it is `None`).
+    fn row(&self, windows: &[WindowGpu], s: Reader<'_>, fan: &Fan, y: usize, out: &mut [f32]);
 }
 
-/// What a layout keeps for the CPU renderer.
-#[derive(Clone, Debug)]
-enum Lattice {
-    TwoPlane(SlabParams),
-    /// The lattice uniform and `dpp_steps` of every direction (window order).
-    Dpp(DppParams, Vec<Vec2>),
-}
-
-/// A layout the CPU renderer can render: every layout has one (the `match` in
-/// [`CpuField::of_field`] makes a new parameterization add its own).
+/// A layout the CPU renderer can render: every layout has one, beside its math
+/// (`layout/NAME/cpu_rows.rs`).
 pub trait CpuLayout: Layout {
     #[doc(hidden)]
     fn cpu_lattice(&self) -> CpuLattice;
 }
 
-/// What a layout hands the CPU renderer (opaque).
-#[derive(Clone, Debug)]
-pub struct CpuLattice(Lattice);
-
-impl CpuLayout for Slab2ppLayout {
-    fn cpu_lattice(&self) -> CpuLattice {
-        CpuLattice(Lattice::TwoPlane(self.params()))
-    }
-}
-
-impl CpuLayout for DppLayout {
-    fn cpu_lattice(&self) -> CpuLattice {
-        let p = self.params();
-        let steps = (0..p.dir_count[1])
-            .flat_map(|i| {
-                (0..p.dir_count[0]).map(move |j| {
-                    dpp_steps(&p, p.dir_first[0] + j as i32, p.dir_first[1] + i as i32)
-                })
-            })
-            .collect();
-        CpuLattice(Lattice::Dpp(p, steps))
-    }
-}
+/// What a layout hands the CPU renderer (opaque): its row kernel.
+pub struct CpuLattice(pub(crate) Box<dyn RowKernel>);
 
 /// The largest f32 copy of an f16 or u16 field the CPU renderer makes (1 GiB: a 512 MiB field);
 /// larger fields are widened per tap instead.
@@ -511,7 +239,8 @@ pub const WIDEN_MAX_BYTES: u64 = 1 << 30;
 pub struct CpuField {
     /// `"2PP"`, `"DPP"` (for names).
     pub kind: &'static str,
-    lattice: Lattice,
+    /// The layout's row kernel.
+    lattice: CpuLattice,
     windows: Vec<WindowGpu>,
     samples: SampleData,
     /// Whether `samples` holds two channels interleaved (a two-material field: `[total, bone]`
@@ -570,7 +299,7 @@ impl CpuField {
         }
         Ok(CpuField {
             kind: L::KIND,
-            lattice: layout.cpu_lattice().0,
+            lattice: layout.cpu_lattice(),
             windows: layout.windows().iter().map(WindowGpu::from).collect(),
             samples: if widen { widened(samples) } else { samples },
             two: false,
@@ -617,22 +346,15 @@ impl CpuField {
         }
         let fans: Vec<Fan> = fans.iter().map(Fan::from).collect();
         let o = &mut out;
-        match (&self.samples, self.two) {
-            (SampleData::F32(v), false) => self.render_with(F32s(v), &fans, rows, cols, o),
-            (SampleData::F16(v), false) => self.render_with(F16s(v), &fans, rows, cols, o),
-            (SampleData::U16(v, scale), false) => {
-                self.render_with(U16s(v, *scale), &fans, rows, cols, o)
-            }
-            (SampleData::F32(v), true) => {
-                self.render_with(FirstOfPairs(F32s(v)), &fans, rows, cols, o)
-            }
-            (SampleData::F16(v), true) => {
-                self.render_with(FirstOfPairs(F16s(v)), &fans, rows, cols, o)
-            }
-            (SampleData::U16(v, scale), true) => {
-                self.render_with(FirstOfPairs(U16s(v, *scale)), &fans, rows, cols, o)
-            }
-        }
+        let s = match (&self.samples, self.two) {
+            (SampleData::F32(v), false) => Reader::F32(F32s(v)),
+            (SampleData::F16(v), false) => Reader::F16(F16s(v)),
+            (SampleData::U16(v, scale), false) => Reader::U16(U16s(v, *scale)),
+            (SampleData::F32(v), true) => Reader::FirstF32(FirstOfPairs(F32s(v))),
+            (SampleData::F16(v), true) => Reader::FirstF16(FirstOfPairs(F16s(v))),
+            (SampleData::U16(v, scale), true) => Reader::FirstU16(FirstOfPairs(U16s(v, *scale))),
+        };
+        self.render_with(s, 1, &fans, rows, cols, o);
         out
     }
 
@@ -650,31 +372,28 @@ impl CpuField {
         }
         let fans: Vec<Fan> = fans.iter().map(Fan::from).collect();
         let o = &mut out;
-        match &self.samples {
-            SampleData::F32(v) => self.render_with(Pairs(F32s(v)), &fans, rows, cols, o),
-            SampleData::F16(v) => self.render_with(Pairs(F16s(v)), &fans, rows, cols, o),
-            SampleData::U16(v, s) => self.render_with(Pairs(U16s(v, *s)), &fans, rows, cols, o),
-        }
+        let s = match &self.samples {
+            SampleData::F32(v) => Reader::PairsF32(Pairs(F32s(v))),
+            SampleData::F16(v) => Reader::PairsF16(Pairs(F16s(v))),
+            SampleData::U16(v, scale) => Reader::PairsU16(Pairs(U16s(v, *scale))),
+        };
+        self.render_with(s, 2, &fans, rows, cols, o);
         Some(out)
     }
 
-    fn render_with<C: Channels<K>, const K: usize>(
+    /// Every row of every fan by the layout's kernel, rayon over them all; `k` values a pixel.
+    fn render_with(
         &self,
-        s: C,
+        s: Reader<'_>,
+        k: usize,
         fans: &[Fan],
         rows: usize,
         cols: usize,
         out: &mut [f32],
     ) {
-        let w = &self.windows[..];
-        let rows_of = out.par_chunks_mut(cols * K).enumerate();
-        match &self.lattice {
-            Lattice::TwoPlane(p) => rows_of.for_each(|(n, line)| {
-                row_2pp(p, w, s, &fans[n / rows], n % rows, line);
-            }),
-            Lattice::Dpp(p, steps) => rows_of.for_each(|(n, line)| {
-                row_dpp(p, w, steps, s, &fans[n / rows], n % rows, line);
-            }),
-        }
+        let (w, kernel) = (&self.windows[..], &*self.lattice.0);
+        (out.par_chunks_mut(cols * k).enumerate()).for_each(|(n, line)| {
+            kernel.row(w, s, &fans[n / rows], n % rows, line);
+        });
     }
 }

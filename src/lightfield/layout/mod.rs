@@ -8,14 +8,15 @@
 //! the layout's own math (the field's metadata and store, the baker, the renderer, the
 //! planner's search, the service) is written once over [`Layout`].
 //!
-//! **Adding a third parameterization**: write `layout/NAME.rs` with its config, its lattice
+//! **Adding a third parameterization**: write `layout/NAME/mod.rs` with its config, its lattice
 //! uniform (`#[repr(C)]` mirror of a WGSL struct aliased `LatticeParams`), and `impl Layout`
 //! (construction from a space and from a stored table, windows, coverage, eps1, and the f32
 //! CPU twins `bake_line` / `render_ray` of its two shader functions); write
 //! `shaders/bake_NAME.wgsl` (defines `lf_bake_line`, includes `shared/bake_lf.wgsl`) and
 //! `shaders/render_NAME.wgsl` (defines `lf_sample`, includes `shared/render_lf.wgsl`); add a
-//! variant to [`AnyField`](super::field::AnyField) and its planner to `plan/`. Bake, store,
-//! render, session, service and CLI then work for it unchanged.
+//! variant to [`AnyField`](super::field::AnyField) and its planner to `plan/`; write
+//! `layout/NAME/cpu_rows.rs` with `impl CpuLayout` and its row kernel for the native CPU
+//! renderer. Bake, store, render, session, service and CLI then work for it unchanged.
 
 pub mod dpp;
 pub mod two_plane;

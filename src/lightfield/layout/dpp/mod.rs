@@ -35,6 +35,8 @@
 //! Also the lattice uniform (`DppParams`) and the f32 CPU twins of `shaders/shared/dpp.wgsl`,
 //! `shaders/bake_dpp.wgsl` and `shaders/render_dpp.wgsl` (`impl Layout`).
 
+mod cpu_rows;
+
 use bytemuck::{Pod, Zeroable};
 use glam::{DVec3, Vec2, Vec3};
 use serde::{Deserialize, Serialize};

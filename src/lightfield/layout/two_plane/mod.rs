@@ -11,6 +11,8 @@
 //! samples as fixed-size storage pages. Also the lattice uniform (`SlabParams`) and the f32 CPU
 //! twins of `shaders/bake_2pp.wgsl` and `shaders/render_2pp.wgsl` (`impl Layout`).
 
+mod cpu_rows;
+
 use bytemuck::{Pod, Zeroable};
 use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize};
