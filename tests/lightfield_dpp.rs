@@ -1,8 +1,7 @@
 //! The DPP light field (DESIGN §6) end to end: the direction grids' patch areas, the
 //! equal-area positional scaling, coverage of 10^6 random valid rays, eps1 against brute force
-//! and the planner; on a small phantom, the GPU bake vs its CPU twin, the GPU render vs its CPU
-//! twin, agreement with the ray-march that baked it, the store round trip, resume, and refused
-//! fields.
+//! and the planner; on a small phantom, the field session of each grid and refused fields
+//! (the bake, render, round trip and resume every layout shares: `lightfield_layouts.rs`).
 
 mod common;
 
@@ -10,30 +9,22 @@ use common::gpu;
 use glam::DVec3;
 use lfdrr::geometry::space::{Line, ProjectionSpace, SplitMix};
 use lfdrr::geometry::Frame;
-use lfdrr::geometry::{BeamGeometry, Detector, Pose};
+use lfdrr::geometry::Pose;
 use lfdrr::gpu::shaders::Sampling;
-use lfdrr::lightfield::bake::{
-    bake, plan_blocks, voxel_from_beam_f32, BakeCt, BakeOptions, GpuBaker,
-};
+use lfdrr::lightfield::bake::{bake, BakeCt, BakeOptions, GpuBaker};
 use lfdrr::lightfield::field::Field2pp;
-use lfdrr::lightfield::field::{read_common_meta, AnyField, FieldDpp};
+use lfdrr::lightfield::field::{AnyField, FieldDpp};
 use lfdrr::lightfield::layout::dpp::patch_area_ratio;
-use lfdrr::lightfield::layout::{
-    bake_sample_cpu, render_cpu, CpuBakeCt, FanBeam, Layout, WindowGpu,
-};
+use lfdrr::lightfield::layout::FanBeam;
 use lfdrr::lightfield::layout::{DirGrid, DppConfig, DppLayout};
 use lfdrr::lightfield::layout::{Slab2ppConfig, Slab2ppLayout};
 use lfdrr::lightfield::plan::summarize_eps1;
 use lfdrr::lightfield::plan::{eps1_dpp, format_dpp_candidates, plan_dpp, DppPlanOptions};
 use lfdrr::lightfield::render::{FieldRenderer, GpuField, Renderers};
 use lfdrr::lightfield::session::{DeviceChoice, FieldSession, RenderedBy};
-use lfdrr::lightfield::store::SampleType;
-use lfdrr::metrics::compare;
-use lfdrr::render::density_of;
-use lfdrr::render::raymarch::{FanParams, GpuRaymarcher, GpuVolume, TexelFormat};
+use lfdrr::render::raymarch::{GpuVolume, TexelFormat};
 use lfdrr::request::Fallback;
 use lfdrr::volume::phantom::Phantom;
-use lfdrr::volume::Volume;
 use rayon::prelude::*;
 
 const GRIDS: [DirGrid; 2] = [DirGrid::Spherical, DirGrid::EqualArea];
@@ -243,26 +234,7 @@ fn tmp(name: &str) -> common::Scratch {
     common::scratch("test-dpp", name)
 }
 
-struct Scene {
-    vol: Volume,
-    geo: BeamGeometry,
-    space: ProjectionSpace,
-}
-
-fn scene() -> Scene {
-    let vol = Phantom::thorax()
-        .voxelize([48, 40, 48], [6.0, 5.0, 5.0], 1)
-        .unwrap();
-    let mut geo = BeamGeometry::reference(vol.center_mm());
-    geo.detector = Detector::from_field(48, 48, [160.0, 160.0], 1000.0, 1600.0).unwrap();
-    let space = ProjectionSpace {
-        field_mm: [160.0, 160.0],
-        d_si_mm: 1000.0,
-        pd_max_mm: [10.0, 10.0, 10.0],
-        tau_deg: 5.0,
-    };
-    Scene { vol, geo, space }
-}
+use common::scene;
 
 fn small_opts() -> BakeOptions {
     BakeOptions {
@@ -271,115 +243,35 @@ fn small_opts() -> BakeOptions {
     }
 }
 
+/// The field session serves each DPP grid with the light field's own pixels, refuses a pose
+/// outside the space with `Fallback::Refuse` and ray-marches it with `Fallback::Raymarch`.
 #[test]
-fn bake_render_and_store_round_trip() {
+fn a_session_serves_each_dpp_grid() {
     let ctx = gpu();
     let s = scene();
     let frame = Frame::of(&s.geo);
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
     let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
     let renderer = FieldRenderer::new::<DppLayout>(&ctx.device).unwrap();
-    let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
-    let density = density_of(&s.vol);
-    let vfb = voxel_from_beam_f32(&s.vol, &frame.ct_from_beam());
-    let dir = tmp("roundtrip");
+    let dir = tmp("session");
     for grid in GRIDS {
         let layout = DppLayout::new(&s.space, config(grid, 2.0, 4.0)).unwrap();
-        eprintln!(
-            "{grid:?}: {:?} directions, {} samples, patch-area ratio {:.4}",
-            layout.dir_count,
-            layout.total_samples,
-            layout.patch_area_ratio()
-        );
         let path = dir.join(format!("{}.zarr", grid.parameterization()));
-        let rep = bake(
+        let ct = BakeCt::new(&s.vol, &gv, &frame);
+        bake(
             &ctx.device,
             &ctx.queue,
             &baker,
-            &BakeCt::new(&s.vol, &gv, &frame),
+            &ct,
             &layout,
             &path,
             &small_opts(),
         )
         .unwrap();
-        assert!(rep.finished && rep.blocks_total > 2, "{rep:?}");
         let field = FieldDpp::open(&path, Some(&s.vol)).unwrap();
-        assert_eq!(field.layout.windows, layout.windows);
         assert_eq!(field.meta.common.parameterization, grid.parameterization());
-        assert_eq!(
-            read_common_meta(&path).unwrap().parameterization,
-            grid.parameterization()
-        );
-
-        // Baked samples vs the CPU twin, on a spread of samples.
-        let params = layout.params();
-        let mut rng = SplitMix(9);
-        let mut checked = 0;
-        while checked < 2000 {
-            let d = (rng.next_f64() * layout.windows.len() as f64) as usize;
-            let w = layout.windows[d];
-            if w.is_empty() {
-                continue;
-            }
-            let local = (rng.next_f64() * w.len() as f64) as u32;
-            let cpu = bake_sample_cpu::<DppLayout>(
-                &CpuBakeCt {
-                    density: &density,
-                    dims: s.vol.dims,
-                    voxel_from_beam: vfb,
-                    step_vox: small_opts().step_vox,
-                },
-                &params,
-                &WindowGpu::from(&w),
-                d as u32,
-                local,
-            );
-            let gpu_v = field.samples.fetch((w.offset + local as u64) as usize);
-            assert!(
-                (cpu - gpu_v).abs() <= 1e-3 * cpu.abs().max(1.0),
-                "{grid:?} direction {d} local {local}: {cpu} vs {gpu_v}"
-            );
-            checked += 1;
-        }
-
-        // Render: GPU vs CPU twin vs the ray-march that baked it.
         let gfield =
             GpuField::upload(&ctx.device, &ctx.queue, &field.layout, &field.samples).unwrap();
-        for pose in [
-            Pose::IDENTITY,
-            Pose::new([3.0, -2.0, 2.5], [8.0, -6.0, 9.0]),
-            Pose::new([0.0, 0.0, 5.0], [-10.0, 10.0, -10.0]),
-        ] {
-            assert!(s.space.check_pose(&pose).is_ok());
-            let fan = FanBeam::from(&s.geo.ray_fan_beam(&pose));
-            let lf = renderer
-                .render(&ctx.device, &ctx.queue, &gfield, &[fan], 48, 48)
-                .unwrap();
-            assert!(
-                lf.iter().all(|v| v.is_finite()),
-                "{grid:?}: coverage failure at pose {pose}"
-            );
-            let cpu = render_cpu(&field.layout, &field.samples, &fan, 48, 48);
-            let ag = compare(&lf, &cpu);
-            assert!(
-                ag.max_abs < 1e-3 * cpu.iter().cloned().fold(1.0, f32::max) as f64,
-                "{grid:?} {pose}: {ag:?}"
-            );
-            let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
-            let truth = rm
-                .render(&ctx.device, &ctx.queue, &gv, &[p], [48, 48], 0.5)
-                .unwrap();
-            let ag = compare(&lf, &truth);
-            eprintln!("{grid:?} pose {pose}: DPP vs ray-march {ag:?}");
-            let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
-            let sum_error = (sum(&lf) / sum(&truth) - 1.0).abs();
-            // Bars near what it measures on lavapipe (CC 0.99973, rel L2 0.0087, sums within 0.1 %).
-            assert!(
-                ag.cc > 0.9995 && ag.rel_l2 < 0.012 && sum_error < 0.003,
-                "{grid:?} {pose}: {ag:?}, sum error {sum_error:.2e}"
-            );
-        }
-
         // The session serves it too, with the same pixels.
         let session = FieldSession::open(
             &ctx.device,
@@ -435,51 +327,6 @@ fn bake_render_and_store_round_trip() {
 }
 
 #[test]
-fn interrupted_bake_resumes_to_identical_field() {
-    let ctx = gpu();
-    let s = scene();
-    let frame = Frame::of(&s.geo);
-    let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &s.vol, TexelFormat::R32Float).unwrap();
-    let baker = GpuBaker::<DppLayout>::new(&ctx.device, Sampling::Manual).unwrap();
-    let layout = DppLayout::new(&s.space, config(DirGrid::EqualArea, 2.0, 5.0)).unwrap();
-    assert!(plan_blocks(&layout, 40_000).len() > 3);
-    let dir = tmp("resume");
-    let opts = BakeOptions {
-        sample_type: SampleType::U16,
-        ..small_opts()
-    };
-    let bake = |path: &std::path::Path, o: &BakeOptions| {
-        bake(
-            &ctx.device,
-            &ctx.queue,
-            &baker,
-            &BakeCt::new(&s.vol, &gv, &frame),
-            &layout,
-            path,
-            o,
-        )
-        .unwrap()
-    };
-    let whole = dir.join("whole.zarr");
-    bake(&whole, &opts);
-    let part = dir.join("part.zarr");
-    let stop = BakeOptions {
-        stop_after_blocks: Some(2),
-        ..opts.clone()
-    };
-    let r = bake(&part, &stop);
-    assert!(!r.finished && r.blocks_baked == 2);
-    assert!(!part.exists(), "an unfinished bake must not look finished");
-    assert!(FieldDpp::open(&part, None).is_err());
-    let r = bake(&part, &opts);
-    assert!(r.finished && r.blocks_baked == r.blocks_total - 2, "{r:?}");
-    let a = FieldDpp::open(&whole, None).unwrap();
-    let b = FieldDpp::open(&part, None).unwrap();
-    assert_eq!(a.samples.to_le_bytes(), b.samples.to_le_bytes());
-    assert_eq!(plan_blocks(&layout, 40_000).len(), r.blocks_total);
-}
-
-#[test]
 fn wrong_fields_are_refused() {
     let ctx = gpu();
     let s = scene();
@@ -501,14 +348,6 @@ fn wrong_fields_are_refused() {
         )
     };
     bake_dpp(&BakeOptions::default()).unwrap();
-    // Another CT.
-    let mut other = s.vol.clone();
-    other.hu[100] += 1.0;
-    let e = FieldDpp::open(&dpp, Some(&other)).expect_err("refused");
-    assert!(e.to_string().contains("re-bake"), "{e}");
-    // Baking again onto a finished field without overwrite.
-    let e = bake_dpp(&BakeOptions::default()).unwrap_err();
-    assert!(e.to_string().contains("exists"), "{e}");
     // A 2PP is not a DPP, and the other way round; either opens as AnyField.
     let p2 = dir.join("2pp.zarr");
     let small = Slab2ppLayout::new(

@@ -43,6 +43,26 @@ pub fn small_space() -> lfdrr::geometry::space::ProjectionSpace {
     }
 }
 
+/// The light-field tests' scene: [`small_thorax`], a 48² detector over its 160 mm field at
+/// gantry 0 (SAD 1000, SID 1600), and [`small_space`].
+pub struct Scene {
+    pub vol: Volume,
+    pub geo: lfdrr::geometry::BeamGeometry,
+    pub space: lfdrr::geometry::space::ProjectionSpace,
+}
+
+pub fn scene() -> Scene {
+    let vol = small_thorax();
+    let mut geo = lfdrr::geometry::BeamGeometry::reference(vol.center_mm());
+    geo.detector =
+        lfdrr::geometry::Detector::from_field(48, 48, [160.0, 160.0], 1000.0, 1600.0).unwrap();
+    Scene {
+        vol,
+        geo,
+        space: small_space(),
+    }
+}
+
 /// A volume of constant HU, axis-aligned, centred at the origin.
 pub fn constant_volume(dims: [usize; 3], spacing_mm: [f64; 3], hu: f32) -> Volume {
     let n = dims[0] * dims[1] * dims[2];
