@@ -1524,18 +1524,7 @@ fn bake(
         .map_err(to_py)?
         .len()
         == 2;
-    let mut mode: StoreMode = mode.parse().map_err(to_py)?;
-    if let Some(o) = overwrite {
-        PyErr::warn(
-            py,
-            &py.get_type::<pyo3::exceptions::PyDeprecationWarning>(),
-            c"bake(overwrite=...) is deprecated: pass mode=\"overwrite\" (or \"create\")",
-            1,
-        )?;
-        if o {
-            mode = StoreMode::Overwrite;
-        }
-    }
+    let mode = store_mode_of(py, mode, overwrite)?;
     let step = match step_vox {
         None => lfbake::BakeStep::Auto,
         Some(v) if v.is_finite() && v > 0.0 => lfbake::BakeStep::Voxels(v),
@@ -1599,6 +1588,21 @@ fn bake(
     }
     let ct_any = vol_obj.into_bound(py).into_any();
     LightField::open(py, out, Some(&ct_any), "auto").map(Some)
+}
+
+/// `bake`'s `mode=`, and the deprecated `overwrite=` (a warning; `True` overwrites).
+fn store_mode_of(py: Python<'_>, mode: &str, overwrite: Option<bool>) -> PyResult<StoreMode> {
+    let mode: StoreMode = mode.parse().map_err(to_py)?;
+    let Some(o) = overwrite else {
+        return Ok(mode);
+    };
+    PyErr::warn(
+        py,
+        &py.get_type::<pyo3::exceptions::PyDeprecationWarning>(),
+        c"bake(overwrite=...) is deprecated: pass mode=\"overwrite\" (or \"create\")",
+        1,
+    )?;
+    Ok(if o { StoreMode::Overwrite } else { mode })
 }
 
 /// A shard given as ``(index, count)`` or ``"index/count"`` (1-based).

@@ -8,7 +8,8 @@ use lfdrr::cancel::Cancel;
 use lfdrr::geometry::Pose;
 use lfdrr::lightfield::session::FieldSession;
 use lfdrr::register::request::{
-    FieldRef, Method, NamedImage, RegisterRequest, Resources, XrayInput,
+    CheckedRegistration, FieldRef, Method, NamedImage, RegisterRequest, Registration, Resources,
+    XrayInput,
 };
 use lfdrr::register::xray::Image;
 use lfdrr::request::{GeometrySpec, Limits};
@@ -19,7 +20,7 @@ use super::{
     as_array, gpu, interruptible, numbers_of, path_of, poses_of, raymarcher, shape_of, spectrum_of,
     to_py, value_err, volume_arg,
 };
-use super::{Geometry, LightField};
+use super::{Geometry, LightField, Volume};
 
 /// A 2-D array as an image (`what` names it in errors).
 fn image_of(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Image> {
@@ -108,6 +109,96 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
 /// does (fields baked with ``materials=("water", "bone")``, or the ``ct``); ``result["beam"]``
 /// names it. Ctrl-C stops a registration within
 /// one evaluation (``KeyboardInterrupt``).
+/// `init=`: one pose, or the identity.
+fn init_of(init: Option<&Bound<'_, PyAny>>) -> PyResult<Pose> {
+    let Some(p) = init else {
+        return Ok(Pose::IDENTITY);
+    };
+    let p = poses_of(p)?;
+    if p.len() != 1 {
+        return Err(value_err("init: one pose [6]"));
+    }
+    Ok(p[0])
+}
+
+/// `masks=`: per X-ray a mask, or `None` for none.
+fn masks_of(masks: &Bound<'_, PyAny>) -> PyResult<Vec<Option<NamedImage>>> {
+    images_of(masks)?
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            if m.is_none() {
+                return Ok(None);
+            }
+            let name = format!("masks[{i}]");
+            Ok(Some(NamedImage {
+                image: mask_of(m, &name)?,
+                name,
+            }))
+        })
+        .collect()
+}
+
+/// `fields=`: light fields, one per view.
+fn fields_of<'py>(fields: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, LightField>>> {
+    list_of(fields)?
+        .iter()
+        .map(|f| {
+            f.cast::<LightField>()
+                .cloned()
+                .map_err(|_| PyTypeError::new_err("fields: expected lfdrr.LightField objects"))
+        })
+        .collect()
+}
+
+/// `geometry=`: one for all views or one per view.
+fn geometries_of(geometry: &Bound<'_, PyAny>) -> PyResult<Vec<GeometrySpec>> {
+    list_of(geometry)?
+        .iter()
+        .map(|g| {
+            g.cast::<Geometry>()
+                .map(|b| b.get().spec.clone())
+                .map_err(|_| PyTypeError::new_err("geometry: expected lfdrr.Geometry"))
+        })
+        .collect()
+}
+
+/// Runs `checked` on the process's GPU context where it needs one: the ray-march pipeline
+/// and the Volume's uploads (the whole density, or with a beam through two materials its water
+/// and bone parts) kept across calls.
+fn run_checked(
+    checked: &CheckedRegistration,
+    ct: Option<&Py<Volume>>,
+    sessions: &[&FieldSession],
+) -> lfdrr::Result<Registration> {
+    let ctx = checked.needs_gpu().then(gpu).transpose()?;
+    let raymarch = checked.method == Method::Raymarch;
+    let kept = match (ctx, ct) {
+        (Some(c), Some(v)) if raymarch => Some((
+            raymarcher(c)?,
+            v.get().uploaded(c, lfdrr::render::DensityPart::Whole)?,
+        )),
+        _ => None,
+    };
+    let parts = match (ctx, ct) {
+        (Some(c), Some(v)) if raymarch && checked.beam.two_materials() => {
+            let of = |m| v.get().uploaded(c, lfdrr::render::DensityPart::Of(m));
+            Some([of(Material::Water)?, of(Material::Bone)?])
+        }
+        _ => None,
+    };
+    let on = Resources {
+        gpu: ctx.map(|c| (&c.device, &c.queue)),
+        similarity: None,
+        sessions,
+        ct: ct.map(|c| &*c.get().inner),
+        raymarch: kept.as_ref().map(|(m, v)| (*m, v.as_ref())),
+        raymarch_parts: parts.as_ref().map(|[w, b]| [w.as_ref(), b.as_ref()]),
+        ..Resources::default()
+    };
+    checked.run(on, &mut |_| {})
+}
+
 #[pyfunction]
 #[pyo3(signature = (xrays, fields=None, ct=None, method=None, init=None, similarity="ncc",
     masks=None, geometry=None, levels=None, max_iters=400, tolerance=1e-7,
@@ -138,60 +229,15 @@ pub fn register<'py>(
     spectrum: Option<&Bound<'py, PyAny>>,
     detector: Option<&str>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let init = match init {
-        Some(p) => {
-            let p = poses_of(p)?;
-            if p.len() != 1 {
-                return Err(value_err("init: one pose [6]"));
-            }
-            p[0]
-        }
-        None => Pose::IDENTITY,
-    };
+    let init = init_of(init)?;
     let xrays = images_of(xrays)?
         .iter()
         .enumerate()
         .map(|(i, x)| xray_arg(x, i))
         .collect::<PyResult<Vec<_>>>()?;
-    let masks = match masks {
-        None => Vec::new(),
-        Some(m) => images_of(m)?
-            .iter()
-            .enumerate()
-            .map(|(i, m)| {
-                if m.is_none() {
-                    return Ok(None);
-                }
-                let name = format!("masks[{i}]");
-                Ok(Some(NamedImage {
-                    image: mask_of(m, &name)?,
-                    name,
-                }))
-            })
-            .collect::<PyResult<_>>()?,
-    };
-    let fields: Vec<Bound<'py, LightField>> = match fields {
-        None => Vec::new(),
-        Some(f) => list_of(f)?
-            .iter()
-            .map(|f| {
-                f.cast::<LightField>()
-                    .cloned()
-                    .map_err(|_| PyTypeError::new_err("fields: expected lfdrr.LightField objects"))
-            })
-            .collect::<PyResult<_>>()?,
-    };
-    let geometry: Vec<GeometrySpec> = match geometry {
-        None => Vec::new(),
-        Some(g) => list_of(g)?
-            .iter()
-            .map(|g| {
-                g.cast::<Geometry>()
-                    .map(|b| b.get().spec.clone())
-                    .map_err(|_| PyTypeError::new_err("geometry: expected lfdrr.Geometry"))
-            })
-            .collect::<PyResult<_>>()?,
-    };
+    let masks = masks.map(masks_of).transpose()?.unwrap_or_default();
+    let fields = fields.map(fields_of).transpose()?.unwrap_or_default();
+    let geometry = geometry.map(geometries_of).transpose()?.unwrap_or_default();
     let ct = ct.map(|c| volume_arg(py, c, "ct")).transpose()?;
     let sessions: Vec<&FieldSession> = fields.iter().map(|f| &f.get().session).collect();
     let ct_ref: Option<&lfdrr::volume::Volume> = ct.as_ref().map(|c| &*c.get().inner);
@@ -234,35 +280,7 @@ pub fn register<'py>(
     };
     let checked = req.check(&Limits::default()).map_err(to_py)?;
     let result = interruptible(py, &cancel, || {
-        let ctx = checked.needs_gpu().then(gpu).transpose()?;
-        // The process's ray-march pipeline and the Volume's upload, kept across calls.
-        let kept = match (ctx, &ct) {
-            (Some(c), Some(v)) if checked.method == Method::Raymarch => Some((
-                raymarcher(c)?,
-                v.get().uploaded(c, lfdrr::render::DensityPart::Whole)?,
-            )),
-            _ => None,
-        };
-        // With a beam through two materials: the Volume's water and bone parts, kept too.
-        let parts = match (ctx, &ct) {
-            (Some(c), Some(v))
-                if checked.method == Method::Raymarch && checked.beam.two_materials() =>
-            {
-                let of = |m| v.get().uploaded(c, lfdrr::render::DensityPart::Of(m));
-                Some([of(Material::Water)?, of(Material::Bone)?])
-            }
-            _ => None,
-        };
-        let on = Resources {
-            gpu: ctx.map(|c| (&c.device, &c.queue)),
-            similarity: None,
-            sessions: &sessions,
-            ct: ct_ref,
-            raymarch: kept.as_ref().map(|(m, v)| (*m, v.as_ref())),
-            raymarch_parts: parts.as_ref().map(|[w, b]| [w.as_ref(), b.as_ref()]),
-            ..Resources::default()
-        };
-        checked.run(on, &mut |_| {})
+        run_checked(&checked, ct.as_ref(), &sessions)
     })?;
     let json = serde_json::to_string(&result)
         .map_err(|e| PyRuntimeError::new_err(format!("result: {e}")))?;

@@ -320,6 +320,25 @@ impl Kernel {
         Ok(out)
     }
 
+    /// Refuses a dispatch beyond the device's limits (its buffers, its workgroup counts); a
+    /// resource list that does not match the slots is a bug.
+    fn check(&self, device: &wgpu::Device, d: &Dispatch) -> Result<()> {
+        check_storage(device, d.out_bytes, &format!("{} output", self.label))?;
+        check_storage(
+            device,
+            d.records.len() as u64,
+            &format!("{} records", self.label),
+        )?;
+        check_workgroups(device, d.groups, &self.label)?;
+        assert_eq!(
+            3 + d.resident.len(),
+            self.slots.len(),
+            "{}: resources do not match the declared slots",
+            self.label
+        );
+        Ok(())
+    }
+
     /// Checks, binds, dispatches and (with `readback`) copies the output to a staging buffer;
     /// while profiling, also times the setup and submission and the pass on the GPU.
     fn submit(
@@ -339,19 +358,7 @@ impl Kernel {
             resident,
             groups,
         } = *d;
-        check_storage(device, out_bytes, &format!("{} output", self.label))?;
-        check_storage(
-            device,
-            records.len() as u64,
-            &format!("{} records", self.label),
-        )?;
-        check_workgroups(device, groups, &self.label)?;
-        assert_eq!(
-            3 + resident.len(),
-            self.slots.len(),
-            "{}: resources do not match the declared slots",
-            self.label
-        );
+        self.check(device, d)?;
         let pipeline = self.pipeline(device, variant)?;
         let mut pool = self.pool.lock().unwrap_or_else(|p| p.into_inner());
         with_validation(device, &self.label, || {

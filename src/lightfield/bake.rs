@@ -600,6 +600,37 @@ pub fn check_ct_before_source(vol: &Volume, frame: &Frame, space: &ProjectionSpa
     ))
 }
 
+impl BakeReport {
+    /// The report of a bake of `blocks` with `opts` that has baked nothing yet.
+    fn empty(blocks: &[Block], opts: &BakeOptions) -> Self {
+        BakeReport {
+            blocks_total: blocks.len(),
+            blocks_baked: 0,
+            samples: blocks.last().map_or(0, |b| b.sample_end),
+            seconds: 0.0,
+            saturated: 0,
+            finished: false,
+            kept: false,
+            shard: opts.shard,
+            blocks_missing: 0,
+        }
+    }
+}
+
+/// Block `b`'s refusal: `sat` of its line integrals `values` exceed f16's range.
+fn f16_overflow(path: &Path, b: usize, sat: usize, values: &[f32]) -> Error {
+    let largest = values.iter().copied().fold(0.0f32, f32::max);
+    Error::param(
+        "sample",
+        format!(
+            "block {b}: {sat} line integrals exceed f16's largest value (65504 mm; the \
+             largest is {largest:.0} mm): bake with --sample f32 or u16 (and remove \
+             {}.partial)",
+            path.display()
+        ),
+    )
+}
+
 /// The block loop every bake shares: creates or resumes the store of `store_layout` at `path`,
 /// bakes each missing block with `bake_block` (f32 mm), quantizes it to the sample type with
 /// `scale` and writes it as soon as it is baked, then finishes the store.
@@ -618,15 +649,9 @@ pub fn bake_blocks(
             path.display()
         );
         return Ok(BakeReport {
-            blocks_total: blocks.len(),
-            blocks_baked: 0,
-            samples: blocks.last().map_or(0, |b| b.sample_end),
-            seconds: 0.0,
-            saturated: 0,
             finished: true,
             kept: true,
-            shard: opts.shard,
-            blocks_missing: 0,
+            ..BakeReport::empty(blocks, opts)
         });
     }
     let (writer, todo) =
@@ -648,17 +673,7 @@ pub fn bake_blocks(
         samples: todo_samples,
     });
     let t = Instant::now();
-    let mut report = BakeReport {
-        blocks_total: blocks.len(),
-        blocks_baked: 0,
-        samples: blocks.last().map_or(0, |b| b.sample_end),
-        seconds: 0.0,
-        saturated: 0,
-        finished: false,
-        kept: false,
-        shard: opts.shard,
-        blocks_missing: 0,
-    };
+    let mut report = BakeReport::empty(blocks, opts);
     for &b in &todo {
         if opts.stop_after_blocks == Some(report.blocks_baked) {
             progress.emit(BakeEvent::Finish { completed: false });
@@ -677,16 +692,7 @@ pub fn bake_blocks(
         let (data, sat) = SampleData::quantize(&values, opts.sample_type, scale);
         if sat > 0 && opts.sample_type == SampleType::F16 {
             progress.emit(BakeEvent::Finish { completed: false });
-            let largest = values.iter().copied().fold(0.0f32, f32::max);
-            return Err(Error::param(
-                "sample",
-                format!(
-                    "block {b}: {sat} line integrals exceed f16's largest value (65504 mm; the \
-                     largest is {largest:.0} mm): bake with --sample f32 or u16 (and remove \
-                     {}.partial)",
-                    path.display()
-                ),
-            ));
+            return Err(f16_overflow(path, b, sat, &values));
         }
         report.saturated += sat;
         writer.write_block(b, &data.to_le_bytes())?;

@@ -658,6 +658,57 @@ fn nelder_mead(
     Ok((pose, best_cost, iters, stopped))
 }
 
+/// Nelder-Mead on `level` from `start`. It stops when its simplex's costs agree, which a
+/// simplex lying along a flat valley (depth, for one view) does early: restarted from the best
+/// vertex with a fresh simplex until a restart gains less than the tolerance (at most
+/// `MAX_RESTARTS` runs). The best pose, its cost, the iterations and why the last run stopped.
+fn with_restarts(
+    level: &mut Level,
+    start: Pose,
+    step: [f64; 2],
+    opts: &Options,
+) -> Result<(Pose, f64, u64, TerminationReason)> {
+    let (mut best, mut iters, mut best_cost) = (start, 0, f64::INFINITY);
+    let mut stopped = TerminationReason::SolverExit("not run".into());
+    for _ in 0..MAX_RESTARTS {
+        let (pose, cost, n, why) = nelder_mead(level, best, step, opts)?;
+        iters += n;
+        let gain = best_cost - cost;
+        if cost < best_cost {
+            best = pose;
+            best_cost = cost;
+        }
+        stopped = why;
+        if stopped != TerminationReason::SolverConverged || gain < opts.sd_tolerance {
+            break;
+        }
+    }
+    Ok((best, best_cost, iters, stopped))
+}
+
+/// Each view's similarity at the result `best`, at full resolution: the scores, the views'
+/// reports and the DRRs it took.
+fn at_result(
+    gpu: Option<Gpu>,
+    views: &[View],
+    best: &Pose,
+    measure: Measure,
+) -> Result<(Vec<f64>, Vec<ViewReport>, u64)> {
+    let mut last = Level::new(views, 1, measure, gpu)?;
+    let per_view = last.score(&[*best])?.remove(0);
+    let reports = views
+        .iter()
+        .zip(&per_view)
+        .map(|(v, &s)| ViewReport {
+            name: v.name.clone(),
+            projector: v.projector.name(),
+            similarity: s,
+            pose_in_view: pose_in_view(best, &v.view_from_reference).to_array(),
+        })
+        .collect();
+    Ok((per_view, reports, last.drrs))
+}
+
 /// Registers `views` starting from `init` (in the first view's beam frame); `progress` is told
 /// about each level as it ends. A run that ends without converging returns its result with
 /// `converged: false` (the caller decides what that means).
@@ -703,24 +754,8 @@ pub fn register(
         }
         let scale = 0.5f64.powi(li as i32);
         let step = [opts.initial_step[0] * scale, opts.initial_step[1] * scale];
-        // Nelder-Mead stops when its simplex's costs agree, which a simplex lying along a flat
-        // valley (depth, for one view) does early: restart from the best vertex with a fresh
-        // simplex until a restart gains less than the tolerance.
-        let (mut iters, mut best_cost) = (0, f64::INFINITY);
-        let mut stopped = TerminationReason::SolverExit("not run".into());
-        for _ in 0..MAX_RESTARTS {
-            let (pose, cost, n, why) = nelder_mead(&mut level, best, step, opts)?;
-            iters += n;
-            let gain = best_cost - cost;
-            if cost < best_cost {
-                best = pose;
-                best_cost = cost;
-            }
-            stopped = why;
-            if stopped != TerminationReason::SolverConverged || gain < opts.sd_tolerance {
-                break;
-            }
-        }
+        let (pose, best_cost, iters, stopped) = with_restarts(&mut level, best, step, opts)?;
+        best = pose;
         budget_spent = stopped.text() == BUDGET_SPENT;
         let converged = stopped == TerminationReason::SolverConverged;
         let report = LevelReport {
@@ -744,20 +779,8 @@ pub fn register(
             break;
         }
     }
-    // Per-view similarity at the result, at full resolution.
-    let mut last = Level::new(views, 1, opts.measure, gpu)?;
-    let per_view = last.score(&[best])?.remove(0);
-    drrs += last.drrs;
-    let view_reports = views
-        .iter()
-        .zip(&per_view)
-        .map(|(v, &s)| ViewReport {
-            name: v.name.clone(),
-            projector: v.projector.name(),
-            similarity: s,
-            pose_in_view: pose_in_view(&best, &v.view_from_reference).to_array(),
-        })
-        .collect();
+    let (per_view, view_reports, last_drrs) = at_result(gpu, views, &best, opts.measure)?;
+    drrs += last_drrs;
     Ok(Outcome {
         start_clamped,
         pose: best.to_array(),

@@ -138,7 +138,6 @@ enum Encoding {
 /// (up to its group length) and then every element header of the dataset, into sequences and
 /// items; files the parser refuses anyway are left to it (skipped as not DICOM).
 pub(crate) fn check_element_lengths(path: &Path, b: &[u8]) -> Result<()> {
-    use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
     let start = if b.len() >= 132 && &b[128..132] == b"DICM" {
         132
     } else if b.starts_with(b"DICM") {
@@ -146,132 +145,186 @@ pub(crate) fn check_element_lengths(path: &Path, b: &[u8]) -> Result<()> {
     } else {
         return Ok(());
     };
-    let n = b.len();
-    let corrupt = |at: usize, what: String| {
+    let w = Walker {
+        path,
+        b,
+        n: b.len(),
+    };
+    match w.meta_group(start)? {
+        Meta::Dataset(i, enc) => w.dataset(i, enc),
+        Meta::LeftToParser => Ok(()),
+    }
+}
+
+/// What the file meta group leaves to walk.
+enum Meta {
+    /// The dataset, from this offset, in this encoding.
+    Dataset(usize, Encoding),
+    /// Nothing: a file the parser refuses (or reads) by itself.
+    LeftToParser,
+}
+
+/// One element header: its tag, its VR bytes if explicit, its length and its value's offset.
+type Header = (Tag, Option<[u8; 2]>, u32, usize);
+
+/// [`check_element_lengths`]'s walk over the bytes `b` of the file at `path`.
+struct Walker<'a> {
+    path: &'a Path,
+    b: &'a [u8],
+    n: usize,
+}
+
+impl Walker<'_> {
+    fn corrupt(&self, at: usize, what: String) -> Error {
+        let n = self.n;
         Error::format(
-            path,
+            self.path,
             format!("{what} (at byte {at} of {n}): truncated or corrupt DICOM"),
         )
-    };
-    let u16_at = |i: usize, be: bool| {
-        let v = [b[i], b[i + 1]];
+    }
+
+    fn u16_at(&self, i: usize, be: bool) -> u16 {
+        let v = [self.b[i], self.b[i + 1]];
         if be {
             u16::from_be_bytes(v)
         } else {
             u16::from_le_bytes(v)
         }
-    };
-    let u32_at = |i: usize, be: bool| {
+    }
+
+    fn u32_at(&self, i: usize, be: bool) -> u32 {
+        let b = self.b;
         let v = [b[i], b[i + 1], b[i + 2], b[i + 3]];
         if be {
             u32::from_be_bytes(v)
         } else {
             u32::from_le_bytes(v)
         }
-    };
-    // One header at `i`: (tag, VR bytes if explicit, length, value offset), as dicom-encoding
-    // reads it: a 32-bit length for the long-form VRs and any VR it does not know (read as UN).
-    let header =
-        |i: usize, explicit: bool, be: bool| -> Result<(Tag, Option<[u8; 2]>, u32, usize)> {
-            if n - i < 8 {
-                return Err(corrupt(i, "an element header is cut".into()));
-            }
-            let tag = Tag(u16_at(i, be), u16_at(i + 2, be));
-            if tag.0 == 0xFFFE || !explicit {
-                return Ok((tag, None, u32_at(i + 4, be), i + 8));
-            }
-            let vr = [b[i + 4], b[i + 5]];
-            if SHORT_LENGTH_VRS.contains(&&vr) {
-                return Ok((tag, Some(vr), u16_at(i + 6, be) as u32, i + 8));
-            }
-            if n - i < 12 {
-                return Err(corrupt(i, format!("element {tag}'s header is cut")));
-            }
-            Ok((tag, Some(vr), u32_at(i + 8, be), i + 12))
-        };
-    let value_end = |i: usize, tag: Tag, len: u32, value_at: usize| {
+    }
+
+    /// The header at `i` as dicom-encoding reads it: a 32-bit length for the long-form VRs and
+    /// any VR it does not know (read as UN).
+    fn header(&self, i: usize, explicit: bool, be: bool) -> Result<Header> {
+        let n = self.n;
+        if n - i < 8 {
+            return Err(self.corrupt(i, "an element header is cut".into()));
+        }
+        let tag = Tag(self.u16_at(i, be), self.u16_at(i + 2, be));
+        if tag.0 == 0xFFFE || !explicit {
+            return Ok((tag, None, self.u32_at(i + 4, be), i + 8));
+        }
+        let vr = [self.b[i + 4], self.b[i + 5]];
+        if SHORT_LENGTH_VRS.contains(&&vr) {
+            return Ok((tag, Some(vr), self.u16_at(i + 6, be) as u32, i + 8));
+        }
+        if n - i < 12 {
+            return Err(self.corrupt(i, format!("element {tag}'s header is cut")));
+        }
+        Ok((tag, Some(vr), self.u32_at(i + 8, be), i + 12))
+    }
+
+    /// Where the value of the element at `i` ends; refused beyond the file.
+    fn value_end(&self, i: usize, tag: Tag, len: u32, value_at: usize) -> Result<usize> {
         value_at
             .checked_add(len as usize)
-            .filter(|&e| e <= n)
-            .ok_or_else(|| corrupt(i, format!("element {tag} claims {len} bytes")))
-    };
-
-    // The file meta group: explicit VR little endian, as long as its group length says.
-    let (tag, _, len, at) = header(start, true, false)?;
-    if tag != Tag(0x0002, 0x0000) || len != 4 || n < at + 4 {
-        return Ok(());
-    }
-    let group_length = u32_at(at, false);
-    let mut i = at + 4;
-    let mut consumed = 0u32;
-    let mut enc = Encoding::ExplicitLe;
-    while consumed < group_length {
-        let (tag, _, len, value_at) = header(i, true, false)?;
-        if len == u32::MAX {
-            return Ok(());
-        }
-        let end = value_end(i, tag, len, value_at)?;
-        if tag == tags::TRANSFER_SYNTAX_UID {
-            let uid = String::from_utf8_lossy(&b[value_at..end]);
-            let uid = uid.trim_end_matches(['\0', ' ']);
-            enc = match uid {
-                uids::IMPLICIT_VR_LITTLE_ENDIAN => Encoding::ImplicitLe,
-                "1.2.840.10008.1.2.2" => Encoding::ExplicitBe,
-                // deflated: the dataset cannot be walked without inflating it; refused by name
-                "1.2.840.10008.1.2.1.99" => return check_transfer_syntax(path, uid),
-                _ => Encoding::ExplicitLe,
-            };
-        }
-        consumed = consumed
-            .saturating_add((value_at - i) as u32)
-            .saturating_add(len);
-        i = end;
+            .filter(|&e| e <= self.n)
+            .ok_or_else(|| self.corrupt(i, format!("element {tag} claims {len} bytes")))
     }
 
-    // The dataset.
-    let (explicit, be) = (enc != Encoding::ImplicitLe, enc == Encoding::ExplicitBe);
-    let mut in_fragments = false;
-    while i < n {
-        let (tag, vr, len, value_at) = header(i, explicit, be)?;
-        let vr: Option<[u8; 2]> = vr.or_else(|| match dicom_dictionary_std::StandardDataDictionary
-            .by_tag(tag)
-            .map(|e| e.vr())
-        {
-            Some(VirtualVr::Exact(v)) if tag.0 != 0xFFFE => {
-                let s = v.to_string();
-                let s = s.as_bytes();
-                Some([s[0], s[1]])
+    /// The file meta group at `start`: explicit VR little endian, as long as its group length
+    /// says; its transfer syntax gives the dataset's encoding.
+    fn meta_group(&self, start: usize) -> Result<Meta> {
+        let (tag, _, len, at) = self.header(start, true, false)?;
+        if tag != Tag(0x0002, 0x0000) || len != 4 || self.n < at + 4 {
+            return Ok(Meta::LeftToParser);
+        }
+        let group_length = self.u32_at(at, false);
+        let mut i = at + 4;
+        let mut consumed = 0u32;
+        let mut enc = Encoding::ExplicitLe;
+        while consumed < group_length {
+            let (tag, _, len, value_at) = self.header(i, true, false)?;
+            if len == u32::MAX {
+                return Ok(Meta::LeftToParser);
             }
-            _ => None,
-        });
-        if len == u32::MAX {
-            // undefined length: its items (or, for pixel data, its fragments) follow
-            in_fragments = tag == tags::PIXEL_DATA;
-            i = value_at;
-            continue;
+            let end = self.value_end(i, tag, len, value_at)?;
+            if tag == tags::TRANSFER_SYNTAX_UID {
+                let uid = String::from_utf8_lossy(&self.b[value_at..end]);
+                let uid = uid.trim_end_matches(['\0', ' ']);
+                enc = match uid {
+                    uids::IMPLICIT_VR_LITTLE_ENDIAN => Encoding::ImplicitLe,
+                    "1.2.840.10008.1.2.2" => Encoding::ExplicitBe,
+                    // deflated: the dataset cannot be walked without inflating it; refused by
+                    // name
+                    "1.2.840.10008.1.2.1.99" => {
+                        check_transfer_syntax(self.path, uid)?;
+                        return Ok(Meta::LeftToParser);
+                    }
+                    _ => Encoding::ExplicitLe,
+                };
+            }
+            consumed = consumed
+                .saturating_add((value_at - i) as u32)
+                .saturating_add(len);
+            i = end;
         }
-        let end = value_end(i, tag, len, value_at)?;
-        let width = match vr.as_ref().map(|v| &v[..]) {
-            Some(b"US" | b"SS" | b"OW") => 2,
-            Some(b"AT" | b"FL" | b"OF" | b"SL" | b"UL" | b"OL") => 4,
-            Some(b"FD" | b"OD" | b"SV" | b"UV" | b"OV") => 8,
-            _ => 1,
-        };
-        if len % width != 0 {
-            let vr = String::from_utf8_lossy(&vr.unwrap_or_default()).into_owned();
-            return Err(corrupt(
-                i,
-                format!("element {tag} ({vr}) is {len} bytes long, not a whole number of {width}-byte values"),
-            ));
-        }
-        if tag == Tag(0xFFFE, 0xE0DD) {
-            in_fragments = false;
-        }
-        // A sequence's items, and an item's elements (not a pixel fragment's bytes), are walked.
-        let descend = vr == Some(*b"SQ") || (tag == Tag(0xFFFE, 0xE000) && !in_fragments);
-        i = if descend { value_at } else { end };
+        Ok(Meta::Dataset(i, enc))
     }
-    Ok(())
+
+    /// Every element header of the dataset from `i`, into sequences and items: each value
+    /// inside the file and a whole number of its VR's values.
+    fn dataset(&self, mut i: usize, enc: Encoding) -> Result<()> {
+        let (explicit, be) = (enc != Encoding::ImplicitLe, enc == Encoding::ExplicitBe);
+        let mut in_fragments = false;
+        while i < self.n {
+            let (tag, vr, len, value_at) = self.header(i, explicit, be)?;
+            let vr = vr.or_else(|| dictionary_vr(tag));
+            if len == u32::MAX {
+                // undefined length: its items (or, for pixel data, its fragments) follow
+                in_fragments = tag == tags::PIXEL_DATA;
+                i = value_at;
+                continue;
+            }
+            let end = self.value_end(i, tag, len, value_at)?;
+            let width = match vr.as_ref().map(|v| &v[..]) {
+                Some(b"US" | b"SS" | b"OW") => 2,
+                Some(b"AT" | b"FL" | b"OF" | b"SL" | b"UL" | b"OL") => 4,
+                Some(b"FD" | b"OD" | b"SV" | b"UV" | b"OV") => 8,
+                _ => 1,
+            };
+            if len % width != 0 {
+                let vr = String::from_utf8_lossy(&vr.unwrap_or_default()).into_owned();
+                return Err(self.corrupt(
+                    i,
+                    format!("element {tag} ({vr}) is {len} bytes long, not a whole number of {width}-byte values"),
+                ));
+            }
+            if tag == Tag(0xFFFE, 0xE0DD) {
+                in_fragments = false;
+            }
+            // A sequence's items, and an item's elements (not a pixel fragment's bytes), are
+            // walked.
+            let descend = vr == Some(*b"SQ") || (tag == Tag(0xFFFE, 0xE000) && !in_fragments);
+            i = if descend { value_at } else { end };
+        }
+        Ok(())
+    }
+}
+
+/// The VR the standard dictionary gives `tag` (an implicit-VR file's), when it gives one.
+fn dictionary_vr(tag: Tag) -> Option<[u8; 2]> {
+    use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
+    match dicom_dictionary_std::StandardDataDictionary
+        .by_tag(tag)
+        .map(|e| e.vr())
+    {
+        Some(VirtualVr::Exact(v)) if tag.0 != 0xFFFE => {
+            let s = v.to_string();
+            let s = s.as_bytes();
+            Some([s[0], s[1]])
+        }
+        _ => None,
+    }
 }
 
 /// The transfer syntaxes whose pixel data we can read as is.
@@ -691,7 +744,6 @@ pub(crate) fn uid_root() -> String {
 pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
     vol.validate()?;
     let m = vol.world_from_voxel;
-    let s = vol.spacing_mm;
     let [nx, ny, nz] = vol.dims;
     let [ai, aj, ak] = vol.axis_directions();
     let normal = ai.cross(aj);
@@ -707,26 +759,7 @@ pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
             format!("cannot write {nx} x {ny} slices: DICOM Rows/Columns are 16-bit"),
         ));
     }
-    let (lo, hi) = vol
-        .hu
-        .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        });
-    let (lo, hi) = (lo.round() as f64, hi.round() as f64);
-    if hi - lo > 65535.0 {
-        return Err(Error::format(
-            dir,
-            format!("HU range [{lo}, {hi}] does not fit int16 with slope 1"),
-        ));
-    }
-    // Scanners' usual -1024 when it fits (exercises the rescale path), else centre the range.
-    let fits = |b: f64| lo - b >= i16::MIN as f64 && hi - b <= i16::MAX as f64;
-    let intercept = if fits(-1024.0) {
-        -1024.0
-    } else {
-        ((lo + hi) / 2.0).round()
-    };
+    let intercept = rescale_intercept(dir, vol)?;
 
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let root = uid_root();
@@ -746,53 +779,16 @@ pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
             let q = (v.round() as f64 - intercept) as i16;
             pixels.extend_from_slice(&q.to_le_bytes());
         }
-        let str_elem =
-            |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
-        let us = |tag: Tag, v: u16| DataElement::new(tag, VR::US, PrimitiveValue::from(v));
-        let obj = InMemDicomObject::from_element_iter([
-            DataElement::new(
-                tags::IMAGE_TYPE,
-                VR::CS,
-                PrimitiveValue::Strs(
-                    ["DERIVED", "SECONDARY", "AXIAL"]
-                        .map(String::from)
-                        .into_iter()
-                        .collect(),
-                ),
-            ),
-            str_elem(tags::SOP_CLASS_UID, VR::UI, uids::CT_IMAGE_STORAGE),
-            str_elem(tags::SOP_INSTANCE_UID, VR::UI, &instance),
-            str_elem(tags::MODALITY, VR::CS, "CT"),
-            str_elem(tags::MANUFACTURER, VR::LO, "lfdrr"),
-            str_elem(tags::PATIENT_NAME, VR::PN, "lfdrr^fixture"),
-            str_elem(tags::PATIENT_ID, VR::LO, "lfdrr"),
-            str_elem(tags::SLICE_THICKNESS, VR::DS, &ds(s[2])),
-            str_elem(tags::STUDY_INSTANCE_UID, VR::UI, &study),
-            str_elem(tags::SERIES_INSTANCE_UID, VR::UI, &series),
-            str_elem(tags::SERIES_NUMBER, VR::IS, "1"),
-            str_elem(tags::INSTANCE_NUMBER, VR::IS, &(k + 1).to_string()),
-            DataElement::new(
-                tags::IMAGE_POSITION_PATIENT,
-                VR::DS,
-                ds_multi(&[ipp.x, ipp.y, ipp.z]),
-            ),
-            DataElement::new(tags::IMAGE_ORIENTATION_PATIENT, VR::DS, ds_multi(&iop)),
-            str_elem(tags::FRAME_OF_REFERENCE_UID, VR::UI, &frame),
-            str_elem(tags::SLICE_LOCATION, VR::DS, &ds(ipp.dot(normal))),
-            us(tags::SAMPLES_PER_PIXEL, 1),
-            str_elem(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, "MONOCHROME2"),
-            us(tags::ROWS, ny as u16),
-            us(tags::COLUMNS, nx as u16),
-            DataElement::new(tags::PIXEL_SPACING, VR::DS, ds_multi(&[s[1], s[0]])),
-            us(tags::BITS_ALLOCATED, 16),
-            us(tags::BITS_STORED, 16),
-            us(tags::HIGH_BIT, 15),
-            us(tags::PIXEL_REPRESENTATION, 1),
-            str_elem(tags::RESCALE_INTERCEPT, VR::DS, &ds(intercept)),
-            str_elem(tags::RESCALE_SLOPE, VR::DS, "1"),
-            str_elem(tags::RESCALE_TYPE, VR::LO, "HU"),
-            DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::from(pixels)),
-        ]);
+        let slice = SliceOut {
+            k,
+            instance: &instance,
+            uids: [&study, &series, &frame],
+            ipp,
+            iop,
+            normal,
+            intercept,
+        };
+        let obj = slice_object(vol, &slice, pixels);
         let file = obj
             .with_meta(FileMetaTableBuilder::new().transfer_syntax(uids::EXPLICIT_VR_LITTLE_ENDIAN))
             .map_err(|e| Error::format(dir, format!("cannot build the DICOM file meta: {e}")))?;
@@ -804,4 +800,96 @@ pub fn write_series(dir: &Path, vol: &Volume) -> Result<()> {
         write_atomic(&path, |w| w.write_all(&bytes))?;
     }
     Ok(())
+}
+
+/// The rescale intercept of a series of `vol` with slope 1: scanners' usual -1024 when the HU
+/// range fits int16 with it (it exercises the rescale path), else the range's centre; refused
+/// when the range is wider than int16.
+fn rescale_intercept(dir: &Path, vol: &Volume) -> Result<f64> {
+    let (lo, hi) = vol
+        .hu
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    let (lo, hi) = (lo.round() as f64, hi.round() as f64);
+    if hi - lo > 65535.0 {
+        return Err(Error::format(
+            dir,
+            format!("HU range [{lo}, {hi}] does not fit int16 with slope 1"),
+        ));
+    }
+    let fits = |b: f64| lo - b >= i16::MIN as f64 && hi - b <= i16::MAX as f64;
+    Ok(if fits(-1024.0) {
+        -1024.0
+    } else {
+        ((lo + hi) / 2.0).round()
+    })
+}
+
+/// What differs between the slices of a series written by [`write_series`].
+struct SliceOut<'a> {
+    k: usize,
+    instance: &'a str,
+    /// Study, series and frame of reference.
+    uids: [&'a str; 3],
+    ipp: DVec3,
+    iop: [f64; 6],
+    normal: DVec3,
+    intercept: f64,
+}
+
+/// Slice `s.k` of `vol` as a CT Image object with its `pixels` (int16, little endian).
+fn slice_object(vol: &Volume, s: &SliceOut, pixels: Vec<u8>) -> InMemDicomObject {
+    let [nx, ny, _] = vol.dims;
+    let sp = vol.spacing_mm;
+    let (k, ipp, iop, normal, intercept, instance) =
+        (s.k, s.ipp, s.iop, s.normal, s.intercept, s.instance);
+    let [study, series, frame] = s.uids;
+    let str_elem = |tag: Tag, vr: VR, v: &str| DataElement::new(tag, vr, PrimitiveValue::from(v));
+    let us = |tag: Tag, v: u16| DataElement::new(tag, VR::US, PrimitiveValue::from(v));
+    InMemDicomObject::from_element_iter([
+        DataElement::new(
+            tags::IMAGE_TYPE,
+            VR::CS,
+            PrimitiveValue::Strs(
+                ["DERIVED", "SECONDARY", "AXIAL"]
+                    .map(String::from)
+                    .into_iter()
+                    .collect(),
+            ),
+        ),
+        str_elem(tags::SOP_CLASS_UID, VR::UI, uids::CT_IMAGE_STORAGE),
+        str_elem(tags::SOP_INSTANCE_UID, VR::UI, instance),
+        str_elem(tags::MODALITY, VR::CS, "CT"),
+        str_elem(tags::MANUFACTURER, VR::LO, "lfdrr"),
+        str_elem(tags::PATIENT_NAME, VR::PN, "lfdrr^fixture"),
+        str_elem(tags::PATIENT_ID, VR::LO, "lfdrr"),
+        str_elem(tags::SLICE_THICKNESS, VR::DS, &ds(sp[2])),
+        str_elem(tags::STUDY_INSTANCE_UID, VR::UI, study),
+        str_elem(tags::SERIES_INSTANCE_UID, VR::UI, series),
+        str_elem(tags::SERIES_NUMBER, VR::IS, "1"),
+        str_elem(tags::INSTANCE_NUMBER, VR::IS, &(k + 1).to_string()),
+        DataElement::new(
+            tags::IMAGE_POSITION_PATIENT,
+            VR::DS,
+            ds_multi(&[ipp.x, ipp.y, ipp.z]),
+        ),
+        DataElement::new(tags::IMAGE_ORIENTATION_PATIENT, VR::DS, ds_multi(&iop)),
+        str_elem(tags::FRAME_OF_REFERENCE_UID, VR::UI, frame),
+        str_elem(tags::SLICE_LOCATION, VR::DS, &ds(ipp.dot(normal))),
+        us(tags::SAMPLES_PER_PIXEL, 1),
+        str_elem(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, "MONOCHROME2"),
+        us(tags::ROWS, ny as u16),
+        us(tags::COLUMNS, nx as u16),
+        DataElement::new(tags::PIXEL_SPACING, VR::DS, ds_multi(&[sp[1], sp[0]])),
+        us(tags::BITS_ALLOCATED, 16),
+        us(tags::BITS_STORED, 16),
+        us(tags::HIGH_BIT, 15),
+        us(tags::PIXEL_REPRESENTATION, 1),
+        str_elem(tags::RESCALE_INTERCEPT, VR::DS, &ds(intercept)),
+        str_elem(tags::RESCALE_SLOPE, VR::DS, "1"),
+        str_elem(tags::RESCALE_TYPE, VR::LO, "HU"),
+        DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::from(pixels)),
+    ])
 }

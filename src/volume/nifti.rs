@@ -254,65 +254,19 @@ fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
     let pixdim: [f64; 3] = std::array::from_fn(|a| h.pixdim[a + 1] as f64 * unit);
     // With an sform, its columns give the spacing (pixdim is checked against them when set);
     // without one, pixdim is the spacing.
-    let pixdim_bad = |a: usize| !pixdim[a].is_finite() || pixdim[a] == 0.0;
-    if h.sform_code <= 0 {
-        if let Some(a) = (0..3).find(|&a| pixdim_bad(a)) {
-            return Err(Error::format(
-                path,
-                format!(
-                    "pixdim[{}] = {}: voxel spacing must be finite and non-zero",
-                    a + 1,
-                    h.pixdim[a + 1]
-                ),
-            ));
-        }
-    }
-    // RAS -> LPS: negate the x and y components (`+ 0.0` turns -0.0 into 0.0 for printing).
-    let lps = |v: DVec3| DVec3::new(-v.x + 0.0, -v.y + 0.0, v.z + 0.0);
-
     if h.sform_code > 0 {
-        let rows = [h.srow_x, h.srow_y, h.srow_z];
-        if rows.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::format(path, "sform has non-finite entries"));
-        }
-        let col = |c: usize| {
-            lps(DVec3::new(
-                rows[0][c] as f64,
-                rows[1][c] as f64,
-                rows[2][c] as f64,
-            )) * unit
-        };
-        let cols = [col(0), col(1), col(2)];
-        let direction = unit_axes(path, cols, "sform")?;
-        let mut spacing = [0.0; 3];
-        for a in 0..3 {
-            spacing[a] = cols[a].length();
-            let p = pixdim[a].abs();
-            if pixdim_bad(a) {
-                tracing::warn!(
-                    "{}: pixdim[{}] = {}; the sform's spacing {:.6} mm is used",
-                    path.display(),
-                    a + 1,
-                    h.pixdim[a + 1],
-                    spacing[a]
-                );
-                continue;
-            }
-            if ((spacing[a] - p) / p).abs() > PIXDIM_TOLERANCE {
-                return Err(Error::format(
-                    path,
-                    format!(
-                        "sform column {a} is {:.6} mm long but pixdim[{}] is {p:.6} mm: the \
-                         header contradicts itself",
-                        spacing[a],
-                        a + 1
-                    ),
-                ));
-            }
-        }
-        return Ok((spacing, col(3), direction));
+        return sform_geometry(path, h, pixdim, unit);
     }
-
+    if let Some(a) = (0..3).find(|&a| pixdim_bad(pixdim[a])) {
+        return Err(Error::format(
+            path,
+            format!(
+                "pixdim[{}] = {}: voxel spacing must be finite and non-zero",
+                a + 1,
+                h.pixdim[a + 1]
+            ),
+        ));
+    }
     for (a, p) in pixdim.iter().enumerate() {
         if *p < 0.0 {
             return Err(Error::format(
@@ -324,51 +278,119 @@ fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
             ));
         }
     }
-
     if h.qform_code > 0 {
-        let (b, c, d) = (h.quatern_b as f64, h.quatern_c as f64, h.quatern_d as f64);
-        let offset = DVec3::new(h.quatern_x as f64, h.quatern_y as f64, h.quatern_z as f64);
-        if ![b, c, d].iter().all(|v| v.is_finite()) || !offset.is_finite() {
-            return Err(Error::format(path, "qform has non-finite entries"));
-        }
-        // As nifti1_io.c: a = sqrt(1 - b^2 - c^2 - d^2), renormalising when that is ~0.
-        let (a, b, c, d) = {
-            let a2 = 1.0 - (b * b + c * c + d * d);
-            if a2 < 1e-7 {
-                let n = (b * b + c * c + d * d).sqrt();
-                (0.0, b / n, c / n, d / n)
-            } else {
-                (a2.sqrt(), b, c, d)
-            }
-        };
-        let r = DMat3::from_cols(
-            DVec3::new(
-                a * a + b * b - c * c - d * d,
-                2.0 * (b * c + a * d),
-                2.0 * (b * d - a * c),
-            ),
-            DVec3::new(
-                2.0 * (b * c - a * d),
-                a * a + c * c - b * b - d * d,
-                2.0 * (c * d + a * b),
-            ),
-            DVec3::new(
-                2.0 * (b * d + a * c),
-                2.0 * (c * d - a * b),
-                a * a + d * d - c * c - b * b,
-            ),
-        );
-        // qfac = pixdim[0] = -1 flips the k axis (left-handed voxel grids).
-        let qfac = if h.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
-        let cols = [lps(r.x_axis), lps(r.y_axis), lps(r.z_axis * qfac)];
-        let direction = unit_axes(path, cols, "qform")?;
-        return Ok((pixdim, lps(offset) * unit, direction));
+        return qform_geometry(path, h, pixdim, unit);
     }
-
     tracing::warn!(
         "{}: no sform or qform (both codes 0); orientation unknown, assuming RAS axes at origin 0",
         path.display()
     );
     let direction = DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0));
     Ok((pixdim, DVec3::ZERO, direction))
+}
+
+/// A pixdim that cannot be a spacing.
+fn pixdim_bad(p: f64) -> bool {
+    !p.is_finite() || p == 0.0
+}
+
+/// RAS -> LPS: negate the x and y components (`+ 0.0` turns -0.0 into 0.0 for printing).
+fn lps(v: DVec3) -> DVec3 {
+    DVec3::new(-v.x + 0.0, -v.y + 0.0, v.z + 0.0)
+}
+
+/// The geometry of the sform: its columns give the spacing, checked against pixdim where
+/// pixdim is set.
+fn sform_geometry(
+    path: &Path,
+    h: &NiftiHeader,
+    pixdim: [f64; 3],
+    unit: f64,
+) -> Result<([f64; 3], DVec3, DMat3)> {
+    let rows = [h.srow_x, h.srow_y, h.srow_z];
+    if rows.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(Error::format(path, "sform has non-finite entries"));
+    }
+    let col = |c: usize| {
+        lps(DVec3::new(
+            rows[0][c] as f64,
+            rows[1][c] as f64,
+            rows[2][c] as f64,
+        )) * unit
+    };
+    let cols = [col(0), col(1), col(2)];
+    let direction = unit_axes(path, cols, "sform")?;
+    let mut spacing = [0.0; 3];
+    for a in 0..3 {
+        spacing[a] = cols[a].length();
+        let p = pixdim[a].abs();
+        if pixdim_bad(pixdim[a]) {
+            tracing::warn!(
+                "{}: pixdim[{}] = {}; the sform's spacing {:.6} mm is used",
+                path.display(),
+                a + 1,
+                h.pixdim[a + 1],
+                spacing[a]
+            );
+            continue;
+        }
+        if ((spacing[a] - p) / p).abs() > PIXDIM_TOLERANCE {
+            return Err(Error::format(
+                path,
+                format!(
+                    "sform column {a} is {:.6} mm long but pixdim[{}] is {p:.6} mm: the \
+                     header contradicts itself",
+                    spacing[a],
+                    a + 1
+                ),
+            ));
+        }
+    }
+    Ok((spacing, col(3), direction))
+}
+
+/// The geometry of the qform (a quaternion and an offset) with pixdim's spacing.
+fn qform_geometry(
+    path: &Path,
+    h: &NiftiHeader,
+    pixdim: [f64; 3],
+    unit: f64,
+) -> Result<([f64; 3], DVec3, DMat3)> {
+    let (b, c, d) = (h.quatern_b as f64, h.quatern_c as f64, h.quatern_d as f64);
+    let offset = DVec3::new(h.quatern_x as f64, h.quatern_y as f64, h.quatern_z as f64);
+    if ![b, c, d].iter().all(|v| v.is_finite()) || !offset.is_finite() {
+        return Err(Error::format(path, "qform has non-finite entries"));
+    }
+    // As nifti1_io.c: a = sqrt(1 - b^2 - c^2 - d^2), renormalising when that is ~0.
+    let (a, b, c, d) = {
+        let a2 = 1.0 - (b * b + c * c + d * d);
+        if a2 < 1e-7 {
+            let n = (b * b + c * c + d * d).sqrt();
+            (0.0, b / n, c / n, d / n)
+        } else {
+            (a2.sqrt(), b, c, d)
+        }
+    };
+    let r = DMat3::from_cols(
+        DVec3::new(
+            a * a + b * b - c * c - d * d,
+            2.0 * (b * c + a * d),
+            2.0 * (b * d - a * c),
+        ),
+        DVec3::new(
+            2.0 * (b * c - a * d),
+            a * a + c * c - b * b - d * d,
+            2.0 * (c * d + a * b),
+        ),
+        DVec3::new(
+            2.0 * (b * d + a * c),
+            2.0 * (c * d - a * b),
+            a * a + d * d - c * c - b * b,
+        ),
+    );
+    // qfac = pixdim[0] = -1 flips the k axis (left-handed voxel grids).
+    let qfac = if h.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
+    let cols = [lps(r.x_axis), lps(r.y_axis), lps(r.z_axis * qfac)];
+    let direction = unit_axes(path, cols, "qform")?;
+    Ok((pixdim, lps(offset) * unit, direction))
 }

@@ -167,6 +167,14 @@ impl Metrics {
     /// The Prometheus text exposition of every metric; `health` adds the health gauges.
     pub fn render(&self, queue_capacity: usize, health: &super::health::HealthReport) -> String {
         let mut out = String::new();
+        self.render_http(&mut out);
+        self.render_work(&mut out, queue_capacity);
+        render_health(&mut out, health);
+        out
+    }
+
+    /// The requests by endpoint and status, and the latency and GPU submission histograms.
+    fn render_http(&self, out: &mut String) {
         out.push_str(
             "# HELP lfdrr_http_requests_total HTTP requests answered, by endpoint and status.\n",
         );
@@ -184,7 +192,7 @@ impl Metrics {
         if let Ok(m) = self.latency.lock() {
             for (e, h) in m.iter() {
                 write_histogram(
-                    &mut out,
+                    out,
                     "lfdrr_http_request_duration_seconds",
                     &format!("endpoint=\"{e}\""),
                     h,
@@ -194,52 +202,44 @@ impl Metrics {
         out.push_str("# HELP lfdrr_gpu_submission_seconds Wall time of one batched GPU render (submit to readback).\n");
         out.push_str("# TYPE lfdrr_gpu_submission_seconds histogram\n");
         if let Ok(h) = self.gpu.lock() {
-            write_histogram(&mut out, "lfdrr_gpu_submission_seconds", "", &h);
+            write_histogram(out, "lfdrr_gpu_submission_seconds", "", &h);
         }
-        let counter = |out: &mut String, name: &str, help: &str, v: u64| {
-            let _ = write!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}\n"
-            );
-        };
-        let gauge = |out: &mut String, name: &str, help: &str, v: usize| {
-            let _ = write!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}\n"
-            );
-        };
+    }
+
+    /// The GPU worker's counters and gauges, failures, timeouts and host copies.
+    fn render_work(&self, out: &mut String, queue_capacity: usize) {
         counter(
-            &mut out,
+            out,
             "lfdrr_gpu_poses_total",
             "DRRs rendered on the GPU.",
             self.gpu_poses.load(Ordering::Relaxed),
         );
         counter(
-            &mut out,
+            out,
             "lfdrr_gpu_requests_total",
             "Requests answered by GPU submissions (several per submission when batched).",
             self.gpu_requests.load(Ordering::Relaxed),
         );
         gauge(
-            &mut out,
+            out,
             "lfdrr_queue_depth",
             "Render jobs waiting for the GPU worker.",
             self.queue_depth.load(Ordering::Relaxed),
         );
         gauge(
-            &mut out,
+            out,
             "lfdrr_queue_capacity",
             "Render jobs the queue holds before answering 503.",
             queue_capacity,
         );
         gauge(
-            &mut out,
+            out,
             "lfdrr_requests_in_flight",
             "HTTP requests being handled.",
             self.in_flight.load(Ordering::Relaxed),
         );
         gauge(
-            &mut out,
+            out,
             "lfdrr_worker_busy",
             "1 while the GPU worker is rendering.",
             self.worker_busy.load(Ordering::Relaxed),
@@ -256,56 +256,75 @@ impl Metrics {
             }
         }
         counter(
-            &mut out,
+            out,
             "lfdrr_request_timeouts_total",
             "Requests answered 503 after running past the request timeout.",
             self.request_timeouts.load(Ordering::Relaxed),
         );
         counter(
-            &mut out,
+            out,
             "lfdrr_jobs_abandoned_total",
             "Jobs dropped, or stopped between GPU submissions, because their request was gone.",
             self.abandoned(),
         );
         let (copies, bytes) = self.host_copies();
         counter(
-            &mut out,
+            out,
             "lfdrr_host_copies_total",
             "Host copies of image data made to answer requests (readback, batch split, encoding).",
             copies,
         );
         counter(
-            &mut out,
+            out,
             "lfdrr_host_copy_bytes_total",
             "Bytes of those host copies.",
             bytes,
         );
-        gauge(
-            &mut out,
-            "lfdrr_healthy",
-            "1 when /healthz answers 200.",
-            usize::from(health.healthy()),
-        );
-        gauge(
-            &mut out,
-            "lfdrr_device_lost",
-            "1 once the GPU device has been lost.",
-            usize::from(health.device_lost.is_some()),
-        );
-        gauge(
-            &mut out,
-            "lfdrr_gpu_stalled",
-            "1 while the latest GPU wait has timed out.",
-            usize::from(health.stalled),
-        );
-        gauge(
-            &mut out,
-            "lfdrr_worker_running",
-            "1 while the GPU worker thread runs.",
-            usize::from(health.worker_running),
-        );
-        out
     }
+}
+
+/// A counter's HELP, TYPE and value.
+fn counter(out: &mut String, name: &str, help: &str, v: u64) {
+    let _ = write!(
+        out,
+        "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}\n"
+    );
+}
+
+/// A gauge's HELP, TYPE and value.
+fn gauge(out: &mut String, name: &str, help: &str, v: usize) {
+    let _ = write!(
+        out,
+        "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}\n"
+    );
+}
+
+/// The health gauges.
+fn render_health(out: &mut String, health: &super::health::HealthReport) {
+    gauge(
+        out,
+        "lfdrr_healthy",
+        "1 when /healthz answers 200.",
+        usize::from(health.healthy()),
+    );
+    gauge(
+        out,
+        "lfdrr_device_lost",
+        "1 once the GPU device has been lost.",
+        usize::from(health.device_lost.is_some()),
+    );
+    gauge(
+        out,
+        "lfdrr_gpu_stalled",
+        "1 while the latest GPU wait has timed out.",
+        usize::from(health.stalled),
+    );
+    gauge(
+        out,
+        "lfdrr_worker_running",
+        "1 while the GPU worker thread runs.",
+        usize::from(health.worker_running),
+    );
 }
 
 fn write_histogram(out: &mut String, name: &str, labels: &str, h: &Histogram) {

@@ -203,8 +203,10 @@ impl Dir {
     /// Removes what writes killed before their rename left (nothing on an object store,
     /// whose writes leave nothing behind).
     pub(super) fn sweep_tmp(&self) {
-        if let Dir::Local(p) = self {
-            sweep_tmp(p)
+        match self {
+            Dir::Local(p) => sweep_tmp(p),
+            #[cfg(feature = "object-store")]
+            Dir::Object(_) => {}
         }
     }
 }

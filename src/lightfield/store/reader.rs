@@ -31,24 +31,16 @@ pub struct StoredField {
     pub bytes_on_disk: u64,
 }
 
-/// Opens a finished store: checks its format and code version, decodes every chunk (a damaged
-/// one is an error naming its file) and returns everything.
-pub fn open(path: &Path) -> Result<StoredField> {
-    let attributes = read_attributes(path)?;
-    let map = attributes
-        .as_object()
-        .expect("read_attributes returns an object");
-    let zarr_json = path.join("zarr.json");
-    let sample_type: SampleType = match map.get("sample_type").and_then(Value::as_str) {
-        Some(s) => s
-            .parse()
-            .map_err(|_| Error::format(&zarr_json, format!("unknown sample_type `{s}`")))?,
-        None => return Err(Error::format(&zarr_json, "attribute `sample_type` missing")),
-    };
-    let dir = Dir::of(path)?;
-    let store = dir.storage()?;
+/// A store's block table: each block's sample range, the longest block, the samples in all.
+type BlockTable = (Vec<(u64, u64)>, u64, u64);
 
-    let blocks_i = read_table::<2>(&store, path, "blocks")?;
+/// The store's block table; refused when negative, unordered or beyond what a light field
+/// holds.
+fn read_blocks(
+    store: &std::sync::Arc<dyn zarrs::storage::ReadableWritableStorageTraits>,
+    path: &Path,
+) -> Result<BlockTable> {
+    let blocks_i = read_table::<2>(store, path, "blocks")?;
     if blocks_i.iter().any(|r| r[0] < 0 || r[1] < 0) {
         return Err(Error::format(path.join("blocks"), "negative block bound"));
     }
@@ -67,6 +59,55 @@ pub fn open(path: &Path) -> Result<StoredField> {
             ),
         ));
     }
+    Ok((blocks, max_len, total))
+}
+
+/// Block `b`'s bytes, decoded and checked against the digest recorded when it was baked.
+fn verified_block(
+    samples: &zarrs::array::Array<dyn zarrs::storage::ReadableWritableStorageTraits>,
+    path: &Path,
+    sample_type: SampleType,
+    blocks: &[(u64, u64)],
+    digests: &[[i64; 1]],
+    b: usize,
+) -> Result<Vec<u8>> {
+    let Some(bytes) = decode_block(samples, path, sample_type, blocks, b)? else {
+        return Err(Error::format(
+            chunk_path(path, "samples", b as u64, 0),
+            format!("chunk of block {b} is missing"),
+        ));
+    };
+    let recorded = u64::from_ne_bytes(digests[b][0].to_ne_bytes());
+    if block_digest(b, &bytes) != recorded {
+        return Err(Error::format(
+            chunk_path(path, "samples", b as u64, 0),
+            format!(
+                "block {b}: its samples do not match the digest recorded when it was baked (a \
+                 chunk copied from another block, or edited); re-bake the field"
+            ),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// Opens a finished store: checks its format and code version, decodes every chunk (a damaged
+/// one is an error naming its file) and returns everything.
+pub fn open(path: &Path) -> Result<StoredField> {
+    let attributes = read_attributes(path)?;
+    let map = attributes
+        .as_object()
+        .expect("read_attributes returns an object");
+    let zarr_json = path.join("zarr.json");
+    let sample_type: SampleType = match map.get("sample_type").and_then(Value::as_str) {
+        Some(s) => s
+            .parse()
+            .map_err(|_| Error::format(&zarr_json, format!("unknown sample_type `{s}`")))?,
+        None => return Err(Error::format(&zarr_json, "attribute `sample_type` missing")),
+    };
+    let dir = Dir::of(path)?;
+    let store = dir.storage()?;
+
+    let (blocks, max_len, total) = read_blocks(&store, path)?;
     let windows = read_table::<5>(&store, path, "windows")?;
     let digests = read_table::<1>(&store, path, "digests")?;
     if digests.len() != blocks.len() {
@@ -107,27 +148,9 @@ pub fn open(path: &Path) -> Result<StoredField> {
         .into_par_iter()
         .enumerate()
         .try_for_each(|(b, dst)| -> Result<()> {
-            match decode_block(&samples, path, sample_type, &blocks, b)? {
-                Some(bytes) => {
-                    let recorded = u64::from_ne_bytes(digests[b][0].to_ne_bytes());
-                    if block_digest(b, &bytes) != recorded {
-                        return Err(Error::format(
-                            chunk_path(path, "samples", b as u64, 0),
-                            format!(
-                                "block {b}: its samples do not match the digest recorded when \
-                                 it was baked (a chunk copied from another block, or edited); \
-                                 re-bake the field"
-                            ),
-                        ));
-                    }
-                    dst.copy_from_slice(&bytes);
-                    Ok(())
-                }
-                None => Err(Error::format(
-                    chunk_path(path, "samples", b as u64, 0),
-                    format!("chunk of block {b} is missing"),
-                )),
-            }
+            let bytes = verified_block(&samples, path, sample_type, &blocks, &digests, b)?;
+            dst.copy_from_slice(&bytes);
+            Ok(())
         })?;
 
     Ok(StoredField {

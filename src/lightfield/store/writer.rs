@@ -77,30 +77,7 @@ impl StoreWriter {
         shard: Option<Shard>,
     ) -> Result<(StoreWriter, Vec<usize>)> {
         let overwrite = mode == StoreMode::Overwrite;
-        if let (Some(shard), true) = (shard, overwrite) {
-            return Err(Error::param(
-                "mode",
-                format!(
-                    "shard {shard}: a shard cannot bake with mode {} (the other shards write \
-                     into the same store): remove the store first, then bake with mode {}",
-                    StoreMode::Overwrite,
-                    StoreMode::Create
-                ),
-            ));
-        }
-        let dir = Dir::of(path)?;
-        recover_interrupted_overwrite(&dir)?;
-        if dir.exists()? && !overwrite {
-            return Err(Error::format(
-                path,
-                format!(
-                    "already exists; bake with mode {} to keep it if its settings are these, or \
-                     {} to replace it",
-                    StoreMode::Resume,
-                    StoreMode::Overwrite
-                ),
-            ));
-        }
+        let dir = Self::check_mode(path, overwrite, shard)?;
         let attributes = full_attributes(layout)?;
         let max_len = validate_blocks(&layout.blocks).map_err(|r| Error::param("blocks", r))?;
         let total = layout.blocks.last().map_or(0, |b| b.1);
@@ -143,21 +120,7 @@ impl StoreWriter {
         let n = layout.blocks.len();
         let mine = |b: usize| shard.is_none_or(|s| s.owns(b));
         let digests: Vec<Option<u64>> = if resumed {
-            (0..n)
-                .into_par_iter()
-                .map(|b| {
-                    if !mine(b) {
-                        return None;
-                    }
-                    match decode_block(&samples, &partial, layout.sample_type, &layout.blocks, b) {
-                        Ok(found) => found.map(|bytes| block_digest(b, &bytes)),
-                        Err(e) => {
-                            tracing::warn!("{e}; block {b} will be rewritten");
-                            None
-                        }
-                    }
-                })
-                .collect()
+            written_digests(&samples, &partial, layout, &mine)
         } else {
             vec![None; n]
         };
@@ -186,6 +149,37 @@ impl StoreWriter {
             digests: Mutex::new(digests),
         };
         Ok((writer, todo))
+    }
+
+    /// The store's folder, once `mode` is allowed there: a shard never overwrites, and an
+    /// existing store is replaced only with overwrite (an overwrite interrupted before is
+    /// recovered first).
+    fn check_mode(path: &Path, overwrite: bool, shard: Option<Shard>) -> Result<Dir> {
+        if let (Some(shard), true) = (shard, overwrite) {
+            return Err(Error::param(
+                "mode",
+                format!(
+                    "shard {shard}: a shard cannot bake with mode {} (the other shards write \
+                     into the same store): remove the store first, then bake with mode {}",
+                    StoreMode::Overwrite,
+                    StoreMode::Create
+                ),
+            ));
+        }
+        let dir = Dir::of(path)?;
+        recover_interrupted_overwrite(&dir)?;
+        if dir.exists()? && !overwrite {
+            return Err(Error::format(
+                path,
+                format!(
+                    "already exists; bake with mode {} to keep it if its settings are these, or \
+                     {} to replace it",
+                    StoreMode::Resume,
+                    StoreMode::Overwrite
+                ),
+            ));
+        }
+        Ok(dir)
     }
 
     /// Checks that the finished store at `path` holds the identical layout and attributes: a
@@ -689,4 +683,29 @@ fn write_table<const W: usize>(
         store_chunk(&array, &[c as u64, 0], ne, root, name)?;
     }
     Ok(())
+}
+
+/// The digest of each block of `mine` already written to `samples` (decoded and checked),
+/// `None` for the others and for a block that does not decode (it will be rewritten).
+fn written_digests(
+    samples: &zarrs::array::Array<dyn zarrs::storage::ReadableWritableStorageTraits>,
+    partial: &Path,
+    layout: &StoreLayout,
+    mine: &(dyn Fn(usize) -> bool + Sync),
+) -> Vec<Option<u64>> {
+    (0..layout.blocks.len())
+        .into_par_iter()
+        .map(|b| {
+            if !mine(b) {
+                return None;
+            }
+            match decode_block(samples, partial, layout.sample_type, &layout.blocks, b) {
+                Ok(found) => found.map(|bytes| block_digest(b, &bytes)),
+                Err(e) => {
+                    tracing::warn!("{e}; block {b} will be rewritten");
+                    None
+                }
+            }
+        })
+        .collect()
 }

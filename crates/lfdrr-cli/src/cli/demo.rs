@@ -56,33 +56,14 @@ pub fn run(a: DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out_dir)
         .with_context(|| format!("creating {}", a.out_dir.display()))?;
     let phantom = Phantom::thorax();
-    let dims = [320.0, 224.0, 256.0].map(|mm: f64| (mm / a.voxel).round() as usize);
-    let t = Instant::now();
-    let vol = phantom.voxelize(dims, [a.voxel; 3], 2)?;
-    println!(
-        "phantom: {:?} voxels of {} mm, voxelized in {:.2} s",
-        dims,
-        a.voxel,
-        t.elapsed().as_secs_f64()
-    );
-    let ct_path = a.out_dir.join("phantom.mha");
-    lfdrr::volume::metaimage::write_mha(&ct_path, &vol)?;
-    println!("wrote {}", ct_path.display());
+    let vol = phantom_ct(&a, &phantom)?;
 
     let geo = a.geometry.build(vol.center_mm())?;
     let pose: Pose = a.pose.parse().map_err(|e| anyhow::anyhow!("--pose {e}"))?;
     let poses = [Pose::IDENTITY, pose];
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
 
-    // Analytic truth: the phantom frame is the CT frame (axis-aligned, centred at 0).
-    let mut analytic: Vec<f32> = Vec::new();
-    for p in &poses {
-        let fan = geo.ray_fan(p);
-        analytic.extend((0..fan.len()).map(|i| {
-            let pix = fan.pixel_mm((i / cols) as f64, (i % cols) as f64);
-            phantom.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32
-        }));
-    }
+    let analytic = analytic(&phantom, &geo, &poses);
 
     // The light field: plan and bake it on the GPU.
     let ctx = super::gpu()?;
@@ -98,31 +79,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
     let sampling = GpuRaymarcher::preferred_sampling(dev, TexelFormat::R32Float);
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
-    let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
     let field_path = a.out_dir.join("phantom-2pp.zarr");
-    let opts = BakeOptions {
-        sample_type: SampleType::F16,
-        step_vox: a.step,
-        mode: lfdrr::lightfield::store::StoreMode::Overwrite,
-        progress: super::progress_bar(),
-        ..Default::default()
-    };
-    let rep = bake(
-        dev,
-        q,
-        &baker,
-        &BakeCt::new(&vol, &gv, &frame),
-        &layout,
-        &field_path,
-        &opts,
-    )?;
-    println!(
-        "baked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
-        budget >> 20,
-        rep.samples,
-        rep.seconds,
-        field_path.display()
-    );
+    let ct = BakeCt::new(&vol, &gv, &frame);
+    bake_field(&a, &ctx, sampling, &ct, &layout, &field_path, budget)?;
 
     // Every projector renders the same poses (after one warm-up render), judged against the
     // phantom's analytic line integrals.
@@ -172,7 +131,75 @@ pub fn run(a: DemoArgs) -> Result<()> {
         }
         results.push((p.name(), ms, images));
     }
-    let [(_, _, ex), (rm_name, rm_ms, rm), (lf_name, lf_ms, lf)] = &results[..] else {
+    summarize(&a, &results, poses.len())
+}
+
+/// The phantom voxelized at `--voxel` and written as `phantom.mha`.
+fn phantom_ct(a: &DemoArgs, phantom: &Phantom) -> Result<lfdrr::volume::Volume> {
+    let dims = [320.0, 224.0, 256.0].map(|mm: f64| (mm / a.voxel).round() as usize);
+    let t = Instant::now();
+    let vol = phantom.voxelize(dims, [a.voxel; 3], 2)?;
+    println!(
+        "phantom: {:?} voxels of {} mm, voxelized in {:.2} s",
+        dims,
+        a.voxel,
+        t.elapsed().as_secs_f64()
+    );
+    let ct_path = a.out_dir.join("phantom.mha");
+    lfdrr::volume::metaimage::write_mha(&ct_path, &vol)?;
+    println!("wrote {}", ct_path.display());
+    Ok(vol)
+}
+
+/// The analytic truth of each pose's DRR: the phantom frame is the CT frame (axis-aligned,
+/// centred at 0).
+fn analytic(phantom: &Phantom, geo: &lfdrr::geometry::BeamGeometry, poses: &[Pose]) -> Vec<f32> {
+    let cols = geo.detector.cols as usize;
+    let mut analytic: Vec<f32> = Vec::new();
+    for p in poses {
+        let fan = geo.ray_fan(p);
+        analytic.extend((0..fan.len()).map(|i| {
+            let pix = fan.pixel_mm((i / cols) as f64, (i % cols) as f64);
+            phantom.line_integral_mm(fan.source_mm, pix - fan.source_mm) as f32
+        }));
+    }
+    analytic
+}
+
+/// Bakes the demo's 2PP field (f16, overwriting) and says so.
+fn bake_field(
+    a: &DemoArgs,
+    ctx: &lfdrr::gpu::GpuContext,
+    sampling: lfdrr::gpu::shaders::Sampling,
+    ct: &BakeCt,
+    layout: &Slab2ppLayout,
+    field_path: &std::path::Path,
+    budget: u64,
+) -> Result<()> {
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let baker = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
+    let opts = BakeOptions {
+        sample_type: SampleType::F16,
+        step_vox: a.step,
+        mode: lfdrr::lightfield::store::StoreMode::Overwrite,
+        progress: super::progress_bar(),
+        ..Default::default()
+    };
+    let rep = bake(dev, q, &baker, ct, layout, field_path, &opts)?;
+    println!(
+        "baked a 2PP light field (reference space, {} MiB f16 budget): {} samples in {:.1} s -> {}",
+        budget >> 20,
+        rep.samples,
+        rep.seconds,
+        field_path.display()
+    );
+    Ok(())
+}
+
+/// The ray-march against the exact renderer and the field against the ray-march that baked
+/// it, and where the images are.
+fn summarize(a: &DemoArgs, results: &[(String, f64, Vec<f32>)], n_poses: usize) -> Result<()> {
+    let [(_, _, ex), (rm_name, rm_ms, rm), (lf_name, lf_ms, lf)] = results else {
         unreachable!("three projectors")
     };
     let ag = compare(rm, ex);
@@ -192,7 +219,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     println!(
         "(steady-state renders of {} poses; `lfdrr bench` times many poses)\nimages (WEPL, mm): \
          {}/drr_*.exr and 16-bit previews drr_*.png",
-        poses.len(),
+        n_poses,
         a.out_dir.display()
     );
     Ok(())

@@ -331,28 +331,7 @@ fn bake_field(a: BakeArgs) -> Result<()> {
     let sample_type = sample_type(&a.sample)?;
     let sb = sample_type.bytes() as u64;
     let budget = parse_bytes(&a.target.budget).context("--budget")?;
-    let beam = match (&a.plan, &a.beam) {
-        (Some(plan), Some(beam)) => {
-            anyhow::ensure!(
-                a.gantry.is_none() && a.isocenter.is_none(),
-                "--gantry and --isocenter conflict with --plan: the frame comes from the beam"
-            );
-            let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
-            b.check_ct(lfdrr::clinical::ct_refs(a.target.ct())?.as_ref())?;
-            if (space.d_si_mm - b.sad_mm).abs() > 1e-9 {
-                tracing::info!(
-                    "{}: SAD {} mm replaces the space's d_si {} mm",
-                    b.label(),
-                    b.sad_mm,
-                    space.d_si_mm
-                );
-                space.d_si_mm = b.sad_mm;
-                space.validate()?;
-            }
-            Some(b)
-        }
-        _ => None,
-    };
+    let beam = plan_beam(&a, &mut space)?;
     let two_materials = lfdrr::physics::attenuation::parse_materials(&a.materials)?.len() == 2;
     let bone_fraction = lfdrr::physics::BoneFraction::parse(&a.bone_fraction)?;
     let t = Instant::now();
@@ -376,12 +355,58 @@ fn bake_field(a: BakeArgs) -> Result<()> {
         gantry_deg,
         isocenter_mm: iso.to_array(),
     };
+    // Planned and described before the GPU is touched.
+    let layout = layout_of(&a, &space, &vol, &frame, budget, sb)?;
+    println!("{}", describe_layout(&layout, sample_type));
+    if two_materials {
+        println!("two materials: the bone part's path lengths are a second channel");
+    }
+    bake_layout(&a, &vol, &frame, &layout, sample_type, two_materials)
+}
+
+/// With `--plan` and `--beam`: the plan's beam, checked against the CT; its SAD replaces the
+/// space's source distance.
+fn plan_beam(
+    a: &BakeArgs,
+    space: &mut ProjectionSpace,
+) -> Result<Option<lfdrr::clinical::plan::PlanBeam>> {
+    let (Some(plan), Some(beam)) = (&a.plan, &a.beam) else {
+        return Ok(None);
+    };
+    anyhow::ensure!(
+        a.gantry.is_none() && a.isocenter.is_none(),
+        "--gantry and --isocenter conflict with --plan: the frame comes from the beam"
+    );
+    let b = lfdrr::clinical::plan::read_plan_beam(plan, beam)?;
+    b.check_ct(lfdrr::clinical::ct_refs(a.target.ct())?.as_ref())?;
+    if (space.d_si_mm - b.sad_mm).abs() > 1e-9 {
+        tracing::info!(
+            "{}: SAD {} mm replaces the space's d_si {} mm",
+            b.label(),
+            b.sad_mm,
+            space.d_si_mm
+        );
+        space.d_si_mm = b.sad_mm;
+        space.validate()?;
+    }
+    Ok(Some(b))
+}
+
+/// The layout of the flags: the steps given (all of a parameterization's, none of another's),
+/// or the planner's under the budget.
+fn layout_of(
+    a: &BakeArgs,
+    space: &ProjectionSpace,
+    vol: &lfdrr::volume::Volume,
+    frame: &Frame,
+    budget: u64,
+    sb: u64,
+) -> Result<PlannedLayout> {
     let planes_given = [a.z_st, a.z_uv, a.st_step, a.uv_step]
         .iter()
         .any(Option::is_some);
     let dpp_given = [a.dir_step, a.pos_step].iter().any(Option::is_some);
-    // Planned and described before the GPU is touched.
-    let layout = match a.target.param.grid() {
+    Ok(match a.target.param.grid() {
         None => {
             anyhow::ensure!(
                 !dpp_given,
@@ -395,9 +420,9 @@ fn bake_field(a: BakeArgs) -> Result<()> {
                         st_step_mm,
                         uv_step_mm,
                     };
-                    PlannedLayout::TwoPlane(Slab2ppLayout::new(&space, config)?)
+                    PlannedLayout::TwoPlane(Slab2ppLayout::new(space, config)?)
                 }
-                (None, None, None, None) => plan_layout(a.target.param, &space, &vol, &frame, budget, sb)?,
+                (None, None, None, None) => plan_layout(a.target.param, space, vol, frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give all of --z-st, --z-uv, --st-step, --uv-step, or none (the planner chooses)"
                 ),
@@ -415,20 +440,15 @@ fn bake_field(a: BakeArgs) -> Result<()> {
                         dir_step_deg,
                         pos_step_mm,
                     };
-                    PlannedLayout::Dpp(DppLayout::new(&space, config)?)
+                    PlannedLayout::Dpp(DppLayout::new(space, config)?)
                 }
-                (None, None) => plan_layout(a.target.param, &space, &vol, &frame, budget, sb)?,
+                (None, None) => plan_layout(a.target.param, space, vol, frame, budget, sb)?,
                 _ => anyhow::bail!(
                     "give both --dir-step and --pos-step, or neither (the planner chooses)"
                 ),
             }
         }
-    };
-    println!("{}", describe_layout(&layout, sample_type));
-    if two_materials {
-        println!("two materials: the bone part's path lengths are a second channel");
-    }
-    bake_layout(&a, &vol, &frame, &layout, sample_type, two_materials)
+    })
 }
 
 /// The line `lfdrr bake` prints about the layout it bakes.

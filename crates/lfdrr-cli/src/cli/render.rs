@@ -147,17 +147,8 @@ fn batch_len(pixels: usize) -> usize {
     ((8usize << 20) / (4 * pixels.max(1))).max(1)
 }
 
-pub fn run(a: RenderArgs) -> Result<()> {
-    // Check the output format, the plan and its CT before any work.
-    let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
-    let poses = super::poses_from(&a.pose, &a.poses)?;
-    anyhow::ensure!(a.batch != Some(0), "--batch must be at least 1");
-    let path_length = a.quantity.quantity == OutputQuantity::PathLength;
-    anyhow::ensure!(
-        !(path_length && a.beam.two_materials()),
-        "--quantity path-length measures the --label structures, not a beam: drop --energy and \
-         --spectrum"
-    );
+/// The library's render request of the flags and `poses`, validated.
+fn request_of(a: &RenderArgs, poses: &[Pose]) -> Result<RenderRequest> {
     let mut request = RenderRequest {
         geometry: a.geometry.spec()?,
         poses: poses.iter().map(Pose::to_array).collect(),
@@ -171,6 +162,94 @@ pub fn run(a: RenderArgs) -> Result<()> {
     };
     a.beam.apply(&mut request)?;
     request.validate(&Limits::default())?;
+    Ok(request)
+}
+
+/// The CT of `--ct` as the flags read it (HU table, labels, bone fraction).
+fn load_ct(a: &RenderArgs, ct: &std::path::Path, path_length: bool) -> Result<Volume> {
+    let t = Instant::now();
+    let vol = a
+        .beam
+        .split(a.labels.apply(a.hu_table.load(ct)?, path_length)?)?;
+    tracing::info!(
+        "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
+        ct.display(),
+        vol.dims,
+        vol.spacing_mm,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(vol)
+}
+
+/// What renders (the field, or the CT by the exact renderer or the ray-march), its geometry
+/// and its name for the log and the RT Images.
+fn source_of(
+    a: &RenderArgs,
+    vol: Option<&Volume>,
+    request: &RenderRequest,
+    beam: &lfdrr::physics::Beam,
+) -> Result<(Source, BeamGeometry, String)> {
+    if let Some(field) = &a.light_field {
+        let f = FieldRender::open(field, vol, request, a.step, a.device)?;
+        let geo = f.geo;
+        return Ok((Source::Field(Box::new(f)), geo, "light field".to_string()));
+    }
+    let Some(vol) = vol else {
+        anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
+    };
+    let geo = request.for_volume(vol, &Limits::default())?.geo;
+    let parts = DensityPart::for_beam(beam);
+    let source = match a.method {
+        Method::Exact => Source::Exact(PartProjectors {
+            parts: parts
+                .iter()
+                .map(|&p| ExactRenderer::of_part(vol, p))
+                .collect(),
+        }),
+        Method::Raymarch => Source::March(Box::new(March::new(vol, &parts, a)?)),
+    };
+    let method = format!("{:?}", a.method).to_lowercase();
+    let what = match beam.two_materials() {
+        true => format!("{method}, {}", beam.describe()),
+        false => method,
+    };
+    Ok((source, geo, what))
+}
+
+/// Where `n` images go: non-DICOM output by a thread that writes while later batches render
+/// (the stack writer), DICOM RT Images (which carry each pose) one file per image, written
+/// after each batch (their paths).
+fn outputs(
+    out: &std::path::Path,
+    format: lfdrr::output::ImageFormat,
+    n: usize,
+    [cols, rows]: [usize; 2],
+) -> Result<(Option<lfdrr::output::StackWriter>, Vec<std::path::PathBuf>)> {
+    let stack = if format == lfdrr::output::ImageFormat::Dicom {
+        None
+    } else {
+        Some(lfdrr::output::StackWriter::create(out, n, cols, rows)?)
+    };
+    let dicom_paths = if n == 1 {
+        vec![out.to_path_buf()]
+    } else {
+        lfdrr::output::stack_paths(out, n)
+    };
+    Ok((stack, dicom_paths))
+}
+
+pub fn run(a: RenderArgs) -> Result<()> {
+    // Check the output format, the plan and its CT before any work.
+    let format = lfdrr::output::ImageFormat::from_path(&a.out)?;
+    let poses = super::poses_from(&a.pose, &a.poses)?;
+    anyhow::ensure!(a.batch != Some(0), "--batch must be at least 1");
+    let path_length = a.quantity.quantity == OutputQuantity::PathLength;
+    anyhow::ensure!(
+        !(path_length && a.beam.two_materials()),
+        "--quantity path-length measures the --label structures, not a beam: drop --energy and \
+         --spectrum"
+    );
+    let request = request_of(&a, &poses)?;
     let beam = request.beam()?;
     let plan_beam = a.geometry.plan_beam()?;
     // The CT's DICOM identity: for the plan's checks and an RT Image's references.
@@ -189,74 +268,17 @@ pub fn run(a: RenderArgs) -> Result<()> {
          is baked with lfdrr bake --labels ... [--path-length], then rendered as any field)"
     );
     let vol = match &a.ct {
-        Some(ct) => {
-            let t = Instant::now();
-            let vol = a
-                .beam
-                .split(a.labels.apply(a.hu_table.load(ct)?, path_length)?)?;
-            tracing::info!(
-                "loaded {} ({:?} voxels, {:?} mm) in {:.2} s",
-                ct.display(),
-                vol.dims,
-                vol.spacing_mm,
-                t.elapsed().as_secs_f64()
-            );
-            Some(vol)
-        }
+        Some(ct) => Some(load_ct(&a, ct, path_length)?),
         None => None,
     };
-    let (source, geo, what) = match &a.light_field {
-        Some(field) => {
-            let f = FieldRender::open(field, vol.as_ref(), &request, a.step, a.device)?;
-            let geo = f.geo;
-            (Source::Field(Box::new(f)), geo, "light field".to_string())
-        }
-        None => {
-            let Some(vol) = vol.as_ref() else {
-                anyhow::bail!("give --ct (a CT to render) or --lf (a baked light field)");
-            };
-            let geo = request.for_volume(vol, &Limits::default())?.geo;
-            let parts = DensityPart::for_beam(&beam);
-            let source = match a.method {
-                Method::Exact => Source::Exact(PartProjectors {
-                    parts: parts
-                        .iter()
-                        .map(|&p| ExactRenderer::of_part(vol, p))
-                        .collect(),
-                }),
-                Method::Raymarch => Source::March(Box::new(March::new(vol, &parts, &a)?)),
-            };
-            let method = format!("{:?}", a.method).to_lowercase();
-            let what = match beam.two_materials() {
-                true => format!("{method}, {}", beam.describe()),
-                false => method,
-            };
-            (source, geo, what)
-        }
-    };
+    let (source, geo, what) = source_of(&a, vol.as_ref(), &request, &beam)?;
     let map = match (&source, &vol) {
         (Source::Field(f), _) => f.beam_map(&beam),
         (_, Some(vol)) => std::sync::Arc::new(lfdrr::render::materials::beam_map(&beam, vol)),
         (_, None) => std::sync::Arc::new(beam.map_over([1.0; 2])),
     };
     let (cols, rows) = (geo.detector.cols as usize, geo.detector.rows as usize);
-    // Non-DICOM output is written by a thread while later batches render; DICOM RT Images
-    // (which carry each pose) are written here after each batch.
-    let mut stack = if format == lfdrr::output::ImageFormat::Dicom {
-        None
-    } else {
-        Some(lfdrr::output::StackWriter::create(
-            &a.out,
-            poses.len(),
-            cols,
-            rows,
-        )?)
-    };
-    let dicom_paths = if poses.len() == 1 {
-        vec![a.out.clone()]
-    } else {
-        lfdrr::output::stack_paths(&a.out, poses.len())
-    };
+    let (mut stack, dicom_paths) = outputs(&a.out, format, poses.len(), [cols, rows])?;
     let (mut t_render, mut t_write) = (0.0, 0.0);
     let batch = a.batch.unwrap_or_else(|| batch_len(cols * rows));
     for (k, chunk) in poses.chunks(batch).enumerate() {
@@ -271,13 +293,12 @@ pub fn run(a: RenderArgs) -> Result<()> {
         match stack.as_mut() {
             Some(w) => w.push(images)?,
             None => {
-                let quantity = a.quantity.quantity.name();
                 let paths = &dicom_paths[k * batch..];
                 for ((p, img), pose) in paths.iter().zip(images.chunks(cols * rows)).zip(chunk) {
                     let info = lfdrr::clinical::rtimage::RtImageInfo {
                         geo: &geo,
                         pose: *pose,
-                        quantity,
+                        quantity: a.quantity.quantity.name(),
                         beam: plan_beam.as_ref(),
                         ct: ct_refs.as_ref(),
                         method: &what,

@@ -473,27 +473,19 @@ impl<'a> Bench<'a> {
         Ok(rows)
     }
 
-    /// The rows of one parameterization and budget: its f32 field, baked or reused, then as
-    /// each sample type on each renderer.
-    fn job_rows(
+    /// The planned layout's f32 field at `path`, baked or reused, with its description and
+    /// (2PP) its share of a classic slab's samples.
+    #[allow(clippy::type_complexity)]
+    fn bake_planned(
         &self,
-        param: Parameterization,
+        planned: PlannedLayout,
         budget: u64,
         ct32: &BakeCt,
-        (baker, baker_dpp): &(GpuBaker<Slab2ppLayout>, GpuBaker<DppLayout>),
-        want: &Wanted,
-        refs: &Refs,
-    ) -> Result<Vec<Row>> {
+        (baker, baker_dpp): (&GpuBaker<Slab2ppLayout>, &GpuBaker<DppLayout>),
+        path: &std::path::Path,
+    ) -> Result<(String, Option<f64>, (f64, Vec<f32>, u64, AnyField))> {
         let (dev, q) = (&self.ctx.device, &self.ctx.queue);
-        let (a, vol) = (self.a, &self.vol);
-        let (kind, stem) = (param.name(), stem(&a.ct));
-        let path = a
-            .lf_dir
-            .join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
-        let t = Instant::now();
-        let planned =
-            crate::cli::field::plan_layout(param, &self.space, vol, &self.frame, budget, 2)?;
-        let (params, stored_frac, (bake_s, values, disk32, field)) = match planned {
+        Ok(match planned {
             PlannedLayout::TwoPlane(layout) => {
                 let params = format!(
                     "budget {} MiB: {}",
@@ -501,7 +493,7 @@ impl<'a> Bench<'a> {
                     summary_2pp(layout.config())
                 );
                 let frac = layout.stored_samples() as f64 / layout.classic_samples() as f64;
-                let baked = bake_or_reuse(dev, q, baker, ct32, &layout, &path)?;
+                let baked = bake_or_reuse(dev, q, baker, ct32, &layout, path)?;
                 (params, Some(frac), baked)
             }
             PlannedLayout::Dpp(layout) => {
@@ -513,10 +505,33 @@ impl<'a> Bench<'a> {
                     config.pos_step_mm,
                     layout.patch_area_ratio()
                 );
-                let baked = bake_or_reuse(dev, q, baker_dpp, ct32, &layout, &path)?;
+                let baked = bake_or_reuse(dev, q, baker_dpp, ct32, &layout, path)?;
                 (params, None, baked)
             }
-        };
+        })
+    }
+
+    /// The rows of one parameterization and budget: its f32 field, baked or reused, then as
+    /// each sample type on each renderer.
+    fn job_rows(
+        &self,
+        param: Parameterization,
+        budget: u64,
+        ct32: &BakeCt,
+        (baker, baker_dpp): &(GpuBaker<Slab2ppLayout>, GpuBaker<DppLayout>),
+        want: &Wanted,
+        refs: &Refs,
+    ) -> Result<Vec<Row>> {
+        let (a, vol) = (self.a, &self.vol);
+        let (kind, stem) = (param.name(), stem(&a.ct));
+        let path = a
+            .lf_dir
+            .join(format!("{stem}-{kind}-{}MiB-f32.zarr", budget >> 20));
+        let t = Instant::now();
+        let planned =
+            crate::cli::field::plan_layout(param, &self.space, vol, &self.frame, budget, 2)?;
+        let (params, stored_frac, (bake_s, values, disk32, field)) =
+            self.bake_planned(planned, budget, ct32, (baker, baker_dpp), &path)?;
         let cost = if bake_s.is_nan() {
             let plan_load_s = t.elapsed().as_secs_f64();
             format!("plan+load {plan_load_s:.1} s (the field of an earlier run, reused)")

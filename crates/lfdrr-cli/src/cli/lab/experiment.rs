@@ -283,22 +283,7 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
     geo0.detector =
         Detector::from_field(a.pixels, a.pixels, space.field_mm, geo0.sad_mm, geo0.sid_mm)?;
     let offsets = frame_offsets(a.shift_mm, a.rotate_deg);
-    let mut frames = Vec::new();
-    for off in &offsets {
-        let mut geo = geo0;
-        geo.isocenter_mm += off.iso_mm;
-        geo.gantry_deg += off.gantry_deg;
-        let pose = pose0.in_other_frame(&geo0, &geo);
-        let d = geo.ray_fan(&pose).max_distance_mm(&geo0.ray_fan(&pose0));
-        anyhow::ensure!(
-            d < 1e-6,
-            "frame {off:?}: the render pose {pose} misses the rays by {d} mm"
-        );
-        space.check_pose(&pose).map_err(|v| {
-            anyhow::anyhow!("frame {off:?}: render pose outside the space ({v}): smaller offsets")
-        })?;
-        frames.push((geo, pose));
-    }
+    let frames = frames_of(&geo0, &pose0, &offsets, &space)?;
 
     let ctx = crate::cli::gpu()?;
     let adapter = ctx.adapter_line();
@@ -355,12 +340,58 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
             }
         });
     }
-    // The reference and each parameterization's per-pixel spread, for the plot.
-    let mut maps = truth.clone();
-    for o in &outcomes {
+    write_std_maps(&a.work_dir, &truth, &outcomes, [rows, cols])?;
+    run.write_report(&geo0, &pose0, &offsets, &outcomes, &adapter)?;
+    eprintln!(
+        "wrote {} and {} in {:.0} s",
+        a.out.display(),
+        a.csv.display(),
+        t_all.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Each offset's frame (the first frame's geometry moved by it) and the render pose that sees
+/// `pose0` of the first frame there: the same rays in the CT (checked to 1e-6 mm), inside the
+/// space.
+fn frames_of(
+    geo0: &BeamGeometry,
+    pose0: &Pose,
+    offsets: &[FrameOffset],
+    space: &ProjectionSpace,
+) -> Result<Vec<(BeamGeometry, Pose)>> {
+    let mut frames = Vec::new();
+    for off in offsets {
+        let mut geo = *geo0;
+        geo.isocenter_mm += off.iso_mm;
+        geo.gantry_deg += off.gantry_deg;
+        let pose = pose0.in_other_frame(geo0, &geo);
+        let d = geo.ray_fan(&pose).max_distance_mm(&geo0.ray_fan(pose0));
+        anyhow::ensure!(
+            d < 1e-6,
+            "frame {off:?}: the render pose {pose} misses the rays by {d} mm"
+        );
+        space.check_pose(&pose).map_err(|v| {
+            anyhow::anyhow!("frame {off:?}: render pose outside the space ({v}): smaller offsets")
+        })?;
+        frames.push((geo, pose));
+    }
+    Ok(frames)
+}
+
+/// The reference DRR and each outcome's per-pixel spread, for the plot: `std-maps.npy` in
+/// `work_dir`.
+fn write_std_maps(
+    work_dir: &Path,
+    truth: &[f32],
+    outcomes: &[Outcome],
+    [rows, cols]: [u32; 2],
+) -> Result<()> {
+    let mut maps = truth.to_vec();
+    for o in outcomes {
         maps.extend(&o.std_map);
     }
-    let npy = a.work_dir.join("std-maps.npy");
+    let npy = work_dir.join("std-maps.npy");
     lfdrr::output::write_atomic(
         &npy,
         &lfdrr::output::npy_bytes(&maps, &[1 + outcomes.len(), rows as usize, cols as usize]),
@@ -369,13 +400,6 @@ fn view_dependence(a: ViewDependenceArgs) -> Result<()> {
         "  {}: the reference DRR, then the per-pixel spread (mm) of 2PP, DPP, DPP-equal-area at \
          each budget",
         npy.display()
-    );
-    run.write_report(&geo0, &pose0, &offsets, &outcomes, &adapter)?;
-    eprintln!(
-        "wrote {} and {} in {:.0} s",
-        a.out.display(),
-        a.csv.display(),
-        t_all.elapsed().as_secs_f64()
     );
     Ok(())
 }
@@ -493,6 +517,15 @@ impl FrameRun<'_> {
         outcomes: &[Outcome],
         adapter: &str,
     ) -> Result<()> {
+        let mut md = self.md_header(geo0, pose0, adapter)?;
+        let csv = self.summary_rows(&mut md, offsets, outcomes)?;
+        self.md_per_frame(&mut md, offsets, outcomes)?;
+        crate::cli::write_report(&self.a.out, &md, &self.a.csv, &csv)?;
+        Ok(())
+    }
+
+    /// The report's title, its setup and the summary table's header.
+    fn md_header(&self, geo0: &BeamGeometry, pose0: &Pose, adapter: &str) -> Result<String> {
         let (a, vol, space, frames) = (self.a, self.vol, self.space, self.frames);
         let mut md = String::new();
         writeln!(md, "# View dependence of light-field DRRs (thesis §6.3)\n")?;
@@ -558,6 +591,17 @@ impl FrameRun<'_> {
             md,
             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
         )?;
+        Ok(md)
+    }
+
+    /// One summary row per outcome in `md`; the CSV (a row per frame and one for all).
+    fn summary_rows(
+        &self,
+        md: &mut String,
+        offsets: &[FrameOffset],
+        outcomes: &[Outcome],
+    ) -> Result<String> {
+        let frames = self.frames;
         let mut csv = String::from(
             "parameterization,budget_bytes,frame,iso_offset_x_mm,iso_offset_y_mm,iso_offset_z_mm,gantry_offset_deg,\
              render_pose,cc_vs_raymarch,rel_l2_vs_raymarch,level_variation,spread_mm,spread_rel,bias_rel,samples\n",
@@ -612,6 +656,17 @@ impl FrameRun<'_> {
                 o.samples
             )?;
         }
+        Ok(csv)
+    }
+
+    /// The per-frame table and each DPP's ratios to the 2PP of its budget.
+    fn md_per_frame(
+        &self,
+        md: &mut String,
+        offsets: &[FrameOffset],
+        outcomes: &[Outcome],
+    ) -> Result<()> {
+        let frames = self.frames;
         writeln!(md, "\nPer frame (rel L2 vs the ray-march):\n")?;
         write!(
             md,
@@ -652,7 +707,6 @@ impl FrameRun<'_> {
                 )?;
             }
         }
-        crate::cli::write_report(&a.out, &md, &a.csv, &csv)?;
         Ok(())
     }
 }
