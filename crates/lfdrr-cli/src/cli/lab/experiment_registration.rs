@@ -63,7 +63,7 @@ pub struct RegistrationArgs {
     /// `dpp-equal-area:BUDGET`.
     #[arg(
         long,
-        default_value = "raymarch,raymarch:r32float:0.25,2pp:32MiB,2pp:128MiB,dpp-equal-area:32MiB"
+        default_value = "raymarch:r16float:1,2pp:32MiB,2pp:128MiB,dpp-equal-area:32MiB,dpp-equal-area:128MiB"
     )]
     pub methods: String,
     /// Sample type of the fields.
@@ -85,8 +85,9 @@ pub struct RegistrationArgs {
     /// View counts, comma separated (1: gantry 0; 2: gantry 0 and 90).
     #[arg(long, default_value = "1,2")]
     pub views: String,
-    /// Similarity of the registrations (the landscapes show both).
-    #[arg(long, default_value = "ncc")]
+    /// Similarity of the registrations (the landscapes show both): `gc` is not pulled by the
+    /// realistic X-rays' scatter and flat field.
+    #[arg(long, default_value = "gc")]
     pub similarity: String,
     /// The beam the DRRs simulate: `xray` (the X-rays' spectrum through water and bone; the
     /// fields are baked with both materials) or `water` (the water model's WEPL).
@@ -125,7 +126,7 @@ pub struct RegistrationArgs {
     /// Targets the 2-D landscape slices go through.
     #[arg(long, default_value_t = 3)]
     pub landscape_poses: usize,
-    /// The 2-D slices (for tools/plot_registration.py).
+    /// The 2-D slices, one line per grid point.
     #[arg(long, default_value = "docs/results/registration-landscapes-2d.csv")]
     pub landscapes_2d_csv: PathBuf,
     /// Bootstrap resamples of each paired comparison's interval.
@@ -260,15 +261,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     let t_all = Instant::now();
     let setup = Setup::parse(&a)?;
     let sample_type = crate::cli::field::sample_type(&a.sample)?;
-    let full = lfdrr::volume::load(&a.ct)?;
-    let vol = super::experiment::downsample(&full, a.downsample)?;
-    eprintln!(
-        "registration: {} ({:?} voxels; ray-march and bakes at {:?} voxels of {:?} mm)",
-        a.ct.display(),
-        full.dims,
-        vol.dims,
-        vol.spacing_mm
-    );
+    let (full, vol) = load_ct(&a)?;
     let max_views = *setup.view_counts.iter().max().unwrap_or(&1);
     let geos = geometries(&a, &setup.space, &vol, max_views)?;
     let ctx = crate::cli::gpu()?;
@@ -283,15 +276,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         between: None,
     };
     let renderers = Renderers::default();
-    let baking = Baking {
-        a: &a,
-        ctx: &ctx,
-        vol: &vol,
-        space: &setup.space,
-        sample_type,
-        renderers: &renderers,
-        two_materials: setup.beam.two_materials(),
-    };
+    let baking = Baking::new(&a, &ctx, &vol, &setup, sample_type, &renderers);
     let (sessions, bake_notes) = baking.fields(&setup.methods, &geos)?;
     let marches = Marches::upload(&ctx, &vol, &setup)?;
 
@@ -346,18 +331,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         }
         false => Vec::new(),
     };
-    let slices = match a.landscape_2d_steps >= 3 {
-        true => {
-            let through = &targets[..a.landscape_poses.min(targets.len())];
-            let plan = SlicePlan {
-                geo: &geos[0],
-                through,
-                steps: a.landscape_2d_steps,
-            };
-            plan.slices(&setup.methods, &projectors_of)?
-        }
-        false => Vec::new(),
-    };
+    let slices = SlicePlan::of(&a, &geos[0], &targets).slices(&setup.methods, &projectors_of)?;
     report::write(
         &a,
         &Report {
@@ -373,15 +347,21 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             bake_notes: &bake_notes,
             seconds: t_all.elapsed().as_secs_f64(),
         },
-    )?;
+    )
+}
+
+/// The CT as it is (for the X-rays) and averaged in-plane (for the ray-marches and bakes).
+fn load_ct(a: &RegistrationArgs) -> Result<(Volume, Volume)> {
+    let full = lfdrr::volume::load(&a.ct)?;
+    let vol = super::experiment::downsample(&full, a.downsample)?;
     eprintln!(
-        "wrote {}, {} and {} in {:.0} s",
-        a.out.display(),
-        a.csv.display(),
-        a.landscapes_csv.display(),
-        t_all.elapsed().as_secs_f64()
+        "registration: {} ({:?} voxels; ray-march and bakes at {:?} voxels of {:?} mm)",
+        a.ct.display(),
+        full.dims,
+        vol.dims,
+        vol.spacing_mm
     );
-    Ok(())
+    Ok((full, vol))
 }
 
 /// The views' geometries: gantry 0 (and 90), the space's source distance and field.
@@ -490,7 +470,26 @@ struct Baking<'a> {
     two_materials: bool,
 }
 
-impl Baking<'_> {
+impl<'a> Baking<'a> {
+    fn new(
+        a: &'a RegistrationArgs,
+        ctx: &'a lfdrr::gpu::GpuContext,
+        vol: &'a Volume,
+        setup: &'a Setup,
+        sample_type: lfdrr::lightfield::store::SampleType,
+        renderers: &'a Renderers,
+    ) -> Self {
+        Baking {
+            a,
+            ctx,
+            vol,
+            space: &setup.space,
+            sample_type,
+            renderers,
+            two_materials: setup.beam.two_materials(),
+        }
+    }
+
     /// Per method, one field session per view frame (none for the ray-march), and a note of
     /// each field: baked once, kept by a rerun of the same settings.
     fn fields(
@@ -807,7 +806,20 @@ struct SlicePlan<'a> {
     steps: usize,
 }
 
-impl SlicePlan<'_> {
+impl<'a> SlicePlan<'a> {
+    /// The slices `a` asks for (none with fewer than 3 steps) through its first targets.
+    fn of(a: &RegistrationArgs, geo: &'a BeamGeometry, targets: &'a [TargetXrays]) -> Self {
+        let n = match a.landscape_2d_steps >= 3 {
+            true => a.landscape_poses.min(targets.len()),
+            false => 0,
+        };
+        SlicePlan {
+            geo,
+            through: &targets[..n],
+            steps: a.landscape_2d_steps,
+        }
+    }
+
     fn offsets(&self) -> Vec<f64> {
         let n = self.steps;
         (0..n)

@@ -158,6 +158,14 @@ pub fn write(a: &RegistrationArgs, c: &Report) -> Result<()> {
     md_landscapes(&mut md, a, c)?;
     md_slices(&mut md, a, c)?;
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
+    eprintln!(
+        "wrote {}, {}, {} and {} in {:.0} s",
+        a.out.display(),
+        a.csv.display(),
+        a.landscapes_csv.display(),
+        a.landscapes_2d_csv.display(),
+        c.seconds
+    );
     Ok(())
 }
 
@@ -187,7 +195,7 @@ fn mm3(x: f64) -> String {
     }
 }
 
-/// The 2-D slices, one line per grid point (for tools/plot_registration.py).
+/// The 2-D slices, one line per grid point.
 fn write_slices_csv(path: &Path, slices: &[Slice]) -> Result<()> {
     let mut csv = String::from("method,measure,target,dof_a,dof_b,offset_a,offset_b,similarity\n");
     for s in slices {
@@ -563,11 +571,12 @@ fn md_slices(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
         "One view, through the true poses of the first {} targets (their X-rays), the pairs {} \
          each over +-10 (mm or deg) in {}² steps; poses a field cannot serve are left out. Local \
          maxima: grid points above their eight neighbours within +-5; maximum off: the distance \
-         of the slice's largest value from the truth (grid units of mm or deg); RMS: difference \
-         to the {rm_label} slice where both exist.\n",
+         of the slice's largest value from the truth (mm or deg; the grid steps by {}); RMS: \
+         difference to the {rm_label} slice where both exist.\n",
         a.landscape_poses.min(a.targets),
         pairs.join(", "),
-        a.landscape_2d_steps
+        a.landscape_2d_steps,
+        20.0 / (a.landscape_2d_steps.max(2) - 1) as f64
     )?;
     writeln!(
         md,
