@@ -157,6 +157,7 @@ pub fn write(a: &RegistrationArgs, c: &Report) -> Result<()> {
     md_paired(&mut md, a, c)?;
     md_landscapes(&mut md, a, c)?;
     md_slices(&mut md, a, c)?;
+    md_limits(&mut md, a)?;
     lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
     eprintln!(
         "wrote {}, {}, {} and {} in {:.0} s",
@@ -656,6 +657,35 @@ fn landscape_line(landscapes: &[Landscape], label: &str, rm_label: &str, ms: Mea
         counts.join(" "),
         (d2 / n.max(1) as f64).sqrt()
     )
+}
+
+/// What the simulated X-rays leave out of a patient's radiograph.
+fn md_limits(md: &mut String, a: &RegistrationArgs) -> Result<()> {
+    writeln!(md, "\n## What the simulated X-rays leave out\n")?;
+    let mut limits = vec![
+        "the X-ray is of the planning CT itself: no change of anatomy, breathing or deformation \
+         between the CT and the X-ray (the pose is rigid)",
+        "the X-rays come from the same CT at full resolution (piecewise-constant voxels), the \
+         DRRs from its in-plane average (trilinear): a smaller model gap than a real patient's",
+    ];
+    match a.xray_model.as_str() {
+        "simple" => limits.extend([
+            "one energy and one material (the water model's WEPL, the DRRs' own model), no \
+             calibration mismatch",
+            "no blur, no scatter, a flat field that is given",
+        ]),
+        _ => limits.extend([
+            "scatter is a smooth low-passed fraction of the primary, not transported (no \
+             anti-scatter grid, no shape of its own)",
+            "the focal spot and the detector blur are Gaussian; no heel effect, detector lag, bad \
+             pixels or metal",
+            "one HU calibration mismatch (the X-rays' table against the CT's)",
+        ]),
+    }
+    for l in limits {
+        writeln!(md, "- {l}.")?;
+    }
+    Ok(())
 }
 
 /// The X-rays' model in words, for the log and the report.
