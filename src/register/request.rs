@@ -225,6 +225,24 @@ pub struct Resources<'a> {
     pub between: Option<&'a dyn Fn()>,
 }
 
+impl<'a> Resources<'a> {
+    /// The device and view `i`'s field session, for the light-field method.
+    #[allow(clippy::type_complexity)]
+    fn field_of_view(
+        &self,
+        i: usize,
+    ) -> Result<((&'a wgpu::Device, &'a wgpu::Queue), &'a FieldSession)> {
+        let gpu = self
+            .gpu
+            .ok_or_else(|| Error::param("method", "lightfield runs on a GPU adapter"))?;
+        let s = self
+            .sessions
+            .get(i)
+            .ok_or_else(|| Error::param("fields", format!("no field session for view {i}")))?;
+        Ok((gpu, *s))
+    }
+}
+
 /// `result.json` of a registration (the Python dict, the service's answer): the outcome with
 /// how it was obtained.
 #[derive(Clone, Debug, Serialize)]
@@ -616,12 +634,7 @@ impl CheckedRegistration {
         for i in 0..n {
             out.push(match self.method {
                 Method::Lightfield => {
-                    let (device, queue) = on.gpu.ok_or_else(|| {
-                        Error::param("method", "lightfield runs on a GPU adapter")
-                    })?;
-                    let s = on.sessions.get(i).ok_or_else(|| {
-                        Error::param("fields", format!("no field session for view {i}"))
-                    })?;
+                    let ((device, queue), s) = on.field_of_view(i)?;
                     if self.fallback == Fallback::Raymarch {
                         Box::new(s.projector_with_fallback(device, queue)?)
                     } else {
@@ -664,12 +677,7 @@ impl CheckedRegistration {
         for i in 0..self.views.len() {
             out.push(match self.method {
                 Method::Lightfield => {
-                    let (device, queue) = on.gpu.ok_or_else(|| {
-                        Error::param("method", "lightfield runs on a GPU adapter")
-                    })?;
-                    let s = on.sessions.get(i).ok_or_else(|| {
-                        Error::param("fields", format!("no field session for view {i}"))
-                    })?;
+                    let ((device, queue), s) = on.field_of_view(i)?;
                     Box::new(s.beam_projector(device, queue, beam, self.fallback)?)
                 }
                 Method::Raymarch => {
