@@ -89,26 +89,6 @@ fn list_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Vec<Bound<'py, PyAny>>> {
     }
 }
 
-/// Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
-/// ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
-/// ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``,
-/// ``beam``).
-///
-/// ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
-/// one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
-/// detector geometry). ``masks``: one per X-ray (or ``None``), weights or booleans. ``fields``: one ``LightField`` per X-ray (then
-/// ``method`` defaults to "lightfield"); else ``ct`` with ``method`` "raymarch" or "exact" and,
-/// for two X-rays, the second view's ``gantry2``. ``geometry``: one for all views or one per
-/// view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
-/// "gc". ``initial_step``: the first simplex step ``(deg, mm)``, default (2, 2). ``fallback``:
-/// "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
-/// ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
-/// from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
-/// returns its best pose so far with ``budget_spent: True``. ``energy_kev`` or ``spectrum``
-/// (and ``detector``) render the DRRs of that beam through water and bone, as ``render``
-/// does (fields baked with ``materials=("water", "bone")``, or the ``ct``); ``result["beam"]``
-/// names it. Ctrl-C stops a registration within
-/// one evaluation (``KeyboardInterrupt``).
 /// `init=`: one pose, or the identity.
 fn init_of(init: Option<&Bound<'_, PyAny>>) -> PyResult<Pose> {
     let Some(p) = init else {
@@ -199,6 +179,26 @@ fn run_checked(
     checked.run(on, &mut |_| {})
 }
 
+/// Registers one or two X-rays, as ``lfdrr register``; returns the dict of its
+/// ``result.json`` (``pose``: rx, ry, rz deg, tx, ty, tz mm in the first view's beam frame,
+/// ``similarity``, ``converged``, ``views``, ``levels``, ``method``, ``init``, ``adapter``, ``i0``,
+/// ``beam``).
+///
+/// ``xrays``: one X-ray or a list of two, each a 2-D array ``[rows, cols]`` (a list of rows is
+/// one image) or a file (.npy, .exr, .png, DICOM RT Image / DX / CR, whose tags give the
+/// detector geometry). ``masks``: one per X-ray (or ``None``), weights or booleans. ``fields``: one ``LightField`` per X-ray (then
+/// ``method`` defaults to "lightfield"); else ``ct`` with ``method`` "raymarch" or "exact" and,
+/// for two X-rays, the second view's ``gantry2``. ``geometry``: one for all views or one per
+/// view; by default a detector of the X-ray's shape covering 200 mm. ``similarity``: "ncc" or
+/// "gc". ``initial_step``: the first simplex step ``(deg, mm)``, default (2, 2). ``fallback``:
+/// "clamp" (poses leaving the space are clamped onto it) or "raymarch" (fields opened with
+/// ``ct=``). ``xray_quantity="intensity"`` converts by -ln(I / I0), ``i0`` given or estimated
+/// from the background. ``max_drrs`` bounds the DRRs the solver renders: a run that spends it
+/// returns its best pose so far with ``budget_spent: True``. ``energy_kev`` or ``spectrum``
+/// (and ``detector``) render the DRRs of that beam through water and bone, as ``render``
+/// does (fields baked with ``materials=("water", "bone")``, or the ``ct``); ``result["beam"]``
+/// names it. Ctrl-C stops a registration within
+/// one evaluation (``KeyboardInterrupt``).
 #[pyfunction]
 #[pyo3(signature = (xrays, fields=None, ct=None, method=None, init=None, similarity="ncc",
     masks=None, geometry=None, levels=None, max_iters=400, tolerance=1e-7,
