@@ -29,6 +29,7 @@ pub mod cancel;
 pub mod clinical;
 pub mod dataset;
 pub mod error;
+pub mod experiment;
 pub mod geometry;
 pub mod gpu;
 pub mod lightfield;

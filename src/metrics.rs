@@ -1,7 +1,7 @@
 //! Image agreement measures used by tests and the bench: Pearson CC, relative L2, max abs.
 
 /// How far `test` is from `reference`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Agreement {
     /// Pearson correlation coefficient.
     pub cc: f64,
@@ -9,6 +9,17 @@ pub struct Agreement {
     pub rel_l2: f64,
     /// `max |test - ref|`, in the images' unit.
     pub max_abs: f64,
+}
+
+impl Agreement {
+    /// Over several comparisons: the worst CC, the mean rel L2, the largest max |d|.
+    pub fn summarize(ags: &[Agreement]) -> Agreement {
+        Agreement {
+            cc: ags.iter().map(|a| a.cc).fold(1.0, f64::min),
+            rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len().max(1) as f64,
+            max_abs: ags.iter().map(|a| a.max_abs).fold(0.0, f64::max),
+        }
+    }
 }
 
 /// Compares two images of the same size (panics on a length mismatch: a caller bug).

@@ -17,7 +17,7 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STUB = ROOT / "python" / "python" / "lfdrr" / "_lfdrr.pyi"
-SOURCES = [ROOT / "python" / "src" / "lib.rs", ROOT / "python" / "src" / "register.rs"]
+SOURCES = sorted((ROOT / "python" / "src").glob("*.rs"))
 
 
 def stub_docs() -> list:

@@ -1788,6 +1788,7 @@ fn checkerboard<'py>(
 // ---------------------------------------------------------------------------------------------
 // Registration.
 
+mod experiment;
 mod register;
 
 /// The module `lfdrr._lfdrr`.
@@ -1811,6 +1812,7 @@ fn _lfdrr(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate_xray, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_radiograph, m)?)?;
     m.add_function(wrap_pyfunction!(checkerboard, m)?)?;
+    m.add_function(wrap_pyfunction!(experiment::run_experiment, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add(
         "__build_profile__",

@@ -53,6 +53,8 @@ def request(case_id, vol, lf, d):
         return lambda: lf.render([0, 0, 0, 0, 0, 60], lfdrr.Geometry(pixels=32), fallback="refuse")
     if case_id == "detector-inside-ct":
         return lambda: lf.render(pose, lfdrr.Geometry(pixels=32, sid_mm=1050.0))
+    if case_id == "experiment-method":
+        return lambda: lfdrr.experiments.registration(d / "ct.mha", methods=["2pp"])
     raise AssertionError(f"refusals.json case `{case_id}` has no Python request: add one")
 
 

@@ -41,6 +41,60 @@ pub struct Volume {
 }
 
 impl Volume {
+    /// This volume with its density averaged over `n x n` in-plane voxel blocks (written back as the HU
+    /// whose water-equivalent density is the average, so the result is calibrated `Water`); the
+    /// block centres keep the geometry exact.
+    pub fn averaged_in_plane(&self, n: usize) -> Result<Volume> {
+        let vol = self;
+        if n <= 1 {
+            return Ok(vol.clone());
+        }
+        let [nx, ny, nz] = vol.dims;
+        let dims = [nx / n, ny / n, nz];
+        if dims[0] == 0 || dims[1] == 0 {
+            let reason = format!("{n}: the CT has only {nx}x{ny} voxels in-plane");
+            return Err(Error::param("downsample", reason));
+        }
+        let mut hu = vec![0.0f32; dims[0] * dims[1] * nz];
+        for k in 0..nz {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let mut acc = 0.0f64;
+                    for dj in 0..n {
+                        for di in 0..n {
+                            acc += vol.density(vol.at(i * n + di, j * n + dj, k)) as f64;
+                        }
+                    }
+                    let d = acc / (n * n) as f64;
+                    hu[i + dims[0] * (j + dims[1] * k)] = ((d - 1.0) * 1000.0) as f32;
+                }
+            }
+        }
+        let half = (n as f64 - 1.0) * 0.5;
+        let m = vol.world_from_voxel;
+        let world_from_voxel = DMat4::from_cols(
+            m.x_axis * n as f64,
+            m.y_axis * n as f64,
+            m.z_axis,
+            m.transform_point3(DVec3::new(half, half, 0.0)).extend(1.0),
+        );
+        let out = Volume {
+            dims,
+            spacing_mm: [
+                vol.spacing_mm[0] * n as f64,
+                vol.spacing_mm[1] * n as f64,
+                vol.spacing_mm[2],
+            ],
+            world_from_voxel,
+            hu,
+            source: vol.source.clone(),
+            calibration: HuCalibration::Water,
+            bone_fraction: Default::default(),
+        };
+        out.validate()?;
+        Ok(out)
+    }
+
     /// Builds a volume from an origin (LPS mm of voxel (0,0,0)), direction cosines (columns are the
     /// LPS unit vectors of the i, j, k axes) and spacing, then validates it.
     pub fn new(

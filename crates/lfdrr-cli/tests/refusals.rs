@@ -42,6 +42,9 @@ fn the_library_refuses_with_the_table_words() {
                 ..RenderRequest::default()
             }
             .validate(&limits),
+            "experiment-method" => {
+                lfdrr::experiment::registration::Method::parse("2pp").map(|_| Vec::new())
+            }
             // These need a light field: the front-end tests make one.
             "plan-of-another-frame"
             | "pose-outside-refuse"
@@ -135,6 +138,14 @@ fn the_cli_refuses_with_the_table_words_and_writes_nothing() {
             "energy-from-a-one-material-field" => {
                 vec!["render", "--lf", &field, "--energy", "60", "--pixels", "32"]
             }
+            "experiment-method" => vec![
+                "experiment",
+                "registration",
+                "--ct",
+                &ct,
+                "--methods",
+                "2pp",
+            ],
             id => panic!("refusals.json case `{id}` has no CLI request: add one"),
         }
         .into_iter()

@@ -46,6 +46,7 @@ from ._lfdrr import (  # noqa: F401
     simulate_xray,
 )
 from . import cameras  # noqa: F401  (lfdrr.cameras: pinhole cameras of nanodrr and others)
+from . import experiments  # noqa: F401  (lfdrr.experiments: the reports' experiments)
 
 __all__ = [
     "FormatError",

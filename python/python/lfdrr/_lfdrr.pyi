@@ -29,6 +29,7 @@ __all__ = [
     "simulate_radiograph",
     "simulate_xray",
     "checkerboard",
+    "run_experiment",
     "__version__",
     "__build_profile__",
 ]
@@ -480,3 +481,9 @@ def checkerboard(drr: npt.ArrayLike, xray: npt.ArrayLike) -> npt.NDArray[np.floa
     """A checkerboard of a DRR and an X-ray (2-D, the same shape), each standardised to [0, 1]
     over +-2.5 standard deviations, 8 squares across the longer side: ``lfdrr register
     --overlay``'s picture, float32 ``[rows, cols]``."""
+
+def run_experiment(kind: str, options_json: str, command: str, verbose: bool = False) -> str:
+    """Runs the experiment ``kind`` (``"registration"`` or ``"view-dependence"``) with the options
+    ``options_json`` (a JSON object of the keywords of ``lfdrr.experiments``), ``command`` named
+    as the report's maker; progress lines on stderr when ``verbose``. Returns the outcome as
+    JSON. Call it through ``lfdrr.experiments``."""

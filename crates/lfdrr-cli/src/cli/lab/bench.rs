@@ -197,19 +197,10 @@ pub(super) fn measure(
     Ok(Measured {
         ms: median(&ms),
         batch_ms,
-        vs_rm: Some(summarize(&vs_rm)),
-        vs_exact: summarize(&vs_ex),
+        vs_rm: Some(Agreement::summarize(&vs_rm)),
+        vs_exact: Agreement::summarize(&vs_ex),
         worst_group: worst.1.to_string(),
     })
-}
-
-/// Worst CC, mean rel L2, max abs over a list.
-pub(super) fn summarize(ags: &[Agreement]) -> Agreement {
-    Agreement {
-        cc: ags.iter().map(|a| a.cc).fold(1.0, f64::min),
-        rel_l2: ags.iter().map(|a| a.rel_l2).sum::<f64>() / ags.len().max(1) as f64,
-        max_abs: ags.iter().map(|a| a.max_abs).fold(0.0, f64::max),
-    }
 }
 
 /// The comma-separated budgets of `s` (none for an empty list).

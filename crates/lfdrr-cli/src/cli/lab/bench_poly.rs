@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 
-use super::bench::{measure, summarize, Measured, Refs};
+use super::bench::{measure, Measured, Refs};
 use lfdrr::geometry::space::ProjectionSpace;
 use lfdrr::geometry::{BeamGeometry, Frame, Pose};
 use lfdrr::gpu::shaders::Sampling;
@@ -92,7 +92,7 @@ impl PolyBench<'_> {
         };
         let agree = |of: &[Vec<f32>], to: &[Vec<f32>]| {
             let ags: Vec<Agreement> = of.iter().zip(to).map(|(a, b)| compare(a, b)).collect();
-            summarize(&ags)
+            Agreement::summarize(&ags)
         };
         let table_ms = map_ms(&self.beam, self.vol);
         let sampling = format!("{:?}", self.sampling).to_lowercase();

@@ -4,8 +4,6 @@
 pub mod bench;
 pub mod bench_poly;
 pub mod experiment;
-pub mod experiment_registration;
-pub mod experiment_registration_report;
 pub mod profile;
 
 /// A report's first line: the command line that wrote it, when (UTC) and which build
@@ -15,31 +13,8 @@ pub fn written_by() -> String {
     format!(
         "Written by `lfdrr {}` on {} (lfdrr {})",
         args.join(" "),
-        utc_now(),
+        lfdrr::experiment::utc_now(),
         crate::cli::VERSION
-    )
-}
-
-/// The current time as `YYYY-MM-DD HH:MM UTC`.
-fn utc_now() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
-    // Days since 1970-01-01 to a civil date (H. Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02} {:02}:{:02} UTC",
-        rem / 3600,
-        rem % 3600 / 60
     )
 }
 

@@ -7,8 +7,8 @@
 //! trilinear ray-march that bakes the fields, which run on the in-plane downsampled CT), then
 //! the realistic effects of [`Simulation`] (or the simple model: noise, gain, offset). Each
 //! method registers each target from the same starts, placed by the standard protocol
-//! ([`lfdrr::register::protocol`]: initial mTREs spread evenly over `(0, max]`), one view
-//! (gantry 0) and two (gantry 0 and 90). The report ([`super::experiment_registration_report`])
+//! ([`crate::register::protocol`]: initial mTREs spread evenly over `(0, max]`), one view
+//! (gantry 0) and two (gantry 0 and 90). The report ([`report`])
 //! gives per method the success rates, the capture range and the final mTREs, each light field
 //! paired against each ray-march on the same targets and starts (bootstrap intervals), per-DRR
 //! time beside the wall time; and 1-D similarity landscapes through a true pose.
@@ -17,144 +17,152 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use clap::Args;
+use serde::Deserialize;
 
-use super::experiment_registration_report::{self as report, Landscape, Report, Row, Slice};
-use crate::cli::field::{parse_bytes, plan_layout};
-use glam::DVec3;
-use lfdrr::geometry::space::{ProjectionSpace, SplitMix};
-use lfdrr::geometry::{BeamGeometry, Detector, Frame, Pose};
-use lfdrr::lightfield::bake::{BakeCt, BakeOptions, BAKE_TEXELS};
-use lfdrr::lightfield::parameterization::Parameterization;
-use lfdrr::lightfield::render::Renderers;
-use lfdrr::lightfield::session::{DeviceChoice, FieldSession};
-use lfdrr::physics::{Beam, Material};
-use lfdrr::register::protocol::starts_by_mtre;
-use lfdrr::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
-use lfdrr::register::simulate::{Exposure, Simulation};
-use lfdrr::register::xray::{to_line_integral, Image, XrayQuantity};
-use lfdrr::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
-use lfdrr::render::exact::ExactRenderer;
-use lfdrr::render::materials::{beam_map, BeamProjector};
-use lfdrr::render::projector::{Projector, Raymarch};
-use lfdrr::render::raymarch::{
+pub mod report;
+
+use self::report::{Landscape, Report, Row, Slice};
+use super::{list, Hooks};
+use crate::geometry::space::{ProjectionSpace, SplitMix};
+use crate::geometry::{BeamGeometry, Detector, Frame, Pose};
+use crate::lightfield::bake::{BakeCt, BakeOptions, BAKE_TEXELS};
+use crate::lightfield::parameterization::Parameterization;
+use crate::lightfield::parameterization::PlannedLayout;
+use crate::lightfield::plan::{ct_z_range_beam, parse_bytes};
+use crate::lightfield::render::Renderers;
+use crate::lightfield::session::{DeviceChoice, FieldSession};
+use crate::physics::{Beam, Material};
+use crate::register::protocol::starts_by_mtre;
+use crate::register::similarity::{score_cpu, GpuSimilarity, Measure, Target};
+use crate::register::simulate::{Exposure, Simulation};
+use crate::register::xray::{to_line_integral, Image, XrayQuantity};
+use crate::register::{self as reg, mtre_points, pose_in_view, Gpu, Options, View};
+use crate::render::exact::ExactRenderer;
+use crate::render::materials::{beam_map, BeamProjector};
+use crate::render::projector::{Projector, Raymarch};
+use crate::render::raymarch::{
     GpuRaymarcher, GpuVolume, TexelFormat, RAYMARCH_TEXELS, STEP_DEFAULT_VOX,
 };
-use lfdrr::render::DensityPart;
-use lfdrr::request::Fallback;
-use lfdrr::volume::Volume;
+use crate::render::DensityPart;
+use crate::request::Fallback;
+use crate::volume::Volume;
+use crate::{Error, Result};
+use glam::DVec3;
 
-#[derive(Args)]
-pub struct RegistrationArgs {
+/// The experiment's options: what `lfdrr experiment registration` takes as flags and
+/// `lfdrr.experiments.registration` as keywords (each flag's help says more). Lists are comma
+/// separated, as on the command line; every option is checked by [`Setup::parse`].
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
-    #[arg(long)]
     pub ct: PathBuf,
     /// In-plane averaging of the CT for the ray-march and the bakes (the X-rays use the CT as
     /// it is).
-    #[arg(long, default_value_t = 2)]
     pub downsample: usize,
     /// Projection space of the fields and of the targets (`reference`, `quality-test` or a
-    /// TOML file): large enough for the starts, or starts outside it are moved in.
-    #[arg(long, default_value = "reference")]
+    /// TOML file).
     pub space: String,
-    /// Methods, comma separated: `raymarch` (the CLI's default texels and step),
-    /// `raymarch:FORMAT:STEP` (r16float or r32float, voxels), `2pp:BUDGET`, `dpp:BUDGET`,
+    /// Methods: `raymarch`, `raymarch:FORMAT:STEP`, `2pp:BUDGET`, `dpp:BUDGET`,
     /// `dpp-equal-area:BUDGET`.
-    #[arg(
-        long,
-        default_value = "raymarch:r16float:1,2pp:32MiB,2pp:128MiB,dpp-equal-area:32MiB,dpp-equal-area:128MiB"
-    )]
     pub methods: String,
     /// Sample type of the fields.
-    #[arg(long, default_value = "f16")]
     pub sample: String,
     /// Detector pixels (square) over the space's field.
-    #[arg(long, default_value_t = 256)]
     pub pixels: u32,
     /// Random target poses (every method registers every one).
-    #[arg(long, default_value_t = 10)]
     pub targets: usize,
-    /// Starts per target, their initial mTREs spread evenly over (0, --start-mtre-max]
-    /// (rotations and translations mixed in random directions): the standard protocol.
-    #[arg(long, default_value_t = 10)]
+    /// Starts per target, their initial mTREs spread evenly over `(0, start_mtre_max]`.
     pub starts: usize,
     /// The largest initial mTRE of the starts, mm.
-    #[arg(long, default_value_t = 20.0)]
     pub start_mtre_max: f64,
-    /// View counts, comma separated (1: gantry 0; 2: gantry 0 and 90).
-    #[arg(long, default_value = "1,2")]
+    /// View counts (1: gantry 0; 2: gantry 0 and 90).
     pub views: String,
-    /// Similarity of the registrations (the landscapes show both): `gc` is not pulled by the
-    /// realistic X-rays' scatter and flat field.
-    #[arg(long, default_value = "gc")]
+    /// Similarity of the registrations (`ncc` or `gc`).
     pub similarity: String,
-    /// The beam the DRRs simulate: `xray` (the X-rays' spectrum through water and bone; the
-    /// fields are baked with both materials) or `water` (the water model's WEPL).
-    #[arg(long, default_value = "xray", value_parser = ["xray", "water"])]
+    /// The beam the DRRs simulate: `xray` (water and bone) or `water`.
     pub drr_beam: String,
-    /// How the X-rays are simulated: `realistic` (the line integral of --xray-spectrum through
-    /// water and bone of the CT read under --xray-hu-table, then focal-spot and detector blur,
-    /// scatter, Poisson noise, a flat field, gain and offset: `Simulation::realistic`; I0
-    /// estimated from the background) or `simple` (the water model's WEPL with Poisson noise,
-    /// gain and offset; I0 known).
-    #[arg(long, default_value = "realistic", value_parser = ["realistic", "simple"])]
+    /// How the X-rays are simulated: `realistic` or `simple`.
     pub xray_model: String,
-    /// The realistic X-rays' tube spectrum (a built-in or a CSV file), also the DRRs' with
-    /// --drr-beam xray.
-    #[arg(long, default_value = "70kvp")]
+    /// The realistic X-rays' tube spectrum (a built-in or a CSV file).
     pub xray_spectrum: String,
-    /// The realistic X-rays' HU calibration; the DRRs keep the CT's `water`: a calibration the
-    /// registration does not know.
-    #[arg(long, default_value = "bilinear")]
+    /// The realistic X-rays' HU calibration.
     pub xray_hu_table: String,
     /// Photons per unattenuated pixel of the X-rays (Poisson noise).
-    #[arg(long, default_value_t = 1e4)]
     pub photons: f64,
-    /// Detector gain and offset of the X-rays (intensity = gain * counts + offset).
-    #[arg(long, default_value_t = 0.8)]
+    /// Detector gain of the X-rays (intensity = gain * counts + offset).
     pub gain: f64,
-    #[arg(long, default_value_t = 40.0)]
+    /// Detector offset of the X-rays.
     pub offset: f64,
-    /// Steps of each landscape profile over +-10 mm / +-10 deg (0: no landscapes).
-    #[arg(long, default_value_t = 81)]
+    /// Steps of each landscape profile over +-10 mm / +-10 deg (0: none).
     pub landscape_steps: usize,
-    /// Steps of each 2-D landscape slice over +-10 mm / deg in each of its two parameters (0:
-    /// none); the slices go through the first --landscape-poses targets.
-    #[arg(long, default_value_t = 15)]
+    /// Steps of each 2-D landscape slice per parameter (0: none).
     pub landscape_2d_steps: usize,
     /// Targets the 2-D landscape slices go through.
-    #[arg(long, default_value_t = 3)]
     pub landscape_poses: usize,
-    /// The 2-D slices, one line per grid point.
-    #[arg(long, default_value = "docs/results/registration-landscapes-2d.csv")]
+    /// The 2-D slices' CSV.
     pub landscapes_2d_csv: PathBuf,
     /// Bootstrap resamples of each paired comparison's interval.
-    #[arg(long, default_value_t = 2000)]
     pub bootstrap: usize,
-    #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Ray-march step of the bakes, voxels.
-    #[arg(long, default_value_t = STEP_DEFAULT_VOX)]
     pub step: f32,
-    /// Where the light fields are rendered (and their DRRs scored): `auto` (the native CPU
-    /// renderer when the adapter is a CPU, e.g. lavapipe), `gpu` or `cpu`. The ray-march
-    /// methods always run on the adapter.
-    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    /// Where the light fields are rendered and scored: `auto`, `gpu` or `cpu`.
+    #[serde(deserialize_with = "super::parsed")]
     pub lf_device: DeviceChoice,
     /// Where the fields are baked (kept and reused by a rerun of the same settings).
-    #[arg(long, default_value = "target/registration")]
     pub work_dir: PathBuf,
     /// Markdown report.
-    #[arg(long, default_value = "docs/results/registration.md")]
     pub out: PathBuf,
     /// One row per registration.
-    #[arg(long, default_value = "docs/results/registration.csv")]
     pub csv: PathBuf,
-    /// The landscape profiles (for tools/plot_registration.py).
-    #[arg(long, default_value = "docs/results/registration-landscapes.csv")]
+    /// The landscape profiles' CSV.
     pub landscapes_csv: PathBuf,
+    /// The report's first line: what wrote it, when, which build.
+    pub written_by: String,
 }
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            ct: PathBuf::new(),
+            downsample: 2,
+            space: "reference".into(),
+            methods: DEFAULT_METHODS.into(),
+            sample: "f16".into(),
+            pixels: 256,
+            targets: 10,
+            starts: 10,
+            start_mtre_max: 20.0,
+            views: "1,2".into(),
+            similarity: "gc".into(),
+            drr_beam: "xray".into(),
+            xray_model: "realistic".into(),
+            xray_spectrum: "70kvp".into(),
+            xray_hu_table: "bilinear".into(),
+            photons: 1e4,
+            gain: 0.8,
+            offset: 40.0,
+            landscape_steps: 81,
+            landscape_2d_steps: 15,
+            landscape_poses: 3,
+            landscapes_2d_csv: "docs/results/registration-landscapes-2d.csv".into(),
+            bootstrap: 2000,
+            seed: 7,
+            step: STEP_DEFAULT_VOX,
+            lf_device: DeviceChoice::Auto,
+            work_dir: "target/registration".into(),
+            out: "docs/results/registration.md".into(),
+            csv: "docs/results/registration.csv".into(),
+            landscapes_csv: "docs/results/registration-landscapes.csv".into(),
+            written_by: super::written_by("crate::experiment::registration"),
+        }
+    }
+}
+
+/// The methods of [`Config::default`].
+pub const DEFAULT_METHODS: &str =
+    "raymarch:r16float:1,2pp:32MiB,2pp:128MiB,dpp-equal-area:32MiB,dpp-equal-area:128MiB";
 
 /// One method of the experiment.
 #[derive(Clone, Debug, PartialEq)]
@@ -170,8 +178,12 @@ pub enum Method {
 }
 
 impl Method {
-    fn parse(s: &str) -> Result<Self> {
-        let bad = || format!("--methods `{s}`: raymarch[:FORMAT:STEP] or PARAM:BUDGET");
+    /// `raymarch`, `raymarch:FORMAT:STEP` or `PARAM:BUDGET`.
+    pub fn parse(s: &str) -> Result<Self> {
+        let bad = |why: &str| {
+            let reason = format!("`{s}`: raymarch[:FORMAT:STEP] or PARAM:BUDGET{why}");
+            Error::param("methods", reason)
+        };
         if s == "raymarch" {
             return Ok(Method::Raymarch {
                 format: RAYMARCH_TEXELS,
@@ -179,20 +191,23 @@ impl Method {
             });
         }
         if let Some(rest) = s.strip_prefix("raymarch:") {
-            let (format, step) = rest.split_once(':').with_context(bad)?;
+            let (format, step) = rest.split_once(':').ok_or_else(|| bad(""))?;
             let format = match format {
                 "r16float" => TexelFormat::R16Float,
                 "r32float" => TexelFormat::R32Float,
-                _ => anyhow::bail!("{}: texels r16float or r32float", bad()),
+                _ => return Err(bad(": texels r16float or r32float")),
             };
-            let step_vox: f32 = step.parse().with_context(bad)?;
-            anyhow::ensure!(step_vox > 0.0 && step_vox.is_finite(), "{}", bad());
+            let step_vox: f32 = step.parse().map_err(|_| bad(": a step in voxels"))?;
+            if !(step_vox > 0.0 && step_vox.is_finite()) {
+                return Err(bad(": a step > 0 voxels"));
+            }
             return Ok(Method::Raymarch { format, step_vox });
         }
-        let (param, budget) = s.split_once(':').with_context(bad)?;
+        let (param, budget) = s.split_once(':').ok_or_else(|| bad(""))?;
+        let why = |e: Error| bad(&format!(" ({e})"));
         Ok(Method::Field {
-            param: param.parse().with_context(bad)?,
-            budget: parse_bytes(budget).with_context(bad)?,
+            param: param.parse().map_err(why)?,
+            budget: parse_bytes(budget).map_err(why)?,
         })
     }
 
@@ -224,31 +239,38 @@ pub struct Setup {
 }
 
 impl Setup {
-    fn parse(a: &RegistrationArgs) -> Result<Self> {
-        let view_counts = crate::cli::list(&a.views, |s| s.parse::<usize>().context("--views"))?;
-        anyhow::ensure!(
-            view_counts.iter().all(|&v| v == 1 || v == 2),
-            "--views: 1 or 2"
-        );
-        anyhow::ensure!(
-            a.targets > 0 && a.starts > 0,
-            "--targets, --starts: at least 1"
-        );
-        anyhow::ensure!(
-            a.start_mtre_max > 0.0 && a.start_mtre_max.is_finite(),
-            "--start-mtre-max: a distance > 0 mm"
-        );
+    /// Checks every option of `a` (the one validation of every front end).
+    pub fn parse(a: &Config) -> Result<Self> {
+        let view_counts = list(&a.views, |s| match s.parse::<usize>() {
+            Ok(v @ (1 | 2)) => Ok(v),
+            _ => Err(Error::param("views", format!("`{s}`: 1 or 2"))),
+        })?;
+        if a.targets == 0 || a.starts == 0 {
+            return Err(Error::param("targets", "targets and starts: at least 1"));
+        }
+        if !(a.start_mtre_max > 0.0 && a.start_mtre_max.is_finite()) {
+            let reason = format!("{}: a distance > 0 mm", a.start_mtre_max);
+            return Err(Error::param("start_mtre_max", reason));
+        }
         let beam = match a.drr_beam.as_str() {
             "xray" => {
-                let spectrum = lfdrr::physics::Spectrum::parse(&a.xray_spectrum)?;
-                Beam::new(lfdrr::physics::MU_WATER_DEFAULT, None, Some(spectrum), None)?
+                let spectrum = crate::physics::Spectrum::parse(&a.xray_spectrum)?;
+                Beam::new(crate::physics::MU_WATER_DEFAULT, None, Some(spectrum), None)?
             }
-            _ => Beam::new(lfdrr::physics::MU_WATER_DEFAULT, None, None, None)?,
+            "water" => Beam::new(crate::physics::MU_WATER_DEFAULT, None, None, None)?,
+            other => {
+                let reason = format!("`{other}`: xray or water");
+                return Err(Error::param("drr_beam", reason));
+            }
         };
+        if !matches!(a.xray_model.as_str(), "realistic" | "simple") {
+            let reason = format!("`{}`: realistic or simple", a.xray_model);
+            return Err(Error::param("xray_model", reason));
+        }
         let measure: Measure = a.similarity.parse()?;
         Ok(Setup {
             space: ProjectionSpace::load(&a.space)?,
-            methods: crate::cli::list(&a.methods, Method::parse)?,
+            methods: list(&a.methods, Method::parse)?,
             view_counts,
             measure,
             beam,
@@ -257,16 +279,23 @@ impl Setup {
     }
 }
 
-pub fn run(a: RegistrationArgs) -> Result<()> {
+/// What one run gave: a row per registration (the report's CSV) and its wall time.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Outcome {
+    pub rows: Vec<Row>,
+    pub seconds: f64,
+}
+
+/// Runs the experiment on `ctx`'s adapter and writes its report and CSVs (the paths of `a`).
+pub fn run(ctx: &crate::gpu::GpuContext, a: &Config, hooks: &Hooks) -> Result<Outcome> {
     let t_all = Instant::now();
-    let setup = Setup::parse(&a)?;
-    let sample_type = crate::cli::field::sample_type(&a.sample)?;
-    let (full, vol) = load_ct(&a)?;
+    let setup = Setup::parse(a)?;
+    let sample_type: crate::lightfield::store::SampleType = a.sample.parse()?;
+    let (full, vol) = load_ct(a, hooks)?;
     let max_views = *setup.view_counts.iter().max().unwrap_or(&1);
-    let geos = geometries(&a, &setup.space, &vol, max_views)?;
-    let ctx = crate::cli::gpu()?;
+    let geos = geometries(a, &setup.space, &vol, max_views)?;
     let adapter = ctx.adapter_line();
-    eprintln!("  adapter: {adapter}");
+    hooks.say(format!("  adapter: {adapter}"));
     let (dev, q) = (&ctx.device, &ctx.queue);
     let sim = GpuSimilarity::new(dev)?;
     let gpu = Gpu {
@@ -276,15 +305,15 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
         between: None,
     };
     let renderers = Renderers::default();
-    let baking = Baking::new(&a, &ctx, &vol, &setup, sample_type, &renderers);
+    let baking = Baking::new(a, hooks, ctx, &vol, &setup, sample_type, &renderers);
     let (sessions, bake_notes) = baking.fields(&setup.methods, &geos)?;
-    let marches = Marches::upload(&ctx, &vol, &setup)?;
+    let marches = Marches::upload(ctx, &vol, &setup)?;
 
     // Targets and their X-rays (exact renderer, full-resolution CT), and the starts.
     let exact = ExactRenderer::new(&full);
     let mut rng = SplitMix(a.seed);
-    eprintln!("  X-rays: {}", report::xray_description(&a));
-    let xray_source = XraySource::new(&a, &full, &exact)?;
+    hooks.say(format!("  X-rays: {}", report::xray_description(a)));
+    let xray_source = XraySource::new(a, &full, &exact)?;
     let xray_of = |pose: &Pose, rng: &mut SplitMix| -> Result<Vec<Image>> {
         geos.iter()
             .map(|g| {
@@ -293,7 +322,7 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             })
             .collect()
     };
-    let targets = make_targets(a.targets, &setup.space, &xray_of, &mut rng)?;
+    let targets = make_targets(a.targets, &setup.space, &xray_of, &mut rng, hooks)?;
     let points = mtre_points(100.0);
     let start_of: Vec<Vec<Pose>> = (targets.iter())
         .map(|(truth, _)| starts_by_mtre(truth, &points, a.start_mtre_max, a.starts, &mut rng))
@@ -302,14 +331,15 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
     let projectors_of = |mi: usize| -> Result<Vec<Box<dyn Projector + '_>>> {
         let m = &setup.methods[mi];
         match m {
-            Method::Raymarch { .. } => Ok(marches.projectors(&ctx, m, &setup.beam, &map, &geos)),
+            Method::Raymarch { .. } => Ok(marches.projectors(ctx, m, &setup.beam, &map, &geos)),
             Method::Field { .. } => (sessions[mi].iter())
-                .map(|s| field_projector(s, &ctx, &setup.beam))
+                .map(|s| field_projector(s, ctx, &setup.beam))
                 .collect(),
         }
     };
     let trials = Trials {
-        a: &a,
+        a,
+        hooks,
         setup: &setup,
         gpu,
         geos: &geos,
@@ -327,13 +357,17 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
                 &geos[0],
                 &xray,
                 a.landscape_steps,
+                hooks,
             )?
         }
         false => Vec::new(),
     };
-    let slices = SlicePlan::of(&a, &geos[0], &targets).slices(&setup.methods, &projectors_of)?;
+    let slices =
+        SlicePlan::of(a, hooks, &geos[0], &targets).slices(&setup.methods, &projectors_of)?;
+    let seconds = t_all.elapsed().as_secs_f64();
     report::write(
-        &a,
+        a,
+        hooks,
         &Report {
             setup: &setup,
             vol: &vol,
@@ -345,28 +379,29 @@ pub fn run(a: RegistrationArgs) -> Result<()> {
             landscapes: &landscapes,
             slices: &slices,
             bake_notes: &bake_notes,
-            seconds: t_all.elapsed().as_secs_f64(),
+            seconds,
         },
-    )
+    )?;
+    Ok(Outcome { rows, seconds })
 }
 
 /// The CT as it is (for the X-rays) and averaged in-plane (for the ray-marches and bakes).
-fn load_ct(a: &RegistrationArgs) -> Result<(Volume, Volume)> {
-    let full = lfdrr::volume::load(&a.ct)?;
-    let vol = super::experiment::downsample(&full, a.downsample)?;
-    eprintln!(
+fn load_ct(a: &Config, hooks: &Hooks) -> Result<(Volume, Volume)> {
+    let full = crate::volume::load(&a.ct)?;
+    let vol = full.averaged_in_plane(a.downsample)?;
+    hooks.say(format!(
         "registration: {} ({:?} voxels; ray-march and bakes at {:?} voxels of {:?} mm)",
         a.ct.display(),
         full.dims,
         vol.dims,
         vol.spacing_mm
-    );
+    ));
     Ok((full, vol))
 }
 
 /// The views' geometries: gantry 0 (and 90), the space's source distance and field.
 fn geometries(
-    a: &RegistrationArgs,
+    a: &Config,
     space: &ProjectionSpace,
     vol: &Volume,
     max_views: usize,
@@ -387,7 +422,7 @@ fn geometries(
 /// of two materials).
 fn field_projector<'a>(
     s: &'a FieldSession,
-    ctx: &'a lfdrr::gpu::GpuContext,
+    ctx: &'a crate::gpu::GpuContext,
     beam: &Beam,
 ) -> Result<Box<dyn Projector + 'a>> {
     let (dev, q) = (&ctx.device, &ctx.queue);
@@ -405,7 +440,7 @@ struct Marches {
 }
 
 impl Marches {
-    fn upload(ctx: &lfdrr::gpu::GpuContext, vol: &Volume, setup: &Setup) -> Result<Self> {
+    fn upload(ctx: &crate::gpu::GpuContext, vol: &Volume, setup: &Setup) -> Result<Self> {
         let (dev, q) = (&ctx.device, &ctx.queue);
         let mut sets = Vec::new();
         for m in setup.methods.iter().filter(|m| m.is_raymarch()) {
@@ -415,7 +450,7 @@ impl Marches {
             let march = GpuRaymarcher::new(dev, GpuRaymarcher::preferred_sampling(dev, format))?;
             let volumes = (DensityPart::for_beam(&setup.beam).into_iter())
                 .map(|part| GpuVolume::upload_part(dev, q, vol, part, format, true))
-                .collect::<lfdrr::Result<Vec<_>>>()?;
+                .collect::<crate::Result<Vec<_>>>()?;
             sets.push((m.clone(), march, volumes));
         }
         Ok(Marches { sets })
@@ -424,10 +459,10 @@ impl Marches {
     /// Ray-march method `m`'s projector per view.
     fn projectors<'a>(
         &'a self,
-        ctx: &'a lfdrr::gpu::GpuContext,
+        ctx: &'a crate::gpu::GpuContext,
         m: &Method,
         beam: &Beam,
-        map: &Arc<lfdrr::physics::beam::BeamMap>,
+        map: &Arc<crate::physics::beam::BeamMap>,
         geos: &[BeamGeometry],
     ) -> Vec<Box<dyn Projector + 'a>> {
         let (_, march, volumes) = (self.sets.iter())
@@ -460,11 +495,12 @@ impl Marches {
 
 /// What the fields are baked from and with.
 struct Baking<'a> {
-    a: &'a RegistrationArgs,
-    ctx: &'a lfdrr::gpu::GpuContext,
+    a: &'a Config,
+    hooks: &'a Hooks,
+    ctx: &'a crate::gpu::GpuContext,
     vol: &'a Volume,
     space: &'a ProjectionSpace,
-    sample_type: lfdrr::lightfield::store::SampleType,
+    sample_type: crate::lightfield::store::SampleType,
     renderers: &'a Renderers,
     /// Fields of water and bone (the DRRs' beam needs both).
     two_materials: bool,
@@ -472,15 +508,17 @@ struct Baking<'a> {
 
 impl<'a> Baking<'a> {
     fn new(
-        a: &'a RegistrationArgs,
-        ctx: &'a lfdrr::gpu::GpuContext,
+        a: &'a Config,
+        hooks: &'a Hooks,
+        ctx: &'a crate::gpu::GpuContext,
         vol: &'a Volume,
         setup: &'a Setup,
-        sample_type: lfdrr::lightfield::store::SampleType,
+        sample_type: crate::lightfield::store::SampleType,
         renderers: &'a Renderers,
     ) -> Self {
         Baking {
             a,
+            hooks,
             ctx,
             vol,
             space: &setup.space,
@@ -498,8 +536,7 @@ impl<'a> Baking<'a> {
         geos: &[BeamGeometry],
     ) -> Result<(Vec<Vec<FieldSession>>, Vec<String>)> {
         let a = self.a;
-        std::fs::create_dir_all(&a.work_dir)
-            .with_context(|| format!("creating {}", a.work_dir.display()))?;
+        std::fs::create_dir_all(&a.work_dir).map_err(|e| Error::io(&a.work_dir, e))?;
         let (dev, q) = (&self.ctx.device, &self.ctx.queue);
         let needs_bake = methods.iter().any(|m| !m.is_raymarch());
         // The CT as `lfdrr bake` uploads it (its texels, and the bone part for two materials).
@@ -529,7 +566,7 @@ impl<'a> Baking<'a> {
             if let (Method::Field { param, budget }, Some((gv, bone))) = (m, &uploaded) {
                 for geo in geos {
                     let (s, note) = self.field(m, (*param, *budget), geo, gv, bone.as_ref())?;
-                    eprintln!("  {note}");
+                    self.hooks.say(format!("  {note}"));
                     bake_notes.push(note);
                     per_view.push(s);
                 }
@@ -553,8 +590,9 @@ impl<'a> Baking<'a> {
         let opts = BakeOptions {
             sample_type: self.sample_type,
             step_vox: a.step,
-            progress: crate::cli::progress_bar(),
-            mode: lfdrr::lightfield::store::StoreMode::Resume,
+            progress: self.hooks.progress.clone(),
+            cancel: self.hooks.cancel.clone(),
+            mode: crate::lightfield::store::StoreMode::Resume,
             ..Default::default()
         };
         let frame = Frame::of(geo);
@@ -570,15 +608,18 @@ impl<'a> Baking<'a> {
             ct = ct.with_bone(bone);
         }
         let sb = self.sample_type.bytes() as u64;
-        let layout = plan_layout(param, self.space, vol, &frame, budget, sb)?;
+        let z_range = ct_z_range_beam(vol, &frame.ct_from_beam());
+        let plan = PlannedLayout::plan(param, self.space, z_range, budget, sb)?;
+        self.hooks.say(&plan.candidates);
+        let layout = plan.layout;
         let sampling = GpuRaymarcher::preferred_sampling(dev, BAKE_TEXELS);
         // Kept only when the store holds these settings (CT, space, planned layout, sample
         // type, step, materials: the store's own resume check); baked anew otherwise.
         let report = match layout.bake(dev, q, sampling, &ct, &path, &opts) {
-            Err(e @ lfdrr::Error::Format { .. }) => {
-                eprintln!("  {e}; baking it anew");
+            Err(e @ crate::Error::Format { .. }) => {
+                self.hooks.say(format!("  {e}; baking it anew"));
                 let anew = BakeOptions {
-                    mode: lfdrr::lightfield::store::StoreMode::Overwrite,
+                    mode: crate::lightfield::store::StoreMode::Overwrite,
                     ..opts.clone()
                 };
                 layout.bake(dev, q, sampling, &ct, &path, &anew)?
@@ -629,6 +670,7 @@ fn make_targets(
     space: &ProjectionSpace,
     xray_of: &dyn Fn(&Pose, &mut SplitMix) -> Result<Vec<Image>>,
     rng: &mut SplitMix,
+    hooks: &Hooks,
 ) -> Result<Vec<TargetXrays>> {
     let t = Instant::now();
     let mut targets = Vec::new();
@@ -643,11 +685,11 @@ fn make_targets(
         let xrays = xray_of(&pose, rng)?;
         targets.push((pose, xrays));
     }
-    eprintln!(
+    hooks.say(format!(
         "  {} targets and their X-rays in {:.1} s",
         targets.len(),
         t.elapsed().as_secs_f64()
-    );
+    ));
     Ok(targets)
 }
 
@@ -656,7 +698,8 @@ type ProjectorsOf<'p> = dyn Fn(usize) -> Result<Vec<Box<dyn Projector + 'p>>> + 
 
 /// The registrations to run: every method, view count, target and start.
 struct Trials<'a> {
-    a: &'a RegistrationArgs,
+    a: &'a Config,
+    hooks: &'a Hooks,
     setup: &'a Setup,
     gpu: Gpu<'a>,
     geos: &'a [BeamGeometry],
@@ -675,18 +718,19 @@ impl Trials<'_> {
                 let t = Instant::now();
                 for ti in 0..self.targets.len() {
                     for si in 0..self.start_of[ti].len() {
+                        self.hooks.cancel.check("the registration experiment")?;
                         rows.push(self.one(m, &projectors[..nv], ti, si)?);
                         report::write_rows(&self.a.csv, &rows)?;
                     }
                 }
                 let done = &rows[rows.len() - self.targets.len() * self.a.starts..];
-                eprintln!(
+                self.hooks.say(format!(
                     "  {} {nv} view(s): {} of {} below 1 mm, {:.1} s",
                     m.label(),
                     done.iter().filter(|r| r.mtre < 1.0).count(),
                     done.len(),
                     t.elapsed().as_secs_f64()
-                );
+                ));
             }
         }
         Ok(rows)
@@ -708,9 +752,12 @@ impl Trials<'_> {
                 let (name, xray) = (format!("view {v}"), xrays[v].clone());
                 View::new(name, p.as_ref(), geos[v], xray, None, &geos[0])
             })
-            .collect::<lfdrr::Result<_>>()?;
+            .collect::<crate::Result<_>>()?;
         let init = self.start_of[ti][si];
-        let options = Options::for_detector(self.setup.measure, self.a.pixels, self.a.pixels);
+        let options = Options {
+            cancel: self.hooks.cancel.clone(),
+            ..Options::for_detector(self.setup.measure, self.a.pixels, self.a.pixels)
+        };
         let out = reg::register(Some(self.gpu), &views, init, &options, &mut |_| {})?;
         let got = Pose::from_array(out.pose);
         let points = mtre_points(100.0);
@@ -741,6 +788,7 @@ fn landscapes<'p>(
     geo: &BeamGeometry,
     xray: &Image,
     steps: usize,
+    hooks: &Hooks,
 ) -> Result<Vec<Landscape>> {
     let xs: Vec<f64> = (0..steps)
         .map(|i| -10.0 + 20.0 * i as f64 / (steps - 1) as f64)
@@ -749,7 +797,7 @@ fn landscapes<'p>(
     let targets: Vec<(Measure, Target)> = [Measure::Ncc, Measure::Gc]
         .into_iter()
         .map(|ms| Ok((ms, Target::new(&xray.pixels, None, d.cols, d.rows, ms)?)))
-        .collect::<lfdrr::Result<_>>()?;
+        .collect::<crate::Result<_>>()?;
     let mut landscapes = Vec::new();
     for (mi, m) in methods.iter().enumerate() {
         let p = projectors_of(mi)?.swap_remove(0);
@@ -785,11 +833,11 @@ fn landscapes<'p>(
                 });
             }
         }
-        eprintln!(
+        hooks.say(format!(
             "  landscapes of {} in {:.1} s",
             m.label(),
             t.elapsed().as_secs_f64()
-        );
+        ));
     }
     Ok(landscapes)
 }
@@ -801,6 +849,7 @@ pub const PAIRS: [(usize, usize); 4] = [(3, 4), (0, 4), (1, 3), (2, 5)];
 /// 2-D similarity slices through targets: every pair of [`PAIRS`] over +-10 about each
 /// target's true pose, scored against its first view's X-ray.
 struct SlicePlan<'a> {
+    hooks: &'a Hooks,
     geo: &'a BeamGeometry,
     through: &'a [TargetXrays],
     steps: usize,
@@ -808,12 +857,13 @@ struct SlicePlan<'a> {
 
 impl<'a> SlicePlan<'a> {
     /// The slices `a` asks for (none with fewer than 3 steps) through its first targets.
-    fn of(a: &RegistrationArgs, geo: &'a BeamGeometry, targets: &'a [TargetXrays]) -> Self {
+    fn of(a: &Config, hooks: &'a Hooks, geo: &'a BeamGeometry, targets: &'a [TargetXrays]) -> Self {
         let n = match a.landscape_2d_steps >= 3 {
             true => a.landscape_poses.min(targets.len()),
             false => 0,
         };
         SlicePlan {
+            hooks,
             geo,
             through: &targets[..n],
             steps: a.landscape_2d_steps,
@@ -842,11 +892,11 @@ impl<'a> SlicePlan<'a> {
                     out.extend(self.slice(m, p.as_ref(), (ti, truth, &xrays[0]), pair)?);
                 }
             }
-            eprintln!(
+            self.hooks.say(format!(
                 "  2-D slices of {} in {:.1} s",
                 m.label(),
                 t.elapsed().as_secs_f64()
-            );
+            ));
         }
         Ok(out)
     }
@@ -899,7 +949,7 @@ impl<'a> SlicePlan<'a> {
     }
 }
 
-/// How the experiment's X-rays are made ([`RegistrationArgs::xray_model`]).
+/// How the experiment's X-rays are made ([`Config::xray_model`]).
 enum XraySource<'a> {
     /// The water model's WEPL through the exact renderer, noise, gain and offset.
     Simple {
@@ -915,21 +965,21 @@ enum XraySource<'a> {
 }
 
 impl<'a> XraySource<'a> {
-    fn new(a: &RegistrationArgs, full: &Volume, exact: &'a ExactRenderer) -> Result<Self> {
+    fn new(a: &Config, full: &Volume, exact: &'a ExactRenderer) -> Result<Self> {
         if a.xray_model == "simple" {
             let exposure = Exposure {
                 photons: a.photons,
                 gain: a.gain,
                 offset: a.offset,
-                mu_water: lfdrr::physics::MU_WATER_DEFAULT,
+                mu_water: crate::physics::MU_WATER_DEFAULT,
             };
             exposure.check()?;
             return Ok(XraySource::Simple { exact, exposure });
         }
-        let calibration = lfdrr::physics::HuCalibration::parse(&a.xray_hu_table)?;
+        let calibration = crate::physics::HuCalibration::parse(&a.xray_hu_table)?;
         let ct = full.clone().with_calibration(calibration);
-        let spectrum = lfdrr::physics::Spectrum::parse(&a.xray_spectrum)?;
-        let beam = Beam::new(lfdrr::physics::MU_WATER_DEFAULT, None, Some(spectrum), None)?;
+        let spectrum = crate::physics::Spectrum::parse(&a.xray_spectrum)?;
+        let beam = Beam::new(crate::physics::MU_WATER_DEFAULT, None, Some(spectrum), None)?;
         let parts = DensityPart::for_beam(&beam)
             .into_iter()
             .map(|p| ExactRenderer::of_part(&ct, p))

@@ -4,20 +4,22 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::Result;
+use super::{Config, Hooks, Method, Setup};
 
-use super::experiment_registration::{Method, RegistrationArgs, Setup};
-use lfdrr::geometry::space::SplitMix;
-use lfdrr::geometry::BeamGeometry;
-use lfdrr::register::protocol::{bootstrap_median, capture_range, median, success_by_bin, Trial};
-use lfdrr::register::similarity::Measure;
-use lfdrr::register::simulate::Simulation;
-use lfdrr::volume::Volume;
+/// The report's builders fail only as formatting does.
+type Result<T, E = std::fmt::Error> = std::result::Result<T, E>;
+use crate::geometry::space::SplitMix;
+use crate::geometry::BeamGeometry;
+use crate::register::protocol::{bootstrap_median, capture_range, median, success_by_bin, Trial};
+use crate::register::similarity::Measure;
+use crate::register::simulate::Simulation;
+use crate::volume::Volume;
 
 /// Initial mTREs up to this many mm must succeed (the protocol's "success from <= 10 mm").
 pub const SUCCESS_FROM_MM: f64 = 10.0;
 
 /// One registration's outcome.
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct Row {
     pub method: String,
     pub views: usize,
@@ -120,7 +122,12 @@ const DOF: [&str; 6] = ["rx", "ry", "rz", "tx", "ty", "tz"];
 pub const CSV_HEADER: &str = "method,views,target,start,mtre_start_mm,start_clamped,mtre_mm,mpd_mm,rot_err_deg,trans_err_mm,drrs,seconds,converged";
 
 /// The per-registration CSV.
-pub fn write_rows(path: &Path, rows: &[Row]) -> Result<()> {
+pub fn write_rows(path: &Path, rows: &[Row]) -> crate::Result<()> {
+    let csv = rows_csv(rows).expect(FORMATTING);
+    crate::output::write_atomic(path, csv.as_bytes())
+}
+
+fn rows_csv(rows: &[Row]) -> Result<String> {
     let mut csv = format!("{CSV_HEADER}\n");
     for r in rows {
         writeln!(
@@ -141,15 +148,35 @@ pub fn write_rows(path: &Path, rows: &[Row]) -> Result<()> {
             r.converged
         )?;
     }
-    lfdrr::output::write_atomic(path, csv.as_bytes())?;
-    Ok(())
+    Ok(csv)
 }
 
 /// The CSVs and the Markdown report.
-pub fn write(a: &RegistrationArgs, c: &Report) -> Result<()> {
+pub fn write(a: &Config, hooks: &Hooks, c: &Report) -> crate::Result<()> {
+    use crate::output::write_atomic;
     write_rows(&a.csv, c.rows)?;
-    write_landscapes_csv(&a.landscapes_csv, c.landscapes)?;
-    write_slices_csv(&a.landscapes_2d_csv, c.slices)?;
+    let landscapes = landscapes_csv(c.landscapes).expect(FORMATTING);
+    write_atomic(&a.landscapes_csv, landscapes.as_bytes())?;
+    let slices = slices_csv(c.slices).expect(FORMATTING);
+    write_atomic(&a.landscapes_2d_csv, slices.as_bytes())?;
+    let md = markdown(a, c).expect(FORMATTING);
+    write_atomic(&a.out, md.as_bytes())?;
+    hooks.say(format!(
+        "wrote {}, {}, {} and {} in {:.0} s",
+        a.out.display(),
+        a.csv.display(),
+        a.landscapes_csv.display(),
+        a.landscapes_2d_csv.display(),
+        c.seconds
+    ));
+    Ok(())
+}
+
+/// Formatting into a `String` fails only when a `Display` does: a bug.
+const FORMATTING: &str = "formatting into a String";
+
+/// The Markdown report.
+fn markdown(a: &Config, c: &Report) -> Result<String> {
     let mut md = String::new();
     md_header(&mut md, a, c)?;
     md_protocol(&mut md, c)?;
@@ -158,20 +185,11 @@ pub fn write(a: &RegistrationArgs, c: &Report) -> Result<()> {
     md_landscapes(&mut md, a, c)?;
     md_slices(&mut md, a, c)?;
     md_limits(&mut md, a)?;
-    lfdrr::output::write_atomic(&a.out, md.as_bytes())?;
-    eprintln!(
-        "wrote {}, {}, {} and {} in {:.0} s",
-        a.out.display(),
-        a.csv.display(),
-        a.landscapes_csv.display(),
-        a.landscapes_2d_csv.display(),
-        c.seconds
-    );
-    Ok(())
+    Ok(md)
 }
 
 /// The landscape profiles, one line per point (for tools/plot_registration.py).
-fn write_landscapes_csv(path: &Path, landscapes: &[Landscape]) -> Result<()> {
+fn landscapes_csv(landscapes: &[Landscape]) -> Result<String> {
     let mut lcsv = String::from("method,measure,dof,offset,similarity\n");
     for l in landscapes {
         for (x, s) in l.xs.iter().zip(&l.profile) {
@@ -184,8 +202,7 @@ fn write_landscapes_csv(path: &Path, landscapes: &[Landscape]) -> Result<()> {
             )?;
         }
     }
-    lfdrr::output::write_atomic(path, lcsv.as_bytes())?;
-    Ok(())
+    Ok(lcsv)
 }
 
 /// A length in mm to 3 decimals, `-` for none (the median of no registrations).
@@ -197,7 +214,7 @@ fn mm3(x: f64) -> String {
 }
 
 /// The 2-D slices, one line per grid point.
-fn write_slices_csv(path: &Path, slices: &[Slice]) -> Result<()> {
+fn slices_csv(slices: &[Slice]) -> Result<String> {
     let mut csv = String::from("method,measure,target,dof_a,dof_b,offset_a,offset_b,similarity\n");
     for s in slices {
         let n = s.xs.len();
@@ -216,8 +233,7 @@ fn write_slices_csv(path: &Path, slices: &[Slice]) -> Result<()> {
             )?;
         }
     }
-    lfdrr::output::write_atomic(path, csv.as_bytes())?;
-    Ok(())
+    Ok(csv)
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -254,16 +270,15 @@ fn trials(g: &[&Row]) -> Vec<Trial> {
 }
 
 /// The report's title, how it was made, and the setup.
-fn md_header(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
+fn md_header(md: &mut String, a: &Config, c: &Report) -> Result<()> {
     let (s, g) = (&c.setup, c.geo);
     writeln!(md, "# Registration on light-field DRRs\n")?;
     writeln!(
         md,
         "{}, in {:.0} s. Everything below was measured side by side in that one run.\n",
-        super::written_by(),
-        c.seconds
+        a.written_by, c.seconds
     )?;
-    let machine = crate::cli::machine_line();
+    let machine = crate::gpu::context::machine_line();
     writeln!(md, "- Machine: {machine}; adapter: {}", c.adapter)?;
     writeln!(
         md,
@@ -452,7 +467,7 @@ impl<'r> Pairs<'r> {
 }
 
 /// Each method paired against each ray-march on the same targets and starts.
-fn md_paired(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
+fn md_paired(md: &mut String, a: &Config, c: &Report) -> Result<()> {
     writeln!(md, "\n## Paired against the ray-marches\n")?;
     writeln!(
         md,
@@ -522,7 +537,7 @@ fn local_maxima(xs: &[f64], profile: &[f64]) -> Vec<f64> {
 }
 
 /// The landscapes' local maxima and their difference to the first ray-march's.
-fn md_landscapes(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
+fn md_landscapes(md: &mut String, a: &Config, c: &Report) -> Result<()> {
     if c.landscapes.is_empty() {
         return Ok(());
     }
@@ -555,7 +570,7 @@ fn md_landscapes(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()
 
 /// The 2-D slices' local maxima, where their maximum lies and their difference to the first
 /// ray-march's slices.
-fn md_slices(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
+fn md_slices(md: &mut String, a: &Config, c: &Report) -> Result<()> {
     if c.slices.is_empty() {
         return Ok(());
     }
@@ -563,7 +578,7 @@ fn md_slices(md: &mut String, a: &RegistrationArgs, c: &Report) -> Result<()> {
         .find(|m| m.is_raymarch())
         .map(Method::label)
         .unwrap_or_default();
-    let pairs: Vec<String> = (super::experiment_registration::PAIRS.iter())
+    let pairs: Vec<String> = (super::PAIRS.iter())
         .map(|&(i, j)| format!("{}-{}", DOF[i], DOF[j]))
         .collect();
     writeln!(md, "\n## 2-D similarity slices\n")?;
@@ -660,7 +675,7 @@ fn landscape_line(landscapes: &[Landscape], label: &str, rm_label: &str, ms: Mea
 }
 
 /// What the simulated X-rays leave out of a patient's radiograph.
-fn md_limits(md: &mut String, a: &RegistrationArgs) -> Result<()> {
+fn md_limits(md: &mut String, a: &Config) -> Result<()> {
     writeln!(md, "\n## What the simulated X-rays leave out\n")?;
     let mut limits = vec![
         "the X-ray is of the planning CT itself: no change of anatomy, breathing or deformation \
@@ -689,7 +704,7 @@ fn md_limits(md: &mut String, a: &RegistrationArgs) -> Result<()> {
 }
 
 /// The X-rays' model in words, for the log and the report.
-pub fn xray_description(a: &RegistrationArgs) -> String {
+pub fn xray_description(a: &Config) -> String {
     if a.xray_model == "simple" {
         return format!(
             "intensity = {} x Poisson({} exp(-mu W)) + {}, the water model's WEPL W by the exact \
