@@ -43,6 +43,38 @@ pub mod volume;
 
 pub use error::{Error, Result};
 
+/// Names each variant of a field-less enum by the word every front end uses: `ALL`, `name()`
+/// and `Display`; with a parameter name also `FromStr`, refusing any other word as that
+/// parameter ([`request::one_of`]).
+#[macro_export]
+macro_rules! words {
+    ($t:ident { $($v:ident => $w:literal),+ $(,)? }) => {
+        impl $t {
+            /// Every variant, in the order of their words.
+            pub const ALL: [$t; [$($w),+].len()] = [$($t::$v),+];
+
+            /// The word every front end uses.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($t::$v => $w),+
+                }
+            }
+        }
+
+        $crate::display_by_name!($t);
+    };
+    ($t:ident as $param:literal { $($v:ident => $w:literal),+ $(,)? }) => {
+        $crate::words!($t { $($v => $w),+ });
+
+        impl std::str::FromStr for $t {
+            type Err = $crate::Error;
+            fn from_str(s: &str) -> $crate::Result<Self> {
+                $crate::request::one_of($param, s, &$t::ALL, $t::name)
+            }
+        }
+    };
+}
+
 /// `Display` for a type that spells itself by its `name()` (the word every front end uses).
 #[macro_export]
 macro_rules! display_by_name {

@@ -412,24 +412,9 @@ mod tests {
     fn exr_round_trips() {
         let data: Vec<f32> = (0..12).map(|v| v as f32 * 0.5).collect();
         let bytes = exr_bytes(&data, 4, 3).unwrap();
-        let img = read_first_flat_layer_from_file_bytes(&bytes);
-        assert_eq!(img, data);
-    }
-
-    fn read_first_flat_layer_from_file_bytes(bytes: &[u8]) -> Vec<f32> {
-        use exr::prelude::*;
-        let image = read()
-            .no_deep_data()
-            .largest_resolution_level()
-            .all_channels()
-            .first_valid_layer()
-            .all_attributes()
-            .from_buffered(std::io::Cursor::new(bytes))
-            .unwrap();
-        match &image.layer_data.channel_data.list[0].sample_data {
-            FlatSamples::F32(v) => v.clone(),
-            _ => panic!("not f32"),
-        }
+        // Read back by the X-ray reader (exr's own decoder).
+        let img = crate::register::xray::read_exr(Path::new("t.exr"), &bytes).unwrap();
+        assert_eq!((img.cols, img.rows, img.pixels), (4, 3, data));
     }
 
     fn scratch(name: &str) -> PathBuf {

@@ -70,26 +70,18 @@ pub enum Fallback {
     Raymarch,
 }
 
-impl Fallback {
-    /// The word every front end uses.
-    pub fn name(self) -> &'static str {
-        match self {
-            Fallback::Refuse => "refuse",
-            Fallback::Clamp => "clamp",
-            Fallback::Raymarch => "raymarch",
-        }
-    }
-}
-
-crate::display_by_name!(Fallback);
+crate::words!(Fallback {
+    Refuse => "refuse",
+    Clamp => "clamp",
+    Raymarch => "raymarch",
+});
 
 impl FromStr for Fallback {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        let all = [Fallback::Refuse, Fallback::Clamp, Fallback::Raymarch];
         match s {
             "none" => Ok(Fallback::Refuse),
-            _ => one_of("fallback", s, &all, |f| f.name()),
+            _ => one_of("fallback", s, &Fallback::ALL, Fallback::name),
         }
     }
 }

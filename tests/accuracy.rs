@@ -134,13 +134,7 @@ fn every_light_field_matches_its_ray_march_in_absolute_terms() {
     }
 
     let march = GpuRaymarcher::new(dev, Sampling::Manual).unwrap();
-    let reference = Raymarch {
-        device: dev,
-        queue: q,
-        march: &march,
-        volume: &gv,
-        step_vox: opts.step_vox,
-    };
+    let reference = Raymarch::new(dev, q, &march, &gv, opts.step_vox);
     let poses = poses(&sp);
     let rm = reference.project(&geo, &poses).unwrap();
     let n_px = geo.detector.len();

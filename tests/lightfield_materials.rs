@@ -103,13 +103,7 @@ fn raymarch(ctx: &lfdrr::gpu::GpuContext, vol: &Volume, beam: &Beam) -> Vec<f32>
     let parts = PartProjectors {
         parts: volumes
             .iter()
-            .map(|volume| Raymarch {
-                device: dev,
-                queue: q,
-                march: &march,
-                volume,
-                step_vox: 0.5,
-            })
+            .map(|volume| Raymarch::new(dev, q, &march, volume, 0.5))
             .collect(),
     };
     parts
@@ -343,13 +337,7 @@ fn a_polychromatic_xray_registers_with_its_beam() {
             .collect();
         let parts = volumes
             .iter()
-            .map(|volume| Raymarch {
-                device: dev,
-                queue: q,
-                march: &march,
-                volume,
-                step_vox: 0.5,
-            })
+            .map(|volume| Raymarch::new(dev, q, &march, volume, 0.5))
             .collect();
         let map = beam_map(&beam, &vol);
         let px = PartProjectors { parts }

@@ -338,12 +338,14 @@ fn the_raymarch_matches_the_closed_forms() {
             what,
             &vol,
             &lengths,
-            |p| Raymarch {
-                device: &ctx.device,
-                queue: &ctx.queue,
-                march: &march,
-                volume: &volumes.iter().find(|v| v.0 == p).unwrap().1,
-                step_vox: 0.5,
+            |p| {
+                Raymarch::new(
+                    &ctx.device,
+                    &ctx.queue,
+                    &march,
+                    &volumes.iter().find(|v| v.0 == p).unwrap().1,
+                    0.5,
+                )
             },
             tol,
             interior_tol,

@@ -87,13 +87,7 @@ fn gpu_similarity_equals_its_cpu_twin() {
     let geo = geometry(&vol, 0.0, 40);
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float).unwrap();
     let march = GpuRaymarcher::new(dev, Sampling::Manual).unwrap();
-    let rm = Raymarch {
-        device: dev,
-        queue: q,
-        march: &march,
-        volume: &gv,
-        step_vox: 0.5,
-    };
+    let rm = Raymarch::new(dev, q, &march, &gv, 0.5);
     let xray = ExactRenderer::new(&vol).render(&geo.ray_fan(&Pose::IDENTITY));
     let poses = [
         Pose::IDENTITY,
@@ -213,13 +207,7 @@ fn a_known_pose_is_recovered_from_a_3mm_3deg_start_one_view_and_two() {
     // registration experiment on a real CT.)
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float).unwrap();
     let march = GpuRaymarcher::new(dev, Sampling::Manual).unwrap();
-    let rm = Raymarch {
-        device: dev,
-        queue: q,
-        march: &march,
-        volume: &gv,
-        step_vox: 0.5,
-    };
+    let rm = Raymarch::new(dev, q, &march, &gv, 0.5);
     let xrays: Vec<Image> = geos
         .iter()
         .map(|g| {

@@ -232,14 +232,7 @@ pub fn run(ctx: &crate::gpu::GpuContext, a: &Config, hooks: &Hooks) -> Result<Ve
     let gv = GpuVolume::upload(dev, q, &vol, TexelFormat::R32Float)?;
     let rm = GpuRaymarcher::new(dev, sampling)?;
     let (cols, rows) = (geo0.detector.cols, geo0.detector.rows);
-    let truth = Raymarch {
-        device: dev,
-        queue: q,
-        march: &rm,
-        volume: &gv,
-        step_vox: a.step,
-    }
-    .project(&geo0, &[pose0])?;
+    let truth = Raymarch::new(dev, q, &rm, &gv, a.step).project(&geo0, &[pose0])?;
     let baker2 = GpuBaker::<Slab2ppLayout>::new(dev, sampling)?;
     let baker_dpp = GpuBaker::<DppLayout>::new(dev, sampling)?;
     let renderers = Renderers::default();
@@ -469,27 +462,16 @@ impl FrameRun<'_> {
         outcomes: &[Outcome],
         adapter: &str,
     ) -> Result<()> {
-        let (md, csv) = self
-            .texts(geo0, pose0, offsets, outcomes, adapter)
-            .expect(FORMATTING);
+        let texts = || -> Fmt<(String, String)> {
+            let mut md = self.md_header(geo0, pose0, adapter)?;
+            let csv = self.summary_rows(&mut md, offsets, outcomes)?;
+            self.md_per_frame(&mut md, offsets, outcomes)?;
+            Ok((md, csv))
+        };
+        let (md, csv) = texts().expect(FORMATTING);
         super::write_report(&self.a.out, &md, &self.a.csv, &csv)?;
         self.hooks.say(md);
         Ok(())
-    }
-
-    /// The Markdown and the CSV.
-    fn texts(
-        &self,
-        geo0: &BeamGeometry,
-        pose0: &Pose,
-        offsets: &[FrameOffset],
-        outcomes: &[Outcome],
-        adapter: &str,
-    ) -> Fmt<(String, String)> {
-        let mut md = self.md_header(geo0, pose0, adapter)?;
-        let csv = self.summary_rows(&mut md, offsets, outcomes)?;
-        self.md_per_frame(&mut md, offsets, outcomes)?;
-        Ok((md, csv))
     }
 
     /// The report's title, its setup and the summary table's header.

@@ -471,13 +471,7 @@ impl FieldSession {
             };
             let group: Vec<Pose> = by_march.iter().map(|&i| poses[i]).collect();
             let project = |volume| {
-                let rm = Raymarch {
-                    device,
-                    queue,
-                    march,
-                    volume,
-                    step_vox: self.fallback_step_vox,
-                };
+                let rm = Raymarch::new(device, queue, march, volume, self.fallback_step_vox);
                 rm.project(geo, &group)
             };
             let (total, bone_paths) = (project(whole)?, project(bone_volume)?);
@@ -621,13 +615,7 @@ impl FieldSession {
         };
         Ok(WithFallback {
             primary: self.projector(device, queue),
-            fallback: Raymarch {
-                device,
-                queue,
-                march,
-                volume,
-                step_vox: self.fallback_step_vox,
-            },
+            fallback: Raymarch::new(device, queue, march, volume, self.fallback_step_vox),
         })
     }
 

@@ -379,20 +379,33 @@ impl BeamMap {
     /// map).
     pub fn images(&self, quantity: Quantity, water: Vec<f32>, bone: &[f32]) -> Result<Vec<f32>> {
         let mut out = water;
-        match self {
-            BeamMap::WaterEquivalent(mu) => {
-                quantity.apply(&mut out, *mu);
-                return Ok(out);
-            }
-            _ if quantity == Quantity::Wepl => return Err(wepl_refused()),
-            BeamMap::Linear([mw, mb]) => map_pairs(&mut out, bone, |w, b| mw * w + mb * b),
-            BeamMap::Table(lut) => map_pairs(&mut out, bone, |w, b| lut.eval(w, b)),
+        if let BeamMap::WaterEquivalent(mu) = self {
+            quantity.apply(&mut out, *mu);
+            return Ok(out);
         }
-        if quantity == Quantity::Intensity {
-            out.par_iter_mut().for_each(|v| *v = (-*v).exp());
+        if quantity == Quantity::Wepl {
+            return Err(wepl_refused());
         }
-        Ok(out)
+        map_pairs(&mut out, bone, |w, b| self.line_integral(w, b));
+        Ok(of_line_integrals(quantity, out))
     }
+
+    /// The line integral of `w` and `b` mm·g/cm³ of water and bone (a map of two materials).
+    fn line_integral(&self, w: f32, b: f32) -> f32 {
+        match self {
+            BeamMap::Linear([mw, mb]) => mw * w + mb * b,
+            BeamMap::Table(lut) => lut.eval(w, b),
+            BeamMap::WaterEquivalent(_) => unreachable!("a map of two materials"),
+        }
+    }
+}
+
+/// Line integrals as `quantity` (line-integral or intensity).
+fn of_line_integrals(quantity: Quantity, mut out: Vec<f32>) -> Vec<f32> {
+    if quantity == Quantity::Intensity {
+        out.par_iter_mut().for_each(|v| *v = (-*v).exp());
+    }
+    out
 }
 
 /// The refusal of a WEPL from a beam through two materials.
@@ -409,20 +422,16 @@ impl BeamMap {
     /// two-material field's channels as the CPU renderer gives them: the water part is their
     /// difference, at least 0).
     pub fn images_of_pairs(&self, quantity: Quantity, pairs: &[f32]) -> Result<Vec<f32>> {
+        if let BeamMap::WaterEquivalent(_) = self {
+            let total: Vec<f32> = pairs.iter().step_by(2).copied().collect();
+            return self.images(quantity, total, &[]);
+        }
+        if quantity == Quantity::Wepl {
+            return Err(wepl_refused());
+        }
         let mut out = vec![0.0f32; pairs.len() / 2];
-        match self {
-            BeamMap::WaterEquivalent(_) => {
-                let total: Vec<f32> = pairs.iter().step_by(2).copied().collect();
-                return self.images(quantity, total, &[]);
-            }
-            _ if quantity == Quantity::Wepl => return Err(wepl_refused()),
-            BeamMap::Linear([mw, mb]) => map_interleaved(&mut out, pairs, |w, b| mw * w + mb * b),
-            BeamMap::Table(lut) => map_interleaved(&mut out, pairs, |w, b| lut.eval(w, b)),
-        }
-        if quantity == Quantity::Intensity {
-            out.par_iter_mut().for_each(|v| *v = (-*v).exp());
-        }
-        Ok(out)
+        map_interleaved(&mut out, pairs, |w, b| self.line_integral(w, b));
+        Ok(of_line_integrals(quantity, out))
     }
 }
 

@@ -3,7 +3,6 @@
 //! makes every refusal (the same words from all three) and [`CheckedRegistration::run`] builds
 //! the projectors, registers and returns the [`Registration`] (`result.json`).
 
-use std::str::FromStr;
 use std::sync::Arc;
 
 use serde::Serialize;
@@ -37,27 +36,11 @@ pub enum Method {
     Exact,
 }
 
-impl Method {
-    pub const ALL: [Method; 3] = [Method::Lightfield, Method::Raymarch, Method::Exact];
-
-    /// The word every front end uses.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Lightfield => "lightfield",
-            Method::Raymarch => "raymarch",
-            Method::Exact => "exact",
-        }
-    }
-}
-
-crate::display_by_name!(Method);
-
-impl FromStr for Method {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        request::one_of("method", s, &Method::ALL, Method::name)
-    }
-}
+crate::words!(Method as "method" {
+    Lightfield => "lightfield",
+    Raymarch => "raymarch",
+    Exact => "exact",
+});
 
 /// An image with the name its errors and reports use (a file name, `views[0].xray`).
 #[derive(Clone, Debug)]
@@ -646,13 +629,13 @@ impl CheckedRegistration {
                         .gpu
                         .zip(march.clone())
                         .expect("uploaded by raymarch_upload");
-                    Box::new(Raymarch {
+                    Box::new(Raymarch::new(
                         device,
                         queue,
                         march,
-                        volume: volumes[0],
-                        step_vox: self.step_vox,
-                    })
+                        volumes[0],
+                        self.step_vox,
+                    ))
                 }
                 Method::Exact => {
                     let ct = on
@@ -689,13 +672,7 @@ impl CheckedRegistration {
                         .ct
                         .ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
                     let projectors = (volumes.into_iter())
-                        .map(|volume| Raymarch {
-                            device,
-                            queue,
-                            march,
-                            volume,
-                            step_vox: self.step_vox,
-                        })
+                        .map(|volume| Raymarch::new(device, queue, march, volume, self.step_vox))
                         .collect();
                     let map = Arc::new(materials::beam_map(beam, ct));
                     Box::new(BeamProjector::new(beam, projectors, map))

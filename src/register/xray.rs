@@ -320,7 +320,7 @@ pub fn read_npy(path: &Path, b: &[u8]) -> Result<Image> {
 }
 
 /// Decodes EXR bytes (as [`read_image`] reads a `.exr`); `path` names them in errors.
-fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
+pub(crate) fn read_exr(path: &Path, b: &[u8]) -> Result<Image> {
     use exr::prelude::*;
     let image = read()
         .no_deep_data()

@@ -63,13 +63,30 @@ pub struct Raymarch<'a> {
     pub step_vox: f32,
 }
 
-impl Raymarch<'_> {
-    /// The fans of `poses` in the volume's voxel frame.
-    fn fans(&self, geo: &BeamGeometry, poses: &[Pose]) -> Vec<FanParams> {
-        poses
-            .iter()
+impl<'a> Raymarch<'a> {
+    /// The ray-march of `volume` by `march` at steps of at most `step_vox` voxels.
+    pub fn new(
+        device: &'a wgpu::Device,
+        queue: &'a wgpu::Queue,
+        march: &'a GpuRaymarcher,
+        volume: &'a GpuVolume,
+        step_vox: f32,
+    ) -> Self {
+        Raymarch {
+            device,
+            queue,
+            march,
+            volume,
+            step_vox,
+        }
+    }
+
+    /// The fans of `poses` in the volume's voxel frame, and the detector's size.
+    fn fans(&self, geo: &BeamGeometry, poses: &[Pose]) -> (Vec<FanParams>, [u32; 2]) {
+        let fans = (poses.iter())
             .map(|p| FanParams::new(&self.volume.voxel_from_world, &geo.ray_fan(p)))
-            .collect()
+            .collect();
+        (fans, [geo.detector.cols, geo.detector.rows])
     }
 }
 
@@ -88,27 +105,15 @@ impl Projector for Raymarch<'_> {
         geo: &BeamGeometry,
         poses: &[Pose],
     ) -> Result<Option<wgpu::Buffer>> {
-        let fans = self.fans(geo, poses);
-        self.march.render_on_device(
-            self.device,
-            self.queue,
-            self.volume,
-            &fans,
-            [geo.detector.cols, geo.detector.rows],
-            self.step_vox,
-        )
+        let (fans, size) = self.fans(geo, poses);
+        let (m, step) = (self.march, self.step_vox);
+        m.render_on_device(self.device, self.queue, self.volume, &fans, size, step)
     }
 
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {
-        let fans = self.fans(geo, poses);
-        self.march.render(
-            self.device,
-            self.queue,
-            self.volume,
-            &fans,
-            [geo.detector.cols, geo.detector.rows],
-            self.step_vox,
-        )
+        let (fans, size) = self.fans(geo, poses);
+        let (m, step) = (self.march, self.step_vox);
+        m.render(self.device, self.queue, self.volume, &fans, size, step)
     }
 }
 

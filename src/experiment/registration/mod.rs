@@ -471,13 +471,7 @@ impl Marches {
         let Method::Raymarch { step_vox, .. } = *m else {
             unreachable!("a ray-march method")
         };
-        let one = |volume| Raymarch {
-            device: &ctx.device,
-            queue: &ctx.queue,
-            march,
-            volume,
-            step_vox,
-        };
+        let one = |volume| Raymarch::new(&ctx.device, &ctx.queue, march, volume, step_vox);
         (geos.iter())
             .map(|_| -> Box<dyn Projector + 'a> {
                 match beam.two_materials() {

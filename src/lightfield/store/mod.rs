@@ -223,27 +223,11 @@ pub enum StoreMode {
     Overwrite,
 }
 
-impl StoreMode {
-    pub const ALL: [StoreMode; 3] = [StoreMode::Create, StoreMode::Resume, StoreMode::Overwrite];
-
-    /// `create`, `resume` or `overwrite`.
-    pub fn name(self) -> &'static str {
-        match self {
-            StoreMode::Create => "create",
-            StoreMode::Resume => "resume",
-            StoreMode::Overwrite => "overwrite",
-        }
-    }
-}
-
-crate::display_by_name!(StoreMode);
-
-impl FromStr for StoreMode {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        crate::request::one_of("mode", s, &StoreMode::ALL, Self::name)
-    }
-}
+crate::words!(StoreMode as "mode" {
+    Create => "create",
+    Resume => "resume",
+    Overwrite => "overwrite",
+});
 
 /// One share of a bake run by several processes into one store (`--shard I/N`): shard `index`
 /// (1-based) of `count` bakes the blocks `b` with `b % count == index - 1`, interleaved so that

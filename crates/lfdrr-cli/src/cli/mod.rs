@@ -85,7 +85,8 @@ enum Command {
     /// DRRs of many CTs at many poses into one Zarr v3 store (light fields baked or reused per
     /// CT, or the ray-march); resumable.
     Dataset(dataset::DatasetArgs),
-    /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames).
+    /// Experiments: `view-dependence` (the spread of one pose's DRR across light-field frames),
+    /// `registration` (light-field DRRs against ray-marches by the standard protocol).
     Experiment(experiment::ExperimentArgs),
     /// Serve DRRs from baked light fields over HTTP (loopback by default).
     Serve(serve::ServeArgs),
@@ -539,13 +540,7 @@ pub fn raymarch<'a>(
     volume: &'a GpuVolume,
     step_vox: f32,
 ) -> Raymarch<'a> {
-    Raymarch {
-        device: &ctx.device,
-        queue: &ctx.queue,
-        march,
-        volume,
-        step_vox,
-    }
+    Raymarch::new(&ctx.device, &ctx.queue, march, volume, step_vox)
 }
 
 /// Writes a report's Markdown `md` to `out` and its `csv` to `csv_path` (creating their

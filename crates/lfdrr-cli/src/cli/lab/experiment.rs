@@ -29,7 +29,7 @@ enum Experiment {
     Registration(Box<RegistrationArgs>),
 }
 
-#[derive(Args)]
+#[derive(Args, serde::Serialize)]
 pub struct ViewDependenceArgs {
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
     #[arg(long)]
@@ -74,7 +74,7 @@ pub struct ViewDependenceArgs {
     pub csv: PathBuf,
 }
 
-#[derive(Args)]
+#[derive(Args, serde::Serialize)]
 pub struct RegistrationArgs {
     /// CT: .nii, .nii.gz, .mha, .mhd, or a DICOM series directory.
     #[arg(long)]
@@ -170,6 +170,7 @@ pub struct RegistrationArgs {
     /// renderer when the adapter is a CPU, e.g. lavapipe), `gpu` or `cpu`. The ray-march
     /// methods always run on the adapter.
     #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<DeviceChoice>())]
+    #[serde(serialize_with = "as_words")]
     pub lf_device: DeviceChoice,
     /// Where the fields are baked (kept and reused by a rerun of the same settings).
     #[arg(long, default_value = "target/registration")]
@@ -189,10 +190,10 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     let ctx = crate::cli::gpu()?;
     match a.which {
         Experiment::ViewDependence(v) => {
-            view_dependence::run(&ctx, &v.config(), &hooks())?;
+            view_dependence::run(&ctx, &config(&v)?, &hooks())?;
         }
         Experiment::Registration(r) => {
-            registration::run(&ctx, &r.config(), &hooks())?;
+            registration::run(&ctx, &config(&r)?, &hooks())?;
         }
     }
     Ok(())
@@ -207,63 +208,17 @@ fn hooks() -> Hooks {
     }
 }
 
-impl ViewDependenceArgs {
-    fn config(&self) -> view_dependence::Config {
-        view_dependence::Config {
-            ct: self.ct.clone(),
-            downsample: self.downsample,
-            space: self.space.clone(),
-            budgets: self.budgets.clone(),
-            sample: self.sample.clone(),
-            pixels: self.pixels,
-            pose: self.pose.clone(),
-            shift_mm: self.shift_mm,
-            rotate_deg: self.rotate_deg,
-            step: self.step,
-            work_dir: self.work_dir.clone(),
-            out: self.out.clone(),
-            csv: self.csv.clone(),
-            written_by: super::written_by(),
-        }
-    }
+/// The library's options of an experiment from its flags (the same names; the library checks
+/// them), the report's first line naming this command line.
+fn config<C: serde::de::DeserializeOwned>(flags: &impl serde::Serialize) -> Result<C> {
+    let mut options = serde_json::to_value(flags)?;
+    options["written_by"] = super::written_by().into();
+    Ok(serde_json::from_value(options)?)
 }
 
-impl RegistrationArgs {
-    fn config(&self) -> registration::Config {
-        registration::Config {
-            ct: self.ct.clone(),
-            downsample: self.downsample,
-            space: self.space.clone(),
-            methods: self.methods.clone(),
-            sample: self.sample.clone(),
-            pixels: self.pixels,
-            targets: self.targets,
-            starts: self.starts,
-            start_mtre_max: self.start_mtre_max,
-            views: self.views.clone(),
-            similarity: self.similarity.clone(),
-            drr_beam: self.drr_beam.clone(),
-            xray_model: self.xray_model.clone(),
-            xray_spectrum: self.xray_spectrum.clone(),
-            xray_hu_table: self.xray_hu_table.clone(),
-            photons: self.photons,
-            gain: self.gain,
-            offset: self.offset,
-            landscape_steps: self.landscape_steps,
-            landscape_2d_steps: self.landscape_2d_steps,
-            landscape_poses: self.landscape_poses,
-            landscapes_2d_csv: self.landscapes_2d_csv.clone(),
-            bootstrap: self.bootstrap,
-            seed: self.seed,
-            step: self.step,
-            lf_device: self.lf_device,
-            work_dir: self.work_dir.clone(),
-            out: self.out.clone(),
-            csv: self.csv.clone(),
-            landscapes_csv: self.landscapes_csv.clone(),
-            written_by: super::written_by(),
-        }
-    }
+/// A flag's value as the words it was given in.
+fn as_words<S: serde::Serializer>(v: &DeviceChoice, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(v)
 }
 
 #[cfg(test)]
@@ -291,7 +246,7 @@ mod tests {
         };
         let got = registration::Config {
             written_by: String::new(),
-            ..r.config()
+            ..config(&r).unwrap()
         };
         let want = registration::Config {
             ct: "ct.nii".into(),
@@ -304,7 +259,7 @@ mod tests {
         };
         let got = view_dependence::Config {
             written_by: String::new(),
-            ..v.config()
+            ..config(&v).unwrap()
         };
         let want = view_dependence::Config {
             ct: "ct.nii".into(),
