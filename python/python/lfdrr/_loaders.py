@@ -64,17 +64,12 @@ def sitk_args(image) -> dict:
 
     if not isinstance(image, sitk.Image):
         raise TypeError(f"from_sitk: expected a SimpleITK.Image, got {type(image).__name__}")
-    if image.GetDimension() != 3 or image.GetNumberOfComponentsPerPixel() != 1:
-        raise ValueError(
-            f"from_sitk: expected a 3-D scalar image, got {image.GetDimension()}-D with "
-            f"{image.GetNumberOfComponentsPerPixel()} components per pixel"
-        )
-    return dict(
-        hu=sitk.GetArrayViewFromImage(image),
-        spacing_mm=tuple(image.GetSpacing()),
-        origin_mm=tuple(image.GetOrigin()),
-        direction=np.array(image.GetDirection(), dtype=np.float64).reshape(3, 3),
-        order="zyx",
+    _scalar_3d("from_sitk", image.GetDimension(), image.GetNumberOfComponentsPerPixel())
+    return _zyx(
+        sitk.GetArrayViewFromImage(image),
+        image.GetSpacing(),
+        image.GetOrigin(),
+        np.array(image.GetDirection(), dtype=np.float64).reshape(3, 3),
     )
 
 
@@ -85,15 +80,30 @@ def itk_args(image) -> dict:
 
     if not hasattr(image, "GetLargestPossibleRegion") or not hasattr(image, "GetDirection"):
         raise TypeError(f"from_itk: expected an itk.Image, got {type(image).__name__}")
-    if image.GetImageDimension() != 3 or image.GetNumberOfComponentsPerPixel() != 1:
+    _scalar_3d("from_itk", image.GetImageDimension(), image.GetNumberOfComponentsPerPixel())
+    return _zyx(
+        itk.array_view_from_image(image),
+        image.GetSpacing(),
+        image.GetOrigin(),
+        np.asarray(itk.array_from_matrix(image.GetDirection()), dtype=np.float64),
+    )
+
+
+def _scalar_3d(what, dimension, components):
+    """Refuses an image that is not 3-D with one component per pixel."""
+    if dimension != 3 or components != 1:
         raise ValueError(
-            f"from_itk: expected a 3-D scalar image, got {image.GetImageDimension()}-D with "
-            f"{image.GetNumberOfComponentsPerPixel()} components per pixel"
+            f"{what}: expected a 3-D scalar image, got {dimension}-D with "
+            f"{components} components per pixel"
         )
+
+
+def _zyx(hu, spacing, origin, direction):
+    """``from_numpy`` arguments of an ITK-style image: ``hu[k, j, i]``, LPS geometry."""
     return dict(
-        hu=itk.array_view_from_image(image),
-        spacing_mm=tuple(float(s) for s in image.GetSpacing()),
-        origin_mm=tuple(float(o) for o in image.GetOrigin()),
-        direction=np.asarray(itk.array_from_matrix(image.GetDirection()), dtype=np.float64),
+        hu=hu,
+        spacing_mm=tuple(float(s) for s in spacing),
+        origin_mm=tuple(float(o) for o in origin),
+        direction=direction,
         order="zyx",
     )
