@@ -43,6 +43,8 @@ def test_registration_returns_the_rows_of_its_csv(ct_files, tmp_path, adapter):
     first = (tmp_path / "r.md").read_text().splitlines()[2]
     assert first.startswith("Written by `lfdrr.experiments.registration('"), first
     assert out["seconds"] > 0
+    # No landscapes asked for: no landscape CSVs.
+    assert not (tmp_path / "l.csv").exists() and not (tmp_path / "l2.csv").exists()
 
 
 def test_view_dependence_returns_its_reports_numbers(ct_files, tmp_path, adapter):

@@ -155,18 +155,24 @@ fn rows_csv(rows: &[Row]) -> Result<String> {
 pub fn write(a: &Config, hooks: &Hooks, c: &Report) -> crate::Result<()> {
     use crate::output::write_atomic;
     write_rows(&a.csv, c.rows)?;
-    let landscapes = landscapes_csv(c.landscapes).expect(FORMATTING);
-    write_atomic(&a.landscapes_csv, landscapes.as_bytes())?;
-    let slices = slices_csv(c.slices).expect(FORMATTING);
-    write_atomic(&a.landscapes_2d_csv, slices.as_bytes())?;
+    let mut wrote = vec![a.out.display().to_string(), a.csv.display().to_string()];
+    // The landscapes' CSVs only when there are landscapes.
+    if !c.landscapes.is_empty() {
+        let landscapes = landscapes_csv(c.landscapes).expect(FORMATTING);
+        write_atomic(&a.landscapes_csv, landscapes.as_bytes())?;
+        wrote.push(a.landscapes_csv.display().to_string());
+    }
+    if !c.slices.is_empty() {
+        let slices = slices_csv(c.slices).expect(FORMATTING);
+        write_atomic(&a.landscapes_2d_csv, slices.as_bytes())?;
+        wrote.push(a.landscapes_2d_csv.display().to_string());
+    }
     let md = markdown(a, c).expect(FORMATTING);
     write_atomic(&a.out, md.as_bytes())?;
+    let last = wrote.pop().expect("the report and its CSV");
     hooks.say(format!(
-        "wrote {}, {}, {} and {} in {:.0} s",
-        a.out.display(),
-        a.csv.display(),
-        a.landscapes_csv.display(),
-        a.landscapes_2d_csv.display(),
+        "wrote {} and {last} in {:.0} s",
+        wrote.join(", "),
         c.seconds
     ));
     Ok(())
