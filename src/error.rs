@@ -79,6 +79,24 @@ impl Error {
             reason: reason.into(),
         }
     }
+
+    /// Refuses `value` of parameter `name` unless it is finite and > 0: "`{value} {unit}`: must
+    /// be > 0" (no unit when `unit` is empty).
+    pub fn positive<T>(name: &'static str, value: T, unit: &str) -> Result<()>
+    where
+        T: Into<f64> + Copy + std::fmt::Display,
+    {
+        let v: f64 = value.into();
+        if v.is_finite() && v > 0.0 {
+            return Ok(());
+        }
+        let unit = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
+        Err(Error::param(name, format!("{value}{unit}: must be > 0")))
+    }
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

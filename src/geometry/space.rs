@@ -162,12 +162,7 @@ impl ProjectionSpace {
                 format!("{:?}: must be > 0", self.field_mm),
             ));
         }
-        if !(self.d_si_mm.is_finite() && self.d_si_mm > 0.0) {
-            return Err(Error::param(
-                "d_si_mm",
-                format!("{}: must be > 0", self.d_si_mm),
-            ));
-        }
+        Error::positive("d_si_mm", self.d_si_mm, "")?;
         if !self.pd_max_mm.iter().all(|p| p.is_finite() && *p >= 0.0) {
             return Err(Error::param(
                 "pd_max_mm",

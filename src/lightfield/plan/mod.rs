@@ -310,9 +310,7 @@ pub fn search<L: Layout, J: Send + Sync>(
         ));
     }
     for (name, v) in [("max_step", s.max_step), ("start_step", s.start_step)] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(Error::param(name, format!("{v}: must be > 0")));
-        }
+        Error::positive(name, v, "")?;
     }
     let max_samples = s.budget_bytes / s.sample_bytes;
     let bounds = SpaceBounds::of(space)?;

@@ -212,12 +212,7 @@ fn check_config(c: &DppConfig, sigma: [f64; 2]) -> Result<()> {
             format!("{} deg: must be in (0, 10]", c.dir_step_deg),
         ));
     }
-    if !(c.pos_step_mm.is_finite() && c.pos_step_mm > 0.0) {
-        return Err(Error::param(
-            "pos_step_mm",
-            format!("{} mm: must be > 0", c.pos_step_mm),
-        ));
-    }
+    Error::positive("pos_step_mm", c.pos_step_mm, "mm")?;
     // The cap plus the dilation must stay well away from the poles and from d.z = 0.
     let reach = sigma[0].max(sigma[1]) + 2.0 * c.dir_step();
     if reach >= 80f64.to_radians() {

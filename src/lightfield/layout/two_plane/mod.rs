@@ -86,9 +86,7 @@ struct AxisPlan {
 
 fn check_config(c: &Slab2ppConfig, sb: &Aabb) -> Result<()> {
     for (name, v) in [("st_step_mm", c.st_step_mm), ("uv_step_mm", c.uv_step_mm)] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(Error::param(name, format!("{v} mm: must be > 0")));
-        }
+        Error::positive(name, v, "mm")?;
     }
     if !(c.z_st_mm.is_finite() && c.z_uv_mm.is_finite()) || (c.z_st_mm - c.z_uv_mm).abs() < 1.0 {
         return Err(Error::param(
