@@ -28,7 +28,7 @@ fn check<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, geo: &BeamGeometry
         .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
         .collect();
     let g = renderer
-        .render(&ctx.device, &ctx.queue, &gfield, &fans, PX, PX)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gfield, &fans, PX, PX)
         .unwrap();
     let n_px = (PX * PX) as usize;
     let mut cpu_bad = 0;

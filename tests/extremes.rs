@@ -30,7 +30,7 @@ fn extreme_spacings_render_the_same_line_integrals_in_every_renderer() {
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
         let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
         let march = rm
-            .render(
+            .render::<Vec<f32>>(
                 &ctx.device,
                 &ctx.queue,
                 &gv,

@@ -132,7 +132,7 @@ fn out_of_space_rays_are_reported_and_never_read() {
     // ...and rendering it anyway reads nothing out of bounds: uncovered pixels come back NaN.
     let fan = FanBeam::from(&geo.ray_fan_beam(&pose));
     let img = r
-        .render(&ctx.device, &ctx.queue, &gf, &[fan], 32, 32)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gf, &[fan], 32, 32)
         .unwrap();
     let nan = img.iter().filter(|v| v.is_nan()).count();
     assert!(nan > 0, "an out-of-space fan must hit uncovered taps");
@@ -146,7 +146,7 @@ fn out_of_space_rays_are_reported_and_never_read() {
     // A valid pose is fully covered.
     let ok = FanBeam::from(&geo.ray_fan_beam(&Pose::new([3.0, 0.0, 0.0], [5.0, -5.0, 5.0])));
     let img = r
-        .render(&ctx.device, &ctx.queue, &gf, &[ok], 32, 32)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gf, &[ok], 32, 32)
         .unwrap();
     assert!(img.iter().all(|v| (*v - 1.0).abs() < 1e-5));
 }
@@ -200,7 +200,7 @@ fn bake_and_compare(
     ] {
         check_request(&field.meta.common, &geo, &pose).unwrap();
         let lf = r
-            .render(
+            .render::<Vec<f32>>(
                 &ctx.device,
                 &ctx.queue,
                 &gf,
@@ -211,7 +211,7 @@ fn bake_and_compare(
             .unwrap();
         assert!(lf.iter().all(|v| v.is_finite()), "{name}: coverage");
         let truth = rm
-            .render(
+            .render::<Vec<f32>>(
                 &ctx.device,
                 &ctx.queue,
                 &gv,

@@ -292,7 +292,7 @@ fn a_session_serves_each_dpp_grid() {
             .unwrap();
         assert_eq!(how, vec![RenderedBy::LightField]);
         let direct = renderer
-            .render(
+            .render::<Vec<f32>>(
                 &ctx.device,
                 &ctx.queue,
                 &gfield,

@@ -147,7 +147,9 @@ fn renders_agree<L: Layout>(b: &Bakes, field: &Field<L>, name: &str) {
     ] {
         assert!(s.space.check_pose(&pose).is_ok());
         let fan = FanBeam::from(&s.geo.ray_fan_beam(&pose));
-        let lf = renderer.render(dev, q, &gfield, &[fan], 48, 48).unwrap();
+        let lf = renderer
+            .render::<Vec<f32>>(dev, q, &gfield, &[fan], 48, 48)
+            .unwrap();
         assert!(
             lf.iter().all(|v| v.is_finite()),
             "{name}: coverage failure at pose {pose}"
@@ -159,7 +161,9 @@ fn renders_agree<L: Layout>(b: &Bakes, field: &Field<L>, name: &str) {
             "{name} {pose}: {ag:?}"
         );
         let p = FanParams::new(&s.vol.voxel_from_world(), &s.geo.ray_fan(&pose));
-        let truth = rm.render(dev, q, &b.gv, &[p], [48, 48], 0.5).unwrap();
+        let truth = rm
+            .render::<Vec<f32>>(dev, q, &b.gv, &[p], [48, 48], 0.5)
+            .unwrap();
         let ag = compare(&lf, &truth);
         eprintln!("{name} pose {pose}: vs ray-march {ag:?}");
         let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();

@@ -468,7 +468,7 @@ fn the_gpu_beam_map_equals_its_cpu_twin() {
         let map = std::sync::Arc::new(beam.map_over(range));
         for quantity in [Quantity::LineIntegral, Quantity::Intensity] {
             let want = map.images_of_pairs(quantity, &pairs).unwrap();
-            let got = stage.apply(dev, q, &map, quantity, &tb, &bb, n).unwrap();
+            let got: Vec<f32> = stage.apply(dev, q, &map, quantity, &tb, &bb, n).unwrap();
             assert_eq!(got.len(), n);
             let mut worst = 0.0f64;
             for (i, (g, w)) in got.iter().zip(&want).enumerate() {
@@ -488,7 +488,7 @@ fn the_gpu_beam_map_equals_its_cpu_twin() {
     }
     let water = std::sync::Arc::new(Beam::new(0.02, None, None, None).unwrap().map_over(range));
     let e = stage
-        .apply(dev, q, &water, Quantity::LineIntegral, &tb, &bb, n)
+        .apply::<Vec<f32>>(dev, q, &water, Quantity::LineIntegral, &tb, &bb, n)
         .unwrap_err()
         .to_string();
     assert!(e.contains("nothing to map"), "{e}");

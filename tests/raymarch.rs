@@ -60,7 +60,7 @@ fn gpu_matches_cpu_twin() {
         let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
         for step in [1.0f32, 0.5, 0.25] {
             let got = rm
-                .render(&ctx.device, &ctx.queue, &gv, &fans, [48, 48], step)
+                .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &fans, [48, 48], step)
                 .unwrap();
             for (i, fan) in fans.iter().enumerate() {
                 let cpu = raymarch_cpu(&density, vol.dims, fan, 48, 48, step);
@@ -91,7 +91,7 @@ fn constant_box_gives_chord_lengths() {
         // Any step: a constant (clamp-to-edge) volume integrates exactly to the chord.
         for step in [2.0f32, 0.5] {
             let got = rm
-                .render(&ctx.device, &ctx.queue, &gv, &[params], [32, 32], step)
+                .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[params], [32, 32], step)
                 .unwrap();
             for (g, e) in got.iter().zip(&exact) {
                 assert!(
@@ -115,12 +115,12 @@ fn converges_as_step_shrinks_and_agrees_with_exact() {
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let fine = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.05)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.05)
         .unwrap();
     let mut last = f64::INFINITY;
     for step in [2.0f32, 1.0, 0.5, 0.25] {
         let img = rm
-            .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], step)
+            .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], step)
             .unwrap();
         let e = compare(&img, &fine).rel_l2;
         eprintln!("h = {step}: rel L2 vs h = 0.05: {e:.3e}");
@@ -129,7 +129,7 @@ fn converges_as_step_shrinks_and_agrees_with_exact() {
     }
     let exact = ExactRenderer::new(&vol).render(&fan);
     let half = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.5)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[params], [64, 64], 0.5)
         .unwrap();
     let ag = compare(&half, &exact);
     eprintln!("h = 0.5 vs exact: {ag:?}");
@@ -154,7 +154,7 @@ fn hard_cases_on_gpu() {
         let params = FanParams::new(&vol.voxel_from_world(), &fan);
         let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
         let got = rm
-            .render(&ctx.device, &ctx.queue, &gv, &[params], [16, 16], 0.5)
+            .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[params], [16, 16], 0.5)
             .unwrap();
         let exact = ExactRenderer::new(&vol).render(&fan);
         let mut misses = 0;
@@ -194,7 +194,7 @@ fn hard_cases_on_gpu() {
     }
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let got = rm
-        .render(&ctx.device, &ctx.queue, &gv, &fans, [1, 1], 0.5)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &fans, [1, 1], 0.5)
         .unwrap();
     for g in &got {
         assert!((g - 8.0).abs() < 1e-4, "axis-parallel/grazing: {g}");
@@ -212,7 +212,7 @@ fn r16float_texture_is_close() {
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Hardware).unwrap();
     let g16 = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R16Float).unwrap();
     let a = rm
-        .render(&ctx.device, &ctx.queue, &g16, &[params], [32, 32], 0.5)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &g16, &[params], [32, 32], 0.5)
         .unwrap();
     let cpu = raymarch_cpu(&density_of(&vol), vol.dims, &params, 32, 32, 0.5);
     let ag = compare(&a, &cpu);
@@ -229,15 +229,15 @@ fn bad_requests_are_refused() {
     let gv = GpuVolume::upload(&ctx.device, &ctx.queue, &vol, TexelFormat::R32Float).unwrap();
     let rm = GpuRaymarcher::new(&ctx.device, Sampling::Manual).unwrap();
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], [4, 4], 0.0)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[p], [4, 4], 0.0)
         .unwrap_err();
     assert!(e.to_string().contains("step"), "{e}");
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], [0, 4], 0.5)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[p], [0, 4], 0.5)
         .unwrap_err();
     assert!(e.to_string().contains("pixels"), "{e}");
     let e = rm
-        .render(&ctx.device, &ctx.queue, &gv, &[p], [100_000, 100_000], 0.5)
+        .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gv, &[p], [100_000, 100_000], 0.5)
         .unwrap_err();
     assert!(e.to_string().contains("limit"), "{e}");
 }
@@ -253,9 +253,7 @@ fn phantom_with_air() -> Volume {
 
 #[test]
 fn skipping_on_the_cpu_is_bit_for_bit_the_full_sum() {
-    use lfdrr::render::raymarch::{
-        integrate_line, integrate_line_skipping, Occupancy, OCCUPANCY_BLOCK,
-    };
+    use lfdrr::render::raymarch::{integrate_line, Occupancy, OCCUPANCY_BLOCK};
     let vol = phantom_with_air();
     let density = density_of(&vol);
     let occ = Occupancy::of_density(&density, vol.dims, OCCUPANCY_BLOCK);
@@ -293,14 +291,14 @@ fn skipping_on_the_cpu_is_bit_for_bit_the_full_sum() {
         let origin = a * dims;
         let dir = (b - a) * dims;
         for step in [1.0f32, 0.5, 0.3] {
-            let want = integrate_line(&density, vol.dims, origin, dir, 2.5, step);
-            let got = integrate_line_skipping(&density, vol.dims, &occ, origin, dir, 2.5, step);
+            let want = integrate_line(&density, vol.dims, None, origin, dir, 2.5, step);
+            let got = integrate_line(&density, vol.dims, Some(&occ), origin, dir, 2.5, step);
             assert_eq!(
                 got.to_bits(),
                 want.to_bits(),
                 "line {i} h={step}: {got} vs {want}"
             );
-            let all = integrate_line_skipping(&density, vol.dims, &full, origin, dir, 2.5, step);
+            let all = integrate_line(&density, vol.dims, Some(&full), origin, dir, 2.5, step);
             assert_eq!(all.to_bits(), want.to_bits(), "full grid, line {i}");
             nonzero += usize::from(want > 0.0);
         }
@@ -337,10 +335,10 @@ fn skipping_on_the_gpu_is_bit_for_bit_the_full_march() {
             let rm = GpuRaymarcher::new(&ctx.device, sampling).unwrap();
             for step in [1.0f32, 0.5] {
                 let a = rm
-                    .render(&ctx.device, &ctx.queue, &skip, &fans, [64, 64], step)
+                    .render::<Vec<f32>>(&ctx.device, &ctx.queue, &skip, &fans, [64, 64], step)
                     .unwrap();
                 let b = rm
-                    .render(&ctx.device, &ctx.queue, &all, &fans, [64, 64], step)
+                    .render::<Vec<f32>>(&ctx.device, &ctx.queue, &all, &fans, [64, 64], step)
                     .unwrap();
                 let differ = a
                     .iter()

@@ -93,7 +93,9 @@ fn repeated_renders_do_not_grow_the_process() {
         let data = SampleData::F32((0..n).map(|i| (i % 97) as f32).collect());
         let gfield = GpuField::upload(dev, q, layout, &data).unwrap();
         flat(what, || {
-            let img = renderer.render(dev, q, &gfield, &[*fan], 32, 32).unwrap();
+            let img = renderer
+                .render::<Vec<f32>>(dev, q, &gfield, &[*fan], 32, 32)
+                .unwrap();
             assert!(img.iter().all(|v| v.is_finite()));
         });
     }
@@ -144,6 +146,8 @@ fn repeated_renders_do_not_grow_the_process() {
         &geo_ct.ray_fan(&Pose::IDENTITY),
     )];
     flat("ray-march", || {
-        march.render(dev, q, &gv, &params, [32, 32], 0.5).unwrap();
+        march
+            .render::<Vec<f32>>(dev, q, &gv, &params, [32, 32], 0.5)
+            .unwrap();
     });
 }

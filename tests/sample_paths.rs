@@ -54,12 +54,12 @@ fn check<L: Layout>(ctx: &lfdrr::gpu::GpuContext, layout: &L, geo: &BeamGeometry
         for pose in poses {
             let fan = FanBeam::from(&geo.ray_fan_beam(&pose));
             let g = renderer
-                .render(&ctx.device, &ctx.queue, &gfield, &[fan], 40, 40)
+                .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gfield, &[fan], 40, 40)
                 .unwrap();
             let c = render_cpu(layout, &data, &fan, 40, 40);
             let what = format!("{} {:?} at {pose}", L::KIND, data.sample_type());
             let g8 = paged
-                .render(&ctx.device, &ctx.queue, &gfield, &[fan], 40, 40)
+                .render::<Vec<f32>>(&ctx.device, &ctx.queue, &gfield, &[fan], 40, 40)
                 .unwrap();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(

@@ -165,6 +165,102 @@ pub struct Dispatch<'a> {
     pub groups: [u32; 3],
 }
 
+impl<'a> Dispatch<'a> {
+    /// Variant 0 with `uniform`, no records, `resident` bound from 3 on, writing `out_bytes` in
+    /// `groups` workgroups (a stage with records or variants sets those fields after).
+    pub fn new(
+        uniform: &'a [u8],
+        resident: &'a [Res<'a>],
+        out_bytes: u64,
+        groups: [u32; 3],
+    ) -> Self {
+        Dispatch {
+            variant: 0,
+            uniform,
+            records: &[],
+            out_bytes,
+            resident,
+            groups,
+        }
+    }
+}
+
+/// Where a dispatch's output goes: read back to the host (`Vec<f32>`, [`Kernel::run_within`])
+/// or left on the device (`wgpu::Buffer`, [`Kernel::run_on_device`]); a stage generic over it
+/// is written once for both.
+pub trait Output: Sized {
+    /// Runs `d` on `k` and delivers its output this way; a readback waits at most `limit`
+    /// (by default [`readback::timeout`]).
+    fn run(k: &Kernel, on: OnDevice, d: &Dispatch, limit: Limit) -> Result<Self>;
+}
+
+/// The device and the queue a dispatch is submitted to.
+pub type OnDevice<'a> = (&'a wgpu::Device, &'a wgpu::Queue);
+
+/// The longest wait for a readback; `None` is [`readback::timeout`].
+pub type Limit = Option<std::time::Duration>;
+
+impl Output for Vec<f32> {
+    fn run(k: &Kernel, (device, queue): OnDevice, d: &Dispatch, limit: Limit) -> Result<Self> {
+        let limit = match limit {
+            Some(l) => l,
+            None => readback::timeout()?,
+        };
+        k.run_within(device, queue, d, limit)
+    }
+}
+
+impl Output for wgpu::Buffer {
+    fn run(k: &Kernel, (device, queue): OnDevice, d: &Dispatch, _: Limit) -> Result<Self> {
+        k.run_on_device(device, queue, d)
+    }
+}
+
+/// How the images of work cut into dispatches come back: read back and concatenated
+/// (`Vec<f32>`), or left on the device by one dispatch (`Option<wgpu::Buffer>`: `None` when the
+/// work needs more than one). [`in_dispatches`] runs the work.
+pub trait Images: Sized {
+    /// What one dispatch delivers.
+    type Part: Output;
+    /// Whether the work may be cut into several dispatches.
+    const SPLITS: bool;
+    /// The output of the dispatches' parts, in order (none: no work, or work that does not
+    /// fit one dispatch where it must).
+    fn join(parts: Vec<Self::Part>) -> Self;
+}
+
+impl Images for Vec<f32> {
+    type Part = Vec<f32>;
+    const SPLITS: bool = true;
+    fn join(mut parts: Vec<Vec<f32>>) -> Self {
+        match parts.len() {
+            1 => parts.pop().expect("one part"),
+            _ => parts.concat(),
+        }
+    }
+}
+
+impl Images for Option<wgpu::Buffer> {
+    type Part = wgpu::Buffer;
+    const SPLITS: bool = false;
+    fn join(mut parts: Vec<wgpu::Buffer>) -> Self {
+        parts.pop()
+    }
+}
+
+/// The output of `items` run at most `per` at a time by `run` (each call one dispatch).
+pub fn in_dispatches<I: Images, T>(
+    items: &[T],
+    per: usize,
+    run: impl FnMut(&[T]) -> Result<I::Part>,
+) -> Result<I> {
+    if items.is_empty() || (!I::SPLITS && items.len() > per) {
+        return Ok(I::join(Vec::new()));
+    }
+    let parts = items.chunks(per).map(run).collect::<Result<Vec<_>>>()?;
+    Ok(I::join(parts))
+}
+
 /// One compute stage: its bind-group layout (from its slots), one pipeline per shader variant
 /// (each compiled on its first dispatch: a field of one sample type never pays for the others),
 /// and a pool of output/staging buffers.
@@ -222,6 +318,11 @@ impl Kernel {
                 pool: Mutex::new(Pool::default()),
             }
         })
+    }
+
+    /// The kernel of one WGSL file (composed with no options), named after it.
+    pub fn of_file(device: &wgpu::Device, file: &str, slots: &[Slot]) -> Result<Self> {
+        Kernel::new(device, file, slots, &[shaders::compose_with(file, &[])?])
     }
 
     /// Pipeline `variant`, compiled now if this is its first use.

@@ -14,9 +14,8 @@ use std::time::Instant;
 
 use bytemuck::{Pod, Zeroable};
 
-use super::kernel::{storage_init, Dispatch, Kernel, Res, Slot};
+use super::kernel::{storage_init, Dispatch, Kernel, OnDevice, Res, Slot};
 use super::readback;
-use super::shaders;
 use crate::error::Result;
 
 static ON: AtomicBool = AtomicBool::new(false);
@@ -148,9 +147,8 @@ pub struct Floor {
 
 impl Floor {
     pub fn new(device: &wgpu::Device) -> Result<Self> {
-        let wgsl = shaders::compose_with("floor.wgsl", &[])?;
         Ok(Floor {
-            kernel: Kernel::new(device, "floor.wgsl", &FLOOR_SLOTS, &[wgsl])?,
+            kernel: Kernel::of_file(device, "floor.wgsl", &FLOOR_SLOTS)?,
         })
     }
 
@@ -164,17 +162,12 @@ impl Floor {
     ) -> Result<f64> {
         let words = storage_init(device, "lfdrr floor words", &[0u8; 16]);
         let t = Instant::now();
-        self.kernel.run(
-            device,
-            queue,
-            &Dispatch {
-                variant: 0,
-                uniform: bytemuck::bytes_of(&FloorParams::zeroed()),
-                records: &[0u8; 16],
-                out_bytes: readback_bytes.max(4),
-                resident: &[Res::Buffer(&words)],
-                groups: [1, 1, 1],
-            },
+        let params = FloorParams::zeroed();
+        self.run(
+            (device, queue),
+            &params,
+            &words,
+            (readback_bytes.max(4), [1; 3]),
         )?;
         Ok(t.elapsed().as_secs_f64())
     }
@@ -195,20 +188,31 @@ impl Floor {
             _pad1: 0,
         };
         let t = Instant::now();
-        let out = self.kernel.run(
+        let size = (FLOOR_THREADS as u64 * 4, [FLOOR_THREADS / 64, 1, 1]);
+        let out = self.run((device, queue), &params, words, size)?;
+        let secs = t.elapsed().as_secs_f64();
+        Ok((out.iter().map(|v| v.to_bits()).collect(), secs))
+    }
+
+    /// One dispatch of the floor kernel over `words` (with 16 bytes of records, as a stage
+    /// with records binds them), its `out_bytes` output read back.
+    fn run(
+        &self,
+        (device, queue): OnDevice,
+        params: &FloorParams,
+        words: &wgpu::Buffer,
+        (out_bytes, groups): (u64, [u32; 3]),
+    ) -> Result<Vec<f32>> {
+        let resident = [Res::Buffer(words)];
+        let d = Dispatch::new(bytemuck::bytes_of(params), &resident, out_bytes, groups);
+        (self.kernel).run(
             device,
             queue,
             &Dispatch {
-                variant: 0,
-                uniform: bytemuck::bytes_of(&params),
                 records: &[0u8; 16],
-                out_bytes: FLOOR_THREADS as u64 * 4,
-                resident: &[Res::Buffer(words)],
-                groups: [FLOOR_THREADS / 64, 1, 1],
+                ..d
             },
-        )?;
-        let secs = t.elapsed().as_secs_f64();
-        Ok((out.iter().map(|v| v.to_bits()).collect(), secs))
+        )
     }
 }
 

@@ -153,17 +153,12 @@ impl<L: Layout> GpuBaker<L> {
             across_windows: u32::from(L::BAKE_ACROSS_WINDOWS),
         };
         let max_len = windows.iter().map(|w| w.nu * w.nv).max().unwrap_or(0);
-        self.kernel.run(
-            device,
-            queue,
-            volume,
-            (
-                &uniform_bytes(&job.layout.params(), &header),
-                bytemuck::cast_slice(&windows),
-            ),
-            (block.sample_end - block.sample_begin) * 4,
-            order.workgroups(max_len, L::BAKE_ACROSS_WINDOWS),
-        )
+        let uniform = uniform_bytes(&job.layout.params(), &header);
+        let out_bytes = (block.sample_end - block.sample_begin) * 4;
+        let groups = order.workgroups(max_len, L::BAKE_ACROSS_WINDOWS);
+        let data = (&uniform[..], bytemuck::cast_slice(&windows));
+        self.kernel
+            .run((device, queue), volume, data, (out_bytes, groups))
     }
 }
 

@@ -13,7 +13,8 @@ use super::store::SampleType;
 use crate::error::{Error, Result};
 use crate::gpu::context::with_validation;
 use crate::gpu::kernel::{
-    check_storage, images_per_dispatch, storage_init, Dispatch, Kernel, Res, Slot,
+    check_storage, images_per_dispatch, in_dispatches, storage_init, Dispatch, Images, Kernel,
+    Output, Res, Slot,
 };
 use crate::gpu::shaders;
 
@@ -196,9 +197,12 @@ impl FieldRenderer {
         self
     }
 
-    /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. Output chunked to
-    /// the storage binding limit. A NaN pixel means a tap fell outside the stored windows.
-    pub fn render(
+    /// Renders the fans (beam frame) from `field`: WEPL in mm, fan after fan. A NaN pixel means
+    /// a tap fell outside the stored windows. Read back (`Vec<f32>`, in dispatches that fit the
+    /// storage binding limit) or left on the device (`Option<wgpu::Buffer>`, one dispatch: the
+    /// images one after the other, valid until this renderer's next render; `None` when they
+    /// need more than one).
+    pub fn render<I: Images>(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
@@ -206,37 +210,13 @@ impl FieldRenderer {
         fans: &[FanBeam],
         cols: u32,
         rows: u32,
-    ) -> Result<Vec<f32>> {
+    ) -> Result<I> {
         let per = self.check(device, field, cols, rows)?;
-        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
-        for chunk in fans.chunks(per) {
-            out.extend(
-                self.with_dispatch(field, chunk, cols, rows, |k, d| k.run(device, queue, d))?,
-            );
-        }
-        Ok(out)
-    }
-
-    /// [`FieldRenderer::render`] left on the device, in one dispatch: the buffer holding the
-    /// images one after the other (valid until this renderer's next render), or `None` when
-    /// they need more than one dispatch.
-    pub fn render_on_device(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        field: &GpuField,
-        fans: &[FanBeam],
-        cols: u32,
-        rows: u32,
-    ) -> Result<Option<wgpu::Buffer>> {
-        let per = self.check(device, field, cols, rows)?;
-        if fans.is_empty() || fans.len() > per {
-            return Ok(None);
-        }
-        self.with_dispatch(field, fans, cols, rows, |k, d| {
-            k.run_on_device(device, queue, d)
+        in_dispatches(fans, per, |chunk| {
+            self.with_dispatch(field, chunk, cols, rows, |k, d| {
+                I::Part::run(k, (device, queue), d, None)
+            })
         })
-        .map(Some)
     }
 
     /// Checks the field is of this renderer's kind; the number of images one dispatch may hold.
@@ -286,15 +266,20 @@ impl FieldRenderer {
         };
         let uniform = [&field.lattice[..], bytemuck::bytes_of(&header)].concat();
         debug_assert_eq!(uniform.len(), field.lattice.len() + 16);
+        let out_bytes = cols as u64 * rows as u64 * 4 * n as u64;
+        let d = Dispatch::new(
+            &uniform,
+            &resident,
+            out_bytes,
+            [cols.div_ceil(8), rows.div_ceil(8), n],
+        );
+        let records = bytemuck::cast_slice(fans);
         then(
             &self.kernel,
             &Dispatch {
                 variant,
-                uniform: &uniform,
-                records: bytemuck::cast_slice(fans),
-                out_bytes: cols as u64 * rows as u64 * 4 * n as u64,
-                resident: &resident,
-                groups: [cols.div_ceil(8), rows.div_ceil(8), n],
+                records,
+                ..d
             },
         )
     }

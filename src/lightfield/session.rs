@@ -380,8 +380,9 @@ impl FieldSession {
             .map(|p| FanBeam::from(&geo.ray_fan_beam(p)))
             .collect();
         let (cols, rows) = (geo.detector.cols, geo.detector.rows);
-        let Some(total) = renderer.render_on_device(device, queue, field, &fans, cols, rows)?
-        else {
+        let total: Option<wgpu::Buffer> =
+            renderer.render(device, queue, field, &fans, cols, rows)?;
+        let Some(total) = total else {
             return Ok(None);
         };
         // The bone channel's render reuses the renderer's output: the whole's is copied first.
@@ -396,8 +397,8 @@ impl FieldSession {
         let mut encoder = device.create_command_encoder(&Default::default());
         encoder.copy_buffer_to_buffer(&total, 0, &whole, 0, bytes);
         queue.submit([encoder.finish()]);
-        let bone_paths =
-            bone_renderer.render_on_device(device, queue, bone_field, &fans, cols, rows)?;
+        let bone_paths: Option<wgpu::Buffer> =
+            bone_renderer.render(device, queue, bone_field, &fans, cols, rows)?;
         let Some(bone_paths) = bone_paths else {
             return Ok(None);
         };
@@ -747,14 +748,8 @@ impl Projector for LightFieldProjector<'_> {
             // Rendered on the host: the caller projects instead.
             return Ok(None);
         };
-        renderer.render_on_device(
-            self.device,
-            self.queue,
-            field,
-            &fans,
-            geo.detector.cols,
-            geo.detector.rows,
-        )
+        let (cols, rows) = (geo.detector.cols, geo.detector.rows);
+        renderer.render(self.device, self.queue, field, &fans, cols, rows)
     }
 }
 
@@ -815,7 +810,7 @@ impl Projector for FieldBeamProjector<'_> {
         let line = Quantity::LineIntegral;
         self.session
             .with_channels_on_device(device, queue, geo, poses, |g, w, b, n| {
-                g.apply_on_device(device, queue, &self.map, line, w, b, n)
+                g.apply(device, queue, &self.map, line, w, b, n)
             })
     }
 

@@ -9,7 +9,6 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::kernel::{storage_init, Dispatch, Kernel, Res, Slot};
-use crate::gpu::shaders;
 
 /// Which similarity measure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -316,6 +315,11 @@ pub struct GpuSimilarity {
 }
 
 impl GpuSimilarity {
+    pub fn new(device: &wgpu::Device) -> Result<Self> {
+        let kernel = Kernel::of_file(device, "similarity.wgsl", &SIMILARITY_SLOTS)?;
+        Ok(GpuSimilarity { kernel })
+    }
+
     /// Bytes of buffers kept for the next reduction.
     pub fn pooled_bytes(&self) -> u64 {
         self.kernel.pooled_bytes()
@@ -324,13 +328,6 @@ impl GpuSimilarity {
     /// Drops them.
     pub fn release_buffers(&self) {
         self.kernel.release_buffers()
-    }
-
-    pub fn new(device: &wgpu::Device) -> Result<Self> {
-        let wgsl = shaders::compose_with("similarity.wgsl", &[])?;
-        Ok(GpuSimilarity {
-            kernel: Kernel::new(device, "similarity.wgsl", &SIMILARITY_SLOTS, &[wgsl])?,
-        })
     }
 
     /// The moments of the `n_images` DRRs in `drrs` (on the device, e.g. from
@@ -369,18 +366,11 @@ impl GpuSimilarity {
             _pad1: 0,
             _pad2: 0,
         };
-        let partials = self.kernel.run(
-            device,
-            queue,
-            &Dispatch {
-                variant: 0,
-                uniform: bytemuck::bytes_of(&params),
-                records: &[],
-                out_bytes: n_images as u64 * GROUPS_PER_IMAGE as u64 * 32,
-                resident: &[Res::Buffer(drrs), Res::Buffer(&target.buffer)],
-                groups: [GROUPS_PER_IMAGE, n_images as u32, 1],
-            },
-        )?;
+        let resident = [Res::Buffer(drrs), Res::Buffer(&target.buffer)];
+        let out_bytes = n_images as u64 * GROUPS_PER_IMAGE as u64 * 32;
+        let groups = [GROUPS_PER_IMAGE, n_images as u32, 1];
+        let d = Dispatch::new(bytemuck::bytes_of(&params), &resident, out_bytes, groups);
+        let partials = self.kernel.run(device, queue, &d)?;
         Ok(partials
             .chunks(GROUPS_PER_IMAGE as usize * 8)
             .map(|img| {

@@ -8,8 +8,7 @@
 use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
-use crate::gpu::kernel::{storage_init, Dispatch, Kernel, Res, Slot};
-use crate::gpu::shaders;
+use crate::gpu::kernel::{storage_init, Dispatch, Kernel, Output, Res, Slot};
 use crate::physics::beam::{BeamMap, LineIntegralLut};
 use crate::physics::Quantity;
 
@@ -54,17 +53,17 @@ pub struct GpuBeamMap {
 
 impl GpuBeamMap {
     pub fn new(device: &wgpu::Device) -> Result<Self> {
-        let wgsl = shaders::compose_with("beam_map.wgsl", &[])?;
         Ok(GpuBeamMap {
-            kernel: Kernel::new(device, "beam_map.wgsl", &BEAM_MAP_SLOTS, &[wgsl])?,
+            kernel: Kernel::of_file(device, "beam_map.wgsl", &BEAM_MAP_SLOTS)?,
             table: Mutex::new(None),
         })
     }
 
     /// The pixels of `quantity` under `map` from `n_px` path lengths of the whole density
-    /// (`total`) and of its bone part (`bone`), both on the device; read back.
+    /// (`total`) and of its bone part (`bone`), both on the device: read back (`Vec<f32>`) or
+    /// left on the device (`wgpu::Buffer`, valid until this pipeline's next dispatch).
     #[allow(clippy::too_many_arguments)]
-    pub fn apply(
+    pub fn apply<O: Output>(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
@@ -73,93 +72,16 @@ impl GpuBeamMap {
         total: &wgpu::Buffer,
         bone: &wgpu::Buffer,
         n_px: usize,
-    ) -> Result<Vec<f32>> {
-        let (params, table) = self.prepare(device, map, quantity, total, bone, n_px)?;
+    ) -> Result<O> {
+        let params = params_of(map, quantity, [total.size(), bone.size()], n_px)?;
+        let table = self.table_of(device, map);
         let resident = [Res::Buffer(total), Res::Buffer(bone), Res::Buffer(&table)];
-        let mut out = self
-            .kernel
-            .run(device, queue, &dispatch(&params, &resident))?;
-        out.truncate(n_px);
-        Ok(out)
-    }
-
-    /// [`GpuBeamMap::apply`] left on the device: a buffer holding the pixels (valid until
-    /// this pipeline's next dispatch).
-    #[allow(clippy::too_many_arguments)]
-    pub fn apply_on_device(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        map: &Arc<BeamMap>,
-        quantity: Quantity,
-        total: &wgpu::Buffer,
-        bone: &wgpu::Buffer,
-        n_px: usize,
-    ) -> Result<wgpu::Buffer> {
-        let (params, table) = self.prepare(device, map, quantity, total, bone, n_px)?;
-        let resident = [Res::Buffer(total), Res::Buffer(bone), Res::Buffer(&table)];
-        self.kernel
-            .run_on_device(device, queue, &dispatch(&params, &resident))
-    }
-
-    /// The dispatch's uniform and the map's table on the device; refuses a water-equivalent
-    /// map (nothing to map), a WEPL, and images smaller than `n_px`.
-    fn prepare(
-        &self,
-        device: &wgpu::Device,
-        map: &Arc<BeamMap>,
-        quantity: Quantity,
-        total: &wgpu::Buffer,
-        bone: &wgpu::Buffer,
-        n_px: usize,
-    ) -> Result<(BeamParams, Arc<wgpu::Buffer>)> {
-        let bytes = n_px as u64 * 4;
-        if n_px == 0 || total.size() < bytes || bone.size() < bytes {
-            return Err(Error::param(
-                "pixels",
-                format!(
-                    "{n_px} pixels from buffers of {} and {} bytes",
-                    total.size(),
-                    bone.size()
-                ),
-            ));
-        }
-        let quantity = match quantity {
-            Quantity::LineIntegral => 0,
-            Quantity::Intensity => 1,
-            Quantity::Wepl => return Err(crate::physics::beam::wepl_refused()),
-        };
-        let n = u32::try_from(n_px)
-            .map_err(|_| Error::DeviceLimit(format!("{n_px} pixels in one beam-map dispatch")))?;
-        let groups = n.div_ceil(256).min(MAX_GROUPS);
-        let mut params = BeamParams {
-            n_px: n,
-            map: 0,
-            quantity,
-            side: LineIntegralLut::SIDE as u32,
-            stride: groups * 256,
-            _pad0: 0,
-            _pad1: 0,
-            _pad2: 0,
-            range: [1.0; 2],
-            mu: [0.0; 2],
-        };
-        match map.as_ref() {
-            BeamMap::WaterEquivalent(_) => {
-                return Err(Error::param(
-                    "beam",
-                    "the water-equivalent model maps one path length: nothing to map on the \
-                     device",
-                ))
-            }
-            BeamMap::Linear(mu) => params.mu = *mu,
-            BeamMap::Table(lut) => {
-                params.map = 1;
-                params.range = lut.range;
-                params.mu = lut.mean_mu;
-            }
-        }
-        Ok((params, self.table_of(device, map)))
+        O::run(
+            &self.kernel,
+            (device, queue),
+            &dispatch(&params, &resident),
+            None,
+        )
     }
 
     /// `map`'s table on the device: the last one uploaded when it is the same map.
@@ -181,14 +103,62 @@ impl GpuBeamMap {
     }
 }
 
+/// The dispatch's uniform; refuses a water-equivalent map (nothing to map), a WEPL, and
+/// buffers (`sizes`, bytes of the whole's and the bone's) smaller than `n_px` pixels.
+fn params_of(
+    map: &BeamMap,
+    quantity: Quantity,
+    sizes: [u64; 2],
+    n_px: usize,
+) -> Result<BeamParams> {
+    let bytes = n_px as u64 * 4;
+    if n_px == 0 || sizes.iter().any(|s| *s < bytes) {
+        let [total, bone] = sizes;
+        return Err(Error::param(
+            "pixels",
+            format!("{n_px} pixels from buffers of {total} and {bone} bytes"),
+        ));
+    }
+    let quantity = match quantity {
+        Quantity::LineIntegral => 0,
+        Quantity::Intensity => 1,
+        Quantity::Wepl => return Err(crate::physics::beam::wepl_refused()),
+    };
+    let n = u32::try_from(n_px)
+        .map_err(|_| Error::DeviceLimit(format!("{n_px} pixels in one beam-map dispatch")))?;
+    let groups = n.div_ceil(256).min(MAX_GROUPS);
+    let mut params = BeamParams {
+        n_px: n,
+        map: 0,
+        quantity,
+        side: LineIntegralLut::SIDE as u32,
+        stride: groups * 256,
+        _pad0: 0,
+        _pad1: 0,
+        _pad2: 0,
+        range: [1.0; 2],
+        mu: [0.0; 2],
+    };
+    match map {
+        BeamMap::WaterEquivalent(_) => {
+            return Err(Error::param(
+                "beam",
+                "the water-equivalent model maps one path length: nothing to map on the \
+                 device",
+            ))
+        }
+        BeamMap::Linear(mu) => params.mu = *mu,
+        BeamMap::Table(lut) => {
+            params.map = 1;
+            params.range = lut.range;
+            params.mu = lut.mean_mu;
+        }
+    }
+    Ok(params)
+}
+
 /// One dispatch of the map over `params.n_px` pixels; `resident`: whole, bone, table.
 fn dispatch<'a>(params: &'a BeamParams, resident: &'a [Res<'a>]) -> Dispatch<'a> {
-    Dispatch {
-        variant: 0,
-        uniform: bytemuck::bytes_of(params),
-        records: &[],
-        out_bytes: params.n_px as u64 * 4,
-        resident,
-        groups: [params.stride / 256, 1, 1],
-    }
+    let (out_bytes, groups) = (params.n_px as u64 * 4, [params.stride / 256, 1, 1]);
+    Dispatch::new(bytemuck::bytes_of(params), resident, out_bytes, groups)
 }

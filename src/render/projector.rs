@@ -107,7 +107,7 @@ impl Projector for Raymarch<'_> {
     ) -> Result<Option<wgpu::Buffer>> {
         let (fans, size) = self.fans(geo, poses);
         let (m, step) = (self.march, self.step_vox);
-        m.render_on_device(self.device, self.queue, self.volume, &fans, size, step)
+        m.render(self.device, self.queue, self.volume, &fans, size, step)
     }
 
     fn project(&self, geo: &BeamGeometry, poses: &[Pose]) -> Result<Vec<f32>> {

@@ -9,7 +9,9 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::geometry::RayFanCt;
 use crate::gpu::context::with_validation;
-use crate::gpu::kernel::{images_per_dispatch, Dispatch, Kernel, Res, Slot};
+use crate::gpu::kernel::{
+    images_per_dispatch, in_dispatches, Dispatch, Images, Kernel, OnDevice, Output, Res, Slot,
+};
 use crate::gpu::shaders::{self, Sampling};
 use crate::volume::Volume;
 
@@ -140,10 +142,14 @@ fn line_samples(
     Some((origin + dir * (t0 + 0.5 * dt), dir * dt, n, dt))
 }
 
-/// CPU twin of `integrate_line`: midpoint rule on equal sub-steps of at most `step_vox`.
+/// CPU twin of the shader's `integrate_line` as it runs: the midpoint rule on equal sub-steps
+/// of at most `step_vox`, with `occ` the line's leading and trailing clear blocks skipped (bit
+/// for bit the same integral, tested; `None` is the definition).
+#[allow(clippy::too_many_arguments)]
 pub fn integrate_line(
     density: &[f32],
     dims: [usize; 3],
+    occ: Option<&Occupancy>,
     origin: Vec3,
     dir: Vec3,
     mm_per_t: f32,
@@ -152,8 +158,9 @@ pub fn integrate_line(
     let Some((p0, dp, n, dt)) = line_samples(origin, dir, dims, step_vox) else {
         return 0.0;
     };
+    let (first, end) = occ.map_or((0, n), |o| o.span(p0, dp, n));
     let mut acc = 0.0f32;
-    for k in 0..n {
+    for k in first..end {
         acc += sample_density(density, dims, p0 + dp * k as f32);
     }
     acc * dt * mm_per_t
@@ -366,28 +373,6 @@ impl Occupancy {
     }
 }
 
-/// CPU twin of the shader's `integrate_line` as it runs, the leading and trailing clear blocks
-/// of `occ` skipped: bit for bit [`integrate_line`] (tested), which is the definition.
-pub fn integrate_line_skipping(
-    density: &[f32],
-    dims: [usize; 3],
-    occ: &Occupancy,
-    origin: Vec3,
-    dir: Vec3,
-    mm_per_t: f32,
-    step_vox: f32,
-) -> f32 {
-    let Some((p0, dp, n, dt)) = line_samples(origin, dir, dims, step_vox) else {
-        return 0.0;
-    };
-    let mut acc = 0.0f32;
-    let (first, end) = occ.span(p0, dp, n);
-    for k in first..end {
-        acc += sample_density(density, dims, p0 + dp * k as f32);
-    }
-    acc * dt * mm_per_t
-}
-
 /// CPU twin of `shaders/raymarch.wgsl` for one fan: water-equivalent mm per pixel.
 pub fn raymarch_cpu(
     density: &[f32],
@@ -412,6 +397,7 @@ pub fn raymarch_cpu(
                 *px = integrate_line(
                     density,
                     dims,
+                    None,
                     xyz(fan.source_vox),
                     dir,
                     rel_mm.length(),
@@ -663,59 +649,15 @@ impl MarchKernel {
     }
 
     /// One dispatch over `volume` (uniform, records, output bytes, workgroups: see
-    /// [`Dispatch`]; the volume's texture and sampler are bound here), read back.
-    pub fn run(
+    /// [`Dispatch`]; the volume's texture and sampler are bound here), read back (`Vec<f32>`)
+    /// or left on the device (`wgpu::Buffer`, [`Kernel::run_on_device`]).
+    pub fn run<O: Output>(
         &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
+        (device, queue): OnDevice,
         volume: &GpuVolume,
         (uniform, records): (&[u8], &[u8]),
-        out_bytes: u64,
-        groups: [u32; 3],
-    ) -> Result<Vec<f32>> {
-        let limit = match self.readback_limit {
-            Some(l) => l,
-            None => crate::gpu::readback::timeout()?,
-        };
-        self.with_dispatch(
-            device,
-            volume,
-            (uniform, records),
-            out_bytes,
-            groups,
-            |k, d| k.run_within(device, queue, d, limit),
-        )
-    }
-
-    /// [`MarchKernel::run`] with the output left on the device ([`Kernel::run_on_device`]).
-    pub fn run_on_device(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        volume: &GpuVolume,
-        (uniform, records): (&[u8], &[u8]),
-        out_bytes: u64,
-        groups: [u32; 3],
-    ) -> Result<wgpu::Buffer> {
-        self.with_dispatch(
-            device,
-            volume,
-            (uniform, records),
-            out_bytes,
-            groups,
-            |k, d| k.run_on_device(device, queue, d),
-        )
-    }
-
-    fn with_dispatch<R>(
-        &self,
-        device: &wgpu::Device,
-        volume: &GpuVolume,
-        (uniform, records): (&[u8], &[u8]),
-        out_bytes: u64,
-        groups: [u32; 3],
-        then: impl FnOnce(&Kernel, &Dispatch) -> Result<R>,
-    ) -> Result<R> {
+        (out_bytes, groups): (u64, [u32; 3]),
+    ) -> Result<O> {
         if self.sampling == Sampling::Hardware
             && volume.format == TexelFormat::R32Float
             && !device
@@ -731,17 +673,9 @@ impl MarchKernel {
         if let Some(s) = &self.sampler {
             resident.push(Res::Sampler(s));
         }
-        then(
-            &self.kernel,
-            &Dispatch {
-                variant: 0,
-                uniform,
-                records,
-                out_bytes,
-                resident: &resident,
-                groups,
-            },
-        )
+        let d = Dispatch::new(uniform, &resident, out_bytes, groups);
+        let d = Dispatch { records, ..d };
+        O::run(&self.kernel, (device, queue), &d, self.readback_limit)
     }
 }
 
@@ -789,9 +723,11 @@ impl GpuRaymarcher {
         }
     }
 
-    /// Renders the fans (water-equivalent mm), concatenated fan after fan. Splits the work into
-    /// dispatches whose output fits `max_storage_buffer_binding_size` and the workgroup limits.
-    pub fn render(
+    /// Renders the fans (water-equivalent mm), fan after fan: read back (`Vec<f32>`, in
+    /// dispatches whose output fits `max_storage_buffer_binding_size` and the workgroup limits)
+    /// or left on the device (`Option<wgpu::Buffer>`, one dispatch: the images one after the
+    /// other, valid until this ray-marcher's next render; `None` when they need more than one).
+    pub fn render<I: Images>(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
@@ -799,60 +735,18 @@ impl GpuRaymarcher {
         fans: &[FanParams],
         [cols, rows]: [u32; 2],
         step_vox: f32,
-    ) -> Result<Vec<f32>> {
+    ) -> Result<I> {
         let per_dispatch = self.check(device, [cols, rows], step_vox)?;
-        let mut out = Vec::with_capacity(fans.len() * (cols * rows) as usize);
-        for chunk in fans.chunks(per_dispatch) {
+        in_dispatches(fans, per_dispatch, |chunk| {
             let (params, bytes, groups) = Self::dispatch_of(volume, chunk, [cols, rows], step_vox);
-            out.extend(self.inner.run(
-                device,
-                queue,
-                volume,
-                (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk)),
-                bytes,
-                groups,
-            )?);
-        }
-        Ok(out)
-    }
-
-    /// [`GpuRaymarcher::render`] left on the device, in one dispatch: the buffer holding the
-    /// images one after the other (valid until this ray-marcher's next render), or `None` when
-    /// they need more than one dispatch.
-    pub fn render_on_device(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        volume: &GpuVolume,
-        fans: &[FanParams],
-        [cols, rows]: [u32; 2],
-        step_vox: f32,
-    ) -> Result<Option<wgpu::Buffer>> {
-        let per_dispatch = self.check(device, [cols, rows], step_vox)?;
-        if fans.is_empty() || fans.len() > per_dispatch {
-            return Ok(None);
-        }
-        let (params, bytes, groups) = Self::dispatch_of(volume, fans, [cols, rows], step_vox);
-        self.inner
-            .run_on_device(
-                device,
-                queue,
-                volume,
-                (bytemuck::bytes_of(&params), bytemuck::cast_slice(fans)),
-                bytes,
-                groups,
-            )
-            .map(Some)
+            let data = (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk));
+            (self.inner).run::<I::Part>((device, queue), volume, data, (bytes, groups))
+        })
     }
 
     /// Checks the step; the number of images one dispatch may hold.
     fn check(&self, device: &wgpu::Device, [cols, rows]: [u32; 2], step_vox: f32) -> Result<usize> {
-        if !(step_vox.is_finite() && step_vox > 0.0) {
-            return Err(Error::param(
-                "step",
-                format!("{step_vox} voxels: must be > 0"),
-            ));
-        }
+        Error::positive("step", step_vox, "voxels")?;
         images_per_dispatch(device, cols, rows, "the ray-march")
     }
 

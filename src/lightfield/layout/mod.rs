@@ -442,6 +442,7 @@ pub fn bake_sample_cpu<L: Layout>(
     crate::render::raymarch::integrate_line(
         ct.density,
         ct.dims,
+        None,
         origin,
         dir,
         d.length(),
