@@ -603,95 +603,79 @@ impl CheckedRegistration {
         Ok(up)
     }
 
-    /// One projector per view.
-    fn projectors<'a>(
-        &self,
-        on: &Resources<'a>,
-        march: Option<(&'a GpuRaymarcher, Vec<&'a GpuVolume>)>,
-    ) -> Result<Vec<Box<dyn Projector + 'a>>> {
-        if self.beam.two_materials() {
-            return self.beam_projectors(on, march);
-        }
-        let n = self.views.len();
-        let mut out: Vec<Box<dyn Projector + 'a>> = Vec::with_capacity(n);
-        for i in 0..n {
-            out.push(match self.method {
-                Method::Lightfield => {
-                    let ((device, queue), s) = on.field_of_view(i)?;
-                    if self.fallback == Fallback::Raymarch {
-                        Box::new(s.projector_with_fallback(device, queue)?)
-                    } else {
-                        Box::new(s.projector(device, queue))
-                    }
-                }
-                Method::Raymarch => {
-                    let ((device, queue), (march, volumes)) = on
-                        .gpu
-                        .zip(march.clone())
-                        .expect("uploaded by raymarch_upload");
-                    Box::new(Raymarch::new(
-                        device,
-                        queue,
-                        march,
-                        volumes[0],
-                        self.step_vox,
-                    ))
-                }
-                Method::Exact => {
-                    let ct = on
-                        .ct
-                        .ok_or_else(|| Error::param("ct", "method exact needs the CT"))?;
-                    Box::new(ExactRenderer::new(ct))
-                }
-            });
-        }
-        Ok(out)
+    /// One projector per view: of the density's line integral, or of a beam's through two
+    /// materials.
+    fn projectors<'a>(&self, on: &Resources<'a>, march: Marched<'a>) -> Result<Projectors<'a>> {
+        (0..self.views.len())
+            .map(|i| self.projector(on, march.clone(), i))
+            .collect()
     }
 
-    /// One projector per view of the beam's line integral (a beam through two materials).
-    fn beam_projectors<'a>(
+    /// The projector of view `i`.
+    fn projector<'a>(
         &self,
         on: &Resources<'a>,
-        march: Option<(&'a GpuRaymarcher, Vec<&'a GpuVolume>)>,
-    ) -> Result<Vec<Box<dyn Projector + 'a>>> {
+        march: Marched<'a>,
+        i: usize,
+    ) -> Result<Box<dyn Projector + 'a>> {
         let beam = &self.beam;
-        let parts = DensityPart::for_beam(beam);
-        let mut out: Vec<Box<dyn Projector + 'a>> = Vec::new();
-        for i in 0..self.views.len() {
-            out.push(match self.method {
-                Method::Lightfield => {
-                    let ((device, queue), s) = on.field_of_view(i)?;
+        match self.method {
+            Method::Lightfield => {
+                let ((device, queue), s) = on.field_of_view(i)?;
+                Ok(if beam.two_materials() {
                     Box::new(s.beam_projector(device, queue, beam, self.fallback)?)
-                }
-                Method::Raymarch => {
-                    let ((device, queue), (march, volumes)) = on
-                        .gpu
-                        .zip(march.clone())
-                        .expect("uploaded by raymarch_upload");
-                    let ct = on
-                        .ct
-                        .ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
-                    let projectors = (volumes.into_iter())
-                        .map(|volume| Raymarch::new(device, queue, march, volume, self.step_vox))
-                        .collect();
-                    let map = Arc::new(materials::beam_map(beam, ct));
-                    Box::new(BeamProjector::new(beam, projectors, map))
-                }
-                Method::Exact => {
-                    let ct = on
-                        .ct
-                        .ok_or_else(|| Error::param("ct", "method exact needs the CT"))?;
-                    let projectors = (parts.iter())
-                        .map(|&p| ExactRenderer::of_part(ct, p))
-                        .collect();
-                    let map = Arc::new(materials::beam_map(beam, ct));
-                    Box::new(BeamProjector::new(beam, projectors, map))
-                }
-            });
+                } else if self.fallback == Fallback::Raymarch {
+                    Box::new(s.projector_with_fallback(device, queue)?)
+                } else {
+                    Box::new(s.projector(device, queue))
+                })
+            }
+            Method::Raymarch => {
+                let ((device, queue), (march, volumes)) =
+                    on.gpu.zip(march).expect("uploaded by raymarch_upload");
+                let parts = (volumes.into_iter())
+                    .map(|volume| Raymarch::new(device, queue, march, volume, self.step_vox))
+                    .collect();
+                self.of_parts(on.ct, parts)
+            }
+            Method::Exact => {
+                let ct = on
+                    .ct
+                    .ok_or_else(|| Error::param("ct", "method exact needs the CT"))?;
+                let parts = if beam.two_materials() {
+                    (DensityPart::for_beam(beam).into_iter())
+                        .map(|p| ExactRenderer::of_part(ct, p))
+                        .collect()
+                } else {
+                    vec![ExactRenderer::new(ct)]
+                };
+                self.of_parts(Some(ct), parts)
+            }
         }
-        Ok(out)
+    }
+
+    /// A view's projector from one projector per density part ([`DensityPart::for_beam`]): that
+    /// one, or the beam's line integral from the two (mapped on the host).
+    fn of_parts<'a, P: Projector + 'a>(
+        &self,
+        ct: Option<&Volume>,
+        mut parts: Vec<P>,
+    ) -> Result<Box<dyn Projector + 'a>> {
+        if !self.beam.two_materials() {
+            return Ok(Box::new(parts.swap_remove(0)));
+        }
+        let ct = ct.ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
+        let map = Arc::new(materials::beam_map(&self.beam, ct));
+        Ok(Box::new(BeamProjector::new(&self.beam, parts, map)))
     }
 }
+
+/// The ray-marcher and the density textures (the whole, or the water and bone parts) a
+/// ray-marching registration projects with.
+type Marched<'a> = Option<(&'a GpuRaymarcher, Vec<&'a GpuVolume>)>;
+
+/// One projector per view.
+type Projectors<'a> = Vec<Box<dyn Projector + 'a>>;
 
 /// What a registration uploads for its run where the caller keeps nothing on the device.
 #[derive(Default)]
