@@ -39,13 +39,7 @@ pub fn ct_refs(path: &Path) -> Result<Option<CtRefs>> {
     if !path.is_dir() {
         return Ok(None);
     }
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(path)
-        .map_err(|e| Error::io(path, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file())
-        .collect();
-    entries.sort();
-    for p in entries {
+    for p in crate::volume::dicom::files_in(path)? {
         let Ok(file) = OpenFileOptions::new()
             .read_preamble(ReadPreamble::Auto)
             .read_until(tags::PIXEL_DATA)

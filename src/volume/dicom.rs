@@ -61,12 +61,7 @@ struct Slice {
 /// Reads a DICOM CT series from `dir` (every file in it that parses as DICOM; non-DICOM files and
 /// DICOM objects without pixel data, e.g. RT structure sets, are skipped).
 pub fn read_series(dir: &Path) -> Result<Volume> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|p| p.is_file())
-        .collect();
-    files.sort();
+    let files = files_in(dir)?;
 
     let mut slices = Vec::new();
     let mut skipped: Vec<String> = Vec::new();
@@ -127,6 +122,17 @@ enum Encoding {
     ImplicitLe,
     ExplicitLe,
     ExplicitBe,
+}
+
+/// The files directly in `dir`, sorted by path (a series' read order).
+pub(crate) fn files_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    Ok(files)
 }
 
 /// Refuses a DICOM file (one with the `DICM` magic) in which an element claims more bytes than

@@ -248,8 +248,11 @@ fn unit_mm(h: &NiftiHeader) -> f64 {
     }
 }
 
-/// `(spacing mm, origin LPS mm, direction columns in LPS)` from the header.
-fn geometry(path: &Path, h: &NiftiHeader) -> Result<([f64; 3], DVec3, DMat3)> {
+/// A header's geometry: `(spacing mm, origin LPS mm, direction columns in LPS)`.
+type Geometry = ([f64; 3], DVec3, DMat3);
+
+/// The geometry from the header.
+fn geometry(path: &Path, h: &NiftiHeader) -> Result<Geometry> {
     let unit = unit_mm(h);
     let pixdim: [f64; 3] = std::array::from_fn(|a| h.pixdim[a + 1] as f64 * unit);
     // With an sform, its columns give the spacing (pixdim is checked against them when set);
@@ -301,12 +304,7 @@ fn lps(v: DVec3) -> DVec3 {
 
 /// The geometry of the sform: its columns give the spacing, checked against pixdim where
 /// pixdim is set.
-fn sform_geometry(
-    path: &Path,
-    h: &NiftiHeader,
-    pixdim: [f64; 3],
-    unit: f64,
-) -> Result<([f64; 3], DVec3, DMat3)> {
+fn sform_geometry(path: &Path, h: &NiftiHeader, pixdim: [f64; 3], unit: f64) -> Result<Geometry> {
     let rows = [h.srow_x, h.srow_y, h.srow_z];
     if rows.iter().flatten().any(|v| !v.is_finite()) {
         return Err(Error::format(path, "sform has non-finite entries"));
@@ -350,12 +348,7 @@ fn sform_geometry(
 }
 
 /// The geometry of the qform (a quaternion and an offset) with pixdim's spacing.
-fn qform_geometry(
-    path: &Path,
-    h: &NiftiHeader,
-    pixdim: [f64; 3],
-    unit: f64,
-) -> Result<([f64; 3], DVec3, DMat3)> {
+fn qform_geometry(path: &Path, h: &NiftiHeader, pixdim: [f64; 3], unit: f64) -> Result<Geometry> {
     let (b, c, d) = (h.quatern_b as f64, h.quatern_c as f64, h.quatern_d as f64);
     let offset = DVec3::new(h.quatern_x as f64, h.quatern_y as f64, h.quatern_z as f64);
     if ![b, c, d].iter().all(|v| v.is_finite()) || !offset.is_finite() {
