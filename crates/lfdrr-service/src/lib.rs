@@ -2,7 +2,7 @@
 //! requests over HTTP/1.1 (axum on tokio). `docs/service.md` is the user's guide and
 //! `docs/openapi.json` the contract.
 //!
-//! - [`load_field`] opens and uploads a field (checking it against its CT when given one).
+//! - [`load_field_on`] opens and uploads a field (checking it against its CT when given one).
 //! - [`ServiceState::start`] moves the device and the sessions into the GPU worker thread
 //!   ([`worker`]) and keeps what the handlers need: field descriptions, limits, metrics.
 //! - [`router`] is the axum app; [`serve`] runs it on a listener until `shutdown` resolves,
@@ -191,23 +191,11 @@ fn error_estimate(path: &Path, field: &AnyField) -> String {
     }
 }
 
-/// Opens `path` as field `name` and uploads it; with `ct`, refuses a field not baked from it and
-/// keeps the CT on the device for the ray-march fallback.
-pub fn load_field(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    name: &str,
-    path: &Path,
-    ct: Option<&Volume>,
-) -> Result<LoadedField, ServiceError> {
-    let renderers = Renderers::default();
-    load_field_on(device, queue, name, path, ct, &renderers, DeviceChoice::Gpu)
-}
-
-/// [`load_field`] with the render pipelines of `renderers`, shared by every field of a kind,
-/// rendered where `choice` says (`lfdrr serve --device`): uploaded for the GPU renderer, or kept
-/// in host memory for the native CPU renderer (`auto`: the CPU renderer when the adapter is
-/// itself a CPU).
+/// Opens `path` as field `name`; with `ct`, refuses a field not baked from it and keeps the CT
+/// on the device for the ray-march fallback. The render pipelines of `renderers` are shared by
+/// every field of a kind; the field is rendered where `choice` says (`lfdrr serve --device`):
+/// uploaded for the GPU renderer, or kept in host memory for the native CPU renderer (`auto`:
+/// the CPU renderer when the adapter is itself a CPU).
 pub fn load_field_on(
     device: &wgpu::Device,
     queue: &wgpu::Queue,

@@ -358,45 +358,23 @@ mod tests {
         m.record_host_copies(2, 1024);
         let health = super::super::health::Health::default().report(true);
         let t = m.render(8, &health);
-        assert!(
-            t.contains("lfdrr_gpu_failures_total{cause=\"timeout\"} 1"),
-            "{t}"
-        );
-        assert!(
-            t.contains("lfdrr_gpu_failures_total{cause=\"device_lost\"} 0"),
-            "{t}"
-        );
-        assert!(t.contains("lfdrr_host_copies_total 2\n"), "{t}");
-        assert!(t.contains("lfdrr_host_copy_bytes_total 2048\n"), "{t}");
-        assert!(t.contains("lfdrr_healthy 1\n"), "{t}");
-        assert!(
-            t.contains("lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"200\"} 2"),
-            "{t}"
-        );
-        assert!(
-            t.contains(
-                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"0.001\"} 1"
-            ),
-            "{t}"
-        );
-        assert!(
-            t.contains(
-                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"0.005\"} 2"
-            ),
-            "{t}"
-        );
-        assert!(
-            t.contains(
-                "lfdrr_http_request_duration_seconds_bucket{endpoint=\"/v1/drr\",le=\"+Inf\"} 3"
-            ),
-            "{t}"
-        );
-        assert!(
-            t.contains("lfdrr_http_request_duration_seconds_count{endpoint=\"/v1/drr\"} 3"),
-            "{t}"
-        );
-        assert!(t.contains("lfdrr_gpu_submission_seconds_count 0"), "{t}");
-        assert!(t.contains("lfdrr_queue_capacity 8"), "{t}");
+        let duration = "lfdrr_http_request_duration_seconds";
+        for line in [
+            "lfdrr_gpu_failures_total{cause=\"timeout\"} 1\n".to_string(),
+            "lfdrr_gpu_failures_total{cause=\"device_lost\"} 0\n".into(),
+            "lfdrr_host_copies_total 2\n".into(),
+            "lfdrr_host_copy_bytes_total 2048\n".into(),
+            "lfdrr_healthy 1\n".into(),
+            "lfdrr_http_requests_total{endpoint=\"/v1/drr\",status=\"200\"} 2\n".into(),
+            format!("{duration}_bucket{{endpoint=\"/v1/drr\",le=\"0.001\"}} 1\n"),
+            format!("{duration}_bucket{{endpoint=\"/v1/drr\",le=\"0.005\"}} 2\n"),
+            format!("{duration}_bucket{{endpoint=\"/v1/drr\",le=\"+Inf\"}} 3\n"),
+            format!("{duration}_count{{endpoint=\"/v1/drr\"}} 3\n"),
+            "lfdrr_gpu_submission_seconds_count 0\n".into(),
+            "lfdrr_queue_capacity 8\n".into(),
+        ] {
+            assert!(t.contains(&line), "no {line:?} in {t}");
+        }
         assert_eq!(endpoint_label("/v1/drr/batch"), "/v1/drr/batch");
         assert_eq!(endpoint_label("/etc/passwd"), "other");
     }

@@ -154,9 +154,12 @@ async fn method_not_allowed(req: Request) -> ApiError {
     )
 }
 
-/// The body, or 413 past `limit` bytes.
-fn body_within(limit: usize, body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
-    body.map_err(|e| {
+/// The body parsed as `T` ([`parse_body`]), or 413 past `limit` bytes.
+fn parse_within<T: serde::de::DeserializeOwned>(
+    limit: usize,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<T, ApiError> {
+    let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::too_large(format!(
                 "request body exceeds this service's limit of {limit} bytes"
@@ -164,7 +167,8 @@ fn body_within(limit: usize, body: Result<Bytes, BytesRejection>) -> Result<Byte
         } else {
             ApiError::bad_request(format!("cannot read the request body: {e}"))
         }
-    })
+    })?;
+    parse_body(&body)
 }
 
 /// A loaded field by name, or 404 listing what is loaded.
@@ -213,6 +217,26 @@ async fn render(
         ApiError::unavailable("the GPU worker stopped before answering", 1)
             .with_cause(WORKER_STOPPED)
     })?
+}
+
+/// A request's field (its session and error estimate), the request checked against that field
+/// under the limits of `max_poses`, what the worker rendered, and the images in the requested
+/// quantity: what `lfdrr render` writes, in f32 (the worker maps a beam through two materials
+/// itself).
+async fn render_checked<'a>(
+    st: &'a ServiceState,
+    req: &BatchRequest,
+    max_poses: usize,
+) -> Result<(&'a FieldSession, &'a str, CheckedRender, Rendered, Vec<f32>), ApiError> {
+    let (field, session, estimate) = lookup(st, &req.field)?;
+    let limits = st.config.limits.request(max_poses);
+    let c = req.check(&session.meta, session.has_ct(), &limits, &st.config.spectra)?;
+    let mut r = render(st, field, session, &c).await?;
+    let mut images = std::mem::take(&mut r.images);
+    if !c.beam.two_materials() {
+        c.quantity.apply(&mut images, c.mu_water as f32);
+    }
+    Ok((session, estimate, c, r, images))
 }
 
 /// A response body of f32 values without copying them (the bytes are the vector's own).
@@ -275,20 +299,10 @@ async fn drr(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_within(st.config.limits.max_body_bytes, body)?;
-    let req: DrrRequest = parse_body(&body)?;
-    let (field, session, estimate) = lookup(&st, &req.field)?;
-    let limits = st.config.limits.request(1);
-    let c = (req.as_batch()).check(&session.meta, session.has_ct(), &limits, &st.config.spectra)?;
-    let mut r = render(&st, field, session, &c).await?;
+    let req: DrrRequest = parse_within(st.config.limits.max_body_bytes, body)?;
+    let (session, estimate, c, r, images) = render_checked(&st, &req.as_batch(), 1).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let format = req.format;
-    let mut images = std::mem::take(&mut r.images);
-    // What `lfdrr render` does before writing: the quantity from WEPL, in f32 (the worker
-    // maps a beam through two materials itself).
-    if !c.beam.two_materials() {
-        c.quantity.apply(&mut images, c.mu_water as f32);
-    }
     let image_bytes = images.len() as u64 * 4;
     let (geo, pose, quantity) = (c.geo, c.poses[0], c.quantity.name());
     let method = method_name(r.how[0], &session.meta.parameterization);
@@ -346,18 +360,11 @@ async fn drr_batch(
     State(st): State<ServiceState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_within(st.config.limits.max_body_bytes, body)?;
-    let req: BatchRequest = parse_body(&body)?;
-    let (field, session, estimate) = lookup(&st, &req.field)?;
-    let limits = st.config.limits.request(st.config.limits.max_batch);
-    let c = req.check(&session.meta, session.has_ct(), &limits, &st.config.spectra)?;
-    let mut r = render(&st, field, session, &c).await?;
+    let req: BatchRequest = parse_within(st.config.limits.max_body_bytes, body)?;
+    let max_poses = st.config.limits.max_batch;
+    let (session, estimate, c, r, images) = render_checked(&st, &req, max_poses).await?;
     let (cols, rows) = (c.geo.detector.cols as usize, c.geo.detector.rows as usize);
     let n = c.poses.len();
-    let mut images = std::mem::take(&mut r.images);
-    if !c.beam.two_materials() {
-        c.quantity.apply(&mut images, c.mu_water as f32);
-    }
     let format = req.format.unwrap_or_default();
     let image_bytes = images.len() as u64 * 4;
     let (bytes, encode_copies) = match format {
@@ -533,8 +540,7 @@ async fn register(
     peer: Option<axum::Extension<axum::extract::ConnectInfo<super::conn::Peer>>>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body_within(st.config.limits.max_register_body_bytes, body)?;
-    let req: RegisterRequest = parse_body(&body)?;
+    let req: RegisterRequest = parse_within(st.config.limits.max_register_body_bytes, body)?;
     let mut cancel = Cancel::new().with_deadline(Instant::now() + st.config.request_timeout);
     if let Some(axum::Extension(axum::extract::ConnectInfo(p))) = &peer {
         cancel = cancel.also_on(&p.closed, "its client closed the connection");

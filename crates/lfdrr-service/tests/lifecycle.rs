@@ -176,27 +176,19 @@ fn startup_refuses_bad_fields_with_a_clear_message() {
     let ctx = gpu();
     let (path, _) = field();
     let wrong_ct = common::constant_volume([8, 8, 8], [2.0; 3], 0.0);
-    let e =
-        service::load_field(&ctx.device, &ctx.queue, "thorax", path, Some(&wrong_ct)).unwrap_err();
+    let e = load_field(&ctx, "thorax", path, Some(&wrong_ct)).unwrap_err();
     let msg = e.to_string();
     assert!(
         msg.contains("field `thorax`") && msg.contains("re-bake the field for this CT"),
         "{msg}"
     );
-    let e = service::load_field(
-        &ctx.device,
-        &ctx.queue,
-        "nope",
-        Path::new("/nonexistent/nope.zarr"),
-        None,
-    )
-    .unwrap_err();
+    let e = load_field(&ctx, "nope", Path::new("/nonexistent/nope.zarr"), None).unwrap_err();
     assert!(matches!(e, ServiceError::Field { .. }), "{e}");
     assert!(e.to_string().contains("/nonexistent/nope.zarr"), "{e}");
-    let e = service::load_field(&ctx.device, &ctx.queue, "bad name!", path, None).unwrap_err();
+    let e = load_field(&ctx, "bad name!", path, None).unwrap_err();
     assert!(matches!(e, ServiceError::Name(..)), "{e}");
-    let a = service::load_field(&ctx.device, &ctx.queue, "x", path, None).unwrap();
-    let b = service::load_field(&ctx.device, &ctx.queue, "x", path, None).unwrap();
+    let a = load_field(&ctx, "x", path, None).unwrap();
+    let b = load_field(&ctx, "x", path, None).unwrap();
     let e = ServiceState::start(
         ctx.device.clone(),
         ctx.queue.clone(),

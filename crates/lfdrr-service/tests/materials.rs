@@ -23,9 +23,9 @@ fn beams_render_from_a_two_material_field_as_the_library_renders_them() {
         spectra: vec![soft.clone()],
         ..ServiceConfig::default()
     };
-    let two = service::load_field(&ctx.device, &ctx.queue, "two", &path, None).unwrap();
+    let two = load_field(&ctx, "two", &path, None).unwrap();
     let (one_path, _) = field();
-    let one = service::load_field(&ctx.device, &ctx.queue, "one", one_path, None).unwrap();
+    let one = load_field(&ctx, "one", one_path, None).unwrap();
     let srv = Server::start_with(&ctx, vec![two, one], config);
     let a = agent();
     // Where `service::load_field` renders it: the GPU renderer (the beam mapped on the device).

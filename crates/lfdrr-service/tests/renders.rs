@@ -472,7 +472,7 @@ fn the_service_serves_dpp_fields_bitwise_equal_to_the_cli() {
     let ctx = gpu();
     let fields: Vec<_> = dpp_fields()
         .iter()
-        .map(|(name, path)| service::load_field(&ctx.device, &ctx.queue, name, path, None).unwrap())
+        .map(|(name, path)| load_field(&ctx, name, path, None).unwrap())
         .collect();
     let srv = Server::start_with(&ctx, fields, ServiceConfig::default());
     let a = agent();

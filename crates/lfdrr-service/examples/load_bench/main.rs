@@ -152,7 +152,10 @@ impl Drop for InProcess {
 fn start_in_process(path: &std::path::Path, a: &Args) -> Result<(String, InProcess)> {
     let ctx = lfdrr::gpu::GpuContext::new_headless()?;
     let name = lfdrr_service::name_from_path(path);
-    let f = lfdrr_service::load_field(&ctx.device, &ctx.queue, &name, path, None)?;
+    let (dev, q) = (&ctx.device, &ctx.queue);
+    let renderers = lfdrr::lightfield::render::Renderers::default();
+    let gpu = lfdrr::lightfield::session::DeviceChoice::Gpu;
+    let f = lfdrr_service::load_field_on(dev, q, &name, path, None, &renderers, gpu)?;
     let state = lfdrr_service::ServiceState::start(
         ctx.device.clone(),
         ctx.queue.clone(),

@@ -48,6 +48,17 @@ pub fn phantom() -> Volume {
         .unwrap()
 }
 
+/// Opens `path` as field `name` for the GPU renderer ([`service::load_field_on`]).
+pub fn load_field(
+    ctx: &GpuContext,
+    name: &str,
+    path: &Path,
+    ct: Option<&Volume>,
+) -> Result<service::LoadedField, ServiceError> {
+    let (dev, q, renderers) = (&ctx.device, &ctx.queue, Renderers::default());
+    service::load_field_on(dev, q, name, path, ct, &renderers, DeviceChoice::Gpu)
+}
+
 /// The field (baked once per test process) and the phantom it was baked from.
 pub fn field() -> &'static (PathBuf, Volume) {
     static FIELD: OnceLock<(PathBuf, Volume)> = OnceLock::new();
@@ -106,14 +117,7 @@ pub struct Server {
 impl Server {
     pub fn start(ctx: &GpuContext, with_ct: bool, config: ServiceConfig) -> Server {
         let (path, vol) = field();
-        let f = service::load_field(
-            &ctx.device,
-            &ctx.queue,
-            "thorax",
-            path,
-            with_ct.then_some(vol),
-        )
-        .unwrap();
+        let f = load_field(ctx, "thorax", path, with_ct.then_some(vol)).unwrap();
         Server::start_with(ctx, vec![f], config)
     }
 
