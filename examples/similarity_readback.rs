@@ -83,14 +83,8 @@ fn main() -> Result<()> {
         &path,
         &opts,
     )?;
-    let session = FieldSession::open(
-        dev,
-        q,
-        &path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Gpu,
-    )?;
+    let renderers = Renderers::default();
+    let session = FieldSession::open(dev, q, &path, None, &renderers, DeviceChoice::Gpu)?;
     let lf = session.projector(dev, q);
     let sim = GpuSimilarity::new(dev)?;
     let pose = Pose::new([1.0, -0.5, 0.5], [2.0, -1.0, 1.5]);

@@ -90,14 +90,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let raymarch = super::raymarch(&ctx, &march, &gv, a.step);
     // No fallback here: the CT is already on the device for the ray-march row.
     // Rendered where `lfdrr render --lf` renders it by default (the CPU renderer on a CPU adapter).
-    let session = FieldSession::open(
-        dev,
-        q,
-        &field_path,
-        None,
-        &Renderers::default(),
-        DeviceChoice::Auto,
-    )?;
+    let (renderers, auto) = (Renderers::default(), DeviceChoice::Auto);
+    let session = FieldSession::open(dev, q, &field_path, None, &renderers, auto)?;
     let lightfield = session.projector(dev, q);
     let projectors: [(&str, &dyn Projector); 3] = [
         ("exact", &exact),

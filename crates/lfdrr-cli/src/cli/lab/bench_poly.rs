@@ -96,35 +96,45 @@ impl PolyBench<'_> {
         };
         let table_ms = map_ms(&self.beam, self.vol);
         let sampling = format!("{:?}", self.sampling).to_lowercase();
+        // A baseline's row: its median time, its images against both references.
+        let baseline = |method: String,
+                        params: String,
+                        device: String,
+                        once: String,
+                        ms: &[f64],
+                        images: &[Vec<f32>]| PolyRow {
+            method,
+            params,
+            device,
+            once,
+            m: Measured {
+                ms: median(ms),
+                batch_ms: None,
+                vs_rm: Some(agree(images, &refs.raymarch)),
+                vs_exact: agree(images, &refs.exact),
+                worst_group: "-".into(),
+            },
+            water_ms: None,
+        };
+        let exact_once = format!("densities {exact_prep_ms:.0} ms (incl. table {table_ms:.0} ms)");
+        let (cpu, gpu) = (super::bench::cpu_threads(), self.ctx.info.name.clone());
         let mut rows = vec![
-            PolyRow {
-                method: exact.parts.parts[0].name(),
-                params: "-".into(),
-                device: super::bench::cpu_threads(),
-                once: format!("densities {exact_prep_ms:.0} ms (incl. table {table_ms:.0} ms)"),
-                m: Measured {
-                    ms: median(&exact_ms),
-                    batch_ms: None,
-                    vs_rm: Some(agree(&refs.exact, &refs.raymarch)),
-                    vs_exact: agree(&refs.exact, &refs.exact),
-                    worst_group: "-".into(),
-                },
-                water_ms: None,
-            },
-            PolyRow {
-                method: format!("ray-march (r32float, {sampling} trilinear)"),
-                params: format!("h = {step} vox"),
-                device: self.ctx.info.name.clone(),
-                once: "two volumes uploaded".into(),
-                m: Measured {
-                    ms: median(&rm_ms),
-                    batch_ms: None,
-                    vs_rm: Some(agree(&refs.raymarch, &refs.raymarch)),
-                    vs_exact: agree(&refs.raymarch, &refs.exact),
-                    worst_group: "-".into(),
-                },
-                water_ms: None,
-            },
+            baseline(
+                exact.parts.parts[0].name(),
+                "-".into(),
+                cpu,
+                exact_once,
+                &exact_ms,
+                &refs.exact,
+            ),
+            baseline(
+                format!("ray-march (r32float, {sampling} trilinear)"),
+                format!("h = {step} vox"),
+                gpu,
+                "two volumes uploaded".into(),
+                &rm_ms,
+                &refs.raymarch,
+            ),
         ];
         for t in [SampleType::F32, SampleType::F16] {
             rows.extend(self.field_rows(t, &refs, &volumes[1])?);

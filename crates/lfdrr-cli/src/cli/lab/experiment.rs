@@ -241,31 +241,23 @@ mod tests {
                 .unwrap()
                 .a
         };
-        let Experiment::Registration(r) = parse("registration").which else {
-            panic!("registration")
-        };
-        let got = registration::Config {
-            written_by: String::new(),
-            ..config(&r).unwrap()
-        };
-        let want = registration::Config {
-            ct: "ct.nii".into(),
-            written_by: String::new(),
-            ..Default::default()
-        };
-        assert_eq!(got, want);
-        let Experiment::ViewDependence(v) = parse("view-dependence").which else {
-            panic!("view-dependence")
-        };
-        let got = view_dependence::Config {
-            written_by: String::new(),
-            ..config(&v).unwrap()
-        };
-        let want = view_dependence::Config {
-            ct: "ct.nii".into(),
-            written_by: String::new(),
-            ..Default::default()
-        };
-        assert_eq!(got, want);
+        // Each experiment's options from its flags, against its `Config::default()`.
+        macro_rules! check_defaults {
+            ($which:literal, $variant:ident, $module:ident) => {{
+                let Experiment::$variant(flags) = parse($which).which else {
+                    panic!($which)
+                };
+                let got: $module::Config = config(&flags).unwrap();
+                let (ct, written_by) = ("ct.nii".into(), got.written_by.clone());
+                let want = $module::Config {
+                    ct,
+                    written_by,
+                    ..Default::default()
+                };
+                assert_eq!(got, want, $which);
+            }};
+        }
+        check_defaults!("registration", Registration, registration);
+        check_defaults!("view-dependence", ViewDependence, view_dependence);
     }
 }
