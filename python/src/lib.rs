@@ -370,6 +370,11 @@ impl Volume {
         }
     }
 
+    /// A copy of this CT changed by `f` (nothing of this one's uploads or maps carried over).
+    fn changed(&self, f: impl FnOnce(lfdrr::volume::Volume) -> lfdrr::volume::Volume) -> Self {
+        Volume::of(f(self.inner.as_ref().clone()))
+    }
+
     /// The map of `beam` for its DRRs: a spectrum's table over its longest paths, kept for
     /// the next render.
     fn beam_map(&self, beam: &lfdrr::physics::Beam) -> Arc<lfdrr::physics::beam::BeamMap> {
@@ -707,9 +712,7 @@ impl Volume {
     /// under another.
     fn with_hu_table(&self, hu_table: &Bound<'_, PyAny>) -> PyResult<Self> {
         let calibration = calibration_of(hu_table)?;
-        Ok(Volume::of(
-            self.inner.as_ref().clone().with_calibration(calibration),
-        ))
+        Ok(self.changed(|v| v.with_calibration(calibration)))
     }
 
     /// The HU calibration's name: "water", "bilinear" or the table's file.
@@ -724,9 +727,7 @@ impl Volume {
     /// ``[n, 2]`` array of (hu, fraction) points (piecewise linear, clamped at its ends).
     fn with_bone_fraction(&self, bone_fraction: &Bound<'_, PyAny>) -> PyResult<Self> {
         let f = bone_fraction_of(bone_fraction)?;
-        Ok(Volume::of(
-            self.inner.as_ref().clone().with_bone_fraction(f),
-        ))
+        Ok(self.changed(|v| v.with_bone_fraction(f)))
     }
 
     /// The bone-fraction curve's name: "default", the table's file, or "an array".

@@ -64,13 +64,8 @@ def sitk_args(image) -> dict:
 
     if not isinstance(image, sitk.Image):
         raise TypeError(f"from_sitk: expected a SimpleITK.Image, got {type(image).__name__}")
-    _scalar_3d("from_sitk", image.GetDimension(), image.GetNumberOfComponentsPerPixel())
-    return _zyx(
-        sitk.GetArrayViewFromImage(image),
-        image.GetSpacing(),
-        image.GetOrigin(),
-        np.array(image.GetDirection(), dtype=np.float64).reshape(3, 3),
-    )
+    direction = lambda: np.reshape(image.GetDirection(), (3, 3))
+    return _itk_style("from_sitk", image, image.GetDimension(), sitk.GetArrayViewFromImage, direction)
 
 
 def itk_args(image) -> dict:
@@ -80,30 +75,24 @@ def itk_args(image) -> dict:
 
     if not hasattr(image, "GetLargestPossibleRegion") or not hasattr(image, "GetDirection"):
         raise TypeError(f"from_itk: expected an itk.Image, got {type(image).__name__}")
-    _scalar_3d("from_itk", image.GetImageDimension(), image.GetNumberOfComponentsPerPixel())
-    return _zyx(
-        itk.array_view_from_image(image),
-        image.GetSpacing(),
-        image.GetOrigin(),
-        np.asarray(itk.array_from_matrix(image.GetDirection()), dtype=np.float64),
-    )
+    direction = lambda: itk.array_from_matrix(image.GetDirection())
+    return _itk_style("from_itk", image, image.GetImageDimension(), itk.array_view_from_image, direction)
 
 
-def _scalar_3d(what, dimension, components):
-    """Refuses an image that is not 3-D with one component per pixel."""
+def _itk_style(what, image, dimension, array_of, direction) -> dict:
+    """``from_numpy`` arguments of an ITK-style image (SimpleITK's or ITK's): ``array_of(image)``
+    read as ``hu[k, j, i]``, and LPS geometry (``direction()``, 3x3); an image that is not 3-D
+    with one component per pixel is a ``ValueError`` (checked before either is called)."""
+    components = image.GetNumberOfComponentsPerPixel()
     if dimension != 3 or components != 1:
         raise ValueError(
             f"{what}: expected a 3-D scalar image, got {dimension}-D with "
             f"{components} components per pixel"
         )
-
-
-def _zyx(hu, spacing, origin, direction):
-    """``from_numpy`` arguments of an ITK-style image: ``hu[k, j, i]``, LPS geometry."""
     return dict(
-        hu=hu,
-        spacing_mm=tuple(float(s) for s in spacing),
-        origin_mm=tuple(float(o) for o in origin),
-        direction=direction,
+        hu=array_of(image),
+        spacing_mm=tuple(float(s) for s in image.GetSpacing()),
+        origin_mm=tuple(float(o) for o in image.GetOrigin()),
+        direction=np.asarray(direction(), dtype=np.float64),
         order="zyx",
     )
