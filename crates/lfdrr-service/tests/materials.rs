@@ -28,7 +28,7 @@ fn beams_render_from_a_two_material_field_as_the_library_renders_them() {
     let one = load_field(&ctx, "one", one_path, None).unwrap();
     let srv = Server::start_with(&ctx, vec![two, one], config);
     let a = agent();
-    // Where `service::load_field` renders it: the GPU renderer (the beam mapped on the device).
+    // Where `load_field` renders it: the GPU renderer (the beam mapped on the device).
     let session = FieldSession::open(
         &ctx.device,
         &ctx.queue,
