@@ -4,6 +4,7 @@ CLI's words."""
 
 import csv
 
+import numpy as np
 import pytest
 
 import lfdrr
@@ -45,6 +46,34 @@ def test_registration_returns_the_rows_of_its_csv(ct_files, tmp_path, adapter):
     assert out["seconds"] > 0
     # No landscapes asked for: no landscape CSVs.
     assert not (tmp_path / "l.csv").exists() and not (tmp_path / "l2.csv").exists()
+
+
+def test_a_registration_start_outside_the_space_is_moved_in(tmp_path, adapter):
+    """On the 8 mm phantom the protocol's third start (16.7 mm of initial mTRE) lies outside the
+    reference space's 10 degrees: the experiment moves it in, as its report says, and the
+    nearer starts stay where they were."""
+    nib = pytest.importorskip("nibabel")
+    vol = lfdrr.Volume.phantom(8.0)
+    ras = np.diag([-1.0, -1.0, 1.0])
+    affine = np.eye(4)
+    affine[:3, :3] = ras @ vol.direction @ np.diag(vol.spacing_mm)
+    affine[:3, 3] = ras @ np.array(vol.origin_mm)
+    nib.save(nib.Nifti1Image(vol.to_numpy("xyz"), affine), tmp_path / "ct.nii.gz")
+    out = lfdrr.experiments.registration(
+        tmp_path / "ct.nii.gz",
+        methods=["2pp:1MiB"],
+        pixels=32,
+        targets=1,
+        starts=3,
+        views=[1],
+        landscape_steps=0,
+        landscape_2d_steps=0,
+        work_dir=tmp_path / "work",
+        out=tmp_path / "r.md",
+        csv=tmp_path / "r.csv",
+    )
+    assert [r["start_clamped"] for r in out["rows"]] == [False, False, True], out["rows"]
+    assert out["rows"][2]["mtre_start"] == pytest.approx(20.0 * 2.5 / 3, abs=1e-3)
 
 
 def test_view_dependence_returns_its_reports_numbers(ct_files, tmp_path, adapter):

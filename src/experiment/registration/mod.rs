@@ -748,8 +748,11 @@ impl Trials<'_> {
             })
             .collect::<crate::Result<_>>()?;
         let init = self.start_of[ti][si];
+        // A start outside a field's space is moved in, as the report says (and as `lfdrr
+        // register`'s default `--fallback clamp` does), not refused.
         let options = Options {
             cancel: self.hooks.cancel.clone(),
+            clamp_start: true,
             ..Options::for_detector(self.setup.measure, self.a.pixels, self.a.pixels)
         };
         let out = reg::register(Some(self.gpu), &views, init, &options, &mut |_| {})?;
