@@ -4,10 +4,19 @@ CLI's words."""
 
 import csv
 
+import nibabel as nib
 import numpy as np
 import pytest
 
 import lfdrr
+
+# A tiny registration run: one target, one view, a 32² detector, no landscapes.
+TINY = dict(pixels=32, targets=1, views=[1], landscape_steps=0, landscape_2d_steps=0)
+
+
+def written_to(tmp_path):
+    """The report, CSV and work folder of a run, in ``tmp_path``."""
+    return dict(work_dir=tmp_path / "work", out=tmp_path / "r.md", csv=tmp_path / "r.csv")
 
 
 def test_registration_returns_the_rows_of_its_csv(ct_files, tmp_path, adapter):
@@ -16,17 +25,11 @@ def test_registration_returns_the_rows_of_its_csv(ct_files, tmp_path, adapter):
         ct,
         downsample=1,
         methods=["raymarch", "2pp:1MiB"],
-        pixels=32,
-        targets=1,
         starts=2,
         start_mtre_max=8.0,
-        views=[1],
-        landscape_steps=0,
-        landscape_2d_steps=0,
         bootstrap=50,
-        work_dir=tmp_path / "work",
-        out=tmp_path / "r.md",
-        csv=tmp_path / "r.csv",
+        **TINY,
+        **written_to(tmp_path),
         landscapes_csv=tmp_path / "l.csv",
         landscapes_2d_csv=tmp_path / "l2.csv",
     )
@@ -52,25 +55,15 @@ def test_a_registration_start_outside_the_space_is_moved_in(tmp_path, adapter):
     """On the 8 mm phantom the protocol's third start (16.7 mm of initial mTRE) lies outside the
     reference space's 10 degrees: the experiment moves it in, as its report says, and the
     nearer starts stay where they were."""
-    nib = pytest.importorskip("nibabel")
     vol = lfdrr.Volume.phantom(8.0)
     ras = np.diag([-1.0, -1.0, 1.0])
     affine = np.eye(4)
     affine[:3, :3] = ras @ vol.direction @ np.diag(vol.spacing_mm)
     affine[:3, 3] = ras @ np.array(vol.origin_mm)
-    nib.save(nib.Nifti1Image(vol.to_numpy("xyz"), affine), tmp_path / "ct.nii.gz")
+    ct = tmp_path / "ct.nii.gz"
+    nib.save(nib.Nifti1Image(vol.to_numpy("xyz"), affine), ct)
     out = lfdrr.experiments.registration(
-        tmp_path / "ct.nii.gz",
-        methods=["2pp:1MiB"],
-        pixels=32,
-        targets=1,
-        starts=3,
-        views=[1],
-        landscape_steps=0,
-        landscape_2d_steps=0,
-        work_dir=tmp_path / "work",
-        out=tmp_path / "r.md",
-        csv=tmp_path / "r.csv",
+        ct, methods=["2pp:1MiB"], starts=3, **TINY, **written_to(tmp_path)
     )
     assert [r["start_clamped"] for r in out["rows"]] == [False, False, True], out["rows"]
     assert out["rows"][2]["mtre_start"] == pytest.approx(20.0 * 2.5 / 3, abs=1e-3)
