@@ -202,11 +202,10 @@ pub type Limit = Option<std::time::Duration>;
 
 impl Output for Vec<f32> {
     fn run(k: &Kernel, (device, queue): OnDevice, d: &Dispatch, limit: Limit) -> Result<Self> {
-        let limit = match limit {
-            Some(l) => l,
-            None => readback::timeout()?,
-        };
-        k.run_within(device, queue, d, limit)
+        match limit {
+            Some(l) => k.run_within(device, queue, d, l),
+            None => k.run(device, queue, d),
+        }
     }
 }
 
@@ -224,18 +223,23 @@ pub trait Images: Sized {
     type Part: Output;
     /// Whether the work may be cut into several dispatches.
     const SPLITS: bool;
-    /// The output of the dispatches' parts, in order (none: no work, or work that does not
-    /// fit one dispatch where it must).
-    fn join(parts: Vec<Self::Part>) -> Self;
+    /// No output yet, with room for `floats` values where they are read back.
+    fn empty(floats: usize) -> Self;
+    /// Adds one dispatch's output after those before it.
+    fn append(&mut self, part: Self::Part);
 }
 
 impl Images for Vec<f32> {
     type Part = Vec<f32>;
     const SPLITS: bool = true;
-    fn join(mut parts: Vec<Vec<f32>>) -> Self {
-        match parts.len() {
-            1 => parts.pop().expect("one part"),
-            _ => parts.concat(),
+    fn empty(floats: usize) -> Self {
+        Vec::with_capacity(floats)
+    }
+    fn append(&mut self, part: Vec<f32>) {
+        if self.is_empty() && part.len() >= self.capacity() {
+            *self = part; // the whole output from one dispatch: no copy
+        } else {
+            self.extend_from_slice(&part);
         }
     }
 }
@@ -243,22 +247,31 @@ impl Images for Vec<f32> {
 impl Images for Option<wgpu::Buffer> {
     type Part = wgpu::Buffer;
     const SPLITS: bool = false;
-    fn join(mut parts: Vec<wgpu::Buffer>) -> Self {
-        parts.pop()
+    fn empty(_: usize) -> Self {
+        None
+    }
+    fn append(&mut self, part: wgpu::Buffer) {
+        *self = Some(part);
     }
 }
 
-/// The output of `items` run at most `per` at a time by `run` (each call one dispatch).
+/// The output of `items` (`floats_per_item` values each) run at most `per` at a time by `run`,
+/// one dispatch per call; each part is added as it comes, so that at most one part is held
+/// beside the output.
 pub fn in_dispatches<I: Images, T>(
     items: &[T],
     per: usize,
-    run: impl FnMut(&[T]) -> Result<I::Part>,
+    floats_per_item: usize,
+    mut run: impl FnMut(&[T]) -> Result<I::Part>,
 ) -> Result<I> {
+    let mut out = I::empty(items.len() * floats_per_item);
     if items.is_empty() || (!I::SPLITS && items.len() > per) {
-        return Ok(I::join(Vec::new()));
+        return Ok(out);
     }
-    let parts = items.chunks(per).map(run).collect::<Result<Vec<_>>>()?;
-    Ok(I::join(parts))
+    for chunk in items.chunks(per) {
+        out.append(run(chunk)?);
+    }
+    Ok(out)
 }
 
 /// One compute stage: its bind-group layout (from its slots), one pipeline per shader variant

@@ -212,7 +212,7 @@ impl FieldRenderer {
         rows: u32,
     ) -> Result<I> {
         let per = self.check(device, field, cols, rows)?;
-        in_dispatches(fans, per, |chunk| {
+        in_dispatches(fans, per, (cols * rows) as usize, |chunk| {
             self.with_dispatch(field, chunk, cols, rows, |k, d| {
                 I::Part::run(k, (device, queue), d, None)
             })

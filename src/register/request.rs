@@ -604,39 +604,21 @@ impl CheckedRegistration {
     }
 
     /// One projector per view: of the density's line integral, or of a beam's through two
-    /// materials.
+    /// materials. A ray-march or an exact registration makes its projectors of the parts once,
+    /// shared by the views.
     fn projectors<'a>(&self, on: &Resources<'a>, march: Marched<'a>) -> Result<Projectors<'a>> {
-        (0..self.views.len())
-            .map(|i| self.projector(on, march.clone(), i))
-            .collect()
-    }
-
-    /// The projector of view `i`.
-    fn projector<'a>(
-        &self,
-        on: &Resources<'a>,
-        march: Marched<'a>,
-        i: usize,
-    ) -> Result<Box<dyn Projector + 'a>> {
         let beam = &self.beam;
         match self.method {
-            Method::Lightfield => {
-                let ((device, queue), s) = on.field_of_view(i)?;
-                Ok(if beam.two_materials() {
-                    Box::new(s.beam_projector(device, queue, beam, self.fallback)?)
-                } else if self.fallback == Fallback::Raymarch {
-                    Box::new(s.projector_with_fallback(device, queue)?)
-                } else {
-                    Box::new(s.projector(device, queue))
-                })
-            }
+            Method::Lightfield => (0..self.views.len())
+                .map(|i| self.field_projector(on, i))
+                .collect(),
             Method::Raymarch => {
                 let ((device, queue), (march, volumes)) =
                     on.gpu.zip(march).expect("uploaded by raymarch_upload");
                 let parts = (volumes.into_iter())
                     .map(|volume| Raymarch::new(device, queue, march, volume, self.step_vox))
                     .collect();
-                self.of_parts(on.ct, parts)
+                self.per_view(on.ct, parts)
             }
             Method::Exact => {
                 let ct = on
@@ -649,24 +631,44 @@ impl CheckedRegistration {
                 } else {
                     vec![ExactRenderer::new(ct)]
                 };
-                self.of_parts(Some(ct), parts)
+                self.per_view(Some(ct), parts)
             }
         }
     }
 
-    /// A view's projector from one projector per density part ([`DensityPart::for_beam`]): that
-    /// one, or the beam's line integral from the two (mapped on the host).
-    fn of_parts<'a, P: Projector + 'a>(
+    /// The light-field projector of view `i`.
+    fn field_projector<'a>(&self, on: &Resources<'a>, i: usize) -> Result<Box<dyn Projector + 'a>> {
+        let ((device, queue), s) = on.field_of_view(i)?;
+        Ok(if self.beam.two_materials() {
+            Box::new(s.beam_projector(device, queue, &self.beam, self.fallback)?)
+        } else if self.fallback == Fallback::Raymarch {
+            Box::new(s.projector_with_fallback(device, queue)?)
+        } else {
+            Box::new(s.projector(device, queue))
+        })
+    }
+
+    /// Every view's projector from one projector per density part ([`DensityPart::for_beam`]):
+    /// that one, or the beam's line integral from the two (its map made once, on the host).
+    fn per_view<'a, P: Projector + Clone + 'a>(
         &self,
         ct: Option<&Volume>,
-        mut parts: Vec<P>,
-    ) -> Result<Box<dyn Projector + 'a>> {
-        if !self.beam.two_materials() {
-            return Ok(Box::new(parts.swap_remove(0)));
-        }
-        let ct = ct.ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
-        let map = Arc::new(materials::beam_map(&self.beam, ct));
-        Ok(Box::new(BeamProjector::new(&self.beam, parts, map)))
+        parts: Vec<P>,
+    ) -> Result<Projectors<'a>> {
+        let map = match self.beam.two_materials() {
+            true => {
+                let ct = ct.ok_or_else(|| Error::param("ct", "raymarch needs the CT"))?;
+                Some(Arc::new(materials::beam_map(&self.beam, ct)))
+            }
+            false => None,
+        };
+        let view = |_| -> Box<dyn Projector + 'a> {
+            match &map {
+                None => Box::new(parts[0].clone()),
+                Some(map) => Box::new(BeamProjector::new(&self.beam, parts.clone(), map.clone())),
+            }
+        };
+        Ok((0..self.views.len()).map(view).collect())
     }
 }
 

@@ -13,9 +13,11 @@ use crate::geometry::RayFanCt;
 use crate::volume::Volume;
 
 /// Exact renderer of one volume: holds the densities and the voxel transform across poses.
+#[derive(Clone)]
 pub struct ExactRenderer {
     dims: [usize; 3],
-    density: Vec<f32>,
+    /// Shared by the renderer's clones (one per view of a registration).
+    density: std::sync::Arc<[f32]>,
     voxel_from_world: DMat4,
 }
 
@@ -24,7 +26,7 @@ impl ExactRenderer {
     pub fn new(vol: &Volume) -> Self {
         ExactRenderer {
             dims: vol.dims,
-            density: density_of(vol),
+            density: density_of(vol).into(),
             voxel_from_world: vol.voxel_from_world(),
         }
     }
@@ -33,7 +35,7 @@ impl ExactRenderer {
     pub fn of_part(vol: &Volume, part: super::DensityPart) -> Self {
         ExactRenderer {
             dims: vol.dims,
-            density: super::density_part(vol, part),
+            density: super::density_part(vol, part).into(),
             voxel_from_world: vol.voxel_from_world(),
         }
     }

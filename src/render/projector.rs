@@ -54,6 +54,7 @@ impl Projector for ExactRenderer {
 }
 
 /// The GPU ray-march of an uploaded CT as a [`Projector`].
+#[derive(Clone, Copy)]
 pub struct Raymarch<'a> {
     pub device: &'a wgpu::Device,
     pub queue: &'a wgpu::Queue,

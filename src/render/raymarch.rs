@@ -737,7 +737,7 @@ impl GpuRaymarcher {
         step_vox: f32,
     ) -> Result<I> {
         let per_dispatch = self.check(device, [cols, rows], step_vox)?;
-        in_dispatches(fans, per_dispatch, |chunk| {
+        in_dispatches(fans, per_dispatch, (cols * rows) as usize, |chunk| {
             let (params, bytes, groups) = Self::dispatch_of(volume, chunk, [cols, rows], step_vox);
             let data = (bytemuck::bytes_of(&params), bytemuck::cast_slice(chunk));
             (self.inner).run::<I::Part>((device, queue), volume, data, (bytes, groups))
